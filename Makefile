@@ -1,0 +1,43 @@
+# Two commands do all set-up on a fresh machine:
+#   make bench   -> venv + install + LLVM check, then the default (quick) benchmark sweep into results/
+#   make test    -> the same set-up, then the test suite
+# Both are idempotent: finished set-up steps leave a stamp in .venv/ and are skipped.
+
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+PROFILE ?= quick
+PYTEST_ARGS ?=
+
+.PHONY: bench test setup llvm clean-cache
+
+setup: $(VENV)/.installed $(VENV)/.llvm-checked
+
+$(VENV)/bin/python:
+	@echo "[setup] creating virtual environment $(VENV)"
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+
+$(VENV)/.installed: $(VENV)/bin/python pyproject.toml
+	@echo "[setup] installing the package and its dependencies (editable)"
+	$(PY) -m pip install --quiet -e .
+	@touch $@
+
+# Mitsuba's LLVM variants need a system libLLVM >= 16. Install Debian's libllvm19 when we are root
+# and it is missing; otherwise the harness falls back to the scalar variants (with a warning).
+$(VENV)/.llvm-checked: $(VENV)/.installed
+	@bash scripts/ensure_llvm.sh $(PY)
+	@touch $@
+
+llvm: $(VENV)/.llvm-checked
+
+bench: setup
+	@echo "[bench] running the '$(PROFILE)' benchmark sweep into results/"
+	$(PY) -m harness.cli bench --profile $(PROFILE)
+
+test: setup
+	@echo "[test] running the test suite"
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+clean-cache:
+	rm -rf cache/

@@ -1,0 +1,1 @@
+"""Our methods: the generic DMIS/CMIS/SMIS mathematics and one module per application."""

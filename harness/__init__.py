@@ -1,0 +1,1 @@
+"""Runs and measures: method registry, Mitsuba references, sweeps, results store, metrics, reports, CLI."""

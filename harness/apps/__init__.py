@@ -1,0 +1,1 @@
+"""Method registrations, one module per application (imported by harness.registry)."""

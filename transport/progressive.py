@@ -1,0 +1,153 @@
+"""The progressive render pipeline every estimator and baseline shares.
+
+The base class owns ``render()`` (budget, timing, pass accumulation, per-pass variance, counters);
+a method implements only ``prepare()`` and ``render_pass()``. This is Mitsuba's
+"the base class owns the pipeline" pattern (``../shared/STYLE.md``).
+
+Determinism: pass ``k`` of a render with seed ``s`` draws from ``SeedSequence(s, spawn_key=(k,))``
+(:func:`pass_seed`), so the same seed gives the same image whatever the budget kind, and a method
+that splits a pass into blocks for threads spawns one child sequence per block from it.
+"""
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from contextlib import contextmanager
+from typing import Any, Callable
+
+import numpy as np
+
+from .result import Budget, RenderResult
+
+__all__ = ["ProgressiveRenderer", "PassTimer", "pass_seed"]
+
+ProgressFn = Callable[[int, int], None]  # progress(samples_done, passes_done)
+
+
+def pass_seed(seed: int, pass_index: int) -> np.random.SeedSequence:
+    """The seed sequence of one pass: independent of every other pass and of the budget kind."""
+    return np.random.SeedSequence(entropy=int(seed), spawn_key=(int(pass_index),))
+
+
+class PassTimer:
+    """Accumulates seconds per named phase: ``with timer("trace"): ...``."""
+
+    def __init__(self):
+        self.times: dict[str, float] = defaultdict(float)
+
+    @contextmanager
+    def __call__(self, phase: str):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.times[phase] += time.perf_counter() - t0
+
+
+class ProgressiveRenderer:
+    """Base class of every method the harness runs.
+
+    Subclasses set the class attributes and implement :meth:`prepare` and :meth:`render_pass`.
+
+    Class attributes
+    ----------------
+    name : str
+        Stable method name used by the registry and the results store.
+    biased : bool
+        True for consistent-but-biased methods.
+    version : str
+        Bump when the method's output changes; it is part of the results store's cache key.
+
+    Parameters
+    ----------
+    samples_per_pass : int
+        Samples (in the method's unit) that one pass does. Equal-time renders run whole passes.
+    """
+
+    name: str = NotImplemented
+    biased: bool = False
+    version: str = "1"
+    sample_unit: str = "spp"
+
+    def __init__(self, *, samples_per_pass: int = 1, **options: Any):
+        if samples_per_pass < 1:
+            raise ValueError(f'"samples_per_pass" must be >= 1, got {samples_per_pass}')
+        self.samples_per_pass = int(samples_per_pass)
+        self.options = options
+
+    # ----- Method duties -----
+    def prepare(self, scene, seed: int, timer: PassTimer) -> Any:
+        """Per-render set-up (acceleration structures, tables). Returns a state object."""
+        return None
+
+    def render_pass(self, scene, state: Any, pass_index: int, samples: int,
+                    rng_seed: np.random.SeedSequence, timer: PassTimer,
+                    counters: dict[str, float]) -> np.ndarray:
+        """Render one pass of ``samples`` samples and return its mean image ``(H, W, 3)`` float64.
+
+        Count events into ``counters`` (e.g. ``counters["invalid_samples"] += k``) and time phases
+        with ``with timer("trace"): ...``.
+        """
+        raise NotImplementedError(f"{type(self).__name__} must implement render_pass()")
+
+    # ----- The pipeline -----
+    def render(self, scene, budget: Budget, seed: int = 0,
+               progress: ProgressFn | None = None) -> RenderResult:
+        if not isinstance(budget, Budget):
+            raise TypeError(f"budget must be a transport.Budget, got {type(budget).__name__}")
+        timer = PassTimer()
+        counters: dict[str, float] = defaultdict(float)
+        t_start = time.perf_counter()
+        with timer("prepare"):
+            state = self.prepare(scene, seed, timer)
+
+        mean = None          # running sample-weighted mean image (float64)
+        m2 = None            # running weighted sum of squared deviations of pass images (West 1979)
+        done = 0
+        passes = 0
+        while True:
+            if budget.samples is not None:
+                if done >= budget.samples:
+                    break
+                n = min(self.samples_per_pass, budget.samples - done)
+            else:
+                if passes > 0 and time.perf_counter() - t_start >= budget.seconds:
+                    break
+                n = self.samples_per_pass
+            img = self.render_pass(scene, state, passes, n, pass_seed(seed, passes), timer, counters)
+            img = np.asarray(img, dtype=np.float64)
+            bad = ~np.isfinite(img)
+            if bad.any():
+                # A method must never hand back NaN/Inf; count it and keep the image finite.
+                counters["nonfinite_pixels"] += int(bad.any(axis=-1).sum())
+                img = np.where(bad, 0.0, img)
+            # Weighted incremental mean and variance over passes (weights = samples in the pass).
+            if mean is None:
+                mean = img.copy()
+                m2 = np.zeros_like(img)
+            else:
+                w_new = done + n
+                delta = img - mean
+                mean += delta * (n / w_new)
+                m2 += n * delta * (img - mean)
+            done += n
+            passes += 1
+            if progress is not None:
+                progress(done, passes)
+        wall = time.perf_counter() - t_start
+
+        variance = None
+        if passes >= 2:
+            # A pass of n samples has variance sigma^2/n, so sum_k n_k (x_k - mean)^2 / (P - 1)
+            # estimates the per-sample variance sigma^2; the mean image has variance sigma^2 / N.
+            variance = m2 / (passes - 1) / done
+        return RenderResult(
+            image=mean.astype(np.float32),
+            samples=done,
+            passes=passes,
+            wall_time=wall,
+            phase_times=dict(timer.times),
+            counters=dict(counters),
+            variance=variance,
+            biased=self.biased,
+        )
