@@ -1,0 +1,207 @@
+"""Emitters: area (mesh, front side only), point, constant — sampling for next-event estimation and
+evaluation for MIS, matching Mitsuba 3.9.1 (``src/emitters/{area,point,constant}.cpp``,
+``../shared/mitsuba/NOTES.md`` §3).
+
+Emitter selection for NEE is proportional to each emitter's ``sampling_weight`` (uniform by
+default), as in ``src/render/scene.cpp``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .sampling import dot, square_to_uniform_sphere, square_to_uniform_triangle
+
+__all__ = ["AreaEmitter", "PointEmitter", "ConstantEmitter", "RectLight", "DirectSample",
+           "EmitterSet"]
+
+
+@dataclass
+class AreaEmitter:
+    """Uniform-radiance area light on a triangle mesh (emits on the front side of the shading normal)."""
+
+    shape: int
+    radiance: np.ndarray                 # (3,) RGB
+    sampling_weight: float = 1.0
+    prims: np.ndarray = field(default=None, repr=False)      # (m,) global triangle ids
+    areas: np.ndarray = field(default=None, repr=False)      # (m,) triangle areas
+    area: float = 0.0
+    is_delta = False
+    is_environment = False
+
+
+@dataclass
+class PointEmitter:
+    position: np.ndarray                 # (3,)
+    intensity: np.ndarray                # (3,) W/sr
+    sampling_weight: float = 1.0
+    is_delta = True
+    is_environment = False
+
+
+@dataclass
+class ConstantEmitter:
+    radiance: np.ndarray                 # (3,)
+    sampling_weight: float = 1.0
+    is_delta = False
+    is_environment = True
+
+
+@dataclass
+class RectLight:
+    """An area light on a Mitsuba ``rectangle``: origin corner ``origin``, unit edges ``u``, ``v``
+    with lengths ``u_len``, ``v_len``, front normal ``normal`` (photon planes need this form)."""
+
+    emitter: int
+    origin: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    u_len: float
+    v_len: float
+    normal: np.ndarray
+    radiance: np.ndarray
+
+    @property
+    def area(self) -> float:
+        return self.u_len * self.v_len
+
+
+@dataclass
+class DirectSample:
+    """Result of sampling an emitter from reference points ``p`` (all arrays have length n).
+
+    ``weight`` = emitted radiance (or intensity / d²) divided by the solid-angle pdf (selection
+    probability included), with no visibility, no BSDF and no MIS. ``pdf`` is the solid-angle pdf
+    (0 for delta lights, which have ``delta`` True). ``dist`` is the distance to the sampled point
+    (``inf`` for the environment); ``q``/``nq`` the sampled point and its normal (zeros for point
+    and environment lights).
+    """
+
+    wi: np.ndarray
+    dist: np.ndarray
+    weight: np.ndarray
+    pdf: np.ndarray
+    delta: np.ndarray
+    emitter: np.ndarray
+    q: np.ndarray
+    nq: np.ndarray
+
+
+class EmitterSet:
+    """All emitters of a scene with the tables NEE needs."""
+
+    def __init__(self, emitters, vertices, faces, face_normals):
+        self.emitters = list(emitters)
+        self.V = np.asarray(vertices, np.float64)
+        self.F = np.asarray(faces)
+        self.face_normals = face_normals
+        w = np.array([e.sampling_weight for e in self.emitters], np.float64)
+        self.select_pmf = w / w.sum() if len(w) and w.sum() > 0 else w
+        self.select_cdf = np.cumsum(self.select_pmf)
+        self.prim_emitter = np.full(len(self.F), -1, np.int32)
+        for i, e in enumerate(self.emitters):
+            if isinstance(e, AreaEmitter):
+                self.prim_emitter[e.prims] = i
+        self.environment = next((i for i, e in enumerate(self.emitters) if e.is_environment), -1)
+
+    def __len__(self):
+        return len(self.emitters)
+
+    # ----- Sampling (NEE) -----
+    def sample(self, p: np.ndarray, u_sel: np.ndarray, u2: np.ndarray) -> DirectSample:
+        n = len(p)
+        wi = np.zeros((n, 3))
+        dist = np.zeros(n)
+        weight = np.zeros((n, 3))
+        pdf = np.zeros(n)
+        delta = np.zeros(n, bool)
+        q = np.zeros((n, 3))
+        nq = np.zeros((n, 3))
+        if not self.emitters:
+            return DirectSample(wi, dist, weight, pdf, delta, np.full(n, -1), q, nq)
+        idx = np.minimum(np.searchsorted(self.select_cdf, u_sel * self.select_cdf[-1], side="right"),
+                         len(self.emitters) - 1)
+        for i, e in enumerate(self.emitters):
+            m = np.nonzero(idx == i)[0]
+            if len(m) == 0:
+                continue
+            sel = self.select_pmf[i]
+            if isinstance(e, AreaEmitter):
+                # Pick a triangle proportional to area, then a uniform point on it.
+                cdf = np.cumsum(e.areas)
+                k = np.minimum(np.searchsorted(cdf, u2[m, 0] * cdf[-1], side="right"), len(cdf) - 1)
+                # Reuse the remainder of u2[:, 0] for the barycentrics (Mitsuba's DiscreteDistribution.sample_reuse).
+                lo = np.where(k > 0, cdf[np.maximum(k - 1, 0)], 0.0)
+                u_re = np.clip((u2[m, 0] * cdf[-1] - lo) / e.areas[k], 0.0, 1.0 - 1e-16)
+                b1, b2 = square_to_uniform_triangle(np.stack([u_re, u2[m, 1]], axis=1))
+                tri = self.F[e.prims[k]]
+                v0, v1, v2 = self.V[tri[:, 0]], self.V[tri[:, 1]], self.V[tri[:, 2]]
+                pts = v0 * (1 - b1 - b2)[:, None] + v1 * b1[:, None] + v2 * b2[:, None]
+                nrm = self.face_normals[e.prims[k]]
+                d = pts - p[m]
+                d2 = dot(d, d)
+                dd = np.sqrt(d2)
+                w = d / np.where(dd > 0, dd, 1.0)[:, None]
+                cos_l = -dot(w, nrm)               # > 0: the point faces the receiver
+                pdf_sa = sel * d2 / (np.maximum(np.abs(cos_l), 1e-300) * e.area)
+                ok = (cos_l > 0) & (dd > 0)
+                wi[m], dist[m], q[m], nq[m] = w, dd, pts, nrm
+                pdf[m] = np.where(ok, pdf_sa, 0.0)
+                weight[m] = np.where(ok[:, None], e.radiance[None, :] / np.where(ok, pdf_sa, 1.0)[:, None], 0.0)
+            elif isinstance(e, PointEmitter):
+                d = e.position[None, :] - p[m]
+                d2 = dot(d, d)
+                dd = np.sqrt(d2)
+                wi[m] = d / np.where(dd > 0, dd, 1.0)[:, None]
+                dist[m] = dd
+                q[m] = e.position
+                weight[m] = e.intensity[None, :] / (sel * np.where(d2 > 0, d2, np.inf))[:, None]
+                delta[m] = True
+            elif isinstance(e, ConstantEmitter):
+                w = square_to_uniform_sphere(u2[m])
+                wi[m] = w
+                dist[m] = np.inf
+                pdf_sa = sel / (4.0 * np.pi)
+                pdf[m] = pdf_sa
+                weight[m] = e.radiance[None, :] / pdf_sa
+        return DirectSample(wi, dist, weight, pdf, delta, idx, q, nq)
+
+    # ----- Evaluation (emitter hit by a BSDF-sampled ray) -----
+    def eval_area(self, prim: np.ndarray, wi_view: np.ndarray, ns: np.ndarray) -> np.ndarray:
+        """Radiance leaving area-emitter triangles ``prim`` towards ``wi_view`` (unit, pointing
+        away from the surface, i.e. back towards the previous vertex); 0 on back sides and
+        non-emitters."""
+        out = np.zeros((len(prim), 3))
+        em = self.prim_emitter[prim]
+        front = dot(wi_view, ns) > 0
+        for i, e in enumerate(self.emitters):
+            if isinstance(e, AreaEmitter):
+                m = (em == i) & front
+                out[m] = e.radiance
+        return out
+
+    def pdf_area(self, prim: np.ndarray, p_prev: np.ndarray, q: np.ndarray, nq: np.ndarray) -> np.ndarray:
+        """Solid-angle pdf with which NEE from ``p_prev`` would have sampled the point ``q`` on
+        emitter triangle ``prim`` (selection probability included)."""
+        out = np.zeros(len(prim))
+        em = self.prim_emitter[prim]
+        d = q - p_prev
+        d2 = dot(d, d)
+        cos_l = np.abs(dot(d, nq)) / np.sqrt(np.where(d2 > 0, d2, 1.0))
+        for i, e in enumerate(self.emitters):
+            if isinstance(e, AreaEmitter):
+                m = em == i
+                out[m] = self.select_pmf[i] * d2[m] / (np.maximum(cos_l[m], 1e-300) * e.area)
+        return out
+
+    def eval_environment(self, d: np.ndarray) -> np.ndarray:
+        out = np.zeros((len(d), 3))
+        if self.environment >= 0:
+            out[:] = self.emitters[self.environment].radiance
+        return out
+
+    def pdf_environment(self, n: int) -> np.ndarray:
+        if self.environment < 0:
+            return np.zeros(n)
+        return np.full(n, self.select_pmf[self.environment] / (4.0 * np.pi))

@@ -1,0 +1,152 @@
+"""Batched ray queries with embreex: closest hit and occlusion, on both cores.
+
+Geometry is float32 inside Embree; callers work in float64. embreex releases the GIL during
+``run``, so a batch is split into chunks traced by a small thread pool. Results do not depend on the
+scheduling (each chunk writes its own slice).
+
+All ray-origin epsilons live here (:func:`spawn_offset`, :meth:`Tracer.spawn_ray`,
+:meth:`Tracer.occluded_between`), following Mitsuba's ``spawn_ray`` rule: offset along the
+geometric normal by ``(1 + max|p|) · RAY_EPSILON`` on the side the ray leaves towards.
+"""
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Hit", "Tracer", "spawn_offset", "RAY_EPSILON", "SHADOW_EPSILON"]
+
+# Mitsuba: math::RayEpsilon = 1500 · 2^-24 (float), ShadowEpsilon = 10 · RayEpsilon. Embree runs in
+# float32 here, so the same values apply.
+RAY_EPSILON = 1500.0 * 2.0 ** -24
+SHADOW_EPSILON = 10.0 * RAY_EPSILON
+_MISS_T = 1e37  # what embreex reports as tfar on a miss
+
+
+@dataclass
+class Hit:
+    """Closest-hit record for a batch of rays: ``prim == -1`` marks a miss (``t = inf``)."""
+
+    t: np.ndarray      # (n,) float64
+    prim: np.ndarray   # (n,) int32 global triangle index
+    u: np.ndarray      # (n,) float64 barycentric of vertex 1
+    v: np.ndarray      # (n,) float64 barycentric of vertex 2
+
+    @property
+    def valid(self) -> np.ndarray:
+        return self.prim >= 0
+
+
+def spawn_offset(p: np.ndarray, ng: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Origin for a ray leaving surface point ``p`` (geometric normal ``ng``) in direction ``d``."""
+    mag = (1.0 + np.max(np.abs(p), axis=1)) * RAY_EPSILON
+    side = np.where(np.einsum("ij,ij->i", d, ng) >= 0.0, 1.0, -1.0)
+    return p + ng * (mag * side)[:, None]
+
+
+class Tracer:
+    """Closest-hit and occlusion queries against a triangle soup.
+
+    Parameters
+    ----------
+    vertices : ndarray (NV, 3)
+    faces : ndarray (NF, 3) int
+    threads : int, optional
+        Worker threads (default: the CPU count, at most 8).
+    chunk : int
+        Rays per embreex call; a batch smaller than two chunks runs on the calling thread.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, threads: int | None = None,
+                 chunk: int = 16384):
+        from embreex import rtcore_scene
+        from embreex.mesh_construction import TriangleMesh
+
+        self.n_prims = int(len(faces))
+        self._scene = rtcore_scene.EmbreeScene()
+        if self.n_prims:
+            tris = np.ascontiguousarray(np.asarray(vertices, np.float32)[np.asarray(faces)], np.float32)
+            self._mesh = TriangleMesh(self._scene, tris)
+        self.threads = max(1, min(8, threads or os.cpu_count() or 1))
+        self.chunk = int(chunk)
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+        self.rays_traced = 0
+        self.embree_seconds = 0.0  # wall time spent inside embreex calls (for the benchmark)
+
+    def __getstate__(self):  # not picklable: rebuilt lazily by Scene
+        raise TypeError("Tracer holds an Embree scene and cannot be pickled; rebuild it from the Scene")
+
+    # ----- Batching -----
+    def _run(self, fn, n: int):
+        t0 = time.perf_counter()
+        self.rays_traced += n
+        if self._pool is None or n < 2 * self.chunk:
+            fn(0, n)
+        else:
+            bounds = np.linspace(0, n, max(self.threads, -(-n // self.chunk)) + 1).astype(int)
+            list(self._pool.map(lambda ab: fn(*ab), zip(bounds[:-1], bounds[1:])))
+        self.embree_seconds += time.perf_counter() - t0
+
+    # ----- Queries -----
+    def intersect(self, o: np.ndarray, d: np.ndarray, tmax: np.ndarray | float | None = None) -> Hit:
+        """Closest hit along each ray ``o + t d``, ``0 < t < tmax``."""
+        n = len(o)
+        t = np.full(n, np.inf)
+        prim = np.full(n, -1, np.int32)
+        u = np.zeros(n)
+        v = np.zeros(n)
+        if n == 0 or self.n_prims == 0:
+            return Hit(t, prim, u, v)
+        o32 = np.ascontiguousarray(o, np.float32)
+        d32 = np.ascontiguousarray(d, np.float32)
+        far = None
+        if tmax is not None:
+            far = np.ascontiguousarray(np.broadcast_to(np.minimum(tmax, _MISS_T / 10), (n,)), np.float32)
+
+        def work(a, b):
+            res = self._scene.run(o32[a:b], d32[a:b], dists=None if far is None else far[a:b].copy(),
+                                  query="INTERSECT", output=1)
+            p = res["primID"]
+            hit = p >= 0
+            prim[a:b] = p
+            t[a:b] = np.where(hit, res["tfar"], np.inf)
+            u[a:b] = res["u"]
+            v[a:b] = res["v"]
+
+        self._run(work, n)
+        return Hit(t, prim, u, v)
+
+    def occluded(self, o: np.ndarray, d: np.ndarray, tmax: np.ndarray | float) -> np.ndarray:
+        """True where something blocks ``o + t d`` for ``0 < t < tmax``."""
+        n = len(o)
+        out = np.zeros(n, bool)
+        if n == 0 or self.n_prims == 0:
+            return out
+        o32 = np.ascontiguousarray(o, np.float32)
+        d32 = np.ascontiguousarray(d, np.float32)
+        far = np.ascontiguousarray(np.broadcast_to(np.minimum(tmax, _MISS_T / 10), (n,)), np.float32)
+
+        def work(a, b):
+            res = self._scene.run(o32[a:b], d32[a:b], dists=far[a:b].copy(), query="OCCLUDED")
+            out[a:b] = np.asarray(res) >= 0
+
+        self._run(work, n)
+        return out
+
+    def occluded_between(self, p: np.ndarray, ng_p: np.ndarray | None, q: np.ndarray,
+                         ng_q: np.ndarray | None = None) -> np.ndarray:
+        """Shadow test between surface/medium points ``p`` and ``q`` (normals may be None for
+        points in a medium). Both ends are offset off their surfaces; the segment is shortened by
+        Mitsuba's ShadowEpsilon."""
+        d = q - p
+        if ng_p is not None:
+            p = spawn_offset(p, ng_p, d)
+        if ng_q is not None:
+            q = spawn_offset(q, ng_q, -d)
+        d = q - p
+        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+        safe = np.where(dist > 0, dist, 1.0)
+        return self.occluded(p, d / safe[:, None], dist * (1.0 - SHADOW_EPSILON))

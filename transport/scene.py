@@ -1,0 +1,454 @@
+"""Scene loading through Mitsuba's own parser into a plain numpy scene.
+
+Mitsuba is the source of truth for scene semantics: the XML (includes, ``$param`` defaults) is parsed
+and instantiated by Mitsuba (``mi.load_file(path, optimize=False)`` in ``scalar_rgb``, so shapes that
+share a BSDF are not merged), and the raw properties come from ``mitsuba.parser`` (for the ones
+Mitsuba does not expose through ``traverse``, e.g. ``hide_emitters``). Anything this core does not
+implement raises :class:`~transport.errors.UnsupportedPluginError` naming the plugin and the file;
+nothing is silently ignored.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .camera import Camera
+from .emitters import AreaEmitter, ConstantEmitter, EmitterSet, PointEmitter, RectLight
+from .errors import SceneError, UnsupportedPluginError
+
+__all__ = ["Scene", "Shape", "HomogeneousMedium", "IntegratorSettings", "SurfaceInteraction",
+           "load_scene", "SUPPORTED_INTEGRATORS"]
+
+SUPPORTED_INTEGRATORS = ("path", "volpath", "volpathmis", "direct")
+_SUPPORTED_SHAPES = {"Rectangle": "rectangle", "Cube": "cube", "OBJMesh": "obj", "PLYMesh": "ply",
+                     "Mesh": "mesh"}
+_SUPPORTED_SAMPLERS = ("independent", "stratified", "multijitter", "orthogonal", "ldsampler")
+_mitsuba_lock = threading.Lock()
+
+
+@dataclass
+class Shape:
+    id: str
+    kind: str                         # rectangle | cube | obj | ply | mesh
+    V: np.ndarray                     # (nv, 3) float64 world space
+    F: np.ndarray                     # (nf, 3) int64 (local vertex indices)
+    N: np.ndarray | None              # (nv, 3) vertex normals or None
+    UV: np.ndarray | None
+    bsdf: int
+    emitter: int = -1
+    interior: int = -1
+    exterior: int = -1
+    prim_offset: int = 0
+
+
+@dataclass
+class HomogeneousMedium:
+    """Mitsuba's ``homogeneous`` medium in RGB: ``σt = scale·sigma_t``, ``σs = σt·albedo``."""
+
+    id: str
+    sigma_t: np.ndarray               # (3,) already multiplied by scale
+    albedo: np.ndarray                # (3,)
+    scale: float = 1.0
+    g: float = 0.0                    # Henyey–Greenstein asymmetry (0 = isotropic)
+    phase: str = "isotropic"
+
+    @property
+    def sigma_s(self) -> np.ndarray:
+        return self.sigma_t * self.albedo
+
+    @property
+    def sigma_a(self) -> np.ndarray:
+        return self.sigma_t - self.sigma_s
+
+
+@dataclass
+class IntegratorSettings:
+    type: str = "path"
+    max_depth: int = -1
+    rr_depth: int = 5
+    hide_emitters: bool = False
+
+
+@dataclass
+class SurfaceInteraction:
+    """Surface points of a batch of hits (arrays of length n; only valid where ``valid``)."""
+
+    valid: np.ndarray                 # (n,) bool
+    p: np.ndarray                     # (n, 3)
+    t: np.ndarray                     # (n,)
+    prim: np.ndarray                  # (n,)
+    ng: np.ndarray                    # (n, 3) geometric normal (winding)
+    ns: np.ndarray                    # (n, 3) shading normal
+    shape: np.ndarray                 # (n,)
+    bsdf: np.ndarray                  # (n,)
+    emitter: np.ndarray               # (n,) emitter index or -1
+
+
+@dataclass
+class Scene:
+    """A Mitsuba scene as plain numpy arrays; see :func:`load_scene`."""
+
+    path: Path
+    name: str
+    params: dict
+    shapes: list
+    vertices: np.ndarray              # (NV, 3) float32, all shapes concatenated
+    vertices64: np.ndarray            # (NV, 3) float64 (barycentric interpolation of hit points)
+    faces: np.ndarray                 # (NF, 3) int32 global
+    normals: np.ndarray | None        # (NV, 3) float64 vertex normals (face normals where a shape has none)
+    prim_shape: np.ndarray            # (NF,) int32
+    prim_bsdf: np.ndarray             # (NF,) int32
+    prim_smooth_normals: np.ndarray   # (NF,) bool: interpolate vertex normals
+    face_normals: np.ndarray          # (NF, 3) float64 unit
+    bsdfs: list
+    bsdf_names: list
+    emitters: list
+    rect_lights: list
+    media: list
+    camera: Camera
+    integrator: IntegratorSettings
+    default_spp: int
+    features: frozenset
+    content_hash: str
+    files: list = field(default_factory=list)
+    _tracer: Any = field(default=None, repr=False)
+    _emitter_set: Any = field(default=None, repr=False)
+
+    # ----- Derived structures (built lazily, not pickled) -----
+    @property
+    def tracer(self):
+        if self._tracer is None:
+            from .rays import Tracer
+            self._tracer = Tracer(self.vertices, self.faces)
+        return self._tracer
+
+    @property
+    def emitter_set(self) -> EmitterSet:
+        if self._emitter_set is None:
+            self._emitter_set = EmitterSet(self.emitters, self.vertices64, self.faces, self.face_normals)
+        return self._emitter_set
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_tracer"] = None
+        state["_emitter_set"] = None
+        return state
+
+    @property
+    def width(self) -> int:
+        return self.camera.width
+
+    @property
+    def height(self) -> int:
+        return self.camera.height
+
+    def surface_interaction(self, hit, o: np.ndarray, d: np.ndarray) -> SurfaceInteraction:
+        """Turn a :class:`~transport.rays.Hit` into surface points (float64, barycentric)."""
+        valid = hit.prim >= 0
+        prim = np.where(valid, hit.prim, 0)
+        tri = self.faces[prim]
+        b1, b2 = hit.u, hit.v
+        b0 = 1.0 - b1 - b2
+        V = self.vertices64
+        p = V[tri[:, 0]] * b0[:, None] + V[tri[:, 1]] * b1[:, None] + V[tri[:, 2]] * b2[:, None]
+        ng = self.face_normals[prim]
+        ns = ng
+        smooth = self.prim_smooth_normals[prim] & valid
+        if smooth.any():
+            Nv = self.normals
+            ns_i = (Nv[tri[:, 0]] * b0[:, None] + Nv[tri[:, 1]] * b1[:, None] + Nv[tri[:, 2]] * b2[:, None])
+            ln = np.sqrt(np.einsum("ij,ij->i", ns_i, ns_i))
+            ns_i = ns_i / np.where(ln > 0, ln, 1.0)[:, None]
+            ns = np.where(smooth[:, None], ns_i, ng)
+        return SurfaceInteraction(valid=valid, p=p, t=hit.t, prim=np.where(valid, hit.prim, -1), ng=ng,
+                                  ns=ns, shape=np.where(valid, self.prim_shape[prim], -1),
+                                  bsdf=np.where(valid, self.prim_bsdf[prim], -1),
+                                  emitter=np.where(valid, self.emitter_set.prim_emitter[prim], -1))
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading
+# ---------------------------------------------------------------------------------------------
+
+def _np(x) -> np.ndarray:
+    return np.array(x, dtype=np.float64)
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def _hash_files(paths, params: dict) -> str:
+    h = hashlib.sha256()
+    for p in sorted({str(Path(p).resolve()) for p in paths}):
+        h.update(Path(p).name.encode())  # names, not absolute paths: clones elsewhere hash equal
+        try:
+            h.update(Path(p).read_bytes())
+        except OSError as exc:  # pragma: no cover - a listed file vanished
+            raise SceneError(f"cannot read scene file {p}: {exc}") from None
+    h.update(repr(sorted((k, str(v)) for k, v in params.items())).encode())
+    return h.hexdigest()
+
+
+def _referenced_files(state, scene_dir: Path) -> list[Path]:
+    """Scene files parsed (includes) plus files named by ``filename`` properties (meshes)."""
+    files = [Path(str(f)) for f in state.files]
+    for node in state.nodes:
+        props = node.props
+        if "filename" in props.keys():
+            f = Path(str(props["filename"]))
+            files.append(f if f.is_absolute() else scene_dir / f)
+    return files
+
+
+def _emitter_radiance(mi, emitter, where: str) -> np.ndarray:
+    """Radiance of an area/constant emitter as Mitsuba evaluates it in RGB (so uniform spectra,
+    srgb values and scale factors are all handled by Mitsuba itself)."""
+    params = mi.traverse(emitter)
+    keys = [k for k in params.keys() if k not in ("sampling_weight",)]
+    if any(not (k.startswith("radiance.value") or k.startswith("scale")) for k in keys):
+        raise UnsupportedPluginError(emitter.class_name(), where,
+                                     f"only a constant radiance is supported (parameters: {keys})")
+    si = mi.SurfaceInteraction3f()
+    si.wi = mi.Vector3f(0, 0, 1)
+    return _np(emitter.eval(si))[:3]
+
+
+def load_scene(path, *, params: dict | None = None) -> Scene:
+    """Load a Mitsuba XML scene into a :class:`Scene`.
+
+    Parameters
+    ----------
+    path : str or Path
+        Mitsuba 3 XML scene file.
+    params : dict, optional
+        Values for the scene's ``<default name=...>`` parameters (e.g. ``width``, ``height``).
+
+    Raises
+    ------
+    SceneError
+        Missing file, malformed XML, missing mesh file: one line naming the file and Mitsuba's message.
+    UnsupportedPluginError
+        A plugin (shape, BSDF, emitter, film filter, sensor, medium, integrator) we do not implement.
+    """
+    import mitsuba as mi
+
+    path = Path(path)
+    params = {k: v for k, v in (params or {}).items()}
+    if not path.is_file():
+        raise SceneError(f"scene file not found: {path}")
+    kwargs = {k: str(v) for k, v in params.items()}
+    with _mitsuba_lock:
+        mi.set_variant("scalar_rgb")
+        try:
+            state = mi.parser.parse_file(mi.parser.ParserConfig("scalar_rgb"), str(path), **kwargs)
+            mscene = mi.load_file(str(path), optimize=False, **kwargs)
+        except Exception as exc:
+            raise SceneError(f"cannot load scene {path}: {_first_line(exc)}") from None
+        return _convert(mi, mscene, state, path, params)
+
+
+def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
+    from .bsdfs import from_mitsuba
+
+    where = str(path)
+    nodes_by_type: dict[str, list] = {}
+    for node in state.nodes:
+        nodes_by_type.setdefault(str(node.type).split(".")[-1], []).append(node)
+
+    # ----- Integrator -----
+    integ_nodes = nodes_by_type.get("Integrator", [])
+    if integ_nodes:
+        node = integ_nodes[0]
+        plugin = node.props.plugin_name()
+        if plugin not in SUPPORTED_INTEGRATORS:
+            raise UnsupportedPluginError(plugin, where, f"integrators supported: {list(SUPPORTED_INTEGRATORS)}")
+        p = node.props
+        integrator = IntegratorSettings(
+            type=plugin,
+            max_depth=int(p["max_depth"]) if "max_depth" in p.keys() else -1,
+            rr_depth=int(p["rr_depth"]) if "rr_depth" in p.keys() else 5,
+            hide_emitters=bool(p["hide_emitters"]) if "hide_emitters" in p.keys() else False)
+    else:
+        integrator = IntegratorSettings()
+
+    # ----- Sensor, film, filter -----
+    sensors = mscene.sensors()
+    if len(sensors) != 1:
+        raise SceneError(f"{where}: expected exactly one sensor, found {len(sensors)}")
+    sensor = sensors[0]
+    if sensor.class_name() != "PerspectiveCamera":
+        raise UnsupportedPluginError(sensor.class_name(), where, "only the 'perspective' sensor is supported")
+    sp = mi.traverse(sensor)
+    for key in ("principal_point_offset_x", "principal_point_offset_y"):
+        if key in sp.keys() and abs(float(sp[key])) > 0:
+            raise UnsupportedPluginError("perspective", where, f"'{key}' must be 0")
+    film = sensor.film()
+    if film.class_name() != "HDRFilm":
+        raise UnsupportedPluginError(film.class_name(), where, "only 'hdrfilm' is supported")
+    rfilter = film.rfilter().class_name()
+    if rfilter != "BoxFilter":
+        raise UnsupportedPluginError(
+            rfilter, where, 'only the box reconstruction filter is supported: add <rfilter type="box"/> to the film')
+    size = [int(x) for x in film.size()]
+    if [int(x) for x in film.crop_size()] != size or any(int(x) for x in film.crop_offset()):
+        raise UnsupportedPluginError("hdrfilm", where, "film cropping is not supported")
+    sampler_nodes = nodes_by_type.get("Sampler", [])
+    if sampler_nodes and sampler_nodes[0].props.plugin_name() not in _SUPPORTED_SAMPLERS:
+        raise UnsupportedPluginError(sampler_nodes[0].props.plugin_name(), where, "unknown sampler")
+    to_world = _np(sp["to_world"].matrix)
+    media_index: dict[str, int] = {}
+    media: list[HomogeneousMedium] = []
+
+    def medium_id(med) -> int:
+        if med is None:
+            return -1
+        key = med.id() or str(med)
+        if key not in media_index:
+            if med.class_name() != "HomogeneousMedium":
+                raise UnsupportedPluginError(med.class_name(), where, "only the 'homogeneous' medium is supported")
+            mp = mi.traverse(med)
+            keys = set(mp.keys())
+            sig_key = next((k for k in keys if k.startswith("sigma_t")), None)
+            alb_key = next((k for k in keys if k.startswith("albedo")), None)
+            if sig_key is None or alb_key is None:
+                raise UnsupportedPluginError("homogeneous", where, "sigma_t and albedo must be constants")
+            scale = float(mp["scale"]) if "scale" in keys else 1.0
+            sig = np.broadcast_to(_np(mp[sig_key]).ravel(), (3,)).copy() if np.size(mp[sig_key]) in (1, 3) else None
+            alb = np.broadcast_to(_np(mp[alb_key]).ravel(), (3,)).copy() if np.size(mp[alb_key]) in (1, 3) else None
+            if sig is None or alb is None:
+                raise UnsupportedPluginError("homogeneous", where, "sigma_t and albedo must be constants")
+            g = float(mp["phase_function.g"]) if "phase_function.g" in keys else 0.0
+            phase = "hg" if "phase_function.g" in keys else "isotropic"
+            other = [k for k in keys if not (k.startswith("sigma_t") or k.startswith("albedo") or k == "scale"
+                                              or k.startswith("phase_function"))]
+            if other:
+                raise UnsupportedPluginError("homogeneous", where, f"unsupported medium parameters {other}")
+            media_index[key] = len(media)
+            media.append(HomogeneousMedium(id=key, sigma_t=sig * scale, albedo=alb, scale=scale, g=g, phase=phase))
+        return media_index[key]
+
+    cam_medium = medium_id(sensor.get_medium()) if hasattr(sensor, "get_medium") else -1
+    camera = Camera(to_world=to_world, x_fov=float(sp["x_fov"]), width=size[0], height=size[1],
+                    near_clip=float(sp["near_clip"]), far_clip=float(sp["far_clip"]), medium=cam_medium)
+    default_spp = int(sensor.sampler().sample_count())
+
+    # ----- Shapes, BSDFs, area emitters -----
+    shapes: list[Shape] = []
+    bsdfs: list = []
+    bsdf_names: list[str] = []
+    bsdf_key: dict[str, int] = {}
+    emitters: list = []
+    rect_lights: list[RectLight] = []
+    Vs, Fs, Ns, smooth_flags, prim_shape, prim_bsdf = [], [], [], [], [], []
+    v_off = 0
+    f_off = 0
+    for si, mshape in enumerate(mscene.shapes()):
+        cls = mshape.class_name()
+        sid = mshape.id() or f"shape{si}"
+        if not mshape.is_mesh() or cls not in _SUPPORTED_SHAPES:
+            raise UnsupportedPluginError(cls, where, f"shape {sid!r}: only triangle meshes (rectangle, cube, obj, ply) "
+                                                     "are supported")
+        V = _np(mshape.vertex_positions_buffer()).reshape(-1, 3)
+        F = np.array(mshape.faces_buffer(), dtype=np.int64).reshape(-1, 3)
+        N = _np(mshape.vertex_normals_buffer()).reshape(-1, 3) if mshape.has_vertex_normals() else None
+        UV = _np(mshape.vertex_texcoords_buffer()).reshape(-1, 2) if mshape.has_vertex_texcoords() else None
+        mb = mshape.bsdf()
+        key = mb.id() or f"__shape_{si}"
+        if key not in bsdf_key:
+            bsdf_key[key] = len(bsdfs)
+            bsdfs.append(from_mitsuba(mb, where=f"{where} (shape {sid!r})"))
+            bsdf_names.append(mb.id() or mb.class_name())
+        b = bsdf_key[key]
+        e_idx = -1
+        if mshape.emitter() is not None:
+            me = mshape.emitter()
+            if me.class_name() != "AreaLight":
+                raise UnsupportedPluginError(me.class_name(), where, f"emitter on shape {sid!r}")
+            rad = _emitter_radiance(mi, me, where)
+            e0, e1 = V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]
+            areas = 0.5 * np.linalg.norm(np.cross(e0, e1), axis=1)
+            sw = float(mi.traverse(me)["sampling_weight"]) if "sampling_weight" in mi.traverse(me).keys() else 1.0
+            e_idx = len(emitters)
+            emitters.append(AreaEmitter(shape=si, radiance=rad, sampling_weight=sw,
+                                        prims=np.arange(f_off, f_off + len(F)), areas=areas, area=float(areas.sum())))
+            if cls == "Rectangle":
+                # Mitsuba's rectangle: local [-1,1]^2 at z=0 mapped by to_world; vertices 0..3 = (-1,-1),(1,-1),(-1,1),(1,1).
+                o, pu, pv = V[0], V[1] - V[0], V[2] - V[0]
+                ul, vl = np.linalg.norm(pu), np.linalg.norm(pv)
+                nrm = np.cross(pu, pv)
+                nrm /= np.linalg.norm(nrm)
+                rect_lights.append(RectLight(emitter=e_idx, origin=o, u=pu / ul, v=pv / vl, u_len=float(ul),
+                                             v_len=float(vl), normal=nrm, radiance=rad))
+        interior = medium_id(mshape.interior_medium())
+        exterior = medium_id(mshape.exterior_medium())
+        shapes.append(Shape(id=sid, kind=_SUPPORTED_SHAPES[cls], V=V, F=F, N=N, UV=UV, bsdf=b, emitter=e_idx,
+                            interior=interior, exterior=exterior, prim_offset=f_off))
+        Vs.append(V)
+        Fs.append(F + v_off)
+        Ns.append(N)
+        smooth_flags.append(np.full(len(F), N is not None))
+        prim_shape.append(np.full(len(F), si, np.int32))
+        prim_bsdf.append(np.full(len(F), b, np.int32))
+        v_off += len(V)
+        f_off += len(F)
+
+    # ----- Other emitters -----
+    for me in mscene.emitters():
+        cls = me.class_name()
+        if cls == "AreaLight":
+            continue
+        mp = mi.traverse(me)
+        sw = float(mp["sampling_weight"]) if "sampling_weight" in mp.keys() else 1.0
+        if cls == "PointLight":
+            pos = _np(mp["position"]).ravel()
+            it = mi.Interaction3f()
+            it.p = mi.Point3f(*(pos + np.array([0.0, 0.0, 1.0])))
+            ds, spec = me.sample_direction(it, mi.Point2f(0.5, 0.5))
+            intensity = _np(spec)[:3]   # = I / d² with d = 1 (no selection pdf inside the emitter)
+            emitters.append(PointEmitter(position=pos, intensity=intensity, sampling_weight=sw))
+        elif cls == "ConstantBackgroundEmitter":
+            emitters.append(ConstantEmitter(radiance=_emitter_radiance(mi, me, where), sampling_weight=sw))
+        else:
+            raise UnsupportedPluginError(cls, where, "emitters supported: area, point, constant")
+
+    vertices64 = np.concatenate(Vs) if Vs else np.zeros((0, 3))
+    faces = (np.concatenate(Fs) if Fs else np.zeros((0, 3), np.int64)).astype(np.int32)
+    if any(n is not None for n in Ns):
+        normals = np.concatenate([n if n is not None else np.zeros_like(v) for n, v in zip(Ns, Vs)])
+    else:
+        normals = None
+    e0 = vertices64[faces[:, 1]] - vertices64[faces[:, 0]]
+    e1 = vertices64[faces[:, 2]] - vertices64[faces[:, 0]]
+    fn = np.cross(e0, e1)
+    ln = np.linalg.norm(fn, axis=1)
+    face_normals = fn / np.where(ln > 0, ln, 1.0)[:, None]
+
+    features = {"surfaces"} if len(faces) else set()
+    for e in emitters:
+        features.add({AreaEmitter: "area_light", PointEmitter: "point_light",
+                      ConstantEmitter: "constant_light"}[type(e)])
+    if rect_lights:
+        features.add("rect_light")
+    if media:
+        features.add("medium")
+    if any(getattr(b, "has_delta", False) for b in bsdfs):
+        features.add("delta_bsdf")
+
+    files = _referenced_files(state, path.parent)
+    return Scene(
+        path=path, name=path.stem, params=params, shapes=shapes,
+        vertices=vertices64.astype(np.float32), vertices64=vertices64, faces=faces, normals=normals,
+        prim_shape=np.concatenate(prim_shape) if prim_shape else np.zeros(0, np.int32),
+        prim_bsdf=np.concatenate(prim_bsdf) if prim_bsdf else np.zeros(0, np.int32),
+        prim_smooth_normals=np.concatenate(smooth_flags) if smooth_flags else np.zeros(0, bool),
+        face_normals=face_normals, bsdfs=bsdfs, bsdf_names=bsdf_names, emitters=emitters,
+        rect_lights=rect_lights, media=media, camera=camera, integrator=integrator, default_spp=default_spp,
+        features=frozenset(features), content_hash=_hash_files(files, params), files=[str(f) for f in files])
