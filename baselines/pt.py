@@ -1,0 +1,37 @@
+"""Plain path tracing — the "PT" row of every table.
+
+Equivalent to Mitsuba's ``path`` integrator (NEE with power-heuristic MIS, the same ``max_depth`` and
+Russian-roulette semantics); the wavefront loop lives in :mod:`transport.integrator`, which the
+path-reuse and spectral methods build on too.
+"""
+from __future__ import annotations
+
+from transport.integrator import render_pt_pass
+from transport.progressive import ProgressiveRenderer
+
+__all__ = ["PathTracer"]
+
+
+class PathTracer(ProgressiveRenderer):
+    """Unidirectional path tracer with next-event estimation.
+
+    Parameters
+    ----------
+    samples_per_pass : int, default 1
+        Samples per pixel per progressive pass.
+
+    Notes
+    -----
+    Reads ``max_depth``, ``rr_depth`` and ``hide_emitters`` from the scene's integrator. A pixel is
+    the plain mean of its samples (box filter, as the scenes require).
+    """
+
+    name = "pt"
+    version = "1"
+
+    def render_pass(self, scene, state, pass_index, samples, rng_seed, timer, counters):
+        with timer("trace"):
+            img, stats = render_pt_pass(scene, rng_seed, spp=samples)
+        counters["rays"] += stats.rays
+        counters["invalid_samples"] += stats.invalid
+        return img
