@@ -1,0 +1,643 @@
+"""The sweep runner: jobs = scene × method × budget × seed, run locally or on Dask, stored as rows.
+
+Stages (each a function, so tests can inject dummies):
+
+1. :func:`plan_sweep` reads the manifest for a profile, loads every selected scene once (features,
+   content hash), picks the methods that apply, and returns a :class:`Plan` of :class:`Job` s. Every
+   job carries a deterministic ``key`` (hash of scene content, method name + version + options,
+   package source hash, reference settings, budget and seed) and its seed, derived with
+   ``numpy.random.SeedSequence`` from ``(root_seed, scene, method)`` with ``spawn_key=(seed_index,)``.
+2. :func:`ensure_references` renders (or loads from cache) each scene's Mitsuba reference in the
+   main process and copies it into the store.
+3. :func:`run_sweep` skips jobs already in the store (resumable after Ctrl-C or ``kill -9``), runs
+   the rest with :func:`run_job` — the same function on a local process pool or on Dask workers, so
+   the same seeds give identical images — scores each image against the reference and appends one
+   row per job. Equal-sample jobs run first, then equal-time jobs, at most one per core and each
+   worker pinned to its own core, so their timings are fair. A failing job becomes a
+   ``status == "failed"`` row (asv style); the sweep goes on.
+
+Workers return ``(row, image)`` to the main process, which alone writes the store, so Dask workers
+need the repository (scene files at the same paths) but not the store.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import os
+import platform
+import socket
+import sys
+import time
+import traceback
+import zlib
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from . import registry
+from .manifest import Manifest, ProfileSettings, SceneEntry, override_profile
+from .store import IDENTITY, ResultsStore, package_source_hash, stable_hash
+
+__all__ = ["Job", "Plan", "Deps", "SceneRun", "plan_sweep", "ensure_references", "run_sweep",
+           "run_job", "job_seed", "score", "estimate_plan_seconds", "available_cores"]
+
+log = logging.getLogger("cmis_bench.runner")
+
+
+# ----- Default dependencies (module-level, so they pickle by reference) -----
+def default_load_scene(path: str, params: dict):
+    """``transport.scene.load_scene`` (imported lazily: importing the harness picks no variant)."""
+    from transport.scene import load_scene
+    return load_scene(path, params=params)
+
+
+def default_get_reference(entry: SceneEntry, profile: ProfileSettings, params: dict):
+    """The cached Mitsuba reference of a scene: ``(image, variance, meta)``."""
+    from .references import render_reference
+    ref_opts = entry.reference
+    ref = render_reference(entry.file, spp=profile.reference_spp, passes=profile.reference_passes,
+                           seed=0, variant=ref_opts.get("variant", "rgb"),
+                           integrator=ref_opts.get("integrator"), params=params)
+    meta = {"spp": int(ref.spp), "passes": int(ref.passes), "variant": ref.variant,
+            "mitsuba_variant": getattr(ref, "mitsuba_variant", None),
+            "wall_time": float(getattr(ref, "wall_time", float("nan"))),
+            "path": str(getattr(ref, "path", ""))}
+    return ref.image, ref.variance, meta
+
+
+@dataclass(frozen=True)
+class Deps:
+    """Injected dependencies; each must be a module-level function so it pickles by reference.
+
+    Attributes
+    ----------
+    load_scene : ``(path: str, params: dict) -> Scene``
+        Needs ``.features`` and ``.content_hash``.
+    get_reference : ``(entry, profile, params) -> (image, variance | None, meta: dict)``
+    get_method : ``(name) -> harness.registry.MethodSpec``
+    methods_for : ``(application) -> list[MethodSpec]``
+    """
+
+    load_scene: Callable = default_load_scene
+    get_reference: Callable = default_get_reference
+    get_method: Callable = registry.get_method
+    methods_for: Callable = registry.methods_for
+
+
+# ----- Jobs and plans -----
+@dataclass(frozen=True)
+class Job:
+    """One render: scene × method × budget × seed. Plain data, so it pickles to any worker."""
+
+    profile: str
+    scene: str
+    application: str
+    scene_file: str
+    params: dict
+    method: str
+    method_options: dict
+    method_version: str
+    biased: bool
+    role: str
+    baseline_of: str | None
+    budget_kind: str
+    budget_value: float
+    seed_index: int
+    seed: int
+    seed_spawn_key: tuple
+    scene_hash: str
+    method_hash: str
+    package_hash: str
+    ref_key: str
+    key: str
+
+    @property
+    def identity(self) -> tuple:
+        return tuple(getattr(self, k) for k in IDENTITY)
+
+    @property
+    def label(self) -> str:
+        unit = "spp" if self.budget_kind == "samples" else "s"
+        return f"{self.scene}/{self.method}/{self.budget_value:g}{unit}/seed{self.seed_index}"
+
+
+@dataclass
+class SceneRun:
+    """A selected scene in a profile: its entry, settings, loaded facts and methods."""
+
+    entry: SceneEntry
+    settings: ProfileSettings
+    params: dict
+    scene_hash: str
+    features: frozenset
+    methods: list
+    ref_key: str
+
+
+@dataclass
+class Plan:
+    profile: str
+    scene_runs: list[SceneRun]
+    jobs: list[Job]
+    warnings: list[str] = field(default_factory=list)
+    time_limit_minutes: float | None = None
+    jobs_default: int | None = None
+
+
+def job_seed(root_seed: int, scene: str, method: str, seed_index: int) -> tuple[int, tuple]:
+    """The render seed of one job and the spawn key it came from.
+
+    ``SeedSequence(entropy=[root_seed, crc32(scene), crc32(method)], spawn_key=(seed_index,))``
+    gives one independent stream per (scene, method, seed index); the same seed index at every
+    budget, so equal-sample renders of one seed are prefixes of each other (progressive passes).
+    """
+    entropy = [int(root_seed), zlib.crc32(scene.encode()), zlib.crc32(method.encode())]
+    ss = np.random.SeedSequence(entropy=entropy, spawn_key=(int(seed_index),))
+    s = ss.generate_state(2, np.uint32)
+    return int(s[0]) | (int(s[1]) << 32), (*entropy, int(seed_index))
+
+
+def _applies(spec, entry: SceneEntry, features) -> str | None:
+    """None if ``spec`` applies to the scene, else the reason it does not."""
+    if entry.methods is not None:
+        if spec.name not in entry.methods:
+            return (f"method {spec.name!r} does not apply to scene {entry.name!r}: the manifest "
+                    f"{entry.manifest.name} lists only {list(entry.methods)}")
+    elif spec.application != entry.application:
+        return (f"method {spec.name!r} does not apply to scene {entry.name!r}: it belongs to "
+                f"application {spec.application!r}, the scene to {entry.application!r}")
+    missing = set(spec.requires) - set(features)
+    if missing:
+        return (f"method {spec.name!r} does not apply to scene {entry.name!r}: it needs scene "
+                f"feature(s) {sorted(missing)}")
+    return None
+
+
+def plan_sweep(manifest: Manifest, profile: str, *, scenes: list[str] | None = None,
+               methods: list[str] | None = None, applications: list[str] | None = None,
+               seeds: int | None = None, root_seed: int | None = None,
+               overrides: dict | None = None, deps: Deps = Deps()) -> Plan:
+    """Plan the jobs of a sweep.
+
+    Parameters
+    ----------
+    manifest : Manifest
+    profile : str
+        Profile name, e.g. ``"quick"``.
+    scenes, methods, applications : list of str, optional
+        Filters (CLI ``--scene``, ``--method``, ``--application``).
+    seeds : int, optional
+        Override of the profile's seed count.
+    root_seed : int, optional
+        Root of every job seed (default: ``profiles.toml``'s ``root_seed`` or 0).
+    overrides : dict, optional
+        Field overrides of every scene's :class:`ProfileSettings` (``resolution``, ``samples``, ...).
+
+    Raises
+    ------
+    ValueError
+        An unknown scene or method, a named method that does not apply to a named scene, or a
+        method that applies to no selected scene.
+    """
+    defaults = manifest.defaults(profile)
+    if root_seed is None:
+        root_seed = int(defaults.get("root_seed", 0))
+    entries = manifest.select(profile, scenes=scenes, applications=applications)
+    if not entries:
+        raise ValueError(f"no scene has profile {profile!r}; profiles: {manifest.profile_names()}")
+    wanted = [deps.get_method(m) for m in methods] if methods else None  # unknown -> ValueError
+    pkg_hash = package_source_hash()
+    plan = Plan(profile=profile, scene_runs=[], jobs=[],
+                time_limit_minutes=defaults.get("time_limit_minutes"),
+                jobs_default=defaults.get("jobs"))
+    used_methods: set[str] = set()
+    for entry in entries:
+        settings = override_profile(entry.profile(profile), seeds=seeds, **(overrides or {}))
+        params = entry.scene_params(settings)
+        scene = deps.load_scene(str(entry.file), params)
+        features = frozenset(scene.features)
+        # ----- Pick the methods -----
+        if wanted is not None:
+            specs = []
+            for spec in wanted:
+                why = _applies(spec, entry, features)
+                if why is None:
+                    specs.append(spec)
+                elif scenes:
+                    raise ValueError(why)
+        else:
+            if entry.methods is not None:
+                specs = []
+                for name in entry.methods:
+                    try:
+                        specs.append(deps.get_method(name))
+                    except ValueError:
+                        plan.warnings.append(f"{entry.manifest.name} [scene.{entry.name}] lists method "
+                                             f"{name!r}, which is not registered; skipped")
+            else:
+                specs = list(deps.methods_for(entry.application))
+            kept = []
+            for spec in specs:
+                why = _applies(spec, entry, features)
+                if why is None:
+                    kept.append(spec)
+                else:
+                    plan.warnings.append(why + "; skipped")
+            specs = kept
+        ref_opts = entry.reference
+        ref_key = stable_hash({"scene_hash": scene.content_hash, "variant": ref_opts.get("variant"),
+                               "integrator": ref_opts.get("integrator"),
+                               "spp": settings.reference_spp,
+                               "passes": settings.reference_passes})
+        run = SceneRun(entry=entry, settings=settings, params=params,
+                       scene_hash=scene.content_hash, features=features, methods=specs,
+                       ref_key=ref_key)
+        plan.scene_runs.append(run)
+        # ----- One job per method × budget × seed -----
+        for spec in specs:
+            used_methods.add(spec.name)
+            opts = {**spec.options, **entry.method_options.get(spec.name, {})}
+            renderer = spec.make(**entry.method_options.get(spec.name, {}))
+            version = str(getattr(renderer, "version", "1"))
+            method_hash = stable_hash({"name": spec.name, "version": version, "options": opts})
+            for kind, value in settings.budgets():
+                for si in range(settings.seeds):
+                    seed, spawn_key = job_seed(root_seed, entry.name, spec.name, si)
+                    ident = dict(profile=profile, scene=entry.name, method=spec.name,
+                                 budget_kind=kind, budget_value=value, seed_index=si)
+                    key = stable_hash({**ident, "seed": seed, "scene_hash": scene.content_hash,
+                                       "method_hash": method_hash, "package_hash": pkg_hash,
+                                       "ref_key": ref_key}, n=24)
+                    plan.jobs.append(Job(
+                        profile=profile, scene=entry.name, application=entry.application,
+                        scene_file=str(entry.file), params=params, method=spec.name,
+                        method_options=opts, method_version=version, biased=bool(spec.biased),
+                        role=spec.role, baseline_of=spec.baseline_of, budget_kind=kind,
+                        budget_value=value, seed_index=si, seed=seed, seed_spawn_key=spawn_key,
+                        scene_hash=scene.content_hash, method_hash=method_hash,
+                        package_hash=pkg_hash, ref_key=ref_key, key=key))
+    if wanted is not None:
+        for spec in wanted:
+            if spec.name not in used_methods:
+                raise ValueError(f"method {spec.name!r} applies to no selected scene of profile "
+                                 f"{profile!r}")
+    return plan
+
+
+# ----- References -----
+def ensure_references(plan: Plan, store: ResultsStore, *, deps: Deps = Deps()) -> dict[str, dict]:
+    """Render or load each scene's reference (main process, one at a time) into the store.
+
+    Returns ``{ref_key: meta}``. A scene whose reference fails is logged; its jobs fail as values.
+    """
+    metas = {}
+    for run in plan.scene_runs:
+        if not run.methods:
+            continue
+        path = store.refs_dir / f"{run.ref_key}.npz"
+        if path.exists():
+            metas[run.ref_key] = {"cached": True}
+            continue
+        log.info("reference %s: %d spp at %dx%d", run.entry.name, run.settings.reference_spp,
+                 *run.settings.resolution)
+        t0 = time.perf_counter()
+        try:
+            image, variance, meta = deps.get_reference(run.entry, run.settings, run.params)
+        except Exception as e:  # noqa: BLE001 - a failed reference fails its jobs, not the sweep
+            log.error("reference of scene %r failed: %s: %s", run.entry.name, type(e).__name__, e)
+            continue
+        meta = {**meta, "scene": run.entry.name, "scene_hash": run.scene_hash,
+                "seconds": time.perf_counter() - t0}
+        store.put_reference(run.ref_key, image, variance, **meta)
+        metas[run.ref_key] = meta
+    return metas
+
+
+# ----- Running one job (the same function locally and on Dask) -----
+_SCENE_CACHE: dict = {}
+
+
+def _cached_scene(load_scene: Callable, path: str, params: dict):
+    key = (getattr(load_scene, "__module__", ""), getattr(load_scene, "__qualname__", ""),
+           path, stable_hash(params))
+    scene = _SCENE_CACHE.get(key)
+    if scene is None:
+        if len(_SCENE_CACHE) > 4:
+            _SCENE_CACHE.clear()
+        scene = load_scene(path, params)
+        getattr(scene, "tracer", None)  # build the BVH now, outside the timed render
+        _SCENE_CACHE[key] = scene
+    return scene
+
+
+def run_job(job: Job, deps: Deps = Deps()) -> tuple[dict, np.ndarray | None]:
+    """Render one job and return ``(row, image)``; an exception becomes a failed row.
+
+    The row holds the render's facts (samples, passes, wall time, phase times, counters); the
+    caller adds the metrics against the reference.
+    """
+    from transport.result import Budget
+    row: dict[str, Any] = {**asdict(job), "started_at": time.time(), "host": socket.gethostname(),
+                           "pid": os.getpid()}
+    row["seed_spawn_key"] = list(job.seed_spawn_key)
+    try:
+        scene = _cached_scene(deps.load_scene, job.scene_file, job.params)
+        spec = deps.get_method(job.method)
+        renderer = spec.make(**job.method_options)
+        result = renderer.render(scene, Budget.parse(job.budget_kind, job.budget_value),
+                                 seed=job.seed)
+        row.update(status="ok", error=None, samples=int(result.samples),
+                   passes=int(result.passes), wall_time=float(result.wall_time),
+                   time_per_sample=float(result.time_per_sample),
+                   sample_unit=getattr(renderer, "sample_unit", "spp"),
+                   phase_times={k: float(v) for k, v in result.phase_times.items()},
+                   counters={k: float(v) for k, v in result.counters.items()},
+                   width=int(result.image.shape[1]), height=int(result.image.shape[0]))
+        image = result.image
+    except Exception as e:  # noqa: BLE001 - failures are values
+        row.update(status="failed", error=f"{type(e).__name__}: {e}",
+                   traceback="".join(traceback.format_exception(e))[-4000:])
+        image = None
+    row["finished_at"] = time.time()
+    return row, image
+
+
+def score(ref: np.ndarray, img: np.ndarray) -> dict[str, float]:
+    """Metrics of an image against its reference (``harness.metrics``)."""
+    try:
+        from . import metrics as M
+    except ImportError:  # harness.metrics not there yet: SMAPE only (paper's luminance form)
+        return {"smape": _smape_luminance(ref, img)}
+    out = {"smape": float(M.smape(ref, img, mode="luminance")),
+           "smape_channel": float(M.smape(ref, img, mode="channel"))}
+    for name in ("relmse", "mape", "mse"):
+        fn = getattr(M, name, None)
+        if fn is not None:
+            out[name] = float(fn(ref, img))
+    return out
+
+
+def _smape_luminance(ref: np.ndarray, img: np.ndarray) -> float:
+    """Stand-in for ``harness.metrics.smape(mode="luminance")`` while that module is missing."""
+    w = np.array([0.21268, 0.7152, 0.0722])  # the authors' script
+    r = np.asarray(ref, np.float64) @ w
+    e = np.asarray(img, np.float64) @ w
+    den = np.abs(r) + np.abs(e)
+    return float(np.mean(np.where(den > 0, np.abs(r - e) / np.where(den > 0, den, 1), 0.0)))
+
+
+def _finish_row(row: dict, image, store: ResultsStore, refs: dict) -> dict:
+    """Score a worker's row against the reference and append it to the store."""
+    row = dict(row)
+    if row.get("status") == "ok":
+        try:
+            if row["ref_key"] not in refs:
+                refs[row["ref_key"]] = store.load_reference(row["ref_key"])[0]
+            ref = refs[row["ref_key"]]
+            if ref.shape != image.shape:
+                raise ValueError(f"image shape {image.shape} differs from the reference's "
+                                 f"{ref.shape}")
+            row["metrics"] = score(ref, image)
+        except Exception as e:  # noqa: BLE001
+            row.update(status="failed", error=f"scoring failed: {type(e).__name__}: {e}")
+    store.write(row, image if row.get("status") == "ok" else None)
+    return row
+
+
+# ----- Planning output -----
+def estimate_plan_seconds(jobs: list[Job], store: ResultsStore, workers: int) -> dict:
+    """Rough wall time of a list of jobs: equal-time budgets plus, for equal-sample jobs, the time
+    per sample of earlier rows of the same scene × method (any version)."""
+    tps: dict[tuple, float] = {}
+    try:
+        df = store.read(status="ok")
+        if not df.empty:
+            g = df.groupby(["scene", "method"])["time_per_sample"].median()
+            tps = {k: float(v) for k, v in g.items()}
+    except Exception:  # noqa: BLE001 - an estimate only
+        pass
+    eq_time = sum(j.budget_value for j in jobs if j.budget_kind == "seconds")
+    eq_samples, unknown = 0.0, 0
+    for j in jobs:
+        if j.budget_kind == "samples":
+            t = tps.get((j.scene, j.method))
+            if t is None:
+                unknown += 1
+            else:
+                eq_samples += t * j.budget_value
+    cores = min(workers, available_cores())
+    return {"equal_time_s": eq_time, "equal_sample_s": eq_samples, "unknown_cost_jobs": unknown,
+            "wall_s": eq_samples / max(workers, 1) + eq_time / max(cores, 1)}
+
+
+def available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+# ----- Local pool -----
+_CORE: int | None = None
+
+
+def _init_worker(core_queue, pin: bool) -> None:
+    """Pool initializer: one thread per numeric library, and (equal-time phase) one core each."""
+    global _CORE
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    if pin and core_queue is not None:
+        _CORE = core_queue.get()
+        try:
+            os.sched_setaffinity(0, {_CORE})
+            os.environ["CMIS_THREADS"] = "1"
+        except (AttributeError, OSError):
+            pass
+
+
+def _run_local(jobs: list[Job], workers: int, pin: bool, deps: Deps, on_done: Callable) -> None:
+    if not jobs:
+        return
+    if workers <= 1 and not pin:
+        for j in jobs:
+            on_done(j, *run_job(j, deps))
+        return
+    import multiprocessing as mp
+    ctx = mp.get_context("forkserver" if sys.platform.startswith("linux") else "spawn")
+    core_queue = None
+    if pin:
+        cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        core_queue = ctx.SimpleQueue() if cores else None
+        for c in cores[:workers]:
+            core_queue.put(c)
+    pending = list(jobs)
+    for attempt in range(2):  # a crashed worker breaks the pool: retry its jobs once
+        broken: list[Job] = []
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                                 initargs=(core_queue, pin)) as ex:
+            futs = {ex.submit(run_job, j, deps): j for j in pending}
+            try:
+                for f in as_completed(futs):
+                    j = futs[f]
+                    try:
+                        row, image = f.result()
+                    except BrokenProcessPool:
+                        broken.append(j)
+                        continue
+                    except Exception as e:  # noqa: BLE001 - e.g. an unpicklable result
+                        row, image = _failed_row(j, e), None
+                    on_done(j, row, image)
+            except KeyboardInterrupt:
+                ex.shutdown(wait=False, cancel_futures=True)
+                raise
+        if pin and core_queue is not None and broken:
+            for c in sorted(os.sched_getaffinity(0))[:workers]:
+                core_queue.put(c)
+        pending = broken
+        if not pending:
+            return
+        log.warning("a worker process died; retrying %d job(s)", len(pending))
+    for j in pending:
+        on_done(j, _failed_row(j, RuntimeError("worker process died twice (BrokenProcessPool)")),
+                None)
+
+
+def _failed_row(job: Job, e: BaseException) -> dict:
+    row = {**asdict(job), "seed_spawn_key": list(job.seed_spawn_key), "status": "failed",
+           "error": f"{type(e).__name__}: {e}", "started_at": time.time(),
+           "finished_at": time.time()}
+    return row
+
+
+# ----- Dask -----
+def _run_dask(jobs: list[Job], scheduler, deps: Deps, on_done: Callable) -> None:
+    """Run jobs on a dask.distributed cluster: ``scheduler`` is an address or a ``Client``."""
+    if not jobs:
+        return
+    from distributed import Client, as_completed as das_completed
+    own = not isinstance(scheduler, Client)
+    client = Client(scheduler) if own else scheduler
+    try:
+        futs = client.map(run_job, jobs, deps=deps, pure=False,
+                          key=[f"cmis-{j.key}" for j in jobs])
+        by_key = {f.key: j for f, j in zip(futs, jobs)}
+        for f in das_completed(futs):
+            j = by_key[f.key]
+            try:
+                row, image = f.result()
+            except Exception as e:  # noqa: BLE001 - a lost worker fails its job as a value
+                row, image = _failed_row(j, e), None
+            on_done(j, row, image)
+            f.release()
+    finally:
+        if own:
+            client.close()
+
+
+# ----- The sweep -----
+def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, scheduler=None,
+              deps: Deps = Deps(), retry_failed: bool = True, progress: bool = True,
+              references: bool = True) -> list[dict]:
+    """Run every job of ``plan`` that is not already in ``store``.
+
+    Parameters
+    ----------
+    plan : Plan
+    store : ResultsStore
+    jobs : int, optional
+        Local worker processes (default: the profile's ``jobs``, else the core count). Equal-time
+        jobs use at most one worker per core.
+    scheduler : str or distributed.Client, optional
+        Run on a Dask cluster instead of the local pool.
+    retry_failed : bool
+        Rerun jobs whose stored row failed (default); else keep the failure.
+    references : bool
+        Render missing references first (:func:`ensure_references`).
+
+    Returns
+    -------
+    list of dict
+        The rows written by this call.
+    """
+    workers = jobs or plan.jobs_default or available_cores()
+    # ----- Invalidate rows of the same identity with another key -----
+    current = {j.identity: j.key for j in plan.jobs}
+    stale = []
+    for r in store.rows():
+        ident = tuple(r.get(k) for k in IDENTITY)
+        if ident in current and r["key"] != current[ident]:
+            stale.append(r["key"])
+    if stale:
+        log.info("%d stored row(s) are stale (scene, method or package changed); moved to stale/",
+                 store.mark_stale(stale))
+    # ----- Skip finished jobs -----
+    done = store.keys()
+    todo = []
+    for j in plan.jobs:
+        if j.key in done:
+            if not retry_failed:
+                continue
+            r = store.get(j.key)
+            if r is not None and r.get("status") == "ok":
+                continue
+        todo.append(j)
+    for w in plan.warnings:
+        log.warning(w)
+    est = estimate_plan_seconds(todo, store, workers)
+    log.info("plan '%s': %d job(s), %d already stored, %d to run (%d equal-sample, %d equal-time) "
+             "on %s", plan.profile, len(plan.jobs), len(plan.jobs) - len(todo), len(todo),
+             sum(j.budget_kind == "samples" for j in todo),
+             sum(j.budget_kind == "seconds" for j in todo),
+             f"Dask {scheduler}" if scheduler is not None else f"{workers} local worker(s)")
+    unknown = (f" + {est['unknown_cost_jobs']} equal-sample job(s) of unknown cost"
+               if est["unknown_cost_jobs"] else "")
+    log.info("planned time: ~%.0f s of renders (equal-time %.0f s, equal-sample ~%.0f s)%s",
+             est["wall_s"], est["equal_time_s"], est["equal_sample_s"], unknown)
+    if plan.time_limit_minutes and est["wall_s"] > 60 * plan.time_limit_minutes:
+        log.warning("the plan (~%.0f s) exceeds the profile's time limit of %.0f min",
+                    est["wall_s"], plan.time_limit_minutes)
+    if references:
+        ensure_references(plan, store, deps=deps)
+    if not todo:
+        return []
+
+    written: list[dict] = []
+    refs_cache: dict = {}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(todo), desc=f"sweep {plan.profile}", unit="job", dynamic_ncols=True,
+                   file=sys.stderr)
+
+    def on_done(job: Job, row: dict, image) -> None:
+        row = _finish_row(row, image, store, refs_cache)
+        written.append(row)
+        if row["status"] != "ok":
+            log.error("job %s failed: %s", job.label, row.get("error"))
+        else:
+            log.debug("job %s: %d %s in %.2f s, SMAPE %.4f", job.label, row["samples"],
+                      row.get("sample_unit", "spp"), row["wall_time"],
+                      row.get("metrics", {}).get("smape", float("nan")))
+        if bar is not None:
+            bar.update(1)
+
+    eq_samples = [j for j in todo if j.budget_kind == "samples"]
+    eq_time = [j for j in todo if j.budget_kind == "seconds"]
+    try:
+        if scheduler is not None:
+            _run_dask(eq_samples, scheduler, deps, on_done)
+            _run_dask(eq_time, scheduler, deps, on_done)
+        else:
+            cores = available_cores()
+            _run_local(eq_samples, workers, workers <= cores and workers > 1, deps, on_done)
+            _run_local(eq_time, min(workers, cores), min(workers, cores) > 1, deps, on_done)
+    finally:
+        if bar is not None:
+            bar.close()
+    n_failed = sum(r["status"] != "ok" for r in written)
+    log.info("sweep '%s' done: %d job(s) written, %d failed", plan.profile, len(written), n_failed)
+    return written
