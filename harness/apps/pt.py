@@ -1,0 +1,27 @@
+"""Application "pt": the plain path tracer (the "PT" row of every table) on the parity scenes.
+
+Other applications list ``"pt"`` in their manifests' ``methods`` too; which scenes a method runs
+on is the manifest's business, not the registry's.
+"""
+from __future__ import annotations
+
+from harness.registry import MethodSpec, register
+
+
+def _path_tracer(**options):
+    """Lazy factory: importing the registry does not import the transport core."""
+    from baselines.pt import PathTracer
+    return PathTracer(**options)
+
+
+PT = register(MethodSpec(
+    name="pt",
+    application="pt",
+    factory=_path_tracer,
+    biased=False,
+    requires=frozenset(),
+    role="baseline",
+    baseline_of=None,
+    description="unidirectional path tracer equivalent to Mitsuba's 'path' (NEE + BSDF sampling, "
+                "power-heuristic MIS, same max_depth/RR semantics)",
+))

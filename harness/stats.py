@@ -1,0 +1,327 @@
+"""Statistics for parity tests: per-block z-tests of an image against a reference.
+
+Both images are Monte Carlo means with an estimated per-pixel variance of the mean (from per-pass
+estimates, :func:`harness.references.render_reference`). With a box reconstruction filter, pixels
+are independent, so the mean of an ``n``-pixel block has variance ``Σ_pixels Var/n²``. For each
+block b and colour channel c the two-sided z-test statistic is
+
+    z_bc = (m_img − m_ref) / sqrt(v_img + v_ref),        p_bc = 2 Φ(−|z_bc|),
+
+and the image passes when every p_bc exceeds the Šidák-corrected level
+``α₁ = 1 − (1 − α)^(1/T)`` over the ``T = blocks × channels`` tests. Under the null hypothesis
+(same expectation) and normal block means with known variances the probability of a false alarm
+for the whole image is ``1 − (1−α₁)^T = α`` for independent tests; tests on the channels of one
+block are correlated, for which Šidák's inequality keeps the family rate ≤ α. With variances
+estimated from P passes each block variance has about ``n·(P−1)`` degrees of freedom (448 for
+8×8 blocks and 8 passes), which inflates the rate only slightly (≈10 % relative at α₁ ~ 3e-4).
+Heavy-tailed pixel estimators (caustics, fireflies) make the variance estimates noisier; the
+false-alarm rate is then only approximately α.
+
+This follows Mitsuba's ``src/render/tests/test_renders.py`` (per-pixel z-test, Šidák) but works on
+blocks so that an N-spp image can be tested against a 16N-spp reference without per-pixel noise
+dominating.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import special
+
+__all__ = ["ZTestResult", "block_ztest", "block_reduce", "sidak_level", "ztest_mean",
+           "MeanZTest", "save_error_images"]
+
+
+@dataclass(frozen=True)
+class ZTestResult:
+    """Result of :func:`block_ztest`.
+
+    Attributes
+    ----------
+    passed : bool
+        No test below the corrected level ``alpha_per_test``.
+    p_values : ndarray (By, Bx, C)
+        Two-sided p-value per block and channel.
+    z : ndarray (By, Bx, C)
+        z statistic per block and channel.
+    n_blocks : int
+        ``By · Bx``.
+    n_tests : int
+        ``By · Bx · C``.
+    n_failed : int
+        Blocks in which at least one channel fails.
+    worst_block : tuple (int, int)
+        ``(by, bx)`` of the smallest p-value (multiply by ``block`` for pixel coordinates).
+    worst_p : float
+        That p-value.
+    alpha : float
+        Family false-alarm rate asked for.
+    alpha_per_test : float
+        Šidák-corrected per-test level ``1 − (1 − alpha)^(1/n_tests)``.
+    block : int
+        Block edge in pixels.
+    """
+
+    passed: bool
+    p_values: np.ndarray
+    z: np.ndarray
+    n_blocks: int
+    n_tests: int
+    n_failed: int
+    worst_block: tuple
+    worst_p: float
+    alpha: float
+    alpha_per_test: float
+    block: int
+
+    @property
+    def failed_mask(self) -> np.ndarray:
+        """(By, Bx) bool: blocks with a failing channel."""
+        return (self.p_values < self.alpha_per_test).any(axis=-1)
+
+    def summary(self) -> str:
+        by, bx = self.worst_block
+        return (f"block z-test {'passed' if self.passed else 'FAILED'}: {self.n_failed}/{self.n_blocks} "
+                f"blocks of {self.block}x{self.block} below alpha_1={self.alpha_per_test:.3g} "
+                f"(family alpha={self.alpha}); worst block (y={by * self.block}, x={bx * self.block}) "
+                f"p={self.worst_p:.3g}, z={self.z[by, bx].round(2).tolist()}")
+
+
+def sidak_level(alpha: float, n_tests: int) -> float:
+    """Per-test level ``1 − (1 − α)^(1/T)`` giving family false-alarm rate α over T independent tests."""
+    if not 0 < alpha < 1:
+        raise ValueError(f"alpha must be in (0, 1), got {alpha}")
+    if n_tests < 1:
+        raise ValueError(f"n_tests must be >= 1, got {n_tests}")
+    return float(-np.expm1(np.log1p(-alpha) / n_tests))
+
+
+def _as_hwc(a, name: str) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim == 2:
+        a = a[..., None]
+    if a.ndim != 3:
+        raise ValueError(f"{name} must have shape (H, W) or (H, W, C), got {a.shape}")
+    return a
+
+
+def block_reduce(a: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sums of ``a`` (H, W, C) over ``block × block`` tiles (edge tiles may be smaller).
+
+    Returns
+    -------
+    sums : ndarray (By, Bx, C)
+    counts : ndarray (By, Bx, 1)
+        Pixels per tile.
+    """
+    H, W = a.shape[:2]
+    ry, rx = np.arange(0, H, block), np.arange(0, W, block)
+    sums = np.add.reduceat(np.add.reduceat(a, ry, axis=0), rx, axis=1)
+    ny = np.diff(np.append(ry, H))
+    nx = np.diff(np.append(rx, W))
+    counts = (ny[:, None] * nx[None, :])[..., None].astype(np.float64)
+    return sums, counts
+
+
+def block_ztest(img, img_var, ref, ref_var, *, block: int = 8, alpha: float = 0.01) -> ZTestResult:
+    """Two-sided per-block z-test of ``img`` against ``ref`` with a Šidák correction.
+
+    Parameters
+    ----------
+    img, ref : array_like (H, W) or (H, W, C)
+        The two Monte Carlo images (means).
+    img_var, ref_var : array_like, same shape
+        Per-pixel variances **of the means** (e.g. ``s²/P`` from P per-pass means).
+    block : int, default 8
+        Block edge in pixels; partial blocks at the right/bottom edges are kept.
+    alpha : float, default 0.01
+        Family false-alarm rate for the whole image: under the null hypothesis (equal
+        expectations, normal block means, known variances) the test fails with probability α
+        (≤ α for the correlated channels of a block; see the module notes for estimated variances).
+
+    Returns
+    -------
+    ZTestResult
+
+    Notes
+    -----
+    Block mean ``m = Σ x/n``, its variance ``v = Σ Var/n²`` (independent pixels: box filter);
+    ``z = (m_img − m_ref)/sqrt(v_img + v_ref)``; ``p = 2Φ(−|z|) = erfc(|z|/√2)``.
+    A block with zero total variance has ``p = 1`` if the means are equal, else ``p = 0``; a
+    non-finite pixel (NaN/inf) makes its block's p-value 0.
+    """
+    img, img_var = _as_hwc(img, "img"), _as_hwc(img_var, "img_var")
+    ref, ref_var = _as_hwc(ref, "ref"), _as_hwc(ref_var, "ref_var")
+    shapes = {a.shape for a in (img, img_var, ref, ref_var)}
+    if len(shapes) != 1:
+        raise ValueError(f"img, img_var, ref and ref_var must have the same shape, got "
+                         f"{img.shape}, {img_var.shape}, {ref.shape}, {ref_var.shape}")
+    block = int(block)
+    if block < 1:
+        raise ValueError(f"block must be >= 1, got {block}")
+    for name, v in (("img_var", img_var), ("ref_var", ref_var)):
+        if np.any(v < 0):
+            raise ValueError(f"{name} has negative entries")
+    if not 0 < alpha < 1:
+        raise ValueError(f"alpha must be in (0, 1), got {alpha}")
+
+    bad = ~(np.isfinite(img) & np.isfinite(ref) & np.isfinite(img_var) & np.isfinite(ref_var))
+    d = np.where(bad, 0.0, img - ref)
+    v = np.where(bad, 0.0, img_var + ref_var)
+    d_sum, n = block_reduce(d, block)
+    v_sum, _ = block_reduce(v, block)
+    bad_blk = block_reduce(bad.astype(np.float64), block)[0] > 0
+    diff = d_sum / n                      # m_img − m_ref per block and channel
+    var = v_sum / n**2                    # Var[m_img] + Var[m_ref]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(var > 0, diff / np.sqrt(var), np.where(diff == 0, 0.0, np.inf * np.sign(diff)))
+    p = special.erfc(np.abs(z) / np.sqrt(2.0))
+    p = np.where(bad_blk, 0.0, p)
+    z = np.where(bad_blk, np.nan, z)
+
+    n_tests = p.size
+    a1 = sidak_level(alpha, n_tests)
+    failed = (p < a1).any(axis=-1)
+    flat = int(np.argmin(p.min(axis=-1)))
+    worst = np.unravel_index(flat, p.shape[:2])
+    return ZTestResult(passed=not bool(failed.any()), p_values=p, z=z,
+                       n_blocks=int(p.shape[0] * p.shape[1]), n_tests=int(n_tests),
+                       n_failed=int(failed.sum()), worst_block=(int(worst[0]), int(worst[1])),
+                       worst_p=float(p[worst].min()), alpha=float(alpha), alpha_per_test=a1,
+                       block=block)
+
+
+@dataclass(frozen=True)
+class MeanZTest:
+    """Result of :func:`ztest_mean` (arrays broadcast like the inputs)."""
+
+    z: np.ndarray
+    p_value: np.ndarray
+    mean: np.ndarray
+    std_err: np.ndarray
+
+    def passed(self, alpha: float) -> bool:
+        """All components have ``p ≥ α`` (no correction: pass a Šidák level for several)."""
+        return bool(np.all(self.p_value >= alpha))
+
+
+def ztest_mean(samples_or_mean, var=None, expected=0.0, *, axis: int = 0) -> MeanZTest:
+    """Two-sided z-test that a Monte Carlo mean equals ``expected``.
+
+    Parameters
+    ----------
+    samples_or_mean : array_like
+        Either i.i.d. samples along ``axis`` (when ``var`` is None), or already a mean.
+    var : array_like, optional
+        Variance **of the mean** given as ``samples_or_mean``. When None, the samples' mean
+        and its variance ``s²/n`` (ddof=1) are computed along ``axis``.
+    expected : array_like
+        The expected value under the null hypothesis.
+
+    Returns
+    -------
+    MeanZTest
+        ``z = (mean − expected)/std_err`` and ``p = 2Φ(−|z|)``. Rejecting when ``p < α`` has
+        false-alarm rate α (asymptotically; for n samples with estimated variance it is the
+        t-distribution's rate, close to α for n ≳ 100).
+    """
+    x = np.asarray(samples_or_mean, dtype=np.float64)
+    if var is None:
+        n = x.shape[axis]
+        if n < 2:
+            raise ValueError(f"need at least 2 samples along axis {axis} to estimate the variance, got {n}")
+        mean = x.mean(axis=axis)
+        var = x.var(axis=axis, ddof=1) / n
+    else:
+        mean = x
+        var = np.asarray(var, dtype=np.float64)
+        if np.any(var < 0):
+            raise ValueError("var has negative entries")
+    se = np.sqrt(var)
+    diff = mean - np.asarray(expected, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(se > 0, diff / se, np.where(diff == 0, 0.0, np.inf * np.sign(diff)))
+    p = special.erfc(np.abs(z) / np.sqrt(2.0))
+    return MeanZTest(z=z, p_value=p, mean=mean, std_err=se)
+
+
+# ------------------------------------------------------------------------------------------------
+# Failure artefacts
+# ------------------------------------------------------------------------------------------------
+
+def _write_exr(path: Path, arr: np.ndarray):
+    import OpenEXR
+    arr = np.ascontiguousarray(arr, dtype=np.float32)
+    if arr.ndim == 2:
+        channels = {"Y": arr}
+    elif arr.shape[-1] == 3:
+        channels = {"RGB": arr}
+    else:
+        channels = {f"C{i}": np.ascontiguousarray(arr[..., i]) for i in range(arr.shape[-1])}
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(header, channels) as f:
+        f.write(str(path))
+
+
+def _srgb8(img: np.ndarray, exposure: float = 1.0) -> np.ndarray:
+    x = np.clip(np.nan_to_num(np.asarray(img, dtype=np.float64) * exposure, nan=0.0), 0, 1)
+    y = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return (y * 255 + 0.5).astype(np.uint8)
+
+
+def save_error_images(directory, img, ref, *, img_var=None, ref_var=None,
+                      result: ZTestResult | None = None, name: str = "") -> list[Path]:
+    """Write failure artefacts of a parity test into ``directory``.
+
+    Files (prefixed ``<name>_`` when ``name`` is given): ``img.exr``, ``ref.exr``, ``error.exr``
+    (``img − ref``, float32), ``img.png`` and ``ref.png`` (sRGB, clipped), ``error.png`` (relative
+    error ``(img − ref)/(ref + 1e-2)`` on a diverging colour map over ±20 %), and, when ``result``
+    is given, ``pvalues.png`` (−log10 of the per-block minimum p-value, failed blocks outlined)
+    and ``pvalues.exr``. When both variances are given, ``zscore.exr`` holds the per-pixel z.
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    from matplotlib import cm, image as mimage
+
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    pre = f"{name}_" if name else ""
+    img = np.asarray(img, dtype=np.float64)
+    ref = np.asarray(ref, dtype=np.float64)
+    if img.shape != ref.shape:
+        raise ValueError(f"img and ref must have the same shape, got {img.shape} and {ref.shape}")
+    out = []
+
+    def put(fname, writer, arr):
+        p = d / f"{pre}{fname}"
+        writer(p, arr)
+        out.append(p)
+
+    put("img.exr", _write_exr, img)
+    put("ref.exr", _write_exr, ref)
+    put("error.exr", _write_exr, img - ref)
+    put("img.png", lambda p, a: mimage.imsave(p, a), _srgb8(img))
+    put("ref.png", lambda p, a: mimage.imsave(p, a), _srgb8(ref))
+    rel = (img - ref) / (np.abs(ref) + 1e-2)
+    rel_y = rel.mean(axis=-1) if rel.ndim == 3 else rel
+    put("error.png", lambda p, a: mimage.imsave(p, a, cmap=cm.RdBu_r, vmin=-0.2, vmax=0.2), rel_y)
+    if img_var is not None and ref_var is not None:
+        v = np.asarray(img_var, dtype=np.float64) + np.asarray(ref_var, dtype=np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            zpix = np.where(v > 0, (img - ref) / np.sqrt(v), 0.0)
+        put("zscore.exr", _write_exr, zpix)
+    if result is not None:
+        pmin = result.p_values.min(axis=-1)
+        put("pvalues.exr", _write_exr, pmin)
+        score = -np.log10(np.maximum(pmin, 1e-300))
+        vmax = max(float(-np.log10(result.alpha_per_test)) * 1.5, 1.0)
+        rgba = cm.viridis(np.clip(score / vmax, 0, 1))
+        rgba[result.failed_mask] = (1.0, 0.0, 0.0, 1.0)  # failed blocks in red
+        put("pvalues.png", lambda p, a: mimage.imsave(p, a), rgba)
+    return out
