@@ -190,6 +190,8 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
     stats = stats if stats is not None else PathStats()
     n = len(o)
     L = np.zeros((n, 3))
+    if max_depth == 0:  # Mitsuba returns nothing at all for max_depth = 0
+        return L
     lane = np.arange(n)                                          # output slot of each live path
     beta = np.ones((n, 3)) if beta0 is None else np.array(beta0, np.float64)
     eta = np.ones(n) if eta0 is None else np.array(eta0, np.float64)

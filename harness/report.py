@@ -1,0 +1,323 @@
+"""Reports: tables and figures written from the results store only (the store is never changed).
+
+For each scene of a profile, under ``results/<application>/<scene>/``:
+
+* ``table.md`` / ``table.csv`` — per method and budget (equal-sample and equal-time): SMAPE mean ±
+  std over seeds, the ratio of the mean SMAPE to the baseline's at the same budget, samples reached
+  (spp at equal time), wall time and time per sample; biased methods are labelled.
+* ``smape_time.png`` — SMAPE against wall time (log-log, error bars = std over seeds);
+  ``smape_spp.png`` — SMAPE against samples (equal-sample budgets);
+  ``grid.png`` — reference, each method's image and its per-pixel SMAPE map, SMAPE in the labels.
+
+And ``results/README.md``: one summary table across applications, with links to the scene pages and
+to the Fig. 2 study (``results/fig2/``, written by :mod:`harness.fig2`).
+"""
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .store import ResultsStore
+
+__all__ = ["summarise", "write_reports", "tonemap"]
+
+log = logging.getLogger("cmis_bench.report")
+
+_TABLE_COLS = ["method", "role", "biased", "budget_kind", "budget_value", "seeds", "failed",
+               "smape_mean", "smape_std", "baseline", "ratio_to_baseline", "samples_mean",
+               "wall_time_mean", "wall_time_std", "time_per_sample_ms"]
+
+
+def summarise(df):
+    """Aggregate a store table (one scene) over seeds.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        Rows of :meth:`ResultsStore.read` for one profile and scene.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per (method, budget kind, budget value) with the columns of ``table.csv``.
+    """
+    import pandas as pd
+    if df.empty:
+        return pd.DataFrame(columns=_TABLE_COLS)
+    df = df.copy()
+    for c in ("smape", "samples", "wall_time", "time_per_sample"):
+        if c not in df:
+            df[c] = np.nan
+    ok = df[df["status"] == "ok"]
+    keys = ["method", "budget_kind", "budget_value"]
+    meta = df.groupby("method").agg(role=("role", "first"), biased=("biased", "first"),
+                                    baseline_of=("baseline_of", "first"))
+    agg = ok.groupby(keys).agg(seeds=("smape", "size"), smape_mean=("smape", "mean"),
+                               smape_std=("smape", "std"), samples_mean=("samples", "mean"),
+                               wall_time_mean=("wall_time", "mean"),
+                               wall_time_std=("wall_time", "std"),
+                               tps=("time_per_sample", "mean"))
+    failed = df[df["status"] != "ok"].groupby(keys).size().rename("failed")
+    out = agg.join(failed, how="outer").reset_index()
+    out["seeds"] = out["seeds"].fillna(0).astype(int)
+    out["failed"] = out["failed"].fillna(0).astype(int)
+    out["time_per_sample_ms"] = out.pop("tps") * 1e3
+    out = out.join(meta, on="method")
+    # ----- Ratio to the baseline at the same budget -----
+    methods = set(out["method"])
+    baselines = [m for m in meta.index if meta.loc[m, "role"] == "baseline"]
+    default_base = "pt" if "pt" in baselines else (sorted(baselines)[0] if baselines else None)
+
+    def base_of(m):
+        b = meta.loc[m, "baseline_of"]
+        if isinstance(b, str) and b in methods:
+            return b
+        return default_base
+
+    out["baseline"] = out["method"].map(base_of)
+    ref = out.set_index(keys)["smape_mean"]
+
+    def ratio(r):
+        if r["baseline"] is None or not isinstance(r["baseline"], str):
+            return np.nan
+        b = ref.get((r["baseline"], r["budget_kind"], r["budget_value"]), np.nan)
+        return r["smape_mean"] / b if b and np.isfinite(b) else np.nan
+
+    out["ratio_to_baseline"] = out.apply(ratio, axis=1)
+    out["biased"] = out["biased"].fillna(False).astype(bool)
+    out = out.sort_values(["budget_kind", "budget_value", "method"],
+                          key=lambda s: s.map({"samples": 0, "seconds": 1}) if s.name == "budget_kind"
+                          else s)
+    return out[_TABLE_COLS].reset_index(drop=True)
+
+
+# ----- Formatting -----
+def _fmt(v, spec=".4f"):
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "–"
+    return format(v, spec)
+
+
+def _method_label(m: str, biased: bool) -> str:
+    return f"{m} (biased)" if biased else m
+
+
+def _markdown_table(summary, title: str, note: str = "") -> str:
+    lines = [f"# {title}", ""]
+    if note:
+        lines += [note, ""]
+    for kind, head in (("samples", "Equal sample count"), ("seconds", "Equal time")):
+        s = summary[summary["budget_kind"] == kind]
+        if s.empty:
+            continue
+        unit = "spp" if kind == "samples" else "s"
+        lines += [f"## {head}", "",
+                  "| budget | method | SMAPE (mean ± std) | × baseline | samples | time (s) | "
+                  "time/sample (ms) | seeds |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for _, r in s.iterrows():
+            ratio = (f"{_fmt(r['ratio_to_baseline'], '.3f')} ({r['baseline']})"
+                     if isinstance(r["baseline"], str) and r["baseline"] != r["method"] else "–")
+            seeds = f"{r['seeds']}" + (f" ({r['failed']} failed)" if r["failed"] else "")
+            lines.append(f"| {r['budget_value']:g} {unit} | {_method_label(r['method'], r['biased'])} "
+                         f"| {_fmt(r['smape_mean'])} ± {_fmt(r['smape_std'])} | {ratio} | "
+                         f"{_fmt(r['samples_mean'], '.0f')} | {_fmt(r['wall_time_mean'], '.2f')} | "
+                         f"{_fmt(r['time_per_sample_ms'], '.3g')} | {seeds} |")
+        lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def tonemap(img: np.ndarray) -> np.ndarray:
+    """Linear RGB -> displayable sRGB in [0, 1] (clip, then the sRGB transfer curve)."""
+    x = np.clip(np.nan_to_num(np.asarray(img, np.float64)), 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+
+
+def _smape_map(ref, img):
+    try:
+        from .metrics import smape_map
+        return np.asarray(smape_map(ref, img))
+    except ImportError:  # harness.metrics not there yet: the per-pixel SMAPE of luminance
+        w = np.array([0.21268, 0.7152, 0.0722])
+        r, e = np.asarray(ref, np.float64) @ w, np.asarray(img, np.float64) @ w
+        den = np.abs(r) + np.abs(e)
+        return np.where(den > 0, np.abs(r - e) / np.where(den > 0, den, 1), 0.0)
+
+
+# ----- Figures -----
+def _plot_curves(summary, kind: str, path: Path, title: str) -> bool:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    s = summary[(summary["budget_kind"] == kind) & (summary["seeds"] > 0)]
+    if s.empty:
+        return False
+    fig, ax = plt.subplots(figsize=(5.2, 3.8), dpi=110)
+    for m, g in s.groupby("method"):
+        g = g.sort_values("budget_value")
+        x = g["wall_time_mean"] if kind == "seconds" else g["samples_mean"]
+        xerr = g["wall_time_std"].fillna(0) if kind == "seconds" else None
+        ax.errorbar(x, g["smape_mean"], yerr=g["smape_std"].fillna(0), xerr=xerr, marker="o",
+                    ms=4, capsize=3, label=_method_label(m, bool(g["biased"].iloc[0])))
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("wall time (s)" if kind == "seconds" else "samples")
+    ax.set_ylabel("SMAPE")
+    ax.set_title(title, fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return True
+
+
+def _plot_grid(df, store: ResultsStore, path: Path, title: str) -> bool:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    ok = df[(df["status"] == "ok") & (df.get("has_image", True) == True)]  # noqa: E712
+    if ok.empty:
+        return False
+    kind = "seconds" if (ok["budget_kind"] == "seconds").any() else "samples"
+    ok = ok[ok["budget_kind"] == kind]
+    ok = ok[ok["budget_value"] == ok["budget_value"].max()]
+    ok = ok.sort_values("seed_index").groupby("method").head(1).sort_values("method")
+    try:
+        ref, _ = store.load_reference(ok["ref_key"].iloc[0])
+    except (OSError, KeyError):
+        return False
+    n = len(ok)
+    fig, axes = plt.subplots(2, n + 1, figsize=(2.2 * (n + 1), 4.6), dpi=110, squeeze=False)
+    axes[0, 0].imshow(tonemap(ref))
+    axes[0, 0].set_title("reference", fontsize=8)
+    axes[1, 0].axis("off")
+    unit = "s" if kind == "seconds" else "spp"
+    imgs = [store.load_image(k) for k in ok["key"]]
+    errs = [_smape_map(ref, img) for img in imgs]
+    vmax = max(max(float(np.percentile(e, 99)) for e in errs), 1e-3)  # one scale for all maps
+    for i, ((_, r), img, err) in enumerate(zip(ok.iterrows(), imgs, errs), start=1):
+        label = _method_label(r["method"], bool(r["biased"]))
+        axes[0, i].imshow(tonemap(img))
+        axes[0, i].set_title(f"{label}\n{r['budget_value']:g} {unit}, SMAPE {r['smape']:.4f}",
+                             fontsize=7)
+        im = axes[1, i].imshow(err, cmap="inferno", vmin=0, vmax=vmax)
+        axes[1, i].set_title(f"per-pixel SMAPE (0–{vmax:.2g})", fontsize=7)
+    for ax in axes.flat:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.colorbar(im, ax=axes[1, n], fraction=0.046, pad=0.04)
+    fig.suptitle(title, fontsize=9)
+    fig.savefig(path)
+    plt.close(fig)
+    return True
+
+
+# ----- The whole report -----
+def write_reports(store: ResultsStore, results_dir: Path | str, *, profile: str = "quick",
+                  figures: bool = True) -> list[Path]:
+    """Write every scene's tables and figures and ``results/README.md`` from the store.
+
+    Parameters
+    ----------
+    store : ResultsStore
+    results_dir : path
+        Usually ``results/``.
+    profile : str
+        Only rows of this profile are reported.
+    figures : bool
+        Also write the PNG figures.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written.
+    """
+    import pandas as pd
+    results_dir = Path(results_dir)
+    df = store.read(profile=profile)
+    written: list[Path] = []
+    summary_rows = []
+    if not df.empty:
+        for (app, scene), g in df.groupby(["application", "scene"]):
+            out = results_dir / app / scene
+            out.mkdir(parents=True, exist_ok=True)
+            s = summarise(g)
+            s.to_csv(out / "table.csv", index=False, float_format="%.6g")
+            title = f"{scene} ({app}, profile '{profile}')"
+            res = (f"{int(g['width'].dropna().iloc[0])}×{int(g['height'].dropna().iloc[0])}"
+                   if "width" in g and g["width"].notna().any() else "?")
+            note = (f"Resolution {res}; SMAPE on luminance against the Mitsuba reference; mean ± std "
+                    f"over seeds. × baseline = mean SMAPE / the baseline's at the same budget "
+                    f"(< 1 is better). Figures: [SMAPE vs time](smape_time.png), "
+                    f"[SMAPE vs samples](smape_spp.png), [images](grid.png).")
+            (out / "table.md").write_text(_markdown_table(s, title, note))
+            written += [out / "table.csv", out / "table.md"]
+            if figures:
+                if _plot_curves(s, "seconds", out / "smape_time.png", f"{scene}: equal time"):
+                    written.append(out / "smape_time.png")
+                if _plot_curves(s, "samples", out / "smape_spp.png", f"{scene}: equal samples"):
+                    written.append(out / "smape_spp.png")
+                if _plot_grid(g, store, out / "grid.png", title):
+                    written.append(out / "grid.png")
+            for kind in ("samples", "seconds"):
+                sk = s[(s["budget_kind"] == kind) & (s["seeds"] > 0)]
+                if sk.empty:
+                    continue
+                top = sk[sk["budget_value"] == sk["budget_value"].max()]
+                for _, r in top.iterrows():
+                    summary_rows.append({"application": app, "scene": scene, **r.to_dict()})
+    written.append(_write_index(results_dir, pd.DataFrame(summary_rows), profile, df))
+    log.info("report: %d file(s) under %s", len(written), results_dir)
+    return written
+
+
+def _write_index(results_dir: Path, summary, profile: str, df) -> Path:
+    results_dir.mkdir(parents=True, exist_ok=True)
+    lines = ["# Results", "",
+             f"Generated by `cmis-bench report --profile {profile}` from the results store; do not "
+             "edit by hand. SMAPE (luminance) against stock Mitsuba 3 references, mean ± std over "
+             "seeds, at the largest equal-sample and equal-time budget of each scene; × baseline "
+             "is the ratio of mean SMAPEs at the same budget (< 1 is better). Methods marked "
+             "*(biased)* are consistent but biased.", ""]
+    fig2 = results_dir / "fig2"
+    if fig2.is_dir():
+        md = sorted(fig2.glob("*.md"))
+        target = md[0].relative_to(results_dir).as_posix() if md else "fig2/"
+        lines += ["## Fig. 2 — variance study (paper §3.3)", "",
+                  f"See [{target}]({target}) (written by `harness.fig2`).", ""]
+    if not summary.empty:
+        lines += ["## Rendering applications", "",
+                  "| application | scene | budget | method | SMAPE (mean ± std) | × baseline | "
+                  "samples | seeds |", "|---|---|---|---|---|---|---|---|"]
+        for _, r in summary.iterrows():
+            unit = "spp" if r["budget_kind"] == "samples" else "s"
+            link = f"[{r['scene']}]({r['application']}/{r['scene']}/table.md)"
+            ratio = (_fmt(r["ratio_to_baseline"], ".3f")
+                     if isinstance(r["baseline"], str) and r["baseline"] != r["method"] else "–")
+            lines.append(f"| {r['application']} | {link} | {r['budget_value']:g} {unit} | "
+                         f"{_method_label(r['method'], bool(r['biased']))} | "
+                         f"{_fmt(r['smape_mean'])} ± {_fmt(r['smape_std'])} | {ratio} | "
+                         f"{_fmt(r['samples_mean'], '.0f')} | {int(r['seeds'])} |")
+        lines.append("")
+    else:
+        lines += ["No rendering results in the store for this profile yet.", ""]
+    if not df.empty and (df["status"] != "ok").any():
+        bad = df[df["status"] != "ok"]
+        lines += ["## Failed jobs", "", "| scene | method | budget | seed | error |",
+                  "|---|---|---|---|---|"]
+        for _, r in bad.sort_values(["scene", "method"]).head(50).iterrows():
+            err = str(r.get("error", "")).replace("|", "\\|").replace("\n", " ")[:160]
+            lines.append(f"| {r['scene']} | {r['method']} | {r['budget_value']:g} "
+                         f"{r['budget_kind']} | {r['seed_index']} | {err} |")
+        if len(bad) > 50:
+            lines.append(f"| … | {len(bad) - 50} more | | | |")
+        lines.append("")
+    path = results_dir / "README.md"
+    tmp = path.with_suffix(".md.tmp")
+    tmp.write_text("\n".join(lines))
+    os.replace(tmp, path)
+    return path
