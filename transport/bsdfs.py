@@ -1,0 +1,905 @@
+"""Batched BSDFs matching Mitsuba 3.9.1's ``scalar_rgb`` plugins: ``diffuse``, ``conductor``,
+``roughconductor``, ``dielectric``, ``plastic``, ``roughplastic``, ``twosided`` and ``null``.
+
+Every method works on whole batches in the local shading frame (z = shading normal): ``wi`` points
+towards the viewer, ``wo`` towards the light (Mitsuba's convention), all float64 ``(n, 3)``.
+
+* :meth:`BSDF.eval` returns ``f(wi, wo)·|cos θo|`` ``(n, 3)`` like Mitsuba's ``eval`` (0 for delta
+  lobes).
+* :meth:`BSDF.pdf` returns the solid-angle density ``(n,)`` with which :meth:`BSDF.sample` draws
+  ``wo`` through its non-delta lobes, including the lobe-selection probability.
+* :meth:`BSDF.sample` takes its uniforms ``u1 (n,)`` (lobe choice) and ``u2 (n, 2)`` (direction)
+  and returns a :class:`BSDFSample`.
+
+Colour-valued parameters are ``(3,)`` RGB float64 attributes, read through :meth:`BSDF._colour`, so a
+spectral mode can substitute per-wavelength values by overriding that one method.
+:func:`from_mitsuba` builds ours from a Mitsuba BSDF object; anything it cannot reproduce exactly
+raises :class:`~transport.errors.UnsupportedPluginError`.
+
+The formulas are those of ``src/bsdfs/*.cpp`` and ``include/mitsuba/render/{microfacet,fresnel}.h``
+(summarised in ``shared/mitsuba/NOTES.md`` §2). The paper (West et al. 2020) uses these BSDFs only
+as the ``f_s`` in its path integrals (eq. 1); its estimators never change them.
+"""
+from __future__ import annotations
+
+import functools
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import UnsupportedPluginError
+from .fresnel import (fresnel_conductor, fresnel_dielectric, fresnel_diffuse_reflectance, reflect,
+                      reflect_about, refract)
+from .microfacet import DISTRIBUTIONS, MicrofacetDistribution, eval_reflectance, eval_transmittance, \
+    square_to_uniform_disk_concentric
+
+__all__ = [
+    "BSDF", "BSDFSample", "Diffuse", "Conductor", "RoughConductor", "Dielectric", "Plastic",
+    "RoughPlastic", "TwoSided", "Null", "from_mitsuba", "square_to_cosine_hemisphere",
+    "ROUGH_TRANSMITTANCE_RES", "IOR_AIR", "IOR_BK7", "IOR_POLYPROPYLENE",
+]
+
+IOR_AIR = 1.000277                 # Mitsuba's 'air' (include/mitsuba/render/ior.h)
+IOR_BK7 = 1.5046                   # 'bk7', dielectric's default int_ior
+IOR_POLYPROPYLENE = 1.49           # 'polypropylene', plastic's default int_ior
+ROUGH_TRANSMITTANCE_RES = 64       # MI_ROUGH_TRANSMITTANCE_RES: entries of roughplastic's t(μ) table
+
+
+# ---- Helper functions ------------------------------------------------------------------------
+
+def square_to_cosine_hemisphere(u):
+    """Cosine-weighted hemisphere direction from ``u (n, 2)`` via the concentric disk map, exactly as
+    Mitsuba's ``warp::square_to_cosine_hemisphere`` (density ``cos θ / π``)."""
+    p = square_to_uniform_disk_concentric(u)
+    z = np.sqrt(np.maximum(1.0 - p[:, 0] ** 2 - p[:, 1] ** 2, 0.0))
+    return np.stack([p[:, 0], p[:, 1], z], axis=1)
+
+
+def _dot(a, b):
+    return np.einsum("ij,ij->i", a, b)
+
+
+def _normalize(v):
+    n = np.sqrt(_dot(v, v))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return v / n[:, None]
+
+
+def _flip_z(v):
+    return v * np.array([1.0, 1.0, -1.0])
+
+
+def _rgb(owner: str, name: str, value) -> np.ndarray:
+    """Validate a colour parameter: a scalar or 3 finite RGB values -> ``(3,)`` float64."""
+    arr = np.asarray(value, dtype=np.float64).ravel()
+    if arr.size == 1:
+        arr = np.repeat(arr, 3)
+    if arr.size != 3:
+        raise ValueError(f"{owner}: {name!r} must be a scalar or 3 RGB values, got {arr.size} values")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{owner}: {name!r} must be finite, got {arr.tolist()}")
+    return arr
+
+
+def _positive(owner: str, name: str, value) -> float:
+    v = float(value)
+    if not (np.isfinite(v) and v > 0.0):
+        raise ValueError(f"{owner}: {name!r} must be a positive finite number, got {value!r}")
+    return v
+
+
+@dataclass
+class BSDFSample:
+    """Result of :meth:`BSDF.sample` (pbrt's ``BSDFSample``, Mitsuba's ``BSDFSample3f`` + weight).
+
+    Attributes
+    ----------
+    wo : (n, 3) ndarray
+        Sampled direction towards the light (local frame).
+    weight : (n, 3) ndarray
+        ``eval/pdf`` for smooth samples, the delta lobe's weight for delta samples, 0 where invalid.
+    pdf : (n,) ndarray
+        Solid-angle pdf of ``wo``; for delta lobes the discrete probability of the lobe (as Mitsuba).
+    eta : (n,) ndarray
+        Relative IOR of the sampled event (1 for reflection), as Mitsuba's ``bs.eta``.
+    delta : (n,) bool ndarray
+        The sampled lobe is a delta (specular) lobe.
+    valid : (n,) bool ndarray
+        Sampling succeeded (``weight`` is 0 where it did not).
+    """
+    wo: np.ndarray
+    weight: np.ndarray
+    pdf: np.ndarray
+    eta: np.ndarray
+    delta: np.ndarray
+    valid: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int) -> "BSDFSample":
+        return cls(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), np.ones(n),
+                   np.zeros(n, dtype=bool), np.zeros(n, dtype=bool))
+
+    def _finish(self) -> "BSDFSample":
+        """Zero weight and pdf where invalid, so no NaN from masked-out lanes leaks out."""
+        v = self.valid
+        self.weight = np.where(v[:, None], self.weight, 0.0)
+        self.pdf = np.where(v, self.pdf, 0.0)
+        self.wo = np.where(v[:, None], self.wo, 0.0)
+        self.eta = np.where(v, self.eta, 1.0)
+        self.delta = self.delta & v
+        return self
+
+    def take(self, idx, n: int, into: "BSDFSample | None" = None) -> "BSDFSample":
+        """Scatter this (sub-batch) sample into rows ``idx`` of a batch of size ``n``."""
+        out = BSDFSample.empty(n) if into is None else into
+        for f in ("wo", "weight", "pdf", "eta", "delta", "valid"):
+            getattr(out, f)[idx] = getattr(self, f)
+        return out
+
+
+class BSDF:
+    """Base class: batched ``eval`` / ``pdf`` / ``sample`` / ``albedo`` in the local frame.
+
+    Subclasses set :attr:`plugin` (the Mitsuba plugin name), :attr:`has_smooth` (a non-delta
+    component: the path tracer does NEE and MIS) and :attr:`has_delta` (a delta component).
+    One-sided BSDFs are black when ``cos θi ≤ 0`` or ``cos θo ≤ 0``, as in Mitsuba.
+    """
+    plugin: str = "bsdf"
+    has_smooth: bool = False
+    has_delta: bool = False
+    is_null: bool = False
+    colour_params: tuple[str, ...] = ()
+
+    def _colour(self, name: str) -> np.ndarray:
+        """The colour parameter ``name`` as an ``(3,)`` RGB array (override for spectral modes)."""
+        return getattr(self, name)
+
+    def eval(self, wi, wo) -> np.ndarray:
+        """``f(wi, wo)·|cos θo|`` ``(n, 3)`` of the non-delta lobes (Mitsuba's ``eval``)."""
+        return np.zeros((np.shape(wi)[0], 3))
+
+    def pdf(self, wi, wo) -> np.ndarray:
+        """Solid-angle density ``(n,)`` of ``wo`` under :meth:`sample` (non-delta lobes, including
+        the lobe-selection probability), as Mitsuba's ``pdf``."""
+        return np.zeros(np.shape(wi)[0])
+
+    def sample(self, wi, u1, u2) -> BSDFSample:
+        """Sample ``wo`` given ``wi`` ``(n, 3)`` and uniforms ``u1 (n,)``, ``u2 (n, 2)``."""
+        raise NotImplementedError(f"{type(self).__name__}.sample() must be implemented")
+
+    def albedo(self, wi) -> np.ndarray:
+        """A cheap reflectance estimate ``(n, 3)`` (used by path space filtering)."""
+        raise NotImplementedError(f"{type(self).__name__}.albedo() must be implemented")
+
+    def __repr__(self):
+        fields = ", ".join(f"{k}={v!r}" for k, v in self._describe().items())
+        return f"{type(self).__name__}({fields})"
+
+    def _describe(self) -> dict:
+        return {name: self._colour(name).tolist() for name in self.colour_params}
+
+
+# ---- diffuse ---------------------------------------------------------------------------------
+
+class Diffuse(BSDF):
+    """Mitsuba's ``diffuse``: ideal Lambertian reflection, one-sided, cosine-hemisphere sampling.
+
+    ``f·cos θo = R/π · cos θo`` where ``cos θi > 0`` and ``cos θo > 0``.
+
+    Parameters
+    ----------
+    reflectance : float or (3,) array_like
+        Diffuse reflectance ``R`` (Mitsuba's default 0.5).
+    """
+    plugin = "diffuse"
+    has_smooth = True
+    colour_params = ("reflectance",)
+
+    def __init__(self, reflectance=0.5):
+        self.reflectance = _rgb("diffuse", "reflectance", reflectance)
+
+    def eval(self, wi, wo):
+        active = (wi[:, 2] > 0.0) & (wo[:, 2] > 0.0)
+        return np.where(active[:, None], self._colour("reflectance") * (wo[:, 2] / np.pi)[:, None], 0.0)
+
+    def pdf(self, wi, wo):
+        active = (wi[:, 2] > 0.0) & (wo[:, 2] > 0.0)
+        return np.where(active, wo[:, 2] / np.pi, 0.0)
+
+    def sample(self, wi, u1, u2):
+        n = wi.shape[0]
+        wo = square_to_cosine_hemisphere(u2)
+        pdf = wo[:, 2] / np.pi
+        valid = (wi[:, 2] > 0.0) & (pdf > 0.0)
+        weight = np.broadcast_to(self._colour("reflectance"), (n, 3))
+        return BSDFSample(wo, weight, pdf, np.ones(n), np.zeros(n, dtype=bool), valid)._finish()
+
+    def albedo(self, wi):
+        return np.where((wi[:, 2] > 0.0)[:, None], self._colour("reflectance"), 0.0)
+
+
+# ---- conductor / roughconductor --------------------------------------------------------------
+
+class _ConductorMixin:
+    """Shared complex-IOR handling of ``conductor`` and ``roughconductor``."""
+
+    def _init_ior(self, owner, eta, k, specular_reflectance, material):
+        self.eta = _rgb(owner, "eta", eta)
+        self.k = _rgb(owner, "k", k)
+        self.specular_reflectance = _rgb(owner, "specular_reflectance", specular_reflectance)
+        self.material = material                   # e.g. 'Au' (spectral modes need the name); None for eta/k
+
+    def _fresnel(self, cos_theta_i):
+        """``specular_reflectance · F_conductor(cos θi, η + ik)`` ``(n, 3)``."""
+        c = np.asarray(cos_theta_i)[:, None]
+        return self._colour("specular_reflectance") * fresnel_conductor(c, self._colour("eta"), self._colour("k"))
+
+    def albedo(self, wi):
+        return np.where((wi[:, 2] > 0.0)[:, None], self._fresnel(np.maximum(wi[:, 2], 0.0)), 0.0)
+
+    def _describe(self):
+        d = super()._describe()
+        if self.material is not None:
+            d["material"] = self.material
+        return d
+
+
+class Conductor(_ConductorMixin, BSDF):
+    """Mitsuba's ``conductor``: a smooth, one-sided metal mirror (a single delta lobe).
+
+    The sampled weight is ``specular_reflectance · F_conductor(cos θi, η + ik)``, with pdf 1.
+
+    Parameters
+    ----------
+    eta, k : float or (3,) array_like
+        Real and imaginary IOR. Mitsuba's default ``material='none'`` is ``η = 0, k = 1``, for
+        which ``F ≡ 1`` (a perfect mirror).
+    specular_reflectance : float or (3,) array_like
+        Extra multiplier (default 1).
+    material : str or None
+        Name of a Mitsuba material preset (``'Au'``, ...) the RGB ``eta``/``k`` came from.
+    """
+    plugin = "conductor"
+    has_delta = True
+    colour_params = ("eta", "k", "specular_reflectance")
+
+    def __init__(self, eta=0.0, k=1.0, specular_reflectance=1.0, material=None):
+        self._init_ior("conductor", eta, k, specular_reflectance, material)
+
+    def sample(self, wi, u1, u2):
+        n = wi.shape[0]
+        cos_theta_i = wi[:, 2]
+        valid = cos_theta_i > 0.0
+        weight = self._fresnel(cos_theta_i)
+        return BSDFSample(reflect(wi), weight, np.ones(n), np.ones(n), np.ones(n, dtype=bool), valid)._finish()
+
+
+class RoughConductor(_ConductorMixin, BSDF):
+    """Mitsuba's ``roughconductor``: Cook-Torrance microfacet reflection, one-sided.
+
+    ``f·cos θo = F(wi·h) D(h) G1(wi, h) G1(wo, h) / (4 cos θi)`` [Walter et al. 2007, eq. 20 times
+    ``cos θo``], ``h = (wi + wo)/|wi + wo|``. With visible-normal sampling the pdf is
+    ``D(h) G1(wi, h) / (4 cos θi)`` and the sample weight ``F G1(wo, h)``; otherwise the pdf is
+    ``D(h) cos θh / (4 wo·h)``.
+
+    Parameters
+    ----------
+    distribution : {"beckmann", "ggx"}
+        Default ``"beckmann"`` (Mitsuba's default).
+    alpha_u, alpha_v : float
+        Roughness along the local x and y axes; ``alpha_v`` defaults to ``alpha_u`` (isotropic).
+        Mitsuba's default is 0.1; clamped to ≥ 1e-4.
+    sample_visible : bool
+        Visible-normal sampling (default True).
+    eta, k, specular_reflectance, material
+        As for :class:`Conductor`.
+    """
+    plugin = "roughconductor"
+    has_smooth = True
+    colour_params = ("eta", "k", "specular_reflectance")
+
+    def __init__(self, distribution="beckmann", alpha_u=0.1, alpha_v=None, sample_visible=True,
+                 eta=0.0, k=1.0, specular_reflectance=1.0, material=None):
+        if distribution not in DISTRIBUTIONS:
+            raise ValueError(f"roughconductor: invalid distribution {distribution!r}, must be 'beckmann' or 'ggx'")
+        alpha_v = alpha_u if alpha_v is None else alpha_v
+        self.distr = MicrofacetDistribution(distribution, _nonneg("roughconductor", "alpha_u", alpha_u),
+                                            _nonneg("roughconductor", "alpha_v", alpha_v), sample_visible)
+        self._init_ior("roughconductor", eta, k, specular_reflectance, material)
+
+    def eval(self, wi, wo):
+        cos_theta_i = wi[:, 2]
+        active = (cos_theta_i > 0.0) & (wo[:, 2] > 0.0)
+        H = _normalize(wi + wo)
+        D = self.distr.D(H)
+        active &= D != 0.0
+        G = self.distr.G(wi, wo, H)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            value = (D * G / (4.0 * cos_theta_i))[:, None] * self._fresnel(_dot(wi, H))
+        return np.where(active[:, None], value, 0.0)
+
+    def pdf(self, wi, wo):
+        cos_theta_i = wi[:, 2]
+        m = _normalize(wi + wo)
+        active = (cos_theta_i > 0.0) & (wo[:, 2] > 0.0) & (_dot(wi, m) > 0.0) & (_dot(wo, m) > 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if self.distr.sample_visible:
+                result = self.distr.D(m) * self.distr.G1(wi, m) / (4.0 * cos_theta_i)
+            else:
+                result = self.distr.pdf(wi, m) / (4.0 * _dot(wo, m))
+        return np.where(active, result, 0.0)
+
+    def sample(self, wi, u1, u2):
+        n = wi.shape[0]
+        cos_theta_i = wi[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            m, pdf = self.distr.sample(wi, u2)                         # microfacet normal
+            wo = reflect_about(wi, m)                                  # specular reflection about m
+            valid = (cos_theta_i > 0.0) & (pdf != 0.0) & (wo[:, 2] > 0.0) & np.isfinite(pdf)
+            if self.distr.sample_visible:
+                weight = self.distr.G1(wo, m)
+            else:
+                weight = self.distr.G(wi, wo, m) * _dot(wi, m) / (cos_theta_i * m[:, 2])
+            pdf = pdf / (4.0 * _dot(wo, m))                            # Jacobian of the half-vector map
+            value = weight[:, None] * self._fresnel(_dot(wi, m))
+        return BSDFSample(wo, value, pdf, np.ones(n), np.zeros(n, dtype=bool), valid)._finish()
+
+    def _describe(self):
+        d = {"distribution": self.distr.kind, "alpha_u": self.distr.alpha_u, "alpha_v": self.distr.alpha_v,
+             "sample_visible": self.distr.sample_visible}
+        d.update(super()._describe())
+        return d
+
+
+def _nonneg(owner, name, value) -> float:
+    v = float(value)
+    if not (np.isfinite(v) and v >= 0.0):
+        raise ValueError(f"{owner}: {name!r} must be a finite number >= 0, got {value!r}")
+    return v
+
+
+# ---- dielectric ------------------------------------------------------------------------------
+
+class Dielectric(BSDF):
+    """Mitsuba's ``dielectric``: a smooth, two-sided glass interface (delta reflection + refraction).
+
+    The reflection lobe is chosen with probability ``F = fresnel(cos θi, η)`` (``u1 ≤ F``), so the
+    weight is ``specular_reflectance`` for reflection and ``specular_transmittance · η_ti²`` for
+    refraction (radiance mode: solid-angle compression, ``1/η²`` when entering).
+
+    Parameters
+    ----------
+    eta : float
+        Relative IOR ``int_ior / ext_ior``; Mitsuba's default ``bk7 / air = 1.5046 / 1.000277``.
+    specular_reflectance, specular_transmittance : float or (3,) array_like
+        Optional multipliers (default 1).
+    """
+    plugin = "dielectric"
+    has_delta = True
+    colour_params = ("specular_reflectance", "specular_transmittance")
+
+    def __init__(self, eta=IOR_BK7 / IOR_AIR, specular_reflectance=1.0, specular_transmittance=1.0):
+        self.eta = _positive("dielectric", "eta", eta)
+        self.specular_reflectance = _rgb("dielectric", "specular_reflectance", specular_reflectance)
+        self.specular_transmittance = _rgb("dielectric", "specular_transmittance", specular_transmittance)
+
+    def sample(self, wi, u1, u2):
+        n = wi.shape[0]
+        r_i, cos_theta_t, eta_it, eta_ti = fresnel_dielectric(wi[:, 2], self.eta)
+        selected_r = u1 <= r_i
+        pdf = np.where(selected_r, r_i, 1.0 - r_i)
+        wo = np.where(selected_r[:, None], reflect(wi), refract(wi, cos_theta_t, eta_ti))
+        eta = np.where(selected_r, 1.0, eta_it)
+        weight = np.where(selected_r[:, None], self._colour("specular_reflectance"),
+                          self._colour("specular_transmittance") * (eta_ti * eta_ti)[:, None])
+        valid = pdf > 0.0
+        return BSDFSample(wo, weight, pdf, eta, np.ones(n, dtype=bool), valid)._finish()
+
+    def albedo(self, wi):
+        F = fresnel_dielectric(wi[:, 2], self.eta)[0][:, None]
+        return self._colour("specular_reflectance") * F + self._colour("specular_transmittance") * (1.0 - F)
+
+    def _describe(self):
+        return {"eta": self.eta, **super()._describe()}
+
+
+# ---- plastic / roughplastic ------------------------------------------------------------------
+
+def _diffuse_scale(Rd, internal_reflectance, nonlinear):
+    """``R_d / (1 − R_int)``, or ``R_d / (1 − R_d R_int)`` with ``nonlinear``."""
+    return Rd / (1.0 - (Rd * internal_reflectance if nonlinear else internal_reflectance))
+
+
+class Plastic(BSDF):
+    """Mitsuba's ``plastic``: a diffuse base under a smooth dielectric coating, one-sided.
+
+    Delta specular lobe with weight ``specular_reflectance · F_i / p_spec``; diffuse part
+    ``f·cos θo = R_d/(1 − F_dr,int) · (1/η²)(1 − F_i)(1 − F_o) cos θo/π`` (denominator
+    ``1 − R_d F_dr,int`` with ``nonlinear``), ``F_dr,int = fresnel_diffuse_reflectance(1/η)``.
+    Lobe choice: ``w_s = mean(spec)/(mean(R_d) + mean(spec))``, ``p_spec ∝ F_i w_s``,
+    ``p_diff ∝ (1 − F_i)(1 − w_s)``, specular if ``u1 < p_spec``.
+
+    Parameters
+    ----------
+    diffuse_reflectance : float or (3,) array_like
+        Default 0.5.
+    specular_reflectance : float or (3,) array_like or None
+        Optional multiplier of the specular lobe (None: 1, and ``mean(spec) = 1``).
+    eta : float
+        Relative IOR ``int_ior / ext_ior``; default ``polypropylene / air = 1.49 / 1.000277``.
+    nonlinear : bool
+        Account for internal scattering non-linearly (default False).
+    """
+    plugin = "plastic"
+    has_smooth = True
+    has_delta = True
+    colour_params = ("diffuse_reflectance", "specular_reflectance")
+
+    def __init__(self, diffuse_reflectance=0.5, specular_reflectance=None, eta=IOR_POLYPROPYLENE / IOR_AIR,
+                 nonlinear=False, *, _owner="plastic"):
+        self.diffuse_reflectance = _rgb(_owner, "diffuse_reflectance", diffuse_reflectance)
+        self.has_specular_reflectance = specular_reflectance is not None
+        self.specular_reflectance = _rgb(_owner, "specular_reflectance",
+                                         1.0 if specular_reflectance is None else specular_reflectance)
+        self.eta = _positive(_owner, "eta", eta)
+        self.nonlinear = bool(nonlinear)
+        self.inv_eta_2 = 1.0 / (self.eta * self.eta)
+        s_mean = float(np.mean(self.specular_reflectance)) if self.has_specular_reflectance else 1.0
+        d_mean = float(np.mean(self.diffuse_reflectance))
+        if d_mean + s_mean <= 0.0:
+            raise ValueError(f"{_owner}: the diffuse and specular reflectances must not both average to 0")
+        self.specular_sampling_weight = s_mean / (d_mean + s_mean)
+        self.fdr_int = float(fresnel_diffuse_reflectance(1.0 / self.eta))
+
+    def _prob_specular(self, f_i):
+        w = self.specular_sampling_weight
+        p_s = f_i * w
+        p_d = (1.0 - f_i) * (1.0 - w)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return p_s / (p_s + p_d)
+
+    def _diffuse_value(self, f_i, f_o):
+        """``R_d/(1 − F_dr) · (1/η²)(1 − F_i)(1 − F_o)`` ``(n, 3)``, without ``cos θo/π``."""
+        diff = _diffuse_scale(self._colour("diffuse_reflectance"), self.fdr_int, self.nonlinear)
+        return diff * (self.inv_eta_2 * (1.0 - f_i) * (1.0 - f_o))[:, None]
+
+    def eval(self, wi, wo):
+        active = (wi[:, 2] > 0.0) & (wo[:, 2] > 0.0)
+        f_i = fresnel_dielectric(wi[:, 2], self.eta)[0]
+        f_o = fresnel_dielectric(wo[:, 2], self.eta)[0]
+        value = self._diffuse_value(f_i, f_o) * (wo[:, 2] / np.pi)[:, None]
+        return np.where(active[:, None], value, 0.0)
+
+    def pdf(self, wi, wo):
+        active = (wi[:, 2] > 0.0) & (wo[:, 2] > 0.0)
+        f_i = fresnel_dielectric(wi[:, 2], self.eta)[0]
+        prob_diffuse = 1.0 - self._prob_specular(f_i)
+        return np.where(active, wo[:, 2] / np.pi * prob_diffuse, 0.0)
+
+    def sample(self, wi, u1, u2):
+        n = wi.shape[0]
+        active = wi[:, 2] > 0.0
+        f_i = fresnel_dielectric(wi[:, 2], self.eta)[0]
+        prob_specular = self._prob_specular(f_i)
+        prob_diffuse = 1.0 - prob_specular
+        sample_specular = u1 < prob_specular
+        # ----- Specular (delta) lobe -----
+        wo_d = square_to_cosine_hemisphere(u2)
+        f_o = fresnel_dielectric(wo_d[:, 2], self.eta)[0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w_spec = self._colour("specular_reflectance") * (f_i / prob_specular)[:, None]
+            w_diff = self._diffuse_value(f_i, f_o) / prob_diffuse[:, None]
+        # ----- Diffuse lobe -----
+        wo = np.where(sample_specular[:, None], reflect(wi), wo_d)
+        pdf = np.where(sample_specular, prob_specular, prob_diffuse * wo_d[:, 2] / np.pi)
+        weight = np.where(sample_specular[:, None], w_spec, w_diff)
+        valid = active & (pdf > 0.0)
+        return BSDFSample(wo, weight, pdf, np.ones(n), sample_specular.copy(), valid)._finish()
+
+    def albedo(self, wi):
+        F = fresnel_dielectric(np.maximum(wi[:, 2], 0.0), self.eta)[0][:, None]
+        a = self._colour("specular_reflectance") * F + self._colour("diffuse_reflectance") * (1.0 - F)
+        return np.where((wi[:, 2] > 0.0)[:, None], a, 0.0)
+
+    def _describe(self):
+        return {"eta": self.eta, "nonlinear": self.nonlinear, **super()._describe()}
+
+
+@functools.lru_cache(maxsize=64)
+def rough_plastic_tables(kind: str, alpha: float, eta: float):
+    """``roughplastic``'s precomputed tables (Mitsuba's ``parameters_changed``).
+
+    Returns
+    -------
+    external_transmittance : (64,) ndarray
+        ``t(μ) = ∫ D_wi(m)(1 − F(wi·m, η)) G1(wt, m) dm`` at ``μ = max(1e-6, linspace(0, 1, 64))``,
+        ``wi = (√(1 − μ²), 0, μ)`` (:func:`~transport.microfacet.eval_transmittance`).
+    internal_reflectance : float
+        ``R_int = 2 mean_j[μ_j ∫ D_wi(m) F(wi·m, 1/η) G1(wr, m) dm]`` over the same nodes.
+    The tables always use visible-normal quadrature, whatever the BSDF's ``sample_visible``.
+    """
+    distr = MicrofacetDistribution(kind, alpha, alpha, True)
+    mu = np.maximum(1e-6, np.linspace(0.0, 1.0, ROUGH_TRANSMITTANCE_RES))
+    wi = np.stack([np.sqrt(1.0 - mu * mu), np.zeros_like(mu), mu], axis=1)
+    t = eval_transmittance(distr, wi, eta)
+    r_int = float(np.mean(eval_reflectance(distr, wi, 1.0 / eta) * mu) * 2.0)
+    t.setflags(write=False)
+    return t, r_int
+
+
+def _lerp_gather(table, x):
+    """Linear interpolation in a table over [0, 1] (Mitsuba's ``lerp_gather``; ``x`` in [0, 1])."""
+    size = table.shape[0]
+    x = np.asarray(x) * (size - 1)
+    index = np.minimum(np.maximum(x, 0.0).astype(np.int64), size - 2)
+    v0, v1 = table[index], table[index + 1]
+    return v0 + (v1 - v0) * (x - index)
+
+
+class RoughPlastic(Plastic):
+    """Mitsuba's ``roughplastic``: a diffuse base under a rough dielectric coating, one-sided.
+
+    ``f·cos θo = spec · F(wi·h, η) D(h) G(wi, wo, h)/(4 cos θi)
+    + R_d/(1 − R_int) · (1/π)(1/η²) cos θo t(cos θi) t(cos θo)``
+    with the tables of :func:`rough_plastic_tables` (64-entry ``t(μ)`` looked up with a lerp).
+    Lobe choice: ``p_spec ∝ (1 − t(cos θi)) w_s``, ``p_diff ∝ t(cos θi)(1 − w_s)``, glossy if
+    ``u1 < p_spec``; the sample weight is ``eval/pdf`` of the whole mixture.
+
+    Parameters
+    ----------
+    distribution : {"beckmann", "ggx"}
+        Default ``"beckmann"``.
+    alpha : float
+        Isotropic roughness (default 0.1; Mitsuba rejects anisotropic ``roughplastic``).
+    sample_visible : bool
+        Visible-normal sampling of the glossy lobe (default True).
+    diffuse_reflectance, specular_reflectance, eta, nonlinear
+        As for :class:`Plastic`.
+    """
+    plugin = "roughplastic"
+    has_smooth = True
+    has_delta = False
+
+    def __init__(self, distribution="beckmann", alpha=0.1, sample_visible=True, diffuse_reflectance=0.5,
+                 specular_reflectance=None, eta=IOR_POLYPROPYLENE / IOR_AIR, nonlinear=False):
+        if distribution not in DISTRIBUTIONS:
+            raise ValueError(f"roughplastic: invalid distribution {distribution!r}, must be 'beckmann' or 'ggx'")
+        super().__init__(diffuse_reflectance, specular_reflectance, eta, nonlinear, _owner="roughplastic")
+        if self.eta == 1.0:
+            raise ValueError("roughplastic: 'eta' must differ from 1 (int_ior == ext_ior)")
+        alpha = _nonneg("roughplastic", "alpha", alpha)
+        self.distr = MicrofacetDistribution(distribution, alpha, alpha, sample_visible)
+        self.external_transmittance, self.internal_reflectance = rough_plastic_tables(
+            distribution, self.distr.alpha_u, self.eta)
+
+    def _t(self, mu):
+        return _lerp_gather(self.external_transmittance, mu)
+
+    def _prob_specular_t(self, t_i):
+        w = self.specular_sampling_weight
+        p_s = (1.0 - t_i) * w
+        p_d = t_i * (1.0 - w)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return p_s / (p_s + p_d)
+
+    def eval(self, wi, wo):
+        cos_theta_i, cos_theta_o = wi[:, 2], wo[:, 2]
+        active = (cos_theta_i > 0.0) & (cos_theta_o > 0.0)
+        H = _normalize(wi + wo)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            D = self.distr.D(H)
+            F = fresnel_dielectric(_dot(wi, H), self.eta)[0]
+            G = self.distr.G(wi, wo, H)
+            spec = self._colour("specular_reflectance") * (F * D * G / (4.0 * cos_theta_i))[:, None]
+            ci, co = np.clip(cos_theta_i, 0.0, 1.0), np.clip(cos_theta_o, 0.0, 1.0)
+            diff = _diffuse_scale(self._colour("diffuse_reflectance"), self.internal_reflectance, self.nonlinear)
+            diff = diff * (self.inv_eta_2 / np.pi * cos_theta_o * self._t(ci) * self._t(co))[:, None]
+        return np.where(active[:, None], spec + diff, 0.0)
+
+    def pdf(self, wi, wo):
+        cos_theta_i, cos_theta_o = wi[:, 2], wo[:, 2]
+        active = (cos_theta_i > 0.0) & (cos_theta_o > 0.0)
+        t_i = self._t(np.clip(cos_theta_i, 0.0, 1.0))
+        prob_specular = self._prob_specular_t(t_i)
+        H = _normalize(wi + wo)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if self.distr.sample_visible:
+                p = self.distr.D(H) * self.distr.G1(wi, H) / (4.0 * cos_theta_i)
+            else:
+                p = self.distr.pdf(wi, H) / (4.0 * _dot(wo, H))
+            result = prob_specular * p + (1.0 - prob_specular) * cos_theta_o / np.pi
+        return np.where(active, result, 0.0)
+
+    def sample(self, wi, u1, u2):
+        n = wi.shape[0]
+        cos_theta_i = wi[:, 2]
+        t_i = self._t(np.clip(cos_theta_i, 0.0, 1.0))
+        sample_specular = u1 < self._prob_specular_t(t_i)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            m = self.distr.sample(wi, u2)[0]
+            wo = np.where(sample_specular[:, None], reflect_about(wi, m), square_to_cosine_hemisphere(u2))
+            wo = np.where(np.isfinite(wo), wo, 0.0)
+            pdf = self.pdf(wi, wo)
+            valid = (cos_theta_i > 0.0) & (pdf > 0.0)
+            weight = self.eval(wi, wo) / np.where(valid, pdf, 1.0)[:, None]
+        return BSDFSample(wo, weight, pdf, np.ones(n), np.zeros(n, dtype=bool), valid)._finish()
+
+    def albedo(self, wi):
+        t_i = self._t(np.clip(wi[:, 2], 0.0, 1.0))[:, None]
+        a = self._colour("specular_reflectance") * (1.0 - t_i) + self._colour("diffuse_reflectance") * t_i
+        return np.where((wi[:, 2] > 0.0)[:, None], a, 0.0)
+
+    def _describe(self):
+        return {"distribution": self.distr.kind, "alpha": self.distr.alpha_u,
+                "sample_visible": self.distr.sample_visible, **super()._describe()}
+
+
+# ---- twosided / null -------------------------------------------------------------------------
+
+class TwoSided(BSDF):
+    """Mitsuba's ``twosided``: ``front`` for ``cos θi > 0``; for ``cos θi < 0``, ``back`` (default:
+    ``front``) evaluated with ``wi.z`` and ``wo.z`` flipped (and the sampled ``wo.z`` flipped back).
+
+    Parameters
+    ----------
+    front : BSDF
+        A one-sided, non-transmissive BSDF.
+    back : BSDF or None
+        The back side's BSDF (default: the same as ``front``).
+    """
+    plugin = "twosided"
+
+    def __init__(self, front: BSDF, back: BSDF | None = None):
+        back = front if back is None else back
+        for b in (front, back):
+            if not isinstance(b, BSDF):
+                raise ValueError(f"twosided: nested BSDFs must be BSDF instances, got {type(b).__name__}")
+            if isinstance(b, (Dielectric, Null, TwoSided)):
+                raise ValueError(f"twosided: only materials without a transmission component can be nested, "
+                                 f"got {b.plugin!r}")
+        self.front, self.back = front, back
+        self.has_smooth = front.has_smooth or back.has_smooth
+        self.has_delta = front.has_delta or back.has_delta
+
+    def _split(self, wi):
+        cos_theta_i = wi[:, 2]
+        return np.nonzero(cos_theta_i > 0.0)[0], np.nonzero(cos_theta_i < 0.0)[0]
+
+    def eval(self, wi, wo):
+        front, back = self._split(wi)
+        out = np.zeros((wi.shape[0], 3))
+        if front.size:
+            out[front] = self.front.eval(wi[front], wo[front])
+        if back.size:
+            out[back] = self.back.eval(_flip_z(wi[back]), _flip_z(wo[back]))
+        return out
+
+    def pdf(self, wi, wo):
+        front, back = self._split(wi)
+        out = np.zeros(wi.shape[0])
+        if front.size:
+            out[front] = self.front.pdf(wi[front], wo[front])
+        if back.size:
+            out[back] = self.back.pdf(_flip_z(wi[back]), _flip_z(wo[back]))
+        return out
+
+    def sample(self, wi, u1, u2):
+        n = wi.shape[0]
+        front, back = self._split(wi)
+        out = BSDFSample.empty(n)
+        if front.size:
+            self.front.sample(wi[front], u1[front], u2[front]).take(front, n, out)
+        if back.size:
+            bs = self.back.sample(_flip_z(wi[back]), u1[back], u2[back])
+            bs.wo = _flip_z(bs.wo)
+            bs.take(back, n, out)
+        return out
+
+    def albedo(self, wi):
+        front, back = self._split(wi)
+        out = np.zeros((wi.shape[0], 3))
+        if front.size:
+            out[front] = self.front.albedo(wi[front])
+        if back.size:
+            out[back] = self.back.albedo(_flip_z(wi[back]))
+        return out
+
+    def __repr__(self):
+        return f"TwoSided({self.front!r}, {self.back!r})"
+
+
+class Null(BSDF):
+    """Mitsuba's ``null``: an index-matched boundary that light passes straight through.
+
+    ``sample`` returns ``wo = −wi`` with weight 1, pdf 1, η 1, as a delta event.
+    """
+    plugin = "null"
+    has_delta = True
+    is_null = True
+
+    def sample(self, wi, u1, u2):
+        n = wi.shape[0]
+        return BSDFSample(-np.asarray(wi, dtype=np.float64), np.ones((n, 3)), np.ones(n), np.ones(n),
+                          np.ones(n, dtype=bool), np.ones(n, dtype=bool))
+
+    def albedo(self, wi):
+        return np.ones((wi.shape[0], 3))
+
+
+# ---- Conversion from Mitsuba -----------------------------------------------------------------
+
+_CLASS_NAMES = {           # Mitsuba class_name() and to_string() prefix -> plugin name
+    "SmoothDiffuse": "diffuse", "SmoothConductor": "conductor", "RoughConductor": "roughconductor",
+    "SmoothDielectric": "dielectric", "SmoothPlastic": "plastic", "RoughPlastic": "roughplastic",
+    "TwoSidedBRDF": "twosided", "TwoSided": "twosided", "Null": "null",
+}
+
+
+def _text_field(text: str, name: str):
+    """Value of a ``name = value`` line at the top level of a Mitsuba ``to_string``."""
+    m = re.search(rf"^  {re.escape(name)} = ([^\s,\[]+)", text, flags=re.M)
+    return None if m is None else m.group(1)
+
+
+def _texture_type(text: str, name: str) -> str:
+    m = re.search(rf"^  {re.escape(name)} = (\w+)", text, flags=re.M)
+    return "unknown" if m is None else m.group(1)
+
+
+class _Reader:
+    """Reads one Mitsuba BSDF's parameters (traversed values + its to_string text)."""
+
+    def __init__(self, cls: str, text: str, params: dict, where: str):
+        self.cls, self.text, self.params, self.where = cls, text, params, where
+
+    def fail(self, detail: str):
+        raise UnsupportedPluginError(self.cls, self.where, detail)
+
+    def colour(self, name: str, default=None, *, scalar: bool = False):
+        """A constant colour (or, with ``scalar``, float) parameter; textures are refused."""
+        keys = [k for k in self.params if k == name or k.startswith(name + ".")]
+        if not keys:
+            if default is None and _texture_type(self.text, name) != "unknown":
+                self.fail(f"parameter {name!r} is a {_texture_type(self.text, name)} texture; "
+                          f"only constant (uniform/rgb) values are supported")
+            return default
+        if keys != [name + ".value"]:
+            self.fail(f"parameter {name!r} is a {_texture_type(self.text, name)} texture; "
+                      f"only constant (uniform/rgb) values are supported")
+        v = np.asarray(self.params[name + ".value"], dtype=np.float64).ravel()
+        if scalar:
+            if v.size != 1:
+                self.fail(f"parameter {name!r} must be a scalar, got {v.size} values")
+            return float(v[0])
+        return _rgb(self.cls, name, v)
+
+    def number(self, name: str):
+        if name not in self.params:
+            self.fail(f"parameter {name!r} not found among {sorted(self.params)}")
+        return float(self.params[name])
+
+    def flag(self, name: str) -> bool:
+        v = _text_field(self.text, name)
+        if v not in ("0", "1"):
+            self.fail(f"cannot read the {name!r} flag from its description")
+        return v == "1"
+
+    def distribution(self) -> str:
+        v = _text_field(self.text, "distribution")
+        if v not in DISTRIBUTIONS:
+            self.fail(f"unknown microfacet distribution {v!r}")
+        return v
+
+
+@functools.lru_cache(maxsize=1)
+def _conductor_presets():
+    """RGB ``(eta, k)`` of every Mitsuba conductor preset, for naming ``material=`` conductors."""
+    import pathlib
+
+    import mitsuba as mi
+    names = sorted({p.name.split(".")[0] for p in (pathlib.Path(mi.__file__).parent / "data" / "ior").glob("*.eta.spd")})
+    out = {}
+    for name in names:
+        try:
+            p = mi.traverse(mi.load_dict({"type": "conductor", "material": name}))
+        except Exception:                          # noqa: BLE001 - a preset Mitsuba cannot load is skipped
+            continue
+        out[name] = (np.asarray(p["eta.value"], dtype=np.float64).ravel(),
+                     np.asarray(p["k.value"], dtype=np.float64).ravel())
+    return out
+
+
+def _material_name(eta, k):
+    if np.all(eta == 0.0) and np.all(k == 1.0):
+        return None                                  # material='none' (or eta=0, k=1): perfect mirror
+    for name, (e, kk) in _conductor_presets().items():
+        if e.size == 3 and np.allclose(e, eta, rtol=1e-6, atol=0) and np.allclose(kk, k, rtol=1e-6, atol=0):
+            return name
+    return None
+
+
+def _build(cls: str, text: str, params: dict, where: str) -> BSDF:
+    plugin = _CLASS_NAMES.get(cls)
+    r = _Reader(cls, text, params, where)
+    if plugin == "diffuse":
+        return Diffuse(r.colour("reflectance"))
+    if plugin in ("conductor", "roughconductor"):
+        eta, k = r.colour("eta"), r.colour("k")
+        spec = r.colour("specular_reflectance", np.ones(3))
+        material = _material_name(eta, k)
+        if plugin == "conductor":
+            return Conductor(eta, k, spec, material)
+        if any(key.startswith("alpha_u") for key in params):
+            au, av = r.colour("alpha_u", scalar=True), r.colour("alpha_v", scalar=True)
+        else:
+            au = av = r.colour("alpha", scalar=True)
+        return RoughConductor(r.distribution(), au, av, r.flag("sample_visible"), eta, k, spec, material)
+    if plugin == "dielectric":
+        return Dielectric(r.number("eta"), r.colour("specular_reflectance", np.ones(3)),
+                          r.colour("specular_transmittance", np.ones(3)))
+    if plugin == "plastic":
+        return Plastic(r.colour("diffuse_reflectance"), r.colour("specular_reflectance", None),
+                       r.number("eta"), r.flag("nonlinear"))
+    if plugin == "roughplastic":
+        return RoughPlastic(r.distribution(), r.number("alpha"), r.flag("sample_visible"),
+                            r.colour("diffuse_reflectance"), r.colour("specular_reflectance", None),
+                            r.number("eta"), r.flag("nonlinear"))
+    if plugin == "twosided":
+        m = re.search(r"^  brdf\[0\] = (.*?),\n  brdf\[1\] = (.*)\n\]\s*$", text, flags=re.S | re.M)
+        if m is None:
+            r.fail("cannot parse the nested BSDFs from its description")
+        blocks = [_dedent(m.group(1)), _dedent(m.group(2))]
+        nested = []
+        for i, block in enumerate(blocks):
+            prefix = f"brdf_{i}."
+            sub = {k[len(prefix):]: v for k, v in params.items() if k.startswith(prefix)}
+            if i == 1 and not sub and block == blocks[0]:
+                nested.append(nested[0])             # one nested BSDF used on both sides
+                continue
+            sub_cls = block.split("[", 1)[0].strip()
+            nested.append(_build(sub_cls, block, sub, f"{where} (twosided brdf[{i}])" if where else
+                                 f"twosided brdf[{i}]"))
+        return TwoSided(nested[0], None if nested[1] is nested[0] else nested[1])
+    if plugin == "null":
+        return Null()
+    raise UnsupportedPluginError(cls, where, "supported BSDFs are diffuse, conductor, roughconductor, "
+                                             "dielectric, plastic, roughplastic, twosided and null")
+
+
+def _dedent(block: str) -> str:
+    """Remove the two-space indentation Mitsuba adds to nested ``to_string`` blocks."""
+    return "\n".join(line[2:] if line.startswith("  ") else line for line in block.split("\n"))
+
+
+def from_mitsuba(mi_bsdf, where: str = "") -> BSDF:
+    """Build our BSDF from a Mitsuba BSDF object loaded in an RGB variant (e.g. ``scalar_rgb``).
+
+    Numeric parameters come from ``mi.traverse(mi_bsdf)``; properties that are not traversed
+    (``distribution``, ``sample_visible``, ``nonlinear``, nested BSDFs of ``twosided``) are read from
+    ``str(mi_bsdf)``. A conductor whose RGB ``eta``/``k`` equal a Mitsuba preset's keeps that name
+    in ``.material``.
+
+    Parameters
+    ----------
+    mi_bsdf : mitsuba.BSDF
+        The object, e.g. ``shape.bsdf()`` of ``mi.load_file(path, optimize=False)``.
+    where : str
+        Where it came from (scene file, shape id), for error messages.
+
+    Raises
+    ------
+    UnsupportedPluginError
+        For plugins other than the supported ones, textured parameters (anything but uniform or
+        rgb constants), or an unreadable description.
+    ValueError
+        If ``mi_bsdf`` was not loaded in an RGB variant.
+    """
+    import mitsuba as mi
+    variant = mi_bsdf.variant_name() if hasattr(mi_bsdf, "variant_name") else mi.variant()
+    if not str(variant).endswith("_rgb"):
+        raise ValueError(f"from_mitsuba needs a BSDF loaded in an RGB variant (e.g. scalar_rgb), got {variant!r}")
+    cls = mi_bsdf.class_name()
+    params = mi.traverse(mi_bsdf)
+    values = {k: params[k] for k in params.keys()}
+    return _build(cls, str(mi_bsdf), values, where)
