@@ -1,0 +1,405 @@
+"""Tests of harness.references (Mitsuba references), harness.stats (block z-tests) and the parity scenes.
+
+All renders are tiny (32×32, ≤ 256 spp). Statistical checks use fixed seeds; each states its
+false-alarm rate. Run: ``.venv/bin/pytest tests/test_references.py -x -q``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats as sps
+
+from harness import references as R
+from harness.stats import (block_reduce, block_ztest, save_error_images, sidak_level, ztest_mean)
+from transport.errors import SceneError
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "scenes"
+CBOX = SCENES / "pt" / "cbox_diffuse.xml"
+GLOSSY = SCENES / "pt" / "glossy.xml"
+TINY = {"width": 32, "height": 32}
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("refs")
+
+
+@pytest.fixture(scope="module")
+def cbox_ref(cache):
+    """Cornell box, 32×32, 256 spp in 16 passes, seed 0 (shared by several tests)."""
+    return R.render_reference(CBOX, spp=256, passes=16, seed=0, params=TINY, cache_dir=cache)
+
+
+def _copy_scene(src: Path, dst_dir: Path) -> Path:
+    """Copy a parity scene with its meshes folder into dst_dir."""
+    dst_dir.mkdir(parents=True, exist_ok=True)
+    shutil.copy(src, dst_dir / src.name)
+    if (src.parent / "meshes").is_dir() and not (dst_dir / "meshes").exists():
+        shutil.copytree(src.parent / "meshes", dst_dir / "meshes")
+    return dst_dir / src.name
+
+
+# ------------------------------------------------------------------------------------------------
+# Parity scenes and manifest
+# ------------------------------------------------------------------------------------------------
+
+def test01_scenes_are_reproducible(tmp_path):
+    """scenes/make_scenes.py regenerates the committed files byte for byte."""
+    sys.path.insert(0, str(SCENES))
+    try:
+        import make_scenes
+    finally:
+        sys.path.remove(str(SCENES))
+    written = make_scenes.generate(tmp_path)
+    assert len(written) == 6
+    for p in written:
+        committed = SCENES / p.relative_to(tmp_path)
+        assert committed.is_file(), f"{committed} is not committed (run python scenes/make_scenes.py)"
+        assert committed.read_bytes() == p.read_bytes(), f"{committed} differs from make_scenes.py output"
+
+
+def test02_scenes_declare_defaults_and_box_filter():
+    import xml.etree.ElementTree as ET
+    for xml in sorted((SCENES / "pt").glob("*.xml")):
+        root = ET.parse(xml).getroot()
+        defaults = {d.get("name") for d in root.iter("default")}
+        assert {"width", "height", "spp", "max_depth"} <= defaults, xml
+        assert [f.get("type") for f in root.iter("rfilter")] == ["box"], xml
+        text = xml.read_text()
+        for p in ("$width", "$height", "$spp", "$max_depth"):
+            assert p in text, (xml, p)
+
+
+def test03_manifest_schema():
+    import tomllib
+    m = tomllib.loads((SCENES / "pt.toml").read_text())["scene"]
+    assert {"cbox_diffuse", "pt_glossy", "pt_glass_mirror", "pt_point_env"} == set(m)
+    for name, e in m.items():
+        assert (SCENES / e["file"]).is_file(), name
+        assert e["application"] == "pt" and e["methods"] == ["pt"]
+        q = e["profile"]["quick"]
+        assert q["resolution"] == [64, 64] and q["reference_spp"] == 2048
+        assert q["samples"] == [4, 16, 64] and q["seconds"] == [0.5, 1.0, 2.0] and q["seeds"] == 3
+        # issue 3: the reference has >= 16x the samples of the largest equal-sample budget
+        for prof in e["profile"].values():
+            assert prof["reference_spp"] >= 16 * max(prof["samples"]), name
+
+
+def test04_scene_files_and_content_hash(tmp_path):
+    files = R.scene_files(GLOSSY)
+    assert files[0] == GLOSSY.resolve()
+    assert (SCENES / "pt" / "meshes" / "icosphere.obj").resolve() in files
+    scene = _copy_scene(GLOSSY, tmp_path)
+    h0 = R.scene_content_hash(scene)
+    assert h0 == R.scene_content_hash(scene)
+    assert h0 != R.scene_content_hash(scene, {"width": 32})
+    obj = tmp_path / "meshes" / "icosphere.obj"
+    obj.write_text(obj.read_text() + "# edited\n")
+    assert R.scene_content_hash(scene) != h0, "editing a referenced mesh must change the hash"
+
+
+def test05_pt_method_registered():
+    from harness.registry import get_method
+    spec = get_method("pt")
+    assert spec.application == "pt" and spec.role == "baseline" and not spec.biased
+    from baselines.pt import PathTracer
+    assert isinstance(spec.make(), PathTracer)
+
+
+# ------------------------------------------------------------------------------------------------
+# References
+# ------------------------------------------------------------------------------------------------
+
+def test10_reference_shapes_and_files(cbox_ref):
+    ref = cbox_ref
+    assert ref.image.shape == ref.variance.shape == (32, 32, 3)
+    assert ref.image.dtype == ref.variance.dtype == np.float32
+    assert ref.spp == 256 and ref.passes == 16 and ref.spp_per_pass == 16
+    assert ref.mitsuba_variant in ("llvm_ad_rgb", "scalar_rgb")
+    assert ref.path.is_file() and ref.path.name.startswith("cbox_diffuse-rgb-256spp-")
+    assert len(ref.pass_times) == 16 and ref.wall_time == pytest.approx(sum(ref.pass_times))
+    assert np.all(ref.variance >= 0) and np.all(np.isfinite(ref.image))
+    import OpenEXR
+    with OpenEXR.File(str(ref.path)) as f:
+        assert f.channels()["RGB"].pixels.dtype == np.float32  # float32 EXR, not the film's float16
+    back = R.load_reference(ref.path)
+    np.testing.assert_array_equal(back.image, ref.image)
+    np.testing.assert_array_equal(back.variance, ref.variance)
+    assert back.cache_hit and back.key == ref.key and back.spp == 256
+
+
+def test11_deterministic_for_seed(cbox_ref, tmp_path):
+    again = R.render_reference(CBOX, spp=256, passes=16, seed=0, params=TINY, cache_dir=tmp_path)
+    assert not again.cache_hit
+    np.testing.assert_array_equal(again.image, cbox_ref.image)
+    np.testing.assert_array_equal(again.variance, cbox_ref.variance)
+    other = R.render_reference(CBOX, spp=256, passes=16, seed=1, params=TINY, cache_dir=tmp_path)
+    assert not np.array_equal(other.image, cbox_ref.image)
+
+
+def test12_cache_hit_and_misses(tmp_path):
+    scene = _copy_scene(GLOSSY, tmp_path / "scene")
+    cache = tmp_path / "cache"
+    kw = dict(passes=4, params=TINY, cache_dir=cache)
+    a = R.render_reference(scene, spp=16, **kw)
+    b = R.render_reference(scene, spp=16, **kw)
+    assert not a.cache_hit and b.cache_hit and b.path == a.path
+    np.testing.assert_array_equal(a.image, b.image)
+    # spp change -> miss
+    c = R.render_reference(scene, spp=32, **kw)
+    assert not c.cache_hit and c.path != a.path
+    # scene-file change -> miss
+    scene.write_text(scene.read_text().replace('value="6, 5.6, 5"', 'value="6, 5.6, 5.1"'))
+    d = R.render_reference(scene, spp=16, **kw)
+    assert not d.cache_hit and d.key != a.key
+    # referenced mesh change -> miss
+    obj = scene.parent / "meshes" / "icosphere.obj"
+    obj.write_text(obj.read_text() + "# edited\n")
+    e = R.render_reference(scene, spp=16, **kw)
+    assert not e.cache_hit and e.key != d.key
+    # params and integrator are part of the key
+    f = R.render_reference(scene, spp=16, passes=4, params={**TINY, "max_depth": 3}, cache_dir=cache)
+    g = R.render_reference(scene, spp=16, integrator={"type": "path", "max_depth": 3}, **kw)
+    assert len({e.key, f.key, g.key}) == 3
+    assert R.render_reference(scene, spp=16, **kw).cache_hit
+
+
+def test13_variance_estimate_is_calibrated(cbox_ref, cache):
+    """z of two independent 256-spp renders is ~N(0,1) per pixel-channel.
+
+    3072 z values with per-pixel variances from 16 passes each (≈30 d.o.f. per pixel: t-like,
+    std ≈ 1.035). Tolerances: |mean| < 0.1 is 5.5 standard errors (1/√3072 = 0.018), std within
+    [0.9, 1.12] is ≥ 6 standard errors of the sample std (0.013) around 1.035; false-alarm rate
+    < 1e-6 for a calibrated estimate. A variance off by a factor 1.5 moves the std by ≥ 0.18.
+    """
+    other = R.render_reference(CBOX, spp=256, passes=16, seed=12345, params=TINY, cache_dir=cache)
+    v = cbox_ref.variance.astype(np.float64) + other.variance
+    m = v > 0
+    assert m.mean() > 0.95
+    z = (cbox_ref.image - other.image.astype(np.float64))[m] / np.sqrt(v[m])
+    assert abs(z.mean()) < 0.1, z.mean()
+    assert 0.9 < z.std() < 1.12, z.std()
+
+
+def test14_scalar_fallback_when_forced(cbox_ref, cache, monkeypatch):
+    """CMIS_MITSUBA_VARIANT=scalar renders with scalar_rgb; the image agrees with the default one.
+
+    Block z-test (4×4 blocks) at family false-alarm rate 1 %.
+    """
+    monkeypatch.setenv("CMIS_MITSUBA_VARIANT", "scalar")
+    assert R.mitsuba_variant("rgb") == "scalar_rgb" and R.mitsuba_variant("spectral") == "scalar_spectral"
+    s = R.render_reference(CBOX, spp=64, passes=8, seed=3, params=TINY, cache_dir=cache)
+    assert s.mitsuba_variant == "scalar_rgb"
+    res = block_ztest(s.image, s.variance, cbox_ref.image, cbox_ref.variance, block=4, alpha=0.01)
+    assert res.passed, res.summary()
+    monkeypatch.setenv("CMIS_MITSUBA_VARIANT", "bogus")
+    with pytest.raises(ValueError, match="CMIS_MITSUBA_VARIANT='bogus' is not valid"):
+        R.mitsuba_variant("rgb")
+
+
+def test15_equal_time_respects_budget():
+    """Passes accumulate until the summed render time reaches the budget: within one pass of it."""
+    seconds = 0.4
+    r = R.render_reference_equal_time(CBOX, seconds=seconds, spp_per_pass=2, params=TINY)
+    assert r.path is None and r.passes == len(r.pass_times) >= 2 and r.spp == 2 * r.passes
+    assert r.wall_time == pytest.approx(sum(r.pass_times))
+    assert r.wall_time >= seconds
+    assert r.wall_time - r.pass_times[-1] < seconds, "rendered a pass after the budget was spent"
+    capped = R.render_reference_equal_time(CBOX, seconds=60, spp_per_pass=2, params=TINY, max_passes=3)
+    assert capped.passes == 3
+    with pytest.raises(ValueError, match="seconds must be > 0"):
+        R.render_reference_equal_time(CBOX, seconds=0, spp_per_pass=2)
+
+
+def test16_integrator_override(cache):
+    """max_depth 1 shows only directly visible emitters: the light is the only nonzero region."""
+    d1 = R.render_reference(CBOX, spp=16, passes=2, params=TINY, cache_dir=cache,
+                            integrator={"type": "path", "max_depth": 1})
+    nonzero = (d1.image > 0).any(axis=-1).mean()
+    assert 0 < nonzero < 0.05, nonzero
+    with pytest.raises(ValueError, match="integrator override must be a dict with a 'type' key"):
+        R.render_reference(CBOX, spp=16, passes=2, cache_dir=cache, integrator={"max_depth": 1})
+
+
+def test17_bad_arguments(cache):
+    with pytest.raises(ValueError, match="passes must be >= 2 to estimate the variance, got 1"):
+        R.render_reference(CBOX, spp=16, passes=1, cache_dir=cache)
+    with pytest.raises(ValueError, match="spp must be a positive multiple of passes, got spp=10, passes=4"):
+        R.render_reference(CBOX, spp=10, passes=4, cache_dir=cache)
+    with pytest.raises(ValueError, match="unknown reference variant 'mono'"):
+        R.render_reference(CBOX, spp=16, passes=2, variant="mono", cache_dir=cache)
+
+
+def _one_line(exc) -> str:
+    msg = str(exc.value)
+    assert "\n" not in msg, msg
+    return msg
+
+
+def test18_malformed_xml_names_the_file(tmp_path, cache):
+    bad = tmp_path / "malformed.xml"
+    bad.write_text('<scene version="3.0.0">\n  <shape type="rectangle">\n</scene>\n')
+    with pytest.raises(SceneError) as exc:
+        R.render_reference(bad, spp=4, passes=2, cache_dir=cache)
+    msg = _one_line(exc)
+    assert msg.startswith(str(bad)) and "malformed.xml" in msg and "mismatch" in msg
+
+
+def test19_missing_mesh_names_the_file(tmp_path, cache):
+    scene = tmp_path / "nomesh.xml"
+    scene.write_text(GLOSSY.read_text())  # meshes/icosphere.obj is not beside it
+    with pytest.raises(SceneError) as exc:
+        R.render_reference(scene, spp=4, passes=2, params=TINY, cache_dir=cache)
+    msg = _one_line(exc)
+    assert msg.startswith(str(scene)) and "icosphere.obj" in msg and "not found" in msg
+    with pytest.raises(SceneError, match="scene file not found"):
+        R.render_reference(tmp_path / "absent.xml", spp=4, passes=2, cache_dir=cache)
+
+
+def test20_cbox_matches_mitsuba_builtin(cbox_ref):
+    """Our generated Cornell box renders like ``mi.cornell_box()`` with a box filter.
+
+    Block z-test (4×4 blocks) at family false-alarm rate 1 %; 256 spp in 8 passes.
+    """
+    import drjit as dr
+    import mitsuba as mi
+    prev = mi.variant()
+    mi.set_variant(R.mitsuba_variant("rgb"))
+    try:
+        d = mi.cornell_box()
+        d["sensor"]["film"].update(width=32, height=32, rfilter={"type": "box"})
+        scene = mi.load_dict(d)
+        passes = np.stack([np.asarray(mi.render(scene, spp=32, seed=1000 + k), dtype=np.float64)
+                           for k in range(8)])
+        dr.sync_thread()
+    finally:
+        if prev is not None:
+            mi.set_variant(prev)
+    img, var = passes.mean(0), passes.var(0, ddof=1) / 8
+    res = block_ztest(img, var, cbox_ref.image, cbox_ref.variance, block=4, alpha=0.01)
+    assert res.passed, res.summary()
+
+
+def test21_cli_prints_cache_path(tmp_path):
+    cmd = [sys.executable, "-m", "harness.references", str(CBOX), "--spp", "8", "--passes", "2",
+           "--param", "width=16", "--param", "height=16", "--cache-dir", str(tmp_path)]
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    path = Path(out.stdout.strip().splitlines()[-1])
+    assert path.is_file() and R.load_reference(path).image.shape == (16, 16, 3)
+    meta = json.loads(path.with_name(path.name.replace(".exr", ".json")).read_text())
+    assert meta["spp"] == 8 and meta["params"] == {"width": "16", "height": "16"}
+    bad = subprocess.run([sys.executable, "-m", "harness.references", str(tmp_path / "x.xml"),
+                          "--spp", "8"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "x.xml: scene file not found" in bad.stderr
+
+
+# ------------------------------------------------------------------------------------------------
+# harness.stats on synthetic Gaussian images
+# ------------------------------------------------------------------------------------------------
+
+def _mc_image(rng, truth, sigma, passes):
+    """Mean and variance-of-the-mean from ``passes`` Gaussian per-pass estimates of ``truth``."""
+    x = truth + sigma * rng.standard_normal((passes,) + truth.shape)
+    return x.mean(0), x.var(0, ddof=1) / passes
+
+
+def test30_sidak_level():
+    assert sidak_level(0.05, 1) == pytest.approx(0.05)
+    a1 = sidak_level(0.01, 192)
+    assert 1 - (1 - a1) ** 192 == pytest.approx(0.01, rel=1e-9)
+    with pytest.raises(ValueError, match=r"alpha must be in \(0, 1\), got 1.5"):
+        sidak_level(1.5, 3)
+
+
+def test31_block_reduce_partial_edges():
+    a = np.ones((30, 21, 2))
+    s, n = block_reduce(a, 8)
+    assert s.shape == (4, 3, 2) and n[..., 0].tolist()[3] == [48.0, 48.0, 30.0]
+    np.testing.assert_array_equal(s[..., 0], n[..., 0])
+
+
+def test32_false_alarm_rate_is_nominal():
+    """Family false-alarm rate ≈ α under the null, and per-test p-values are uniform.
+
+    1000 replicate pairs of 32×32×3 images (16 blocks × 3 channels), 8 passes each, α = 0.05:
+    the count of failures must lie in the central 99.9 % binomial(1000, 0.05) interval
+    (false-alarm rate of this check 0.1 %, plus the small t-inflation of estimated variances);
+    the pooled p-values pass a KS uniformity test at level 0.001.
+    """
+    rng = np.random.default_rng(20260001)
+    truth = rng.uniform(0.2, 1.0, (32, 32, 3))
+    sigma = 0.1 * truth
+    R_, alpha = 1000, 0.05
+    fails, pvals = 0, []
+    for _ in range(R_):
+        a, va = _mc_image(rng, truth, sigma, 8)
+        b, vb = _mc_image(rng, truth, sigma, 8)
+        res = block_ztest(a, va, b, vb, block=8, alpha=alpha)
+        fails += not res.passed
+        pvals.append(res.p_values.ravel())
+    lo, hi = sps.binom.ppf([0.0005, 0.9995], R_, alpha)
+    assert lo <= fails <= hi, (fails, lo, hi)
+    assert sps.kstest(np.concatenate(pvals), "uniform").pvalue > 1e-3
+
+
+def test33_power_against_two_percent_offset():
+    """A 2 % offset is detected in every one of 20 replicates.
+
+    Block std of the difference is 0.625 % of the value, so each of the 48 tests has z ≈ 3.2
+    against a Šidák threshold of 3.7 (α = 0.01): the miss probability per replicate is ≈ 2e-8,
+    so this check fails spuriously with probability < 1e-6.
+    """
+    rng = np.random.default_rng(20260002)
+    truth = rng.uniform(0.2, 1.0, (32, 32, 3))
+    sigma = 0.1 * truth
+    for _ in range(20):
+        a, va = _mc_image(rng, 1.02 * truth, 1.02 * sigma, 8)
+        b, vb = _mc_image(rng, truth, sigma, 8)
+        res = block_ztest(a, va, b, vb, block=8, alpha=0.01)
+        assert not res.passed and res.n_failed >= 1
+
+
+def test34_block_ztest_edge_cases(tmp_path):
+    z = np.zeros((16, 16, 3))
+    res = block_ztest(z, z, z, z)  # black, zero variance: equal -> pass
+    assert res.passed and res.n_blocks == 4 and res.n_tests == 12
+    img = z.copy()
+    img[3, 4, 1] = np.nan
+    res = block_ztest(img, z + 1e-4, z, z + 1e-4)
+    assert not res.passed and res.n_failed == 1 and res.worst_block == (0, 0)
+    one = z.copy()
+    one[10, 10] = 1.0
+    res = block_ztest(one, z, z, z)  # a difference with zero variance fails
+    assert not res.passed and res.worst_block == (1, 1)
+    with pytest.raises(ValueError, match="must have the same shape"):
+        block_ztest(z, z, z[:8], z[:8])
+    with pytest.raises(ValueError, match="img_var has negative entries"):
+        block_ztest(z, z - 1, z, z)
+    files = save_error_images(tmp_path / "err", one, z, img_var=z, ref_var=z + 1e-3, result=res, name="x")
+    names = {p.name for p in files}
+    assert {"x_img.exr", "x_ref.exr", "x_error.exr", "x_img.png", "x_ref.png", "x_error.png",
+            "x_pvalues.png", "x_pvalues.exr", "x_zscore.exr"} == names
+    assert all(p.stat().st_size > 0 for p in files)
+    assert np.allclose(R.read_exr(tmp_path / "err" / "x_error.exr"), one)
+
+
+def test35_ztest_mean():
+    """Null: N(1, 1) samples vs 1 (false-alarm rate 0.1 % at p ≥ 0.001); 0.1 shift: z ≈ 10."""
+    rng = np.random.default_rng(20260003)
+    x = rng.normal(1.0, 1.0, 10_000)
+    assert ztest_mean(x, expected=1.0).passed(1e-3)
+    shifted = ztest_mean(x, expected=1.1)
+    assert not shifted.passed(1e-3) and shifted.z < -7
+    m = ztest_mean(np.array([1.0, 2.0]), np.array([0.01, 0.04]), expected=np.array([1.0, 1.0]))
+    np.testing.assert_allclose(m.z, [0.0, 5.0])
+    with pytest.raises(ValueError, match="need at least 2 samples"):
+        ztest_mean(np.array([1.0]))
