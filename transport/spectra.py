@@ -327,7 +327,7 @@ def spectrum_from_mitsuba_params(params: dict, prefix: str) -> Spectrum:
     Recognised layouts (key suffixes after ``prefix``): ``.d65.values`` + ``.d65.range`` +
     ``.value`` (D65Spectrum: RGB or float emitters, scale folded into the D65 values),
     ``.wavelengths`` + ``.values`` (irregular), ``.range`` + ``.values`` (regular), ``.value``
-    alone as a float (uniform).
+    alone as a float (uniform) or as 3 Jakob–Hanika coefficients (an RGB reflectance).
 
     Raises
     ------
@@ -349,6 +349,8 @@ def spectrum_from_mitsuba_params(params: dict, prefix: str) -> Spectrum:
         return RegularSpectrum(rng[0], rng[1], vals)
     if val is not None and val.size == 1:
         return ConstantSpectrum(float(val[0]))
+    if val is not None and val.size == 3:
+        return RGBSpectrum(val)             # SRGBReflectanceSpectrum: Jakob-Hanika coefficients
     keys = sorted(k for k in params if k.startswith(prefix))
     raise ValueError(f"cannot rebuild a spectrum from Mitsuba parameters {keys} "
                      f"(supported: d65/irregular/regular/uniform)")
