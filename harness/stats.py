@@ -124,7 +124,8 @@ def block_reduce(a: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray]:
     return sums, counts
 
 
-def block_ztest(img, img_var, ref, ref_var, *, block: int = 8, alpha: float = 0.01) -> ZTestResult:
+def block_ztest(img, img_var, ref, ref_var, *, block: int = 8, alpha: float = 0.01,
+                rtol: float = 1e-5) -> ZTestResult:
     """Two-sided per-block z-test of ``img`` against ``ref`` with a Šidák correction.
 
     Parameters
@@ -139,6 +140,11 @@ def block_ztest(img, img_var, ref, ref_var, *, block: int = 8, alpha: float = 0.
         Family false-alarm rate for the whole image: under the null hypothesis (equal
         expectations, normal block means, known variances) the test fails with probability α
         (≤ α for the correlated channels of a block; see the module notes for estimated variances).
+    rtol : float, default 1e-5
+        Floating-point floor: ``(rtol·max(|m_img|, |m_ref|))²`` is added to each block's variance,
+        so that noiseless regions that differ only by float32 rounding pass (Mitsuba renders a
+        constant environment of 0.3 as 0.29999962). It is negligible against Monte Carlo noise
+        (block standard errors of parity tests are ~1e-3 relative).
 
     Returns
     -------
@@ -147,7 +153,7 @@ def block_ztest(img, img_var, ref, ref_var, *, block: int = 8, alpha: float = 0.
     Notes
     -----
     Block mean ``m = Σ x/n``, its variance ``v = Σ Var/n²`` (independent pixels: box filter);
-    ``z = (m_img − m_ref)/sqrt(v_img + v_ref)``; ``p = 2Φ(−|z|) = erfc(|z|/√2)``.
+    ``z = (m_img − m_ref)/sqrt(v_img + v_ref + (rtol·max|m|)²)``; ``p = 2Φ(−|z|) = erfc(|z|/√2)``.
     A block with zero total variance has ``p = 1`` if the means are equal, else ``p = 0``; a
     non-finite pixel (NaN/inf) makes its block's p-value 0.
     """
@@ -165,6 +171,8 @@ def block_ztest(img, img_var, ref, ref_var, *, block: int = 8, alpha: float = 0.
             raise ValueError(f"{name} has negative entries")
     if not 0 < alpha < 1:
         raise ValueError(f"alpha must be in (0, 1), got {alpha}")
+    if rtol < 0:
+        raise ValueError(f"rtol must be >= 0, got {rtol}")
 
     bad = ~(np.isfinite(img) & np.isfinite(ref) & np.isfinite(img_var) & np.isfinite(ref_var))
     d = np.where(bad, 0.0, img - ref)
@@ -172,8 +180,11 @@ def block_ztest(img, img_var, ref, ref_var, *, block: int = 8, alpha: float = 0.
     d_sum, n = block_reduce(d, block)
     v_sum, _ = block_reduce(v, block)
     bad_blk = block_reduce(bad.astype(np.float64), block)[0] > 0
+    m_img = block_reduce(np.where(bad, 0.0, img), block)[0] / n
+    m_ref = block_reduce(np.where(bad, 0.0, ref), block)[0] / n
     diff = d_sum / n                      # m_img − m_ref per block and channel
     var = v_sum / n**2                    # Var[m_img] + Var[m_ref]
+    var = var + (rtol * np.maximum(np.abs(m_img), np.abs(m_ref))) ** 2  # float32 rounding floor
     with np.errstate(divide="ignore", invalid="ignore"):
         z = np.where(var > 0, diff / np.sqrt(var), np.where(diff == 0, 0.0, np.inf * np.sign(diff)))
     p = special.erfc(np.abs(z) / np.sqrt(2.0))

@@ -380,6 +380,11 @@ def test34_block_ztest_edge_cases(tmp_path):
     one[10, 10] = 1.0
     res = block_ztest(one, z, z, z)  # a difference with zero variance fails
     assert not res.passed and res.worst_block == (1, 1)
+    # noiseless regions equal up to float32 rounding pass (Mitsuba: 0.3 -> 0.29999962) ...
+    sky = np.full((16, 16, 3), 0.3)
+    assert block_ztest(sky, z, np.float32(0.29999962) + z, z).passed
+    assert not block_ztest(sky, z, np.float32(0.29999962) + z, z, rtol=0).passed
+    assert not block_ztest(sky, z, 0.2999 + z, z).passed  # ... but not a 3e-4 difference
     with pytest.raises(ValueError, match="must have the same shape"):
         block_ztest(z, z, z[:8], z[:8])
     with pytest.raises(ValueError, match="img_var has negative entries"):
