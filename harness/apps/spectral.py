@@ -1,0 +1,36 @@
+"""Application "spectral" (paper §5): wavelength sampling for spectral rendering.
+
+Six methods, the paper's names: single-wavelength *Uniform* and *SpectralIS*, *HeroMIS* (Eq. 19),
+and ours *SMIS* (stratified), *SMIS_i* (independent) and *CMIS* (brute force over 512 wavelengths).
+"""
+from __future__ import annotations
+
+from harness.registry import MethodSpec, register
+
+
+def _lazy(module: str, cls: str):
+    def factory(**options):
+        import importlib
+        return getattr(importlib.import_module(module), cls)(**options)
+    factory.__name__ = f"make_{cls}"
+    return factory
+
+
+_METHODS = [
+    ("spec_uniform", "baselines.spectral", "SpectralUniform", "baseline", None,
+     "one wavelength per path, uniform on [360, 830] nm"),
+    ("spec_is", "baselines.spectral", "SpectralIS", "baseline", None,
+     "one wavelength per path from p(λ) ∝ CIE response × light spectra"),
+    ("hero_mis", "baselines.spectral", "HeroMIS", "baseline", None,
+     "hero wavelength (Wilkie et al. 2014), 4 rotated wavelengths, spectral MIS (Eq. 19)"),
+    ("spec_smis", "estimators.spectral", "SpectralSMIS", "ours", "hero_mis",
+     "SMIS over 4 stratified wavelengths from p(λ) (paper §5)"),
+    ("spec_smis_i", "estimators.spectral", "SpectralSMISIndependent", "ours", "hero_mis",
+     "SMIS over 4 independent wavelengths from p(λ)"),
+    ("spec_cmis", "estimators.spectral", "SpectralCMIS", "ours", "hero_mis",
+     "brute-force CMIS: marginal over 512 stratified wavelengths"),
+]
+
+SPECS = [register(MethodSpec(name=name, application="spectral", factory=_lazy(mod, cls), biased=False,
+                             requires=frozenset(), role=role, baseline_of=base, description=desc))
+         for name, mod, cls, role, base, desc in _METHODS]
