@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .sampling import dot, square_to_uniform_sphere, square_to_uniform_triangle
+from .sampling import dot, square_to_uniform_sphere
 
 __all__ = ["AreaEmitter", "PointEmitter", "ConstantEmitter", "RectLight", "DirectSample",
            "EmitterSet"]
@@ -104,6 +104,19 @@ class EmitterSet:
             if isinstance(e, AreaEmitter):
                 self.prim_emitter[e.prims] = i
         self.environment = next((i for i, e in enumerate(self.emitters) if e.is_environment), -1)
+        self._tables: dict = {}
+
+    def _area_tables(self, i):
+        """Per-triangle ``(cdf, v0, e1, e2, normal)`` of area emitter ``i`` (built once)."""
+        tab = self._tables.get(i)
+        if tab is None:
+            e = self.emitters[i]
+            tri = self.F[e.prims]
+            v0 = self.V[tri[:, 0]]
+            tab = (np.cumsum(e.areas), v0, self.V[tri[:, 1]] - v0, self.V[tri[:, 2]] - v0,
+                   self.face_normals[e.prims])
+            self._tables[i] = tab
+        return tab
 
     def __len__(self):
         return len(self.emitters)
@@ -120,25 +133,26 @@ class EmitterSet:
         nq = np.zeros((n, 3))
         if not self.emitters:
             return DirectSample(wi, dist, weight, pdf, delta, np.full(n, -1), q, nq)
-        idx = np.minimum(np.searchsorted(self.select_cdf, u_sel * self.select_cdf[-1], side="right"),
-                         len(self.emitters) - 1)
+        single = len(self.emitters) == 1
+        idx = np.zeros(n, np.int64) if single else np.minimum(
+            np.searchsorted(self.select_cdf, u_sel * self.select_cdf[-1], side="right"), len(self.emitters) - 1)
         for i, e in enumerate(self.emitters):
-            m = np.nonzero(idx == i)[0]
-            if len(m) == 0:
+            m = slice(None) if single else np.nonzero(idx == i)[0]
+            if not single and len(m) == 0:
                 continue
             sel = self.select_pmf[i]
             if isinstance(e, AreaEmitter):
                 # Pick a triangle proportional to area, then a uniform point on it.
-                cdf = np.cumsum(e.areas)
-                k = np.minimum(np.searchsorted(cdf, u2[m, 0] * cdf[-1], side="right"), len(cdf) - 1)
+                cdf, v0s, e1s, e2s, nrms = self._area_tables(i)
+                um = u2[m]
+                k = np.minimum(np.searchsorted(cdf, um[:, 0] * cdf[-1], side="right"), len(cdf) - 1)
                 # Reuse the remainder of u2[:, 0] for the barycentrics (Mitsuba's DiscreteDistribution.sample_reuse).
                 lo = np.where(k > 0, cdf[np.maximum(k - 1, 0)], 0.0)
-                u_re = np.clip((u2[m, 0] * cdf[-1] - lo) / e.areas[k], 0.0, 1.0 - 1e-16)
-                b1, b2 = square_to_uniform_triangle(np.stack([u_re, u2[m, 1]], axis=1))
-                tri = self.F[e.prims[k]]
-                v0, v1, v2 = self.V[tri[:, 0]], self.V[tri[:, 1]], self.V[tri[:, 2]]
-                pts = v0 * (1 - b1 - b2)[:, None] + v1 * b1[:, None] + v2 * b2[:, None]
-                nrm = self.face_normals[e.prims[k]]
+                u_re = np.clip((um[:, 0] * cdf[-1] - lo) / e.areas[k], 0.0, 1.0 - 1e-16)
+                t = np.sqrt(1.0 - u_re)
+                b1, b2 = 1.0 - t, t * um[:, 1]
+                pts = v0s[k] + e1s[k] * b1[:, None] + e2s[k] * b2[:, None]
+                nrm = nrms[k]
                 d = pts - p[m]
                 d2 = dot(d, d)
                 dd = np.sqrt(d2)

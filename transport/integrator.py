@@ -103,11 +103,16 @@ def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = Tr
     smooth = np.array([b.has_smooth for b in scene.bsdfs])[bsdf_ids]
     if active is not None:
         smooth &= active
-    idx = np.flatnonzero(smooth)
-    if len(idx) == 0:
-        return L, 0
-    ds = es.sample(p[idx], u_sel[idx], u2[idx])
-    f, pdf_b = eval_bsdf_world(scene, bsdf_ids[idx], ns[idx], wi_world[idx], ds.wi)
+    if smooth.all():  # the common case: no gathers
+        idx = slice(None)
+    else:
+        idx = np.flatnonzero(smooth)
+        if len(idx) == 0:
+            return L, 0
+        p, ng, ns, bsdf_ids, wi_world, u_sel, u2 = (p[idx], ng[idx], ns[idx], bsdf_ids[idx], wi_world[idx],
+                                                     u_sel[idx], u2[idx])
+    ds = es.sample(p, u_sel, u2)
+    f, pdf_b = eval_bsdf_world(scene, bsdf_ids, ns, wi_world, ds.wi)
     contrib = f * ds.weight
     live = np.any(contrib != 0, axis=1)
     if mis:
@@ -116,7 +121,7 @@ def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = Tr
     # Shadow rays only where something would be added.
     live_idx = np.flatnonzero(live)
     if len(live_idx):
-        pl, ngl, wil, dl = p[idx][live_idx], ng[idx][live_idx], ds.wi[live_idx], ds.dist[live_idx]
+        pl, ngl, wil, dl = p[live_idx], ng[live_idx], ds.wi[live_idx], ds.dist[live_idx]
         o = spawn_offset(pl, ngl, wil)
         finite = np.isfinite(dl)
         occl = np.zeros(len(live_idx), bool)

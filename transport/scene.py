@@ -119,6 +119,7 @@ class Scene:
     files: list = field(default_factory=list)
     _tracer: Any = field(default=None, repr=False)
     _emitter_set: Any = field(default=None, repr=False)
+    _edges: Any = field(default=None, repr=False)
 
     # ----- Derived structures (built lazily, not pickled) -----
     @property
@@ -134,8 +135,16 @@ class Scene:
             self._emitter_set = EmitterSet(self.emitters, self.vertices64, self.faces, self.face_normals)
         return self._emitter_set
 
+    def _face_edges(self):
+        if self._edges is None:
+            V = self.vertices64
+            v0 = V[self.faces[:, 0]]
+            self._edges = (v0, V[self.faces[:, 1]] - v0, V[self.faces[:, 2]] - v0)
+        return self._edges
+
     def __getstate__(self):
         state = dict(self.__dict__)
+        state["_edges"] = None
         state["_tracer"] = None
         state["_emitter_set"] = None
         return state
@@ -152,15 +161,15 @@ class Scene:
         """Turn a :class:`~transport.rays.Hit` into surface points (float64, barycentric)."""
         valid = hit.prim >= 0
         prim = np.where(valid, hit.prim, 0)
-        tri = self.faces[prim]
         b1, b2 = hit.u, hit.v
-        b0 = 1.0 - b1 - b2
-        V = self.vertices64
-        p = V[tri[:, 0]] * b0[:, None] + V[tri[:, 1]] * b1[:, None] + V[tri[:, 2]] * b2[:, None]
+        v0, e1, e2 = self._face_edges()
+        p = v0[prim] + e1[prim] * b1[:, None] + e2[prim] * b2[:, None]
         ng = self.face_normals[prim]
         ns = ng
         smooth = self.prim_smooth_normals[prim] & valid
         if smooth.any():
+            tri = self.faces[prim]
+            b0 = 1.0 - b1 - b2
             Nv = self.normals
             ns_i = (Nv[tri[:, 0]] * b0[:, None] + Nv[tri[:, 1]] * b1[:, None] + Nv[tri[:, 2]] * b2[:, None])
             ln = np.sqrt(np.einsum("ij,ij->i", ns_i, ns_i))
@@ -175,6 +184,17 @@ class Scene:
 # ---------------------------------------------------------------------------------------------
 # Loading
 # ---------------------------------------------------------------------------------------------
+
+def _needs_interpolation(V, F, N) -> np.ndarray:
+    """Per face: do the vertex normals differ from the face normal? (Mitsuba's rectangles and cubes
+    carry vertex normals equal to their face normals; interpolating those is wasted work.)"""
+    if N is None:
+        return np.zeros(len(F), bool)
+    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+    dev = np.abs(np.einsum("fkj,fj->fk", N[F], fn) - 1.0).max(axis=1)
+    return dev > 1e-6
+
 
 def _np(x) -> np.ndarray:
     return np.array(x, dtype=np.float64)
@@ -394,7 +414,7 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
         Vs.append(V)
         Fs.append(F + v_off)
         Ns.append(N)
-        smooth_flags.append(np.full(len(F), N is not None))
+        smooth_flags.append(_needs_interpolation(V, F, N))
         prim_shape.append(np.full(len(F), si, np.int32))
         prim_bsdf.append(np.full(len(F), b, np.int32))
         v_off += len(V)
