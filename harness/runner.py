@@ -39,7 +39,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from . import registry
-from .manifest import Manifest, ProfileSettings, SceneEntry, override_profile
+from .manifest import MIN_SEEDS, Manifest, ProfileSettings, SceneEntry, override_profile
 from .store import IDENTITY, ResultsStore, package_source_hash, stable_hash
 
 __all__ = ["Job", "Plan", "Deps", "SceneRun", "plan_sweep", "ensure_references", "run_sweep",
@@ -144,6 +144,7 @@ class Plan:
     scene_runs: list[SceneRun]
     jobs: list[Job]
     warnings: list[str] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
     time_limit_minutes: float | None = None
     jobs_default: int | None = None
 
@@ -217,8 +218,17 @@ def plan_sweep(manifest: Manifest, profile: str, *, scenes: list[str] | None = N
     used_methods: set[str] = set()
     for entry in entries:
         settings = override_profile(entry.profile(profile), seeds=seeds, **(overrides or {}))
+        if settings.seeds < MIN_SEEDS:
+            raise ValueError(f"seeds must be >= {MIN_SEEDS} (error bars), got {settings.seeds}")
         params = entry.scene_params(settings)
-        scene = deps.load_scene(str(entry.file), params)
+        try:
+            scene = deps.load_scene(str(entry.file), params)
+        except Exception as e:  # noqa: BLE001 - one broken scene does not stop the sweep
+            if scenes:
+                raise
+            plan.errors.append(f"scene {entry.name!r} ({entry.file}) cannot be loaded: "
+                               f"{type(e).__name__}: {e}; skipped")
+            continue
         features = frozenset(scene.features)
         # ----- Pick the methods -----
         if wanted is not None:
@@ -334,6 +344,21 @@ def _cached_scene(load_scene: Callable, path: str, params: dict):
     return scene
 
 
+_WARMED: set = set()
+
+
+def _warm_up(renderer, scene, job: Job) -> None:
+    """Before a process's first equal-time render of a scene × method, render one untimed pass,
+    so lazy imports, allocations and thread-pool start-up do not eat into the timed budget."""
+    from transport.result import Budget
+    key = (job.scene_file, stable_hash(job.params), job.method, job.method_hash)
+    if key in _WARMED:
+        return
+    renderer.render(scene, Budget(samples=max(1, int(getattr(renderer, "samples_per_pass", 1)))),
+                    seed=job.seed ^ 0x5EED)
+    _WARMED.add(key)
+
+
 def run_job(job: Job, deps: Deps = Deps()) -> tuple[dict, np.ndarray | None]:
     """Render one job and return ``(row, image)``; an exception becomes a failed row.
 
@@ -348,6 +373,8 @@ def run_job(job: Job, deps: Deps = Deps()) -> tuple[dict, np.ndarray | None]:
         scene = _cached_scene(deps.load_scene, job.scene_file, job.params)
         spec = deps.get_method(job.method)
         renderer = spec.make(**job.method_options)
+        if job.budget_kind == "seconds":
+            _warm_up(renderer, scene, job)
         result = renderer.render(scene, Budget.parse(job.budget_kind, job.budget_value),
                                  seed=job.seed)
         row.update(status="ok", error=None, samples=int(result.samples),
@@ -587,6 +614,8 @@ def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, sched
         todo.append(j)
     for w in plan.warnings:
         log.warning(w)
+    for e in plan.errors:
+        log.error(e)
     est = estimate_plan_seconds(todo, store, workers)
     log.info("plan '%s': %d job(s), %d already stored, %d to run (%d equal-sample, %d equal-time) "
              "on %s", plan.profile, len(plan.jobs), len(plan.jobs) - len(todo), len(todo),

@@ -1,0 +1,222 @@
+"""``cmis-bench``: the benchmark's command line (one verb per stage, asv style).
+
+Verbs::
+
+    cmis-bench list                 scenes of the manifests and registered methods
+    cmis-bench refs                 render (or load from cache) the Mitsuba references
+    cmis-bench sweep                run every missing job of a profile into the results store
+    cmis-bench report               write results/ from the store
+    cmis-bench bench                the Fig. 2 study + refs + sweep + report (what `make bench` runs)
+
+Errors in the user's request (unknown scene or method, a method that does not apply to a scene, a
+malformed manifest) print one line and exit with status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+import time
+from pathlib import Path
+
+log = logging.getLogger("cmis_bench")
+
+REPO = Path(__file__).resolve().parent.parent
+EXIT_USAGE = 2
+
+
+def _load_deps(spec: str | None):
+    from .runner import Deps
+    if not spec:
+        return Deps()
+    mod, _, attr = spec.partition(":")
+    return getattr(importlib.import_module(mod), attr or "DEPS")
+
+
+def _add_common(p: argparse.ArgumentParser, *, selection: bool = True, run: bool = True) -> None:
+    p.add_argument("--profile", default="quick",
+                   help="profile of the manifests: 'quick' (minutes, default) or 'paper' (hours)")
+    p.add_argument("--scenes-dir", type=Path, default=REPO / "scenes",
+                   help="directory of the scene manifests (default: %(default)s)")
+    p.add_argument("--store", type=Path, default=REPO / "cache" / "store",
+                   help="results store directory (default: %(default)s)")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv: debug)")
+    p.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    p.add_argument("--deps", help=argparse.SUPPRESS)  # tests: "module:DEPS" dependency injection
+    if selection:
+        p.add_argument("--scene", action="append", metavar="NAME",
+                       help="only this scene (repeatable); default: every scene of the profile")
+        p.add_argument("--method", action="append", metavar="NAME",
+                       help="only this method (repeatable); default: the methods each scene lists")
+        p.add_argument("--application", action="append", metavar="APP",
+                       help="only scenes of this application (pt, path_reuse, spectral, "
+                            "photon_planes; repeatable)")
+        p.add_argument("--seeds", type=int, help="seeds per method and budget (override; >= 3 "
+                                                 "for error bars)")
+        p.add_argument("--root-seed", type=int, help="root of every job's seed (default 0)")
+        p.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"),
+                       help="override every scene's resolution")
+        p.add_argument("--samples", type=int, nargs="+", metavar="N",
+                       help="override the equal-sample budgets")
+        p.add_argument("--seconds", type=float, nargs="+", metavar="S",
+                       help="override the equal-time budgets")
+        p.add_argument("--reference-spp", type=int, help="override the reference spp")
+        p.add_argument("--budget-kind", choices=("samples", "seconds"),
+                       help="only equal-sample ('samples') or only equal-time ('seconds') budgets")
+    if run:
+        p.add_argument("--jobs", "-j", type=int,
+                       help="local worker processes (default: profiles.toml, else the core "
+                            "count); equal-time jobs use at most one per core")
+        p.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run on a Dask distributed scheduler (e.g. tcp://host:8786) instead "
+                            "of the local pool")
+        p.add_argument("--no-progress", action="store_true", help="no progress bar")
+        p.add_argument("--keep-failed", action="store_true",
+                       help="do not rerun jobs whose stored row failed")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="cmis-bench",
+        description="Benchmark harness of 'Continuous Multiple Importance Sampling' (West et al. "
+                    "2020): equal-sample and equal-time sweeps against Mitsuba 3 references, a "
+                    "resumable results store, SMAPE tables and plots under results/.",
+        epilog="Examples: cmis-bench list; cmis-bench sweep --profile quick --scene cbox_diffuse "
+               "-j 2; cmis-bench report; cmis-bench sweep --scheduler tcp://head:8786")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    p = sub.add_parser("list", help="list scenes and registered methods")
+    _add_common(p, selection=False, run=False)
+    p = sub.add_parser("refs", help="render or load the Mitsuba references of the selected scenes")
+    _add_common(p, run=False)
+    p = sub.add_parser("sweep", help="run the missing jobs (scene x method x budget x seed)")
+    _add_common(p)
+    p = sub.add_parser("report", help="write tables and figures under results/ from the store")
+    _add_common(p, selection=False, run=False)
+    p.add_argument("--results", type=Path, default=REPO / "results",
+                   help="output directory (default: %(default)s)")
+    p.add_argument("--no-figures", action="store_true", help="tables only")
+    p = sub.add_parser("bench", help="Fig. 2 study + refs + sweep + report (make bench)")
+    _add_common(p)
+    p.add_argument("--results", type=Path, default=REPO / "results",
+                   help="output directory (default: %(default)s)")
+    p.add_argument("--no-fig2", action="store_true", help="skip the Fig. 2 study")
+    return ap
+
+
+def _setup_logging(args) -> None:
+    level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose > 1 else logging.INFO)
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+                        datefmt="%H:%M:%S", stream=sys.stderr)
+
+
+def _plan(args, deps):
+    from .manifest import load_manifests
+    from .runner import plan_sweep
+    manifest = load_manifests(args.scenes_dir)
+    overrides = {"resolution": args.resolution, "samples": args.samples, "seconds": args.seconds,
+                 "reference_spp": args.reference_spp}
+    if args.budget_kind == "samples":
+        overrides["seconds"] = ()
+    elif args.budget_kind == "seconds":
+        overrides["samples"] = ()
+    return plan_sweep(manifest, args.profile, scenes=args.scene, methods=args.method,
+                      applications=args.application, seeds=args.seeds, root_seed=args.root_seed,
+                      overrides=overrides, deps=deps)
+
+
+def cmd_list(args, deps) -> int:
+    from .manifest import load_manifests
+    manifest = load_manifests(args.scenes_dir)
+    print("Scenes:")
+    for e in sorted(manifest.scenes.values(), key=lambda e: (e.application, e.name)):
+        methods = ", ".join(e.methods) if e.methods else "(every method of the application)"
+        print(f"  {e.name:<24} {e.application:<14} profiles: {', '.join(sorted(e.profiles)):<12} "
+              f"methods: {methods}")
+    print("Methods:")
+    from .registry import APPLICATIONS
+    for app in APPLICATIONS:
+        for m in sorted(deps.methods_for(app), key=lambda m: m.name):
+            flags = [m.role] + (["biased"] if m.biased else [])
+            if m.baseline_of:
+                flags.append(f"vs {m.baseline_of}")
+            req = f" requires {sorted(m.requires)}" if m.requires else ""
+            print(f"  {m.name:<24} {app:<14} {', '.join(flags)}{req}  {m.description}")
+    return 0
+
+
+def cmd_refs(args, deps) -> int:
+    from .runner import ensure_references
+    from .store import ResultsStore
+    plan = _plan(args, deps)
+    for w in plan.warnings:
+        log.warning(w)
+    metas = ensure_references(plan, ResultsStore(args.store), deps=deps)
+    n = sum(1 for r in plan.scene_runs if r.methods)
+    log.info("references: %d of %d ready", len(metas), n)
+    return 0 if len(metas) == n else 1
+
+
+def cmd_sweep(args, deps) -> int:
+    from .runner import run_sweep
+    from .store import ResultsStore
+    plan = _plan(args, deps)
+    rows = run_sweep(plan, ResultsStore(args.store), jobs=args.jobs, scheduler=args.scheduler,
+                     deps=deps, retry_failed=not args.keep_failed, progress=not args.no_progress)
+    failed = sum(r["status"] != "ok" for r in rows)
+    if failed:
+        log.warning("%d job(s) failed; their rows record the error (see results/README.md after "
+                    "`cmis-bench report`)", failed)
+    return 0
+
+
+def cmd_report(args, deps) -> int:
+    from .report import write_reports
+    from .store import ResultsStore
+    write_reports(ResultsStore(args.store), args.results, profile=args.profile,
+                  figures=not args.no_figures)
+    return 0
+
+
+def cmd_bench(args, deps) -> int:
+    t0 = time.perf_counter()
+    if not args.no_fig2:
+        try:
+            fig2 = importlib.import_module("harness.fig2")
+        except ImportError as e:
+            log.warning("Fig. 2 study skipped: harness.fig2 is not available (%s)", e)
+        else:
+            log.info("Fig. 2 study -> %s", args.results / "fig2")
+            try:
+                fig2.run_fig2(args.results / "fig2")
+            except Exception as e:  # noqa: BLE001 - the sweep still runs
+                log.error("Fig. 2 study failed: %s: %s", type(e).__name__, e)
+    log.info("references + sweep of profile %r", args.profile)
+    cmd_sweep(args, deps)  # the sweep renders missing references first
+    args.no_figures = False
+    cmd_report(args, deps)
+    log.info("bench done in %.0f s; see %s", time.perf_counter() - t0, args.results / "README.md")
+    return 0
+
+
+COMMANDS = {"list": cmd_list, "refs": cmd_refs, "sweep": cmd_sweep, "report": cmd_report,
+            "bench": cmd_bench}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    _setup_logging(args)
+    try:
+        deps = _load_deps(args.deps)
+        return COMMANDS[args.command](args, deps)
+    except ValueError as e:  # a bad request: unknown scene/method, malformed manifest, ...
+        print(f"cmis-bench {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("cmis-bench: interrupted; finished jobs are in the store, rerun to resume",
+              file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
