@@ -1,0 +1,213 @@
+r"""SMIS path reuse (paper §4, eqs. 13–17; ``../shared/paper/NOTES.md`` §4.2–4.3).
+
+Every pixel's camera path is split at its first non-specular vertex ``x`` into a prefix ``ȳ`` and a
+suffix ``z̄`` (eq. 13). The suffixes of the neighbouring pixels are reused at each query vertex
+``x_i`` and combined with stochastic MIS over the neighbouring *prefixes* (the techniques), eq. 17:
+
+.. math::  ⟨I(ȳ_i)⟩_{SMIS} = \sum_{j∈S_i} f_l(ȳ_i, z̄_j) / \sum_{k∈S_i} p(z̄_j | ȳ_k).
+
+Derivation of what is exact (the estimator this module computes)
+----------------------------------------------------------------
+Write the suffix in the area measure of its first vertex ``z`` (normal ``m``) times the measure of
+the rest ``z̄'``. Prefix ``k`` samples ``z`` through its BSDF at ``x_k``:
+
+    p(z̄ | ȳ_k) = q_k(z) · p_rest(z̄' | z, ω_{z→x_k}),
+    q_k(z)     = p_σ(x_k; ω_o^k → ω_kz) · |m·ω_kz| / d_kz² · V(x_k, z),
+
+where ``p_rest`` is the pdf of the rest of the path, which depends on the incoming direction at
+``z`` (BSDF sampling at ``z``) and on nothing else of the prefix. The suffix integrand for query
+``i`` is
+
+    f_l(ȳ_i, z̄) = f_s(x_i; ω_o^i, ω_iz) |n_i·ω_iz| · V(x_i, z) |m·ω_iz| / d_iz² · f_rest(z̄' | ω_{z→x_i}).
+
+Conditioned on all prefixes, the neighbourhood ``S_i`` is fixed (it is chosen from prefix data and
+independent randomness only: positions, radii, masks, a random subset), and every suffix
+``z̄_j ~ p(·|ȳ_j)`` is drawn independently given its own prefix. Any weights with
+``Σ_{j∈S_i} w_j(z̄) = 1`` wherever ``f_l(ȳ_i, z̄) ≠ 0`` and ``w_j = 0`` where ``p(z̄|ȳ_j) = 0``
+therefore give the unbiased multi-sample MIS estimator ``Σ_j w_j(z̄_j) f_l(ȳ_i, z̄_j)/p(z̄_j|ȳ_j)``
+(Veach's eq. 9.4 with one sample per technique; the paper's App. B, eq. 33). The full balance
+heuristic would need ``p_rest`` of every ``k`` at ``z_j``; instead we take the balance heuristic on
+the first vertex only,
+
+    w_j(z̄) = q̃_j(z) / Σ_{k∈S_i} q̃_k(z),   q̃_k(z) = q_k(z) · s_k(z),
+
+which is a partition of unity over ``S_i`` for every ``z̄``. ``s_k(z) = 1`` when ``x_k`` lies on
+the same side of ``z``'s surface as ``x_i`` (else 0): a reflection-only BSDF at ``z`` continues into
+the hemisphere of the incoming direction, so a prefix on the other side cannot generate the rest
+``z̄'`` that query ``i`` integrates, and its weight must be 0 (condition C2). The query itself
+``i ∈ S_i`` covers the whole support of ``f_l(ȳ_i, ·)`` (it is the path tracer's own technique).
+Dividing, the factor ``q_j(z_j)`` and ``p_rest`` of the generating prefix cancel into
+
+    L_ind(x_i) = Σ_{j∈S_i}  f_s(x_i; ω_o^i, ω_ij)|n_i·ω_ij| · V(x_i,z_j) |m_j·ω_ij|/d_ij² · R_j(ω_{z_j→x_i})
+                            ─────────────────────────────────────────────────────────────
+                            Σ_{k∈S_i} p_σ(x_k; ω_o^k → ω_kj) |m_j·ω_kj| / d_kj² · V(x_k, z_j) · s_k
+
+with ``R_j(ω) = f_z(ω, ω_nee) nee_w + f_z(ω, ω_2) cont_L`` the suffix re-evaluated with the true
+BSDF at ``z_j`` for the new incoming direction and the rest of suffix ``j``'s own estimate
+(``transport.path_reuse_pass.suffix_radiance``): ``f_rest(·|ω_{z→x_i})/p_rest(·|ω_{z→x_j})``.
+This needs ``p_rest(·|ω_{z→x_j}) > 0`` wherever ``f_rest(·|ω_{z→x_i}) ≠ 0``, true for every
+non-delta BSDF on the same side; the MIS weights between z's NEE and BSDF sampling stay those of
+prefix ``j`` (a partition of unity for its rest integral). The ``|m_j·ω|`` factors do **not**
+cancel between numerator and denominator (the notes' §4.3 sketch drops them): they are the
+solid-angle-to-area Jacobians of different directions ``ω_ij`` and ``ω_kj``. Where ``z_j``'s BSDF
+has a delta lobe the suffix cannot be re-evaluated: for such ``z̄`` the weights are
+``w_j = [j = i]`` (still a partition of unity), so only the query's own suffix is used.
+
+With ``S_i = {i}`` the estimator is exactly the path tracer's ``f_s|cos| L̂_i / p_σ`` (the stored
+direction and distance are used for the generating prefix's own term).
+
+Variants
+--------
+* ``exact`` (``smis_exact``, unbiased): shadow rays for ``V(x_i, z_j)`` and every ``V(x_k, z_j)``
+  (``k ≠ j``), true BSDF at ``z_j``. Cost: ``|S_i|² − |S_i|`` shadow rays per query.
+* ``practical`` (``smis_practical``, biased, labelled so): visibility assumed (``V ≡ 1``) and the
+  suffix's BSDF value reused (``R_j = L̂_j``), the paper's speed-ups (notes §4.3).
+
+The pixel value is ``L_pre + α_i (direct_i + L_ind(x_i))`` where ``direct_i`` is the full-weight
+NEE at ``x_i`` (no MIS, so suffixes exclude emission at ``z``).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from transport.path_reuse_pass import ReuseVertices, suffix_radiance
+
+__all__ = ["smis_indirect"]
+
+
+def _normalize_rows(d):
+    dist2 = np.einsum("ij,ij->i", d, d)
+    dist = np.sqrt(dist2)
+    return d / np.where(dist > 0, dist, 1.0)[:, None], dist2
+
+
+def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
+                  occluded=None, chunk: int = 1 << 19, counters: dict | None = None) -> np.ndarray:
+    """SMIS estimate of the indirect radiance leaving each ``x_i`` towards its camera (eq. 17).
+
+    Parameters
+    ----------
+    rec : ReuseVertices
+        Pass-1 records.
+    idx : (n, K) int
+        Neighbourhoods from ``gather_neighbours`` (``idx[i, 0] == i``; ``−1`` empty).
+    bsdf : object
+        World-space BSDF adapter with ``eval_pdf(ids, n_s, w_in, w_out) -> (f·|cos θ_out| (m, 3),
+        pdf (m,))`` where ``w_in`` points towards the viewer and ``w_out`` towards the light
+        (Mitsuba's ``wi``/``wo``), and ``pdf(ids, n_s, w_in, w_out) -> (m,)``.
+    exact : bool
+        True: shadow rays and the true BSDF at ``z_j`` (unbiased); False: the practical variant.
+    occluded : callable, optional
+        ``occluded(p, ng_p, q, ng_q) -> bool (m,)``; required when ``exact``.
+    chunk : int
+        Upper bound on the ``pairs × K`` elements handled at once (bounds memory).
+    counters : dict, optional
+        Adds ``smis_pairs``, ``smis_pdf_evals``, ``shadow_rays``, ``smis_zero_denominator``.
+
+    Returns
+    -------
+    L_ind : (n, 3) float64, 0 for invalid rows.
+    """
+    idx = np.asarray(idx, np.int64)
+    n, K = idx.shape
+    if n != len(rec):
+        raise ValueError(f"neighbour table has {n} rows, records have {len(rec)}")
+    if exact and occluded is None:
+        raise ValueError("smis_indirect(exact=True) needs an occluded(p, ng_p, q, ng_q) callable")
+    out = np.zeros((n, 3))
+    rows = np.flatnonzero(rec.valid & (idx[:, 0] >= 0))
+    if len(rows) == 0:
+        return out
+    cnt = counters if counters is not None else {}
+    for key in ("smis_pairs", "smis_pdf_evals", "shadow_rays", "smis_zero_denominator"):
+        cnt.setdefault(key, 0)
+
+    # ----- Candidate pairs (query i, sample j) whose suffix carries radiance -----
+    J = idx[rows]                                                   # (m, K)
+    slot = np.broadcast_to(np.arange(K), J.shape)
+    ok = J >= 0
+    Jc = np.where(ok, J, 0)
+    if exact:
+        own = slot == 0
+        carries = np.where(own, np.any(rec.L_hat[Jc] != 0, axis=-1),
+                           rec.z_hit[Jc] & ~rec.z_delta[Jc]
+                           & (np.any(rec.nee_w[Jc] != 0, axis=-1) | np.any(rec.cont_L[Jc] != 0, axis=-1)))
+    else:
+        carries = np.any(rec.L_hat[Jc] != 0, axis=-1)
+    ok &= carries & rec.z_hit[Jc]
+    pi_all = np.broadcast_to(rows[:, None], J.shape)[ok]            # query rows
+    pj_all = J[ok]                                                  # sample rows
+    pa_all = slot[ok]                                               # slot of j in S_i (0: j == i)
+
+    step = max(1, chunk // K)
+    for s in range(0, len(pi_all), step):
+        pi, pj, pa = pi_all[s:s + step], pj_all[s:s + step], pa_all[s:s + step]
+        own = pa == 0
+        # ----- Numerator: connect x_i to z_j -----
+        w_ij, d2_ij = _normalize_rows(rec.z[pj] - rec.x[pi])
+        w_ij[own] = rec.wi[pi[own]]
+        d2_ij[own] = rec.t[pi[own]] ** 2
+        f_i, _ = bsdf.eval_pdf(rec.bsdf[pi], rec.n_s[pi], rec.wo[pi], w_ij)
+        f_i[own] = rec.f_wi[pi[own]]
+        cos_ij = np.abs(np.einsum("ij,ij->i", rec.z_ng[pj], w_ij))
+        if exact:
+            R = np.empty((len(pi), 3))
+            R[own] = rec.L_hat[pj[own]]
+            if (~own).any():
+                R[~own] = suffix_radiance(rec, pj[~own], -w_ij[~own], bsdf.eval_pdf)
+        else:
+            R = rec.L_hat[pj]
+        num = f_i * (cos_ij / np.where(d2_ij > 0, d2_ij, np.inf))[:, None] * R
+        live = np.any(num != 0, axis=1)
+        pi, pj, pa, own, num, w_ij = pi[live], pj[live], pa[live], own[live], num[live], w_ij[live]
+        P = len(pi)
+        if P == 0:
+            continue
+        cnt["smis_pairs"] += P
+
+        # ----- Denominator: Σ_k p_σ(x_k; ω_o^k → ω_kj) |m_j·ω_kj| / d_kj² (V s_k) -----
+        k = idx[pi]                                                 # (P, K); column 0 is i
+        kok = k >= 0
+        kc = np.where(kok, k, 0)
+        diag = kc == pj[:, None]                                    # the generating prefix
+        zj = np.broadcast_to(rec.z[pj][:, None, :], (P, K, 3)).reshape(-1, 3)
+        xk = rec.x[kc].reshape(-1, 3)
+        w_kj, d2_kj = _normalize_rows(zj - xk)
+        dg = diag.reshape(-1)
+        w_kj[dg] = rec.wi[kc.reshape(-1)[dg]]
+        d2_kj[dg] = rec.t[kc.reshape(-1)[dg]] ** 2
+        kf = kc.reshape(-1)
+        ev = kok.reshape(-1) & ~dg
+        pdf_k = np.zeros(P * K)
+        pdf_k[dg] = rec.pdf_wi[kf[dg]]
+        if ev.any():
+            pdf_k[ev] = bsdf.pdf(rec.bsdf[kf[ev]], rec.n_s[kf[ev]], rec.wo[kf[ev]], w_kj[ev])
+            cnt["smis_pdf_evals"] += int(ev.sum())
+        m_j = np.broadcast_to(rec.z_ng[pj][:, None, :], (P, K, 3)).reshape(-1, 3)
+        c_kj = np.einsum("ij,ij->i", m_j, w_kj)
+        c_ij = np.repeat(np.einsum("ij,ij->i", rec.z_ng[pj], w_ij), K)
+        side = (c_kj * c_ij) > 0                                    # s_k: same side of z_j as x_i
+        q = pdf_k * np.abs(c_kj) / np.where(d2_kj > 0, d2_kj, np.inf)
+        q = np.where(kok.reshape(-1) & (side | dg), q, 0.0)
+        V_num = np.ones(P)
+        if exact:
+            # Delta BSDF at z_j: weights [j = i] (only the query's own suffix, own slot).
+            delta = np.repeat(rec.z_delta[pj], K) & (np.tile(np.arange(K), P) != 0)
+            q = np.where(delta, 0.0, q)
+            test = (q > 0) & ~dg
+            if test.any():
+                blocked = occluded(xk[test], rec.n_g[kf[test]], zj[test], m_j[test])
+                cnt["shadow_rays"] += int(test.sum())
+                qt = q[test]
+                qt[blocked] = 0.0
+                q[test] = qt
+            q2 = q.reshape(P, K)
+            # The k = i term (column 0) carries V(x_i, z_j), which is the numerator's visibility.
+            V_num = np.where(own, 1.0, (q2[:, 0] > 0).astype(np.float64))
+        den = q.reshape(P, K).sum(axis=1)
+        good = den > 0
+        cnt["smis_zero_denominator"] += int(np.count_nonzero(~good))
+        contrib = num * (V_num / np.where(good, den, 1.0) * good)[:, None]
+        for c in range(3):
+            out[:, c] += np.bincount(pi, weights=contrib[:, c], minlength=n)
+    return out

@@ -1,0 +1,227 @@
+"""Path reuse (paper §4): SMIS over neighbouring prefixes, path space filtering, pass-1 records.
+
+Part 1 tests the gather and weighting core on synthetic records (planes, analytic Lambertian BSDFs,
+analytic answers); part 2 renders the path-reuse scenes against Mitsuba references.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import integrate, special
+
+from estimators.path_reuse import smis_indirect
+from transport.path_reuse_pass import (ReuseVertices, footprint_radius, gather_neighbours,
+                                       progressive_radius, suffix_radiance)
+
+
+# ---------------------------------------------------------------------------------------------
+# Synthetic world: prefixes on the floor z = 0 (normal +z, seen from above), suffix vertices on a
+# ceiling z = h facing down, whose outgoing radiance is L(z) = 1 + 0.5 cos(3 (z_x − c_x)).
+# ---------------------------------------------------------------------------------------------
+
+class Lambert:
+    """One-sided Lambertian BSDFs by id; id 2 is a 'specular' BSDF whose pdf is 0 everywhere."""
+
+    def __init__(self, albedo):
+        self.albedo = np.asarray(albedo, float)
+
+    def eval_pdf(self, ids, ns, w_in, w_out):
+        ci = np.einsum("ij,ij->i", ns, w_in)
+        co = np.einsum("ij,ij->i", ns, w_out)
+        ok = (ci > 0) & (co > 0) & (ids != 2)
+        f = np.where(ok[:, None], self.albedo[ids][:, None] / np.pi * co[:, None], 0.0) * np.ones(3)
+        return f, np.where(ok, co / np.pi, 0.0)
+
+    def pdf(self, ids, ns, w_in, w_out):
+        return self.eval_pdf(ids, ns, w_in, w_out)[1]
+
+
+RHO, RHO_Z, H = 0.7, 0.5, 0.1
+BSDF = Lambert([RHO, RHO_Z, 0.0])
+X_QUERY = 0.02
+OMEGA = 20.0
+
+
+def cosine_dirs(rng, n):
+    u = rng.random((n, 2))
+    r, phi = np.sqrt(u[:, 0]), 2 * np.pi * u[:, 1]
+    return np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1 - u[:, 0])], axis=1)
+
+
+def make_world(rng, worlds, per_world, *, spread=0.05, wall=None):
+    """Records for ``worlds`` independent copies 1000 apart; row w*per_world is the query."""
+    n = worlds * per_world
+    rec = ReuseVertices.empty(n)
+    cx = np.repeat(np.arange(worlds) * 1000.0, per_world)
+    off = rng.uniform(-spread, spread, (n, 2))
+    off[::per_world] = [X_QUERY, 0.0]
+    rec.valid[:] = True
+    rec.x = np.stack([cx + off[:, 0], off[:, 1], np.zeros(n)], axis=1)
+    rec.path_len[:] = 1.0
+    rec.alpha[:] = 1.0
+    w = cosine_dirs(rng, n)
+    rec.wi, rec.pdf_wi = w, w[:, 2] / np.pi
+    rec.f_wi = RHO / np.pi * w[:, 2:3] * np.ones(3)
+    rec.t = H / w[:, 2]
+    rec.z = rec.x + rec.t[:, None] * w
+    rec.z_hit[:] = True
+    rec.z_ns = np.tile([0.0, 0.0, -1.0], (n, 1))
+    rec.z_ng = rec.z_ns.copy()
+    rec.z_bsdf[:] = 1
+    rec.nee_wo = np.tile([0.0, 0.0, -1.0], (n, 1))
+    Lz = 1 + 0.5 * np.cos(OMEGA * (rec.z[:, 0] - cx))
+    rec.nee_w = (np.pi / RHO_Z * Lz)[:, None] * np.ones(3)
+    if wall is not None:
+        # A black vertical wall x = c_x + wall for 0 < z < H/2: the first hit where crossed.
+        s = (cx + wall - rec.x[:, 0]) / np.where(w[:, 0] != 0, w[:, 0], 1e-300)
+        blocked = (s > 0) & (s * w[:, 2] < H / 2)
+        rec.t = np.where(blocked, s, rec.t)
+        rec.z = rec.x + rec.t[:, None] * w
+        rec.z_ng[blocked] = rec.z_ns[blocked] = np.array([-1.0, 0.0, 0.0])
+        rec.nee_w[blocked] = 0.0
+    rec.L_hat = suffix_radiance(rec, np.arange(n), -rec.wi, BSDF.eval_pdf)
+    rec.check()
+    return rec, cx
+
+
+def wall_occluded(cx, wall):
+    def occluded(p, ng_p, q, ng_q):
+        c = np.round(p[:, 0] / 1000.0) * 1000.0 + wall
+        s = (c - p[:, 0]) / np.where(q[:, 0] != p[:, 0], q[:, 0] - p[:, 0], 1e-300)
+        zc = p[:, 2] + s * (q[:, 2] - p[:, 2])
+        return (s > 1e-9) & (s < 1 - 1e-9) & (zc > 0) & (zc < H / 2)
+    return occluded
+
+
+def truth_unoccluded():
+    """ρ (1 + 0.5 cos(3 x_q) E_θ[J0(3 H tanθ)]) with θ cosine-distributed (E over φ gives J0)."""
+    e, _ = integrate.quad(lambda th: special.j0(OMEGA * H * np.tan(th)) * 2 * np.sin(th) * np.cos(th),
+                          0, np.pi / 2, limit=400)
+    return RHO * (1 + 0.5 * np.cos(OMEGA * X_QUERY) * e)
+
+
+def ztest(samples, mu):
+    return (samples.mean() - mu) / (samples.std(ddof=1) / np.sqrt(len(samples)))
+
+
+# Error rate of every |z| < 3.89 check below: 1e-4 two-sided (normal approximation; 4000 worlds).
+Z_CRIT = 3.89
+
+
+def test01_radius_zero_is_exactly_pt():
+    rng = np.random.default_rng(1)
+    rec, _ = make_world(rng, 50, 40)
+    idx = gather_neighbours(rec.x, rec.valid, 0.0, cap=16, rng=rng)
+    assert np.all(idx[:, 1:] == -1) and np.all(idx[:, 0] == np.arange(len(rec)))
+    for exact in (False, True):
+        L = smis_indirect(rec, idx, BSDF, exact=exact, occluded=wall_occluded(None, 0.0))
+        np.testing.assert_allclose(L, rec.pt_indirect(), rtol=1e-13, atol=0)
+
+
+def test02_gather_contract():
+    rng = np.random.default_rng(2)
+    rec, _ = make_world(rng, 20, 64)
+    r = np.full(len(rec), 0.04)
+    rec.valid[5] = False
+    idx = gather_neighbours(rec.x, rec.valid, r, cap=8, rng=rng)
+    assert idx.shape == (len(rec), 8)
+    assert np.all(idx[5] == -1)
+    v = np.flatnonzero(rec.valid)
+    assert np.all(idx[v, 0] == v)
+    j = idx[v, 1:]
+    ok = j >= 0
+    d = np.linalg.norm(rec.x[np.where(ok, j, 0)] - rec.x[v][:, None], axis=-1)
+    assert np.all(d[ok] < 0.04) and not np.any(j[ok] == 5)
+    # No repeats within a row; the subset is random (two draws differ).
+    for row in j:
+        row = row[row >= 0]
+        assert len(np.unique(row)) == len(row)
+    idx2 = gather_neighbours(rec.x, rec.valid, r, cap=8, rng=np.random.default_rng(3))
+    assert not np.array_equal(idx, idx2)
+    with pytest.raises(ValueError, match='"max_neighbours" must be >= 1, got 0'):
+        gather_neighbours(rec.x, rec.valid, r, cap=0, rng=rng)
+    with pytest.raises(ValueError, match="gather radius must be finite and >= 0"):
+        gather_neighbours(rec.x, rec.valid, np.full(len(rec), np.nan), cap=4, rng=rng)
+    # accept mask (prefix-only) is honoured
+    idx3 = gather_neighbours(rec.x, rec.valid, r, cap=8, rng=rng, accept=lambda i, j: j % 2 == 0)
+    jj = idx3[:, 1:]
+    assert np.all(jj[jj >= 0] % 2 == 0)
+
+
+def test03_radius_helpers():
+    r = footprint_radius(np.array([1.0, 2.0]), width=100, x_fov_deg=90.0, pixels=6)
+    np.testing.assert_allclose(r, [0.12, 0.24])
+    np.testing.assert_allclose(progressive_radius(r, 3, 0.5), r / 2)
+    with pytest.raises(ValueError, match=r'"radius_alpha" must be in \[0, 1\), got 1.0'):
+        progressive_radius(r, 0, 1.0)
+    with pytest.raises(ValueError, match='"radius_px" must be >= 0, got -1'):
+        footprint_radius(np.ones(2), width=10, x_fov_deg=40, pixels=-1)
+
+
+@pytest.mark.parametrize("exact", [False, True])
+def test04_smis_unbiased_analytic(exact):
+    """Mean of the SMIS estimate at the query over 4000 independent worlds equals the integral."""
+    rng = np.random.default_rng(4 + exact)
+    W, N = 4000, 24
+    rec, _ = make_world(rng, W, N)
+    idx = gather_neighbours(rec.x, rec.valid, 0.1, cap=12, rng=rng)
+    assert (idx[::N] >= 0).sum(1).mean() > 10          # real reuse happens
+    L = smis_indirect(rec, idx, BSDF, exact=exact, occluded=lambda p, a, q, b: np.zeros(len(p), bool))
+    smis = L[::N, 0]
+    pt = rec.pt_indirect()[::N, 0]
+    mu = truth_unoccluded()
+    assert abs(ztest(pt, mu)) < Z_CRIT
+    assert abs(ztest(smis, mu)) < Z_CRIT
+    assert smis.var() < 0.5 * pt.var()                 # and reuse pays: variance at least halved
+
+
+def test05_exact_unbiased_with_occluder_practical_biased():
+    """A black wall blocks part of the ceiling: exact SMIS stays unbiased, assumed visibility leaks."""
+    rng = np.random.default_rng(6)
+    W, N, wall = 4000, 24, 0.03
+    rec, cx = make_world(rng, W, N, wall=wall)
+    idx = gather_neighbours(rec.x, rec.valid, 0.1, cap=12, rng=rng)
+    occ = wall_occluded(cx, wall)
+    pt = rec.pt_indirect()[::N, 0]
+    ex = smis_indirect(rec, idx, BSDF, exact=True, occluded=occ)[::N, 0]
+    pr = smis_indirect(rec, idx, BSDF, exact=False)[::N, 0]
+    # Paired differences per world are independent across worlds.
+    assert abs(ztest(ex - pt, 0.0)) < Z_CRIT
+    assert ztest(pr - pt, 0.0) > Z_CRIT                # leaks light past the wall: biased upwards
+
+
+def test06_stiff_cases_finite():
+    rng = np.random.default_rng(7)
+    rec, cx = make_world(rng, 30, 40)
+    n = len(rec)
+    # Back-facing neighbours (normal -z: pdf 0 for every reused direction) and 'specular' ones.
+    rec.n_s[1::7] = rec.n_g[1::7] = [0.0, 0.0, -1.0]
+    rec.bsdf[2::7] = 2
+    # Delta suffix vertices: exact reuse drops them, the query's own suffix still counts.
+    rec.z_delta[3::7] = True
+    idx = gather_neighbours(rec.x, rec.valid, 1e6, cap=16, rng=rng)  # huge radius: capped
+    assert idx.shape == (n, 16)
+    for exact in (False, True):
+        L = smis_indirect(rec, idx, BSDF, exact=exact, occluded=wall_occluded(cx, 10.0), chunk=256)
+        assert np.all(np.isfinite(L)) and np.all(L >= 0)
+        L_big = smis_indirect(rec, idx, BSDF, exact=exact, occluded=wall_occluded(cx, 10.0))
+        np.testing.assert_allclose(L, L_big, rtol=1e-12)   # chunking changes nothing
+    # A back-facing query's indirect light is 0 (its own pdf/f are 0), not NaN.
+    rec.f_wi[1::7] = 0.0
+    L = smis_indirect(rec, idx, BSDF, exact=True, occluded=wall_occluded(cx, 10.0))
+    assert np.all(L[1::7] == 0)
+    # Grazing: ceiling almost touching the floor plane direction (tiny cosines, tiny distances).
+    rec2, cx2 = make_world(rng, 10, 40, spread=0.5)
+    rec2.z[:, 2] = 1e-9
+    rec2.t = np.linalg.norm(rec2.z - rec2.x, axis=1)
+    idx2 = gather_neighbours(rec2.x, rec2.valid, 1.0, cap=8, rng=rng)
+    for exact in (False, True):
+        L = smis_indirect(rec2, idx2, BSDF, exact=exact, occluded=wall_occluded(cx2, 10.0))
+        assert np.all(np.isfinite(L))
+
+
+def test07_records_check_names_field():
+    rec = ReuseVertices.empty(4)
+    rec.t = np.zeros(3)
+    with pytest.raises(ValueError, match=r"ReuseVertices.t has 3 rows, expected 4"):
+        rec.check()
