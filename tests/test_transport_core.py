@@ -239,3 +239,57 @@ def test12_max_depth_semantics(box_scene):
     assert np.all(L1[~on_light] == 0)
     L0 = trace_paths(box_scene, o, d, np.random.default_rng(1), max_depth=0, tmax=tmax)
     assert np.all(L0 == 0)
+
+
+# ----- Emitter sampling: chi-square goodness of fit of NEE directions against the solid-angle pdf -----
+
+EMITTER_SCENE = """\
+<scene version="3.0.0">
+  <sensor type="perspective"><float name="fov" value="45"/>
+    <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="8"/><rfilter type="box"/></film>
+  </sensor>
+  <shape type="rectangle" id="light1">
+    <transform name="to_world"><scale x="0.8" y="0.3"/><rotate x="1" angle="90"/><translate y="1.5"/></transform>
+    <emitter type="area"><rgb name="radiance" value="1,1,1"/></emitter>
+  </shape>
+  <shape type="cube" id="light2">
+    <transform name="to_world"><scale value="0.2"/><translate x="1.2" y="0.3" z="-0.4"/></transform>
+    <emitter type="area"><rgb name="radiance" value="2,2,2"/><float name="sampling_weight" value="3"/></emitter>
+  </shape>
+  <emitter type="constant"><rgb name="radiance" value="0.1,0.1,0.1"/></emitter>
+</scene>
+"""
+
+
+def test13_emitter_sampling_chi2(tmp_path):
+    """NEE directions from a point follow the pdf that MIS evaluates (area lights with
+    sampling weights, a cube light seen from outside, and the environment). Šidák-corrected to a
+    family false-alarm rate of 1 % over the 2 reference points."""
+    from chi2 import chi2_test  # tests/ is on sys.path under pytest (rootdir-relative import)
+    p = tmp_path / "emitters.xml"
+    p.write_text(EMITTER_SCENE)
+    s = load_scene(p)
+    es = s.emitter_set
+    area_idx = [i for i, e in enumerate(s.emitters) if not e.is_environment]
+    for k, ref in enumerate([np.array([0.1, 0.0, 0.2]), np.array([0.9, 0.2, 0.5])]):
+        def sample(u, ref=ref):
+            ds = es.sample(np.tile(ref, (len(u), 1)), u[:, 0], u[:, 1:3])
+            return ds.wi, ds.pdf > 0
+
+        def pdf(w, ref=ref):
+            # Density of the mixture: the environment's (every direction) plus the area light's that
+            # the direction first hits on its front side (back-facing samples are invalid).
+            o = np.tile(ref, (len(w), 1))
+            hit = s.tracer.intersect(o, w)
+            si = s.surface_interaction(hit, o, w)
+            out = es.pdf_environment(len(w))
+            on = si.valid & (si.emitter >= 0) & (np.einsum("ij,ij->i", -w, si.ng) > 0)
+            out[on] += es.pdf_area(si.prim[on], o[on], si.p[on], si.ng[on])
+            return out
+
+        # quad_order 24: the pdf jumps at the lights' silhouettes, and a coarser cell quadrature
+        # misestimates the cells those edges cross by ~1 % of the light mass (a false alarm).
+        passed, p_value, details = chi2_test(sample, pdf, n=200_000, seed=10 + k, significance=0.01, quad_order=24,
+                                             test_count=2)
+        assert passed, (k, p_value, details)
+    assert len(area_idx) == 2
