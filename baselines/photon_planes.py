@@ -1,0 +1,101 @@
+"""Photon-plane baselines for single scattering (Deng et al. 2019; CMIS paper §6, NOTES §6.2–6.3).
+
+Three prior estimators over the shared generator/gatherer of :mod:`transport.photon_planes`:
+
+* :class:`AnalyticPhotonPlanes` (``"pp_analytic"``) — the closed-form orientation weight of eq. 26
+  (the chord length ``‖e‖`` assumed independent of the orientation); the baseline the tables
+  compare against (the authors' ``cmis`` strategy).
+* :class:`UAlphaPhotonPlanes` (``"pp_ualpha"``) — random orientation, no orientation MIS
+  (``CMIS_u``; the authors' ``ualpha``).
+* :class:`DiscreteMISPhotonPlanes` (``"pp_dmis"``) — the balance heuristic over three fixed plane
+  families: u-aligned (``UT``), v-aligned (``VT``) and light-translated (``UV``) planes (the
+  authors' ``discrete_mis``).
+
+All three are unbiased. See :class:`transport.photon_planes.PhotonPlaneRenderer` for the pipeline
+and the parameters (``samples_per_pass`` planes per pass, ``chunk``).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from transport.photon_planes import (UALPHA, UT, UV, VT, PhotonPlaneRenderer, jacobian,
+                                     orientation_mean_jacobian)
+
+__all__ = ["UAlphaPhotonPlanes", "AnalyticPhotonPlanes", "DiscreteMISPhotonPlanes"]
+
+
+class UAlphaPhotonPlanes(PhotonPlaneRenderer):
+    """Photon planes with a uniformly random orientation and no MIS (``CMIS_u``, eq. 22).
+
+    Each hit contributes ``W / J`` with the stored weight ``W = π L_e A / ‖e‖`` and
+    ``J = |(ê × ω_l)·ω_e|``, which diverges where the camera ray runs parallel to the plane.
+    See ``PhotonPlaneRenderer`` for the parameters.
+    """
+
+    name = "pp_ualpha"
+
+    def hit_factor(self, planes, hits, setup, counts, rng):
+        A = setup.lights.area[hits.light]
+        return np.pi * A / (hits.len0 * hits.J)
+
+
+class AnalyticPhotonPlanes(PhotonPlaneRenderer):
+    """Photon planes weighted by the closed-form CMIS orientation weight (eq. 26).
+
+    ``w = J / ((2/π) sqrt(((u × ω_l)·ω_e)² + ((v × ω_l)·ω_e)²))`` replaces ``1/J`` by the inverse
+    mean Jacobian over orientations, so each hit contributes ``W / ((2/π) sqrt(a² + b²))``. The
+    weight is exact CMIS balance heuristic only if ``‖e‖`` were constant; it is a valid partition of
+    unity over orientations either way, so the estimator is unbiased.
+    See ``PhotonPlaneRenderer`` for the parameters.
+    """
+
+    name = "pp_analytic"
+
+    def hit_factor(self, planes, hits, setup, counts, rng):
+        L = setup.lights
+        A = L.area[hits.light]
+        mean_J = orientation_mean_jacobian(L.u[hits.light], L.v[hits.light], hits.omega_l, hits.omega_e)
+        # sqrt(a² + b²) >= J mathematically; guard against rounding so the factor stays finite.
+        den = np.maximum(mean_J, (2.0 / np.pi) * hits.J)
+        return np.pi * A / (hits.len0 * den)
+
+
+class DiscreteMISPhotonPlanes(PhotonPlaneRenderer):
+    """Balance heuristic over the fixed plane families UT, VT and UV (multi-sample MIS, eq. 4).
+
+    A pass of ``n`` planes generates ``n_t`` planes of each family (``n // 3``, the remainder going
+    to UT then VT). For a path through light point ``x0``, direction ``ω_l`` and photon distance
+    ``t``, the families' densities (per unit of the shared path measure) are
+
+    * ``q_UT = T̄(t) |(u × ω_l)·ω_e| / (π v_l)``, ``q_VT = T̄(t) |(v × ω_l)·ω_e| / (π u_l)``
+      (``T̄(t) = e^{-σ̄ t}``: the probability that the truncated plane reaches ``t``);
+    * ``q_UV = σ_uv e^{-σ_uv t} |n·ω_e| / π`` (the translation distance is sampled),
+
+    and every hit contributes ``f / Σ_s n_s q_s``. See ``PhotonPlaneRenderer`` for the parameters.
+    """
+
+    name = "pp_dmis"
+    families = (UT, VT, UV)
+
+    def plane_counts(self, n):
+        if n < 3:
+            raise ValueError(f"pp_dmis needs at least 3 planes per pass (one per family), got {n}")
+        base, rem = divmod(int(n), 3)
+        return {k: base + (i < rem) for i, k in enumerate(self.families)}
+
+    def hit_factor(self, planes, hits, setup, counts, rng):
+        L, med = setup.lights, setup.medium
+        li = hits.light
+        t = hits.t_ph
+        T_bar = np.exp(-med.sigma_bar * t)
+        q = {
+            UT: T_bar * jacobian(L.u[li], hits.omega_l, hits.omega_e) / (np.pi * L.vl[li]),
+            VT: T_bar * jacobian(L.v[li], hits.omega_l, hits.omega_e) / (np.pi * L.ul[li]),
+            UV: med.sigma_uv * np.exp(-med.sigma_uv * t) * np.abs(
+                np.einsum("ij,ij->i", L.n[li], hits.omega_e)) / np.pi,
+        }
+        den = sum(counts[k] * q[k] for k in self.families)
+        # The own family's length probability (S = N · P_len,own / Σ n_s q_s, see the module notes).
+        p_len = np.where(hits.kind == UV, med.sigma_uv * np.exp(-med.sigma_uv * t), T_bar)
+        n_total = float(sum(counts.values()))
+        return np.where(den > 0, n_total * p_len / np.where(den > 0, den, 1.0), 0.0)

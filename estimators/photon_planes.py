@@ -1,0 +1,128 @@
+"""SMIS over photon-plane orientations (CMIS paper §6, eqs. 12 and 24–27; NOTES §3.4 and §6.2).
+
+One plane is generated per sample (uniform light point ``x0``, orientation ``α``, emission
+direction ``ω_l``, truncated length). At each of its hits, ``k − 1`` *virtual* orientations
+``α_j`` through the **same light point** describe the same path; the hit is weighted by the
+balance heuristic over the ``k`` orientations (one-sample SMIS with ``P = 1/k``, eq. 12):
+
+    ⟨I⟩ = k f(x̄) / Σ_j p(x̄ | α_j).
+
+* :class:`SMISJacobianPhotonPlanes` (``"pp_smis_jacobian"``): the pdfs use only the Jacobian,
+  ``p(x̄|α_j) ∝ J(ê_j)`` — the approximation of eq. 26 (``‖e‖`` constant) — which gives the
+  per-hit factor ``k W / Σ_j J(ê_j)``. Any partition of unity over the sampled set is unbiased, so
+  the approximation costs variance, not bias.
+* :class:`SMISAllPhotonPlanes` (``"pp_smis_all"``): the exact balance heuristic,
+  ``p(x̄|α_j) ∝ ‖e_j‖ J(ê_j)`` with the true chord lengths, factor ``k π L_e A / Σ_j ‖e_j‖ J(ê_j)``.
+
+Virtual orientations are stratified, ``α_j = π ((ξ_α + j/k) mod 1)`` (the authors' ``-x``), or
+independent uniform (``stratified=False``); both keep the generating orientation uniformly one of
+the ``k`` members of an exchangeable set, which is what unbiasedness needs (NOTES §3.3–3.4).
+The cost is ``k`` Jacobians (and for SMIS-all ``k`` chord clippings) per hit.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from transport.photon_planes import PhotonPlaneRenderer, chord_through, jacobian, light_local
+
+__all__ = ["SMISJacobianPhotonPlanes", "SMISAllPhotonPlanes", "virtual_orientations",
+           "smis_orientation_pdfs", "smis_weights"]
+
+
+def virtual_orientations(alpha_u: np.ndarray, k: int, *, stratified: bool = True,
+                         rng: np.random.Generator | None = None) -> np.ndarray:
+    """Orientations ``(m, k)`` in ``[0, π)``; column 0 is the generating one ``π ξ_α``.
+
+    Parameters
+    ----------
+    alpha_u : ndarray (m,)
+        The generating plane's primary sample ``ξ_α ∈ [0, 1)``.
+    k : int
+        Number of orientations (>= 1).
+    stratified : bool
+        ``α_j = π ((ξ_α + j/k) mod 1)`` if True, else ``α_j = π U`` (i.i.d., needs ``rng``).
+    """
+    if k < 1:
+        raise ValueError(f"SMIS needs k >= 1 orientations, got {k}")
+    a = np.asarray(alpha_u, np.float64)[:, None]
+    if stratified:
+        xi = np.mod(a + np.arange(k)[None, :] / k, 1.0)
+    else:
+        if rng is None:
+            raise ValueError("random virtual orientations need an rng")
+        xi = np.concatenate([a, rng.random((len(a), k - 1))], axis=1)
+    return np.pi * xi
+
+
+def smis_orientation_pdfs(x_local: np.ndarray, alphas: np.ndarray, u: np.ndarray, v: np.ndarray,
+                          ul: np.ndarray, vl: np.ndarray, omega_l: np.ndarray, omega_e: np.ndarray,
+                          *, exact: bool):
+    """Per-orientation pdfs of the path, up to a factor common to all orientations.
+
+    Returns ``(m, k)``: ``‖e_j‖ J(ê_j)`` if ``exact`` (``p(x̄|α_j) = p(ω_l) ‖e_j‖/A · J_j``
+    without the common factors) else ``J(ê_j)`` (eq. 26's approximation).
+    """
+    c, s = np.cos(alphas), np.sin(alphas)
+    ehat = c[..., None] * u[:, None, :] + s[..., None] * v[:, None, :]
+    J = jacobian(ehat, omega_l[:, None, :], omega_e[:, None, :])
+    if not exact:
+        return J
+    s_m, s_p = chord_through(x_local[:, None, :], np.stack([c, s], axis=-1), ul[:, None], vl[:, None])
+    return (s_m + s_p) * J
+
+
+def smis_weights(pdfs: np.ndarray) -> np.ndarray:
+    """Balance-heuristic weights ``p_i / Σ_j p_j`` over the last axis (rows summing to zero give 0)."""
+    tot = pdfs.sum(axis=-1, keepdims=True)
+    return np.where(tot > 0, pdfs / np.where(tot > 0, tot, 1.0), 0.0)
+
+
+class _SMISPhotonPlanes(PhotonPlaneRenderer):
+    """Shared SMIS machinery. Parameters: ``k`` (orientations, default 2), ``stratified``
+    (default True), plus those of ``PhotonPlaneRenderer``."""
+
+    exact: bool = NotImplemented
+
+    def __init__(self, *, k: int = 2, stratified: bool = True, **options):
+        if int(k) != k or k < 1:
+            raise ValueError(f'"k" must be an integer >= 1, got {k!r}')
+        super().__init__(**options)
+        self.k = int(k)
+        self.stratified = bool(stratified)
+
+    def hit_factor(self, planes, hits, setup, counts, rng):
+        L = setup.lights
+        li = hits.light
+        A = L.area[li]
+        # The generating plane's own pdf term, exactly as the gatherer measured it ...
+        own = hits.len0 * hits.J if self.exact else hits.J
+        if self.k == 1:
+            return np.pi * A / (hits.len0 * hits.J)
+        # ... plus the k − 1 virtual orientations through the same light point.
+        alphas = virtual_orientations(planes.alpha_u[hits.plane], self.k, stratified=self.stratified,
+                                      rng=rng)[:, 1:]
+        x_local = light_local(L, li, hits.p_light)
+        others = smis_orientation_pdfs(x_local, alphas, L.u[li], L.v[li], L.ul[li], L.vl[li],
+                                       hits.omega_l, hits.omega_e, exact=self.exact)
+        den = own + others.sum(axis=1)
+        num = self.k * np.pi * A
+        if not self.exact:
+            num = num / hits.len0       # k W / Σ_j J_j with W = π L_e A / ‖e‖
+        return num / den
+
+
+class SMISJacobianPhotonPlanes(_SMISPhotonPlanes):
+    """SMIS over ``k`` orientations with Jacobian-only pdfs (``"pp_smis_jacobian"``):
+    per-hit factor ``k W / Σ_j J(ê_j)``. Options ``k`` (default 2) and ``stratified`` (default True)."""
+
+    name = "pp_smis_jacobian"
+    exact = False
+
+
+class SMISAllPhotonPlanes(_SMISPhotonPlanes):
+    """SMIS over ``k`` orientations with the exact pdfs ``‖e_j‖ J(ê_j)`` (``"pp_smis_all"``):
+    per-hit factor ``k π L_e A / Σ_j ‖e_j‖ J(ê_j)``. Options ``k`` (default 2) and
+    ``stratified`` (default True)."""
+
+    name = "pp_smis_all"
+    exact = True

@@ -1,0 +1,47 @@
+"""Application "photon_planes" (paper §6): single scattering with photon planes.
+
+Baselines (``baselines/photon_planes.py``): the eq. 26 analytic orientation weight (the baseline
+every table's ratios refer to), random orientation without MIS (``CMIS_u``) and discrete MIS over
+fixed plane families. Ours (``estimators/photon_planes.py``): SMIS over k = 2 and 4 stratified
+orientations, with Jacobian-only pdfs and with the exact pdfs. ``ss_bruteforce``
+(``estimators/single_scatter_ref.py``) is the independent cross-check. Budgets are in planes.
+"""
+from __future__ import annotations
+
+from harness.registry import MethodSpec, register
+
+REQUIRES = frozenset({"medium", "rect_light"})
+
+
+def _lazy(module: str, cls: str):
+    def factory(**options):
+        import importlib
+        return getattr(importlib.import_module(module), cls)(**options)
+    factory.__name__ = f"make_{cls}"
+    return factory
+
+
+_METHODS = [
+    ("pp_analytic", "baselines.photon_planes", "AnalyticPhotonPlanes", "baseline", None, {},
+     "photon planes, closed-form CMIS orientation weight (eq. 26, chord length assumed constant)"),
+    ("pp_ualpha", "baselines.photon_planes", "UAlphaPhotonPlanes", "baseline", None, {},
+     "photon planes, random orientation, no orientation MIS (CMIS_u)"),
+    ("pp_dmis", "baselines.photon_planes", "DiscreteMISPhotonPlanes", "baseline", None, {},
+     "photon planes, balance heuristic over u-aligned, v-aligned and light-translated planes"),
+    ("pp_smis_jacobian_k2", "estimators.photon_planes", "SMISJacobianPhotonPlanes", "ours", "pp_analytic",
+     {"k": 2}, "SMIS over 2 stratified orientations, Jacobian-only pdfs"),
+    ("pp_smis_jacobian_k4", "estimators.photon_planes", "SMISJacobianPhotonPlanes", "ours", "pp_analytic",
+     {"k": 4}, "SMIS over 4 stratified orientations, Jacobian-only pdfs"),
+    ("pp_smis_all_k2", "estimators.photon_planes", "SMISAllPhotonPlanes", "ours", "pp_analytic",
+     {"k": 2}, "SMIS over 2 stratified orientations, exact pdfs with the true chord lengths"),
+    ("pp_smis_all_k4", "estimators.photon_planes", "SMISAllPhotonPlanes", "ours", "pp_analytic",
+     {"k": 4}, "SMIS over 4 stratified orientations, exact pdfs with the true chord lengths"),
+    ("ss_bruteforce", "estimators.single_scatter_ref", "BruteForceSingleScatter", "reference", None,
+     {"samples_scale": 1.0 / 64.0},
+     "brute-force single scattering (distance sampling + MIS light/phase sampling); "
+     "budgets in planes are converted to spp at 64 planes per spp"),
+]
+
+SPECS = [register(MethodSpec(name=name, application="photon_planes", factory=_lazy(mod, cls), biased=False,
+                             requires=REQUIRES, role=role, baseline_of=base, options=opts, description=desc))
+         for name, mod, cls, role, base, opts, desc in _METHODS]

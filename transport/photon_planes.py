@@ -1,0 +1,714 @@
+"""Photon planes for single scattering from rectangular lights (Deng et al. 2019; CMIS paper §6).
+
+Shared machinery of every photon-plane method, baselines and estimators alike:
+
+* :func:`generate_planes` — the plane generator of ``../shared/paper/NOTES.md`` §6.2 (the authors'
+  ``plane_single.rs``): a uniformly chosen light, a cosine-sampled emission direction ``ω_l``, a
+  length truncated by an exponential sample of ``σ̄`` (the truncation replaces the photon-side
+  transmittance by an indicator), and one of four plane families — ``UALPHA`` (uniform point,
+  uniform orientation ``α``, the chord through the rectangle), ``UT``/``VT`` (a whole light edge
+  swept along ``ω_l``) and ``UV`` (the light translated by a free-flight distance).
+* :func:`gather_planes` — every plane intersection along every camera ray up to its first
+  surface. Planes are rasterised into the (pinhole) image: each plane is clipped to the near plane,
+  projected, and for every image row its exact x-extent gives the candidate pixels; each candidate is
+  then tested exactly against that pixel's jittered ray (float64). Work is chunked so memory stays
+  bounded. Visibility between the point on the camera ray and the point on the light chord uses the
+  scene's embreex tracer.
+* :class:`PhotonPlaneRenderer` — the :class:`~transport.progressive.ProgressiveRenderer` pipeline
+  (camera rays with per-pass jitter, plane generation, gathering); a strategy implements only
+  :meth:`PhotonPlaneRenderer.plane_counts` and :meth:`PhotonPlaneRenderer.hit_factor`.
+
+Notation (NOTES §6): light origin ``o``, unit edges ``u``, ``v`` with lengths ``u_l``, ``v_l``,
+area ``A``, normal ``n = u × v``; plane edges ``e0`` (the chord ``e``, length ``‖e‖``) and ``e1``
+(``ω_l`` times the truncated length); camera ray direction ``ω_e``; Jacobian
+``J = |(ê × ω_l)·ω_e|``. A hit's contribution is
+
+    L_e · σ_s · ρ · T(t_cam) · V · [T(t)/P_len(t)] · S / N_planes · N_lights,
+
+where ``t`` is the photon-side distance, ``P_len`` the probability (density, for ``UV``) of the
+plane reaching ``t`` and ``S`` the strategy's grey factor (``S = π A / (‖e‖ J)`` for random
+orientation without MIS, eq. 22).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import SceneError
+from .media import phase_eval, sampling_coefficient
+from .progressive import PassTimer, ProgressiveRenderer
+from .sampling import build_frame, square_to_cosine_hemisphere
+
+__all__ = [
+    "UALPHA", "UT", "VT", "UV", "KIND_NAMES",
+    "LightArrays", "MediumParams", "PlaneSet", "CameraView", "PlaneHits",
+    "chord_through", "generate_planes", "gather_planes", "camera_view",
+    "jacobian", "analytic_orientation_weight", "orientation_mean_jacobian", "PhotonPlaneRenderer",
+    "PhotonPlaneSetup", "photon_plane_setup", "light_local",
+]
+
+UALPHA, UT, VT, UV = 0, 1, 2, 3
+KIND_NAMES = {UALPHA: "ualpha", UT: "ut", VT: "vt", UV: "uv"}
+
+
+# ---------------------------------------------------------------------------------------------
+# Inputs: lights, medium, camera
+# ---------------------------------------------------------------------------------------------
+
+@dataclass
+class LightArrays:
+    """Rectangular lights as arrays (L lights)."""
+
+    origin: np.ndarray      # (L, 3) corner
+    u: np.ndarray           # (L, 3) unit edge
+    v: np.ndarray           # (L, 3) unit edge
+    n: np.ndarray           # (L, 3) front normal u × v
+    ul: np.ndarray          # (L,) edge lengths
+    vl: np.ndarray          # (L,)
+    radiance: np.ndarray    # (L, 3)
+
+    @property
+    def area(self) -> np.ndarray:
+        return self.ul * self.vl
+
+    def __len__(self) -> int:
+        return len(self.ul)
+
+    @classmethod
+    def from_rect_lights(cls, rect_lights) -> "LightArrays":
+        """From ``Scene.rect_lights`` (``RectLight(origin, u, v, u_len, v_len, normal, radiance)``)."""
+        if not rect_lights:
+            raise SceneError("photon planes need at least one rectangular area light")
+        o = np.array([np.asarray(r.origin, np.float64) for r in rect_lights])
+        u = np.array([np.asarray(r.u, np.float64) for r in rect_lights])
+        v = np.array([np.asarray(r.v, np.float64) for r in rect_lights])
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        v /= np.linalg.norm(v, axis=1, keepdims=True)
+        if np.any(np.abs(np.einsum("ij,ij->i", u, v)) > 1e-6):
+            raise SceneError("photon planes need rectangular lights with perpendicular edges")
+        n = np.cross(u, v)
+        return cls(origin=o, u=u, v=v, n=n,
+                   ul=np.array([float(r.u_len) for r in rect_lights]),
+                   vl=np.array([float(r.v_len) for r in rect_lights]),
+                   radiance=np.array([np.broadcast_to(np.asarray(r.radiance, np.float64), (3,))
+                                      for r in rect_lights]))
+
+
+@dataclass
+class MediumParams:
+    """The homogeneous medium as the planes use it.
+
+    Attributes
+    ----------
+    sigma_t, sigma_s : ndarray (3,)
+    sigma_bar : float
+        Scalar coefficient of the plane-length truncation, ``min_c σt_c`` (NOTES §6.2 step 2).
+    sigma_uv : float
+        Rate of the ``UV`` planes' translation distance, ``max(σ̄, 1/length_cap)`` (so it is
+        defined in a vacuum too).
+    length_cap : float
+        Planes never extend beyond this length (the scene's bounding-box diagonal): no camera ray
+        segment lies further from a light, so the cap changes nothing.
+    """
+
+    sigma_t: np.ndarray
+    sigma_s: np.ndarray
+    g: float
+    phase: str
+    sigma_bar: float
+    sigma_uv: float
+    length_cap: float
+
+    @classmethod
+    def from_medium(cls, medium, length_cap: float) -> "MediumParams":
+        st = np.broadcast_to(np.asarray(medium.sigma_t, np.float64), (3,)).copy()
+        ss = np.broadcast_to(np.asarray(medium.sigma_s, np.float64), (3,)).copy()
+        sbar = sampling_coefficient(st)
+        return cls(sigma_t=st, sigma_s=ss, g=float(getattr(medium, "g", 0.0)),
+                   phase=str(getattr(medium, "phase", "isotropic")), sigma_bar=sbar,
+                   sigma_uv=max(sbar, 1.0 / length_cap), length_cap=float(length_cap))
+
+    def phase_eval(self, cos_theta) -> np.ndarray:
+        return phase_eval(self, cos_theta)
+
+
+@dataclass
+class CameraView:
+    """One pass's camera rays (one per pixel, index ``iy·W + ix``) of a pinhole camera.
+
+    ``o = c + near·d`` (origins on the near plane, as Mitsuba); ``tfar`` is the distance from ``o``
+    to the first surface (clipped to the scene's bounding box where a ray escapes).
+    """
+
+    c: np.ndarray        # (3,) camera centre
+    R: np.ndarray        # (3, 3) columns: left, up, forward
+    tx: float
+    ty: float
+    width: int
+    height: int
+    o: np.ndarray        # (P, 3)
+    d: np.ndarray        # (P, 3) unit
+    near: np.ndarray     # (P,)
+    tfar: np.ndarray     # (P,)
+    z_clip: float        # smallest camera-space depth of any ray origin
+
+    def project(self, q: np.ndarray):
+        """Camera-space points ``(..., 3)`` with ``z > 0`` -> continuous film coordinates."""
+        px = 0.5 * self.width * (1.0 - q[..., 0] / (q[..., 2] * self.tx))
+        py = 0.5 * self.height * (1.0 - q[..., 1] / (q[..., 2] * self.ty))
+        return px, py
+
+
+def camera_view(scene, jitter: np.ndarray, bbox: tuple[np.ndarray, np.ndarray]) -> CameraView:
+    """Camera rays through pixel ``(ix, iy) + jitter`` and their first-surface distances.
+
+    Parameters
+    ----------
+    scene : transport.scene.Scene
+    jitter : ndarray (H·W, 2)
+        Sub-pixel offsets in ``[0, 1)``.
+    bbox : (lo, hi)
+        Scene bounding box; rays that hit nothing end where they leave it.
+    """
+    cam = scene.camera
+    W, H = cam.width, cam.height
+    iy, ix = np.divmod(np.arange(W * H), W)
+    o, d, tmax = cam.generate_rays(ix + jitter[:, 0], iy + jitter[:, 1])
+    hit = scene.tracer.intersect(o, d, tmax)
+    tfar = np.minimum(hit.t, _box_exit(o, d, *bbox))
+    tfar = np.minimum(tfar, tmax)
+    c = cam.origin
+    near = np.einsum("ij,ij->i", o - c[None, :], d)
+    tx, ty = cam.tan_half_fov
+    R = np.asarray(cam.to_world, np.float64)[:3, :3]
+    z_clip = float(np.min((o - c[None, :]) @ R[:, 2]))
+    return CameraView(c=c, R=R, tx=float(tx), ty=float(ty), width=W, height=H, o=o, d=d,
+                      near=near, tfar=tfar, z_clip=z_clip * (1.0 - 1e-9))
+
+
+def _box_exit(o, d, lo, hi) -> np.ndarray:
+    """Distance along ``o + t d`` to the exit of the box ``[lo, hi]`` (0 if outside)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / d
+        t1 = (lo[None, :] - o) * inv
+        t2 = (hi[None, :] - o) * inv
+    tmax = np.where(np.isnan(t1) | np.isnan(t2), np.inf, np.maximum(t1, t2))
+    return np.maximum(np.min(tmax, axis=1), 0.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Plane generation (NOTES §6.2)
+# ---------------------------------------------------------------------------------------------
+
+@dataclass
+class PlaneSet:
+    """N photon planes. ``origin + a·e0 + b·e1``, ``a, b ∈ [0, 1]``.
+
+    For ``UALPHA``/``UT``/``VT``: ``e0`` is the chord on the light, ``e1 = ω_l · t_max``.
+    For ``UV``: ``e0 = u·u_l``, ``e1 = v·v_l`` and the origin is ``o + ω_l · t_uv``.
+    """
+
+    kind: np.ndarray        # (N,) int8
+    light: np.ndarray       # (N,) int32
+    origin: np.ndarray      # (N, 3)
+    e0: np.ndarray          # (N, 3)
+    e1: np.ndarray          # (N, 3)
+    len0: np.ndarray        # (N,)
+    len1: np.ndarray        # (N,)
+    omega_l: np.ndarray     # (N, 3) emission direction
+    t_uv: np.ndarray        # (N,) translation distance (UV planes, else 0)
+    alpha_u: np.ndarray     # (N,) primary sample of α (UALPHA planes, else 0)
+
+    def __len__(self) -> int:
+        return len(self.kind)
+
+
+def chord_through(x0: np.ndarray, dirs: np.ndarray, ul, vl):
+    """Where the line ``x0 + s·dir`` leaves the rectangle ``[0, u_l] × [0, v_l]``.
+
+    Parameters
+    ----------
+    x0 : ndarray (..., 2)
+        Points inside the rectangle (light-local coordinates).
+    dirs : ndarray (..., 2)
+        Unit directions (broadcast against ``x0``).
+    ul, vl : float or ndarray broadcastable to ``x0[..., 0]``
+
+    Returns
+    -------
+    s_minus, s_plus : ndarray (...)
+        Distances (>= 0) to the boundary along ``-dir`` and ``+dir``; the chord has length
+        ``s_minus + s_plus`` (NOTES §6.2 step 4).
+    """
+    dx, dy = dirs[..., 0], dirs[..., 1]
+    x, y = x0[..., 0], x0[..., 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ax = np.abs(dx)
+        ay = np.abs(dy)
+        # distance to the x-boundary ahead (+dir) and behind (-dir)
+        fx = np.where(dx > 0, ul - x, x) / ax
+        bx = np.where(dx > 0, x, ul - x) / ax
+        fy = np.where(dy > 0, vl - y, y) / ay
+        by = np.where(dy > 0, y, vl - y) / ay
+    fx = np.where(ax > 0, fx, np.inf)
+    bx = np.where(ax > 0, bx, np.inf)
+    fy = np.where(ay > 0, fy, np.inf)
+    by = np.where(ay > 0, by, np.inf)
+    return np.maximum(np.minimum(bx, by), 0.0), np.maximum(np.minimum(fx, fy), 0.0)
+
+
+def _cosine_directions(n_world: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Cosine-weighted directions around unit normals ``(m, 3)``; ``cos = 0`` is redrawn (§6.2 step 1)."""
+    m = len(n_world)
+    local = square_to_cosine_hemisphere(rng.random((m, 2)))
+    bad = local[:, 2] <= 0
+    while bad.any():
+        local[bad] = square_to_cosine_hemisphere(rng.random((int(bad.sum()), 2)))
+        bad = local[:, 2] <= 0
+    s, t = build_frame(n_world)
+    return local[:, 0:1] * s + local[:, 1:2] * t + local[:, 2:3] * n_world
+
+
+def generate_planes(lights: LightArrays, medium: MediumParams, counts: dict[int, int],
+                    rng: np.random.Generator) -> PlaneSet:
+    """Generate photon planes, ``counts[kind]`` of each family (NOTES §6.2).
+
+    Every plane: a light chosen uniformly; ``ω_l`` cosine-distributed about its normal; then
+
+    * ``UALPHA``: a uniform point ``x0`` on the light, ``α = π ξ``, the chord through ``x0`` in
+      direction ``(cos α, sin α)``; the plane length ``t_max ~ Exp(σ̄)`` (capped at
+      ``length_cap``, which changes nothing inside the scene).
+    * ``UT`` / ``VT``: the edge ``u`` (at ``v = ξ v_l``) / the edge ``v`` (at ``u = ξ u_l``),
+      length ``t_max ~ Exp(σ̄)``.
+    * ``UV``: the light rectangle translated along ``ω_l`` by ``t ~ Exp(σ_uv)``.
+    """
+    parts = []
+    for kind, cnt in sorted(counts.items()):
+        cnt = int(cnt)
+        if cnt <= 0:
+            continue
+        if kind not in KIND_NAMES:
+            raise ValueError(f"unknown plane kind {kind}; valid: {sorted(KIND_NAMES)}")
+        li = rng.integers(0, len(lights), cnt).astype(np.int32)
+        omega = _cosine_directions(lights.n[li], rng)
+        xi = rng.random((cnt, 3))
+        if medium.sigma_bar > 0:
+            tmax = -np.log1p(-rng.random(cnt)) / medium.sigma_bar
+        else:
+            rng.random(cnt)
+            tmax = np.full(cnt, np.inf)
+        tmax = np.minimum(tmax, medium.length_cap)
+        L_o, L_u, L_v = lights.origin[li], lights.u[li], lights.v[li]
+        ul, vl = lights.ul[li], lights.vl[li]
+        zeros = np.zeros(cnt)
+        if kind == UALPHA:
+            x0 = np.stack([xi[:, 0] * ul, xi[:, 1] * vl], axis=1)
+            alpha = np.pi * xi[:, 2]
+            d2 = np.stack([np.cos(alpha), np.sin(alpha)], axis=1)
+            s_m, s_p = chord_through(x0, d2, ul, vl)
+            p1 = x0 - d2 * s_m[:, None]
+            ehat = d2[:, 0:1] * L_u + d2[:, 1:2] * L_v
+            length0 = s_m + s_p
+            origin = L_o + p1[:, 0:1] * L_u + p1[:, 1:2] * L_v
+            e0 = ehat * length0[:, None]
+            parts.append((np.full(cnt, kind, np.int8), li, origin, e0, omega * tmax[:, None], length0, tmax,
+                          omega, zeros, xi[:, 2]))
+        elif kind in (UT, VT):
+            if kind == UT:
+                origin = L_o + L_v * (xi[:, 1] * vl)[:, None]
+                e0, length0 = L_u * ul[:, None], ul
+            else:
+                origin = L_o + L_u * (xi[:, 0] * ul)[:, None]
+                e0, length0 = L_v * vl[:, None], vl
+            parts.append((np.full(cnt, kind, np.int8), li, origin, e0, omega * tmax[:, None], length0.copy(),
+                          tmax, omega, zeros, zeros))
+        else:  # UV
+            t_uv = -np.log1p(-xi[:, 2]) / medium.sigma_uv
+            origin = L_o + omega * t_uv[:, None]
+            parts.append((np.full(cnt, kind, np.int8), li, origin, L_u * ul[:, None], L_v * vl[:, None],
+                          ul.copy(), vl.copy(), omega, t_uv, zeros))
+    if not parts:
+        raise ValueError("generate_planes needs at least one plane")
+    cols = [np.concatenate(c) for c in zip(*parts)]
+    return PlaneSet(*cols)
+
+
+# ---------------------------------------------------------------------------------------------
+# Orientation maths (eqs. 22, 25, 26)
+# ---------------------------------------------------------------------------------------------
+
+def jacobian(ehat: np.ndarray, omega_l: np.ndarray, omega_e: np.ndarray) -> np.ndarray:
+    """``J(e, x̄) = |(ê × ω_l)·ω_e|`` (eq. 25), broadcasting over leading axes of ``(..., 3)``."""
+    return np.abs(np.sum(np.cross(ehat, omega_l) * omega_e, axis=-1))
+
+
+def orientation_mean_jacobian(u: np.ndarray, v: np.ndarray, omega_l: np.ndarray,
+                              omega_e: np.ndarray) -> np.ndarray:
+    """``(1/π) ∫_0^π |(ê(α) × ω_l)·ω_e| dα = (2/π) sqrt(a² + b²)`` with ``ê(α) = cos α u + sin α v``,
+    ``a = (u × ω_l)·ω_e``, ``b = (v × ω_l)·ω_e`` — the denominator of eq. 26."""
+    a = np.sum(np.cross(u, omega_l) * omega_e, axis=-1)
+    b = np.sum(np.cross(v, omega_l) * omega_e, axis=-1)
+    return (2.0 / np.pi) * np.sqrt(a * a + b * b)
+
+
+def light_local(lights: "LightArrays", li: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Light-local coordinates ``((p − o)·u, (p − o)·v)`` (m, 2), clamped into the rectangle."""
+    q = p - lights.origin[li]
+    x = np.clip(np.einsum("ij,ij->i", q, lights.u[li]), 0.0, lights.ul[li])
+    y = np.clip(np.einsum("ij,ij->i", q, lights.v[li]), 0.0, lights.vl[li])
+    return np.stack([x, y], axis=1)
+
+
+def analytic_orientation_weight(J: np.ndarray, u: np.ndarray, v: np.ndarray, omega_l: np.ndarray,
+                                omega_e: np.ndarray) -> np.ndarray:
+    """The closed-form CMIS orientation weight of eq. 26.
+
+    ``w(e, x̄) = |(ê × ω_l)·ω_e| / ((2/π) sqrt(((u × ω_l)·ω_e)² + ((v × ω_l)·ω_e)²))`` — the
+    balance heuristic over orientations ``α ∈ [0, π)`` under the assumption that ``‖e‖`` does not
+    depend on ``α``; it integrates to one over the orientation measure ``dα/π``.
+
+    Parameters
+    ----------
+    J : ndarray (m,)
+        ``|(ê × ω_l)·ω_e|`` of the plane itself.
+    u, v, omega_l, omega_e : ndarray (m, 3)
+
+    Returns
+    -------
+    ndarray (m,); guarded so that the denominator is never below ``(2/π) J`` (mathematically
+    ``sqrt(a² + b²) >= J``), hence finite wherever ``J > 0``.
+    """
+    den = np.maximum(orientation_mean_jacobian(u, v, omega_l, omega_e), (2.0 / np.pi) * J)
+    return np.where(den > 0, J / np.where(den > 0, den, 1.0), 0.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Gathering
+# ---------------------------------------------------------------------------------------------
+
+@dataclass
+class PlaneHits:
+    """The visible plane intersections of one gather chunk (m hits)."""
+
+    plane: np.ndarray      # (m,) index into the PlaneSet
+    pixel: np.ndarray      # (m,) ray / pixel index
+    kind: np.ndarray       # (m,)
+    light: np.ndarray      # (m,)
+    omega_e: np.ndarray    # (m, 3) camera ray direction
+    omega_l: np.ndarray    # (m, 3) photon direction
+    t_cam: np.ndarray      # (m,) distance from the ray origin
+    t_ph: np.ndarray       # (m,) photon-side distance from the light point
+    p_hit: np.ndarray      # (m, 3)
+    p_light: np.ndarray    # (m, 3) point on the light
+    J: np.ndarray          # (m,) |(ê0 × ê1)·ω_e| of the plane itself (UV: |n·ω_e|)
+    len0: np.ndarray       # (m,) ‖e‖ (UV: u_l)
+
+
+def _clip_project(view: CameraView, corners: np.ndarray):
+    """Clip quads (n, 4, 3 world) against ``z >= z_clip`` and project: (n, 8) film x, y, valid.
+
+    Sutherland–Hodgman against one plane, vectorised: edge ``i`` contributes its start vertex
+    (if inside) and its crossing point (if it crosses); the valid slots, in order, are the clipped
+    convex polygon (at most 5 vertices)."""
+    q = (corners - view.c[None, None, :]) @ view.R          # camera space
+    z = q[..., 2]
+    inside = z >= view.z_clip
+    A, B = q, np.roll(q, -1, axis=1)
+    zA, zB = z, np.roll(z, -1, axis=1)
+    inA, inB = inside, np.roll(inside, -1, axis=1)
+    cross = inA != inB
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(cross, (view.z_clip - zA) / np.where(cross, zB - zA, 1.0), 0.0)
+    P = A + s[..., None] * (B - A)
+    P[..., 2] = np.where(cross, view.z_clip, P[..., 2])
+    slots = np.stack([A, P], axis=2).reshape(len(q), 8, 3)
+    valid = np.stack([inA, cross], axis=2).reshape(len(q), 8)
+    zs = np.where(valid, slots[..., 2], 1.0)
+    slots[..., 2] = zs
+    px, py = view.project(slots)
+    return px, py, valid
+
+
+def _compact_polygon(px, py, valid):
+    """Move valid slots first (order kept) and pad with the first vertex (closes the polygon)."""
+    order = np.argsort(~valid, axis=1, kind="stable")
+    px = np.take_along_axis(px, order, axis=1)
+    py = np.take_along_axis(py, order, axis=1)
+    cnt = valid.sum(axis=1)
+    pad = np.arange(8)[None, :] >= cnt[:, None]
+    px = np.where(pad, px[:, :1], px)
+    py = np.where(pad, py[:, :1], py)
+    return px, py
+
+
+def _row_extents(px, py, rows):
+    """x-extent of convex polygons (m, 8) within the bands ``[row, row + 1]`` (m,)."""
+    y0 = rows.astype(np.float64)[:, None]
+    y1 = y0 + 1.0
+    inband = (py >= y0) & (py <= y1)
+    xmin = np.where(inband, px, np.inf).min(axis=1)
+    xmax = np.where(inband, px, -np.inf).max(axis=1)
+    xa, ya = px, py
+    xb, yb = np.roll(px, -1, axis=1), np.roll(py, -1, axis=1)
+    dy = yb - ya
+    ok = dy != 0
+    inv = np.where(ok, 1.0 / np.where(ok, dy, 1.0), 0.0)
+    lo_e, hi_e = np.minimum(ya, yb), np.maximum(ya, yb)
+    for Y in (y0, y1):
+        crosses = ok & (Y >= lo_e) & (Y <= hi_e)
+        xc = xa + (Y - ya) * (xb - xa) * inv
+        xmin = np.minimum(xmin, np.where(crosses, xc, np.inf).min(axis=1))
+        xmax = np.maximum(xmax, np.where(crosses, xc, -np.inf).max(axis=1))
+    return xmin, xmax
+
+
+def _expand(starts: np.ndarray, counts: np.ndarray):
+    """Flattened ``(owner, start + k)`` for ``k < counts[owner]``."""
+    total = int(counts.sum())
+    owner = np.repeat(np.arange(len(counts)), counts)
+    first = np.cumsum(counts) - counts
+    k = np.arange(total) - np.repeat(first, counts)
+    return owner, np.repeat(starts, counts) + k
+
+
+def gather_planes(planes: PlaneSet, lights: LightArrays, view: CameraView, tracer,
+                  on_hits, *, chunk: int = 1 << 20, timer: PassTimer | None = None,
+                  counters: dict | None = None) -> None:
+    """Find every visible plane intersection of every camera ray and hand them to ``on_hits``.
+
+    Parameters
+    ----------
+    planes : PlaneSet
+    lights : LightArrays
+    view : CameraView
+        One ray per pixel; hits with ``0 < t_cam < tfar`` count.
+    tracer : transport.rays.Tracer
+        For the visibility test between ``p_hit`` and ``p_light`` (the light's own surface
+        excluded by the tracer's shadow epsilon).
+    on_hits : callable(PlaneHits)
+        Called once per chunk with the visible hits.
+    chunk : int
+        Bound on the candidate (plane, pixel) pairs handled at once (memory is O(chunk)).
+    """
+    timer = timer or PassTimer()
+    counters = counters if counters is not None else {}
+    W, H = view.width, view.height
+    N = len(planes)
+    with timer("raster"):
+        corners = np.stack([planes.origin, planes.origin + planes.e0,
+                            planes.origin + planes.e0 + planes.e1, planes.origin + planes.e1], axis=1)
+        px, py, valid = _clip_project(view, corners)
+        anyv = valid.any(axis=1)
+        ymin = np.where(valid, py, np.inf).min(axis=1)
+        ymax = np.where(valid, py, -np.inf).max(axis=1)
+        r0 = np.clip(np.floor(ymin), 0, H - 1)
+        r1 = np.clip(np.floor(ymax), 0, H - 1)
+        keep = anyv & (ymax >= 0) & (ymin < H) & np.isfinite(ymin) & np.isfinite(ymax)
+        keep &= np.where(valid, px, -np.inf).max(axis=1) >= 0
+        keep &= np.where(valid, px, np.inf).min(axis=1) < W
+        idx = np.nonzero(keep)[0]
+        px, py = _compact_polygon(px[idx], py[idx], valid[idx])
+        r0 = r0[idx].astype(np.int64)
+        nrows = (r1[idx].astype(np.int64) - r0 + 1)
+        # Per-plane exact-test constants with the camera centre c: the ray c + τ d meets the plane
+        # at τ = h / (d·Nrm); its plane coordinates are a = α0 + τ d·g0, b = β0 + τ d·g1.
+        Nrm = np.cross(planes.e0[idx], planes.e1[idx])
+        nn = np.einsum("ij,ij->i", Nrm, Nrm)
+        g0 = np.cross(planes.e1[idx], Nrm) / nn[:, None]
+        g1 = np.cross(Nrm, planes.e0[idx]) / nn[:, None]
+        cP = view.c[None, :] - planes.origin[idx]
+        h = -np.einsum("ij,ij->i", cP, Nrm)
+        a0 = np.einsum("ij,ij->i", cP, g0)
+        b0 = np.einsum("ij,ij->i", cP, g1)
+        consts = np.concatenate([Nrm, g0, g1, np.stack([h, a0, b0], axis=1)], axis=1)  # (n, 12)
+    counters["planes"] = counters.get("planes", 0) + N
+    # Chunk the (plane, row) pairs so that each chunk's candidate pixels stay bounded.
+    row_bounds = _chunk_bounds(nrows, max(1, chunk // max(W, 1)))
+    for a, b in row_bounds:
+        with timer("raster"):
+            owner, rows = _expand(r0[a:b], nrows[a:b])
+            owner += a
+            xmin, xmax = _row_extents(px[owner], py[owner], rows)
+            ok = (xmax >= 0) & (xmin < W) & (xmin <= xmax)
+            owner, rows, xmin, xmax = owner[ok], rows[ok], xmin[ok], xmax[ok]
+            c0 = np.clip(np.floor(xmin), 0, W - 1).astype(np.int64)
+            c1 = np.clip(np.floor(xmax), 0, W - 1).astype(np.int64)
+            ncols = c1 - c0 + 1
+        for ca, cb in _chunk_bounds(ncols, chunk):
+            with timer("raster"):
+                pr, cols = _expand(c0[ca:cb], ncols[ca:cb])
+                pr += ca
+                own = owner[pr]
+                pix = rows[pr] * W + cols
+                counters["candidates"] = counters.get("candidates", 0) + len(pix)
+                k = consts[own]
+                d = view.d[pix]
+                dn = np.einsum("ij,ij->i", d, k[:, 0:3])
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    tau = k[:, 9] / dn
+                    aa = k[:, 10] + tau * np.einsum("ij,ij->i", d, k[:, 3:6])
+                    bb = k[:, 11] + tau * np.einsum("ij,ij->i", d, k[:, 6:9])
+                t_cam = tau - view.near[pix]
+                hit = ((dn != 0) & (aa >= 0) & (aa <= 1) & (bb >= 0) & (bb <= 1)
+                       & (t_cam > 0) & (t_cam < view.tfar[pix]))
+                sel = np.nonzero(hit)[0]
+                if len(sel) == 0:
+                    continue
+                pl = idx[own[sel]]
+                pix, d, t_cam = pix[sel], d[sel], t_cam[sel]
+                aa, bb, dn = aa[sel], bb[sel], dn[sel]
+                kind = planes.kind[pl]
+                li = planes.light[pl]
+                p_hit = view.o[pix] + d * t_cam[:, None]
+                is_uv = kind == UV
+                p_light = planes.origin[pl] + planes.e0[pl] * aa[:, None]
+                t_ph = bb * planes.len1[pl]
+                if is_uv.any():
+                    p_light[is_uv] += (planes.e1[pl[is_uv]] * bb[is_uv, None]
+                                       - planes.omega_l[pl[is_uv]] * planes.t_uv[pl[is_uv], None])
+                    t_ph[is_uv] = planes.t_uv[pl[is_uv]]
+                J = np.abs(dn) / (planes.len0[pl] * planes.len1[pl])
+                counters["plane_hits"] = counters.get("plane_hits", 0) + len(pl)
+            with timer("visibility"):
+                occ = tracer.occluded_between(p_hit, None, p_light, lights.n[li])
+            vis = ~occ
+            if not vis.any():
+                continue
+            with timer("shade"):
+                on_hits(PlaneHits(plane=pl[vis], pixel=pix[vis], kind=kind[vis], light=li[vis],
+                                  omega_e=d[vis], omega_l=planes.omega_l[pl[vis]], t_cam=t_cam[vis],
+                                  t_ph=t_ph[vis], p_hit=p_hit[vis], p_light=p_light[vis], J=J[vis],
+                                  len0=planes.len0[pl[vis]]))
+
+
+def _chunk_bounds(sizes: np.ndarray, limit: int):
+    """Consecutive index ranges whose summed ``sizes`` stay near ``limit`` (one item may exceed it)."""
+    n = len(sizes)
+    if n == 0:
+        return []
+    cum = np.cumsum(sizes)
+    bounds = []
+    a = 0
+    while a < n:
+        base = cum[a - 1] if a > 0 else 0
+        b = int(np.searchsorted(cum, base + limit, side="right"))
+        b = max(b, a + 1)
+        bounds.append((a, min(b, n)))
+        a = b
+    return bounds
+
+
+# ---------------------------------------------------------------------------------------------
+# The renderer pipeline shared by every strategy
+# ---------------------------------------------------------------------------------------------
+
+@dataclass
+class PhotonPlaneSetup:
+    """Per-render state: lights, medium, bounding box."""
+
+    lights: LightArrays
+    medium: MediumParams
+    bbox: tuple[np.ndarray, np.ndarray]
+
+
+def photon_plane_setup(scene) -> PhotonPlaneSetup:
+    """Check that ``scene`` is a photon-plane scene and collect what the planes need.
+
+    Raises
+    ------
+    SceneError
+        No rectangular light, an emitter that is not a rectangle light, or a camera outside a
+        homogeneous medium.
+    """
+    if len(scene.emitters) != len(scene.rect_lights):
+        raise SceneError(f"{scene.path}: photon planes support rectangular area lights only "
+                         f"({len(scene.emitters)} emitters, {len(scene.rect_lights)} rectangles)")
+    if scene.camera.medium < 0:
+        raise SceneError(f"{scene.path}: photon planes need the camera inside a homogeneous medium "
+                         "(<ref name=\"medium\" .../> in the sensor)")
+    lights = LightArrays.from_rect_lights(scene.rect_lights)
+    pts = np.concatenate([np.asarray(scene.vertices64, np.float64), scene.camera.origin[None, :]])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    pad = 1e-4 * max(float(np.max(hi - lo)), 1e-6)
+    lo, hi = lo - pad, hi + pad
+    cap = float(np.linalg.norm(hi - lo)) * 1.001
+    medium = MediumParams.from_medium(scene.media[scene.camera.medium], cap)
+    return PhotonPlaneSetup(lights=lights, medium=medium, bbox=(lo, hi))
+
+
+class PhotonPlaneRenderer(ProgressiveRenderer):
+    """Base class of the photon-plane methods: single scattering from rectangular lights.
+
+    Budget unit: planes (``sample_unit = "planes"``); a pass generates ``samples`` planes and
+    gathers them along one jittered camera ray per pixel, so each pass image is an independent
+    unbiased estimate. A strategy implements :meth:`plane_counts` (how many planes of each family)
+    and :meth:`hit_factor` (the grey factor ``S`` of each visible hit, see the module docstring).
+
+    Parameters
+    ----------
+    samples_per_pass : int
+        Planes per pass (default 256).
+    chunk : int
+        Candidate (plane, pixel) pairs per gather chunk (memory bound, default 2^20).
+    """
+
+    sample_unit = "planes"
+    biased = False
+
+    def __init__(self, *, samples_per_pass: int = 256, chunk: int = 1 << 20, **options):
+        super().__init__(samples_per_pass=samples_per_pass, **options)
+        self.chunk = int(chunk)
+
+    # ----- Strategy duties -----
+    def plane_counts(self, n: int) -> dict[int, int]:
+        """Planes of each family for a pass of ``n`` planes (default: all ``UALPHA``)."""
+        return {UALPHA: n}
+
+    def hit_factor(self, planes: PlaneSet, hits: PlaneHits, setup: PhotonPlaneSetup,
+                   counts: dict[int, int], rng: np.random.Generator) -> np.ndarray:
+        """Grey factor ``S`` (m,) of every hit: the estimator is ``F·E(t)·S/N`` (module docstring)."""
+        raise NotImplementedError(f"{type(self).__name__} must implement hit_factor()")
+
+    # ----- Pipeline -----
+    def prepare(self, scene, seed, timer):
+        return photon_plane_setup(scene)
+
+    def render_pass(self, scene, state: PhotonPlaneSetup, pass_index, samples, rng_seed, timer, counters):
+        cam_seed, plane_seed, strat_seed = rng_seed.spawn(3)
+        W, H = scene.camera.width, scene.camera.height
+        with timer("camera"):
+            view = camera_view(scene, np.random.default_rng(cam_seed).random((W * H, 2)), state.bbox)
+        counts = self.plane_counts(int(samples))
+        with timer("generate"):
+            planes = generate_planes(state.lights, state.medium, counts, np.random.default_rng(plane_seed))
+        image = self.gather_image(planes, state, view, scene.tracer, counts, np.random.default_rng(strat_seed),
+                                  timer, counters)
+        return image.reshape(H, W, 3)
+
+    def gather_image(self, planes: PlaneSet, setup: PhotonPlaneSetup, view: CameraView, tracer,
+                     counts: dict[int, int], rng: np.random.Generator, timer: PassTimer | None = None,
+                     counters: dict | None = None) -> np.ndarray:
+        """Gather ``planes`` along ``view``'s rays: the flat image ``(H·W, 3)`` of this estimate."""
+        med, lights = setup.medium, setup.lights
+        n_total = float(len(planes))
+        n_lights = float(len(lights))
+        P = view.width * view.height
+        acc = np.zeros((P, 3))
+
+        def on_hits(h: PlaneHits):
+            S = self.hit_factor(planes, h, setup, counts, rng)
+            # Colour factors: L_e σ_s ρ T(t_cam) and the photon-side term T(t)/P_len(t).
+            rho = med.phase_eval(-np.einsum("ij,ij->i", h.omega_l, h.omega_e))
+            is_uv = (h.kind == UV)[:, None]
+            s_ref = np.where(is_uv, med.sigma_uv, med.sigma_bar)
+            E = np.exp(-(med.sigma_t[None, :] - s_ref) * h.t_ph[:, None])
+            E = np.where(is_uv, E / med.sigma_uv, E)
+            Tcam = np.exp(-med.sigma_t[None, :] * h.t_cam[:, None])
+            val = (lights.radiance[h.light] * med.sigma_s[None, :] * Tcam * E
+                   * (rho * S * (n_lights / n_total))[:, None])
+            for ch in range(3):
+                acc[:, ch] += np.bincount(h.pixel, weights=val[:, ch], minlength=P)
+
+        gather_planes(planes, lights, view, tracer, on_hits, chunk=self.chunk, timer=timer, counters=counters)
+        return acc
