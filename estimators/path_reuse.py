@@ -51,7 +51,10 @@ prefix ``j`` (a partition of unity for its rest integral). The ``|m_j·ω|`` fac
 cancel between numerator and denominator (the notes' §4.3 sketch drops them): they are the
 solid-angle-to-area Jacobians of different directions ``ω_ij`` and ``ω_kj``. Where ``z_j``'s BSDF
 has a delta lobe the suffix cannot be re-evaluated: for such ``z̄`` the weights are
-``w_j = [j = i]`` (still a partition of unity), so only the query's own suffix is used.
+``w_j = [j = i]`` (still a partition of unity), so only the query's own suffix is used; the same
+rule (both variants) applies to a suffix whose direction ``ω_j`` was sampled from a delta lobe of
+``x_j``'s BSDF (plastic's coating): it belongs to the discrete part of the suffix measure, which
+no other prefix can sample, while the other prefixes' smooth pdfs still weight the continuous part.
 
 With ``S_i = {i}`` the estimator is exactly the path tracer's ``f_s|cos| L̂_i / p_σ`` (the stored
 direction and distance are used for the generating prefix's own term).
@@ -134,7 +137,8 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
                            & (np.any(rec.nee_w[Jc] != 0, axis=-1) | np.any(rec.cont_L[Jc] != 0, axis=-1)))
     else:
         carries = np.any(rec.L_hat[Jc] != 0, axis=-1)
-    ok &= carries & rec.z_hit[Jc]
+    # A suffix sampled from a delta lobe at x_j is used only by its own pixel.
+    ok &= carries & rec.z_hit[Jc] & ((slot == 0) | ~rec.wi_delta[Jc])
     pi_all = np.broadcast_to(rows[:, None], J.shape)[ok]            # query rows
     pj_all = J[ok]                                                  # sample rows
     pa_all = slot[ok]                                               # slot of j in S_i (0: j == i)
@@ -190,10 +194,12 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
         q = pdf_k * np.abs(c_kj) / np.where(d2_kj > 0, d2_kj, np.inf)
         q = np.where(kok.reshape(-1) & (side | dg), q, 0.0)
         V_num = np.ones(P)
+        # Weights [j = i] (own suffix only) where the suffix was sampled from a delta lobe at x_j,
+        # and, in the exact variant, where z_j's BSDF has a delta lobe (it cannot be re-evaluated).
+        own_only = rec.wi_delta[pj] | (exact & rec.z_delta[pj])
+        if own_only.any():
+            q = np.where(np.repeat(own_only, K) & (np.tile(np.arange(K), P) != 0), 0.0, q)
         if exact:
-            # Delta BSDF at z_j: weights [j = i] (only the query's own suffix, own slot).
-            delta = np.repeat(rec.z_delta[pj], K) & (np.tile(np.arange(K), P) != 0)
-            q = np.where(delta, 0.0, q)
             test = (q > 0) & ~dg
             if test.any():
                 blocked = occluded(xk[test], rec.n_g[kf[test]], zj[test], m_j[test])
