@@ -18,8 +18,9 @@ West, Georgiev, Gruson, Hachisuka, *Continuous Multiple Importance Sampling*, AC
 Robustness, by construction
 ---------------------------
 * Pdfs and weights are float64.
-* A sample whose candidate pdfs are all zero (or underflow to zero) contributes 0 and is counted in
-  :attr:`Estimate.n_degenerate`; it never produces NaN.
+* A sample whose candidate pdfs are all zero or underflow (below the smallest normal float64,
+  ~2.2e-308) contributes 0 and is counted in :attr:`Estimate.n_degenerate`, as is a contribution
+  that would overflow float64; nothing produces NaN or Inf.
 * Sums of pdfs are taken after dividing each row by its maximum, and the power heuristic raises the
   rescaled pdfs to ``beta``, so ratios across 1e±300 neither overflow nor give ``inf/inf``; the
   helpers also accept log-pdfs (``log=True``) for ranges beyond float64.
@@ -58,8 +59,9 @@ class Estimate:
     values : ndarray, shape (R,)
         R independent realisations of the estimator of ``I = ∫ f(x) dx``.
     n_degenerate : int
-        Samples whose MIS denominator was zero (all candidate pdfs zero or underflowed), or whose
-        generating pdf was zero for a weight that needs it; each contributed 0.
+        Samples whose MIS denominator was zero or underflowed (all candidate pdfs < 2.2e-308), whose
+        generating pdf was zero for a weight that needs it, or whose contribution overflowed
+        float64; each contributed 0.
     pdf_evals : int
         Density evaluations spent in total (every p(t), p(x|t), p(x) or p_t(x) value counts one).
     """
@@ -105,6 +107,22 @@ def robust_rowsum(pdfs, axis: int = -1):
         scaled = np.sum(p / safe_m, axis=axis, keepdims=True)   # in [1, K] where m > 0
         total = np.where(m > 0, m * scaled, 0.0)
     return (np.squeeze(total, axis), np.squeeze(m, axis), np.squeeze(scaled, axis))
+
+
+_TINY = np.finfo(np.float64).tiny     # below this a pdf has underflowed (subnormal): treated as 0
+
+
+def _safe_quotient(num, m, scaled=1.0):
+    """``num / (m · scaled)`` computed as ``(num / m) / scaled``, with the degenerate mask.
+
+    A term is degenerate (contributes 0) where the denominator has underflowed (``m < tiny``,
+    including 0 and NaN) or where the quotient overflows float64; callers count the mask.
+    """
+    ok = m >= _TINY
+    with np.errstate(over="ignore", under="ignore", divide="ignore", invalid="ignore"):
+        q = (num / np.where(ok, m, 1.0)) / np.where(ok, scaled, 1.0)
+    ok = ok & np.isfinite(q)
+    return np.where(ok, q, 0.0), ~ok
 
 
 def _log_normalise(logp, axis):
@@ -224,12 +242,12 @@ def smis_group_estimate(f_values, pdf_matrix, *, log: bool = False):
         # f / (e^m s) = (f e^-m) / s, computed as sign(f) exp(log|f| - m) / s
         with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
             mag = np.exp(np.log(np.abs(fx)) - safe_m) / np.where(ok, s, 1.0)
-        contrib = np.where(ok & (fx != 0), np.sign(fx) * mag, 0.0)
+        ok = ok & np.isfinite(mag)
+        contrib = np.where(ok & (fx != 0), np.sign(fx) * np.where(ok, mag, 0.0), 0.0)
     else:
-        total, m, scaled = robust_rowsum(P, axis=-1)
-        ok = m > 0
-        with np.errstate(over="ignore", under="ignore", divide="ignore", invalid="ignore"):
-            contrib = np.where(ok, (fx / np.where(ok, m, 1.0)) / np.where(ok, scaled, 1.0), 0.0)
+        _, m, scaled = robust_rowsum(P, axis=-1)
+        contrib, bad = _safe_quotient(fx, m, scaled)
+        ok = ~bad
     return np.sum(contrib, axis=-1), int(np.count_nonzero(~ok))
 
 
@@ -239,24 +257,24 @@ def _mis_contribution(fx, Q, sel, heuristic: str, beta: float):
     ``Q[:, k] = c_k p_k(x)`` with ``c_k`` the technique probability (eq. 3) or sample count (eq. 4);
     ``sel`` is the generating technique. Returns ``(contribution, degenerate_mask)``.
     """
-    q_sel = np.take_along_axis(Q, sel[:, None], axis=1)[:, 0]
-    total, m, scaled = robust_rowsum(Q, axis=1)
-    safe_m = np.where(m > 0, m, 1.0)
-    with np.errstate(over="ignore", under="ignore", divide="ignore", invalid="ignore"):
-        if heuristic == "balance":
-            # w f / q_sel = f / Σ_k q_k                                            (eq. 5)
-            bad = m <= 0
-            c = (fx / safe_m) / np.where(bad, 1.0, scaled)
-        elif heuristic == "power":
-            # w f / q_sel = q_sel^(β-1) f / Σ_k q_k^β, rescaled by m
-            bad = (m <= 0) | (q_sel <= 0)
+    rows = np.arange(Q.shape[0])
+    q_sel = Q[rows, sel]
+    _, m, scaled = robust_rowsum(Q, axis=1)
+    if heuristic == "balance":
+        # w f / q_sel = f / Σ_k q_k                                                (eq. 5)
+        return _safe_quotient(fx, m, scaled)
+    if heuristic == "power":
+        # w f / q_sel = q_sel^(β-1) f / Σ_k q_k^β, every q rescaled by the row maximum m
+        safe_m = np.where(m >= _TINY, m, 1.0)
+        with np.errstate(under="ignore"):
             r = Q / safe_m[:, None]
+            num = fx * r[rows, sel] ** (beta - 1.0)
             sb = np.sum(r ** beta, axis=1)
-            c = (r[np.arange(r.shape[0]), sel] ** (beta - 1.0)) * (fx / safe_m) / np.where(bad, 1.0, sb)
-        else:  # uniform: w = 1/T
-            bad = q_sel <= 0
-            c = fx / (Q.shape[1] * np.where(bad, 1.0, q_sel))
-    return np.where(bad, 0.0, c), bad
+        c, bad = _safe_quotient(num, m, sb)
+        bad = bad | ~(q_sel >= _TINY)
+        return np.where(bad, 0.0, c), bad
+    # uniform: w = 1/T
+    return _safe_quotient(fx, Q.shape[1] * q_sel)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -464,9 +482,7 @@ def cmis_u(f, space: TechniqueSpace, n_realisations: int, n_samples: int, rng) -
     S = n_realisations * n_samples
     t, x = _draw_joint(space, S, rng)
     p_joint = _as_f64(space.pdf_t(t)) * _as_f64(space.pdf_x_given_t(x, t))
-    bad = ~(p_joint > 0)
-    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
-        c = np.where(bad, 0.0, _as_f64(f(x)) / (space.t_measure * np.where(bad, 1.0, p_joint)))
+    c, bad = _safe_quotient(_as_f64(f(x)), space.t_measure * p_joint)
     return Estimate(c.reshape(n_realisations, n_samples).mean(axis=1), int(bad.sum()), 2 * S)
 
 
@@ -486,9 +502,7 @@ def cmis_b(f, space: TechniqueSpace, n_realisations: int, n_samples: int, rng, *
     else:
         px, per = gauss_legendre_marginal(space, x, order=order, panels=panels)
         per *= 2
-    bad = ~(px > 0)
-    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
-        c = np.where(bad, 0.0, _as_f64(f(x)) / np.where(bad, 1.0, px))
+    c, bad = _safe_quotient(_as_f64(f(x)), px)
     return Estimate(c.reshape(n_realisations, n_samples).mean(axis=1), int(bad.sum()), per * S)
 
 
@@ -510,12 +524,9 @@ def smis_from_samples(f_values, x, t, space: TechniqueSpace):
     n_degenerate : int
         Samples whose denominator was 0 (contributed 0).
     """
-    fx = _as_f64(f_values)
     _, m, scaled = space.smis_denominators(x, t)
-    ok = m > 0
-    with np.errstate(over="ignore", under="ignore", divide="ignore", invalid="ignore"):
-        contrib = np.where(ok, (fx / np.where(ok, m, 1.0)) / np.where(ok, scaled, 1.0), 0.0)
-    return contrib.sum(axis=-1), int(np.count_nonzero(~ok))
+    contrib, bad = _safe_quotient(_as_f64(f_values), m, scaled)
+    return contrib.sum(axis=-1), int(np.count_nonzero(bad))
 
 
 def smis(f, space: TechniqueSpace, n_realisations: int, n: int, rng, *, groups: int = 1,
