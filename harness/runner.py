@@ -80,12 +80,16 @@ class Deps:
     get_reference : ``(entry, profile, params) -> (image, variance | None, meta: dict)``
     get_method : ``(name) -> harness.registry.MethodSpec``
     methods_for : ``(application) -> list[MethodSpec]``
+    package_hash : ``() -> str``
+        Version of the code the methods run (default: hash of the transport/estimators/baselines
+        source), part of every job key.
     """
 
     load_scene: Callable = default_load_scene
     get_reference: Callable = default_get_reference
     get_method: Callable = registry.get_method
     methods_for: Callable = registry.methods_for
+    package_hash: Callable = package_source_hash
 
 
 # ----- Jobs and plans -----
@@ -211,7 +215,7 @@ def plan_sweep(manifest: Manifest, profile: str, *, scenes: list[str] | None = N
     if not entries:
         raise ValueError(f"no scene has profile {profile!r}; profiles: {manifest.profile_names()}")
     wanted = [deps.get_method(m) for m in methods] if methods else None  # unknown -> ValueError
-    pkg_hash = package_source_hash()
+    pkg_hash = deps.package_hash()
     plan = Plan(profile=profile, scene_runs=[], jobs=[],
                 time_limit_minutes=defaults.get("time_limit_minutes"),
                 jobs_default=defaults.get("jobs"))

@@ -107,8 +107,13 @@ def methods_for(application: str):
             and m.name not in ("dummy_slow", "dummy_fail")]
 
 
+def package_hash() -> str:
+    """Fixed: the dummy world does not depend on the (concurrently edited) package source."""
+    return "dummy-package"
+
+
 DEPS = Deps(load_scene=load_scene, get_reference=get_reference, get_method=get_method,
-            methods_for=methods_for)
+            methods_for=methods_for, package_hash=package_hash)
 
 
 def write_world(root: Path, *, methods=None, samples=(2, 4), seconds=(), seeds=3,

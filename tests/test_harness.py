@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -156,6 +157,10 @@ def test06_plan_jobs_seeds_and_keys(world):
     assert job_seed(1, "a", "dummy", 1)[0] != seeds[("a", "dummy", 1)]
     again = plan_sweep(load_manifests(sd), "quick", deps=D.DEPS)
     assert [j.key for j in again.jobs] == keys  # deterministic
+    # Another package version changes every key.
+    other = plan_sweep(load_manifests(sd), "quick",
+                       deps=replace(D.DEPS, package_hash=lambda: "other"))
+    assert not ({j.key for j in other.jobs} & set(keys))
     # A changed scene file changes its jobs' keys only.
     (sd / "pt" / "a.json").write_text(json.dumps({"value": 0.75, "features": ["surfaces"]}))
     changed = {j.key for j in plan_sweep(load_manifests(sd), "quick", deps=D.DEPS).jobs}
