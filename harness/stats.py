@@ -7,15 +7,18 @@ block b and colour channel c the two-sided z-test statistic is
 
     z_bc = (m_img − m_ref) / sqrt(v_img + v_ref),        p_bc = 2 Φ(−|z_bc|),
 
-and the image passes when every p_bc exceeds the Šidák-corrected level
+(optionally with the per-sample variance pooled over both images, ``pool_spp``), and the image
+passes when every p_bc exceeds the Šidák-corrected level
 ``α₁ = 1 − (1 − α)^(1/T)`` over the ``T = blocks × channels`` tests. Under the null hypothesis
 (same expectation) and normal block means with known variances the probability of a false alarm
 for the whole image is ``1 − (1−α₁)^T = α`` for independent tests; tests on the channels of one
 block are correlated, for which Šidák's inequality keeps the family rate ≤ α. With variances
 estimated from P passes each block variance has about ``n·(P−1)`` degrees of freedom (448 for
 8×8 blocks and 8 passes), which inflates the rate only slightly (≈10 % relative at α₁ ~ 3e-4).
-Heavy-tailed pixel estimators (caustics, fireflies) make the variance estimates noisier; the
-false-alarm rate is then only approximately α.
+Heavy-tailed pixel estimators (caustics, fireflies) break this: a low-spp image that missed its
+rare paths has both a low mean and a low variance estimate, so the unpooled test raises too many
+false alarms (negative z). When both images come from the same estimator (parity tests), pass
+``pool_spp`` to pool the per-sample variance, dominated by the high-spp reference's estimate.
 
 This follows Mitsuba's ``src/render/tests/test_renders.py`` (per-pixel z-test, Šidák) but works on
 blocks so that an N-spp image can be tested against a 16N-spp reference without per-pixel noise
@@ -125,7 +128,7 @@ def block_reduce(a: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def block_ztest(img, img_var, ref, ref_var, *, block: int = 8, alpha: float = 0.01,
-                rtol: float = 1e-5) -> ZTestResult:
+                rtol: float = 1e-5, pool_spp: tuple[int, int] | None = None) -> ZTestResult:
     """Two-sided per-block z-test of ``img`` against ``ref`` with a Šidák correction.
 
     Parameters
@@ -145,6 +148,15 @@ def block_ztest(img, img_var, ref, ref_var, *, block: int = 8, alpha: float = 0.
         so that noiseless regions that differ only by float32 rounding pass (Mitsuba renders a
         constant environment of 0.3 as 0.29999962). It is negligible against Monte Carlo noise
         (block standard errors of parity tests are ~1e-3 relative).
+    pool_spp : (int, int), optional
+        ``(n_img, n_ref)`` samples per pixel of the two images. When given, both images are
+        assumed to come from **the same estimator** (e.g. our PT against Mitsuba's ``path``), whose
+        per-sample variance is pooled per pixel, ``σ² = (n_img²·img_var + n_ref²·ref_var)/(n_img + n_ref)``,
+        and ``Var[m_img − m_ref]`` uses ``σ²·(1/n_img + 1/n_ref)``. This removes the correlation
+        between a low-spp image's mean and its own variance estimate that makes the unpooled test
+        too liberal for heavy-tailed pixels (caustics): measured on the parity scenes at 64² with
+        10 seeds of Mitsuba 64 spp against Mitsuba 2048 spp, α = 0.01: unpooled 2/10 (glossy) and
+        1/10 (glass_mirror) false alarms, pooled 0/10 and 0/10 with block-z std 0.99–1.0.
 
     Returns
     -------
@@ -173,6 +185,13 @@ def block_ztest(img, img_var, ref, ref_var, *, block: int = 8, alpha: float = 0.
         raise ValueError(f"alpha must be in (0, 1), got {alpha}")
     if rtol < 0:
         raise ValueError(f"rtol must be >= 0, got {rtol}")
+
+    if pool_spp is not None:
+        n_img, n_ref = (float(x) for x in pool_spp)
+        if not (n_img > 0 and n_ref > 0):
+            raise ValueError(f"pool_spp must be two positive sample counts, got {pool_spp}")
+        sigma2 = (n_img**2 * img_var + n_ref**2 * ref_var) / (n_img + n_ref)  # pooled per-sample variance
+        img_var, ref_var = sigma2 / n_img, sigma2 / n_ref
 
     bad = ~(np.isfinite(img) & np.isfinite(ref) & np.isfinite(img_var) & np.isfinite(ref_var))
     d = np.where(bad, 0.0, img - ref)

@@ -18,7 +18,8 @@ integrator):
     alpha 0.3). max_depth 8.
 ``glass_mirror.xml``
     The Cornell box with a glass icosphere (dielectric, int_ior 1.5, ext_ior 1) and a mirror cube
-    (conductor, material none: R = 1) and a larger light. max_depth 12.
+    (conductor, material none: R = 1) under a 1.2 x 1 light (large, so the caustics
+    that only BSDF sampling finds are not too heavy-tailed for z-tests). max_depth 12.
 ``point_env.xml``
     A point light and a constant environment emitter over a diffuse floor with a cube and an
     icosphere. max_depth 6.
@@ -302,7 +303,7 @@ def glass_mirror() -> str:
                bsdf_inline="""        <bsdf type="conductor">
             <string name="material" value="none"/>
         </bsdf>""")
-    s += cbox_light(0.35, 0.3, (9.0, 7.5, 5.0))
+    s += cbox_light(0.6, 0.5, (3.5, 3.0, 2.0))
     return s + "\n</scene>\n"
 
 

@@ -408,3 +408,34 @@ def test35_ztest_mean():
     np.testing.assert_allclose(m.z, [0.0, 5.0])
     with pytest.raises(ValueError, match="need at least 2 samples"):
         ztest_mean(np.array([1.0]))
+
+
+def test36_pooled_variance_for_heavy_tailed_pixels():
+    """Rare-event pixels (a sample is 1/p with probability p = 0.005, else 0; mean 1):
+    64 spp against 2048 spp, 8 passes each, α = 0.05, 300 replicates.
+
+    With its own variance the low-spp image's mean and variance estimate are correlated and the
+    family false-alarm rate is far above α (≈ 19 % measured); pooling the per-sample variance
+    (``pool_spp``) brings it back to ≈ α. Checks: the pooled failure count lies in the central
+    99.9 % binomial(300, 0.05) interval, the unpooled count above it (error rate of the pair
+    < 0.2 % given the measured rates).
+    """
+    rng = np.random.default_rng(20260004)
+    p, R_, alpha = 0.005, 300, 0.05
+
+    def image(spp, passes=8):
+        k = spp // passes
+        x = rng.binomial(k, p, (passes, 32, 32, 3)) / (p * k)
+        return x.mean(0), x.var(0, ddof=1) / passes
+
+    own = pooled = 0
+    for _ in range(R_):
+        a, va = image(64)
+        b, vb = image(2048)
+        own += not block_ztest(a, va, b, vb, alpha=alpha).passed
+        pooled += not block_ztest(a, va, b, vb, alpha=alpha, pool_spp=(64, 2048)).passed
+    lo, hi = sps.binom.ppf([0.0005, 0.9995], R_, alpha)
+    assert lo <= pooled <= hi, (pooled, lo, hi)
+    assert own > hi, (own, hi)
+    with pytest.raises(ValueError, match="pool_spp must be two positive sample counts"):
+        block_ztest(a, va, b, vb, pool_spp=(0, 2048))

@@ -89,11 +89,11 @@
     </shape>
     <shape type="rectangle" id="light">
         <transform name="to_world">
-            <matrix value="0.35 0 0 0 0 0 -1 0.99 0 0.3 0 0.01 0 0 0 1"/>
+            <matrix value="0.6 0 0 0 0 0 -1 0.99 0 0.5 0 0.01 0 0 0 1"/>
         </transform>
         <ref id="white"/>
         <emitter type="area">
-            <rgb name="radiance" value="9, 7.5, 5"/>
+            <rgb name="radiance" value="3.5, 3, 2"/>
         </emitter>
     </shape>
 </scene>
