@@ -86,7 +86,11 @@ def _xml_defaults(path: Path) -> dict[str, str]:
 
 
 def _cauchy_b(scene, bsdf_id: str) -> float:
-    """Dispersion of dielectric ``bsdf_id``: the scene parameter ``cauchy_b__<id>`` (default 0)."""
+    """Dispersion of dielectric ``bsdf_id``: the XML ``<default name="cauchy_b__<id>">`` (default 0).
+
+    It is a ``<default>`` that the XML does not use (stock Mitsuba rejects unknown BSDF
+    properties and unused ``$parameters``), so it is read from the top-level file itself.
+    """
     key = f"cauchy_b__{bsdf_id}"
     if key in scene.params:
         return float(scene.params[key])
