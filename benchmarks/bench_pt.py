@@ -19,14 +19,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def bench_ours(scene_path, res, spp, threads):
-    import transport.integrator as ti
+def bench_ours(scene_path, res, spp, threads, mode):
+    import os
     from baselines.pt import PathTracer
-    from concurrent.futures import ThreadPoolExecutor
     from transport import Budget
     from transport.scene import load_scene
 
-    ti._POOL = ThreadPoolExecutor(threads)
+    os.environ["CMIS_WORKERS"] = str(threads)
+    os.environ["CMIS_PARALLEL"] = mode
     scene = load_scene(scene_path, params={"width": res, "height": res})
     PathTracer().render(scene, Budget(samples=1), seed=0)  # warm-up: BVH build, tables
     e0 = scene.tracer.embree_seconds
@@ -76,13 +76,18 @@ def main(argv=None):
     ap.add_argument("--skip-memory", action="store_true")
     args = ap.parse_args(argv)
 
-    ours, embree_share, r = bench_ours(args.scene, args.res, args.spp, args.threads)
-    theirs = bench_mitsuba(args.scene, args.res, args.spp, args.threads)
     print(f"scene {Path(args.scene).name}  {args.res}x{args.res}  {args.spp} spp  {args.threads} threads")
-    print(f"ours     {ours / 1e6:8.3f} Msamples/s   (Embree share of wall time {embree_share:.0%}, "
-          f"{r.counters.get('rays', 0) / r.wall_time / 1e6:.2f} Mrays/s)")
-    print(f"mitsuba  {theirs / 1e6:8.3f} Msamples/s   (llvm_ad_rgb)")
-    print(f"ratio ours/mitsuba = {ours / theirs:.3f}  (target >= 1/6 = 0.167)")
+    results = {}
+    for mode in ("threads", "processes"):
+        ours, embree_share, r = bench_ours(args.scene, args.res, args.spp, args.threads, mode)
+        results[mode] = ours
+        share = f"Embree share of wall time {embree_share:.0%}, " if mode == "threads" else ""
+        print(f"ours ({mode:9s}) {ours / 1e6:8.3f} Msamples/s   ({share}"
+              f"{r.counters.get('rays', 0) / r.wall_time / 1e6:.2f} Mrays/s)")
+    theirs = bench_mitsuba(args.scene, args.res, args.spp, args.threads)
+    print(f"mitsuba              {theirs / 1e6:8.3f} Msamples/s   (llvm_ad_rgb)")
+    for mode, ours in results.items():
+        print(f"ratio ours ({mode}) / mitsuba = {ours / theirs:.3f}  (target >= 1/6 = 0.167)")
     if not args.skip_memory:
         peak = peak_memory_512(args.scene, 4)
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

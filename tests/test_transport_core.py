@@ -217,9 +217,19 @@ def test11_pt_deterministic_and_thread_independent(box_scene):
         ti.BLOCK_PIXELS = 97  # many blocks over the thread pool
         c = PathTracer(samples_per_pass=2).render(box_scene, Budget(samples=4), seed=7)
         d = PathTracer(samples_per_pass=2).render(box_scene, Budget(samples=4), seed=7)
+        # Forked worker processes give the same image as threads.
+        import os
+        from transport import parallel
+        os.environ["CMIS_PARALLEL"] = "processes"
+        try:
+            f = PathTracer(samples_per_pass=2).render(box_scene, Budget(samples=4), seed=7)
+        finally:
+            os.environ.pop("CMIS_PARALLEL")
+            parallel.shutdown()
     finally:
         ti.BLOCK_PIXELS = old
     np.testing.assert_array_equal(c.image, d.image)
+    np.testing.assert_array_equal(c.image, f.image)
     e = PathTracer(samples_per_pass=2).render(box_scene, Budget(samples=4), seed=8)
     assert not np.array_equal(a.image, e.image)
     assert a.passes == 2 and a.samples == 4 and a.variance is not None

@@ -21,12 +21,11 @@ next one; BSDFs work in the local shading frame (``transport.bsdfs``).
 """
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
+from .parallel import run_blocks
 from .rays import spawn_offset
 from .sampling import build_frame, dot, power_heuristic, to_local, to_world
 
@@ -288,37 +287,38 @@ def _render_block(scene, items, n_pix, seed_seq):
     return pixels, L, stats
 
 
-_POOL: ThreadPoolExecutor | None = None
-
-
-def block_pool() -> ThreadPoolExecutor:
-    """A shared two-thread pool (one per core) for pixel blocks."""
-    global _POOL
-    if _POOL is None:
-        _POOL = ThreadPoolExecutor(max(1, min(os.cpu_count() or 1, 4)))
-    return _POOL
-
-
-def render_pt_pass(scene, seed_seq: np.random.SeedSequence, spp: int = 1):
+def render_pt_pass(scene, seed_seq: np.random.SeedSequence, spp: int = 1, *, workers: int | None = None,
+                   mode: str | None = None):
     """One pass of plain path tracing: ``spp`` samples per pixel, the mean image ``(H, W, 3)``.
 
     The ``W·H·spp`` paths are cut into fixed blocks of work items, each with its own stream from
-    ``seed_seq.spawn``, so the result does not depend on which thread renders which block.
+    ``seed_seq.spawn``, so the result does not depend on which worker renders which block
+    (``transport.parallel``: threads or forked processes).
     """
     W, H = scene.camera.width, scene.camera.height
     n_pix = W * H
     n_items = n_pix * spp
     starts = list(range(0, n_items, BLOCK_PIXELS))
     children = seed_seq.spawn(len(starts))
-    scene.tracer  # build once, before the threads race for it
     scene.emitter_set
-    futs = [block_pool().submit(_render_block, scene, np.arange(a, min(a + BLOCK_PIXELS, n_items)), n_pix, ss)
-            for a, ss in zip(starts, children)]
+    results = run_blocks(scene, _render_block,
+                         [(np.arange(a, min(a + BLOCK_PIXELS, n_items)), n_pix, ss)
+                          for a, ss in zip(starts, children)], workers=workers, mode=mode)
     img = np.zeros((3, n_pix))
     stats = PathStats()
-    for f in futs:
-        pixels, L, st = f.result()
+    for pixels, L, st in results:
         for c in range(3):
             img[c] += np.bincount(pixels, weights=L[:, c], minlength=n_pix)
         stats.add(st)
     return (img.T / spp).reshape(H, W, 3), stats
+
+
+def block_pool():
+    """The shared thread pool for pixel blocks (one thread per core); see :mod:`transport.parallel`."""
+    from . import parallel
+    workers = parallel.default_workers()
+    pool = parallel._THREADS.get(workers)
+    if pool is None:
+        from concurrent.futures import ThreadPoolExecutor
+        pool = parallel._THREADS[workers] = ThreadPoolExecutor(workers)
+    return pool

@@ -1,0 +1,82 @@
+"""Run independent blocks of work on both cores: threads or forked worker processes.
+
+Wavefront blocks are independent (each has its own random stream), so results never depend on the
+schedule. Threads are cheap and share the scene, but numpy work between Embree calls holds the GIL
+for its many small operations; forked workers scale across cores without it. A forked worker
+inherits the scene at pool creation (no pickling) and rebuilds its own Embree scene lazily.
+
+``CMIS_PARALLEL=threads|processes`` and ``CMIS_WORKERS=N`` choose the default; the harness sets
+``CMIS_WORKERS=1`` inside a job when it runs one job per core.
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+
+__all__ = ["run_blocks", "default_workers", "default_mode", "shutdown"]
+
+_THREADS: dict[int, ThreadPoolExecutor] = {}
+_PROCS: dict[int, tuple] = {}        # 0 -> (scene, executor, workers)
+_WORKER_SCENE = None
+
+
+def default_workers() -> int:
+    env = os.environ.get("CMIS_WORKERS")
+    if env:
+        return max(1, int(env))
+    return max(1, min(os.cpu_count() or 1, 8))
+
+
+def default_mode() -> str:
+    mode = os.environ.get("CMIS_PARALLEL", "threads")
+    if mode not in ("threads", "processes"):
+        raise ValueError(f"CMIS_PARALLEL must be 'threads' or 'processes', got {mode!r}")
+    return mode
+
+
+def _init_worker(scene):
+    global _WORKER_SCENE
+    scene._tracer = None  # the parent's Embree scene is not usable after fork
+    _WORKER_SCENE = scene
+    os.environ["CMIS_WORKERS"] = "1"
+
+
+def _call(fn, args):
+    return fn(_WORKER_SCENE, *args)
+
+
+def run_blocks(scene, fn, arg_list, *, workers: int | None = None, mode: str | None = None) -> list:
+    """``[fn(scene, *args) for args in arg_list]``, in parallel, results in order.
+
+    ``fn`` must be a module-level function (picklable) when ``mode == "processes"``.
+    """
+    workers = default_workers() if workers is None else max(1, int(workers))
+    mode = default_mode() if mode is None else mode
+    if workers == 1 or len(arg_list) <= 1:
+        return [fn(scene, *args) for args in arg_list]
+    if mode == "threads":
+        pool = _THREADS.get(workers)
+        if pool is None:
+            pool = _THREADS[workers] = ThreadPoolExecutor(workers)
+        scene.tracer  # build once, before the threads race for it
+        return [f.result() for f in [pool.submit(fn, scene, *args) for args in arg_list]]
+    # One process pool at a time, bound to the scene it was forked with (a sweep moves on to the
+    # next scene and the old workers go away).
+    entry = _PROCS.get(0)
+    if entry is None or entry[0] is not scene or entry[2] != workers:
+        if entry is not None:
+            entry[1].shutdown(cancel_futures=True)
+        ex = ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"), initializer=_init_worker,
+                                 initargs=(scene,))
+        entry = _PROCS[0] = (scene, ex, workers)
+    return [f.result() for f in [entry[1].submit(_call, fn, args) for args in arg_list]]
+
+
+def shutdown():
+    for pool in _THREADS.values():
+        pool.shutdown()
+    _THREADS.clear()
+    for _, ex, _ in _PROCS.values():
+        ex.shutdown(cancel_futures=True)
+    _PROCS.clear()
