@@ -348,10 +348,11 @@ def test12_pdfs_from_1em200_to_1e200():
     # against an exact log-space evaluation: Σ_i exp(-logsumexp_j log p_ij)
     mx = logP.max(-1, keepdims=True)
     mx = np.where(np.isfinite(mx), mx, 0.0)
-    lse = np.log(np.sum(np.exp(logP - mx), -1)) + mx[..., 0]
+    with np.errstate(divide="ignore"):                  # log 0 = -inf for the all-zero row
+        lse = np.log(np.sum(np.exp(logP - mx), -1)) + mx[..., 0]
     expect = np.where(np.isfinite(lse), np.exp(-lse), 0.0).sum(-1)
     np.testing.assert_allclose(est, expect, rtol=1e-12)
-    est_log, deg_log = mis.smis_group_estimate(np.ones(P.shape[:-1]), logP, log=True)
+    est_log, deg_log = mis.smis_group_estimate(np.ones(P.shape[:-1]), logP, log=True)  # noqa
     np.testing.assert_allclose(est_log, expect, rtol=1e-12)
     assert deg_log == 1
 
