@@ -73,9 +73,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from transport.path_reuse_pass import ReuseVertices, suffix_radiance
+from transport.path_reuse_pass import PathReuseRenderer, ReuseVertices, suffix_radiance
 
-__all__ = ["smis_indirect"]
+__all__ = ["smis_indirect", "SMISPathReuse", "SMISPractical", "SMISExact"]
 
 
 def _normalize_rows(d):
@@ -217,3 +217,63 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
         for c in range(3):
             out[:, c] += np.bincount(pi, weights=contrib[:, c], minlength=n)
     return out
+
+
+class SMISPathReuse(PathReuseRenderer):
+    """SMIS path reuse over neighbouring prefixes (eq. 17; see the module docstring).
+
+    Parameters
+    ----------
+    exact : bool
+        Shadow rays and the true BSDF at ``z_j`` (unbiased) or the practical variant (biased).
+    radius_px, radius_alpha, max_neighbours, candidates
+        See :class:`transport.path_reuse_pass.PathReuseRenderer` (defaults 6 px, α = 0.25, 16).
+    chunk : int, default 2**19
+        Pair × neighbour elements handled at once (memory bound of the n² pdf evaluations).
+
+    Notes
+    -----
+    Neighbours are restricted to prefixes with the same number of bounces before ``x`` (so that
+    every technique in ``S_i`` has the same remaining path-length budget as the query). The
+    baseline is :class:`baselines.path_space_filtering.PathSpaceFiltering`.
+    """
+
+    version = "1"
+    exact: bool = NotImplemented
+
+    def __init__(self, *, chunk: int = 1 << 19, **options):
+        super().__init__(**options)
+        if chunk < 1:
+            raise ValueError(f'"chunk" must be >= 1, got {chunk}')
+        self.chunk = int(chunk)
+
+    def accept(self, rec):
+        depth = rec.depth
+        return lambda i, j: depth[i] == depth[j]
+
+    def combine(self, scene, state, rec, idx, counters, timer):
+        occ = scene.tracer.occluded_between if self.exact else None
+        with timer("smis"):
+            L_ind = smis_indirect(rec, idx, state["bsdf"], exact=self.exact, occluded=occ,
+                                  chunk=self.chunk, counters=counters)
+        return rec.direct + L_ind
+
+
+class SMISPractical(SMISPathReuse):
+    """SMIS path reuse, practical variant: visibility assumed and the suffix BSDF reused.
+
+    .. warning:: Biased (the paper's speed-ups, notes §4.3); labelled so in every table.
+    """
+
+    name = "smis_practical"
+    biased = True
+    exact = False
+
+
+class SMISExact(SMISPathReuse):
+    """SMIS path reuse, exact variant: shadow rays for every numerator and denominator term and the
+    true BSDF at the suffix's first vertex. Unbiased."""
+
+    name = "smis_exact"
+    biased = False
+    exact = True

@@ -567,3 +567,100 @@ def trace_reuse_pass(scene, seed_seq: np.random.SeedSequence, *, block: int = 16
     rec = _concat(parts, n_pix)
     rec.check()
     return rec, stats
+
+
+# ---------------------------------------------------------------------------------------------
+# The two-stage renderer shared by SMIS path reuse and path space filtering
+# ---------------------------------------------------------------------------------------------
+
+from .progressive import ProgressiveRenderer  # noqa: E402
+
+
+class PathReuseRenderer(ProgressiveRenderer):
+    """Base of the path-reuse methods: pass 1 (records), gather, then :meth:`combine`.
+
+    Each progressive pass traces one path per pixel (:func:`trace_reuse_pass`), gathers for every
+    query vertex ``x_i`` a capped random neighbourhood within ``r_i = r_px · footprint(x_i) ·
+    k^(−α)`` (:func:`gather_neighbours`; ``k`` the 1-based pass number) and lets the subclass
+    turn the records into the radiance leaving each ``x_i`` towards its camera (emission
+    excluded); the pixel is ``L_pre + α_i · that``.
+
+    Parameters
+    ----------
+    radius_px : float, default 6
+        Gather radius in pixels of screen space at ``x_i``'s camera-path distance (paper: 6).
+    radius_alpha : float, default 0.25
+        Shrink exponent α in ``r_k = r_0 k^(−α)``, ``0 <= α < 1``.
+    max_neighbours : int, default 16
+        Cap on ``|S_i|`` (the query included).
+    candidates : int, optional
+        Nearest records inspected per query before the random subset (default ``3 · cap``).
+
+    Notes
+    -----
+    Media are not supported (a scene with the ``medium`` feature raises ``SceneError``).
+    """
+
+    sample_unit = "spp"
+    uses_gather = True
+
+    def __init__(self, *, radius_px: float = 6.0, radius_alpha: float = 0.25, max_neighbours: int = 16,
+                 candidates: int | None = None, samples_per_pass: int = 1, **options):
+        if samples_per_pass != 1:
+            raise ValueError(f'"samples_per_pass" must be 1 for path reuse (one path per pixel per pass), '
+                             f'got {samples_per_pass}')
+        super().__init__(samples_per_pass=1, **options)
+        if not (np.isfinite(radius_px) and radius_px >= 0):
+            raise ValueError(f'"radius_px" must be >= 0, got {radius_px}')
+        if not 0.0 <= radius_alpha < 1.0:
+            raise ValueError(f'"radius_alpha" must be in [0, 1), got {radius_alpha}')
+        if int(max_neighbours) != max_neighbours or max_neighbours < 1:
+            raise ValueError(f'"max_neighbours" must be >= 1, got {max_neighbours}')
+        self.radius_px = float(radius_px)
+        self.radius_alpha = float(radius_alpha)
+        self.max_neighbours = int(max_neighbours)
+        self.candidates = candidates
+
+    # ----- Subclass duties -----
+    def accept(self, rec: ReuseVertices):
+        """Prefix-only neighbour mask ``accept(i, j) -> bool`` (None: all within the radius)."""
+        return None
+
+    def combine(self, scene, state, rec: ReuseVertices, idx: np.ndarray, counters, timer) -> np.ndarray:
+        """Radiance leaving each ``x_i`` towards its camera, emission excluded, ``(n, 3)``."""
+        raise NotImplementedError(f"{type(self).__name__} must implement combine()")
+
+    # ----- Pipeline -----
+    def prepare(self, scene, seed, timer):
+        from .errors import SceneError
+        if "medium" in scene.features:
+            raise SceneError(f"{scene.path}: path reuse ({self.name}) does not support participating media")
+        scene.tracer
+        scene.emitter_set
+        return {"bsdf": SceneBSDF(scene)}
+
+    def radius(self, scene, rec: ReuseVertices, pass_index: int) -> np.ndarray:
+        r0 = footprint_radius(rec.path_len, width=scene.camera.width, x_fov_deg=scene.camera.x_fov,
+                              pixels=self.radius_px)
+        return progressive_radius(r0, pass_index, self.radius_alpha)
+
+    def image_from_records(self, scene, state, rec: ReuseVertices, pass_index: int,
+                           rng: np.random.Generator, counters, timer) -> np.ndarray:
+        """Pass 2 on given records: gather, combine, and the pass image ``(H, W, 3)``."""
+        with timer("gather"):
+            idx = gather_neighbours(rec.x, rec.valid, self.radius(scene, rec, pass_index),
+                                    cap=self.max_neighbours, rng=rng, candidates=self.candidates,
+                                    accept=self.accept(rec))
+        counters["neighbours"] += int((idx >= 0).sum())
+        L_out = self.combine(scene, state, rec, idx, counters, timer)
+        img = rec.L_pre + rec.alpha * np.where(rec.valid[:, None], L_out, 0.0)
+        return img.reshape(scene.camera.height, scene.camera.width, 3)
+
+    def render_pass(self, scene, state, pass_index, samples, rng_seed, timer, counters):
+        s_trace, s_gather = rng_seed.spawn(2)
+        with timer("pass1"):
+            rec, stats = trace_reuse_pass(scene, s_trace)
+        counters["rays"] += stats.rays
+        counters["invalid_samples"] += stats.invalid
+        return self.image_from_records(scene, state, rec, pass_index, np.random.default_rng(s_gather),
+                                       counters, timer)

@@ -1,0 +1,58 @@
+"""Application "path_reuse" (paper §4): SMIS over neighbouring path prefixes vs path space filtering.
+
+Methods: ``psf`` (Keller et al. 2014, the baseline), ``smis_practical`` (ours, biased: assumed
+visibility, reused suffix BSDF) and ``smis_exact`` (ours, unbiased). The manifest
+``scenes/path_reuse.toml`` also lists ``pt`` (registered by ``harness/apps/pt.py``).
+"""
+from __future__ import annotations
+
+from harness.registry import MethodSpec, register
+
+
+def _psf(**options):
+    from baselines.path_space_filtering import PathSpaceFiltering
+    return PathSpaceFiltering(**options)
+
+
+def _smis_practical(**options):
+    from estimators.path_reuse import SMISPractical
+    return SMISPractical(**options)
+
+
+def _smis_exact(**options):
+    from estimators.path_reuse import SMISExact
+    return SMISExact(**options)
+
+
+PSF = register(MethodSpec(
+    name="psf",
+    application="path_reuse",
+    factory=_psf,
+    biased=True,
+    requires=frozenset({"surfaces"}),
+    role="baseline",
+    description="path space filtering (Keller et al. 2014): masked neighbour average of path "
+                "contributions, r = r0 n^-alpha, normal >= 0.95, same material",
+))
+
+SMIS_PRACTICAL = register(MethodSpec(
+    name="smis_practical",
+    application="path_reuse",
+    factory=_smis_practical,
+    biased=True,
+    requires=frozenset({"surfaces"}),
+    role="ours",
+    baseline_of="psf",
+    description="SMIS path reuse (eq. 17), practical: visibility assumed, suffix BSDF reused (biased)",
+))
+
+SMIS_EXACT = register(MethodSpec(
+    name="smis_exact",
+    application="path_reuse",
+    factory=_smis_exact,
+    biased=False,
+    requires=frozenset({"surfaces"}),
+    role="ours",
+    baseline_of="psf",
+    description="SMIS path reuse (eq. 17), exact: shadow rays for every term, true suffix BSDF (unbiased)",
+))
