@@ -337,6 +337,15 @@ class _MitsubaSession:
         self._prev_threads = dr.thread_count()
         mi.set_variant(self.variant_name)
         dr.set_thread_count(self.threads)
+        try:
+            self._load()
+        except BaseException:
+            self.__exit__(None, None, None)  # restore variant and thread count
+            raise
+        return self
+
+    def _load(self):
+        mi = self.mi
         if not self.scene_path.is_file():
             raise SceneError(f"{self.scene_path}: scene file not found")
         try:
@@ -347,9 +356,10 @@ class _MitsubaSession:
             raise SceneError(f"{self.scene_path}: {_first_line(exc)}") from exc
         if not isinstance(self.scene, mi.Scene):
             raise SceneError(f"{self.scene_path}: not a Mitsuba scene (root is {type(self.scene).__name__})")
+        if not self.scene.sensors():
+            raise SceneError(f"{self.scene_path}: the scene has no sensor")
         film = self.scene.sensors()[0].film()
         self.width, self.height = (int(s) for s in film.crop_size())
-        return self
 
     def __exit__(self, *exc):
         self.dr.set_thread_count(self._prev_threads)

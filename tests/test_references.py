@@ -251,6 +251,12 @@ def test18_malformed_xml_names_the_file(tmp_path, cache):
         R.render_reference(bad, spp=4, passes=2, cache_dir=cache)
     msg = _one_line(exc)
     assert msg.startswith(str(bad)) and "malformed.xml" in msg and "mismatch" in msg
+    import drjit as dr
+    import mitsuba as mi
+    before = (mi.variant(), dr.thread_count())
+    with pytest.raises(SceneError):
+        R.render_reference(bad, spp=4, passes=2, cache_dir=cache, threads=1)
+    assert (mi.variant(), dr.thread_count()) == before, "a failed load must restore variant and threads"
 
 
 def test19_missing_mesh_names_the_file(tmp_path, cache):
@@ -439,3 +445,28 @@ def test36_pooled_variance_for_heavy_tailed_pixels():
     assert own > hi, (own, hi)
     with pytest.raises(ValueError, match="pool_spp must be two positive sample counts"):
         block_ztest(a, va, b, vb, pool_spp=(0, 2048))
+
+
+def test22_spectral_variant(cbox_ref, cache):
+    """variant="spectral" renders in Mitsuba's spectral variant; the Cornell box's mean colour is
+    within 5 % of the RGB render (NOTES §5: spectral/RGB per-channel ratios 0.971–0.995 at 64²)."""
+    s = R.render_reference(CBOX, spp=64, passes=4, variant="spectral", params=TINY, cache_dir=cache)
+    assert s.mitsuba_variant in ("llvm_ad_spectral", "scalar_spectral") and s.variant == "spectral"
+    assert s.path.name.startswith("cbox_diffuse-spectral-64spp-")
+    ratio = s.image.mean((0, 1)) / cbox_ref.image.mean((0, 1))
+    assert np.all(np.abs(ratio - 1) < 0.05), ratio
+
+
+def test23_large_passes_are_chunked(cbox_ref, cache, monkeypatch):
+    """A pass with more than MAX_SAMPLES_PER_RENDER samples is split into weighted chunks
+    (here 3 + 3 + 2 spp per 8-spp pass); the result agrees with the unchunked reference
+    (block z-test, 4×4 blocks, family false-alarm rate 1 %)."""
+    monkeypatch.setattr(R, "MAX_SAMPLES_PER_RENDER", 32 * 32 * 3)
+    calls = []
+    import mitsuba as mi
+    real = mi.render
+    monkeypatch.setattr(mi, "render", lambda *a, **k: calls.append(k["spp"]) or real(*a, **k))
+    c = R.render_reference(CBOX, spp=64, passes=8, seed=7, params=TINY, cache_dir=cache)
+    assert calls == [1] + [3, 3, 2] * 8  # warm-up, then the chunks of each pass
+    res = block_ztest(c.image, c.variance, cbox_ref.image, cbox_ref.variance, block=4, alpha=0.01)
+    assert res.passed, res.summary()
