@@ -330,6 +330,16 @@ def _json_script(obj: Any) -> str:
             .replace("</", "<\\/").replace("<!--", "<\\!--"))
 
 
+APP_TITLES = {"pt": "Path tracing", "path_reuse": "Path reuse", "spectral": "Spectral rendering",
+              "photon_planes": "Photon planes"}
+
+
+def _app_rank(app: str) -> int:
+    """Applications in the registry's order (pt, path reuse, spectral, photon planes), then others."""
+    from .registry import APPLICATIONS
+    return APPLICATIONS.index(app) if app in APPLICATIONS else len(APPLICATIONS)
+
+
 def _slug(s: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "-" for c in s)
 
@@ -386,7 +396,9 @@ def write_html_report(store_or_dir: ResultsStore | Path | str, out: Path | str =
 
     sections, toc, scripts, written = [], {}, [], set()
     if not df.empty:
-        for (app, scene), g in df.groupby(["application", "scene"], sort=True):
+        groups = sorted(df.groupby(["application", "scene"], sort=True),
+                        key=lambda kv: (_app_rank(kv[0][0]), kv[0][1]))
+        for (app, scene), g in groups:
             sid = f"{_slug(app)}--{_slug(scene)}"
             toc.setdefault(app, []).append((sid, scene))
             s = summarise(g)
@@ -462,7 +474,8 @@ def _page_html(title, profile, toc, sections, scripts, results_dir, page_dir, *,
     nav = []
     for app, scenes in toc.items():
         items = "".join(f'<li><a href="#{e(sid)}">{e(sc)}</a></li>' for sid, sc in scenes)
-        nav.append(f'<li><span class="navapp">{e(app)}</span><ul>{items}</ul></li>')
+        nav.append(f'<li><span class="navapp">{e(APP_TITLES.get(app, app))}</span>'
+                   f'<ul>{items}</ul></li>')
     extra = []
     readme = results_dir / "README.md"
     if readme.is_file():

@@ -84,7 +84,7 @@
       }
       const last = scene.images[scene.images.length - 1];
       this.state = { method: last.method, budget: last.budget, hold: false, pinned: false, ev: 0,
-                     metric: "smape", errMax: {}, zoom: 1, tx: 0, ty: 0 };
+                     metric: "smape", errAuto: {}, errUser: {}, zoom: 1, tx: 0, ty: 0 };
       this.build();
     }
 
@@ -93,9 +93,14 @@
       s.reference.pixels = await decodeImage(s.reference.data, this.n);
       await Promise.all(s.images.map(async (im) => { im.pixels = await decodeImage(im.data, this.n); }));
       this.lumRef = this.luminance(s.reference.pixels);
-      for (const m of Object.keys(METRICS)) {  // one heat-map scale per scene, so maps compare
-        const p99 = s.images.map((im) => percentile(this.errorMap(im, m), 0.99));
-        this.state.errMax[m] = Math.max(Math.max(...p99), 10 ** METRICS[m].lo);
+      // One heat-map scale per budget (the largest 99th percentile of its methods), so the
+      // maps of the methods compared at a budget share a colour bar; the slider overrides it.
+      for (const m of Object.keys(METRICS)) {
+        const auto = (this.state.errAuto[m] = {});
+        for (const im of s.images) {
+          const p99 = Math.max(percentile(this.errorMap(im, m), 0.99), 10 ** METRICS[m].lo);
+          auto[im.budget] = Math.max(auto[im.budget] || 0, p99);
+        }
       }
       this.root.querySelector(".loading").remove();
       this.update();
@@ -179,9 +184,11 @@
       this.flipBtn.addEventListener("click", () => this.setPinned(!this.state.pinned));
       this.exposure.addEventListener("input", () => this.setExposure(parseFloat(this.exposure.value)));
       this.errMaxIn.addEventListener("input", () => {
-        this.state.errMax[this.state.metric] = 10 ** parseFloat(this.errMaxIn.value); this.update();
+        this.state.errUser[this.state.metric] = 10 ** parseFloat(this.errMaxIn.value); this.update();
       });
       reset.addEventListener("click", () => this.resetView());
+      this.cbar.title = "double-click: automatic scale";
+      this.cbar.addEventListener("dblclick", () => { this.state.errUser[this.state.metric] = null; this.update(); });
       const activate = () => { CMIS.active = this; };
       r.addEventListener("pointerenter", activate);
       r.addEventListener("focusin", activate);
@@ -305,7 +312,7 @@
       const refInfo = "reference (Mitsuba" + (this.scene.reference.spp ? `, ${this.scene.reference.spp} spp` : "") + ")";
       this.imgTitle.textContent = ref ? refInfo : `${s.method} · ${s.budget}`;
       // Error pane
-      const err = this.errorMap(im, s.metric), vmax = s.errMax[s.metric], n = this.cmap.length - 1;
+      const err = this.errorMap(im, s.metric), vmax = s.errUser[s.metric] || s.errAuto[s.metric][s.budget], n = this.cmap.length - 1;
       const ectx = this.ectx, edata = ectx.createImageData(this.W, this.H);
       for (let i = 0; i < err.length; i++) {
         const t = Math.min(1, Math.max(0, err[i] / vmax)), c = this.cmap[Math.round(t * n)];
