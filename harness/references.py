@@ -180,6 +180,8 @@ def _thread_count(threads: int | None) -> int:
     if threads is None:
         env = os.environ.get(_ENV_THREADS)
         if env:
+            if not env.strip().isdigit():
+                raise ValueError(f"{_ENV_THREADS}={env!r} is not a positive integer")
             threads = int(env)
         else:
             threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()

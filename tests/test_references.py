@@ -6,7 +6,6 @@ false-alarm rate. Run: ``.venv/bin/pytest tests/test_references.py -x -q``.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
