@@ -189,7 +189,12 @@
       reset.addEventListener("click", () => this.resetView());
       this.cbar.title = "double-click: automatic scale";
       this.cbar.addEventListener("dblclick", () => { this.state.errUser[this.state.metric] = null; this.update(); });
-      const activate = () => { CMIS.active = this; };
+      const activate = () => {
+        if (CMIS.active === this) return;
+        if (CMIS.active) CMIS.active.root.classList.remove("active");
+        CMIS.active = this;
+        r.classList.add("active");
+      };
       r.addEventListener("pointerenter", activate);
       r.addEventListener("focusin", activate);
       for (const f of this.frames) this.bindZoomPan(f);
