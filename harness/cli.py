@@ -173,8 +173,15 @@ def cmd_sweep(args, deps) -> int:
 def cmd_report(args, deps) -> int:
     from .report import write_reports
     from .store import ResultsStore
-    write_reports(ResultsStore(args.store), args.results, profile=args.profile,
-                  figures=not args.no_figures)
+    store = ResultsStore(args.store)
+    write_reports(store, args.results, profile=args.profile, figures=not args.no_figures)
+    try:
+        html = importlib.import_module("harness.html_report")
+    except ImportError:
+        return 0
+    page = html.write_html_report(store, args.results / "index.html", profile=args.profile,
+                                  results_dir=args.results)
+    log.info("results page: %s", page)
     return 0
 
 

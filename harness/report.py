@@ -283,6 +283,10 @@ def _write_index(results_dir: Path, summary, profile: str, df) -> Path:
              "seeds, at the largest equal-sample and equal-time budget of each scene; × baseline "
              "is the ratio of mean SMAPEs at the same budget (< 1 is better). Methods marked "
              "*(biased)* are consistent but biased.", ""]
+    import importlib.util
+    if importlib.util.find_spec("harness.html_report") is not None:
+        lines += ["Interactive page (image viewer with error maps, tables, plots): "
+                  "[index.html](index.html), written by `cmis-bench report`.", ""]
     fig2 = results_dir / "fig2"
     if fig2.is_dir():
         md = sorted(fig2.glob("*.md"))
