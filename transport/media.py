@@ -48,10 +48,11 @@ def transmittance(sigma_t, dist) -> np.ndarray:
     """
     s = _sigma(sigma_t)
     d = np.asarray(dist, dtype=np.float64)
-    if s.ndim == 0:
-        prod = np.where(s > 0, s * d, 0.0)
-    else:
-        prod = np.where(s[None, :] > 0, s[None, :] * d[:, None], 0.0)
+    with np.errstate(invalid="ignore"):   # 0 · inf: a vacuum transmits everything
+        if s.ndim == 0:
+            prod = np.where(s > 0, s * d, 0.0)
+        else:
+            prod = np.where(s[None, :] > 0, s[None, :] * d[:, None], 0.0)
     return np.exp(-prod)
 
 

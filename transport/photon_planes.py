@@ -473,8 +473,8 @@ def _expand(starts: np.ndarray, counts: np.ndarray):
 
 
 def gather_planes(planes: PlaneSet, lights: LightArrays, view: CameraView, tracer,
-                  on_hits, *, chunk: int = 1 << 20, timer: PassTimer | None = None,
-                  counters: dict | None = None) -> None:
+                  on_hits, *, chunk: int = 1 << 20, exhaustive: bool = False,
+                  timer: PassTimer | None = None, counters: dict | None = None) -> None:
     """Find every visible plane intersection of every camera ray and hand them to ``on_hits``.
 
     Parameters
@@ -490,42 +490,95 @@ def gather_planes(planes: PlaneSet, lights: LightArrays, view: CameraView, trace
         Called once per chunk with the visible hits.
     chunk : int
         Bound on the candidate (plane, pixel) pairs handled at once (memory is O(chunk)).
+    exhaustive : bool
+        Test every (plane, ray) pair instead of rasterising (for tests: rays need not come from
+        the pinhole ``view.c``/``view.R``; O(planes × rays)).
     """
     timer = timer or PassTimer()
     counters = counters if counters is not None else {}
+    counters["planes"] = counters.get("planes", 0) + len(planes)
+    with timer("raster"):
+        # Exact-test constants per plane, relative to the camera centre c: the ray c + τ d meets
+        # the plane at τ = h / (d·Nrm); its plane coordinates are a = α0 + τ d·g0, b = β0 + τ d·g1.
+        Nrm = np.cross(planes.e0, planes.e1)
+        nn = np.einsum("ij,ij->i", Nrm, Nrm)
+        g0 = np.cross(planes.e1, Nrm) / nn[:, None]
+        g1 = np.cross(Nrm, planes.e0) / nn[:, None]
+        cP = view.c[None, :] - planes.origin
+        consts = np.concatenate([Nrm, g0, g1, np.stack([-np.einsum("ij,ij->i", cP, Nrm),
+                                                        np.einsum("ij,ij->i", cP, g0),
+                                                        np.einsum("ij,ij->i", cP, g1)], axis=1)], axis=1)
+    if exhaustive:
+        P = len(view.d)
+        chunks = ((np.repeat(np.arange(a, b), P), np.tile(np.arange(P), b - a))
+                  for a, b in _chunk_bounds(np.full(len(planes), P), chunk))
+    else:
+        chunks = _raster_candidates(planes, view, chunk, timer)
+    for own, pix in chunks:
+        with timer("raster"):
+            counters["candidates"] = counters.get("candidates", 0) + len(pix)
+            k = consts[own]
+            d = view.d[pix]
+            dn = np.einsum("ij,ij->i", d, k[:, 0:3])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                tau = k[:, 9] / dn
+                aa = k[:, 10] + tau * np.einsum("ij,ij->i", d, k[:, 3:6])
+                bb = k[:, 11] + tau * np.einsum("ij,ij->i", d, k[:, 6:9])
+            t_cam = tau - view.near[pix]
+            hit = ((dn != 0) & (aa >= 0) & (aa <= 1) & (bb >= 0) & (bb <= 1)
+                   & (t_cam > 0) & (t_cam < view.tfar[pix]))
+            sel = np.nonzero(hit)[0]
+            if len(sel) == 0:
+                continue
+            pl = own[sel]
+            pix, d, t_cam = pix[sel], d[sel], t_cam[sel]
+            aa, bb, dn = aa[sel], bb[sel], dn[sel]
+            kind = planes.kind[pl]
+            li = planes.light[pl]
+            p_hit = view.o[pix] + d * t_cam[:, None]
+            p_light = planes.origin[pl] + planes.e0[pl] * aa[:, None]
+            t_ph = bb * planes.len1[pl]
+            is_uv = kind == UV
+            if is_uv.any():
+                q = pl[is_uv]
+                p_light[is_uv] += planes.e1[q] * bb[is_uv, None] - planes.omega_l[q] * planes.t_uv[q, None]
+                t_ph[is_uv] = planes.t_uv[q]
+            J = np.abs(dn) / (planes.len0[pl] * planes.len1[pl])
+            counters["plane_hits"] = counters.get("plane_hits", 0) + len(pl)
+        with timer("visibility"):
+            vis = ~tracer.occluded_between(p_hit, None, p_light, lights.n[li])
+        if not vis.any():
+            continue
+        with timer("shade"):
+            pv = pl[vis]
+            on_hits(PlaneHits(plane=pv, pixel=pix[vis], kind=kind[vis], light=li[vis], omega_e=d[vis],
+                              omega_l=planes.omega_l[pv], t_cam=t_cam[vis], t_ph=t_ph[vis], p_hit=p_hit[vis],
+                              p_light=p_light[vis], J=J[vis], len0=planes.len0[pv]))
+
+
+def _raster_candidates(planes: PlaneSet, view: CameraView, chunk: int, timer: PassTimer):
+    """Yield ``(plane, pixel)`` candidate chunks: every pixel whose (jittered) ray may meet a plane.
+
+    Each plane is clipped to ``z >= z_clip`` and projected; for each image row its exact x-extent
+    over the band ``[row, row + 1]`` gives the pixels (a pixel's sample lies in its own square, so
+    nothing is missed; ``tests/test_photon_planes.py`` checks this against the exhaustive test)."""
     W, H = view.width, view.height
-    N = len(planes)
     with timer("raster"):
         corners = np.stack([planes.origin, planes.origin + planes.e0,
                             planes.origin + planes.e0 + planes.e1, planes.origin + planes.e1], axis=1)
         px, py, valid = _clip_project(view, corners)
-        anyv = valid.any(axis=1)
-        ymin = np.where(valid, py, np.inf).min(axis=1)
-        ymax = np.where(valid, py, -np.inf).max(axis=1)
-        r0 = np.clip(np.floor(ymin), 0, H - 1)
-        r1 = np.clip(np.floor(ymax), 0, H - 1)
-        keep = anyv & (ymax >= 0) & (ymin < H) & np.isfinite(ymin) & np.isfinite(ymax)
-        keep &= np.where(valid, px, -np.inf).max(axis=1) >= 0
-        keep &= np.where(valid, px, np.inf).min(axis=1) < W
+        with np.errstate(invalid="ignore"):
+            ymin = np.where(valid, py, np.inf).min(axis=1)
+            ymax = np.where(valid, py, -np.inf).max(axis=1)
+            keep = (valid.any(axis=1) & (ymax >= 0) & (ymin < H)
+                    & (np.where(valid, px, -np.inf).max(axis=1) >= 0)
+                    & (np.where(valid, px, np.inf).min(axis=1) < W))
         idx = np.nonzero(keep)[0]
         px, py = _compact_polygon(px[idx], py[idx], valid[idx])
-        r0 = r0[idx].astype(np.int64)
-        nrows = (r1[idx].astype(np.int64) - r0 + 1)
-        # Per-plane exact-test constants with the camera centre c: the ray c + τ d meets the plane
-        # at τ = h / (d·Nrm); its plane coordinates are a = α0 + τ d·g0, b = β0 + τ d·g1.
-        Nrm = np.cross(planes.e0[idx], planes.e1[idx])
-        nn = np.einsum("ij,ij->i", Nrm, Nrm)
-        g0 = np.cross(planes.e1[idx], Nrm) / nn[:, None]
-        g1 = np.cross(Nrm, planes.e0[idx]) / nn[:, None]
-        cP = view.c[None, :] - planes.origin[idx]
-        h = -np.einsum("ij,ij->i", cP, Nrm)
-        a0 = np.einsum("ij,ij->i", cP, g0)
-        b0 = np.einsum("ij,ij->i", cP, g1)
-        consts = np.concatenate([Nrm, g0, g1, np.stack([h, a0, b0], axis=1)], axis=1)  # (n, 12)
-    counters["planes"] = counters.get("planes", 0) + N
+        r0 = np.clip(np.floor(ymin[idx]), 0, H - 1).astype(np.int64)
+        nrows = np.clip(np.floor(ymax[idx]), 0, H - 1).astype(np.int64) - r0 + 1
     # Chunk the (plane, row) pairs so that each chunk's candidate pixels stay bounded.
-    row_bounds = _chunk_bounds(nrows, max(1, chunk // max(W, 1)))
-    for a, b in row_bounds:
+    for a, b in _chunk_bounds(nrows, max(1, chunk // max(W, 1))):
         with timer("raster"):
             owner, rows = _expand(r0[a:b], nrows[a:b])
             owner += a
@@ -533,53 +586,14 @@ def gather_planes(planes: PlaneSet, lights: LightArrays, view: CameraView, trace
             ok = (xmax >= 0) & (xmin < W) & (xmin <= xmax)
             owner, rows, xmin, xmax = owner[ok], rows[ok], xmin[ok], xmax[ok]
             c0 = np.clip(np.floor(xmin), 0, W - 1).astype(np.int64)
-            c1 = np.clip(np.floor(xmax), 0, W - 1).astype(np.int64)
-            ncols = c1 - c0 + 1
+            ncols = np.clip(np.floor(xmax), 0, W - 1).astype(np.int64) - c0 + 1
         for ca, cb in _chunk_bounds(ncols, chunk):
             with timer("raster"):
                 pr, cols = _expand(c0[ca:cb], ncols[ca:cb])
                 pr += ca
-                own = owner[pr]
                 pix = rows[pr] * W + cols
-                counters["candidates"] = counters.get("candidates", 0) + len(pix)
-                k = consts[own]
-                d = view.d[pix]
-                dn = np.einsum("ij,ij->i", d, k[:, 0:3])
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    tau = k[:, 9] / dn
-                    aa = k[:, 10] + tau * np.einsum("ij,ij->i", d, k[:, 3:6])
-                    bb = k[:, 11] + tau * np.einsum("ij,ij->i", d, k[:, 6:9])
-                t_cam = tau - view.near[pix]
-                hit = ((dn != 0) & (aa >= 0) & (aa <= 1) & (bb >= 0) & (bb <= 1)
-                       & (t_cam > 0) & (t_cam < view.tfar[pix]))
-                sel = np.nonzero(hit)[0]
-                if len(sel) == 0:
-                    continue
-                pl = idx[own[sel]]
-                pix, d, t_cam = pix[sel], d[sel], t_cam[sel]
-                aa, bb, dn = aa[sel], bb[sel], dn[sel]
-                kind = planes.kind[pl]
-                li = planes.light[pl]
-                p_hit = view.o[pix] + d * t_cam[:, None]
-                is_uv = kind == UV
-                p_light = planes.origin[pl] + planes.e0[pl] * aa[:, None]
-                t_ph = bb * planes.len1[pl]
-                if is_uv.any():
-                    p_light[is_uv] += (planes.e1[pl[is_uv]] * bb[is_uv, None]
-                                       - planes.omega_l[pl[is_uv]] * planes.t_uv[pl[is_uv], None])
-                    t_ph[is_uv] = planes.t_uv[pl[is_uv]]
-                J = np.abs(dn) / (planes.len0[pl] * planes.len1[pl])
-                counters["plane_hits"] = counters.get("plane_hits", 0) + len(pl)
-            with timer("visibility"):
-                occ = tracer.occluded_between(p_hit, None, p_light, lights.n[li])
-            vis = ~occ
-            if not vis.any():
-                continue
-            with timer("shade"):
-                on_hits(PlaneHits(plane=pl[vis], pixel=pix[vis], kind=kind[vis], light=li[vis],
-                                  omega_e=d[vis], omega_l=planes.omega_l[pl[vis]], t_cam=t_cam[vis],
-                                  t_ph=t_ph[vis], p_hit=p_hit[vis], p_light=p_light[vis], J=J[vis],
-                                  len0=planes.len0[pl[vis]]))
+                own = idx[owner[pr]]
+            yield own, pix
 
 
 def _chunk_bounds(sizes: np.ndarray, limit: int):
@@ -688,7 +702,7 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
 
     def gather_image(self, planes: PlaneSet, setup: PhotonPlaneSetup, view: CameraView, tracer,
                      counts: dict[int, int], rng: np.random.Generator, timer: PassTimer | None = None,
-                     counters: dict | None = None) -> np.ndarray:
+                     counters: dict | None = None, exhaustive: bool = False) -> np.ndarray:
         """Gather ``planes`` along ``view``'s rays: the flat image ``(H·W, 3)`` of this estimate."""
         med, lights = setup.medium, setup.lights
         n_total = float(len(planes))
@@ -696,19 +710,34 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
         P = view.width * view.height
         acc = np.zeros((P, 3))
 
+        grey = bool(np.all(med.sigma_t == med.sigma_t[0]))
+        one_light = len(lights) == 1
+        colour0 = lights.radiance[0] * med.sigma_s
+
         def on_hits(h: PlaneHits):
             S = self.hit_factor(planes, h, setup, counts, rng)
             # Colour factors: L_e σ_s ρ T(t_cam) and the photon-side term T(t)/P_len(t).
             rho = med.phase_eval(-np.einsum("ij,ij->i", h.omega_l, h.omega_e))
-            is_uv = (h.kind == UV)[:, None]
-            s_ref = np.where(is_uv, med.sigma_uv, med.sigma_bar)
-            E = np.exp(-(med.sigma_t[None, :] - s_ref) * h.t_ph[:, None])
-            E = np.where(is_uv, E / med.sigma_uv, E)
-            Tcam = np.exp(-med.sigma_t[None, :] * h.t_cam[:, None])
-            val = (lights.radiance[h.light] * med.sigma_s[None, :] * Tcam * E
-                   * (rho * S * (n_lights / n_total))[:, None])
+            is_uv = h.kind == UV
+            any_uv = bool(is_uv.any())
+            s_ref = np.where(is_uv, med.sigma_uv, med.sigma_bar) if any_uv else med.sigma_bar
+            scale = rho * S * (n_lights / n_total)
+            if any_uv:
+                scale = np.where(is_uv, scale / med.sigma_uv, scale)
+            if grey:   # one exponential per hit instead of six
+                st = med.sigma_t[0]
+                scale = scale * np.exp(-(st - s_ref) * h.t_ph - st * h.t_cam)
+                col = colour0 if one_light else lights.radiance[h.light] * med.sigma_s[None, :]
+                w = [scale * (col[ch] if one_light else col[:, ch]) for ch in range(3)]
+            else:
+                s_ref = np.asarray(s_ref)[..., None] if any_uv else s_ref
+                val = (lights.radiance[h.light] * med.sigma_s[None, :]
+                       * np.exp(-(med.sigma_t[None, :] - s_ref) * h.t_ph[:, None]
+                                - med.sigma_t[None, :] * h.t_cam[:, None]) * scale[:, None])
+                w = [val[:, ch] for ch in range(3)]
             for ch in range(3):
-                acc[:, ch] += np.bincount(h.pixel, weights=val[:, ch], minlength=P)
+                acc[:, ch] += np.bincount(h.pixel, weights=w[ch], minlength=P)
 
-        gather_planes(planes, lights, view, tracer, on_hits, chunk=self.chunk, timer=timer, counters=counters)
+        gather_planes(planes, lights, view, tracer, on_hits, chunk=self.chunk, exhaustive=exhaustive,
+                      timer=timer, counters=counters)
         return acc

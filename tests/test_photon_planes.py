@@ -1,0 +1,489 @@
+"""Tests of application 3 (issue 7): photon planes for single scattering.
+
+* Orientation maths: eq. 26 integrates to one over orientations; SMIS weights sum to one; chords.
+* Unbiasedness: every photon-plane method against the stock-Mitsuba reference (``volpath``,
+  ``max_depth = 2``, emitters hidden) and against our brute-force single-scattering estimator,
+  with block z-tests on 8 × 8 block means, Šidák-corrected family false-alarm rate α = 0.01 per
+  comparison. The brute force has independent pixels, so ``harness.stats.block_ztest`` applies.
+  Photon-plane pixels are **not** independent (one plane lights a streak of pixels), so a block's
+  variance is estimated from the spread of the block means of 16 independent renders, and the
+  p-values are Student-t with Welch–Satterthwaite degrees of freedom (the variances are estimated).
+* Stiff cases without NaN/Inf: a camera ray exactly parallel to a plane, a 1 : 100 light, σt → 0
+  and large σt, planes grazing the light.
+* Media helpers: truncated exponential and HG sampling against their pdfs.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from transport.camera import Camera
+from transport.emitters import RectLight
+from transport.errors import SceneError
+from transport.media import (hg_phase, sample_hg, sample_truncated_exponential, transmittance,
+                             truncated_exponential_pdf)
+from transport.photon_planes import (UALPHA, UT, UV, VT, CameraView, LightArrays, MediumParams,
+                                     PhotonPlaneSetup, PlaneSet, analytic_orientation_weight, chord_through,
+                                     jacobian, orientation_mean_jacobian)
+from transport.result import Budget
+from transport.scene import HomogeneousMedium
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENES = ROOT / "scenes" / "photon_planes"
+RES = 32
+REF_SPP = 4096
+REF_INTEGRATOR = {"type": "volpath", "max_depth": 2, "hide_emitters": True}
+
+
+def _method(name, **overrides):
+    from harness.registry import get_method
+    return get_method(name).make(**overrides)
+
+
+# ------------------------------------------------------------------------------------------------
+# 1. Orientation maths
+# ------------------------------------------------------------------------------------------------
+
+def _random_unit(rng, n):
+    v = rng.normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def test01_eq26_integrates_to_one():
+    """(1/π) ∫_0^π w(α) dα = 1 for eq. 26, for random light frames, ω_l and ω_e (midpoint rule,
+    4096 nodes; the integrand |a cos α + b sin α| is piecewise smooth, error O(1e-7))."""
+    rng = np.random.default_rng(1)
+    m = 64
+    n = _random_unit(rng, m)
+    u = np.cross(n, _random_unit(rng, m))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(n, u)
+    wl = _random_unit(rng, m)
+    wl = np.where((np.einsum("ij,ij->i", wl, n) < 0)[:, None], -wl, wl)   # emission hemisphere
+    we = _random_unit(rng, m)
+    K = 4096
+    alpha = (np.arange(K) + 0.5) * np.pi / K
+    ehat = np.cos(alpha)[None, :, None] * u[:, None, :] + np.sin(alpha)[None, :, None] * v[:, None, :]
+    J = jacobian(ehat, wl[:, None, :], we[:, None, :])                     # (m, K)
+    w = analytic_orientation_weight(J, u[:, None, :], v[:, None, :], wl[:, None, :], we[:, None, :])
+    integral = w.mean(axis=1)                                              # (1/π) ∫ dα
+    np.testing.assert_allclose(integral, 1.0, rtol=0, atol=2e-6)
+    # and the denominator is the mean Jacobian over orientations
+    np.testing.assert_allclose(orientation_mean_jacobian(u, v, wl, we), J.mean(axis=1), rtol=2e-6)
+
+
+def test02_smis_weights_sum_to_one():
+    from estimators.photon_planes import smis_orientation_pdfs, smis_weights, virtual_orientations
+
+    rng = np.random.default_rng(2)
+    m, k = 200, 4
+    u = np.tile([1.0, 0, 0], (m, 1))
+    v = np.tile([0, 0, 1.0], (m, 1))
+    wl = _random_unit(rng, m)
+    wl[:, 1] = -np.abs(wl[:, 1])
+    we = _random_unit(rng, m)
+    ul, vl = np.full(m, 2.0), np.full(m, 0.5)
+    x = np.stack([rng.random(m) * 2.0, rng.random(m) * 0.5], axis=1)
+    for stratified in (True, False):
+        al = virtual_orientations(rng.random(m), k, stratified=stratified, rng=rng)
+        assert al.shape == (m, k) and np.all((al >= 0) & (al < np.pi))
+        if stratified:   # equally spaced by π/k (mod π)
+            gaps = np.mod(np.diff(al, axis=1), np.pi)
+            np.testing.assert_allclose(gaps, np.pi / k, atol=1e-12)
+        for exact in (True, False):
+            w = smis_weights(smis_orientation_pdfs(x, al, u, v, ul, vl, wl, we, exact=exact))
+            np.testing.assert_allclose(w.sum(axis=1), 1.0, atol=1e-12)
+            assert np.all(w >= 0)
+    with pytest.raises(ValueError, match="k >= 1"):
+        virtual_orientations(np.zeros(3), 0)
+
+
+def test03_chords():
+    ul, vl = 2.0, 0.5
+    x0 = np.array([[0.5, 0.25], [1.0, 0.1], [0.0, 0.0]])
+    s_m, s_p = chord_through(x0, np.array([[1.0, 0.0], [0.0, 1.0], [np.sqrt(0.5), np.sqrt(0.5)]]), ul, vl)
+    np.testing.assert_allclose(s_m + s_p, [2.0, 0.5, np.sqrt(2) * 0.5])
+    np.testing.assert_allclose(s_m, [0.5, 0.1, 0.0])
+    # Chord density p(offset | α) = ‖e‖ / A (NOTES §6.2): then E_{x0, α}[A / ‖e(x0, α)‖] is the
+    # mean width of the rectangle across α, (1/π) ∫_0^π (u_l |sin α| + v_l |cos α|) dα
+    # = 2 (u_l + v_l) / π (Crofton).
+    rng = np.random.default_rng(3)
+    n = 400_000
+    x = np.stack([rng.random(n) * ul, rng.random(n) * vl], axis=1)
+    a = np.pi * rng.random(n)
+    s_m, s_p = chord_through(x, np.stack([np.cos(a), np.sin(a)], axis=1), ul, vl)
+    est = ul * vl / (s_m + s_p)
+    expect = 2.0 * (ul + vl) / np.pi
+    # z-test at 4.5 sigma (false alarm 7e-6); the estimator has finite variance (only
+    # log-weak corner singularity of 1/‖e‖ in the second moment) — the std is estimated.
+    z = (est.mean() - expect) / (est.std() / np.sqrt(n))
+    assert abs(z) < 4.5, (est.mean(), expect, z)
+
+
+# ------------------------------------------------------------------------------------------------
+# 2. Unbiasedness against Mitsuba and the brute-force estimator
+# ------------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def room():
+    from transport.scene import load_scene
+    return load_scene(SCENES / "pp_room.xml", params={"width": RES, "height": RES})
+
+
+@pytest.fixture(scope="module")
+def room_reference():
+    from harness.references import render_reference
+    ref = render_reference(SCENES / "pp_room.xml", spp=REF_SPP, passes=16, seed=7, variant="rgb",
+                           integrator=REF_INTEGRATOR, params={"width": RES, "height": RES})
+    return np.asarray(ref.image, np.float64), np.asarray(ref.variance, np.float64)
+
+
+@pytest.fixture(scope="module")
+def room_bruteforce(room):
+    r = _method("ss_bruteforce", samples_scale=1.0, samples_per_pass=16).render(
+        room, Budget(samples=256), seed=11)
+    assert r.passes == 16
+    return r.image.astype(np.float64), r.variance
+
+
+def _ztest(img, var, ref, ref_var):
+    from harness.stats import block_ztest
+    return block_ztest(img, var, ref, ref_var, block=8, alpha=0.01)
+
+
+def _blocks(x, b=8):
+    H, W, C = x.shape
+    return x.reshape(H // b, b, W // b, b, C)
+
+
+def _pass_ztest(pass_images, ref, ref_var, ref_passes, *, alpha=0.01, block=8, min_nonzero=0.75,
+                max_skipped=0.25):
+    """Block-mean test of K independent renders against a reference with per-pixel variance.
+
+    Returns ``(passed, worst_p, z)``: two-sided Student-t p-values (Welch–Satterthwaite df),
+    Šidák-corrected to the family rate ``alpha`` over the tested blocks and channels.
+
+    Blocks in which fewer than ``min_nonzero`` of the renders are nonzero are rare-event blocks
+    (e.g. lit only by planes grazing the light): their block means are far from normal and a
+    variance from K renders means nothing, so they are skipped — at most ``max_skipped`` of all
+    blocks, else the test fails (it cannot become vacuous)."""
+    from scipy import stats
+    imgs = np.asarray(pass_images, np.float64)
+    K = len(imgs)
+    bm = np.array([_blocks(im, block).mean(axis=(1, 3)) for im in imgs])      # (K, By, Bx, C)
+    m = bm.mean(axis=0)
+    v1 = bm.var(axis=0, ddof=1) / K
+    rb = _blocks(ref, block).mean(axis=(1, 3))
+    v2 = _blocks(ref_var, block).sum(axis=(1, 3)) / block ** 4
+    v = v1 + v2
+    df = v ** 2 / np.maximum(v1 ** 2 / (K - 1) + v2 ** 2 / (ref_passes - 1), 1e-300)
+    z = (m - rb) / np.sqrt(np.where(v > 0, v, 1.0))
+    p = 2.0 * stats.t.sf(np.abs(z), df)
+    tested = (bm != 0).mean(axis=0) >= min_nonzero
+    if (~tested).mean() > max_skipped:
+        return False, 0.0, z
+    p = np.where(tested, p, 1.0)
+    a_per = 1.0 - (1.0 - alpha) ** (1.0 / max(int(tested.sum()), 1))
+    return bool(np.all(p >= a_per)), float(p.min()), z
+
+
+def _independent_renders(name, scene, *, renders=16, planes=256, seed=5, **opts):
+    m = _method(name, samples_per_pass=planes, **opts)
+    out = []
+    for k in range(renders):
+        r = m.render(scene, Budget(samples=planes), seed=seed * 1000 + k)
+        assert r.counters.get("nonfinite_pixels", 0) == 0
+        out.append(r.image.astype(np.float64))
+    return out
+
+
+def test04_bruteforce_matches_mitsuba(room_bruteforce, room_reference):
+    img, var = room_bruteforce
+    res = _ztest(img, var, *room_reference)
+    assert res.passed, res
+    assert img.mean() > 0.01   # the scene is lit: the test can fail
+
+
+PLANE_METHODS = ["pp_analytic", "pp_ualpha", "pp_dmis", "pp_smis_jacobian_k2", "pp_smis_all_k2",
+                 "pp_smis_all_k4"]
+
+
+@pytest.mark.parametrize("name", PLANE_METHODS)
+def test05_planes_unbiased(name, room, room_reference, room_bruteforce):
+    """Each method, 16 independent renders of 256 planes, against Mitsuba and the brute force."""
+    imgs = _independent_renders(name, room)
+    ok, p, z = _pass_ztest(imgs, *room_reference, 16)
+    assert ok, ("vs Mitsuba", p, np.round(z[..., 0], 2))
+    ok, p, z = _pass_ztest(imgs, *room_bruteforce, 16)
+    assert ok, ("vs brute force", p, np.round(z[..., 0], 2))
+
+
+def test06_biased_plane_weight_is_caught(room, room_reference):
+    """The test can fail: a 10 % error in the weight (e.g. a wrong constant) is detected."""
+    from baselines.photon_planes import AnalyticPhotonPlanes
+
+    class Wrong(AnalyticPhotonPlanes):
+        def hit_factor(self, planes, hits, setup, counts, rng):
+            return 1.10 * super().hit_factor(planes, hits, setup, counts, rng)
+
+    from harness.registry import get_method
+    imgs = []
+    for k in range(16):
+        imgs.append(Wrong(samples_per_pass=256).render(room, Budget(samples=256), seed=5000 + k)
+                    .image.astype(np.float64))
+    ok, p, z = _pass_ztest(imgs, *room_reference, 16)
+    assert not ok, p
+
+
+@pytest.mark.parametrize("scene_name", ["pp_grazing", "pp_dense"])
+def test07_other_scenes_vs_mitsuba(scene_name):
+    from harness.references import render_reference
+    from transport.scene import load_scene
+    params = {"width": RES, "height": RES}
+    ref = render_reference(SCENES / f"{scene_name}.xml", spp=REF_SPP, passes=16, seed=7, variant="rgb",
+                           integrator=REF_INTEGRATOR, params=params)
+    scene = load_scene(SCENES / f"{scene_name}.xml", params=params)
+    for name in ("pp_smis_all_k2", "pp_dmis"):
+        imgs = _independent_renders(name, scene, seed=9)
+        ok, p, z = _pass_ztest(imgs, np.asarray(ref.image, np.float64), np.asarray(ref.variance, np.float64), 16)
+        assert ok, (scene_name, name, p, np.round(z[..., 0], 2))
+
+
+# ------------------------------------------------------------------------------------------------
+# 3. Stiff cases: hand-built scenes (no Mitsuba), no NaN/Inf
+# ------------------------------------------------------------------------------------------------
+
+def _hand_scene(*, ul=0.5, vl=0.5, sigma_t=0.5, res=16, look_y=1.0, cam_y=1.0):
+    """A 2 × 2 floor at y = 0, a light facing down at y = 2, the camera looking at the light column."""
+    from transport.rays import Tracer
+    o = np.array([-ul / 2, 2.0, -vl / 2])
+    u, v = np.array([1.0, 0, 0]), np.array([0, 0, 1.0])
+    light = RectLight(emitter=0, origin=o, u=u, v=v, u_len=ul, v_len=vl, normal=np.cross(u, v),
+                      radiance=np.array([5.0, 5.0, 5.0]))
+    floor = np.array([[-2, 0, -2], [2, 0, -2], [2, 0, 2], [-2, 0, 2]], float)
+    lq = np.array([o, o + u * ul, o + u * ul + v * vl, o + v * vl])
+    V = np.concatenate([floor, lq])
+    F = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    fwd = np.array([0.0, look_y - cam_y, -3.0])
+    fwd /= np.linalg.norm(fwd)
+    up0 = np.array([0.0, 1.0, 0.0])
+    left = np.cross(up0, fwd)
+    left /= np.linalg.norm(left)
+    up = np.cross(fwd, left)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = left, up, fwd, [0.0, cam_y, 2.0]
+    med = HomogeneousMedium(id="m", sigma_t=np.full(3, float(sigma_t)), albedo=np.full(3, 0.8))
+    return SimpleNamespace(path="hand-built", camera=Camera(to_world=T, x_fov=60.0, width=res, height=res, medium=0),
+                           tracer=Tracer(V, F), rect_lights=[light], emitters=[object()], media=[med],
+                           vertices64=V)
+
+
+ALL_PLANE_METHODS = ["pp_analytic", "pp_ualpha", "pp_dmis", "pp_smis_jacobian_k2", "pp_smis_jacobian_k4",
+                     "pp_smis_all_k2", "pp_smis_all_k4"]
+
+
+@pytest.mark.parametrize("case", ["aspect_1_100", "sigma_zero", "sigma_tiny", "sigma_large", "grazing_view"])
+def test08_stiff_scenes_finite(case):
+    kw = {"aspect_1_100": dict(ul=2.0, vl=0.02), "sigma_zero": dict(sigma_t=0.0),
+          "sigma_tiny": dict(sigma_t=1e-12), "sigma_large": dict(sigma_t=60.0),
+          "grazing_view": dict(cam_y=1.999, look_y=1.999)}[case]
+    scene = _hand_scene(**kw)
+    for name in ALL_PLANE_METHODS:
+        r = _method(name, samples_per_pass=256).render(scene, Budget(samples=512), seed=1)
+        assert r.counters.get("nonfinite_pixels", 0) == 0, (case, name)
+        assert np.all(np.isfinite(r.image)) and np.all(r.image >= 0), (case, name)
+        if case == "sigma_zero":      # σs = σt·albedo = 0: planes are hit, nothing scatters
+            assert r.counters["plane_hits"] > 0 and r.image.max() == 0, (case, name)
+        elif case != "sigma_large":
+            assert r.counters["plane_hits"] > 0 and r.image.max() > 0, (case, name)
+
+
+def test08b_chromatic_medium_planes_vs_bruteforce():
+    """σt = (0.3, 0.8, 1.6): the per-channel path (T_c(t)/T̄(t), σ̄ = min σt) against the brute force."""
+    scene = _hand_scene(res=16)
+    scene.media = [HomogeneousMedium(id="m", sigma_t=np.array([0.3, 0.8, 1.6]), albedo=np.array([0.9, 0.7, 0.5]))]
+    bf = _method("ss_bruteforce", samples_scale=1.0, samples_per_pass=32).render(scene, Budget(samples=512), seed=3)
+    for name in ("pp_smis_all_k2", "pp_dmis"):
+        imgs = _independent_renders(name, scene, renders=16, planes=256, seed=21)
+        ok, p, z = _pass_ztest(imgs, bf.image.astype(np.float64), bf.variance, 16)
+        assert ok, (name, p)
+        m = np.mean(imgs, axis=0).mean(axis=(0, 1))
+        assert m[0] > m[1] > m[2] > 0      # red has the least extinction: brightest in this view
+
+
+def _single_plane_setup(omega_l, alpha_u=0.3, kind=UALPHA):
+    ul = vl = 1.0
+    lights = LightArrays(origin=np.zeros((1, 3)), u=np.array([[1.0, 0, 0]]), v=np.array([[0, 1.0, 0]]),
+                         n=np.array([[0, 0, 1.0]]), ul=np.array([ul]), vl=np.array([vl]),
+                         radiance=np.ones((1, 3)))
+    med = MediumParams(sigma_t=np.full(3, 0.5), sigma_s=np.full(3, 0.4), g=0.0, phase="isotropic",
+                       sigma_bar=0.5, sigma_uv=0.5, length_cap=100.0)
+    a = np.pi * alpha_u
+    ehat = np.array([np.cos(a), np.sin(a), 0.0])
+    x0 = np.array([0.5, 0.5])
+    s_m, s_p = chord_through(x0[None], ehat[None, :2], ul, vl)
+    origin = np.array([*(x0 - ehat[:2] * s_m[0]), 0.0])
+    L = s_m[0] + s_p[0]
+    omega_l = np.asarray(omega_l, float) / np.linalg.norm(omega_l)
+    planes = PlaneSet(kind=np.array([kind], np.int8), light=np.zeros(1, np.int32), origin=origin[None],
+                      e0=(ehat * L)[None], e1=(omega_l * 10.0)[None], len0=np.array([L]), len1=np.array([10.0]),
+                      omega_l=omega_l[None], t_uv=np.zeros(1), alpha_u=np.array([alpha_u]))
+    return planes, PhotonPlaneSetup(lights=lights, medium=med, bbox=(np.full(3, -20.0), np.full(3, 20.0)))
+
+
+def _view(dirs, c=np.array([0.5, -5.0, 2.0])):
+    """A 'camera' with explicit ray directions (one pixel each) from centre c, near = 0."""
+    dirs = np.asarray(dirs, float)
+    dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    fwd = np.array([0.0, 1.0, 0.0])
+    R = np.stack([np.array([-1.0, 0, 0]), np.array([0, 0, 1.0]), fwd], axis=1)
+    P = len(dirs)
+    return CameraView(c=c, R=R, tx=1e6, ty=1e6, width=P, height=1, o=np.repeat(c[None], P, 0), d=dirs,
+                      near=np.zeros(P), tfar=np.full(P, 50.0), z_clip=1e-9)
+
+
+class _NoOcclusion:
+    def occluded_between(self, p, ng_p, q, ng_q=None):
+        return np.zeros(len(p), bool)
+
+
+def test09a_raster_finds_every_hit(room):
+    """Rasterised candidates find exactly the hits of the exhaustive (plane × ray) test."""
+    from transport.photon_planes import camera_view, gather_planes, generate_planes, photon_plane_setup
+    from transport.scene import load_scene
+    scene = load_scene(SCENES / "pp_room.xml", params={"width": 24, "height": 20})
+    setup = photon_plane_setup(scene)
+    rng = np.random.default_rng(8)
+    view = camera_view(scene, rng.random((24 * 20, 2)), setup.bbox)
+    planes = generate_planes(setup.lights, setup.medium, {UALPHA: 150, UT: 30, VT: 30, UV: 40}, rng)
+    found = {}
+    for exhaustive in (False, True):
+        pairs = []
+        gather_planes(planes, setup.lights, view, _NoOcclusion(),
+                      lambda h: pairs.append(h.plane * 10_000 + h.pixel), exhaustive=exhaustive)
+        found[exhaustive] = np.sort(np.concatenate(pairs))
+    assert len(found[True]) > 1000
+    np.testing.assert_array_equal(found[False], found[True])
+
+
+def test09_ray_parallel_to_plane():
+    """A plane containing the x axis and ω_l ∝ (0, 1, -1) (α = 0); camera rays exactly in the plane
+    (J = 0) give no hit, rays at 1e-9 rad from it give a finite contribution."""
+    planes, setup = _single_plane_setup([0.0, 1.0, -1.0], alpha_u=0.0)
+    c = np.array([0.5, 0.5 - 5.0, 5.0])          # on the plane: (0.5, 0.5, 0) + 5·(0, -1, 1)
+    d_par = np.array([0.0, 1.0, -1.0])           # within the plane
+    tilt = np.array([0.0, 1.0, 1.0]) / np.sqrt(2.0)
+    dirs = [d_par, d_par / np.sqrt(2.0) + 1e-9 * tilt, [0.0, 1.0, -0.2]]
+    view = _view(dirs, c=c)
+    view.width, view.height, view.tx, view.ty = 1, 3, 1e6, 1e6
+    counts = {UALPHA: 1}
+    for name in ALL_PLANE_METHODS:
+        if name == "pp_dmis":
+            continue
+        m = _method(name)
+        img = m.gather_image(planes, setup, view, _NoOcclusion(), counts, np.random.default_rng(0),
+                                 exhaustive=True)
+        assert np.all(np.isfinite(img)), name
+        assert img[0].max() == 0.0, name           # exactly parallel: no intersection
+
+
+def test10_grazing_planes_finite():
+    """ω_l at 1e-9 from the light's plane (and the UT/VT/UV families) give finite factors."""
+    from baselines.photon_planes import DiscreteMISPhotonPlanes
+    rng = np.random.default_rng(4)
+    dirs = _random_unit(rng, 400)
+    dirs[:, 2] = np.abs(dirs[:, 2]) + 0.05       # towards the light's side (z > 0)
+    for kind in (UALPHA, UT, VT, UV):
+        planes, setup = _single_plane_setup([1.0, 0.3, 1e-9], kind=kind)
+        if kind == UT:
+            planes.e0 = np.array([[1.0, 0, 0]])
+        if kind == VT:
+            planes.e0 = np.array([[0, 1.0, 0]])
+        if kind == UV:
+            planes.origin = planes.omega_l * 0.2
+            planes.e0, planes.e1 = np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]])
+            planes.len0, planes.len1, planes.t_uv = np.ones(1), np.ones(1), np.array([0.2])
+        c = np.array([0.5, 0.5, 3.0])
+        view = _view(-dirs, c=c)
+        view.width, view.height = 1, len(dirs)
+        names = ["pp_dmis"] if kind != UALPHA else [n for n in ALL_PLANE_METHODS if n != "pp_dmis"]
+        for name in names:
+            m = _method(name)
+            counts = {UT: 1, VT: 1, UV: 1} if isinstance(m, DiscreteMISPhotonPlanes) else {UALPHA: 1}
+            img = m.gather_image(planes, setup, view, _NoOcclusion(), counts, np.random.default_rng(0),
+                                 exhaustive=True)
+            assert np.all(np.isfinite(img)), (kind, name)
+            assert img.max() > 0, (kind, name)          # the rays do hit the plane
+
+
+# ------------------------------------------------------------------------------------------------
+# 4. Media helpers and input validation
+# ------------------------------------------------------------------------------------------------
+
+def test11_truncated_exponential_chi2():
+    """Chi-square test of the truncated exponential sampler against its pdf (false alarm 1e-3)."""
+    from scipy import stats
+    rng = np.random.default_rng(5)
+    for sigma in (0.0, 1e-9, 0.7, 40.0):
+        tmax = 2.0
+        t = sample_truncated_exponential(sigma, rng.random(200_000), np.full(200_000, tmax))
+        assert np.all((t >= 0) & (t < tmax))
+        edges = np.linspace(0, tmax, 41)
+        if sigma >= 40:
+            edges = np.linspace(0, 0.2, 41)
+        mid = np.linspace(edges[0], edges[-1], 40 * 64 + 1)
+        pdf = truncated_exponential_pdf(sigma, mid, tmax)
+        cdf = np.concatenate([[0], np.cumsum((pdf[1:] + pdf[:-1]) / 2 * np.diff(mid))])
+        expected = np.diff(np.interp(edges, mid, cdf)) * len(t)
+        observed = np.histogram(t, bins=edges)[0]
+        keep = expected > 5
+        chi2 = ((observed[keep] - expected[keep]) ** 2 / expected[keep]).sum()
+        assert chi2 < stats.chi2.ppf(0.999, keep.sum()), (sigma, chi2)
+
+
+def test12_hg_sampling_matches_pdf():
+    """HG: the pdf integrates to one, and the sampled mean cosine equals g (z-test, 5e-5 false alarm)."""
+    mu = np.linspace(-1, 1, 200_001)
+    rng = np.random.default_rng(6)
+    d_in = _random_unit(rng, 100_000)
+    for g in (-0.6, 0.0, 0.3, 0.9):
+        f = hg_phase(mu, g) * 2 * np.pi
+        assert abs(np.trapezoid(f, mu) - 1.0) < 1e-5
+        wo = sample_hg(d_in, g, rng.random((len(d_in), 2)))
+        c = np.einsum("ij,ij->i", wo, d_in)
+        z = (c.mean() - g) / (c.std() / np.sqrt(len(c)))
+        assert abs(z) < 4.0, (g, c.mean())
+    np.testing.assert_allclose(transmittance(np.array([0.0, 1.0, 2.0]), np.array([0.0, np.inf, 1.0])),
+                               [[1, 1, 1], [1, 0, 0], [1, np.exp(-1), np.exp(-2)]])
+
+
+def test13_bad_input_messages():
+    with pytest.raises(ValueError, match="pp_dmis needs at least 3 planes per pass"):
+        _method("pp_dmis").plane_counts(2)
+    with pytest.raises(ValueError, match='"k" must be an integer >= 1'):
+        _method("pp_smis_all_k2", k=0)
+    with pytest.raises(ValueError, match="Henyey-Greenstein g must be in"):
+        hg_phase(np.zeros(2), 1.0)
+    scene = _hand_scene()
+    scene.camera.medium = -1
+    with pytest.raises(SceneError, match="photon planes need the camera inside a homogeneous medium"):
+        _method("pp_analytic").render(scene, Budget(samples=16))
+    scene = _hand_scene()
+    scene.emitters = [object(), object()]
+    with pytest.raises(SceneError, match="photon planes support rectangular area lights only"):
+        _method("pp_ualpha").render(scene, Budget(samples=16))
+
+
+def test14_registration():
+    from harness.registry import methods_for
+    names = {m.name for m in methods_for("photon_planes")}
+    assert {"pp_analytic", "pp_ualpha", "pp_dmis", "pp_smis_jacobian_k2", "pp_smis_jacobian_k4",
+            "pp_smis_all_k2", "pp_smis_all_k4", "ss_bruteforce"} <= names
+    for m in methods_for("photon_planes"):
+        assert m.requires == frozenset({"medium", "rect_light"})
+        if m.role == "ours":
+            assert m.baseline_of == "pp_analytic"
+        assert getattr(m.make(), "sample_unit") in ("planes", "spp")
