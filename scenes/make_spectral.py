@@ -19,6 +19,11 @@ Scenes (under ``scenes/spectral/``; every XML declares and uses ``$width``, ``$h
     loads), and the Mitsuba reference sets it to the Python ``dispersive`` plugin of
     ``harness/spectral_refs.py``. The Cauchy B (µm²) is ``$cauchy_b__glass`` (η(λ) = A + B/λ²),
     read by ``transport.spectral_integrator``. max_depth 10.
+``chromatic_medium.xml``
+    A cube of chromatic homogeneous medium (null boundary; σt = 4·JH(0, 0.02, 1)(λ), i.e. about
+    0.07 to 4 per unit across the spectrum, a ~54× spread; albedo 0.8; Henyey–Greenstein g = 0.4)
+    on the floor of a Cornell box under a broadband lamp; ``volpath`` with unlimited depth (Russian
+    roulette), reference ``volpathmis``. ``$sigma_t_scale`` scales σt.
 """
 from __future__ import annotations
 
@@ -166,6 +171,25 @@ def glass_scene() -> str:
     return s + "</scene>\n"
 
 
+def medium_scene() -> str:
+    s = header(-1, "Chromatic participating medium (sigma_t spans ~50x across the spectrum) in a Cornell box.",
+               '    <default name="sigma_t_scale" value="4"/>\n')
+    s = s.replace('<integrator type="path">', '<integrator type="volpath">')
+    s += "\n" + WALLS + '    <bsdf type="null" id="boundary"/>\n'
+    s += "\n" + box_walls()
+    M = np.diag([0.45, 0.45, 0.45, 1.0])
+    M[:3, 3] = (0.0, -0.5, 0.0)
+    s += (f'    <shape type="cube" id="medium-box">\n{matrix(M)}\n        <ref id="boundary"/>\n'
+          '        <medium type="homogeneous" name="interior" id="fog">\n'
+          '            <rgb name="sigma_t" value="0, 0.02, 1"/>\n'
+          '            <float name="scale" value="$sigma_t_scale"/>\n'
+          '            <rgb name="albedo" value="0.8, 0.8, 0.8"/>\n'
+          '            <phase type="hg">\n                <float name="g" value="0.4"/>\n            </phase>\n'
+          '        </medium>\n    </shape>\n')
+    s += lamp('<rgb name="radiance" value="15, 15, 15"/>', half=(0.2, 0.15))
+    return s + "</scene>\n"
+
+
 PROFILES = """
 [scene.{name}.profile.quick]
 resolution = [{qres}, {qres}]
@@ -192,6 +216,9 @@ def manifest() -> str:
     entries = [
         ("spectral_checker_fl11", "spectral/checker_fl11.xml", "ColorChecker-like chart under a CIE F11 "
          "tri-band lamp", '{ variant = "spectral" }', "{ }", 48, 2048),
+        ("spectral_chromatic_medium", "spectral/chromatic_medium.xml", "chromatic homogeneous medium "
+         "(Jakob-Hanika sigma_t from rgb (0, 0.02, 1) x 4: 0.07..4 per unit), HG g = 0.4, null boundary",
+         '{ variant = "spectral", integrator = { type = "volpathmis", max_depth = -1 } }', "{ }", 32, 2048),
     ]
     for name, file, comment, ref, ref_params, qres, qref in entries:
         s += f"\n# {comment}\n[scene.{name}]\nfile = \"{file}\"\napplication = \"spectral\"\n"
@@ -207,6 +234,7 @@ def main() -> None:
     write_obj(OUT / "meshes" / "icosphere.obj", V, F)
     (OUT / "checker_fl11.xml").write_text(checker_scene())
     (OUT / "glass_dispersion.xml").write_text(glass_scene())
+    (OUT / "chromatic_medium.xml").write_text(medium_scene())
     (HERE / "spectral.toml").write_text(manifest())
     print("wrote", OUT, "and", HERE / "spectral.toml")
 

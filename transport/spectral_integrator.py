@@ -22,15 +22,15 @@ With ``r ≡ 1`` and Mitsuba's sampler both reduce to Mitsuba's spectral film es
 
 The scene's spectral data (BSDF spectra, emitter spectra, the wavelength pdf p(λ) ∝ sensor × light
 mixture) comes from loading the same XML in Mitsuba's ``scalar_spectral`` variant
-(:func:`spectral_view`). Surfaces only for now: scenes with media raise
-:class:`~transport.errors.UnsupportedPluginError`.
+(:func:`spectral_view`); homogeneous chromatic media with null boundaries are supported
+(:mod:`transport.spectral_media`).
 """
 from __future__ import annotations
 
 import re
 import xml.etree.ElementTree as ET
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -39,11 +39,13 @@ from .emitters import AreaEmitter, ConstantEmitter, PointEmitter
 from .errors import SceneError, UnsupportedPluginError
 from .integrator import BLOCK_PIXELS, block_pool, camera_rays
 from .progressive import ProgressiveRenderer
-from .rays import spawn_offset
+from .rays import SHADOW_EPSILON, spawn_offset
 from .sampling import build_frame, dot, power_heuristic, to_local, to_world
 from .spectra import (CIE_Y_NORMALIZATION, MitsubaWavelengthPdf, Spectrum, WavelengthPdf,
                       linear_rgb_rec, sensor_response, spectrum_from_mitsuba_params)
 from .spectral_bsdf import SpectralBSDF, from_mitsuba_spectral
+from .spectral_media import SpectralMedium, free_flight_factors, sample_free_flight, transmittance
+from .spectral_media import from_mitsuba_spectral as medium_from_mitsuba_spectral
 
 __all__ = ["SpectralView", "spectral_view", "load_spectral_scene", "WavelengthStrategy",
            "SpectralPathStats", "trace_spectral", "render_spectral_pass", "SpectralPathTracer"]
@@ -68,12 +70,17 @@ class SpectralView:
         equal otherwise), 1 % uniform share.
     dispersive : bool
         Some BSDF's pdfs depend on the wavelength (``r_j`` must be tracked).
+    media : list of SpectralMedium, aligned with ``scene.media`` (matched by Mitsuba id).
+    chromatic_media : bool
+        Some medium's σt varies with the wavelength (distance pdfs differ: ``r_j`` is tracked).
     """
 
     bsdfs: list
     emitter_spectra: list
     wavelength_pdf: WavelengthPdf
     dispersive: bool
+    media: list = field(default_factory=list)
+    chromatic_media: bool = False
 
 
 def _xml_defaults(path: Path) -> dict[str, str]:
@@ -97,17 +104,19 @@ def _cauchy_b(scene, bsdf_id: str) -> float:
     return float(_xml_defaults(Path(scene.path)).get(key, 0.0))
 
 
-def spectral_view(scene) -> SpectralView:
+def spectral_view(scene, *, source=None) -> SpectralView:
     """Build (once, cached on the scene) the spectral data of ``scene``.
 
-    Loads ``scene.path`` with ``scene.params`` in Mitsuba's ``scalar_spectral`` variant and reads
-    every BSDF and emitter spectrum from ``mi.traverse``, in the same order as
-    :func:`transport.scene.load_scene` builds its lists.
+    Loads ``scene.path`` (or ``source``: an XML with the same structure whose spectra differ, e.g.
+    explicit σt spectra that the RGB loader cannot read) with ``scene.params`` in Mitsuba's
+    ``scalar_spectral`` variant and reads every BSDF, emitter and medium spectrum from
+    ``mi.traverse``, in the same order as :func:`transport.scene.load_scene` builds its lists
+    (media matched by id).
 
     Raises
     ------
     UnsupportedPluginError
-        For media (not yet supported in spectral mode) and unsupported BSDFs/emitter spectra.
+        For unsupported BSDFs, emitter spectra or media.
     """
     cached = scene.__dict__.get("_spectral_view")
     if cached is not None:
@@ -116,19 +125,19 @@ def spectral_view(scene) -> SpectralView:
     from .scene import _mitsuba_lock
 
     where = str(scene.path)
-    if scene.media:
-        raise UnsupportedPluginError("homogeneous", where, "media are not supported by the spectral path tracer yet")
+    src = Path(source) if source is not None else Path(scene.path)
     kwargs = {k: str(v) for k, v in scene.params.items()}
     with _mitsuba_lock:
         mi.set_variant("scalar_spectral")
         try:
-            ms = mi.load_file(str(scene.path), optimize=False, **kwargs)
+            ms = mi.load_file(str(src), optimize=False, **kwargs)
         except Exception as exc:
             raise SceneError(f"cannot load scene {scene.path} in scalar_spectral: "
                              f"{str(exc).strip().splitlines()[0]}") from None
         bsdfs: list[SpectralBSDF] = []
         seen: dict[str, int] = {}
         area_spectra: list[Spectrum] = []
+        media_by_id: dict[str, SpectralMedium] = {}
         for si, mshape in enumerate(ms.shapes()):
             mb = mshape.bsdf()
             key = mb.id() or f"__shape_{si}"
@@ -138,6 +147,13 @@ def spectral_view(scene) -> SpectralView:
                                                    cauchy_b=_cauchy_b(scene, mb.id())))
             if mshape.emitter() is not None:
                 area_spectra.append(_emitter_spectrum(mi, mshape.emitter(), "radiance", where))
+            for mm in (mshape.interior_medium(), mshape.exterior_medium()):
+                if mm is not None and mm.id() not in media_by_id:
+                    media_by_id[mm.id()] = medium_from_mitsuba_spectral(mm, where=where)
+        sensor = ms.sensors()[0]
+        mm = sensor.get_medium() if hasattr(sensor, "get_medium") else None
+        if mm is not None and mm.id() not in media_by_id:
+            media_by_id[mm.id()] = medium_from_mitsuba_spectral(mm, where=where)
         others = []
         for me in ms.emitters():
             cls = me.class_name()
@@ -165,8 +181,16 @@ def spectral_view(scene) -> SpectralView:
         weights.append(max(power, 0.0))
     w = np.asarray(weights) if weights and sum(weights) > 0 else None
     pdf = WavelengthPdf.from_spectra(spectra, w, uniform_share=0.01)
+    media = []
+    for hm in scene.media:
+        if hm.id not in media_by_id:
+            raise SceneError(f"{where}: medium {hm.id!r} not found in the spectral load "
+                             f"(media need an id in spectral mode; found {sorted(media_by_id)})")
+        media.append(media_by_id[hm.id])
+    grid = np.linspace(360.0, 830.0, 95)
+    chromatic = any(np.ptp(md.sigma_t.eval(grid)) > 0 for md in media)
     view = SpectralView(bsdfs=bsdfs, emitter_spectra=spectra, wavelength_pdf=pdf,
-                        dispersive=any(b.dispersive for b in bsdfs))
+                        dispersive=any(b.dispersive for b in bsdfs), media=media, chromatic_media=chromatic)
     scene.__dict__["_spectral_view"] = view
     return view
 
@@ -318,13 +342,104 @@ def _emission(view, emitter_ids, lam):
     return Le
 
 
+def _medium_coeffs(view, med_ids, lam):
+    """``(σt, σs)`` (m, C) of media ``med_ids`` (m,) (−1: vacuum, zeros) at ``lam`` (m, C)."""
+    st = np.zeros(lam.shape)
+    ss = np.zeros(lam.shape)
+    for mid, g in _group(med_ids):
+        if mid >= 0:
+            st[g], ss[g] = view.media[mid].coefficients(lam[g])
+    return st, ss
+
+
+class _MediumTopology:
+    """Per-primitive medium transitions: interior/exterior medium of each triangle's shape."""
+
+    def __init__(self, scene, view):
+        interior = np.array([s.interior for s in scene.shapes], np.int64)
+        exterior = np.array([s.exterior for s in scene.shapes], np.int64)
+        self.prim_interior = interior[scene.prim_shape]
+        self.prim_exterior = exterior[scene.prim_shape]
+        self.prim_transition = (self.prim_interior >= 0) | (self.prim_exterior >= 0)
+        self.prim_null = np.array([b.is_null for b in view.bsdfs], bool)[scene.prim_bsdf]
+
+    def target(self, prim, ng, d, current):
+        """Medium a ray in direction ``d`` enters after crossing triangle ``prim`` (Mitsuba's
+        ``si.target_medium(d)``: exterior on the normal's side); unchanged on non-transitions."""
+        tr = self.prim_transition[prim]
+        side = np.where(dot(d, ng) < 0, self.prim_interior[prim], self.prim_exterior[prim])
+        return np.where(tr, side, current)
+
+
+def _shadow_transmittance(scene, view, topo, p, ng, q, nq, med0, lam, stats):
+    """Spectral transmittance (m, C) from points ``p`` to ``q`` through media and null surfaces.
+
+    ``ng``/``nq`` are normals to offset the ends off their surfaces (None or zero rows for medium
+    points and point lights); ``q`` may be at infinity (``nq`` ignored, then ``q`` is a direction
+    given as ``p + d·inf`` is not representable, see ``directions``). A non-null surface on the
+    segment blocks it (transmittance 0).
+    """
+    m = len(p)
+    T = np.ones(lam.shape)
+    d = q - p
+    dist = np.sqrt(dot(d, d))
+    d = d / np.where(dist > 0, dist, 1.0)[:, None]
+    o = p.copy()
+    if ng is not None:
+        has = np.any(ng != 0, axis=1)
+        o[has] = spawn_offset(p[has], ng[has], d[has])
+    tgt = q.copy()
+    if nq is not None:
+        has = np.any(nq != 0, axis=1)
+        tgt[has] = spawn_offset(q[has], nq[has], -d[has])
+    rem = np.sqrt(dot(tgt - o, tgt - o)) * (1.0 - SHADOW_EPSILON)
+    med = med0.copy()
+    live = np.arange(m)
+    for _ in range(64):
+        if not len(live):
+            break
+        hit = scene.tracer.intersect(o[live], d[live], rem[live])
+        stats.rays += len(live)
+        valid = hit.prim >= 0
+        seg = np.where(valid, hit.t, rem[live])
+        st, _ = _medium_coeffs(view, med[live], lam[live])
+        T[live] *= transmittance(st, seg)
+        prim = np.where(valid, hit.prim, 0)
+        blocked = valid & ~topo.prim_null[prim]
+        T[live[blocked]] = 0.0
+        through = valid & ~blocked
+        idx = live[through]
+        if len(idx):
+            ph = o[idx] + hit.t[through][:, None] * d[idx]
+            ngh = scene.face_normals[hit.prim[through]]
+            med[idx] = topo.target(hit.prim[through], ngh, d[idx], med[idx])
+            o[idx] = spawn_offset(ph, ngh, d[idx])
+            rem[idx] = rem[idx] - hit.t[through]
+        live = idx
+    if len(live):
+        T[live] = 0.0   # more than 64 null crossings: give up (counted as blocked)
+    return T
+
+
+def _shadow_transmittance_env(scene, view, topo, p, ng, d, med0, lam, stats):
+    """As :func:`_shadow_transmittance` for directions ``d`` to an environment (infinite segments)."""
+    far = p + d * 1e7
+    T = _shadow_transmittance(scene, view, topo, p, ng, far, None, med0, lam, stats)
+    # The last segment runs to infinity: any medium left is opaque unless σt = 0 (handled by
+    # transmittance() with the 1e7 length to machine precision).
+    return T
+
+
 def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Generator, *,
                    weighting: str = "smis", tmax=None, stats: SpectralPathStats | None = None) -> np.ndarray:
     """Trace camera rays ``(o, d)`` carrying wavelengths ``lam`` and return linear sRGB (n, 3).
 
-    Mitsuba ``path`` semantics (``max_depth``, ``rr_depth``, ``hide_emitters``, power-heuristic MIS
-    between NEE and BSDF sampling computed under the driving wavelength, NEE only on BSDFs with a
-    smooth lobe); the spectral weighting is described in the module docstring.
+    Mitsuba ``path``/``volpath`` semantics (``max_depth``, ``rr_depth``, ``hide_emitters``;
+    power-heuristic MIS between NEE and BSDF/phase sampling computed under the driving wavelength;
+    NEE only on BSDFs with a smooth lobe; medium scattering counts as a bounce, null boundaries do
+    not); the spectral weighting is described in the module docstring. In media, free-flight
+    distances are sampled with σt(λ_0) and NEE shadow rays carry the spectral transmittance
+    through media and null boundaries (:mod:`transport.spectral_media`).
 
     Parameters
     ----------
@@ -340,137 +455,240 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
     S = np.zeros((n, C))                            # Σ over events of β_i L_e,i W_i (MIS included)
     lane = np.arange(n)
     beta = np.ones((n, C))                          # F(x̄, λ_i) / p(x̄ | λ_0)
-    track_r = view.dispersive and C > 1
+    has_media = bool(view.media)
+    track_r = (view.dispersive or view.chromatic_media) and C > 1
     r = np.ones((n, C)) if track_r else None        # p(x̄ | λ_j) / p(x̄ | λ_0)
     W = _spectral_weight(weighting, plam, r)        # spectral weights W_i at the current prefix
     eta = np.ones(n)
+    depth = np.zeros(n, np.int64)
     lam_l, plam_l = lam, plam
     p_prev = np.zeros((n, 3))
     pdf_prev = np.ones(n)
     delta_prev = np.ones(n, bool)
+    med = np.full(n, scene.camera.medium if has_media else -1, np.int64)
+    topo = _MediumTopology(scene, view) if has_media else None
     es = scene.emitter_set
     bsdfs = view.bsdfs
     smooth_of = np.array([b.has_smooth for b in bsdfs], bool)
     null_of = np.array([b.is_null for b in bsdfs], bool)
-    depth = 0
     ray_tmax = tmax
     o = np.asarray(o, np.float64)
     d = np.asarray(d, np.float64)
+
+    def shadow(pp, ngp, ds, med_start, lam_s):
+        """Visibility (no media) or spectral transmittance (media) of NEE samples: (m, C) or (m, 1)."""
+        m = len(pp)
+        fin = np.isfinite(ds.dist)
+        if not has_media:
+            vis = np.ones(m)
+            occl = np.zeros(m, bool)
+            if fin.any():
+                q, nq = ds.q[fin], ds.nq[fin]
+                has_n = np.any(nq != 0, axis=1)
+                q = np.where(has_n[:, None], spawn_offset(q, np.where(has_n[:, None], nq, 1.0), -ds.wi[fin]), q)
+                occl[fin] = scene.tracer.occluded_between(pp[fin], ngp[fin] if ngp is not None else None, q, None)
+            if (~fin).any():
+                o_inf = pp[~fin] if ngp is None else spawn_offset(pp[~fin], ngp[~fin], ds.wi[~fin])
+                occl[~fin] = scene.tracer.occluded(o_inf, ds.wi[~fin], np.inf)
+            stats.rays += m
+            vis[occl] = 0.0
+            return vis[:, None]
+        T = np.zeros(lam_s.shape)
+        if fin.any():
+            f = np.flatnonzero(fin)
+            T[f] = _shadow_transmittance(scene, view, topo, pp[f], None if ngp is None else ngp[f], ds.q[f],
+                                         ds.nq[f], med_start[f], lam_s[f], stats)
+        if (~fin).any():
+            f = np.flatnonzero(~fin)
+            T[f] = _shadow_transmittance_env(scene, view, topo, pp[f], None if ngp is None else ngp[f], ds.wi[f],
+                                             med_start[f], lam_s[f], stats)
+        return T
+
     while len(lane):
+        m = len(lane)
         hit = scene.tracer.intersect(o, d, ray_tmax)
-        stats.rays += len(lane)
+        stats.rays += m
         ray_tmax = None
         si = scene.surface_interaction(hit, o, d)
+        u = rng.random((m, 8))
 
-        # ----- Emission at the hit (MIS against the previous vertex's NEE) -----
-        if not (hide_emitters and depth == 0):
-            on_em = si.valid & (si.emitter >= 0)
-            if on_em.any():
-                k = np.flatnonzero(on_em)
-                front = dot(-d[k], si.ns[k]) > 0
-                Le = _emission(view, np.where(front, si.emitter[k], -1), lam_l[k])
-                pdf_em = np.where(delta_prev[k], 0.0, es.pdf_area(si.prim[k], p_prev[k], si.p[k], si.ng[k]))
+        # ----- Free flight in media, sampled with σt(λ_0) -----
+        scat = np.zeros(m, bool)
+        if has_media:
+            k = np.flatnonzero(med >= 0)
+            if len(k):
+                st, ss = _medium_coeffs(view, med[k], lam_l[k])
+                t_surf = np.where(si.valid[k], hit.t[k], np.inf)
+                t = sample_free_flight(st[:, 0], u[k, 7])
+                sc = t < t_surf
+                f_ff, p_ff = free_flight_factors(st, ss, np.where(sc, t, t_surf), sc)
+                p0 = p_ff[:, 0]
+                ok = p0 > 0
+                beta[k] *= np.where(ok[:, None], f_ff / np.where(ok, p0, 1.0)[:, None], 0.0)
+                if track_r:
+                    r[k] *= np.where(ok[:, None], p_ff / np.where(ok, p0, 1.0)[:, None], 0.0)
+                    W[k] = _spectral_weight(weighting, plam_l[k], r[k])
+                scat[k] = sc & ok
+                pos_med = np.zeros((m, 3))
+                pos_med[k] = o[k] + np.where(sc & ok, t, 0.0)[:, None] * d[k]
+        surf = si.valid & ~scat
+
+        # ----- Emission at surface hits (MIS against the previous vertex's NEE) -----
+        show = ~(hide_emitters & (depth == 0))
+        on_em = surf & (si.emitter >= 0) & show
+        if on_em.any():
+            k = np.flatnonzero(on_em)
+            front = dot(-d[k], si.ns[k]) > 0
+            Le = _emission(view, np.where(front, si.emitter[k], -1), lam_l[k])
+            pdf_em = np.where(delta_prev[k], 0.0, es.pdf_area(si.prim[k], p_prev[k], si.p[k], si.ng[k]))
+            w = power_heuristic(pdf_prev[k], pdf_em)
+            S[lane[k]] += beta[k] * Le * W[k] * w[:, None]
+        if es.environment >= 0:
+            k = np.flatnonzero(~si.valid & ~scat & show)
+            if len(k):
+                Le = _emission(view, np.full(len(k), es.environment), lam_l[k])
+                pdf_em = np.where(delta_prev[k], 0.0, es.pdf_environment(len(k)))
                 w = power_heuristic(pdf_prev[k], pdf_em)
                 S[lane[k]] += beta[k] * Le * W[k] * w[:, None]
-            if es.environment >= 0:
-                k = np.flatnonzero(~si.valid)
-                if len(k):
-                    Le = _emission(view, np.full(len(k), es.environment), lam_l[k])
-                    pdf_em = np.where(delta_prev[k], 0.0, es.pdf_environment(len(k)))
-                    w = power_heuristic(pdf_prev[k], pdf_em)
-                    S[lane[k]] += beta[k] * Le * W[k] * w[:, None]
 
-        alive = si.valid & (depth + 1 < max_depth)
-        if not alive.any():
+        # ----- Split the lanes: medium vertices, null crossings, surface vertices -----
+        bid_all = np.where(surf, si.bsdf, 0)
+        is_null = surf & null_of[bid_all]
+        deep_ok = depth + 1 < max_depth
+        next_parts = []     # (lane idx into current arrays, new o, new d, new p_prev, pdf_prev, delta_prev, med)
+
+        # ----- Null boundaries: continue straight on, no bounce -----
+        kn = np.flatnonzero(is_null)
+        if len(kn):
+            pn, ngn = si.p[kn], si.ng[kn]
+            new_med = topo.target(si.prim[kn], ngn, d[kn], med[kn]) if has_media else med[kn]
+            next_parts.append((kn, spawn_offset(pn, ngn, d[kn]), d[kn], p_prev[kn], pdf_prev[kn],
+                               delta_prev[kn], new_med, np.ones(len(kn), bool)))
+
+        # ----- Medium scattering vertices -----
+        if has_media and scat.any():
+            ks = np.flatnonzero(scat & deep_ok)
+            if len(ks):
+                x = pos_med[ks]
+                dm = d[ks]
+                # NEE through media (phase function, power heuristic vs phase sampling)
+                ds = es.sample(x, u[ks, 0], u[ks, 1:3]) if len(es) else None
+                ph_nee = np.zeros(len(ks))
+                if ds is not None:
+                    for mid, g in _group(med[ks]):
+                        ph_nee[g] = view.media[mid].phase(dot(dm[g], ds.wi[g]))
+                    sel = es.select_pmf[np.maximum(ds.emitter, 0)]
+                    geo = np.where(ds.delta, 1.0 / np.maximum(sel * ds.dist ** 2, 1e-300),
+                                   np.divide(1.0, ds.pdf, out=np.zeros(len(ks)), where=ds.pdf > 0))
+                    w_mis = np.where(ds.delta, 1.0, power_heuristic(ds.pdf, ph_nee))
+                    Le = _emission(view, ds.emitter, lam_l[ks])
+                    contrib = beta[ks] * Le * W[ks] * (ph_nee * geo * w_mis)[:, None]
+                    live = np.flatnonzero(np.any(contrib != 0, axis=1))
+                    if len(live):
+                        dsl = _subset(ds, live)
+                        Tr = shadow(x[live], None, dsl, med[ks][live], lam_l[ks][live])
+                        S[lane[ks][live]] += contrib[live] * Tr
+                # Phase sampling: f/p = 1 for every wavelength (the phase function is achromatic)
+                wo = np.zeros((len(ks), 3))
+                pdf_ph = np.zeros(len(ks))
+                for mid, g in _group(med[ks]):
+                    wo[g] = view.media[mid].sample_phase(dm[g], u[ks[g], 3:5])
+                    pdf_ph[g] = view.media[mid].phase(dot(dm[g], wo[g]))
+                next_parts.append((ks, x, wo, x, pdf_ph, np.zeros(len(ks), bool), med[ks], np.zeros(len(ks), bool)))
+
+        # ----- Surface vertices -----
+        kb = np.flatnonzero(surf & ~is_null & deep_ok)
+        if len(kb):
+            p, ng, ns, bids = si.p[kb], si.ng[kb], si.ns[kb], si.bsdf[kb]
+            wi_w = -d[kb]
+            mb = len(kb)
+            s_f, t_f = build_frame(ns)
+            wi = to_local(wi_w, s_f, t_f, ns)
+            lam_b = lam_l[kb]
+
+            # NEE on smooth BSDFs
+            nee = np.flatnonzero(smooth_of[bids])
+            if len(nee) and len(es):
+                ds = es.sample(p[nee], u[kb[nee], 0], u[kb[nee], 1:3])
+                wo_l = to_local(ds.wi, s_f[nee], t_f[nee], ns[nee])
+                f = np.zeros((len(nee), C))
+                pdf_b = np.zeros(len(nee))
+                for b, g in _group(bids[nee]):
+                    f[g] = bsdfs[b].eval(wi[nee][g], wo_l[g], lam_b[nee][g])
+                    pdf_b[g] = bsdfs[b].pdf(wi[nee][g], wo_l[g], lam_b[nee][g][:, :1])[:, 0]
+                sel = es.select_pmf[np.maximum(ds.emitter, 0)]
+                geo = np.where(ds.delta, 1.0 / np.maximum(sel * ds.dist ** 2, 1e-300),
+                               np.divide(1.0, ds.pdf, out=np.zeros(len(nee)), where=ds.pdf > 0))
+                w_mis = np.where(ds.delta, 1.0, power_heuristic(ds.pdf, pdf_b))
+                Le = _emission(view, ds.emitter, lam_b[nee])
+                kk = kb[nee]
+                contrib = beta[kk] * f * Le * W[kk] * (geo * w_mis)[:, None]
+                live = np.flatnonzero(np.any(contrib != 0, axis=1))
+                if len(live):
+                    dsl = _subset(ds, live)
+                    if has_media:
+                        start = topo.target(si.prim[kk][live], ng[nee][live], dsl.wi, med[kk][live])
+                    else:
+                        start = None
+                    Tr = shadow(p[nee][live], ng[nee][live], dsl, start, lam_b[nee][live])
+                    S[lane[kk][live]] += contrib[live] * Tr
+
+            # BSDF sampling under the driving wavelength
+            wo_w = np.zeros((mb, 3))
+            f_s = np.zeros((mb, C))
+            pdf_s = np.zeros((mb, C))
+            delta = np.zeros(mb, bool)
+            valid = np.zeros(mb, bool)
+            bs_eta = np.ones(mb)
+            for b, g in _group(bids):
+                bs = bsdfs[b].sample(wi[g], u[kb[g], 3], u[kb[g], 4:6], lam_b[g])
+                wo_w[g] = to_world(bs.wo, s_f[g], t_f[g], ns[g])
+                f_s[g], pdf_s[g], delta[g], valid[g], bs_eta[g] = bs.f, bs.pdf, bs.delta, bs.valid, bs.eta
+            pdf0 = pdf_s[:, 0]
+            safe0 = np.where(pdf0 > 0, pdf0, 1.0)
+            beta[kb] *= np.where(valid[:, None], f_s / safe0[:, None], 0.0)
+            if track_r:
+                r[kb] *= np.where(valid[:, None], pdf_s / safe0[:, None], 0.0)
+                W[kb] = _spectral_weight(weighting, plam_l[kb], r[kb])
+            eta[kb] *= bs_eta
+            beta[kb[~valid]] = 0.0
+            new_med = topo.target(si.prim[kb], ng, wo_w, med[kb]) if has_media else med[kb]
+            next_parts.append((kb, spawn_offset(p, ng, wo_w), wo_w, p, pdf0, delta, new_med,
+                               np.zeros(mb, bool)))
+
+        if not next_parts:
             break
-        k = np.flatnonzero(alive)
-        lane, beta, eta, W, lam_l, plam_l = lane[k], beta[k], eta[k], W[k], lam_l[k], plam_l[k]
+        idx = np.concatenate([pt[0] for pt in next_parts])
+        o = np.concatenate([pt[1] for pt in next_parts])
+        d = np.concatenate([pt[2] for pt in next_parts])
+        p_prev = np.concatenate([pt[3] for pt in next_parts])
+        pdf_prev = np.concatenate([pt[4] for pt in next_parts])
+        delta_prev = np.concatenate([pt[5] for pt in next_parts])
+        med = np.concatenate([pt[6] for pt in next_parts])
+        crossing = np.concatenate([pt[7] for pt in next_parts])
+        lane, beta, eta, W, lam_l, plam_l = lane[idx], beta[idx], eta[idx], W[idx], lam_l[idx], plam_l[idx]
+        u_rr = u[idx, 6]
+        depth = depth[idx] + np.where(crossing, 0, 1)
         if track_r:
-            r = r[k]
-        p, ng, ns, bids = si.p[k], si.ng[k], si.ns[k], si.bsdf[k]
-        wi_w = -d[k]
-        m = len(k)
-        u = rng.random((m, 7))
-        s_f, t_f = build_frame(ns)
-        wi = to_local(wi_w, s_f, t_f, ns)
-
-        # ----- Emitter sampling (NEE) on smooth BSDFs -----
-        nee = np.flatnonzero(smooth_of[bids])
-        if len(nee) and len(es):
-            ds = es.sample(p[nee], u[nee, 0], u[nee, 1:3])
-            wo_l = to_local(ds.wi, s_f[nee], t_f[nee], ns[nee])
-            f = np.zeros((len(nee), C))
-            pdf_b = np.zeros(len(nee))
-            for b, g in _group(bids[nee]):
-                f[g] = bsdfs[b].eval(wi[nee][g], wo_l[g], lam_l[nee][g])
-                pdf_b[g] = bsdfs[b].pdf(wi[nee][g], wo_l[g], lam_l[nee][g][:, :1])[:, 0]
-            sel = es.select_pmf[np.maximum(ds.emitter, 0)]
-            geo = np.where(ds.delta, 1.0 / np.maximum(sel * ds.dist ** 2, 1e-300),
-                           np.divide(1.0, ds.pdf, out=np.zeros(len(nee)), where=ds.pdf > 0))
-            w_mis = np.where(ds.delta, 1.0, power_heuristic(ds.pdf, pdf_b))
-            Le = _emission(view, ds.emitter, lam_l[nee])
-            contrib = beta[nee] * f * Le * W[nee] * (geo * w_mis)[:, None]
-            live = np.flatnonzero(np.any(contrib != 0, axis=1))
-            if len(live):
-                pl, ngl, wil, dl = p[nee][live], ng[nee][live], ds.wi[live], ds.dist[live]
-                occl = np.zeros(len(live), bool)
-                fin = np.isfinite(dl)
-                if fin.any():
-                    q, nq = ds.q[live][fin], ds.nq[live][fin]
-                    has_n = np.any(nq != 0, axis=1)
-                    q = np.where(has_n[:, None], spawn_offset(q, np.where(has_n[:, None], nq, 1.0), -wil[fin]), q)
-                    occl[fin] = scene.tracer.occluded_between(pl[fin], ngl[fin], q, None)
-                if (~fin).any():
-                    o_inf = spawn_offset(pl[~fin], ngl[~fin], wil[~fin])
-                    occl[~fin] = scene.tracer.occluded(o_inf, wil[~fin], np.inf)
-                stats.rays += len(live)
-                contrib[live[occl]] = 0.0
-                S[lane[nee][live]] += contrib[live]
-
-        # ----- BSDF sampling under the driving wavelength -----
-        wo_w = np.zeros((m, 3))
-        f_s = np.zeros((m, C))
-        pdf_s = np.zeros((m, C))
-        delta = np.zeros(m, bool)
-        valid = np.zeros(m, bool)
-        bs_eta = np.ones(m)
-        for b, g in _group(bids):
-            bs = bsdfs[b].sample(wi[g], u[g, 3], u[g, 4:6], lam_l[g])
-            wo_w[g] = to_world(bs.wo, s_f[g], t_f[g], ns[g])
-            f_s[g], pdf_s[g], delta[g], valid[g], bs_eta[g] = bs.f, bs.pdf, bs.delta, bs.valid, bs.eta
-        pdf0 = pdf_s[:, 0]
-        safe0 = np.where(pdf0 > 0, pdf0, 1.0)
-        beta = beta * np.where(valid[:, None], f_s / safe0[:, None], 0.0)
-        if track_r:
-            r = r * np.where(valid[:, None], pdf_s / safe0[:, None], 0.0)
-            W = _spectral_weight(weighting, plam_l, r)
-        eta = eta * bs_eta
-        is_null = null_of[bids]
-        depth += 1
-        # A null boundary is not a scattering vertex (Mitsuba's null BSDF): do not count it.
-        if is_null.any():
-            raise UnsupportedPluginError("null", str(scene.path), "null boundaries need media support")
+            r = r[idx]
 
         # ----- Russian roulette (Mitsuba: after depth += 1, active when depth >= rr_depth) -----
         beta_max = beta.max(axis=1)
-        if depth >= rr_depth:
-            q = np.minimum(beta_max * eta * eta, 0.95)
-            survive = u[:, 6] < q
-            beta = np.where(survive[:, None], beta / np.where(q > 0, q, 1.0)[:, None], 0.0)
-        else:
-            survive = np.ones(m, bool)
-        keep = valid & survive & (beta_max > 0)
+        rr = (depth >= rr_depth) & ~crossing
+        q = np.minimum(beta_max * eta * eta, 0.95)
+        survive = ~rr | (u_rr < q)
+        beta = np.where((rr & survive)[:, None], beta / np.where(q > 0, q, 1.0)[:, None], beta)
+        keep = survive & (beta_max > 0)
         bad = ~np.isfinite(beta).all(axis=1)
         if bad.any():
             stats.invalid += int(bad.sum())
             keep &= ~bad
         k2 = np.flatnonzero(keep)
         lane, beta, eta, W, lam_l, plam_l = lane[k2], beta[k2], eta[k2], W[k2], lam_l[k2], plam_l[k2]
+        depth, med = depth[k2], med[k2]
         if track_r:
             r = r[k2]
-        d = wo_w[k2]
-        o = spawn_offset(p[k2], ng[k2], d)
-        p_prev, pdf_prev, delta_prev = p[k2], pdf0[k2], delta[k2]
+        o, d, p_prev, pdf_prev, delta_prev = o[k2], d[k2], p_prev[k2], pdf_prev[k2], delta_prev[k2]
 
     # ----- Film: rgb = Y_norm · Σ_i rgbbar(λ_i) S_i  (the 1/C and 1/p(λ_i) are inside W) -----
     bad = ~np.isfinite(S).all(axis=1)
@@ -478,6 +696,13 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
         stats.invalid += int(bad.sum())
         S[bad] = 0.0
     return CIE_Y_NORMALIZATION * np.einsum("nc,nck->nk", S, linear_rgb_rec(lam))
+
+
+def _subset(ds, idx):
+    """Rows ``idx`` of an emitter :class:`~transport.emitters.DirectSample`."""
+    from .emitters import DirectSample
+    return DirectSample(ds.wi[idx], ds.dist[idx], ds.weight[idx], ds.pdf[idx], ds.delta[idx],
+                        ds.emitter[idx], ds.q[idx], ds.nq[idx])
 
 
 def _render_block(scene, view, strategy, sampler, items, n_pix, seed_seq):
