@@ -743,8 +743,12 @@ def _text_field(text: str, name: str):
 
 
 def _texture_type(text: str, name: str) -> str:
-    m = re.search(rf"^  {re.escape(name)} = (\w+)", text, flags=re.M)
-    return "unknown" if m is None else m.group(1)
+    """Class of the texture printed for ``name`` (``alpha`` prints as ``alpha_u``/``alpha_v``)."""
+    for field in (name, name + "_u"):
+        m = re.search(rf"^  {re.escape(field)} = (\w+)", text, flags=re.M)
+        if m is not None:
+            return m.group(1)
+    return "unknown"
 
 
 class _Reader:
@@ -800,13 +804,19 @@ def _conductor_presets():
     import mitsuba as mi
     names = sorted({p.name.split(".")[0] for p in (pathlib.Path(mi.__file__).parent / "data" / "ior").glob("*.eta.spd")})
     out = {}
-    for name in names:
-        try:
-            p = mi.traverse(mi.load_dict({"type": "conductor", "material": name}))
-        except Exception:                          # noqa: BLE001 - a preset Mitsuba cannot load is skipped
-            continue
-        out[name] = (np.asarray(p["eta.value"], dtype=np.float64).ravel(),
-                     np.asarray(p["k.value"], dtype=np.float64).ravel())
+    logger = mi.logger()
+    level = logger.log_level()
+    logger.set_log_level(mi.LogLevel.Error)        # presets warn about out-of-gamut RGB clamping
+    try:
+        for name in names:
+            try:
+                p = mi.traverse(mi.load_dict({"type": "conductor", "material": name}))
+            except Exception:                      # noqa: BLE001 - a preset Mitsuba cannot load is skipped
+                continue
+            out[name] = (np.asarray(p["eta.value"], dtype=np.float64).ravel(),
+                         np.asarray(p["k.value"], dtype=np.float64).ravel())
+    finally:
+        logger.set_log_level(level)
     return out
 
 

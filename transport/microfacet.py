@@ -119,6 +119,25 @@ class MicrofacetDistribution:
         vm = np.einsum("ij,ij->i", v, m)
         return np.where(vm * v[:, 2] <= 0.0, 0.0, result)
 
+    def G1_exact(self, v, m):
+        """Exact Smith masking ``1/(1 + Λ(a))`` (for GGX identical to :meth:`G1`).
+
+        For Beckmann ``Λ(a) = (erf(a) − 1)/2 + exp(−a²)/(2a√π)`` [1, eq. 27 before its rational
+        fit]. Mitsuba's visible-normal sampler inverts the VNDF built on this exact term, while its
+        ``pdf``/``eval`` use the rational :meth:`G1` (≤ 0.35 % apart), so at grazing incidence a
+        Beckmann sampler and its pdf differ slightly by design; we keep both exactly as Mitsuba.
+        """
+        if self.kind != "beckmann":
+            return self.G1(v, m)
+        xy_alpha_2 = (self.alpha_u * v[:, 0]) ** 2 + (self.alpha_v * v[:, 1]) ** 2
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            a = np.abs(v[:, 2]) / np.sqrt(xy_alpha_2)
+            lam = 0.5 * (erf(a) - 1.0) + np.exp(-a * a) / (2.0 * a * np.sqrt(np.pi))
+            result = 1.0 / (1.0 + lam)
+        result = np.where(xy_alpha_2 == 0.0, 1.0, result)
+        vm = np.einsum("ij,ij->i", v, m)
+        return np.where(vm * v[:, 2] <= 0.0, 0.0, result)
+
     def G(self, wi, wo, m):
         """Separable Smith shadowing-masking ``G1(wi, m) G1(wo, m)``."""
         return self.G1(wi, m) * self.G1(wo, m)
