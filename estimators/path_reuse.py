@@ -79,9 +79,25 @@ __all__ = ["smis_indirect", "SMISPathReuse", "SMISPractical", "SMISExact"]
 
 
 def _normalize_rows(d):
-    dist2 = np.einsum("ij,ij->i", d, d)
+    dist2 = np.einsum("...j,...j->...", d, d)
     dist = np.sqrt(dist2)
-    return d / np.where(dist > 0, dist, 1.0)[:, None], dist2
+    return d / np.where(dist > 0, dist, 1.0)[..., None], dist2
+
+
+def _frames(n_s):
+    """Rows ``(s, t, n)`` of each record's local shading frame, ``(n, 3, 3)``."""
+    from transport.sampling import build_frame
+    s, t = build_frame(n_s)
+    return np.stack([s, t, n_s], axis=1)
+
+
+def _pdf_local(bsdf, ids, wi_l, wo_l):
+    """BSDF-sampling pdfs in local frames through the adapter (grouped by BSDF id)."""
+    out = np.zeros(len(ids))
+    for b in np.unique(ids):
+        m = ids == b
+        out[m] = bsdf.pdf_local(int(b), wi_l[m], wo_l[m])
+    return out
 
 
 def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
@@ -95,9 +111,10 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
     idx : (n, K) int
         Neighbourhoods from ``gather_neighbours`` (``idx[i, 0] == i``; ``−1`` empty).
     bsdf : object
-        World-space BSDF adapter with ``eval_pdf(ids, n_s, w_in, w_out) -> (f·|cos θ_out| (m, 3),
-        pdf (m,))`` where ``w_in`` points towards the viewer and ``w_out`` towards the light
-        (Mitsuba's ``wi``/``wo``), and ``pdf(ids, n_s, w_in, w_out) -> (m,)``.
+        BSDF adapter: ``eval_pdf(ids, n_s, w_in, w_out) -> (f·|cos θ_out| (m, 3), pdf (m,))`` in
+        world space, ``w_in`` towards the viewer and ``w_out`` towards the light (Mitsuba's
+        ``wi``/``wo``), and ``pdf_local(bsdf_id, wi_local, wo_local) -> (m,)`` for one BSDF in its
+        local shading frame (``z`` = shading normal; frames from ``transport.sampling.build_frame``).
     exact : bool
         True: shadow rays and the true BSDF at ``z_j`` (unbiased); False: the practical variant.
     occluded : callable, optional
@@ -131,8 +148,7 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
     ok = J >= 0
     Jc = np.where(ok, J, 0)
     if exact:
-        own = slot == 0
-        carries = np.where(own, np.any(rec.L_hat[Jc] != 0, axis=-1),
+        carries = np.where(slot == 0, np.any(rec.L_hat[Jc] != 0, axis=-1),
                            rec.z_hit[Jc] & ~rec.z_delta[Jc]
                            & (np.any(rec.nee_w[Jc] != 0, axis=-1) | np.any(rec.cont_L[Jc] != 0, axis=-1)))
     else:
@@ -143,6 +159,12 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
     pj_all = J[ok]                                                  # sample rows
     pa_all = slot[ok]                                               # slot of j in S_i (0: j == i)
 
+    # Local frames and local viewer directions of every record (the techniques' pdfs).
+    used = np.unique(idx[rows][idx[rows] >= 0])
+    frame = np.zeros((n, 3, 3))
+    frame[used] = _frames(rec.n_s[used])
+    wo_loc = np.einsum("nij,nj->ni", frame, rec.wo)
+
     step = max(1, chunk // K)
     for s in range(0, len(pi_all), step):
         pi, pj, pa = pi_all[s:s + step], pj_all[s:s + step], pa_all[s:s + step]
@@ -151,9 +173,11 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
         w_ij, d2_ij = _normalize_rows(rec.z[pj] - rec.x[pi])
         w_ij[own] = rec.wi[pi[own]]
         d2_ij[own] = rec.t[pi[own]] ** 2
-        f_i, _ = bsdf.eval_pdf(rec.bsdf[pi], rec.n_s[pi], rec.wo[pi], w_ij)
+        f_i = np.empty((len(pi), 3))
         f_i[own] = rec.f_wi[pi[own]]
-        cos_ij = np.abs(np.einsum("ij,ij->i", rec.z_ng[pj], w_ij))
+        if (~own).any():
+            f_i[~own] = bsdf.eval_pdf(rec.bsdf[pi[~own]], rec.n_s[pi[~own]], rec.wo[pi[~own]], w_ij[~own])[0]
+        c_ij = np.einsum("ij,ij->i", rec.z_ng[pj], w_ij)
         if exact:
             R = np.empty((len(pi), 3))
             R[own] = rec.L_hat[pj[own]]
@@ -161,9 +185,9 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
                 R[~own] = suffix_radiance(rec, pj[~own], -w_ij[~own], bsdf.eval_pdf)
         else:
             R = rec.L_hat[pj]
-        num = f_i * (cos_ij / np.where(d2_ij > 0, d2_ij, np.inf))[:, None] * R
+        num = f_i * (np.abs(c_ij) / np.where(d2_ij > 0, d2_ij, np.inf))[:, None] * R
         live = np.any(num != 0, axis=1)
-        pi, pj, pa, own, num, w_ij = pi[live], pj[live], pa[live], own[live], num[live], w_ij[live]
+        pi, pj, own, num, c_ij = pi[live], pj[live], own[live], num[live], c_ij[live]
         P = len(pi)
         if P == 0:
             continue
@@ -173,44 +197,41 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
         k = idx[pi]                                                 # (P, K); column 0 is i
         kok = k >= 0
         kc = np.where(kok, k, 0)
-        diag = kc == pj[:, None]                                    # the generating prefix
-        zj = np.broadcast_to(rec.z[pj][:, None, :], (P, K, 3)).reshape(-1, 3)
-        xk = rec.x[kc].reshape(-1, 3)
-        w_kj, d2_kj = _normalize_rows(zj - xk)
-        dg = diag.reshape(-1)
-        w_kj[dg] = rec.wi[kc.reshape(-1)[dg]]
-        d2_kj[dg] = rec.t[kc.reshape(-1)[dg]] ** 2
-        kf = kc.reshape(-1)
-        ev = kok.reshape(-1) & ~dg
-        pdf_k = np.zeros(P * K)
-        pdf_k[dg] = rec.pdf_wi[kf[dg]]
-        if ev.any():
-            pdf_k[ev] = bsdf.pdf(rec.bsdf[kf[ev]], rec.n_s[kf[ev]], rec.wo[kf[ev]], w_kj[ev])
-            cnt["smis_pdf_evals"] += int(ev.sum())
-        m_j = np.broadcast_to(rec.z_ng[pj][:, None, :], (P, K, 3)).reshape(-1, 3)
-        c_kj = np.einsum("ij,ij->i", m_j, w_kj)
-        c_ij = np.repeat(np.einsum("ij,ij->i", rec.z_ng[pj], w_ij), K)
-        side = (c_kj * c_ij) > 0                                    # s_k: same side of z_j as x_i
-        q = pdf_k * np.abs(c_kj) / np.where(d2_kj > 0, d2_kj, np.inf)
-        q = np.where(kok.reshape(-1) & (side | dg), q, 0.0)
-        V_num = np.ones(P)
-        # Weights [j = i] (own suffix only) where the suffix was sampled from a delta lobe at x_j,
-        # and, in the exact variant, where z_j's BSDF has a delta lobe (it cannot be re-evaluated).
+        diag = kok & (kc == pj[:, None])                            # the generating prefix
+        zj = rec.z[pj]                                              # (P, 3)
+        m_j = rec.z_ng[pj]
+        W, d2 = _normalize_rows(zj[:, None, :] - rec.x[kc])         # (P, K, 3), (P, K)
+        dr, dc = np.nonzero(diag)
+        W[dr, dc] = rec.wi[pj[dr]]
+        d2[dr, dc] = rec.t[pj[dr]] ** 2
+        c_kj = np.einsum("pkc,pc->pk", W, m_j)
+        # s_k: x_k on the same side of z_j's surface as x_i; own-only suffixes keep only k = i.
+        need = kok & ~diag & (c_kj * c_ij[:, None] > 0)
         own_only = rec.wi_delta[pj] | (exact & rec.z_delta[pj])
         if own_only.any():
-            q = np.where(np.repeat(own_only, K) & (np.tile(np.arange(K), P) != 0), 0.0, q)
+            need[own_only, 1:] = False
+        q = np.zeros((P, K))
+        q[dr, dc] = rec.pdf_wi[pj[dr]] * np.abs(c_kj[dr, dc]) / d2[dr, dc]
+        nr, nc = np.nonzero(need)
+        if len(nr):
+            kk = kc[nr, nc]
+            w_loc = np.einsum("mij,mj->mi", frame[kk], W[nr, nc])
+            pdf_k = _pdf_local(bsdf, rec.bsdf[kk], wo_loc[kk], w_loc)
+            cnt["smis_pdf_evals"] += len(nr)
+            qv = pdf_k * np.abs(c_kj[nr, nc]) / np.where(d2[nr, nc] > 0, d2[nr, nc], np.inf)
+            if exact:
+                test = np.flatnonzero(qv > 0)
+                if len(test):
+                    kt = kk[test]
+                    blocked = occluded(rec.x[kt], rec.n_g[kt], zj[nr[test]], m_j[nr[test]])
+                    cnt["shadow_rays"] += len(test)
+                    qv[test[blocked]] = 0.0
+            q[nr, nc] = qv
+        V_num = np.ones(P)
         if exact:
-            test = (q > 0) & ~dg
-            if test.any():
-                blocked = occluded(xk[test], rec.n_g[kf[test]], zj[test], m_j[test])
-                cnt["shadow_rays"] += int(test.sum())
-                qt = q[test]
-                qt[blocked] = 0.0
-                q[test] = qt
-            q2 = q.reshape(P, K)
             # The k = i term (column 0) carries V(x_i, z_j), which is the numerator's visibility.
-            V_num = np.where(own, 1.0, (q2[:, 0] > 0).astype(np.float64))
-        den = q.reshape(P, K).sum(axis=1)
+            V_num = np.where(own, 1.0, (q[:, 0] > 0).astype(np.float64))
+        den = q.sum(axis=1)
         good = den > 0
         cnt["smis_zero_denominator"] += int(np.count_nonzero(~good))
         contrib = num * (V_num / np.where(good, den, 1.0) * good)[:, None]

@@ -32,8 +32,9 @@ class Lambert:
         f = np.where(ok[:, None], self.albedo[ids][:, None] / np.pi * co[:, None], 0.0) * np.ones(3)
         return f, np.where(ok, co / np.pi, 0.0)
 
-    def pdf(self, ids, ns, w_in, w_out):
-        return self.eval_pdf(ids, ns, w_in, w_out)[1]
+    def pdf_local(self, bsdf_id, wi, wo):
+        ok = (wi[:, 2] > 0) & (wo[:, 2] > 0) & (bsdf_id != 2)
+        return np.where(ok, wo[:, 2] / np.pi, 0.0)
 
 
 RHO, RHO_Z, H = 0.7, 0.5, 0.1

@@ -299,6 +299,13 @@ class SceneBSDF:
     def pdf(self, ids, n_s, w_in, w_out):
         return self._eval(self.scene, ids, n_s, w_in, w_out)[1]
 
+    def pdf_local(self, bsdf_id: int, wi_local, wo_local):
+        """BSDF-sampling pdf of one BSDF for local-frame direction pairs (0 for delta-only BSDFs)."""
+        b = self.scene.bsdfs[bsdf_id]
+        if not b.has_smooth:
+            return np.zeros(len(wi_local))
+        return b.pdf(wi_local, wo_local)
+
     def albedo(self, ids, n_s, w_in):
         """Directional albedo of each lane's BSDF for the viewer direction ``w_in`` (n, 3)."""
         from .sampling import build_frame, to_local
