@@ -74,6 +74,8 @@ def _add_common(p: argparse.ArgumentParser, *, selection: bool = True, run: bool
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
         p.add_argument("--keep-failed", action="store_true",
                        help="do not rerun jobs whose stored row failed")
+        p.add_argument("--dry-run", action="store_true",
+                       help="print the plan (jobs, planned time) and run nothing")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -161,6 +163,9 @@ def cmd_sweep(args, deps) -> int:
     from .runner import run_sweep
     from .store import ResultsStore
     plan = _plan(args, deps)
+    if args.dry_run:
+        _print_plan(plan, ResultsStore(args.store), args.jobs)
+        return 0
     rows = run_sweep(plan, ResultsStore(args.store), jobs=args.jobs, scheduler=args.scheduler,
                      deps=deps, retry_failed=not args.keep_failed, progress=not args.no_progress)
     failed = sum(r["status"] != "ok" for r in rows)
@@ -168,6 +173,32 @@ def cmd_sweep(args, deps) -> int:
         log.warning("%d job(s) failed; their rows record the error (see results/README.md after "
                     "`cmis-bench report`)", failed)
     return 0
+
+
+def _print_plan(plan, store, jobs) -> None:
+    from .runner import available_cores, estimate_plan_seconds
+    workers = jobs or plan.jobs_default or available_cores()
+    done = store.keys()
+    todo = [j for j in plan.jobs if j.key not in done]
+    for w in plan.warnings:
+        log.warning(w)
+    for e in plan.errors:
+        log.error(e)
+    print(f"profile {plan.profile!r}: {len(plan.jobs)} job(s), {len(todo)} not in the store, "
+          f"{workers} worker(s)")
+    for run in plan.scene_runs:
+        n = [j for j in plan.jobs if j.scene == run.entry.name]
+        w, h = run.settings.resolution
+        ref = "cached" if (store.refs_dir / f"{run.ref_key}.npz").exists() else "to render"
+        print(f"  {run.entry.name:<26} {w}x{h}  methods: {', '.join(m.name for m in run.methods)}"
+              f"  jobs: {len(n)}  reference {run.settings.reference_spp} spp ({ref})")
+    est = estimate_plan_seconds(todo, store, workers)
+    unknown = (f" + {est['unknown_cost_jobs']} equal-sample job(s) of unknown cost"
+               if est["unknown_cost_jobs"] else "")
+    print(f"planned render time: ~{est['wall_s']:.0f} s (equal-time {est['equal_time_s']:.0f} s "
+          f"of budgets, equal-sample ~{est['equal_sample_s']:.0f} s){unknown}")
+    if plan.time_limit_minutes:
+        print(f"profile time limit: {plan.time_limit_minutes:g} min")
 
 
 def cmd_report(args, deps) -> int:
