@@ -233,7 +233,10 @@ class _ConductorMixin:
     def _fresnel(self, cos_theta_i):
         """``specular_reflectance · F_conductor(cos θi, η + ik)`` ``(n, 3)``."""
         c = np.asarray(cos_theta_i)[:, None]
-        return self._colour("specular_reflectance") * fresnel_conductor(c, self._colour("eta"), self._colour("k"))
+        eta, k = self._colour("eta"), self._colour("k")
+        if np.all(eta == 0.0) and np.all(k == 1.0):              # material 'none': F ≡ 1 exactly
+            return np.broadcast_to(self._colour("specular_reflectance"), (c.shape[0], 3)).copy()
+        return self._colour("specular_reflectance") * fresnel_conductor(c, eta, k)
 
     def albedo(self, wi):
         return np.where((wi[:, 2] > 0.0)[:, None], self._fresnel(np.maximum(wi[:, 2], 0.0)), 0.0)
