@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -27,9 +28,11 @@ def main() -> None:
         run_fig2(out, realisations=args.realisations, workers=args.workers)
         wall = time.perf_counter() - t0
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    child = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = time.process_time() - c0 + child.ru_utime + child.ru_stime
     print(f"fig2: {args.realisations} realisations, workers={args.workers or 'default'}, "
-          f"cores={os.cpu_count()}: {wall:.1f} s wall "
-          f"(parent CPU {time.process_time() - c0:.1f} s, 1-min load {load:.2f})")
+          f"cores={os.cpu_count()}: {wall:.1f} s wall, {cpu:.1f} s CPU in all processes "
+          f"(1-min load average {load:.2f})")
 
 
 if __name__ == "__main__":

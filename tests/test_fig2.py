@@ -100,6 +100,17 @@ def test04_every_point_is_unbiased(small_study):
         assert r.pdf_evals == r.pdf_evals_per_sample * r.budget
 
 
+def test04b_variances_match_the_analytic_values(small_study):
+    """Measured Var of CMIS_u, SMIS_1 and CMIS_b at every budget against quadrature (z-test)."""
+    df = small_study.dropna(subset=["variance_analytic"])
+    assert set(df.estimator) == {"CMIS_u", "SMIS_1", "CMIS_b"} and len(df) == 2 * 4 * 3 * 7
+    z = (df.variance - df.variance_analytic) / df.variance_se
+    assert np.all(np.abs(z) < Z), df.loc[np.abs(z) >= Z]
+    # the n → ∞ limit of SMIS_n lies below CMIS_b, which lies below SMIS_1
+    lim = fig2.analytic_variances(CASES["e"], INTEGRANDS["linear"])
+    assert lim["SMIS_inf"] < lim["CMIS_b"] < lim["SMIS_1"]
+
+
 def test05_case_structure(small_study):
     """(b) all estimators coincide; (c) all but CMIS_u coincide and CMIS_u is worse; (e) CMIS_u =
     SMIS_1. These hold exactly under common random numbers (up to rounding)."""
@@ -159,7 +170,7 @@ def test07_run_fig2_writes_its_outputs(tmp_path):
     csv = pd.read_csv(out / "fig2.csv")
     assert list(csv.columns) == ["integrand", "case", "estimator", "n", "budget", "realisations",
                                  "variance", "variance_se", "mean", "mean_se", "integral",
-                                 "pdf_evals", "pdf_evals_per_sample"]
+                                 "variance_analytic", "pdf_evals", "pdf_evals_per_sample"]
     assert len(csv) == len(df) == 2 * 4 * (3 * 7 + 6 + 5 + 4 + 3 + 2 + 1)
     md = (out / "fig2.md").read_text()
     assert "| SMIS_64 | 4096 |" in md and "| CMIS_b | 64 |" in md
