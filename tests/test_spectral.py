@@ -220,3 +220,202 @@ def test08_wavelength_pdf_rejects_bad_input():
         S.WavelengthPdf([360, 830], [0.0])
     with pytest.raises(ValueError, match="unknown CIE fluorescent illuminant"):
         S.cie_fluorescent("FL99")
+
+
+# ------------------------------------------------------------------------------------------------
+# 3. Rendering: parity with Mitsuba's spectral variants, unbiasedness of every method, stiff cases
+# ------------------------------------------------------------------------------------------------
+# Resolutions are tiny (16×16) so the file stays well under 90 s; references are rendered once
+# and cached in cache/refs (harness.references). Each block z-test has family false-alarm rate
+# α = 0.01 (Šidák over blocks × channels).
+
+RES = {"width": 16, "height": 16}
+ALPHA = 0.01
+
+
+def _ref(path, *, spp, integrator=None, params=None, dispersive=False):
+    if dispersive:
+        from harness.spectral_refs import render_dispersive_reference
+        return render_dispersive_reference(path, spp=spp, passes=4, params={**RES, **(params or {})},
+                                           integrator=integrator, cache_dir=CACHE)
+    from harness.references import render_reference
+    return render_reference(path, spp=spp, passes=4, variant="spectral", integrator=integrator,
+                            params={**RES, **(params or {})}, cache_dir=CACHE)
+
+
+def _scene(path, params=None, source=None):
+    from transport.spectral_integrator import load_spectral_scene
+    return load_spectral_scene(path, params={**RES, **(params or {})}, source=source)
+
+
+def _render(scene, method, spp, *, seed=0, per_pass=None, **options):
+    from harness.registry import get_method
+    from transport.result import Budget
+    per_pass = per_pass or max(1, spp // 8)
+    return get_method(method).make(samples_per_pass=per_pass, **options).render(scene, Budget(samples=spp), seed=seed)
+
+
+def _check(result, ref, *, block=4, label=""):
+    from harness.stats import block_ztest
+    img = result.image.astype(np.float64)
+    assert np.all(np.isfinite(img)) and result.counters.get("nonfinite_pixels", 0) == 0, label
+    z = block_ztest(img, result.variance, ref.image, ref.variance, block=block, alpha=ALPHA)
+    assert z.passed, f"{label}: {z.n_failed} of {z.n_tests} block tests failed (worst p = {z.worst_p:.2e})"
+    return z
+
+
+def _block_smape(a, b, block=8):
+    """SMAPE (no factor 2) of block-mean luminance: a converged-image comparison."""
+    lum = np.array([0.21268, 0.7152, 0.0722])
+    H, W = a.shape[:2]
+    am = (a @ lum).reshape(H // block, block, W // block, block).mean(axis=(1, 3))
+    bm = (b @ lum).reshape(H // block, block, W // block, block).mean(axis=(1, 3))
+    return float(np.mean(np.abs(am - bm) / (np.abs(am) + np.abs(bm))))
+
+
+CHECKER = SCENES / "checker_fl11.xml"
+GLASS = SCENES / "glass_dispersion.xml"
+MEDIUM = SCENES / "chromatic_medium.xml"
+VOLPATHMIS = {"type": "volpathmis", "max_depth": -1}
+
+
+@pytest.fixture(scope="module")
+def checker():
+    return _scene(CHECKER), _ref(CHECKER, spp=4096)
+
+
+def test10_parity_fluorescent_chart(checker):
+    """Our spectral PT with Mitsuba's own wavelength sampler against llvm_ad_spectral (CIE F11 lamp)."""
+    scene, ref = checker
+    r = _render(scene, "spec_smis", 512, pdf="mitsuba", per_pass=64)
+    _check(r, ref, label="checker parity")
+    # Converged comparison on 8x8-block means (16k paths per block): SMAPE < 1 %.
+    assert _block_smape(r.image.astype(np.float64), ref.image) < 0.01
+
+
+@pytest.mark.parametrize("method,spp", [("spec_uniform", 256), ("spec_is", 256), ("hero_mis", 128),
+                                        ("spec_smis", 128), ("spec_smis_i", 128), ("spec_cmis", 16)])
+def test11_every_method_unbiased(checker, method, spp):
+    scene, ref = checker
+    _check(_render(scene, method, spp, seed=1), ref, label=method)
+
+
+def test12_smis_beats_hero_under_spiky_light(checker):
+    """The paper's claim, on the F11 chart at equal samples: SMIS has lower error than HeroMIS
+    (uniform hero) and single-wavelength spectral IS."""
+    scene, ref = checker
+    err = {m: float(np.mean((_render(scene, m, 64, seed=2).image - ref.image) ** 2))
+           for m in ("hero_mis", "spec_is", "spec_smis")}
+    assert err["spec_smis"] < err["hero_mis"] and err["spec_smis"] < err["spec_is"], err
+
+
+def test13_medium_parity_volpathmis():
+    """Chromatic medium (σt ~54x across λ) against Mitsuba volpathmis (llvm_ad_spectral)."""
+    scene = _scene(MEDIUM)
+    ref = _ref(MEDIUM, spp=2048, integrator=VOLPATHMIS)
+    assert scene.__dict__["_spectral_view"].chromatic_media
+    _check(_render(scene, "spec_smis", 256, pdf="mitsuba", per_pass=32), ref, label="medium parity")
+    _check(_render(scene, "hero_mis", 128, seed=4), ref, label="medium hero")
+
+
+def test14_dispersive_plugin_equals_stock_at_zero_dispersion(tmp_path):
+    """harness.spectral_refs' Python BSDF reduces to Mitsuba's dielectric at B = 0 (NOTES §5.4)."""
+    from harness.stats import block_ztest
+    f = _variant_xml(tmp_path, GLASS, cauchy_b=0.0)
+    disp = _ref(f, spp=1024, dispersive=True)
+    stock = _ref(f, spp=1024, params={"cauchy_a": 1.5})
+    z = block_ztest(disp.image, disp.variance, stock.image, stock.variance, block=4, alpha=ALPHA)
+    assert z.passed
+
+
+def test15_dispersion_parity():
+    """Dispersive glass (Cauchy B = 0.03 µm²) against the Python-BSDF Mitsuba reference."""
+    scene = _scene(GLASS)
+    assert scene.__dict__["_spectral_view"].dispersive
+    ref = _ref(GLASS, spp=2048, dispersive=True)
+    _check(_render(scene, "spec_smis", 256, seed=5), ref, label="dispersion smis")
+    _check(_render(scene, "hero_mis", 256, seed=6), ref, label="dispersion hero")
+
+
+def _variant_xml(tmp_path, src, *, cauchy_b=None, sigma_t_spd=None):
+    """A copy of a generated scene with another Cauchy B default or an explicit σt spectrum."""
+    text = src.read_text()
+    if cauchy_b is not None:
+        text = re.sub(r'(name="cauchy_b__glass" value=")[^"]*"', rf'\g<1>{cauchy_b}"', text)
+    if sigma_t_spd is not None:
+        text = text.replace('<rgb name="sigma_t" value="0, 0.02, 1"/>',
+                            f'<spectrum name="sigma_t" value="{sigma_t_spd}"/>')
+        text = text.replace('<float name="scale" value="$sigma_t_scale"/>', '<float name="scale" value="1"/>')
+        text = text.replace('<default name="sigma_t_scale" value="4"/>', "")
+    text = text.replace('value="meshes/', f'value="{src.parent.as_posix()}/meshes/')
+    out = tmp_path / src.name
+    out.write_text(text)
+    return out
+
+
+STIFF_LIGHTS = {
+    "line_1nm": "549.5:0, 550:4000, 550.5:0",
+    "mostly_zero": "600:0, 605:60, 640:60, 645:0",
+}
+
+
+@pytest.mark.parametrize("light", sorted(STIFF_LIGHTS))
+def test16_stiff_light_spectra(light):
+    """A 1 nm line and a spectrum zero over most of the range: finite everywhere, and unbiased for
+    SMIS and for HeroMIS with its hero drawn from p(λ). (HeroMIS with a uniform hero finds the
+    1 nm line on ~1 % of paths: its low-spp image is too heavy-tailed for a z-test, so it is only
+    checked for finiteness here.)"""
+    params = {"light_spd": STIFF_LIGHTS[light]}
+    scene = _scene(CHECKER, params)
+    ref = _ref(CHECKER, spp=4096, params=params)
+    _check(_render(scene, "spec_smis", 128, seed=7), ref, label=f"{light} smis")
+    _check(_render(scene, "hero_mis", 128, seed=8, pdf="scene"), ref, label=f"{light} hero p(λ)")
+    for m in ("spec_uniform", "spec_is", "spec_smis_i", "hero_mis"):
+        img = _render(scene, m, 8, seed=9).image
+        assert np.all(np.isfinite(img)), m
+
+
+def test17_stiff_sigma_t_six_decades(tmp_path):
+    """σt from 1e3 to 1e-3 across the spectrum (explicit spectrum): finite and unbiased."""
+    spd = "360:1000, 420:100, 480:10, 540:1, 600:0.1, 660:0.01, 720:0.001, 830:0.001"
+    src = _variant_xml(tmp_path, MEDIUM, sigma_t_spd=spd)
+    scene = _scene(MEDIUM, source=src)                 # geometry from the RGB file, spectra from src
+    md = scene.__dict__["_spectral_view"].media[0]
+    st = md.sigma_t.eval(np.array([360.0, 830.0]))
+    assert np.allclose(st, [1000.0, 0.001])
+    ref = _ref(src, spp=2048, integrator=VOLPATHMIS)
+    r = _render(scene, "spec_smis", 256, seed=10)
+    assert r.counters.get("invalid_samples", 0) == 0
+    _check(r, ref, label="sigma_t 1e-3..1e3 smis")
+
+
+@pytest.mark.parametrize("case", ["total_internal_reflection", "strong_dispersion"])
+def test18_stiff_glass(tmp_path, case):
+    """η = 2.4 (frequent total internal reflection) and B = 0.3 µm² (very strong dispersion)."""
+    if case == "total_internal_reflection":
+        src, params = GLASS, {"cauchy_a": 2.4}
+    else:
+        src, params = _variant_xml(tmp_path, GLASS, cauchy_b=0.3), {}
+    scene = _scene(src, params)
+    ref = _ref(src, spp=2048, params=params, dispersive=True)
+    r = _render(scene, "spec_smis", 256, seed=11)
+    assert r.counters.get("invalid_samples", 0) == 0
+    _check(r, ref, label=case)
+
+
+def test19_spectral_bookkeeping_zero_after_dispersive_refraction():
+    """A dispersive refraction keeps only the wavelengths whose index equals λ_0's (f = pdf = 0)."""
+    from transport.spectral_bsdf import SpectralDielectric
+    bsdf = SpectralDielectric(1.5, 0.05)
+    n = 1000
+    wi = np.tile([[0.3, 0.0, np.sqrt(1 - 0.09)]], (n, 1))
+    lam = np.tile([[450.0, 550.0, 650.0, 450.0]], (n, 1))
+    bs = bsdf.sample(wi, np.linspace(0, 1, n, endpoint=False), np.zeros((n, 2)), lam)
+    refr = bs.wo[:, 2] < 0
+    assert refr.any() and (~refr).any()
+    assert np.all(bs.pdf[refr][:, 1:3] == 0) and np.all(bs.f[refr][:, 1:3] == 0)
+    assert np.all(bs.pdf[refr][:, 3] == bs.pdf[refr][:, 0])          # same λ as the driver
+    assert np.all(bs.pdf[~refr] > 0)                                   # reflection: all λ alive
+    # B = 0: every wavelength follows (the stock dielectric)
+    bs0 = SpectralDielectric(1.5, 0.0).sample(wi, np.linspace(0, 1, n, endpoint=False), np.zeros((n, 2)), lam)
+    assert np.all(bs0.pdf == bs0.pdf[:, :1])

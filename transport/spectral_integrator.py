@@ -234,14 +234,14 @@ def _tolerant_emitter_loading():
         scene_mod._emitter_radiance = original
 
 
-def load_spectral_scene(path, *, params: dict | None = None):
+def load_spectral_scene(path, *, params: dict | None = None, source=None):
     """:func:`transport.scene.load_scene` that also accepts emitters with explicit spectra, plus
-    the spectral view (built eagerly)."""
+    the spectral view (built eagerly; ``source`` as in :func:`spectral_view`)."""
     from .scene import load_scene
 
     with _tolerant_emitter_loading():
         scene = load_scene(path, params=params)
-    spectral_view(scene)
+    spectral_view(scene, source=source)
     return scene
 
 
