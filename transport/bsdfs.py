@@ -297,6 +297,14 @@ class RoughConductor(_ConductorMixin, BSDF):
         Visible-normal sampling (default True).
     eta, k, specular_reflectance, material
         As for :class:`Conductor`.
+
+    Notes
+    -----
+    As in Mitsuba, the Beckmann visible-normal sampler inverts the VNDF of the exact Smith term
+    while ``eval``/``pdf`` use the rational ``G1`` (≤ 0.35 % apart), and the sample weight is
+    Mitsuba's ``F·G1(wo, m)`` (equal to ``eval/pdf``). Both renderers therefore share the same tiny
+    grazing-angle inconsistency, which keeps image parity; see
+    :meth:`~transport.microfacet.MicrofacetDistribution.G1_exact`.
     """
     plugin = "roughconductor"
     has_smooth = True

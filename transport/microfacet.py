@@ -197,17 +197,24 @@ class MicrofacetDistribution:
             return m, pdf
 
         # Step 1: stretch wi
-        wi_p = np.stack([au * wi[:, 0], av * wi[:, 1], wi[:, 2]], axis=1)
-        wi_p /= np.sqrt(np.einsum("ij,ij->i", wi_p, wi_p))[:, None]
-        sin_phi, cos_phi = _sincos_phi(wi_p)
-        cos_theta = wi_p[:, 2]
+        x, y, z = au * wi[:, 0], av * wi[:, 1], wi[:, 2]
+        inv_norm = 1.0 / np.sqrt(x * x + y * y + z * z)
+        x, y, z = x * inv_norm, y * inv_norm, z * inv_norm
+        sin_theta_2 = x * x + y * y                                  # Frame3f::sincos_phi
+        on_pole = sin_theta_2 <= 4.0 * 2.0 ** -24
+        inv_sin_theta = 1.0 / np.sqrt(np.where(on_pole, 1.0, sin_theta_2))
+        cos_phi = np.where(on_pole, 1.0, np.clip(x * inv_sin_theta, -1.0, 1.0))
+        sin_phi = np.where(on_pole, 0.0, np.clip(y * inv_sin_theta, -1.0, 1.0))
         # Step 2: simulate P22_{wi}(slope.x, slope.y, 1, 1)
-        sx, sy = self._sample_visible_11(cos_theta, u)
+        sx, sy = self._sample_visible_11(z, u)
         # Step 3: rotate & unstretch
         sx, sy = (cos_phi * sx - sin_phi * sy) * au, (sin_phi * sx + cos_phi * sy) * av
         # Step 4: compute normal & pdf
-        m = np.stack([-sx, -sy, np.ones_like(sx)], axis=1)
-        m /= np.sqrt(np.einsum("ij,ij->i", m, m))[:, None]
+        inv_norm = 1.0 / np.sqrt(sx * sx + sy * sy + 1.0)
+        m = np.empty((wi.shape[0], 3))
+        m[:, 0] = -sx * inv_norm
+        m[:, 1] = -sy * inv_norm
+        m[:, 2] = inv_norm
         with np.errstate(divide="ignore", invalid="ignore"):
             pdf = self.D(m) * self.G1(wi, m) * np.abs(np.einsum("ij,ij->i", wi, m)) / wi[:, 2]
         return m, pdf
@@ -241,17 +248,6 @@ class MicrofacetDistribution:
         sin_theta_i = np.sqrt(np.maximum(1.0 - cos_theta_i * cos_theta_i, 0.0))
         norm = 1.0 / (sin_theta_i * py + cos_theta_i * z)
         return (cos_theta_i * py - sin_theta_i * z) * norm, px * norm
-
-
-def _sincos_phi(v):
-    """``(sin φ, cos φ)`` of ``v`` as Mitsuba's ``Frame3f::sincos_phi``: ``(0, 1)`` where
-    ``sin²θ = x² + y² ≤ 4·2⁻²⁴`` (its float32 epsilon test), else clipped to [−1, 1]."""
-    sin_theta_2 = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]
-    on_pole = np.abs(sin_theta_2) <= 4.0 * 2.0 ** -24
-    inv_sin_theta = 1.0 / np.sqrt(np.where(on_pole, 1.0, sin_theta_2))
-    cos_phi = np.where(on_pole, 1.0, np.clip(v[:, 0] * inv_sin_theta, -1.0, 1.0))
-    sin_phi = np.where(on_pole, 0.0, np.clip(v[:, 1] * inv_sin_theta, -1.0, 1.0))
-    return sin_phi, cos_phi
 
 
 def _gauss_legendre_grid(res):
