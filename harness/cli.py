@@ -24,6 +24,7 @@ log = logging.getLogger("cmis_bench")
 
 REPO = Path(__file__).resolve().parent.parent
 EXIT_USAGE = 2
+REPORT_RESERVE_S = 60  # bench: seconds kept for the report after the sweep's last job starts
 
 
 def _load_deps(spec: str | None):
@@ -74,6 +75,9 @@ def _add_common(p: argparse.ArgumentParser, *, selection: bool = True, run: bool
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
         p.add_argument("--keep-failed", action="store_true",
                        help="do not rerun jobs whose stored row failed")
+        p.add_argument("--time-limit", type=float, metavar="MIN",
+                       help="start no new job after MIN minutes (bench: default the profile's "
+                            "time_limit_minutes); a rerun does the rest")
         p.add_argument("--dry-run", action="store_true",
                        help="print the plan (jobs, planned time) and run nothing")
 
@@ -166,8 +170,17 @@ def cmd_sweep(args, deps) -> int:
     if args.dry_run:
         _print_plan(plan, ResultsStore(args.store), args.jobs)
         return 0
+    deadline = None
+    limit = args.time_limit
+    if limit is None and args.command == "bench":
+        limit = plan.time_limit_minutes
+    if limit:
+        # Leave time for the report after the last job (bench counts from its own start).
+        t0 = getattr(args, "_t0", time.monotonic())
+        deadline = t0 + 60 * limit - (REPORT_RESERVE_S if args.command == "bench" else 0)
     rows = run_sweep(plan, ResultsStore(args.store), jobs=args.jobs, scheduler=args.scheduler,
-                     deps=deps, retry_failed=not args.keep_failed, progress=not args.no_progress)
+                     deps=deps, retry_failed=not args.keep_failed, progress=not args.no_progress,
+                     deadline=deadline)
     failed = sum(r["status"] != "ok" for r in rows)
     if failed:
         log.warning("%d job(s) failed; their rows record the error (see results/README.md after "
@@ -218,6 +231,7 @@ def cmd_report(args, deps) -> int:
 
 def cmd_bench(args, deps) -> int:
     t0 = time.perf_counter()
+    args._t0 = time.monotonic()
     if not args.no_fig2:
         try:
             fig2 = importlib.import_module("harness.fig2")

@@ -12,9 +12,10 @@ Stages (each a function, so tests can inject dummies):
 3. :func:`run_sweep` skips jobs already in the store (resumable after Ctrl-C or ``kill -9``), runs
    the rest with :func:`run_job` — the same function on a local process pool or on Dask workers, so
    the same seeds give identical images — scores each image against the reference and appends one
-   row per job. Equal-sample jobs run first, then equal-time jobs, at most one per core and each
-   worker pinned to its own core, so their timings are fair. A failing job becomes a
-   ``status == "failed"`` row (asv style); the sweep goes on.
+   row per job. Jobs run seed by seed; equal-time jobs run at most one per core, each worker
+   pinned to its own core, so their timings are fair. A failing job becomes a
+   ``status == "failed"`` row (asv style); the sweep goes on. An optional deadline stops starting
+   new jobs (the profile's time limit in ``cmis-bench bench``); a rerun does the rest.
 
 Workers return ``(row, image)`` to the main process, which alone writes the store, so Dask workers
 need the repository (scene files at the same paths) but not the store.
@@ -490,32 +491,45 @@ def _init_worker(core_queue, pin: bool) -> None:
             pass
 
 
-def _run_local(jobs: list[Job], workers: int, pin: bool, deps: Deps, on_done: Callable) -> None:
+def _run_local(jobs: list[Job], workers: int, pin: bool, deps: Deps, on_done: Callable,
+               should_stop: Callable[[], bool] = lambda: False) -> None:
+    """Run jobs on a local process pool (in this process when ``workers <= 1``), in order."""
     if not jobs:
         return
     if workers <= 1 and not pin:
         for j in jobs:
+            if should_stop():
+                return
             on_done(j, *run_job(j, deps))
         return
     import multiprocessing as mp
+    from concurrent.futures import CancelledError
     ctx = mp.get_context("forkserver" if sys.platform.startswith("linux") else "spawn")
-    core_queue = None
-    if pin:
-        cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-        core_queue = ctx.SimpleQueue() if cores else None
-        for c in cores[:workers]:
-            core_queue.put(c)
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     pending = list(jobs)
     for attempt in range(2):  # a crashed worker breaks the pool: retry its jobs once
+        core_queue = None
+        if pin and cores:
+            core_queue = ctx.SimpleQueue()
+            for i in range(workers):
+                core_queue.put(cores[i % len(cores)])
         broken: list[Job] = []
+        stopped = False
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
                                  initargs=(core_queue, pin)) as ex:
             futs = {ex.submit(run_job, j, deps): j for j in pending}
             try:
                 for f in as_completed(futs):
+                    if not stopped and should_stop():
+                        stopped = True
+                        n = sum(g.cancel() for g in futs)
+                        log.warning("time limit reached: %d job(s) not started; rerun to "
+                                    "continue", n)
                     j = futs[f]
                     try:
                         row, image = f.result()
+                    except CancelledError:
+                        continue
                     except BrokenProcessPool:
                         broken.append(j)
                         continue
@@ -525,11 +539,8 @@ def _run_local(jobs: list[Job], workers: int, pin: bool, deps: Deps, on_done: Ca
             except KeyboardInterrupt:
                 ex.shutdown(wait=False, cancel_futures=True)
                 raise
-        if pin and core_queue is not None and broken:
-            for c in sorted(os.sched_getaffinity(0))[:workers]:
-                core_queue.put(c)
         pending = broken
-        if not pending:
+        if not pending or stopped:
             return
         log.warning("a worker process died; retrying %d job(s)", len(pending))
     for j in pending:
@@ -545,22 +556,37 @@ def _failed_row(job: Job, e: BaseException) -> dict:
 
 
 # ----- Dask -----
-def _run_dask(jobs: list[Job], scheduler, deps: Deps, on_done: Callable) -> None:
-    """Run jobs on a dask.distributed cluster: ``scheduler`` is an address or a ``Client``."""
+def _run_dask(jobs: list[Job], scheduler, deps: Deps, on_done: Callable,
+              should_stop: Callable[[], bool] = lambda: False) -> None:
+    """Run jobs on a dask.distributed cluster: ``scheduler`` is an address or a ``Client``.
+
+    Jobs are submitted with decreasing priority, so the cluster starts them in the given order.
+    """
     if not jobs:
         return
     from distributed import Client, as_completed as das_completed
     own = not isinstance(scheduler, Client)
     client = Client(scheduler) if own else scheduler
     try:
-        futs = client.map(run_job, jobs, deps=deps, pure=False,
-                          key=[f"cmis-{j.key}" for j in jobs])
+        futs = [client.submit(run_job, j, deps=deps, pure=False, key=f"cmis-{j.key}",
+                              priority=len(jobs) - i) for i, j in enumerate(jobs)]
         by_key = {f.key: j for f, j in zip(futs, jobs)}
+        stopped = False
         for f in das_completed(futs):
+            if not stopped and should_stop():
+                stopped = True
+                left = [g for g in futs if not g.done()]
+                client.cancel(left)
+                log.warning("time limit reached: %d job(s) cancelled; rerun to continue",
+                            len(left))
+            if f.cancelled():
+                continue
             j = by_key[f.key]
             try:
                 row, image = f.result()
             except Exception as e:  # noqa: BLE001 - a lost worker fails its job as a value
+                if f.cancelled() or type(e).__name__ == "CancelledError":
+                    continue
                 row, image = _failed_row(j, e), None
             on_done(j, row, image)
             f.release()
@@ -572,7 +598,7 @@ def _run_dask(jobs: list[Job], scheduler, deps: Deps, on_done: Callable) -> None
 # ----- The sweep -----
 def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, scheduler=None,
               deps: Deps = Deps(), retry_failed: bool = True, progress: bool = True,
-              references: bool = True) -> list[dict]:
+              references: bool = True, deadline: float | None = None) -> list[dict]:
     """Run every job of ``plan`` that is not already in ``store``.
 
     Parameters
@@ -588,6 +614,9 @@ def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, sched
         Rerun jobs whose stored row failed (default); else keep the failure.
     references : bool
         Render missing references first (:func:`ensure_references`).
+    deadline : float, optional
+        A ``time.monotonic()`` instant after which no new job starts (running jobs finish and are
+        stored; a rerun does the rest).
 
     Returns
     -------
@@ -658,16 +687,29 @@ def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, sched
         if bar is not None:
             bar.update(1)
 
-    eq_samples = [j for j in todo if j.budget_kind == "samples"]
-    eq_time = [j for j in todo if j.budget_kind == "seconds"]
+    # Seed by seed, so a sweep cut short by its deadline has every cell at fewer seeds rather
+    # than some cells at none; equal-sample before equal-time within a seed.
+    todo.sort(key=lambda j: (j.seed_index, j.budget_kind != "samples", j.application, j.scene,
+                             j.method, j.budget_value))
+
+    def should_stop() -> bool:
+        return deadline is not None and time.monotonic() >= deadline
+
     try:
         if scheduler is not None:
-            _run_dask(eq_samples, scheduler, deps, on_done)
-            _run_dask(eq_time, scheduler, deps, on_done)
+            _run_dask(todo, scheduler, deps, on_done, should_stop)
         else:
             cores = available_cores()
-            _run_local(eq_samples, workers, workers <= cores and workers > 1, deps, on_done)
-            _run_local(eq_time, min(workers, cores), min(workers, cores) > 1, deps, on_done)
+            if workers <= cores:
+                # One worker per core, each pinned: fair for equal-time and equal-sample jobs.
+                _run_local(todo, workers, workers > 1, deps, on_done, should_stop)
+            else:
+                # More workers than cores: equal-sample jobs on all of them, then equal-time
+                # jobs at one (pinned) worker per core.
+                _run_local([j for j in todo if j.budget_kind == "samples"], workers, False, deps,
+                           on_done, should_stop)
+                _run_local([j for j in todo if j.budget_kind == "seconds"], cores, cores > 1,
+                           deps, on_done, should_stop)
     finally:
         if bar is not None:
             bar.close()

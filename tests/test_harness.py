@@ -346,3 +346,20 @@ def test15_report_reads_the_store(world):
     assert (t[t["budget_kind"] == "seconds"]["samples_mean"] > 8).all()  # spp reached
     readme = (out / "README.md").read_text()
     assert "[a](pt/a/table.md)" in readme and "fig2/fig2.md" in readme
+
+
+def test16_deadline_stops_new_jobs_and_a_rerun_finishes(world):
+    sd = D.write_world(world, methods=["dummy_slow"], samples=(2, 3), seconds=())
+    st = ResultsStore(world / "store")
+    plan = plan_sweep(load_manifests(sd), "quick", deps=D.DEPS)
+    st.read()  # import pandas now, not inside the timed sweep
+    # In-process (jobs=1): 12 jobs of 2-3 passes x 50 ms (~1.5 s); no new job after 0.5 s.
+    rows = run_sweep(plan, st, jobs=1, deps=D.DEPS, progress=False,
+                     deadline=time.monotonic() + 0.5)
+    assert 1 <= len(rows) < len(plan.jobs)
+    # Jobs run seed by seed: what was done is a prefix of that order.
+    assert max(r["seed_index"] for r in rows) <= min(
+        j.seed_index for j in plan.jobs if j.key not in st.keys())
+    rest = run_sweep(plan, st, jobs=2, deps=D.DEPS, progress=False)
+    assert len(rows) + len(rest) == len(plan.jobs)
+    assert st.keys() == {j.key for j in plan.jobs}
