@@ -300,7 +300,7 @@ def analytic_variances(space: AffineSpace, integrand: Integrand, *, panels: int 
       family ``μ(t) = C0 + a(t) C1``, ``C1 = ∫ f g / p dx``, so the limit is
       ``CMIS_b - C1² Var_t(a)``. It lies *below* CMIS_b: SMIS is not a CMIS estimator, and its
       empirical denominator removes the technique-selection variance (SMIS_n approaches it
-      only as n grows past the range studied here).
+      as n grows, so for large n it can end slightly below CMIS_b).
     """
     x_edges = tri_breakpoints(space.k_g) if space.g_kind == "tri" else ()
     xs, wx = _gl_nodes(x_edges, panels, order)
@@ -550,7 +550,10 @@ def plot_panel_f(df: pd.DataFrame, path: Path, *, case="e", integrand="oscillati
     fig, ax = plt.subplots(figsize=(7, 3.6))
     xs = np.arange(len(s))
     ax.errorbar(xs, s.variance, yerr=2 * s.variance_se, fmt="o-", color="#5a2d91", capsize=3)
-    ax.axhline(s.loc["CMIS_b", "variance"], color="grey", ls="--", lw=0.8)
+    ax.axhline(s.loc["CMIS_b", "variance"], color="grey", ls="--", lw=0.8, label="CMIS$_b$")
+    lim = _analytic(case, integrand)["SMIS_inf"] / budget
+    ax.axhline(lim, color="grey", ls=":", lw=0.8, label="SMIS$_\\infty$ (analytic limit)")
+    ax.legend(fontsize=8)
     ax.set_xticks(xs, [_label(e) for e in s.index])
     ax.set_ylabel(f"variance at N = {budget}")
     ax.set_title(f"Fig. 2 (f): case ({case}), {INTEGRANDS[integrand].label}; bars ±2 SE")
@@ -579,10 +582,13 @@ def write_markdown(df: pd.DataFrame, path: Path, *, realisations: int, seed: int
              "(d) p(t)=1+0.9 tri_3(t), p(x|t)=1+t(2x-1); (e) p(t)=1, p(x|t)=1+0.9 tri_2(t) tri_2(x).",
              "", f"## Variance at N = {N}", "",
              "Measured ± one standard error; *analytic* by quadrature where known (CMIS_u, SMIS_1, "
-             "CMIS_b); ratio to the measured CMIS_b. `SMIS_∞` is the analytic limit of SMIS_n as "
-             "n → ∞ at the same N (see `analytic_variances`): below CMIS_b, because SMIS's empirical "
-             "denominator removes the technique-selection variance; SMIS_n has not reached it by "
-             "n = 64.", ""]
+             "CMIS_b); ratio to the measured CMIS_b (the estimators share their random numbers, so "
+             "these ratios are sharper than the standard errors suggest). `SMIS_∞` is the analytic "
+             "limit of SMIS_n as n → ∞ at the same N (ratio to the analytic CMIS_b; see "
+             "`analytic_variances`). It lies below CMIS_b: CMIS_b is optimal among CMIS weightings "
+             "(App. A), but SMIS with n > 1 is not a CMIS estimator, and its empirical denominator "
+             "removes the technique-selection variance Var_t E[f/p | t] / N. So SMIS_n approaches "
+             "CMIS_b from above for small n and can end slightly below it for large n.", ""]
     top = df[df.budget == N]
     for integrand in INTEGRANDS:
         itg = INTEGRANDS[integrand]
@@ -609,9 +615,8 @@ def write_markdown(df: pd.DataFrame, path: Path, *, realisations: int, seed: int
         cells = []
         for case in cases:
             sel = top[(top.integrand == integrand) & (top.case == case)]
-            b = sel[sel.estimator == "CMIS_b"].variance.iloc[0]
-            lim = _analytic(case, integrand)["SMIS_inf"] / N
-            cells += ["", f"{lim:.4e}", f"{lim / b:.4f}"]
+            an = _analytic(case, integrand)
+            cells += ["", f"{an['SMIS_inf'] / N:.4e}", f"{an['SMIS_inf'] / an['CMIS_b']:.4f}"]
         lines += ["| SMIS_∞ (limit) | | " + " | ".join(cells) + " |", ""]
     lines += ["## Cost", "",
               "pdf evaluations per technique-sample pair: CMIS_u 2 (p(t), p(x|t)); SMIS_n n "
