@@ -137,14 +137,8 @@ def tonemap(img: np.ndarray) -> np.ndarray:
 
 
 def _smape_map(ref, img):
-    try:
-        from .metrics import smape_map
-        return np.asarray(smape_map(ref, img))
-    except ImportError:  # harness.metrics not there yet: the per-pixel SMAPE of luminance
-        w = np.array([0.21268, 0.7152, 0.0722])
-        r, e = np.asarray(ref, np.float64) @ w, np.asarray(img, np.float64) @ w
-        den = np.abs(r) + np.abs(e)
-        return np.where(den > 0, np.abs(r - e) / np.where(den > 0, den, 1), 0.0)
+    from .metrics import smape_map
+    return np.asarray(smape_map(ref, img))
 
 
 # ----- Figures -----

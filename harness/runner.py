@@ -399,27 +399,19 @@ def run_job(job: Job, deps: Deps = Deps()) -> tuple[dict, np.ndarray | None]:
 
 
 def score(ref: np.ndarray, img: np.ndarray) -> dict[str, float]:
-    """Metrics of an image against its reference (``harness.metrics``)."""
-    try:
-        from . import metrics as M
-    except ImportError:  # harness.metrics not there yet: SMAPE only (paper's luminance form)
-        return {"smape": _smape_luminance(ref, img)}
-    out = {"smape": float(M.smape(ref, img, mode="luminance")),
-           "smape_channel": float(M.smape(ref, img, mode="channel"))}
-    for name in ("relmse", "mape", "mse"):
-        fn = getattr(M, name, None)
-        if fn is not None:
-            out[name] = float(fn(ref, img))
-    return out
+    """Metrics of an image against its reference (:mod:`harness.metrics`).
 
-
-def _smape_luminance(ref: np.ndarray, img: np.ndarray) -> float:
-    """Stand-in for ``harness.metrics.smape(mode="luminance")`` while that module is missing."""
-    w = np.array([0.21268, 0.7152, 0.0722])  # the authors' script
-    r = np.asarray(ref, np.float64) @ w
-    e = np.asarray(img, np.float64) @ w
-    den = np.abs(r) + np.abs(e)
-    return float(np.mean(np.where(den > 0, np.abs(r - e) / np.where(den > 0, den, 1), 0.0)))
+    ``smape`` is the paper's SMAPE on luminance (the authors' script), ``smape_channel`` per RGB
+    channel, ``smape_chroma`` on chromaticity (colour noise, for the spectral application), and
+    ``relmse``, ``mape``, ``mse`` with the epsilons documented in :mod:`harness.metrics`.
+    """
+    from . import metrics as M
+    return {"smape": float(M.smape(ref, img, mode="luminance")),
+            "smape_channel": float(M.smape(ref, img, mode="channel")),
+            "smape_chroma": float(M.smape_chroma(ref, img)),
+            "relmse": float(M.relmse(ref, img)),
+            "mape": float(M.mape(ref, img)),
+            "mse": float(M.mse(ref, img))}
 
 
 def _finish_row(row: dict, image, store: ResultsStore, refs: dict) -> dict:
