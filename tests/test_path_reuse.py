@@ -226,3 +226,145 @@ def test07_records_check_names_field():
     rec.t = np.zeros(3)
     with pytest.raises(ValueError, match=r"ReuseVertices.t has 3 rows, expected 4"):
         rec.check()
+
+
+# ---------------------------------------------------------------------------------------------
+# Part 2: the path-reuse scenes (pass 1 on real geometry, all four methods, Mitsuba references)
+# ---------------------------------------------------------------------------------------------
+
+from collections import defaultdict  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from harness.stats import block_ztest  # noqa: E402
+from transport.progressive import PassTimer, pass_seed  # noqa: E402
+
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
+
+
+def load(name, res):
+    from transport.scene import load_scene
+    return load_scene(SCENES / "path_reuse" / f"{name}.xml", params={"width": str(res), "height": str(res)})
+
+
+def pass_images(scene, methods: dict, passes: int, seed: int = 0):
+    """Per-pass images of several path-reuse methods on *shared* pass-1 records, plus plain PT
+    from the same records: ``{name: (P, H, W, 3)}``."""
+    from transport.path_reuse_pass import trace_reuse_pass
+    states = {k: m.prepare(scene, seed, PassTimer()) for k, m in methods.items()}
+    out = defaultdict(list)
+    H, W = scene.camera.height, scene.camera.width
+    for k in range(passes):
+        s_trace, s_gather = pass_seed(seed, k).spawn(2)
+        rec, _ = trace_reuse_pass(scene, s_trace)
+        out["pt"].append(rec.pt_pixels().reshape(H, W, 3))
+        for name, m in methods.items():
+            out[name].append(m.image_from_records(scene, states[name], rec, k, np.random.default_rng(s_gather),
+                                                  defaultdict(float), PassTimer()))
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def block_means(a, b=8):
+    """(P, H, W, 3) -> (P, H/b, W/b, 3) block means (per pass: keeps SMIS's pixel correlations)."""
+    P, H, W, C = a.shape
+    return a.reshape(P, H // b, b, W // b, b, C).mean(axis=(2, 4))
+
+
+def test10_radius_zero_is_pt_on_scene():
+    """radius → 0: every method's pass image equals the records' own path-tracing image."""
+    from baselines.path_space_filtering import PathSpaceFiltering
+    from estimators.path_reuse import SMISExact, SMISPractical
+    sc = load("pr_glossy", 16)
+    ms = {"ex": SMISExact(radius_px=0), "pr": SMISPractical(radius_px=0), "psf": PathSpaceFiltering(radius_px=0)}
+    imgs = pass_images(sc, ms, 2)
+    for k in ms:
+        np.testing.assert_allclose(imgs[k], imgs["pt"], rtol=1e-12, atol=1e-300)
+
+
+def test11_huge_radius_bounded_and_finite():
+    from estimators.path_reuse import SMISExact
+    from transport import Budget
+    sc = load("pr_cbox", 16)
+    m = SMISExact(radius_px=1e6, max_neighbours=8, chunk=1000)
+    r = m.render(sc, Budget(samples=2), seed=3)
+    assert np.all(np.isfinite(r.image)) and r.counters.get("nonfinite_pixels", 0) == 0
+    assert r.counters["neighbours"] <= 2 * 8 * 16 * 16
+    assert r.counters["smis_zero_denominator"] == 0
+
+
+# SMIS exact against Mitsuba: block means over 8×8 pixel blocks, their variance from the spread of
+# the per-pass block means (SMIS correlates neighbouring pixels within a pass, so per-pixel
+# variances would understate a block's), Šidák-corrected two-sided z-tests at a family
+# false-alarm rate of 1 % per scene (harness.stats.block_ztest on the block-mean images, block=1).
+RES_Z, PASSES_Z, REF_SPP = 32, 64, 8192
+
+
+@pytest.mark.parametrize("name", ["pr_cbox", "pr_glossy"])
+def test12_smis_exact_unbiased_against_mitsuba(name):
+    from estimators.path_reuse import SMISExact
+    from harness.references import render_reference
+    sc = load(name, RES_Z)
+    ref = render_reference(SCENES / "path_reuse" / f"{name}.xml", spp=REF_SPP, passes=16,
+                           params={"width": RES_Z, "height": RES_Z})
+    imgs = pass_images(sc, {"smis_exact": SMISExact()}, PASSES_Z, seed=11)
+    ref_b = block_means(ref.image[None].astype(np.float64))[0]
+    ref_v = block_means(ref.variance[None].astype(np.float64))[0] / 64.0   # independent pixels
+    for k in ("smis_exact", "pt"):
+        bm = block_means(imgs[k])
+        res = block_ztest(bm.mean(0), bm.var(0, ddof=1) / PASSES_Z, ref_b, ref_v, block=1, alpha=0.01)
+        assert res.passed, (k, res.worst_p, res.worst_block, res.n_failed)
+    # and reuse pays: the per-pixel variance of SMIS exact is below the path tracer's (median pixel)
+    v_s = imgs["smis_exact"].var(0).mean(-1)
+    v_p = imgs["pt"].var(0).mean(-1)
+    assert np.median(v_s / np.maximum(v_p, 1e-12)) < 0.8
+
+
+def test13_psf_bias_shrinks_with_radius():
+    """PSF − PT on shared records, per 8×8 block: mean z² over blocks and channels is ≈ 1 without
+    bias; it must fall as the radius shrinks (8 → 3 → 1 px) and be far above 1 at 8 px."""
+    from baselines.path_space_filtering import PathSpaceFiltering
+    sc = load("pr_cbox", 32)
+    radii = (8.0, 3.0, 1.0)
+    imgs = pass_images(sc, {r: PathSpaceFiltering(radius_px=r, radius_alpha=0.0) for r in radii}, 32, seed=5)
+    pt = block_means(imgs["pt"])
+    T = []
+    for r in radii:
+        d = block_means(imgs[r]) - pt
+        z = d.mean(0) / np.sqrt(d.var(0, ddof=1) / len(d) + 1e-30)
+        T.append(float(np.mean(z ** 2)))
+    # Under no bias mean z² over 48 tests (t with 31 dof: E z² ≈ 1.07) exceeds 3 with probability < 1e-6.
+    assert T[0] > 3.0 and T[0] > T[1] > T[2], T
+
+
+def test14_registered_methods_and_manifest(tmp_path):
+    from harness.registry import get_method
+    specs = {n: get_method(n) for n in ("psf", "smis_practical", "smis_exact")}
+    assert specs["psf"].biased and specs["psf"].role == "baseline"
+    assert specs["smis_practical"].biased and specs["smis_practical"].baseline_of == "psf"
+    assert not specs["smis_exact"].biased and specs["smis_exact"].baseline_of == "psf"
+    for n, s in specs.items():
+        m = s.make()
+        assert m.name == n and m.biased == s.biased
+    with pytest.raises(ValueError, match='"samples_per_pass" must be 1 for path reuse'):
+        specs["smis_exact"].make(samples_per_pass=4)
+    with pytest.raises(ValueError, match=r'"radius_alpha" must be in \[0, 1\), got 1.5'):
+        specs["psf"].make(radius_alpha=1.5)
+    # The manifest parses on its own (with the scene files beside it) and lists the four methods.
+    import shutil
+    from harness.manifest import load_manifests
+    shutil.copy(SCENES / "path_reuse.toml", tmp_path / "path_reuse.toml")
+    shutil.copytree(SCENES / "path_reuse", tmp_path / "path_reuse")
+    man = load_manifests(tmp_path)
+    names = {"pr_cbox", "pr_glossy", "pr_slats", "pr_detail"}
+    assert names <= set(man.scenes)
+    for n in names:
+        assert man.scenes[n].methods == ("pt", "psf", "smis_practical", "smis_exact")
+
+
+def test15_scenes_reproducible(tmp_path):
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("mpr", SCENES / "make_path_reuse.py")
+    mpr = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mpr)
+    for p in mpr.generate(tmp_path):
+        rel = p.relative_to(tmp_path)
+        assert p.read_bytes() == (SCENES / rel).read_bytes(), rel
