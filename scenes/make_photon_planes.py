@@ -131,7 +131,7 @@ params = {{ }}
 resolution = [64, 64]
 reference_spp = 4096
 samples = [1024, 4096]
-seconds = [1.0, 2.0]
+seconds = [0.5, 1.0]
 seeds = 3
 
 [scene.{name}.profile.paper]

@@ -1,0 +1,90 @@
+"""Benchmark: gathering photon planes (issue 7) — wall time, peak memory, and SMIS's extra cost.
+
+Gathers ``--planes`` planes (default 40,960, the paper's Fig. 11) for a ``--res``² image (default
+256²) at 1 camera ray per pixel, one pass, for each method, each in its own subprocess so that its
+peak resident memory is its own. Prints per method: wall time, the phase split (raster = candidate
+pixels + exact ray/plane tests, visibility = embreex shadow rays, shade = strategy weights and
+accumulation), the numbers of candidate pairs and plane hits, time per hit, and peak RSS. The extra
+cost of SMIS's k pdf evaluations per hit (k² per group of k planes) is the difference of its
+``shade`` time to the analytic baseline's.
+
+    .venv/bin/python benchmarks/bench_photon_planes.py [--scene scenes/photon_planes/pp_room.xml]
+        [--res 256] [--planes 40960] [--methods pp_analytic,pp_smis_all_k2,...]
+
+Not a test; the acceptance target is < 30 s on 2 cores with bounded memory.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_METHODS = "pp_analytic,pp_ualpha,pp_dmis,pp_smis_jacobian_k2,pp_smis_all_k2,pp_smis_all_k4"
+
+
+def _one(scene_path: str, res: int, planes: int, method: str, seed: int) -> dict:
+    sys.path.insert(0, str(ROOT))
+    from harness.registry import get_method
+    from transport.result import Budget
+    from transport.scene import load_scene
+
+    scene = load_scene(scene_path, params={"width": res, "height": res})
+    scene.tracer  # build the BVH outside the clock
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    renderer = get_method(method).make(samples_per_pass=planes)
+    t0 = time.perf_counter()
+    r = renderer.render(scene, Budget(samples=planes), seed=seed)
+    wall = time.perf_counter() - t0
+    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    hits = float(r.counters.get("plane_hits", 0))
+    return dict(method=method, wall_s=round(wall, 3), phases={k: round(v, 3) for k, v in r.phase_times.items()},
+                candidates=int(r.counters.get("candidates", 0)), plane_hits=int(hits),
+                us_per_hit=round(1e6 * wall / max(hits, 1), 4), peak_rss_mb=round(rss1 / 1024, 1),
+                rss_before_render_mb=round(rss0 / 1024, 1), mean=float(r.image.mean()))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scene", default=str(ROOT / "scenes/photon_planes/pp_room.xml"))
+    ap.add_argument("--res", type=int, default=256)
+    ap.add_argument("--planes", type=int, default=40960)
+    ap.add_argument("--methods", default=DEFAULT_METHODS)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", type=Path, default=None, help="also write the rows to this file")
+    ap.add_argument("--_child", default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args._child:
+        print(json.dumps(_one(args.scene, args.res, args.planes, args._child, args.seed)))
+        return
+    rows = []
+    print(f"scene {args.scene}  {args.res}x{args.res}  {args.planes} planes  1 spp  "
+          f"cpus {os.cpu_count()}  load {os.getloadavg()[0]:.2f}")
+    for m in args.methods.split(","):
+        out = subprocess.run([sys.executable, __file__, "--scene", args.scene, "--res", str(args.res),
+                              "--planes", str(args.planes), "--seed", str(args.seed), "--_child", m],
+                             capture_output=True, text=True, check=True)
+        row = json.loads(out.stdout.strip().splitlines()[-1])
+        rows.append(row)
+        print(f"{m:22s} wall {row['wall_s']:8.2f} s  {row['phases']}  candidates {row['candidates']:,}  "
+              f"hits {row['plane_hits']:,}  {row['us_per_hit']:.3f} us/hit  peak RSS {row['peak_rss_mb']} MB")
+    base = next((r for r in rows if r["method"] == "pp_analytic"), None)
+    if base:
+        for r in rows:
+            if r["method"].startswith("pp_smis"):
+                extra = r["phases"].get("shade", 0) - base["phases"].get("shade", 0)
+                print(f"{r['method']:22s} extra shade time vs pp_analytic: {extra:+.2f} s "
+                      f"({extra / max(r['plane_hits'], 1) * 1e9:+.1f} ns/hit), wall ratio "
+                      f"{r['wall_s'] / base['wall_s']:.2f}")
+    print(f"load at end {os.getloadavg()[0]:.2f}")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
