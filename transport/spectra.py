@@ -67,18 +67,37 @@ def _lerp_table(lam, nodes, values):
 
 # ---- CIE observer and illuminant ---------------------------------------------------------------
 
+@lru_cache(maxsize=1)
+def _cmf_tables() -> tuple[np.ndarray, np.ndarray]:
+    """``(xyz (96, 3), rgb (96, 3))`` node tables padded with a zero row (for the upper end)."""
+    t = _tables()
+    xyz = np.vstack([t["xyz"].T, np.zeros((1, 3))])
+    return xyz, xyz @ M_XYZ_TO_SRGB.T
+
+
+def _lerp_uniform(lam, table) -> np.ndarray:
+    """Lerp of a table on Mitsuba's uniform 95-node CIE grid (5 nm steps), 0 outside [360, 830]."""
+    lam = np.asarray(lam, dtype=np.float64)
+    x = (lam - LAMBDA_MIN) * (94.0 / (LAMBDA_MAX - LAMBDA_MIN))
+    inside = (x >= 0.0) & (x <= 94.0)
+    x = np.where(inside, x, 0.0)
+    i = np.minimum(x.astype(np.int64), 93)
+    w = (x - i)[..., None]
+    out = table[i] * (1.0 - w) + table[i + 1] * w
+    return np.where(inside[..., None], out, 0.0)
+
+
 def cie1931_xyz(lam) -> np.ndarray:
     """CIE 1931 2° colour matching functions x̄, ȳ, z̄ at ``lam`` (nm), shape ``lam.shape + (3,)``.
 
     Linear interpolation of Mitsuba's 95-node table; 0 outside [360, 830] nm.
     """
-    t = _tables()
-    return np.stack([_lerp_table(lam, t["wavelengths"], t["xyz"][k]) for k in range(3)], axis=-1)
+    return _lerp_uniform(lam, _cmf_tables()[0])
 
 
 def linear_rgb_rec(lam) -> np.ndarray:
     """Linear sRGB colour matching functions ``M_xyz→sRGB · xyzbar(λ)``, shape ``lam.shape + (3,)``."""
-    return cie1931_xyz(lam) @ M_XYZ_TO_SRGB.T
+    return _lerp_uniform(lam, _cmf_tables()[1])
 
 
 def cie_d65(lam) -> np.ndarray:

@@ -475,32 +475,39 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
     o = np.asarray(o, np.float64)
     d = np.asarray(d, np.float64)
 
-    def shadow(pp, ngp, ds, med_start, lam_s):
-        """Visibility (no media) or spectral transmittance (media) of NEE samples: (m, C) or (m, 1)."""
+    def shadow(pp, ngp, ds, live, med_start, lam_s):
+        """Visibility (no media) or spectral transmittance (media) of the NEE samples ``ds[live]``
+        from points ``pp``: (m, 1) or (m, C)."""
         m = len(pp)
-        fin = np.isfinite(ds.dist)
+        wi_s, dist_s, q_s, nq_s = ds.wi[live], ds.dist[live], ds.q[live], ds.nq[live]
+        fin = np.isfinite(dist_s)
+        all_fin = bool(fin.all())
         if not has_media:
             vis = np.ones(m)
             occl = np.zeros(m, bool)
-            if fin.any():
-                q, nq = ds.q[fin], ds.nq[fin]
-                has_n = np.any(nq != 0, axis=1)
-                q = np.where(has_n[:, None], spawn_offset(q, np.where(has_n[:, None], nq, 1.0), -ds.wi[fin]), q)
-                occl[fin] = scene.tracer.occluded_between(pp[fin], ngp[fin] if ngp is not None else None, q, None)
-            if (~fin).any():
-                o_inf = pp[~fin] if ngp is None else spawn_offset(pp[~fin], ngp[~fin], ds.wi[~fin])
-                occl[~fin] = scene.tracer.occluded(o_inf, ds.wi[~fin], np.inf)
+            if all_fin:
+                has_n = np.any(nq_s != 0, axis=1)
+                q = np.where(has_n[:, None], spawn_offset(q_s, np.where(has_n[:, None], nq_s, 1.0), -wi_s), q_s)
+                occl = scene.tracer.occluded_between(pp, ngp, q, None)
+            else:
+                if fin.any():
+                    q, nq = q_s[fin], nq_s[fin]
+                    has_n = np.any(nq != 0, axis=1)
+                    q = np.where(has_n[:, None], spawn_offset(q, np.where(has_n[:, None], nq, 1.0), -wi_s[fin]), q)
+                    occl[fin] = scene.tracer.occluded_between(pp[fin], ngp[fin] if ngp is not None else None, q, None)
+                o_inf = pp[~fin] if ngp is None else spawn_offset(pp[~fin], ngp[~fin], wi_s[~fin])
+                occl[~fin] = scene.tracer.occluded(o_inf, wi_s[~fin], np.inf)
             stats.rays += m
             vis[occl] = 0.0
             return vis[:, None]
         T = np.zeros(lam_s.shape)
         if fin.any():
             f = np.flatnonzero(fin)
-            T[f] = _shadow_transmittance(scene, view, topo, pp[f], None if ngp is None else ngp[f], ds.q[f],
-                                         ds.nq[f], med_start[f], lam_s[f], stats)
+            T[f] = _shadow_transmittance(scene, view, topo, pp[f], None if ngp is None else ngp[f], q_s[f],
+                                         nq_s[f], med_start[f], lam_s[f], stats)
         if (~fin).any():
             f = np.flatnonzero(~fin)
-            T[f] = _shadow_transmittance_env(scene, view, topo, pp[f], None if ngp is None else ngp[f], ds.wi[f],
+            T[f] = _shadow_transmittance_env(scene, view, topo, pp[f], None if ngp is None else ngp[f], wi_s[f],
                                              med_start[f], lam_s[f], stats)
         return T
 
@@ -585,8 +592,7 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
                     contrib = beta[ks] * Le * W[ks] * (ph_nee * geo * w_mis)[:, None]
                     live = np.flatnonzero(np.any(contrib != 0, axis=1))
                     if len(live):
-                        dsl = _subset(ds, live)
-                        Tr = shadow(x[live], None, dsl, med[ks][live], lam_l[ks][live])
+                        Tr = shadow(x[live], None, ds, live, med[ks][live], lam_l[ks][live])
                         S[lane[ks][live]] += contrib[live] * Tr
                 # Phase sampling: f/p = 1 for every wavelength (the phase function is achromatic)
                 wo = np.zeros((len(ks), 3))
@@ -613,9 +619,11 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
                 wo_l = to_local(ds.wi, s_f[nee], t_f[nee], ns[nee])
                 f = np.zeros((len(nee), C))
                 pdf_b = np.zeros(len(nee))
+                wi_n, lam_n = wi[nee], lam_b[nee]
                 for b, g in _group(bids[nee]):
-                    f[g] = bsdfs[b].eval(wi[nee][g], wo_l[g], lam_b[nee][g])
-                    pdf_b[g] = bsdfs[b].pdf(wi[nee][g], wo_l[g], lam_b[nee][g][:, :1])[:, 0]
+                    wi_g, wo_g = wi_n[g], wo_l[g]
+                    f[g] = bsdfs[b].eval(wi_g, wo_g, lam_n[g])
+                    pdf_b[g] = bsdfs[b].pdf(wi_g, wo_g, lam_n[g, :1])[:, 0]
                 sel = es.select_pmf[np.maximum(ds.emitter, 0)]
                 geo = np.where(ds.delta, 1.0 / np.maximum(sel * ds.dist ** 2, 1e-300),
                                np.divide(1.0, ds.pdf, out=np.zeros(len(nee)), where=ds.pdf > 0))
@@ -625,12 +633,11 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
                 contrib = beta[kk] * f * Le * W[kk] * (geo * w_mis)[:, None]
                 live = np.flatnonzero(np.any(contrib != 0, axis=1))
                 if len(live):
-                    dsl = _subset(ds, live)
                     if has_media:
-                        start = topo.target(si.prim[kk][live], ng[nee][live], dsl.wi, med[kk][live])
+                        start = topo.target(si.prim[kk][live], ng[nee][live], ds.wi[live], med[kk][live])
                     else:
                         start = None
-                    Tr = shadow(p[nee][live], ng[nee][live], dsl, start, lam_b[nee][live])
+                    Tr = shadow(p[nee][live], ng[nee][live], ds, live, start, lam_b[nee][live])
                     S[lane[kk][live]] += contrib[live] * Tr
 
             # BSDF sampling under the driving wavelength
@@ -640,8 +647,9 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
             delta = np.zeros(mb, bool)
             valid = np.zeros(mb, bool)
             bs_eta = np.ones(mb)
+            u_b = u[kb]
             for b, g in _group(bids):
-                bs = bsdfs[b].sample(wi[g], u[kb[g], 3], u[kb[g], 4:6], lam_b[g])
+                bs = bsdfs[b].sample(wi[g], u_b[g, 3], u_b[g, 4:6], lam_b[g])
                 wo_w[g] = to_world(bs.wo, s_f[g], t_f[g], ns[g])
                 f_s[g], pdf_s[g], delta[g], valid[g], bs_eta[g] = bs.f, bs.pdf, bs.delta, bs.valid, bs.eta
             pdf0 = pdf_s[:, 0]
@@ -696,13 +704,6 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
         stats.invalid += int(bad.sum())
         S[bad] = 0.0
     return CIE_Y_NORMALIZATION * np.einsum("nc,nck->nk", S, linear_rgb_rec(lam))
-
-
-def _subset(ds, idx):
-    """Rows ``idx`` of an emitter :class:`~transport.emitters.DirectSample`."""
-    from .emitters import DirectSample
-    return DirectSample(ds.wi[idx], ds.dist[idx], ds.weight[idx], ds.pdf[idx], ds.delta[idx],
-                        ds.emitter[idx], ds.q[idx], ds.nq[idx])
 
 
 def _render_block(scene, view, strategy, sampler, items, n_pix, seed_seq):
