@@ -277,9 +277,9 @@ def test12_dask_gives_the_same_table_as_the_local_pool(world):
     local, dask = ResultsStore(world / "local"), ResultsStore(world / "dask")
     run_sweep(plan, local, jobs=2, deps=D.DEPS, progress=False)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
-                                  dashboard_address=None) as cluster, \
-            distributed.Client(cluster) as client:
-        run_sweep(plan, dask, scheduler=client, deps=D.DEPS, progress=False)
+                                  dashboard_address=None) as cluster:
+        # By address, as `cmis-bench sweep --scheduler tcp://...` does.
+        run_sweep(plan, dask, scheduler=cluster.scheduler_address, deps=D.DEPS, progress=False)
     cols = ["key", "scene", "method", "budget_value", "seed_index", "seed", "samples", "passes",
             "smape", "status"]
     a = local.read()[cols].sort_values("key").reset_index(drop=True)
