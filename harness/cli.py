@@ -80,6 +80,9 @@ def _add_common(p: argparse.ArgumentParser, *, selection: bool = True, run: bool
                             "time_limit_minutes); a rerun does the rest")
         p.add_argument("--dry-run", action="store_true",
                        help="print the plan (jobs, planned time) and run nothing")
+        p.add_argument("--calibrate", action="store_true",
+                       help="with --dry-run: time one small render per scene x method for the "
+                            "estimate")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -168,7 +171,8 @@ def cmd_sweep(args, deps) -> int:
     from .store import ResultsStore
     plan = _plan(args, deps)
     if args.dry_run:
-        _print_plan(plan, ResultsStore(args.store), args.jobs)
+        _print_plan(plan, ResultsStore(args.store), args.jobs, deps,
+                    calibrate_first=args.calibrate)
         return 0
     deadline = None
     limit = args.time_limit
@@ -188,8 +192,8 @@ def cmd_sweep(args, deps) -> int:
     return 0
 
 
-def _print_plan(plan, store, jobs) -> None:
-    from .runner import available_cores, estimate_plan_seconds
+def _print_plan(plan, store, jobs, deps, *, calibrate_first: bool = False) -> None:
+    from .runner import available_cores, calibrate, estimate_plan_seconds
     workers = jobs or plan.jobs_default or available_cores()
     done = store.keys()
     todo = [j for j in plan.jobs if j.key not in done]
@@ -205,7 +209,11 @@ def _print_plan(plan, store, jobs) -> None:
         ref = "cached" if (store.refs_dir / f"{run.ref_key}.npz").exists() else "to render"
         print(f"  {run.entry.name:<26} {w}x{h}  methods: {', '.join(m.name for m in run.methods)}"
               f"  jobs: {len(n)}  reference {run.settings.reference_spp} spp ({ref})")
-    est = estimate_plan_seconds(todo, store, workers)
+    cal = calibrate(plan, deps=deps) if calibrate_first else None
+    if cal:
+        for (scene, method), t in sorted(cal.items()):
+            print(f"  calibration {scene:<26} {method:<22} {t * 1e6:8.3f} us per sample and pixel")
+    est = estimate_plan_seconds(todo, store, workers, calibration=cal)
     unknown = (f" + {est['unknown_cost_jobs']} equal-sample job(s) of unknown cost"
                if est["unknown_cost_jobs"] else "")
     print(f"planned render time: ~{est['wall_s']:.0f} s (equal-time {est['equal_time_s']:.0f} s "

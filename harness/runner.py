@@ -44,7 +44,7 @@ from .manifest import MIN_SEEDS, Manifest, ProfileSettings, SceneEntry, override
 from .store import IDENTITY, ResultsStore, package_source_hash, stable_hash
 
 __all__ = ["Job", "Plan", "Deps", "SceneRun", "plan_sweep", "ensure_references", "run_sweep",
-           "run_job", "job_seed", "score", "estimate_plan_seconds", "available_cores"]
+           "run_job", "job_seed", "score", "estimate_plan_seconds", "calibrate", "available_cores"]
 
 log = logging.getLogger("cmis_bench.runner")
 
@@ -433,29 +433,67 @@ def _finish_row(row: dict, image, store: ResultsStore, refs: dict) -> dict:
 
 
 # ----- Planning output -----
-def estimate_plan_seconds(jobs: list[Job], store: ResultsStore, workers: int) -> dict:
-    """Rough wall time of a list of jobs: equal-time budgets plus, for equal-sample jobs, the time
-    per sample of earlier rows of the same scene × method (any version)."""
-    tps: dict[tuple, float] = {}
+def _pixels(job: Job) -> int:
+    return int(job.params.get("width", 1)) * int(job.params.get("height", 1))
+
+
+def estimate_plan_seconds(jobs: list[Job], store: ResultsStore, workers: int,
+                          calibration: dict | None = None) -> dict:
+    """Rough wall time of a list of jobs.
+
+    Equal-time jobs take their budget; an equal-sample job takes its samples × pixels × the time
+    per sample and pixel of the same scene × method, from ``calibration`` (see :func:`calibrate`)
+    or else from earlier rows in the store (any version). Jobs with neither are counted as unknown.
+    """
+    tpp: dict[tuple, float] = {}
     try:
         df = store.read(status="ok")
         if not df.empty:
-            g = df.groupby(["scene", "method"])["time_per_sample"].median()
-            tps = {k: float(v) for k, v in g.items()}
+            df = df[df["samples"] > 0]
+            per = df["wall_time"] / (df["samples"] * df["width"] * df["height"])
+            tpp = {k: float(v) for k, v in per.groupby([df["scene"], df["method"]]).median().items()}
     except Exception:  # noqa: BLE001 - an estimate only
         pass
+    tpp.update(calibration or {})
     eq_time = sum(j.budget_value for j in jobs if j.budget_kind == "seconds")
     eq_samples, unknown = 0.0, 0
     for j in jobs:
         if j.budget_kind == "samples":
-            t = tps.get((j.scene, j.method))
+            t = tpp.get((j.scene, j.method))
             if t is None:
                 unknown += 1
             else:
-                eq_samples += t * j.budget_value
+                eq_samples += t * j.budget_value * _pixels(j)
     cores = min(workers, available_cores())
     return {"equal_time_s": eq_time, "equal_sample_s": eq_samples, "unknown_cost_jobs": unknown,
             "wall_s": eq_samples / max(workers, 1) + eq_time / max(cores, 1)}
+
+
+def calibrate(plan: Plan, *, deps: Deps = Deps(), samples: int | None = None) -> dict:
+    """Time one small render per scene × method of a plan (in this process).
+
+    Returns ``{(scene, method): seconds per sample per pixel}`` for
+    :func:`estimate_plan_seconds`. Each scene × method renders one warm-up pass, then one timed
+    render of ``samples`` (default: the method's samples per pass) at the plan's resolution.
+    """
+    from transport.result import Budget
+    out = {}
+    seen = set()
+    for j in plan.jobs:
+        if (j.scene, j.method) in seen:
+            continue
+        seen.add((j.scene, j.method))
+        try:
+            scene = _cached_scene(deps.load_scene, j.scene_file, j.params)
+            renderer = deps.get_method(j.method).make(**j.method_options)
+            n = samples or max(1, int(getattr(renderer, "samples_per_pass", 1)))
+            renderer.render(scene, Budget(samples=n), seed=1)  # warm-up
+            res = renderer.render(scene, Budget(samples=n), seed=2)
+            out[(j.scene, j.method)] = res.wall_time / (res.samples * _pixels(j))
+        except Exception as e:  # noqa: BLE001 - an estimate only
+            log.warning("calibration of %s / %s failed: %s: %s", j.scene, j.method,
+                        type(e).__name__, e)
+    return out
 
 
 def available_cores() -> int:
