@@ -346,6 +346,9 @@ def _view(dirs, c=np.array([0.5, -5.0, 2.0])):
 
 
 class _NoOcclusion:
+    def occluded(self, o, d, tmax):
+        return np.zeros(len(o), bool)
+
     def occluded_between(self, p, ng_p, q, ng_q=None):
         return np.zeros(len(p), bool)
 

@@ -223,6 +223,10 @@ class PlaneSet:
     def __len__(self) -> int:
         return len(self.kind)
 
+    def subset(self, a: int, b: int) -> "PlaneSet":
+        """Planes ``a .. b-1`` (views, no copies)."""
+        return PlaneSet(*(getattr(self, f)[a:b] for f in self.__dataclass_fields__))
+
 
 def chord_through(x0: np.ndarray, dirs: np.ndarray, ul, vl):
     """Where the line ``x0 + s·dir`` leaves the rectangle ``[0, u_l] × [0, v_l]``.
@@ -338,17 +342,30 @@ def generate_planes(lights: LightArrays, medium: MediumParams, counts: dict[int,
 # Orientation maths (eqs. 22, 25, 26)
 # ---------------------------------------------------------------------------------------------
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a × b`` over the last axis (broadcasting), without ``np.cross``'s per-call overhead."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a · b`` over the last axis (broadcasting)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
 def jacobian(ehat: np.ndarray, omega_l: np.ndarray, omega_e: np.ndarray) -> np.ndarray:
-    """``J(e, x̄) = |(ê × ω_l)·ω_e|`` (eq. 25), broadcasting over leading axes of ``(..., 3)``."""
-    return np.abs(np.sum(np.cross(ehat, omega_l) * omega_e, axis=-1))
+    """``J(e, x̄) = |(ê × ω_l)·ω_e| = |ê · (ω_l × ω_e)|`` (eq. 25), broadcasting over ``(..., 3)``."""
+    return np.abs(_dot(ehat, _cross(omega_l, omega_e)))
 
 
 def orientation_mean_jacobian(u: np.ndarray, v: np.ndarray, omega_l: np.ndarray,
                               omega_e: np.ndarray) -> np.ndarray:
     """``(1/π) ∫_0^π |(ê(α) × ω_l)·ω_e| dα = (2/π) sqrt(a² + b²)`` with ``ê(α) = cos α u + sin α v``,
     ``a = (u × ω_l)·ω_e``, ``b = (v × ω_l)·ω_e`` — the denominator of eq. 26."""
-    a = np.sum(np.cross(u, omega_l) * omega_e, axis=-1)
-    b = np.sum(np.cross(v, omega_l) * omega_e, axis=-1)
+    c = _cross(omega_l, omega_e)          # (u × ω_l)·ω_e = u · (ω_l × ω_e)
+    a = _dot(u, c)
+    b = _dot(v, c)
     return (2.0 / np.pi) * np.sqrt(a * a + b * b)
 
 
@@ -546,7 +563,7 @@ def gather_planes(planes: PlaneSet, lights: LightArrays, view: CameraView, trace
             J = np.abs(dn) / (planes.len0[pl] * planes.len1[pl])
             counters["plane_hits"] = counters.get("plane_hits", 0) + len(pl)
         with timer("visibility"):
-            vis = ~tracer.occluded_between(p_hit, None, p_light, lights.n[li])
+            vis = ~_occluded(tracer, p_hit, p_light, t_ph, planes.omega_l[pl], is_uv, lights.n[li])
         if not vis.any():
             continue
         with timer("shade"):
@@ -554,6 +571,31 @@ def gather_planes(planes: PlaneSet, lights: LightArrays, view: CameraView, trace
             on_hits(PlaneHits(plane=pv, pixel=pix[vis], kind=kind[vis], light=li[vis], omega_e=d[vis],
                               omega_l=planes.omega_l[pv], t_cam=t_cam[vis], t_ph=t_ph[vis], p_hit=p_hit[vis],
                               p_light=p_light[vis], J=J[vis], len0=planes.len0[pv]))
+
+
+def _occluded(tracer, p_hit, p_light, t_ph, omega_l, is_uv, n_light) -> np.ndarray:
+    """Shadow test from the medium point ``p_hit`` to the light point ``p_light``.
+
+    For chord planes the segment runs along ``-ω_l`` over the photon distance ``t``, so the shadow
+    ray needs no normalisation; it stops short of the light by the offset the tracer's own rule
+    (``transport.rays.spawn_offset`` plus ``SHADOW_EPSILON``, as ``Tracer.occluded_between``) would
+    give the light end: ``(1 + max|p_light|)·RAY_EPSILON / cos θ_l`` along the ray. ``UV`` planes
+    (whose light point is not on the plane) use ``Tracer.occluded_between``."""
+    from .rays import RAY_EPSILON, SHADOW_EPSILON
+    occ = np.zeros(len(p_hit), bool)
+    chord = ~is_uv
+    if chord.any():
+        c = np.nonzero(chord)[0] if not chord.all() else slice(None)
+        cos_l = np.abs(_dot(omega_l[c], n_light[c]))
+        off = (1.0 + np.max(np.abs(p_light[c]), axis=1)) * RAY_EPSILON / np.maximum(cos_l, 1e-6)
+        tmax = t_ph[c] * (1.0 - SHADOW_EPSILON) - off
+        ok = tmax > 0
+        o_c = tracer.occluded(p_hit[c], -omega_l[c], np.where(ok, tmax, 0.0))
+        occ[c] = o_c & ok           # within the epsilon of the light: visible
+    if is_uv.any():
+        q = np.nonzero(is_uv)[0]
+        occ[q] = tracer.occluded_between(p_hit[q], None, p_light[q], n_light[q])
+    return occ
 
 
 def _raster_candidates(planes: PlaneSet, view: CameraView, chunk: int, timer: PassTimer):
@@ -664,15 +706,21 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
     samples_per_pass : int
         Planes per pass (default 256).
     chunk : int
-        Candidate (plane, pixel) pairs per gather chunk (memory bound, default 2^20).
+        Candidate (plane, pixel) pairs per gather chunk and thread (memory bound, default 2^19).
+    groups : int
+        Plane groups gathered on parallel threads (default 2, the core count of the target machine);
+        part of the result's definition (each group draws its own random numbers).
     """
 
     sample_unit = "planes"
     biased = False
 
-    def __init__(self, *, samples_per_pass: int = 256, chunk: int = 1 << 20, **options):
+    def __init__(self, *, samples_per_pass: int = 256, chunk: int = 1 << 19, groups: int = 2, **options):
+        if int(groups) != groups or groups < 1:
+            raise ValueError(f'"groups" must be an integer >= 1, got {groups!r}')
         super().__init__(samples_per_pass=samples_per_pass, **options)
         self.chunk = int(chunk)
+        self.groups = int(groups)
 
     # ----- Strategy duties -----
     def plane_counts(self, n: int) -> dict[int, int]:
@@ -703,9 +751,43 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
     def gather_image(self, planes: PlaneSet, setup: PhotonPlaneSetup, view: CameraView, tracer,
                      counts: dict[int, int], rng: np.random.Generator, timer: PassTimer | None = None,
                      counters: dict | None = None, exhaustive: bool = False) -> np.ndarray:
-        """Gather ``planes`` along ``view``'s rays: the flat image ``(H·W, 3)`` of this estimate."""
+        """Gather ``planes`` along ``view``'s rays: the flat image ``(H·W, 3)`` of this estimate.
+
+        The planes are split into ``self.groups`` fixed groups, gathered on as many threads (numpy
+        and embreex release the GIL), each with its own image, counters and a child of ``rng``; the
+        images are summed in group order, so the result does not depend on the scheduling. Phase
+        times are summed over the threads."""
+        timer = timer if timer is not None else PassTimer()
+        counters = counters if counters is not None else {}
+        G = max(1, min(self.groups, len(planes)))
+        bounds = np.linspace(0, len(planes), G + 1).astype(int)
+        rngs = rng.spawn(G)
+
+        def work(g):
+            t_g, c_g = PassTimer(), {}
+            acc_g = self._gather_group(planes.subset(bounds[g], bounds[g + 1]), setup, view, tracer, counts,
+                                       rngs[g], float(len(planes)), t_g, c_g, exhaustive)
+            return acc_g, t_g, c_g
+
+        if G == 1:
+            results = [work(0)]
+        else:
+            from concurrent.futures import ThreadPoolExecutor
+            with ThreadPoolExecutor(G) as ex:
+                results = list(ex.map(work, range(G)))
+        acc = results[0][0]
+        for acc_g, t_g, c_g in results[1:]:
+            acc += acc_g
+        for _, t_g, c_g in results:
+            for k, v in t_g.times.items():
+                timer.times[k] += v
+            for k, v in c_g.items():
+                counters[k] = counters.get(k, 0) + v
+        return acc
+
+    def _gather_group(self, planes, setup, view, tracer, counts, rng, n_total, timer, counters, exhaustive):
+        """Gather one group of planes (``n_total``: planes in the whole pass) into a flat image."""
         med, lights = setup.medium, setup.lights
-        n_total = float(len(planes))
         n_lights = float(len(lights))
         P = view.width * view.height
         acc = np.zeros((P, 3))
