@@ -43,7 +43,8 @@ class SpectralBSDFSample:
     ----------
     wo : (n, 3) local direction sampled under λ_0.
     f : (n, C) ``f·|cos θo|`` under each λ_j (delta lobes: discrete lobe weight).
-    pdf : (n, C) pdf of ``wo`` under each λ_j (delta lobes: discrete lobe probability).
+    pdf : (n, C) pdf of ``wo`` under each λ_j (delta lobes: discrete lobe probability); ``(n, 1)``
+        for BSDFs whose sampling does not depend on the wavelength.
     delta : (n,) bool, a delta lobe was sampled.
     valid : (n,) bool.
     eta : (n,) relative IOR of the event under λ_0 (1 for reflection).
@@ -95,9 +96,8 @@ class SpectralDiffuse(SpectralBSDF):
 
     def eval(self, wi, wo, lam):
         wi, wo = self._flip(wi, wo)
-        ok = (wi[:, 2] > 0) & (wo[:, 2] > 0)
-        R = self.reflectance.eval(lam)
-        return np.where(ok[:, None], R * (np.maximum(wo[:, 2], 0.0) / np.pi)[:, None], 0.0)
+        cos_o = np.where((wi[:, 2] > 0) & (wo[:, 2] > 0), wo[:, 2] * (1.0 / np.pi), 0.0)
+        return self.reflectance.eval(lam) * cos_o[:, None]
 
     def pdf(self, wi, wo, lam):
         wi, wo = self._flip(wi, wo)
@@ -107,15 +107,17 @@ class SpectralDiffuse(SpectralBSDF):
 
     def sample(self, wi, u1, u2, lam):
         n = len(wi)
-        s = np.where(wi[:, 2] < 0, -1.0, 1.0) if self.twosided else np.ones(n)
         wo = square_to_cosine_hemisphere(u2)
-        pdf_ = wo[:, 2] / np.pi
-        valid = (wi[:, 2] * s > 0) & (pdf_ > 0)
-        wo = wo * s[:, None]
-        R = self.reflectance.eval(lam)
-        f = np.where(valid[:, None], R * (wo[:, 2] * s / np.pi)[:, None], 0.0)
-        pdf = np.where(valid, pdf_, 0.0)[:, None] * np.ones(lam.shape[1])
-        return SpectralBSDFSample(wo, f, pdf, np.zeros(n, bool), valid, np.ones(n))
+        pdf_ = wo[:, 2] * (1.0 / np.pi)
+        if self.twosided:
+            s = np.where(wi[:, 2] < 0, -1.0, 1.0)
+            valid = (wi[:, 2] * s > 0) & (pdf_ > 0)
+            wo = wo * s[:, None]
+        else:
+            valid = (wi[:, 2] > 0) & (pdf_ > 0)
+        pdf = np.where(valid, pdf_, 0.0)
+        f = self.reflectance.eval(lam) * pdf[:, None]                 # R/π·cos θo = R·pdf
+        return SpectralBSDFSample(wo, f, pdf[:, None], np.zeros(n, bool), valid, np.ones(n))
 
 
 def cauchy_eta(A: float, B: float, lam) -> np.ndarray:

@@ -333,13 +333,29 @@ def _group(ids: np.ndarray):
         yield int(s[a]), order[a:b]
 
 
-def _emission(view, emitter_ids, lam):
-    """``L_e(λ)`` (m, C) of emitters ``emitter_ids`` (m,) at wavelengths ``lam`` (m, C)."""
-    Le = np.zeros(lam.shape)
-    for e, lanes in _group(emitter_ids):
-        if e >= 0:
-            Le[lanes] = view.emitter_spectra[e].eval(lam[lanes])
-    return Le
+class _EmissionTable:
+    """``L_e(λ)`` of every emitter at each path's wavelengths, evaluated once per block of paths
+    (the wavelengths of a path never change), or on demand when the table would be large."""
+
+    MAX_ENTRIES = 1 << 22
+
+    def __init__(self, view, lam):
+        self.view, self.lam = view, lam
+        E = len(view.emitter_spectra)
+        self.table = None
+        if 0 < E and E * lam.size <= self.MAX_ENTRIES:
+            self.table = np.stack([sp.eval(lam) for sp in view.emitter_spectra])   # (E, n, C)
+
+    def __call__(self, emitter_ids, lanes):
+        """``L_e`` (m, C) of emitters ``emitter_ids`` (m,) (−1: none) for original paths ``lanes``."""
+        if self.table is not None:
+            e = np.maximum(emitter_ids, 0)
+            return np.where((emitter_ids >= 0)[:, None], self.table[e, lanes], 0.0)
+        Le = np.zeros((len(lanes), self.lam.shape[1]))
+        for e, g in _group(emitter_ids):
+            if e >= 0:
+                Le[g] = self.view.emitter_spectra[e].eval(self.lam[lanes[g]])
+        return Le
 
 
 def _medium_coeffs(view, med_ids, lam):
@@ -468,6 +484,7 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
     med = np.full(n, scene.camera.medium if has_media else -1, np.int64)
     topo = _MediumTopology(scene, view) if has_media else None
     es = scene.emitter_set
+    emission = _EmissionTable(view, lam)
     bsdfs = view.bsdfs
     smooth_of = np.array([b.has_smooth for b in bsdfs], bool)
     null_of = np.array([b.is_null for b in bsdfs], bool)
@@ -546,14 +563,14 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
         if on_em.any():
             k = np.flatnonzero(on_em)
             front = dot(-d[k], si.ns[k]) > 0
-            Le = _emission(view, np.where(front, si.emitter[k], -1), lam_l[k])
+            Le = emission(np.where(front, si.emitter[k], -1), lane[k])
             pdf_em = np.where(delta_prev[k], 0.0, es.pdf_area(si.prim[k], p_prev[k], si.p[k], si.ng[k]))
             w = power_heuristic(pdf_prev[k], pdf_em)
             S[lane[k]] += beta[k] * Le * W[k] * w[:, None]
         if es.environment >= 0:
             k = np.flatnonzero(~si.valid & ~scat & show)
             if len(k):
-                Le = _emission(view, np.full(len(k), es.environment), lam_l[k])
+                Le = emission(np.full(len(k), es.environment), lane[k])
                 pdf_em = np.where(delta_prev[k], 0.0, es.pdf_environment(len(k)))
                 w = power_heuristic(pdf_prev[k], pdf_em)
                 S[lane[k]] += beta[k] * Le * W[k] * w[:, None]
@@ -588,7 +605,7 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
                     geo = np.where(ds.delta, 1.0 / np.maximum(sel * ds.dist ** 2, 1e-300),
                                    np.divide(1.0, ds.pdf, out=np.zeros(len(ks)), where=ds.pdf > 0))
                     w_mis = np.where(ds.delta, 1.0, power_heuristic(ds.pdf, ph_nee))
-                    Le = _emission(view, ds.emitter, lam_l[ks])
+                    Le = emission(ds.emitter, lane[ks])
                     contrib = beta[ks] * Le * W[ks] * (ph_nee * geo * w_mis)[:, None]
                     live = np.flatnonzero(np.any(contrib != 0, axis=1))
                     if len(live):
@@ -628,7 +645,7 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
                 geo = np.where(ds.delta, 1.0 / np.maximum(sel * ds.dist ** 2, 1e-300),
                                np.divide(1.0, ds.pdf, out=np.zeros(len(nee)), where=ds.pdf > 0))
                 w_mis = np.where(ds.delta, 1.0, power_heuristic(ds.pdf, pdf_b))
-                Le = _emission(view, ds.emitter, lam_b[nee])
+                Le = emission(ds.emitter, lane[kb[nee]])
                 kk = kb[nee]
                 contrib = beta[kk] * f * Le * W[kk] * (geo * w_mis)[:, None]
                 live = np.flatnonzero(np.any(contrib != 0, axis=1))
@@ -643,7 +660,7 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
             # BSDF sampling under the driving wavelength
             wo_w = np.zeros((mb, 3))
             f_s = np.zeros((mb, C))
-            pdf_s = np.zeros((mb, C))
+            pdf_s = np.zeros((mb, C if track_r else 1))
             delta = np.zeros(mb, bool)
             valid = np.zeros(mb, bool)
             bs_eta = np.ones(mb)
@@ -651,7 +668,8 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
             for b, g in _group(bids):
                 bs = bsdfs[b].sample(wi[g], u_b[g, 3], u_b[g, 4:6], lam_b[g])
                 wo_w[g] = to_world(bs.wo, s_f[g], t_f[g], ns[g])
-                f_s[g], pdf_s[g], delta[g], valid[g], bs_eta[g] = bs.f, bs.pdf, bs.delta, bs.valid, bs.eta
+                f_s[g], delta[g], valid[g], bs_eta[g] = bs.f, bs.delta, bs.valid, bs.eta
+                pdf_s[g] = bs.pdf if track_r else bs.pdf[:, :1]
             pdf0 = pdf_s[:, 0]
             safe0 = np.where(pdf0 > 0, pdf0, 1.0)
             beta[kb] *= np.where(valid[:, None], f_s / safe0[:, None], 0.0)
@@ -666,36 +684,34 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
 
         if not next_parts:
             break
-        idx = np.concatenate([pt[0] for pt in next_parts])
-        o = np.concatenate([pt[1] for pt in next_parts])
-        d = np.concatenate([pt[2] for pt in next_parts])
-        p_prev = np.concatenate([pt[3] for pt in next_parts])
-        pdf_prev = np.concatenate([pt[4] for pt in next_parts])
-        delta_prev = np.concatenate([pt[5] for pt in next_parts])
-        med = np.concatenate([pt[6] for pt in next_parts])
-        crossing = np.concatenate([pt[7] for pt in next_parts])
-        lane, beta, eta, W, lam_l, plam_l = lane[idx], beta[idx], eta[idx], W[idx], lam_l[idx], plam_l[idx]
-        u_rr = u[idx, 6]
+        if len(next_parts) == 1:
+            idx, o, d, p_prev, pdf_prev, delta_prev, med, crossing = next_parts[0]
+        else:
+            idx, o, d, p_prev, pdf_prev, delta_prev, med, crossing = (
+                np.concatenate([pt[j] for pt in next_parts]) for j in range(8))
+        beta, eta = beta[idx], eta[idx]
         depth = depth[idx] + np.where(crossing, 0, 1)
-        if track_r:
-            r = r[idx]
 
         # ----- Russian roulette (Mitsuba: after depth += 1, active when depth >= rr_depth) -----
         beta_max = beta.max(axis=1)
         rr = (depth >= rr_depth) & ~crossing
-        q = np.minimum(beta_max * eta * eta, 0.95)
-        survive = ~rr | (u_rr < q)
-        beta = np.where((rr & survive)[:, None], beta / np.where(q > 0, q, 1.0)[:, None], beta)
-        keep = survive & (beta_max > 0)
+        if rr.any():
+            q = np.minimum(beta_max * eta * eta, 0.95)
+            survive = ~rr | (u[idx, 6] < q)
+            beta = np.where((rr & survive)[:, None], beta / np.where(q > 0, q, 1.0)[:, None], beta)
+            keep = survive & (beta_max > 0)
+        else:
+            keep = beta_max > 0
         bad = ~np.isfinite(beta).all(axis=1)
         if bad.any():
             stats.invalid += int(bad.sum())
             keep &= ~bad
         k2 = np.flatnonzero(keep)
-        lane, beta, eta, W, lam_l, plam_l = lane[k2], beta[k2], eta[k2], W[k2], lam_l[k2], plam_l[k2]
-        depth, med = depth[k2], med[k2]
+        final = idx[k2]                              # one gather from this bounce's arrays
+        lane, W, lam_l, plam_l = lane[final], W[final], lam_l[final], plam_l[final]
         if track_r:
-            r = r[k2]
+            r = r[final]
+        beta, eta, depth, med = beta[k2], eta[k2], depth[k2], med[k2]
         o, d, p_prev, pdf_prev, delta_prev = o[k2], d[k2], p_prev[k2], pdf_prev[k2], delta_prev[k2]
 
     # ----- Film: rgb = Y_norm · Σ_i rgbbar(λ_i) S_i  (the 1/C and 1/p(λ_i) are inside W) -----

@@ -1,0 +1,81 @@
+"""Cost per sample of the spectral path tracer against the RGB path tracer on the same scenes.
+
+Target (issue 6): spectral PT (C = 4 wavelengths, Mitsuba's sampler) ≤ 1.5× RGB PT per sample.
+Also times every spectral method, so the equal-time tables can be read against it.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_spectral.py [--res 64] [--spp 16] [--repeats 3]
+
+Runs are interleaved and the minimum wall time over ``--repeats`` is reported (the machine is
+shared; the minimum is the least disturbed run). Benchmarks are not tests.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+SCENES = {
+    "cbox_diffuse": ROOT / "scenes" / "pt" / "cbox_diffuse.xml",
+    "spectral_checker_fl11": ROOT / "scenes" / "spectral" / "checker_fl11.xml",
+    "spectral_chromatic_medium": ROOT / "scenes" / "spectral" / "chromatic_medium.xml",
+}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--res", type=int, default=64)
+    ap.add_argument("--spp", type=int, default=16)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--methods", default="spec_uniform,spec_is,hero_mis,spec_smis,spec_smis_i,spec_cmis")
+    ap.add_argument("--scenes", default="cbox_diffuse,spectral_checker_fl11")
+    ap.add_argument("--json", type=Path, default=None, help="also write the numbers here")
+    args = ap.parse_args(argv)
+
+    from baselines.pt import PathTracer
+    from harness.registry import get_method
+    from transport.result import Budget
+    from transport.spectral_integrator import SpectralPathTracer, load_spectral_scene
+
+    out = {}
+    for sname in args.scenes.split(","):
+        scene = load_spectral_scene(SCENES[sname], params={"width": args.res, "height": args.res})
+        n_paths = args.res * args.res
+        makers = {"rgb_pt": lambda: PathTracer(samples_per_pass=args.spp),
+                  "spectral_pt_mitsuba": lambda: SpectralPathTracer(samples_per_pass=args.spp, pdf="mitsuba")}
+        if "medium" in sname:
+            makers.pop("rgb_pt")   # the RGB core's path tracer has no media
+        for m in args.methods.split(","):
+            spp_m = max(1, args.spp // 16) if m == "spec_cmis" else args.spp
+            makers[m] = (lambda m=m, s=spp_m: (get_method(m).make(samples_per_pass=s)))
+        best = {k: float("inf") for k in makers}
+        spp_of = {}
+        for rep in range(args.repeats):
+            for k, mk in makers.items():
+                r = mk()
+                spp_k = r.samples_per_pass
+                spp_of[k] = spp_k
+                r.render(scene, Budget(samples=spp_k), seed=rep)          # warm (tables, tracer)
+                t0 = time.perf_counter()
+                r.render(scene, Budget(samples=spp_k), seed=100 + rep)
+                best[k] = min(best[k], time.perf_counter() - t0)
+        us = {k: 1e6 * best[k] / (n_paths * spp_of[k]) for k in makers}
+        out[sname] = us
+        print(f"\n{sname} {args.res}x{args.res}: microseconds per sample (min of {args.repeats})")
+        base = us.get("rgb_pt")
+        for k, v in us.items():
+            ratio = f"  {v / base:5.2f}x rgb_pt" if base else ""
+            print(f"  {k:22s} {v:9.2f}{ratio}")
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
