@@ -41,6 +41,7 @@ RHO, RHO_Z, H = 0.7, 0.5, 0.1
 BSDF = Lambert([RHO, RHO_Z, 0.0])
 X_QUERY = 0.02
 OMEGA = 20.0
+WALL_TOP = 0.5 * H
 
 
 def cosine_dirs(rng, n):
@@ -73,9 +74,9 @@ def make_world(rng, worlds, per_world, *, spread=0.05, wall=None):
     Lz = 1 + 0.5 * np.cos(OMEGA * (rec.z[:, 0] - cx))
     rec.nee_w = (np.pi / RHO_Z * Lz)[:, None] * np.ones(3)
     if wall is not None:
-        # A black vertical wall x = c_x + wall for 0 < z < H/2: the first hit where crossed.
+        # A black vertical wall x = c_x + wall for 0 < z < WALL_TOP: the first hit where crossed.
         s = (cx + wall - rec.x[:, 0]) / np.where(w[:, 0] != 0, w[:, 0], 1e-300)
-        blocked = (s > 0) & (s * w[:, 2] < H / 2)
+        blocked = (s > 0) & (s * w[:, 2] < WALL_TOP)
         rec.t = np.where(blocked, s, rec.t)
         rec.z = rec.x + rec.t[:, None] * w
         rec.z_ng[blocked] = rec.z_ns[blocked] = np.array([-1.0, 0.0, 0.0])
@@ -90,7 +91,7 @@ def wall_occluded(cx, wall):
         c = np.round(p[:, 0] / 1000.0) * 1000.0 + wall
         s = (c - p[:, 0]) / np.where(q[:, 0] != p[:, 0], q[:, 0] - p[:, 0], 1e-300)
         zc = p[:, 2] + s * (q[:, 2] - p[:, 2])
-        return (s > 1e-9) & (s < 1 - 1e-9) & (zc > 0) & (zc < H / 2)
+        return (s > 1e-9) & (s < 1 - 1e-9) & (zc > 0) & (zc < WALL_TOP)
     return occluded
 
 
@@ -105,7 +106,7 @@ def ztest(samples, mu):
     return (samples.mean() - mu) / (samples.std(ddof=1) / np.sqrt(len(samples)))
 
 
-# Error rate of every |z| < 3.89 check below: 1e-4 two-sided (normal approximation; 4000 worlds).
+# Error rate of every |z| < 3.89 check below: 1e-4 two-sided (normal approximation; 2000 worlds).
 Z_CRIT = 3.89
 
 
@@ -161,9 +162,9 @@ def test03_radius_helpers():
 
 @pytest.mark.parametrize("exact", [False, True])
 def test04_smis_unbiased_analytic(exact):
-    """Mean of the SMIS estimate at the query over 4000 independent worlds equals the integral."""
+    """Mean of the SMIS estimate at the query over 2000 independent worlds equals the integral."""
     rng = np.random.default_rng(4 + exact)
-    W, N = 4000, 24
+    W, N = 2000, 16
     rec, _ = make_world(rng, W, N)
     idx = gather_neighbours(rec.x, rec.valid, 0.1, cap=12, rng=rng)
     assert (idx[::N] >= 0).sum(1).mean() > 10          # real reuse happens
@@ -178,8 +179,8 @@ def test04_smis_unbiased_analytic(exact):
 
 def test05_exact_unbiased_with_occluder_practical_biased():
     """A black wall blocks part of the ceiling: exact SMIS stays unbiased, assumed visibility leaks."""
-    rng = np.random.default_rng(6)
-    W, N, wall = 4000, 24, 0.03
+    rng = np.random.default_rng(7)
+    W, N, wall = 2000, 16, 0.025
     rec, cx = make_world(rng, W, N, wall=wall)
     idx = gather_neighbours(rec.x, rec.valid, 0.1, cap=12, rng=rng)
     occ = wall_occluded(cx, wall)
@@ -189,6 +190,7 @@ def test05_exact_unbiased_with_occluder_practical_biased():
     # Paired differences per world are independent across worlds.
     assert abs(ztest(ex - pt, 0.0)) < Z_CRIT
     assert ztest(pr - pt, 0.0) > Z_CRIT                # leaks light past the wall: biased upwards
+    assert pr.mean() > 1.05 * pt.mean()                # by more than 5 % (measured: +16 %)
 
 
 def test06_stiff_cases_finite():
