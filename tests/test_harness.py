@@ -363,3 +363,14 @@ def test16_deadline_stops_new_jobs_and_a_rerun_finishes(world):
     rest = run_sweep(plan, st, jobs=2, deps=D.DEPS, progress=False)
     assert len(rows) + len(rest) == len(plan.jobs)
     assert st.keys() == {j.key for j in plan.jobs}
+
+
+def test17_bench_runs_sweep_and_report(world):
+    sd = D.write_world(world, methods=["dummy", "dummy_better"], samples=(2,), seconds=(0.05,))
+    out = world / "results"
+    rc = cli.main(["bench", "--no-fig2", "--scenes-dir", str(sd), "--store", str(world / "store"),
+                   "--results", str(out), "--deps", "harness_dummy:DEPS", "--jobs", "1",
+                   "--no-progress", "-q"])
+    assert rc == 0
+    assert len(ResultsStore(world / "store").rows()) == 2 * 2 * 2 * 3
+    assert (out / "README.md").is_file() and (out / "pt" / "b" / "table.md").is_file()
