@@ -226,7 +226,8 @@ def smis_group_estimate(f_values, pdf_matrix, *, log: bool = False):
     -------
     estimate : ndarray, shape (...)
     n_degenerate : int
-        Samples whose whole row is zero; they contribute 0.
+        Samples whose whole row is zero or underflowed (< 2.2e-308), or whose term overflows
+        float64; they contribute 0.
     """
     fx = _as_f64(f_values)
     P = np.asarray(pdf_matrix)
@@ -448,7 +449,14 @@ def gauss_legendre_marginal(space: TechniqueSpace, x, *, order: int = 8, panels:
 
     The t domain is split at ``space.t_breakpoints`` and each piece into ``panels`` equal panels of
     ``order`` nodes; exact for integrands that are polynomials of degree < 2·order between the
-    breakpoints. Costs ``order · panels · (#pieces)`` evaluations of p(t) p(x|t) per x.
+    breakpoints.
+
+    Returns
+    -------
+    p_x : ndarray
+        The marginal, same shape as ``x``.
+    n_nodes : int
+        Quadrature nodes per x, ``order · panels · (#pieces)``; each costs one p(t) and one p(x|t).
     """
     x = _as_f64(x)
     a, b = space.t_domain
