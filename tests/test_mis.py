@@ -76,13 +76,14 @@ def test01_dmis_unbiased(pair, heuristic):
 
 def test02_dmis_balance_beats_uniform_weights():
     # f = x², techniques p = 2x and p = 1 with P = 1/2: uniform weights give f/p_t
-    # (x/2 or x²), the balance heuristic f / (x + 1/2); Var is 0.0299 vs 0.0117 per sample.
+    # (x/2 or x²), the balance heuristic f / (x + 1/2); Var per sample 0.05139 (uniform weights,
+    # 1/16 + 1/10 - 1/9) vs 0.04089 (balance, ∫ x⁴/(x + 1/2) dx - 1/9).
     f = lambda x: x * x
     b = mis.dmis_one_sample(f, [RAMP, UNIFORM], 100_000, 1, np.random.default_rng(1))
     u = mis.dmis_one_sample(f, [RAMP, UNIFORM], 100_000, 1, np.random.default_rng(2),
                             heuristic="uniform")
     assert_less(b.values, u.values, "balance vs uniform weights")
-    # the power heuristic lies between here too and is also better than uniform weights
+    # the power heuristic is also better than uniform weights here
     p = mis.dmis_one_sample(f, [RAMP, UNIFORM], 100_000, 1, np.random.default_rng(3),
                             heuristic="power")
     assert_less(p.values, u.values, "power vs uniform weights")
