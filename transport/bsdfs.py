@@ -628,8 +628,11 @@ class RoughPlastic(Plastic):
         t_i = self._t(np.clip(cos_theta_i, 0.0, 1.0))
         sample_specular = u1 < self._prob_specular_t(t_i)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            m = self.distr.sample(wi, u2)[0]
-            wo = np.where(sample_specular[:, None], reflect_about(wi, m), square_to_cosine_hemisphere(u2))
+            wo = square_to_cosine_hemisphere(u2)                      # diffuse lobe ...
+            spec = np.nonzero(sample_specular & (cos_theta_i > 0.0))[0]
+            if spec.size:                                             # ... or glossy reflection
+                m = self.distr.sample(wi[spec], u2[spec])[0]
+                wo[spec] = reflect_about(wi[spec], m)
             wo = np.where(np.isfinite(wo), wo, 0.0)
             pdf = self.pdf(wi, wo)
             valid = (cos_theta_i > 0.0) & (pdf > 0.0)
