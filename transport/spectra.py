@@ -34,7 +34,7 @@ import numpy as np
 
 __all__ = [
     "LAMBDA_MIN", "LAMBDA_MAX", "CIE_Y_NORMALIZATION", "CIE_D65_NORMALIZATION", "M_XYZ_TO_SRGB",
-    "cie1931_xyz", "linear_rgb_rec", "cie_d65", "sensor_response",
+    "cie1931_xyz", "linear_rgb_rec", "film_srgb", "cie_d65", "sensor_response",
     "srgb_model_fetch", "srgb_model_eval",
     "Spectrum", "IrregularSpectrum", "RegularSpectrum", "RGBSpectrum", "ConstantSpectrum",
     "ScaledSpectrum", "emitter_spectrum_from_rgb", "reflectance_spectrum_from_rgb",
@@ -98,6 +98,37 @@ def cie1931_xyz(lam) -> np.ndarray:
 def linear_rgb_rec(lam) -> np.ndarray:
     """Linear sRGB colour matching functions ``M_xyz→sRGB · xyzbar(λ)``, shape ``lam.shape + (3,)``."""
     return _lerp_uniform(lam, _cmf_tables()[1])
+
+
+def film_srgb(S, lam) -> np.ndarray:
+    """``MI_CIE_Y_NORMALIZATION · Σ_i rgbbar(λ_i) · S_i`` for ``S, lam (n, C)``, shape ``(n, 3)``.
+
+    The film sum of :func:`spectrum_to_srgb` when the weights (``1/(C p(λ_i))`` or a spectral MIS
+    weight) are already inside ``S``; computed channel by channel without an ``(n, C, 3)`` temporary.
+    """
+    lam = np.asarray(lam, dtype=np.float64)
+    x = (lam - LAMBDA_MIN) * (94.0 / (LAMBDA_MAX - LAMBDA_MIN))
+    inside = (x >= 0.0) & (x <= 94.0)
+    S = np.where(inside, S, 0.0)
+    x = np.clip(x, 0.0, 94.0)
+    i = np.minimum(x.astype(np.int64), 93)
+    w = x - i
+    Sw = S * w
+    S0 = S - Sw                                          # S·(1 − w)
+    table = _cmf_tables()[1]
+    n, C = lam.shape
+    if C >= 32:
+        # Many wavelengths per path: histogram the weights onto the 95 table nodes per path
+        # (H[n, j] = Σ_c S0·[i = j] + Sw·[i + 1 = j]) and apply the table once.
+        rows = (np.arange(n) * 96)[:, None]
+        H = np.bincount((rows + i).ravel(), weights=S0.ravel(), minlength=n * 96)
+        H += np.bincount((rows + i + 1).ravel(), weights=Sw.ravel(), minlength=n * 96)
+        return CIE_Y_NORMALIZATION * (H.reshape(n, 96) @ table)
+    out = np.empty((n, 3))
+    for k in range(3):
+        col = table[:, k]
+        out[:, k] = np.einsum("nc,nc->n", S0, col[i]) + np.einsum("nc,nc->n", Sw, col[i + 1])
+    return CIE_Y_NORMALIZATION * out
 
 
 def cie_d65(lam) -> np.ndarray:

@@ -41,8 +41,8 @@ from .integrator import BLOCK_PIXELS, block_pool, camera_rays
 from .progressive import ProgressiveRenderer
 from .rays import SHADOW_EPSILON, spawn_offset
 from .sampling import build_frame, dot, power_heuristic, to_local, to_world
-from .spectra import (CIE_Y_NORMALIZATION, MitsubaWavelengthPdf, Spectrum, WavelengthPdf,
-                      linear_rgb_rec, sensor_response, spectrum_from_mitsuba_params)
+from .spectra import (MitsubaWavelengthPdf, Spectrum, WavelengthPdf, film_srgb, sensor_response,
+                      spectrum_from_mitsuba_params)
 from .spectral_bsdf import SpectralBSDF, from_mitsuba_spectral
 from .spectral_media import SpectralMedium, free_flight_factors, sample_free_flight, transmittance
 from .spectral_media import from_mitsuba_spectral as medium_from_mitsuba_spectral
@@ -719,7 +719,7 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
     if bad.any():
         stats.invalid += int(bad.sum())
         S[bad] = 0.0
-    return CIE_Y_NORMALIZATION * np.einsum("nc,nck->nk", S, linear_rgb_rec(lam))
+    return film_srgb(S, lam)
 
 
 def _render_block(scene, view, strategy, sampler, items, n_pix, seed_seq):
@@ -744,7 +744,7 @@ def render_spectral_pass(scene, strategy: WavelengthStrategy, seed_seq: np.rando
     W, H = scene.camera.width, scene.camera.height
     n_pix = W * H
     n_items = n_pix * spp
-    block = max(256, min(BLOCK_PIXELS, (BLOCK_PIXELS * 4) // int(strategy.count)))
+    block = max(1024, min(BLOCK_PIXELS, (BLOCK_PIXELS * 4) // int(strategy.count)))
     starts = list(range(0, n_items, block))
     children = seed_seq.spawn(len(starts))
     scene.tracer
