@@ -276,8 +276,13 @@ def plan_sweep(manifest: Manifest, profile: str, *, scenes: list[str] | None = N
         for spec in specs:
             used_methods.add(spec.name)
             opts = {**spec.options, **entry.method_options.get(spec.name, {})}
-            renderer = spec.make(**entry.method_options.get(spec.name, {}))
-            version = str(getattr(renderer, "version", "1"))
+            try:
+                renderer = spec.make(**entry.method_options.get(spec.name, {}))
+                version = str(getattr(renderer, "version", "1"))
+            except Exception as e:  # noqa: BLE001 - its jobs fail as values, visibly
+                version = f"unavailable ({type(e).__name__})"
+                plan.errors.append(f"method {spec.name!r} cannot be created for scene "
+                                   f"{entry.name!r}: {type(e).__name__}: {e}")
             method_hash = stable_hash({"name": spec.name, "version": version, "options": opts})
             for kind, value in settings.budgets():
                 for si in range(settings.seeds):
@@ -696,6 +701,17 @@ def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, sched
         ensure_references(plan, store, deps=deps)
     if not todo:
         return []
+    # A job without its reference cannot be scored: fail it without rendering.
+    missing_ref = {j.ref_key for j in todo if not (store.refs_dir / f"{j.ref_key}.npz").exists()}
+    if missing_ref:
+        n = 0
+        for j in todo:
+            if j.ref_key in missing_ref:
+                store.write(_failed_row(j, RuntimeError(f"the reference of scene {j.scene!r} is "
+                                                        f"not available (see the log)")))
+                n += 1
+        log.error("%d job(s) failed: their scene's reference is missing", n)
+        todo = [j for j in todo if j.ref_key not in missing_ref]
 
     written: list[dict] = []
     refs_cache: dict = {}

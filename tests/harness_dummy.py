@@ -41,6 +41,8 @@ def load_scene(path: str, params: dict) -> FakeScene:
 
 
 def get_reference(entry, profile, params):
+    if json.loads(Path(entry.file).read_text()).get("no_reference"):
+        raise RuntimeError("this dummy scene has no reference")
     scene = load_scene(str(entry.file), params)
     img = np.full((scene.height, scene.width, 3), scene.value, np.float32)
     return img, np.zeros_like(img), {"spp": profile.reference_spp, "variant": "fake"}

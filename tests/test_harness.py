@@ -341,8 +341,11 @@ def test15_report_reads_the_store(world):
     assert set(t["method"]) == {"dummy", "dummy_better"} and (t["seeds"] == 3).all()
     better = t[(t["method"] == "dummy_better")]
     assert (better["baseline"] == "dummy").all()
-    # dummy_better has a third of dummy's noise: its SMAPE ratio is near 1/3 at every budget.
-    assert better["ratio_to_baseline"].between(0.2, 0.5).all()
+    # dummy_better has a third of dummy's noise: at equal samples (deterministic for fixed seeds;
+    # equal-time sample counts depend on the machine's load) its SMAPE ratio is near 1/3.
+    eq = better[better["budget_kind"] == "samples"]
+    assert len(eq) == 2 and eq["ratio_to_baseline"].between(0.2, 0.5).all()
+    assert better["ratio_to_baseline"].notna().all()
     assert (t[t["budget_kind"] == "seconds"]["samples_mean"] > 8).all()  # spp reached
     readme = (out / "README.md").read_text()
     assert "[a](pt/a/table.md)" in readme and "fig2/fig2.md" in readme
@@ -374,3 +377,21 @@ def test17_bench_runs_sweep_and_report(world):
     assert rc == 0
     assert len(ResultsStore(world / "store").rows()) == 2 * 2 * 2 * 3
     assert (out / "README.md").is_file() and (out / "pt" / "b" / "table.md").is_file()
+
+
+def test18_missing_reference_fails_its_jobs_only(world):
+    sd = D.write_world(world, methods=["dummy"], samples=(2,), seconds=(), extra_scenes=(
+        '[scene.c]\nfile = "pt/c.json"\napplication = "pt"\nmethods = ["dummy"]\n'
+        '[scene.c.profile.quick]\n'
+        'resolution = [4, 4]\nreference_spp = 8\nsamples = [2]\n'))
+    (sd / "pt" / "c.json").write_text(json.dumps({"no_reference": True}))
+    st = ResultsStore(world / "store")
+    plan = plan_sweep(load_manifests(sd), "quick", deps=D.DEPS)
+    run_sweep(plan, st, jobs=1, deps=D.DEPS, progress=False)
+    df = st.read()
+    assert len(df) == len(plan.jobs) == 3 * 3
+    c = df[df["scene"] == "c"]
+    assert (c["status"] == "failed").all()
+    assert c["error"].str.contains("the reference of scene 'c' is not available").all()
+    assert c["samples"].isna().all()  # not rendered
+    assert (df[df["scene"] != "c"]["status"] == "ok").all()
