@@ -74,6 +74,7 @@ class NoiseRenderer(ProgressiveRenderer):
                 time.sleep(self.pass_seconds)
         counters["rays"] += scene.width * scene.height * samples
         self.pass_durations.append(time.perf_counter() - t0)
+        counters["max_pass_seconds"] = max(self.pass_durations)
         return scene.value + noise
 
 

@@ -314,8 +314,10 @@ def test14_equal_time_jobs_in_a_sweep(world):
     run_sweep(plan, st, jobs=2, deps=D.DEPS, progress=False)
     df = st.read()
     assert len(df) == 3 and (df["status"] == "ok").all()
-    # Passes sleep 50 ms; allow the pass in flight plus 40 ms of scheduling noise.
-    assert df["wall_time"].between(0.2, 0.2 + 0.05 + 0.04).all(), df["wall_time"].tolist()
+    # Overshoot at most the longest pass (~50 ms of sleep each) plus 10 ms of bookkeeping.
+    assert (df["wall_time"] >= 0.2).all()
+    assert (df["wall_time"] <= 0.2 + df["counter_max_pass_seconds"] + 0.01).all(), \
+        df[["wall_time", "counter_max_pass_seconds"]].values.tolist()
 
 
 # ----- Report -----
