@@ -80,6 +80,8 @@ def test02_params_and_hash(tmp_path):
 
 @pytest.mark.parametrize("extra, plugin", [
     ('<shape type="sphere"><float name="radius" value="0.1"/></shape>', "Sphere"),
+    ('<shape type="cube"><bsdf type="roughconductor"><float name="alpha_u" value="0.1"/>'
+     '<float name="alpha_v" value="0.3"/></bsdf></shape>', "anisotropic"),
     ('<emitter type="directional"><vector name="direction" value="0,-1,0"/></emitter>', "DirectionalEmitter"),
 ])
 def test03_unsupported_plugin(tmp_path, extra, plugin):

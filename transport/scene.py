@@ -196,6 +196,16 @@ def _needs_interpolation(V, F, N) -> np.ndarray:
     return dev > 1e-6
 
 
+def _check_isotropic(bsdf, where: str, sid: str) -> None:
+    """Anisotropic microfacets need Mitsuba's UV tangent frame, which the core does not build
+    (it uses a frame around the shading normal): reject them rather than render them rotated."""
+    for b in (bsdf, getattr(bsdf, "front", None), getattr(bsdf, "back", None)):
+        distr = getattr(b, "distr", None)
+        if distr is not None and distr.alpha_u != distr.alpha_v:
+            raise UnsupportedPluginError(type(b).__name__, where,
+                                         f"shape {sid!r}: anisotropic roughness (alpha_u != alpha_v) is not supported")
+
+
 def _np(x) -> np.ndarray:
     return np.array(x, dtype=np.float64)
 
@@ -384,7 +394,9 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
         key = mb.id() or f"__shape_{si}"
         if key not in bsdf_key:
             bsdf_key[key] = len(bsdfs)
-            bsdfs.append(from_mitsuba(mb, where=f"{where} (shape {sid!r})"))
+            ours = from_mitsuba(mb, where=f"{where} (shape {sid!r})")
+            _check_isotropic(ours, where, sid)
+            bsdfs.append(ours)
             bsdf_names.append(mb.id() or mb.class_name())
         b = bsdf_key[key]
         e_idx = -1
