@@ -196,7 +196,7 @@ resolution = [{qres}, {qres}]
 reference_spp = {qref}
 samples = [4, 16]
 seconds = [1.0, 2.0]
-seeds = 2
+seeds = 3
 
 [scene.{name}.profile.paper]
 resolution = [256, 256]

@@ -379,7 +379,7 @@ def test17_stiff_sigma_t_six_decades(tmp_path):
     """σt from 1e3 to 1e-3 across the spectrum (explicit spectrum): finite and unbiased."""
     spd = "360:1000, 420:100, 480:10, 540:1, 600:0.1, 660:0.01, 720:0.001, 830:0.001"
     src = _variant_xml(tmp_path, MEDIUM, sigma_t_spd=spd)
-    scene = _scene(MEDIUM, source=src)                 # geometry from the RGB file, spectra from src
+    scene = _scene(src)
     md = scene.__dict__["_spectral_view"].media[0]
     st = md.sigma_t.eval(np.array([360.0, 830.0]))
     assert np.allclose(st, [1000.0, 0.001])

@@ -27,9 +27,7 @@ mixture) comes from loading the same XML in Mitsuba's ``scalar_spectral`` varian
 """
 from __future__ import annotations
 
-import re
 import xml.etree.ElementTree as ET
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -206,41 +204,13 @@ def _emitter_spectrum(mi, emitter, name: str, where: str) -> Spectrum:
         raise UnsupportedPluginError(emitter.class_name(), where, str(exc)) from None
 
 
-@contextmanager
-def _tolerant_emitter_loading():
-    """Let :func:`transport.scene.load_scene` accept emitters with explicit spectra.
-
-    Its RGB loader only accepts constant ``radiance.value`` emitters; an ``irregular``/``regular``
-    spectrum is equally a constant radiance, which Mitsuba's RGB variant evaluates to RGB itself.
-    (Workaround until ``transport/scene.py`` accepts them; see the spectral report.)
-    """
-    from . import scene as scene_mod
-
-    original = scene_mod._emitter_radiance
-
-    def tolerant(mi, emitter, where):
-        params = mi.traverse(emitter)
-        keys = [k for k in params.keys() if k != "sampling_weight"]
-        if keys and all(re.match(r"(radiance|intensity)\.(wavelengths|values|range)$", k) for k in keys):
-            si = mi.SurfaceInteraction3f()
-            si.wi = mi.Vector3f(0, 0, 1)
-            return np.array(emitter.eval(si), dtype=np.float64)[:3]
-        return original(mi, emitter, where)
-
-    scene_mod._emitter_radiance = tolerant
-    try:
-        yield
-    finally:
-        scene_mod._emitter_radiance = original
-
-
 def load_spectral_scene(path, *, params: dict | None = None, source=None):
-    """:func:`transport.scene.load_scene` that also accepts emitters with explicit spectra, plus
-    the spectral view (built eagerly; ``source`` as in :func:`spectral_view`)."""
+    """:func:`transport.scene.load_scene` plus the spectral view, built eagerly (``source`` as in
+    :func:`spectral_view`). Explicit spectra in the XML (``<spectrum value="λ:v, ...">``) load in
+    the RGB core too: Mitsuba's RGB variant converts them to RGB while parsing."""
     from .scene import load_scene
 
-    with _tolerant_emitter_loading():
-        scene = load_scene(path, params=params)
+    scene = load_scene(path, params=params)
     spectral_view(scene, source=source)
     return scene
 
