@@ -159,11 +159,14 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
     pj_all = J[ok]                                                  # sample rows
     pa_all = slot[ok]                                               # slot of j in S_i (0: j == i)
 
-    # Local frames and local viewer directions of every record (the techniques' pdfs).
-    used = np.unique(idx[rows][idx[rows] >= 0])
-    frame = np.zeros((n, 3, 3))
-    frame[used] = _frames(rec.n_s[used])
-    wo_loc = np.einsum("nij,nj->ni", frame, rec.wo)
+    # Techniques' pdfs: cosine-only BSDFs (diffuse, twosided diffuse) need only n_k·ω; the
+    # others their local frames (built once per record).
+    kinds = getattr(bsdf, "pdf_kinds", None)
+    cos_i_rec = np.einsum("ij,ij->i", rec.n_s, rec.wo)
+    frame = wo_loc = None
+    if kinds is None or np.any(kinds[rec.bsdf[rec.valid]] == 0):
+        frame = _frames(rec.n_s)
+        wo_loc = np.einsum("nij,nj->ni", frame, rec.wo)
 
     step = max(1, chunk // K)
     for s in range(0, len(pi_all), step):
@@ -194,39 +197,56 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
         cnt["smis_pairs"] += P
 
         # ----- Denominator: Σ_k p_σ(x_k; ω_o^k → ω_kj) |m_j·ω_kj| / d_kj² (V s_k) -----
-        k = idx[pi]                                                 # (P, K); column 0 is i
-        kok = k >= 0
-        kc = np.where(kok, k, 0)
-        diag = kok & (kc == pj[:, None])                            # the generating prefix
+        # Flat (P·K) arrays: row p, slot c is technique k = idx[pi[p], c] for sample j = pj[p].
+        kc = idx[pi]                                                # (P, K); column 0 is i
+        kok = (kc >= 0).ravel()
+        kf = np.where(kok, kc.ravel(), 0)
         zj = rec.z[pj]                                              # (P, 3)
         m_j = rec.z_ng[pj]
-        W, d2 = _normalize_rows(zj[:, None, :] - rec.x[kc])         # (P, K, 3), (P, K)
-        dr, dc = np.nonzero(diag)
-        W[dr, dc] = rec.wi[pj[dr]]
-        d2[dr, dc] = rec.t[pj[dr]] ** 2
-        c_kj = np.einsum("pkc,pc->pk", W, m_j)
-        # s_k: x_k on the same side of z_j's surface as x_i; own-only suffixes keep only k = i.
-        need = kok & ~diag & (c_kj * c_ij[:, None] > 0)
+        W, d2 = _normalize_rows((zj[:, None, :] - rec.x[kf].reshape(P, K, 3)).reshape(-1, 3))
+        pj_rep = np.repeat(pj, K)
+        df = np.flatnonzero(kok & (kf == pj_rep))                   # the generating prefix
+        W[df] = rec.wi[kf[df]]
+        d2[df] = rec.t[kf[df]] ** 2
+        c_kj = np.einsum("pkc,pc->pk", W.reshape(P, K, 3), m_j).ravel()
+        # s_k: x_k on the same side of z_j's surface as x_i.
+        need = kok & (c_kj * np.repeat(c_ij, K) > 0)
+        need[df] = False
+        # Own-only suffixes keep only k = i (slot 0).
         own_only = rec.wi_delta[pj] | (exact & rec.z_delta[pj])
         if own_only.any():
-            need[own_only, 1:] = False
-        q = np.zeros((P, K))
-        q[dr, dc] = rec.pdf_wi[pj[dr]] * np.abs(c_kj[dr, dc]) / d2[dr, dc]
-        nr, nc = np.nonzero(need)
-        if len(nr):
-            kk = kc[nr, nc]
-            w_loc = np.einsum("mij,mj->mi", frame[kk], W[nr, nc])
-            pdf_k = _pdf_local(bsdf, rec.bsdf[kk], wo_loc[kk], w_loc)
-            cnt["smis_pdf_evals"] += len(nr)
-            qv = pdf_k * np.abs(c_kj[nr, nc]) / np.where(d2[nr, nc] > 0, d2[nr, nc], np.inf)
+            need.reshape(P, K)[own_only, 1:] = False
+        q = np.zeros(P * K)
+        q[df] = rec.pdf_wi[kf[df]] * np.abs(c_kj[df]) / d2[df]
+        nf = np.flatnonzero(need)
+        if len(nf):
+            kk = kf[nf]
+            Wn = W[nf]
+            pdf_k = np.zeros(len(nf))
+            kind = kinds[rec.bsdf[kk]] if kinds is not None else np.zeros(len(nf), np.int8)
+            if np.any(kind != 0):
+                cos_o = np.einsum("ij,ij->i", Wn, rec.n_s[kk])
+                cos_i = cos_i_rec[kk]
+                pdf_k = np.where(kind == 1, np.where((cos_i > 0) & (cos_o > 0), cos_o / np.pi, 0.0),
+                                 np.where(cos_i * cos_o > 0, np.abs(cos_o) / np.pi, 0.0))
+            gen = np.flatnonzero(kind == 0)
+            if len(gen):
+                kg = kk[gen]
+                w_loc = np.einsum("mij,mj->mi", frame[kg], Wn[gen])
+                pdf_k[gen] = _pdf_local(bsdf, rec.bsdf[kg], wo_loc[kg], w_loc)
+            cnt["smis_pdf_evals"] += len(nf)
+            dn = d2[nf]
+            qv = pdf_k * np.abs(c_kj[nf]) / np.where(dn > 0, dn, np.inf)
             if exact:
                 test = np.flatnonzero(qv > 0)
                 if len(test):
                     kt = kk[test]
-                    blocked = occluded(rec.x[kt], rec.n_g[kt], zj[nr[test]], m_j[nr[test]])
+                    rows_t = nf[test] // K
+                    blocked = occluded(rec.x[kt], rec.n_g[kt], zj[rows_t], m_j[rows_t])
                     cnt["shadow_rays"] += len(test)
                     qv[test[blocked]] = 0.0
-            q[nr, nc] = qv
+            q[nf] = qv
+        q = q.reshape(P, K)
         V_num = np.ones(P)
         if exact:
             # The k = i term (column 0) carries V(x_i, z_j), which is the numerator's visibility.

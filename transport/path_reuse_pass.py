@@ -256,7 +256,7 @@ def gather_neighbours(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, c
         return idx
     kc = int(min(candidates or max(3 * cap, 8), len(rows)))
     tree = cKDTree(x[rows])
-    dist, nb = tree.query(x[rows], k=kc, distance_upper_bound=r_max)
+    dist, nb = tree.query(x[rows], k=kc, distance_upper_bound=r_max, workers=-1)
     dist = dist.reshape(len(rows), kc)
     nb = nb.reshape(len(rows), kc)
     found = nb < len(rows)
@@ -292,6 +292,7 @@ class SceneBSDF:
         from .integrator import eval_bsdf_world
         self._eval = eval_bsdf_world
         self.scene = scene
+        self.pdf_kinds = np.array([_pdf_kind(b) for b in scene.bsdfs], np.int8)
 
     def eval_pdf(self, ids, n_s, w_in, w_out):
         return self._eval(self.scene, ids, n_s, w_in, w_out)
@@ -316,6 +317,17 @@ class SceneBSDF:
         for b, lanes in _group_by_bsdf(np.asarray(ids)):
             out[lanes] = self.scene.bsdfs[b].albedo(wl[lanes])
         return out
+
+
+def _pdf_kind(b) -> int:
+    """1: one-sided diffuse (pdf = cos θo/π where cos θi, cos θo > 0); 2: two-sided diffuse
+    (|cos θo|/π where cos θi cos θo > 0); 0: anything else (evaluated in the local frame)."""
+    from .bsdfs import Diffuse, TwoSided
+    if type(b) is Diffuse:
+        return 1
+    if type(b) is TwoSided and type(b.front) is Diffuse and type(b.back) is Diffuse:
+        return 2
+    return 0
 
 
 def _nee_split(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, smooth):
