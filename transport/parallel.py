@@ -25,7 +25,11 @@ def default_workers() -> int:
     env = os.environ.get("CMIS_WORKERS")
     if env:
         return max(1, int(env))
-    return max(1, min(os.cpu_count() or 1, 8))
+    try:  # the cores this process may run on (a pinned harness worker gets one)
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, 8))
 
 
 def default_mode() -> str:

@@ -10,7 +10,6 @@ geometric normal by ``(1 + max|p|) · RAY_EPSILON`` on the side the ray leaves t
 """
 from __future__ import annotations
 
-import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -70,7 +69,8 @@ class Tracer:
         if self.n_prims:
             tris = np.ascontiguousarray(np.asarray(vertices, np.float32)[np.asarray(faces)], np.float32)
             self._mesh = TriangleMesh(self._scene, tris)
-        self.threads = max(1, min(8, threads or os.cpu_count() or 1))
+        from .parallel import default_workers
+        self.threads = max(1, min(8, threads or default_workers()))
         self.chunk = int(chunk)
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self.rays_traced = 0
