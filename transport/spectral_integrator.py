@@ -7,17 +7,19 @@ lobes, dispersive refraction and NEE/BSDF MIS use λ_0. Per path the tracer keep
 * ``β_i = F(x̄, λ_i) / p(x̄|λ_0)`` — the throughput of wavelength i over the driving path pdf, and
 * ``r_j = p(x̄|λ_j) / p(x̄|λ_0)`` — the path pdf under each carried wavelength relative to λ_0
   (direction pdfs at every vertex evaluated under λ_j; a delta dispersive refraction sets
-  ``r_j = 0`` for the wavelengths whose index differs). Scenes without dispersion keep ``r ≡ 1``
-  and never compute it (no cost for non-spectral features).
+  ``r_j = 0`` for the wavelengths whose index differs; free-flight distance pdfs in chromatic
+  media). Scenes without dispersion or chromatic media keep ``r ≡ 1`` and never compute it (no
+  cost for spectral features a scene does not have).
 
 Every emission or NEE event adds ``Σ_i rgbbar(λ_i)·β_i·L_e(λ_i)·W_i`` (times MIS) to the pixel, with
 the spectral weight ``W_i`` of the estimator:
 
-* ``"smis"`` (paper §5.2, SMIS / SMIS_i / CMIS / single-wavelength):
+* ``"smis"`` (paper Eq. 12 applied to §5.2; SMIS / SMIS_i / CMIS / single-wavelength):
   ``W_i = 1 / (p(λ_i) · Σ_j r_j)`` — i.e. ``Σ_i f(x̄,λ_i) / (p(λ_i) Σ_j p(x̄|λ_j))``;
 * ``"hero"`` (Eq. 19, HeroMIS): ``W_i = 1 / Σ_j p(λ_j) r_j`` — ``Σ_i f(x̄,λ_i) / Σ_j p(λ_j)p(x̄|λ_j)``.
 
-With ``r ≡ 1`` and Mitsuba's sampler both reduce to Mitsuba's spectral film estimator
+With ``r ≡ 1`` and Mitsuba's stratified sampler, the SMIS weighting is Mitsuba's own spectral film
+estimator
 ``Y_norm · (1/C) Σ_i rgbbar(λ_i) L(λ_i) / p(λ_i)`` (``../shared/mitsuba/NOTES.md`` §5.2).
 
 The scene's spectral data (BSDF spectra, emitter spectra, the wavelength pdf p(λ) ∝ sensor × light
@@ -33,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .emitters import AreaEmitter, ConstantEmitter, PointEmitter
+from .emitters import AreaEmitter, PointEmitter
 from .errors import SceneError, UnsupportedPluginError
 from .integrator import BLOCK_PIXELS, block_pool, camera_rays
 from .progressive import ProgressiveRenderer
@@ -194,10 +196,8 @@ def spectral_view(scene, *, source=None) -> SpectralView:
 
 
 def _emitter_spectrum(mi, emitter, name: str, where: str) -> Spectrum:
+    """The ``name`` spectrum (radiance or intensity) of a spectral-variant Mitsuba emitter."""
     params = dict(mi.traverse(emitter))
-    if f"{name}.value" in params and np.size(params[f"{name}.value"]) == 1 and f"{name}.d65.values" not in params:
-        # A plain float that is not D65-scaled (e.g. point intensity given as a spectrum value).
-        pass
     try:
         return spectrum_from_mitsuba_params(params, name)
     except ValueError as exc:
