@@ -207,14 +207,15 @@ def test04_bruteforce_matches_mitsuba(room_bruteforce, room_reference):
     assert img.mean() > 0.01   # the scene is lit: the test can fail
 
 
-PLANE_METHODS = ["pp_analytic", "pp_ualpha", "pp_dmis", "pp_smis_jacobian_k2", "pp_smis_all_k2",
-                 "pp_smis_all_k4"]
+PLANE_METHODS = [("pp_analytic", {}), ("pp_ualpha", {}), ("pp_dmis", {}), ("pp_smis_jacobian_k2", {}),
+                 ("pp_smis_jacobian_k4", {}), ("pp_smis_all_k2", {}), ("pp_smis_all_k4", {}),
+                 ("pp_smis_all_k2", {"stratified": False})]
 
 
-@pytest.mark.parametrize("name", PLANE_METHODS)
-def test05_planes_unbiased(name, room, room_reference, room_bruteforce):
+@pytest.mark.parametrize("name,opts", PLANE_METHODS)
+def test05_planes_unbiased(name, opts, room, room_reference, room_bruteforce):
     """Each method, 16 independent renders of 256 planes, against Mitsuba and the brute force."""
-    imgs = _independent_renders(name, room)
+    imgs = _independent_renders(name, room, **opts)
     ok, p, z = _pass_ztest(imgs, *room_reference, 16)
     assert ok, ("vs Mitsuba", p, np.round(z[..., 0], 2))
     ok, p, z = _pass_ztest(imgs, *room_bruteforce, 16)
@@ -301,17 +302,25 @@ def test08_stiff_scenes_finite(case):
             assert r.counters["plane_hits"] > 0 and r.image.max() > 0, (case, name)
 
 
-def test08b_chromatic_medium_planes_vs_bruteforce():
-    """σt = (0.3, 0.8, 1.6): the per-channel path (T_c(t)/T̄(t), σ̄ = min σt) against the brute force."""
+@pytest.mark.parametrize("medium", ["chromatic", "hg"])
+def test08b_medium_variants_planes_vs_bruteforce(medium):
+    """σt = (0.3, 0.8, 1.6) — the per-channel path (T_c(t)/T̄(t), σ̄ = min σt) — and a
+    Henyey–Greenstein phase (g = 0.6): photon planes against the brute force."""
     scene = _hand_scene(res=16)
-    scene.media = [HomogeneousMedium(id="m", sigma_t=np.array([0.3, 0.8, 1.6]), albedo=np.array([0.9, 0.7, 0.5]))]
+    if medium == "chromatic":
+        scene.media = [HomogeneousMedium(id="m", sigma_t=np.array([0.3, 0.8, 1.6]),
+                                         albedo=np.array([0.9, 0.7, 0.5]))]
+    else:
+        scene.media = [HomogeneousMedium(id="m", sigma_t=np.full(3, 0.6), albedo=np.full(3, 0.9), g=0.6,
+                                         phase="hg")]
     bf = _method("ss_bruteforce", samples_scale=1.0, samples_per_pass=32).render(scene, Budget(samples=512), seed=3)
     for name in ("pp_smis_all_k2", "pp_dmis"):
         imgs = _independent_renders(name, scene, renders=16, planes=256, seed=21)
         ok, p, z = _pass_ztest(imgs, bf.image.astype(np.float64), bf.variance, 16)
         assert ok, (name, p)
         m = np.mean(imgs, axis=0).mean(axis=(0, 1))
-        assert m[0] > m[1] > m[2] > 0      # red has the least extinction: brightest in this view
+        if medium == "chromatic":
+            assert m[0] > m[1] > m[2] > 0      # red has the least extinction: brightest in this view
 
 
 def _single_plane_setup(omega_l, alpha_u=0.3, kind=UALPHA):
