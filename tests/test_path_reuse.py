@@ -370,3 +370,25 @@ def test15_scenes_reproducible(tmp_path):
     for p in mpr.generate(tmp_path):
         rel = p.relative_to(tmp_path)
         assert p.read_bytes() == (SCENES / rel).read_bytes(), rel
+
+
+def test16_cosine_pdf_fast_path_matches_local_frames():
+    """The diffuse / two-sided-diffuse pdf shortcut equals the BSDFs' own local-frame pdfs
+    (pt/glossy.xml: diffuse, twosided diffuse, roughconductors, plastic, roughplastic)."""
+    from transport.path_reuse_pass import SceneBSDF, trace_reuse_pass
+    from transport.scene import load_scene
+    from estimators.path_reuse import smis_indirect
+    sc = load_scene(SCENES / "pt" / "glossy.xml", params={"width": "24", "height": "24"})
+    rec, _ = trace_reuse_pass(sc, np.random.SeedSequence(8))
+    fast = SceneBSDF(sc)
+    assert set(fast.pdf_kinds.tolist()) == {0, 1, 2}
+    slow = SceneBSDF(sc)
+    slow.pdf_kinds = None
+    r = np.full(len(rec), 0.3)
+    idx = gather_neighbours(rec.x, rec.valid, r, cap=12, rng=np.random.default_rng(0))
+    for exact in (False, True):
+        a = smis_indirect(rec, idx, fast, exact=exact, occluded=sc.tracer.occluded_between)
+        b = smis_indirect(rec, idx, slow, exact=exact, occluded=sc.tracer.occluded_between)
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-14)
+        assert np.all(np.isfinite(a))
+    assert rec.wi_delta.any()   # plastic's coating was sampled: own-only suffixes exercised

@@ -1,0 +1,86 @@
+"""Cost of pass 2 (gather + SMIS/PSF combination) against pass 1 (tracing) at 256×256.
+
+Issue 5's performance criterion: pass 2 with 16–32 neighbours per vertex should cost no more than
+pass 1. Usage::
+
+    .venv/bin/python benchmarks/bench_path_reuse.py [--scene pr_cbox] [--res 256] [--reps 2]
+                                                    [--json results/path_reuse/pass_cost.json]
+
+Prints, per method and neighbour cap, the median seconds of pass 1 and of pass 2 over ``reps``
+passes and their ratio. Timings are wall-clock on this machine (note its load).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main(argv=None) -> int:
+    from baselines.path_space_filtering import PathSpaceFiltering
+    from estimators.path_reuse import SMISExact, SMISPractical
+    from transport.path_reuse_pass import trace_reuse_pass
+    from transport.progressive import PassTimer, pass_seed
+    from transport.scene import load_scene
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", default="pr_cbox")
+    ap.add_argument("--res", type=int, default=256)
+    ap.add_argument("--reps", type=int, default=2)
+    ap.add_argument("--caps", type=int, nargs="+", default=[16, 32])
+    ap.add_argument("--json", type=Path, default=None)
+    a = ap.parse_args(argv)
+
+    sc = load_scene(ROOT / "scenes" / "path_reuse" / f"{a.scene}.xml",
+                    params={"width": str(a.res), "height": str(a.res)})
+    methods = {}
+    for cap in a.caps:
+        methods[("psf", cap)] = PathSpaceFiltering(max_neighbours=cap)
+        methods[("smis_practical", cap)] = SMISPractical(max_neighbours=cap)
+        methods[("smis_exact", cap)] = SMISExact(max_neighbours=cap)
+    states = {k: m.prepare(sc, 0, PassTimer()) for k, m in methods.items()}
+    t1, t2 = [], defaultdict(list)
+    counters = defaultdict(lambda: defaultdict(float))
+    # Warm-up pass (thread pool, tracer, emitter tables) not timed.
+    trace_reuse_pass(sc, pass_seed(99, 0).spawn(2)[0])
+    for k in range(a.reps):
+        s_trace, s_gather = pass_seed(0, k).spawn(2)
+        t0 = time.perf_counter()
+        rec, _ = trace_reuse_pass(sc, s_trace)
+        t1.append(time.perf_counter() - t0)
+        for key, m in methods.items():
+            t0 = time.perf_counter()
+            m.image_from_records(sc, states[key], rec, k, np.random.default_rng(s_gather), counters[key], PassTimer())
+            t2[key].append(time.perf_counter() - t0)
+    p1 = float(np.median(t1))
+    rows = []
+    print(f"scene {a.scene} {a.res}x{a.res}, {a.reps} passes, load average {os.getloadavg()[0]:.1f}")
+    print(f"pass 1 (trace): {p1:.2f} s")
+    print(f"{'method':16s} {'cap':>4s} {'pass 2 [s]':>10s} {'ratio':>6s} {'pairs/px':>9s} {'pdf/px':>7s} {'shadow/px':>9s}")
+    npx = a.res * a.res * a.reps
+    for key in methods:
+        p2 = float(np.median(t2[key]))
+        c = counters[key]
+        row = dict(method=key[0], cap=key[1], pass1_s=p1, pass2_s=p2, ratio=p2 / p1,
+                   pairs_per_px=c.get("smis_pairs", 0) / npx, pdf_evals_per_px=c.get("smis_pdf_evals", 0) / npx,
+                   shadow_rays_per_px=c.get("shadow_rays", 0) / npx, neighbours_per_px=c["neighbours"] / npx)
+        rows.append(row)
+        print(f"{key[0]:16s} {key[1]:4d} {p2:10.2f} {p2 / p1:6.2f} {row['pairs_per_px']:9.1f} "
+              f"{row['pdf_evals_per_px']:7.1f} {row['shadow_rays_per_px']:9.1f}")
+    if a.json is not None:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(json.dumps(dict(scene=a.scene, res=a.res, reps=a.reps, machine=platform.node(),
+                                          cpus=os.cpu_count(), load=os.getloadavg()[0], rows=rows), indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
