@@ -21,7 +21,8 @@ from pathlib import Path
 
 from .references import DEFAULT_CACHE_DIR, Reference, mitsuba_variant, render_reference
 
-__all__ = ["PLUGIN_VERSION", "register_dispersive", "render_dispersive_reference", "scene_cauchy_b"]
+__all__ = ["PLUGIN_VERSION", "register_dispersive", "render_dispersive_reference", "scene_cauchy_b",
+           "is_dispersive_scene", "get_reference"]
 
 #: Bump when the plugin's output changes; it is part of the reference cache key.
 PLUGIN_VERSION = "1"
@@ -146,3 +147,29 @@ def render_dispersive_reference(scene_path, *, spp: int, passes: int = 8, seed: 
     cache = Path(cache_dir) / f"dispersive_v{PLUGIN_VERSION}_B{B:g}"
     return render_reference(Path(scene_path), spp=spp, passes=passes, seed=seed, variant="spectral",
                             integrator=integrator, params=params, cache_dir=cache, overwrite=overwrite)
+
+
+def is_dispersive_scene(scene_path) -> bool:
+    """True for scenes that declare a ``glass_type`` default and a ``cauchy_b__<id>`` dispersion
+    (the convention of ``scenes/make_spectral.py``)."""
+    root = ET.parse(scene_path).getroot()
+    names = {e.get("name") for e in root.iter("default")}
+    return "glass_type" in names and any(n and n.startswith("cauchy_b__") for n in names)
+
+
+def get_reference(entry, profile, params: dict):
+    """Reference hook with the signature of ``harness.runner.Deps.get_reference``.
+
+    Dispersive scenes (:func:`is_dispersive_scene`) get :func:`render_dispersive_reference`; every
+    other scene goes to ``harness.runner.default_get_reference``. Returns ``(image, variance, meta)``.
+    """
+    from .runner import default_get_reference
+
+    if not is_dispersive_scene(entry.file):
+        return default_get_reference(entry, profile, params)
+    ref = render_dispersive_reference(entry.file, spp=profile.reference_spp, passes=profile.reference_passes,
+                                      seed=0, params=params, integrator=entry.reference.get("integrator"))
+    meta = {"spp": int(ref.spp), "passes": int(ref.passes), "variant": ref.variant,
+            "mitsuba_variant": ref.mitsuba_variant, "wall_time": float(ref.wall_time),
+            "path": str(ref.path), "dispersive_plugin_version": PLUGIN_VERSION}
+    return ref.image, ref.variance, meta

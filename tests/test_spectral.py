@@ -419,3 +419,30 @@ def test19_spectral_bookkeeping_zero_after_dispersive_refraction():
     # B = 0: every wavelength follows (the stock dielectric)
     bs0 = SpectralDielectric(1.5, 0.0).sample(wi, np.linspace(0, 1, n, endpoint=False), np.zeros((n, 2)), lam)
     assert np.all(bs0.pdf == bs0.pdf[:, :1])
+
+
+def test20_reference_hook_routes_dispersive_scenes():
+    """harness.spectral_refs.get_reference (runner-hook signature) renders the dispersive scene
+    with the Python BSDF: the same image as render_dispersive_reference."""
+    from types import SimpleNamespace
+    from harness.spectral_refs import get_reference, is_dispersive_scene
+    assert is_dispersive_scene(GLASS) and not is_dispersive_scene(CHECKER) and not is_dispersive_scene(MEDIUM)
+    entry = SimpleNamespace(file=GLASS, reference={"variant": "spectral"})
+    profile = SimpleNamespace(reference_spp=64, reference_passes=4)
+    img, var, meta = get_reference(entry, profile, dict(RES))
+    ref = _ref(GLASS, spp=64, dispersive=True)
+    assert np.array_equal(img, ref.image) and meta["variant"] == "spectral"
+
+
+def test21_strategy_validation_and_no_cost_for_absent_features(checker):
+    from transport.spectral_integrator import SpectralPathTracer, WavelengthStrategy
+    with pytest.raises(ValueError, match="unknown wavelength draw 'sobol'"):
+        WavelengthStrategy(draw="sobol")
+    with pytest.raises(ValueError, match="wavelength count must be >= 1"):
+        SpectralPathTracer(wavelengths=0)
+    view = checker[0].__dict__["_spectral_view"]
+    assert not view.dispersive and not view.chromatic_media      # r_j is never tracked here
+    # p(λ) of the F11 scene concentrates on the lamp's three lines (436, 546, 611 nm): ±4 nm around
+    # them (5 % of the range) holds 39 % of the mass, more than 7x a uniform density's share.
+    lines = sum(view.wavelength_pdf.cdf(c + 4.0) - view.wavelength_pdf.cdf(c - 4.0) for c in (436.0, 546.0, 611.0))
+    assert lines > 7 * 24.0 / 470.0
