@@ -195,7 +195,7 @@ PROFILES = """
 resolution = [{qres}, {qres}]
 reference_spp = {qref}
 samples = [4, 16]
-seconds = [1.0, 2.0]
+seconds = [0.5, 1.0]
 seeds = 3
 
 [scene.{name}.profile.paper]
@@ -215,7 +215,7 @@ def manifest() -> str:
     # (harness/spectral_refs.py), which the sweep's stock reference renderer does not register.
     entries = [
         ("spectral_checker_fl11", "spectral/checker_fl11.xml", "ColorChecker-like chart under a CIE F11 "
-         "tri-band lamp", '{ variant = "spectral" }', "{ }", 48, 2048),
+         "tri-band lamp", '{ variant = "spectral" }', "{ }", 32, 2048),
         ("spectral_chromatic_medium", "spectral/chromatic_medium.xml", "chromatic homogeneous medium "
          "(Jakob-Hanika sigma_t from rgb (0, 0.02, 1) x 4: 0.07..4 per unit), HG g = 0.4, null boundary",
          '{ variant = "spectral", integrator = { type = "volpathmis", max_depth = -1 } }', "{ }", 32, 2048),
