@@ -7,8 +7,9 @@ Usage::
 
     .venv/bin/python benchmarks/bench_spectral.py [--res 64] [--spp 16] [--repeats 3]
 
-Runs are interleaved and the minimum wall time over ``--repeats`` is reported (the machine is
-shared; the minimum is the least disturbed run). Benchmarks are not tests.
+Runs are interleaved and the minimum over ``--repeats`` is reported, of both the wall time and the
+process CPU time (the machine is shared; the minimum is the least disturbed run, and CPU time is
+less sensitive to other processes than wall time). Benchmarks are not tests.
 """
 from __future__ import annotations
 
@@ -55,6 +56,7 @@ def main(argv=None) -> int:
             spp_m = max(1, args.spp // 16) if m == "spec_cmis" else args.spp
             makers[m] = (lambda m=m, s=spp_m: (get_method(m).make(samples_per_pass=s)))
         best = {k: float("inf") for k in makers}
+        best_cpu = {k: float("inf") for k in makers}
         spp_of = {}
         for rep in range(args.repeats):
             for k, mk in makers.items():
@@ -62,16 +64,20 @@ def main(argv=None) -> int:
                 spp_k = r.samples_per_pass
                 spp_of[k] = spp_k
                 r.render(scene, Budget(samples=spp_k), seed=rep)          # warm (tables, tracer)
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 r.render(scene, Budget(samples=spp_k), seed=100 + rep)
                 best[k] = min(best[k], time.perf_counter() - t0)
+                best_cpu[k] = min(best_cpu[k], time.process_time() - c0)
         us = {k: 1e6 * best[k] / (n_paths * spp_of[k]) for k in makers}
-        out[sname] = us
+        cpu = {k: 1e6 * best_cpu[k] / (n_paths * spp_of[k]) for k in makers}
+        out[sname] = {"wall_us_per_sample": us, "cpu_us_per_sample": cpu}
         print(f"\n{sname} {args.res}x{args.res}: microseconds per sample (min of {args.repeats})")
-        base = us.get("rgb_pt")
-        for k, v in us.items():
-            ratio = f"  {v / base:5.2f}x rgb_pt" if base else ""
-            print(f"  {k:22s} {v:9.2f}{ratio}")
+        print(f"  {'method':22s} {'wall':>9s} {'ratio':>7s} {'cpu':>9s} {'ratio':>7s}")
+        base, base_c = us.get("rgb_pt"), cpu.get("rgb_pt")
+        for k in makers:
+            r1 = f"{us[k] / base:6.2f}x" if base else "      -"
+            r2 = f"{cpu[k] / base_c:6.2f}x" if base_c else "      -"
+            print(f"  {k:22s} {us[k]:9.2f} {r1} {cpu[k]:9.2f} {r2}")
     if args.json:
         args.json.write_text(json.dumps(out, indent=2))
     return 0
