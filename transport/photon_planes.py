@@ -404,22 +404,55 @@ def analytic_orientation_weight(J: np.ndarray, u: np.ndarray, v: np.ndarray, ome
 # Gathering
 # ---------------------------------------------------------------------------------------------
 
-@dataclass
 class PlaneHits:
-    """The visible plane intersections of one gather chunk (m hits)."""
+    """The visible plane intersections of one gather chunk (m hits).
 
-    plane: np.ndarray      # (m,) index into the PlaneSet
-    pixel: np.ndarray      # (m,) ray / pixel index
-    kind: np.ndarray       # (m,)
-    light: np.ndarray      # (m,)
-    omega_e: np.ndarray    # (m, 3) camera ray direction
-    omega_l: np.ndarray    # (m, 3) photon direction
-    t_cam: np.ndarray      # (m,) distance from the ray origin
-    t_ph: np.ndarray       # (m,) photon-side distance from the light point
-    p_hit: np.ndarray      # (m, 3)
-    p_light: np.ndarray    # (m, 3) point on the light
-    J: np.ndarray          # (m,) |(ê0 × ê1)·ω_e| of the plane itself (UV: |n·ω_e|)
-    len0: np.ndarray       # (m,) ‖e‖ (UV: u_l)
+    Stored: ``plane`` (index into ``planes``), ``pixel``, ``omega_e`` (camera ray direction),
+    ``t_cam`` (distance from the ray origin), ``t_ph`` (photon-side distance from the light point),
+    ``p_hit``, the plane coordinates ``a``, ``b`` and ``dn = ω_e·(e0 × e1)``. Derived on first
+    use (so strategies pay only for what they read): ``kind``, ``light``, ``omega_l``, ``len0``
+    (``‖e‖``; ``u_l`` for UV), ``J = |dn| / (len0·len1)`` (``|(ê0 × ê1)·ω_e|``; UV: ``|n·ω_e|``)
+    and ``p_light`` (the point on the light).
+    """
+
+    def __init__(self, *, planes, plane, pixel, omega_e, t_cam, t_ph, p_hit, a, b, dn):
+        self.planes = planes
+        self.plane, self.pixel, self.omega_e = plane, pixel, omega_e
+        self.t_cam, self.t_ph, self.p_hit = t_cam, t_ph, p_hit
+        self.a, self.b, self.dn = a, b, dn
+        self._cache = {}
+
+    def __len__(self) -> int:
+        return len(self.plane)
+
+    def _get(self, key, fn):
+        if key not in self._cache:
+            self._cache[key] = fn()
+        return self._cache[key]
+
+    @property
+    def kind(self):
+        return self._get("kind", lambda: self.planes.kind[self.plane])
+
+    @property
+    def light(self):
+        return self._get("light", lambda: self.planes.light[self.plane])
+
+    @property
+    def omega_l(self):
+        return self._get("omega_l", lambda: self.planes.omega_l[self.plane])
+
+    @property
+    def len0(self):
+        return self._get("len0", lambda: self.planes.len0[self.plane])
+
+    @property
+    def J(self):
+        return self._get("J", lambda: np.abs(self.dn) / (self.len0 * self.planes.len1[self.plane]))
+
+    @property
+    def p_light(self):
+        return self._get("p_light", lambda: _light_point(self.planes, self.plane, self.a, self.b))
 
 
 def _clip_project(view: CameraView, corners: np.ndarray):
@@ -531,6 +564,16 @@ def gather_planes(planes: PlaneSet, lights: LightArrays, view: CameraView, trace
                   for a, b in _chunk_bounds(np.full(len(planes), P), chunk))
     else:
         chunks = _raster_candidates(planes, view, chunk, timer)
+    # Light-end shadow offset per plane (see _occluded): cos θ_l is constant over a plane.
+    with timer("raster"):
+        from .rays import RAY_EPSILON
+        corners = np.stack([lights.origin, lights.origin + lights.u * lights.ul[:, None],
+                            lights.origin + lights.v * lights.vl[:, None],
+                            lights.origin + lights.u * lights.ul[:, None] + lights.v * lights.vl[:, None]], 1)
+        mag = 1.0 + np.abs(corners).max(axis=(1, 2))                      # (L,) >= 1 + max|p_light|
+        cos_l = np.abs(_dot(planes.omega_l, lights.n[planes.light]))
+        shadow_off = mag[planes.light] * RAY_EPSILON / np.maximum(cos_l, 1e-6)
+    any_uv_plane = bool(np.any(planes.kind == UV))
     for own, pix in chunks:
         with timer("raster"):
             counters["candidates"] = counters.get("candidates", 0) + len(pix)
@@ -550,52 +593,56 @@ def gather_planes(planes: PlaneSet, lights: LightArrays, view: CameraView, trace
             pl = own[sel]
             pix, d, t_cam = pix[sel], d[sel], t_cam[sel]
             aa, bb, dn = aa[sel], bb[sel], dn[sel]
-            kind = planes.kind[pl]
-            li = planes.light[pl]
             p_hit = view.o[pix] + d * t_cam[:, None]
-            p_light = planes.origin[pl] + planes.e0[pl] * aa[:, None]
             t_ph = bb * planes.len1[pl]
-            is_uv = kind == UV
-            if is_uv.any():
-                q = pl[is_uv]
-                p_light[is_uv] += planes.e1[q] * bb[is_uv, None] - planes.omega_l[q] * planes.t_uv[q, None]
-                t_ph[is_uv] = planes.t_uv[q]
-            J = np.abs(dn) / (planes.len0[pl] * planes.len1[pl])
+            is_uv = planes.kind[pl] == UV if any_uv_plane else None
+            if is_uv is not None and is_uv.any():
+                t_ph[is_uv] = planes.t_uv[pl[is_uv]]
             counters["plane_hits"] = counters.get("plane_hits", 0) + len(pl)
         with timer("visibility"):
-            vis = ~_occluded(tracer, p_hit, p_light, t_ph, planes.omega_l[pl], is_uv, lights.n[li])
+            vis = ~_occluded(tracer, planes, pl, p_hit, aa, bb, t_ph, shadow_off, is_uv, lights)
         if not vis.any():
             continue
         with timer("shade"):
-            pv = pl[vis]
-            on_hits(PlaneHits(plane=pv, pixel=pix[vis], kind=kind[vis], light=li[vis], omega_e=d[vis],
-                              omega_l=planes.omega_l[pv], t_cam=t_cam[vis], t_ph=t_ph[vis], p_hit=p_hit[vis],
-                              p_light=p_light[vis], J=J[vis], len0=planes.len0[pv]))
+            if not vis.all():
+                pl, pix, d, t_cam, t_ph = pl[vis], pix[vis], d[vis], t_cam[vis], t_ph[vis]
+                aa, bb, dn, p_hit = aa[vis], bb[vis], dn[vis], p_hit[vis]
+            on_hits(PlaneHits(planes=planes, plane=pl, pixel=pix, omega_e=d, t_cam=t_cam, t_ph=t_ph,
+                              p_hit=p_hit, a=aa, b=bb, dn=dn))
 
 
-def _occluded(tracer, p_hit, p_light, t_ph, omega_l, is_uv, n_light) -> np.ndarray:
-    """Shadow test from the medium point ``p_hit`` to the light point ``p_light``.
+def _occluded(tracer, planes, pl, p_hit, aa, bb, t_ph, shadow_off, is_uv, lights) -> np.ndarray:
+    """Shadow test from the medium point ``p_hit`` to the light point.
 
     For chord planes the segment runs along ``-ω_l`` over the photon distance ``t``, so the shadow
-    ray needs no normalisation; it stops short of the light by the offset the tracer's own rule
-    (``transport.rays.spawn_offset`` plus ``SHADOW_EPSILON``, as ``Tracer.occluded_between``) would
-    give the light end: ``(1 + max|p_light|)·RAY_EPSILON / cos θ_l`` along the ray. ``UV`` planes
-    (whose light point is not on the plane) use ``Tracer.occluded_between``."""
-    from .rays import RAY_EPSILON, SHADOW_EPSILON
+    ray needs no normalisation; it stops short of the light by (at least) the offset the tracer's
+    own rule (``transport.rays.spawn_offset`` plus ``SHADOW_EPSILON``, as
+    ``Tracer.occluded_between``) gives the light end: ``(1 + max|p|)·RAY_EPSILON / cos θ_l`` along
+    the ray, with ``max|p|`` bounded per light. ``UV`` planes (whose light point is off the plane)
+    use ``Tracer.occluded_between``."""
+    from .rays import SHADOW_EPSILON
     occ = np.zeros(len(p_hit), bool)
-    chord = ~is_uv
-    if chord.any():
-        c = np.nonzero(chord)[0] if not chord.all() else slice(None)
-        cos_l = np.abs(_dot(omega_l[c], n_light[c]))
-        off = (1.0 + np.max(np.abs(p_light[c]), axis=1)) * RAY_EPSILON / np.maximum(cos_l, 1e-6)
-        tmax = t_ph[c] * (1.0 - SHADOW_EPSILON) - off
-        ok = tmax > 0
-        o_c = tracer.occluded(p_hit[c], -omega_l[c], np.where(ok, tmax, 0.0))
-        occ[c] = o_c & ok           # within the epsilon of the light: visible
-    if is_uv.any():
+    chord = slice(None) if is_uv is None else np.nonzero(~is_uv)[0]
+    tmax = t_ph[chord] * (1.0 - SHADOW_EPSILON) - shadow_off[pl[chord]]
+    ok = tmax > 0
+    o_c = tracer.occluded(p_hit[chord], -planes.omega_l[pl[chord]], np.where(ok, tmax, 0.0))
+    occ[chord] = o_c & ok           # within the epsilon of the light: visible
+    if is_uv is not None and is_uv.any():
         q = np.nonzero(is_uv)[0]
-        occ[q] = tracer.occluded_between(p_hit[q], None, p_light[q], n_light[q])
+        p_light = _light_point(planes, pl[q], aa[q], bb[q])
+        occ[q] = tracer.occluded_between(p_hit[q], None, p_light, lights.n[planes.light[pl[q]]])
     return occ
+
+
+def _light_point(planes: PlaneSet, pl, aa, bb) -> np.ndarray:
+    """The light point of hits at plane coordinates ``(a, b)``: ``origin + a·e0`` on chord planes,
+    ``origin + a·e0 + b·e1 − t_uv·ω_l`` on ``UV`` planes."""
+    p = planes.origin[pl] + planes.e0[pl] * aa[:, None]
+    uv = planes.kind[pl] == UV
+    if uv.any():
+        q = pl[uv]
+        p[uv] += planes.e1[q] * bb[uv, None] - planes.omega_l[q] * planes.t_uv[q, None]
+    return p
 
 
 def _raster_candidates(planes: PlaneSet, view: CameraView, chunk: int, timer: PassTimer):
@@ -793,24 +840,32 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
         acc = np.zeros((P, 3))
 
         grey = bool(np.all(med.sigma_t == med.sigma_t[0]))
-        one_light = len(lights) == 1
-        colour0 = lights.radiance[0] * med.sigma_s
+        isotropic = med.phase == "isotropic" or med.g == 0.0
+        # Grey medium and one light: every hit's colour is the same, so accumulate one channel.
+        scalar = grey and len(lights) == 1
+        acc1 = np.zeros(P) if scalar else None
 
         def on_hits(h: PlaneHits):
             S = self.hit_factor(planes, h, setup, counts, rng)
             # Colour factors: L_e σ_s ρ T(t_cam) and the photon-side term T(t)/P_len(t).
-            rho = med.phase_eval(-np.einsum("ij,ij->i", h.omega_l, h.omega_e))
+            scale = S * (n_lights / n_total)
+            if isotropic:
+                scale *= 1.0 / (4.0 * np.pi)
+            else:
+                scale *= med.phase_eval(-_dot(h.omega_l, h.omega_e))
             is_uv = h.kind == UV
             any_uv = bool(is_uv.any())
             s_ref = np.where(is_uv, med.sigma_uv, med.sigma_bar) if any_uv else med.sigma_bar
-            scale = rho * S * (n_lights / n_total)
             if any_uv:
                 scale = np.where(is_uv, scale / med.sigma_uv, scale)
             if grey:   # one exponential per hit instead of six
                 st = med.sigma_t[0]
-                scale = scale * np.exp(-(st - s_ref) * h.t_ph - st * h.t_cam)
-                col = colour0 if one_light else lights.radiance[h.light] * med.sigma_s[None, :]
-                w = [scale * (col[ch] if one_light else col[:, ch]) for ch in range(3)]
+                scale *= np.exp(-(st - s_ref) * h.t_ph - st * h.t_cam)
+                if scalar:
+                    acc1[:] += np.bincount(h.pixel, weights=scale, minlength=P)
+                    return
+                col = lights.radiance[h.light] * med.sigma_s[None, :]
+                w = [scale * col[:, ch] for ch in range(3)]
             else:
                 s_ref = np.asarray(s_ref)[..., None] if any_uv else s_ref
                 val = (lights.radiance[h.light] * med.sigma_s[None, :]
@@ -822,4 +877,6 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
 
         gather_planes(planes, lights, view, tracer, on_hits, chunk=self.chunk, exhaustive=exhaustive,
                       timer=timer, counters=counters)
+        if scalar:
+            acc += acc1[:, None] * (lights.radiance[0] * med.sigma_s)[None, :]
         return acc
