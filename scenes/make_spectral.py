@@ -120,8 +120,8 @@ def box_walls(white="white", red="red", green="green") -> str:
     s += rect("floor", (0, -1, 0), (1, 0, 0), (0, 0, -1), white)
     s += rect("ceiling", (0, 1, 0), (1, 0, 0), (0, 0, 1), white)
     s += rect("back", (0, 0, -1), (1, 0, 0), (0, 1, 0), white)
-    s += rect("red-wall", (-1, 0, 0), (0, 0, 1), (0, 1, 0), red)
-    s += rect("green-wall", (1, 0, 0), (0, 0, -1), (0, 1, 0), green)
+    s += rect("red-wall", (-1, 0, 0), (0, 0, -1), (0, 1, 0), red)       # front side faces +x (inwards)
+    s += rect("green-wall", (1, 0, 0), (0, 0, 1), (0, 1, 0), green)     # front side faces -x
     return s
 
 

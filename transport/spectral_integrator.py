@@ -678,9 +678,9 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
             keep &= ~bad
         k2 = np.flatnonzero(keep)
         final = idx[k2]                              # one gather from this bounce's arrays
-        lane, W, lam_l, plam_l = lane[final], W[final], lam_l[final], plam_l[final]
-        if track_r:
-            r = r[final]
+        lane, W, lam_l = lane[final], W[final], lam_l[final]
+        if track_r:                                  # p(λ_j) and r_j are only needed to update W
+            r, plam_l = r[final], plam_l[final]
         beta, eta, depth, med = beta[k2], eta[k2], depth[k2], med[k2]
         o, d, p_prev, pdf_prev, delta_prev = o[k2], d[k2], p_prev[k2], pdf_prev[k2], delta_prev[k2]
 

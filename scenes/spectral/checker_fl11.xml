@@ -135,13 +135,13 @@
     </shape>
     <shape type="rectangle" id="red-wall">
         <transform name="to_world">
-            <matrix value="0 0 -1 -1 0 1 0 0 1 0 0 0 0 0 0 1"/>
+            <matrix value="0 0 1 -1 0 1 0 0 -1 0 0 0 0 0 0 1"/>
         </transform>
         <ref id="red"/>
     </shape>
     <shape type="rectangle" id="green-wall">
         <transform name="to_world">
-            <matrix value="0 0 1 1 0 1 0 0 -1 0 0 0 0 0 0 1"/>
+            <matrix value="0 0 -1 1 0 1 0 0 1 0 0 0 0 0 0 1"/>
         </transform>
         <ref id="green"/>
     </shape>
