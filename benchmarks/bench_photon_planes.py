@@ -2,7 +2,8 @@
 
 Gathers ``--planes`` planes (default 40,960, the paper's Fig. 11) for a ``--res``² image (default
 256²) at 1 camera ray per pixel, one pass, for each method, each in its own subprocess so that its
-peak resident memory is its own. Prints per method: wall time, the phase split (raster = candidate
+peak resident memory is its own. Prints per method: wall time, CPU time (all threads; on a
+machine shared with other work, CPU time / 2 estimates the idle 2-core wall time), the phase split (raster = candidate
 pixels + exact ray/plane tests, visibility = embreex shadow rays, shade = strategy weights and
 accumulation), the numbers of candidate pairs and plane hits, time per hit, and peak RSS. The extra
 cost of SMIS's k pdf evaluations per hit (k² per group of k planes) is the difference of its
@@ -38,12 +39,13 @@ def _one(scene_path: str, res: int, planes: int, method: str, seed: int) -> dict
     scene.tracer  # build the BVH outside the clock
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     renderer = get_method(method).make(samples_per_pass=planes)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     r = renderer.render(scene, Budget(samples=planes), seed=seed)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     hits = float(r.counters.get("plane_hits", 0))
-    return dict(method=method, wall_s=round(wall, 3), phases={k: round(v, 3) for k, v in r.phase_times.items()},
+    return dict(method=method, wall_s=round(wall, 3), cpu_s=round(cpu, 3),
+                cpu_us_per_hit=round(1e6 * cpu / max(float(r.counters.get("plane_hits", 0)), 1), 4), phases={k: round(v, 3) for k, v in r.phase_times.items()},
                 candidates=int(r.counters.get("candidates", 0)), plane_hits=int(hits),
                 us_per_hit=round(1e6 * wall / max(hits, 1), 4), peak_rss_mb=round(rss1 / 1024, 1),
                 rss_before_render_mb=round(rss0 / 1024, 1), mean=float(r.image.mean()))
@@ -71,8 +73,9 @@ def main() -> None:
                              capture_output=True, text=True, check=True)
         row = json.loads(out.stdout.strip().splitlines()[-1])
         rows.append(row)
-        print(f"{m:22s} wall {row['wall_s']:8.2f} s  {row['phases']}  candidates {row['candidates']:,}  "
-              f"hits {row['plane_hits']:,}  {row['us_per_hit']:.3f} us/hit  peak RSS {row['peak_rss_mb']} MB")
+        print(f"{m:22s} wall {row['wall_s']:8.2f} s  cpu {row['cpu_s']:8.2f} s  {row['phases']}  "
+              f"candidates {row['candidates']:,}  hits {row['plane_hits']:,}  {row['us_per_hit']:.3f} us/hit wall, "
+              f"{row['cpu_us_per_hit']:.3f} us/hit cpu  peak RSS {row['peak_rss_mb']} MB")
     base = next((r for r in rows if r["method"] == "pp_analytic"), None)
     if base:
         for r in rows:

@@ -753,7 +753,7 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
     samples_per_pass : int
         Planes per pass (default 256).
     chunk : int
-        Candidate (plane, pixel) pairs per gather chunk and thread (memory bound, default 2^19).
+        Candidate (plane, pixel) pairs per gather chunk and thread (memory bound, default 2^17).
     groups : int
         Plane groups gathered on parallel threads (default 2, the core count of the target machine);
         part of the result's definition (each group draws its own random numbers).
@@ -762,7 +762,7 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
     sample_unit = "planes"
     biased = False
 
-    def __init__(self, *, samples_per_pass: int = 256, chunk: int = 1 << 19, groups: int = 2, **options):
+    def __init__(self, *, samples_per_pass: int = 256, chunk: int = 1 << 17, groups: int = 2, **options):
         if int(groups) != groups or groups < 1:
             raise ValueError(f'"groups" must be an integer >= 1, got {groups!r}')
         super().__init__(samples_per_pass=samples_per_pass, **options)
