@@ -198,45 +198,52 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
 
         # ----- Denominator: Σ_k p_σ(x_k; ω_o^k → ω_kj) |m_j·ω_kj| / d_kj² (V s_k) -----
         # Flat (P·K) arrays: row p, slot c is technique k = idx[pi[p], c] for sample j = pj[p].
+        # Unnormalised D = z_j − x_k: with a = n_k·D and b = m_j·D, a cosine-only pdf term is
+        # p_σ |m_j·ω| / d² = (a/(π d)) (|b|/d) / d² = a |b| / (π d⁴), no normalisation needed.
         kc = idx[pi]                                                # (P, K); column 0 is i
         kok = (kc >= 0).ravel()
         kf = np.where(kok, kc.ravel(), 0)
         zj = rec.z[pj]                                              # (P, 3)
         m_j = rec.z_ng[pj]
-        W, d2 = _normalize_rows((zj[:, None, :] - rec.x[kf].reshape(P, K, 3)).reshape(-1, 3))
+        D3 = zj[:, None, :] - rec.x[kf].reshape(P, K, 3)            # (P, K, 3)
+        d2 = np.einsum("pkc,pkc->pk", D3, D3).ravel()
+        b = np.einsum("pkc,pc->pk", D3, m_j).ravel()
+        D = D3.reshape(-1, 3)
         pj_rep = np.repeat(pj, K)
-        df = np.flatnonzero(kok & (kf == pj_rep))                   # the generating prefix
-        W[df] = rec.wi[kf[df]]
-        d2[df] = rec.t[kf[df]] ** 2
-        c_kj = np.einsum("pkc,pc->pk", W.reshape(P, K, 3), m_j).ravel()
-        # s_k: x_k on the same side of z_j's surface as x_i.
-        need = kok & (c_kj * np.repeat(c_ij, K) > 0)
-        need[df] = False
+        diag = kok & (kf == pj_rep)                                 # the generating prefix
+        # s_k: x_k on the same side of z_j's surface as x_i (b has the sign of m_j·ω_kj).
+        need = kok & ~diag & (b * np.repeat(c_ij, K) > 0)
         # Own-only suffixes keep only k = i (slot 0).
         own_only = rec.wi_delta[pj] | (exact & rec.z_delta[pj])
         if own_only.any():
             need.reshape(P, K)[own_only, 1:] = False
         q = np.zeros(P * K)
-        q[df] = rec.pdf_wi[kf[df]] * np.abs(c_kj[df]) / d2[df]
+        df = np.flatnonzero(diag)
+        jd = kf[df]                                                 # = pj of those rows
+        q[df] = rec.pdf_wi[jd] * np.abs(np.einsum("ij,ij->i", rec.z_ng[jd], rec.wi[jd])) / rec.t[jd] ** 2
         nf = np.flatnonzero(need)
         if len(nf):
             kk = kf[nf]
-            Wn = W[nf]
-            pdf_k = np.zeros(len(nf))
+            Dn = D[nf]
+            dn2 = d2[nf]
+            bn = np.abs(b[nf])
+            qv = np.zeros(len(nf))
             kind = kinds[rec.bsdf[kk]] if kinds is not None else np.zeros(len(nf), np.int8)
+            inv = 1.0 / (np.pi * np.where(dn2 > 0, dn2, np.inf) ** 2)
             if np.any(kind != 0):
-                cos_o = np.einsum("ij,ij->i", Wn, rec.n_s[kk])
-                cos_i = cos_i_rec[kk]
-                pdf_k = np.where(kind == 1, np.where((cos_i > 0) & (cos_o > 0), cos_o / np.pi, 0.0),
-                                 np.where(cos_i * cos_o > 0, np.abs(cos_o) / np.pi, 0.0))
+                a = np.einsum("ij,ij->i", Dn, rec.n_s[kk])
+                ci = cos_i_rec[kk]
+                qv = np.where(kind == 1, np.where((ci > 0) & (a > 0), a, 0.0),
+                              np.where(ci * a > 0, np.abs(a), 0.0)) * bn * inv
             gen = np.flatnonzero(kind == 0)
             if len(gen):
                 kg = kk[gen]
-                w_loc = np.einsum("mij,mj->mi", frame[kg], Wn[gen])
-                pdf_k[gen] = _pdf_local(bsdf, rec.bsdf[kg], wo_loc[kg], w_loc)
+                dist = np.sqrt(dn2[gen])
+                safe = np.where(dist > 0, dist, 1.0)
+                w_loc = np.einsum("mij,mj->mi", frame[kg], Dn[gen] / safe[:, None])
+                pdf_k = _pdf_local(bsdf, rec.bsdf[kg], wo_loc[kg], w_loc)
+                qv[gen] = np.where(dist > 0, pdf_k * bn[gen] / safe / np.where(dist > 0, dn2[gen], 1.0), 0.0)
             cnt["smis_pdf_evals"] += len(nf)
-            dn = d2[nf]
-            qv = pdf_k * np.abs(c_kj[nf]) / np.where(dn > 0, dn, np.inf)
             if exact:
                 test = np.flatnonzero(qv > 0)
                 if len(test):
