@@ -34,7 +34,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 __all__ = ["ReuseVertices", "footprint_radius", "gather_neighbours", "progressive_radius",
-           "suffix_radiance"]
+           "suffix_radiance", "trace_reuse_pass", "SceneBSDF", "PathReuseRenderer"]
 
 
 @dataclass
