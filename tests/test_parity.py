@@ -47,7 +47,10 @@ def downsample(img, k=8):
 
 def parity_check(img, img_var, ref, ref_var, *, alpha_blocks=0.01, alpha_global=1e-3):
     floor = (FLOAT32_REL * np.abs(ref)) ** 2
-    blocks = block_ztest(img, img_var + floor, ref, ref_var + floor, block=8, alpha=alpha_blocks)
+    # Same estimator on both sides under H0, so pool the per-sample variance (harness.stats notes:
+    # 8-pass variance estimates of caustic pixels are too noisy to use alone).
+    blocks = block_ztest(img, img_var + floor, ref, ref_var + floor, block=8, alpha=alpha_blocks,
+                         pool_spp=(N_SPP, REF_SPP))
     n_pix = img.shape[0] * img.shape[1]
     diff = (img - ref).reshape(-1, 3).mean(axis=0)
     var = (img_var + ref_var + 2 * floor).reshape(-1, 3).sum(axis=0) / n_pix**2
