@@ -446,3 +446,14 @@ def test21_strategy_validation_and_no_cost_for_absent_features(checker):
     # them (5 % of the range) holds 39 % of the mass, more than 7x a uniform density's share.
     lines = sum(view.wavelength_pdf.cdf(c + 4.0) - view.wavelength_pdf.cdf(c - 4.0) for c in (436.0, 546.0, 611.0))
     assert lines > 7 * 24.0 / 470.0
+
+
+def test22_parity_point_and_environment_lights():
+    """Point light + constant environment (D65-scaled RGB in spectral mode), the pt scene
+    ``point_env``: our spectral PT with Mitsuba's sampler against llvm_ad_spectral."""
+    path = ROOT / "scenes" / "pt" / "point_env.xml"
+    scene = _scene(path)
+    ref = _ref(path, spp=2048)
+    r = _render(scene, "spec_smis", 256, pdf="mitsuba", per_pass=32)
+    _check(r, ref, label="point_env parity")
+    assert _block_smape(r.image.astype(np.float64), ref.image) < 0.01
