@@ -27,7 +27,7 @@ import numpy as np
 
 from .parallel import run_blocks
 from .rays import spawn_offset
-from .sampling import build_frame, dot, power_heuristic, to_local, to_world
+from .sampling import build_frame, dot, max3, power_heuristic, to_local, to_world
 
 __all__ = ["camera_rays", "shade_nee", "sample_bsdf_world", "trace_paths", "render_pt_pass",
            "PathStats", "eval_bsdf_world", "pdf_bsdf_world"]
@@ -57,6 +57,10 @@ def _group_by_bsdf(bsdf_ids: np.ndarray):
     """Yield ``(bsdf index, lane indices)`` for every BSDF present (one pass of argsort)."""
     if len(bsdf_ids) == 0:
         return
+    first = bsdf_ids[0]
+    if (bsdf_ids == first).all():  # one material in the batch: no sort, no gathers
+        yield int(first), slice(None)
+        return
     order = np.argsort(bsdf_ids, kind="stable")
     sorted_ids = bsdf_ids[order]
     cuts = np.flatnonzero(np.diff(sorted_ids)) + 1
@@ -66,11 +70,12 @@ def _group_by_bsdf(bsdf_ids: np.ndarray):
         yield int(sorted_ids[a]), order[a:b]
 
 
-def eval_bsdf_world(scene, bsdf_ids, ns, wi_world, wo_world):
-    """``f·|cos θo|`` and the BSDF-sampling pdf for world-space direction pairs, per lane BSDF."""
+def eval_bsdf_world(scene, bsdf_ids, ns, wi_world, wo_world, *, frame=None):
+    """``f·|cos θo|`` and the BSDF-sampling pdf for world-space direction pairs, per lane BSDF.
+    ``frame`` = ``build_frame(ns)`` when the caller has it already."""
     f = np.zeros((len(bsdf_ids), 3))
     pdf = np.zeros(len(bsdf_ids))
-    s, t = build_frame(ns)
+    s, t = build_frame(ns) if frame is None else frame
     wi = to_local(wi_world, s, t, ns)
     wo = to_local(wo_world, s, t, ns)
     for b, lanes in _group_by_bsdf(bsdf_ids):
@@ -86,7 +91,7 @@ def pdf_bsdf_world(scene, bsdf_ids, ns, wi_world, wo_world):
     return eval_bsdf_world(scene, bsdf_ids, ns, wi_world, wo_world)[1]
 
 
-def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = True, active=None):
+def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = True, active=None, frame=None):
     """Next-event estimation at surface points.
 
     Returns ``(L, stats_rays)`` where ``L`` (n, 3) is the MIS-weighted (power heuristic, as Mitsuba)
@@ -110,10 +115,11 @@ def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = Tr
             return L, 0
         p, ng, ns, bsdf_ids, wi_world, u_sel, u2 = (p[idx], ng[idx], ns[idx], bsdf_ids[idx], wi_world[idx],
                                                      u_sel[idx], u2[idx])
+        frame = None if frame is None else (frame[0][idx], frame[1][idx])
     ds = es.sample(p, u_sel, u2)
-    f, pdf_b = eval_bsdf_world(scene, bsdf_ids, ns, wi_world, ds.wi)
+    f, pdf_b = eval_bsdf_world(scene, bsdf_ids, ns, wi_world, ds.wi, frame=frame)
     contrib = f * ds.weight
-    live = np.any(contrib != 0, axis=1)
+    live = (contrib[:, 0] != 0) | (contrib[:, 1] != 0) | (contrib[:, 2] != 0)
     if mis:
         w = np.where(ds.delta, 1.0, power_heuristic(ds.pdf, pdf_b))
         contrib *= w[:, None]
@@ -127,7 +133,7 @@ def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = Tr
         if finite.any():
             q = ds.q[live_idx][finite]
             nq = ds.nq[live_idx][finite]
-            has_n = np.any(nq != 0, axis=1)
+            has_n = (nq[:, 0] != 0) | (nq[:, 1] != 0) | (nq[:, 2] != 0)
             q = np.where(has_n[:, None], spawn_offset(q, np.where(has_n[:, None], nq, 1.0), -wil[finite]), q)
             occl[finite] = scene.tracer.occluded_between(pl[finite], ngl[finite], q, None)
         if (~finite).any():
@@ -137,7 +143,7 @@ def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = Tr
     return L, len(live_idx)
 
 
-def sample_bsdf_world(scene, bsdf_ids, ns, wi_world, u1, u2):
+def sample_bsdf_world(scene, bsdf_ids, ns, wi_world, u1, u2, *, frame=None):
     """Sample every lane's BSDF. Returns ``(wo_world, weight (n,3), pdf, eta, delta, valid)``."""
     n = len(bsdf_ids)
     wo_w = np.zeros((n, 3))
@@ -146,7 +152,7 @@ def sample_bsdf_world(scene, bsdf_ids, ns, wi_world, u1, u2):
     eta = np.ones(n)
     delta = np.zeros(n, bool)
     valid = np.zeros(n, bool)
-    s, t = build_frame(ns)
+    s, t = build_frame(ns) if frame is None else frame
     wi = to_local(wi_world, s, t, ns)
     for b, lanes in _group_by_bsdf(bsdf_ids):
         bs = scene.bsdfs[b].sample(wi[lanes], u1[lanes], u2[lanes])
@@ -245,19 +251,20 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
         u = rng.random((len(k), 7))
 
         # ----- Emitter sampling -----
-        L_nee, n_shadow = shade_nee(scene, p, ng, ns, bsdf_ids, wi_w, u[:, 0], u[:, 1:3])
+        frame = build_frame(ns)
+        L_nee, n_shadow = shade_nee(scene, p, ng, ns, bsdf_ids, wi_w, u[:, 0], u[:, 1:3], frame=frame)
         stats.rays += n_shadow
         L[lane] += beta * L_nee
 
         # ----- BSDF sampling -----
         wo_w, weight, pdf, bs_eta, bs_delta, valid = sample_bsdf_world(
-            scene, bsdf_ids, ns, wi_w, u[:, 3], u[:, 4:6])
+            scene, bsdf_ids, ns, wi_w, u[:, 3], u[:, 4:6], frame=frame)
         beta = beta * weight
         eta = eta * bs_eta
         depth += 1
 
         # ----- Russian roulette (Mitsuba: after depth += 1, active when depth >= rr_depth) -----
-        beta_max = beta.max(axis=1)
+        beta_max = max3(beta)
         if depth >= rr_depth:
             q = np.minimum(beta_max * eta * eta, 0.95)
             survive = u[:, 6] < q
@@ -265,7 +272,7 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
         else:
             survive = np.ones(len(lane), bool)
         keep = valid & survive & (beta_max > 0)
-        bad = ~np.isfinite(beta).all(axis=1)
+        bad = ~np.isfinite(beta[:, 0] + beta[:, 1] + beta[:, 2])
         if bad.any():
             stats.invalid += int(bad.sum())
             keep &= ~bad

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
-    "normalize", "dot", "cross", "build_frame", "to_local", "to_world",
+    "normalize", "dot", "max3", "cross", "build_frame", "to_local", "to_world",
     "square_to_cosine_hemisphere", "cosine_hemisphere_pdf",
     "square_to_uniform_sphere", "uniform_sphere_pdf",
     "square_to_uniform_triangle", "power_heuristic", "balance_heuristic",
@@ -16,8 +16,13 @@ __all__ = [
 
 
 def dot(a, b):
-    """Row-wise dot product of ``(n, 3)`` arrays -> ``(n,)``."""
-    return np.einsum("ij,ij->i", a, b)
+    """Row-wise dot product of ``(n, 3)`` arrays -> ``(n,)`` (column-wise: faster than einsum)."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
+def max3(a):
+    """Row-wise maximum of an ``(n, 3)`` array (``a.max(axis=1)`` is ~25x slower)."""
+    return np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2])
 
 
 def cross(a, b):
