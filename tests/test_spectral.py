@@ -448,12 +448,15 @@ def test21_strategy_validation_and_no_cost_for_absent_features(checker):
     assert lines > 7 * 24.0 / 470.0
 
 
-def test22_parity_point_and_environment_lights():
-    """Point light + constant environment (D65-scaled RGB in spectral mode), the pt scene
-    ``point_env``: our spectral PT with Mitsuba's sampler against llvm_ad_spectral."""
-    path = ROOT / "scenes" / "pt" / "point_env.xml"
+@pytest.mark.parametrize("name", ["point_env", "glass_mirror"])
+def test22_parity_pt_scenes(name):
+    """The pt scenes our spectral BSDFs cover: point light + constant environment (D65-scaled RGB
+    in spectral mode), and glass + mirror (smooth dielectric and conductor, caustics): our spectral
+    PT with Mitsuba's sampler against llvm_ad_spectral."""
+    path = ROOT / "scenes" / "pt" / f"{name}.xml"
     scene = _scene(path)
-    ref = _ref(path, spp=2048)
-    r = _render(scene, "spec_smis", 256, pdf="mitsuba", per_pass=32)
-    _check(r, ref, label="point_env parity")
-    assert _block_smape(r.image.astype(np.float64), ref.image) < 0.01
+    ref = _ref(path, spp=4096)
+    r = _render(scene, "spec_smis", 512, pdf="mitsuba", per_pass=64)
+    _check(r, ref, label=f"{name} parity")
+    if name == "point_env":      # caustics keep glass_mirror's 512-spp block means noisier than 1 %
+        assert _block_smape(r.image.astype(np.float64), ref.image) < 0.01

@@ -17,8 +17,8 @@ refraction sends each wavelength to its own direction, so every λ_j whose index
 Parameters come from Mitsuba itself: :func:`from_mitsuba_spectral` reads a BSDF loaded in a
 ``*_spectral`` variant (``mi.traverse``), so RGB reflectances arrive as Mitsuba's own
 Jakob–Hanika coefficients and explicit spectra as they are. Supported: ``diffuse``,
-``twosided(diffuse)``, ``dielectric`` (optionally dispersive, :class:`SpectralDielectric`) and
-``null``.
+``twosided(diffuse)``, ``dielectric`` (optionally dispersive, :class:`SpectralDielectric`),
+``conductor`` (smooth, spectral η/k such as ``material='Au'``) and ``null``.
 """
 from __future__ import annotations
 
@@ -27,12 +27,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import UnsupportedPluginError
-from .fresnel import fresnel_dielectric, reflect, refract
+from .fresnel import fresnel_conductor, fresnel_dielectric, reflect, refract
 from .sampling import square_to_cosine_hemisphere
 from .spectra import ConstantSpectrum, Spectrum, spectrum_from_mitsuba_params
 
 __all__ = ["SpectralBSDFSample", "SpectralBSDF", "SpectralDiffuse", "SpectralDielectric",
-           "SpectralNull", "from_mitsuba_spectral", "cauchy_eta"]
+           "SpectralConductor", "SpectralNull", "from_mitsuba_spectral", "cauchy_eta"]
 
 
 @dataclass
@@ -168,6 +168,27 @@ class SpectralDielectric(SpectralBSDF):
         return SpectralBSDFSample(wo, f, pdf, np.ones(n, bool), valid, ev)
 
 
+class SpectralConductor(SpectralBSDF):
+    """Smooth conductor (Mitsuba ``conductor``): mirror reflection weighted by
+    ``k_s(λ)·F_conductor(cos θi; η(λ), k(λ))``; one-sided. The direction is the same for every
+    wavelength, so ``pdf_j = 1`` (the common Dirac) and ``f_j`` carries the spectral weight.
+    ``material='none'`` (η = 0, k = 1) is a perfect mirror."""
+
+    has_delta = True
+
+    def __init__(self, eta: Spectrum, k: Spectrum, specular_reflectance: Spectrum):
+        self.eta_s, self.k_s, self.ks = eta, k, specular_reflectance
+
+    def sample(self, wi, u1, u2, lam):
+        n = len(wi)
+        cos_i = wi[:, 2]
+        valid = cos_i > 0
+        F = fresnel_conductor(np.maximum(cos_i, 0.0)[:, None], self.eta_s.eval(lam), self.k_s.eval(lam))
+        f = np.where(valid[:, None], self.ks.eval(lam) * F, 0.0)
+        pdf = valid.astype(np.float64)[:, None]
+        return SpectralBSDFSample(reflect(wi), f, pdf, np.ones(n, bool), valid, np.ones(n))
+
+
 class SpectralNull(SpectralBSDF):
     """Mitsuba ``null``: an index-matched boundary; the integrator passes through it."""
 
@@ -213,8 +234,14 @@ def from_mitsuba_spectral(mbsdf, *, where: str = "", cauchy_b: float = 0.0) -> S
         return SpectralDielectric(float(params["eta"]), float(cauchy_b))
     if cls == "Null":
         return SpectralNull()
+    if cls == "SmoothConductor":
+        extra = [k for k in params if not k.startswith(("eta.", "k.", "specular_reflectance."))]
+        if extra:
+            raise UnsupportedPluginError(cls, where, f"spectral conductor: unsupported parameters {extra}")
+        return SpectralConductor(_spectrum(params, "eta", cls, where), _spectrum(params, "k", cls, where),
+                                 _spectrum(params, "specular_reflectance", cls, where))
     raise UnsupportedPluginError(cls, where, "spectral BSDFs supported: diffuse, twosided(diffuse), "
-                                             "dielectric (Cauchy-dispersive), null")
+                                             "dielectric (Cauchy-dispersive), conductor, null")
 
 
 def _spectrum(params, prefix, cls, where) -> Spectrum:
