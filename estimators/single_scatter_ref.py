@@ -55,6 +55,15 @@ def ray_rect_lights(o: np.ndarray, d: np.ndarray, origin: np.ndarray, u: np.ndar
     return best_t, best
 
 
+def _box_exit(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Distance along ``o + t d`` to where the ray leaves the box ``[lo, hi]`` (0 if outside)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (lo[None, :] - o) / d
+        t2 = (hi[None, :] - o) / d
+    far = np.where(np.isnan(t1) | np.isnan(t2), np.inf, np.maximum(t1, t2))
+    return np.maximum(far.min(axis=1), 0.0)
+
+
 class BruteForceSingleScatter(ProgressiveRenderer):
     """Single scattering by distance sampling along camera rays plus MIS light/phase sampling.
 
@@ -110,8 +119,6 @@ class BruteForceSingleScatter(ProgressiveRenderer):
             lo=lo - pad, hi=hi + pad)
 
     def render_pass(self, scene, st, pass_index, samples, rng_seed, timer, counters):
-        from transport.photon_planes import _box_exit
-
         cam = scene.camera
         W, H = cam.width, cam.height
         P = W * H

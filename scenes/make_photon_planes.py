@@ -11,6 +11,12 @@ surface is a medium boundary, so every ray stays in the fog — ``../shared/mits
 ``hide_emitters = true``: with black surfaces and the directly seen light hidden, what remains is
 exactly single scattering in the medium. ``$width``/``$height``/``$spp`` are parameters.
 
+Checked on ``pp_room`` at 32 × 32 (mean over the image, 4096 spp in 8 passes, ``llvm_ad_rgb``):
+``volpath`` max_depth 2 gives 0.05029 ± 0.00008, max_depth 3 gives 0.06688 ± 0.00011 (so depth 2
+stops after one medium scattering event), and our independent brute-force single-scattering
+estimator (``estimators/single_scatter_ref.py``, 1024 spp) gives 0.05032 ± 0.00010;
+``tests/test_photon_planes.py`` z-tests the two per block.
+
 ``pp_room.xml``
     σt = 0.5, albedo 0.9 (σs = 0.45), a 0.5 × 0.5 light, a black cube under the light casting a
     volumetric shadow; camera at the room's front looking in.
