@@ -57,8 +57,14 @@ def default_load_scene(path: str, params: dict):
 
 
 def default_get_reference(entry: SceneEntry, profile: ProfileSettings, params: dict):
-    """The cached Mitsuba reference of a scene: ``(image, variance, meta)``."""
+    """The cached Mitsuba reference of a scene: ``(image, variance, meta)``.
+
+    Mitsuba has no dispersive dielectric, so dispersive scenes are rendered with the Python BSDF
+    plugin of :mod:`harness.spectral_refs`; every other scene with stock Mitsuba."""
     from .references import render_reference
+    from .spectral_refs import get_reference as plugin_reference, is_dispersive_scene
+    if is_dispersive_scene(entry.file):
+        return plugin_reference(entry, profile, params)
     ref_opts = entry.reference
     ref = render_reference(entry.file, spp=profile.reference_spp, passes=profile.reference_passes,
                            seed=0, variant=ref_opts.get("variant", "rgb"),
