@@ -28,7 +28,8 @@ log = logging.getLogger("cmis_bench.report")
 
 _TABLE_COLS = ["method", "role", "biased", "budget_kind", "budget_value", "seeds", "failed",
                "smape_mean", "smape_std", "baseline", "ratio_to_baseline", "samples_mean",
-               "wall_time_mean", "wall_time_std", "time_per_sample_ms"]
+               "wall_time_mean", "wall_time_std", "time_per_sample_ms", "smape_chroma_mean",
+               "smape_chroma_std"]
 
 
 def summarise(df):
@@ -48,7 +49,7 @@ def summarise(df):
     if df.empty:
         return pd.DataFrame(columns=_TABLE_COLS)
     df = df.copy()
-    for c in ("smape", "samples", "wall_time", "time_per_sample"):
+    for c in ("smape", "samples", "wall_time", "time_per_sample", "smape_chroma"):
         if c not in df:
             df[c] = np.nan
     ok = df[df["status"] == "ok"]
@@ -59,7 +60,9 @@ def summarise(df):
                                smape_std=("smape", "std"), samples_mean=("samples", "mean"),
                                wall_time_mean=("wall_time", "mean"),
                                wall_time_std=("wall_time", "std"),
-                               tps=("time_per_sample", "mean"))
+                               tps=("time_per_sample", "mean"),
+                               smape_chroma_mean=("smape_chroma", "mean"),
+                               smape_chroma_std=("smape_chroma", "std"))
     failed = df[df["status"] != "ok"].groupby(keys).size().rename("failed")
     out = agg.join(failed, how="outer").reset_index()
     out["seeds"] = out["seeds"].fillna(0).astype(int)
@@ -105,7 +108,9 @@ def _method_label(m: str, biased: bool) -> str:
     return f"{m} (biased)" if biased else m
 
 
-def _markdown_table(summary, title: str, note: str = "") -> str:
+def _markdown_table(summary, title: str, note: str = "", *, chroma: bool = False) -> str:
+    """Markdown tables; ``chroma`` adds the SMAPE on chromaticity (colour noise, the spectral
+    application's claim)."""
     lines = [f"# {title}", ""]
     if note:
         lines += [note, ""]
@@ -114,16 +119,18 @@ def _markdown_table(summary, title: str, note: str = "") -> str:
         if s.empty:
             continue
         unit = "spp" if kind == "samples" else "s"
+        extra_head, extra_rule = (" chroma SMAPE |", "---|") if chroma else ("", "")
         lines += [f"## {head}", "",
-                  "| budget | method | SMAPE (mean ± std) | × baseline | samples | time (s) | "
+                  "| budget | method | SMAPE (mean ± std) | × baseline |" + extra_head + " samples | time (s) | "
                   "time/sample (ms) | seeds |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "|---|---|---|---|" + extra_rule + "---|---|---|---|"]
         for _, r in s.iterrows():
             ratio = (f"{_fmt(r['ratio_to_baseline'], '.3f')} ({r['baseline']})"
                      if isinstance(r["baseline"], str) and r["baseline"] != r["method"] else "–")
             seeds = f"{r['seeds']}" + (f" ({r['failed']} failed)" if r["failed"] else "")
+            extra = (f" {_fmt(r['smape_chroma_mean'])} ± {_fmt(r['smape_chroma_std'])} |" if chroma else "")
             lines.append(f"| {r['budget_value']:g} {unit} | {_method_label(r['method'], r['biased'])} "
-                         f"| {_fmt(r['smape_mean'])} ± {_fmt(r['smape_std'])} | {ratio} | "
+                         f"| {_fmt(r['smape_mean'])} ± {_fmt(r['smape_std'])} | {ratio} |{extra} "
                          f"{_fmt(r['samples_mean'], '.0f')} | {_fmt(r['wall_time_mean'], '.2f')} | "
                          f"{_fmt(r['time_per_sample_ms'], '.3g')} | {seeds} |")
         lines.append("")
@@ -248,7 +255,11 @@ def write_reports(store: ResultsStore, results_dir: Path | str, *, profile: str 
                     f"over seeds. × baseline = mean SMAPE / the baseline's at the same budget "
                     f"(< 1 is better). Figures: [SMAPE vs time](smape_time.png), "
                     f"[SMAPE vs samples](smape_spp.png), [images](grid.png).")
-            (out / "table.md").write_text(_markdown_table(s, title, note))
+            chroma = app == "spectral"
+            if chroma:
+                note += (" chroma SMAPE = SMAPE on the chromaticity (r, g)/(r+g+b): colour noise, the "
+                         "spectral application's claim.")
+            (out / "table.md").write_text(_markdown_table(s, title, note, chroma=chroma))
             written += [out / "table.csv", out / "table.md"]
             if figures:
                 if _plot_curves(s, "seconds", out / "smape_time.png", f"{scene}: equal time"):
