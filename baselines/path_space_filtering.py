@@ -59,7 +59,7 @@ class PathSpaceFiltering(PathReuseRenderer):
             return (np.einsum("ij,ij->i", ns[i], ns[j]) >= th) & (b[i] == b[j])
         return ok
 
-    def combine(self, scene, state, rec, idx, counters, timer):
+    def combine(self, scene, state, rec, idx, counters, timer, groups=None):
         with timer("filter"):
             c = np.where(rec.valid[:, None], rec.direct + rec.pt_indirect(), 0.0)   # (n, 3)
             if self.demodulate_albedo:

@@ -46,6 +46,9 @@ def main(argv=None) -> int:
         methods[("psf", cap)] = PathSpaceFiltering(max_neighbours=cap)
         methods[("smis_practical", cap)] = SMISPractical(max_neighbours=cap)
         methods[("smis_exact", cap)] = SMISExact(max_neighbours=cap)
+        methods[("smis_practical/groups", cap)] = SMISPractical(max_neighbours=cap, neighbourhood="groups")
+        methods[("smis_exact/groups", cap)] = SMISExact(max_neighbours=cap, neighbourhood="groups")
+        methods[("psf/groups", cap)] = PathSpaceFiltering(max_neighbours=cap, neighbourhood="groups")
     states = {k: m.prepare(sc, 0, PassTimer()) for k, m in methods.items()}
     t1, t2 = [], defaultdict(list)
     counters = defaultdict(lambda: defaultdict(float))
@@ -64,7 +67,7 @@ def main(argv=None) -> int:
     rows = []
     print(f"scene {a.scene} {a.res}x{a.res}, {a.reps} passes, load average {os.getloadavg()[0]:.1f}")
     print(f"pass 1 (trace): {p1:.2f} s")
-    print(f"{'method':16s} {'cap':>4s} {'pass 2 [s]':>10s} {'ratio':>6s} {'pairs/px':>9s} {'pdf/px':>7s} {'shadow/px':>9s}")
+    print(f"{'method':22s} {'cap':>4s} {'pass 2 [s]':>10s} {'ratio':>6s} {'pairs/px':>9s} {'pdf/px':>7s} {'shadow/px':>9s}")
     npx = a.res * a.res * a.reps
     for key in methods:
         p2 = float(np.median(t2[key]))
@@ -73,7 +76,7 @@ def main(argv=None) -> int:
                    pairs_per_px=c.get("smis_pairs", 0) / npx, pdf_evals_per_px=c.get("smis_pdf_evals", 0) / npx,
                    shadow_rays_per_px=c.get("shadow_rays", 0) / npx, neighbours_per_px=c["neighbours"] / npx)
         rows.append(row)
-        print(f"{key[0]:16s} {key[1]:4d} {p2:10.2f} {p2 / p1:6.2f} {row['pairs_per_px']:9.1f} "
+        print(f"{key[0]:22s} {key[1]:4d} {p2:10.2f} {p2 / p1:6.2f} {row['pairs_per_px']:9.1f} "
               f"{row['pdf_evals_per_px']:7.1f} {row['shadow_rays_per_px']:9.1f}")
     if a.json is not None:
         a.json.parent.mkdir(parents=True, exist_ok=True)

@@ -75,7 +75,8 @@ import numpy as np
 
 from transport.path_reuse_pass import PathReuseRenderer, ReuseVertices, suffix_radiance
 
-__all__ = ["smis_indirect", "SMISPathReuse", "SMISPractical", "SMISExact"]
+__all__ = ["smis_indirect", "smis_indirect_groups", "SMISPathReuse", "SMISPractical", "SMISExact",
+           "SMISPracticalGroups", "SMISExactGroups"]
 
 
 def _normalize_rows(d):
@@ -267,6 +268,162 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
     return out
 
 
+def smis_indirect_groups(rec: ReuseVertices, M: np.ndarray, bsdf, *, exact: bool, occluded=None,
+                         chunk: int = 1 << 19, counters: dict | None = None) -> np.ndarray:
+    """SMIS over shared neighbourhoods: every member of a group uses the group as ``S_i``.
+
+    The estimator is :func:`smis_indirect`'s with two changes that make the denominator of a
+    sample ``j`` independent of the query, so that it is computed once per group (``O(K)`` pdf
+    evaluations and shadow rays per record instead of ``O(K²)``):
+
+    * ``S_i`` is the query's group (``transport.path_reuse_pass.build_clusters``), the same set
+      for all its members;
+    * the side indicator is taken relative to the sample's own prefix, ``s_k = [x_k on the side of
+      z_j's surface where x_j is]``. As a function of the suffix this is "``x_k`` on the side into
+      which the suffix continues from ``z_j``": a reflection-only BSDF at ``z_j`` continues on the
+      side of its incoming direction, so ``s_k = 0`` exactly where prefix ``k`` cannot generate the
+      rest of the suffix (condition C2), and for every query ``i`` on that side the weights
+      ``q̃_j / Σ_k q̃_k`` still sum to 1 over the group. Pairs with ``x_i`` on the other side have
+      ``f_l(ȳ_i, z̄_j) = 0`` for reflection-only BSDFs (exact variant: the re-evaluated BSDF is 0) and
+      are skipped in both variants.
+
+    Suffixes that can only be used by their own pixel (delta continuation at ``x_j``, or, exact,
+    a delta BSDF at ``z_j``) contribute the path tracer's own term to their own pixel only.
+
+    Parameters
+    ----------
+    M : (G, K) int
+        Group members (``−1`` padding); every valid record in at most one group.
+    rec, bsdf, exact, occluded, chunk, counters
+        As for :func:`smis_indirect`.
+
+    Returns
+    -------
+    L_ind : (n, 3) float64.
+    """
+    M = np.asarray(M, np.int64)
+    n = len(rec)
+    G, K = M.shape
+    if exact and occluded is None:
+        raise ValueError("smis_indirect_groups(exact=True) needs an occluded(p, ng_p, q, ng_q) callable")
+    out = np.zeros((n, 3))
+    cnt = counters if counters is not None else {}
+    for key in ("smis_pairs", "smis_pdf_evals", "shadow_rays", "smis_zero_denominator"):
+        cnt.setdefault(key, 0)
+    if G == 0:
+        return out
+    own_only = rec.wi_delta | (exact & rec.z_delta)
+    if exact:
+        shared = rec.z_hit & ~rec.z_delta & (np.any(rec.nee_w != 0, axis=1) | np.any(rec.cont_L != 0, axis=1))
+    else:
+        shared = rec.z_hit & np.any(rec.L_hat != 0, axis=1)
+    shared &= ~own_only & rec.valid & (rec.pdf_wi > 0)
+    # Own-only suffixes: the path tracer's term, own pixel only.
+    oo = np.flatnonzero(own_only & rec.valid)
+    if len(oo):
+        out[oo] += rec.pt_indirect()[oo]
+
+    kinds = getattr(bsdf, "pdf_kinds", None)
+    cos_i_rec = np.einsum("ij,ij->i", rec.n_s, rec.wo)
+    frame = wo_loc = None
+    if kinds is None or np.any(kinds[rec.bsdf[rec.valid]] == 0):
+        frame = _frames(rec.n_s)
+        wo_loc = np.einsum("nij,nj->ni", frame, rec.wo)
+
+    step = max(1, chunk // (K * K))
+    for g0 in range(0, G, step):
+        Mg = M[g0:g0 + step]                                        # (B, K)
+        B = len(Mg)
+        mok = Mg >= 0
+        Mc = np.where(mok, Mg, 0)
+        sj = mok & shared[Mc]                                       # samples that are reused
+        # ----- Denominators: D[b, c, a] for technique k = Mg[b, c], sample j = Mg[b, a] -----
+        zj = rec.z[Mc]                                              # (B, K, 3) indexed by a
+        mj = rec.z_ng[Mc]
+        xk = rec.x[Mc]                                              # indexed by c
+        D = zj[:, None, :, :] - xk[:, :, None, :]                   # (B, K, K, 3)
+        d2 = np.einsum("bcad,bcad->bca", D, D)
+        bdot = np.einsum("bcad,bad->bca", D, mj)                    # m_j · (z_j − x_k)
+        own_side = np.einsum("bad,bad->ba", mj, rec.wi[Mc])         # sign of m_j · (z_j − x_j)
+        eye = np.eye(K, dtype=bool)[None]
+        need = (mok[:, :, None] & sj[:, None, :] & ~eye & (bdot * own_side[:, None, :] > 0))
+        q = np.zeros((B, K, K))
+        bb, aa = np.nonzero(sj)
+        jd = Mg[bb, aa]
+        q[bb, aa, aa] = rec.pdf_wi[jd] * np.abs(own_side[bb, aa]) / rec.t[jd] ** 2
+        nb, nc, na = np.nonzero(need)
+        if len(nb):
+            kk = Mg[nb, nc]
+            Dn = D[nb, nc, na]
+            dn2 = d2[nb, nc, na]
+            bn = np.abs(bdot[nb, nc, na])
+            inv = 1.0 / (np.pi * np.where(dn2 > 0, dn2, np.inf) ** 2)
+            kind = kinds[rec.bsdf[kk]] if kinds is not None else np.zeros(len(kk), np.int8)
+            qv = np.zeros(len(kk))
+            if np.any(kind != 0):
+                a = np.einsum("ij,ij->i", Dn, rec.n_s[kk])
+                ci = cos_i_rec[kk]
+                qv = np.where(kind == 1, np.where((ci > 0) & (a > 0), a, 0.0),
+                              np.where(ci * a > 0, np.abs(a), 0.0)) * bn * inv
+            gen = np.flatnonzero(kind == 0)
+            if len(gen):
+                kg = kk[gen]
+                dist = np.sqrt(dn2[gen])
+                safe = np.where(dist > 0, dist, 1.0)
+                w_loc = np.einsum("mij,mj->mi", frame[kg], Dn[gen] / safe[:, None])
+                pdf_k = _pdf_local(bsdf, rec.bsdf[kg], wo_loc[kg], w_loc)
+                qv[gen] = np.where(dist > 0, pdf_k * bn[gen] / safe / np.where(dist > 0, dn2[gen], 1.0), 0.0)
+            cnt["smis_pdf_evals"] += len(kk)
+            if exact:
+                test = np.flatnonzero(qv > 0)
+                if len(test):
+                    jt = Mg[nb[test], na[test]]
+                    blocked = occluded(rec.x[kk[test]], rec.n_g[kk[test]], rec.z[jt], rec.z_ng[jt])
+                    cnt["shadow_rays"] += len(test)
+                    qv[test[blocked]] = 0.0
+            q[nb, nc, na] = qv
+        den = q.sum(axis=1)                                         # (B, K) per sample a
+
+        # ----- Numerators: query i = Mg[b, c] (same side as x_j), sample j = Mg[b, a] -----
+        same = mok[:, :, None] & sj[:, None, :] & (eye | (bdot * own_side[:, None, :] > 0))
+        if exact:
+            same &= eye | (q > 0)                                   # V(x_i, z_j) (and p_i > 0)
+        pb, pc, pa = np.nonzero(same)
+        if not len(pb):
+            continue
+        pi, pj = Mg[pb, pc], Mg[pb, pa]
+        own = pc == pa
+        w_ij = np.empty((len(pi), 3))
+        d2_ij = np.empty(len(pi))
+        w_ij[own] = rec.wi[pi[own]]
+        d2_ij[own] = rec.t[pi[own]] ** 2
+        Do = D[pb[~own], pc[~own], pa[~own]]
+        d2o = d2[pb[~own], pc[~own], pa[~own]]
+        w_ij[~own] = Do / np.sqrt(np.where(d2o > 0, d2o, 1.0))[:, None]
+        d2_ij[~own] = d2o
+        f_i = np.empty((len(pi), 3))
+        f_i[own] = rec.f_wi[pi[own]]
+        if (~own).any():
+            f_i[~own] = bsdf.eval_pdf(rec.bsdf[pi[~own]], rec.n_s[pi[~own]], rec.wo[pi[~own]], w_ij[~own])[0]
+        if exact:
+            R = np.empty((len(pi), 3))
+            R[own] = rec.L_hat[pj[own]]
+            if (~own).any():
+                R[~own] = suffix_radiance(rec, pj[~own], -w_ij[~own], bsdf.eval_pdf)
+        else:
+            R = rec.L_hat[pj]
+        c_ij = np.abs(np.einsum("ij,ij->i", rec.z_ng[pj], w_ij))
+        dd = den[pb, pa]
+        good = dd > 0
+        cnt["smis_pairs"] += len(pi)
+        cnt["smis_zero_denominator"] += int(np.count_nonzero(~good))
+        scale = np.where(good & (d2_ij > 0), c_ij / np.where(d2_ij > 0, d2_ij, 1.0) / np.where(good, dd, 1.0), 0.0)
+        contrib = f_i * R * scale[:, None]
+        for ch in range(3):
+            out[:, ch] += np.bincount(pi, weights=contrib[:, ch], minlength=n)
+    return out
+
+
 class SMISPathReuse(PathReuseRenderer):
     """SMIS path reuse over neighbouring prefixes (eq. 17; see the module docstring).
 
@@ -278,6 +435,10 @@ class SMISPathReuse(PathReuseRenderer):
         See :class:`transport.path_reuse_pass.PathReuseRenderer` (defaults 6 px, α = 0.25, 16).
     chunk : int, default 2**19
         Pair × neighbour elements handled at once (memory bound of the n² pdf evaluations).
+
+    neighbourhood : {"ball", "groups"}, default "ball"
+        Per-query random subsets of the ball (eq. 17 as in the paper) or shared groups of a
+        jittered hashed grid (:func:`smis_indirect_groups`, O(K) instead of O(K²) per pixel).
 
     Notes
     -----
@@ -296,14 +457,23 @@ class SMISPathReuse(PathReuseRenderer):
         self.chunk = int(chunk)
 
     def accept(self, rec):
+        if self.neighbourhood == "groups":
+            return None                     # the depth is part of the group key instead
         depth = rec.depth
         return lambda i, j: depth[i] == depth[j]
 
-    def combine(self, scene, state, rec, idx, counters, timer):
+    def group_key(self, rec):
+        return rec.depth
+
+    def combine(self, scene, state, rec, idx, counters, timer, groups=None):
         occ = scene.tracer.occluded_between if self.exact else None
         with timer("smis"):
-            L_ind = smis_indirect(rec, idx, state["bsdf"], exact=self.exact, occluded=occ,
-                                  chunk=self.chunk, counters=counters)
+            if groups is not None:
+                L_ind = smis_indirect_groups(rec, groups, state["bsdf"], exact=self.exact, occluded=occ,
+                                             chunk=self.chunk, counters=counters)
+            else:
+                L_ind = smis_indirect(rec, idx, state["bsdf"], exact=self.exact, occluded=occ,
+                                      chunk=self.chunk, counters=counters)
         return rec.direct + L_ind
 
 
@@ -325,3 +495,26 @@ class SMISExact(SMISPathReuse):
     name = "smis_exact"
     biased = False
     exact = True
+
+
+class SMISPracticalGroups(SMISPractical):
+    """:class:`SMISPractical` over shared hashed-grid groups (``neighbourhood="groups"``).
+
+    .. warning:: Biased, like :class:`SMISPractical`.
+    """
+
+    name = "smis_practical_groups"
+
+    def __init__(self, *, neighbourhood: str = "groups", **options):
+        super().__init__(neighbourhood=neighbourhood, **options)
+
+
+class SMISExactGroups(SMISExact):
+    """:class:`SMISExact` over shared hashed-grid groups (``neighbourhood="groups"``): the same
+    unbiased estimator with a query-independent technique set per group, O(K) pdf evaluations and
+    shadow rays per pixel (:func:`smis_indirect_groups`)."""
+
+    name = "smis_exact_groups"
+
+    def __init__(self, *, neighbourhood: str = "groups", **options):
+        super().__init__(neighbourhood=neighbourhood, **options)

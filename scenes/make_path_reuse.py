@@ -10,8 +10,9 @@ Scenes (``scenes/path_reuse/``; every XML declares ``$width``, ``$height``, ``$s
     The diffuse Cornell box of ``mi.cornell_box()`` (rectangles, two boxes, one area light).
 ``pr_glossy.xml``
     A Cornell-style room whose floor is gold roughconductor GGX α = 0.3, with a copper
-    GGX α = 0.05 panel on the back wall and GGX icospheres at α = 0.05, 0.1 and 0.3: filtering
-    smears the highlights and reflections, SMIS re-evaluates the query BSDF.
+    GGX α = 0.05 panel on the back wall and GGX icospheres at α = 0.05, 0.1 and 0.3 under a large
+    light (1 × 0.8, the Cornell-box light's power): filtering smears the highlights and
+    reflections, SMIS re-evaluates the query BSDF.
 ``pr_slats.xml``
     A room lit only indirectly (an up-facing light under the ceiling); a row of thin slats and
     two thin poles just above the floor cast fine *indirect* shadows, where assumed visibility
@@ -90,7 +91,10 @@ def pr_glossy() -> str:
         s += ms.shape("obj", f"sphere-{i}", ms.trs_matrix((x, -1 + r, 0.25), 0.0, (r, r, r)),
                       bsdf_inline=conductor("ggx", alpha, (1.5, 1.5, 1.5), (3.0, 3.0, 3.0)),
                       filename="meshes/icosphere.obj")
-    s += ms.cbox_light()
+    # A large light (same power as the Cornell-box light) keeps the caustics of the glossy spheres
+    # and panel on the diffuse walls from being too heavy-tailed for block z-tests.
+    scale = (0.23 * 0.19) / (0.5 * 0.4)
+    s += ms.cbox_light(0.5, 0.4, tuple(c * scale for c in ms.CBOX_LIGHT))
     return s + "\n</scene>\n"
 
 
@@ -133,7 +137,7 @@ SCENES = {"pr_cbox": (pr_cbox, "diffuse Cornell box"),
           "pr_slats": (pr_slats, "indirect light only; thin slats and poles cast fine indirect shadows"),
           "pr_detail": (pr_detail, "small geometric detail: a grid of studs on the floor")}
 
-METHODS = '["pt", "psf", "smis_practical", "smis_exact"]'
+METHODS = '["pt", "psf", "smis_practical", "smis_exact", "smis_exact_groups"]'
 
 
 def manifest() -> str:

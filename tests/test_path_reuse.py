@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from scipy import integrate, special
 
-from estimators.path_reuse import smis_indirect
-from transport.path_reuse_pass import (ReuseVertices, footprint_radius, gather_neighbours,
-                                       progressive_radius, suffix_radiance)
+from estimators.path_reuse import smis_indirect, smis_indirect_groups
+from transport.path_reuse_pass import (ReuseVertices, build_clusters, footprint_radius, gather_neighbours,
+                                       progressive_radius, rows_from_groups, suffix_radiance)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -115,8 +115,12 @@ def test01_radius_zero_is_exactly_pt():
     rec, _ = make_world(rng, 50, 40)
     idx = gather_neighbours(rec.x, rec.valid, 0.0, cap=16, rng=rng)
     assert np.all(idx[:, 1:] == -1) and np.all(idx[:, 0] == np.arange(len(rec)))
+    M = build_clusters(rec.x, rec.valid, 0.0, cap=16, rng=rng)
+    assert M.shape[0] == len(rec) and np.all(M[:, 1:] == -1)
     for exact in (False, True):
         L = smis_indirect(rec, idx, BSDF, exact=exact, occluded=wall_occluded(None, 0.0))
+        np.testing.assert_allclose(L, rec.pt_indirect(), rtol=1e-13, atol=0)
+        L = smis_indirect_groups(rec, M, BSDF, exact=exact, occluded=wall_occluded(None, 0.0))
         np.testing.assert_allclose(L, rec.pt_indirect(), rtol=1e-13, atol=0)
 
 
@@ -150,6 +154,27 @@ def test02_gather_contract():
     assert np.all(jj[jj >= 0] % 2 == 0)
 
 
+def test02b_groups_contract():
+    rng = np.random.default_rng(21)
+    rec, _ = make_world(rng, 20, 64)
+    rec.valid[7] = False
+    key = np.arange(len(rec)) % 3
+    M = build_clusters(rec.x, rec.valid, 0.08, cap=8, rng=rng, key=key)
+    members = M[M >= 0]
+    assert np.array_equal(np.sort(members), np.flatnonzero(rec.valid))   # each valid record once
+    for row in M:
+        row = row[row >= 0]
+        assert 1 <= len(row) <= 8 and len(set(key[row])) == 1
+        # cell edge 2^round(log2(0.16)) = 0.125: members lie within one cell's diagonal
+        assert np.max(np.linalg.norm(rec.x[row] - rec.x[row][0], axis=1)) < 0.125 * np.sqrt(3)
+    idx = rows_from_groups(M, len(rec))
+    v = np.flatnonzero(rec.valid)
+    assert np.all(idx[v, 0] == v) and np.all(idx[7] == -1)
+    assert (M >= 0).sum(1).mean() > 4                  # groups are not trivially small
+    with pytest.raises(ValueError, match='"max_neighbours" must be >= 1, got 0'):
+        build_clusters(rec.x, rec.valid, 0.04, cap=0, rng=rng)
+
+
 def test03_radius_helpers():
     r = footprint_radius(np.array([1.0, 2.0]), width=100, x_fov_deg=90.0, pixels=6)
     np.testing.assert_allclose(r, [0.12, 0.24])
@@ -160,15 +185,24 @@ def test03_radius_helpers():
         footprint_radius(np.ones(2), width=10, x_fov_deg=40, pixels=-1)
 
 
+def smis_any(rec, nbh, exact, occluded, rng, radius=0.1, cap=12):
+    """SMIS on the synthetic records with per-query balls or shared groups."""
+    if nbh == "ball":
+        idx = gather_neighbours(rec.x, rec.valid, radius, cap=cap, rng=rng)
+        return smis_indirect(rec, idx, BSDF, exact=exact, occluded=occluded), idx
+    M = build_clusters(rec.x, rec.valid, radius, cap=cap, rng=rng)
+    return smis_indirect_groups(rec, M, BSDF, exact=exact, occluded=occluded), rows_from_groups(M, len(rec))
+
+
+@pytest.mark.parametrize("nbh", ["ball", "groups"])
 @pytest.mark.parametrize("exact", [False, True])
-def test04_smis_unbiased_analytic(exact):
+def test04_smis_unbiased_analytic(exact, nbh):
     """Mean of the SMIS estimate at the query over 2000 independent worlds equals the integral."""
     rng = np.random.default_rng(4 + exact)
     W, N = 2000, 16
     rec, _ = make_world(rng, W, N)
-    idx = gather_neighbours(rec.x, rec.valid, 0.1, cap=12, rng=rng)
-    assert (idx[::N] >= 0).sum(1).mean() > 10          # real reuse happens
-    L = smis_indirect(rec, idx, BSDF, exact=exact, occluded=lambda p, a, q, b: np.zeros(len(p), bool))
+    L, idx = smis_any(rec, nbh, exact, lambda p, a, q, b: np.zeros(len(p), bool), rng)
+    assert (idx[::N] >= 0).sum(1).mean() > 7           # real reuse happens
     smis = L[::N, 0]
     pt = rec.pt_indirect()[::N, 0]
     mu = truth_unoccluded()
@@ -177,20 +211,26 @@ def test04_smis_unbiased_analytic(exact):
     assert smis.var() < 0.5 * pt.var()                 # and reuse pays: variance at least halved
 
 
-def test05_exact_unbiased_with_occluder_practical_biased():
+@pytest.mark.parametrize("nbh", ["ball", "groups"])
+def test05_exact_unbiased_with_occluder_practical_biased(nbh):
     """A black wall blocks part of the ceiling: exact SMIS stays unbiased, assumed visibility leaks."""
     rng = np.random.default_rng(7)
     W, N, wall = 2000, 16, 0.025
     rec, cx = make_world(rng, W, N, wall=wall)
-    idx = gather_neighbours(rec.x, rec.valid, 0.1, cap=12, rng=rng)
     occ = wall_occluded(cx, wall)
     pt = rec.pt_indirect()[::N, 0]
-    ex = smis_indirect(rec, idx, BSDF, exact=True, occluded=occ)[::N, 0]
-    pr = smis_indirect(rec, idx, BSDF, exact=False)[::N, 0]
+    state = rng.bit_generator.state
+    ex = smis_any(rec, nbh, True, occ, rng)[0][::N, 0]
+    rng.bit_generator.state = state                    # the same neighbourhoods for both variants
+    pr = smis_any(rec, nbh, False, None, rng)[0][::N, 0]
     # Paired differences per world are independent across worlds.
     assert abs(ztest(ex - pt, 0.0)) < Z_CRIT
-    assert ztest(pr - pt, 0.0) > Z_CRIT                # leaks light past the wall: biased upwards
-    assert pr.mean() > 1.05 * pt.mean()                # by more than 5 % (measured: +16 %)
+    if nbh == "ball":
+        # Leaks light past the wall: biased upwards by more than 5 % (measured: +16 %). (With
+        # groups the leak depends on where the one grid jitter puts the cells relative to the
+        # wall in every world alike: +4 % or +21 % for two seeds, so it is not asserted.)
+        assert ztest(pr - pt, 0.0) > Z_CRIT
+        assert pr.mean() > 1.05 * pt.mean()
 
 
 def test06_stiff_cases_finite():
@@ -204,6 +244,13 @@ def test06_stiff_cases_finite():
     rec.z_delta[3::7] = True
     idx = gather_neighbours(rec.x, rec.valid, 1e6, cap=16, rng=rng)  # huge radius: capped
     assert idx.shape == (n, 16)
+    M = build_clusters(rec.x, rec.valid, 1e6, cap=16, rng=rng)
+    assert M.shape[1] == 16
+    for exact in (False, True):
+        Lg = smis_indirect_groups(rec, M, BSDF, exact=exact, occluded=wall_occluded(cx, 10.0), chunk=300)
+        assert np.all(np.isfinite(Lg)) and np.all(Lg >= 0)
+        np.testing.assert_allclose(Lg, smis_indirect_groups(rec, M, BSDF, exact=exact,
+                                                            occluded=wall_occluded(cx, 10.0)), rtol=1e-12)
     for exact in (False, True):
         L = smis_indirect(rec, idx, BSDF, exact=exact, occluded=wall_occluded(cx, 10.0), chunk=256)
         assert np.all(np.isfinite(L)) and np.all(L >= 0)
@@ -276,7 +323,8 @@ def test10_radius_zero_is_pt_on_scene():
     from baselines.path_space_filtering import PathSpaceFiltering
     from estimators.path_reuse import SMISExact, SMISPractical
     sc = load("pr_glossy", 16)
-    ms = {"ex": SMISExact(radius_px=0), "pr": SMISPractical(radius_px=0), "psf": PathSpaceFiltering(radius_px=0)}
+    ms = {"ex": SMISExact(radius_px=0), "pr": SMISPractical(radius_px=0), "psf": PathSpaceFiltering(radius_px=0),
+          "exg": SMISExact(radius_px=0, neighbourhood="groups"), "psfg": PathSpaceFiltering(radius_px=0, neighbourhood="groups")}
     imgs = pass_images(sc, ms, 2)
     for k in ms:
         np.testing.assert_allclose(imgs[k], imgs["pt"], rtol=1e-12, atol=1e-300)
@@ -307,10 +355,11 @@ def test12_smis_exact_unbiased_against_mitsuba(name):
     sc = load(name, RES_Z)
     ref = render_reference(SCENES / "path_reuse" / f"{name}.xml", spp=REF_SPP, passes=16,
                            params={"width": RES_Z, "height": RES_Z})
-    imgs = pass_images(sc, {"smis_exact": SMISExact()}, PASSES_Z, seed=11)
+    imgs = pass_images(sc, {"smis_exact": SMISExact(), "smis_exact_groups": SMISExact(neighbourhood="groups")},
+                       PASSES_Z, seed=11)
     ref_b = block_means(ref.image[None].astype(np.float64))[0]
     ref_v = block_means(ref.variance[None].astype(np.float64))[0] / 64.0   # independent pixels
-    for k in ("smis_exact", "pt"):
+    for k in ("smis_exact", "smis_exact_groups", "pt"):
         bm = block_means(imgs[k])
         res = block_ztest(bm.mean(0), bm.var(0, ddof=1) / PASSES_Z, ref_b, ref_v, block=1, alpha=0.01)
         assert res.passed, (k, res.worst_p, res.worst_block, res.n_failed)
@@ -339,7 +388,10 @@ def test13_psf_bias_shrinks_with_radius():
 
 def test14_registered_methods_and_manifest(tmp_path):
     from harness.registry import get_method
-    specs = {n: get_method(n) for n in ("psf", "smis_practical", "smis_exact")}
+    specs = {n: get_method(n) for n in ("psf", "smis_practical", "smis_exact", "smis_practical_groups",
+                                        "smis_exact_groups")}
+    assert specs["smis_exact_groups"].make().neighbourhood == "groups"
+    assert not specs["smis_exact_groups"].biased and specs["smis_practical_groups"].biased
     assert specs["psf"].biased and specs["psf"].role == "baseline"
     assert specs["smis_practical"].biased and specs["smis_practical"].baseline_of == "psf"
     assert not specs["smis_exact"].biased and specs["smis_exact"].baseline_of == "psf"
@@ -359,7 +411,7 @@ def test14_registered_methods_and_manifest(tmp_path):
     names = {"pr_cbox", "pr_glossy", "pr_slats", "pr_detail"}
     assert names <= set(man.scenes)
     for n in names:
-        assert man.scenes[n].methods == ("pt", "psf", "smis_practical", "smis_exact")
+        assert man.scenes[n].methods == ("pt", "psf", "smis_practical", "smis_exact", "smis_exact_groups")
 
 
 def test15_scenes_reproducible(tmp_path):

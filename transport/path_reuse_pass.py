@@ -33,7 +33,8 @@ from dataclasses import dataclass, fields
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["ReuseVertices", "footprint_radius", "gather_neighbours", "progressive_radius",
+__all__ = ["ReuseVertices", "footprint_radius", "gather_neighbours", "build_clusters", "rows_from_groups",
+           "progressive_radius",
            "suffix_radiance", "trace_reuse_pass", "SceneBSDF", "PathReuseRenderer"]
 
 
@@ -274,6 +275,84 @@ def gather_neighbours(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, c
     chosen = np.take_along_axis(j, pick, axis=1)
     chosen_ok = np.take_along_axis(keys, pick, axis=1) < 2.0
     idx[rows, 1:1 + m] = np.where(chosen_ok, chosen, -1)
+    return idx
+
+
+def build_clusters(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, cap: int,
+                   rng: np.random.Generator, key: np.ndarray | None = None) -> np.ndarray:
+    """Shared neighbourhoods: disjoint groups of at most ``cap`` records (a jittered hashed grid).
+
+    Each valid record gets a grid level from its radius (cell edge ``h = 2^round(log2(2 r_i))``, so
+    records at similar distances share a level) and a cell ``floor((x + jitter_h) / h)``; the
+    jitter is random per pass and level. Records with the same (level, cell, ``key``) form a
+    cluster, which is cut at random into groups of at most ``cap``. Every query then uses its own
+    group as ``S_i``: the same set for all its members, so SMIS denominators are shared (``O(cap)``
+    work per record instead of ``O(cap²)``). The rule depends only on prefix data and independent
+    randomness.
+
+    Parameters
+    ----------
+    x, valid, radius : see :func:`gather_neighbours` (radius 0 gives singleton groups).
+    cap : int
+        Maximum group size (``>= 1``).
+    rng : numpy Generator
+    key : (n,) int, optional
+        Extra integer that must agree within a group (e.g. the prefix depth).
+
+    Returns
+    -------
+    M : (G, cap) int64, the members of each group (``−1`` padding); every valid record is in
+    exactly one group.
+    """
+    if cap < 1:
+        raise ValueError(f'"max_neighbours" must be >= 1, got {cap}')
+    x = np.asarray(x, np.float64)
+    valid = np.asarray(valid, bool)
+    n = len(x)
+    radius = np.broadcast_to(np.asarray(radius, np.float64), (n,))
+    if np.any(~np.isfinite(radius[valid])) or np.any(radius[valid] < 0):
+        raise ValueError("gather radius must be finite and >= 0")
+    rows = np.flatnonzero(valid)
+    if len(rows) == 0:
+        return np.zeros((0, cap), np.int64)
+    r = radius[rows]
+    alone = r <= 0
+    level = np.where(alone, 0, np.round(np.log2(np.where(alone, 1.0, 2.0 * r)))).astype(np.int64)
+    h = np.exp2(level.astype(np.float64))
+    levels = np.unique(level)
+    jitter = rng.random((len(levels), 3))
+    jit = jitter[np.searchsorted(levels, level)] * h[:, None]
+    cell = np.floor((x[rows] + jit) / h[:, None]).astype(np.int64)
+    extra = np.zeros(len(rows), np.int64) if key is None else np.asarray(key, np.int64)[rows]
+    # Singletons where r = 0: a unique cell per record.
+    cell[alone] = np.stack([np.arange(len(rows))[alone], np.full(alone.sum(), -7), np.zeros(alone.sum(), np.int64)], 1)
+    order = np.lexsort((rng.random(len(rows)), cell[:, 2], cell[:, 1], cell[:, 0], level, extra, alone))
+    k_sorted = np.stack([alone[order], extra[order], level[order], cell[order, 0], cell[order, 1], cell[order, 2]], 1)
+    new = np.ones(len(rows), bool)
+    new[1:] = np.any(k_sorted[1:] != k_sorted[:-1], axis=1)
+    start = np.maximum.accumulate(np.where(new, np.arange(len(rows)), 0))
+    rank = np.arange(len(rows)) - start
+    gnew = new | (rank % cap == 0)
+    gid = np.cumsum(gnew) - 1
+    slot = rank % cap
+    M = np.full((int(gid[-1]) + 1, cap), -1, np.int64)
+    M[gid, slot] = rows[order]
+    return M
+
+
+def rows_from_groups(M: np.ndarray, n: int) -> np.ndarray:
+    """Per-record neighbour table ``(n, cap)`` from groups: the record itself first, then the rest
+    of its group (``−1`` for records in no group)."""
+    G, cap = M.shape
+    idx = np.full((n, cap), -1, np.int64)
+    if G == 0:
+        return idx
+    g, c = np.nonzero(M >= 0)
+    rows = M[g, c]
+    tab = M[g].copy()                              # (m, cap): the member's group
+    tab[np.arange(len(g)), c] = tab[:, 0]          # swap the member into column 0
+    tab[:, 0] = rows
+    idx[rows] = tab
     return idx
 
 
@@ -614,6 +693,11 @@ class PathReuseRenderer(ProgressiveRenderer):
         Cap on ``|S_i|`` (the query included).
     candidates : int, optional
         Nearest records inspected per query before the random subset (default ``3 · cap``).
+    neighbourhood : {"ball", "groups"}, default "ball"
+        ``"ball"``: each query's own random subset of the records within ``r_i`` (the paper's
+        sliding neighbourhood; :func:`gather_neighbours`). ``"groups"``: disjoint groups of a
+        jittered hashed grid with cells of about ``2 r_i`` (:func:`build_clusters`), shared by their
+        members, so that SMIS needs ``O(cap)`` instead of ``O(cap²)`` pdfs/shadow rays per pixel.
 
     Notes
     -----
@@ -624,7 +708,8 @@ class PathReuseRenderer(ProgressiveRenderer):
     uses_gather = True
 
     def __init__(self, *, radius_px: float = 6.0, radius_alpha: float = 0.25, max_neighbours: int = 16,
-                 candidates: int | None = None, samples_per_pass: int = 1, **options):
+                 candidates: int | None = None, neighbourhood: str = "ball", samples_per_pass: int = 1,
+                 **options):
         if samples_per_pass != 1:
             raise ValueError(f'"samples_per_pass" must be 1 for path reuse (one path per pixel per pass), '
                              f'got {samples_per_pass}')
@@ -639,14 +724,26 @@ class PathReuseRenderer(ProgressiveRenderer):
         self.radius_alpha = float(radius_alpha)
         self.max_neighbours = int(max_neighbours)
         self.candidates = candidates
+        if neighbourhood not in ("ball", "groups"):
+            raise ValueError(f'unknown "neighbourhood" {neighbourhood!r}; valid: \'ball\', \'groups\'')
+        self.neighbourhood = neighbourhood
 
     # ----- Subclass duties -----
     def accept(self, rec: ReuseVertices):
         """Prefix-only neighbour mask ``accept(i, j) -> bool`` (None: all within the radius)."""
         return None
 
-    def combine(self, scene, state, rec: ReuseVertices, idx: np.ndarray, counters, timer) -> np.ndarray:
-        """Radiance leaving each ``x_i`` towards its camera, emission excluded, ``(n, 3)``."""
+    def group_key(self, rec: ReuseVertices):
+        """Integer per record that must agree within a group (``neighbourhood="groups"``)."""
+        return None
+
+    def combine(self, scene, state, rec: ReuseVertices, idx: np.ndarray, counters, timer,
+                groups: np.ndarray | None = None) -> np.ndarray:
+        """Radiance leaving each ``x_i`` towards its camera, emission excluded, ``(n, 3)``.
+
+        ``idx`` is the per-record neighbour table (self first); ``groups`` the group table when
+        ``neighbourhood == "groups"`` (then ``idx`` rows are the groups, masked by :meth:`accept`).
+        """
         raise NotImplementedError(f"{type(self).__name__} must implement combine()")
 
     # ----- Pipeline -----
@@ -666,12 +763,28 @@ class PathReuseRenderer(ProgressiveRenderer):
     def image_from_records(self, scene, state, rec: ReuseVertices, pass_index: int,
                            rng: np.random.Generator, counters, timer) -> np.ndarray:
         """Pass 2 on given records: gather, combine, and the pass image ``(H, W, 3)``."""
+        groups = None
         with timer("gather"):
-            idx = gather_neighbours(rec.x, rec.valid, self.radius(scene, rec, pass_index),
-                                    cap=self.max_neighbours, rng=rng, candidates=self.candidates,
-                                    accept=self.accept(rec))
+            r = self.radius(scene, rec, pass_index)
+            if self.neighbourhood == "groups":
+                groups = build_clusters(rec.x, rec.valid, r, cap=self.max_neighbours, rng=rng,
+                                        key=self.group_key(rec))
+                idx = rows_from_groups(groups, len(rec))
+                acc = self.accept(rec)
+                if acc is not None:
+                    ok = idx[:, 1:] >= 0
+                    if ok.any():
+                        qi = np.broadcast_to(np.arange(len(rec))[:, None], ok.shape)[ok]
+                        sub = idx[:, 1:]
+                        keep = np.asarray(acc(qi, sub[ok]), bool)
+                        vals = sub[ok]
+                        vals[~keep] = -1
+                        sub[ok] = vals
+            else:
+                idx = gather_neighbours(rec.x, rec.valid, r, cap=self.max_neighbours, rng=rng,
+                                        candidates=self.candidates, accept=self.accept(rec))
         counters["neighbours"] += int((idx >= 0).sum())
-        L_out = self.combine(scene, state, rec, idx, counters, timer)
+        L_out = self.combine(scene, state, rec, idx, counters, timer, groups=groups)
         img = rec.L_pre + rec.alpha * np.where(rec.valid[:, None], L_out, 0.0)
         return img.reshape(scene.camera.height, scene.camera.width, 3)
 

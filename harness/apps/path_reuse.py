@@ -1,8 +1,11 @@
 """Application "path_reuse" (paper §4): SMIS over neighbouring path prefixes vs path space filtering.
 
 Methods: ``psf`` (Keller et al. 2014, the baseline), ``smis_practical`` (ours, biased: assumed
-visibility, reused suffix BSDF) and ``smis_exact`` (ours, unbiased). The manifest
-``scenes/path_reuse.toml`` also lists ``pt`` (registered by ``harness/apps/pt.py``).
+visibility, reused suffix BSDF) and ``smis_exact`` (ours, unbiased), both over per-query balls as in
+the paper, and ``smis_practical_groups`` / ``smis_exact_groups``: the same estimators over shared
+groups of a jittered hashed grid, whose denominators are computed once per group (O(K) instead of
+O(K²) pdfs and shadow rays per pixel). The manifest ``scenes/path_reuse.toml`` also lists ``pt``
+(registered by ``harness/apps/pt.py``).
 """
 from __future__ import annotations
 
@@ -55,4 +58,38 @@ SMIS_EXACT = register(MethodSpec(
     role="ours",
     baseline_of="psf",
     description="SMIS path reuse (eq. 17), exact: shadow rays for every term, true suffix BSDF (unbiased)",
+))
+
+
+def _smis_practical_groups(**options):
+    from estimators.path_reuse import SMISPracticalGroups
+    return SMISPracticalGroups(**options)
+
+
+def _smis_exact_groups(**options):
+    from estimators.path_reuse import SMISExactGroups
+    return SMISExactGroups(**options)
+
+
+SMIS_PRACTICAL_GROUPS = register(MethodSpec(
+    name="smis_practical_groups",
+    application="path_reuse",
+    factory=_smis_practical_groups,
+    biased=True,
+    requires=frozenset({"surfaces"}),
+    role="ours",
+    baseline_of="psf",
+    description="SMIS path reuse, practical, over shared hashed-grid groups (O(K) per pixel; biased)",
+))
+
+SMIS_EXACT_GROUPS = register(MethodSpec(
+    name="smis_exact_groups",
+    application="path_reuse",
+    factory=_smis_exact_groups,
+    biased=False,
+    requires=frozenset({"surfaces"}),
+    role="ours",
+    baseline_of="psf",
+    description="SMIS path reuse, exact, over shared hashed-grid groups (O(K) pdfs and shadow rays per "
+                "pixel; unbiased)",
 ))

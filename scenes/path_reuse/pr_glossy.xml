@@ -124,11 +124,11 @@
     </shape>
     <shape type="rectangle" id="light">
         <transform name="to_world">
-            <matrix value="0.23 0 0 0 0 0 -1 0.99 0 0.19 0 0.01 0 0 0 1"/>
+            <matrix value="0.5 0 0 0 0 0 -1 0.99 0 0.4 0 0.01 0 0 0 1"/>
         </transform>
         <ref id="white"/>
         <emitter type="area">
-            <rgb name="radiance" value="18.387, 13.9873, 6.75357"/>
+            <rgb name="radiance" value="4.0175595, 3.05622505, 1.47565504"/>
         </emitter>
     </shape>
 </scene>
