@@ -324,10 +324,15 @@ def test10_radius_zero_is_pt_on_scene():
     from estimators.path_reuse import SMISExact, SMISPractical
     sc = load("pr_glossy", 16)
     ms = {"ex": SMISExact(radius_px=0), "pr": SMISPractical(radius_px=0), "psf": PathSpaceFiltering(radius_px=0),
-          "exg": SMISExact(radius_px=0, neighbourhood="groups"), "psfg": PathSpaceFiltering(radius_px=0, neighbourhood="groups")}
+          "exg": SMISExact(radius_px=0, neighbourhood="groups"), "psfg": PathSpaceFiltering(radius_px=0, neighbourhood="groups"),
+          "psf_albedo": PathSpaceFiltering(radius_px=0, demodulate_albedo=True)}
     imgs = pass_images(sc, ms, 2)
     for k in ms:
         np.testing.assert_allclose(imgs[k], imgs["pt"], rtol=1e-12, atol=1e-300)
+    # With neighbours the albedo-demodulated filter stays finite and differs from the plain one.
+    ms = {"a": PathSpaceFiltering(demodulate_albedo=True), "p": PathSpaceFiltering()}
+    imgs = pass_images(sc, ms, 1)
+    assert np.all(np.isfinite(imgs["a"])) and not np.allclose(imgs["a"], imgs["p"])
 
 
 def test11_huge_radius_bounded_and_finite():
