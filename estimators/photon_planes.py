@@ -23,10 +23,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from transport.photon_planes import PhotonPlaneRenderer, chord_through, jacobian, light_local
+from transport.photon_planes import PhotonPlaneRenderer, jacobian, light_local
 
 __all__ = ["SMISJacobianPhotonPlanes", "SMISAllPhotonPlanes", "virtual_orientations",
-           "smis_orientation_pdfs", "smis_weights"]
+           "smis_orientation_pdfs", "smis_weights", "chord_length_upper"]
 
 
 def virtual_orientations(alpha_u: np.ndarray, k: int, *, stratified: bool = True,
@@ -67,8 +67,25 @@ def smis_orientation_pdfs(x_local: np.ndarray, alphas: np.ndarray, u: np.ndarray
     J = jacobian(ehat, omega_l[:, None, :], omega_e[:, None, :])
     if not exact:
         return J
-    s_m, s_p = chord_through(x_local[:, None, :], np.stack([c, s], axis=-1), ul[:, None], vl[:, None])
-    return (s_m + s_p) * J
+    return chord_length_upper(x_local, c, s, ul, vl) * J
+
+
+def chord_length_upper(x_local: np.ndarray, c: np.ndarray, s: np.ndarray, ul: np.ndarray,
+                       vl: np.ndarray) -> np.ndarray:
+    """Chord lengths ``‖e‖`` through light-local points ``(m, 2)`` for orientations ``α ∈ [0, π)``
+    given as ``c = cos α``, ``s = sin α >= 0`` of shape ``(m, k)``; the same values as
+    :func:`transport.photon_planes.chord_through` (``s_minus + s_plus``), specialised to the upper
+    half-circle of directions (``sin α >= 0``) so it needs fewer passes over the arrays."""
+    x = x_local[:, 0:1]
+    y = x_local[:, 1:2]
+    ul, vl = ul[:, None], vl[:, None]
+    ax = np.abs(c)
+    xf = np.where(c > 0, ul - x, x)          # distance to the x-boundary ahead, along x
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # fmin ignores the 0/0 of a point on a boundary parallel to the direction.
+        ahead = np.fmin(xf / ax, (vl - y) / s)
+        behind = np.fmin((ul - xf) / ax, y / s)
+    return np.maximum(ahead, 0.0) + np.maximum(behind, 0.0)
 
 
 def smis_weights(pdfs: np.ndarray) -> np.ndarray:

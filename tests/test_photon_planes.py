@@ -116,6 +116,14 @@ def test03_chords():
     a = np.pi * rng.random(n)
     s_m, s_p = chord_through(x, np.stack([np.cos(a), np.sin(a)], axis=1), ul, vl)
     est = ul * vl / (s_m + s_p)
+    # the SMIS specialisation to sin α >= 0 agrees with the general chord
+    from estimators.photon_planes import chord_length_upper
+    L = chord_length_upper(x[:1000], np.cos(a[:1000, None]), np.sin(a[:1000, None]),
+                           np.full(1000, ul), np.full(1000, vl))[:, 0]
+    np.testing.assert_allclose(L, (s_m + s_p)[:1000], rtol=1e-12, atol=1e-12)
+    edge = chord_length_upper(np.array([[0.0, 0.0], [ul, 0.3]]), np.array([[0.0], [1.0]]),
+                              np.array([[1.0], [0.0]]), np.full(2, ul), np.full(2, vl))
+    np.testing.assert_allclose(edge[:, 0], [vl, ul])
     expect = 2.0 * (ul + vl) / np.pi
     # z-test at 4.5 sigma (false alarm 7e-6); the estimator has finite variance (only
     # log-weak corner singularity of 1/‖e‖ in the second moment) — the std is estimated.
