@@ -13,6 +13,19 @@ cost of SMIS's k pdf evaluations per hit (k² per group of k planes) is the diff
         [--res 256] [--planes 40960] [--methods pp_analytic,pp_smis_all_k2,...]
 
 Not a test; the acceptance target is < 30 s on 2 cores with bounded memory.
+
+Measured 2026-12-14 (commit bd60435+, 2 vCPU shared with other jobs: load 3-8, so wall times are
+inflated; the CPU time of all threads is the steadier number), 256², 40,960 planes, 1 spp:
+
+* ``pp_room.xml`` (σt 0.5, planes span the room): 227.6 M candidate pairs, 198.4 M plane hits.
+  pp_analytic 120 s wall / 92 s CPU (0.47 µs CPU per hit); pp_ualpha 71 s / 87 s; pp_dmis (150 M
+  hits) 89 s / 83 s; pp_smis_jacobian_k2 98 s / 118 s; pp_smis_all_k2 231 s / 139 s (0.70 µs per
+  hit); pp_smis_all_k4 199 s / 205 s (1.04 µs per hit). Peak RSS 240–340 MB.
+* ``pp_dense.xml`` (σt 2, shorter planes): 79.6 M candidates, 68.0 M hits. pp_analytic 23.3 s
+  wall / 30.5 s CPU; pp_smis_all_k2 33.6 s / 43.5 s. Peak RSS 231–244 MB.
+
+The 30 s target holds for ``pp_dense`` (analytic) and not for ``pp_room``, whose ~3000 plane hits
+per pixel cost ~0.45 µs of CPU each (about 45–60 s on two idle cores).
 """
 from __future__ import annotations
 
