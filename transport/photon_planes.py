@@ -15,7 +15,8 @@ Shared machinery of every photon-plane method, baselines and estimators alike:
   bounded. Visibility between the point on the camera ray and the point on the light chord uses the
   scene's embreex tracer.
 * :class:`PhotonPlaneRenderer` — the :class:`~transport.progressive.ProgressiveRenderer` pipeline
-  (camera rays with per-pass jitter, plane generation, gathering); a strategy implements only
+  (camera rays with per-pass jitter, plane generation, gathering; phases "camera", "generate",
+  "raster" (candidate pixels), "intersect" (exact ray/plane tests), "visibility", "shade"); a strategy implements only
   :meth:`PhotonPlaneRenderer.plane_counts` and :meth:`PhotonPlaneRenderer.hit_factor`.
 
 Notation (NOTES §6): light origin ``o``, unit edges ``u``, ``v`` with lengths ``u_l``, ``v_l``,
@@ -549,15 +550,21 @@ def gather_planes(planes: PlaneSet, lights: LightArrays, view: CameraView, trace
     counters["planes"] = counters.get("planes", 0) + len(planes)
     with timer("raster"):
         # Exact-test constants per plane, relative to the camera centre c: the ray c + τ d meets
-        # the plane at τ = h / (d·Nrm); its plane coordinates are a = α0 + τ d·g0, b = β0 + τ d·g1.
+        # the plane at τ = h / (d·Nrm), where its plane coordinates are a = α0 + τ d·g0 and
+        # b = β0 + τ d·g1, i.e. a = d·A / d·Nrm and b = d·B / d·Nrm with A = α0 Nrm + h g0,
+        # B = β0 Nrm + h g1 (g0, g1: the dual basis of e0, e1 in the plane).
         Nrm = np.cross(planes.e0, planes.e1)
         nn = np.einsum("ij,ij->i", Nrm, Nrm)
         g0 = np.cross(planes.e1, Nrm) / nn[:, None]
         g1 = np.cross(Nrm, planes.e0) / nn[:, None]
         cP = view.c[None, :] - planes.origin
-        consts = np.concatenate([Nrm, g0, g1, np.stack([-np.einsum("ij,ij->i", cP, Nrm),
-                                                        np.einsum("ij,ij->i", cP, g0),
-                                                        np.einsum("ij,ij->i", cP, g1)], axis=1)], axis=1)
+        h = -np.einsum("ij,ij->i", cP, Nrm)
+        A = np.einsum("ij,ij->i", cP, g0)[:, None] * Nrm + h[:, None] * g0
+        B = np.einsum("ij,ij->i", cP, g1)[:, None] * Nrm + h[:, None] * g1
+        # One contiguous array per component: 1-D gathers are cheaper than strided ones.
+        consts = [np.ascontiguousarray(x) for x in (*Nrm.T, *A.T, *B.T, h)]
+        d_cols = [np.ascontiguousarray(view.d[:, i]) for i in range(3)]
+        tau_lim = np.stack([view.near, view.near + view.tfar], axis=1)   # hits: near < τ < near + tfar
     if exhaustive:
         P = len(view.d)
         chunks = ((np.repeat(np.arange(a, b), P), np.tile(np.arange(P), b - a))
@@ -575,24 +582,35 @@ def gather_planes(planes: PlaneSet, lights: LightArrays, view: CameraView, trace
         shadow_off = mag[planes.light] * RAY_EPSILON / np.maximum(cos_l, 1e-6)
     any_uv_plane = bool(np.any(planes.kind == UV))
     for own, pix in chunks:
-        with timer("raster"):
+        with timer("intersect"):
             counters["candidates"] = counters.get("candidates", 0) + len(pix)
-            k = consts[own]
-            d = view.d[pix]
-            dn = np.einsum("ij,ij->i", d, k[:, 0:3])
+            Nx, Ny, Nz, Ax, Ay, Az, Bx, By, Bz, hh = (c[own] for c in consts)
+            dx, dy, dz = (c[pix] for c in d_cols)
+            dn = dx * Nx
+            dn += dy * Ny
+            dn += dz * Nz
+            aa = dx * Ax
+            aa += dy * Ay
+            aa += dz * Az
+            bb = dx * Bx
+            bb += dy * By
+            bb += dz * Bz
             with np.errstate(divide="ignore", invalid="ignore"):
-                tau = k[:, 9] / dn
-                aa = k[:, 10] + tau * np.einsum("ij,ij->i", d, k[:, 3:6])
-                bb = k[:, 11] + tau * np.einsum("ij,ij->i", d, k[:, 6:9])
-            t_cam = tau - view.near[pix]
+                inv = 1.0 / dn
+                aa *= inv
+                bb *= inv
+                tau = hh * inv
+            lim = tau_lim[pix]
             hit = ((dn != 0) & (aa >= 0) & (aa <= 1) & (bb >= 0) & (bb <= 1)
-                   & (t_cam > 0) & (t_cam < view.tfar[pix]))
+                   & (tau > lim[:, 0]) & (tau < lim[:, 1]))
             sel = np.nonzero(hit)[0]
             if len(sel) == 0:
                 continue
             pl = own[sel]
-            pix, d, t_cam = pix[sel], d[sel], t_cam[sel]
+            pix = pix[sel]
             aa, bb, dn = aa[sel], bb[sel], dn[sel]
+            t_cam = tau[sel] - view.near[pix]
+            d = view.d[pix]
             p_hit = view.o[pix] + d * t_cam[:, None]
             t_ph = bb * planes.len1[pl]
             is_uv = planes.kind[pl] == UV if any_uv_plane else None
