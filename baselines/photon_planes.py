@@ -35,7 +35,7 @@ class UAlphaPhotonPlanes(PhotonPlaneRenderer):
     name = "pp_ualpha"
 
     def hit_factor(self, planes, hits, setup, counts, rng):
-        A = setup.lights.area[hits.light]
+        A = hits.per_light(setup.lights.area)
         return np.pi * A / (hits.len0 * hits.J)
 
 
@@ -53,8 +53,9 @@ class AnalyticPhotonPlanes(PhotonPlaneRenderer):
 
     def hit_factor(self, planes, hits, setup, counts, rng):
         L = setup.lights
-        A = L.area[hits.light]
-        mean_J = orientation_mean_jacobian(L.u[hits.light], L.v[hits.light], hits.omega_l, hits.omega_e)
+        A = hits.per_light(L.area)
+        mean_J = orientation_mean_jacobian(hits.per_light(L.u), hits.per_light(L.v), hits.omega_l,
+                                           hits.omega_e)
         # sqrt(a² + b²) >= J mathematically; guard against rounding so the factor stays finite.
         den = np.maximum(mean_J, (2.0 / np.pi) * hits.J)
         return np.pi * A / (hits.len0 * den)

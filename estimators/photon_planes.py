@@ -110,7 +110,7 @@ class _SMISPhotonPlanes(PhotonPlaneRenderer):
     def hit_factor(self, planes, hits, setup, counts, rng):
         L = setup.lights
         li = hits.light
-        A = L.area[li]
+        A = hits.per_light(L.area)
         # The generating plane's own pdf term, exactly as the gatherer measured it ...
         own = hits.len0 * hits.J if self.exact else hits.J
         if self.k == 1:

@@ -426,6 +426,11 @@ class PlaneHits:
     def __len__(self) -> int:
         return len(self.plane)
 
+    def per_light(self, values: np.ndarray) -> np.ndarray:
+        """``values[light]`` per hit — or just ``values[0]`` (broadcast) when there is one light."""
+        values = np.asarray(values)
+        return values[0] if len(values) == 1 else values[self.light]
+
     def _get(self, key, fn):
         if key not in self._cache:
             self._cache[key] = fn()
@@ -862,6 +867,7 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
         # Grey medium and one light: every hit's colour is the same, so accumulate one channel.
         scalar = grey and len(lights) == 1
         acc1 = np.zeros(P) if scalar else None
+        has_uv = bool(np.any(planes.kind == UV))
 
         def on_hits(h: PlaneHits):
             S = self.hit_factor(planes, h, setup, counts, rng)
@@ -871,8 +877,8 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
                 scale *= 1.0 / (4.0 * np.pi)
             else:
                 scale *= med.phase_eval(-_dot(h.omega_l, h.omega_e))
-            is_uv = h.kind == UV
-            any_uv = bool(is_uv.any())
+            is_uv = h.kind == UV if has_uv else None
+            any_uv = has_uv and bool(is_uv.any())
             s_ref = np.where(is_uv, med.sigma_uv, med.sigma_bar) if any_uv else med.sigma_bar
             if any_uv:
                 scale = np.where(is_uv, scale / med.sigma_uv, scale)
