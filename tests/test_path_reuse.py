@@ -449,3 +449,14 @@ def test16_cosine_pdf_fast_path_matches_local_frames():
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-14)
         assert np.all(np.isfinite(a))
     assert rec.wi_delta.any()   # plastic's coating was sampled: own-only suffixes exercised
+    # The world-space eval shortcut equals transport.integrator.eval_bsdf_world lane by lane.
+    from transport.integrator import eval_bsdf_world
+    rng = np.random.default_rng(3)
+    m = 4000
+    ids = rng.integers(0, len(sc.bsdfs), m)
+    ns = cosine_dirs(rng, m) * rng.choice([-1.0, 1.0], (m, 1))
+    wi, wo = cosine_dirs(rng, m) * rng.choice([-1.0, 1.0], (m, 1)), cosine_dirs(rng, m)
+    fa, pa = fast.eval_pdf(ids, ns, wi, wo)
+    fb, pb = eval_bsdf_world(sc, ids, ns, wi, wo)
+    np.testing.assert_allclose(fa, fb, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(pa, pb, rtol=1e-12, atol=1e-15)

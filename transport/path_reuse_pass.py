@@ -372,9 +372,34 @@ class SceneBSDF:
         self._eval = eval_bsdf_world
         self.scene = scene
         self.pdf_kinds = np.array([_pdf_kind(b) for b in scene.bsdfs], np.int8)
+        # Reflectance of the cosine-only BSDFs (zeros elsewhere).
+        self._albedo = np.zeros((len(scene.bsdfs), 3))
+        for i, (b, k) in enumerate(zip(scene.bsdfs, self.pdf_kinds)):
+            if k == 1:
+                self._albedo[i] = b._colour("reflectance")
+            elif k == 2:
+                self._albedo[i] = b.front._colour("reflectance")
 
     def eval_pdf(self, ids, n_s, w_in, w_out):
-        return self._eval(self.scene, ids, n_s, w_in, w_out)
+        ids = np.asarray(ids)
+        if self.pdf_kinds is None or not len(ids):
+            return self._eval(self.scene, ids, n_s, w_in, w_out)
+        kind = self.pdf_kinds[ids]
+        fast = kind != 0
+        if not fast.any():
+            return self._eval(self.scene, ids, n_s, w_in, w_out)
+        # Diffuse / two-sided diffuse in world space: f·|cos θo| = R/π |cos θo|, pdf = |cos θo|/π.
+        f = np.zeros((len(ids), 3))
+        pdf = np.zeros(len(ids))
+        ci = np.einsum("ij,ij->i", n_s, w_in)
+        co = np.einsum("ij,ij->i", n_s, w_out)
+        ok = np.where(kind == 1, (ci > 0) & (co > 0), ci * co > 0) & fast
+        pdf[ok] = np.abs(co[ok]) / np.pi
+        f[ok] = self._albedo[ids[ok]] * pdf[ok][:, None]
+        if (~fast).any():
+            g = np.flatnonzero(~fast)
+            f[g], pdf[g] = self._eval(self.scene, ids[g], n_s[g], w_in[g], w_out[g])
+        return f, pdf
 
     def pdf(self, ids, n_s, w_in, w_out):
         return self._eval(self.scene, ids, n_s, w_in, w_out)[1]
@@ -404,7 +429,8 @@ def _pdf_kind(b) -> int:
     from .bsdfs import Diffuse, TwoSided
     if type(b) is Diffuse:
         return 1
-    if type(b) is TwoSided and type(b.front) is Diffuse and type(b.back) is Diffuse:
+    if (type(b) is TwoSided and type(b.front) is Diffuse and type(b.back) is Diffuse
+            and np.array_equal(b.front._colour("reflectance"), b.back._colour("reflectance"))):
         return 2
     return 0
 
