@@ -42,7 +42,7 @@ class PathSpaceFiltering(PathReuseRenderer):
 
     name = "psf"
     biased = True
-    version = "2"
+    version = "3"
 
     def __init__(self, *, max_neighbours: int = 32, normal_threshold: float = 0.95,
                  demodulate_albedo: bool = False, **options):

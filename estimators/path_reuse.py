@@ -447,7 +447,7 @@ class SMISPathReuse(PathReuseRenderer):
     baseline is :class:`baselines.path_space_filtering.PathSpaceFiltering`.
     """
 
-    version = "2"
+    version = "3"
     exact: bool = NotImplemented
 
     def __init__(self, *, chunk: int = 1 << 19, **options):
