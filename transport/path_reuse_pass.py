@@ -468,7 +468,7 @@ def _nee_split(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, smooth):
             q = ds.q[li][finite]
             nq = ds.nq[li][finite]
             has_n = np.any(nq != 0, axis=1)
-            q = np.where(has_n[:, None], spawn_q(q, nq, has_n, -wl[finite]), q)
+            q = np.where(has_n[:, None], _spawn_q(q, nq, has_n, -wl[finite]), q)
             occl[finite] = scene.tracer.occluded_between(pl[finite], ngl[finite], q, None)
         if (~finite).any():
             from .rays import spawn_offset
@@ -481,7 +481,7 @@ def _nee_split(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, smooth):
     return nee_wo, nee_w, rays
 
 
-def spawn_q(q, nq, has_n, d):
+def _spawn_q(q, nq, has_n, d):
     """Offset emitter points off their surface towards ``d`` (the same rule as ``shade_nee``)."""
     from .rays import spawn_offset
     return spawn_offset(q, np.where(has_n[:, None], nq, 1.0), d)
