@@ -6,26 +6,26 @@ peak resident memory is its own. Prints per method: wall time, CPU time (all thr
 machine shared with other work, CPU time / 2 estimates the idle 2-core wall time), the phase split (raster = candidate
 pixels + exact ray/plane tests, visibility = embreex shadow rays, shade = strategy weights and
 accumulation), the numbers of candidate pairs and plane hits, time per hit, and peak RSS. The extra
-cost of SMIS's k pdf evaluations per hit (k² per group of k planes) is the difference of its
-``shade`` time to the analytic baseline's.
+cost of SMIS's k pdf evaluations per hit (k² per group of k planes) is the difference of its CPU
+time to the analytic baseline's (same planes, same hits).
 
     .venv/bin/python benchmarks/bench_photon_planes.py [--scene scenes/photon_planes/pp_room.xml]
         [--res 256] [--planes 40960] [--methods pp_analytic,pp_smis_all_k2,...]
 
 Not a test; the acceptance target is < 30 s on 2 cores with bounded memory.
 
-Measured 2026-12-14 (commit bd60435+, 2 vCPU shared with other jobs: load 3-8, so wall times are
-inflated; the CPU time of all threads is the steadier number), 256², 40,960 planes, 1 spp:
+Measured 2026-12-14 (2 vCPU shared with other jobs, load 2-8, so wall times are inflated; the
+CPU time of all threads is the steadier number), 256², 40,960 planes, 1 spp:
 
-* ``pp_room.xml`` (σt 0.5, planes span the room): 227.6 M candidate pairs, 198.4 M plane hits.
-  pp_analytic 120 s wall / 92 s CPU (0.47 µs CPU per hit); pp_ualpha 71 s / 87 s; pp_dmis (150 M
-  hits) 89 s / 83 s; pp_smis_jacobian_k2 98 s / 118 s; pp_smis_all_k2 231 s / 139 s (0.70 µs per
-  hit); pp_smis_all_k4 199 s / 205 s (1.04 µs per hit). Peak RSS 240–340 MB.
-* ``pp_dense.xml`` (σt 2, shorter planes): 79.6 M candidates, 68.0 M hits. pp_analytic 23.3 s
-  wall / 30.5 s CPU; pp_smis_all_k2 33.6 s / 43.5 s. Peak RSS 231–244 MB.
+* ``pp_room.xml`` (σt 0.5, planes span the room): 227.6 M candidate pairs, 198.4 M plane hits
+  (~3000 per pixel). CPU s (wall s): pp_analytic 86 (86), pp_ualpha 87 (71), pp_dmis 83 (89, 150 M
+  hits), pp_smis_jacobian_k2 131 (187), pp_smis_all_k2 128 (213), pp_smis_all_k4 154 (266);
+  i.e. 0.43 µs of CPU per hit for the analytic weight, +0.22 µs (k = 2) and +0.34 µs (k = 4) for
+  SMIS's extra pdf evaluations. Peak RSS 240–320 MB.
+* ``pp_dense.xml`` (σt 2, shorter planes): 79.6 M candidates, 68.0 M hits. pp_analytic 30.5 s CPU
+  (23.3 s wall), pp_smis_all_k2 43.5 s CPU (33.6 s wall). Peak RSS 231–244 MB.
 
-The 30 s target holds for ``pp_dense`` (analytic) and not for ``pp_room``, whose ~3000 plane hits
-per pixel cost ~0.45 µs of CPU each (about 45–60 s on two idle cores).
+So the 30 s target holds for ``pp_dense`` and not for ``pp_room`` (about 45–60 s on two idle cores).
 """
 from __future__ import annotations
 
@@ -93,10 +93,10 @@ def main() -> None:
     if base:
         for r in rows:
             if r["method"].startswith("pp_smis"):
-                extra = r["phases"].get("shade", 0) - base["phases"].get("shade", 0)
-                print(f"{r['method']:22s} extra shade time vs pp_analytic: {extra:+.2f} s "
-                      f"({extra / max(r['plane_hits'], 1) * 1e9:+.1f} ns/hit), wall ratio "
-                      f"{r['wall_s'] / base['wall_s']:.2f}")
+                extra = r["cpu_s"] - base["cpu_s"]
+                print(f"{r['method']:22s} extra CPU time vs pp_analytic: {extra:+.2f} s "
+                      f"({extra / max(r['plane_hits'], 1) * 1e9:+.1f} ns/hit, x{r['cpu_s'] / base['cpu_s']:.2f}); "
+                      f"wall ratio {r['wall_s'] / base['wall_s']:.2f}")
     print(f"load at end {os.getloadavg()[0]:.2f}")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))

@@ -690,7 +690,7 @@ def _raster_candidates(planes: PlaneSet, view: CameraView, chunk: int, timer: Pa
         r0 = np.clip(np.floor(ymin[idx]), 0, H - 1).astype(np.int64)
         nrows = np.clip(np.floor(ymax[idx]), 0, H - 1).astype(np.int64) - r0 + 1
     # Chunk the (plane, row) pairs so that each chunk's candidate pixels stay bounded.
-    for a, b in _chunk_bounds(nrows, max(1, chunk // max(W, 1))):
+    for a, b in _chunk_bounds(nrows, max(1, chunk // 16)):     # rows are split again below
         with timer("raster"):
             owner, rows = _expand(r0[a:b], nrows[a:b])
             owner += a
