@@ -310,12 +310,20 @@ def test08_stiff_scenes_finite(case):
             assert r.counters["plane_hits"] > 0 and r.image.max() > 0, (case, name)
 
 
-@pytest.mark.parametrize("medium", ["chromatic", "hg"])
+@pytest.mark.parametrize("medium", ["chromatic", "hg", "two_lights"])
 def test08b_medium_variants_planes_vs_bruteforce(medium):
-    """σt = (0.3, 0.8, 1.6) — the per-channel path (T_c(t)/T̄(t), σ̄ = min σt) — and a
-    Henyey–Greenstein phase (g = 0.6): photon planes against the brute force."""
+    """σt = (0.3, 0.8, 1.6) — the per-channel path (T_c(t)/T̄(t), σ̄ = min σt) —, a
+    Henyey–Greenstein phase (g = 0.6) and two lights of different size and colour (uniform light
+    selection): photon planes against the brute force."""
     scene = _hand_scene(res=16)
-    if medium == "chromatic":
+    if medium == "two_lights":
+        o2 = np.array([0.4, 1.7, -0.6])
+        u2, v2 = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])     # u2 × v2 = -y: faces down
+        scene.rect_lights = scene.rect_lights + [RectLight(emitter=1, origin=o2, u=u2, v=v2, u_len=0.3, v_len=0.15,
+                                                           normal=np.cross(u2, v2),
+                                                           radiance=np.array([12.0, 4.0, 1.0]))]
+        scene.emitters = [object(), object()]
+    elif medium == "chromatic":
         scene.media = [HomogeneousMedium(id="m", sigma_t=np.array([0.3, 0.8, 1.6]),
                                          albedo=np.array([0.9, 0.7, 0.5]))]
     else:
