@@ -447,6 +447,28 @@ def test10_grazing_planes_finite():
             assert img.max() > 0, (kind, name)          # the rays do hit the plane
 
 
+def test10b_grazing_plane_is_shadowed():
+    """A plane at cos θ_l = 1e-5 from the light's plane, an occluder between the light and the hit:
+    the shadow test must still see the occluder (the light-end offset, 1.8e-4/cos θ_l = 18 along the
+    ray by the tracer's rule, is capped at half the segment), and without the occluder the hit is
+    lit. (An occluder in the half of such a segment next to the light is missed: planes that
+    grazing occur with probability (2·offset/t)² ≈ 1e-7.)"""
+    from transport.rays import Tracer
+    planes, setup = _single_plane_setup([1.0, 0.0, 1e-5], alpha_u=0.5)      # chord along v, ω_l ≈ +x
+    c = np.array([2.5, 0.5, 3.0])
+    view = _view([[0.0, 0.0, -1.0]], c=c)
+    light = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    wall = np.array([[2.0, -1, -1], [2.0, 2, -1], [2.0, 2, 1], [2.0, -1, 1]], float)   # 0.5 from the hit
+    F = np.array([[0, 1, 2], [0, 2, 3]])
+    lit = {}
+    for name, V, Fs in (("occluded", np.concatenate([light, wall]), np.concatenate([F, F + 4])),
+                        ("open", light, F)):
+        img = _method("pp_ualpha").gather_image(planes, setup, view, Tracer(V, Fs), {UALPHA: 1},
+                                                np.random.default_rng(0), exhaustive=True)
+        lit[name] = float(img.max())
+    assert lit["open"] > 0 and lit["occluded"] == 0.0, lit
+
+
 # ------------------------------------------------------------------------------------------------
 # 4. Media helpers and input validation
 # ------------------------------------------------------------------------------------------------

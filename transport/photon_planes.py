@@ -584,7 +584,8 @@ def gather_planes(planes: PlaneSet, lights: LightArrays, view: CameraView, trace
                             lights.origin + lights.u * lights.ul[:, None] + lights.v * lights.vl[:, None]], 1)
         mag = 1.0 + np.abs(corners).max(axis=(1, 2))                      # (L,) >= 1 + max|p_light|
         cos_l = np.abs(_dot(planes.omega_l, lights.n[planes.light]))
-        shadow_off = mag[planes.light] * RAY_EPSILON / np.maximum(cos_l, 1e-6)
+        delta = mag[planes.light] * RAY_EPSILON
+        shadow_off = np.stack([delta / np.maximum(cos_l, 1e-300), delta], axis=1)   # (N, 2)
     any_uv_plane = bool(np.any(planes.kind == UV))
     for own, pix in chunks:
         with timer("intersect"):
@@ -641,12 +642,17 @@ def _occluded(tracer, planes, pl, p_hit, aa, bb, t_ph, shadow_off, is_uv, lights
     ray needs no normalisation; it stops short of the light by (at least) the offset the tracer's
     own rule (``transport.rays.spawn_offset`` plus ``SHADOW_EPSILON``, as
     ``Tracer.occluded_between``) gives the light end: ``(1 + max|p|)·RAY_EPSILON / cos θ_l`` along
-    the ray, with ``max|p|`` bounded per light. ``UV`` planes (whose light point is off the plane)
-    use ``Tracer.occluded_between``."""
+    the ray, with ``max|p|`` bounded per light (capped for grazing planes, see below). ``UV`` planes
+    (whose light point is off the plane) use ``Tracer.occluded_between``."""
     from .rays import SHADOW_EPSILON
     occ = np.zeros(len(p_hit), bool)
     chord = slice(None) if is_uv is None else np.nonzero(~is_uv)[0]
-    tmax = t_ph[chord] * (1.0 - SHADOW_EPSILON) - shadow_off[pl[chord]]
+    off = shadow_off[pl[chord]]
+    # A grazing plane (cos θ_l → 0) would need an unbounded along-ray offset; cap it at half the
+    # segment (its far end then stays 0.5·t·cos θ_l off the light's plane, far above float32
+    # precision for any t that is not itself within the epsilon of the light).
+    off = np.minimum(off[:, 0], np.maximum(0.5 * t_ph[chord], off[:, 1]))
+    tmax = t_ph[chord] * (1.0 - SHADOW_EPSILON) - off
     ok = tmax > 0
     o_c = tracer.occluded(p_hit[chord], -planes.omega_l[pl[chord]], np.where(ok, tmax, 0.0))
     occ[chord] = o_c & ok           # within the epsilon of the light: visible
