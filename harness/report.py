@@ -29,7 +29,7 @@ log = logging.getLogger("cmis_bench.report")
 _TABLE_COLS = ["method", "role", "biased", "budget_kind", "budget_value", "seeds", "failed",
                "smape_mean", "smape_std", "baseline", "ratio_to_baseline", "samples_mean",
                "wall_time_mean", "wall_time_std", "time_per_sample_ms", "smape_chroma_mean",
-               "smape_chroma_std"]
+               "smape_chroma_std", "sample_unit"]
 
 
 def summarise(df):
@@ -54,8 +54,12 @@ def summarise(df):
             df[c] = np.nan
     ok = df[df["status"] == "ok"]
     keys = ["method", "budget_kind", "budget_value"]
+    if "sample_unit" not in df:
+        df["sample_unit"] = "spp"
+    df["sample_unit"] = df["sample_unit"].fillna("spp")
     meta = df.groupby("method").agg(role=("role", "first"), biased=("biased", "first"),
-                                    baseline_of=("baseline_of", "first"))
+                                    baseline_of=("baseline_of", "first"),
+                                    sample_unit=("sample_unit", "first"))
     agg = ok.groupby(keys).agg(seeds=("smape", "size"), smape_mean=("smape", "mean"),
                                smape_std=("smape", "std"), samples_mean=("samples", "mean"),
                                wall_time_mean=("wall_time", "mean"),
@@ -118,7 +122,6 @@ def _markdown_table(summary, title: str, note: str = "", *, chroma: bool = False
         s = summary[summary["budget_kind"] == kind]
         if s.empty:
             continue
-        unit = "spp" if kind == "samples" else "s"
         extra_head, extra_rule = (" chroma SMAPE |", "---|") if chroma else ("", "")
         lines += [f"## {head}", "",
                   "| budget | method | SMAPE (mean ± std) | × baseline |" + extra_head + " samples | time (s) | "
@@ -129,6 +132,7 @@ def _markdown_table(summary, title: str, note: str = "", *, chroma: bool = False
                      if isinstance(r["baseline"], str) and r["baseline"] != r["method"] else "–")
             seeds = f"{r['seeds']}" + (f" ({r['failed']} failed)" if r["failed"] else "")
             extra = (f" {_fmt(r['smape_chroma_mean'])} ± {_fmt(r['smape_chroma_std'])} |" if chroma else "")
+            unit = (r["sample_unit"] if isinstance(r["sample_unit"], str) else "spp") if kind == "samples" else "s"
             lines.append(f"| {r['budget_value']:g} {unit} | {_method_label(r['method'], r['biased'])} "
                          f"| {_fmt(r['smape_mean'])} ± {_fmt(r['smape_std'])} | {ratio} |{extra} "
                          f"{_fmt(r['samples_mean'], '.0f')} | {_fmt(r['wall_time_mean'], '.2f')} | "
@@ -196,12 +200,12 @@ def _plot_grid(df, store: ResultsStore, path: Path, title: str) -> bool:
     axes[0, 0].imshow(tonemap(ref))
     axes[0, 0].set_title("reference", fontsize=8)
     axes[1, 0].axis("off")
-    unit = "s" if kind == "seconds" else "spp"
     imgs = [store.load_image(k) for k in ok["key"]]
     errs = [_smape_map(ref, img) for img in imgs]
     vmax = max(max(float(np.percentile(e, 99)) for e in errs), 1e-3)  # one scale for all maps
     for i, ((_, r), img, err) in enumerate(zip(ok.iterrows(), imgs, errs), start=1):
         label = _method_label(r["method"], bool(r["biased"]))
+        unit = "s" if kind == "seconds" else (r.get("sample_unit") if isinstance(r.get("sample_unit"), str) else "spp")
         axes[0, i].imshow(tonemap(img))
         axes[0, i].set_title(f"{label}\n{r['budget_value']:g} {unit}, SMAPE {r['smape']:.4f}",
                              fontsize=7)
@@ -303,7 +307,8 @@ def _write_index(results_dir: Path, summary, profile: str, df) -> Path:
                   "| application | scene | budget | method | SMAPE (mean ± std) | × baseline | "
                   "samples | seeds |", "|---|---|---|---|---|---|---|---|"]
         for _, r in summary.iterrows():
-            unit = "spp" if r["budget_kind"] == "samples" else "s"
+            unit = ((r["sample_unit"] if isinstance(r["sample_unit"], str) else "spp")
+                    if r["budget_kind"] == "samples" else "s")
             link = f"[{r['scene']}]({r['application']}/{r['scene']}/table.md)"
             ratio = (_fmt(r["ratio_to_baseline"], ".3f")
                      if isinstance(r["baseline"], str) and r["baseline"] != r["method"] else "–")

@@ -523,6 +523,9 @@ def _init_worker(core_queue, pin: bool) -> None:
     global _CORE
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
+    # Jobs already run one per worker: a render must not fan out over the cores again
+    # (transport.parallel reads this).
+    os.environ["CMIS_WORKERS"] = "1"
     if pin and core_queue is not None:
         _CORE = core_queue.get()
         try:

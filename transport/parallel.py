@@ -5,7 +5,8 @@ schedule. Threads are cheap and share the scene, but numpy work between Embree c
 for its many small operations; forked workers scale across cores without it. A forked worker
 inherits the scene at pool creation (no pickling) and rebuilds its own Embree scene lazily.
 
-``CMIS_PARALLEL=threads|processes`` and ``CMIS_WORKERS=N`` choose the default; the harness sets
+``CMIS_PARALLEL=threads|processes`` (default: processes where ``fork`` exists) and
+``CMIS_WORKERS=N`` choose the default; the harness sets
 ``CMIS_WORKERS=1`` inside a job when it runs one job per core.
 """
 from __future__ import annotations
@@ -33,7 +34,10 @@ def default_workers() -> int:
 
 
 def default_mode() -> str:
-    mode = os.environ.get("CMIS_PARALLEL", "threads")
+    # Forked workers where the platform has fork: measured 0.41 vs 0.25 Msamples/s for threads on
+    # 2 cores (benchmarks/bench_pt.py, Cornell box 256², idle machine).
+    fallback = "processes" if "fork" in mp.get_all_start_methods() else "threads"
+    mode = os.environ.get("CMIS_PARALLEL", fallback)
     if mode not in ("threads", "processes"):
         raise ValueError(f"CMIS_PARALLEL must be 'threads' or 'processes', got {mode!r}")
     return mode
