@@ -101,6 +101,33 @@ def _pdf_local(bsdf, ids, wi_l, wo_l):
     return out
 
 
+def _technique_pdf_area(rec, kk, Dn, dn2, bn, bsdf, kinds, cos_i_rec, frame, wo_loc):
+    """Area-measure pdf that prefix ``kk`` generates suffix vertex ``z`` (one SMIS denominator term).
+
+    ``Dn = z - x_k`` (unnormalised), ``dn2 = |Dn|²``, ``bn = |m_z · Dn|`` (the cosine at z times the
+    distance). Diffuse-like BSDFs (``kinds`` 1: one-sided cosine, 2: two-sided) use the closed form
+    ``cos_k |m·ω| / (π d²)`` without normalising directions; every other BSDF evaluates its pdf in
+    the local frame of ``x_k``.
+    """
+    qv = np.zeros(len(kk))
+    kind = kinds[rec.bsdf[kk]] if kinds is not None else np.zeros(len(kk), np.int8)
+    inv = 1.0 / (np.pi * np.where(dn2 > 0, dn2, np.inf) ** 2)
+    if np.any(kind != 0):
+        a = np.einsum("ij,ij->i", Dn, rec.n_s[kk])
+        ci = cos_i_rec[kk]
+        qv = np.where(kind == 1, np.where((ci > 0) & (a > 0), a, 0.0),
+                      np.where(ci * a > 0, np.abs(a), 0.0)) * bn * inv
+    gen = np.flatnonzero(kind == 0)
+    if len(gen):
+        kg = kk[gen]
+        dist = np.sqrt(dn2[gen])
+        safe = np.where(dist > 0, dist, 1.0)
+        w_loc = np.einsum("mij,mj->mi", frame[kg], Dn[gen] / safe[:, None])
+        pdf_k = _pdf_local(bsdf, rec.bsdf[kg], wo_loc[kg], w_loc)
+        qv[gen] = np.where(dist > 0, pdf_k * bn[gen] / safe / np.where(dist > 0, dn2[gen], 1.0), 0.0)
+    return qv
+
+
 def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
                   occluded=None, chunk: int = 1 << 19, counters: dict | None = None) -> np.ndarray:
     """SMIS estimate of the indirect radiance leaving each ``x_i`` towards its camera (eq. 17).
@@ -225,25 +252,7 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
         nf = np.flatnonzero(need)
         if len(nf):
             kk = kf[nf]
-            Dn = D[nf]
-            dn2 = d2[nf]
-            bn = np.abs(b[nf])
-            qv = np.zeros(len(nf))
-            kind = kinds[rec.bsdf[kk]] if kinds is not None else np.zeros(len(nf), np.int8)
-            inv = 1.0 / (np.pi * np.where(dn2 > 0, dn2, np.inf) ** 2)
-            if np.any(kind != 0):
-                a = np.einsum("ij,ij->i", Dn, rec.n_s[kk])
-                ci = cos_i_rec[kk]
-                qv = np.where(kind == 1, np.where((ci > 0) & (a > 0), a, 0.0),
-                              np.where(ci * a > 0, np.abs(a), 0.0)) * bn * inv
-            gen = np.flatnonzero(kind == 0)
-            if len(gen):
-                kg = kk[gen]
-                dist = np.sqrt(dn2[gen])
-                safe = np.where(dist > 0, dist, 1.0)
-                w_loc = np.einsum("mij,mj->mi", frame[kg], Dn[gen] / safe[:, None])
-                pdf_k = _pdf_local(bsdf, rec.bsdf[kg], wo_loc[kg], w_loc)
-                qv[gen] = np.where(dist > 0, pdf_k * bn[gen] / safe / np.where(dist > 0, dn2[gen], 1.0), 0.0)
+            qv = _technique_pdf_area(rec, kk, D[nf], d2[nf], np.abs(b[nf]), bsdf, kinds, cos_i_rec, frame, wo_loc)
             cnt["smis_pdf_evals"] += len(nf)
             if exact:
                 test = np.flatnonzero(qv > 0)
@@ -354,25 +363,8 @@ def smis_indirect_groups(rec: ReuseVertices, M: np.ndarray, bsdf, *, exact: bool
         nb, nc, na = np.nonzero(need)
         if len(nb):
             kk = Mg[nb, nc]
-            Dn = D[nb, nc, na]
-            dn2 = d2[nb, nc, na]
-            bn = np.abs(bdot[nb, nc, na])
-            inv = 1.0 / (np.pi * np.where(dn2 > 0, dn2, np.inf) ** 2)
-            kind = kinds[rec.bsdf[kk]] if kinds is not None else np.zeros(len(kk), np.int8)
-            qv = np.zeros(len(kk))
-            if np.any(kind != 0):
-                a = np.einsum("ij,ij->i", Dn, rec.n_s[kk])
-                ci = cos_i_rec[kk]
-                qv = np.where(kind == 1, np.where((ci > 0) & (a > 0), a, 0.0),
-                              np.where(ci * a > 0, np.abs(a), 0.0)) * bn * inv
-            gen = np.flatnonzero(kind == 0)
-            if len(gen):
-                kg = kk[gen]
-                dist = np.sqrt(dn2[gen])
-                safe = np.where(dist > 0, dist, 1.0)
-                w_loc = np.einsum("mij,mj->mi", frame[kg], Dn[gen] / safe[:, None])
-                pdf_k = _pdf_local(bsdf, rec.bsdf[kg], wo_loc[kg], w_loc)
-                qv[gen] = np.where(dist > 0, pdf_k * bn[gen] / safe / np.where(dist > 0, dn2[gen], 1.0), 0.0)
+            qv = _technique_pdf_area(rec, kk, D[nb, nc, na], d2[nb, nc, na], np.abs(bdot[nb, nc, na]), bsdf,
+                                     kinds, cos_i_rec, frame, wo_loc)
             cnt["smis_pdf_evals"] += len(kk)
             if exact:
                 test = np.flatnonzero(qv > 0)
