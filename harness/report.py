@@ -29,7 +29,7 @@ log = logging.getLogger("cmis_bench.report")
 _TABLE_COLS = ["method", "role", "biased", "budget_kind", "budget_value", "seeds", "failed",
                "smape_mean", "smape_std", "baseline", "ratio_to_baseline", "samples_mean",
                "wall_time_mean", "wall_time_std", "time_per_sample_ms", "smape_chroma_mean",
-               "smape_chroma_std", "sample_unit"]
+               "smape_chroma_std", "sample_unit", "budget_unit"]
 
 
 def summarise(df):
@@ -57,6 +57,9 @@ def summarise(df):
     if "sample_unit" not in df:
         df["sample_unit"] = "spp"
     df["sample_unit"] = df["sample_unit"].fillna("spp")
+    # A scene's budgets are in one unit (its manifest's); a method that converts them (e.g. the
+    # brute-force reference renders 64 planes' worth per spp) still reports its own samples.
+    budget_unit = df["sample_unit"].mode().iloc[0]
     meta = df.groupby("method").agg(role=("role", "first"), biased=("biased", "first"),
                                     baseline_of=("baseline_of", "first"),
                                     sample_unit=("sample_unit", "first"))
@@ -95,6 +98,7 @@ def summarise(df):
 
     out["ratio_to_baseline"] = out.apply(ratio, axis=1)
     out["biased"] = out["biased"].fillna(False).astype(bool)
+    out["budget_unit"] = budget_unit
     out = out.sort_values(["budget_kind", "budget_value", "method"],
                           key=lambda s: s.map({"samples": 0, "seconds": 1}) if s.name == "budget_kind"
                           else s)
@@ -132,7 +136,7 @@ def _markdown_table(summary, title: str, note: str = "", *, chroma: bool = False
                      if isinstance(r["baseline"], str) and r["baseline"] != r["method"] else "–")
             seeds = f"{r['seeds']}" + (f" ({r['failed']} failed)" if r["failed"] else "")
             extra = (f" {_fmt(r['smape_chroma_mean'])} ± {_fmt(r['smape_chroma_std'])} |" if chroma else "")
-            unit = (r["sample_unit"] if isinstance(r["sample_unit"], str) else "spp") if kind == "samples" else "s"
+            unit = r["budget_unit"] if kind == "samples" else "s"
             lines.append(f"| {r['budget_value']:g} {unit} | {_method_label(r['method'], r['biased'])} "
                          f"| {_fmt(r['smape_mean'])} ± {_fmt(r['smape_std'])} | {ratio} |{extra} "
                          f"{_fmt(r['samples_mean'], '.0f')} | {_fmt(r['wall_time_mean'], '.2f')} | "
@@ -200,12 +204,14 @@ def _plot_grid(df, store: ResultsStore, path: Path, title: str) -> bool:
     axes[0, 0].imshow(tonemap(ref))
     axes[0, 0].set_title("reference", fontsize=8)
     axes[1, 0].axis("off")
+    units = ok["sample_unit"].dropna() if "sample_unit" in ok else []
+    budget_unit = units.mode().iloc[0] if len(units) else "spp"
     imgs = [store.load_image(k) for k in ok["key"]]
     errs = [_smape_map(ref, img) for img in imgs]
     vmax = max(max(float(np.percentile(e, 99)) for e in errs), 1e-3)  # one scale for all maps
     for i, ((_, r), img, err) in enumerate(zip(ok.iterrows(), imgs, errs), start=1):
         label = _method_label(r["method"], bool(r["biased"]))
-        unit = "s" if kind == "seconds" else (r.get("sample_unit") if isinstance(r.get("sample_unit"), str) else "spp")
+        unit = "s" if kind == "seconds" else budget_unit
         axes[0, i].imshow(tonemap(img))
         axes[0, i].set_title(f"{label}\n{r['budget_value']:g} {unit}, SMAPE {r['smape']:.4f}",
                              fontsize=7)
@@ -307,8 +313,7 @@ def _write_index(results_dir: Path, summary, profile: str, df) -> Path:
                   "| application | scene | budget | method | SMAPE (mean ± std) | × baseline | "
                   "samples | seeds |", "|---|---|---|---|---|---|---|---|"]
         for _, r in summary.iterrows():
-            unit = ((r["sample_unit"] if isinstance(r["sample_unit"], str) else "spp")
-                    if r["budget_kind"] == "samples" else "s")
+            unit = r["budget_unit"] if r["budget_kind"] == "samples" else "s"
             link = f"[{r['scene']}]({r['application']}/{r['scene']}/table.md)"
             ratio = (_fmt(r["ratio_to_baseline"], ".3f")
                      if isinstance(r["baseline"], str) and r["baseline"] != r["method"] else "–")
