@@ -18,7 +18,7 @@ from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 __all__ = ["run_blocks", "default_workers", "default_mode", "shutdown"]
 
 _THREADS: dict[int, ThreadPoolExecutor] = {}
-_PROCS: dict[int, tuple] = {}        # 0 -> (scene, executor, workers)
+_PROCS: dict[int, tuple] = {}        # 0 -> (scene, executor, workers, cached attribute names)
 _WORKER_SCENE = None
 
 
@@ -71,13 +71,16 @@ def run_blocks(scene, fn, arg_list, *, workers: int | None = None, mode: str | N
         return [f.result() for f in [pool.submit(fn, scene, *args) for args in arg_list]]
     # One process pool at a time, bound to the scene it was forked with (a sweep moves on to the
     # next scene and the old workers go away).
+    # Workers are re-forked when the scene has gained cached data since (e.g. its spectral view),
+    # so they never have to build it themselves.
+    cached = frozenset(k for k, v in scene.__dict__.items() if v is not None)
     entry = _PROCS.get(0)
-    if entry is None or entry[0] is not scene or entry[2] != workers:
+    if entry is None or entry[0] is not scene or entry[2] != workers or entry[3] != cached:
         if entry is not None:
             entry[1].shutdown(cancel_futures=True)
         ex = ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"), initializer=_init_worker,
                                  initargs=(scene,))
-        entry = _PROCS[0] = (scene, ex, workers)
+        entry = _PROCS[0] = (scene, ex, workers, cached)
     return [f.result() for f in [entry[1].submit(_call, fn, args) for args in arg_list]]
 
 
@@ -85,6 +88,6 @@ def shutdown():
     for pool in _THREADS.values():
         pool.shutdown()
     _THREADS.clear()
-    for _, ex, _ in _PROCS.values():
+    for _, ex, *_ in _PROCS.values():
         ex.shutdown(cancel_futures=True)
     _PROCS.clear()

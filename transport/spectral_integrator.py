@@ -37,7 +37,8 @@ import numpy as np
 
 from .emitters import AreaEmitter, PointEmitter
 from .errors import SceneError, UnsupportedPluginError
-from .integrator import BLOCK_PIXELS, block_pool, camera_rays
+from .integrator import BLOCK_PIXELS, camera_rays
+from .parallel import run_blocks
 from .progressive import ProgressiveRenderer
 from .rays import SHADOW_EPSILON, spawn_offset
 from .sampling import build_frame, dot, power_heuristic, to_local, to_world
@@ -702,6 +703,13 @@ def _render_block(scene, view, strategy, sampler, items, n_pix, seed_seq):
     return pixels, rgb, stats
 
 
+def _render_block_of_strategy(scene, strategy, items, n_pix, seed_seq):
+    """A block for :func:`transport.parallel.run_blocks`: the view and sampler come from the scene
+    (cached on it, so forked workers inherit them instead of unpickling them per block)."""
+    view = spectral_view(scene)
+    return _render_block(scene, view, strategy, strategy.sampler(view), items, n_pix, seed_seq)
+
+
 def render_spectral_pass(scene, strategy: WavelengthStrategy, seed_seq: np.random.SeedSequence,
                          spp: int = 1):
     """One pass of spectral path tracing: ``spp`` paths per pixel; returns ``(image (H,W,3), stats)``.
@@ -709,8 +717,7 @@ def render_spectral_pass(scene, strategy: WavelengthStrategy, seed_seq: np.rando
     Paths are cut into fixed blocks (fewer paths per block when C is large, to bound memory), each
     with its own stream from ``seed_seq.spawn``, so the image does not depend on thread scheduling.
     """
-    view = spectral_view(scene)
-    sampler = strategy.sampler(view)
+    spectral_view(scene)  # build (and cache on the scene) before any worker forks
     W, H = scene.camera.width, scene.camera.height
     n_pix = W * H
     n_items = n_pix * spp
@@ -719,13 +726,12 @@ def render_spectral_pass(scene, strategy: WavelengthStrategy, seed_seq: np.rando
     children = seed_seq.spawn(len(starts))
     scene.tracer
     scene.emitter_set
-    futs = [block_pool().submit(_render_block, scene, view, strategy, sampler,
-                                np.arange(a, min(a + block, n_items)), n_pix, ss)
-            for a, ss in zip(starts, children)]
+    results = run_blocks(scene, _render_block_of_strategy,
+                         [(strategy, np.arange(a, min(a + block, n_items)), n_pix, ss)
+                          for a, ss in zip(starts, children)])
     img = np.zeros((3, n_pix))
     stats = SpectralPathStats()
-    for f in futs:
-        pixels, rgb, st = f.result()
+    for pixels, rgb, st in results:
         for c in range(3):
             img[c] += np.bincount(pixels, weights=rgb[:, c], minlength=n_pix)
         stats.add(st)
