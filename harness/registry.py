@@ -15,6 +15,19 @@ APPLICATIONS = ("pt", "path_reuse", "spectral", "photon_planes")
 
 
 @dataclass(frozen=True)
+class LazyFactory:
+    """``LazyFactory("estimators.spectral", "SpectralSMIS")(**options)`` imports the class only when
+    a method is made, so importing the registry does not import the transport core; it pickles by
+    value (two strings), so specs travel to any worker."""
+
+    module: str
+    cls: str
+
+    def __call__(self, **options):
+        return getattr(importlib.import_module(self.module), self.cls)(**options)
+
+
+@dataclass(frozen=True)
 class MethodSpec:
     """A registered method.
 

@@ -9,28 +9,12 @@ O(K²) pdfs and shadow rays per pixel). The manifest ``scenes/path_reuse.toml`` 
 """
 from __future__ import annotations
 
-from harness.registry import MethodSpec, register
-
-
-def _psf(**options):
-    from baselines.path_space_filtering import PathSpaceFiltering
-    return PathSpaceFiltering(**options)
-
-
-def _smis_practical(**options):
-    from estimators.path_reuse import SMISPractical
-    return SMISPractical(**options)
-
-
-def _smis_exact(**options):
-    from estimators.path_reuse import SMISExact
-    return SMISExact(**options)
-
+from harness.registry import LazyFactory, MethodSpec, register
 
 PSF = register(MethodSpec(
     name="psf",
     application="path_reuse",
-    factory=_psf,
+    factory=LazyFactory("baselines.path_space_filtering", "PathSpaceFiltering"),
     biased=True,
     requires=frozenset({"surfaces"}),
     role="baseline",
@@ -41,7 +25,7 @@ PSF = register(MethodSpec(
 SMIS_PRACTICAL = register(MethodSpec(
     name="smis_practical",
     application="path_reuse",
-    factory=_smis_practical,
+    factory=LazyFactory("estimators.path_reuse", "SMISPractical"),
     biased=True,
     requires=frozenset({"surfaces"}),
     role="ours",
@@ -52,7 +36,7 @@ SMIS_PRACTICAL = register(MethodSpec(
 SMIS_EXACT = register(MethodSpec(
     name="smis_exact",
     application="path_reuse",
-    factory=_smis_exact,
+    factory=LazyFactory("estimators.path_reuse", "SMISExact"),
     biased=False,
     requires=frozenset({"surfaces"}),
     role="ours",
@@ -61,20 +45,12 @@ SMIS_EXACT = register(MethodSpec(
 ))
 
 
-def _smis_practical_groups(**options):
-    from estimators.path_reuse import SMISPracticalGroups
-    return SMISPracticalGroups(**options)
-
-
-def _smis_exact_groups(**options):
-    from estimators.path_reuse import SMISExactGroups
-    return SMISExactGroups(**options)
 
 
 SMIS_PRACTICAL_GROUPS = register(MethodSpec(
     name="smis_practical_groups",
     application="path_reuse",
-    factory=_smis_practical_groups,
+    factory=LazyFactory("estimators.path_reuse", "SMISPracticalGroups"),
     biased=True,
     requires=frozenset({"surfaces"}),
     role="ours",
@@ -85,7 +61,7 @@ SMIS_PRACTICAL_GROUPS = register(MethodSpec(
 SMIS_EXACT_GROUPS = register(MethodSpec(
     name="smis_exact_groups",
     application="path_reuse",
-    factory=_smis_exact_groups,
+    factory=LazyFactory("estimators.path_reuse", "SMISExactGroups"),
     biased=False,
     requires=frozenset({"surfaces"}),
     role="ours",

@@ -8,17 +8,9 @@ orientations, with Jacobian-only pdfs and with the exact pdfs. ``ss_bruteforce``
 """
 from __future__ import annotations
 
-from harness.registry import MethodSpec, register
+from harness.registry import LazyFactory, MethodSpec, register
 
 REQUIRES = frozenset({"medium", "rect_light"})
-
-
-def _lazy(module: str, cls: str):
-    def factory(**options):
-        import importlib
-        return getattr(importlib.import_module(module), cls)(**options)
-    factory.__name__ = f"make_{cls}"
-    return factory
 
 
 _METHODS = [
@@ -42,6 +34,6 @@ _METHODS = [
      "budgets in planes are converted to spp at 64 planes per spp"),
 ]
 
-SPECS = [register(MethodSpec(name=name, application="photon_planes", factory=_lazy(mod, cls), biased=False,
+SPECS = [register(MethodSpec(name=name, application="photon_planes", factory=LazyFactory(mod, cls), biased=False,
                              requires=REQUIRES, role=role, baseline_of=base, options=opts, description=desc))
          for name, mod, cls, role, base, opts, desc in _METHODS]

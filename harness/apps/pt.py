@@ -5,19 +5,13 @@ on is the manifest's business, not the registry's.
 """
 from __future__ import annotations
 
-from harness.registry import MethodSpec, register
-
-
-def _path_tracer(**options):
-    """Lazy factory: importing the registry does not import the transport core."""
-    from baselines.pt import PathTracer
-    return PathTracer(**options)
+from harness.registry import LazyFactory, MethodSpec, register
 
 
 PT = register(MethodSpec(
     name="pt",
     application="pt",
-    factory=_path_tracer,
+    factory=LazyFactory("baselines.pt", "PathTracer"),
     biased=False,
     requires=frozenset(),
     role="baseline",

@@ -5,15 +5,7 @@ and ours *SMIS* (stratified), *SMIS_i* (independent) and *CMIS* (brute force ove
 """
 from __future__ import annotations
 
-from harness.registry import MethodSpec, register
-
-
-def _lazy(module: str, cls: str):
-    def factory(**options):
-        import importlib
-        return getattr(importlib.import_module(module), cls)(**options)
-    factory.__name__ = f"make_{cls}"
-    return factory
+from harness.registry import LazyFactory, MethodSpec, register
 
 
 _METHODS = [
@@ -31,6 +23,6 @@ _METHODS = [
      "brute-force CMIS: marginal over 512 stratified wavelengths"),
 ]
 
-SPECS = [register(MethodSpec(name=name, application="spectral", factory=_lazy(mod, cls), biased=False,
+SPECS = [register(MethodSpec(name=name, application="spectral", factory=LazyFactory(mod, cls), biased=False,
                              requires=frozenset(), role=role, baseline_of=base, description=desc))
          for name, mod, cls, role, base, desc in _METHODS]
