@@ -30,7 +30,7 @@ from .rays import spawn_offset
 from .sampling import build_frame, dot, max3, power_heuristic, to_local, to_world
 
 __all__ = ["camera_rays", "shade_nee", "sample_bsdf_world", "trace_paths", "render_pt_pass",
-           "PathStats", "eval_bsdf_world", "pdf_bsdf_world"]
+           "PathStats", "eval_bsdf_world"]
 
 BLOCK_PIXELS = 16384  # paths per block: bounded memory, and two blocks in flight keep both cores busy
 
@@ -85,10 +85,6 @@ def eval_bsdf_world(scene, bsdf_ids, ns, wi_world, wo_world, *, frame=None):
         f[lanes] = bsdf.eval(wi[lanes], wo[lanes])
         pdf[lanes] = bsdf.pdf(wi[lanes], wo[lanes])
     return f, pdf
-
-
-def pdf_bsdf_world(scene, bsdf_ids, ns, wi_world, wo_world):
-    return eval_bsdf_world(scene, bsdf_ids, ns, wi_world, wo_world)[1]
 
 
 def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = True, active=None, frame=None):
@@ -318,14 +314,3 @@ def render_pt_pass(scene, seed_seq: np.random.SeedSequence, spp: int = 1, *, wor
             img[c] += np.bincount(pixels, weights=L[:, c], minlength=n_pix)
         stats.add(st)
     return (img.T / spp).reshape(H, W, 3), stats
-
-
-def block_pool():
-    """The shared thread pool for pixel blocks (one thread per core); see :mod:`transport.parallel`."""
-    from . import parallel
-    workers = parallel.default_workers()
-    pool = parallel._THREADS.get(workers)
-    if pool is None:
-        from concurrent.futures import ThreadPoolExecutor
-        pool = parallel._THREADS[workers] = ThreadPoolExecutor(workers)
-    return pool

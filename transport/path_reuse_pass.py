@@ -672,20 +672,20 @@ def _concat(parts, n):
 def trace_reuse_pass(scene, seed_seq: np.random.SeedSequence, *, block: int = 16384):
     """Pass 1: one path per pixel; returns ``(ReuseVertices (W·H rows, row-major), PathStats)``.
 
-    Pixel blocks get independent child streams (``seed_seq.spawn``) and run on the shared
-    two-thread pool, so the records do not depend on the thread schedule.
+    Pixel blocks get independent child streams (``seed_seq.spawn``) and run on
+    :func:`transport.parallel.run_blocks` (threads or forked workers), so the records do not depend
+    on the schedule.
     """
-    from .integrator import block_pool, PathStats
+    from .integrator import PathStats
+    from .parallel import run_blocks
     n_pix = scene.camera.width * scene.camera.height
     starts = list(range(0, n_pix, block))
     children = seed_seq.spawn(len(starts))
-    scene.tracer
     scene.emitter_set
-    futs = [block_pool().submit(_trace_block, scene, np.arange(a, min(a + block, n_pix)), ss)
-            for a, ss in zip(starts, children)]
+    results = run_blocks(scene, _trace_block,
+                         [(np.arange(a, min(a + block, n_pix)), ss) for a, ss in zip(starts, children)])
     parts, stats = [], PathStats()
-    for f in futs:
-        r, st = f.result()
+    for r, st in results:
         parts.append(r)
         stats.add(st)
     rec = _concat(parts, n_pix)

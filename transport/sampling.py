@@ -61,12 +61,10 @@ def square_to_cosine_hemisphere(u):
     y = 2.0 * u[:, 1] - 1.0
     ax, ay = np.abs(x), np.abs(y)
     use_x = ax > ay
-    safe = np.where((ax == 0) & (ay == 0), 1.0, 1.0)
     r = np.where(use_x, x, y)
     with np.errstate(divide="ignore", invalid="ignore"):
         phi = np.where(use_x, (np.pi / 4) * (y / np.where(x == 0, 1.0, x)),
                        np.pi / 2 - (np.pi / 4) * (x / np.where(y == 0, 1.0, y)))
-    r = r * safe
     dx, dy = r * np.cos(phi), r * np.sin(phi)
     z = np.sqrt(np.maximum(0.0, 1.0 - dx * dx - dy * dy))
     return np.stack([dx, dy, z], axis=1)
