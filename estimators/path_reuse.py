@@ -101,6 +101,23 @@ def _pdf_local(bsdf, ids, wi_l, wo_l):
     return out
 
 
+def _pair_terms(rec, pi, pj, own, w_ij, bsdf, exact):
+    """Numerator factors of query ``pi`` reusing suffix ``pj`` along ``w_ij``: the query's BSDF
+    ``f_i`` (stored for its own suffix, evaluated otherwise) and the suffix radiance ``R`` (stored,
+    or, in the exact variant, re-evaluated for the new incoming direction at z)."""
+    f_i = np.empty((len(pi), 3))
+    f_i[own] = rec.f_wi[pi[own]]
+    if (~own).any():
+        f_i[~own] = bsdf.eval_pdf(rec.bsdf[pi[~own]], rec.n_s[pi[~own]], rec.wo[pi[~own]], w_ij[~own])[0]
+    if not exact:
+        return f_i, rec.L_hat[pj]
+    R = np.empty((len(pi), 3))
+    R[own] = rec.L_hat[pj[own]]
+    if (~own).any():
+        R[~own] = suffix_radiance(rec, pj[~own], -w_ij[~own], bsdf.eval_pdf)
+    return f_i, R
+
+
 def _technique_pdf_area(rec, kk, Dn, dn2, bn, bsdf, kinds, cos_i_rec, frame, wo_loc):
     """Area-measure pdf that prefix ``kk`` generates suffix vertex ``z`` (one SMIS denominator term).
 
@@ -204,18 +221,8 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
         w_ij, d2_ij = _normalize_rows(rec.z[pj] - rec.x[pi])
         w_ij[own] = rec.wi[pi[own]]
         d2_ij[own] = rec.t[pi[own]] ** 2
-        f_i = np.empty((len(pi), 3))
-        f_i[own] = rec.f_wi[pi[own]]
-        if (~own).any():
-            f_i[~own] = bsdf.eval_pdf(rec.bsdf[pi[~own]], rec.n_s[pi[~own]], rec.wo[pi[~own]], w_ij[~own])[0]
+        f_i, R = _pair_terms(rec, pi, pj, own, w_ij, bsdf, exact)
         c_ij = np.einsum("ij,ij->i", rec.z_ng[pj], w_ij)
-        if exact:
-            R = np.empty((len(pi), 3))
-            R[own] = rec.L_hat[pj[own]]
-            if (~own).any():
-                R[~own] = suffix_radiance(rec, pj[~own], -w_ij[~own], bsdf.eval_pdf)
-        else:
-            R = rec.L_hat[pj]
         num = f_i * (np.abs(c_ij) / np.where(d2_ij > 0, d2_ij, np.inf))[:, None] * R
         live = np.any(num != 0, axis=1)
         pi, pj, own, num, c_ij = pi[live], pj[live], own[live], num[live], c_ij[live]
@@ -393,17 +400,7 @@ def smis_indirect_groups(rec: ReuseVertices, M: np.ndarray, bsdf, *, exact: bool
         d2o = d2[pb[~own], pc[~own], pa[~own]]
         w_ij[~own] = Do / np.sqrt(np.where(d2o > 0, d2o, 1.0))[:, None]
         d2_ij[~own] = d2o
-        f_i = np.empty((len(pi), 3))
-        f_i[own] = rec.f_wi[pi[own]]
-        if (~own).any():
-            f_i[~own] = bsdf.eval_pdf(rec.bsdf[pi[~own]], rec.n_s[pi[~own]], rec.wo[pi[~own]], w_ij[~own])[0]
-        if exact:
-            R = np.empty((len(pi), 3))
-            R[own] = rec.L_hat[pj[own]]
-            if (~own).any():
-                R[~own] = suffix_radiance(rec, pj[~own], -w_ij[~own], bsdf.eval_pdf)
-        else:
-            R = rec.L_hat[pj]
+        f_i, R = _pair_terms(rec, pi, pj, own, w_ij, bsdf, exact)
         c_ij = np.abs(np.einsum("ij,ij->i", rec.z_ng[pj], w_ij))
         dd = den[pb, pa]
         good = dd > 0

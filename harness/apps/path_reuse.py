@@ -11,61 +11,25 @@ from __future__ import annotations
 
 from harness.registry import LazyFactory, MethodSpec, register
 
-PSF = register(MethodSpec(
-    name="psf",
-    application="path_reuse",
-    factory=LazyFactory("baselines.path_space_filtering", "PathSpaceFiltering"),
-    biased=True,
-    requires=frozenset({"surfaces"}),
-    role="baseline",
-    description="path space filtering (Keller et al. 2014): masked neighbour average of path "
-                "contributions, r = r0 n^-alpha, normal >= 0.95, same material",
-))
+REQUIRES = frozenset({"surfaces"})
 
-SMIS_PRACTICAL = register(MethodSpec(
-    name="smis_practical",
-    application="path_reuse",
-    factory=LazyFactory("estimators.path_reuse", "SMISPractical"),
-    biased=True,
-    requires=frozenset({"surfaces"}),
-    role="ours",
-    baseline_of="psf",
-    description="SMIS path reuse (eq. 17), practical: visibility assumed, suffix BSDF reused (biased)",
-))
+# name, module, class, biased, role, baseline_of, description
+_METHODS = [
+    ("psf", "baselines.path_space_filtering", "PathSpaceFiltering", True, "baseline", None,
+     "path space filtering (Keller et al. 2014): masked neighbour average of path contributions, "
+     "r = r0 n^-alpha, normal >= 0.95, same material"),
+    ("smis_practical", "estimators.path_reuse", "SMISPractical", True, "ours", "psf",
+     "SMIS path reuse (eq. 17), practical: visibility assumed, suffix BSDF reused (biased)"),
+    ("smis_exact", "estimators.path_reuse", "SMISExact", False, "ours", "psf",
+     "SMIS path reuse (eq. 17), exact: shadow rays for every term, true suffix BSDF (unbiased)"),
+    ("smis_practical_groups", "estimators.path_reuse", "SMISPracticalGroups", True, "ours", "psf",
+     "SMIS path reuse, practical, over shared hashed-grid groups (O(K) per pixel; biased)"),
+    ("smis_exact_groups", "estimators.path_reuse", "SMISExactGroups", False, "ours", "psf",
+     "SMIS path reuse, exact, over shared hashed-grid groups (O(K) pdfs and shadow rays per "
+     "pixel; unbiased)"),
+]
 
-SMIS_EXACT = register(MethodSpec(
-    name="smis_exact",
-    application="path_reuse",
-    factory=LazyFactory("estimators.path_reuse", "SMISExact"),
-    biased=False,
-    requires=frozenset({"surfaces"}),
-    role="ours",
-    baseline_of="psf",
-    description="SMIS path reuse (eq. 17), exact: shadow rays for every term, true suffix BSDF (unbiased)",
-))
-
-
-
-
-SMIS_PRACTICAL_GROUPS = register(MethodSpec(
-    name="smis_practical_groups",
-    application="path_reuse",
-    factory=LazyFactory("estimators.path_reuse", "SMISPracticalGroups"),
-    biased=True,
-    requires=frozenset({"surfaces"}),
-    role="ours",
-    baseline_of="psf",
-    description="SMIS path reuse, practical, over shared hashed-grid groups (O(K) per pixel; biased)",
-))
-
-SMIS_EXACT_GROUPS = register(MethodSpec(
-    name="smis_exact_groups",
-    application="path_reuse",
-    factory=LazyFactory("estimators.path_reuse", "SMISExactGroups"),
-    biased=False,
-    requires=frozenset({"surfaces"}),
-    role="ours",
-    baseline_of="psf",
-    description="SMIS path reuse, exact, over shared hashed-grid groups (O(K) pdfs and shadow rays per "
-                "pixel; unbiased)",
-))
+SPECS = [register(MethodSpec(name=name, application="path_reuse", factory=LazyFactory(mod, cls),
+                             biased=biased, requires=REQUIRES, role=role, baseline_of=base,
+                             description=desc))
+         for name, mod, cls, biased, role, base, desc in _METHODS]
