@@ -12,13 +12,16 @@ Three prior estimators over the shared generator/gatherer of :mod:`transport.pho
   authors' ``discrete_mis``).
 
 All three are unbiased. See :class:`transport.photon_planes.PhotonPlaneRenderer` for the pipeline
-and the parameters (``samples_per_pass`` planes per pass, ``chunk``).
+and the parameters (``samples_per_pass`` planes per pass, ``chunk``). Each ``hit_factor`` (numpy)
+has its compiled twin named by ``weight_spec`` (computed in ``transport.photon_plane_kernels``);
+the tests check that both give the same images.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from transport.photon_planes import (UALPHA, UT, UV, VT, PhotonPlaneRenderer, jacobian,
+from transport.photon_plane_kernels import W_ANALYTIC, W_DMIS, W_UALPHA
+from transport.photon_planes import (UALPHA, UT, UV, VT, PhotonPlaneRenderer, WeightSpec, jacobian,
                                      orientation_mean_jacobian)
 
 __all__ = ["UAlphaPhotonPlanes", "AnalyticPhotonPlanes", "DiscreteMISPhotonPlanes"]
@@ -37,6 +40,9 @@ class UAlphaPhotonPlanes(PhotonPlaneRenderer):
     def hit_factor(self, planes, hits, setup, counts, rng):
         A = hits.per_light(setup.lights.area)
         return np.pi * A / (hits.len0 * hits.J)
+
+    def weight_spec(self, counts):
+        return WeightSpec(W_UALPHA)
 
 
 class AnalyticPhotonPlanes(PhotonPlaneRenderer):
@@ -59,6 +65,9 @@ class AnalyticPhotonPlanes(PhotonPlaneRenderer):
         # sqrt(a² + b²) >= J mathematically; guard against rounding so the factor stays finite.
         den = np.maximum(mean_J, (2.0 / np.pi) * hits.J)
         return np.pi * A / (hits.len0 * den)
+
+    def weight_spec(self, counts):
+        return WeightSpec(W_ANALYTIC)
 
 
 class DiscreteMISPhotonPlanes(PhotonPlaneRenderer):
@@ -100,3 +109,7 @@ class DiscreteMISPhotonPlanes(PhotonPlaneRenderer):
         p_len = np.where(hits.kind == UV, med.sigma_uv * np.exp(-med.sigma_uv * t), T_bar)
         n_total = float(sum(counts.values()))
         return np.where(den > 0, n_total * p_len / np.where(den > 0, den, 1.0), 0.0)
+
+    def weight_spec(self, counts):
+        return WeightSpec(W_DMIS, n_ut=int(counts.get(UT, 0)), n_vt=int(counts.get(VT, 0)),
+                          n_uv=int(counts.get(UV, 0)))

@@ -17,13 +17,16 @@ balance heuristic over the ``k`` orientations (one-sample SMIS with ``P = 1/k``,
 Virtual orientations are stratified, ``α_j = π ((ξ_α + j/k) mod 1)`` (the authors' ``-x``), or
 independent uniform (``stratified=False``); both keep the generating orientation uniformly one of
 the ``k`` members of an exchangeable set, which is what unbiasedness needs (NOTES §3.3–3.4).
-The cost is ``k`` Jacobians (and for SMIS-all ``k`` chord clippings) per hit.
+The cost is ``k`` Jacobians (and for SMIS-all ``k`` chord clippings) per hit. With stratified
+orientations the weight is also computed by the compiled gatherer (``weight_spec``,
+``transport.photon_plane_kernels``); ``hit_factor`` is its numpy twin (tests compare them).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from transport.photon_planes import PhotonPlaneRenderer, jacobian, light_local
+from transport.photon_plane_kernels import W_SMIS
+from transport.photon_planes import PhotonPlaneRenderer, WeightSpec, jacobian, light_local
 
 __all__ = ["SMISJacobianPhotonPlanes", "SMISAllPhotonPlanes", "virtual_orientations",
            "smis_orientation_pdfs", "smis_weights", "chord_length_upper"]
@@ -126,6 +129,11 @@ class _SMISPhotonPlanes(PhotonPlaneRenderer):
         if not self.exact:
             num = num / hits.len0       # k W / Σ_j J_j with W = π L_e A / ‖e‖
         return num / den
+
+    def weight_spec(self, counts):
+        # Compiled twin of hit_factor for stratified orientations (a function of the plane's α);
+        # i.i.d. virtual orientations draw random numbers per hit and stay in numpy.
+        return WeightSpec(W_SMIS, k=self.k, exact=bool(self.exact)) if self.stratified else None
 
 
 class SMISJacobianPhotonPlanes(_SMISPhotonPlanes):

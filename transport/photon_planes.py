@@ -46,7 +46,8 @@ __all__ = [
     "LightArrays", "MediumParams", "PlaneSet", "CameraView", "PlaneHits",
     "chord_through", "generate_planes", "gather_planes", "camera_view",
     "jacobian", "analytic_orientation_weight", "orientation_mean_jacobian", "PhotonPlaneRenderer",
-    "PhotonPlaneSetup", "photon_plane_setup", "light_local",
+    "PhotonPlaneSetup", "photon_plane_setup", "light_local", "WeightSpec", "gather_chord_planes_compiled",
+    "COMPILED_MAX_TRIANGLES",
 ]
 
 UALPHA, UT, VT, UV = 0, 1, 2, 3
@@ -227,6 +228,10 @@ class PlaneSet:
     def subset(self, a: int, b: int) -> "PlaneSet":
         """Planes ``a .. b-1`` (views, no copies)."""
         return PlaneSet(*(getattr(self, f)[a:b] for f in self.__dataclass_fields__))
+
+    def take(self, idx: np.ndarray) -> "PlaneSet":
+        """The planes ``idx`` (copies, in that order)."""
+        return PlaneSet(*(getattr(self, f)[idx] for f in self.__dataclass_fields__))
 
 
 def chord_through(x0: np.ndarray, dirs: np.ndarray, ul, vl):
@@ -528,6 +533,37 @@ def _expand(starts: np.ndarray, counts: np.ndarray):
     return owner, np.repeat(starts, counts) + k
 
 
+def _exact_test_constants(planes: PlaneSet, view: CameraView) -> np.ndarray:
+    """Per-plane constants ``(N, 10)`` of the exact ray/plane test: ``Nrm, A, B, h``.
+
+    Relative to the camera centre ``c``: the ray ``c + τ d`` meets the plane at ``τ = h / (d·Nrm)``,
+    where its plane coordinates are ``a = α0 + τ d·g0`` and ``b = β0 + τ d·g1``, i.e.
+    ``a = d·A / d·Nrm`` and ``b = d·B / d·Nrm`` with ``A = α0 Nrm + h g0``, ``B = β0 Nrm + h g1``
+    (``g0``, ``g1``: the dual basis of ``e0``, ``e1`` in the plane)."""
+    Nrm = np.cross(planes.e0, planes.e1)
+    nn = np.einsum("ij,ij->i", Nrm, Nrm)
+    g0 = np.cross(planes.e1, Nrm) / nn[:, None]
+    g1 = np.cross(Nrm, planes.e0) / nn[:, None]
+    cP = view.c[None, :] - planes.origin
+    h = -np.einsum("ij,ij->i", cP, Nrm)
+    A = np.einsum("ij,ij->i", cP, g0)[:, None] * Nrm + h[:, None] * g0
+    B = np.einsum("ij,ij->i", cP, g1)[:, None] * Nrm + h[:, None] * g1
+    return np.concatenate([Nrm, A, B, h[:, None]], axis=1)
+
+
+def _shadow_offsets(planes: PlaneSet, lights: LightArrays) -> np.ndarray:
+    """Light-end shadow offsets per plane ``(N, 2)``: ``δ / cos θ_l`` and ``δ`` (see :func:`_occluded`;
+    ``cos θ_l`` is constant over a plane, ``δ = (1 + max|p_light|)·RAY_EPSILON`` per light)."""
+    from .rays import RAY_EPSILON
+    corners = np.stack([lights.origin, lights.origin + lights.u * lights.ul[:, None],
+                        lights.origin + lights.v * lights.vl[:, None],
+                        lights.origin + lights.u * lights.ul[:, None] + lights.v * lights.vl[:, None]], 1)
+    mag = 1.0 + np.abs(corners).max(axis=(1, 2))                      # (L,) >= 1 + max|p_light|
+    cos_l = np.abs(_dot(planes.omega_l, lights.n[planes.light]))
+    delta = mag[planes.light] * RAY_EPSILON
+    return np.stack([delta / np.maximum(cos_l, 1e-300), delta], axis=1)
+
+
 def gather_planes(planes: PlaneSet, lights: LightArrays, view: CameraView, tracer,
                   on_hits, *, chunk: int = 1 << 20, exhaustive: bool = False,
                   timer: PassTimer | None = None, counters: dict | None = None) -> None:
@@ -554,20 +590,8 @@ def gather_planes(planes: PlaneSet, lights: LightArrays, view: CameraView, trace
     counters = counters if counters is not None else {}
     counters["planes"] = counters.get("planes", 0) + len(planes)
     with timer("raster"):
-        # Exact-test constants per plane, relative to the camera centre c: the ray c + τ d meets
-        # the plane at τ = h / (d·Nrm), where its plane coordinates are a = α0 + τ d·g0 and
-        # b = β0 + τ d·g1, i.e. a = d·A / d·Nrm and b = d·B / d·Nrm with A = α0 Nrm + h g0,
-        # B = β0 Nrm + h g1 (g0, g1: the dual basis of e0, e1 in the plane).
-        Nrm = np.cross(planes.e0, planes.e1)
-        nn = np.einsum("ij,ij->i", Nrm, Nrm)
-        g0 = np.cross(planes.e1, Nrm) / nn[:, None]
-        g1 = np.cross(Nrm, planes.e0) / nn[:, None]
-        cP = view.c[None, :] - planes.origin
-        h = -np.einsum("ij,ij->i", cP, Nrm)
-        A = np.einsum("ij,ij->i", cP, g0)[:, None] * Nrm + h[:, None] * g0
-        B = np.einsum("ij,ij->i", cP, g1)[:, None] * Nrm + h[:, None] * g1
         # One contiguous array per component: 1-D gathers are cheaper than strided ones.
-        consts = [np.ascontiguousarray(x) for x in (*Nrm.T, *A.T, *B.T, h)]
+        consts = [np.ascontiguousarray(x) for x in _exact_test_constants(planes, view).T]
         d_cols = [np.ascontiguousarray(view.d[:, i]) for i in range(3)]
         tau_lim = np.stack([view.near, view.near + view.tfar], axis=1)   # hits: near < τ < near + tfar
     if exhaustive:
@@ -576,16 +600,8 @@ def gather_planes(planes: PlaneSet, lights: LightArrays, view: CameraView, trace
                   for a, b in _chunk_bounds(np.full(len(planes), P), chunk))
     else:
         chunks = _raster_candidates(planes, view, chunk, timer)
-    # Light-end shadow offset per plane (see _occluded): cos θ_l is constant over a plane.
     with timer("raster"):
-        from .rays import RAY_EPSILON
-        corners = np.stack([lights.origin, lights.origin + lights.u * lights.ul[:, None],
-                            lights.origin + lights.v * lights.vl[:, None],
-                            lights.origin + lights.u * lights.ul[:, None] + lights.v * lights.vl[:, None]], 1)
-        mag = 1.0 + np.abs(corners).max(axis=(1, 2))                      # (L,) >= 1 + max|p_light|
-        cos_l = np.abs(_dot(planes.omega_l, lights.n[planes.light]))
-        delta = mag[planes.light] * RAY_EPSILON
-        shadow_off = np.stack([delta / np.maximum(cos_l, 1e-300), delta], axis=1)   # (N, 2)
+        shadow_off = _shadow_offsets(planes, lights)
     any_uv_plane = bool(np.any(planes.kind == UV))
     for own, pix in chunks:
         with timer("intersect"):
@@ -680,21 +696,9 @@ def _raster_candidates(planes: PlaneSet, view: CameraView, chunk: int, timer: Pa
     Each plane is clipped to ``z >= z_clip`` and projected; for each image row its exact x-extent
     over the band ``[row, row + 1]`` gives the pixels (a pixel's sample lies in its own square, so
     nothing is missed; ``tests/test_photon_planes.py`` checks this against the exhaustive test)."""
-    W, H = view.width, view.height
+    W = view.width
     with timer("raster"):
-        corners = np.stack([planes.origin, planes.origin + planes.e0,
-                            planes.origin + planes.e0 + planes.e1, planes.origin + planes.e1], axis=1)
-        px, py, valid = _clip_project(view, corners)
-        with np.errstate(invalid="ignore"):
-            ymin = np.where(valid, py, np.inf).min(axis=1)
-            ymax = np.where(valid, py, -np.inf).max(axis=1)
-            keep = (valid.any(axis=1) & (ymax >= 0) & (ymin < H)
-                    & (np.where(valid, px, -np.inf).max(axis=1) >= 0)
-                    & (np.where(valid, px, np.inf).min(axis=1) < W))
-        idx = np.nonzero(keep)[0]
-        px, py = _compact_polygon(px[idx], py[idx], valid[idx])
-        r0 = np.clip(np.floor(ymin[idx]), 0, H - 1).astype(np.int64)
-        nrows = np.clip(np.floor(ymax[idx]), 0, H - 1).astype(np.int64) - r0 + 1
+        idx, px, py, r0, nrows = _raster_setup(planes, view)
     # Chunk the (plane, row) pairs so that each chunk's candidate pixels stay bounded.
     for a, b in _chunk_bounds(nrows, max(1, chunk // 16)):     # rows are split again below
         with timer("raster"):
@@ -712,6 +716,26 @@ def _raster_candidates(planes: PlaneSet, view: CameraView, chunk: int, timer: Pa
                 pix = rows[pr] * W + cols
                 own = idx[owner[pr]]
             yield own, pix
+
+
+def _raster_setup(planes: PlaneSet, view: CameraView):
+    """Planes that project into the image: ``idx``, their clipped, projected, compacted polygons
+    ``px``, ``py`` (len(idx), 8), first row ``r0`` and row count ``nrows``."""
+    W, H = view.width, view.height
+    corners = np.stack([planes.origin, planes.origin + planes.e0,
+                        planes.origin + planes.e0 + planes.e1, planes.origin + planes.e1], axis=1)
+    px, py, valid = _clip_project(view, corners)
+    with np.errstate(invalid="ignore"):
+        ymin = np.where(valid, py, np.inf).min(axis=1)
+        ymax = np.where(valid, py, -np.inf).max(axis=1)
+        keep = (valid.any(axis=1) & (ymax >= 0) & (ymin < H)
+                & (np.where(valid, px, -np.inf).max(axis=1) >= 0)
+                & (np.where(valid, px, np.inf).min(axis=1) < W))
+    idx = np.nonzero(keep)[0]
+    px, py = _compact_polygon(px[idx], py[idx], valid[idx])
+    r0 = np.clip(np.floor(ymin[idx]), 0, H - 1).astype(np.int64)
+    nrows = np.clip(np.floor(ymax[idx]), 0, H - 1).astype(np.int64) - r0 + 1
+    return idx, px, py, r0, nrows
 
 
 def _chunk_bounds(sizes: np.ndarray, limit: int):
@@ -732,6 +756,96 @@ def _chunk_bounds(sizes: np.ndarray, limit: int):
 
 
 # ---------------------------------------------------------------------------------------------
+# Compiled gathering of chord planes (transport.photon_plane_kernels)
+# ---------------------------------------------------------------------------------------------
+
+# Above this many scene triangles the per-plane envelope (O(triangles) per plane) stops paying
+# off against embreex shadow rays: the numpy path is used.
+COMPILED_MAX_TRIANGLES = 4096
+
+
+@dataclass(frozen=True)
+class WeightSpec:
+    """A strategy's grey factor ``S`` in compiled form (``transport.photon_plane_kernels.W_*``).
+
+    ``mode``: ``W_UALPHA`` (``π A/(‖e‖ J)``), ``W_ANALYTIC`` (eq. 26), ``W_DMIS`` (balance
+    heuristic over UT/VT/UV with plane counts ``n_ut``, ``n_vt``, ``n_uv``) or ``W_SMIS`` (``k``
+    stratified orientations, ``exact``: true chord lengths in the pdfs)."""
+
+    mode: int
+    k: int = 1
+    exact: bool = False
+    n_ut: int = 0
+    n_vt: int = 0
+    n_uv: int = 0
+
+
+def gather_chord_planes_compiled(planes: PlaneSet, setup: PhotonPlaneSetup, view: CameraView,
+                                 weight: WeightSpec, n_total: float, *, timer: PassTimer | None = None,
+                                 counters: dict | None = None, threads: int | None = None) -> np.ndarray:
+    """Gather chord planes (no ``UV``) with the fused kernel: the flat image ``(H·W, 3)``.
+
+    The same hits as :func:`gather_planes` (rasterised candidates, the exact float64 test) and the
+    same weights as the strategies' ``hit_factor``; visibility from the in-plane lower envelope of
+    ``setup.triangles`` (module ``transport.photon_plane_kernels``). ``threads`` (default: the
+    cores) each take every ``threads``-th image row, so the image does not depend on it.
+    ``n_total``: planes of the whole pass. Counters: ``planes``, ``candidates``, ``plane_hits``
+    (before visibility), ``visible_hits``; phases "raster" (set-up) and "gather" (the kernel)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .parallel import default_workers
+    from .photon_plane_kernels import gather_chord_planes
+    from .rays import SHADOW_EPSILON
+
+    timer = timer if timer is not None else PassTimer()
+    counters = counters if counters is not None else {}
+    if np.any(planes.kind == UV):
+        raise ValueError("gather_chord_planes_compiled handles chord planes only (no UV planes)")
+    med, lights = setup.medium, setup.lights
+    W, H = view.width, view.height
+    P = W * H
+    grey = bool(np.all(med.sigma_t == med.sigma_t[0]))
+    isotropic = med.phase == "isotropic" or med.g == 0.0
+    scalar = grey and len(lights) == 1       # one colour for every hit: accumulate one channel
+    acc = np.zeros((P, 1 if scalar else 3))
+    colw = np.ascontiguousarray(lights.radiance * med.sigma_s[None, :], np.float64)
+    counters["planes"] = counters.get("planes", 0) + len(planes)
+    if len(planes):
+        with timer("raster"):
+            consts = _exact_test_constants(planes, view)
+            idx, px, py, r0, nrows = _raster_setup(planes, view)
+            shadow_off = np.ascontiguousarray(_shadow_offsets(planes, lights))
+            lim1 = view.near + view.tfar
+            tris = setup.triangles if setup.triangles is not None else np.zeros((0, 3, 3))
+            c = np.ascontiguousarray
+            args = (c(idx, np.int64), c(px, np.float64), c(py, np.float64), c(r0, np.int64),
+                    c(r0 + nrows - 1, np.int64), c(consts), c(planes.origin, np.float64), c(planes.e0, np.float64),
+                    c(planes.e1, np.float64), c(planes.omega_l, np.float64), c(planes.len0, np.float64),
+                    c(planes.len1, np.float64), c(planes.light, np.int64), c(planes.alpha_u, np.float64),
+                    shadow_off, c(view.d, np.float64), c(view.near, np.float64), c(lim1, np.float64), int(W),
+                    c(tris, np.float64), c(shadow_off[:, 1]), c(lights.origin, np.float64),
+                    c(lights.u, np.float64), c(lights.v, np.float64), c(lights.n, np.float64),
+                    c(lights.ul, np.float64), c(lights.vl, np.float64), colw, c(med.sigma_t, np.float64),
+                    float(med.sigma_bar), float(med.sigma_uv), grey, bool(isotropic), float(med.g),
+                    int(weight.mode), int(weight.k), bool(weight.exact), int(weight.n_ut), int(weight.n_vt),
+                    int(weight.n_uv), float(len(lights)) / float(n_total), float(SHADOW_EPSILON), acc)
+        G = max(1, min(int(threads or default_workers()), H))
+        stats = np.zeros((G, 3), np.int64)
+        with timer("gather"):
+            if G == 1:
+                gather_chord_planes(*args, 0, 1, stats[0])
+            else:
+                with ThreadPoolExecutor(G) as ex:
+                    list(ex.map(lambda t: gather_chord_planes(*args, t, G, stats[t]), range(G)))
+        tot = stats.sum(axis=0)
+        for key, v in zip(("candidates", "plane_hits", "visible_hits"), tot):
+            counters[key] = counters.get(key, 0) + int(v)
+    if scalar:
+        return acc * colw[0][None, :]
+    return acc
+
+
+# ---------------------------------------------------------------------------------------------
 # The renderer pipeline shared by every strategy
 # ---------------------------------------------------------------------------------------------
 
@@ -742,6 +856,9 @@ class PhotonPlaneSetup:
     lights: LightArrays
     medium: MediumParams
     bbox: tuple[np.ndarray, np.ndarray]
+    # The tracer's triangles (T, 3, 3) as Embree holds them (float32 vertices, here in float64), for
+    # the compiled in-plane visibility; None: unknown (the numpy path traces shadow rays instead).
+    triangles: np.ndarray | None = None
 
 
 def photon_plane_setup(scene) -> PhotonPlaneSetup:
@@ -766,7 +883,11 @@ def photon_plane_setup(scene) -> PhotonPlaneSetup:
     lo, hi = lo - pad, hi + pad
     cap = float(np.linalg.norm(hi - lo)) * 1.001
     medium = MediumParams.from_medium(scene.media[scene.camera.medium], cap)
-    return PhotonPlaneSetup(lights=lights, medium=medium, bbox=(lo, hi))
+    tris = None
+    if getattr(scene, "vertices", None) is not None and getattr(scene, "faces", None) is not None:
+        faces = np.asarray(scene.faces, np.int64).reshape(-1, 3)
+        tris = np.ascontiguousarray(np.asarray(scene.vertices, np.float32)[faces], np.float64).reshape(-1, 3, 3)
+    return PhotonPlaneSetup(lights=lights, medium=medium, bbox=(lo, hi), triangles=tris)
 
 
 class PhotonPlaneRenderer(ProgressiveRenderer):
@@ -791,12 +912,14 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
     sample_unit = "planes"
     biased = False
 
-    def __init__(self, *, samples_per_pass: int = 256, chunk: int = 1 << 17, groups: int = 2, **options):
+    def __init__(self, *, samples_per_pass: int = 256, chunk: int = 1 << 17, groups: int = 2,
+                 compiled: bool = True, **options):
         if int(groups) != groups or groups < 1:
             raise ValueError(f'"groups" must be an integer >= 1, got {groups!r}')
         super().__init__(samples_per_pass=samples_per_pass, **options)
         self.chunk = int(chunk)
         self.groups = int(groups)
+        self.compiled = bool(compiled)
 
     # ----- Strategy duties -----
     def plane_counts(self, n: int) -> dict[int, int]:
@@ -807,6 +930,10 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
                    counts: dict[int, int], rng: np.random.Generator) -> np.ndarray:
         """Grey factor ``S`` (m,) of every hit: the estimator is ``F·E(t)·S/N`` (module docstring)."""
         raise NotImplementedError(f"{type(self).__name__} must implement hit_factor()")
+
+    def weight_spec(self, counts: dict[int, int]) -> WeightSpec | None:
+        """The compiled form of :meth:`hit_factor` (None: the strategy has none, gather in numpy)."""
+        return None
 
     # ----- Pipeline -----
     def prepare(self, scene, seed, timer):
@@ -824,17 +951,58 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
                                   timer, counters)
         return image.reshape(H, W, 3)
 
+    def _compiled_weight(self, counts, setup: PhotonPlaneSetup) -> WeightSpec | None:
+        """The weight spec if the compiled gatherer applies: enabled, the scene's triangles known and
+        at most ``COMPILED_MAX_TRIANGLES``, and ``hit_factor`` not overridden below ``weight_spec``
+        (a subclass that changes the weight in numpy only keeps the numpy path)."""
+        if not self.compiled or setup.triangles is None or len(setup.triangles) > COMPILED_MAX_TRIANGLES:
+            return None
+        mro = type(self).__mro__
+        owner_hf = next(c for c in mro if "hit_factor" in c.__dict__)
+        owner_ws = next(c for c in mro if "weight_spec" in c.__dict__)
+        if not issubclass(owner_ws, owner_hf):
+            return None
+        return self.weight_spec(counts)
+
     def gather_image(self, planes: PlaneSet, setup: PhotonPlaneSetup, view: CameraView, tracer,
                      counts: dict[int, int], rng: np.random.Generator, timer: PassTimer | None = None,
                      counters: dict | None = None, exhaustive: bool = False) -> np.ndarray:
         """Gather ``planes`` along ``view``'s rays: the flat image ``(H·W, 3)`` of this estimate.
 
+        Chord planes go through the compiled gatherer (:func:`gather_chord_planes_compiled`, in-plane
+        visibility from ``setup.triangles``) when :meth:`weight_spec` gives the strategy's weight;
+        ``UV`` planes, strategies without a compiled weight, scenes whose triangles are unknown and
+        ``exhaustive`` (tests) use the numpy path (:meth:`gather_image_numpy`, shadow rays through
+        ``tracer``). Both give the same hits and weights (``tests/test_photon_planes.py``)."""
+        timer = timer if timer is not None else PassTimer()
+        counters = counters if counters is not None else {}
+        spec = None if exhaustive else self._compiled_weight(counts, setup)
+        n_total = float(len(planes))
+        if spec is None:
+            return self.gather_image_numpy(planes, setup, view, tracer, counts, rng, timer, counters,
+                                           exhaustive, n_total=n_total)
+        uv = planes.kind == UV
+        if not uv.any():
+            return gather_chord_planes_compiled(planes, setup, view, spec, n_total, timer=timer, counters=counters)
+        acc = gather_chord_planes_compiled(planes.take(np.nonzero(~uv)[0]), setup, view, spec, n_total,
+                                           timer=timer, counters=counters)
+        acc += self.gather_image_numpy(planes.take(np.nonzero(uv)[0]), setup, view, tracer, counts, rng,
+                                       timer, counters, n_total=n_total)
+        return acc
+
+    def gather_image_numpy(self, planes: PlaneSet, setup: PhotonPlaneSetup, view: CameraView, tracer,
+                           counts: dict[int, int], rng: np.random.Generator, timer: PassTimer | None = None,
+                           counters: dict | None = None, exhaustive: bool = False,
+                           n_total: float | None = None) -> np.ndarray:
+        """The numpy gatherer (:func:`gather_planes` and :meth:`hit_factor`): flat image ``(H·W, 3)``.
+
         The planes are split into ``self.groups`` fixed groups, gathered on as many threads (numpy
         and embreex release the GIL), each with its own image, counters and a child of ``rng``; the
         images are summed in group order, so the result does not depend on the scheduling. Phase
-        times are summed over the threads."""
+        times are summed over the threads. ``n_total``: planes of the whole pass (default: these)."""
         timer = timer if timer is not None else PassTimer()
         counters = counters if counters is not None else {}
+        n_total = float(len(planes)) if n_total is None else float(n_total)
         G = max(1, min(self.groups, len(planes)))
         bounds = np.linspace(0, len(planes), G + 1).astype(int)
         rngs = rng.spawn(G)
@@ -842,7 +1010,7 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
         def work(g):
             t_g, c_g = PassTimer(), {}
             acc_g = self._gather_group(planes.subset(bounds[g], bounds[g + 1]), setup, view, tracer, counts,
-                                       rngs[g], float(len(planes)), t_g, c_g, exhaustive)
+                                       rngs[g], n_total, t_g, c_g, exhaustive)
             return acc_g, t_g, c_g
 
         if G == 1:

@@ -1,0 +1,455 @@
+"""Compiled photon-plane gathering: exact ray/plane tests, in-plane visibility, weights, accumulation.
+
+One fused kernel, :func:`gather_chord_planes`, does for every chord plane (``UALPHA``, ``UT``,
+``VT``; not ``UV``) what :func:`transport.photon_planes.gather_planes` and a strategy's
+``hit_factor`` do in numpy, without building per-hit arrays: for each image row the plane's exact
+x-extent (the same float operations as ``_row_extents``), for each candidate pixel the exact
+ray/plane test (the same operations as the numpy test, so the hit set is identical), then the
+visibility, the strategy's grey factor ``S`` and the colour terms, added straight into the image.
+
+**Visibility inside the plane.** A chord plane is swept from the light chord ``L(a) = o + a·e0``
+along ``ω_l``; the shadow segment from a hit ``L(a) + s_hit·ω_l`` to its light point lies in the
+plane, on the line of constant ``a``. Every scene triangle cuts the plane in a segment, which in the
+plane coordinates ``(a, s)`` (``s``: distance from the light along ``ω_l``) is a straight segment.
+A hit is occluded iff one of these segments crosses ``a`` at some ``s`` in ``[s_lo, s_hit]`` —
+``s_lo`` the light-end offset of :func:`transport.photon_planes._occluded` (the tracer's rule) — so
+per plane the kernel builds the *lower envelope* ``E(a)`` of the segments above the smallest
+possible offset ``δ`` and per hit looks it up (binary search):
+``E(a) > s_hit`` → lit, ``s_lo ≤ E(a) ≤ s_hit`` → shadowed, ``E(a) < s_lo`` (an occluder within
+the offset of the light, rare) → a scan over the plane's segments decides. This is the embreex
+test of ``_occluded`` in float64 instead of float32: only hits whose shadow segment passes within
+float32 rounding of a triangle edge can differ (``tests/test_photon_planes.py`` counts them).
+The envelope is built only for planes with a hit, once per plane and thread (O(triangles) each).
+
+**Threads.** A call handles the image rows ``r ≡ row_start (mod row_step)``; the caller runs
+``row_step`` calls on as many threads (the kernel releases the GIL). Each pixel is written by one
+thread only, planes in index order, so the image does not depend on the thread count or schedule.
+
+No random numbers are drawn here (stratified SMIS orientations are a function of the plane's
+``α`` sample); all geometry is float64.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .jit import kernel
+
+__all__ = ["W_UALPHA", "W_ANALYTIC", "W_DMIS", "W_SMIS", "gather_chord_planes"]
+
+# Strategy weight modes (the grey factor S of each hit; see the strategies' hit_factor).
+W_UALPHA, W_ANALYTIC, W_DMIS, W_SMIS = 0, 1, 2, 3
+
+_INV_FOUR_PI = 1.0 / (4.0 * np.pi)
+_TWO_OVER_PI = 2.0 / np.pi
+
+
+@kernel
+def _nmax(a, b):
+    """``np.maximum`` of two floats (NaN propagates)."""
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a >= b else b
+
+
+@kernel
+def _fmin(a, b):
+    """``np.fmin`` of two floats (a NaN is ignored)."""
+    if a != a:
+        return b
+    if b != b:
+        return a
+    return a if a <= b else b
+
+
+@kernel
+def _plane_segments(tris, O, e0, e1, len1, s_floor, segs):
+    """Cuts of the scene triangles with the plane ``O + a e0 + b e1`` as ``(a0, s0, a1, s1)``
+    segments (``a0 < a1``, ``s = b·len1``), clipped to ``0 <= a <= 1``, ``s >= s_floor`` and
+    dropped when wholly beyond ``s = len1``. Writes ``segs[:n]``, returns ``n``."""
+    Nx = e0[1] * e1[2] - e0[2] * e1[1]
+    Ny = e0[2] * e1[0] - e0[0] * e1[2]
+    Nz = e0[0] * e1[1] - e0[1] * e1[0]
+    nn = Nx * Nx + Ny * Ny + Nz * Nz
+    # dual basis: a = (p - O)·g0, b = (p - O)·g1
+    g0x = (e1[1] * Nz - e1[2] * Ny) / nn
+    g0y = (e1[2] * Nx - e1[0] * Nz) / nn
+    g0z = (e1[0] * Ny - e1[1] * Nx) / nn
+    g1x = (Ny * e0[2] - Nz * e0[1]) / nn
+    g1y = (Nz * e0[0] - Nx * e0[2]) / nn
+    g1z = (Nx * e0[1] - Ny * e0[0]) / nn
+    inv_n = 1.0 / math.sqrt(nn)
+    va = np.empty(3)
+    vs = np.empty(3)
+    vd = np.empty(3)
+    n = 0
+    for t in range(tris.shape[0]):
+        for i in range(3):
+            px = tris[t, i, 0] - O[0]
+            py = tris[t, i, 1] - O[1]
+            pz = tris[t, i, 2] - O[2]
+            va[i] = px * g0x + py * g0y + pz * g0z
+            vs[i] = (px * g1x + py * g1y + pz * g1z) * len1
+            vd[i] = (px * Nx + py * Ny + pz * Nz) * inv_n
+        if (vd[0] > 0 and vd[1] > 0 and vd[2] > 0) or (vd[0] < 0 and vd[1] < 0 and vd[2] < 0):
+            continue
+        if vd[0] == 0 and vd[1] == 0 and vd[2] == 0:
+            continue        # coplanar: a ray inside the triangle's plane does not hit it
+        # the (up to two) points where the triangle meets the plane
+        cnt = 0
+        qa0 = qs0 = qa1 = qs1 = 0.0
+        for i in range(3):
+            j = (i + 1) % 3
+            if vd[i] == 0:
+                pa, ps = va[i], vs[i]
+            elif (vd[i] < 0 and vd[j] > 0) or (vd[i] > 0 and vd[j] < 0):
+                w = vd[i] / (vd[i] - vd[j])
+                pa = va[i] + w * (va[j] - va[i])
+                ps = vs[i] + w * (vs[j] - vs[i])
+            else:
+                continue
+            if cnt == 0:
+                qa0, qs0 = pa, ps
+                cnt = 1
+            elif cnt == 1 and (pa != qa0 or ps != qs0):
+                qa1, qs1 = pa, ps
+                cnt = 2
+        if cnt < 2:
+            continue
+        if qa0 > qa1:
+            qa0, qs0, qa1, qs1 = qa1, qs1, qa0, qs0
+        if qa0 == qa1:
+            continue        # parallel to ω_l: meets only the shadow lines of one a (measure zero)
+        if qs0 > len1 and qs1 > len1:
+            continue
+        # clip to s >= s_floor
+        if qs0 < s_floor and qs1 < s_floor:
+            continue
+        if qs0 < s_floor:
+            qa0 = qa0 + (qa1 - qa0) * ((s_floor - qs0) / (qs1 - qs0))
+            qs0 = s_floor
+        elif qs1 < s_floor:
+            qa1 = qa0 + (qa1 - qa0) * ((s_floor - qs0) / (qs1 - qs0))
+            qs1 = s_floor
+        # clip to 0 <= a <= 1
+        if qa1 < 0.0 or qa0 > 1.0 or not qa0 < qa1:
+            continue
+        m = (qs1 - qs0) / (qa1 - qa0)
+        if qa0 < 0.0:
+            qs0 = qs0 + (0.0 - qa0) * m
+            qa0 = 0.0
+        if qa1 > 1.0:
+            qs1 = qs0 + (1.0 - qa0) * m
+            qa1 = 1.0
+        segs[n, 0] = qa0
+        segs[n, 1] = qs0
+        segs[n, 2] = qa1
+        segs[n, 3] = qs1
+        segs[n, 4] = m
+        n += 1
+    return n
+
+
+@kernel
+def _seg_s(segs, i, a):
+    return segs[i, 1] + (a - segs[i, 0]) * segs[i, 4]
+
+
+@kernel
+def _envelope(segs, n, ex, eo, tx, to):
+    """Lower envelope over ``[0, 1]`` of segments ``segs[:n]``: breakpoints ``ex[:K+1]`` and the
+    segment below each piece ``eo[:K]`` (-1: none). ``tx``, ``to``: scratch of the same size.
+    Returns ``K``, or -1 if the buffers are too small (the caller then scans the segments)."""
+    cap = eo.shape[0]
+    K = 1
+    ex[0] = 0.0
+    ex[1] = 1.0
+    eo[0] = -1
+    for i in range(n):
+        a0, a1 = segs[i, 0], segs[i, 2]
+        m = 0   # pieces written to (tx, to)
+        for j in range(K):
+            lo, hi, ow = ex[j], ex[j + 1], eo[j]
+            if hi <= a0 or lo >= a1:
+                m = _push(tx, to, m, lo, ow, cap)
+                if m < 0:
+                    return -1
+                continue
+            p = lo if lo > a0 else a0
+            q = hi if hi < a1 else a1
+            if lo < p:
+                m = _push(tx, to, m, lo, ow, cap)
+            if m < 0:
+                return -1
+            if ow < 0:
+                m = _push(tx, to, m, p, i, cap)
+            else:
+                fp = _seg_s(segs, i, p) - _seg_s(segs, ow, p)
+                fq = _seg_s(segs, i, q) - _seg_s(segs, ow, q)
+                if fp <= 0 and fq <= 0:
+                    m = _push(tx, to, m, p, i, cap)
+                elif fp >= 0 and fq >= 0:
+                    m = _push(tx, to, m, p, ow, cap)
+                else:
+                    r = p + (q - p) * (fp / (fp - fq))
+                    r = min(max(r, p), q)
+                    m = _push(tx, to, m, p, i if fp < 0 else ow, cap)
+                    if m < 0:
+                        return -1
+                    m = _push(tx, to, m, r, ow if fp < 0 else i, cap)
+            if m < 0:
+                return -1
+            if q < hi:
+                m = _push(tx, to, m, q, ow, cap)
+                if m < 0:
+                    return -1
+        for j in range(m):
+            ex[j] = tx[j]
+            eo[j] = to[j]
+        ex[m] = 1.0
+        K = m
+    return K
+
+
+@kernel
+def _push(tx, to, m, start, owner, cap):
+    """Append a piece starting at ``start`` (merged with the previous one if it has the same
+    owner; a zero-length previous piece is replaced). Returns the new count, -1 if full."""
+    if m > 0 and to[m - 1] == owner:
+        return m
+    if m > 0 and tx[m - 1] == start:
+        to[m - 1] = owner
+        if m > 1 and to[m - 2] == owner:
+            return m - 1
+        return m
+    if m >= cap - 1:
+        return -1
+    tx[m] = start
+    to[m] = owner
+    return m + 1
+
+
+@kernel
+def _occluded_at(segs, nseg, ex, eo, K, a, s_lo, s_hit):
+    """Is some segment crossing ``a`` at ``s_lo <= s <= s_hit``? (envelope lookup, scan fallback)"""
+    if nseg == 0:
+        return False
+    if K > 0:
+        lo, hi = 0, K - 1       # piece j covers [ex[j], ex[j+1])
+        while lo < hi:
+            mid = (lo + hi + 1) // 2
+            if ex[mid] <= a:
+                lo = mid
+            else:
+                hi = mid - 1
+        ow = eo[lo]
+        if ow < 0:
+            return False
+        e = _seg_s(segs, ow, a)
+        if e > s_hit:
+            return False
+        if e >= s_lo:
+            return True
+    for i in range(nseg):    # an occluder within the light-end offset hides the ones behind it
+        if segs[i, 0] <= a <= segs[i, 2]:
+            s = _seg_s(segs, i, a)
+            if s_lo <= s <= s_hit:
+                return True
+    return False
+
+
+@kernel
+def gather_chord_planes(keep, polx, poly, row0, row1, consts, origin, e0, e1, omega_l, len0, len1,
+                        light, alpha_u, shadow_off, vd, near, lim1, W, tris, s_floor_plane,
+                        l_origin, l_u, l_v, l_n, l_ul, l_vl, colw, sigma_t, sigma_bar, sigma_uv,
+                        grey, isotropic, g, mode, k, exact, n_ut, n_vt, n_uv, scale0, shadow_eps,
+                        acc, row_start, row_step, stats):
+    """Gather the chord planes ``keep`` (indices into the plane arrays) into ``acc`` (P, C).
+
+    ``polx``/``poly`` (len(keep), 8): the clipped, projected, compacted polygons; ``row0``/``row1``
+    their row ranges; ``consts`` (N, 10): ``Nrm, A, B, h`` of the exact test; ``shadow_off`` (N, 2)
+    the light-end offsets; ``vd``/``near``/``lim1`` the camera rays' directions and ``τ`` limits.
+    ``C = 1``: grey medium and one light, the colour ``colw[0]`` is applied by the caller. ``mode``,
+    ``k``, ``exact``, ``n_ut/n_vt/n_uv``: the strategy's weight. ``stats`` (3,) int64 gets
+    candidates, hits (before visibility) and visible hits added."""
+    n_tri = tris.shape[0]
+    segs = np.empty((max(n_tri, 1), 5))
+    cap = 4 * n_tri + 8
+    ex = np.empty(cap + 1)
+    eo = np.empty(cap, np.int64)
+    tx = np.empty(cap + 1)
+    to = np.empty(cap, np.int64)
+    cv = np.empty(max(k - 1, 1))
+    sv = np.empty(max(k - 1, 1))
+    C = acc.shape[1]
+    n_cand = 0
+    n_hit = 0
+    n_vis = 0
+    n_counts = n_ut + n_vt + n_uv
+    for q in range(keep.shape[0]):
+        r_first = row0[q] + ((row_start - row0[q]) % row_step)
+        if r_first > row1[q]:
+            continue
+        pl = keep[q]
+        Nx, Ny, Nz = consts[pl, 0], consts[pl, 1], consts[pl, 2]
+        Ax, Ay, Az = consts[pl, 3], consts[pl, 4], consts[pl, 5]
+        Bx, By, Bz = consts[pl, 6], consts[pl, 7], consts[pl, 8]
+        hh = consts[pl, 9]
+        L1 = len1[pl]
+        L0 = len0[pl]
+        li = light[pl]
+        olx, oly, olz = omega_l[pl, 0], omega_l[pl, 1], omega_l[pl, 2]
+        env_ready = False
+        nseg = 0
+        K = 0
+        if mode == W_SMIS:
+            for j in range(1, k):
+                al = np.pi * ((alpha_u[pl] + j / k) % 1.0)
+                cv[j - 1] = math.cos(al)
+                sv[j - 1] = math.sin(al)
+        for r in range(r_first, row1[q] + 1, row_step):
+            # x-extent of the polygon within the band [r, r + 1] (as _row_extents)
+            y0 = float(r)
+            y1 = y0 + 1.0
+            xmin = np.inf
+            xmax = -np.inf
+            for i in range(8):
+                pyi = poly[q, i]
+                if pyi >= y0 and pyi <= y1:
+                    xmin = min(xmin, polx[q, i])
+                    xmax = max(xmax, polx[q, i])
+            for i in range(8):
+                i2 = (i + 1) % 8
+                xa, ya, xb, yb = polx[q, i], poly[q, i], polx[q, i2], poly[q, i2]
+                dy = yb - ya
+                if dy == 0:
+                    continue
+                inv = 1.0 / dy
+                lo_e = min(ya, yb)
+                hi_e = max(ya, yb)
+                if y0 >= lo_e and y0 <= hi_e:
+                    xc = xa + (y0 - ya) * (xb - xa) * inv
+                    xmin = min(xmin, xc)
+                    xmax = max(xmax, xc)
+                if y1 >= lo_e and y1 <= hi_e:
+                    xc = xa + (y1 - ya) * (xb - xa) * inv
+                    xmin = min(xmin, xc)
+                    xmax = max(xmax, xc)
+            if not (xmax >= 0 and xmin < W and xmin <= xmax):
+                continue
+            c0 = int(min(max(math.floor(xmin), 0.0), W - 1.0))
+            c1 = int(min(max(math.floor(xmax), 0.0), W - 1.0))
+            n_cand += c1 - c0 + 1
+            for col in range(c0, c1 + 1):
+                pix = r * W + col
+                dx, dy_, dz = vd[pix, 0], vd[pix, 1], vd[pix, 2]
+                dn = dx * Nx
+                dn += dy_ * Ny
+                dn += dz * Nz
+                aa = dx * Ax
+                aa += dy_ * Ay
+                aa += dz * Az
+                bb = dx * Bx
+                bb += dy_ * By
+                bb += dz * Bz
+                if dn == 0:
+                    continue
+                inv = 1.0 / dn
+                aa *= inv
+                bb *= inv
+                tau = hh * inv
+                if not (aa >= 0 and aa <= 1 and bb >= 0 and bb <= 1 and tau > near[pix] and tau < lim1[pix]):
+                    continue
+                n_hit += 1
+                t_cam = tau - near[pix]
+                t_ph = bb * L1
+                # ----- visibility (in-plane; the rule of photon_planes._occluded) -----
+                off = min(shadow_off[pl, 0], max(0.5 * t_ph, shadow_off[pl, 1]))
+                tmax = t_ph * (1.0 - shadow_eps) - off
+                if tmax > 0 and n_tri > 0:
+                    if not env_ready:
+                        nseg = _plane_segments(tris, origin[pl], e0[pl], e1[pl], L1, s_floor_plane[pl], segs)
+                        K = _envelope(segs, nseg, ex, eo, tx, to) if nseg > 0 else 0
+                        if K < 0:
+                            K = 0           # too many pieces: scan the segments
+                        env_ready = True
+                    if _occluded_at(segs, nseg, ex, eo, K, aa, t_ph - tmax, t_ph):
+                        continue
+                n_vis += 1
+                # ----- strategy weight S -----
+                J = abs(dn) / (L0 * L1)
+                area = l_ul[li] * l_vl[li]
+                cx = oly * dz - olz * dy_
+                cy = olz * dx - olx * dz
+                cz = olx * dy_ - oly * dx
+                ux, uy, uz = l_u[li, 0], l_u[li, 1], l_u[li, 2]
+                vx, vy, vz = l_v[li, 0], l_v[li, 1], l_v[li, 2]
+                if mode == W_UALPHA:
+                    S = np.pi * area / (L0 * J)
+                elif mode == W_ANALYTIC:
+                    a_ = ux * cx + uy * cy + uz * cz
+                    b_ = vx * cx + vy * cy + vz * cz
+                    mean_J = _TWO_OVER_PI * math.sqrt(a_ * a_ + b_ * b_)
+                    S = np.pi * area / (L0 * _nmax(mean_J, _TWO_OVER_PI * J))
+                elif mode == W_DMIS:
+                    T_bar = math.exp(-sigma_bar * t_ph)
+                    q_ut = T_bar * abs(ux * cx + uy * cy + uz * cz) / (np.pi * l_vl[li])
+                    q_vt = T_bar * abs(vx * cx + vy * cy + vz * cz) / (np.pi * l_ul[li])
+                    q_uv = sigma_uv * math.exp(-sigma_uv * t_ph) * abs(
+                        l_n[li, 0] * dx + l_n[li, 1] * dy_ + l_n[li, 2] * dz) / np.pi
+                    den = n_ut * q_ut + n_vt * q_vt + n_uv * q_uv
+                    S = n_counts * T_bar / den if den > 0 else 0.0
+                else:   # W_SMIS
+                    if k == 1:
+                        S = np.pi * area / (L0 * J)
+                    else:
+                        den = L0 * J if exact else J
+                        if exact:
+                            qx = origin[pl, 0] + e0[pl, 0] * aa - l_origin[li, 0]
+                            qy = origin[pl, 1] + e0[pl, 1] * aa - l_origin[li, 1]
+                            qz = origin[pl, 2] + e0[pl, 2] * aa - l_origin[li, 2]
+                            xl = min(max(qx * ux + qy * uy + qz * uz, 0.0), l_ul[li])
+                            yl = min(max(qx * vx + qy * vy + qz * vz, 0.0), l_vl[li])
+                        others = 0.0
+                        for j in range(k - 1):
+                            c_, s_ = cv[j], sv[j]
+                            Jj = abs((c_ * ux + s_ * vx) * cx + (c_ * uy + s_ * vy) * cy
+                                     + (c_ * uz + s_ * vz) * cz)
+                            if exact:
+                                ax_ = abs(c_)
+                                xf = l_ul[li] - xl if c_ > 0 else xl
+                                ahead = _fmin(xf / ax_, (l_vl[li] - yl) / s_)
+                                behind = _fmin((l_ul[li] - xf) / ax_, yl / s_)
+                                Jj = (_nmax(ahead, 0.0) + _nmax(behind, 0.0)) * Jj
+                            others += Jj
+                        den = den + others
+                        num = k * np.pi * area
+                        if not exact:
+                            num = num / L0
+                        S = num / den
+                # ----- colour terms -----
+                scale = S * scale0
+                if isotropic:
+                    scale *= _INV_FOUR_PI
+                else:
+                    cth = -(olx * dx + oly * dy_ + olz * dz)
+                    dd = 1.0 + g * g - 2.0 * g * cth
+                    scale *= _INV_FOUR_PI * (1.0 - g * g) / (dd * math.sqrt(dd))
+                if grey:
+                    st = sigma_t[0]
+                    scale *= math.exp(-(st - sigma_bar) * t_ph - st * t_cam)
+                    if C == 1:
+                        acc[pix, 0] += scale
+                    else:
+                        for ch in range(3):
+                            acc[pix, ch] += scale * colw[li, ch]
+                else:
+                    for ch in range(3):
+                        acc[pix, ch] += (colw[li, ch] * math.exp(-(sigma_t[ch] - sigma_bar) * t_ph
+                                                                 - sigma_t[ch] * t_cam) * scale)
+    stats[0] += n_cand
+    stats[1] += n_hit
+    stats[2] += n_vis
