@@ -21,13 +21,15 @@ next one; BSDFs work in the local shading frame (``transport.bsdfs``).
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from .kernels_pt import k_eval_world, k_hits, k_nee_batch, k_sample_world, k_scatter, k_shadow_add
 from .parallel import run_blocks
-from .rays import spawn_offset
-from .sampling import build_frame, dot, max3, power_heuristic, to_local, to_world
+
+_FAR_MAX = 1e36  # transport.rays caps far distances at embreex's miss value / 10
 
 __all__ = ["camera_rays", "shade_nee", "sample_bsdf_world", "trace_paths", "render_pt_pass",
            "PathStats", "eval_bsdf_world"]
@@ -39,10 +41,14 @@ BLOCK_PIXELS = 16384  # paths per block: bounded memory, and two blocks in fligh
 class PathStats:
     rays: int = 0
     invalid: int = 0  # samples whose weight was NaN/Inf and were dropped
+    embree_seconds: float = 0.0  # wall time inside embreex calls (summed over workers)
+    block_seconds: float = 0.0   # wall time of the blocks themselves (summed over workers)
 
     def add(self, other: "PathStats"):
         self.rays += other.rays
         self.invalid += other.invalid
+        self.embree_seconds += other.embree_seconds
+        self.block_seconds += other.block_seconds
 
 
 def camera_rays(scene, pixel_index: np.ndarray, rng: np.random.Generator):
@@ -71,20 +77,10 @@ def _group_by_bsdf(bsdf_ids: np.ndarray):
 
 
 def eval_bsdf_world(scene, bsdf_ids, ns, wi_world, wo_world, *, frame=None):
-    """``f·|cos θo|`` and the BSDF-sampling pdf for world-space direction pairs, per lane BSDF.
-    ``frame`` = ``build_frame(ns)`` when the caller has it already."""
-    f = np.zeros((len(bsdf_ids), 3))
-    pdf = np.zeros(len(bsdf_ids))
-    s, t = build_frame(ns) if frame is None else frame
-    wi = to_local(wi_world, s, t, ns)
-    wo = to_local(wo_world, s, t, ns)
-    for b, lanes in _group_by_bsdf(bsdf_ids):
-        bsdf = scene.bsdfs[b]
-        if not bsdf.has_smooth:
-            continue
-        f[lanes] = bsdf.eval(wi[lanes], wo[lanes])
-        pdf[lanes] = bsdf.pdf(wi[lanes], wo[lanes])
-    return f, pdf
+    """``f·|cos θo|`` and the BSDF-sampling pdf for world-space direction pairs, per lane BSDF
+    (0 for BSDFs without a smooth component). ``frame`` (= ``build_frame(ns)``) is accepted for
+    compatibility; the compiled kernel builds the same frame itself."""
+    return k_eval_world(scene.kernel_data.B, _ids(bsdf_ids), _f64(ns), _f64(wi_world), _f64(wo_world))
 
 
 def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = True, active=None, frame=None):
@@ -93,72 +89,31 @@ def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = Tr
     Returns ``(L, stats_rays)`` where ``L`` (n, 3) is the MIS-weighted (power heuristic, as Mitsuba)
     or, with ``mis=False``, full-weight direct radiance reflected towards ``wi_world``, visibility
     included. Lanes whose BSDF has no smooth component contribute 0 (Mitsuba does NEE only on
-    ``Smooth`` BSDFs).
+    ``Smooth`` BSDFs). Compiled (``transport.kernels_pt.k_nee_batch``) except for the shadow rays.
     """
     n = len(p)
-    L = np.zeros((n, 3))
-    es = scene.emitter_set
-    if n == 0 or len(es) == 0:
-        return L, 0
-    smooth = np.array([b.has_smooth for b in scene.bsdfs])[bsdf_ids]
-    if active is not None:
-        smooth &= active
-    if smooth.all():  # the common case: no gathers
-        idx = slice(None)
-    else:
-        idx = np.flatnonzero(smooth)
-        if len(idx) == 0:
-            return L, 0
-        p, ng, ns, bsdf_ids, wi_world, u_sel, u2 = (p[idx], ng[idx], ns[idx], bsdf_ids[idx], wi_world[idx],
-                                                     u_sel[idx], u2[idx])
-        frame = None if frame is None else (frame[0][idx], frame[1][idx])
-    ds = es.sample(p, u_sel, u2)
-    f, pdf_b = eval_bsdf_world(scene, bsdf_ids, ns, wi_world, ds.wi, frame=frame)
-    contrib = f * ds.weight
-    live = (contrib[:, 0] != 0) | (contrib[:, 1] != 0) | (contrib[:, 2] != 0)
-    if mis:
-        w = np.where(ds.delta, 1.0, power_heuristic(ds.pdf, pdf_b))
-        contrib *= w[:, None]
-    # Shadow rays only where something would be added.
-    live_idx = np.flatnonzero(live)
-    if len(live_idx):
-        pl, ngl, wil, dl = p[live_idx], ng[live_idx], ds.wi[live_idx], ds.dist[live_idx]
-        o = spawn_offset(pl, ngl, wil)
-        finite = np.isfinite(dl)
-        occl = np.zeros(len(live_idx), bool)
-        if finite.any():
-            q = ds.q[live_idx][finite]
-            nq = ds.nq[live_idx][finite]
-            has_n = (nq[:, 0] != 0) | (nq[:, 1] != 0) | (nq[:, 2] != 0)
-            q = np.where(has_n[:, None], spawn_offset(q, np.where(has_n[:, None], nq, 1.0), -wil[finite]), q)
-            occl[finite] = scene.tracer.occluded_between(pl[finite], ngl[finite], q, None)
-        if (~finite).any():
-            occl[~finite] = scene.tracer.occluded(o[~finite], wil[~finite], np.inf)
-        contrib[live_idx[occl]] = 0.0
-    L[idx] = contrib
-    return L, len(live_idx)
+    active = np.ones(n, bool) if active is None else np.ascontiguousarray(active, bool)
+    L, lanes, so, sd, sf, m = k_nee_batch(scene.kernel_data.E, scene.kernel_data.B, _f64(p), _f64(ng), _f64(ns),
+                                          _ids(bsdf_ids), _f64(wi_world), _f64(u_sel), _f64(u2), bool(mis),
+                                          active)
+    if m:
+        occl = scene.tracer.occluded_raw(so[:m], sd[:m], sf[:m]) >= 0
+        L[lanes[:m][occl]] = 0.0
+    return L, int(m)
 
 
 def sample_bsdf_world(scene, bsdf_ids, ns, wi_world, u1, u2, *, frame=None):
-    """Sample every lane's BSDF. Returns ``(wo_world, weight (n,3), pdf, eta, delta, valid)``."""
-    n = len(bsdf_ids)
-    wo_w = np.zeros((n, 3))
-    weight = np.zeros((n, 3))
-    pdf = np.zeros(n)
-    eta = np.ones(n)
-    delta = np.zeros(n, bool)
-    valid = np.zeros(n, bool)
-    s, t = build_frame(ns) if frame is None else frame
-    wi = to_local(wi_world, s, t, ns)
-    for b, lanes in _group_by_bsdf(bsdf_ids):
-        bs = scene.bsdfs[b].sample(wi[lanes], u1[lanes], u2[lanes])
-        wo_w[lanes] = to_world(bs.wo, s[lanes], t[lanes], ns[lanes])
-        weight[lanes] = np.where(bs.valid[:, None], bs.weight, 0.0)
-        pdf[lanes] = bs.pdf
-        eta[lanes] = bs.eta
-        delta[lanes] = bs.delta
-        valid[lanes] = bs.valid
-    return wo_w, weight, pdf, eta, delta, valid
+    """Sample every lane's BSDF. Returns ``(wo_world, weight (n,3), pdf, eta, delta, valid)``
+    (compiled: ``transport.kernels_pt.k_sample_world``; ``frame`` as for :func:`eval_bsdf_world`)."""
+    return k_sample_world(scene.kernel_data.B, _ids(bsdf_ids), _f64(ns), _f64(wi_world), _f64(u1), _f64(u2))
+
+
+def _f64(a):
+    return np.ascontiguousarray(a, np.float64)
+
+
+def _ids(a):
+    return np.ascontiguousarray(a, np.int32)
 
 
 def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: int = 0,
@@ -186,6 +141,13 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
     -------
     L : ndarray (n, 3)
         Radiance estimate times ``beta0`` (so camera rays give the pixel estimate directly).
+
+    Notes
+    -----
+    Per bounce, Python calls Embree (closest hits, then the NEE shadow rays) and three compiled
+    kernels (``transport.kernels_pt``): ``k_hits`` (emission with MIS, compaction), ``k_scatter``
+    (NEE, BSDF sampling, Russian roulette, next rays) and ``k_shadow_add``. Each bounce draws
+    ``rng.random((K, 7))`` for its ``K`` scattering paths (NEE: 3, BSDF: 3, RR: 1).
     """
     integ = scene.integrator
     max_depth = integ.max_depth if max_depth is None else max_depth
@@ -196,97 +158,65 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
     stats = stats if stats is not None else PathStats()
     n = len(o)
     L = np.zeros((n, 3))
-    if max_depth == 0:  # Mitsuba returns nothing at all for max_depth = 0
+    if max_depth == 0 or n == 0:  # Mitsuba returns nothing at all for max_depth = 0
         return L
-    lane = np.arange(n)                                          # output slot of each live path
-    beta = np.ones((n, 3)) if beta0 is None else np.array(beta0, np.float64)
-    eta = np.ones(n) if eta0 is None else np.array(eta0, np.float64)
-    p_prev = np.zeros((n, 3)) if prev_p is None else np.array(prev_p, np.float64)
-    pdf_prev = np.ones(n) if prev_pdf is None else np.array(prev_pdf, np.float64)
-    delta_prev = np.ones(n, bool) if prev_delta is None else np.array(prev_delta, bool)
-    o = np.asarray(o, np.float64)
-    d = np.asarray(d, np.float64)
-    ray_tmax = tmax
-    es = scene.emitter_set
-    smooth_of = np.array([b.has_smooth for b in scene.bsdfs]) if scene.bsdfs else np.zeros(0, bool)
+    ks = scene.kernel_data
+    tracer = scene.tracer
+    e0 = tracer.embree_seconds
+    lane = np.arange(n, dtype=np.int64)                          # output slot of each live path
+    beta = np.ones((n, 3)) if beta0 is None else np.array(np.broadcast_to(beta0, (n, 3)), np.float64)
+    eta = np.ones(n) if eta0 is None else np.array(np.broadcast_to(eta0, (n,)), np.float64)
+    p_prev = np.zeros((n, 3)) if prev_p is None else np.array(np.broadcast_to(prev_p, (n, 3)), np.float64)
+    pdf_prev = np.ones(n) if prev_pdf is None else np.array(np.broadcast_to(prev_pdf, (n,)), np.float64)
+    delta_prev = np.ones(n, bool) if prev_delta is None else np.array(np.broadcast_to(prev_delta, (n,)), bool)
+    d = np.array(d, np.float64)
+    o32 = np.array(o, np.float32)          # the kernels overwrite these buffers
+    d32 = d.astype(np.float32)
+    far = None
+    if tmax is not None:
+        far = np.ascontiguousarray(np.broadcast_to(np.minimum(tmax, _FAR_MAX), (n,)), np.float32)
+    # Per-vertex and shadow-ray buffers, reused every bounce
+    vp, vng, vns, vwi = (np.empty((n, 3)) for _ in range(4))
+    vb = np.empty(n, np.int32)
+    so32, sd32 = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
+    sfar = np.empty(n, np.float32)
+    slane = np.empty(n, np.int64)
+    sc = np.empty((n, 3))
     depth = depth0
     first = True
-    while len(lane):
-        hit = scene.tracer.intersect(o, d, ray_tmax)
-        stats.rays += len(lane)
-        ray_tmax = None
-        si = scene.surface_interaction(hit, o, d)
+    m = n
+    while m:
+        prim, hu, hv = tracer.intersect_raw(o32[:m], d32[:m], far)
+        far = None
+        stats.rays += m
         count_emission = not (first and skip_first_emission) and not (hide_emitters and depth == 0)
-
-        # ----- Emission from the hit (MIS against the NEE that the previous vertex did) -----
-        if count_emission:
-            on_em = si.valid & (si.emitter >= 0)
-            if on_em.any():
-                k = np.flatnonzero(on_em)
-                Le = es.eval_area(si.prim[k], -d[k], si.ns[k])
-                pdf_em = np.where(delta_prev[k], 0.0, es.pdf_area(si.prim[k], p_prev[k], si.p[k], si.ng[k]))
-                w = power_heuristic(pdf_prev[k], pdf_em)
-                L[lane[k]] += beta[k] * Le * w[:, None]
-            if es.environment >= 0:
-                miss = ~si.valid
-                if miss.any():
-                    k = np.flatnonzero(miss)
-                    pdf_em = np.where(delta_prev[k], 0.0, es.pdf_environment(len(k)))
-                    w = power_heuristic(pdf_prev[k], pdf_em)
-                    L[lane[k]] += beta[k] * es.eval_environment(d[k]) * w[:, None]
         first = False
-
-        # ----- Continue only where one more vertex is allowed -----
-        alive = si.valid & (depth + 1 < max_depth)
-        if not alive.any():
+        K = k_hits(ks.G, ks.E, m, prim, hu, hv, d, lane, beta, eta, p_prev, pdf_prev, delta_prev, L,
+                   count_emission, depth + 1 < max_depth, vp, vng, vns, vb, vwi)
+        if K == 0:
             break
-        k = np.flatnonzero(alive)
-        lane, beta, eta = lane[k], beta[k], eta[k]
-        p, ng, ns, bsdf_ids = si.p[k], si.ng[k], si.ns[k], si.bsdf[k]
-        wi_w = -d[k]
-        u = rng.random((len(k), 7))
-
-        # ----- Emitter sampling -----
-        frame = build_frame(ns)
-        L_nee, n_shadow = shade_nee(scene, p, ng, ns, bsdf_ids, wi_w, u[:, 0], u[:, 1:3], frame=frame)
-        stats.rays += n_shadow
-        L[lane] += beta * L_nee
-
-        # ----- BSDF sampling -----
-        wo_w, weight, pdf, bs_eta, bs_delta, valid = sample_bsdf_world(
-            scene, bsdf_ids, ns, wi_w, u[:, 3], u[:, 4:6], frame=frame)
-        beta = beta * weight
-        eta = eta * bs_eta
+        u = rng.random((K, 7))
         depth += 1
-
-        # ----- Russian roulette (Mitsuba: after depth += 1, active when depth >= rr_depth) -----
-        beta_max = max3(beta)
-        if depth >= rr_depth:
-            q = np.minimum(beta_max * eta * eta, 0.95)
-            survive = u[:, 6] < q
-            beta = np.where(survive[:, None], beta / np.where(q > 0, q, 1.0)[:, None], 0.0)
-        else:
-            survive = np.ones(len(lane), bool)
-        keep = valid & survive & (beta_max > 0)
-        bad = ~np.isfinite(beta[:, 0] + beta[:, 1] + beta[:, 2])
-        if bad.any():
-            stats.invalid += int(bad.sum())
-            keep &= ~bad
-        k = np.flatnonzero(keep)
-        lane, beta, eta = lane[k], beta[k], eta[k]
-        d = wo_w[k]
-        o = spawn_offset(p[k], ng[k], d)
-        p_prev, pdf_prev, delta_prev = p[k], pdf[k], bs_delta[k]
+        m, n_sh, n_bad = k_scatter(ks.E, ks.B, K, vp, vng, vns, vb, vwi, lane, beta, eta, u, depth, rr_depth,
+                                   d, o32, d32, p_prev, pdf_prev, delta_prev, so32, sd32, sfar, slane, sc)
+        stats.invalid += n_bad
+        if n_sh:
+            occ = tracer.occluded_raw(so32[:n_sh], sd32[:n_sh], sfar[:n_sh])
+            k_shadow_add(L, n_sh, occ, slane, sc)
+            stats.rays += n_sh
+    stats.embree_seconds += tracer.embree_seconds - e0
     return L
 
 
 def _render_block(scene, items, n_pix, seed_seq):
     """Trace one path per work item; item ``i`` belongs to pixel ``i % n_pix``."""
+    t0 = time.perf_counter()
     rng = np.random.default_rng(seed_seq)
     stats = PathStats()
     pixels = items % n_pix
     o, d, tmax = camera_rays(scene, pixels, rng)
     L = trace_paths(scene, o, d, rng, tmax=tmax, stats=stats)
+    stats.block_seconds = time.perf_counter() - t0
     return pixels, L, stats
 
 
@@ -304,6 +234,7 @@ def render_pt_pass(scene, seed_seq: np.random.SeedSequence, spp: int = 1, *, wor
     starts = list(range(0, n_items, BLOCK_PIXELS))
     children = seed_seq.spawn(len(starts))
     scene.emitter_set
+    scene.kernel_data  # built before workers fork
     results = run_blocks(scene, _render_block,
                          [(np.arange(a, min(a + BLOCK_PIXELS, n_items)), n_pix, ss)
                           for a, ss in zip(starts, children)], workers=workers, mode=mode)

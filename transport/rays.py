@@ -137,6 +137,50 @@ class Tracer:
         self._run(work, n)
         return out
 
+    def intersect_raw(self, o32: np.ndarray, d32: np.ndarray, far32: np.ndarray | None = None):
+        """Closest hits of float32 rays as embreex returns them: ``(prim int32, u, v float32)``
+        (``prim == -1``: miss). No conversions; the path-tracing kernels read these directly."""
+        n = len(o32)
+        if n == 0 or self.n_prims == 0:
+            return np.full(n, -1, np.int32), np.zeros(n, np.float32), np.zeros(n, np.float32)
+        if self._pool is None or n < 2 * self.chunk:   # one call, no copies
+            t0 = time.perf_counter()
+            res = self._scene.run(o32, d32, dists=far32, query="INTERSECT", output=1)
+            self.embree_seconds += time.perf_counter() - t0
+            self.rays_traced += n
+            return res["primID"], res["u"], res["v"]
+        prim = np.empty(n, np.int32)
+        u = np.empty(n, np.float32)
+        v = np.empty(n, np.float32)
+
+        def work(a, b):
+            res = self._scene.run(o32[a:b], d32[a:b], dists=None if far32 is None else far32[a:b].copy(),
+                                  query="INTERSECT", output=1)
+            prim[a:b], u[a:b], v[a:b] = res["primID"], res["u"], res["v"]
+
+        self._run(work, n)
+        return prim, u, v
+
+    def occluded_raw(self, o32: np.ndarray, d32: np.ndarray, far32: np.ndarray) -> np.ndarray:
+        """Occlusion of float32 rays as embreex returns it (int32, ``>= 0``: occluded). ``far32`` is
+        overwritten."""
+        n = len(o32)
+        if n == 0 or self.n_prims == 0:
+            return np.full(n, -1, np.int32)
+        if self._pool is None or n < 2 * self.chunk:
+            t0 = time.perf_counter()
+            res = self._scene.run(o32, d32, dists=far32, query="OCCLUDED")
+            self.embree_seconds += time.perf_counter() - t0
+            self.rays_traced += n
+            return res
+        out = np.empty(n, np.int32)
+
+        def work(a, b):
+            out[a:b] = self._scene.run(o32[a:b], d32[a:b], dists=far32[a:b], query="OCCLUDED")
+
+        self._run(work, n)
+        return out
+
     def occluded_between(self, p: np.ndarray, ng_p: np.ndarray | None, q: np.ndarray,
                          ng_q: np.ndarray | None = None) -> np.ndarray:
         """Shadow test between surface/medium points ``p`` and ``q`` (normals may be None for

@@ -120,6 +120,7 @@ class Scene:
     _tracer: Any = field(default=None, repr=False)
     _emitter_set: Any = field(default=None, repr=False)
     _edges: Any = field(default=None, repr=False)
+    _kernel_data: Any = field(default=None, repr=False)
 
     # ----- Derived structures (built lazily, not pickled) -----
     @property
@@ -135,6 +136,14 @@ class Scene:
             self._emitter_set = EmitterSet(self.emitters, self.vertices64, self.faces, self.face_normals)
         return self._emitter_set
 
+    @property
+    def kernel_data(self):
+        """Geometry, emitters and BSDFs packed for the compiled kernels (``transport.kernels_pt``)."""
+        if self._kernel_data is None:
+            from .kernels_pt import KernelScene
+            self._kernel_data = KernelScene(self)
+        return self._kernel_data
+
     def _face_edges(self):
         if self._edges is None:
             V = self.vertices64
@@ -147,6 +156,7 @@ class Scene:
         state["_edges"] = None
         state["_tracer"] = None
         state["_emitter_set"] = None
+        state["_kernel_data"] = None
         return state
 
     @property
@@ -158,27 +168,14 @@ class Scene:
         return self.camera.height
 
     def surface_interaction(self, hit, o: np.ndarray, d: np.ndarray) -> SurfaceInteraction:
-        """Turn a :class:`~transport.rays.Hit` into surface points (float64, barycentric)."""
-        valid = hit.prim >= 0
-        prim = np.where(valid, hit.prim, 0)
-        b1, b2 = hit.u, hit.v
-        v0, e1, e2 = self._face_edges()
-        p = v0[prim] + e1[prim] * b1[:, None] + e2[prim] * b2[:, None]
-        ng = self.face_normals[prim]
-        ns = ng
-        smooth = self.prim_smooth_normals[prim] & valid
-        if smooth.any():
-            tri = self.faces[prim]
-            b0 = 1.0 - b1 - b2
-            Nv = self.normals
-            ns_i = (Nv[tri[:, 0]] * b0[:, None] + Nv[tri[:, 1]] * b1[:, None] + Nv[tri[:, 2]] * b2[:, None])
-            ln = np.sqrt(np.einsum("ij,ij->i", ns_i, ns_i))
-            ns_i = ns_i / np.where(ln > 0, ln, 1.0)[:, None]
-            ns = np.where(smooth[:, None], ns_i, ng)
-        return SurfaceInteraction(valid=valid, p=p, t=hit.t, prim=np.where(valid, hit.prim, -1), ng=ng,
-                                  ns=ns, shape=np.where(valid, self.prim_shape[prim], -1),
-                                  bsdf=np.where(valid, self.prim_bsdf[prim], -1),
-                                  emitter=np.where(valid, self.emitter_set.prim_emitter[prim], -1))
+        """Turn a :class:`~transport.rays.Hit` into surface points (float64, barycentric; compiled,
+        ``transport.kernels_pt.k_surface``)."""
+        from .kernels_pt import k_surface
+        prim = np.ascontiguousarray(hit.prim, np.int32)
+        p, ng, ns, shape, bsdf, emitter = k_surface(
+            self.kernel_data.G, prim, np.ascontiguousarray(hit.u, np.float64), np.ascontiguousarray(hit.v, np.float64))
+        return SurfaceInteraction(valid=prim >= 0, p=p, t=hit.t, prim=np.where(prim >= 0, prim, -1), ng=ng,
+                                  ns=ns, shape=shape, bsdf=bsdf, emitter=emitter)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,0 +1,264 @@
+"""The numpy path tracer that ``transport.integrator``'s compiled kernels replaced (issue 3), kept
+as the reference the kernels are tested against (tests/test_kernels_pt.py): same formulas, same
+random-number use, whole-array numpy operations on the numpy BSDFs (``transport.bsdfs``) and
+emitters (``transport.emitters.EmitterSet``)."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from transport.rays import spawn_offset
+from transport.sampling import build_frame, max3, power_heuristic, to_local, to_world
+from transport.scene import SurfaceInteraction
+
+
+def surface_interaction(self, hit):
+    """Turn a :class:`~transport.rays.Hit` into surface points (float64, barycentric)."""
+    valid = hit.prim >= 0
+    prim = np.where(valid, hit.prim, 0)
+    b1, b2 = hit.u, hit.v
+    v0, e1, e2 = self._face_edges()
+    p = v0[prim] + e1[prim] * b1[:, None] + e2[prim] * b2[:, None]
+    ng = self.face_normals[prim]
+    ns = ng
+    smooth = self.prim_smooth_normals[prim] & valid
+    if smooth.any():
+        tri = self.faces[prim]
+        b0 = 1.0 - b1 - b2
+        Nv = self.normals
+        ns_i = (Nv[tri[:, 0]] * b0[:, None] + Nv[tri[:, 1]] * b1[:, None] + Nv[tri[:, 2]] * b2[:, None])
+        ln = np.sqrt(np.einsum("ij,ij->i", ns_i, ns_i))
+        ns_i = ns_i / np.where(ln > 0, ln, 1.0)[:, None]
+        ns = np.where(smooth[:, None], ns_i, ng)
+    return SurfaceInteraction(valid=valid, p=p, t=hit.t, prim=np.where(valid, hit.prim, -1), ng=ng,
+                              ns=ns, shape=np.where(valid, self.prim_shape[prim], -1),
+                              bsdf=np.where(valid, self.prim_bsdf[prim], -1),
+                              emitter=np.where(valid, self.emitter_set.prim_emitter[prim], -1))
+
+
+def _group_by_bsdf(bsdf_ids: np.ndarray):
+    """Yield ``(bsdf index, lane indices)`` for every BSDF present (one pass of argsort)."""
+    if len(bsdf_ids) == 0:
+        return
+    first = bsdf_ids[0]
+    if (bsdf_ids == first).all():  # one material in the batch: no sort, no gathers
+        yield int(first), slice(None)
+        return
+    order = np.argsort(bsdf_ids, kind="stable")
+    sorted_ids = bsdf_ids[order]
+    cuts = np.flatnonzero(np.diff(sorted_ids)) + 1
+    starts = np.concatenate([[0], cuts])
+    ends = np.concatenate([cuts, [len(order)]])
+    for a, b in zip(starts, ends):
+        yield int(sorted_ids[a]), order[a:b]
+
+
+def eval_bsdf_world(scene, bsdf_ids, ns, wi_world, wo_world, *, frame=None):
+    """``f·|cos θo|`` and the BSDF-sampling pdf for world-space direction pairs, per lane BSDF.
+    ``frame`` = ``build_frame(ns)`` when the caller has it already."""
+    f = np.zeros((len(bsdf_ids), 3))
+    pdf = np.zeros(len(bsdf_ids))
+    s, t = build_frame(ns) if frame is None else frame
+    wi = to_local(wi_world, s, t, ns)
+    wo = to_local(wo_world, s, t, ns)
+    for b, lanes in _group_by_bsdf(bsdf_ids):
+        bsdf = scene.bsdfs[b]
+        if not bsdf.has_smooth:
+            continue
+        f[lanes] = bsdf.eval(wi[lanes], wo[lanes])
+        pdf[lanes] = bsdf.pdf(wi[lanes], wo[lanes])
+    return f, pdf
+
+
+def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = True, active=None, frame=None):
+    """Next-event estimation at surface points.
+
+    Returns ``(L, stats_rays)`` where ``L`` (n, 3) is the MIS-weighted (power heuristic, as Mitsuba)
+    or, with ``mis=False``, full-weight direct radiance reflected towards ``wi_world``, visibility
+    included. Lanes whose BSDF has no smooth component contribute 0 (Mitsuba does NEE only on
+    ``Smooth`` BSDFs).
+    """
+    n = len(p)
+    L = np.zeros((n, 3))
+    es = scene.emitter_set
+    if n == 0 or len(es) == 0:
+        return L, 0
+    smooth = np.array([b.has_smooth for b in scene.bsdfs])[bsdf_ids]
+    if active is not None:
+        smooth &= active
+    if smooth.all():  # the common case: no gathers
+        idx = slice(None)
+    else:
+        idx = np.flatnonzero(smooth)
+        if len(idx) == 0:
+            return L, 0
+        p, ng, ns, bsdf_ids, wi_world, u_sel, u2 = (p[idx], ng[idx], ns[idx], bsdf_ids[idx], wi_world[idx],
+                                                     u_sel[idx], u2[idx])
+        frame = None if frame is None else (frame[0][idx], frame[1][idx])
+    ds = es.sample(p, u_sel, u2)
+    f, pdf_b = eval_bsdf_world(scene, bsdf_ids, ns, wi_world, ds.wi, frame=frame)
+    contrib = f * ds.weight
+    live = (contrib[:, 0] != 0) | (contrib[:, 1] != 0) | (contrib[:, 2] != 0)
+    if mis:
+        w = np.where(ds.delta, 1.0, power_heuristic(ds.pdf, pdf_b))
+        contrib *= w[:, None]
+    # Shadow rays only where something would be added.
+    live_idx = np.flatnonzero(live)
+    if len(live_idx):
+        pl, ngl, wil, dl = p[live_idx], ng[live_idx], ds.wi[live_idx], ds.dist[live_idx]
+        o = spawn_offset(pl, ngl, wil)
+        finite = np.isfinite(dl)
+        occl = np.zeros(len(live_idx), bool)
+        if finite.any():
+            q = ds.q[live_idx][finite]
+            nq = ds.nq[live_idx][finite]
+            has_n = (nq[:, 0] != 0) | (nq[:, 1] != 0) | (nq[:, 2] != 0)
+            q = np.where(has_n[:, None], spawn_offset(q, np.where(has_n[:, None], nq, 1.0), -wil[finite]), q)
+            occl[finite] = scene.tracer.occluded_between(pl[finite], ngl[finite], q, None)
+        if (~finite).any():
+            occl[~finite] = scene.tracer.occluded(o[~finite], wil[~finite], np.inf)
+        contrib[live_idx[occl]] = 0.0
+    L[idx] = contrib
+    return L, len(live_idx)
+
+
+def sample_bsdf_world(scene, bsdf_ids, ns, wi_world, u1, u2, *, frame=None):
+    """Sample every lane's BSDF. Returns ``(wo_world, weight (n,3), pdf, eta, delta, valid)``."""
+    n = len(bsdf_ids)
+    wo_w = np.zeros((n, 3))
+    weight = np.zeros((n, 3))
+    pdf = np.zeros(n)
+    eta = np.ones(n)
+    delta = np.zeros(n, bool)
+    valid = np.zeros(n, bool)
+    s, t = build_frame(ns) if frame is None else frame
+    wi = to_local(wi_world, s, t, ns)
+    for b, lanes in _group_by_bsdf(bsdf_ids):
+        bs = scene.bsdfs[b].sample(wi[lanes], u1[lanes], u2[lanes])
+        wo_w[lanes] = to_world(bs.wo, s[lanes], t[lanes], ns[lanes])
+        weight[lanes] = np.where(bs.valid[:, None], bs.weight, 0.0)
+        pdf[lanes] = bs.pdf
+        eta[lanes] = bs.eta
+        delta[lanes] = bs.delta
+        valid[lanes] = bs.valid
+    return wo_w, weight, pdf, eta, delta, valid
+
+
+def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: int = 0,
+                prev_p=None, prev_pdf=None, prev_delta=None, eta0=None,
+                skip_first_emission: bool = False, max_depth: int | None = None,
+                rr_depth: int | None = None, hide_emitters: bool | None = None,
+                tmax=None, stats=None) -> np.ndarray:
+    """Radiance carried back along rays ``(o, d)`` by Mitsuba's ``path`` algorithm.
+
+    Parameters
+    ----------
+    o, d : ndarray (n, 3)
+        Ray origins (already offset) and unit directions.
+    beta0 : ndarray (n, 3), optional
+        Throughput before the first ray (1 by default); RR uses it as Mitsuba does.
+    depth0 : int
+        Number of bounces already made before these rays (0 for camera rays).
+    prev_p, prev_pdf, prev_delta : optional
+        MIS state of the vertex the rays leave (BSDF pdf of ``d`` and whether it was a delta lobe);
+        by default the rays are treated as camera rays (emission counted with weight 1).
+    skip_first_emission : bool
+        Do not count emission at the first hit (path reuse estimates direct light separately).
+
+    Returns
+    -------
+    L : ndarray (n, 3)
+        Radiance estimate times ``beta0`` (so camera rays give the pixel estimate directly).
+    """
+    integ = scene.integrator
+    max_depth = integ.max_depth if max_depth is None else max_depth
+    rr_depth = integ.rr_depth if rr_depth is None else rr_depth
+    hide_emitters = integ.hide_emitters if hide_emitters is None else hide_emitters
+    if max_depth < 0:
+        max_depth = np.iinfo(np.int32).max
+    stats = stats if stats is not None else SimpleNamespace(rays=0, invalid=0)
+    n = len(o)
+    L = np.zeros((n, 3))
+    if max_depth == 0:  # Mitsuba returns nothing at all for max_depth = 0
+        return L
+    lane = np.arange(n)                                          # output slot of each live path
+    beta = np.ones((n, 3)) if beta0 is None else np.array(beta0, np.float64)
+    eta = np.ones(n) if eta0 is None else np.array(eta0, np.float64)
+    p_prev = np.zeros((n, 3)) if prev_p is None else np.array(prev_p, np.float64)
+    pdf_prev = np.ones(n) if prev_pdf is None else np.array(prev_pdf, np.float64)
+    delta_prev = np.ones(n, bool) if prev_delta is None else np.array(prev_delta, bool)
+    o = np.asarray(o, np.float64)
+    d = np.asarray(d, np.float64)
+    ray_tmax = tmax
+    es = scene.emitter_set
+    smooth_of = np.array([b.has_smooth for b in scene.bsdfs]) if scene.bsdfs else np.zeros(0, bool)
+    depth = depth0
+    first = True
+    while len(lane):
+        hit = scene.tracer.intersect(o, d, ray_tmax)
+        stats.rays += len(lane)
+        ray_tmax = None
+        si = surface_interaction(scene, hit)
+        count_emission = not (first and skip_first_emission) and not (hide_emitters and depth == 0)
+
+        # ----- Emission from the hit (MIS against the NEE that the previous vertex did) -----
+        if count_emission:
+            on_em = si.valid & (si.emitter >= 0)
+            if on_em.any():
+                k = np.flatnonzero(on_em)
+                Le = es.eval_area(si.prim[k], -d[k], si.ns[k])
+                pdf_em = np.where(delta_prev[k], 0.0, es.pdf_area(si.prim[k], p_prev[k], si.p[k], si.ng[k]))
+                w = power_heuristic(pdf_prev[k], pdf_em)
+                L[lane[k]] += beta[k] * Le * w[:, None]
+            if es.environment >= 0:
+                miss = ~si.valid
+                if miss.any():
+                    k = np.flatnonzero(miss)
+                    pdf_em = np.where(delta_prev[k], 0.0, es.pdf_environment(len(k)))
+                    w = power_heuristic(pdf_prev[k], pdf_em)
+                    L[lane[k]] += beta[k] * es.eval_environment(d[k]) * w[:, None]
+        first = False
+
+        # ----- Continue only where one more vertex is allowed -----
+        alive = si.valid & (depth + 1 < max_depth)
+        if not alive.any():
+            break
+        k = np.flatnonzero(alive)
+        lane, beta, eta = lane[k], beta[k], eta[k]
+        p, ng, ns, bsdf_ids = si.p[k], si.ng[k], si.ns[k], si.bsdf[k]
+        wi_w = -d[k]
+        u = rng.random((len(k), 7))
+
+        # ----- Emitter sampling -----
+        frame = build_frame(ns)
+        L_nee, n_shadow = shade_nee(scene, p, ng, ns, bsdf_ids, wi_w, u[:, 0], u[:, 1:3], frame=frame)
+        stats.rays += n_shadow
+        L[lane] += beta * L_nee
+
+        # ----- BSDF sampling -----
+        wo_w, weight, pdf, bs_eta, bs_delta, valid = sample_bsdf_world(
+            scene, bsdf_ids, ns, wi_w, u[:, 3], u[:, 4:6], frame=frame)
+        beta = beta * weight
+        eta = eta * bs_eta
+        depth += 1
+
+        # ----- Russian roulette (Mitsuba: after depth += 1, active when depth >= rr_depth) -----
+        beta_max = max3(beta)
+        if depth >= rr_depth:
+            q = np.minimum(beta_max * eta * eta, 0.95)
+            survive = u[:, 6] < q
+            beta = np.where(survive[:, None], beta / np.where(q > 0, q, 1.0)[:, None], 0.0)
+        else:
+            survive = np.ones(len(lane), bool)
+        keep = valid & survive & (beta_max > 0)
+        bad = ~np.isfinite(beta[:, 0] + beta[:, 1] + beta[:, 2])
+        if bad.any():
+            stats.invalid += int(bad.sum())
+            keep &= ~bad
+        k = np.flatnonzero(keep)
+        lane, beta, eta = lane[k], beta[k], eta[k]
+        d = wo_w[k]
+        o = spawn_offset(p[k], ng[k], d)
+        p_prev, pdf_prev, delta_prev = p[k], pdf[k], bs_delta[k]
+    return L
