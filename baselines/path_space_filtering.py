@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from transport.path_reuse_pass import PathReuseRenderer
+from transport.path_reuse_pass import NeighbourMask, PathReuseRenderer
 
 __all__ = ["PathSpaceFiltering"]
 
@@ -53,11 +53,7 @@ class PathSpaceFiltering(PathReuseRenderer):
         self.demodulate_albedo = bool(demodulate_albedo)
 
     def accept(self, rec):
-        ns, b, th = rec.n_s, rec.bsdf, self.normal_threshold
-
-        def ok(i, j):
-            return (np.einsum("ij,ij->i", ns[i], ns[j]) >= th) & (b[i] == b[j])
-        return ok
+        return NeighbourMask(key=rec.bsdf, normals=rec.n_s, min_cos=self.normal_threshold)
 
     def combine(self, scene, state, rec, idx, counters, timer, groups=None):
         with timer("filter"):

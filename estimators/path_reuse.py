@@ -73,7 +73,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from transport.path_reuse_pass import PathReuseRenderer, ReuseVertices, suffix_radiance
+from transport.path_reuse_pass import NeighbourMask, PathReuseRenderer, ReuseVertices, suffix_radiance
 
 __all__ = ["smis_indirect", "smis_indirect_groups", "SMISPathReuse", "SMISPractical", "SMISExact",
            "SMISPracticalGroups", "SMISExactGroups"]
@@ -145,6 +145,12 @@ def _technique_pdf_area(rec, kk, Dn, dn2, bn, bsdf, kinds, cos_i_rec, frame, wo_
     return qv
 
 
+def _occluded_fn(occluded):
+    """``occluded(p, ng_p, q, ng_q)`` from a callable or a ``transport.rays.Tracer``."""
+    from transport.rays import Tracer
+    return occluded.occluded_between if isinstance(occluded, Tracer) else occluded
+
+
 def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
                   occluded=None, chunk: int = 1 << 19, counters: dict | None = None) -> np.ndarray:
     """SMIS estimate of the indirect radiance leaving each ``x_i`` towards its camera (eq. 17).
@@ -186,6 +192,20 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
     cnt = counters if counters is not None else {}
     for key in ("smis_pairs", "smis_pdf_evals", "shadow_rays", "smis_zero_denominator"):
         cnt.setdefault(key, 0)
+    if getattr(bsdf, "kernel_table", None) is not None:
+        from transport.path_reuse_kernels import smis_ball
+        lhat = np.any(rec.L_hat != 0, axis=1) & rec.z_hit
+        if exact:
+            okj = rec.z_hit & ~rec.z_delta & ~rec.wi_delta & (np.any(rec.nee_w != 0, axis=1)
+                                                                | np.any(rec.cont_L != 0, axis=1))
+        else:
+            okj = lhat & ~rec.wi_delta
+        L, c = smis_ball(rec, idx, bsdf, exact=exact, occluded=occluded, rows=rows, okj0=lhat, okj=okj,
+                         own_only=rec.wi_delta | (exact & rec.z_delta))
+        for key, v in c.items():
+            cnt[key] += v
+        return L
+    occluded = _occluded_fn(occluded)
 
     # ----- Candidate pairs (query i, sample j) whose suffix carries radiance -----
     J = idx[rows]                                                   # (m, K)
@@ -338,6 +358,13 @@ def smis_indirect_groups(rec: ReuseVertices, M: np.ndarray, bsdf, *, exact: bool
     oo = np.flatnonzero(own_only & rec.valid)
     if len(oo):
         out[oo] += rec.pt_indirect()[oo]
+    if getattr(bsdf, "kernel_table", None) is not None:
+        from transport.path_reuse_kernels import smis_groups
+        c = smis_groups(rec, M, bsdf, exact=exact, occluded=occluded, shared=shared, out=out)
+        for key, v in c.items():
+            cnt[key] += v
+        return out
+    occluded = _occluded_fn(occluded)
 
     kinds = getattr(bsdf, "pdf_kinds", None)
     cos_i_rec = np.einsum("ij,ij->i", rec.n_s, rec.wo)
@@ -448,14 +475,13 @@ class SMISPathReuse(PathReuseRenderer):
     def accept(self, rec):
         if self.neighbourhood == "groups":
             return None                     # the depth is part of the group key instead
-        depth = rec.depth
-        return lambda i, j: depth[i] == depth[j]
+        return NeighbourMask(key=rec.depth)
 
     def group_key(self, rec):
         return rec.depth
 
     def combine(self, scene, state, rec, idx, counters, timer, groups=None):
-        occ = scene.tracer.occluded_between if self.exact else None
+        occ = scene.tracer if self.exact else None
         with timer("smis"):
             if groups is not None:
                 L_ind = smis_indirect_groups(rec, groups, state["bsdf"], exact=self.exact, occluded=occ,

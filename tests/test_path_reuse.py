@@ -10,8 +10,8 @@ import pytest
 from scipy import integrate, special
 
 from estimators.path_reuse import smis_indirect, smis_indirect_groups
-from transport.path_reuse_pass import (ReuseVertices, build_clusters, footprint_radius, gather_neighbours,
-                                       progressive_radius, rows_from_groups, suffix_radiance)
+from transport.path_reuse_pass import (NeighbourMask, ReuseVertices, build_clusters, footprint_radius,
+                                       gather_neighbours, progressive_radius, rows_from_groups, suffix_radiance)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -149,9 +149,17 @@ def test02_gather_contract():
     with pytest.raises(ValueError, match="gather radius must be finite and >= 0"):
         gather_neighbours(rec.x, rec.valid, np.full(len(rec), np.nan), cap=4, rng=rng)
     # accept mask (prefix-only) is honoured
-    idx3 = gather_neighbours(rec.x, rec.valid, r, cap=8, rng=rng, accept=lambda i, j: j % 2 == 0)
+    par = np.arange(len(rec)) % 2
+    idx3 = gather_neighbours(rec.x, rec.valid, r, cap=8, rng=rng, accept=NeighbourMask(key=par))
     jj = idx3[:, 1:]
-    assert np.all(jj[jj >= 0] % 2 == 0)
+    ok = jj >= 0
+    assert ok.sum() > len(rec) and np.all(par[jj[ok]] == par[np.nonzero(ok)[0]])
+    nrm = np.tile([0.0, 0.0, 1.0], (len(rec), 1))
+    nrm[::3] = [1.0, 0.0, 0.0]
+    idx4 = gather_neighbours(rec.x, rec.valid, r, cap=8, rng=rng, accept=NeighbourMask(normals=nrm, min_cos=0.5))
+    jj = idx4[:, 1:]
+    ok = jj >= 0
+    assert ok.sum() > len(rec) and np.all((jj[ok] % 3 == 0) == (np.nonzero(ok)[0] % 3 == 0))
 
 
 def test02b_groups_contract():

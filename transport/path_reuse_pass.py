@@ -31,9 +31,9 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-__all__ = ["ReuseVertices", "footprint_radius", "gather_neighbours", "build_clusters", "rows_from_groups",
+__all__ = ["ReuseVertices", "NeighbourMask", "footprint_radius", "gather_neighbours", "build_clusters",
+           "rows_from_groups",
            "progressive_radius",
            "suffix_radiance", "trace_reuse_pass", "SceneBSDF", "PathReuseRenderer"]
 
@@ -207,15 +207,34 @@ def progressive_radius(r0: np.ndarray, pass_index: int, alpha: float) -> np.ndar
     return np.asarray(r0) * float(pass_index + 1) ** (-alpha)
 
 
+@dataclass(frozen=True)
+class NeighbourMask:
+    """Prefix-only neighbour mask: ``key[i] == key[j]`` (if ``key``) and ``normals[i]·normals[j] >=
+    min_cos`` (if ``normals``). Calling it, ``mask(i, j) -> bool (m,)``, evaluates it in numpy."""
+
+    key: np.ndarray | None = None
+    normals: np.ndarray | None = None
+    min_cos: float = -np.inf
+
+    def __call__(self, i, j):
+        ok = np.ones(len(i), bool)
+        if self.key is not None:
+            ok &= self.key[i] == self.key[j]
+        if self.normals is not None:
+            ok &= np.einsum("ij,ij->i", self.normals[i], self.normals[j]) >= self.min_cos
+        return ok
+
+
 def gather_neighbours(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, cap: int,
                       rng: np.random.Generator, candidates: int | None = None,
-                      accept=None) -> np.ndarray:
+                      accept: NeighbourMask | None = None) -> np.ndarray:
     """Capped neighbourhoods ``S_i``: the query itself in column 0, then up to ``cap − 1`` others.
 
     The others are a uniformly random subset (per query) of the ``candidates`` nearest valid
-    records with ``‖x_j − x_i‖ < r_i`` that pass ``accept``. Every choice depends only on prefix
-    data (positions, radii, the ``accept`` mask) and on randomness independent of the suffixes,
-    which is what SMIS needs (see ``estimators.path_reuse``).
+    records (the query counted) with ``‖x_j − x_i‖ < r_i`` that pass ``accept``. Every choice
+    depends only on prefix data (positions, radii, the ``accept`` mask) and on randomness
+    independent of the suffixes, which is what SMIS needs (see ``estimators.path_reuse``).
+    Compiled (``transport.path_reuse_kernels.gather_ball``: a hashed grid, both cores).
 
     Parameters
     ----------
@@ -228,54 +247,36 @@ def gather_neighbours(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, c
     cap : int
         Maximum ``|S_i|`` (``>= 1``).
     rng : numpy Generator
-        For the random subset.
+        For the random subset: one uniform key per (query, candidate rank), ``(queries, candidates)``.
     candidates : int, optional
         Nearest candidates inspected per query (default ``max(3 cap, 8)``).
-    accept : callable, optional
-        ``accept(i (m,), j (m,)) -> bool (m,)``: an extra prefix-only mask (e.g. PSF's normal and
-        material tests, or equal prefix depth).
+    accept : NeighbourMask, optional
+        An extra prefix-only mask (e.g. PSF's normal and material tests, or equal prefix depth).
 
     Returns
     -------
-    idx : (n, cap) int64, ``−1`` for empty slots; ``idx[i, 0] == i`` for valid ``i``.
+    idx : (n, cap) int64, ``−1`` for empty slots; ``idx[i, 0] == i`` for valid ``i``; the others in
+    increasing order of their random keys.
     """
+    from .path_reuse_kernels import gather_ball
     if cap < 1:
         raise ValueError(f'"max_neighbours" must be >= 1, got {cap}')
-    x = np.asarray(x, np.float64)
+    x = np.ascontiguousarray(x, np.float64)
     valid = np.asarray(valid, bool)
     n = len(x)
-    radius = np.broadcast_to(np.asarray(radius, np.float64), (n,))
+    radius = np.ascontiguousarray(np.broadcast_to(np.asarray(radius, np.float64), (n,)))
     if np.any(~np.isfinite(radius[valid])) or np.any(radius[valid] < 0):
         raise ValueError("gather radius must be finite and >= 0")
-    idx = np.full((n, cap), -1, np.int64)
     rows = np.flatnonzero(valid)
-    idx[rows, 0] = rows
-    if cap == 1 or len(rows) < 2:
-        return idx
-    r_max = float(radius[rows].max())
-    if r_max <= 0:
+    if cap == 1 or len(rows) < 2 or float(radius[rows].max()) <= 0:
+        idx = np.full((n, cap), -1, np.int64)
+        idx[rows, 0] = rows
         return idx
     kc = int(min(candidates or max(3 * cap, 8), len(rows)))
-    tree = cKDTree(x[rows])
-    dist, nb = tree.query(x[rows], k=kc, distance_upper_bound=r_max, workers=-1)
-    dist = dist.reshape(len(rows), kc)
-    nb = nb.reshape(len(rows), kc)
-    found = nb < len(rows)
-    j = np.where(found, rows[np.minimum(nb, len(rows) - 1)], -1)
-    ok = found & (dist < radius[rows][:, None]) & (j != rows[:, None])
-    if accept is not None and ok.any():
-        qi = np.broadcast_to(rows[:, None], j.shape)[ok]
-        acc = np.zeros_like(ok)
-        acc[ok] = np.asarray(accept(qi, j[ok]), bool)
-        ok &= acc
-    # Uniform random subset of the accepted candidates: the cap-1 smallest random keys.
-    keys = np.where(ok, rng.random(ok.shape), 2.0)
-    m = min(cap - 1, kc)
-    pick = np.argpartition(keys, m - 1, axis=1)[:, :m] if m < kc else np.tile(np.arange(kc), (len(rows), 1))
-    chosen = np.take_along_axis(j, pick, axis=1)
-    chosen_ok = np.take_along_axis(keys, pick, axis=1) < 2.0
-    idx[rows, 1:1 + m] = np.where(chosen_ok, chosen, -1)
-    return idx
+    keys = rng.random((len(rows), kc))
+    m = accept if accept is not None else NeighbourMask()
+    return gather_ball(x, rows, radius, cap=cap, kc=kc, keys=keys, key=m.key, normals=m.normals,
+                       min_cos=m.min_cos)
 
 
 def build_clusters(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, cap: int,
@@ -379,6 +380,10 @@ class SceneBSDF:
                 self._albedo[i] = b._colour("reflectance")
             elif k == 2:
                 self._albedo[i] = b.front._colour("reflectance")
+        from .path_reuse_kernels import bsdf_table
+        #: BSDF tables of the compiled SMIS kernels (None: a material they do not cover; numpy path).
+        self.kernel_table = bsdf_table(scene.bsdfs)
+        self.kernel_albedo = self._albedo
 
     def eval_pdf(self, ids, n_s, w_in, w_out):
         ids = np.asarray(ids)
@@ -755,8 +760,8 @@ class PathReuseRenderer(ProgressiveRenderer):
         self.neighbourhood = neighbourhood
 
     # ----- Subclass duties -----
-    def accept(self, rec: ReuseVertices):
-        """Prefix-only neighbour mask ``accept(i, j) -> bool`` (None: all within the radius)."""
+    def accept(self, rec: ReuseVertices) -> NeighbourMask | None:
+        """Prefix-only neighbour mask (None: all within the radius)."""
         return None
 
     def group_key(self, rec: ReuseVertices):

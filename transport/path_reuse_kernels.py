@@ -1,0 +1,863 @@
+"""Compiled kernels of path-reuse pass 2 (neighbour gather, SMIS pair terms), numba.
+
+Everything here computes the same numbers as the numpy code of ``transport.path_reuse_pass`` and
+``estimators.path_reuse`` (tests compare them on random records); the kernels only change how the
+work is organised:
+
+* :func:`gather_ball` — the capped random neighbourhoods of ``gather_neighbours`` from a hashed
+  uniform grid (exact k-nearest search in Chebyshev rings, stopped as soon as no unvisited cell can
+  hold a nearer record), the prefix-only mask and the random subset in one pass per query;
+* :func:`smis_ball` / :func:`smis_groups` — the SMIS numerators and denominators (eq. 17) with the
+  BSDF values and pdfs of the pr_* materials compiled (:func:`bsdf_table`). The ball variant works
+  *per sample* ``j``: the technique term ``q_k(z_j)`` (and, exact, its shadow ray
+  ``V(x_k, z_j)``) does not depend on the query ``i``, so it is evaluated once per distinct pair
+  ``(k, j)`` over all queries that reuse ``j`` — the same estimator with about K/3 times fewer pdf
+  evaluations and shadow rays.
+
+Kernels run on :func:`run_threads` (a thread pool; numba releases the GIL): work items write
+disjoint output rows and every sum runs in a fixed order, so results do not depend on the schedule.
+No randomness inside kernels: the gather's random keys are drawn by the caller's Generator.
+"""
+from __future__ import annotations
+
+import math
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from .jit import kernel
+from .rays import RAY_EPSILON, SHADOW_EPSILON
+
+__all__ = ["bsdf_table", "gather_ball", "smis_ball", "smis_groups", "shadow_rays", "run_threads"]
+
+_POOL: dict[int, ThreadPoolExecutor] = {}
+
+
+def run_threads(fn, arg_list, workers: int | None = None) -> list:
+    """``[fn(*args) for args in arg_list]`` on ``transport.parallel.default_workers()`` threads."""
+    from .parallel import default_workers
+    workers = default_workers() if workers is None else workers
+    if workers <= 1 or len(arg_list) <= 1:
+        return [fn(*a) for a in arg_list]
+    pool = _POOL.get(workers)
+    if pool is None:
+        pool = _POOL[workers] = ThreadPoolExecutor(workers)
+    return [f.result() for f in [pool.submit(fn, *a) for a in arg_list]]
+
+
+def _spans(n: int, parts: int) -> list[tuple[int, int]]:
+    b = np.linspace(0, n, parts + 1).astype(np.int64)
+    return [(int(b[i]), int(b[i + 1])) for i in range(parts) if b[i + 1] > b[i]]
+
+
+def _parts(n: int, per: int = 4096) -> int:
+    from .parallel import default_workers
+    w = default_workers()
+    return max(1, min(4 * w, -(-n // per))) if w > 1 else 1
+
+
+# =============================================================================================
+# BSDFs: table and scalar evaluation (Mitsuba's diffuse, roughconductor, twosided)
+# =============================================================================================
+
+T_NONE, T_DIFFUSE, T_ROUGHCONDUCTOR, T_TWOSIDED = 0, 1, 2, 3
+
+
+def bsdf_table(bsdfs):
+    """``(itab (m, 4) int64, ftab (m, 14) float64)`` for the kernels, or None if a smooth BSDF is
+    of a kind they do not know (then the numpy path is used).
+
+    Row ``b`` is ``scene.bsdfs[b]``; a ``twosided`` row points at two extra rows (front, back).
+    ``itab`` = (type, ggx, sample_visible, fresnel_none | front, back); ``ftab`` = (reflectance
+    rgb, α_u, α_v, η rgb, k rgb, specular_reflectance rgb).
+    """
+    from .bsdfs import Diffuse, RoughConductor, TwoSided
+    rows_i, rows_f = [], []
+
+    def row(b):
+        it, ft = np.zeros(4, np.int64), np.zeros(14)
+        if type(b) is Diffuse:
+            it[0] = T_DIFFUSE
+            ft[0:3] = b._colour("reflectance")
+        elif type(b) is RoughConductor:
+            it[0] = T_ROUGHCONDUCTOR
+            it[1] = b.distr.kind == "ggx"
+            it[2] = bool(b.distr.sample_visible)
+            eta, k = b._colour("eta"), b._colour("k")
+            it[3] = bool(np.all(eta == 0.0) and np.all(k == 1.0))
+            ft[3:5] = b.distr.alpha_u, b.distr.alpha_v
+            ft[5:8], ft[8:11], ft[11:14] = eta, k, b._colour("specular_reflectance")
+        elif not b.has_smooth:
+            it[0] = T_NONE
+        else:
+            return None
+        return it, ft
+
+    extra = []
+    for b in bsdfs:
+        if type(b) is TwoSided:
+            rows_i.append(np.array([T_TWOSIDED, 0, 0, 0], np.int64))
+            rows_f.append(np.zeros(14))
+            extra.append((len(rows_i) - 1, b.front, b.back))
+            continue
+        r = row(b)
+        if r is None:
+            return None
+        rows_i.append(r[0])
+        rows_f.append(r[1])
+    for at, front, back in extra:
+        for side, b in ((1, front), (2, back)):
+            if type(b) is TwoSided:
+                return None
+            r = row(b)
+            if r is None:
+                return None
+            rows_i[at][side] = len(rows_i)
+            rows_i.append(r[0])
+            rows_f.append(r[1])
+    if not rows_i:
+        return np.zeros((1, 4), np.int64), np.zeros((1, 14))
+    return np.ascontiguousarray(rows_i), np.ascontiguousarray(rows_f)
+
+
+@kernel
+def _frame(nx, ny, nz):
+    """``build_frame`` for one normal: ``(s, t)`` as 6 scalars."""
+    sign = 1.0 if nz >= 0 else -1.0
+    a = -1.0 / (sign + nz)
+    b = nx * ny * a
+    return (1.0 + sign * nx * nx * a, sign * b, -sign * nx, b, sign + ny * ny * a, -ny)
+
+
+@kernel
+def _D(ggx, au, av, x, y, z):
+    z2 = z * z
+    if ggx:
+        r = 1.0 / (math.pi * au * av * ((x / au) ** 2 + (y / av) ** 2 + z2) ** 2)
+    else:
+        r = math.exp(-((x / au) ** 2 + (y / av) ** 2) / z2) / (math.pi * au * av * z2 * z2)
+    return r if r * z > 1e-20 else 0.0
+
+
+@kernel
+def _G1(ggx, au, av, vx, vy, vz, mx, my, mz):
+    xy = (au * vx) ** 2 + (av * vy) ** 2
+    if (vx * mx + vy * my + vz * mz) * vz <= 0.0:
+        return 0.0
+    if xy == 0.0:
+        return 1.0
+    tan2 = xy / (vz * vz)
+    if ggx:
+        return 2.0 / (1.0 + math.sqrt(1.0 + tan2))
+    a = 1.0 / math.sqrt(tan2)
+    if a >= 1.6:
+        return 1.0
+    a2 = a * a
+    return (3.535 * a + 2.181 * a2) / (1.0 + 2.276 * a + 2.577 * a2)
+
+
+@kernel
+def _fresnel_conductor(c, eta, k):
+    c2 = c * c
+    s2 = 1.0 - c2
+    s4 = s2 * s2
+    t1 = eta * eta - k * k - s2
+    a2pb2 = math.sqrt(max(t1 * t1 + 4.0 * k * k * eta * eta, 0.0))
+    a = math.sqrt(max(0.5 * (a2pb2 + t1), 0.0))
+    term_1 = a2pb2 + c2
+    term_2 = 2.0 * c * a
+    r_s = (term_1 - term_2) / (term_1 + term_2)
+    term_3 = a2pb2 * c2 + s4
+    term_4 = term_2 * s2
+    r_p = r_s * (term_3 - term_4) / (term_3 + term_4)
+    return 0.5 * (r_s + r_p)
+
+
+@kernel
+def _eval_local_one(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f):
+    """``(f·cos θo rgb, pdf)`` of a one-sided row (diffuse / roughconductor / none), local frame."""
+    ty = itab[b, 0]
+    if ty == 1:
+        if wiz > 0.0 and woz > 0.0:
+            p = woz / math.pi
+            return ftab[b, 0] * p, ftab[b, 1] * p, ftab[b, 2] * p, p
+        return 0.0, 0.0, 0.0, 0.0
+    if ty != 2 or not (wiz > 0.0 and woz > 0.0):
+        return 0.0, 0.0, 0.0, 0.0
+    ggx, vis = itab[b, 1] != 0, itab[b, 2] != 0
+    au, av = ftab[b, 3], ftab[b, 4]
+    hx, hy, hz = wix + wox, wiy + woy, wiz + woz
+    hn = math.sqrt(hx * hx + hy * hy + hz * hz)
+    hx, hy, hz = hx / hn, hy / hn, hz / hn
+    D = _D(ggx, au, av, hx, hy, hz)
+    wih = wix * hx + wiy * hy + wiz * hz
+    woh = wox * hx + woy * hy + woz * hz
+    pdf = 0.0
+    if wih > 0.0 and woh > 0.0:
+        if vis:
+            pdf = D * _G1(ggx, au, av, wix, wiy, wiz, hx, hy, hz) / (4.0 * wiz)
+        else:
+            pdf = D * hz / (4.0 * woh)
+    if not want_f or D == 0.0:
+        return 0.0, 0.0, 0.0, pdf
+    G = _G1(ggx, au, av, wix, wiy, wiz, hx, hy, hz) * _G1(ggx, au, av, wox, woy, woz, hx, hy, hz)
+    s = D * G / (4.0 * wiz)
+    if itab[b, 3] != 0:
+        return s * ftab[b, 11], s * ftab[b, 12], s * ftab[b, 13], pdf
+    return (s * (ftab[b, 11] * _fresnel_conductor(wih, ftab[b, 5], ftab[b, 8])),
+            s * (ftab[b, 12] * _fresnel_conductor(wih, ftab[b, 6], ftab[b, 9])),
+            s * (ftab[b, 13] * _fresnel_conductor(wih, ftab[b, 7], ftab[b, 10])), pdf)
+
+
+@kernel
+def _eval_local(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f):
+    """:func:`_eval_local_one` with ``twosided`` rows resolved (back side: z flipped)."""
+    if itab[b, 0] == 3:
+        if wiz > 0.0:
+            return _eval_local_one(itab, ftab, itab[b, 1], wix, wiy, wiz, wox, woy, woz, want_f)
+        if wiz < 0.0:
+            return _eval_local_one(itab, ftab, itab[b, 2], wix, wiy, -wiz, wox, woy, -woz, want_f)
+        return 0.0, 0.0, 0.0, 0.0
+    return _eval_local_one(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f)
+
+
+@kernel
+def _eval_world(itab, ftab, b, fr, nx, ny, nz, ix, iy, iz, ox, oy, oz):
+    """``eval_bsdf_world`` for one lane: frame ``fr`` = (s, t) of the normal ``n``."""
+    sx, sy, sz, tx, ty, tz = fr
+    return _eval_local(itab, ftab, b,
+                       ix * sx + iy * sy + iz * sz, ix * tx + iy * ty + iz * tz, ix * nx + iy * ny + iz * nz,
+                       ox * sx + oy * sy + oz * sz, ox * tx + oy * ty + oz * tz, ox * nx + oy * ny + oz * nz,
+                       True)
+
+
+@kernel
+def _eval_x(itab, ftab, kinds, albedo, b, ns, frame, i, ix, iy, iz, ox, oy, oz):
+    """``SceneBSDF.eval_pdf`` for record ``i``'s BSDF ``b`` (cosine-only kinds in closed form)."""
+    nx, ny, nz = ns[i, 0], ns[i, 1], ns[i, 2]
+    kd = kinds[b]
+    if kd != 0:
+        ci = nx * ix + ny * iy + nz * iz
+        co = nx * ox + ny * oy + nz * oz
+        ok = (ci > 0 and co > 0) if kd == 1 else ci * co > 0
+        if not ok:
+            return 0.0, 0.0, 0.0, 0.0
+        p = abs(co) / math.pi
+        return albedo[b, 0] * p, albedo[b, 1] * p, albedo[b, 2] * p, p
+    fr = (frame[i, 0, 0], frame[i, 0, 1], frame[i, 0, 2], frame[i, 1, 0], frame[i, 1, 1], frame[i, 1, 2])
+    return _eval_world(itab, ftab, b, fr, nx, ny, nz, ix, iy, iz, ox, oy, oz)
+
+
+@kernel
+def _suffix_R(itab, ftab, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j, wx, wy, wz):
+    """``suffix_radiance`` of suffix ``j`` for the incoming direction ``w`` (caller checks
+    ``z_hit & ~z_delta``)."""
+    b = z_bsdf[j]
+    nx, ny, nz = z_ns[j, 0], z_ns[j, 1], z_ns[j, 2]
+    fr = _frame(nx, ny, nz)
+    a0, a1, a2, _ = _eval_world(itab, ftab, b, fr, nx, ny, nz, wx, wy, wz, nee_wo[j, 0], nee_wo[j, 1], nee_wo[j, 2])
+    c0, c1, c2, _ = _eval_world(itab, ftab, b, fr, nx, ny, nz, wx, wy, wz, cont_wo[j, 0], cont_wo[j, 1], cont_wo[j, 2])
+    return (a0 * nee_w[j, 0] + c0 * cont_L[j, 0], a1 * nee_w[j, 1] + c1 * cont_L[j, 1],
+            a2 * nee_w[j, 2] + c2 * cont_L[j, 2])
+
+
+@kernel
+def _technique_q(itab, ftab, kinds, bsdf, ns, cos_i, frame, wo_loc, k, Dx, Dy, Dz, d2, bn):
+    """``_technique_pdf_area`` for one technique ``k`` (``D = z − x_k``, ``bn = |m_z·D|``)."""
+    b = bsdf[k]
+    kd = kinds[b]
+    if kd != 0:
+        a = Dx * ns[k, 0] + Dy * ns[k, 1] + Dz * ns[k, 2]
+        ci = cos_i[k]
+        if kd == 1:
+            v = a if (ci > 0 and a > 0) else 0.0
+        else:
+            v = abs(a) if ci * a > 0 else 0.0
+        dd = d2 if d2 > 0 else np.inf
+        return v * bn * (1.0 / (math.pi * dd ** 2))
+    if not d2 > 0:
+        return 0.0
+    dist = math.sqrt(d2)
+    ux, uy, uz = Dx / dist, Dy / dist, Dz / dist
+    lx = frame[k, 0, 0] * ux + frame[k, 0, 1] * uy + frame[k, 0, 2] * uz
+    ly = frame[k, 1, 0] * ux + frame[k, 1, 1] * uy + frame[k, 1, 2] * uz
+    lz = frame[k, 2, 0] * ux + frame[k, 2, 1] * uy + frame[k, 2, 2] * uz
+    _, _, _, p = _eval_local(itab, ftab, b, wo_loc[k, 0], wo_loc[k, 1], wo_loc[k, 2], lx, ly, lz, False)
+    return p * bn / dist / d2
+
+
+# =============================================================================================
+# Neighbour gather on a hashed grid
+# =============================================================================================
+
+@kernel
+def _hash(cx, cy, cz, mask):
+    h = (cx * 73856093) ^ (cy * 19349663) ^ (cz * 83492791)
+    return h & mask
+
+
+@kernel
+def _grid_build(x, rows, h, mask):
+    """Records ``rows`` sorted by hash bucket: ``(start (T+1), order, cells (m, 3))``."""
+    m = len(rows)
+    cells = np.empty((m, 3), np.int64)
+    cnt = np.zeros(mask + 2, np.int64)
+    bucket = np.empty(m, np.int64)
+    for r in range(m):
+        i = rows[r]
+        for c in range(3):
+            cells[r, c] = np.int64(math.floor(x[i, c] / h))
+        bk = _hash(cells[r, 0], cells[r, 1], cells[r, 2], mask)
+        bucket[r] = bk
+        cnt[bk + 1] += 1
+    for b in range(mask + 1):
+        cnt[b + 1] += cnt[b]
+    order = np.empty(m, np.int64)
+    fill = cnt[:-1].copy()
+    for r in range(m):
+        order[fill[bucket[r]]] = r
+        fill[bucket[r]] += 1
+    return cnt, order, cells
+
+
+@kernel
+def _heap_push(hd, hj, size, cap, d, j):
+    """Bounded max-heap of the ``cap`` smallest ``(d, j)``; returns the new size."""
+    if size < cap:
+        p = size
+        size += 1
+    else:
+        if d >= hd[0]:
+            return size
+        # replace the root, sift down
+        p = 0
+        while True:
+            l = 2 * p + 1
+            if l >= size:
+                break
+            c = l
+            if l + 1 < size and hd[l + 1] > hd[l]:
+                c = l + 1
+            if hd[c] <= d:
+                break
+            hd[p], hj[p] = hd[c], hj[c]
+            p = c
+        hd[p], hj[p] = d, j
+        return size
+    while p > 0:
+        q = (p - 1) // 2
+        if hd[q] >= d:
+            break
+        hd[p], hj[p] = hd[q], hj[q]
+        p = q
+    hd[p], hj[p] = d, j
+    return size
+
+
+@kernel
+def _gather_rows(x, rows, radius, start, order, cells, h, mask, lo, hi, kc, cap, keys, key, use_key, nrm,
+                 min_cos, use_nrm, out, r0, r1):
+    """Queries ``rows[r0:r1]``: the ``kc`` nearest records within ``r_i`` (self included, as a
+    k-nearest query does), sorted by distance; masked; the ``cap − 1`` smallest random keys."""
+    hd = np.empty(kc)
+    hj = np.empty(kc, np.int64)
+    cd = np.empty(kc)
+    cj = np.empty(kc, np.int64)
+    ck = np.empty(kc)
+    m = min(cap - 1, kc)
+    for r in range(r0, r1):
+        i = rows[r]
+        ri = radius[i]
+        out[i, 0] = i
+        if ri <= 0:
+            continue
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        c0 = np.int64(math.floor(xi0 / h))
+        c1 = np.int64(math.floor(xi1 / h))
+        c2 = np.int64(math.floor(xi2 / h))
+        # Rings beyond this one hold no record (the records' bounding box is covered).
+        last = 0.0
+        for c in range(3):
+            last = max(last, x[i, c] - lo[c], hi[c] - x[i, c])
+        ring_last = np.int64(last / h) + 1
+        size = 0
+        ring = 0
+        while True:
+            for a in range(-ring, ring + 1):
+                for b in range(-ring, ring + 1):
+                    for c in range(-ring, ring + 1):
+                        if max(abs(a), abs(b), abs(c)) != ring:
+                            continue
+                        gx, gy, gz = c0 + a, c1 + b, c2 + c
+                        bk = _hash(gx, gy, gz, mask)
+                        for s in range(start[bk], start[bk + 1]):
+                            q = order[s]
+                            if cells[q, 0] != gx or cells[q, 1] != gy or cells[q, 2] != gz:
+                                continue
+                            j = rows[q]
+                            e0, e1, e2 = x[j, 0] - xi0, x[j, 1] - xi1, x[j, 2] - xi2
+                            d = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+                            if d < ri:
+                                size = _heap_push(hd, hj, size, kc, d, j)
+            # Unvisited cells are at least ring·h away.
+            reach = ring * h
+            if reach >= ri or (size == kc and hd[0] <= reach) or ring >= ring_last:
+                break
+            ring += 1
+        # Sort the heap by distance (insertion sort, kc small), ties by index.
+        for p in range(size):
+            cd[p], cj[p] = hd[p], hj[p]
+        for p in range(1, size):
+            dv, jv = cd[p], cj[p]
+            q = p - 1
+            while q >= 0 and (cd[q] > dv or (cd[q] == dv and cj[q] > jv)):
+                cd[q + 1], cj[q + 1] = cd[q], cj[q]
+                q -= 1
+            cd[q + 1], cj[q + 1] = dv, jv
+        # Masked candidates keep their random key (slot = distance rank); the rest get 2.
+        for p in range(kc):
+            ck[p] = 2.0
+        for p in range(size):
+            j = cj[p]
+            if j == i:
+                continue
+            if use_key and key[j] != key[i]:
+                continue
+            if use_nrm and (nrm[i, 0] * nrm[j, 0] + nrm[i, 1] * nrm[j, 1] + nrm[i, 2] * nrm[j, 2]) < min_cos:
+                continue
+            ck[p] = keys[r, p]
+        # The m smallest keys (m ≤ cap − 1, small): repeated selection.
+        for s in range(m):
+            best = -1
+            bv = 2.0
+            for p in range(size):
+                if ck[p] < bv:
+                    bv = ck[p]
+                    best = p
+            if best < 0:
+                break
+            out[i, 1 + s] = cj[best]
+            ck[best] = 3.0
+
+
+def gather_ball(x, rows, radius, *, cap, kc, keys, key=None, normals=None, min_cos=-np.inf):
+    """Neighbour table ``(n, cap)`` for the query rows ``rows`` (see ``gather_neighbours``).
+
+    ``keys`` (len(rows), kc) are the random subset keys; ``key`` (equal keys required) and
+    ``normals``/``min_cos`` (``n_i·n_j >= min_cos``) the prefix-only mask.
+    """
+    n = len(x)
+    out = np.full((n, cap), -1, np.int64)
+    rows = np.ascontiguousarray(rows, np.int64)
+    out[rows, 0] = rows
+    r = radius[rows]
+    r_max = float(r.max())
+    # Cell edge: the largest radius (27 cells per query), unless that puts far more than ~kc records
+    # in a cell (a huge radius): then cells of about the kc-neighbour distance of uniform points on
+    # the bounding box's surface, searched ring by ring.
+    lo, hi = x[rows].min(axis=0), x[rows].max(axis=0)
+    ext = np.maximum(hi - lo, 1e-12)
+    area = 2.0 * (ext[0] * ext[1] + ext[1] * ext[2] + ext[0] * ext[2])
+    h_knn = 2.0 * np.sqrt(kc * area / len(rows))
+    h = float(min(r_max, h_knn))
+    T = 1 << int(np.ceil(np.log2(max(2 * len(rows), 2))))
+    start, order, cells = _grid_build(x, rows, h, T - 1)
+    kk = np.zeros(1, np.int64) if key is None else np.ascontiguousarray(key, np.int64)
+    nn = np.zeros((1, 3)) if normals is None else np.ascontiguousarray(normals, np.float64)
+    keys = np.ascontiguousarray(keys, np.float64)
+    args = (x, rows, radius, start, order, cells, h, T - 1, lo, hi, kc, cap, keys, kk, key is not None, nn,
+            float(min_cos), normals is not None, out)
+    run_threads(_gather_rows, [args + s for s in _spans(len(rows), _parts(len(rows)))])
+    return out
+
+
+# =============================================================================================
+# SMIS over per-query balls, per sample j
+# =============================================================================================
+
+@kernel
+def _uses(idx, rows, okj0, okj, n):
+    """Inverse neighbour table: for every sample ``j``, its uses ``(i, slot)`` (CSR, by ``i``)."""
+    K = idx.shape[1]
+    off = np.zeros(n + 1, np.int64)
+    for r in range(len(rows)):
+        i = rows[r]
+        for a in range(K):
+            j = idx[i, a]
+            if j >= 0 and (okj0[j] if a == 0 else okj[j]):
+                off[j + 1] += 1
+    for j in range(n):
+        off[j + 1] += off[j]
+    ui = np.empty(off[n], np.int64)
+    ua = np.empty(off[n], np.int64)
+    fill = off[:-1].copy()
+    for r in range(len(rows)):
+        i = rows[r]
+        for a in range(K):
+            j = idx[i, a]
+            if j >= 0 and (okj0[j] if a == 0 else okj[j]):
+                ui[fill[j]] = i
+                ua[fill[j]] = a
+                fill[j] += 1
+    return off, ui, ua
+
+
+@kernel
+def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
+                     z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, L_hat, cos_i, frame, wo_loc, kinds, albedo,
+                     itab, ftab, NUM, CIJ, LIVE, stamp, pk, pq, pb, poff):
+    """Phase A for samples ``j0 ≤ j < j1``: numerators of all their uses, and the distinct
+    techniques ``k`` some live use needs (``q_k(z_j)`` evaluated once each); returns the count."""
+    K = idx.shape[1]
+    p = 0
+    for j in range(j0, j1):
+        poff[j - j0] = p
+        zx, zy, zz = z[j, 0], z[j, 1], z[j, 2]
+        mx, my, mz = z_ng[j, 0], z_ng[j, 1], z_ng[j, 2]
+        for u in range(off[j], off[j + 1]):
+            i, a = ui[u], ua[u]
+            if a == 0:
+                wx, wy, wz = wi[i, 0], wi[i, 1], wi[i, 2]
+                d2 = t[i] ** 2
+                f0, f1, f2 = f_wi[i, 0], f_wi[i, 1], f_wi[i, 2]
+                R0, R1, R2 = L_hat[j, 0], L_hat[j, 1], L_hat[j, 2]
+            else:
+                ex, ey, ez = zx - x[i, 0], zy - x[i, 1], zz - x[i, 2]
+                d2 = ex * ex + ey * ey + ez * ez
+                dist = math.sqrt(d2)
+                sd = dist if dist > 0 else 1.0
+                wx, wy, wz = ex / sd, ey / sd, ez / sd
+                f0, f1, f2, _ = _eval_x(itab, ftab, kinds, albedo, bsdf[i], ns, frame, i,
+                                        wo[i, 0], wo[i, 1], wo[i, 2], wx, wy, wz)
+                if exact:
+                    R0, R1, R2 = _suffix_R(itab, ftab, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j, -wx, -wy, -wz)
+                else:
+                    R0, R1, R2 = L_hat[j, 0], L_hat[j, 1], L_hat[j, 2]
+            c = mx * wx + my * wy + mz * wz
+            g = abs(c) / (d2 if d2 > 0 else np.inf)
+            n0, n1, n2 = f0 * g * R0, f1 * g * R1, f2 * g * R2
+            NUM[i, a, 0], NUM[i, a, 1], NUM[i, a, 2] = n0, n1, n2
+            CIJ[i, a] = c
+            live = n0 != 0 or n1 != 0 or n2 != 0
+            LIVE[i, a] = live
+            if not live or own_only[j]:
+                continue
+            for s in range(K):
+                k = idx[i, s]
+                if k < 0 or k == j or stamp[k] == j:
+                    continue
+                Dx, Dy, Dz = zx - x[k, 0], zy - x[k, 1], zz - x[k, 2]
+                b = Dx * mx + Dy * my + Dz * mz
+                if not b * c > 0:
+                    continue
+                stamp[k] = j
+                dd = Dx * Dx + Dy * Dy + Dz * Dz
+                pk[p] = k
+                pb[p] = b
+                pq[p] = _technique_q(itab, ftab, kinds, bsdf, ns, cos_i, frame, wo_loc, k, Dx, Dy, Dz, dd, abs(b))
+                p += 1
+    poff[j1 - j0] = p
+    return p
+
+
+@kernel
+def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, pdf_wi, wi, t, z_ng, NUM, CIJ, LIVE,
+                 stamp, pos, pk, pq, pb, poff):
+    """Phase C for samples ``j0 ≤ j < j1``: each live use's denominator over its own ``S_i`` from
+    the shared technique terms; ``NUM[i, a]`` becomes the contribution. Returns
+    ``(live pairs, zero denominators)``."""
+    K = idx.shape[1]
+    pairs = 0
+    zero = 0
+    for j in range(j0, j1):
+        for p in range(poff[j - j0], poff[j - j0 + 1]):
+            stamp[pk[p]] = j
+            pos[pk[p]] = p
+        qd = pdf_wi[j] * abs(z_ng[j, 0] * wi[j, 0] + z_ng[j, 1] * wi[j, 1] + z_ng[j, 2] * wi[j, 2]) / t[j] ** 2
+        for u in range(off[j], off[j + 1]):
+            i, a = ui[u], ua[u]
+            if not LIVE[i, a]:
+                continue
+            pairs += 1
+            c = CIJ[i, a]
+            den = 0.0
+            q0 = 0.0
+            for s in range(K):
+                k = idx[i, s]
+                if k < 0:
+                    continue
+                if k == j:
+                    v = qd
+                elif own_only[j] or stamp[k] != j:
+                    continue
+                else:
+                    pp = pos[k]
+                    v = pq[pp] if pb[pp] * c > 0 else 0.0
+                    if s == 0:
+                        q0 = v
+                den += v
+            vnum = 1.0
+            if exact and a != 0:
+                vnum = 1.0 if q0 > 0 else 0.0
+            if den > 0:
+                w = vnum / den
+            else:
+                w = 0.0
+                zero += 1
+            NUM[i, a, 0] *= w
+            NUM[i, a, 1] *= w
+            NUM[i, a, 2] *= w
+    return pairs, zero
+
+
+@kernel
+def _ray_ends(kk, jj, x, n_g, z, z_ng):
+    """``Tracer.occluded_between(x_k, n_g_k, z_j, m_j)``'s rays: ``(o, d, tmax)``."""
+    m = len(kk)
+    o = np.empty((m, 3))
+    d = np.empty((m, 3))
+    tmax = np.empty(m)
+    for r in range(m):
+        k, j = kk[r], jj[r]
+        D0, D1, D2 = z[j, 0] - x[k, 0], z[j, 1] - x[k, 1], z[j, 2] - x[k, 2]
+        mp = (1.0 + max(max(abs(x[k, 0]), abs(x[k, 1])), abs(x[k, 2]))) * RAY_EPSILON
+        sp = mp if D0 * n_g[k, 0] + D1 * n_g[k, 1] + D2 * n_g[k, 2] >= 0.0 else -mp
+        mq = (1.0 + max(max(abs(z[j, 0]), abs(z[j, 1])), abs(z[j, 2]))) * RAY_EPSILON
+        sq = mq if -D0 * z_ng[j, 0] - D1 * z_ng[j, 1] - D2 * z_ng[j, 2] >= 0.0 else -mq
+        p0, p1, p2 = x[k, 0] + n_g[k, 0] * sp, x[k, 1] + n_g[k, 1] * sp, x[k, 2] + n_g[k, 2] * sp
+        q0, q1, q2 = z[j, 0] + z_ng[j, 0] * sq, z[j, 1] + z_ng[j, 1] * sq, z[j, 2] + z_ng[j, 2] * sq
+        e0, e1, e2 = q0 - p0, q1 - p1, q2 - p2
+        dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        sd = dist if dist > 0 else 1.0
+        o[r, 0], o[r, 1], o[r, 2] = p0, p1, p2
+        d[r, 0], d[r, 1], d[r, 2] = e0 / sd, e1 / sd, e2 / sd
+        tmax[r] = dist * (1.0 - SHADOW_EPSILON)
+    return o, d, tmax
+
+
+def shadow_rays(occluded, kk, jj, rec):
+    """``occluded`` for the segments ``x_k → z_j``: ``occluded`` is either a ``Tracer`` (rays set up
+    here, as ``occluded_between`` does) or a callable ``occluded(p, ng_p, q, ng_q)``."""
+    from .rays import Tracer
+    if isinstance(occluded, Tracer):
+        o, d, tmax = _ray_ends(kk, jj, rec.x, rec.n_g, rec.z, rec.z_ng)
+        return occluded.occluded(o, d, tmax)
+    return np.asarray(occluded(rec.x[kk], rec.n_g[kk], rec.z[jj], rec.z_ng[jj]), bool)
+
+
+class _Ctx:
+    """Record arrays and BSDF tables in the layout the kernels take (C-contiguous)."""
+
+    def __init__(self, rec, bsdf):
+        from transport.sampling import build_frame
+        c = np.ascontiguousarray
+        self.itab, self.ftab = bsdf.kernel_table
+        self.kinds = c(np.zeros(len(self.itab), np.int8) if getattr(bsdf, "pdf_kinds", None) is None
+                       else bsdf.pdf_kinds)
+        self.albedo = c(getattr(bsdf, "kernel_albedo", None) if getattr(bsdf, "kernel_albedo", None) is not None
+                        else np.zeros((len(self.itab), 3)))
+        for name in ("x", "n_s", "n_g", "wo", "wi", "t", "f_wi", "z", "z_ng", "z_ns", "nee_wo", "nee_w",
+                     "cont_wo", "cont_L", "L_hat", "pdf_wi"):
+            setattr(self, name, c(getattr(rec, name), np.float64))
+        self.bsdf = c(rec.bsdf, np.int64)
+        self.z_bsdf = c(rec.z_bsdf, np.int64)
+        self.cos_i = self.n_s[:, 0] * self.wo[:, 0] + self.n_s[:, 1] * self.wo[:, 1] + self.n_s[:, 2] * self.wo[:, 2]
+        s, t = build_frame(self.n_s)
+        self.frame = c(np.stack([s, t, self.n_s], axis=1))
+        self.wo_loc = c(np.einsum("nij,nj->ni", self.frame, self.wo))
+
+
+def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, block=8192):
+    """SMIS over per-query neighbourhoods (``estimators.path_reuse.smis_indirect``), per sample.
+
+    ``okj0``/``okj``: the sample ``j`` may be used by its own pixel / by others (carries radiance,
+    reusable); ``own_only``: only the generating prefix may weight it. Returns ``(L (n, 3),
+    counters dict)``.
+    """
+    n, K = idx.shape
+    C = _Ctx(rec, bsdf)
+    idx = np.ascontiguousarray(idx, np.int64)
+    own_only = np.ascontiguousarray(own_only, np.bool_)
+    off, ui, ua = _uses(idx, np.ascontiguousarray(rows, np.int64), np.ascontiguousarray(okj0, np.bool_),
+                        np.ascontiguousarray(okj, np.bool_), n)
+    NUM = np.zeros((n, K, 3))
+    CIJ = np.zeros((n, K))
+    LIVE = np.zeros((n, K), np.bool_)
+    cnt = dict(smis_pairs=0, smis_pdf_evals=0, shadow_rays=0, smis_zero_denominator=0)
+    workers_scratch = {}
+
+    def scratch():
+        import threading
+        key = threading.get_ident()
+        s = workers_scratch.get(key)
+        if s is None:
+            s = workers_scratch[key] = (np.full(n, -1, np.int64), np.full(n, -1, np.int64), np.zeros(n, np.int64))
+        return s
+
+    def phase_a(j0, j1):
+        stamp = scratch()[0]
+        bound = (K - 1) * int(off[j1] - off[j0])
+        pk = np.empty(bound, np.int64)
+        pq = np.empty(bound)
+        pb = np.empty(bound)
+        poff = np.empty(j1 - j0 + 1, np.int64)
+        m = _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi,
+                             C.bsdf, C.z, C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L,
+                             C.L_hat, C.cos_i, C.frame, C.wo_loc, C.kinds, C.albedo, C.itab, C.ftab,
+                             NUM, CIJ, LIVE, stamp, pk, pq, pb, poff)
+        return pk[:m], pq[:m], pb[:m], poff
+
+    def phase_c(j0, j1, pk, pq, pb, poff):
+        _, stamp, pos = scratch()
+        return _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, C.pdf_wi, C.wi, C.t, C.z_ng, NUM, CIJ,
+                            LIVE, stamp, pos, pk, pq, pb, poff)
+
+    for b0 in range(0, n, block):
+        b1 = min(n, b0 + block)
+        spans = _spans(b1 - b0, _parts(b1 - b0, 1024))
+        spans = [(b0 + a, b0 + b) for a, b in spans]
+        res = run_threads(phase_a, spans)
+        for (j0, j1), (pk, pq, pb, poff) in zip(spans, res):
+            cnt["smis_pdf_evals"] += len(pk)
+            if exact:
+                test = np.flatnonzero(pq > 0)
+                if len(test):
+                    jj = np.repeat(np.arange(j0, j1), np.diff(poff))[test]
+                    blocked = shadow_rays(occluded, pk[test], jj, C)
+                    cnt["shadow_rays"] += len(test)
+                    pq[test[blocked]] = 0.0
+        res2 = run_threads(phase_c, [s + r for s, r in zip(spans, res)])
+        for pairs, zero in res2:
+            cnt["smis_pairs"] += int(pairs)
+            cnt["smis_zero_denominator"] += int(zero)
+    return NUM.sum(axis=1), cnt
+
+
+# =============================================================================================
+# SMIS over shared groups
+# =============================================================================================
+
+@kernel
+def _groups_den(g0, g1, M, shared, x, ns, wi, t, bsdf, z, z_ng, pdf_wi, cos_i, frame, wo_loc, kinds, itab, ftab,
+                Q, QD, BD):
+    """Technique terms of groups ``g0 ≤ g < g1``: ``Q[g, c, a]`` for technique ``M[g, c]`` and
+    sample ``M[g, a]`` (side-tested), the generating term ``QD[g, a]``, ``BD = m_j·(z_j − x_k)``.
+    Returns the pdf evaluations."""
+    K = M.shape[1]
+    evals = 0
+    for g in range(g0, g1):
+        for a in range(K):
+            j = M[g, a]
+            if j < 0 or not shared[j]:
+                continue
+            mx, my, mz = z_ng[j, 0], z_ng[j, 1], z_ng[j, 2]
+            own_side = mx * wi[j, 0] + my * wi[j, 1] + mz * wi[j, 2]
+            QD[g, a] = pdf_wi[j] * abs(own_side) / t[j] ** 2
+            for c in range(K):
+                k = M[g, c]
+                if k < 0 or c == a:
+                    continue
+                Dx, Dy, Dz = z[j, 0] - x[k, 0], z[j, 1] - x[k, 1], z[j, 2] - x[k, 2]
+                b = Dx * mx + Dy * my + Dz * mz
+                BD[g, c, a] = b
+                if b * own_side > 0:
+                    Q[g, c, a] = _technique_q(itab, ftab, kinds, bsdf, ns, cos_i, frame, wo_loc, k, Dx, Dy, Dz,
+                                              Dx * Dx + Dy * Dy + Dz * Dz, abs(b))
+                    evals += 1
+    return evals
+
+
+@kernel
+def _groups_num(g0, g1, M, shared, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng, z_bsdf, z_ns, nee_wo, nee_w,
+                cont_wo, cont_L, L_hat, frame, kinds, albedo, itab, ftab, Q, QD, BD, out):
+    """Numerators of groups ``g0 ≤ g < g1`` over the shared denominators; adds into ``out``.
+    Returns ``(pairs, zero denominators)``."""
+    K = M.shape[1]
+    pairs = 0
+    zero = 0
+    for g in range(g0, g1):
+        for a in range(K):
+            j = M[g, a]
+            if j < 0 or not shared[j]:
+                continue
+            den = QD[g, a]
+            for c in range(K):
+                if c != a:
+                    den += Q[g, c, a]
+            mx, my, mz = z_ng[j, 0], z_ng[j, 1], z_ng[j, 2]
+            own_side = mx * wi[j, 0] + my * wi[j, 1] + mz * wi[j, 2]
+            for c in range(K):
+                i = M[g, c]
+                if i < 0:
+                    continue
+                own = c == a
+                if not own:
+                    if not BD[g, c, a] * own_side > 0:
+                        continue
+                    if exact and not Q[g, c, a] > 0:
+                        continue
+                pairs += 1
+                if own:
+                    wx, wy, wz = wi[i, 0], wi[i, 1], wi[i, 2]
+                    d2 = t[i] ** 2
+                    f0, f1, f2 = f_wi[i, 0], f_wi[i, 1], f_wi[i, 2]
+                    R0, R1, R2 = L_hat[j, 0], L_hat[j, 1], L_hat[j, 2]
+                else:
+                    ex, ey, ez = z[j, 0] - x[i, 0], z[j, 1] - x[i, 1], z[j, 2] - x[i, 2]
+                    d2 = ex * ex + ey * ey + ez * ez
+                    sd = math.sqrt(d2 if d2 > 0 else 1.0)
+                    wx, wy, wz = ex / sd, ey / sd, ez / sd
+                    f0, f1, f2, _ = _eval_x(itab, ftab, kinds, albedo, bsdf[i], ns, frame, i,
+                                            wo[i, 0], wo[i, 1], wo[i, 2], wx, wy, wz)
+                    if exact:
+                        R0, R1, R2 = _suffix_R(itab, ftab, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j,
+                                               -wx, -wy, -wz)
+                    else:
+                        R0, R1, R2 = L_hat[j, 0], L_hat[j, 1], L_hat[j, 2]
+                cij = abs(mx * wx + my * wy + mz * wz)
+                if not den > 0:
+                    zero += 1
+                    continue
+                if not d2 > 0:
+                    continue
+                s = cij / d2 / den
+                out[i, 0] += f0 * R0 * s
+                out[i, 1] += f1 * R1 * s
+                out[i, 2] += f2 * R2 * s
+    return pairs, zero
+
+
+def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
+    """``estimators.path_reuse.smis_indirect_groups``'s shared-sample terms, added into ``out``;
+    returns the counters."""
+    G, K = M.shape
+    C = _Ctx(rec, bsdf)
+    M = np.ascontiguousarray(M, np.int64)
+    shared = np.ascontiguousarray(shared, np.bool_)
+    cnt = dict(smis_pairs=0, smis_pdf_evals=0, shadow_rays=0, smis_zero_denominator=0)
+    for b0 in range(0, G, block):
+        b1 = min(G, b0 + block)
+        B = b1 - b0
+        Q = np.zeros((B, K, K))
+        QD = np.zeros((B, K))
+        BD = np.zeros((B, K, K))
+        Mb = M[b0:b1]
+        spans = _spans(B, _parts(B, 256))
+        evals = run_threads(
+            lambda g0, g1: _groups_den(g0, g1, Mb, shared, C.x, C.n_s, C.wi, C.t, C.bsdf, C.z, C.z_ng, C.pdf_wi,
+                                       C.cos_i, C.frame, C.wo_loc, C.kinds, C.itab, C.ftab, Q, QD, BD), spans)
+        cnt["smis_pdf_evals"] += int(sum(evals))
+        if exact:
+            gb, gc, ga = np.nonzero(Q > 0)
+            if len(gb):
+                blocked = shadow_rays(occluded, Mb[gb, gc], Mb[gb, ga], C)
+                cnt["shadow_rays"] += len(gb)
+                Q[gb[blocked], gc[blocked], ga[blocked]] = 0.0
+        res = run_threads(
+            lambda g0, g1: _groups_num(g0, g1, Mb, shared, exact, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi, C.bsdf, C.z,
+                                       C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L, C.L_hat,
+                                       C.frame, C.kinds, C.albedo, C.itab, C.ftab, Q, QD, BD, out), spans)
+        for pairs, zero in res:
+            cnt["smis_pairs"] += int(pairs)
+            cnt["smis_zero_denominator"] += int(zero)
+    return cnt
