@@ -287,7 +287,7 @@ def _hand_scene(*, ul=0.5, vl=0.5, sigma_t=0.5, res=16, look_y=1.0, cam_y=1.0):
     med = HomogeneousMedium(id="m", sigma_t=np.full(3, float(sigma_t)), albedo=np.full(3, 0.8))
     return SimpleNamespace(path="hand-built", camera=Camera(to_world=T, x_fov=60.0, width=res, height=res, medium=0),
                            tracer=Tracer(V, F), rect_lights=[light], emitters=[object()], media=[med],
-                           vertices64=V)
+                           vertices64=V, vertices=V.astype(np.float32), faces=F)
 
 
 ALL_PLANE_METHODS = ["pp_analytic", "pp_ualpha", "pp_dmis", "pp_smis_jacobian_k2", "pp_smis_jacobian_k4",
@@ -537,3 +537,158 @@ def test14_registration():
         if m.role == "ours":
             assert m.baseline_of == "pp_analytic"
         assert getattr(m.make(), "sample_unit") in ("planes", "spp")
+
+
+# ------------------------------------------------------------------------------------------------
+# 5. The compiled gatherer (transport.photon_plane_kernels) against the numpy path
+# ------------------------------------------------------------------------------------------------
+
+def _compiled_vs_numpy(scene, name, *, planes=1024, res_seed=8, **opts):
+    from transport.photon_planes import camera_view, generate_planes, photon_plane_setup
+    setup = photon_plane_setup(scene)
+    W, H = scene.camera.width, scene.camera.height
+    view = camera_view(scene, np.random.default_rng(res_seed).random((W * H, 2)), setup.bbox)
+    m = _method(name, **opts)
+    counts = m.plane_counts(planes)
+    pl = generate_planes(setup.lights, setup.medium, counts, np.random.default_rng(res_seed + 1))
+    out = {}
+    for compiled in (False, True):
+        m.compiled = compiled
+        c = {}
+        out[compiled] = (m.gather_image(pl, setup, view, scene.tracer, counts, np.random.default_rng(0),
+                                        counters=c), c)
+    return out
+
+
+@pytest.mark.parametrize("scene_name", ["pp_room", "pp_grazing", "pp_dense"])
+def test15_compiled_gather_matches_numpy(scene_name):
+    """Same candidates, same hits and the same image (to 1e-9 of the image maximum) from the fused
+    kernel as from gather_planes + hit_factor + embreex shadow rays, for every stratified method."""
+    from transport.scene import load_scene
+    scene = load_scene(SCENES / f"{scene_name}.xml", params={"width": 40, "height": 36})
+    for name in ALL_PLANE_METHODS:
+        out = _compiled_vs_numpy(scene, name)
+        (a, ca), (b, cb) = out[False], out[True]
+        assert ca["plane_hits"] == cb["plane_hits"] > 10_000, name
+        assert ca["candidates"] == cb["candidates"], name
+        assert cb["visible_hits"] < cb["plane_hits"] or scene_name == "pp_grazing", name   # occluders matter
+        assert a.max() > 0 and np.all(np.isfinite(b)), name
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-9 * a.max(), err_msg=name)
+
+
+@pytest.mark.parametrize("medium", ["chromatic", "hg", "two_lights"])
+def test15b_compiled_gather_matches_numpy_media(medium):
+    """The per-channel, HG and multi-light colour paths of the kernel (hand-built scene)."""
+    scene = _hand_scene(res=24)
+    if medium == "two_lights":
+        o2 = np.array([0.4, 1.7, -0.6])
+        u2, v2 = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
+        scene.rect_lights = scene.rect_lights + [RectLight(emitter=1, origin=o2, u=u2, v=v2, u_len=0.3, v_len=0.15,
+                                                           normal=np.cross(u2, v2),
+                                                           radiance=np.array([12.0, 4.0, 1.0]))]
+        scene.emitters = [object(), object()]
+    elif medium == "chromatic":
+        scene.media = [HomogeneousMedium(id="m", sigma_t=np.array([0.3, 0.8, 1.6]),
+                                         albedo=np.array([0.9, 0.7, 0.5]))]
+    else:
+        scene.media = [HomogeneousMedium(id="m", sigma_t=np.full(3, 0.6), albedo=np.full(3, 0.9), g=0.6,
+                                         phase="hg")]
+    for name in ALL_PLANE_METHODS:
+        (a, ca), (b, cb) = _compiled_vs_numpy(scene, name, planes=512).values()
+        assert ca["plane_hits"] == cb["plane_hits"] > 1000, name
+        assert a.max() > 0, name
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-9 * a.max(), err_msg=(medium, name))
+        if medium == "chromatic":
+            assert len(np.unique(np.round(b.sum(axis=0), 12))) == 3
+
+
+def test16_compiled_threads_give_the_same_image(room):
+    """Rows are interleaved over threads, each pixel written by one thread: bitwise the same image."""
+    from transport.photon_planes import (camera_view, gather_chord_planes_compiled, generate_planes,
+                                         photon_plane_setup, WeightSpec)
+    from transport.photon_plane_kernels import W_SMIS
+    setup = photon_plane_setup(room)
+    view = camera_view(room, np.random.default_rng(2).random((RES * RES, 2)), setup.bbox)
+    planes = generate_planes(setup.lights, setup.medium, {UALPHA: 600, UT: 50, VT: 50}, np.random.default_rng(3))
+    imgs = [gather_chord_planes_compiled(planes, setup, view, WeightSpec(W_SMIS, k=4, exact=True), 700.0,
+                                         threads=t) for t in (1, 2, 5)]
+    assert imgs[0].max() > 0
+    for img in imgs[1:]:
+        np.testing.assert_array_equal(img, imgs[0])
+
+
+def _visibility_both_ways(tracer, tris, planes, lights, view, exhaustive=True):
+    """All hits (no occlusion), then embreex's _occluded and the in-plane envelope test."""
+    from transport.photon_plane_kernels import occluded_chord_hits
+    from transport.photon_planes import _occluded, _shadow_offsets, gather_planes
+    from transport.rays import SHADOW_EPSILON
+    hs = []
+    gather_planes(planes, lights, view, _NoOcclusion(), hs.append, exhaustive=exhaustive)
+    pl = np.concatenate([h.plane for h in hs])
+    order = np.argsort(pl, kind="stable")
+    pl = pl[order]
+    aa, bb = (np.concatenate([getattr(h, k) for h in hs])[order] for k in ("a", "b"))
+    t_ph = np.concatenate([h.t_ph for h in hs])[order]
+    p_hit = np.concatenate([h.p_hit for h in hs])[order]
+    off = _shadow_offsets(planes, lights)
+    emb = _occluded(tracer, planes, pl, p_hit, aa, bb, t_ph, off, None, lights)
+    env = np.zeros(len(pl), bool)
+    occluded_chord_hits(np.ascontiguousarray(tris, np.float64), planes.origin, planes.e0, planes.e1, planes.len1,
+                        off, pl.astype(np.int64), aa, t_ph, SHADOW_EPSILON, env)
+    return emb, env
+
+
+def test17_in_plane_visibility_matches_embreex(room):
+    """The lower-envelope shadow test against embreex shadow rays (_occluded) on every hit of 1500
+    chord planes in the room (64 × 48 rays): they differ only where float32 (Embree) and float64
+    disagree, i.e. a shadow ray within rounding of a triangle edge — measured: 0 of 286,015 hits
+    (14 % of them occluded);
+    allowed: 1e-4 of the hits."""
+    from transport.photon_planes import camera_view, generate_planes, photon_plane_setup
+    from transport.scene import load_scene
+    scene = load_scene(SCENES / "pp_room.xml", params={"width": 64, "height": 48})
+    setup = photon_plane_setup(scene)
+    view = camera_view(scene, np.random.default_rng(4).random((64 * 48, 2)), setup.bbox)
+    planes = generate_planes(setup.lights, setup.medium, {UALPHA: 1000, UT: 250, VT: 250}, np.random.default_rng(6))
+    emb, env = _visibility_both_ways(scene.tracer, setup.triangles, planes, setup.lights, view, exhaustive=False)
+    assert len(emb) > 200_000
+    assert 0.05 < emb.mean() < 0.95          # both outcomes occur: the test can fail
+    assert np.count_nonzero(emb != env) <= 1e-4 * len(emb), (np.count_nonzero(emb != env), len(emb))
+
+
+@pytest.mark.parametrize("case", ["grazing", "sliver", "near_light_occluder", "open"])
+def test17b_in_plane_visibility_special_cases(case):
+    """Hand-built planes: a grazing plane (the light-end offset capped at half the segment), an
+    occluder 1e-3 from the light (it shadows short segments only: for long ones it lies within the
+    light-end offset and is ignored), the same with an occluder behind it (the envelope's scan
+    fallback must see that one), no occluder. Envelope and embreex agree on every hit, and both
+    outcomes occur where expected."""
+    from transport.rays import Tracer
+    light = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    F = np.array([[0, 1, 2], [0, 2, 3]])
+    if case == "grazing":
+        planes, setup = _single_plane_setup([1.0, 0.0, 1e-5], alpha_u=0.5)
+        wall = np.array([[2.0, -1, -1], [2.0, 2, -1], [2.0, 2, 1], [2.0, -1, 1]], float)
+        V, Fs = np.concatenate([light, wall]), np.concatenate([F, F + 4])
+        c = np.array([2.5, 0.5, 3.0])
+    else:
+        planes, setup = _single_plane_setup([0.2, 0.1, 1.0], alpha_u=0.3)
+        # a sliver 1e-3 above the light (inside the offset of long segments) over part of the chord,
+        # and a half-plane occluder at z = 2
+        sliver = np.array([[-1, -1, 1e-3], [0.5, -1, 1e-3], [0.5, 2, 1e-3], [-1, 2, 1e-3]], float)
+        block = np.array([[-1, -1, 2.0], [0.6, -1, 2.0], [0.6, 3, 2.0], [-1, 3, 2.0]], float)
+        parts = [light] + {"sliver": [sliver], "near_light_occluder": [sliver, block], "open": []}[case]
+        V = np.concatenate(parts)
+        Fs = np.concatenate([F + 4 * i for i in range(len(parts))])
+        c = np.array([0.5, -6.0, 4.0])
+    rng = np.random.default_rng(9)
+    tgt = planes.origin[0] + rng.random((4000, 1)) * planes.e0[0] + rng.random((4000, 1)) * planes.e1[0] * 0.5
+    view = _view(tgt - c, c=c)
+    tris = np.asarray(V, np.float32)[Fs].astype(np.float64)
+    emb, env = _visibility_both_ways(Tracer(V, Fs), tris, planes, setup.lights, view)
+    assert len(emb) == 4000
+    np.testing.assert_array_equal(env, emb)
+    if case == "open":
+        assert not emb.any()
+    else:
+        assert 0.05 < emb.mean() < 0.95

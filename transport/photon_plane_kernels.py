@@ -36,7 +36,7 @@ import numpy as np
 
 from .jit import kernel
 
-__all__ = ["W_UALPHA", "W_ANALYTIC", "W_DMIS", "W_SMIS", "gather_chord_planes"]
+__all__ = ["W_UALPHA", "W_ANALYTIC", "W_DMIS", "W_SMIS", "gather_chord_planes", "occluded_chord_hits"]
 
 # Strategy weight modes (the grey factor S of each hit; see the strategies' hit_factor).
 W_UALPHA, W_ANALYTIC, W_DMIS, W_SMIS = 0, 1, 2, 3
@@ -262,8 +262,47 @@ def _occluded_at(segs, nseg, ex, eo, K, a, s_lo, s_hit):
 
 
 @kernel
+def _envelope_buffers(n_tri):
+    """Scratch for :func:`_plane_envelope`: segments and two envelope buffers."""
+    cap = 4 * n_tri + 8
+    return (np.empty((max(n_tri, 1), 5)), np.empty(cap + 1), np.empty(cap, np.int64), np.empty(cap + 1),
+            np.empty(cap, np.int64))
+
+
+@kernel
+def _plane_envelope(tris, O, e0, e1, len1, s_floor, segs, ex, eo, tx, to):
+    """Segments (``nseg``) and lower envelope (``K`` pieces; 0: scan the segments) of one plane."""
+    nseg = _plane_segments(tris, O, e0, e1, len1, s_floor, segs)
+    K = _envelope(segs, nseg, ex, eo, tx, to) if nseg > 0 else 0
+    return nseg, max(K, 0)
+
+
+@kernel
+def occluded_chord_hits(tris, origin, e0, e1, len1, shadow_off, plane, a, t_ph, shadow_eps, out):
+    """The in-plane shadow test of :func:`gather_chord_planes` for given hits (``plane`` sorted, or
+    at least grouped; ``a``, ``t_ph`` their plane coordinate and photon distance): ``out[i]`` True
+    where hit ``i`` is occluded. The compiled counterpart of ``photon_planes._occluded``."""
+    segs, ex, eo, tx, to = _envelope_buffers(tris.shape[0])
+    last = -1
+    nseg = 0
+    K = 0
+    for i in range(plane.shape[0]):
+        pl = plane[i]
+        off = min(shadow_off[pl, 0], max(0.5 * t_ph[i], shadow_off[pl, 1]))
+        tmax = t_ph[i] * (1.0 - shadow_eps) - off
+        out[i] = False
+        if not (tmax > 0) or tris.shape[0] == 0:
+            continue
+        if pl != last:
+            nseg, K = _plane_envelope(tris, origin[pl], e0[pl], e1[pl], len1[pl], shadow_off[pl, 1],
+                                      segs, ex, eo, tx, to)
+            last = pl
+        out[i] = _occluded_at(segs, nseg, ex, eo, K, a[i], t_ph[i] - tmax, t_ph[i])
+
+
+@kernel
 def gather_chord_planes(keep, polx, poly, row0, row1, consts, origin, e0, e1, omega_l, len0, len1,
-                        light, alpha_u, shadow_off, vd, near, lim1, W, tris, s_floor_plane,
+                        light, alpha_u, shadow_off, vd, near, lim1, W, tris,
                         l_origin, l_u, l_v, l_n, l_ul, l_vl, colw, sigma_t, sigma_bar, sigma_uv,
                         grey, isotropic, g, mode, k, exact, n_ut, n_vt, n_uv, scale0, shadow_eps,
                         acc, row_start, row_step, stats):
@@ -276,12 +315,7 @@ def gather_chord_planes(keep, polx, poly, row0, row1, consts, origin, e0, e1, om
     ``k``, ``exact``, ``n_ut/n_vt/n_uv``: the strategy's weight. ``stats`` (3,) int64 gets
     candidates, hits (before visibility) and visible hits added."""
     n_tri = tris.shape[0]
-    segs = np.empty((max(n_tri, 1), 5))
-    cap = 4 * n_tri + 8
-    ex = np.empty(cap + 1)
-    eo = np.empty(cap, np.int64)
-    tx = np.empty(cap + 1)
-    to = np.empty(cap, np.int64)
+    segs, ex, eo, tx, to = _envelope_buffers(n_tri)
     cv = np.empty(max(k - 1, 1))
     sv = np.empty(max(k - 1, 1))
     C = acc.shape[1]
@@ -371,10 +405,8 @@ def gather_chord_planes(keep, polx, poly, row0, row1, consts, origin, e0, e1, om
                 tmax = t_ph * (1.0 - shadow_eps) - off
                 if tmax > 0 and n_tri > 0:
                     if not env_ready:
-                        nseg = _plane_segments(tris, origin[pl], e0[pl], e1[pl], L1, s_floor_plane[pl], segs)
-                        K = _envelope(segs, nseg, ex, eo, tx, to) if nseg > 0 else 0
-                        if K < 0:
-                            K = 0           # too many pieces: scan the segments
+                        nseg, K = _plane_envelope(tris, origin[pl], e0[pl], e1[pl], L1, shadow_off[pl, 1],
+                                                  segs, ex, eo, tx, to)
                         env_ready = True
                     if _occluded_at(segs, nseg, ex, eo, K, aa, t_ph - tmax, t_ph):
                         continue

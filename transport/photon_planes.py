@@ -823,7 +823,7 @@ def gather_chord_planes_compiled(planes: PlaneSet, setup: PhotonPlaneSetup, view
                     c(planes.e1, np.float64), c(planes.omega_l, np.float64), c(planes.len0, np.float64),
                     c(planes.len1, np.float64), c(planes.light, np.int64), c(planes.alpha_u, np.float64),
                     shadow_off, c(view.d, np.float64), c(view.near, np.float64), c(lim1, np.float64), int(W),
-                    c(tris, np.float64), c(shadow_off[:, 1]), c(lights.origin, np.float64),
+                    c(tris, np.float64), c(lights.origin, np.float64),
                     c(lights.u, np.float64), c(lights.v, np.float64), c(lights.n, np.float64),
                     c(lights.ul, np.float64), c(lights.vl, np.float64), colw, c(med.sigma_t, np.float64),
                     float(med.sigma_bar), float(med.sigma_uv), grey, bool(isotropic), float(med.g),
