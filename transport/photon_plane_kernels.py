@@ -45,7 +45,7 @@ _INV_FOUR_PI = 1.0 / (4.0 * np.pi)
 _TWO_OVER_PI = 2.0 / np.pi
 
 
-@kernel
+@kernel(inline="always")
 def _nmax(a, b):
     """``np.maximum`` of two floats (NaN propagates)."""
     if a != a:
@@ -55,7 +55,7 @@ def _nmax(a, b):
     return a if a >= b else b
 
 
-@kernel
+@kernel(inline="always")
 def _fmin(a, b):
     """``np.fmin`` of two floats (a NaN is ignored)."""
     if a != a:
@@ -233,32 +233,43 @@ def _push(tx, to, m, start, owner, cap):
 
 
 @kernel
-def _occluded_at(segs, nseg, ex, eo, K, a, s_lo, s_hit):
-    """Is some segment crossing ``a`` at ``s_lo <= s <= s_hit``? (envelope lookup, scan fallback)"""
-    if nseg == 0:
-        return False
-    if K > 0:
-        lo, hi = 0, K - 1       # piece j covers [ex[j], ex[j+1])
-        while lo < hi:
-            mid = (lo + hi + 1) // 2
-            if ex[mid] <= a:
-                lo = mid
-            else:
-                hi = mid - 1
-        ow = eo[lo]
-        if ow < 0:
-            return False
-        e = _seg_s(segs, ow, a)
-        if e > s_hit:
-            return False
-        if e >= s_lo:
-            return True
-    for i in range(nseg):    # an occluder within the light-end offset hides the ones behind it
-        if segs[i, 0] <= a <= segs[i, 2]:
-            s = _seg_s(segs, i, a)
-            if s_lo <= s <= s_hit:
+def _envelope_verdict(segs, ex, eo, K, a, s_lo, s_hit):
+    """Envelope lookup at ``a``: 0 lit, 1 occluded, 2 undecided (the lowest segment lies below
+    ``s_lo``: an occluder within the light-end offset, :func:`_scan_occluded` decides)."""
+    j = 0
+    while j < K - 1 and a >= ex[j + 1]:      # pieces [ex[j], ex[j+1]); K is small
+        j += 1
+    ow = eo[j]
+    if ow < 0:
+        return 0
+    e = segs[ow, 1] + (a - segs[ow, 0]) * segs[ow, 4]
+    if e > s_hit:
+        return 0
+    if e >= s_lo:
+        return 1
+    return 2
+
+
+@kernel
+def _scan_occluded(segs, nseg, a, s_lo, s_hit):
+    """Does any segment cross ``a`` at ``s_lo <= s <= s_hit``? (the exact test, O(segments))"""
+    for i in range(nseg):
+        if segs[i, 0] <= a and a <= segs[i, 2]:
+            s = segs[i, 1] + (a - segs[i, 0]) * segs[i, 4]
+            if s_lo <= s and s <= s_hit:
                 return True
     return False
+
+
+@kernel
+def _occluded_at(segs, nseg, ex, eo, K, a, s_lo, s_hit):
+    """Is some segment crossing ``a`` at ``s_lo <= s <= s_hit``? (envelope, scan if undecided)"""
+    if nseg == 0:
+        return False
+    v = _envelope_verdict(segs, ex, eo, K, a, s_lo, s_hit) if K > 0 else 2
+    if v == 2:
+        return _scan_occluded(segs, nseg, a, s_lo, s_hit)
+    return v == 1
 
 
 @kernel
@@ -408,8 +419,11 @@ def gather_chord_planes(keep, polx, poly, row0, row1, consts, origin, e0, e1, om
                         nseg, K = _plane_envelope(tris, origin[pl], e0[pl], e1[pl], L1, shadow_off[pl, 1],
                                                   segs, ex, eo, tx, to)
                         env_ready = True
-                    if _occluded_at(segs, nseg, ex, eo, K, aa, t_ph - tmax, t_ph):
-                        continue
+                    if nseg > 0:
+                        s_lo = t_ph - tmax
+                        v = _envelope_verdict(segs, ex, eo, K, aa, s_lo, t_ph) if K > 0 else 2
+                        if v == 1 or (v == 2 and _scan_occluded(segs, nseg, aa, s_lo, t_ph)):
+                            continue
                 n_vis += 1
                 # ----- strategy weight S -----
                 J = abs(dn) / (L0 * L1)
