@@ -80,7 +80,7 @@ def eval_bsdf_world(scene, bsdf_ids, ns, wi_world, wo_world, *, frame=None):
     """``f·|cos θo|`` and the BSDF-sampling pdf for world-space direction pairs, per lane BSDF
     (0 for BSDFs without a smooth component). ``frame`` (= ``build_frame(ns)``) is accepted for
     compatibility; the compiled kernel builds the same frame itself."""
-    return k_eval_world(scene.kernel_data.B, _ids(bsdf_ids), _f64(ns), _f64(wi_world), _f64(wo_world))
+    return k_eval_world(scene.kernel_data.B, bsdf_ids, ns, wi_world, wo_world)
 
 
 def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = True, active=None, frame=None):
@@ -91,11 +91,9 @@ def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = Tr
     included. Lanes whose BSDF has no smooth component contribute 0 (Mitsuba does NEE only on
     ``Smooth`` BSDFs). Compiled (``transport.kernels_pt.k_nee_batch``) except for the shadow rays.
     """
-    n = len(p)
-    active = np.ones(n, bool) if active is None else np.ascontiguousarray(active, bool)
-    L, lanes, so, sd, sf, m = k_nee_batch(scene.kernel_data.E, scene.kernel_data.B, _f64(p), _f64(ng), _f64(ns),
-                                          _ids(bsdf_ids), _f64(wi_world), _f64(u_sel), _f64(u2), bool(mis),
-                                          active)
+    active = np.ones(len(p), bool) if active is None else active
+    L, lanes, so, sd, sf, m = k_nee_batch(scene.kernel_data.E, scene.kernel_data.B, p, ng, ns, bsdf_ids, wi_world,
+                                          u_sel, u2, mis, active)
     if m:
         occl = scene.tracer.occluded_raw(so[:m], sd[:m], sf[:m]) >= 0
         L[lanes[:m][occl]] = 0.0
@@ -105,15 +103,7 @@ def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = Tr
 def sample_bsdf_world(scene, bsdf_ids, ns, wi_world, u1, u2, *, frame=None):
     """Sample every lane's BSDF. Returns ``(wo_world, weight (n,3), pdf, eta, delta, valid)``
     (compiled: ``transport.kernels_pt.k_sample_world``; ``frame`` as for :func:`eval_bsdf_world`)."""
-    return k_sample_world(scene.kernel_data.B, _ids(bsdf_ids), _f64(ns), _f64(wi_world), _f64(u1), _f64(u2))
-
-
-def _f64(a):
-    return np.ascontiguousarray(a, np.float64)
-
-
-def _ids(a):
-    return np.ascontiguousarray(a, np.int32)
+    return k_sample_world(scene.kernel_data.B, bsdf_ids, ns, wi_world, u1, u2)
 
 
 def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: int = 0,

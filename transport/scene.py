@@ -171,9 +171,8 @@ class Scene:
         """Turn a :class:`~transport.rays.Hit` into surface points (float64, barycentric; compiled,
         ``transport.kernels_pt.k_surface``)."""
         from .kernels_pt import k_surface
-        prim = np.ascontiguousarray(hit.prim, np.int32)
-        p, ng, ns, shape, bsdf, emitter = k_surface(
-            self.kernel_data.G, prim, np.ascontiguousarray(hit.u, np.float64), np.ascontiguousarray(hit.v, np.float64))
+        prim = hit.prim
+        p, ng, ns, shape, bsdf, emitter = k_surface(self.kernel_data.G, prim, hit.u, hit.v)
         return SurfaceInteraction(valid=prim >= 0, p=p, t=hit.t, prim=np.where(prim >= 0, prim, -1), ng=ng,
                                   ns=ns, shape=shape, bsdf=bsdf, emitter=emitter)
 
