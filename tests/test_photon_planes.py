@@ -604,17 +604,18 @@ def test15b_compiled_gather_matches_numpy_media(medium):
 
 def test16_compiled_threads_give_the_same_image(room):
     """Rows are interleaved over threads, each pixel written by one thread: bitwise the same image."""
-    from transport.photon_planes import (camera_view, gather_chord_planes_compiled, generate_planes,
+    from transport.photon_planes import (camera_view, gather_planes_compiled, generate_planes,
                                          photon_plane_setup, WeightSpec)
-    from transport.photon_plane_kernels import W_SMIS
+    from transport.photon_plane_kernels import W_DMIS, W_SMIS
     setup = photon_plane_setup(room)
     view = camera_view(room, np.random.default_rng(2).random((RES * RES, 2)), setup.bbox)
-    planes = generate_planes(setup.lights, setup.medium, {UALPHA: 600, UT: 50, VT: 50}, np.random.default_rng(3))
-    imgs = [gather_chord_planes_compiled(planes, setup, view, WeightSpec(W_SMIS, k=4, exact=True), 700.0,
-                                         threads=t) for t in (1, 2, 5)]
-    assert imgs[0].max() > 0
-    for img in imgs[1:]:
-        np.testing.assert_array_equal(img, imgs[0])
+    for counts, spec in (({UALPHA: 600}, WeightSpec(W_SMIS, k=4, exact=True)),
+                         ({UT: 200, VT: 200, UV: 200}, WeightSpec(W_DMIS, n_ut=200, n_vt=200, n_uv=200))):
+        planes = generate_planes(setup.lights, setup.medium, counts, np.random.default_rng(3))
+        imgs = [gather_planes_compiled(planes, setup, view, spec, 600.0, threads=t) for t in (1, 2, 5)]
+        assert imgs[0].max() > 0
+        for img in imgs[1:]:
+            np.testing.assert_array_equal(img, imgs[0])
 
 
 def _visibility_both_ways(tracer, tris, planes, lights, view, exhaustive=True):
@@ -654,6 +655,34 @@ def test17_in_plane_visibility_matches_embreex(room):
     assert len(emb) > 200_000
     assert 0.05 < emb.mean() < 0.95          # both outcomes occur: the test can fail
     assert np.count_nonzero(emb != env) <= 1e-4 * len(emb), (np.count_nonzero(emb != env), len(emb))
+
+
+def test17c_uv_visibility_matches_embreex(room):
+    """UV planes: the kernel's float64 shadow rays (triangles culled by the plane's prism) against
+    Tracer.occluded_between on every hit of 5000 UV planes in the room (64 × 48 rays) — measured:
+    0 of 141,466 hits differ (9 % occluded); allowed: 1e-4 of the hits."""
+    from transport.photon_plane_kernels import occluded_uv_hits
+    from transport.photon_planes import _light_point, camera_view, gather_planes, generate_planes, photon_plane_setup
+    from transport.rays import RAY_EPSILON, SHADOW_EPSILON
+    from transport.scene import load_scene
+    scene = load_scene(SCENES / "pp_room.xml", params={"width": 64, "height": 48})
+    setup = photon_plane_setup(scene)
+    view = camera_view(scene, np.random.default_rng(4).random((64 * 48, 2)), setup.bbox)
+    planes = generate_planes(setup.lights, setup.medium, {UV: 5000}, np.random.default_rng(7))
+    hs = []
+    gather_planes(planes, setup.lights, view, _NoOcclusion(), hs.append)
+    pl = np.concatenate([h.plane for h in hs])
+    p_hit = np.concatenate([h.p_hit for h in hs])
+    p_light = _light_point(planes, pl, np.concatenate([h.a for h in hs]), np.concatenate([h.b for h in hs]))
+    L = setup.lights
+    emb = scene.tracer.occluded_between(p_hit, None, p_light, L.n[planes.light[pl]])
+    ker = np.zeros(len(pl), bool)
+    occluded_uv_hits(setup.triangles, planes.origin, planes.e0, planes.e1, planes.omega_l, planes.t_uv, L.n,
+                     planes.light.astype(np.int64), pl.astype(np.int64), p_hit, p_light, RAY_EPSILON,
+                     SHADOW_EPSILON, ker)
+    assert len(pl) > 100_000
+    assert 0.02 < emb.mean() < 0.98
+    assert np.count_nonzero(emb != ker) <= 1e-4 * len(pl), (np.count_nonzero(emb != ker), len(pl))
 
 
 @pytest.mark.parametrize("case", ["grazing", "sliver", "near_light_occluder", "open"])

@@ -1,25 +1,30 @@
 """Compiled photon-plane gathering: exact ray/plane tests, in-plane visibility, weights, accumulation.
 
-One fused kernel, :func:`gather_chord_planes`, does for every chord plane (``UALPHA``, ``UT``,
-``VT``; not ``UV``) what :func:`transport.photon_planes.gather_planes` and a strategy's
-``hit_factor`` do in numpy, without building per-hit arrays: for each image row the plane's exact
-x-extent (the same float operations as ``_row_extents``), for each candidate pixel the exact
-ray/plane test (the same operations as the numpy test, so the hit set is identical), then the
-visibility, the strategy's grey factor ``S`` and the colour terms, added straight into the image.
+One fused kernel, :func:`gather_planes_kernel`, does for every plane what
+:func:`transport.photon_planes.gather_planes` and a strategy's ``hit_factor`` do in numpy, without
+building per-hit arrays: for each image row the plane's exact x-extent (the same float operations
+as ``_row_extents``), for each candidate pixel the exact ray/plane test (the same operations as the
+numpy test, so the hit set is identical), then the visibility, the strategy's grey factor ``S``
+and the colour terms, added straight into the image.
 
-**Visibility inside the plane.** A chord plane is swept from the light chord ``L(a) = o + a·e0``
-along ``ω_l``; the shadow segment from a hit ``L(a) + s_hit·ω_l`` to its light point lies in the
-plane, on the line of constant ``a``. Every scene triangle cuts the plane in a segment, which in the
-plane coordinates ``(a, s)`` (``s``: distance from the light along ``ω_l``) is a straight segment.
-A hit is occluded iff one of these segments crosses ``a`` at some ``s`` in ``[s_lo, s_hit]`` —
-``s_lo`` the light-end offset of :func:`transport.photon_planes._occluded` (the tracer's rule) — so
-per plane the kernel builds the *lower envelope* ``E(a)`` of the segments above the smallest
-possible offset ``δ`` and per hit looks it up (binary search):
-``E(a) > s_hit`` → lit, ``s_lo ≤ E(a) ≤ s_hit`` → shadowed, ``E(a) < s_lo`` (an occluder within
-the offset of the light, rare) → a scan over the plane's segments decides. This is the embreex
-test of ``_occluded`` in float64 instead of float32: only hits whose shadow segment passes within
-float32 rounding of a triangle edge can differ (``tests/test_photon_planes.py`` counts them).
-The envelope is built only for planes with a hit, once per plane and thread (O(triangles) each).
+**Visibility inside the plane** (chord planes ``UALPHA``, ``UT``, ``VT``). A chord plane is swept
+from the light chord ``L(a) = o + a·e0`` along ``ω_l``; the shadow segment from a hit
+``L(a) + s_hit·ω_l`` to its light point lies in the plane, on the line of constant ``a``. Every
+scene triangle cuts the plane in a segment, which in the plane coordinates ``(a, s)`` (``s``:
+distance from the light along ``ω_l``) is a straight segment. A hit is occluded iff one of these
+segments crosses ``a`` at some ``s`` in ``[s_lo, s_hit]`` — ``s_lo`` the light-end offset of
+:func:`transport.photon_planes._occluded` (the tracer's rule) — so per plane the kernel builds the
+*lower envelope* ``E(a)`` of the segments above the smallest possible offset ``δ`` (a handful of
+pieces) and per hit looks it up: ``E(a) > s_hit`` → lit, ``s_lo ≤ E(a) ≤ s_hit`` → shadowed,
+``E(a) < s_lo`` (an occluder within the offset of the light, rare) → a scan over the plane's
+segments decides. This is the embreex test of ``_occluded`` in float64 instead of float32: only
+hits whose shadow segment passes within float32 rounding of a triangle edge can differ
+(``tests/test_photon_planes.py`` counts them). The envelope is built only for planes with a hit,
+once per plane and thread (O(triangles) each).
+
+**UV planes** (the light translated along ``ω_l``): the light point is off the plane, so each hit
+casts the shadow ray of ``Tracer.occluded_between`` (same offsets) in float64 against the
+triangles whose bounding boxes meet the prism the plane sweeps back to the light.
 
 **Threads.** A call handles the image rows ``r ≡ row_start (mod row_step)``; the caller runs
 ``row_step`` calls on as many threads (the kernel releases the GIL). Each pixel is written by one
@@ -36,7 +41,8 @@ import numpy as np
 
 from .jit import kernel
 
-__all__ = ["W_UALPHA", "W_ANALYTIC", "W_DMIS", "W_SMIS", "gather_chord_planes", "occluded_chord_hits"]
+__all__ = ["W_UALPHA", "W_ANALYTIC", "W_DMIS", "W_SMIS", "gather_planes_kernel", "occluded_chord_hits",
+           "occluded_uv_hits"]
 
 # Strategy weight modes (the grey factor S of each hit; see the strategies' hit_factor).
 W_UALPHA, W_ANALYTIC, W_DMIS, W_SMIS = 0, 1, 2, 3
@@ -290,7 +296,7 @@ def _plane_envelope(tris, O, e0, e1, len1, s_floor, segs, ex, eo, tx, to):
 
 @kernel
 def occluded_chord_hits(tris, origin, e0, e1, len1, shadow_off, plane, a, t_ph, shadow_eps, out):
-    """The in-plane shadow test of :func:`gather_chord_planes` for given hits (``plane`` sorted, or
+    """The in-plane shadow test of :func:`gather_planes_kernel` for given hits (``plane`` sorted, or
     at least grouped; ``a``, ``t_ph`` their plane coordinate and photon distance): ``out[i]`` True
     where hit ``i`` is occluded. The compiled counterpart of ``photon_planes._occluded``."""
     segs, ex, eo, tx, to = _envelope_buffers(tris.shape[0])
@@ -312,21 +318,123 @@ def occluded_chord_hits(tris, origin, e0, e1, len1, shadow_off, plane, a, t_ph, 
 
 
 @kernel
-def gather_chord_planes(keep, polx, poly, row0, row1, consts, origin, e0, e1, omega_l, len0, len1,
-                        light, alpha_u, shadow_off, vd, near, lim1, W, tris,
-                        l_origin, l_u, l_v, l_n, l_ul, l_vl, colw, sigma_t, sigma_bar, sigma_uv,
-                        grey, isotropic, g, mode, k, exact, n_ut, n_vt, n_uv, scale0, shadow_eps,
-                        acc, row_start, row_step, stats):
-    """Gather the chord planes ``keep`` (indices into the plane arrays) into ``acc`` (P, C).
+def _uv_candidate_triangles(tris, O, e0, e1, omega_l, t_uv, out):
+    """Triangles whose bounding box meets that of the prism swept by a ``UV`` plane back to the
+    light (every shadow ray of the plane lies in it). Writes their indices to ``out``, returns
+    the count."""
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for c in range(8):
+        fa = 1.0 if (c & 1) else 0.0
+        fb = 1.0 if (c & 2) else 0.0
+        ft = 1.0 if (c & 4) else 0.0
+        for ax in range(3):
+            x = O[ax] + fa * e0[ax] + fb * e1[ax] - ft * t_uv * omega_l[ax]
+            lo[ax] = min(lo[ax], x)
+            hi[ax] = max(hi[ax], x)
+    mag = 1.0
+    for ax in range(3):
+        mag = max(mag, abs(lo[ax]), abs(hi[ax]))
+    pad = 1e-3 * (1.0 + mag)   # covers the light-end offset and rounding; only culls
+    n = 0
+    for t in range(tris.shape[0]):
+        ok = True
+        for ax in range(3):
+            tlo = min(tris[t, 0, ax], tris[t, 1, ax], tris[t, 2, ax])
+            thi = max(tris[t, 0, ax], tris[t, 1, ax], tris[t, 2, ax])
+            if thi < lo[ax] - pad or tlo > hi[ax] + pad:
+                ok = False
+                break
+        if ok:
+            out[n] = t
+            n += 1
+    return n
+
+
+@kernel
+def _uv_shadowed(tris, idx, n_idx, px, py, pz, qx, qy, qz, nx, ny, nz, ray_eps, shadow_eps):
+    """``Tracer.occluded_between(p, None, q, n)`` in float64: the light end ``q`` moved off the
+    light by ``(1 + max|q|)·RAY_EPSILON`` along ``±n`` (the side facing ``p``), the segment shortened
+    by ``SHADOW_EPSILON``; Möller–Trumbore against the triangles ``idx[:n_idx]``."""
+    dx, dy, dz = qx - px, qy - py, qz - pz
+    mag = (1.0 + max(abs(qx), abs(qy), abs(qz))) * ray_eps
+    side = 1.0 if (-dx) * nx + (-dy) * ny + (-dz) * nz >= 0.0 else -1.0
+    qx += nx * (mag * side)
+    qy += ny * (mag * side)
+    qz += nz * (mag * side)
+    dx, dy, dz = qx - px, qy - py, qz - pz
+    dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if dist > 0:
+        dx /= dist
+        dy /= dist
+        dz /= dist
+    tmax = dist * (1.0 - shadow_eps)
+    for m in range(n_idx):
+        t = idx[m]
+        v0x, v0y, v0z = tris[t, 0, 0], tris[t, 0, 1], tris[t, 0, 2]
+        e1x, e1y, e1z = tris[t, 1, 0] - v0x, tris[t, 1, 1] - v0y, tris[t, 1, 2] - v0z
+        e2x, e2y, e2z = tris[t, 2, 0] - v0x, tris[t, 2, 1] - v0y, tris[t, 2, 2] - v0z
+        pvx = dy * e2z - dz * e2y
+        pvy = dz * e2x - dx * e2z
+        pvz = dx * e2y - dy * e2x
+        det = e1x * pvx + e1y * pvy + e1z * pvz
+        if det == 0.0:
+            continue
+        inv = 1.0 / det
+        tvx, tvy, tvz = px - v0x, py - v0y, pz - v0z
+        u = (tvx * pvx + tvy * pvy + tvz * pvz) * inv
+        if u < 0.0 or u > 1.0:
+            continue
+        qvx = tvy * e1z - tvz * e1y
+        qvy = tvz * e1x - tvx * e1z
+        qvz = tvx * e1y - tvy * e1x
+        v = (dx * qvx + dy * qvy + dz * qvz) * inv
+        if v < 0.0 or u + v > 1.0:
+            continue
+        th = (e2x * qvx + e2y * qvy + e2z * qvz) * inv
+        if th >= 0.0 and th <= tmax:
+            return True
+    return False
+
+
+@kernel
+def occluded_uv_hits(tris, origin, e0, e1, omega_l, t_uv, l_n, light, plane, p_hit, p_light, ray_eps,
+                     shadow_eps, out):
+    """The ``UV``-plane shadow test of :func:`gather_planes_kernel` for given hits (``plane``
+    grouped; ``p_hit``, ``p_light`` (m, 3)): ``out[i]`` True where hit ``i`` is occluded. The compiled
+    counterpart of ``Tracer.occluded_between(p_hit, None, p_light, n_light)``."""
+    near_tris = np.empty(max(tris.shape[0], 1), np.int64)
+    last = -1
+    n = 0
+    for i in range(plane.shape[0]):
+        pl = plane[i]
+        if pl != last:
+            n = _uv_candidate_triangles(tris, origin[pl], e0[pl], e1[pl], omega_l[pl], t_uv[pl], near_tris)
+            last = pl
+        li = light[pl]
+        out[i] = _uv_shadowed(tris, near_tris, n, p_hit[i, 0], p_hit[i, 1], p_hit[i, 2], p_light[i, 0],
+                              p_light[i, 1], p_light[i, 2], l_n[li, 0], l_n[li, 1], l_n[li, 2], ray_eps,
+                              shadow_eps)
+
+
+@kernel
+def gather_planes_kernel(keep, polx, poly, row0, row1, consts, origin, e0, e1, omega_l, len0, len1,
+                         light, alpha_u, is_uv, t_uv, shadow_off, vo, vd, near, lim1, W, tris,
+                         l_origin, l_u, l_v, l_n, l_ul, l_vl, colw, sigma_t, sigma_bar, sigma_uv,
+                         grey, isotropic, g, mode, k, exact, n_ut, n_vt, n_uv, scale0, shadow_eps, ray_eps,
+                         acc, row_start, row_step, stats):
+    """Gather the planes ``keep`` (indices into the plane arrays) into ``acc`` (P, C).
 
     ``polx``/``poly`` (len(keep), 8): the clipped, projected, compacted polygons; ``row0``/``row1``
-    their row ranges; ``consts`` (N, 10): ``Nrm, A, B, h`` of the exact test; ``shadow_off`` (N, 2)
-    the light-end offsets; ``vd``/``near``/``lim1`` the camera rays' directions and ``τ`` limits.
+    their row ranges; ``consts`` (N, 10): ``Nrm, A, B, h`` of the exact test; ``is_uv``/``t_uv``
+    the ``UV`` planes and their translation; ``shadow_off`` (N, 2) the light-end offsets of chord
+    planes; ``vo``/``vd``/``near``/``lim1`` the camera rays and their ``τ`` limits.
     ``C = 1``: grey medium and one light, the colour ``colw[0]`` is applied by the caller. ``mode``,
-    ``k``, ``exact``, ``n_ut/n_vt/n_uv``: the strategy's weight. ``stats`` (3,) int64 gets
-    candidates, hits (before visibility) and visible hits added."""
+    ``k``, ``exact``, ``n_ut/n_vt/n_uv``: the strategy's weight (``UV`` planes: ``W_DMIS`` only).
+    ``stats`` (3,) int64 gets candidates, hits (before visibility) and visible hits added."""
     n_tri = tris.shape[0]
     segs, ex, eo, tx, to = _envelope_buffers(n_tri)
+    near_tris = np.empty(max(n_tri, 1), np.int64)
     cv = np.empty(max(k - 1, 1))
     sv = np.empty(max(k - 1, 1))
     C = acc.shape[1]
@@ -347,6 +455,7 @@ def gather_chord_planes(keep, polx, poly, row0, row1, consts, origin, e0, e1, om
         L0 = len0[pl]
         li = light[pl]
         olx, oly, olz = omega_l[pl, 0], omega_l[pl, 1], omega_l[pl, 2]
+        uv = is_uv[pl]
         env_ready = False
         nseg = 0
         K = 0
@@ -410,20 +519,38 @@ def gather_chord_planes(keep, polx, poly, row0, row1, consts, origin, e0, e1, om
                     continue
                 n_hit += 1
                 t_cam = tau - near[pix]
-                t_ph = bb * L1
-                # ----- visibility (in-plane; the rule of photon_planes._occluded) -----
-                off = min(shadow_off[pl, 0], max(0.5 * t_ph, shadow_off[pl, 1]))
-                tmax = t_ph * (1.0 - shadow_eps) - off
-                if tmax > 0 and n_tri > 0:
+                if uv:
+                    # ----- UV plane: the shadow ray of Tracer.occluded_between to the light point -----
+                    t_ph = t_uv[pl]
                     if not env_ready:
-                        nseg, K = _plane_envelope(tris, origin[pl], e0[pl], e1[pl], L1, shadow_off[pl, 1],
-                                                  segs, ex, eo, tx, to)
+                        nseg = _uv_candidate_triangles(tris, origin[pl], e0[pl], e1[pl], omega_l[pl], t_ph,
+                                                       near_tris)
                         env_ready = True
                     if nseg > 0:
-                        s_lo = t_ph - tmax
-                        v = _envelope_verdict(segs, ex, eo, K, aa, s_lo, t_ph) if K > 0 else 2
-                        if v == 1 or (v == 2 and _scan_occluded(segs, nseg, aa, s_lo, t_ph)):
+                        phx = vo[pix, 0] + dx * t_cam
+                        phy = vo[pix, 1] + dy_ * t_cam
+                        phz = vo[pix, 2] + dz * t_cam
+                        qx = origin[pl, 0] + e0[pl, 0] * aa + e1[pl, 0] * bb - olx * t_ph
+                        qy = origin[pl, 1] + e0[pl, 1] * aa + e1[pl, 1] * bb - oly * t_ph
+                        qz = origin[pl, 2] + e0[pl, 2] * aa + e1[pl, 2] * bb - olz * t_ph
+                        if _uv_shadowed(tris, near_tris, nseg, phx, phy, phz, qx, qy, qz, l_n[li, 0],
+                                        l_n[li, 1], l_n[li, 2], ray_eps, shadow_eps):
                             continue
+                else:
+                    t_ph = bb * L1
+                    # ----- visibility (in-plane; the rule of photon_planes._occluded) -----
+                    off = min(shadow_off[pl, 0], max(0.5 * t_ph, shadow_off[pl, 1]))
+                    tmax = t_ph * (1.0 - shadow_eps) - off
+                    if tmax > 0 and n_tri > 0:
+                        if not env_ready:
+                            nseg, K = _plane_envelope(tris, origin[pl], e0[pl], e1[pl], L1, shadow_off[pl, 1],
+                                                      segs, ex, eo, tx, to)
+                            env_ready = True
+                        if nseg > 0:
+                            s_lo = t_ph - tmax
+                            v = _envelope_verdict(segs, ex, eo, K, aa, s_lo, t_ph) if K > 0 else 2
+                            if v == 1 or (v == 2 and _scan_occluded(segs, nseg, aa, s_lo, t_ph)):
+                                continue
                 n_vis += 1
                 # ----- strategy weight S -----
                 J = abs(dn) / (L0 * L1)
@@ -447,7 +574,8 @@ def gather_chord_planes(keep, polx, poly, row0, row1, consts, origin, e0, e1, om
                     q_uv = sigma_uv * math.exp(-sigma_uv * t_ph) * abs(
                         l_n[li, 0] * dx + l_n[li, 1] * dy_ + l_n[li, 2] * dz) / np.pi
                     den = n_ut * q_ut + n_vt * q_vt + n_uv * q_uv
-                    S = n_counts * T_bar / den if den > 0 else 0.0
+                    p_len = sigma_uv * math.exp(-sigma_uv * t_ph) if uv else T_bar
+                    S = n_counts * p_len / den if den > 0 else 0.0
                 else:   # W_SMIS
                     if k == 1:
                         S = np.pi * area / (L0 * J)
@@ -484,9 +612,13 @@ def gather_chord_planes(keep, polx, poly, row0, row1, consts, origin, e0, e1, om
                     cth = -(olx * dx + oly * dy_ + olz * dz)
                     dd = 1.0 + g * g - 2.0 * g * cth
                     scale *= _INV_FOUR_PI * (1.0 - g * g) / (dd * math.sqrt(dd))
+                s_ref = sigma_bar
+                if uv:      # the translation distance is sampled with rate σ_uv (density, not probability)
+                    scale = scale / sigma_uv
+                    s_ref = sigma_uv
                 if grey:
                     st = sigma_t[0]
-                    scale *= math.exp(-(st - sigma_bar) * t_ph - st * t_cam)
+                    scale *= math.exp(-(st - s_ref) * t_ph - st * t_cam)
                     if C == 1:
                         acc[pix, 0] += scale
                     else:
@@ -494,7 +626,7 @@ def gather_chord_planes(keep, polx, poly, row0, row1, consts, origin, e0, e1, om
                             acc[pix, ch] += scale * colw[li, ch]
                 else:
                     for ch in range(3):
-                        acc[pix, ch] += (colw[li, ch] * math.exp(-(sigma_t[ch] - sigma_bar) * t_ph
+                        acc[pix, ch] += (colw[li, ch] * math.exp(-(sigma_t[ch] - s_ref) * t_ph
                                                                  - sigma_t[ch] * t_cam) * scale)
     stats[0] += n_cand
     stats[1] += n_hit

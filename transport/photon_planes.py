@@ -38,6 +38,7 @@ import numpy as np
 
 from .errors import SceneError
 from .media import phase_eval, sampling_coefficient
+from .photon_plane_kernels import W_DMIS
 from .progressive import PassTimer, ProgressiveRenderer
 from .sampling import build_frame, square_to_cosine_hemisphere
 
@@ -46,7 +47,7 @@ __all__ = [
     "LightArrays", "MediumParams", "PlaneSet", "CameraView", "PlaneHits",
     "chord_through", "generate_planes", "gather_planes", "camera_view",
     "jacobian", "analytic_orientation_weight", "orientation_mean_jacobian", "PhotonPlaneRenderer",
-    "PhotonPlaneSetup", "photon_plane_setup", "light_local", "WeightSpec", "gather_chord_planes_compiled",
+    "PhotonPlaneSetup", "photon_plane_setup", "light_local", "WeightSpec", "gather_planes_compiled",
     "COMPILED_MAX_TRIANGLES",
 ]
 
@@ -780,27 +781,30 @@ class WeightSpec:
     n_uv: int = 0
 
 
-def gather_chord_planes_compiled(planes: PlaneSet, setup: PhotonPlaneSetup, view: CameraView,
-                                 weight: WeightSpec, n_total: float, *, timer: PassTimer | None = None,
-                                 counters: dict | None = None, threads: int | None = None) -> np.ndarray:
-    """Gather chord planes (no ``UV``) with the fused kernel: the flat image ``(H·W, 3)``.
+def gather_planes_compiled(planes: PlaneSet, setup: PhotonPlaneSetup, view: CameraView,
+                           weight: WeightSpec, n_total: float, *, timer: PassTimer | None = None,
+                           counters: dict | None = None, threads: int | None = None) -> np.ndarray:
+    """Gather planes with the fused kernel: the flat image ``(H·W, 3)``.
 
     The same hits as :func:`gather_planes` (rasterised candidates, the exact float64 test) and the
-    same weights as the strategies' ``hit_factor``; visibility from the in-plane lower envelope of
-    ``setup.triangles`` (module ``transport.photon_plane_kernels``). ``threads`` (default: the
-    cores) each take every ``threads``-th image row, so the image does not depend on it.
-    ``n_total``: planes of the whole pass. Counters: ``planes``, ``candidates``, ``plane_hits``
-    (before visibility), ``visible_hits``; phases "raster" (set-up) and "gather" (the kernel)."""
+    same weights as the strategies' ``hit_factor``; visibility of chord-plane hits from the in-plane
+    lower envelope of ``setup.triangles``, of ``UV``-plane hits (``W_DMIS`` only) from float64
+    shadow rays against the triangles near the plane's prism (module
+    ``transport.photon_plane_kernels``). ``threads`` (default: the cores) each take every
+    ``threads``-th image row, so the image does not depend on it. ``n_total``: planes of the whole
+    pass. Counters: ``planes``, ``candidates``, ``plane_hits`` (before visibility),
+    ``visible_hits``; phases "raster" (set-up) and "gather" (the kernel)."""
     from concurrent.futures import ThreadPoolExecutor
 
     from .parallel import default_workers
-    from .photon_plane_kernels import gather_chord_planes
-    from .rays import SHADOW_EPSILON
+    from .photon_plane_kernels import gather_planes_kernel
+    from .rays import RAY_EPSILON, SHADOW_EPSILON
 
     timer = timer if timer is not None else PassTimer()
     counters = counters if counters is not None else {}
-    if np.any(planes.kind == UV):
-        raise ValueError("gather_chord_planes_compiled handles chord planes only (no UV planes)")
+    is_uv = np.ascontiguousarray(planes.kind == UV)
+    if weight.mode != W_DMIS and is_uv.any():
+        raise ValueError("the compiled gatherer weights UV planes for W_DMIS only")
     med, lights = setup.medium, setup.lights
     W, H = view.width, view.height
     P = W * H
@@ -822,21 +826,22 @@ def gather_chord_planes_compiled(planes: PlaneSet, setup: PhotonPlaneSetup, view
                     c(r0 + nrows - 1, np.int64), c(consts), c(planes.origin, np.float64), c(planes.e0, np.float64),
                     c(planes.e1, np.float64), c(planes.omega_l, np.float64), c(planes.len0, np.float64),
                     c(planes.len1, np.float64), c(planes.light, np.int64), c(planes.alpha_u, np.float64),
-                    shadow_off, c(view.d, np.float64), c(view.near, np.float64), c(lim1, np.float64), int(W),
+                    is_uv, c(planes.t_uv, np.float64), shadow_off, c(view.o, np.float64), c(view.d, np.float64), c(view.near, np.float64), c(lim1, np.float64), int(W),
                     c(tris, np.float64), c(lights.origin, np.float64),
                     c(lights.u, np.float64), c(lights.v, np.float64), c(lights.n, np.float64),
                     c(lights.ul, np.float64), c(lights.vl, np.float64), colw, c(med.sigma_t, np.float64),
                     float(med.sigma_bar), float(med.sigma_uv), grey, bool(isotropic), float(med.g),
                     int(weight.mode), int(weight.k), bool(weight.exact), int(weight.n_ut), int(weight.n_vt),
-                    int(weight.n_uv), float(len(lights)) / float(n_total), float(SHADOW_EPSILON), acc)
+                    int(weight.n_uv), float(len(lights)) / float(n_total), float(SHADOW_EPSILON), float(RAY_EPSILON),
+                    acc)
         G = max(1, min(int(threads or default_workers()), H))
         stats = np.zeros((G, 3), np.int64)
         with timer("gather"):
             if G == 1:
-                gather_chord_planes(*args, 0, 1, stats[0])
+                gather_planes_kernel(*args, 0, 1, stats[0])
             else:
                 with ThreadPoolExecutor(G) as ex:
-                    list(ex.map(lambda t: gather_chord_planes(*args, t, G, stats[t]), range(G)))
+                    list(ex.map(lambda t: gather_planes_kernel(*args, t, G, stats[t]), range(G)))
         tot = stats.sum(axis=0)
         for key, v in zip(("candidates", "plane_hits", "visible_hits"), tot):
             counters[key] = counters.get(key, 0) + int(v)
@@ -969,26 +974,21 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
                      counters: dict | None = None, exhaustive: bool = False) -> np.ndarray:
         """Gather ``planes`` along ``view``'s rays: the flat image ``(H·W, 3)`` of this estimate.
 
-        Chord planes go through the compiled gatherer (:func:`gather_chord_planes_compiled`, in-plane
-        visibility from ``setup.triangles``) when :meth:`weight_spec` gives the strategy's weight;
-        ``UV`` planes, strategies without a compiled weight, scenes whose triangles are unknown and
-        ``exhaustive`` (tests) use the numpy path (:meth:`gather_image_numpy`, shadow rays through
-        ``tracer``). Both give the same hits and weights (``tests/test_photon_planes.py``)."""
+        The compiled gatherer (:func:`gather_planes_compiled`, visibility from ``setup.triangles``)
+        runs when :meth:`weight_spec` gives the strategy's weight; strategies without a compiled
+        weight, scenes whose triangles are unknown or too many, and ``exhaustive`` (tests) use the
+        numpy path (:meth:`gather_image_numpy`, shadow rays through ``tracer``). Both give the same
+        hits and weights (``tests/test_photon_planes.py``)."""
         timer = timer if timer is not None else PassTimer()
         counters = counters if counters is not None else {}
         spec = None if exhaustive else self._compiled_weight(counts, setup)
+        if spec is not None and spec.mode != W_DMIS and bool(np.any(planes.kind == UV)):
+            spec = None      # the kernel weights UV planes for discrete MIS only
         n_total = float(len(planes))
         if spec is None:
             return self.gather_image_numpy(planes, setup, view, tracer, counts, rng, timer, counters,
                                            exhaustive, n_total=n_total)
-        uv = planes.kind == UV
-        if not uv.any():
-            return gather_chord_planes_compiled(planes, setup, view, spec, n_total, timer=timer, counters=counters)
-        acc = gather_chord_planes_compiled(planes.take(np.nonzero(~uv)[0]), setup, view, spec, n_total,
-                                           timer=timer, counters=counters)
-        acc += self.gather_image_numpy(planes.take(np.nonzero(uv)[0]), setup, view, tracer, counts, rng,
-                                       timer, counters, n_total=n_total)
-        return acc
+        return gather_planes_compiled(planes, setup, view, spec, n_total, timer=timer, counters=counters)
 
     def gather_image_numpy(self, planes: PlaneSet, setup: PhotonPlaneSetup, view: CameraView, tracer,
                            counts: dict[int, int], rng: np.random.Generator, timer: PassTimer | None = None,
