@@ -437,6 +437,8 @@ def gather_planes_kernel(keep, polx, poly, row0, row1, consts, origin, e0, e1, o
     near_tris = np.empty(max(n_tri, 1), np.int64)
     cv = np.empty(max(k - 1, 1))
     sv = np.empty(max(k - 1, 1))
+    icv = np.empty(max(k - 1, 1))       # 1/|cos α_j|, 1/sin α_j: the chord clipping multiplies
+    isv = np.empty(max(k - 1, 1))
     C = acc.shape[1]
     n_cand = 0
     n_hit = 0
@@ -464,6 +466,8 @@ def gather_planes_kernel(keep, polx, poly, row0, row1, consts, origin, e0, e1, o
                 al = np.pi * ((alpha_u[pl] + j / k) % 1.0)
                 cv[j - 1] = math.cos(al)
                 sv[j - 1] = math.sin(al)
+                icv[j - 1] = 1.0 / abs(cv[j - 1])
+                isv[j - 1] = 1.0 / sv[j - 1]
         for r in range(r_first, row1[q] + 1, row_step):
             # x-extent of the polygon within the band [r, r + 1] (as _row_extents)
             y0 = float(r)
@@ -593,10 +597,9 @@ def gather_planes_kernel(keep, polx, poly, row0, row1, consts, origin, e0, e1, o
                             Jj = abs((c_ * ux + s_ * vx) * cx + (c_ * uy + s_ * vy) * cy
                                      + (c_ * uz + s_ * vz) * cz)
                             if exact:
-                                ax_ = abs(c_)
                                 xf = l_ul[li] - xl if c_ > 0 else xl
-                                ahead = _fmin(xf / ax_, (l_vl[li] - yl) / s_)
-                                behind = _fmin((l_ul[li] - xf) / ax_, yl / s_)
+                                ahead = _fmin(xf * icv[j], (l_vl[li] - yl) * isv[j])
+                                behind = _fmin((l_ul[li] - xf) * icv[j], yl * isv[j])
                                 Jj = (_nmax(ahead, 0.0) + _nmax(behind, 0.0)) * Jj
                             others += Jj
                         den = den + others
