@@ -3,29 +3,43 @@
 Gathers ``--planes`` planes (default 40,960, the paper's Fig. 11) for a ``--res``² image (default
 256²) at 1 camera ray per pixel, one pass, for each method, each in its own subprocess so that its
 peak resident memory is its own. Prints per method: wall time, CPU time (all threads; on a
-machine shared with other work, CPU time / 2 estimates the idle 2-core wall time), the phase split (raster = candidate
-pixels + exact ray/plane tests, visibility = embreex shadow rays, shade = strategy weights and
-accumulation), the numbers of candidate pairs and plane hits, time per hit, and peak RSS. The extra
-cost of SMIS's k pdf evaluations per hit (k² per group of k planes) is the difference of its CPU
-time to the analytic baseline's (same planes, same hits).
+machine shared with other work, CPU time / 2 estimates the idle 2-core wall time), the phase split
+(compiled path: raster = set-up, gather = the fused kernel: candidate pixels, exact ray/plane
+tests, visibility, weights and accumulation; numpy path: raster = candidate pixels, intersect =
+exact tests, visibility = embreex shadow rays, shade = weights and accumulation), the numbers of
+candidate pairs and plane hits, time per hit, and peak RSS. ``--numpy m1,m2`` also runs those
+methods on the numpy reference path (``compiled=False``) and prints the speed-up. The extra cost
+of SMIS's k pdf evaluations per hit is the difference of its CPU time to the analytic baseline's
+(same planes, same hits).
 
     .venv/bin/python benchmarks/bench_photon_planes.py [--scene scenes/photon_planes/pp_room.xml]
-        [--res 256] [--planes 40960] [--methods pp_analytic,pp_smis_all_k2,...]
+        [--res 256] [--planes 40960] [--methods pp_analytic,pp_smis_all_k2,...] [--numpy pp_analytic]
 
 Not a test; the acceptance target is < 30 s on 2 cores with bounded memory.
 
-Measured 2026-12-14 (2 vCPU shared with other jobs, load 2-8, so wall times are inflated; the
-CPU time of all threads is the steadier number), 256², 40,960 planes, 1 spp:
+Measured 2026-12-14 after the compiled gatherer (transport/photon_plane_kernels.py), 2 vCPU
+shared with two other jobs (load 2-3.8 during the runs, so wall times are inflated and CPU time is
+the steadier number; idle 2-core wall ≈ CPU / 2), 256², 40,960 planes, 1 spp:
 
-* ``pp_room.xml`` (σt 0.5, planes span the room): 227.6 M candidate pairs, 198.4 M plane hits
-  (~3000 per pixel). CPU s (wall s): pp_analytic 86 (86), pp_ualpha 87 (71), pp_dmis 83 (89, 150 M
-  hits), pp_smis_jacobian_k2 131 (187), pp_smis_all_k2 128 (213), pp_smis_all_k4 154 (266);
-  i.e. 0.43 µs of CPU per hit for the analytic weight, +0.22 µs (k = 2) and +0.34 µs (k = 4) for
-  SMIS's extra pdf evaluations. Peak RSS 240–320 MB.
-* ``pp_dense.xml`` (σt 2, shorter planes): 79.6 M candidates, 68.0 M hits. pp_analytic 30.5 s CPU
-  (23.3 s wall), pp_smis_all_k2 43.5 s CPU (33.6 s wall). Peak RSS 231–244 MB.
+* ``pp_room.xml`` (σt 0.5; 227.6 M candidate pairs, 198.4 M plane hits, ~3000 per pixel), CPU s
+  (wall s): pp_analytic 5.6 (8.4), pp_ualpha 5.1 (6.8), pp_dmis 7.1 (7.1, 150 M hits),
+  pp_smis_jacobian_k2 4.6 (4.9), pp_smis_all_k2 5.6 (5.8), pp_smis_all_k4 7.1 (10.2); i.e.
+  23-36 ns of CPU per hit. Same run, numpy path: pp_analytic 83 (115), pp_smis_all_k2 134 (176):
+  the compiled gatherer is 15x (analytic) and 24x (SMIS-all k2) less CPU. Before it (start of
+  the session, load 0.3): pp_analytic 93 s CPU, 71 s wall.
+* ``pp_dense.xml`` (79.6 M candidates, 68.0 M hits): 1.8-4.4 s CPU, 2.8-6.6 s wall for all six.
+* ``pp_grazing.xml`` (193 M candidates, 184 M hits; pp_dmis 349 M / 336 M): 5.6-8.6 s CPU
+  (7.3-13.2 s wall), pp_dmis 13.0 s CPU (15.5 s wall).
+* Single-thread split (pp_room, 10,240 planes, 48.8 M hits): no visibility 0.95 s, with the
+  in-plane envelope visibility 0.90-1.0 s (pp_ualpha) — visibility is now ~free; embreex shadow
+  rays alone would cost ~70 ns per hit (14 M rays/s per core measured on this scene, 198 M hits
+  = 14 s CPU). pp_analytic 1.2 s, SMIS-all k2 1.4 s, k4 1.9 s.
+* Peak RSS 303-305 MB for every method and scene, of which 132 MB before the render and
+  ~145 MB numba/LLVM with the loaded kernels (a 64-plane render already peaks at 276 MB); the
+  gather itself holds O(planes + pixels) (numpy path: 370-400 MB).
 
-So the 30 s target holds for ``pp_dense`` and not for ``pp_room`` (about 45–60 s on two idle cores).
+So the 30 s target holds on every scene and method, pp_room included (idle 2-core estimate
+2.3-3.6 s for all six methods).
 """
 from __future__ import annotations
 
@@ -42,7 +56,7 @@ ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_METHODS = "pp_analytic,pp_ualpha,pp_dmis,pp_smis_jacobian_k2,pp_smis_all_k2,pp_smis_all_k4"
 
 
-def _one(scene_path: str, res: int, planes: int, method: str, seed: int) -> dict:
+def _one(scene_path: str, res: int, planes: int, method: str, seed: int, numpy_path: bool = False) -> dict:
     sys.path.insert(0, str(ROOT))
     from harness.registry import get_method
     from transport.result import Budget
@@ -51,13 +65,13 @@ def _one(scene_path: str, res: int, planes: int, method: str, seed: int) -> dict
     scene = load_scene(scene_path, params={"width": res, "height": res})
     scene.tracer  # build the BVH outside the clock
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    renderer = get_method(method).make(samples_per_pass=planes)
+    renderer = get_method(method).make(samples_per_pass=planes, **({"compiled": False} if numpy_path else {}))
     t0, c0 = time.perf_counter(), time.process_time()
     r = renderer.render(scene, Budget(samples=planes), seed=seed)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     hits = float(r.counters.get("plane_hits", 0))
-    return dict(method=method, wall_s=round(wall, 3), cpu_s=round(cpu, 3),
+    return dict(method=method + (" (numpy)" if numpy_path else ""), wall_s=round(wall, 3), cpu_s=round(cpu, 3),
                 cpu_us_per_hit=round(1e6 * cpu / max(float(r.counters.get("plane_hits", 0)), 1), 4), phases={k: round(v, 3) for k, v in r.phase_times.items()},
                 candidates=int(r.counters.get("candidates", 0)), plane_hits=int(hits),
                 us_per_hit=round(1e6 * wall / max(hits, 1), 4), peak_rss_mb=round(rss1 / 1024, 1),
@@ -72,31 +86,41 @@ def main() -> None:
     ap.add_argument("--methods", default=DEFAULT_METHODS)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None, help="also write the rows to this file")
+    ap.add_argument("--numpy", default="", help="methods to run on the numpy reference path as well "
+                    "(comma-separated; e.g. pp_analytic, for the speed-up of the compiled gatherer)")
     ap.add_argument("--_child", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args._child:
-        print(json.dumps(_one(args.scene, args.res, args.planes, args._child, args.seed)))
+        name, _, tag = args._child.partition(":")
+        print(json.dumps(_one(args.scene, args.res, args.planes, name, args.seed, numpy_path=tag == "numpy")))
         return
     rows = []
     print(f"scene {args.scene}  {args.res}x{args.res}  {args.planes} planes  1 spp  "
           f"cpus {os.cpu_count()}  load {os.getloadavg()[0]:.2f}")
-    for m in args.methods.split(","):
+    jobs = args.methods.split(",") + [f"{m}:numpy" for m in args.numpy.split(",") if m]
+    for m in jobs:
         out = subprocess.run([sys.executable, __file__, "--scene", args.scene, "--res", str(args.res),
                               "--planes", str(args.planes), "--seed", str(args.seed), "--_child", m],
                              capture_output=True, text=True, check=True)
         row = json.loads(out.stdout.strip().splitlines()[-1])
         rows.append(row)
-        print(f"{m:22s} wall {row['wall_s']:8.2f} s  cpu {row['cpu_s']:8.2f} s  {row['phases']}  "
+        print(f"{row['method']:30s} wall {row['wall_s']:8.2f} s  cpu {row['cpu_s']:8.2f} s  {row['phases']}  "
               f"candidates {row['candidates']:,}  hits {row['plane_hits']:,}  {row['us_per_hit']:.3f} us/hit wall, "
               f"{row['cpu_us_per_hit']:.3f} us/hit cpu  peak RSS {row['peak_rss_mb']} MB")
     base = next((r for r in rows if r["method"] == "pp_analytic"), None)
     if base:
         for r in rows:
-            if r["method"].startswith("pp_smis"):
+            if r["method"].startswith("pp_smis") and not r["method"].endswith("(numpy)"):
                 extra = r["cpu_s"] - base["cpu_s"]
-                print(f"{r['method']:22s} extra CPU time vs pp_analytic: {extra:+.2f} s "
+                print(f"{r['method']:30s} extra CPU time vs pp_analytic: {extra:+.2f} s "
                       f"({extra / max(r['plane_hits'], 1) * 1e9:+.1f} ns/hit, x{r['cpu_s'] / base['cpu_s']:.2f}); "
                       f"wall ratio {r['wall_s'] / base['wall_s']:.2f}")
+    for r in rows:
+        if r["method"].endswith(" (numpy)"):
+            c = next((x for x in rows if x["method"] == r["method"][:-len(" (numpy)")]), None)
+            if c:
+                print(f"{c['method']:30s} compiled vs numpy path: wall x{r['wall_s'] / c['wall_s']:.1f} faster, "
+                      f"CPU x{r['cpu_s'] / c['cpu_s']:.1f}")
     print(f"load at end {os.getloadavg()[0]:.2f}")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))

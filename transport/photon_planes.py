@@ -13,11 +13,19 @@ Shared machinery of every photon-plane method, baselines and estimators alike:
   projected, and for every image row its exact x-extent gives the candidate pixels; each candidate is
   then tested exactly against that pixel's jittered ray (float64). Work is chunked so memory stays
   bounded. Visibility between the point on the camera ray and the point on the light chord uses the
-  scene's embreex tracer.
+  scene's embreex tracer. This numpy gatherer is the reference (and the path of strategies without
+  a compiled weight, and of scenes with more than ``COMPILED_MAX_TRIANGLES`` triangles).
+* :func:`gather_planes_compiled` — the same rasterisation, exact tests and weights fused into one
+  numba kernel (``transport.photon_plane_kernels``) that adds each hit straight into the image
+  (memory O(image + planes)); visibility of chord-plane hits is a lookup in the lower envelope of
+  the scene triangles' cuts with the plane (the shadow segment lies in the plane). Image rows are
+  interleaved over the cores.
 * :class:`PhotonPlaneRenderer` — the :class:`~transport.progressive.ProgressiveRenderer` pipeline
   (camera rays with per-pass jitter, plane generation, gathering; phases "camera", "generate",
-  "raster" (candidate pixels), "intersect" (exact ray/plane tests), "visibility", "shade"); a strategy implements only
-  :meth:`PhotonPlaneRenderer.plane_counts` and :meth:`PhotonPlaneRenderer.hit_factor`.
+  "raster" (set-up / candidate pixels), "gather" (compiled: tests, visibility, weights) or, on the
+  numpy path, "intersect" (exact ray/plane tests), "visibility", "shade"); a strategy implements
+  :meth:`PhotonPlaneRenderer.plane_counts`, :meth:`PhotonPlaneRenderer.hit_factor` and, for the
+  compiled path, :meth:`PhotonPlaneRenderer.weight_spec`.
 
 Notation (NOTES §6): light origin ``o``, unit edges ``u``, ``v`` with lengths ``u_l``, ``v_l``,
 area ``A``, normal ``n = u × v``; plane edges ``e0`` (the chord ``e``, length ``‖e‖``) and ``e1``
@@ -908,10 +916,15 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
     samples_per_pass : int
         Planes per pass (default 256).
     chunk : int
-        Candidate (plane, pixel) pairs per gather chunk and thread (memory bound, default 2^17).
+        Numpy path: candidate (plane, pixel) pairs per gather chunk and thread (memory bound,
+        default 2^17).
     groups : int
-        Plane groups gathered on parallel threads (default 2, the core count of the target machine);
-        part of the result's definition (each group draws its own random numbers).
+        Numpy path: plane groups gathered on parallel threads (default 2, the core count of the
+        target machine); part of the result's definition (each group draws its own random numbers,
+        which only i.i.d. SMIS orientations use).
+    compiled : bool
+        Gather with the compiled kernel where the strategy has a :meth:`weight_spec` (default
+        True; False forces the numpy reference path, for tests and debugging).
     """
 
     sample_unit = "planes"
