@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels_pt import k_eval_world, k_hits, k_nee_batch, k_sample_world, k_scatter, k_shadow_add
+from .kernels_pt import k_camera_rays, k_eval_world, k_hits, k_nee_batch, k_sample_world, k_scatter, k_shadow_add
 from .parallel import run_blocks
 
 _FAR_MAX = 1e36  # transport.rays caps far distances at embreex's miss value / 10
@@ -52,11 +52,11 @@ class PathStats:
 
 
 def camera_rays(scene, pixel_index: np.ndarray, rng: np.random.Generator):
-    """Jittered primary rays for flat pixel indices (row-major, row 0 at the top)."""
-    W = scene.camera.width
-    px = (pixel_index % W) + rng.random(len(pixel_index))
-    py = (pixel_index // W) + rng.random(len(pixel_index))
-    return scene.camera.generate_rays(px, py)
+    """Jittered primary rays for flat pixel indices (row-major, row 0 at the top): ``(o, d, tmax)``
+    of ``scene.camera.generate_rays(pixel % W + U, pixel // W + U)``, compiled."""
+    r1 = rng.random(len(pixel_index))
+    r2 = rng.random(len(pixel_index))
+    return k_camera_rays(scene.camera, pixel_index, r1, r2)
 
 
 def _group_by_bsdf(bsdf_ids: np.ndarray):
@@ -172,6 +172,7 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
     sfar = np.empty(n, np.float32)
     slane = np.empty(n, np.int64)
     sc = np.empty((n, 3))
+    ubuf = np.empty((n, 7))
     depth = depth0
     first = True
     m = n
@@ -185,7 +186,7 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
                    count_emission, depth + 1 < max_depth, vp, vng, vns, vb, vwi)
         if K == 0:
             break
-        u = rng.random((K, 7))
+        u = rng.random(out=ubuf[:K])      # the same numbers as rng.random((K, 7)), no allocation
         depth += 1
         m, n_sh, n_bad = k_scatter(ks.E, ks.B, K, vp, vng, vns, vb, vwi, lane, beta, eta, u, depth, rr_depth,
                                    d, o32, d32, p_prev, pdf_prev, delta_prev, so32, sd32, sfar, slane, sc)

@@ -26,7 +26,7 @@ from .rays import RAY_EPSILON, SHADOW_EPSILON
 
 __all__ = ["KernelScene", "BSDFTable", "pack_bsdfs", "bsdf_eval_pdf", "bsdf_sample", "eval_local", "sample_local",
            "erfinv", "k_hits", "k_scatter", "k_shadow_add", "k_surface", "k_nee_batch", "k_sample_world",
-           "k_eval_world", "k_emitter_sample"]
+           "k_eval_world", "k_emitter_sample", "k_camera_rays"]
 
 E_AREA, E_POINT, E_CONSTANT = 0, 1, 2
 _FAR_MAX = np.float32(1e36)          # transport.rays: far distances are capped at _MISS_T / 10
@@ -866,16 +866,16 @@ def emitter_sample1(em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off,
 
 
 @kernel(inline="always")
-def nee1(E, B, b, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, wix, wiy, wiz, u_sel, u0, u1, mis):
+def nee1(E, B, b, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, sx, sy, sz, tx, ty, tz, wix, wiy, wiz, u_sel, u0, u1,
+         mis):
     """Next-event estimation at one surface point (``shade_nee``, one lane): the (MIS-weighted)
     contribution before visibility, whether a shadow ray is needed, and that ray
-    ``(origin, unit direction, far)`` as Embree gets it."""
+    ``(origin, unit direction, far)`` as Embree gets it. ``(s, t)``: ``build_frame1(ns)``."""
     em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area, tv0, te1, te2, tn, _env = E
     types, P, T, _smooth = B
     (lx, ly, lz, dist, w0, w1, w2, pdf_e, delta, qx, qy, qz, nqx, nqy, nqz,
      _em) = emitter_sample1(em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area, tv0, te1, te2, tn,
                             px, py, pz, u_sel, u0, u1)
-    sx, sy, sz, tx, ty, tz = build_frame1(nsx, nsy, nsz)
     ax, ay, az = to_local1(wix, wiy, wiz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
     bx, by, bz = to_local1(lx, ly, lz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
     f0, f1, f2, pdf_b = bsdf_eval_pdf(types, P, T, b, ax, ay, az, bx, by, bz)
@@ -983,9 +983,11 @@ def k_scatter(E, B, K, vp, vng, vns, vb, vwi, lane, beta, eta, u, depth, rr_dept
         wix, wiy, wiz = vwi[i, 0], vwi[i, 1], vwi[i, 2]
         b0, b1, b2 = beta[i, 0], beta[i, 1], beta[i, 2]
         ln = lane[i]
+        sx, sy, sz, tx, ty, tz = build_frame1(nsx, nsy, nsz)
         if do_nee and smooth[b]:
             c0, c1, c2, live, ox, oy, oz, lx, ly, lz, far = nee1(
-                E, B, b, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, wix, wiy, wiz, u[i, 0], u[i, 1], u[i, 2], True)
+                E, B, b, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, sx, sy, sz, tx, ty, tz, wix, wiy, wiz,
+                u[i, 0], u[i, 1], u[i, 2], True)
             if live:
                 so32[n_sh, 0], so32[n_sh, 1], so32[n_sh, 2] = ox, oy, oz
                 sd32[n_sh, 0], sd32[n_sh, 1], sd32[n_sh, 2] = lx, ly, lz
@@ -994,7 +996,6 @@ def k_scatter(E, B, K, vp, vng, vns, vb, vwi, lane, beta, eta, u, depth, rr_dept
                 sc[n_sh, 0], sc[n_sh, 1], sc[n_sh, 2] = b0 * c0, b1 * c1, b2 * c2
                 n_sh += 1
         # ----- BSDF sampling -----
-        sx, sy, sz, tx, ty, tz = build_frame1(nsx, nsy, nsz)
         ax, ay, az = to_local1(wix, wiy, wiz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
         (wox, woy, woz, w0, w1, w2, pdf, bs_eta, bs_delta,
          valid) = bsdf_sample(types, P, T, b, ax, ay, az, u[i, 3], u[i, 4], u[i, 5])
@@ -1044,6 +1045,34 @@ def k_shadow_add(L, n, occ, slane, sc):
 
 
 # ---- Batched helpers behind the public functions ----------------------------------------------
+
+@kernel(_nrt=False)
+def _camera_into(R, org, tan_x, tan_y, width, height, near, far, pix, r1, r2, o, d, tmax):
+    for i in range(pix.shape[0]):
+        sx = ((pix[i] % width) + r1[i]) / width
+        sy = ((pix[i] // width) + r2[i]) / height
+        x = -(2.0 * sx - 1.0) * tan_x
+        y = -(2.0 * sy - 1.0) * tan_y
+        inv_len = 1.0 / math.sqrt(x * x + y * y + 1.0)
+        x, y, z = x * inv_len, y * inv_len, inv_len
+        dist_near = near / inv_len
+        for j in range(3):
+            dj = x * R[j, 0] + y * R[j, 1] + z * R[j, 2]
+            d[i, j] = dj
+            o[i, j] = org[j] + dj * dist_near
+        tmax[i] = far / inv_len - dist_near
+
+
+def k_camera_rays(camera, pixel_index, r1, r2):
+    """``Camera.generate_rays(pixel % W + r1, pixel // W + r2)`` compiled: ``(o, d, tmax)``."""
+    n = len(pixel_index)
+    o, d, tmax = np.empty((n, 3)), np.empty((n, 3)), np.empty(n)
+    tx, ty = camera.tan_half_fov
+    _camera_into(np.ascontiguousarray(camera.to_world[:3, :3], np.float64), _f64(camera.origin), float(tx), float(ty),
+                 int(camera.width), int(camera.height), float(camera.near_clip), float(camera.far_clip),
+                 np.ascontiguousarray(pixel_index, np.int64), _f64(r1), _f64(r2), o, d, tmax)
+    return o, d, tmax
+
 
 @kernel(_nrt=False)
 def _surface_into(G, prim, u, v, p, ng, ns, shape, bsdf, emitter):
@@ -1104,15 +1133,16 @@ def k_emitter_sample(E, p, u_sel, u2):
 
 @kernel(_nrt=False)
 def _nee_into(E, B, p, ng, ns, bsdf_ids, wi, u_sel, u2, mis, active, L, lanes, so, sd, sf):
-    types, P, T, smooth = B
-    em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area, tv0, te1, te2, tn, _env = E
+    smooth = B[3]
     m = 0
     for i in range(p.shape[0]):
         b = bsdf_ids[i]
         if not (active[i] and smooth[b]):
             continue
+        nx, ny, nz = ns[i, 0], ns[i, 1], ns[i, 2]
+        sx, sy, sz, tx, ty, tz = build_frame1(nx, ny, nz)
         c0, c1, c2, live, ox, oy, oz, lx, ly, lz, far = nee1(
-            E, B, b, p[i, 0], p[i, 1], p[i, 2], ng[i, 0], ng[i, 1], ng[i, 2], ns[i, 0], ns[i, 1], ns[i, 2],
+            E, B, b, p[i, 0], p[i, 1], p[i, 2], ng[i, 0], ng[i, 1], ng[i, 2], nx, ny, nz, sx, sy, sz, tx, ty, tz,
             wi[i, 0], wi[i, 1], wi[i, 2], u_sel[i], u2[i, 0], u2[i, 1], mis)
         L[i, 0], L[i, 1], L[i, 2] = c0, c1, c2
         if live:
