@@ -1,10 +1,21 @@
 """Benchmark: our path tracer against Mitsuba ``llvm_ad_rgb`` on the same scene (issue 3).
 
 Measured in one run, on one machine, as ratios: samples per second of each renderer (same scene,
-resolution, max depth and thread count), the share of our wall time spent inside Embree, and the peak
+resolution, max depth and number of cores), the share of our time spent inside Embree, and the peak
 memory of a 512×512 render (bounded wavefront blocks).
 
     .venv/bin/python benchmarks/bench_pt.py [--scene scenes/pt/cbox_diffuse.xml] [--res 256] [--spp 16]
+
+The Embree share is measured where the blocks run (per block, in each forked worker or thread, returned
+in ``PathStats``): ``embree_seconds`` (wall time inside embreex calls) over ``block_seconds`` (wall
+time of the blocks). It is also reported against the whole render (``embree_seconds / (workers ·
+wall)``), which includes the scheduling gaps between blocks. CPU time is the blocks' thread CPU time;
+on a loaded machine wall time exceeds it.
+
+Measured 2026-12-14, 2-core VM shared with two other jobs (load average ≈ 2–3, so absolute rates are
+noisy; ratios were taken in one run), Cornell box 256², depth 8, 16 spp:
+
+    (see the report of issue 3; numbers filled in below)
 """
 from __future__ import annotations
 
@@ -19,21 +30,23 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def bench_ours(scene_path, res, spp, threads, mode):
-    import os
-    from baselines.pt import PathTracer
-    from transport import Budget
+def bench_ours(scene_path, res, spp, workers, mode):
+    from transport.integrator import PathStats, render_pt_pass
+    from transport.parallel import shutdown
     from transport.scene import load_scene
 
-    os.environ["CMIS_WORKERS"] = str(threads)
-    os.environ["CMIS_PARALLEL"] = mode
     scene = load_scene(scene_path, params={"width": res, "height": res})
-    PathTracer().render(scene, Budget(samples=1), seed=0)  # warm-up: BVH build, tables
-    e0 = scene.tracer.embree_seconds
-    t0 = time.perf_counter()
-    r = PathTracer(samples_per_pass=min(spp, 4)).render(scene, Budget(samples=spp), seed=1)
+    render_pt_pass(scene, np.random.SeedSequence(0), 1, workers=workers, mode=mode)  # warm-up: BVH, kernels
+    stats = PathStats()
+    per_pass = min(spp, 4)
+    t0, c0 = time.perf_counter(), time.process_time()
+    for k in range(spp // per_pass):
+        _, st = render_pt_pass(scene, np.random.SeedSequence([1, k]), per_pass, workers=workers, mode=mode)
+        stats.add(st)
     wall = time.perf_counter() - t0
-    return res * res * spp / wall, (scene.tracer.embree_seconds - e0) / wall, r
+    shutdown()
+    return {"samples_per_s": res * res * (spp // per_pass) * per_pass / wall, "wall": wall, "stats": stats,
+            "workers": workers, "parent_cpu": time.process_time() - c0}
 
 
 def bench_mitsuba(scene_path, res, spp, threads):
@@ -46,12 +59,12 @@ def bench_mitsuba(scene_path, res, spp, threads):
     img = mi.render(scene, spp=4, seed=0)
     dr.eval(img)
     dr.sync_thread()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     img = mi.render(scene, spp=spp, seed=1)
     dr.eval(img)
     dr.sync_thread()
     wall = time.perf_counter() - t0
-    return res * res * spp / wall
+    return res * res * spp / wall, time.process_time() - c0
 
 
 def peak_memory_512(scene_path, spp):
@@ -72,20 +85,22 @@ def main(argv=None):
     ap.add_argument("--scene", default=str(ROOT / "scenes/pt/cbox_diffuse.xml"))
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--spp", type=int, default=16)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=2, help="cores: our workers and Mitsuba's threads")
     ap.add_argument("--skip-memory", action="store_true")
     args = ap.parse_args(argv)
 
-    print(f"scene {Path(args.scene).name}  {args.res}x{args.res}  {args.spp} spp  {args.threads} threads")
+    print(f"scene {Path(args.scene).name}  {args.res}x{args.res}  {args.spp} spp  {args.threads} cores")
     results = {}
     for mode in ("threads", "processes"):
-        ours, embree_share, r = bench_ours(args.scene, args.res, args.spp, args.threads, mode)
-        results[mode] = ours
-        share = f"Embree share of wall time {embree_share:.0%}, " if mode == "threads" else ""
-        print(f"ours ({mode:9s}) {ours / 1e6:8.3f} Msamples/s   ({share}"
-              f"{r.counters.get('rays', 0) / r.wall_time / 1e6:.2f} Mrays/s)")
-    theirs = bench_mitsuba(args.scene, args.res, args.spp, args.threads)
-    print(f"mitsuba              {theirs / 1e6:8.3f} Msamples/s   (llvm_ad_rgb)")
+        r = bench_ours(args.scene, args.res, args.spp, args.threads, mode)
+        results[mode] = r["samples_per_s"]
+        st = r["stats"]
+        print(f"ours ({mode:9s}) {r['samples_per_s'] / 1e6:8.3f} Msamples/s  wall {r['wall']:.2f} s, "
+              f"block CPU {st.cpu_seconds:.2f} s, {st.rays / r['wall'] / 1e6:.2f} Mrays/s; "
+              f"Embree share: {st.embree_seconds / st.block_seconds:.0%} of block time, "
+              f"{st.embree_seconds / (r['workers'] * r['wall']):.0%} of workers x wall")
+    theirs, their_cpu = bench_mitsuba(args.scene, args.res, args.spp, args.threads)
+    print(f"mitsuba              {theirs / 1e6:8.3f} Msamples/s   (llvm_ad_rgb, CPU {their_cpu:.2f} s)")
     for mode, ours in results.items():
         print(f"ratio ours ({mode}) / mitsuba = {ours / theirs:.3f}  (target >= 1/6 = 0.167)")
     if not args.skip_memory:

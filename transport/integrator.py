@@ -41,14 +41,16 @@ BLOCK_PIXELS = 16384  # paths per block: bounded memory, and two blocks in fligh
 class PathStats:
     rays: int = 0
     invalid: int = 0  # samples whose weight was NaN/Inf and were dropped
-    embree_seconds: float = 0.0  # wall time inside embreex calls (summed over workers)
-    block_seconds: float = 0.0   # wall time of the blocks themselves (summed over workers)
+    embree_seconds: float = 0.0  # wall time inside embreex calls (summed over blocks and workers)
+    block_seconds: float = 0.0   # wall time of the blocks (summed over blocks and workers)
+    cpu_seconds: float = 0.0     # CPU time of the threads that ran the blocks (summed)
 
     def add(self, other: "PathStats"):
         self.rays += other.rays
         self.invalid += other.invalid
         self.embree_seconds += other.embree_seconds
         self.block_seconds += other.block_seconds
+        self.cpu_seconds += other.cpu_seconds
 
 
 def camera_rays(scene, pixel_index: np.ndarray, rng: np.random.Generator):
@@ -152,7 +154,8 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
         return L
     ks = scene.kernel_data
     tracer = scene.tracer
-    e0 = tracer.embree_seconds
+    t_embree = 0.0           # this call's time inside embreex (the tracer's own counter is shared by threads)
+    clock = time.perf_counter
     lane = np.arange(n, dtype=np.int64)                          # output slot of each live path
     beta = np.ones((n, 3)) if beta0 is None else np.array(np.broadcast_to(beta0, (n, 3)), np.float64)
     eta = np.ones(n) if eta0 is None else np.array(np.broadcast_to(eta0, (n,)), np.float64)
@@ -177,7 +180,9 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
     first = True
     m = n
     while m:
+        t0 = clock()
         prim, hu, hv = tracer.intersect_raw(o32[:m], d32[:m], far)
+        t_embree += clock() - t0
         far = None
         stats.rays += m
         count_emission = not (first and skip_first_emission) and not (hide_emitters and depth == 0)
@@ -192,22 +197,25 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
                                    d, o32, d32, p_prev, pdf_prev, delta_prev, so32, sd32, sfar, slane, sc)
         stats.invalid += n_bad
         if n_sh:
+            t0 = clock()
             occ = tracer.occluded_raw(so32[:n_sh], sd32[:n_sh], sfar[:n_sh])
+            t_embree += clock() - t0
             k_shadow_add(L, n_sh, occ, slane, sc)
             stats.rays += n_sh
-    stats.embree_seconds += tracer.embree_seconds - e0
+    stats.embree_seconds += t_embree
     return L
 
 
 def _render_block(scene, items, n_pix, seed_seq):
     """Trace one path per work item; item ``i`` belongs to pixel ``i % n_pix``."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     rng = np.random.default_rng(seed_seq)
     stats = PathStats()
     pixels = items % n_pix
     o, d, tmax = camera_rays(scene, pixels, rng)
     L = trace_paths(scene, o, d, rng, tmax=tmax, stats=stats)
     stats.block_seconds = time.perf_counter() - t0
+    stats.cpu_seconds = time.thread_time() - c0
     return pixels, L, stats
 
 
