@@ -1,0 +1,203 @@
+"""The compiled path-tracing kernels (transport/kernels_pt.py) against the numpy implementation they
+replaced (tests/pt_reference.py) on the parity scenes: whole path loops with the same rays and seeds
+(every option of ``trace_paths``), NEE, BSDF sampling/evaluation in world space, surface
+interactions, emitter sampling and camera rays, lane by lane.
+
+Both sides use the same uniforms in the same order, so they agree to rounding (1e-9 relative); a
+rounding difference could flip a discrete decision (Russian roulette, a lobe choice) only when a
+uniform falls within ~1e-16 of a threshold, so at most ``MAX_FLIPS`` lanes per comparison may differ
+(none did when this was written). A negative test shows the comparison detects a 2 % BSDF change."""
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.dirname(__file__))
+import pt_reference as ref  # noqa: E402
+
+from transport import integrator as I  # noqa: E402
+from transport.kernels_pt import k_emitter_sample  # noqa: E402
+from transport.scene import load_scene  # noqa: E402
+
+SCENES = Path(__file__).resolve().parents[1] / "scenes" / "pt"
+NAMES = ["cbox_diffuse", "glossy", "glass_mirror", "point_env"]
+RES = 32
+RTOL = 1e-9
+MAX_FLIPS = 2
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return {n: load_scene(SCENES / f"{n}.xml", params={"width": RES, "height": RES}) for n in NAMES}
+
+
+def rows_close(a, b, what, rtol=RTOL, max_bad=MAX_FLIPS):
+    a = np.asarray(a, np.float64).reshape(len(a), -1)
+    b = np.asarray(b, np.float64).reshape(len(b), -1)
+    assert a.shape == b.shape, what
+    assert np.isfinite(a).all(), what
+    err = np.abs(a - b) / np.maximum(np.abs(b), 1e-12)
+    bad = (err > rtol).any(axis=1)
+    assert bad.sum() <= max_bad, f"{what}: {bad.sum()} of {len(a)} lanes differ (worst {err.max():.3g})"
+
+
+def camera(sc, seed=0, spp=1):
+    pix = np.tile(np.arange(sc.width * sc.height), spp)
+    return I.camera_rays(sc, pix, np.random.default_rng(seed))
+
+
+def both_trace(sc, o, d, seed, **kw):
+    st = I.PathStats()
+    a = I.trace_paths(sc, o, d, np.random.default_rng(seed), stats=st, **kw)
+    st_ref = SimpleNamespace(rays=0, invalid=0)
+    b = ref.trace_paths(sc, o, d, np.random.default_rng(seed), stats=st_ref, **kw)
+    return a, b, st, st_ref
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_trace_paths_matches_numpy(scenes, name):
+    sc = scenes[name]
+    o, d, tmax = camera(sc, 1, spp=2)
+    a, b, st, st_ref = both_trace(sc, o, d, 2, tmax=tmax)
+    rows_close(a, b, f"{name} radiance")
+    assert abs(st.rays - st_ref.rays) <= 8 * MAX_FLIPS and st.invalid == st_ref.invalid
+    assert a.mean() > 0
+    assert 0 < st.embree_seconds
+
+
+@pytest.mark.parametrize("name", ["cbox_diffuse", "glossy"])
+def test_trace_paths_options_match_numpy(scenes, name):
+    """Mid-path starts as path reuse uses them: throughput, depth, previous-vertex MIS state, η,
+    skipped first emission, hidden emitters, other max_depth/rr_depth."""
+    sc = scenes[name]
+    rng = np.random.default_rng(5)
+    o, d, tmax = camera(sc, 3)
+    n = len(o)
+    hit = sc.tracer.intersect(o, d, tmax)
+    si = sc.surface_interaction(hit, o, d)
+    k = np.flatnonzero(si.valid)
+    wo, w, pdf, eta, delta, valid = I.sample_bsdf_world(sc, si.bsdf[k], si.ns[k], -d[k], rng.random(len(k)),
+                                                        rng.random((len(k), 2)))
+    k2 = np.flatnonzero(valid)
+    kk = k[k2]
+    from transport.rays import spawn_offset
+    o2 = spawn_offset(si.p[kk], si.ng[kk], wo[k2])
+    opts = [dict(beta0=w[k2] * 0.7, depth0=1, prev_p=si.p[kk], prev_pdf=pdf[k2], prev_delta=delta[k2],
+                 eta0=eta[k2], skip_first_emission=True),
+            dict(depth0=2, max_depth=5, rr_depth=2, prev_p=si.p[kk], prev_pdf=pdf[k2], prev_delta=delta[k2]),
+            dict(hide_emitters=True, max_depth=3)]
+    for i, kw in enumerate(opts):
+        if i < 2:
+            a, b, st, st_ref = both_trace(sc, o2, wo[k2], 10 + i, **kw)
+        else:
+            a, b, st, st_ref = both_trace(sc, o, d, 10 + i, tmax=tmax, **kw)
+        rows_close(a, b, f"{name} options {i}")
+        assert st.invalid == st_ref.invalid
+    assert n > 0
+
+
+def test_comparison_detects_a_changed_bsdf(scenes):
+    """Negative test: a 2 % larger reflectance in the compiled table is seen by the comparison."""
+    sc = load_scene(SCENES / "cbox_diffuse.xml", params={"width": 16, "height": 16})
+    sc.kernel_data.table.params[: sc.kernel_data.table.n_scene, 0:3] *= 1.02
+    o, d, tmax = camera(sc, 1, spp=2)
+    a, b, _, _ = both_trace(sc, o, d, 2, tmax=tmax)
+    with pytest.raises(AssertionError):
+        rows_close(a, b, "perturbed")
+
+
+def vertices(sc, seed):
+    """Surface points from camera hits, as the path loop sees them."""
+    o, d, tmax = camera(sc, seed)
+    hit = sc.tracer.intersect(o, d, tmax)
+    si = sc.surface_interaction(hit, o, d)
+    k = np.flatnonzero(si.valid)
+    return si, k, -d[k], hit, o, d
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_surface_interaction_matches_numpy(scenes, name):
+    sc = scenes[name]
+    o, d, tmax = camera(sc, 4)
+    hit = sc.tracer.intersect(o, d, tmax)
+    a, b = sc.surface_interaction(hit, o, d), ref.surface_interaction(sc, hit)
+    for f in ("valid", "prim", "shape", "bsdf", "emitter"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    for f in ("p", "ng", "ns"):
+        rows_close(getattr(a, f)[a.valid], getattr(b, f)[b.valid], f"{name} {f}", 1e-12, 0)
+
+
+@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("mis", [True, False])
+def test_shade_nee_matches_numpy(scenes, name, mis):
+    sc = scenes[name]
+    si, k, wi, *_ = vertices(sc, 6)
+    rng = np.random.default_rng(7)
+    u_sel, u2 = rng.random(len(k)), rng.random((len(k), 2))
+    active = rng.random(len(k)) < 0.8
+    args = (si.p[k], si.ng[k], si.ns[k], si.bsdf[k], wi, u_sel, u2)
+    La, na = I.shade_nee(sc, *args, mis=mis, active=active)
+    Lb, nb = ref.shade_nee(sc, *args, mis=mis, active=active)
+    rows_close(La, Lb, f"{name} NEE")
+    assert na == nb
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_bsdf_world_matches_numpy(scenes, name):
+    sc = scenes[name]
+    si, k, wi, *_ = vertices(sc, 8)
+    rng = np.random.default_rng(9)
+    u1, u2 = rng.random(len(k)), rng.random((len(k), 2))
+    ids, ns = si.bsdf[k], si.ns[k]
+    a = I.sample_bsdf_world(sc, ids, ns, wi, u1, u2)
+    b = ref.sample_bsdf_world(sc, ids, ns, wi, u1, u2)
+    for x, y, what in zip(a, b, ("wo", "weight", "pdf", "eta", "delta", "valid")):
+        if what in ("delta", "valid"):
+            np.testing.assert_array_equal(x, y, err_msg=what)
+        else:
+            rows_close(x, y, f"{name} {what}", 1e-8)
+    wo = rng.normal(size=(len(k), 3))
+    wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+    fa, pa = I.eval_bsdf_world(sc, ids, ns, wi, wo)
+    fb, pb = ref.eval_bsdf_world(sc, ids, ns, wi, wo)
+    rows_close(fa, fb, f"{name} eval", max_bad=0)
+    rows_close(pa, pb, f"{name} pdf", max_bad=0)
+
+
+@pytest.mark.parametrize("name", ["cbox_diffuse", "point_env", "glossy"])
+def test_emitter_sampling_matches_numpy(scenes, name):
+    sc = scenes[name]
+    rng = np.random.default_rng(11)
+    lo, hi = sc.vertices64.min(axis=0), sc.vertices64.max(axis=0)
+    p = lo + (hi - lo) * rng.random((3000, 3))
+    u_sel, u2 = rng.random(3000), rng.random((3000, 2))
+    a = k_emitter_sample(sc.kernel_data.E, p, u_sel, u2)
+    b = sc.emitter_set.sample(p, u_sel, u2)
+    for x, y in zip(a, (b.wi, b.dist, b.weight, b.pdf, b.delta, b.q, b.nq, b.emitter)):
+        fin = np.isfinite(y)
+        np.testing.assert_array_equal(np.isfinite(x), fin)
+        rows_close(np.where(fin, x, 0), np.where(fin, y, 0), f"{name} emitter sample", 1e-12, 0)
+
+
+def test_camera_rays_match_numpy(scenes):
+    sc = scenes["glossy"]
+    pix = np.arange(sc.width * sc.height)
+    o, d, tmax = I.camera_rays(sc, pix, np.random.default_rng(3))
+    rng = np.random.default_rng(3)
+    r1, r2 = rng.random(len(pix)), rng.random(len(pix))
+    o2, d2, t2 = sc.camera.generate_rays(pix % sc.width + r1, pix // sc.width + r2)
+    np.testing.assert_allclose(d, d2, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(o, o2, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(tmax, t2, rtol=1e-14)
+
+
+def test_render_block_stats(scenes):
+    sc = scenes["cbox_diffuse"]
+    pixels, L, st = I._render_block(sc, np.arange(512), RES * RES, np.random.SeedSequence(1))
+    assert np.isfinite(L).all() and st.rays >= 512
+    assert 0 < st.embree_seconds <= st.block_seconds and st.cpu_seconds > 0
