@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from transport.photon_plane_kernels import W_ANALYTIC, W_DMIS, W_UALPHA
-from transport.photon_planes import (UALPHA, UT, UV, VT, PhotonPlaneRenderer, WeightSpec, jacobian,
+from transport.photon_planes import (UT, UV, VT, PhotonPlaneRenderer, WeightSpec, jacobian,
                                      orientation_mean_jacobian)
 
 __all__ = ["UAlphaPhotonPlanes", "AnalyticPhotonPlanes", "DiscreteMISPhotonPlanes"]
