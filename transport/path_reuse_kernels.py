@@ -120,7 +120,7 @@ def bsdf_table(bsdfs):
     return np.ascontiguousarray(rows_i), np.ascontiguousarray(rows_f)
 
 
-@kernel
+@kernel(inline="always")
 def _frame(nx, ny, nz):
     """``build_frame`` for one normal: ``(s, t)`` as 6 scalars."""
     sign = 1.0 if nz >= 0 else -1.0
@@ -249,32 +249,46 @@ def _eval_x(itab, ftab, kinds, albedo, b, ns, frame, i, ix, iy, iz, ox, oy, oz):
 
 
 @kernel
-def _suffix_R(itab, ftab, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j, wx, wy, wz):
-    """``suffix_radiance`` of suffix ``j`` for the incoming direction ``w`` (caller checks
-    ``z_hit & ~z_delta``)."""
+def _suffix_R(itab, ftab, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j, wx, wy, wz):
+    """``suffix_radiance`` of suffix ``j`` for the incoming direction ``w`` with
+    ``SceneBSDF.eval_pdf`` (caller checks ``z_hit & ~z_delta``)."""
     b = z_bsdf[j]
     nx, ny, nz = z_ns[j, 0], z_ns[j, 1], z_ns[j, 2]
-    fr = _frame(nx, ny, nz)
-    a0, a1, a2, _ = _eval_world(itab, ftab, b, fr, nx, ny, nz, wx, wy, wz, nee_wo[j, 0], nee_wo[j, 1], nee_wo[j, 2])
-    c0, c1, c2, _ = _eval_world(itab, ftab, b, fr, nx, ny, nz, wx, wy, wz, cont_wo[j, 0], cont_wo[j, 1], cont_wo[j, 2])
+    if kinds[b] != 0:
+        a0, a1, a2, _ = _f_closed(kinds, albedo, b, nx, ny, nz, wx, wy, wz, nee_wo[j, 0], nee_wo[j, 1], nee_wo[j, 2])
+        c0, c1, c2, _ = _f_closed(kinds, albedo, b, nx, ny, nz, wx, wy, wz, cont_wo[j, 0], cont_wo[j, 1],
+                                  cont_wo[j, 2])
+    else:
+        fr = _frame(nx, ny, nz)
+        a0, a1, a2, _ = _eval_world(itab, ftab, b, fr, nx, ny, nz, wx, wy, wz, nee_wo[j, 0], nee_wo[j, 1],
+                                    nee_wo[j, 2])
+        c0, c1, c2, _ = _eval_world(itab, ftab, b, fr, nx, ny, nz, wx, wy, wz, cont_wo[j, 0], cont_wo[j, 1],
+                                    cont_wo[j, 2])
     return (a0 * nee_w[j, 0] + c0 * cont_L[j, 0], a1 * nee_w[j, 1] + c1 * cont_L[j, 1],
             a2 * nee_w[j, 2] + c2 * cont_L[j, 2])
 
 
+@kernel(inline="always")
+def _q_closed(kinds, bsdf, ns, cos_i, k, Dx, Dy, Dz, d2, bn):
+    """``_technique_pdf_area`` for one technique ``k`` (``D = z − x_k``, ``bn = |m_z·D|``) where
+    ``x_k``'s BSDF is cosine-only (closed form); ``−1`` for any other BSDF (:func:`_q_general`).
+    Kept apart so that the hot loops stay small."""
+    kd = kinds[bsdf[k]]
+    if kd == 0:
+        return -1.0
+    a = Dx * ns[k, 0] + Dy * ns[k, 1] + Dz * ns[k, 2]
+    ci = cos_i[k]
+    if kd == 1:
+        v = a if (ci > 0 and a > 0) else 0.0
+    else:
+        v = abs(a) if ci * a > 0 else 0.0
+    dd = d2 if d2 > 0 else np.inf
+    return v * bn * (1.0 / (math.pi * dd ** 2))
+
+
 @kernel
-def _technique_q(itab, ftab, kinds, bsdf, ns, cos_i, frame, wo_loc, k, Dx, Dy, Dz, d2, bn):
-    """``_technique_pdf_area`` for one technique ``k`` (``D = z − x_k``, ``bn = |m_z·D|``)."""
-    b = bsdf[k]
-    kd = kinds[b]
-    if kd != 0:
-        a = Dx * ns[k, 0] + Dy * ns[k, 1] + Dz * ns[k, 2]
-        ci = cos_i[k]
-        if kd == 1:
-            v = a if (ci > 0 and a > 0) else 0.0
-        else:
-            v = abs(a) if ci * a > 0 else 0.0
-        dd = d2 if d2 > 0 else np.inf
-        return v * bn * (1.0 / (math.pi * dd ** 2))
+def _q_general(itab, ftab, bsdf, frame, wo_loc, k, Dx, Dy, Dz, d2, bn):
+    """The same term for any BSDF: its pdf in ``x_k``'s local frame."""
     if not d2 > 0:
         return 0.0
     dist = math.sqrt(d2)
@@ -282,7 +296,7 @@ def _technique_q(itab, ftab, kinds, bsdf, ns, cos_i, frame, wo_loc, k, Dx, Dy, D
     lx = frame[k, 0, 0] * ux + frame[k, 0, 1] * uy + frame[k, 0, 2] * uz
     ly = frame[k, 1, 0] * ux + frame[k, 1, 1] * uy + frame[k, 1, 2] * uz
     lz = frame[k, 2, 0] * ux + frame[k, 2, 1] * uy + frame[k, 2, 2] * uz
-    _, _, _, p = _eval_local(itab, ftab, b, wo_loc[k, 0], wo_loc[k, 1], wo_loc[k, 2], lx, ly, lz, False)
+    _, _, _, p = _eval_local(itab, ftab, bsdf[k], wo_loc[k, 0], wo_loc[k, 1], wo_loc[k, 2], lx, ly, lz, False)
     return p * bn / dist / d2
 
 
@@ -290,7 +304,7 @@ def _technique_q(itab, ftab, kinds, bsdf, ns, cos_i, frame, wo_loc, k, Dx, Dy, D
 # Neighbour gather on a hashed grid
 # =============================================================================================
 
-@kernel
+@kernel(inline="always")
 def _hash(cx, cy, cz, mask):
     h = (cx * 73856093) ^ (cy * 19349663) ^ (cz * 83492791)
     return h & mask
@@ -298,7 +312,8 @@ def _hash(cx, cy, cz, mask):
 
 @kernel
 def _grid_build(x, rows, h, mask):
-    """Records ``rows`` sorted by hash bucket: ``(start (T+1), order, cells (m, 3))``."""
+    """Records ``rows`` sorted by hash bucket: ``(start (T+1), cells, positions, record ids)``, the
+    last three in bucket order (a bucket's records are contiguous in memory)."""
     m = len(rows)
     cells = np.empty((m, 3), np.int64)
     cnt = np.zeros(mask + 2, np.int64)
@@ -312,58 +327,65 @@ def _grid_build(x, rows, h, mask):
         cnt[bk + 1] += 1
     for b in range(mask + 1):
         cnt[b + 1] += cnt[b]
-    order = np.empty(m, np.int64)
     fill = cnt[:-1].copy()
+    sc = np.empty((m, 3), np.int64)
+    sx = np.empty((m, 3))
+    sj = np.empty(m, np.int64)
     for r in range(m):
-        order[fill[bucket[r]]] = r
+        s = fill[bucket[r]]
         fill[bucket[r]] += 1
-    return cnt, order, cells
+        for c in range(3):
+            sc[s, c] = cells[r, c]
+            sx[s, c] = x[rows[r], c]
+        sj[s] = rows[r]
+    return cnt, sc, sx, sj
 
 
 @kernel
-def _heap_push(hd, hj, size, cap, d, j):
-    """Bounded max-heap of the ``cap`` smallest ``(d, j)``; returns the new size."""
-    if size < cap:
-        p = size
-        size += 1
-    else:
-        if d >= hd[0]:
-            return size
-        # replace the root, sift down
-        p = 0
-        while True:
-            l = 2 * p + 1
-            if l >= size:
-                break
-            c = l
-            if l + 1 < size and hd[l + 1] > hd[l]:
-                c = l + 1
-            if hd[c] <= d:
-                break
-            hd[p], hj[p] = hd[c], hj[c]
-            p = c
-        hd[p], hj[p] = d, j
-        return size
-    while p > 0:
-        q = (p - 1) // 2
-        if hd[q] >= d:
+def _select(bd, bj, c, kc):
+    """Move the ``kc`` smallest ``(bd, bj)`` (ties by ``bj``) of ``bd[:c]`` to the front, in place
+    (quickselect, median-of-three pivot)."""
+    lo, hi = 0, c - 1
+    while hi > lo:
+        mid = (lo + hi) // 2
+        # median of three as the pivot
+        a, b, m = (bd[lo], bj[lo]), (bd[mid], bj[mid]), (bd[hi], bj[hi])
+        if a > b:
+            a, b = b, a
+        if b > m:
+            b = m
+            if a > b:
+                b = a
+        pd, pj = b
+        i, j = lo, hi
+        while i <= j:
+            while bd[i] < pd or (bd[i] == pd and bj[i] < pj):
+                i += 1
+            while bd[j] > pd or (bd[j] == pd and bj[j] > pj):
+                j -= 1
+            if i <= j:
+                bd[i], bd[j] = bd[j], bd[i]
+                bj[i], bj[j] = bj[j], bj[i]
+                i += 1
+                j -= 1
+        if kc - 1 <= j:
+            hi = j
+        elif kc - 1 >= i:
+            lo = i
+        else:
             break
-        hd[p], hj[p] = hd[q], hj[q]
-        p = q
-    hd[p], hj[p] = d, j
-    return size
 
 
 @kernel
-def _gather_rows(x, rows, radius, start, order, cells, h, mask, lo, hi, kc, cap, keys, key, use_key, nrm,
+def _gather_rows(x, rows, radius, start, cells, sx, sj_, h, mask, lo, hi, kc, cap, keys, key, use_key, nrm,
                  min_cos, use_nrm, out, r0, r1):
     """Queries ``rows[r0:r1]``: the ``kc`` nearest records within ``r_i`` (self included, as a
-    k-nearest query does), sorted by distance; masked; the ``cap − 1`` smallest random keys."""
-    hd = np.empty(kc)
-    hj = np.empty(kc, np.int64)
-    cd = np.empty(kc)
-    cj = np.empty(kc, np.int64)
-    ck = np.empty(kc)
+    k-nearest query does), ranked by distance; masked; the ``cap − 1`` smallest random keys."""
+    B = 4 * kc + 64
+    bd = np.empty(B)
+    bj = np.empty(B, np.int64)
+    ak = np.empty(kc)
+    aj = np.empty(kc, np.int64)
     m = min(cap - 1, kc)
     for r in range(r0, r1):
         i = rows[r]
@@ -371,73 +393,95 @@ def _gather_rows(x, rows, radius, start, order, cells, h, mask, lo, hi, kc, cap,
         out[i, 0] = i
         if ri <= 0:
             continue
+        bound = ri * ri
         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
         c0 = np.int64(math.floor(xi0 / h))
         c1 = np.int64(math.floor(xi1 / h))
         c2 = np.int64(math.floor(xi2 / h))
         # Rings beyond this one hold no record (the records' bounding box is covered).
-        last = 0.0
-        for c in range(3):
-            last = max(last, x[i, c] - lo[c], hi[c] - x[i, c])
+        last = max(xi0 - lo[0], hi[0] - xi0, xi1 - lo[1], hi[1] - xi1, xi2 - lo[2], hi[2] - xi2)
         ring_last = np.int64(last / h) + 1
-        size = 0
+        c = 0
+        full = False                      # the buffer holds kc records and bound is the kc-th distance²
         ring = 0
         while True:
             for a in range(-ring, ring + 1):
+                gx = c0 + a
+                ex = max(0.0, gx * h - xi0, xi0 - (gx + 1) * h)
                 for b in range(-ring, ring + 1):
-                    for c in range(-ring, ring + 1):
-                        if max(abs(a), abs(b), abs(c)) != ring:
+                    gy = c1 + b
+                    ey = max(0.0, gy * h - xi1, xi1 - (gy + 1) * h)
+                    for g in range(-ring, ring + 1):
+                        if max(abs(a), abs(b), abs(g)) != ring:
                             continue
-                        gx, gy, gz = c0 + a, c1 + b, c2 + c
+                        gz = c2 + g
+                        ez = max(0.0, gz * h - xi2, xi2 - (gz + 1) * h)
+                        if ex * ex + ey * ey + ez * ez >= bound:
+                            continue          # the cell lies outside the search ball
                         bk = _hash(gx, gy, gz, mask)
                         for s in range(start[bk], start[bk + 1]):
-                            q = order[s]
-                            if cells[q, 0] != gx or cells[q, 1] != gy or cells[q, 2] != gz:
+                            if cells[s, 0] != gx or cells[s, 1] != gy or cells[s, 2] != gz:
                                 continue
-                            j = rows[q]
-                            e0, e1, e2 = x[j, 0] - xi0, x[j, 1] - xi1, x[j, 2] - xi2
-                            d = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-                            if d < ri:
-                                size = _heap_push(hd, hj, size, kc, d, j)
+                            e0, e1, e2 = sx[s, 0] - xi0, sx[s, 1] - xi1, sx[s, 2] - xi2
+                            d2 = e0 * e0 + e1 * e1 + e2 * e2
+                            if d2 < bound or (full and d2 == bound):
+                                bd[c] = d2
+                                bj[c] = sj_[s]
+                                c += 1
+                                if c == B:    # keep the kc nearest so far; tighten the bound
+                                    _select(bd, bj, c, kc)
+                                    c = kc
+                                    full = True
+                                    bound = bd[0]
+                                    for p in range(1, kc):
+                                        bound = max(bound, bd[p])
             # Unvisited cells are at least ring·h away.
             reach = ring * h
-            if reach >= ri or (size == kc and hd[0] <= reach) or ring >= ring_last:
+            if reach >= ri or ring >= ring_last:
                 break
+            if c >= kc:
+                _select(bd, bj, c, kc)
+                c = kc
+                full = True
+                bound = bd[0]
+                for p in range(1, kc):
+                    bound = max(bound, bd[p])
+                if bound <= reach * reach:
+                    break
             ring += 1
-        # Sort the heap by distance (insertion sort, kc small), ties by index.
-        for p in range(size):
-            cd[p], cj[p] = hd[p], hj[p]
-        for p in range(1, size):
-            dv, jv = cd[p], cj[p]
-            q = p - 1
-            while q >= 0 and (cd[q] > dv or (cd[q] == dv and cj[q] > jv)):
-                cd[q + 1], cj[q + 1] = cd[q], cj[q]
-                q -= 1
-            cd[q + 1], cj[q + 1] = dv, jv
-        # Masked candidates keep their random key (slot = distance rank); the rest get 2.
-        for p in range(kc):
-            ck[p] = 2.0
-        for p in range(size):
-            j = cj[p]
+        if c > kc:
+            _select(bd, bj, c, kc)
+            c = kc
+        # Sort the c nearest by distance (ties by record index): slot p is the distance rank. The
+        # masked ones take the random key keys[r, rank]; the m smallest keys, in key order.
+        _isort(bd, bj, c)
+        na = 0
+        for p in range(c):
+            j = bj[p]
             if j == i:
                 continue
             if use_key and key[j] != key[i]:
                 continue
             if use_nrm and (nrm[i, 0] * nrm[j, 0] + nrm[i, 1] * nrm[j, 1] + nrm[i, 2] * nrm[j, 2]) < min_cos:
                 continue
-            ck[p] = keys[r, p]
-        # The m smallest keys (m ≤ cap − 1, small): repeated selection.
-        for s in range(m):
-            best = -1
-            bv = 2.0
-            for p in range(size):
-                if ck[p] < bv:
-                    bv = ck[p]
-                    best = p
-            if best < 0:
-                break
-            out[i, 1 + s] = cj[best]
-            ck[best] = 3.0
+            ak[na] = keys[r, p]
+            aj[na] = j
+            na += 1
+        _isort(ak, aj, na)
+        for p in range(min(na, m)):
+            out[i, 1 + p] = aj[p]
+
+
+@kernel
+def _isort(v, w, c):
+    """Insertion sort of ``v[:c]`` (ties by ``w``), ``w`` moved along."""
+    for p in range(1, c):
+        dv, jv = v[p], w[p]
+        q = p - 1
+        while q >= 0 and (v[q] > dv or (v[q] == dv and w[q] > jv)):
+            v[q + 1], w[q + 1] = v[q], w[q]
+            q -= 1
+        v[q + 1], w[q + 1] = dv, jv
 
 
 def gather_ball(x, rows, radius, *, cap, kc, keys, key=None, normals=None, min_cos=-np.inf):
@@ -461,11 +505,11 @@ def gather_ball(x, rows, radius, *, cap, kc, keys, key=None, normals=None, min_c
     h_knn = 2.0 * np.sqrt(kc * area / len(rows))
     h = float(min(r_max, h_knn))
     T = 1 << int(np.ceil(np.log2(max(2 * len(rows), 2))))
-    start, order, cells = _grid_build(x, rows, h, T - 1)
+    start, cells, sx, sj = _grid_build(x, rows, h, T - 1)
     kk = np.zeros(1, np.int64) if key is None else np.ascontiguousarray(key, np.int64)
     nn = np.zeros((1, 3)) if normals is None else np.ascontiguousarray(normals, np.float64)
     keys = np.ascontiguousarray(keys, np.float64)
-    args = (x, rows, radius, start, order, cells, h, T - 1, lo, hi, kc, cap, keys, kk, key is not None, nn,
+    args = (x, rows, radius, start, cells, sx, sj, h, T - 1, lo, hi, kc, cap, keys, kk, key is not None, nn,
             float(min_cos), normals is not None, out)
     run_threads(_gather_rows, [args + s for s in _spans(len(rows), _parts(len(rows)))])
     return out
@@ -502,16 +546,35 @@ def _uses(idx, rows, okj0, okj, n):
     return off, ui, ua
 
 
+@kernel(inline="always")
+def _f_closed(kinds, albedo, b, nx, ny, nz, ix, iy, iz, ox, oy, oz):
+    """``SceneBSDF.eval_pdf``'s closed form ``f·|cos θo|`` of a cosine-only BSDF; the last value is
+    False for any other BSDF (then use :func:`_eval_x` / :func:`_suffix_R`)."""
+    kd = kinds[b]
+    if kd == 0:
+        return 0.0, 0.0, 0.0, False
+    ci = nx * ix + ny * iy + nz * iz
+    co = nx * ox + ny * oy + nz * oz
+    ok = (ci > 0 and co > 0) if kd == 1 else ci * co > 0
+    if not ok:
+        return 0.0, 0.0, 0.0, True
+    p = abs(co) / math.pi
+    return albedo[b, 0] * p, albedo[b, 1] * p, albedo[b, 2] * p, True
+
+
 @kernel
 def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
                      z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, L_hat, cos_i, frame, wo_loc, kinds, albedo,
                      itab, ftab, NUM, CIJ, LIVE, stamp, pk, pq, pb, poff):
     """Phase A for samples ``j0 ≤ j < j1``: numerators of all their uses, and the distinct
-    techniques ``k`` some live use needs (``q_k(z_j)`` evaluated once each); returns the count."""
+    techniques ``k`` some live use needs (``q_k(z_j)`` evaluated once each); returns the count.
+
+    ``LIVE[i, a]``: 1 live, 0 not; BSDFs without a closed form are evaluated in loops of their own
+    (2 marks such a use until then), so that the hot loops stay small.
+    """
     K = idx.shape[1]
-    p = 0
+    # ----- Numerators (closed forms) -----
     for j in range(j0, j1):
-        poff[j - j0] = p
         zx, zy, zz = z[j, 0], z[j, 1], z[j, 2]
         mx, my, mz = z_ng[j, 0], z_ng[j, 1], z_ng[j, 2]
         for u in range(off[j], off[j + 1]):
@@ -527,21 +590,65 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t
                 dist = math.sqrt(d2)
                 sd = dist if dist > 0 else 1.0
                 wx, wy, wz = ex / sd, ey / sd, ez / sd
-                f0, f1, f2, _ = _eval_x(itab, ftab, kinds, albedo, bsdf[i], ns, frame, i,
-                                        wo[i, 0], wo[i, 1], wo[i, 2], wx, wy, wz)
+                f0, f1, f2, okf = _f_closed(kinds, albedo, bsdf[i], ns[i, 0], ns[i, 1], ns[i, 2],
+                                            wo[i, 0], wo[i, 1], wo[i, 2], wx, wy, wz)
                 if exact:
-                    R0, R1, R2 = _suffix_R(itab, ftab, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j, -wx, -wy, -wz)
+                    b = z_bsdf[j]
+                    a0, a1, a2, oka = _f_closed(kinds, albedo, b, z_ns[j, 0], z_ns[j, 1], z_ns[j, 2], -wx, -wy, -wz,
+                                                nee_wo[j, 0], nee_wo[j, 1], nee_wo[j, 2])
+                    c0, c1, c2, _ = _f_closed(kinds, albedo, b, z_ns[j, 0], z_ns[j, 1], z_ns[j, 2], -wx, -wy, -wz,
+                                              cont_wo[j, 0], cont_wo[j, 1], cont_wo[j, 2])
+                    okf = okf and oka
+                    R0, R1, R2 = (a0 * nee_w[j, 0] + c0 * cont_L[j, 0], a1 * nee_w[j, 1] + c1 * cont_L[j, 1],
+                                  a2 * nee_w[j, 2] + c2 * cont_L[j, 2])
                 else:
                     R0, R1, R2 = L_hat[j, 0], L_hat[j, 1], L_hat[j, 2]
+                if not okf:
+                    LIVE[i, a] = 2
+                    continue
             c = mx * wx + my * wy + mz * wz
             g = abs(c) / (d2 if d2 > 0 else np.inf)
             n0, n1, n2 = f0 * g * R0, f1 * g * R1, f2 * g * R2
             NUM[i, a, 0], NUM[i, a, 1], NUM[i, a, 2] = n0, n1, n2
             CIJ[i, a] = c
-            live = n0 != 0 or n1 != 0 or n2 != 0
-            LIVE[i, a] = live
-            if not live or own_only[j]:
+            LIVE[i, a] = n0 != 0 or n1 != 0 or n2 != 0
+    # ----- Numerators of the other BSDFs -----
+    for j in range(j0, j1):
+        for u in range(off[j], off[j + 1]):
+            i, a = ui[u], ua[u]
+            if LIVE[i, a] != 2:
                 continue
+            ex, ey, ez = z[j, 0] - x[i, 0], z[j, 1] - x[i, 1], z[j, 2] - x[i, 2]
+            d2 = ex * ex + ey * ey + ez * ez
+            dist = math.sqrt(d2)
+            sd = dist if dist > 0 else 1.0
+            wx, wy, wz = ex / sd, ey / sd, ez / sd
+            f0, f1, f2, _ = _eval_x(itab, ftab, kinds, albedo, bsdf[i], ns, frame, i,
+                                    wo[i, 0], wo[i, 1], wo[i, 2], wx, wy, wz)
+            if exact:
+                R0, R1, R2 = _suffix_R(itab, ftab, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j,
+                                       -wx, -wy, -wz)
+            else:
+                R0, R1, R2 = L_hat[j, 0], L_hat[j, 1], L_hat[j, 2]
+            c = z_ng[j, 0] * wx + z_ng[j, 1] * wy + z_ng[j, 2] * wz
+            g = abs(c) / (d2 if d2 > 0 else np.inf)
+            n0, n1, n2 = f0 * g * R0, f1 * g * R1, f2 * g * R2
+            NUM[i, a, 0], NUM[i, a, 1], NUM[i, a, 2] = n0, n1, n2
+            CIJ[i, a] = c
+            LIVE[i, a] = n0 != 0 or n1 != 0 or n2 != 0
+    # ----- Distinct techniques of the live uses -----
+    p = 0
+    for j in range(j0, j1):
+        poff[j - j0] = p
+        if own_only[j]:
+            continue
+        zx, zy, zz = z[j, 0], z[j, 1], z[j, 2]
+        mx, my, mz = z_ng[j, 0], z_ng[j, 1], z_ng[j, 2]
+        for u in range(off[j], off[j + 1]):
+            i, a = ui[u], ua[u]
+            if LIVE[i, a] == 0:
+                continue
+            c = CIJ[i, a]
             for s in range(K):
                 k = idx[i, s]
                 if k < 0 or k == j or stamp[k] == j:
@@ -554,9 +661,17 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t
                 dd = Dx * Dx + Dy * Dy + Dz * Dz
                 pk[p] = k
                 pb[p] = b
-                pq[p] = _technique_q(itab, ftab, kinds, bsdf, ns, cos_i, frame, wo_loc, k, Dx, Dy, Dz, dd, abs(b))
+                pq[p] = _q_closed(kinds, bsdf, ns, cos_i, k, Dx, Dy, Dz, dd, abs(b))
                 p += 1
     poff[j1 - j0] = p
+    # Techniques whose BSDF is not cosine-only, in a loop of their own.
+    for j in range(j0, j1):
+        for q in range(poff[j - j0], poff[j - j0 + 1]):
+            if pq[q] < 0:
+                k = pk[q]
+                Dx, Dy, Dz = z[j, 0] - x[k, 0], z[j, 1] - x[k, 1], z[j, 2] - x[k, 2]
+                pq[q] = _q_general(itab, ftab, bsdf, frame, wo_loc, k, Dx, Dy, Dz, Dx * Dx + Dy * Dy + Dz * Dz,
+                                   abs(pb[q]))
     return p
 
 
@@ -682,7 +797,7 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
                         np.ascontiguousarray(okj, np.bool_), n)
     NUM = np.zeros((n, K, 3))
     CIJ = np.zeros((n, K))
-    LIVE = np.zeros((n, K), np.bool_)
+    LIVE = np.zeros((n, K), np.int8)
     cnt = dict(smis_pairs=0, smis_pdf_evals=0, shadow_rays=0, smis_zero_denominator=0)
     workers_scratch = {}
 
@@ -761,9 +876,20 @@ def _groups_den(g0, g1, M, shared, x, ns, wi, t, bsdf, z, z_ng, pdf_wi, cos_i, f
                 b = Dx * mx + Dy * my + Dz * mz
                 BD[g, c, a] = b
                 if b * own_side > 0:
-                    Q[g, c, a] = _technique_q(itab, ftab, kinds, bsdf, ns, cos_i, frame, wo_loc, k, Dx, Dy, Dz,
-                                              Dx * Dx + Dy * Dy + Dz * Dz, abs(b))
+                    Q[g, c, a] = _q_closed(kinds, bsdf, ns, cos_i, k, Dx, Dy, Dz, Dx * Dx + Dy * Dy + Dz * Dz, abs(b))
                     evals += 1
+    # Techniques whose BSDF is not cosine-only, in a loop of their own.
+    for g in range(g0, g1):
+        for a in range(K):
+            j = M[g, a]
+            if j < 0:
+                continue
+            for c in range(K):
+                if Q[g, c, a] < 0:
+                    k = M[g, c]
+                    Dx, Dy, Dz = z[j, 0] - x[k, 0], z[j, 1] - x[k, 1], z[j, 2] - x[k, 2]
+                    Q[g, c, a] = _q_general(itab, ftab, bsdf, frame, wo_loc, k, Dx, Dy, Dz,
+                                            Dx * Dx + Dy * Dy + Dz * Dz, abs(BD[g, c, a]))
     return evals
 
 
@@ -810,8 +936,8 @@ def _groups_num(g0, g1, M, shared, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
                     f0, f1, f2, _ = _eval_x(itab, ftab, kinds, albedo, bsdf[i], ns, frame, i,
                                             wo[i, 0], wo[i, 1], wo[i, 2], wx, wy, wz)
                     if exact:
-                        R0, R1, R2 = _suffix_R(itab, ftab, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j,
-                                               -wx, -wy, -wz)
+                        R0, R1, R2 = _suffix_R(itab, ftab, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L,
+                                               j, -wx, -wy, -wz)
                     else:
                         R0, R1, R2 = L_hat[j, 0], L_hat[j, 1], L_hat[j, 2]
                 cij = abs(mx * wx + my * wy + mz * wz)
