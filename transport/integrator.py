@@ -21,18 +21,20 @@ next one; BSDFs work in the local shading frame (``transport.bsdfs``).
 """
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels_pt import k_camera_rays, k_eval_world, k_hits, k_nee_batch, k_sample_world, k_scatter, k_shadow_add
+from .kernels_pt import (k_camera_rays, k_eval_world, k_hits, k_nee_batch, k_sample_world, k_scatter, k_shadow_add,
+                         k_surface)
 from .parallel import run_blocks
 
 _FAR_MAX = 1e36  # transport.rays caps far distances at embreex's miss value / 10
 
 __all__ = ["camera_rays", "shade_nee", "sample_bsdf_world", "trace_paths", "render_pt_pass",
-           "PathStats", "eval_bsdf_world"]
+           "PathStats", "eval_bsdf_world", "warm_up"]
 
 BLOCK_PIXELS = 16384  # paths per block: bounded memory, and two blocks in flight keep both cores busy
 
@@ -108,7 +110,37 @@ def sample_bsdf_world(scene, bsdf_ids, ns, wi_world, u1, u2, *, frame=None):
     return k_sample_world(scene.kernel_data.B, bsdf_ids, ns, wi_world, u1, u2)
 
 
-def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: int = 0,
+class _Workspace:
+    """Buffers of one ``trace_paths`` call (capacity ``cap`` lanes), kept per thread and reused, so a
+    block allocates (and page-faults) nothing but its result."""
+
+    def __init__(self, cap: int):
+        self.cap = cap
+        f3 = lambda dtype=np.float64: np.empty((cap, 3), dtype)  # noqa: E731
+        self.lane, self.eta, self.pdf_prev = np.empty(cap, np.int64), np.empty(cap), np.empty(cap)
+        self.beta, self.p_prev, self.d = f3(), f3(), f3()
+        self.delta_prev = np.empty(cap, bool)
+        self.o32, self.d32, self.far = f3(np.float32), f3(np.float32), np.empty(cap, np.float32)
+        self.vp, self.vng, self.vns, self.vwi, self.vb = f3(), f3(), f3(), f3(), np.empty(cap, np.int32)
+        self.so32, self.sd32, self.sfar = f3(np.float32), f3(np.float32), np.empty(cap, np.float32)
+        self.slane, self.sc, self.u = np.empty(cap, np.int64), f3(), np.empty((cap, 7))
+
+
+_WS = threading.local()
+_WS_KEEP = 1 << 16       # keep workspaces up to this many lanes (a block is BLOCK_PIXELS)
+
+
+def _workspace(n: int) -> _Workspace:
+    ws = getattr(_WS, "ws", None)
+    if ws is not None and ws.cap >= n:
+        return ws
+    ws = _Workspace(max(n, BLOCK_PIXELS))
+    if ws.cap <= _WS_KEEP:
+        _WS.ws = ws
+    return ws
+
+
+def trace_paths(scene, o, d_in, rng: np.random.Generator, *, beta0=None, depth0: int = 0,
                 prev_p=None, prev_pdf=None, prev_delta=None, eta0=None,
                 skip_first_emission: bool = False, max_depth: int | None = None,
                 rr_depth: int | None = None, hide_emitters: bool | None = None,
@@ -117,7 +149,7 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
 
     Parameters
     ----------
-    o, d : ndarray (n, 3)
+    o, d_in : ndarray (n, 3)
         Ray origins (already offset) and unit directions.
     beta0 : ndarray (n, 3), optional
         Throughput before the first ray (1 by default); RR uses it as Mitsuba does.
@@ -156,26 +188,24 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
     tracer = scene.tracer
     t_embree = 0.0           # this call's time inside embreex (the tracer's own counter is shared by threads)
     clock = time.perf_counter
-    lane = np.arange(n, dtype=np.int64)                          # output slot of each live path
-    beta = np.ones((n, 3)) if beta0 is None else np.array(np.broadcast_to(beta0, (n, 3)), np.float64)
-    eta = np.ones(n) if eta0 is None else np.array(np.broadcast_to(eta0, (n,)), np.float64)
-    p_prev = np.zeros((n, 3)) if prev_p is None else np.array(np.broadcast_to(prev_p, (n, 3)), np.float64)
-    pdf_prev = np.ones(n) if prev_pdf is None else np.array(np.broadcast_to(prev_pdf, (n,)), np.float64)
-    delta_prev = np.ones(n, bool) if prev_delta is None else np.array(np.broadcast_to(prev_delta, (n,)), bool)
-    d = np.array(d, np.float64)
-    o32 = np.array(o, np.float32)          # the kernels overwrite these buffers
-    d32 = d.astype(np.float32)
+    ws = _workspace(n)
+    lane, beta, eta, p_prev, pdf_prev, delta_prev = ws.lane, ws.beta, ws.eta, ws.p_prev, ws.pdf_prev, ws.delta_prev
+    d, o32, d32 = ws.d, ws.o32, ws.d32
+    lane[:n] = np.arange(n)                                      # output slot of each live path
+    beta[:n] = 1.0 if beta0 is None else beta0
+    eta[:n] = 1.0 if eta0 is None else eta0
+    p_prev[:n] = 0.0 if prev_p is None else prev_p
+    pdf_prev[:n] = 1.0 if prev_pdf is None else prev_pdf
+    delta_prev[:n] = True if prev_delta is None else prev_delta
+    d[:n] = d_in
+    o32[:n] = o
+    d32[:n] = d_in
     far = None
     if tmax is not None:
-        far = np.ascontiguousarray(np.broadcast_to(np.minimum(tmax, _FAR_MAX), (n,)), np.float32)
-    # Per-vertex and shadow-ray buffers, reused every bounce
-    vp, vng, vns, vwi = (np.empty((n, 3)) for _ in range(4))
-    vb = np.empty(n, np.int32)
-    so32, sd32 = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
-    sfar = np.empty(n, np.float32)
-    slane = np.empty(n, np.int64)
-    sc = np.empty((n, 3))
-    ubuf = np.empty((n, 7))
+        far = ws.far[:n]
+        far[:] = np.minimum(tmax, _FAR_MAX)
+    vp, vng, vns, vwi, vb = ws.vp, ws.vng, ws.vns, ws.vwi, ws.vb       # per-vertex and shadow-ray buffers
+    so32, sd32, sfar, slane, sc, ubuf = ws.so32, ws.sd32, ws.sfar, ws.slane, ws.sc, ws.u
     depth = depth0
     first = True
     m = n
@@ -206,6 +236,35 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
     return L
 
 
+_WARM = threading.Event()
+
+
+def warm_up(scene):
+    """Build the scene's kernel tables and its Embree scene, and compile (or load from numba's disk
+    cache) every kernel of this module with zero lanes, once per process: forked block workers then
+    inherit compiled code instead of each compiling it."""
+    ks = scene.kernel_data
+    scene.emitter_set
+    if _WARM.is_set():
+        return
+    ws = _Workspace(1)
+    z = np.zeros(0)
+    k_camera_rays(scene.camera, np.zeros(1, np.int64), np.zeros(1), np.zeros(1))
+    k_hits(ks.G, ks.E, 0, np.zeros(0, np.int32), np.zeros(0, np.float32), np.zeros(0, np.float32), ws.d, ws.lane,
+           ws.beta, ws.eta, ws.p_prev, ws.pdf_prev, ws.delta_prev, np.zeros((1, 3)), True, True, ws.vp, ws.vng,
+           ws.vns, ws.vb, ws.vwi)
+    k_scatter(ks.E, ks.B, 0, ws.vp, ws.vng, ws.vns, ws.vb, ws.vwi, ws.lane, ws.beta, ws.eta, ws.u[:0], 1, 5,
+              ws.d, ws.o32, ws.d32, ws.p_prev, ws.pdf_prev, ws.delta_prev, ws.so32, ws.sd32, ws.sfar, ws.slane,
+              ws.sc)
+    k_shadow_add(np.zeros((1, 3)), 0, np.zeros(0, np.int32), ws.slane, ws.sc)
+    z3, zi = np.zeros((0, 3)), np.zeros(0, np.int32)
+    eval_bsdf_world(scene, zi, z3, z3, z3)
+    sample_bsdf_world(scene, zi, z3, z3, z, z3[:, :2])
+    k_nee_batch(ks.E, ks.B, z3, z3, z3, zi, z3, z, z3[:, :2], True, np.zeros(0, bool))
+    k_surface(ks.G, zi, z, z)
+    _WARM.set()
+
+
 def _render_block(scene, items, n_pix, seed_seq):
     """Trace one path per work item; item ``i`` belongs to pixel ``i % n_pix``."""
     t0, c0 = time.perf_counter(), time.thread_time()
@@ -232,8 +291,7 @@ def render_pt_pass(scene, seed_seq: np.random.SeedSequence, spp: int = 1, *, wor
     n_items = n_pix * spp
     starts = list(range(0, n_items, BLOCK_PIXELS))
     children = seed_seq.spawn(len(starts))
-    scene.emitter_set
-    scene.kernel_data  # built before workers fork
+    warm_up(scene)  # tables and compiled kernels exist before workers fork
     results = run_blocks(scene, _render_block,
                          [(np.arange(a, min(a + BLOCK_PIXELS, n_items)), n_pix, ss)
                           for a, ss in zip(starts, children)], workers=workers, mode=mode)

@@ -1161,7 +1161,7 @@ def k_nee_batch(E, B, p, ng, ns, bsdf_ids, wi, u_sel, u2, mis, active):
     L, lanes = np.zeros((n, 3)), np.zeros(n, np.int64)
     so, sd, sf = np.zeros((n, 3), np.float32), np.zeros((n, 3), np.float32), np.zeros(n, np.float32)
     m = 0
-    if n and len(E[0]):
+    if len(E[0]):
         m = _nee_into(E, B, _f64(p), _f64(ng), _f64(ns), _i32(bsdf_ids), _f64(wi), _f64(u_sel), _f64(u2), bool(mis),
                       np.ascontiguousarray(active, bool), L, lanes, so, sd, sf)
     return L, lanes, so, sd, sf, m
