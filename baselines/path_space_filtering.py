@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from transport.path_reuse_kernels import neighbour_mean
 from transport.path_reuse_pass import NeighbourMask, PathReuseRenderer
 
 __all__ = ["PathSpaceFiltering"]
@@ -63,10 +64,7 @@ class PathSpaceFiltering(PathReuseRenderer):
                 v = rec.valid
                 a[v] = state["bsdf"].albedo(rec.bsdf[v], rec.n_s[v], rec.wo[v])
                 c = np.where(a > 0, c / np.where(a > 0, a, 1.0), c)
-            ok = idx >= 0
-            cj = c[np.where(ok, idx, 0)] * ok[..., None]                           # (n, K, 3)
-            cnt = np.maximum(ok.sum(axis=1), 1)
-            c_bar = cj.sum(axis=1) / cnt[:, None]
+            c_bar = neighbour_mean(c, idx)                                         # compiled
             if self.demodulate_albedo:
                 c_bar = np.where(a > 0, c_bar * a, c_bar)
         return c_bar

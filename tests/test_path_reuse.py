@@ -468,3 +468,194 @@ def test16_cosine_pdf_fast_path_matches_local_frames():
     fb, pb = eval_bsdf_world(sc, ids, ns, wi, wo)
     np.testing.assert_allclose(fa, fb, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(pa, pb, rtol=1e-12, atol=1e-15)
+
+
+# ---------------------------------------------------------------------------------------------
+# Part 3: the compiled pass 2 (transport.path_reuse_kernels) against numpy references
+# ---------------------------------------------------------------------------------------------
+
+def gather_reference(x, valid, radius, *, cap, rng, candidates=None, accept=None):
+    """The numpy/cKDTree gather the kernel replaced: the ``candidates`` nearest (the query counted),
+    within ``r_i``, masked, random keys by distance rank, the ``cap − 1`` smallest keys."""
+    from scipy.spatial import cKDTree
+    x = np.asarray(x, np.float64)
+    n = len(x)
+    radius = np.broadcast_to(np.asarray(radius, np.float64), (n,))
+    idx = np.full((n, cap), -1, np.int64)
+    rows = np.flatnonzero(valid)
+    idx[rows, 0] = rows
+    if cap == 1 or len(rows) < 2 or radius[rows].max() <= 0:
+        return idx
+    kc = int(min(candidates or max(3 * cap, 8), len(rows)))
+    dist, nb = cKDTree(x[rows]).query(x[rows], k=kc, distance_upper_bound=float(radius[rows].max()))
+    dist, nb = dist.reshape(len(rows), kc), nb.reshape(len(rows), kc)
+    found = nb < len(rows)
+    j = np.where(found, rows[np.minimum(nb, len(rows) - 1)], -1)
+    ok = found & (dist < radius[rows][:, None]) & (j != rows[:, None])
+    if accept is not None:
+        qi = np.broadcast_to(rows[:, None], j.shape)
+        jj = np.where(ok, j, 0)
+        if accept.key is not None:
+            ok &= accept.key[qi] == accept.key[jj]
+        if accept.normals is not None:
+            ok &= np.einsum("...c,...c->...", accept.normals[qi], accept.normals[jj]) >= accept.min_cos
+    keys = np.where(ok, rng.random(ok.shape), 2.0)
+    m = min(cap - 1, kc)
+    pick = np.argsort(keys, axis=1)[:, :m]
+    chosen = np.take_along_axis(j, pick, axis=1)
+    idx[rows, 1:1 + m] = np.where(np.take_along_axis(keys, pick, axis=1) < 2.0, chosen, -1)
+    return idx
+
+
+def test20_compiled_gather_equals_kdtree_reference():
+    """Same neighbourhoods (same random keys) as the cKDTree gather, masks, radius 0 and huge."""
+    rng = np.random.default_rng(20)
+    n = 6000
+    x = rng.random((n, 3))
+    x[:, 2] = np.round(x[:, 2] * 3) / 3                  # points on planes, like surface records
+    valid = rng.random(n) < 0.95
+    r = rng.uniform(0.01, 0.05, n)
+    nrm = rng.normal(size=(n, 3))
+    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+    key = rng.integers(0, 3, n)
+    cases = [(16, r, None, None), (32, r, NeighbourMask(key=key), None),
+             (8, r, NeighbourMask(key=key, normals=nrm, min_cos=0.2), 12), (16, 1e6, None, None),
+             (4, 0.0, None, None), (16, np.where(rng.random(n) < 0.3, 0.0, r), None, None), (1, r, None, None)]
+    for cap, rad, acc, cand in cases:
+        a = gather_neighbours(x, valid, rad, cap=cap, rng=np.random.default_rng(5), candidates=cand, accept=acc)
+        b = gather_reference(x, valid, rad, cap=cap, rng=np.random.default_rng(5), candidates=cand, accept=acc)
+        assert np.array_equal(a[:, 0], b[:, 0])
+        assert np.array_equal(np.sort(a[:, 1:], axis=1), np.sort(b[:, 1:], axis=1)), cap
+    # Exact duplicates (distance ties): which of them ranks first may differ, the contract holds.
+    x[:n // 2:7] = x[1:n // 2:7]
+    a = gather_neighbours(x, valid, r, cap=16, rng=np.random.default_rng(5))
+    v = np.flatnonzero(valid)
+    assert np.all(a[v, 0] == v) and np.all(a[~valid] == -1)
+    for i in v[:2000]:
+        row = a[i, 1:][a[i, 1:] >= 0]
+        assert len(np.unique(row)) == len(row) and i not in row and valid[row].all()
+        assert np.all(np.linalg.norm(x[row] - x[i], axis=1) < r[i])
+
+
+def test21_compiled_bsdfs_equal_numpy():
+    """The kernels' BSDF values and pdfs equal transport.bsdfs on random direction pairs."""
+    import numba
+    from transport import path_reuse_kernels as K
+    from transport.bsdfs import Conductor, Diffuse, RoughConductor, TwoSided
+    au = dict(eta=[0.143, 0.375, 1.442], k=[3.983, 2.386, 1.603])
+    bsdfs = [Diffuse([0.2, 0.5, 0.8]), RoughConductor("ggx", 0.3, **au), RoughConductor("beckmann", 0.05, 0.2, **au),
+             RoughConductor("ggx", 0.1, sample_visible=False, **au), RoughConductor("beckmann", 0.3),
+             TwoSided(Diffuse(0.4), RoughConductor("ggx", 0.2, **au)), Conductor()]
+    itab, ftab = K.bsdf_table(bsdfs)
+
+    @numba.njit
+    def batch(ids, wi, wo):
+        f = np.zeros((len(ids), 3))
+        p = np.zeros(len(ids))
+        for r in range(len(ids)):
+            f[r, 0], f[r, 1], f[r, 2], p[r] = K._eval_local(itab, ftab, ids[r], wi[r, 0], wi[r, 1], wi[r, 2],
+                                                             wo[r, 0], wo[r, 1], wo[r, 2], True)
+        return f, p
+
+    rng = np.random.default_rng(21)
+    m = 20000
+    wi = rng.normal(size=(m, 3))
+    wo = rng.normal(size=(m, 3))
+    wi /= np.linalg.norm(wi, axis=1)[:, None]
+    wo /= np.linalg.norm(wo, axis=1)[:, None]
+    wo[:200] = wi[:200] * [-1, -1, 1]                     # mirror directions (the lobes' peaks)
+    for b, bs in enumerate(bsdfs):
+        f, p = batch(np.full(m, b), wi, wo)
+        np.testing.assert_allclose(f, bs.eval(wi, wo), rtol=1e-10, atol=1e-300)
+        np.testing.assert_allclose(p, bs.pdf(wi, wo) if bs.has_smooth else 0.0, rtol=1e-10, atol=1e-300)
+        assert np.count_nonzero(p) > (100 if bs.has_smooth else -1)
+    from transport.bsdfs import Plastic
+    assert K.bsdf_table(bsdfs + [Plastic()]) is None     # unknown smooth BSDF: the numpy path
+
+
+class LambertK(Lambert):
+    """:class:`Lambert` with the compiled kernels' BSDF table (id 2: a delta-only BSDF)."""
+
+    def __init__(self, albedo):
+        from transport import path_reuse_kernels as K
+        from transport.bsdfs import Conductor, Diffuse
+        super().__init__(albedo)
+        self.kernel_table = K.bsdf_table([Diffuse(a) for a in albedo[:2]] + [Conductor()])
+
+
+@pytest.mark.parametrize("exact", [False, True])
+def test22_compiled_smis_equals_numpy_synthetic(exact):
+    """Kernels vs numpy on the synthetic world with an occluder and stiff records (back-facing,
+    'specular', delta suffix vertices, delta continuations, grazing), balls and groups."""
+    rng = np.random.default_rng(22)
+    rec, cx = make_world(rng, 60, 40, wall=0.02)
+    rec.n_s[1::7] = rec.n_g[1::7] = [0.0, 0.0, -1.0]
+    rec.bsdf[2::7] = 2
+    rec.z_delta[3::7] = True
+    rec.wi_delta[4::11] = True
+    rec.z[5::13, 2] = 1e-9                                  # grazing
+    occ = wall_occluded(cx, 0.02)
+    kb = LambertK([RHO, RHO_Z, 0.0])
+    for radius, cap in ((0.05, 16), (1e6, 8), (0.0, 4)):
+        idx = gather_neighbours(rec.x, rec.valid, radius, cap=cap, rng=np.random.default_rng(1))
+        M = build_clusters(rec.x, rec.valid, radius, cap=cap, rng=np.random.default_rng(1))
+        ca, cb = defaultdict(int), defaultdict(int)
+        a = smis_indirect(rec, idx, kb, exact=exact, occluded=occ, counters=ca)
+        b = smis_indirect(rec, idx, BSDF, exact=exact, occluded=occ, counters=cb)
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-300)
+        assert ca["smis_pairs"] == cb["smis_pairs"] and ca["smis_zero_denominator"] == cb["smis_zero_denominator"]
+        assert ca["smis_pdf_evals"] <= cb["smis_pdf_evals"] and ca["shadow_rays"] <= cb["shadow_rays"]
+        ca, cb = defaultdict(int), defaultdict(int)
+        a = smis_indirect_groups(rec, M, kb, exact=exact, occluded=occ, counters=ca)
+        b = smis_indirect_groups(rec, M, BSDF, exact=exact, occluded=occ, counters=cb)
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-300)
+        assert dict(ca) == dict(cb)
+        assert np.all(np.isfinite(a))
+
+
+@pytest.mark.parametrize("name", ["pr_glossy", "pr_cbox"])
+def test23_compiled_smis_equals_numpy_on_scene(name):
+    """Kernels vs numpy (SceneBSDF without its kernel table) on real pass-1 records: diffuse and GGX
+    roughconductor prefixes and suffixes, Embree visibility; shared shadow rays are fewer."""
+    from transport.path_reuse_pass import SceneBSDF, trace_reuse_pass
+    sc = load(name, 32)
+    rec, _ = trace_reuse_pass(sc, np.random.SeedSequence(23))
+    fast, slow = SceneBSDF(sc), SceneBSDF(sc)
+    assert fast.kernel_table is not None
+    slow.kernel_table = None
+    r = footprint_radius(rec.path_len, width=32, x_fov_deg=sc.camera.x_fov, pixels=6.0)
+    idx = gather_neighbours(rec.x, rec.valid, r, cap=16, rng=np.random.default_rng(0),
+                            accept=NeighbourMask(key=rec.depth))
+    M = build_clusters(rec.x, rec.valid, r, cap=16, rng=np.random.default_rng(0), key=rec.depth)
+    for exact in (False, True):
+        ca, cb = defaultdict(int), defaultdict(int)
+        a = smis_indirect(rec, idx, fast, exact=exact, occluded=sc.tracer, counters=ca)
+        b = smis_indirect(rec, idx, slow, exact=exact, occluded=sc.tracer, counters=cb)
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-300)
+        assert ca["smis_pairs"] == cb["smis_pairs"] > 1000
+        if exact:
+            assert ca["shadow_rays"] < 0.6 * cb["shadow_rays"]
+        a = smis_indirect_groups(rec, M, fast, exact=exact, occluded=sc.tracer)
+        b = smis_indirect_groups(rec, M, slow, exact=exact, occluded=sc.tracer)
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-300)
+
+
+def test24_compiled_mask_and_mean():
+    from transport.path_reuse_kernels import mask_rows, neighbour_mean
+    rng = np.random.default_rng(24)
+    n, K = 500, 8
+    idx = rng.integers(-1, n, (n, K))
+    idx[:, 0] = np.arange(n)
+    key = rng.integers(0, 2, n)
+    nrm = rng.normal(size=(n, 3))
+    masked = idx.copy()
+    mask_rows(masked, key=key, normals=nrm, min_cos=0.1)
+    i = np.broadcast_to(np.arange(n)[:, None], idx.shape)
+    jj = np.where(idx >= 0, idx, 0)
+    keep = (idx >= 0) & (key[i] == key[jj]) & (np.einsum("nkc,nkc->nk", nrm[i], nrm[jj]) >= 0.1)
+    keep[:, 0] = True
+    assert np.array_equal(masked, np.where(keep, idx, -1))
+    c = rng.random((n, 3))
+    ok = masked >= 0
+    ref = (c[np.where(ok, masked, 0)] * ok[..., None]).sum(1) / ok.sum(1)[:, None]
+    np.testing.assert_allclose(neighbour_mean(c, masked), ref, rtol=1e-14)

@@ -28,7 +28,8 @@ import numpy as np
 from .jit import kernel
 from .rays import RAY_EPSILON, SHADOW_EPSILON
 
-__all__ = ["bsdf_table", "gather_ball", "smis_ball", "smis_groups", "shadow_rays", "run_threads"]
+__all__ = ["bsdf_table", "gather_ball", "mask_rows", "neighbour_mean", "smis_ball", "smis_groups", "shadow_rays",
+           "run_threads"]
 
 _POOL: dict[int, ThreadPoolExecutor] = {}
 
@@ -452,9 +453,8 @@ def _gather_rows(x, rows, radius, start, cells, sx, sj_, h, mask, lo, hi, kc, ca
         if c > kc:
             _select(bd, bj, c, kc)
             c = kc
-        # Sort the c nearest by distance (ties by record index): slot p is the distance rank. The
-        # masked ones take the random key keys[r, rank]; the m smallest keys, in key order.
-        _isort(bd, bj, c)
+        # The masked ones among the c nearest take the random key of their distance rank (ties by
+        # record index), keys[r, rank]; then the m smallest keys, in key order.
         na = 0
         for p in range(c):
             j = bj[p]
@@ -464,11 +464,18 @@ def _gather_rows(x, rows, radius, start, cells, sx, sj_, h, mask, lo, hi, kc, ca
                 continue
             if use_nrm and (nrm[i, 0] * nrm[j, 0] + nrm[i, 1] * nrm[j, 1] + nrm[i, 2] * nrm[j, 2]) < min_cos:
                 continue
-            ak[na] = keys[r, p]
+            dp = bd[p]
+            rk = 0
+            for q in range(c):
+                rk += (bd[q] < dp) | ((bd[q] == dp) & (bj[q] < j))
+            ak[na] = keys[r, rk]
             aj[na] = j
             na += 1
+        if na > m:
+            _select(ak, aj, na, m)
+            na = m
         _isort(ak, aj, na)
-        for p in range(min(na, m)):
+        for p in range(na):
             out[i, 1 + p] = aj[p]
 
 
@@ -897,10 +904,14 @@ def _groups_den(g0, g1, M, shared, x, ns, wi, t, bsdf, z, z_ng, pdf_wi, cos_i, f
 def _groups_num(g0, g1, M, shared, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng, z_bsdf, z_ns, nee_wo, nee_w,
                 cont_wo, cont_L, L_hat, frame, kinds, albedo, itab, ftab, Q, QD, BD, out):
     """Numerators of groups ``g0 ≤ g < g1`` over the shared denominators; adds into ``out``.
-    Returns ``(pairs, zero denominators)``."""
+    Returns ``(pairs, zero denominators)``. Pairs whose BSDFs have no closed form are done in a
+    loop of their own (the hot loop stays small)."""
     K = M.shape[1]
     pairs = 0
     zero = 0
+    den_ = np.zeros((g1 - g0, K))
+    pend = np.empty(((g1 - g0) * K * K, 3), np.int64)
+    npend = 0
     for g in range(g0, g1):
         for a in range(K):
             j = M[g, a]
@@ -910,6 +921,7 @@ def _groups_num(g0, g1, M, shared, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
             for c in range(K):
                 if c != a:
                     den += Q[g, c, a]
+            den_[g - g0, a] = den
             mx, my, mz = z_ng[j, 0], z_ng[j, 1], z_ng[j, 2]
             own_side = mx * wi[j, 0] + my * wi[j, 1] + mz * wi[j, 2]
             for c in range(K):
@@ -923,6 +935,9 @@ def _groups_num(g0, g1, M, shared, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
                     if exact and not Q[g, c, a] > 0:
                         continue
                 pairs += 1
+                if not den > 0:
+                    zero += 1
+                    continue
                 if own:
                     wx, wy, wz = wi[i, 0], wi[i, 1], wi[i, 2]
                     d2 = t[i] ** 2
@@ -933,24 +948,95 @@ def _groups_num(g0, g1, M, shared, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
                     d2 = ex * ex + ey * ey + ez * ez
                     sd = math.sqrt(d2 if d2 > 0 else 1.0)
                     wx, wy, wz = ex / sd, ey / sd, ez / sd
-                    f0, f1, f2, _ = _eval_x(itab, ftab, kinds, albedo, bsdf[i], ns, frame, i,
-                                            wo[i, 0], wo[i, 1], wo[i, 2], wx, wy, wz)
+                    f0, f1, f2, okf = _f_closed(kinds, albedo, bsdf[i], ns[i, 0], ns[i, 1], ns[i, 2],
+                                                wo[i, 0], wo[i, 1], wo[i, 2], wx, wy, wz)
                     if exact:
-                        R0, R1, R2 = _suffix_R(itab, ftab, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L,
-                                               j, -wx, -wy, -wz)
+                        zb = z_bsdf[j]
+                        a0, a1, a2, oka = _f_closed(kinds, albedo, zb, z_ns[j, 0], z_ns[j, 1], z_ns[j, 2],
+                                                    -wx, -wy, -wz, nee_wo[j, 0], nee_wo[j, 1], nee_wo[j, 2])
+                        c0, c1, c2, _ = _f_closed(kinds, albedo, zb, z_ns[j, 0], z_ns[j, 1], z_ns[j, 2],
+                                                  -wx, -wy, -wz, cont_wo[j, 0], cont_wo[j, 1], cont_wo[j, 2])
+                        okf = okf and oka
+                        R0, R1, R2 = (a0 * nee_w[j, 0] + c0 * cont_L[j, 0], a1 * nee_w[j, 1] + c1 * cont_L[j, 1],
+                                      a2 * nee_w[j, 2] + c2 * cont_L[j, 2])
                     else:
                         R0, R1, R2 = L_hat[j, 0], L_hat[j, 1], L_hat[j, 2]
-                cij = abs(mx * wx + my * wy + mz * wz)
-                if not den > 0:
-                    zero += 1
-                    continue
+                    if not okf:
+                        pend[npend, 0], pend[npend, 1], pend[npend, 2] = g, c, a
+                        npend += 1
+                        continue
                 if not d2 > 0:
                     continue
-                s = cij / d2 / den
+                s = abs(mx * wx + my * wy + mz * wz) / d2 / den
                 out[i, 0] += f0 * R0 * s
                 out[i, 1] += f1 * R1 * s
                 out[i, 2] += f2 * R2 * s
+    for p in range(npend):
+        g, c, a = pend[p, 0], pend[p, 1], pend[p, 2]
+        i, j = M[g, c], M[g, a]
+        ex, ey, ez = z[j, 0] - x[i, 0], z[j, 1] - x[i, 1], z[j, 2] - x[i, 2]
+        d2 = ex * ex + ey * ey + ez * ez
+        if not d2 > 0:
+            continue
+        sd = math.sqrt(d2)
+        wx, wy, wz = ex / sd, ey / sd, ez / sd
+        f0, f1, f2, _ = _eval_x(itab, ftab, kinds, albedo, bsdf[i], ns, frame, i, wo[i, 0], wo[i, 1], wo[i, 2],
+                                wx, wy, wz)
+        if exact:
+            R0, R1, R2 = _suffix_R(itab, ftab, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j,
+                                   -wx, -wy, -wz)
+        else:
+            R0, R1, R2 = L_hat[j, 0], L_hat[j, 1], L_hat[j, 2]
+        s = abs(z_ng[j, 0] * wx + z_ng[j, 1] * wy + z_ng[j, 2] * wz) / d2 / den_[g - g0, a]
+        out[i, 0] += f0 * R0 * s
+        out[i, 1] += f1 * R1 * s
+        out[i, 2] += f2 * R2 * s
     return pairs, zero
+
+
+@kernel
+def _mask_rows(idx, key, use_key, nrm, min_cos, use_nrm):
+    """``NeighbourMask`` on a neighbour table in place (columns 1..: −1 where rejected)."""
+    n, K = idx.shape
+    for i in range(n):
+        for a in range(1, K):
+            j = idx[i, a]
+            if j < 0:
+                continue
+            if (use_key and key[j] != key[i]) or (
+                    use_nrm and nrm[i, 0] * nrm[j, 0] + nrm[i, 1] * nrm[j, 1] + nrm[i, 2] * nrm[j, 2] < min_cos):
+                idx[i, a] = -1
+
+
+def mask_rows(idx, *, key=None, normals=None, min_cos=-np.inf):
+    """Apply a prefix-only mask to the neighbour table ``idx`` (n, K) in place."""
+    kk = np.zeros(1, np.int64) if key is None else np.ascontiguousarray(key, np.int64)
+    nn = np.zeros((1, 3)) if normals is None else np.ascontiguousarray(normals, np.float64)
+    _mask_rows(idx, kk, key is not None, nn, float(min_cos), normals is not None)
+
+
+@kernel
+def _neighbour_mean(c, idx, out):
+    n, K = idx.shape
+    for i in range(n):
+        s0 = s1 = s2 = 0.0
+        m = 0
+        for a in range(K):
+            j = idx[i, a]
+            if j >= 0:
+                s0 += c[j, 0]
+                s1 += c[j, 1]
+                s2 += c[j, 2]
+                m += 1
+        m = max(m, 1)
+        out[i, 0], out[i, 1], out[i, 2] = s0 / m, s1 / m, s2 / m
+
+
+def neighbour_mean(c, idx):
+    """``mean_{a: idx[i, a] >= 0} c[idx[i, a]]`` per row (0 for an empty row), ``(n, 3)``."""
+    out = np.zeros((len(idx), 3))
+    _neighbour_mean(np.ascontiguousarray(c, np.float64), np.ascontiguousarray(idx, np.int64), out)
+    return out
 
 
 def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):

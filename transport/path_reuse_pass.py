@@ -210,19 +210,11 @@ def progressive_radius(r0: np.ndarray, pass_index: int, alpha: float) -> np.ndar
 @dataclass(frozen=True)
 class NeighbourMask:
     """Prefix-only neighbour mask: ``key[i] == key[j]`` (if ``key``) and ``normals[i]·normals[j] >=
-    min_cos`` (if ``normals``). Calling it, ``mask(i, j) -> bool (m,)``, evaluates it in numpy."""
+    min_cos`` (if ``normals``), evaluated by the compiled gather (and ``path_reuse_kernels.mask_rows``)."""
 
     key: np.ndarray | None = None
     normals: np.ndarray | None = None
     min_cos: float = -np.inf
-
-    def __call__(self, i, j):
-        ok = np.ones(len(i), bool)
-        if self.key is not None:
-            ok &= self.key[i] == self.key[j]
-        if self.normals is not None:
-            ok &= np.einsum("ij,ij->i", self.normals[i], self.normals[j]) >= self.min_cos
-        return ok
 
 
 def gather_neighbours(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, cap: int,
@@ -803,14 +795,8 @@ class PathReuseRenderer(ProgressiveRenderer):
                 idx = rows_from_groups(groups, len(rec))
                 acc = self.accept(rec)
                 if acc is not None:
-                    ok = idx[:, 1:] >= 0
-                    if ok.any():
-                        qi = np.broadcast_to(np.arange(len(rec))[:, None], ok.shape)[ok]
-                        sub = idx[:, 1:]
-                        keep = np.asarray(acc(qi, sub[ok]), bool)
-                        vals = sub[ok]
-                        vals[~keep] = -1
-                        sub[ok] = vals
+                    from .path_reuse_kernels import mask_rows
+                    mask_rows(idx, key=acc.key, normals=acc.normals, min_cos=acc.min_cos)
             else:
                 idx = gather_neighbours(rec.x, rec.valid, r, cap=self.max_neighbours, rng=rng,
                                         candidates=self.candidates, accept=self.accept(rec))
