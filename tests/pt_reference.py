@@ -192,7 +192,6 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
     d = np.asarray(d, np.float64)
     ray_tmax = tmax
     es = scene.emitter_set
-    smooth_of = np.array([b.has_smooth for b in scene.bsdfs]) if scene.bsdfs else np.zeros(0, bool)
     depth = depth0
     first = True
     while len(lane):

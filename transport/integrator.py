@@ -13,8 +13,13 @@ Reusable pieces for every method that traces surface paths:
   Paths can start mid-way (``depth0``, ``beta0``, previous-vertex MIS state) and can skip emission at
   their first hit, so path reuse can continue suffixes.
 * :func:`render_pt_pass` — one pass of plain path tracing over the image, split into pixel blocks
-  with independent random streams (``SeedSequence.spawn``) on a thread pool, so the image does not
-  depend on the thread schedule.
+  with independent random streams (``SeedSequence.spawn``) run by ``transport.parallel`` (forked
+  workers or threads), so the image does not depend on the schedule.
+
+All per-lane work is compiled (``transport.kernels_pt``, numba): per bounce, ``trace_paths`` makes
+one closest-hit and one shadow-ray call to Embree and three kernel calls, and draws its uniforms with
+the block's numpy ``Generator``. The numpy implementation these kernels replaced is kept as the
+test reference (tests/pt_reference.py).
 
 Convention: ``wi`` at a vertex points towards the previous vertex (the viewer), ``wo`` towards the
 next one; BSDFs work in the local shading frame (``transport.bsdfs``).

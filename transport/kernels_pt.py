@@ -1,19 +1,39 @@
-"""Compiled (numba) per-bounce kernels of the wavefront path tracer (:mod:`transport.integrator`).
+"""Compiled (numba) kernels of the wavefront path tracer (:mod:`transport.integrator`) and the
+compiled BSDFs and emitters they use.
 
-Python only calls Embree between kernel calls; everything per lane happens here:
+Per bounce, Python only calls Embree between kernel calls; everything per lane happens here:
 
 * :func:`k_hits` — surface interaction at the closest hits, emission with MIS (area emitters and the
   constant environment), and compaction of the paths that may scatter once more;
-* :func:`k_scatter` — emitter sampling (area / point / constant, as :class:`transport.emitters.
-  EmitterSet`), BSDF eval/pdf for the NEE direction with the power heuristic, the shadow ray,
-  BSDF sampling, Russian roulette, spawn offsets, the next rays (float64 and float32 for Embree);
+* :func:`k_scatter` — emitter sampling (area / point / constant, as
+  :meth:`transport.emitters.EmitterSet.sample`), BSDF eval/pdf for the NEE direction with the power
+  heuristic, the shadow ray, BSDF sampling, Russian roulette, spawn offsets and the next rays
+  (float64, and float32 for Embree);
 * :func:`k_shadow_add` — adds the unoccluded NEE contributions.
 
-The same per-lane functions serve the public batched helpers (``shade_nee``,
-``sample_bsdf_world``, ``eval_bsdf_world``, ``Scene.surface_interaction``). They follow the numpy
-implementations operation by operation; tests/test_kernels_pt.py compares them lane by lane and
-whole images against a numpy reference loop. No random numbers are drawn here: callers pass
-uniforms drawn from the block's numpy ``Generator``.
+The same per-lane functions serve the batched helpers behind ``shade_nee``, ``sample_bsdf_world``,
+``eval_bsdf_world``, ``camera_rays`` and ``Scene.surface_interaction``. They follow the numpy
+implementations (``transport.bsdfs``, ``microfacet``, ``fresnel``, ``emitters``, ``rays``, ``camera``)
+operation by operation, so they agree to rounding: tests/test_bsdf_kernels.py (each BSDF, random
+inputs) and tests/test_kernels_pt.py (lane by lane, and whole path loops against the numpy loop kept
+in tests/pt_reference.py). No random numbers are drawn here: callers pass uniforms drawn from the
+block's numpy ``Generator``.
+
+Performance notes (numba 0.68):
+
+* Per-lane helpers that take arrays are ``inline="always"``, and the kernels that run them are
+  compiled without NRT (``_nrt=False``: they allocate nothing; thin Python wrappers allocate their
+  outputs). A non-inlined call with array arguments, or taking arrays out of a tuple inside a
+  per-lane function under NRT, costs reference-count updates and argument marshalling per array and
+  lane — measured 130 ns instead of 20–35 ns per emitter sample.
+* Python 3.11 compiles a call with more than 30 arguments as ``f(*args)``, which numba cannot
+  inline; helpers therefore take the packed tuples ``E`` / ``B`` where they would exceed that.
+* All kernels live in this one module on purpose: numba's on-disk cache is invalidated only by
+  changes to the file that defines a cached function, not by changes to the helpers it inlined from
+  elsewhere. Constants imported from ``transport.rays`` (``RAY_EPSILON``, ``SHADOW_EPSILON``) are
+  frozen into the cache too: after changing them, delete ``transport/__pycache__/kernels_pt.*.nb?``.
+* A cold compile of all kernels takes about a minute; :func:`transport.integrator.warm_up` does it
+  (or loads the cache) before block workers fork.
 """
 from __future__ import annotations
 
@@ -29,7 +49,6 @@ __all__ = ["KernelScene", "BSDFTable", "pack_bsdfs", "bsdf_eval_pdf", "bsdf_samp
            "k_eval_world", "k_emitter_sample", "k_camera_rays"]
 
 E_AREA, E_POINT, E_CONSTANT = 0, 1, 2
-_FAR_MAX = np.float32(1e36)          # transport.rays: far distances are capped at _MISS_T / 10
 
 
 
@@ -712,7 +731,6 @@ class KernelScene:
     def __init__(self, scene):
         from .emitters import AreaEmitter, ConstantEmitter, PointEmitter
 
-        V = np.asarray(scene.vertices64, np.float64)
         F = np.asarray(scene.faces, np.int64).reshape(-1, 3)
         v0, e1, e2 = scene._face_edges() if len(F) else (np.zeros((0, 3)),) * 3
         normals = scene.normals if scene.normals is not None else np.zeros((1, 3))
