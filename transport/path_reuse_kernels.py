@@ -388,6 +388,7 @@ def _gather_rows(x, rows, radius, start, cells, sx, sj_, h, mask, lo, hi, kc, ca
     ak = np.empty(kc)
     aj = np.empty(kc, np.int64)
     m = min(cap - 1, kc)
+    m_rec = len(rows)
     for r in range(r0, r1):
         i = rows[r]
         ri = radius[i]
@@ -406,15 +407,36 @@ def _gather_rows(x, rows, radius, start, cells, sx, sj_, h, mask, lo, hi, kc, ca
         full = False                      # the buffer holds kc records and bound is the kc-th distance²
         ring = 0
         while True:
+            if ring > 0 and (2 * ring + 1) ** 3 - (2 * ring - 1) ** 3 > m_rec:
+                # A ring of more cells than records (sparse records, huge radius): scan them all.
+                c = 0
+                full = False
+                bound = ri * ri
+                for s in range(m_rec):
+                    e0, e1, e2 = sx[s, 0] - xi0, sx[s, 1] - xi1, sx[s, 2] - xi2
+                    d2 = e0 * e0 + e1 * e1 + e2 * e2
+                    if d2 < bound or (full and d2 == bound):
+                        bd[c] = d2
+                        bj[c] = sj_[s]
+                        c += 1
+                        if c == B:
+                            _select(bd, bj, c, kc)
+                            c = kc
+                            full = True
+                            bound = bd[0]
+                            for p in range(1, kc):
+                                bound = max(bound, bd[p])
+                break
             for a in range(-ring, ring + 1):
                 gx = c0 + a
                 ex = max(0.0, gx * h - xi0, xi0 - (gx + 1) * h)
                 for b in range(-ring, ring + 1):
                     gy = c1 + b
                     ey = max(0.0, gy * h - xi1, xi1 - (gy + 1) * h)
-                    for g in range(-ring, ring + 1):
-                        if max(abs(a), abs(b), abs(g)) != ring:
-                            continue
+                    # the shell of the cube: every z where x or y is on its face, else the two faces
+                    side = abs(a) == ring or abs(b) == ring
+                    step = 1 if side else max(2 * ring, 1)
+                    for g in range(-ring, ring + 1, step):
                         gz = c2 + g
                         ez = max(0.0, gz * h - xi2, xi2 - (gz + 1) * h)
                         if ex * ex + ey * ey + ez * ez >= bound:
@@ -572,7 +594,7 @@ def _f_closed(kinds, albedo, b, nx, ny, nz, ix, iy, iz, ox, oy, oz):
 @kernel
 def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
                      z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, L_hat, cos_i, frame, wo_loc, kinds, albedo,
-                     itab, ftab, NUM, CIJ, LIVE, stamp, pk, pq, pb, poff):
+                     itab, ftab, NUM, CIJ, LIVE, pos, pk, pq, pb, poff):
     """Phase A for samples ``j0 ≤ j < j1``: numerators of all their uses, and the distinct
     techniques ``k`` some live use needs (``q_k(z_j)`` evaluated once each); returns the count.
 
@@ -656,15 +678,19 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t
             if LIVE[i, a] == 0:
                 continue
             c = CIJ[i, a]
+            p0 = poff[j - j0]
             for s in range(K):
                 k = idx[i, s]
-                if k < 0 or k == j or stamp[k] == j:
+                if k < 0 or k == j:
+                    continue
+                q = pos[k]                    # k already listed for j?
+                if q >= p0 and q < p and pk[q] == k:
                     continue
                 Dx, Dy, Dz = zx - x[k, 0], zy - x[k, 1], zz - x[k, 2]
                 b = Dx * mx + Dy * my + Dz * mz
                 if not b * c > 0:
                     continue
-                stamp[k] = j
+                pos[k] = p
                 dd = Dx * Dx + Dy * Dy + Dz * Dz
                 pk[p] = k
                 pb[p] = b
@@ -684,7 +710,7 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t
 
 @kernel
 def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, pdf_wi, wi, t, z_ng, NUM, CIJ, LIVE,
-                 stamp, pos, pk, pq, pb, poff):
+                 pos, pk, pq, pb, poff):
     """Phase C for samples ``j0 ≤ j < j1``: each live use's denominator over its own ``S_i`` from
     the shared technique terms; ``NUM[i, a]`` becomes the contribution. Returns
     ``(live pairs, zero denominators)``."""
@@ -692,8 +718,8 @@ def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, pdf_wi, wi, t, z_ng,
     pairs = 0
     zero = 0
     for j in range(j0, j1):
-        for p in range(poff[j - j0], poff[j - j0 + 1]):
-            stamp[pk[p]] = j
+        p0, p1 = poff[j - j0], poff[j - j0 + 1]
+        for p in range(p0, p1):
             pos[pk[p]] = p
         qd = pdf_wi[j] * abs(z_ng[j, 0] * wi[j, 0] + z_ng[j, 1] * wi[j, 1] + z_ng[j, 2] * wi[j, 2]) / t[j] ** 2
         for u in range(off[j], off[j + 1]):
@@ -710,10 +736,10 @@ def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, pdf_wi, wi, t, z_ng,
                     continue
                 if k == j:
                     v = qd
-                elif own_only[j] or stamp[k] != j:
-                    continue
                 else:
                     pp = pos[k]
+                    if own_only[j] or pp < p0 or pp >= p1 or pk[pp] != k:
+                        continue
                     v = pq[pp] if pb[pp] * c > 0 else 0.0
                     if s == 0:
                         q0 = v
@@ -798,7 +824,7 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
     """
     n, K = idx.shape
     C = _Ctx(rec, bsdf)
-    idx = np.ascontiguousarray(idx, np.int64)
+    idx = np.ascontiguousarray(idx, np.int32)
     own_only = np.ascontiguousarray(own_only, np.bool_)
     off, ui, ua = _uses(idx, np.ascontiguousarray(rows, np.int64), np.ascontiguousarray(okj0, np.bool_),
                         np.ascontiguousarray(okj, np.bool_), n)
@@ -806,33 +832,32 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
     CIJ = np.zeros((n, K))
     LIVE = np.zeros((n, K), np.int8)
     cnt = dict(smis_pairs=0, smis_pdf_evals=0, shadow_rays=0, smis_zero_denominator=0)
-    workers_scratch = {}
+    scratch = {}
 
-    def scratch():
+    def pos_array():
+        # One technique-position map per thread (entries are checked against the pair list, so
+        # stale values from earlier samples never match).
         import threading
         key = threading.get_ident()
-        s = workers_scratch.get(key)
-        if s is None:
-            s = workers_scratch[key] = (np.full(n, -1, np.int64), np.full(n, -1, np.int64), np.zeros(n, np.int64))
-        return s
+        if key not in scratch:
+            scratch[key] = np.zeros(n, np.int32)
+        return scratch[key]
 
     def phase_a(j0, j1):
-        stamp = scratch()[0]
         bound = (K - 1) * int(off[j1] - off[j0])
-        pk = np.empty(bound, np.int64)
+        pk = np.empty(bound, np.int32)
         pq = np.empty(bound)
         pb = np.empty(bound)
         poff = np.empty(j1 - j0 + 1, np.int64)
         m = _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi,
                              C.bsdf, C.z, C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L,
                              C.L_hat, C.cos_i, C.frame, C.wo_loc, C.kinds, C.albedo, C.itab, C.ftab,
-                             NUM, CIJ, LIVE, stamp, pk, pq, pb, poff)
+                             NUM, CIJ, LIVE, pos_array(), pk, pq, pb, poff)
         return pk[:m], pq[:m], pb[:m], poff
 
     def phase_c(j0, j1, pk, pq, pb, poff):
-        _, stamp, pos = scratch()
         return _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, C.pdf_wi, C.wi, C.t, C.z_ng, NUM, CIJ,
-                            LIVE, stamp, pos, pk, pq, pb, poff)
+                            LIVE, pos_array(), pk, pq, pb, poff)
 
     for b0 in range(0, n, block):
         b1 = min(n, b0 + block)
