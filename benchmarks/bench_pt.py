@@ -4,7 +4,7 @@ Measured in one run, on one machine, as ratios: samples per second of each rende
 resolution, max depth and number of cores), the share of our time spent inside Embree, and the peak
 memory of a 512×512 render (bounded wavefront blocks).
 
-    .venv/bin/python benchmarks/bench_pt.py [--scene scenes/pt/cbox_diffuse.xml] [--res 256] [--spp 16]
+    .venv/bin/python benchmarks/bench_pt.py [--scene scenes/pt/cbox_diffuse.xml] [--res 256] [--spp 32]
 
 The Embree share is measured where the blocks run (per block, in each forked worker or thread, returned
 in ``PathStats``): ``embree_seconds`` (wall time inside embreex calls) over ``block_seconds`` (wall
@@ -12,10 +12,24 @@ time of the blocks). It is also reported against the whole render (``embree_seco
 wall)``), which includes the scheduling gaps between blocks. CPU time is the blocks' thread CPU time;
 on a loaded machine wall time exceeds it.
 
-Measured 2026-12-14, 2-core VM shared with two other jobs (load average ≈ 2–3, so absolute rates are
-noisy; ratios were taken in one run), Cornell box 256², depth 8, 16 spp:
+Measured 2026-12-14 on the 2-core VM (Xeon, 2.6 GHz), shared with two other jobs (load average
+1.3–2.7 during the runs, so absolute rates vary by ±30 % from run to run; each ratio comes from one
+run), Cornell box 256², depth 8, 32 spp, 2 workers / 2 Dr.Jit threads:
 
-    (see the report of issue 3; numbers filled in below)
+    run  ours threads  ours processes  Mitsuba   ratio thr/proc  Embree share (block time) thr/proc
+    1    0.563 M/s     0.744 M/s       2.167 M/s  0.26 / 0.34     45 % / 58 %   (51 % of workers x wall)
+    2    0.870         0.763           1.816      0.48 / 0.42     52 % / 56 %   (47 %)
+    3    0.931         0.804           2.605      0.36 / 0.31     49 % / 48 %   (43 %)
+    512x512 @ 4 spp: peak numpy allocations 44 MiB, process max RSS 336 MiB.
+
+Single process (CMIS_WORKERS=1, blocks of 16384 paths, machine momentarily free, CPU/wall = 1.0):
+0.87–0.90 M paths/s, Embree 55 % of wall time. perf profile of that loop: Embree 47 % (+2.5 % in
+the embreex wrapper), compiled kernels 31 % (k_scatter 26 %: NEE ≈ 55 ns and diffuse BSDF sampling
+≈ 30 ns per lane), libm sincos 4.4 %, numpy's PCG64 uniforms 5.3 %, Python 5 %, other numpy 2.7 %.
+Before the kernels (numpy per-bounce work): 0.19 M paths/s per process, Embree 12–19 %, ratio 0.088.
+The 60 % Embree target is not reached: the remaining per-lane work (≈ 100 ns per scattering lane,
+exact Mitsuba/numpy arithmetic, division/sqrt latency bound) and the 7 uniforms per bounce cost
+about as much as Embree's ≈ 150 ns per closest-hit ray.
 """
 from __future__ import annotations
 
@@ -84,7 +98,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default=str(ROOT / "scenes/pt/cbox_diffuse.xml"))
     ap.add_argument("--res", type=int, default=256)
-    ap.add_argument("--spp", type=int, default=16)
+    ap.add_argument("--spp", type=int, default=32)
     ap.add_argument("--threads", type=int, default=2, help="cores: our workers and Mitsuba's threads")
     ap.add_argument("--skip-memory", action="store_true")
     args = ap.parse_args(argv)

@@ -198,6 +198,7 @@ def test_camera_rays_match_numpy(scenes):
 
 def test_render_block_stats(scenes):
     sc = scenes["cbox_diffuse"]
-    pixels, L, st = I._render_block(sc, np.arange(512), RES * RES, np.random.SeedSequence(1))
+    I.warm_up(sc)
+    start, L, st = I._render_block(sc, 0, 512, RES * RES, np.random.SeedSequence(1))
     assert np.isfinite(L).all() and st.rays >= 512
     assert 0 < st.embree_seconds <= st.block_seconds and st.cpu_seconds > 0

@@ -270,17 +270,18 @@ def warm_up(scene):
     _WARM.set()
 
 
-def _render_block(scene, items, n_pix, seed_seq):
-    """Trace one path per work item; item ``i`` belongs to pixel ``i % n_pix``."""
+def _render_block(scene, start, count, n_pix, seed_seq):
+    """Trace one path per work item ``start .. start + count - 1``; item ``i`` belongs to pixel
+    ``i % n_pix``. Returns ``(start, L, stats)`` (the items are implied, so nothing large is sent)."""
     t0, c0 = time.perf_counter(), time.thread_time()
     rng = np.random.default_rng(seed_seq)
     stats = PathStats()
-    pixels = items % n_pix
+    pixels = np.arange(start, start + count) % n_pix
     o, d, tmax = camera_rays(scene, pixels, rng)
     L = trace_paths(scene, o, d, rng, tmax=tmax, stats=stats)
     stats.block_seconds = time.perf_counter() - t0
     stats.cpu_seconds = time.thread_time() - c0
-    return pixels, L, stats
+    return start, L, stats
 
 
 def render_pt_pass(scene, seed_seq: np.random.SeedSequence, spp: int = 1, *, workers: int | None = None,
@@ -298,12 +299,17 @@ def render_pt_pass(scene, seed_seq: np.random.SeedSequence, spp: int = 1, *, wor
     children = seed_seq.spawn(len(starts))
     warm_up(scene)  # tables and compiled kernels exist before workers fork
     results = run_blocks(scene, _render_block,
-                         [(np.arange(a, min(a + BLOCK_PIXELS, n_items)), n_pix, ss)
-                          for a, ss in zip(starts, children)], workers=workers, mode=mode)
+                         [(a, min(BLOCK_PIXELS, n_items - a), n_pix, ss) for a, ss in zip(starts, children)],
+                         workers=workers, mode=mode)
     img = np.zeros((3, n_pix))
     stats = PathStats()
-    for pixels, L, st in results:
-        for c in range(3):
-            img[c] += np.bincount(pixels, weights=L[:, c], minlength=n_pix)
+    for start, L, st in results:
+        p0, count = start % n_pix, len(L)
+        if p0 + count <= n_pix:           # one sample per pixel of a contiguous range (the usual case)
+            img[:, p0:p0 + count] += L.T
+        else:
+            pixels = np.arange(start, start + count) % n_pix
+            for c in range(3):
+                img[c] += np.bincount(pixels, weights=L[:, c], minlength=n_pix)
         stats.add(st)
     return (img.T / spp).reshape(H, W, 3), stats
