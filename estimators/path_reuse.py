@@ -62,7 +62,9 @@ direction and distance are used for the generating prefix's own term).
 Variants
 --------
 * ``exact`` (``smis_exact``, unbiased): shadow rays for ``V(x_i, z_j)`` and every ``V(x_k, z_j)``
-  (``k ≠ j``), true BSDF at ``z_j``. Cost: ``|S_i|² − |S_i|`` shadow rays per query.
+  (``k ≠ j``), true BSDF at ``z_j``. ``V(x_k, z_j)`` does not depend on the query, so the compiled
+  path traces each distinct ``(k, j)`` once for all queries that reuse ``j`` (about a third to a
+  fifth of the ``|S_i|² − |S_i|`` rays per query of a per-query evaluation; same estimator).
 * ``practical`` (``smis_practical``, biased, labelled so): visibility assumed (``V ≡ 1``) and the
   suffix's BSDF value reused (``R_j = L̂_j``), the paper's speed-ups (notes §4.3).
 
@@ -166,14 +168,20 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
         world space, ``w_in`` towards the viewer and ``w_out`` towards the light (Mitsuba's
         ``wi``/``wo``), and ``pdf_local(bsdf_id, wi_local, wo_local) -> (m,)`` for one BSDF in its
         local shading frame (``z`` = shading normal; frames from ``transport.sampling.build_frame``).
+        An adapter with a ``kernel_table`` (``SceneBSDF`` of a scene whose materials the kernels
+        know, ``transport.path_reuse_kernels.bsdf_table``) runs the compiled path
+        (``path_reuse_kernels.smis_ball``: per sample ``j``, every distinct technique term and
+        shadow ray once, on both cores); otherwise the numpy code below (the test reference).
     exact : bool
         True: shadow rays and the true BSDF at ``z_j`` (unbiased); False: the practical variant.
-    occluded : callable, optional
-        ``occluded(p, ng_p, q, ng_q) -> bool (m,)``; required when ``exact``.
+    occluded : Tracer or callable, optional
+        A ``transport.rays.Tracer`` or ``occluded(p, ng_p, q, ng_q) -> bool (m,)``; required when
+        ``exact``.
     chunk : int
-        Upper bound on the ``pairs × K`` elements handled at once (bounds memory).
+        Upper bound on the ``pairs × K`` elements the numpy path handles at once (bounds memory).
     counters : dict, optional
-        Adds ``smis_pairs``, ``smis_pdf_evals``, ``shadow_rays``, ``smis_zero_denominator``.
+        Adds ``smis_pairs``, ``smis_pdf_evals``, ``shadow_rays``, ``smis_zero_denominator`` (the
+        compiled path counts distinct pdf evaluations and shadow rays).
 
     Returns
     -------
@@ -325,6 +333,7 @@ def smis_indirect_groups(rec: ReuseVertices, M: np.ndarray, bsdf, *, exact: bool
 
     Suffixes that can only be used by their own pixel (delta continuation at ``x_j``, or, exact,
     a delta BSDF at ``z_j``) contribute the path tracer's own term to their own pixel only.
+    With a ``kernel_table`` adapter the groups run compiled (``path_reuse_kernels.smis_groups``).
 
     Parameters
     ----------
@@ -450,7 +459,8 @@ class SMISPathReuse(PathReuseRenderer):
     radius_px, radius_alpha, max_neighbours, candidates
         See :class:`transport.path_reuse_pass.PathReuseRenderer` (defaults 6 px, α = 0.25, 16).
     chunk : int, default 2**19
-        Pair × neighbour elements handled at once (memory bound of the n² pdf evaluations).
+        Pair × neighbour elements handled at once by the numpy path (memory bound of its n² pdf
+        evaluations; the compiled path works per sample and needs ``O(n K)`` memory).
 
     neighbourhood : {"ball", "groups"}, default "ball"
         Per-query random subsets of the ball (eq. 17 as in the paper) or shared groups of a
