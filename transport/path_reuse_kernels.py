@@ -828,8 +828,8 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
     own_only = np.ascontiguousarray(own_only, np.bool_)
     off, ui, ua = _uses(idx, np.ascontiguousarray(rows, np.int64), np.ascontiguousarray(okj0, np.bool_),
                         np.ascontiguousarray(okj, np.bool_), n)
-    NUM = np.zeros((n, K, 3))
-    CIJ = np.zeros((n, K))
+    NUM = np.empty((n, K, 3))                  # written for the uses of the CSR only (see LIVE)
+    CIJ = np.empty((n, K))
     LIVE = np.zeros((n, K), np.int8)
     cnt = dict(smis_pairs=0, smis_pdf_evals=0, shadow_rays=0, smis_zero_denominator=0)
     scratch = {}
@@ -877,7 +877,20 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
         for pairs, zero in res2:
             cnt["smis_pairs"] += int(pairs)
             cnt["smis_zero_denominator"] += int(zero)
-    return NUM.sum(axis=1), cnt
+    L = np.zeros((n, 3))
+    run_threads(_sum_live, [(NUM, LIVE, L, a, b) for a, b in _spans(n, _parts(n, 8192))])
+    return L, cnt
+
+
+@kernel
+def _sum_live(NUM, LIVE, L, r0, r1):
+    """``L[i] = Σ_a NUM[i, a]`` over the live uses, slot order."""
+    for i in range(r0, r1):
+        for a in range(NUM.shape[1]):
+            if LIVE[i, a] == 1:
+                L[i, 0] += NUM[i, a, 0]
+                L[i, 1] += NUM[i, a, 1]
+                L[i, 2] += NUM[i, a, 2]
 
 
 # =============================================================================================
