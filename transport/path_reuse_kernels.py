@@ -174,7 +174,7 @@ def _fresnel_conductor(c, eta, k):
     return 0.5 * (r_s + r_p)
 
 
-@kernel
+@kernel(inline="always")
 def _eval_local_one(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f):
     """``(f·cos θo rgb, pdf)`` of a one-sided row (diffuse / roughconductor / none), local frame."""
     ty = itab[b, 0]
@@ -210,7 +210,7 @@ def _eval_local_one(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f):
             s * (ftab[b, 13] * _fresnel_conductor(wih, ftab[b, 7], ftab[b, 10])), pdf)
 
 
-@kernel
+@kernel(inline="always")
 def _eval_local(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f):
     """:func:`_eval_local_one` with ``twosided`` rows resolved (back side: z flipped)."""
     if itab[b, 0] == 3:
@@ -222,7 +222,7 @@ def _eval_local(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f):
     return _eval_local_one(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f)
 
 
-@kernel
+@kernel(inline="always")
 def _eval_world(itab, ftab, b, fr, nx, ny, nz, ix, iy, iz, ox, oy, oz):
     """``eval_bsdf_world`` for one lane: frame ``fr`` = (s, t) of the normal ``n``."""
     sx, sy, sz, tx, ty, tz = fr
@@ -232,7 +232,7 @@ def _eval_world(itab, ftab, b, fr, nx, ny, nz, ix, iy, iz, ox, oy, oz):
                        True)
 
 
-@kernel
+@kernel(inline="always")
 def _eval_x(itab, ftab, kinds, albedo, b, ns, frame, i, ix, iy, iz, ox, oy, oz):
     """``SceneBSDF.eval_pdf`` for record ``i``'s BSDF ``b`` (cosine-only kinds in closed form)."""
     nx, ny, nz = ns[i, 0], ns[i, 1], ns[i, 2]
@@ -249,7 +249,7 @@ def _eval_x(itab, ftab, kinds, albedo, b, ns, frame, i, ix, iy, iz, ox, oy, oz):
     return _eval_world(itab, ftab, b, fr, nx, ny, nz, ix, iy, iz, ox, oy, oz)
 
 
-@kernel
+@kernel(inline="always")
 def _suffix_R(itab, ftab, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j, wx, wy, wz):
     """``suffix_radiance`` of suffix ``j`` for the incoming direction ``w`` with
     ``SceneBSDF.eval_pdf`` (caller checks ``z_hit & ~z_delta``)."""
@@ -287,7 +287,7 @@ def _q_closed(kinds, bsdf, ns, cos_i, k, Dx, Dy, Dz, d2, bn):
     return v * bn * (1.0 / (math.pi * dd ** 2))
 
 
-@kernel
+@kernel(inline="always")
 def _q_general(itab, ftab, bsdf, frame, wo_loc, k, Dx, Dy, Dz, d2, bn):
     """The same term for any BSDF: its pdf in ``x_k``'s local frame."""
     if not d2 > 0:
@@ -342,7 +342,7 @@ def _grid_build(x, rows, h, mask):
     return cnt, sc, sx, sj
 
 
-@kernel
+@kernel(inline="always")
 def _select(bd, bj, c, kc):
     """Move the ``kc`` smallest ``(bd, bj)`` (ties by ``bj``) of ``bd[:c]`` to the front, in place
     (quickselect, median-of-three pivot)."""
@@ -377,16 +377,13 @@ def _select(bd, bj, c, kc):
             break
 
 
-@kernel
+@kernel(_nrt=False)
 def _gather_rows(x, rows, radius, start, cells, sx, sj_, h, mask, lo, hi, kc, cap, keys, key, use_key, nrm,
-                 min_cos, use_nrm, out, r0, r1):
+                 min_cos, use_nrm, out, bd, bj, ak, aj, r0, r1):
     """Queries ``rows[r0:r1]``: the ``kc`` nearest records within ``r_i`` (self included, as a
-    k-nearest query does), ranked by distance; masked; the ``cap − 1`` smallest random keys."""
-    B = 4 * kc + 64
-    bd = np.empty(B)
-    bj = np.empty(B, np.int64)
-    ak = np.empty(kc)
-    aj = np.empty(kc, np.int64)
+    k-nearest query does), ranked by distance; masked; the ``cap − 1`` smallest random keys.
+    ``bd``, ``bj`` (``4 kc + 64``) and ``ak``, ``aj`` (``kc``) are the caller's scratch."""
+    B = len(bd)
     m = min(cap - 1, kc)
     m_rec = len(rows)
     for r in range(r0, r1):
@@ -501,7 +498,7 @@ def _gather_rows(x, rows, radius, start, cells, sx, sj_, h, mask, lo, hi, kc, ca
             out[i, 1 + p] = aj[p]
 
 
-@kernel
+@kernel(inline="always")
 def _isort(v, w, c):
     """Insertion sort of ``v[:c]`` (ties by ``w``), ``w`` moved along."""
     for p in range(1, c):
@@ -540,7 +537,9 @@ def gather_ball(x, rows, radius, *, cap, kc, keys, key=None, normals=None, min_c
     keys = np.ascontiguousarray(keys, np.float64)
     args = (x, rows, radius, start, cells, sx, sj, h, T - 1, lo, hi, kc, cap, keys, kk, key is not None, nn,
             float(min_cos), normals is not None, out)
-    run_threads(_gather_rows, [args + s for s in _spans(len(rows), _parts(len(rows)))])
+    scratch = lambda: (np.empty(4 * kc + 64), np.empty(4 * kc + 64, np.int64), np.empty(kc),  # noqa: E731
+                       np.empty(kc, np.int64))
+    run_threads(_gather_rows, [args + scratch() + s for s in _spans(len(rows), _parts(len(rows)))])
     return out
 
 
@@ -591,7 +590,7 @@ def _f_closed(kinds, albedo, b, nx, ny, nz, ix, iy, iz, ox, oy, oz):
     return albedo[b, 0] * p, albedo[b, 1] * p, albedo[b, 2] * p, True
 
 
-@kernel
+@kernel(_nrt=False)
 def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
                      z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, L_hat, cos_i, frame, wo_loc, kinds, albedo,
                      itab, ftab, NUM, CIJ, LIVE, pos, pk, pq, pb, poff):
@@ -708,7 +707,7 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t
     return p
 
 
-@kernel
+@kernel(_nrt=False)
 def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, pdf_wi, wi, t, z_ng, NUM, CIJ, LIVE,
                  pos, pk, pq, pb, poff):
     """Phase C for samples ``j0 ≤ j < j1``: each live use's denominator over its own ``S_i`` from
@@ -882,7 +881,7 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
     return L, cnt
 
 
-@kernel
+@kernel(_nrt=False)
 def _sum_live(NUM, LIVE, L, r0, r1):
     """``L[i] = Σ_a NUM[i, a]`` over the live uses, slot order."""
     for i in range(r0, r1):
@@ -897,7 +896,7 @@ def _sum_live(NUM, LIVE, L, r0, r1):
 # SMIS over shared groups
 # =============================================================================================
 
-@kernel
+@kernel(_nrt=False)
 def _groups_den(g0, g1, M, shared, x, ns, wi, t, bsdf, z, z_ng, pdf_wi, cos_i, frame, wo_loc, kinds, itab, ftab,
                 Q, QD, BD):
     """Technique terms of groups ``g0 ≤ g < g1``: ``Q[g, c, a]`` for technique ``M[g, c]`` and
@@ -938,18 +937,16 @@ def _groups_den(g0, g1, M, shared, x, ns, wi, t, bsdf, z, z_ng, pdf_wi, cos_i, f
     return evals
 
 
-@kernel
+@kernel(_nrt=False)
 def _groups_num(g0, g1, M, shared, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng, z_bsdf, z_ns, nee_wo, nee_w,
-                cont_wo, cont_L, L_hat, frame, kinds, albedo, itab, ftab, Q, QD, BD, out):
+                cont_wo, cont_L, L_hat, frame, kinds, albedo, itab, ftab, Q, QD, BD, out, den_, pend):
     """Numerators of groups ``g0 ≤ g < g1`` over the shared denominators; adds into ``out``.
     Returns ``(pairs, zero denominators)``. Pairs whose BSDFs have no closed form are done in a
     loop of their own (the hot loop stays small)."""
     K = M.shape[1]
     pairs = 0
     zero = 0
-    den_ = np.zeros((g1 - g0, K))
-    pend = np.empty(((g1 - g0) * K * K, 3), np.int64)
-    npend = 0
+    npend = 0         # den_ (g1 − g0, K) and pend ((g1 − g0) K², 3): the caller's scratch
     for g in range(g0, g1):
         for a in range(K):
             j = M[g, a]
@@ -1032,7 +1029,7 @@ def _groups_num(g0, g1, M, shared, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
     return pairs, zero
 
 
-@kernel
+@kernel(_nrt=False)
 def _mask_rows(idx, key, use_key, nrm, min_cos, use_nrm):
     """``NeighbourMask`` on a neighbour table in place (columns 1..: −1 where rejected)."""
     n, K = idx.shape
@@ -1053,7 +1050,7 @@ def mask_rows(idx, *, key=None, normals=None, min_cos=-np.inf):
     _mask_rows(idx, kk, key is not None, nn, float(min_cos), normals is not None)
 
 
-@kernel
+@kernel(_nrt=False)
 def _neighbour_mean(c, idx, out):
     n, K = idx.shape
     for i in range(n):
@@ -1106,7 +1103,8 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
         res = run_threads(
             lambda g0, g1: _groups_num(g0, g1, Mb, shared, exact, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi, C.bsdf, C.z,
                                        C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L, C.L_hat,
-                                       C.frame, C.kinds, C.albedo, C.itab, C.ftab, Q, QD, BD, out), spans)
+                                       C.frame, C.kinds, C.albedo, C.itab, C.ftab, Q, QD, BD, out,
+                                       np.zeros((g1 - g0, K)), np.empty(((g1 - g0) * K * K, 3), np.int64)), spans)
         for pairs, zero in res:
             cnt["smis_pairs"] += int(pairs)
             cnt["smis_zero_denominator"] += int(zero)
