@@ -659,3 +659,23 @@ def test24_compiled_mask_and_mean():
     ok = masked >= 0
     ref = (c[np.where(ok, masked, 0)] * ok[..., None]).sum(1) / ok.sum(1)[:, None]
     np.testing.assert_allclose(neighbour_mean(c, masked), ref, rtol=1e-14)
+
+
+def test25_compiled_pass2_independent_of_threads(monkeypatch):
+    """The same image bits with 1, 2 or 3 threads (96²: the kernels' spans and schedule differ)."""
+    from baselines.path_space_filtering import PathSpaceFiltering
+    from estimators.path_reuse import SMISExact, SMISPractical
+    from transport.path_reuse_pass import trace_reuse_pass
+    sc = load("pr_glossy", 96)
+    rec, _ = trace_reuse_pass(sc, np.random.SeedSequence(25))
+    ms = [SMISExact(), SMISPractical(max_neighbours=32), SMISExact(neighbourhood="groups"), PathSpaceFiltering()]
+    states = [m.prepare(sc, 0, PassTimer()) for m in ms]
+    out = {}
+    for w in ("1", "2", "3"):
+        monkeypatch.setenv("CMIS_WORKERS", w)
+        out[w] = [m.image_from_records(sc, s, rec, 0, np.random.default_rng(3), defaultdict(float), PassTimer())
+                  for m, s in zip(ms, states)]
+    for w in ("2", "3"):
+        for a, b in zip(out["1"], out[w]):
+            assert np.array_equal(a, b)
+    assert all(np.all(np.isfinite(a)) for a in out["1"])
