@@ -473,7 +473,7 @@ def _gather_rows(x, rows, radius, start, cells, sx, sj_, h, mask, lo, hi, kc, ca
             _select(bd, bj, c, kc)
             c = kc
         # The masked ones among the c nearest take the random key of their distance rank (ties by
-        # record index), keys[r, rank]; then the m smallest keys, in key order.
+        # record index), keys[r, rank]; then the m smallest keys (in no particular order).
         na = 0
         for p in range(c):
             j = bj[p]
@@ -493,21 +493,8 @@ def _gather_rows(x, rows, radius, start, cells, sx, sj_, h, mask, lo, hi, kc, ca
         if na > m:
             _select(ak, aj, na, m)
             na = m
-        _isort(ak, aj, na)
         for p in range(na):
             out[i, 1 + p] = aj[p]
-
-
-@kernel(inline="always")
-def _isort(v, w, c):
-    """Insertion sort of ``v[:c]`` (ties by ``w``), ``w`` moved along."""
-    for p in range(1, c):
-        dv, jv = v[p], w[p]
-        q = p - 1
-        while q >= 0 and (v[q] > dv or (v[q] == dv and w[q] > jv)):
-            v[q + 1], w[q + 1] = v[q], w[q]
-            q -= 1
-        v[q + 1], w[q + 1] = dv, jv
 
 
 def gather_ball(x, rows, radius, *, cap, kc, keys, key=None, normals=None, min_cos=-np.inf):

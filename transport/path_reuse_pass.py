@@ -247,8 +247,8 @@ def gather_neighbours(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, c
 
     Returns
     -------
-    idx : (n, cap) int64, ``−1`` for empty slots; ``idx[i, 0] == i`` for valid ``i``; the others in
-    increasing order of their random keys.
+    idx : (n, cap) int64, ``−1`` for empty slots; ``idx[i, 0] == i`` for valid ``i``; the others (a random
+    subset) in no particular order.
     """
     from .path_reuse_kernels import gather_ball
     if cap < 1:
