@@ -11,7 +11,7 @@ PYTEST_ARGS ?=
 
 .PHONY: bench test setup llvm clean-cache
 
-setup: $(VENV)/.installed $(VENV)/.llvm-checked
+setup: $(VENV)/.installed $(VENV)/.llvm-checked $(VENV)/.kernels-compiled
 
 $(VENV)/bin/python:
 	@echo "[setup] creating virtual environment $(VENV)"
@@ -30,6 +30,15 @@ $(VENV)/.llvm-checked: $(VENV)/.installed
 	@touch $@
 
 llvm: $(VENV)/.llvm-checked
+
+# Compile every numba kernel once (about a minute on a cold cache; numba keeps the machine code in
+# __pycache__), so test and sweep worker processes load it instead of each compiling it. numba
+# itself recompiles a kernel whose defining file changed; the stamp only skips this warm-up.
+KERNEL_SOURCES := $(wildcard transport/*.py estimators/*.py baselines/*.py)
+$(VENV)/.kernels-compiled: $(VENV)/.installed $(KERNEL_SOURCES)
+	@echo "[setup] compiling the numba kernels (cached after the first time)"
+	$(PY) -m harness.cli compile --quiet
+	@touch $@
 
 bench: setup
 	@echo "[bench] running the '$(PROFILE)' benchmark sweep into results/"

@@ -7,6 +7,7 @@ Verbs::
     cmis-bench sweep                run every missing job of a profile into the results store
     cmis-bench report               write results/ from the store
     cmis-bench bench                the Fig. 2 study + refs + sweep + report (what `make bench` runs)
+    cmis-bench compile              compile (or load from numba's disk cache) every compiled kernel
 
 Errors in the user's request (unknown scene or method, a method that does not apply to a scene, a
 malformed manifest) print one line and exit with status 2.
@@ -110,6 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--results", type=Path, default=REPO / "results",
                    help="output directory (default: %(default)s)")
     p.add_argument("--no-fig2", action="store_true", help="skip the Fig. 2 study")
+    p = sub.add_parser("compile", help="compile every numba kernel once (make's set-up runs it)")
+    _add_common(p, run=False)
     return ap
 
 
@@ -237,6 +240,37 @@ def cmd_report(args, deps) -> int:
     return 0
 
 
+COMPILE_RESOLUTION = 8  # pixels per side of the throw-away renders that trigger compilation
+
+
+def cmd_compile(args, deps) -> int:
+    """Render one tiny pass of every (scene, method) of the profile, untimed and discarded.
+
+    numba compiles a kernel for the argument types it is first called with and caches the machine
+    code on disk (``__pycache__``). Running the real methods on the real scenes, only smaller,
+    compiles exactly the specialisations a sweep uses, once, before any timed or parallel work:
+    otherwise every fresh worker process on a cold cache would compile the same kernels (about a
+    minute each) inside its first job.
+    """
+    from .runner import one_pass_budget
+    t0 = time.perf_counter()
+    plan = _plan(args, deps)
+    seen = set()
+    for job in plan.jobs:
+        params = {**job.params, "width": COMPILE_RESOLUTION, "height": COMPILE_RESOLUTION}
+        key = (job.scene_file, tuple(sorted(params.items())), job.method,
+               tuple(sorted(job.method_options.items())))
+        if key in seen:
+            continue
+        seen.add(key)
+        scene = deps.load_scene(job.scene_file, params)
+        renderer = deps.get_method(job.method).make(**job.method_options)
+        renderer.render(scene, one_pass_budget(renderer), seed=0)
+    log.info("kernels compiled or loaded for %d scene x method pairs in %.0f s", len(seen),
+             time.perf_counter() - t0)
+    return 0
+
+
 def cmd_bench(args, deps) -> int:
     t0 = time.perf_counter()
     args._t0 = time.monotonic()
@@ -251,6 +285,7 @@ def cmd_bench(args, deps) -> int:
                 fig2.run_fig2(args.results / "fig2")
             except Exception as e:  # noqa: BLE001 - the sweep still runs
                 log.error("Fig. 2 study failed: %s: %s", type(e).__name__, e)
+    cmd_compile(args, deps)  # before any worker process or timed job
     log.info("references + sweep of profile %r", args.profile)
     cmd_sweep(args, deps)  # the sweep renders missing references first
     args.no_figures = False
@@ -260,7 +295,7 @@ def cmd_bench(args, deps) -> int:
 
 
 COMMANDS = {"list": cmd_list, "refs": cmd_refs, "sweep": cmd_sweep, "report": cmd_report,
-            "bench": cmd_bench}
+            "bench": cmd_bench, "compile": cmd_compile}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -366,13 +366,17 @@ _WARMED: set = set()
 def _warm_up(renderer, scene, job: Job) -> None:
     """Before a process's first equal-time render of a scene × method, render one untimed pass,
     so lazy imports, allocations and thread-pool start-up do not eat into the timed budget."""
-    from transport.result import Budget
     key = (job.scene_file, stable_hash(job.params), job.method, job.method_hash)
     if key in _WARMED:
         return
-    renderer.render(scene, Budget(samples=max(1, int(getattr(renderer, "samples_per_pass", 1)))),
-                    seed=job.seed ^ 0x5EED)
+    renderer.render(scene, one_pass_budget(renderer), seed=job.seed ^ 0x5EED)
     _WARMED.add(key)
+
+
+def one_pass_budget(renderer):
+    """The smallest budget a renderer accepts: one pass of its ``samples_per_pass``."""
+    from transport.result import Budget
+    return Budget(samples=max(1, int(getattr(renderer, "samples_per_pass", 1))))
 
 
 def run_job(job: Job, deps: Deps = Deps()) -> tuple[dict, np.ndarray | None]:

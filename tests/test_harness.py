@@ -397,3 +397,33 @@ def test18_missing_reference_fails_its_jobs_only(world):
     assert c["error"].str.contains("the reference of scene 'c' is not available").all()
     assert c["samples"].isna().all()  # not rendered
     assert (df[df["scene"] != "c"]["status"] == "ok").all()
+
+
+def test31_compile_renders_each_scene_method_pair_once_tiny(world, monkeypatch):
+    """`cmis-bench compile` (make's set-up) runs one untimed pass of every scene × method pair of
+    the profile at COMPILE_RESOLUTION² — once per pair however many budgets and seeds it has."""
+    sd = D.write_world(world, methods=["dummy", "dummy_better"], samples=(2, 4), seconds=(0.05,))
+    n = cli.COMPILE_RESOLUTION
+    renders = []
+
+    def get_method(name):
+        spec = D.get_method(name)
+
+        def factory(**opts):
+            r = spec.factory(**opts)
+            inner = r.render
+
+            def render(scene, budget, seed):
+                renders.append((name, Path(scene.path).name, scene.width, scene.height,
+                                budget.samples))
+                return inner(scene, budget, seed)
+            r.render = render
+            return r
+        return replace(spec, factory=factory)
+
+    monkeypatch.setattr(D, "DEPS", replace(D.DEPS, get_method=get_method))
+    rc = cli.main(["compile", "--scenes-dir", str(sd), "--store", str(world / "store"),
+                   "--deps", "harness_dummy:DEPS", "-q"])
+    assert rc == 0
+    assert sorted(renders) == sorted((m, f, n, n, 1) for m in ("dummy", "dummy_better")
+                                     for f in ("a.json", "b.json"))
