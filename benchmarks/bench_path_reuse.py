@@ -7,7 +7,28 @@ pass 1. Usage::
                                                     [--json results/path_reuse/pass_cost.json]
 
 Prints, per method and neighbour cap, the median seconds of pass 1 and of pass 2 over ``reps``
-passes and their ratio. Timings are wall-clock on this machine (note its load).
+passes and their ratio, wall clock and CPU (this process, its threads and pass 1's forked block
+workers). Timings depend on this machine and its load: compare ratios from one run.
+
+Measured 2026-12-14 (2 cores shared with two other jobs, load average 2.3–2.7, so both passes
+got about 1–1.5 cores), ``--reps 3``, after the compiled pass 1 (``transport.kernels_pt``) and
+the compiled pass 2 (``transport.path_reuse_kernels``); ratio = pass 2 / pass 1, wall (CPU):
+
+    pr_cbox 256²: pass 1 0.275 s wall, 0.30 s CPU       pr_glossy 256²: pass 1 0.186 s, 0.30 s CPU
+    method          K=16         K=32                   K=16         K=32
+    psf             0.70 (0.70)  0.85 (0.77)            0.69 (0.70)  0.94 (0.83)
+    smis_practical  1.40 (1.37)  2.39 (2.63)            1.61 (1.70)  3.14 (3.13)
+    smis_exact      2.66 (2.53)  4.66 (4.40)            3.01 (2.87)  7.22 (7.07)
+    practical/grp   0.25 (0.23)  0.35 (0.33)            0.47 (0.37)  0.67 (0.57)
+    exact/grp       0.56 (0.53)  1.04 (1.07)            1.12 (0.93)  1.86 (1.60)
+    psf/groups      0.14 (0.13)  0.18 (0.20)            0.28 (0.17)  0.40 (0.23)
+
+Before this work (same day, numpy pass 1 of 0.34 s and numpy/cKDTree pass 2, 1 pass, pr_cbox):
+psf 4.2/5.8, smis_practical 7.4/23.1, smis_exact 17.5/54.2, practical/groups 1.4/2.1,
+exact/groups 2.6/4.2, psf/groups 0.54/1.0 (K=16/32). Per pixel the exact ball variant now traces
+47 (K=16) / 78 (K=32) shadow rays instead of 139/536: each distinct (technique k, sample j) pair
+once for all queries reusing j. What remains in the ball variants is inherent O(K²) work per
+pixel (the denominators of every (i, j) over S_i) plus the kNN gather (kc = 3K candidates).
 """
 from __future__ import annotations
 
