@@ -1,16 +1,40 @@
 """The numpy path tracer that ``transport.integrator``'s compiled kernels replaced (issue 3), kept
 as the reference the kernels are tested against (tests/test_kernels_pt.py): same formulas, same
-random-number use, whole-array numpy operations on the numpy BSDFs (``transport.bsdfs``) and
-emitters (``transport.emitters.EmitterSet``)."""
+random numbers, whole-array numpy operations on the numpy BSDFs (``transport.bsdfs``) and
+emitters (``transport.emitters.EmitterSet``).
+
+The random numbers: the kernels' counter-based per-lane generator (``transport.kernels_pt.lane_key``
+/ ``uniform1``) written again in numpy (:func:`lane_uniforms`), with the stream seed drawn from the
+caller's ``Generator`` the same way (``transport.integrator.draw_seed``). Shadow rays towards points
+are Mitsuba's unnormalised segments (``spawn_ray_to``), as in the kernels."""
 from __future__ import annotations
 
 from types import SimpleNamespace
 
 import numpy as np
 
-from transport.rays import spawn_offset
+from transport.rays import SHADOW_EPSILON, spawn_offset
 from transport.sampling import build_frame, max3, power_heuristic, to_local, to_world
 from transport.scene import SurfaceInteraction
+
+
+_GAMMA = np.uint64(0x9E3779B97F4A7C15)
+
+
+def lane_uniforms(seed, lanes, depth, dims) -> np.ndarray:
+    """``(len(lanes), len(dims))`` uniforms: SplitMix64 output number ``lane·2^24 + depth·2^4 + dim``
+    after ``seed`` (numpy uint64 arithmetic wraps modulo 2^64 in arrays)."""
+    lanes = np.asarray(lanes, np.uint64)
+    idx = ((lanes << np.uint64(24)) | np.uint64((int(depth) & 0xFFFFF) << 4))[:, None] + np.asarray(dims, np.uint64)
+    z = np.uint64(seed) + idx * _GAMMA
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    z = z ^ (z >> np.uint64(31))
+    return (z >> np.uint64(11)).astype(np.float64) * 2.0 ** -53
+
+
+def draw_seed(rng):
+    return rng.integers(0, 2 ** 64, dtype=np.uint64, endpoint=False)
 
 
 def surface_interaction(self, hit):
@@ -115,7 +139,8 @@ def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = Tr
             nq = ds.nq[live_idx][finite]
             has_n = (nq[:, 0] != 0) | (nq[:, 1] != 0) | (nq[:, 2] != 0)
             q = np.where(has_n[:, None], spawn_offset(q, np.where(has_n[:, None], nq, 1.0), -wil[finite]), q)
-            occl[finite] = scene.tracer.occluded_between(pl[finite], ngl[finite], q, None)
+            of = spawn_offset(pl[finite], ngl[finite], q - pl[finite])
+            occl[finite] = scene.tracer.occluded(of, q - of, 1.0 - SHADOW_EPSILON)
         if (~finite).any():
             occl[~finite] = scene.tracer.occluded(o[~finite], wil[~finite], np.inf)
         contrib[live_idx[occl]] = 0.0
@@ -177,6 +202,7 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
     hide_emitters = integ.hide_emitters if hide_emitters is None else hide_emitters
     if max_depth < 0:
         max_depth = np.iinfo(np.int32).max
+    seed = draw_seed(rng)
     stats = stats if stats is not None else SimpleNamespace(rays=0, invalid=0)
     n = len(o)
     L = np.zeros((n, 3))
@@ -227,7 +253,7 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
         lane, beta, eta = lane[k], beta[k], eta[k]
         p, ng, ns, bsdf_ids = si.p[k], si.ng[k], si.ns[k], si.bsdf[k]
         wi_w = -d[k]
-        u = rng.random((len(k), 7))
+        u = lane_uniforms(seed, lane, depth + 1, range(7))
 
         # ----- Emitter sampling -----
         frame = build_frame(ns)

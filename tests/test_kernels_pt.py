@@ -202,3 +202,82 @@ def test_render_block_stats(scenes):
     start, L, st = I._render_block(sc, 0, 512, RES * RES, np.random.SeedSequence(1))
     assert np.isfinite(L).all() and st.rays >= 512
     assert 0 < st.embree_seconds <= st.block_seconds and st.cpu_seconds > 0
+
+
+# ----- The kernels' per-lane generator (transport.kernels_pt.lane_key / uniform1) -----
+
+from scipy import stats  # noqa: E402
+
+from transport.kernels_pt import lane_uniforms  # noqa: E402
+
+SEEDS = [0, 1, 0x9E3779B97F4A7C15, 2 ** 64 - 1, 123456789123456789]
+N_GEN = 1 << 17
+# Every statistical test below is one of GEN_TESTS Pearson tests run at the Šidák-corrected level,
+# so that the chance of any false alarm among them is GEN_ALPHA (seeds fixed: the outcome is fixed
+# too; the level says how unlikely a failure of a good generator would be).
+GEN_ALPHA = 1e-3
+GEN_TESTS = 4 * len(SEEDS)
+GEN_LEVEL = 1 - (1 - GEN_ALPHA) ** (1 / GEN_TESTS)
+
+
+def _chi2_p(counts):
+    counts = np.asarray(counts, np.float64).ravel()
+    expected = counts.sum() / len(counts)
+    return stats.chi2.sf(((counts - expected) ** 2 / expected).sum(), len(counts) - 1)
+
+
+def test_generator_matches_numpy_bitwise():
+    """The compiled generator and its numpy twin in pt_reference give the same doubles."""
+    for seed in SEEDS:
+        for depth, dim, lane0 in [(0, 0, 0), (1, 3, 17), (7, 6, 1 << 30), (2 ** 20 + 3, 15, 5)]:
+            a = lane_uniforms(seed, lane0, 1000, depth, dim)
+            b = ref.lane_uniforms(seed, np.arange(lane0, lane0 + 1000), depth, [dim])[:, 0]
+            np.testing.assert_array_equal(a, b)
+            assert (a >= 0).all() and (a < 1).all()
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_generator_uniform_and_independent(seed):
+    """Uniformity (1-D, 256 bins) and independence (2-D 16×16 histograms) across dimensions of a
+    lane, neighbouring lanes, and consecutive bounces."""
+    u = {(depth, dim): lane_uniforms(seed, 0, N_GEN, depth, dim) for depth in (1, 2) for dim in (0, 1, 6)}
+    p_uniform = _chi2_p(np.bincount((u[1, 0] * 256).astype(int), minlength=256))
+
+    def pair_p(a, b):
+        return _chi2_p(np.histogram2d(a, b, bins=16, range=[[0, 1], [0, 1]])[0])
+
+    p_dims = pair_p(u[1, 0], u[1, 6])                 # two dimensions of the same lane and bounce
+    p_lanes = pair_p(u[1, 1][:-1], u[1, 1][1:])       # neighbouring lanes, same dimension
+    p_depth = pair_p(u[1, 1], u[2, 1])                # the same lane and dimension, next bounce
+    for what, p in [("uniform", p_uniform), ("dims", p_dims), ("lanes", p_lanes), ("bounces", p_depth)]:
+        assert p > GEN_LEVEL, f"seed {seed}: {what} p = {p:.3g}"
+
+
+def test_generator_tests_detect_a_bad_stream():
+    """Negative test: the same checks reject a generator with correlated neighbours (a stream that
+    repeats every other lane) and a non-uniform one (u²)."""
+    u = lane_uniforms(1, 0, N_GEN, 1, 1)
+    bad = np.repeat(u[::2], 2)
+    assert _chi2_p(np.histogram2d(bad[:-1], bad[1:], bins=16, range=[[0, 1], [0, 1]])[0]) < GEN_LEVEL
+    assert _chi2_p(np.bincount((u ** 1.05 * 256).astype(int), minlength=256)) < GEN_LEVEL
+
+
+def test_render_deterministic_across_schedules(scenes, monkeypatch):
+    """The same seed gives the same bits with 1 worker, 2 threads and 2 forked processes (blocks
+    of 300 paths: many blocks per worker); another seed gives another image."""
+    from transport import parallel
+    sc = scenes["glossy"]
+    monkeypatch.setattr(I, "BLOCK_PIXELS", 300)
+    ss = lambda: np.random.SeedSequence(42)  # noqa: E731 (spawn() advances a SeedSequence)
+    one, _ = I.render_pt_pass(sc, ss(), 2, workers=1)
+    thr, _ = I.render_pt_pass(sc, ss(), 2, workers=2, mode="threads")
+    try:
+        proc, _ = I.render_pt_pass(sc, ss(), 2, workers=2, mode="processes")
+    finally:
+        parallel.shutdown()
+    again, _ = I.render_pt_pass(sc, np.random.SeedSequence(42), 2, workers=1)
+    other, _ = I.render_pt_pass(sc, np.random.SeedSequence(43), 2, workers=1)
+    np.testing.assert_array_equal(one, thr)
+    np.testing.assert_array_equal(one, proc)
+    np.testing.assert_array_equal(one, again)
+    assert np.isfinite(one).all() and one.mean() > 0 and not np.array_equal(one, other)

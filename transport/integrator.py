@@ -17,9 +17,12 @@ Reusable pieces for every method that traces surface paths:
   workers or threads), so the image does not depend on the schedule.
 
 All per-lane work is compiled (``transport.kernels_pt``, numba): per bounce, ``trace_paths`` makes
-one closest-hit and one shadow-ray call to Embree and three kernel calls, and draws its uniforms with
-the block's numpy ``Generator``. The numpy implementation these kernels replaced is kept as the
-test reference (tests/pt_reference.py).
+one closest-hit and one shadow-ray call to Embree and three kernel calls. The kernels draw their
+uniforms from a counter-based per-lane stream (``transport.kernels_pt.lane_key``/``uniform1``:
+SplitMix64 indexed by (block seed, lane, bounce, dimension)); a block's seed comes from its
+``SeedSequence``, a ``trace_paths`` call's from the caller's ``Generator``, so images stay
+deterministic for a seed and independent of the schedule. The numpy implementation these kernels
+replaced is kept as the test reference (tests/pt_reference.py, with the same generator in numpy).
 
 Convention: ``wi`` at a vertex points towards the previous vertex (the viewer), ``wo`` towards the
 next one; BSDFs work in the local shading frame (``transport.bsdfs``).
@@ -33,13 +36,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .kernels_pt import (k_camera_rays, k_eval_world, k_hits, k_nee_batch, k_sample_world, k_scatter, k_shadow_add,
-                         k_surface)
+                         k_surface, lane_uniforms)
 from .parallel import run_blocks
 
 _FAR_MAX = 1e36  # transport.rays caps far distances at embreex's miss value / 10
 
 __all__ = ["camera_rays", "shade_nee", "sample_bsdf_world", "trace_paths", "render_pt_pass",
-           "PathStats", "eval_bsdf_world", "warm_up"]
+           "PathStats", "eval_bsdf_world", "warm_up", "draw_seed"]
 
 BLOCK_PIXELS = 16384  # paths per block: bounded memory, and two blocks in flight keep both cores busy
 
@@ -58,6 +61,12 @@ class PathStats:
         self.embree_seconds += other.embree_seconds
         self.block_seconds += other.block_seconds
         self.cpu_seconds += other.cpu_seconds
+
+
+def draw_seed(rng: np.random.Generator) -> np.uint64:
+    """One 64-bit stream seed for the path kernels' per-lane generator (``transport.kernels_pt``),
+    drawn from ``rng``."""
+    return rng.integers(0, 2 ** 64, dtype=np.uint64, endpoint=False)
 
 
 def camera_rays(scene, pixel_index: np.ndarray, rng: np.random.Generator):
@@ -128,7 +137,7 @@ class _Workspace:
         self.o32, self.d32, self.far = f3(np.float32), f3(np.float32), np.empty(cap, np.float32)
         self.vp, self.vng, self.vns, self.vwi, self.vb = f3(), f3(), f3(), f3(), np.empty(cap, np.int32)
         self.so32, self.sd32, self.sfar = f3(np.float32), f3(np.float32), np.empty(cap, np.float32)
-        self.slane, self.sc, self.u = np.empty(cap, np.int64), f3(), np.empty((cap, 7))
+        self.slane, self.sc = np.empty(cap, np.int64), f3()
 
 
 _WS = threading.local()
@@ -149,7 +158,7 @@ def trace_paths(scene, o, d_in, rng: np.random.Generator, *, beta0=None, depth0:
                 prev_p=None, prev_pdf=None, prev_delta=None, eta0=None,
                 skip_first_emission: bool = False, max_depth: int | None = None,
                 rr_depth: int | None = None, hide_emitters: bool | None = None,
-                tmax=None, stats: PathStats | None = None) -> np.ndarray:
+                tmax=None, stats: PathStats | None = None, seed=None) -> np.ndarray:
     """Radiance carried back along rays ``(o, d)`` by Mitsuba's ``path`` algorithm.
 
     Parameters
@@ -165,6 +174,9 @@ def trace_paths(scene, o, d_in, rng: np.random.Generator, *, beta0=None, depth0:
         by default the rays are treated as camera rays (emission counted with weight 1).
     skip_first_emission : bool
         Do not count emission at the first hit (path reuse estimates direct light separately).
+    seed : uint64, optional
+        Stream of the kernels' per-lane generator; by default one number drawn from ``rng``
+        (:func:`draw_seed`), which is then not needed otherwise.
 
     Returns
     -------
@@ -175,8 +187,9 @@ def trace_paths(scene, o, d_in, rng: np.random.Generator, *, beta0=None, depth0:
     -----
     Per bounce, Python calls Embree (closest hits, then the NEE shadow rays) and three compiled
     kernels (``transport.kernels_pt``): ``k_hits`` (emission with MIS, compaction), ``k_scatter``
-    (NEE, BSDF sampling, Russian roulette, next rays) and ``k_shadow_add``. Each bounce draws
-    ``rng.random((K, 7))`` for its ``K`` scattering paths (NEE: 3, BSDF: 3, RR: 1).
+    (NEE, BSDF sampling, Russian roulette, next rays) and ``k_shadow_add``. The kernels draw their
+    uniforms themselves: dimensions 0–6 of ``(seed, lane, depth)`` (lane = the row of ``o``; NEE: 3,
+    BSDF: 3, RR: 1, each only where used), so a path's numbers do not depend on the other paths.
     """
     integ = scene.integrator
     max_depth = integ.max_depth if max_depth is None else max_depth
@@ -184,6 +197,7 @@ def trace_paths(scene, o, d_in, rng: np.random.Generator, *, beta0=None, depth0:
     hide_emitters = integ.hide_emitters if hide_emitters is None else hide_emitters
     if max_depth < 0:
         max_depth = np.iinfo(np.int32).max
+    seed = draw_seed(rng) if seed is None else np.uint64(seed)
     stats = stats if stats is not None else PathStats()
     n = len(o)
     L = np.zeros((n, 3))
@@ -210,7 +224,7 @@ def trace_paths(scene, o, d_in, rng: np.random.Generator, *, beta0=None, depth0:
         far = ws.far[:n]
         far[:] = np.minimum(tmax, _FAR_MAX)
     vp, vng, vns, vwi, vb = ws.vp, ws.vng, ws.vns, ws.vwi, ws.vb       # per-vertex and shadow-ray buffers
-    so32, sd32, sfar, slane, sc, ubuf = ws.so32, ws.sd32, ws.sfar, ws.slane, ws.sc, ws.u
+    so32, sd32, sfar, slane, sc = ws.so32, ws.sd32, ws.sfar, ws.slane, ws.sc
     depth = depth0
     first = True
     m = n
@@ -226,9 +240,8 @@ def trace_paths(scene, o, d_in, rng: np.random.Generator, *, beta0=None, depth0:
                    count_emission, depth + 1 < max_depth, vp, vng, vns, vb, vwi)
         if K == 0:
             break
-        u = rng.random(out=ubuf[:K])      # the same numbers as rng.random((K, 7)), no allocation
         depth += 1
-        m, n_sh, n_bad = k_scatter(ks.E, ks.B, K, vp, vng, vns, vb, vwi, lane, beta, eta, u, depth, rr_depth,
+        m, n_sh, n_bad = k_scatter(ks.E, ks.B, K, vp, vng, vns, vb, vwi, lane, beta, eta, seed, depth, rr_depth,
                                    d, o32, d32, p_prev, pdf_prev, delta_prev, so32, sd32, sfar, slane, sc)
         stats.invalid += n_bad
         if n_sh:
@@ -258,7 +271,7 @@ def warm_up(scene):
     k_hits(ks.G, ks.E, 0, np.zeros(0, np.int32), np.zeros(0, np.float32), np.zeros(0, np.float32), ws.d, ws.lane,
            ws.beta, ws.eta, ws.p_prev, ws.pdf_prev, ws.delta_prev, np.zeros((1, 3)), True, True, ws.vp, ws.vng,
            ws.vns, ws.vb, ws.vwi)
-    k_scatter(ks.E, ks.B, 0, ws.vp, ws.vng, ws.vns, ws.vb, ws.vwi, ws.lane, ws.beta, ws.eta, ws.u[:0], 1, 5,
+    k_scatter(ks.E, ks.B, 0, ws.vp, ws.vng, ws.vns, ws.vb, ws.vwi, ws.lane, ws.beta, ws.eta, np.uint64(0), 1, 5,
               ws.d, ws.o32, ws.d32, ws.p_prev, ws.pdf_prev, ws.delta_prev, ws.so32, ws.sd32, ws.sfar, ws.slane,
               ws.sc)
     k_shadow_add(np.zeros((1, 3)), 0, np.zeros(0, np.int32), ws.slane, ws.sc)
@@ -274,11 +287,13 @@ def _render_block(scene, start, count, n_pix, seed_seq):
     """Trace one path per work item ``start .. start + count - 1``; item ``i`` belongs to pixel
     ``i % n_pix``. Returns ``(start, L, stats)`` (the items are implied, so nothing large is sent)."""
     t0, c0 = time.perf_counter(), time.thread_time()
-    rng = np.random.default_rng(seed_seq)
+    seed = seed_seq.generate_state(1, np.uint64)[0]   # the block's stream (kernels_pt.lane_key)
     stats = PathStats()
     pixels = np.arange(start, start + count) % n_pix
-    o, d, tmax = camera_rays(scene, pixels, rng)
-    L = trace_paths(scene, o, d, rng, tmax=tmax, stats=stats)
+    # Pixel jitter: dimensions 0 and 1 of depth 0 (the bounces use depths >= 1).
+    o, d, tmax = k_camera_rays(scene.camera, pixels, lane_uniforms(seed, 0, count, 0, 0),
+                               lane_uniforms(seed, 0, count, 0, 1))
+    L = trace_paths(scene, o, d, None, tmax=tmax, stats=stats, seed=seed)
     stats.block_seconds = time.perf_counter() - t0
     stats.cpu_seconds = time.thread_time() - c0
     return start, L, stats

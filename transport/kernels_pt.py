@@ -16,8 +16,17 @@ The same per-lane functions serve the batched helpers behind ``shade_nee``, ``sa
 implementations (``transport.bsdfs``, ``microfacet``, ``fresnel``, ``emitters``, ``rays``, ``camera``)
 operation by operation, so they agree to rounding: tests/test_bsdf_kernels.py (each BSDF, random
 inputs) and tests/test_kernels_pt.py (lane by lane, and whole path loops against the numpy loop kept
-in tests/pt_reference.py). No random numbers are drawn here: callers pass uniforms drawn from the
-block's numpy ``Generator``.
+in tests/pt_reference.py).
+
+Random numbers: ``k_scatter`` draws its uniforms itself from a counter-based per-lane stream
+(:func:`lane_key`, :func:`uniform1`: SplitMix64 output number ``lane·2^24 + depth·2^4 + dim`` of a
+64-bit stream seed), an exception to the project rule "no RNG inside kernels" made for this module
+(issue 3: numpy's uniforms cost as much as a fifth of the kernels' time). A number depends only on
+(seed, lane, bounce, dimension), so images stay deterministic for a seed and independent of the
+worker schedule; the seed of a block comes from its ``SeedSequence``, that of a ``trace_paths`` call
+from the caller's ``Generator``. The batched helpers (``shade_nee`` etc.) still take their uniforms
+as arguments. tests/pt_reference.py has the generator in numpy, so the reference loop uses the same
+numbers.
 
 Performance notes (numba 0.68):
 
@@ -46,7 +55,7 @@ from .rays import RAY_EPSILON, SHADOW_EPSILON
 
 __all__ = ["KernelScene", "BSDFTable", "pack_bsdfs", "bsdf_eval_pdf", "bsdf_sample", "eval_local", "sample_local",
            "erfinv", "k_hits", "k_scatter", "k_shadow_add", "k_surface", "k_nee_batch", "k_sample_world",
-           "k_eval_world", "k_emitter_sample", "k_camera_rays"]
+           "k_eval_world", "k_emitter_sample", "k_camera_rays", "lane_key", "uniform1", "lane_uniforms"]
 
 E_AREA, E_POINT, E_CONSTANT = 0, 1, 2
 
@@ -152,6 +161,53 @@ def pack_bsdfs(bsdfs) -> BSDFTable:
     for i, (t, par, tab, sm) in enumerate(rows):
         types[i], params[i], tables[i], smooth[i] = t, par, tab, sm
     return BSDFTable(types, params, tables, smooth, len(bsdfs))
+
+
+# ---- Random numbers: a counter-based stream per lane -----------------------------------------
+#
+# The path kernels draw their own uniforms: dimension ``dim`` (0..15) of bounce ``depth`` of lane
+# ``lane`` of a stream ``seed`` is SplitMix64's output number ``lane·2^24 + depth·2^4 + dim`` after
+# ``seed``: ``mix64(seed + index·γ)`` (γ the golden-ratio increment, mix64 SplitMix64's finaliser),
+# the top 53 bits as a double in [0, 1). It depends only on (seed, lane, depth, dim), not on the
+# order in which lanes are processed or on which worker runs a block, and nothing is drawn that is
+# not used. ``depth`` wraps at 2^20 (no path gets that deep: RR) and lanes may number up to 2^39.
+# tests/pt_reference.py has the same generator in numpy; tests/test_kernels_pt.py tests it
+# (chi-square uniformity, independence across lanes, bounces and dimensions).
+
+_GAMMA = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
+_TWO_M53 = 2.0 ** -53
+
+
+@kernel
+def lane_key(seed, lane, depth):
+    """The stream position of dimension 0 of ``(lane, depth)``: ``seed + (lane·2^24 + depth·2^4)·γ``."""
+    return seed + np.uint64((np.int64(lane) << 24) | ((np.int64(depth) & 0xFFFFF) << 4)) * _GAMMA
+
+
+@kernel
+def uniform1(key, dim):
+    """Uniform ``dim`` of the lane and bounce whose :func:`lane_key` is ``key``: ``[0, 1)``, 53 bits."""
+    z = key + np.uint64(dim) * _GAMMA
+    z = (z ^ (z >> _S30)) * _M1
+    z = (z ^ (z >> _S27)) * _M2
+    z = z ^ (z >> _S31)
+    return np.float64(z >> _S11) * _TWO_M53
+
+
+@kernel(_nrt=False)
+def _uniforms_into(seed, lane0, depth, dim, out):
+    for i in range(out.shape[0]):
+        out[i] = uniform1(lane_key(seed, lane0 + i, depth), dim)
+
+
+def lane_uniforms(seed, lane0: int, n: int, depth: int, dim: int) -> np.ndarray:
+    """Uniform ``dim`` of bounce ``depth`` for lanes ``lane0 .. lane0 + n - 1`` of stream ``seed``."""
+    out = np.empty(n)
+    _uniforms_into(np.uint64(seed), int(lane0), int(depth), int(dim), out)
+    return out
 
 
 # ---- Small helpers ---------------------------------------------------------------------------
@@ -888,7 +944,9 @@ def nee1(E, B, b, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, sx, sy, sz, tx, ty, 
          mis):
     """Next-event estimation at one surface point (``shade_nee``, one lane): the (MIS-weighted)
     contribution before visibility, whether a shadow ray is needed, and that ray
-    ``(origin, unit direction, far)`` as Embree gets it. ``(s, t)``: ``build_frame1(ns)``."""
+    ``(origin, direction, far)`` as Embree gets it: towards a point, Mitsuba's unnormalised segment
+    ``q' − o`` with ``far = 1 − ShadowEpsilon`` (``q'`` offset off the emitter); towards the
+    environment a unit direction. ``(s, t)``: ``build_frame1(ns)``."""
     em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area, tv0, te1, te2, tn, _env = E
     types, P, T, _smooth = B
     (lx, ly, lz, dist, w0, w1, w2, pdf_e, delta, qx, qy, qz, nqx, nqy, nqz,
@@ -909,11 +967,9 @@ def nee1(E, B, b, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, sx, sy, sz, tx, ty, 
             if nqx != 0 or nqy != 0 or nqz != 0:
                 qx, qy, qz = spawn1(qx, qy, qz, nqx, nqy, nqz, -lx, -ly, -lz)
             ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, qx - px, qy - py, qz - pz)
+            # Mitsuba's spawn_ray_to: the unnormalised segment, t in (0, 1 - ShadowEpsilon)
             lx, ly, lz = qx - ox, qy - oy, qz - oz
-            dd = math.sqrt(lx * lx + ly * ly + lz * lz)
-            s = dd if dd > 0 else 1.0
-            lx, ly, lz = lx / s, ly / s, lz / s
-            far = npmin(dd * (1.0 - SHADOW_EPSILON), 1e36)
+            far = 1.0 - SHADOW_EPSILON
         else:
             ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, lx, ly, lz)
             far = 1e36
@@ -981,11 +1037,13 @@ def k_hits(G, E, n, prim, hu, hv, d, lane, beta, eta, p_prev, pdf_prev, delta_pr
 
 
 @kernel(_nrt=False)
-def k_scatter(E, B, K, vp, vng, vns, vb, vwi, lane, beta, eta, u, depth, rr_depth,
+def k_scatter(E, B, K, vp, vng, vns, vb, vwi, lane, beta, eta, seed, depth, rr_depth,
               d, o32, d32, p_prev, pdf_prev, delta_prev, so32, sd32, sfar, slane, sc):
     """NEE, BSDF sampling and Russian roulette at vertices ``0..K-1`` (``depth`` is the depth after
     this bounce). Survivors are compacted into the next-ray arrays; NEE shadow rays go to
     ``so32, sd32, sfar`` with their lane and throughput-weighted contribution ``slane, sc``.
+    Uniforms: dimensions 0–2 (NEE: emitter, point), 3–5 (BSDF: lobe, direction) and 6 (RR) of
+    ``lane_key(seed, lane, depth)``, each drawn only where it is used.
     Returns ``(n_next, n_shadow, n_invalid)``."""
     types, P, T, smooth = B
     em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area, tv0, te1, te2, tn, _env = E
@@ -1002,10 +1060,11 @@ def k_scatter(E, B, K, vp, vng, vns, vb, vwi, lane, beta, eta, u, depth, rr_dept
         b0, b1, b2 = beta[i, 0], beta[i, 1], beta[i, 2]
         ln = lane[i]
         sx, sy, sz, tx, ty, tz = build_frame1(nsx, nsy, nsz)
+        key = lane_key(seed, ln, depth)
         if do_nee and smooth[b]:
             c0, c1, c2, live, ox, oy, oz, lx, ly, lz, far = nee1(
                 E, B, b, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, sx, sy, sz, tx, ty, tz, wix, wiy, wiz,
-                u[i, 0], u[i, 1], u[i, 2], True)
+                uniform1(key, 0), uniform1(key, 1), uniform1(key, 2), True)
             if live:
                 so32[n_sh, 0], so32[n_sh, 1], so32[n_sh, 2] = ox, oy, oz
                 sd32[n_sh, 0], sd32[n_sh, 1], sd32[n_sh, 2] = lx, ly, lz
@@ -1016,7 +1075,7 @@ def k_scatter(E, B, K, vp, vng, vns, vb, vwi, lane, beta, eta, u, depth, rr_dept
         # ----- BSDF sampling -----
         ax, ay, az = to_local1(wix, wiy, wiz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
         (wox, woy, woz, w0, w1, w2, pdf, bs_eta, bs_delta,
-         valid) = bsdf_sample(types, P, T, b, ax, ay, az, u[i, 3], u[i, 4], u[i, 5])
+         valid) = bsdf_sample(types, P, T, b, ax, ay, az, uniform1(key, 3), uniform1(key, 4), uniform1(key, 5))
         dx, dy, dz = to_world1(wox, woy, woz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
         b0, b1, b2 = b0 * w0, b1 * w1, b2 * w2
         e = eta[i] * bs_eta
@@ -1024,7 +1083,7 @@ def k_scatter(E, B, K, vp, vng, vns, vb, vwi, lane, beta, eta, u, depth, rr_dept
         survive = True
         if depth >= rr_depth:
             q = npmin(beta_max * e * e, 0.95)
-            survive = u[i, 6] < q
+            survive = uniform1(key, 6) < q
             if survive:
                 qq = q if q > 0 else 1.0
                 b0, b1, b2 = b0 / qq, b1 / qq, b2 / qq
