@@ -17,7 +17,7 @@ Reusable pieces for every method that traces surface paths:
   workers or threads), so the image does not depend on the schedule.
 
 All per-lane work is compiled (``transport.kernels_pt``, numba): per bounce, ``trace_paths`` makes
-one closest-hit and one shadow-ray call to Embree and three kernel calls. The kernels draw their
+one closest-hit and one shadow-ray call to Embree and two kernel calls. The kernels draw their
 uniforms from a counter-based per-lane stream (``transport.kernels_pt.lane_key``/``uniform1``:
 SplitMix64 indexed by (block seed, lane, bounce, dimension)); a block's seed comes from its
 ``SeedSequence``, a ``trace_paths`` call's from the caller's ``Generator``, so images stay
@@ -35,8 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels_pt import (k_camera_rays, k_eval_world, k_hits, k_nee_batch, k_sample_world, k_scatter, k_shadow_add,
-                         k_surface, lane_uniforms)
+from .kernels_pt import (k_bounce, k_camera_rays, k_eval_world, k_nee_batch, k_sample_world, k_shadow_add, k_surface,
+                         lane_uniforms)
 from .parallel import run_blocks
 
 _FAR_MAX = 1e36  # transport.rays caps far distances at embreex's miss value / 10
@@ -135,7 +135,6 @@ class _Workspace:
         self.beta, self.p_prev, self.d = f3(), f3(), f3()
         self.delta_prev = np.empty(cap, bool)
         self.o32, self.d32, self.far = f3(np.float32), f3(np.float32), np.empty(cap, np.float32)
-        self.vp, self.vng, self.vns, self.vwi, self.vb = f3(), f3(), f3(), f3(), np.empty(cap, np.int32)
         self.so32, self.sd32, self.sfar = f3(np.float32), f3(np.float32), np.empty(cap, np.float32)
         self.slane, self.sc = np.empty(cap, np.int64), f3()
 
@@ -185,9 +184,9 @@ def trace_paths(scene, o, d_in, rng: np.random.Generator, *, beta0=None, depth0:
 
     Notes
     -----
-    Per bounce, Python calls Embree (closest hits, then the NEE shadow rays) and three compiled
-    kernels (``transport.kernels_pt``): ``k_hits`` (emission with MIS, compaction), ``k_scatter``
-    (NEE, BSDF sampling, Russian roulette, next rays) and ``k_shadow_add``. The kernels draw their
+    Per bounce, Python calls Embree (closest hits, then the NEE shadow rays) and two compiled
+    kernels (``transport.kernels_pt``): ``k_bounce`` (emission with MIS, NEE, BSDF sampling,
+    Russian roulette, compaction into the next rays) and ``k_shadow_add``. The kernels draw their
     uniforms themselves: dimensions 0–6 of ``(seed, lane, depth)`` (lane = the row of ``o``; NEE: 3,
     BSDF: 3, RR: 1, each only where used), so a path's numbers do not depend on the other paths.
     """
@@ -223,8 +222,7 @@ def trace_paths(scene, o, d_in, rng: np.random.Generator, *, beta0=None, depth0:
     if tmax is not None:
         far = ws.far[:n]
         far[:] = np.minimum(tmax, _FAR_MAX)
-    vp, vng, vns, vwi, vb = ws.vp, ws.vng, ws.vns, ws.vwi, ws.vb       # per-vertex and shadow-ray buffers
-    so32, sd32, sfar, slane, sc = ws.so32, ws.sd32, ws.sfar, ws.slane, ws.sc
+    so32, sd32, sfar, slane, sc = ws.so32, ws.sd32, ws.sfar, ws.slane, ws.sc     # shadow rays
     depth = depth0
     first = True
     m = n
@@ -236,13 +234,10 @@ def trace_paths(scene, o, d_in, rng: np.random.Generator, *, beta0=None, depth0:
         stats.rays += m
         count_emission = not (first and skip_first_emission) and not (hide_emitters and depth == 0)
         first = False
-        K = k_hits(ks.G, ks.E, m, prim, hu, hv, d, lane, beta, eta, p_prev, pdf_prev, delta_prev, L,
-                   count_emission, depth + 1 < max_depth, vp, vng, vns, vb, vwi)
-        if K == 0:
-            break
+        m, n_sh, n_bad = k_bounce(ks.G, ks.E, ks.B, m, prim, hu, hv, seed, depth + 1, rr_depth, count_emission,
+                                  depth + 1 < max_depth, d, lane, beta, eta, p_prev, pdf_prev, delta_prev, L,
+                                  o32, d32, so32, sd32, sfar, slane, sc)
         depth += 1
-        m, n_sh, n_bad = k_scatter(ks.E, ks.B, K, vp, vng, vns, vb, vwi, lane, beta, eta, seed, depth, rr_depth,
-                                   d, o32, d32, p_prev, pdf_prev, delta_prev, so32, sd32, sfar, slane, sc)
         stats.invalid += n_bad
         if n_sh:
             t0 = clock()
@@ -268,12 +263,9 @@ def warm_up(scene):
     ws = _Workspace(1)
     z = np.zeros(0)
     k_camera_rays(scene.camera, np.zeros(1, np.int64), np.zeros(1), np.zeros(1))
-    k_hits(ks.G, ks.E, 0, np.zeros(0, np.int32), np.zeros(0, np.float32), np.zeros(0, np.float32), ws.d, ws.lane,
-           ws.beta, ws.eta, ws.p_prev, ws.pdf_prev, ws.delta_prev, np.zeros((1, 3)), True, True, ws.vp, ws.vng,
-           ws.vns, ws.vb, ws.vwi)
-    k_scatter(ks.E, ks.B, 0, ws.vp, ws.vng, ws.vns, ws.vb, ws.vwi, ws.lane, ws.beta, ws.eta, np.uint64(0), 1, 5,
-              ws.d, ws.o32, ws.d32, ws.p_prev, ws.pdf_prev, ws.delta_prev, ws.so32, ws.sd32, ws.sfar, ws.slane,
-              ws.sc)
+    k_bounce(ks.G, ks.E, ks.B, 0, np.zeros(0, np.int32), np.zeros(0, np.float32), np.zeros(0, np.float32),
+             np.uint64(0), 1, 5, True, True, ws.d, ws.lane, ws.beta, ws.eta, ws.p_prev, ws.pdf_prev, ws.delta_prev,
+             np.zeros((1, 3)), ws.o32, ws.d32, ws.so32, ws.sd32, ws.sfar, ws.slane, ws.sc)
     k_shadow_add(np.zeros((1, 3)), 0, np.zeros(0, np.int32), ws.slane, ws.sc)
     z3, zi = np.zeros((0, 3)), np.zeros(0, np.int32)
     eval_bsdf_world(scene, zi, z3, z3, z3)

@@ -3,12 +3,12 @@ compiled BSDFs and emitters they use.
 
 Per bounce, Python only calls Embree between kernel calls; everything per lane happens here:
 
-* :func:`k_hits` — surface interaction at the closest hits, emission with MIS (area emitters and the
-  constant environment), and compaction of the paths that may scatter once more;
-* :func:`k_scatter` — emitter sampling (area / point / constant, as
+* :func:`k_bounce` — per lane after a closest hit: surface interaction, emission with MIS (area
+  emitters and the constant environment), then emitter sampling (area / point / constant, as
   :meth:`transport.emitters.EmitterSet.sample`), BSDF eval/pdf for the NEE direction with the power
   heuristic, the shadow ray, BSDF sampling, Russian roulette, spawn offsets and the next rays
-  (float64, and float32 for Embree);
+  (float64, and float32 for Embree), compacted in place (one pass over the lanes, no per-vertex
+  buffers between kernels);
 * :func:`k_shadow_add` — adds the unoccluded NEE contributions.
 
 The same per-lane functions serve the batched helpers behind ``shade_nee``, ``sample_bsdf_world``,
@@ -18,7 +18,7 @@ operation by operation, so they agree to rounding: tests/test_bsdf_kernels.py (e
 inputs) and tests/test_kernels_pt.py (lane by lane, and whole path loops against the numpy loop kept
 in tests/pt_reference.py).
 
-Random numbers: ``k_scatter`` draws its uniforms itself from a counter-based per-lane stream
+Random numbers: ``k_bounce`` draws its uniforms itself from a counter-based per-lane stream
 (:func:`lane_key`, :func:`uniform1`: SplitMix64 output number ``lane·2^24 + depth·2^4 + dim`` of a
 64-bit stream seed), an exception to the project rule "no RNG inside kernels" made for this module
 (issue 3: numpy's uniforms cost as much as a fifth of the kernels' time). A number depends only on
@@ -54,7 +54,7 @@ from .jit import kernel
 from .rays import RAY_EPSILON, SHADOW_EPSILON
 
 __all__ = ["KernelScene", "BSDFTable", "pack_bsdfs", "bsdf_eval_pdf", "bsdf_sample", "eval_local", "sample_local",
-           "erfinv", "k_hits", "k_scatter", "k_shadow_add", "k_surface", "k_nee_batch", "k_sample_world",
+           "erfinv", "k_bounce", "k_shadow_add", "k_surface", "k_nee_batch", "k_sample_world",
            "k_eval_world", "k_emitter_sample", "k_camera_rays", "lane_key", "uniform1", "lane_uniforms"]
 
 E_AREA, E_POINT, E_CONSTANT = 0, 1, 2
@@ -979,17 +979,26 @@ def nee1(E, B, b, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, sx, sy, sz, tx, ty, 
 # ---- The path loop ---------------------------------------------------------------------------
 
 @kernel(_nrt=False)
-def k_hits(G, E, n, prim, hu, hv, d, lane, beta, eta, p_prev, pdf_prev, delta_prev, L,
-           count_emission, cont, vp, vng, vns, vb, vwi):
-    """Emission at the hits of rays ``0..n-1`` (MIS against the previous vertex's NEE) and
-    compaction of the paths that scatter again (``cont``) into ``0..K-1``; returns ``K``.
-    ``lane``, ``beta``, ``eta`` are compacted in place; the vertex goes to ``vp``, ``vng``, ``vns``,
-    ``vb`` (BSDF row) and ``vwi`` (``-d``)."""
+def k_bounce(G, E, B, n, prim, hu, hv, seed, depth, rr_depth, count_emission, cont, d, lane, beta, eta,
+             p_prev, pdf_prev, delta_prev, L, o32, d32, so32, sd32, sfar, slane, sc):
+    """One bounce of rays ``0..n-1`` after Embree's closest hits ``prim, hu, hv``: emission at the hit
+    (MIS against the previous vertex's NEE; area emitters and the constant environment), then, where
+    one more vertex is allowed (``cont``), NEE, BSDF sampling and Russian roulette (``depth`` is the
+    depth after this bounce). Survivors are compacted in place into the ray arrays (``d, lane, beta,
+    eta, p_prev, pdf_prev, delta_prev`` and ``o32, d32`` for Embree: slot ``j <= i`` is written only
+    after lane ``i`` has been read); NEE shadow rays go to ``so32, sd32, sfar`` with their lane and
+    throughput-weighted contribution ``slane, sc``. Uniforms: dimensions 0–2 (NEE: emitter, point),
+    3–5 (BSDF: lobe, direction) and 6 (RR) of ``lane_key(seed, lane, depth)``, each drawn only where
+    it is used. Returns ``(n_next, n_shadow, n_invalid)``."""
     v0, e1, e2, fn, vn, faces, smooth_n, prim_bsdf, prim_em, _prim_shape = G
     em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area, tv0, te1, te2, tn, env_info = E
+    types, P, T, smooth = B
     env = int(env_info[0])
     env_sel = env_info[1]
-    K = 0
+    do_nee = em_type.shape[0] > 0
+    n_next = 0
+    n_sh = 0
+    n_bad = 0
     for i in range(n):
         pr = prim[i]
         dx, dy, dz = d[i, 0], d[i, 1], d[i, 2]
@@ -1024,41 +1033,10 @@ def k_hits(G, E, n, prim, hu, hv, d, lane, beta, eta, p_prev, pdf_prev, delta_pr
             L[ln, 2] += b2 * r2 * w
         if not cont:
             continue
-        lane[K] = ln
-        beta[K, 0], beta[K, 1], beta[K, 2] = b0, b1, b2
-        eta[K] = eta[i]
-        vp[K, 0], vp[K, 1], vp[K, 2] = px, py, pz
-        vng[K, 0], vng[K, 1], vng[K, 2] = ngx, ngy, ngz
-        vns[K, 0], vns[K, 1], vns[K, 2] = nsx, nsy, nsz
-        vb[K] = prim_bsdf[pr]
-        vwi[K, 0], vwi[K, 1], vwi[K, 2] = -dx, -dy, -dz
-        K += 1
-    return K
-
-
-@kernel(_nrt=False)
-def k_scatter(E, B, K, vp, vng, vns, vb, vwi, lane, beta, eta, seed, depth, rr_depth,
-              d, o32, d32, p_prev, pdf_prev, delta_prev, so32, sd32, sfar, slane, sc):
-    """NEE, BSDF sampling and Russian roulette at vertices ``0..K-1`` (``depth`` is the depth after
-    this bounce). Survivors are compacted into the next-ray arrays; NEE shadow rays go to
-    ``so32, sd32, sfar`` with their lane and throughput-weighted contribution ``slane, sc``.
-    Uniforms: dimensions 0–2 (NEE: emitter, point), 3–5 (BSDF: lobe, direction) and 6 (RR) of
-    ``lane_key(seed, lane, depth)``, each drawn only where it is used.
-    Returns ``(n_next, n_shadow, n_invalid)``."""
-    types, P, T, smooth = B
-    em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area, tv0, te1, te2, tn, _env = E
-    do_nee = em_type.shape[0] > 0
-    n_next = 0
-    n_sh = 0
-    n_bad = 0
-    for i in range(K):
-        b = vb[i]
-        px, py, pz = vp[i, 0], vp[i, 1], vp[i, 2]
-        ngx, ngy, ngz = vng[i, 0], vng[i, 1], vng[i, 2]
-        nsx, nsy, nsz = vns[i, 0], vns[i, 1], vns[i, 2]
-        wix, wiy, wiz = vwi[i, 0], vwi[i, 1], vwi[i, 2]
-        b0, b1, b2 = beta[i, 0], beta[i, 1], beta[i, 2]
-        ln = lane[i]
+        # ----- Scattering at the hit -----
+        b = prim_bsdf[pr]
+        eta_i = eta[i]
+        wix, wiy, wiz = -dx, -dy, -dz
         sx, sy, sz, tx, ty, tz = build_frame1(nsx, nsy, nsz)
         key = lane_key(seed, ln, depth)
         if do_nee and smooth[b]:
@@ -1072,13 +1050,12 @@ def k_scatter(E, B, K, vp, vng, vns, vb, vwi, lane, beta, eta, seed, depth, rr_d
                 slane[n_sh] = ln
                 sc[n_sh, 0], sc[n_sh, 1], sc[n_sh, 2] = b0 * c0, b1 * c1, b2 * c2
                 n_sh += 1
-        # ----- BSDF sampling -----
         ax, ay, az = to_local1(wix, wiy, wiz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
         (wox, woy, woz, w0, w1, w2, pdf, bs_eta, bs_delta,
          valid) = bsdf_sample(types, P, T, b, ax, ay, az, uniform1(key, 3), uniform1(key, 4), uniform1(key, 5))
         dx, dy, dz = to_world1(wox, woy, woz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
         b0, b1, b2 = b0 * w0, b1 * w1, b2 * w2
-        e = eta[i] * bs_eta
+        e = eta_i * bs_eta
         beta_max = npmax(npmax(b0, b1), b2)
         survive = True
         if depth >= rr_depth:
