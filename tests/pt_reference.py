@@ -6,7 +6,8 @@ emitters (``transport.emitters.EmitterSet``).
 The random numbers: the kernels' counter-based per-lane generator (``transport.kernels_pt.lane_key``
 / ``uniform1``) written again in numpy (:func:`lane_uniforms`), with the stream seed drawn from the
 caller's ``Generator`` the same way (``transport.integrator.draw_seed``). Shadow rays towards points
-are Mitsuba's unnormalised segments (``spawn_ray_to``), as in the kernels."""
+are Mitsuba's unnormalised segments (``spawn_ray_to``), as in the kernels; the path loop does not
+offset the emitter end (Mitsuba), ``shade_nee`` does by default (path reuse)."""
 from __future__ import annotations
 
 from types import SimpleNamespace
@@ -95,7 +96,8 @@ def eval_bsdf_world(scene, bsdf_ids, ns, wi_world, wo_world, *, frame=None):
     return f, pdf
 
 
-def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = True, active=None, frame=None):
+def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = True, active=None, frame=None,
+              offset_q: bool = True):
     """Next-event estimation at surface points.
 
     Returns ``(L, stats_rays)`` where ``L`` (n, 3) is the MIS-weighted (power heuristic, as Mitsuba)
@@ -138,7 +140,8 @@ def shade_nee(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, *, mis: bool = Tr
             q = ds.q[live_idx][finite]
             nq = ds.nq[live_idx][finite]
             has_n = (nq[:, 0] != 0) | (nq[:, 1] != 0) | (nq[:, 2] != 0)
-            q = np.where(has_n[:, None], spawn_offset(q, np.where(has_n[:, None], nq, 1.0), -wil[finite]), q)
+            if offset_q:  # shade_nee offsets emitter points; the path loop does not (Mitsuba's spawn_ray_to)
+                q = np.where(has_n[:, None], spawn_offset(q, np.where(has_n[:, None], nq, 1.0), -wil[finite]), q)
             of = spawn_offset(pl[finite], ngl[finite], q - pl[finite])
             occl[finite] = scene.tracer.occluded(of, q - of, 1.0 - SHADOW_EPSILON)
         if (~finite).any():
@@ -257,7 +260,7 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
 
         # ----- Emitter sampling -----
         frame = build_frame(ns)
-        L_nee, n_shadow = shade_nee(scene, p, ng, ns, bsdf_ids, wi_w, u[:, 0], u[:, 1:3], frame=frame)
+        L_nee, n_shadow = shade_nee(scene, p, ng, ns, bsdf_ids, wi_w, u[:, 0], u[:, 1:3], frame=frame, offset_q=False)
         stats.rays += n_shadow
         L[lane] += beta * L_nee
 

@@ -941,12 +941,14 @@ def emitter_sample1(em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off,
 
 @kernel(inline="always")
 def nee1(E, B, b, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, sx, sy, sz, tx, ty, tz, wix, wiy, wiz, u_sel, u0, u1,
-         mis):
+         mis, offset_q):
     """Next-event estimation at one surface point (``shade_nee``, one lane): the (MIS-weighted)
     contribution before visibility, whether a shadow ray is needed, and that ray
     ``(origin, direction, far)`` as Embree gets it: towards a point, Mitsuba's unnormalised segment
-    ``q' − o`` with ``far = 1 − ShadowEpsilon`` (``q'`` offset off the emitter); towards the
-    environment a unit direction. ``(s, t)``: ``build_frame1(ns)``."""
+    ``q − o`` with ``far = 1 − ShadowEpsilon`` (with ``offset_q`` the emitter point ``q`` is first
+    offset off its surface, as ``shade_nee`` does for path reuse; the path loop does not, as
+    Mitsuba's ``spawn_ray_to``); towards the environment a unit direction. ``(s, t)``:
+    ``build_frame1(ns)``."""
     em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area, tv0, te1, te2, tn, _env = E
     types, P, T, _smooth = B
     (lx, ly, lz, dist, w0, w1, w2, pdf_e, delta, qx, qy, qz, nqx, nqy, nqz,
@@ -964,7 +966,7 @@ def nee1(E, B, b, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, sx, sy, sz, tx, ty, 
     far = 0.0
     if live:
         if math.isfinite(dist):
-            if nqx != 0 or nqy != 0 or nqz != 0:
+            if offset_q and (nqx != 0 or nqy != 0 or nqz != 0):
                 qx, qy, qz = spawn1(qx, qy, qz, nqx, nqy, nqz, -lx, -ly, -lz)
             ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, qx - px, qy - py, qz - pz)
             # Mitsuba's spawn_ray_to: the unnormalised segment, t in (0, 1 - ShadowEpsilon)
@@ -1042,7 +1044,7 @@ def k_bounce(G, E, B, n, prim, hu, hv, seed, depth, rr_depth, count_emission, co
         if do_nee and smooth[b]:
             c0, c1, c2, live, ox, oy, oz, lx, ly, lz, far = nee1(
                 E, B, b, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, sx, sy, sz, tx, ty, tz, wix, wiy, wiz,
-                uniform1(key, 0), uniform1(key, 1), uniform1(key, 2), True)
+                uniform1(key, 0), uniform1(key, 1), uniform1(key, 2), True, False)
             if live:
                 so32[n_sh, 0], so32[n_sh, 1], so32[n_sh, 2] = ox, oy, oz
                 sd32[n_sh, 0], sd32[n_sh, 1], sd32[n_sh, 2] = lx, ly, lz
@@ -1197,7 +1199,7 @@ def _nee_into(E, B, p, ng, ns, bsdf_ids, wi, u_sel, u2, mis, active, L, lanes, s
         sx, sy, sz, tx, ty, tz = build_frame1(nx, ny, nz)
         c0, c1, c2, live, ox, oy, oz, lx, ly, lz, far = nee1(
             E, B, b, p[i, 0], p[i, 1], p[i, 2], ng[i, 0], ng[i, 1], ng[i, 2], nx, ny, nz, sx, sy, sz, tx, ty, tz,
-            wi[i, 0], wi[i, 1], wi[i, 2], u_sel[i], u2[i, 0], u2[i, 1], mis)
+            wi[i, 0], wi[i, 1], wi[i, 2], u_sel[i], u2[i, 0], u2[i, 1], mis, True)
         L[i, 0], L[i, 1], L[i, 2] = c0, c1, c2
         if live:
             lanes[m] = i
