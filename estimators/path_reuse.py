@@ -475,6 +475,7 @@ class SMISPathReuse(PathReuseRenderer):
 
     version = "3"
     exact: bool = NotImplemented
+    rows_with_groups = False            # groups: smis_indirect_groups needs only the group table
 
     def __init__(self, *, chunk: int = 1 << 19, **options):
         super().__init__(**options)

@@ -26,7 +26,9 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from .jit import kernel
-from .rays import RAY_EPSILON, SHADOW_EPSILON
+from .rays import _MISS_T, RAY_EPSILON, SHADOW_EPSILON
+
+_FAR = _MISS_T / 10            # Tracer.occluded's clamp of tmax
 
 __all__ = ["bsdf_table", "gather_ball", "mask_rows", "neighbour_mean", "smis_ball", "smis_groups", "shadow_rays",
            "run_threads"]
@@ -40,10 +42,15 @@ def run_threads(fn, arg_list, workers: int | None = None) -> list:
     workers = default_workers() if workers is None else workers
     if workers <= 1 or len(arg_list) <= 1:
         return [fn(*a) for a in arg_list]
+    pool = _executor(workers)
+    return [f.result() for f in [pool.submit(fn, *a) for a in arg_list]]
+
+
+def _executor(workers: int) -> ThreadPoolExecutor:
     pool = _POOL.get(workers)
     if pool is None:
         pool = _POOL[workers] = ThreadPoolExecutor(workers)
-    return [f.result() for f in [pool.submit(fn, *a) for a in arg_list]]
+    return pool
 
 
 def _spans(n: int, parts: int) -> list[tuple[int, int]]:
@@ -175,8 +182,9 @@ def _fresnel_conductor(c, eta, k):
 
 
 @kernel(inline="always")
-def _eval_local_one(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f):
-    """``(f·cos θo rgb, pdf)`` of a one-sided row (diffuse / roughconductor / none), local frame."""
+def _eval_local_one(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f, want_pdf):
+    """``(f·cos θo rgb, pdf)`` of a one-sided row (diffuse / roughconductor / none), local frame
+    (the roughconductor's f only ``want_f``, its pdf only ``want_pdf``, else 0)."""
     ty = itab[b, 0]
     if ty == 1:
         if wiz > 0.0 and woz > 0.0:
@@ -194,7 +202,7 @@ def _eval_local_one(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f):
     wih = wix * hx + wiy * hy + wiz * hz
     woh = wox * hx + woy * hy + woz * hz
     pdf = 0.0
-    if wih > 0.0 and woh > 0.0:
+    if want_pdf and wih > 0.0 and woh > 0.0:
         if vis:
             pdf = D * _G1(ggx, au, av, wix, wiy, wiz, hx, hy, hz) / (4.0 * wiz)
         else:
@@ -211,30 +219,32 @@ def _eval_local_one(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f):
 
 
 @kernel(inline="always")
-def _eval_local(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f):
+def _eval_local(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f, want_pdf=True):
     """:func:`_eval_local_one` with ``twosided`` rows resolved (back side: z flipped)."""
     if itab[b, 0] == 3:
         if wiz > 0.0:
-            return _eval_local_one(itab, ftab, itab[b, 1], wix, wiy, wiz, wox, woy, woz, want_f)
+            return _eval_local_one(itab, ftab, itab[b, 1], wix, wiy, wiz, wox, woy, woz, want_f, want_pdf)
         if wiz < 0.0:
-            return _eval_local_one(itab, ftab, itab[b, 2], wix, wiy, -wiz, wox, woy, -woz, want_f)
+            return _eval_local_one(itab, ftab, itab[b, 2], wix, wiy, -wiz, wox, woy, -woz, want_f, want_pdf)
         return 0.0, 0.0, 0.0, 0.0
-    return _eval_local_one(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f)
+    return _eval_local_one(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f, want_pdf)
 
 
 @kernel(inline="always")
 def _eval_world(itab, ftab, b, fr, nx, ny, nz, ix, iy, iz, ox, oy, oz):
-    """``eval_bsdf_world`` for one lane: frame ``fr`` = (s, t) of the normal ``n``."""
+    """``eval_bsdf_world``'s f for one lane (frame ``fr`` = (s, t) of the normal ``n``); the pdf
+    returned is not computed (0) for roughconductor rows: no caller needs it."""
     sx, sy, sz, tx, ty, tz = fr
     return _eval_local(itab, ftab, b,
                        ix * sx + iy * sy + iz * sz, ix * tx + iy * ty + iz * tz, ix * nx + iy * ny + iz * nz,
                        ox * sx + oy * sy + oz * sz, ox * tx + oy * ty + oz * tz, ox * nx + oy * ny + oz * nz,
-                       True)
+                       True, False)
 
 
 @kernel(inline="always")
 def _eval_x(itab, ftab, kinds, albedo, b, ns, frame, i, ix, iy, iz, ox, oy, oz):
-    """``SceneBSDF.eval_pdf`` for record ``i``'s BSDF ``b`` (cosine-only kinds in closed form)."""
+    """``SceneBSDF.eval_pdf``'s f for record ``i``'s BSDF ``b`` (cosine-only kinds in closed form; the
+    pdf only for those)."""
     nx, ny, nz = ns[i, 0], ns[i, 1], ns[i, 2]
     kd = kinds[b]
     if kd != 0:
@@ -744,14 +754,12 @@ def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, pdf_wi, wi, t, z_ng,
     return pairs, zero
 
 
-@kernel
-def _ray_ends(kk, jj, x, n_g, z, z_ng):
-    """``Tracer.occluded_between(x_k, n_g_k, z_j, m_j)``'s rays: ``(o, d, tmax)``."""
-    m = len(kk)
-    o = np.empty((m, 3))
-    d = np.empty((m, 3))
-    tmax = np.empty(m)
-    for r in range(m):
+@kernel(_nrt=False)
+def _ray_ends(kk, jj, x, n_g, z, z_ng, o, d, tmax, r0, r1):
+    """``Tracer.occluded_between(x_k, n_g_k, z_j, m_j)``'s rays ``r0 ≤ r < r1`` into the float32
+    ``(o, d, tmax)`` that embree takes (computed in float64, rounded once, as ``Tracer.occluded``
+    would round them)."""
+    for r in range(r0, r1):
         k, j = kk[r], jj[r]
         D0, D1, D2 = z[j, 0] - x[k, 0], z[j, 1] - x[k, 1], z[j, 2] - x[k, 2]
         mp = (1.0 + max(max(abs(x[k, 0]), abs(x[k, 1])), abs(x[k, 2]))) * RAY_EPSILON
@@ -763,18 +771,22 @@ def _ray_ends(kk, jj, x, n_g, z, z_ng):
         e0, e1, e2 = q0 - p0, q1 - p1, q2 - p2
         dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
         sd = dist if dist > 0 else 1.0
-        o[r, 0], o[r, 1], o[r, 2] = p0, p1, p2
-        d[r, 0], d[r, 1], d[r, 2] = e0 / sd, e1 / sd, e2 / sd
-        tmax[r] = dist * (1.0 - SHADOW_EPSILON)
-    return o, d, tmax
+        o[r, 0], o[r, 1], o[r, 2] = np.float32(p0), np.float32(p1), np.float32(p2)
+        d[r, 0], d[r, 1], d[r, 2] = np.float32(e0 / sd), np.float32(e1 / sd), np.float32(e2 / sd)
+        tmax[r] = np.float32(min(dist * (1.0 - SHADOW_EPSILON), _FAR))
 
 
-def shadow_rays(occluded, kk, jj, rec):
+def shadow_rays(occluded, kk, jj, rec, threads=True):
     """``occluded`` for the segments ``x_k → z_j``: ``occluded`` is either a ``Tracer`` (rays set up
-    here, as ``occluded_between`` does) or a callable ``occluded(p, ng_p, q, ng_q)``."""
+    here, as ``occluded_between`` does, on the pool unless ``threads`` is False) or a callable
+    ``occluded(p, ng_p, q, ng_q)``."""
     from .rays import Tracer
     if isinstance(occluded, Tracer):
-        o, d, tmax = _ray_ends(kk, jj, rec.x, rec.n_g, rec.z, rec.z_ng)
+        m = len(kk)
+        o, d, tmax = np.empty((m, 3), np.float32), np.empty((m, 3), np.float32), np.empty(m, np.float32)
+        kk, jj = np.ascontiguousarray(kk, np.int64), np.ascontiguousarray(jj, np.int64)
+        run_threads(_ray_ends, [(kk, jj, rec.x, rec.n_g, rec.z, rec.z_ng, o, d, tmax, a, b)
+                                for a, b in _spans(m, _parts(m, 65536) if threads else 1)])
         return occluded.occluded(o, d, tmax)
     return np.asarray(occluded(rec.x[kk], rec.n_g[kk], rec.z[jj], rec.z_ng[jj]), bool)
 
@@ -1061,38 +1073,96 @@ def neighbour_mean(c, idx):
     return out
 
 
+@kernel
+def _positive_terms(Q, M):
+    """The technique terms ``Q[g, c, a] > 0`` in C order: flat positions, techniques ``M[g, c]``
+    and samples ``M[g, a]`` (``np.nonzero(Q > 0)`` and its gathers in one pass)."""
+    G, K, _ = Q.shape
+    m = 0
+    for g in range(G):
+        for c in range(K):
+            for a in range(K):
+                if Q[g, c, a] > 0:
+                    m += 1
+    pos = np.empty(m, np.int64)
+    kk = np.empty(m, np.int64)
+    jj = np.empty(m, np.int64)
+    p = 0
+    for g in range(G):
+        for c in range(K):
+            for a in range(K):
+                if Q[g, c, a] > 0:
+                    pos[p] = (g * K + c) * K + a
+                    kk[p] = M[g, c]
+                    jj[p] = M[g, a]
+                    p += 1
+    return pos, kk, jj
+
+
 def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
     """``estimators.path_reuse.smis_indirect_groups``'s shared-sample terms, added into ``out``;
-    returns the counters."""
+    returns the counters.
+
+    Groups are cut into parts of at most ``block`` groups; each part's technique terms
+    (:func:`_groups_den`) and numerators (:func:`_groups_num`) are one kernel call each. Exact:
+    embree holds the GIL while it traces a part's shadow rays on this thread, so the kernels of
+    the next part's terms and the previous part's numerators run meanwhile on the pool (parts
+    write disjoint rows of ``out``: groups are disjoint; same sums in the same order).
+    """
+    from .parallel import default_workers
     G, K = M.shape
     C = _Ctx(rec, bsdf)
     M = np.ascontiguousarray(M, np.int64)
     shared = np.ascontiguousarray(shared, np.bool_)
     cnt = dict(smis_pairs=0, smis_pdf_evals=0, shadow_rays=0, smis_zero_denominator=0)
-    for b0 in range(0, G, block):
-        b1 = min(G, b0 + block)
-        B = b1 - b0
-        Q = np.zeros((B, K, K))
-        QD = np.zeros((B, K))
-        BD = np.zeros((B, K, K))
-        Mb = M[b0:b1]
-        spans = _spans(B, _parts(B, 256))
-        evals = run_threads(
-            lambda g0, g1: _groups_den(g0, g1, Mb, shared, C.x, C.n_s, C.wi, C.t, C.bsdf, C.z, C.z_ng, C.pdf_wi,
-                                       C.cos_i, C.frame, C.wo_loc, C.kinds, C.itab, C.ftab, Q, QD, BD), spans)
-        cnt["smis_pdf_evals"] += int(sum(evals))
+    if G == 0:
+        return cnt
+    workers = default_workers()
+    per = 128 if exact else 256
+    parts = _spans(G, max(-(-G // block), min(4 * max(workers, 2), -(-G // per))))
+
+    def den(g0, g1):
+        B, Mb = g1 - g0, M[g0:g1]
+        Q, QD, BD = np.zeros((B, K, K)), np.zeros((B, K)), np.zeros((B, K, K))
+        ev = _groups_den(0, B, Mb, shared, C.x, C.n_s, C.wi, C.t, C.bsdf, C.z, C.z_ng, C.pdf_wi, C.cos_i, C.frame,
+                         C.wo_loc, C.kinds, C.itab, C.ftab, Q, QD, BD)
+        return Q, QD, BD, ev
+
+    def num(g0, g1, Q, QD, BD):
+        B = g1 - g0
+        return _groups_num(0, B, M[g0:g1], shared, exact, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi, C.bsdf, C.z, C.z_ng,
+                           C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L, C.L_hat, C.frame, C.kinds,
+                           C.albedo, C.itab, C.ftab, Q, QD, BD, out, np.zeros((B, K)),
+                           np.empty((B * K * K, 3), np.int64))
+
+    def visibility(g0, g1, Q):
+        pos, kk, jj = _positive_terms(Q, M[g0:g1])
+        if len(pos):
+            blocked = shadow_rays(occluded, kk, jj, C, threads=False)
+            cnt["shadow_rays"] += len(pos)
+            Q.reshape(-1)[pos[blocked]] = 0.0
+
+    results = []
+    if not exact or workers <= 1:
+        terms = run_threads(den, parts, workers)
         if exact:
-            gb, gc, ga = np.nonzero(Q > 0)
-            if len(gb):
-                blocked = shadow_rays(occluded, Mb[gb, gc], Mb[gb, ga], C)
-                cnt["shadow_rays"] += len(gb)
-                Q[gb[blocked], gc[blocked], ga[blocked]] = 0.0
-        res = run_threads(
-            lambda g0, g1: _groups_num(g0, g1, Mb, shared, exact, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi, C.bsdf, C.z,
-                                       C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L, C.L_hat,
-                                       C.frame, C.kinds, C.albedo, C.itab, C.ftab, Q, QD, BD, out,
-                                       np.zeros((g1 - g0, K)), np.empty(((g1 - g0) * K * K, 3), np.int64)), spans)
-        for pairs, zero in res:
-            cnt["smis_pairs"] += int(pairs)
-            cnt["smis_zero_denominator"] += int(zero)
+            for (g0, g1), (Q, _, _, _) in zip(parts, terms):
+                visibility(g0, g1, Q)
+        results = run_threads(num, [p + t[:3] for p, t in zip(parts, terms)], workers)
+        cnt["smis_pdf_evals"] += int(sum(t[3] for t in terms))
+    else:
+        pool = _executor(workers)
+        nxt = pool.submit(den, *parts[0])
+        pending = []
+        for p, (g0, g1) in enumerate(parts):
+            Q, QD, BD, ev = nxt.result()
+            cnt["smis_pdf_evals"] += int(ev)
+            if p + 1 < len(parts):
+                nxt = pool.submit(den, *parts[p + 1])
+            visibility(g0, g1, Q)
+            pending.append(pool.submit(num, g0, g1, Q, QD, BD))
+        results = [f.result() for f in pending]
+    for pairs, zero in results:
+        cnt["smis_pairs"] += int(pairs)
+        cnt["smis_zero_denominator"] += int(zero)
     return cnt

@@ -751,6 +751,10 @@ class PathReuseRenderer(ProgressiveRenderer):
             raise ValueError(f'unknown "neighbourhood" {neighbourhood!r}; valid: \'ball\', \'groups\'')
         self.neighbourhood = neighbourhood
 
+    #: With ``neighbourhood="groups"``: does :meth:`combine` need the per-record table ``idx``
+    #: (else, when :meth:`accept` masks nothing, it gets ``idx=None`` and works on ``groups``).
+    rows_with_groups: bool = True
+
     # ----- Subclass duties -----
     def accept(self, rec: ReuseVertices) -> NeighbourMask | None:
         """Prefix-only neighbour mask (None: all within the radius)."""
@@ -765,7 +769,8 @@ class PathReuseRenderer(ProgressiveRenderer):
         """Radiance leaving each ``x_i`` towards its camera, emission excluded, ``(n, 3)``.
 
         ``idx`` is the per-record neighbour table (self first); ``groups`` the group table when
-        ``neighbourhood == "groups"`` (then ``idx`` rows are the groups, masked by :meth:`accept`).
+        ``neighbourhood == "groups"`` (then ``idx`` rows are the groups, masked by :meth:`accept`, or
+        None where :attr:`rows_with_groups` is False and nothing is masked).
         """
         raise NotImplementedError(f"{type(self).__name__} must implement combine()")
 
@@ -792,15 +797,21 @@ class PathReuseRenderer(ProgressiveRenderer):
             if self.neighbourhood == "groups":
                 groups = build_clusters(rec.x, rec.valid, r, cap=self.max_neighbours, rng=rng,
                                         key=self.group_key(rec))
-                idx = rows_from_groups(groups, len(rec))
                 acc = self.accept(rec)
-                if acc is not None:
-                    from .path_reuse_kernels import mask_rows
-                    mask_rows(idx, key=acc.key, normals=acc.normals, min_cos=acc.min_cos)
+                if acc is None and not self.rows_with_groups:
+                    idx = None                  # combine works on the groups alone
+                    size = (groups >= 0).sum(axis=1)
+                    counters["neighbours"] += int((size * size).sum())
+                else:
+                    idx = rows_from_groups(groups, len(rec))
+                    if acc is not None:
+                        from .path_reuse_kernels import mask_rows
+                        mask_rows(idx, key=acc.key, normals=acc.normals, min_cos=acc.min_cos)
             else:
                 idx = gather_neighbours(rec.x, rec.valid, r, cap=self.max_neighbours, rng=rng,
                                         candidates=self.candidates, accept=self.accept(rec))
-        counters["neighbours"] += int((idx >= 0).sum())
+        if idx is not None:
+            counters["neighbours"] += int((idx >= 0).sum())
         L_out = self.combine(scene, state, rec, idx, counters, timer, groups=groups)
         img = rec.L_pre + rec.alpha * np.where(rec.valid[:, None], L_out, 0.0)
         return img.reshape(scene.camera.height, scene.camera.width, 3)
