@@ -12,24 +12,35 @@ time of the blocks). It is also reported against the whole render (``embree_seco
 wall)``), which includes the scheduling gaps between blocks. CPU time is the blocks' thread CPU time;
 on a loaded machine wall time exceeds it.
 
-Measured 2026-12-14 on the 2-core VM (Xeon, 2.6 GHz), shared with two other jobs (load average
-1.3–2.7 during the runs, so absolute rates vary by ±30 % from run to run; each ratio comes from one
+Measured 2026-12-14 (issue 3 follow-up: kernels draw their own uniforms, one fused bounce kernel,
+Mitsuba-style shadow rays) on the 2-core VM (Xeon), shared with two other helpers (load average
+1.9–2.2 during the runs, so absolute rates vary by ±40 % from run to run; each ratio comes from one
 run), Cornell box 256², depth 8, 32 spp, 2 workers / 2 Dr.Jit threads:
 
-    run  ours threads  ours processes  Mitsuba   ratio thr/proc  Embree share (block time) thr/proc
-    1    0.563 M/s     0.744 M/s       2.167 M/s  0.26 / 0.34     45 % / 58 %   (51 % of workers x wall)
-    2    0.870         0.763           1.816      0.48 / 0.42     52 % / 56 %   (47 %)
-    3    0.931         0.804           2.605      0.36 / 0.31     49 % / 48 %   (43 %)
-    512x512 @ 4 spp: peak numpy allocations 44 MiB, process max RSS 336 MiB.
+    run  ours threads  ours processes  Mitsuba    ratio thr/proc  Embree share (block time) thr/proc
+    1    0.929 M/s     0.839 M/s       2.217 M/s  0.42 / 0.38     55 % / 57 %   (53 % / 51 % of workers x wall)
+    2    0.882         0.725           2.040      0.43 / 0.36     54 % / 58 %   (53 % / 53 %)
+    3    1.591         1.431           3.717      0.43 / 0.39     59 % / 58 %   (57 % / 51 %)
+    512x512 @ 4 spp: peak numpy allocations 36 MiB, process max RSS 318 MiB.
+(Runs 1–2: the thread mode's block CPU time equals its wall time, i.e. the other jobs held about one
+core.) Before these changes (same machine, 2026-12-14 morning): ratios 0.26–0.48, Embree 45–58 %.
 
-Single process (CMIS_WORKERS=1, blocks of 16384 paths, machine momentarily free, CPU/wall = 1.0):
-0.87–0.90 M paths/s, Embree 55 % of wall time. perf profile of that loop: Embree 47 % (+2.5 % in
-the embreex wrapper), compiled kernels 31 % (k_scatter 26 %: NEE ≈ 55 ns and diffuse BSDF sampling
-≈ 30 ns per lane), libm sincos 4.4 %, numpy's PCG64 uniforms 5.3 %, Python 5 %, other numpy 2.7 %.
-Before the kernels (numpy per-bounce work): 0.19 M paths/s per process, Embree 12–19 %, ratio 0.088.
-The 60 % Embree target is not reached: the remaining per-lane work (≈ 100 ns per scattering lane,
-exact Mitsuba/numpy arithmetic, division/sqrt latency bound) and the 7 uniforms per bounce cost
-about as much as Embree's ≈ 150 ns per closest-hit ray.
+Single process (CMIS_WORKERS=1, 16384-path blocks, CPU/wall 0.98–0.99, load 1.9–2.1): 0.64–0.73 M
+paths/s, Embree 55–57 % of block time (59 % on a quieter moment, 0.91 M paths/s). Old (094d813) and
+new code alternated, 32 spp each, load 2.0–2.4: old 0.61 / 0.87 / 0.86 M paths/s with Embree
+52 / 55 / 55 %, new 0.94 / 0.57 / 0.96 M paths/s with Embree 60.4 / 56.6 / 60.2 %. Time per bounce
+and lane, thread CPU time on captured bounces (tmp scripts, not in the repository): the fused
+``k_bounce`` 96 ns per ray (NEE ≈ 45 ns per ray, i.e. ≈ 64 ns per NEE lane; diffuse BSDF sampling
+≈ 29 ns; hit, emission and compaction ≈ 22 ns) against 128 ns for the former ``k_hits`` +
+``k_scatter`` pair; the per-lane generator costs ≈ 1.5 ns per uniform (numpy's PCG64 uniforms were
+5.3 % of the loop). Embree: ≈ 145 ns per closest-hit ray, ≈ 75 ns per shadow ray.
+Tried and dropped (no gain): blocks of 4096 or 65536 paths (65536: 3–5 % slower, cache misses), a
+separate NEE loop inside the kernel (8 % slower), reciprocals instead of the three divisions by
+the same value (no change: the kernel is latency-bound, not division-throughput-bound), branchless
+CDF search. The 60 % Embree target is still not reached: the remaining per-lane work is spread over
+NEE (emitter sampling, two square roots and about ten divisions on one dependency chain), sincos of
+the concentric map, and the compaction stores, with no single part above ≈ 5 ns left to remove
+without changing the arithmetic.
 """
 from __future__ import annotations
 
