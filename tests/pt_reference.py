@@ -14,6 +14,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from transport.integrator import _group_by_bsdf  # the numpy grouping path reuse also uses
 from transport.rays import SHADOW_EPSILON, spawn_offset
 from transport.sampling import build_frame, max3, power_heuristic, to_local, to_world
 from transport.scene import SurfaceInteraction
@@ -60,23 +61,6 @@ def surface_interaction(self, hit):
                               ns=ns, shape=np.where(valid, self.prim_shape[prim], -1),
                               bsdf=np.where(valid, self.prim_bsdf[prim], -1),
                               emitter=np.where(valid, self.emitter_set.prim_emitter[prim], -1))
-
-
-def _group_by_bsdf(bsdf_ids: np.ndarray):
-    """Yield ``(bsdf index, lane indices)`` for every BSDF present (one pass of argsort)."""
-    if len(bsdf_ids) == 0:
-        return
-    first = bsdf_ids[0]
-    if (bsdf_ids == first).all():  # one material in the batch: no sort, no gathers
-        yield int(first), slice(None)
-        return
-    order = np.argsort(bsdf_ids, kind="stable")
-    sorted_ids = bsdf_ids[order]
-    cuts = np.flatnonzero(np.diff(sorted_ids)) + 1
-    starts = np.concatenate([[0], cuts])
-    ends = np.concatenate([cuts, [len(order)]])
-    for a, b in zip(starts, ends):
-        yield int(sorted_ids[a]), order[a:b]
 
 
 def eval_bsdf_world(scene, bsdf_ids, ns, wi_world, wo_world, *, frame=None):
