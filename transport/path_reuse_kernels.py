@@ -16,6 +16,8 @@ work is organised:
 
 Kernels run on :func:`run_threads` (a thread pool; numba releases the GIL): work items write
 disjoint output rows and every sum runs in a fixed order, so results do not depend on the schedule.
+embreex holds the GIL while it traces, so the exact variants trace one part's shadow rays on the
+calling thread while the pool runs the kernels of the neighbouring parts (pipelined).
 No randomness inside kernels: the gather's random keys are drawn by the caller's Generator.
 """
 from __future__ import annotations
@@ -818,7 +820,8 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
 
     ``okj0``/``okj``: the sample ``j`` may be used by its own pixel / by others (carries radiance,
     reusable); ``own_only``: only the generating prefix may weight it. Returns ``(L (n, 3),
-    counters dict)``.
+    counters dict)``. Samples go in blocks of ``block`` (practical, or one worker); exact on
+    several workers, in parts of 2048 samples with the shadow rays pipelined (module docstring).
     """
     n, K = idx.shape
     C = _Ctx(rec, bsdf)
@@ -857,24 +860,44 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
         return _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, C.pdf_wi, C.wi, C.t, C.z_ng, NUM, CIJ,
                             LIVE, pos_array(), pk, pq, pb, poff)
 
-    for b0 in range(0, n, block):
-        b1 = min(n, b0 + block)
-        spans = _spans(b1 - b0, _parts(b1 - b0, 1024))
-        spans = [(b0 + a, b0 + b) for a, b in spans]
-        res = run_threads(phase_a, spans)
-        for (j0, j1), (pk, pq, pb, poff) in zip(spans, res):
-            cnt["smis_pdf_evals"] += len(pk)
-            if exact:
-                test = np.flatnonzero(pq > 0)
-                if len(test):
-                    jj = np.repeat(np.arange(j0, j1), np.diff(poff))[test]
-                    blocked = shadow_rays(occluded, pk[test], jj, C)
-                    cnt["shadow_rays"] += len(test)
-                    pq[test[blocked]] = 0.0
-        res2 = run_threads(phase_c, [s + r for s, r in zip(spans, res)])
-        for pairs, zero in res2:
-            cnt["smis_pairs"] += int(pairs)
-            cnt["smis_zero_denominator"] += int(zero)
+    def visibility(j0, j1, pk, pq, poff):
+        cnt["smis_pdf_evals"] += len(pk)
+        if exact:
+            test = np.flatnonzero(pq > 0)
+            if len(test):
+                jj = np.repeat(np.arange(j0, j1), np.diff(poff))[test]
+                blocked = shadow_rays(occluded, pk[test], jj, C, threads=False)
+                cnt["shadow_rays"] += len(test)
+                pq[test[blocked]] = 0.0
+
+    from .parallel import default_workers
+    workers = default_workers()
+    results = []
+    if not exact or workers <= 1:
+        for b0 in range(0, n, block):
+            b1 = min(n, b0 + block)
+            spans = [(b0 + a, b0 + b) for a, b in _spans(b1 - b0, _parts(b1 - b0, 1024))]
+            res = run_threads(phase_a, spans, workers)
+            for (j0, j1), (pk, pq, pb, poff) in zip(spans, res):
+                visibility(j0, j1, pk, pq, poff)
+            results += run_threads(phase_c, [s + r for s, r in zip(spans, res)], workers)
+    else:
+        # Embree holds the GIL while it traces a part's rays here: meanwhile the pool computes the
+        # next part's terms and the previous part's weights (parts touch disjoint uses).
+        parts = _spans(n, max(1, -(-n // 2048)))
+        pool = _executor(workers)
+        nxt = pool.submit(phase_a, *parts[0])
+        pending = []
+        for p, (j0, j1) in enumerate(parts):
+            pk, pq, pb, poff = nxt.result()
+            if p + 1 < len(parts):
+                nxt = pool.submit(phase_a, *parts[p + 1])
+            visibility(j0, j1, pk, pq, poff)
+            pending.append(pool.submit(phase_c, j0, j1, pk, pq, pb, poff))
+        results = [f.result() for f in pending]
+    for pairs, zero in results:
+        cnt["smis_pairs"] += int(pairs)
+        cnt["smis_zero_denominator"] += int(zero)
     L = np.zeros((n, 3))
     run_threads(_sum_live, [(NUM, LIVE, L, a, b) for a, b in _spans(n, _parts(n, 8192))])
     return L, cnt
@@ -897,9 +920,11 @@ def _sum_live(NUM, LIVE, L, r0, r1):
 
 @kernel(_nrt=False)
 def _groups_den(g0, g1, M, shared, x, ns, wi, t, bsdf, z, z_ng, pdf_wi, cos_i, frame, wo_loc, kinds, itab, ftab,
-                Q, QD, BD):
+                Q, QD, BD, FQ):
     """Technique terms of groups ``g0 ≤ g < g1``: ``Q[g, c, a]`` for technique ``M[g, c]`` and
     sample ``M[g, a]`` (side-tested), the generating term ``QD[g, a]``, ``BD = m_j·(z_j − x_k)``.
+    Where ``x_k``'s BSDF is not cosine-only, its value ``f·|cos|`` towards ``z_j`` comes with the
+    pdf (same half vector) into ``FQ[g, c, a]``: the numerator of query ``k`` reusing ``j``.
     Returns the pdf evaluations."""
     K = M.shape[1]
     evals = 0
@@ -931,14 +956,25 @@ def _groups_den(g0, g1, M, shared, x, ns, wi, t, bsdf, z, z_ng, pdf_wi, cos_i, f
                 if Q[g, c, a] < 0:
                     k = M[g, c]
                     Dx, Dy, Dz = z[j, 0] - x[k, 0], z[j, 1] - x[k, 1], z[j, 2] - x[k, 2]
-                    Q[g, c, a] = _q_general(itab, ftab, bsdf, frame, wo_loc, k, Dx, Dy, Dz,
-                                            Dx * Dx + Dy * Dy + Dz * Dz, abs(BD[g, c, a]))
+                    d2 = Dx * Dx + Dy * Dy + Dz * Dz
+                    if not d2 > 0:
+                        Q[g, c, a] = 0.0
+                        continue
+                    dist = math.sqrt(d2)
+                    ux, uy, uz = Dx / dist, Dy / dist, Dz / dist
+                    lx = frame[k, 0, 0] * ux + frame[k, 0, 1] * uy + frame[k, 0, 2] * uz
+                    ly = frame[k, 1, 0] * ux + frame[k, 1, 1] * uy + frame[k, 1, 2] * uz
+                    lz = frame[k, 2, 0] * ux + frame[k, 2, 1] * uy + frame[k, 2, 2] * uz
+                    f0, f1, f2, p = _eval_local(itab, ftab, bsdf[k], wo_loc[k, 0], wo_loc[k, 1], wo_loc[k, 2],
+                                                lx, ly, lz, True)
+                    FQ[g, c, a, 0], FQ[g, c, a, 1], FQ[g, c, a, 2] = f0, f1, f2
+                    Q[g, c, a] = p * abs(BD[g, c, a]) / dist / d2
     return evals
 
 
 @kernel(_nrt=False)
 def _groups_num(g0, g1, M, shared, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng, z_bsdf, z_ns, nee_wo, nee_w,
-                cont_wo, cont_L, L_hat, frame, kinds, albedo, itab, ftab, Q, QD, BD, out, den_, pend):
+                cont_wo, cont_L, L_hat, frame, kinds, albedo, itab, ftab, Q, QD, BD, FQ, out, den_, pend):
     """Numerators of groups ``g0 ≤ g < g1`` over the shared denominators; adds into ``out``.
     Returns ``(pairs, zero denominators)``. Pairs whose BSDFs have no closed form are done in a
     loop of their own (the hot loop stays small)."""
@@ -1014,8 +1050,11 @@ def _groups_num(g0, g1, M, shared, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
             continue
         sd = math.sqrt(d2)
         wx, wy, wz = ex / sd, ey / sd, ez / sd
-        f0, f1, f2, _ = _eval_x(itab, ftab, kinds, albedo, bsdf[i], ns, frame, i, wo[i, 0], wo[i, 1], wo[i, 2],
-                                wx, wy, wz)
+        if kinds[bsdf[i]] == 0:           # evaluated with the technique term
+            f0, f1, f2 = FQ[g, c, a, 0], FQ[g, c, a, 1], FQ[g, c, a, 2]
+        else:
+            f0, f1, f2, _ = _eval_x(itab, ftab, kinds, albedo, bsdf[i], ns, frame, i, wo[i, 0], wo[i, 1], wo[i, 2],
+                                    wx, wy, wz)
         if exact:
             R0, R1, R2 = _suffix_R(itab, ftab, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j,
                                    -wx, -wy, -wz)
@@ -1123,16 +1162,16 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
 
     def den(g0, g1):
         B, Mb = g1 - g0, M[g0:g1]
-        Q, QD, BD = np.zeros((B, K, K)), np.zeros((B, K)), np.zeros((B, K, K))
+        Q, QD, BD, FQ = np.zeros((B, K, K)), np.zeros((B, K)), np.zeros((B, K, K)), np.empty((B, K, K, 3))
         ev = _groups_den(0, B, Mb, shared, C.x, C.n_s, C.wi, C.t, C.bsdf, C.z, C.z_ng, C.pdf_wi, C.cos_i, C.frame,
-                         C.wo_loc, C.kinds, C.itab, C.ftab, Q, QD, BD)
-        return Q, QD, BD, ev
+                         C.wo_loc, C.kinds, C.itab, C.ftab, Q, QD, BD, FQ)
+        return (Q, QD, BD, FQ), ev
 
-    def num(g0, g1, Q, QD, BD):
+    def num(g0, g1, Q, QD, BD, FQ):
         B = g1 - g0
         return _groups_num(0, B, M[g0:g1], shared, exact, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi, C.bsdf, C.z, C.z_ng,
                            C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L, C.L_hat, C.frame, C.kinds,
-                           C.albedo, C.itab, C.ftab, Q, QD, BD, out, np.zeros((B, K)),
+                           C.albedo, C.itab, C.ftab, Q, QD, BD, FQ, out, np.zeros((B, K)),
                            np.empty((B * K * K, 3), np.int64))
 
     def visibility(g0, g1, Q):
@@ -1146,21 +1185,21 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
     if not exact or workers <= 1:
         terms = run_threads(den, parts, workers)
         if exact:
-            for (g0, g1), (Q, _, _, _) in zip(parts, terms):
-                visibility(g0, g1, Q)
-        results = run_threads(num, [p + t[:3] for p, t in zip(parts, terms)], workers)
-        cnt["smis_pdf_evals"] += int(sum(t[3] for t in terms))
+            for (g0, g1), (arrays, _) in zip(parts, terms):
+                visibility(g0, g1, arrays[0])
+        results = run_threads(num, [p + t[0] for p, t in zip(parts, terms)], workers)
+        cnt["smis_pdf_evals"] += int(sum(t[1] for t in terms))
     else:
         pool = _executor(workers)
         nxt = pool.submit(den, *parts[0])
         pending = []
         for p, (g0, g1) in enumerate(parts):
-            Q, QD, BD, ev = nxt.result()
+            arrays, ev = nxt.result()
             cnt["smis_pdf_evals"] += int(ev)
             if p + 1 < len(parts):
                 nxt = pool.submit(den, *parts[p + 1])
-            visibility(g0, g1, Q)
-            pending.append(pool.submit(num, g0, g1, Q, QD, BD))
+            visibility(g0, g1, arrays[0])
+            pending.append(pool.submit(num, g0, g1, *arrays))
         results = [f.result() for f in pending]
     for pairs, zero in results:
         cnt["smis_pairs"] += int(pairs)
