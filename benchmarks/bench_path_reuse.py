@@ -23,6 +23,31 @@ the compiled pass 2 (``transport.path_reuse_kernels``); ratio = pass 2 / pass 1,
     exact/grp       0.56 (0.53)  1.04 (1.07)            1.12 (0.93)  1.86 (1.60)
     psf/groups      0.14 (0.13)  0.18 (0.20)            0.28 (0.17)  0.40 (0.23)
 
+Measured 2026-12-14 (follow-up, 2 cores shared with two other jobs incl. a full test suite, load
+average 1.0–2.3), K = 32, ``--reps 3 --caps 32 --methods psf smis_exact smis_exact/groups
+smis_practical/groups``, the code before (``old``: commit 67e0d27's pass 2 on today's pass 1) and
+after (``new``) run back to back; pass 1 is now 0.15–0.18 s wall (0.26–0.30 s CPU), faster than
+above, so the ratios are against a smaller pass 1. Pass 2 seconds wall (CPU) and ratio wall (CPU):
+
+    pr_glossy           old                        new
+    smis_exact/groups   0.268 (0.37)  1.55 (1.23)  0.177 (0.27)  1.15 (1.04)
+    smis_exact          1.091 (1.69)  6.31 (5.63)  0.831 (1.38)  5.39 (5.31)
+    practical/groups    0.093 (0.13)  0.54 (0.43)  0.067 (0.10)  0.43 (0.38)
+    pr_cbox
+    smis_exact/groups   0.258 (0.34)  1.41 (1.13)  0.165 (0.24)  0.95 (0.83)
+    smis_exact          0.944 (1.50)  5.17 (5.00)  0.869 (1.41)  5.02 (4.86)
+    practical/groups    0.092 (0.11)  0.50 (0.37)  0.065 (0.10)  0.38 (0.34)
+
+(psf, unchanged code, read 0.80–1.65 in the same runs: the noise of this load.) What changed:
+embreex holds the GIL while tracing, so ``Tracer.occluded`` ran on one core; the exact variants now
+trace one part's shadow rays while the pool computes the next part's technique terms and the
+previous part's numerators; ray ends go to embree as float32 directly (about 35 % less embree
+time per ray than float64 input); the grouped technique term of a general BSDF at ``x_k`` also
+stores ``f`` (same half vector), which is the numerator of query ``k`` reusing ``j``; SMIS groups
+skip the per-record neighbour table. Profile of grouped exact, pr_glossy K=32 (per pass, before
+these changes): 1.04 M shadow rays ≈ 120–150 ms on one core, numerators ≈ 190 ms CPU (GGX +
+conductor Fresnel per pair), technique terms ≈ 45 ms CPU, clusters ≈ 22 ms.
+
 Before this work (same day, numpy pass 1 of 0.34 s and numpy/cKDTree pass 2, 1 pass, pr_cbox):
 psf 4.2/5.8, smis_practical 7.4/23.1, smis_exact 17.5/54.2, practical/groups 1.4/2.1,
 exact/groups 2.6/4.2, psf/groups 0.54/1.0 (K=16/32). Per pixel the exact ball variant now traces
