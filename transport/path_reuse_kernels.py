@@ -28,6 +28,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from .jit import kernel
+from .kernels_pt import fresnel_conductor1  # one conductor Fresnel for both kernel modules
 from .rays import _MISS_T, RAY_EPSILON, SHADOW_EPSILON
 
 _FAR = _MISS_T / 10            # Tracer.occluded's clamp of tmax
@@ -166,23 +167,6 @@ def _G1(ggx, au, av, vx, vy, vz, mx, my, mz):
     return (3.535 * a + 2.181 * a2) / (1.0 + 2.276 * a + 2.577 * a2)
 
 
-@kernel
-def _fresnel_conductor(c, eta, k):
-    c2 = c * c
-    s2 = 1.0 - c2
-    s4 = s2 * s2
-    t1 = eta * eta - k * k - s2
-    a2pb2 = math.sqrt(max(t1 * t1 + 4.0 * k * k * eta * eta, 0.0))
-    a = math.sqrt(max(0.5 * (a2pb2 + t1), 0.0))
-    term_1 = a2pb2 + c2
-    term_2 = 2.0 * c * a
-    r_s = (term_1 - term_2) / (term_1 + term_2)
-    term_3 = a2pb2 * c2 + s4
-    term_4 = term_2 * s2
-    r_p = r_s * (term_3 - term_4) / (term_3 + term_4)
-    return 0.5 * (r_s + r_p)
-
-
 @kernel(inline="always")
 def _eval_local_one(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f, want_pdf):
     """``(f·cos θo rgb, pdf)`` of a one-sided row (diffuse / roughconductor / none), local frame
@@ -215,9 +199,9 @@ def _eval_local_one(itab, ftab, b, wix, wiy, wiz, wox, woy, woz, want_f, want_pd
     s = D * G / (4.0 * wiz)
     if itab[b, 3] != 0:
         return s * ftab[b, 11], s * ftab[b, 12], s * ftab[b, 13], pdf
-    return (s * (ftab[b, 11] * _fresnel_conductor(wih, ftab[b, 5], ftab[b, 8])),
-            s * (ftab[b, 12] * _fresnel_conductor(wih, ftab[b, 6], ftab[b, 9])),
-            s * (ftab[b, 13] * _fresnel_conductor(wih, ftab[b, 7], ftab[b, 10])), pdf)
+    return (s * (ftab[b, 11] * fresnel_conductor1(wih, ftab[b, 5], ftab[b, 8])),
+            s * (ftab[b, 12] * fresnel_conductor1(wih, ftab[b, 6], ftab[b, 9])),
+            s * (ftab[b, 13] * fresnel_conductor1(wih, ftab[b, 7], ftab[b, 10])), pdf)
 
 
 @kernel(inline="always")
