@@ -120,6 +120,19 @@ def _pair_terms(rec, pi, pj, own, w_ij, bsdf, exact):
     return f_i, R
 
 
+def _technique_inputs(rec, bsdf):
+    """What :func:`_technique_pdf_area` needs per record: ``(kinds, cos_i_rec, frame, wo_loc)``.
+    Cosine-only BSDFs (diffuse, twosided diffuse) need only n_k·ω; the others their local frames
+    (built once per record, only when some record needs them)."""
+    kinds = getattr(bsdf, "pdf_kinds", None)
+    cos_i_rec = np.einsum("ij,ij->i", rec.n_s, rec.wo)
+    frame = wo_loc = None
+    if kinds is None or np.any(kinds[rec.bsdf[rec.valid]] == 0):
+        frame = _frames(rec.n_s)
+        wo_loc = np.einsum("nij,nj->ni", frame, rec.wo)
+    return kinds, cos_i_rec, frame, wo_loc
+
+
 def _technique_pdf_area(rec, kk, Dn, dn2, bn, bsdf, kinds, cos_i_rec, frame, wo_loc):
     """Area-measure pdf that prefix ``kk`` generates suffix vertex ``z`` (one SMIS denominator term).
 
@@ -232,14 +245,7 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
     pj_all = J[ok]                                                  # sample rows
     pa_all = slot[ok]                                               # slot of j in S_i (0: j == i)
 
-    # Techniques' pdfs: cosine-only BSDFs (diffuse, twosided diffuse) need only n_k·ω; the
-    # others their local frames (built once per record).
-    kinds = getattr(bsdf, "pdf_kinds", None)
-    cos_i_rec = np.einsum("ij,ij->i", rec.n_s, rec.wo)
-    frame = wo_loc = None
-    if kinds is None or np.any(kinds[rec.bsdf[rec.valid]] == 0):
-        frame = _frames(rec.n_s)
-        wo_loc = np.einsum("nij,nj->ni", frame, rec.wo)
+    kinds, cos_i_rec, frame, wo_loc = _technique_inputs(rec, bsdf)
 
     step = max(1, chunk // K)
     for s in range(0, len(pi_all), step):
@@ -375,12 +381,7 @@ def smis_indirect_groups(rec: ReuseVertices, M: np.ndarray, bsdf, *, exact: bool
         return out
     occluded = _occluded_fn(occluded)
 
-    kinds = getattr(bsdf, "pdf_kinds", None)
-    cos_i_rec = np.einsum("ij,ij->i", rec.n_s, rec.wo)
-    frame = wo_loc = None
-    if kinds is None or np.any(kinds[rec.bsdf[rec.valid]] == 0):
-        frame = _frames(rec.n_s)
-        wo_loc = np.einsum("nij,nj->ni", frame, rec.wo)
+    kinds, cos_i_rec, frame, wo_loc = _technique_inputs(rec, bsdf)
 
     step = max(1, chunk // (K * K))
     for g0 in range(0, G, step):

@@ -310,12 +310,9 @@ def test08_stiff_scenes_finite(case):
             assert r.counters["plane_hits"] > 0 and r.image.max() > 0, (case, name)
 
 
-@pytest.mark.parametrize("medium", ["chromatic", "hg", "two_lights"])
-def test08b_medium_variants_planes_vs_bruteforce(medium):
-    """σt = (0.3, 0.8, 1.6) — the per-channel path (T_c(t)/T̄(t), σ̄ = min σt) —, a
-    Henyey–Greenstein phase (g = 0.6) and two lights of different size and colour (uniform light
-    selection): photon planes against the brute force."""
-    scene = _hand_scene(res=16)
+def _hand_medium_scene(medium: str, res: int):
+    """The hand-built scene with a chromatic medium, an HG medium or a second light."""
+    scene = _hand_scene(res=res)
     if medium == "two_lights":
         o2 = np.array([0.4, 1.7, -0.6])
         u2, v2 = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])     # u2 × v2 = -y: faces down
@@ -329,6 +326,15 @@ def test08b_medium_variants_planes_vs_bruteforce(medium):
     else:
         scene.media = [HomogeneousMedium(id="m", sigma_t=np.full(3, 0.6), albedo=np.full(3, 0.9), g=0.6,
                                          phase="hg")]
+    return scene
+
+
+@pytest.mark.parametrize("medium", ["chromatic", "hg", "two_lights"])
+def test08b_medium_variants_planes_vs_bruteforce(medium):
+    """σt = (0.3, 0.8, 1.6) — the per-channel path (T_c(t)/T̄(t), σ̄ = min σt) —, a
+    Henyey–Greenstein phase (g = 0.6) and two lights of different size and colour (uniform light
+    selection): photon planes against the brute force."""
+    scene = _hand_medium_scene(medium, res=16)
     bf = _method("ss_bruteforce", samples_scale=1.0, samples_per_pass=32).render(scene, Budget(samples=512), seed=3)
     for name in ("pp_smis_all_k2", "pp_dmis"):
         imgs = _independent_renders(name, scene, renders=16, planes=256, seed=21)
@@ -579,20 +585,7 @@ def test15_compiled_gather_matches_numpy(scene_name):
 @pytest.mark.parametrize("medium", ["chromatic", "hg", "two_lights"])
 def test15b_compiled_gather_matches_numpy_media(medium):
     """The per-channel, HG and multi-light colour paths of the kernel (hand-built scene)."""
-    scene = _hand_scene(res=24)
-    if medium == "two_lights":
-        o2 = np.array([0.4, 1.7, -0.6])
-        u2, v2 = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
-        scene.rect_lights = scene.rect_lights + [RectLight(emitter=1, origin=o2, u=u2, v=v2, u_len=0.3, v_len=0.15,
-                                                           normal=np.cross(u2, v2),
-                                                           radiance=np.array([12.0, 4.0, 1.0]))]
-        scene.emitters = [object(), object()]
-    elif medium == "chromatic":
-        scene.media = [HomogeneousMedium(id="m", sigma_t=np.array([0.3, 0.8, 1.6]),
-                                         albedo=np.array([0.9, 0.7, 0.5]))]
-    else:
-        scene.media = [HomogeneousMedium(id="m", sigma_t=np.full(3, 0.6), albedo=np.full(3, 0.9), g=0.6,
-                                         phase="hg")]
+    scene = _hand_medium_scene(medium, res=24)
     for name in ALL_PLANE_METHODS:
         (a, ca), (b, cb) = _compiled_vs_numpy(scene, name, planes=512).values()
         assert ca["plane_hits"] == cb["plane_hits"] > 1000, name
