@@ -475,8 +475,9 @@ def test16_cosine_pdf_fast_path_matches_local_frames():
 # ---------------------------------------------------------------------------------------------
 
 def gather_reference(x, valid, radius, *, cap, rng, candidates=None, accept=None):
-    """The numpy/cKDTree gather the kernel replaced: the ``candidates`` nearest (the query counted),
-    within ``r_i``, masked, random keys by distance rank, the ``cap − 1`` smallest keys."""
+    """The gather by brute force (or, with ``candidates``, by cKDTree's nearest records, the query
+    counted): the valid records within ``r_i``, masked, one random key per record, the ``cap − 1``
+    smallest keys."""
     from scipy.spatial import cKDTree
     x = np.asarray(x, np.float64)
     n = len(x)
@@ -486,22 +487,36 @@ def gather_reference(x, valid, radius, *, cap, rng, candidates=None, accept=None
     idx[rows, 0] = rows
     if cap == 1 or len(rows) < 2 or radius[rows].max() <= 0:
         return idx
-    kc = int(min(candidates or max(3 * cap, 8), len(rows)))
+    key_of = rng.random(n)
+
+    def passes(qi, jj):
+        ok = (jj != qi) & (np.linalg.norm(x[jj] - x[qi], axis=-1) < radius[qi])
+        if accept is not None and accept.key is not None:
+            ok &= accept.key[qi] == accept.key[jj]
+        if accept is not None and accept.normals is not None:
+            ok &= np.einsum("...c,...c->...", accept.normals[qi], accept.normals[jj]) >= accept.min_cos
+        return ok
+
+    m = cap - 1
+    if candidates is None:
+        by_key = rows[np.argsort(key_of[rows], kind="stable")]
+        for a in range(0, len(rows), 256):
+            q = rows[a:a + 256]
+            ok = passes(q[:, None], by_key[None, :])
+            rank = np.cumsum(ok, axis=1)
+            for r, i in enumerate(q):
+                sel = by_key[ok[r] & (rank[r] <= m)]
+                idx[i, 1:1 + len(sel)] = sel
+        return idx
+    kc = int(min(candidates, len(rows)))
     dist, nb = cKDTree(x[rows]).query(x[rows], k=kc, distance_upper_bound=float(radius[rows].max()))
-    dist, nb = dist.reshape(len(rows), kc), nb.reshape(len(rows), kc)
+    nb = nb.reshape(len(rows), kc)
     found = nb < len(rows)
     j = np.where(found, rows[np.minimum(nb, len(rows) - 1)], -1)
-    ok = found & (dist < radius[rows][:, None]) & (j != rows[:, None])
-    if accept is not None:
-        qi = np.broadcast_to(rows[:, None], j.shape)
-        jj = np.where(ok, j, 0)
-        if accept.key is not None:
-            ok &= accept.key[qi] == accept.key[jj]
-        if accept.normals is not None:
-            ok &= np.einsum("...c,...c->...", accept.normals[qi], accept.normals[jj]) >= accept.min_cos
-    keys = np.where(ok, rng.random(ok.shape), 2.0)
-    m = min(cap - 1, kc)
-    pick = np.argsort(keys, axis=1)[:, :m]
+    ok = found & passes(rows[:, None], np.where(found, j, 0))
+    keys = np.where(ok, key_of[np.where(ok, j, 0)], 2.0)
+    m = min(m, kc)
+    pick = np.argsort(keys, axis=1, kind="stable")[:, :m]
     chosen = np.take_along_axis(j, pick, axis=1)
     idx[rows, 1:1 + m] = np.where(np.take_along_axis(keys, pick, axis=1) < 2.0, chosen, -1)
     return idx
@@ -518,8 +533,9 @@ def test20_compiled_gather_equals_kdtree_reference():
     nrm = rng.normal(size=(n, 3))
     nrm /= np.linalg.norm(nrm, axis=1)[:, None]
     key = rng.integers(0, 3, n)
-    cases = [(16, r, None, None), (32, r, NeighbourMask(key=key), None),
-             (8, r, NeighbourMask(key=key, normals=nrm, min_cos=0.2), 12), (16, 1e6, None, None),
+    cases = [(16, r, None, None), (32, r, NeighbourMask(key=key), None), (16, r, None, 48),
+             (8, r, NeighbourMask(key=key, normals=nrm, min_cos=0.2), 12),
+             (8, r, NeighbourMask(normals=nrm, min_cos=0.2), None), (16, 1e6, None, None), (16, 1e6, None, 48),
              (4, 0.0, None, None), (16, np.where(rng.random(n) < 0.3, 0.0, r), None, None), (1, r, None, None)]
     for cap, rad, acc, cand in cases:
         a = gather_neighbours(x, valid, rad, cap=cap, rng=np.random.default_rng(5), candidates=cand, accept=acc)

@@ -377,7 +377,7 @@ def _select(bd, bj, c, kc):
 def _gather_rows(x, rows, radius, start, cells, sx, sj_, h, mask, lo, hi, kc, cap, keys, key, use_key, nrm,
                  min_cos, use_nrm, out, bd, bj, ak, aj, r0, r1):
     """Queries ``rows[r0:r1]``: the ``kc`` nearest records within ``r_i`` (self included, as a
-    k-nearest query does), ranked by distance; masked; the ``cap − 1`` smallest random keys.
+    k-nearest query does); masked; the ``cap − 1`` with the smallest random keys ``keys[j]``.
     ``bd``, ``bj`` (``4 kc + 64``) and ``ak``, ``aj`` (``kc``) are the caller's scratch."""
     B = len(bd)
     m = min(cap - 1, kc)
@@ -468,8 +468,8 @@ def _gather_rows(x, rows, radius, start, cells, sx, sj_, h, mask, lo, hi, kc, ca
         if c > kc:
             _select(bd, bj, c, kc)
             c = kc
-        # The masked ones among the c nearest take the random key of their distance rank (ties by
-        # record index), keys[r, rank]; then the m smallest keys (in no particular order).
+        # The masked ones among the c nearest, by their record's random key: the m smallest keys
+        # (ties by record index; in no particular order).
         na = 0
         for p in range(c):
             j = bj[p]
@@ -479,11 +479,7 @@ def _gather_rows(x, rows, radius, start, cells, sx, sj_, h, mask, lo, hi, kc, ca
                 continue
             if use_nrm and (nrm[i, 0] * nrm[j, 0] + nrm[i, 1] * nrm[j, 1] + nrm[i, 2] * nrm[j, 2]) < min_cos:
                 continue
-            dp = bd[p]
-            rk = 0
-            for q in range(c):
-                rk += (bd[q] < dp) | ((bd[q] == dp) & (bj[q] < j))
-            ak[na] = keys[r, rk]
+            ak[na] = keys[j]
             aj[na] = j
             na += 1
         if na > m:
@@ -493,11 +489,114 @@ def _gather_rows(x, rows, radius, start, cells, sx, sj_, h, mask, lo, hi, kc, ca
             out[i, 1 + p] = aj[p]
 
 
+@kernel(inline="always")
+def _keep_smallest(ak, aj, na, m, kj, j):
+    """Insert ``(kj, j)`` into the ascending list ``ak[:na], aj[:na]`` of at most ``m`` entries
+    (the largest drops out when full; ties by ``j``). Returns the new length."""
+    if na == m:
+        if kj > ak[m - 1] or (kj == ak[m - 1] and j > aj[m - 1]):
+            return na
+        p = m - 1
+    else:
+        p = na
+        na += 1
+    while p > 0 and (ak[p - 1] > kj or (ak[p - 1] == kj and aj[p - 1] > j)):
+        ak[p] = ak[p - 1]
+        aj[p] = aj[p - 1]
+        p -= 1
+    ak[p] = kj
+    aj[p] = j
+    return na
+
+
+@kernel(_nrt=False)
+def _gather_keyed(x, rows, radius, start, cells, sx, sj_, skey, order, h, mask, keys, key, use_key, skk, nrm,
+                  snrm, min_cos, use_nrm, out, ak, aj, r0, r1):
+    """Queries ``rows[r0:r1]``: the ``m = cap − 1`` records with the smallest keys among all
+    records within ``r_i`` that pass the mask (``out[i, 1:1+m]``, ascending keys).
+
+    Every bucket lists its records in ascending key order (``order``, all records by key, was the
+    build order), so a cell's scan stops at the first key above the current m-th smallest: once
+    ``m`` neighbours are found, each further cell costs a few reads, whatever the radius. What a
+    scan reads is stored in bucket order (``sx`` positions, ``skey`` random keys, ``skk`` mask keys,
+    ``snrm`` normals), so it streams through memory. ``ak``, ``aj`` (``m``) are scratch.
+    """
+    m = len(ak)
+    m_rec = len(rows)
+    for r in range(r0, r1):
+        i = rows[r]
+        ri = radius[i]
+        out[i, 0] = i
+        if ri <= 0:
+            continue
+        bound = ri * ri
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        ki = key[i] if use_key else 0
+        ni0, ni1, ni2 = (nrm[i, 0], nrm[i, 1], nrm[i, 2]) if use_nrm else (0.0, 0.0, 0.0)
+        na = 0
+        R = np.int64(math.ceil(ri / h))
+        if (2 * R + 1) ** 3 > m_rec:
+            # More cells than records (sparse records, huge radius): all records, by key.
+            for s in range(m_rec):
+                j = order[s]
+                kj = keys[j]
+                if na == m and (kj > ak[m - 1] or (kj == ak[m - 1] and j > aj[m - 1])):
+                    break
+                if j == i:
+                    continue
+                e0, e1, e2 = x[j, 0] - xi0, x[j, 1] - xi1, x[j, 2] - xi2
+                if not e0 * e0 + e1 * e1 + e2 * e2 < bound:
+                    continue
+                if use_key and key[j] != ki:
+                    continue
+                if use_nrm and ni0 * nrm[j, 0] + ni1 * nrm[j, 1] + ni2 * nrm[j, 2] < min_cos:
+                    continue
+                na = _keep_smallest(ak, aj, na, m, kj, j)
+        else:
+            c0 = np.int64(math.floor(xi0 / h))
+            c1 = np.int64(math.floor(xi1 / h))
+            c2 = np.int64(math.floor(xi2 / h))
+            w = 2 * R + 1
+            # The query's own cell first (it holds most neighbours, so the key bound tightens soon).
+            for t in range(-1, w ** 3):
+                if t < 0:
+                    gx, gy, gz = c0, c1, c2
+                else:
+                    ga, gb, gc = t // (w * w) - R, (t // w) % w - R, t % w - R
+                    if ga == 0 and gb == 0 and gc == 0:
+                        continue
+                    gx, gy, gz = c0 + ga, c1 + gb, c2 + gc
+                ex = max(0.0, gx * h - xi0, xi0 - (gx + 1) * h)
+                ey = max(0.0, gy * h - xi1, xi1 - (gy + 1) * h)
+                ez = max(0.0, gz * h - xi2, xi2 - (gz + 1) * h)
+                if ex * ex + ey * ey + ez * ez >= bound:
+                    continue                  # the cell lies outside the ball
+                bk = _hash(gx, gy, gz, mask)
+                for s in range(start[bk], start[bk + 1]):
+                    kj = skey[s]
+                    j = sj_[s]
+                    if na == m and (kj > ak[m - 1] or (kj == ak[m - 1] and j > aj[m - 1])):
+                        break                 # the rest of the bucket has larger keys
+                    if cells[s, 0] != gx or cells[s, 1] != gy or cells[s, 2] != gz or j == i:
+                        continue              # another cell hashed to this bucket, or the query
+                    e0, e1, e2 = sx[s, 0] - xi0, sx[s, 1] - xi1, sx[s, 2] - xi2
+                    if not e0 * e0 + e1 * e1 + e2 * e2 < bound:
+                        continue
+                    if use_key and skk[s] != ki:
+                        continue
+                    if use_nrm and ni0 * snrm[s, 0] + ni1 * snrm[s, 1] + ni2 * snrm[s, 2] < min_cos:
+                        continue
+                    na = _keep_smallest(ak, aj, na, m, kj, j)
+        for p in range(na):
+            out[i, 1 + p] = aj[p]
+
+
 def gather_ball(x, rows, radius, *, cap, kc, keys, key=None, normals=None, min_cos=-np.inf):
     """Neighbour table ``(n, cap)`` for the query rows ``rows`` (see ``gather_neighbours``).
 
-    ``keys`` (len(rows), kc) are the random subset keys; ``key`` (equal keys required) and
-    ``normals``/``min_cos`` (``n_i·n_j >= min_cos``) the prefix-only mask.
+    ``keys`` (n,) are the records' random subset keys; ``key`` (equal keys required) and
+    ``normals``/``min_cos`` (``n_i·n_j >= min_cos``) the prefix-only mask. ``kc``: the number of
+    nearest candidates the random subset is taken from, or None for every record within ``r_i``.
     """
     n = len(x)
     out = np.full((n, cap), -1, np.int64)
@@ -505,6 +604,22 @@ def gather_ball(x, rows, radius, *, cap, kc, keys, key=None, normals=None, min_c
     out[rows, 0] = rows
     r = radius[rows]
     r_max = float(r.max())
+    kk = np.zeros(1, np.int64) if key is None else np.ascontiguousarray(key, np.int64)
+    nn = np.zeros((1, 3)) if normals is None else np.ascontiguousarray(normals, np.float64)
+    keys = np.ascontiguousarray(keys, np.float64)
+    if kc is None:
+        # Cells of the largest radius (27 per query); records bucketed in key order.
+        order = rows[np.argsort(keys[rows], kind="stable")]
+        T = 1 << int(np.ceil(np.log2(max(2 * len(rows), 2))))
+        start, cells, sx, sj = _grid_build(x, order, r_max, T - 1)
+        m = cap - 1
+        skk = kk[sj] if key is not None else kk
+        snn = np.ascontiguousarray(nn[sj]) if normals is not None else nn
+        args = (x, rows, radius, start, cells, sx, sj, keys[sj], order, r_max, T - 1, keys, kk, key is not None,
+                skk, nn, snn, float(min_cos), normals is not None, out)
+        run_threads(_gather_keyed, [args + (np.empty(m), np.empty(m, np.int64)) + s
+                                    for s in _spans(len(rows), _parts(len(rows)))])
+        return out
     # Cell edge: the largest radius (27 cells per query), unless that puts far more than ~kc records
     # in a cell (a huge radius): then cells of about the kc-neighbour distance of uniform points on
     # the bounding box's surface, searched ring by ring.
@@ -515,9 +630,6 @@ def gather_ball(x, rows, radius, *, cap, kc, keys, key=None, normals=None, min_c
     h = float(min(r_max, h_knn))
     T = 1 << int(np.ceil(np.log2(max(2 * len(rows), 2))))
     start, cells, sx, sj = _grid_build(x, rows, h, T - 1)
-    kk = np.zeros(1, np.int64) if key is None else np.ascontiguousarray(key, np.int64)
-    nn = np.zeros((1, 3)) if normals is None else np.ascontiguousarray(normals, np.float64)
-    keys = np.ascontiguousarray(keys, np.float64)
     args = (x, rows, radius, start, cells, sx, sj, h, T - 1, lo, hi, kc, cap, keys, kk, key is not None, nn,
             float(min_cos), normals is not None, out)
     scratch = lambda: (np.empty(4 * kc + 64), np.empty(4 * kc + 64, np.int64), np.empty(kc),  # noqa: E731
@@ -530,9 +642,24 @@ def gather_ball(x, rows, radius, *, cap, kc, keys, key=None, normals=None, min_c
 # SMIS over per-query balls, per sample j
 # =============================================================================================
 
+@kernel(_nrt=False)
+def _sentinel_fill(idx, out, n):
+    """``out = idx`` with every empty slot (−1) set to ``n``."""
+    for i in range(idx.shape[0]):
+        for a in range(idx.shape[1]):
+            out[i, a] = n if idx[i, a] < 0 else idx[i, a]
+
+
+def _sentinel_rows(idx, n):
+    out = np.empty_like(idx)
+    _sentinel_fill(idx, out, n)
+    return out
+
+
 @kernel
 def _uses(idx, rows, okj0, okj, n):
-    """Inverse neighbour table: for every sample ``j``, its uses ``(i, slot)`` (CSR, by ``i``)."""
+    """Inverse neighbour table: for every sample ``j``, its uses ``(i, slot)`` (CSR, by ``i``), and
+    ``upos[i, slot]``, the use's position in the CSR (−1: not used)."""
     K = idx.shape[1]
     off = np.zeros(n + 1, np.int64)
     for r in range(len(rows)):
@@ -545,6 +672,7 @@ def _uses(idx, rows, okj0, okj, n):
         off[j + 1] += off[j]
     ui = np.empty(off[n], np.int64)
     ua = np.empty(off[n], np.int64)
+    upos = np.full((idx.shape[0], K), -1, np.int32)
     fill = off[:-1].copy()
     for r in range(len(rows)):
         i = rows[r]
@@ -553,8 +681,9 @@ def _uses(idx, rows, okj0, okj, n):
             if j >= 0 and (okj0[j] if a == 0 else okj[j]):
                 ui[fill[j]] = i
                 ua[fill[j]] = a
+                upos[i, a] = fill[j]
                 fill[j] += 1
-    return off, ui, ua
+    return off, ui, ua, upos
 
 
 @kernel(inline="always")
@@ -576,14 +705,17 @@ def _f_closed(kinds, albedo, b, nx, ny, nz, ix, iy, iz, ox, oy, oz):
 @kernel(_nrt=False)
 def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
                      z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, L_hat, cos_i, frame, wo_loc, kinds, albedo,
-                     itab, ftab, NUM, CIJ, LIVE, pos, pk, pq, pb, poff):
-    """Phase A for samples ``j0 ≤ j < j1``: numerators of all their uses, and the distinct
-    techniques ``k`` some live use needs (``q_k(z_j)`` evaluated once each); returns the count.
+                     itab, ftab, NUM, CIJ, LIVE, stamp, pk, pq, pb, poff, list_techniques):
+    """Phase A for samples ``j0 ≤ j < j1``: numerators of all their uses, and (``list_techniques``)
+    the distinct techniques ``k`` some live use needs (``q_k(z_j)`` evaluated once each); returns
+    their count.
+    ``idx``: the neighbour table with empty slots set to the sentinel ``n``.
 
-    ``LIVE[i, a]``: 1 live, 0 not; BSDFs without a closed form are evaluated in loops of their own
+    ``LIVE[u]``: 1 live, 0 not; BSDFs without a closed form are evaluated in loops of their own
     (2 marks such a use until then), so that the hot loops stay small.
     """
     K = idx.shape[1]
+    n_rec = idx.shape[0]
     # ----- Numerators (closed forms) -----
     for j in range(j0, j1):
         zx, zy, zz = z[j, 0], z[j, 1], z[j, 2]
@@ -615,19 +747,19 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t
                 else:
                     R0, R1, R2 = L_hat[j, 0], L_hat[j, 1], L_hat[j, 2]
                 if not okf:
-                    LIVE[i, a] = 2
+                    LIVE[u] = 2
                     continue
             c = mx * wx + my * wy + mz * wz
             g = abs(c) / (d2 if d2 > 0 else np.inf)
             n0, n1, n2 = f0 * g * R0, f1 * g * R1, f2 * g * R2
-            NUM[i, a, 0], NUM[i, a, 1], NUM[i, a, 2] = n0, n1, n2
-            CIJ[i, a] = c
-            LIVE[i, a] = n0 != 0 or n1 != 0 or n2 != 0
+            NUM[u, 0], NUM[u, 1], NUM[u, 2] = n0, n1, n2
+            CIJ[u] = c
+            LIVE[u] = n0 != 0 or n1 != 0 or n2 != 0
     # ----- Numerators of the other BSDFs -----
     for j in range(j0, j1):
         for u in range(off[j], off[j + 1]):
             i, a = ui[u], ua[u]
-            if LIVE[i, a] != 2:
+            if LIVE[u] != 2:
                 continue
             ex, ey, ez = z[j, 0] - x[i, 0], z[j, 1] - x[i, 1], z[j, 2] - x[i, 2]
             d2 = ex * ex + ey * ey + ez * ez
@@ -644,10 +776,14 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t
             c = z_ng[j, 0] * wx + z_ng[j, 1] * wy + z_ng[j, 2] * wz
             g = abs(c) / (d2 if d2 > 0 else np.inf)
             n0, n1, n2 = f0 * g * R0, f1 * g * R1, f2 * g * R2
-            NUM[i, a, 0], NUM[i, a, 1], NUM[i, a, 2] = n0, n1, n2
-            CIJ[i, a] = c
-            LIVE[i, a] = n0 != 0 or n1 != 0 or n2 != 0
+            NUM[u, 0], NUM[u, 1], NUM[u, 2] = n0, n1, n2
+            CIJ[u] = c
+            LIVE[u] = n0 != 0 or n1 != 0 or n2 != 0
+    if not list_techniques:
+        return 0
     # ----- Distinct techniques of the live uses -----
+    # stamp[k] == j: technique k is already listed for sample j (samples are unique per thread,
+    # so stamps left by earlier samples never match). Empty slots hold the sentinel n.
     p = 0
     for j in range(j0, j1):
         poff[j - j0] = p
@@ -657,22 +793,18 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t
         mx, my, mz = z_ng[j, 0], z_ng[j, 1], z_ng[j, 2]
         for u in range(off[j], off[j + 1]):
             i, a = ui[u], ua[u]
-            if LIVE[i, a] == 0:
+            if LIVE[u] == 0:
                 continue
-            c = CIJ[i, a]
-            p0 = poff[j - j0]
+            c = CIJ[u]
             for s in range(K):
                 k = idx[i, s]
-                if k < 0 or k == j:
-                    continue
-                q = pos[k]                    # k already listed for j?
-                if q >= p0 and q < p and pk[q] == k:
+                if k == n_rec or k == j or stamp[k] == j:
                     continue
                 Dx, Dy, Dz = zx - x[k, 0], zy - x[k, 1], zz - x[k, 2]
                 b = Dx * mx + Dy * my + Dz * mz
                 if not b * c > 0:
                     continue
-                pos[k] = p
+                stamp[k] = j
                 dd = Dx * Dx + Dy * Dy + Dz * Dz
                 pk[p] = k
                 pb[p] = b
@@ -692,52 +824,122 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t
 
 @kernel(_nrt=False)
 def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, pdf_wi, wi, t, z_ng, NUM, CIJ, LIVE,
-                 pos, pk, pq, pb, poff):
+                 q_front, q_back, pk, pq, pb, poff):
     """Phase C for samples ``j0 ≤ j < j1``: each live use's denominator over its own ``S_i`` from
-    the shared technique terms; ``NUM[i, a]`` becomes the contribution. Returns
-    ``(live pairs, zero denominators)``."""
+    the shared technique terms; ``NUM[u]`` becomes the contribution of use ``u``. Returns
+    ``(live pairs, zero denominators)``.
+
+    The technique terms of sample ``j`` are scattered into two dense per-thread arrays (length
+    ``n + 1``, zero between samples): ``q_front[k]`` for techniques on the side of ``z_j``'s
+    surface its normal points to, ``q_back[k]`` for the other side (a technique only weights
+    queries on its own side), and ``q_*[j]`` the generating prefix's own term. A denominator is
+    then a branch-free sum over the row ``idx[i]`` in slot order (empty slots hold the sentinel
+    ``n``, whose entry stays 0; adding the zeros of absent terms leaves every sum unchanged).
+    """
     K = idx.shape[1]
     pairs = 0
     zero = 0
     for j in range(j0, j1):
         p0, p1 = poff[j - j0], poff[j - j0 + 1]
         for p in range(p0, p1):
-            pos[pk[p]] = p
+            if pb[p] > 0:
+                q_front[pk[p]] = pq[p]
+            else:
+                q_back[pk[p]] = pq[p]
         qd = pdf_wi[j] * abs(z_ng[j, 0] * wi[j, 0] + z_ng[j, 1] * wi[j, 1] + z_ng[j, 2] * wi[j, 2]) / t[j] ** 2
+        q_front[j] = qd
+        q_back[j] = qd
         for u in range(off[j], off[j + 1]):
             i, a = ui[u], ua[u]
-            if not LIVE[i, a]:
+            if not LIVE[u]:
                 continue
             pairs += 1
-            c = CIJ[i, a]
+            q = q_front if CIJ[u] > 0 else q_back
             den = 0.0
-            q0 = 0.0
             for s in range(K):
-                k = idx[i, s]
-                if k < 0:
-                    continue
-                if k == j:
-                    v = qd
-                else:
-                    pp = pos[k]
-                    if own_only[j] or pp < p0 or pp >= p1 or pk[pp] != k:
-                        continue
-                    v = pq[pp] if pb[pp] * c > 0 else 0.0
-                    if s == 0:
-                        q0 = v
-                den += v
+                den += q[idx[i, s]]
             vnum = 1.0
             if exact and a != 0:
-                vnum = 1.0 if q0 > 0 else 0.0
+                vnum = 1.0 if q[i] > 0 else 0.0        # V(x_i, z_j), traced as the technique term's ray
             if den > 0:
                 w = vnum / den
             else:
                 w = 0.0
                 zero += 1
-            NUM[i, a, 0] *= w
-            NUM[i, a, 1] *= w
-            NUM[i, a, 2] *= w
+            NUM[u, 0] *= w
+            NUM[u, 1] *= w
+            NUM[u, 2] *= w
+        for p in range(p0, p1):
+            q_front[pk[p]] = 0.0
+            q_back[pk[p]] = 0.0
+        q_front[j] = 0.0
+        q_back[j] = 0.0
     return pairs, zero
+
+
+@kernel(_nrt=False)
+def _ball_denominators(j0, j1, off, ui, ua, idx, own_only, x, ns, pdf_wi, wi, t, bsdf, z, z_ng, cos_i, frame,
+                       wo_loc, kinds, itab, ftab, NUM, CIJ, LIVE, stamp, q_front, q_back, touched):
+    """Phases B and C in one sweep where no visibility is traced (practical variant): for samples
+    ``j0 ≤ j < j1``, each live use's denominator over its ``S_i``, every technique term
+    ``q_k(z_j)`` evaluated the first time a use needs it and kept in the dense per-thread arrays of
+    :func:`_ball_finish` (``stamp[k] == j``: evaluated; ``touched`` lists them for the reset). The
+    same terms and sums, in the same order, as :func:`_ball_numerators` + :func:`_ball_finish`.
+    Returns ``(live pairs, zero denominators, technique terms evaluated)``."""
+    K = idx.shape[1]
+    n_rec = idx.shape[0]
+    pairs = 0
+    zero = 0
+    evals = 0
+    for j in range(j0, j1):
+        zx, zy, zz = z[j, 0], z[j, 1], z[j, 2]
+        mx, my, mz = z_ng[j, 0], z_ng[j, 1], z_ng[j, 2]
+        qd = pdf_wi[j] * abs(mx * wi[j, 0] + my * wi[j, 1] + mz * wi[j, 2]) / t[j] ** 2
+        q_front[j] = qd
+        q_back[j] = qd
+        stamp[j] = j
+        nt = 0
+        mine = own_only[j]
+        for u in range(off[j], off[j + 1]):
+            i, a = ui[u], ua[u]
+            if not LIVE[u]:
+                continue
+            pairs += 1
+            q = q_front if CIJ[u] > 0 else q_back
+            den = 0.0
+            for s in range(K):
+                k = idx[i, s]
+                if k != n_rec and stamp[k] != j and not mine:
+                    stamp[k] = j
+                    touched[nt] = k
+                    nt += 1
+                    Dx, Dy, Dz = zx - x[k, 0], zy - x[k, 1], zz - x[k, 2]
+                    b = Dx * mx + Dy * my + Dz * mz
+                    if b != 0:                # a technique weights only queries on its side of z_j
+                        dd = Dx * Dx + Dy * Dy + Dz * Dz
+                        v = _q_closed(kinds, bsdf, ns, cos_i, k, Dx, Dy, Dz, dd, abs(b))
+                        if v < 0:
+                            v = _q_general(itab, ftab, bsdf, frame, wo_loc, k, Dx, Dy, Dz, dd, abs(b))
+                        evals += 1
+                        if b > 0:
+                            q_front[k] = v
+                        else:
+                            q_back[k] = v
+                den += q[k]
+            if den > 0:
+                w = 1.0 / den
+            else:
+                w = 0.0
+                zero += 1
+            NUM[u, 0] *= w
+            NUM[u, 1] *= w
+            NUM[u, 2] *= w
+        for p in range(nt):
+            q_front[touched[p]] = 0.0
+            q_back[touched[p]] = 0.0
+        q_front[j] = 0.0
+        q_back[j] = 0.0
+    return pairs, zero, evals
 
 
 @kernel(_nrt=False)
@@ -804,29 +1006,45 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
 
     ``okj0``/``okj``: the sample ``j`` may be used by its own pixel / by others (carries radiance,
     reusable); ``own_only``: only the generating prefix may weight it. Returns ``(L (n, 3),
-    counters dict)``. Samples go in blocks of ``block`` (practical, or one worker); exact on
-    several workers, in parts of 2048 samples with the shadow rays pipelined (module docstring).
+    counters dict)``. Practical: one sweep per part (:func:`_ball_denominators`). Exact: samples
+    in blocks of ``block`` on one worker; on several, in parts of 2048 samples with the shadow rays
+    pipelined (module docstring).
     """
     n, K = idx.shape
     C = _Ctx(rec, bsdf)
     idx = np.ascontiguousarray(idx, np.int32)
     own_only = np.ascontiguousarray(own_only, np.bool_)
-    off, ui, ua = _uses(idx, np.ascontiguousarray(rows, np.int64), np.ascontiguousarray(okj0, np.bool_),
-                        np.ascontiguousarray(okj, np.bool_), n)
-    NUM = np.empty((n, K, 3))                  # written for the uses of the CSR only (see LIVE)
-    CIJ = np.empty((n, K))
-    LIVE = np.zeros((n, K), np.int8)
+    off, ui, ua, upos = _uses(idx, np.ascontiguousarray(rows, np.int64), np.ascontiguousarray(okj0, np.bool_),
+                              np.ascontiguousarray(okj, np.bool_), n)
+    idx = _sentinel_rows(idx, n)
+    n_uses = len(ui)
+    NUM = np.empty((n_uses, 3))                # per use, in the CSR's order
+    CIJ = np.empty(n_uses)
+    LIVE = np.zeros(n_uses, np.int8)
     cnt = dict(smis_pairs=0, smis_pdf_evals=0, shadow_rays=0, smis_zero_denominator=0)
     scratch = {}
 
-    def pos_array():
-        # One technique-position map per thread (entries are checked against the pair list, so
-        # stale values from earlier samples never match).
+    def per_thread():
+        # Per thread: the listing stamps and the two dense technique-term arrays (_ball_finish).
         import threading
         key = threading.get_ident()
         if key not in scratch:
-            scratch[key] = np.zeros(n, np.int32)
+            scratch[key] = np.full(n, -1, np.int64), np.zeros(n + 1), np.zeros(n + 1), np.empty(n, np.int64)
         return scratch[key]
+
+    def numerators(j0, j1, pk, pq, pb, poff, list_techniques):
+        return _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi,
+                                C.bsdf, C.z, C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L,
+                                C.L_hat, C.cos_i, C.frame, C.wo_loc, C.kinds, C.albedo, C.itab, C.ftab,
+                                NUM, CIJ, LIVE, per_thread()[0], pk, pq, pb, poff, list_techniques)
+
+    def practical(j0, j1):
+        e = np.empty(0, np.int32)
+        numerators(j0, j1, e, np.empty(0), np.empty(0), np.empty(1, np.int64), False)
+        stamp, q_front, q_back, touched = per_thread()
+        return _ball_denominators(j0, j1, off, ui, ua, idx, own_only, C.x, C.n_s, C.pdf_wi, C.wi, C.t, C.bsdf,
+                                  C.z, C.z_ng, C.cos_i, C.frame, C.wo_loc, C.kinds, C.itab, C.ftab, NUM, CIJ,
+                                  LIVE, stamp, q_front, q_back, touched)
 
     def phase_a(j0, j1):
         bound = (K - 1) * int(off[j1] - off[j0])
@@ -834,15 +1052,13 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
         pq = np.empty(bound)
         pb = np.empty(bound)
         poff = np.empty(j1 - j0 + 1, np.int64)
-        m = _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi,
-                             C.bsdf, C.z, C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L,
-                             C.L_hat, C.cos_i, C.frame, C.wo_loc, C.kinds, C.albedo, C.itab, C.ftab,
-                             NUM, CIJ, LIVE, pos_array(), pk, pq, pb, poff)
+        m = numerators(j0, j1, pk, pq, pb, poff, True)
         return pk[:m], pq[:m], pb[:m], poff
 
     def phase_c(j0, j1, pk, pq, pb, poff):
+        _, q_front, q_back, _ = per_thread()
         return _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, C.pdf_wi, C.wi, C.t, C.z_ng, NUM, CIJ,
-                            LIVE, pos_array(), pk, pq, pb, poff)
+                            LIVE, q_front, q_back, pk, pq, pb, poff)
 
     def visibility(j0, j1, pk, pq, poff):
         cnt["smis_pdf_evals"] += len(pk)
@@ -857,7 +1073,11 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
     from .parallel import default_workers
     workers = default_workers()
     results = []
-    if not exact or workers <= 1:
+    if not exact:
+        for pairs, zero, evals in run_threads(practical, _spans(n, _parts(n, 1024)), workers):
+            cnt["smis_pdf_evals"] += int(evals)
+            results.append((pairs, zero))
+    elif workers <= 1:
         for b0 in range(0, n, block):
             b1 = min(n, b0 + block)
             spans = [(b0 + a, b0 + b) for a, b in _spans(b1 - b0, _parts(b1 - b0, 1024))]
@@ -883,19 +1103,20 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
         cnt["smis_pairs"] += int(pairs)
         cnt["smis_zero_denominator"] += int(zero)
     L = np.zeros((n, 3))
-    run_threads(_sum_live, [(NUM, LIVE, L, a, b) for a, b in _spans(n, _parts(n, 8192))])
+    run_threads(_sum_live, [(NUM, LIVE, upos, L, a, b) for a, b in _spans(n, _parts(n, 8192))])
     return L, cnt
 
 
 @kernel(_nrt=False)
-def _sum_live(NUM, LIVE, L, r0, r1):
-    """``L[i] = Σ_a NUM[i, a]`` over the live uses, slot order."""
+def _sum_live(NUM, LIVE, upos, L, r0, r1):
+    """``L[i] = Σ_a NUM[upos[i, a]]`` over the live uses, slot order."""
     for i in range(r0, r1):
-        for a in range(NUM.shape[1]):
-            if LIVE[i, a] == 1:
-                L[i, 0] += NUM[i, a, 0]
-                L[i, 1] += NUM[i, a, 1]
-                L[i, 2] += NUM[i, a, 2]
+        for a in range(upos.shape[1]):
+            u = upos[i, a]
+            if u >= 0 and LIVE[u] == 1:
+                L[i, 0] += NUM[u, 0]
+                L[i, 1] += NUM[u, 1]
+                L[i, 2] += NUM[u, 2]
 
 
 # =============================================================================================

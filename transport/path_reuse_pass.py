@@ -222,8 +222,9 @@ def gather_neighbours(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, c
                       accept: NeighbourMask | None = None) -> np.ndarray:
     """Capped neighbourhoods ``S_i``: the query itself in column 0, then up to ``cap − 1`` others.
 
-    The others are a uniformly random subset (per query) of the ``candidates`` nearest valid
-    records (the query counted) with ``‖x_j − x_i‖ < r_i`` that pass ``accept``. Every choice
+    The others are a uniformly random subset (per query) of the valid records with
+    ``‖x_j − x_i‖ < r_i`` that pass ``accept`` (or, with ``candidates``, of those among the
+    ``candidates`` nearest, the query counted). Every choice
     depends only on prefix data (positions, radii, the ``accept`` mask) and on randomness
     independent of the suffixes, which is what SMIS needs (see ``estimators.path_reuse``).
     Compiled (``transport.path_reuse_kernels.gather_ball``: a hashed grid, both cores).
@@ -239,9 +240,13 @@ def gather_neighbours(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, c
     cap : int
         Maximum ``|S_i|`` (``>= 1``).
     rng : numpy Generator
-        For the random subset: one uniform key per (query, candidate rank), ``(queries, candidates)``.
+        For the random subset: one uniform key per record; each query keeps the ``cap − 1`` masked
+        candidates with the smallest keys. For one query that is a uniformly random subset; shared
+        keys make nearby queries pick largely the same records, so their neighbourhoods overlap
+        (as the paper's full balls do), which is what lets pass 2 share technique terms and
+        shadow rays between queries.
     candidates : int, optional
-        Nearest candidates inspected per query (default ``max(3 cap, 8)``).
+        Restrict the subset to this many nearest records (default: none, the whole ball).
     accept : NeighbourMask, optional
         An extra prefix-only mask (e.g. PSF's normal and material tests, or equal prefix depth).
 
@@ -264,8 +269,8 @@ def gather_neighbours(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, c
         idx = np.full((n, cap), -1, np.int64)
         idx[rows, 0] = rows
         return idx
-    kc = int(min(candidates or max(3 * cap, 8), len(rows)))
-    keys = rng.random((len(rows), kc))
+    kc = None if candidates is None else int(min(max(candidates, 1), len(rows)))
+    keys = rng.random(n)
     m = accept if accept is not None else NeighbourMask()
     return gather_ball(x, rows, radius, cap=cap, kc=kc, keys=keys, key=m.key, normals=m.normals,
                        min_cos=m.min_cos)
@@ -715,7 +720,8 @@ class PathReuseRenderer(ProgressiveRenderer):
     max_neighbours : int, default 16
         Cap on ``|S_i|`` (the query included).
     candidates : int, optional
-        Nearest records inspected per query before the random subset (default ``3 · cap``).
+        Take the random subset from only this many nearest records (default: from every record
+        within ``r_i``).
     neighbourhood : {"ball", "groups"}, default "ball"
         ``"ball"``: each query's own random subset of the records within ``r_i`` (the paper's
         sliding neighbourhood; :func:`gather_neighbours`). ``"groups"``: disjoint groups of a
