@@ -43,7 +43,7 @@ class PathSpaceFiltering(PathReuseRenderer):
 
     name = "psf"
     biased = True
-    version = "3"
+    version = "4"
 
     def __init__(self, *, max_neighbours: int = 32, normal_threshold: float = 0.95,
                  demodulate_albedo: bool = False, **options):

@@ -474,7 +474,7 @@ class SMISPathReuse(PathReuseRenderer):
     baseline is :class:`baselines.path_space_filtering.PathSpaceFiltering`.
     """
 
-    version = "3"
+    version = "4"
     exact: bool = NotImplemented
     rows_with_groups = False            # groups: smis_indirect_groups needs only the group table
 

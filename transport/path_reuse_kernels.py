@@ -490,105 +490,97 @@ def _gather_rows(x, rows, radius, start, cells, sx, sj_, h, mask, lo, hi, kc, ca
 
 
 @kernel(inline="always")
-def _keep_smallest(ak, aj, na, m, kj, j):
-    """Insert ``(kj, j)`` into the ascending list ``ak[:na], aj[:na]`` of at most ``m`` entries
-    (the largest drops out when full; ties by ``j``). Returns the new length."""
-    if na == m:
-        if kj > ak[m - 1] or (kj == ak[m - 1] and j > aj[m - 1]):
-            return na
-        p = m - 1
-    else:
-        p = na
-        na += 1
-    while p > 0 and (ak[p - 1] > kj or (ak[p - 1] == kj and aj[p - 1] > j)):
-        ak[p] = ak[p - 1]
-        aj[p] = aj[p - 1]
-        p -= 1
-    ak[p] = kj
-    aj[p] = j
-    return na
+def _sort_by_key(cand, ck, nc, out, tk, cnt):
+    """``out[:nc]`` = ``cand[:nc]`` in ascending order of their keys ``ck`` (uniform in [0, 1)):
+    a bucket sort into ``nc`` bins, then insertion sort within each bin (ties by ``cand``), so
+    O(nc) on average. ``tk`` (keys) and ``cnt`` (``nc + 1`` counters) are scratch."""
+    for b in range(nc + 1):
+        cnt[b] = 0
+    for p in range(nc):
+        cnt[min(np.int64(ck[p] * nc), nc - 1) + 1] += 1
+    for b in range(nc):
+        cnt[b + 1] += cnt[b]
+    for p in range(nc):
+        b = min(np.int64(ck[p] * nc), nc - 1)
+        q = cnt[b]
+        cnt[b] += 1                       # after the scatter: cnt[b] = end of bin b
+        tk[q] = ck[p]
+        out[q] = cand[p]
+    lo = 0
+    for b in range(nc):
+        hi = cnt[b]
+        for p in range(lo + 1, hi):
+            kq, cq = tk[p], out[p]
+            q = p
+            while q > lo and (tk[q - 1] > kq or (tk[q - 1] == kq and out[q - 1] > cq)):
+                tk[q] = tk[q - 1]
+                out[q] = out[q - 1]
+                q -= 1
+            tk[q] = kq
+            out[q] = cq
+        lo = hi
 
 
 @kernel(_nrt=False)
-def _gather_keyed(x, rows, radius, start, cells, sx, sj_, skey, order, h, mask, keys, key, use_key, skk, nrm,
-                  snrm, min_cos, use_nrm, out, ak, aj, r0, r1):
-    """Queries ``rows[r0:r1]``: the ``m = cap − 1`` records with the smallest keys among all
-    records within ``r_i`` that pass the mask (``out[i, 1:1+m]``, ascending keys).
-
-    Every bucket lists its records in ascending key order (``order``, all records by key, was the
-    build order), so a cell's scan stops at the first key above the current m-th smallest: once
-    ``m`` neighbours are found, each further cell costs a few reads, whatever the radius. What a
-    scan reads is stored in bucket order (``sx`` positions, ``skey`` random keys, ``skk`` mask keys,
-    ``snrm`` normals), so it streams through memory. ``ak``, ``aj`` (``m``) are scratch.
-    """
-    m = len(ak)
-    m_rec = len(rows)
-    for r in range(r0, r1):
-        i = rows[r]
-        ri = radius[i]
-        out[i, 0] = i
-        if ri <= 0:
-            continue
-        bound = ri * ri
-        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
-        ki = key[i] if use_key else 0
-        ni0, ni1, ni2 = (nrm[i, 0], nrm[i, 1], nrm[i, 2]) if use_nrm else (0.0, 0.0, 0.0)
-        na = 0
-        R = np.int64(math.ceil(ri / h))
-        if (2 * R + 1) ** 3 > m_rec:
-            # More cells than records (sparse records, huge radius): all records, by key.
-            for s in range(m_rec):
-                j = order[s]
-                kj = keys[j]
-                if na == m and (kj > ak[m - 1] or (kj == ak[m - 1] and j > aj[m - 1])):
+def _gather_cells(x, radius, start, cells, sx, sj_, skey, b0, b1, mask, h, key, use_key, skk, nrm, snrm, min_cos,
+                  use_nrm, out, cand, ck, ci_, tk, cnt):
+    """The queries of buckets ``b0 ≤ b < b1`` (every record is a query; a bucket's records grouped
+    by cell): for each cell, the
+    records of its 27 neighbouring cells (edge ``h`` = the largest radius, so they hold every
+    ball) are listed once and sorted by key; each query of the cell takes them in that order, and
+    the first ``m = cap − 1`` within ``r_i`` that pass the mask are exactly its ``m`` smallest
+    keys (``out[i, 1:]``, ascending keys). ``cand`` (slot indices), ``ck``, ``ci_`` are scratch of
+    the size of the record set."""
+    m = out.shape[1] - 1
+    for bk in range(b0, b1):
+        s0, s1 = start[bk], start[bk + 1]
+        for s in range(s0, s1):
+            gx, gy, gz = cells[s, 0], cells[s, 1], cells[s, 2]
+            # A bucket's records are grouped by cell: a cell's queries are the run starting here.
+            if s > s0 and cells[s - 1, 0] == gx and cells[s - 1, 1] == gy and cells[s - 1, 2] == gz:
+                continue
+            # Candidates: the 27 cells around (gx, gy, gz).
+            nc = 0
+            for a in range(-1, 2):
+                for b in range(-1, 2):
+                    for c in range(-1, 2):
+                        hx, hy, hz = gx + a, gy + b, gz + c
+                        hb = _hash(hx, hy, hz, mask)
+                        for t in range(start[hb], start[hb + 1]):
+                            if cells[t, 0] == hx and cells[t, 1] == hy and cells[t, 2] == hz:
+                                cand[nc] = t
+                                ck[nc] = skey[t]
+                                nc += 1
+            _sort_by_key(cand, ck, nc, ci_, tk, cnt)
+            # The cell's queries.
+            for q in range(s, s1):
+                if cells[q, 0] != gx or cells[q, 1] != gy or cells[q, 2] != gz:
                     break
-                if j == i:
+                i = sj_[q]
+                out[i, 0] = i
+                ri = radius[i]
+                if ri <= 0 or m == 0:
                     continue
-                e0, e1, e2 = x[j, 0] - xi0, x[j, 1] - xi1, x[j, 2] - xi2
-                if not e0 * e0 + e1 * e1 + e2 * e2 < bound:
-                    continue
-                if use_key and key[j] != ki:
-                    continue
-                if use_nrm and ni0 * nrm[j, 0] + ni1 * nrm[j, 1] + ni2 * nrm[j, 2] < min_cos:
-                    continue
-                na = _keep_smallest(ak, aj, na, m, kj, j)
-        else:
-            c0 = np.int64(math.floor(xi0 / h))
-            c1 = np.int64(math.floor(xi1 / h))
-            c2 = np.int64(math.floor(xi2 / h))
-            w = 2 * R + 1
-            # The query's own cell first (it holds most neighbours, so the key bound tightens soon).
-            for t in range(-1, w ** 3):
-                if t < 0:
-                    gx, gy, gz = c0, c1, c2
-                else:
-                    ga, gb, gc = t // (w * w) - R, (t // w) % w - R, t % w - R
-                    if ga == 0 and gb == 0 and gc == 0:
+                bound = ri * ri
+                xi0, xi1, xi2 = sx[q, 0], sx[q, 1], sx[q, 2]
+                ki = skk[q] if use_key else 0
+                na = 0
+                for p in range(nc):
+                    t = ci_[p]
+                    if t == q:
                         continue
-                    gx, gy, gz = c0 + ga, c1 + gb, c2 + gc
-                ex = max(0.0, gx * h - xi0, xi0 - (gx + 1) * h)
-                ey = max(0.0, gy * h - xi1, xi1 - (gy + 1) * h)
-                ez = max(0.0, gz * h - xi2, xi2 - (gz + 1) * h)
-                if ex * ex + ey * ey + ez * ez >= bound:
-                    continue                  # the cell lies outside the ball
-                bk = _hash(gx, gy, gz, mask)
-                for s in range(start[bk], start[bk + 1]):
-                    kj = skey[s]
-                    j = sj_[s]
-                    if na == m and (kj > ak[m - 1] or (kj == ak[m - 1] and j > aj[m - 1])):
-                        break                 # the rest of the bucket has larger keys
-                    if cells[s, 0] != gx or cells[s, 1] != gy or cells[s, 2] != gz or j == i:
-                        continue              # another cell hashed to this bucket, or the query
-                    e0, e1, e2 = sx[s, 0] - xi0, sx[s, 1] - xi1, sx[s, 2] - xi2
+                    e0, e1, e2 = sx[t, 0] - xi0, sx[t, 1] - xi1, sx[t, 2] - xi2
                     if not e0 * e0 + e1 * e1 + e2 * e2 < bound:
                         continue
-                    if use_key and skk[s] != ki:
+                    if use_key and skk[t] != ki:
                         continue
-                    if use_nrm and ni0 * snrm[s, 0] + ni1 * snrm[s, 1] + ni2 * snrm[s, 2] < min_cos:
+                    if use_nrm and (snrm[q, 0] * snrm[t, 0] + snrm[q, 1] * snrm[t, 1]
+                                    + snrm[q, 2] * snrm[t, 2]) < min_cos:
                         continue
-                    na = _keep_smallest(ak, aj, na, m, kj, j)
-        for p in range(na):
-            out[i, 1 + p] = aj[p]
+                    na += 1
+                    out[i, na] = sj_[t]
+                    if na == m:
+                        break
 
 
 def gather_ball(x, rows, radius, *, cap, kc, keys, key=None, normals=None, min_cos=-np.inf):
@@ -608,17 +600,24 @@ def gather_ball(x, rows, radius, *, cap, kc, keys, key=None, normals=None, min_c
     nn = np.zeros((1, 3)) if normals is None else np.ascontiguousarray(normals, np.float64)
     keys = np.ascontiguousarray(keys, np.float64)
     if kc is None:
-        # Cells of the largest radius (27 per query); records bucketed in key order.
-        order = rows[np.argsort(keys[rows], kind="stable")]
+        # Cells of the largest radius, each record's slot in bucket order carrying what the scans
+        # read (positions, keys, mask keys, normals), so that they stream through memory.
         T = 1 << int(np.ceil(np.log2(max(2 * len(rows), 2))))
-        start, cells, sx, sj = _grid_build(x, order, r_max, T - 1)
-        m = cap - 1
+        c = np.floor(x[rows] / r_max).astype(np.int64)
+        by_cell = rows[np.lexsort((c[:, 2], c[:, 1], c[:, 0]))]   # buckets keep this order
+        start, cells, sx, sj = _grid_build(x, by_cell, r_max, T - 1)
         skk = kk[sj] if key is not None else kk
         snn = np.ascontiguousarray(nn[sj]) if normals is not None else nn
-        args = (x, rows, radius, start, cells, sx, sj, keys[sj], order, r_max, T - 1, keys, kk, key is not None,
-                skk, nn, snn, float(min_cos), normals is not None, out)
-        run_threads(_gather_keyed, [args + (np.empty(m), np.empty(m, np.int64)) + s
-                                    for s in _spans(len(rows), _parts(len(rows)))])
+        skey = keys[sj]
+        # Parts of about equal numbers of records, cut at bucket boundaries.
+        cuts = np.searchsorted(start, np.linspace(0, len(rows), _parts(len(rows)) + 1)[1:-1])
+        bounds = np.unique(np.concatenate([[0], cuts, [T]]))
+        args = (x, radius, start, cells, sx, sj, skey)
+        run_threads(_gather_cells, [args + (int(b0), int(b1), T - 1, r_max, kk, key is not None, skk, nn, snn,
+                                            float(min_cos), normals is not None, out, np.empty(len(rows), np.int64),
+                                            np.empty(len(rows)), np.empty(len(rows), np.int64),
+                                            np.empty(len(rows)), np.empty(len(rows) + 1, np.int64))
+                                    for b0, b1 in zip(bounds[:-1], bounds[1:])])
         return out
     # Cell edge: the largest radius (27 cells per query), unless that puts far more than ~kc records
     # in a cell (a huge radius): then cells of about the kc-neighbour distance of uniform points on
