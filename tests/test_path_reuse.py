@@ -589,6 +589,45 @@ def test21_compiled_bsdfs_equal_numpy():
     assert K.bsdf_table(bsdfs + [Plastic()]) is None     # unknown smooth BSDF: the numpy path
 
 
+def test21b_ggx_technique_pdf_shortcut_equals_general_path():
+    """The per-technique GGX constants (``_technique_consts``: G1(ω_o), 1/α², twosided side)
+    give the same area-measure technique pdf as the general BSDF path, on random techniques and
+    points: front and back sides of a twosided GGX, anisotropic, grazing, and zero-pdf cases."""
+    import numba
+    from transport import path_reuse_kernels as K
+    from transport.bsdfs import Diffuse, RoughConductor, TwoSided
+    au = dict(eta=[0.143, 0.375, 1.442], k=[3.983, 2.386, 1.603])
+    bsdfs = [RoughConductor("ggx", 0.3, **au), RoughConductor("ggx", 0.05, 0.4, **au),
+             TwoSided(Diffuse(0.4), RoughConductor("ggx", 0.2, **au)), TwoSided(RoughConductor("ggx", 0.1, **au)),
+             RoughConductor("beckmann", 0.2, **au)]
+    itab, ftab = K.bsdf_table(bsdfs)
+    rng = np.random.default_rng(121)
+    m = 20000
+    bsdf = rng.integers(0, len(bsdfs), m)
+    frame = np.linalg.qr(rng.normal(size=(m, 3, 3)))[0].transpose(0, 2, 1).copy()
+    wo_loc = rng.normal(size=(m, 3))
+    wo_loc /= np.linalg.norm(wo_loc, axis=1)[:, None]
+    wo_loc[::10, 2] = 1e-7                                  # grazing camera directions
+    D = rng.normal(size=(m, 3)) * rng.uniform(0.01, 3.0, (m, 1))
+    kinds = np.zeros(len(itab), np.int8)
+    tb, tq = np.empty(m, np.int64), np.zeros((m, 5))
+    K._technique_consts(itab, ftab, kinds, bsdf, wo_loc, tb, tq)
+    assert {-3, -1}.issubset(set(tb)) and np.count_nonzero(tb >= 0) > m // 2
+
+    @numba.njit
+    def pdfs(tb):
+        out = np.empty(m)
+        for k in range(m):
+            Dx, Dy, Dz = D[k, 0], D[k, 1], D[k, 2]
+            out[k] = K._q_general(itab, ftab, bsdf, frame, wo_loc, tb, tq, k, Dx, Dy, Dz,
+                                  Dx * Dx + Dy * Dy + Dz * Dz, 0.7)
+        return out
+
+    fast, general = pdfs(tb), pdfs(np.where(tb >= 0, -3, tb))
+    np.testing.assert_allclose(fast, general, rtol=1e-12, atol=0)
+    assert np.count_nonzero(fast) > m // 4
+
+
 class LambertK(Lambert):
     """:class:`Lambert` with the compiled kernels' BSDF table (id 2: a delta-only BSDF)."""
 

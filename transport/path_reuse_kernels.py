@@ -283,12 +283,74 @@ def _q_closed(kinds, bsdf, ns, cos_i, k, Dx, Dy, Dz, d2, bn):
     return v * bn * (1.0 / (math.pi * dd ** 2))
 
 
+@kernel(_nrt=False)
+def _technique_consts(itab, ftab, kinds, bsdf, wo_loc, tb, tq):
+    """Per technique ``k``, what its GGX visible-normal pdf needs besides the new direction
+    (:func:`_q_general`): ``tb[k]`` the one-sided row (``twosided`` resolved by the side of
+    ``ω_o^k``), −1 where the pdf is 0 for every direction, −2 for cosine-only BSDFs (closed form)
+    and −3 for other rows (general path); ``tq[k]`` = ``(G1(ω_o)/(4 cos θ_o), 1/α_u², 1/α_v²,
+    1/(π α_u α_v), side)``. ``G1(ω_o, h)`` is ``G1(ω_o)`` wherever the pdf is non-zero
+    (``ω_o·h > 0``), so it is computed once per technique."""
+    for k in range(len(bsdf)):
+        b = bsdf[k]
+        if kinds[b] != 0:
+            tb[k] = -2
+            continue
+        side = 1.0
+        if itab[b, 0] == T_TWOSIDED:
+            if wo_loc[k, 2] > 0.0:
+                b = itab[b, 1]
+            elif wo_loc[k, 2] < 0.0:
+                b = itab[b, 2]
+                side = -1.0
+            else:
+                tb[k] = -1
+                continue
+        if itab[b, 0] != T_ROUGHCONDUCTOR or itab[b, 1] == 0 or itab[b, 2] == 0:
+            tb[k] = -1 if itab[b, 0] == T_NONE else -3
+            continue
+        wx, wy, wz = wo_loc[k, 0], wo_loc[k, 1], side * wo_loc[k, 2]
+        if not wz > 0.0:
+            tb[k] = -1
+            continue
+        au, av = ftab[b, 3], ftab[b, 4]
+        tb[k] = b
+        tq[k, 0] = _G1(True, au, av, wx, wy, wz, 0.0, 0.0, 1.0) / (4.0 * wz)
+        tq[k, 1] = 1.0 / (au * au)
+        tq[k, 2] = 1.0 / (av * av)
+        tq[k, 3] = 1.0 / (math.pi * au * av)
+        tq[k, 4] = side
+
+
 @kernel(inline="always")
-def _q_general(itab, ftab, bsdf, frame, wo_loc, k, Dx, Dy, Dz, d2, bn):
-    """The same term for any BSDF: its pdf in ``x_k``'s local frame."""
+def _q_general(itab, ftab, bsdf, frame, wo_loc, tb, tq, k, Dx, Dy, Dz, d2, bn):
+    """The same term for any BSDF: its pdf in ``x_k``'s local frame. GGX with visible normals
+    (the pr_* glossy materials) from the per-technique constants of :func:`_technique_consts`:
+    the half vector unnormalised (``dist·(ω_o + ω)``), one square root and two divisions."""
     if not d2 > 0:
         return 0.0
+    row = tb[k]
+    if row == -1:
+        return 0.0
     dist = math.sqrt(d2)
+    if row >= 0:
+        sd = tq[k, 4]
+        lx = frame[k, 0, 0] * Dx + frame[k, 0, 1] * Dy + frame[k, 0, 2] * Dz
+        ly = frame[k, 1, 0] * Dx + frame[k, 1, 1] * Dy + frame[k, 1, 2] * Dz
+        lz = sd * (frame[k, 2, 0] * Dx + frame[k, 2, 1] * Dy + frame[k, 2, 2] * Dz)
+        if not lz > 0.0:
+            return 0.0
+        wx, wy, wz = wo_loc[k, 0], wo_loc[k, 1], sd * wo_loc[k, 2]
+        hx, hy, hz = wx * dist + lx, wy * dist + ly, wz * dist + lz
+        if not (wx * hx + wy * hy + wz * hz > 0.0 and lx * hx + ly * hy + lz * hz > 0.0):
+            return 0.0
+        hn2 = hx * hx + hy * hy + hz * hz
+        t = hx * hx * tq[k, 1] + hy * hy * tq[k, 2] + hz * hz
+        # D(h/|h|) = 1 / (π α_u α_v (t/|h|²)²); Mitsuba drops D where D·cos θ_h <= 1e-20.
+        D = tq[k, 3] * hn2 * hn2 / (t * t)
+        if not D * D * hz * hz > 1e-40 * hn2:
+            return 0.0
+        return D * tq[k, 0] * bn / (dist * d2)
     ux, uy, uz = Dx / dist, Dy / dist, Dz / dist
     lx = frame[k, 0, 0] * ux + frame[k, 0, 1] * uy + frame[k, 0, 2] * uz
     ly = frame[k, 1, 0] * ux + frame[k, 1, 1] * uy + frame[k, 1, 2] * uz
@@ -704,7 +766,7 @@ def _f_closed(kinds, albedo, b, nx, ny, nz, ix, iy, iz, ox, oy, oz):
 @kernel(_nrt=False)
 def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
                      z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, L_hat, cos_i, frame, wo_loc, kinds, albedo,
-                     itab, ftab, NUM, CIJ, LIVE, stamp, pk, pq, pb, poff, list_techniques):
+                     itab, ftab, tb, tq, NUM, CIJ, LIVE, stamp, pk, pq, pb, poff, list_techniques):
     """Phase A for samples ``j0 ≤ j < j1``: numerators of all their uses, and (``list_techniques``)
     the distinct techniques ``k`` some live use needs (``q_k(z_j)`` evaluated once each); returns
     their count.
@@ -816,8 +878,8 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t
             if pq[q] < 0:
                 k = pk[q]
                 Dx, Dy, Dz = z[j, 0] - x[k, 0], z[j, 1] - x[k, 1], z[j, 2] - x[k, 2]
-                pq[q] = _q_general(itab, ftab, bsdf, frame, wo_loc, k, Dx, Dy, Dz, Dx * Dx + Dy * Dy + Dz * Dz,
-                                   abs(pb[q]))
+                pq[q] = _q_general(itab, ftab, bsdf, frame, wo_loc, tb, tq, k, Dx, Dy, Dz,
+                                   Dx * Dx + Dy * Dy + Dz * Dz, abs(pb[q]))
     return p
 
 
@@ -878,7 +940,7 @@ def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, pdf_wi, wi, t, z_ng,
 
 @kernel(_nrt=False)
 def _ball_denominators(j0, j1, off, ui, ua, idx, own_only, x, ns, pdf_wi, wi, t, bsdf, z, z_ng, cos_i, frame,
-                       wo_loc, kinds, itab, ftab, NUM, CIJ, LIVE, stamp, q_front, q_back, touched):
+                       wo_loc, kinds, itab, ftab, tb, tq, NUM, CIJ, LIVE, stamp, q_front, q_back, touched):
     """Phases B and C in one sweep where no visibility is traced (practical variant): for samples
     ``j0 ≤ j < j1``, each live use's denominator over its ``S_i``, every technique term
     ``q_k(z_j)`` evaluated the first time a use needs it and kept in the dense per-thread arrays of
@@ -918,7 +980,7 @@ def _ball_denominators(j0, j1, off, ui, ua, idx, own_only, x, ns, pdf_wi, wi, t,
                         dd = Dx * Dx + Dy * Dy + Dz * Dz
                         v = _q_closed(kinds, bsdf, ns, cos_i, k, Dx, Dy, Dz, dd, abs(b))
                         if v < 0:
-                            v = _q_general(itab, ftab, bsdf, frame, wo_loc, k, Dx, Dy, Dz, dd, abs(b))
+                            v = _q_general(itab, ftab, bsdf, frame, wo_loc, tb, tq, k, Dx, Dy, Dz, dd, abs(b))
                         evals += 1
                         if b > 0:
                             q_front[k] = v
@@ -998,6 +1060,8 @@ class _Ctx:
         s, t = build_frame(self.n_s)
         self.frame = c(np.stack([s, t, self.n_s], axis=1))
         self.wo_loc = c(np.einsum("nij,nj->ni", self.frame, self.wo))
+        self.tb, self.tq = np.empty(len(self.bsdf), np.int64), np.zeros((len(self.bsdf), 5))
+        _technique_consts(self.itab, self.ftab, self.kinds, self.bsdf, self.wo_loc, self.tb, self.tq)
 
 
 def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, block=8192):
@@ -1034,7 +1098,7 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
     def numerators(j0, j1, pk, pq, pb, poff, list_techniques):
         return _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi,
                                 C.bsdf, C.z, C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L,
-                                C.L_hat, C.cos_i, C.frame, C.wo_loc, C.kinds, C.albedo, C.itab, C.ftab,
+                                C.L_hat, C.cos_i, C.frame, C.wo_loc, C.kinds, C.albedo, C.itab, C.ftab, C.tb, C.tq,
                                 NUM, CIJ, LIVE, per_thread()[0], pk, pq, pb, poff, list_techniques)
 
     def practical(j0, j1):
@@ -1042,8 +1106,8 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
         numerators(j0, j1, e, np.empty(0), np.empty(0), np.empty(1, np.int64), False)
         stamp, q_front, q_back, touched = per_thread()
         return _ball_denominators(j0, j1, off, ui, ua, idx, own_only, C.x, C.n_s, C.pdf_wi, C.wi, C.t, C.bsdf,
-                                  C.z, C.z_ng, C.cos_i, C.frame, C.wo_loc, C.kinds, C.itab, C.ftab, NUM, CIJ,
-                                  LIVE, stamp, q_front, q_back, touched)
+                                  C.z, C.z_ng, C.cos_i, C.frame, C.wo_loc, C.kinds, C.itab, C.ftab, C.tb, C.tq,
+                                  NUM, CIJ, LIVE, stamp, q_front, q_back, touched)
 
     def phase_a(j0, j1):
         bound = (K - 1) * int(off[j1] - off[j0])
