@@ -33,7 +33,7 @@ from .rays import _MISS_T, RAY_EPSILON, SHADOW_EPSILON
 
 _FAR = _MISS_T / 10            # Tracer.occluded's clamp of tmax
 
-__all__ = ["bsdf_table", "gather_ball", "mask_rows", "neighbour_mean", "smis_ball", "smis_groups", "shadow_rays",
+__all__ = ["bsdf_table", "gather_ball", "mask_rows", "neighbour_mean", "smis_ball", "smis_groups",
            "run_threads"]
 
 _POOL: dict[int, ThreadPoolExecutor] = {}
@@ -1025,18 +1025,27 @@ def _ray_ends(kk, jj, x, n_g, z, z_ng, o, d, tmax, r0, r1):
         tmax[r] = np.float32(min(dist * (1.0 - SHADOW_EPSILON), _FAR))
 
 
-def shadow_rays(occluded, kk, jj, rec, threads=True):
-    """``occluded`` for the segments ``x_k → z_j``: ``occluded`` is either a ``Tracer`` (rays set up
-    here, as ``occluded_between`` does, on the pool unless ``threads`` is False) or a callable
-    ``occluded(p, ng_p, q, ng_q)``."""
+def shadow_setup(occluded, kk, jj, rec):
+    """Shadow rays, first half (safe on any pool thread): for a ``Tracer`` the float32 rays
+    ``(o, d, tmax)`` of the segments ``x_k → z_j`` (as ``occluded_between`` sets them up), else
+    the index pairs for the callable."""
     from .rays import Tracer
+    kk, jj = np.ascontiguousarray(kk, np.int64), np.ascontiguousarray(jj, np.int64)
     if isinstance(occluded, Tracer):
         m = len(kk)
         o, d, tmax = np.empty((m, 3), np.float32), np.empty((m, 3), np.float32), np.empty(m, np.float32)
-        kk, jj = np.ascontiguousarray(kk, np.int64), np.ascontiguousarray(jj, np.int64)
-        run_threads(_ray_ends, [(kk, jj, rec.x, rec.n_g, rec.z, rec.z_ng, o, d, tmax, a, b)
-                                for a, b in _spans(m, _parts(m, 65536) if threads else 1)])
-        return occluded.occluded(o, d, tmax)
+        _ray_ends(kk, jj, rec.x, rec.n_g, rec.z, rec.z_ng, o, d, tmax, 0, m)
+        return o, d, tmax
+    return kk, jj
+
+
+def shadow_trace(occluded, setup, rec):
+    """Shadow rays, second half: which segments ``x_k → z_j`` are blocked (bool). ``occluded`` is a
+    ``Tracer`` or a callable ``occluded(p, ng_p, q, ng_q)``."""
+    from .rays import Tracer
+    if isinstance(occluded, Tracer):
+        return occluded.occluded(*setup)
+    kk, jj = setup
     return np.asarray(occluded(rec.x[kk], rec.n_g[kk], rec.z[jj], rec.z_ng[jj]), bool)
 
 
@@ -1116,22 +1125,27 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
         pb = np.empty(bound)
         poff = np.empty(j1 - j0 + 1, np.int64)
         m = numerators(j0, j1, pk, pq, pb, poff, True)
-        return pk[:m], pq[:m], pb[:m], poff
+        pk, pq, pb = pk[:m], pq[:m], pb[:m]
+        # The shadow rays' set-up here (on the pool), so that the caller's thread only traces.
+        test = np.flatnonzero(pq > 0) if exact else np.empty(0, np.int64)
+        setup = None
+        if len(test):
+            jj = np.repeat(np.arange(j0, j1), np.diff(poff))[test]
+            setup = shadow_setup(occluded, pk[test], jj, C)
+        return pk, pq, pb, poff, (test, setup)
 
     def phase_c(j0, j1, pk, pq, pb, poff):
         _, q_front, q_back, _ = per_thread()
         return _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, C.pdf_wi, C.wi, C.t, C.z_ng, NUM, CIJ,
                             LIVE, q_front, q_back, pk, pq, pb, poff)
 
-    def visibility(j0, j1, pk, pq, poff):
+    def visibility(pk, pq, rays):
         cnt["smis_pdf_evals"] += len(pk)
-        if exact:
-            test = np.flatnonzero(pq > 0)
-            if len(test):
-                jj = np.repeat(np.arange(j0, j1), np.diff(poff))[test]
-                blocked = shadow_rays(occluded, pk[test], jj, C, threads=False)
-                cnt["shadow_rays"] += len(test)
-                pq[test[blocked]] = 0.0
+        test, setup = rays
+        if len(test):
+            blocked = shadow_trace(occluded, setup, C)
+            cnt["shadow_rays"] += len(test)
+            pq[test[blocked]] = 0.0
 
     from .parallel import default_workers
     workers = default_workers()
@@ -1145,9 +1159,9 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
             b1 = min(n, b0 + block)
             spans = [(b0 + a, b0 + b) for a, b in _spans(b1 - b0, _parts(b1 - b0, 1024))]
             res = run_threads(phase_a, spans, workers)
-            for (j0, j1), (pk, pq, pb, poff) in zip(spans, res):
-                visibility(j0, j1, pk, pq, poff)
-            results += run_threads(phase_c, [s + r for s, r in zip(spans, res)], workers)
+            for pk, pq, pb, poff, rays in res:
+                visibility(pk, pq, rays)
+            results += run_threads(phase_c, [s + r[:4] for s, r in zip(spans, res)], workers)
     else:
         # Embree holds the GIL while it traces a part's rays here: meanwhile the pool computes the
         # next part's terms and the previous part's weights (parts touch disjoint uses).
@@ -1156,10 +1170,10 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
         nxt = pool.submit(phase_a, *parts[0])
         pending = []
         for p, (j0, j1) in enumerate(parts):
-            pk, pq, pb, poff = nxt.result()
+            pk, pq, pb, poff, rays = nxt.result()
             if p + 1 < len(parts):
                 nxt = pool.submit(phase_a, *parts[p + 1])
-            visibility(j0, j1, pk, pq, poff)
+            visibility(pk, pq, rays)
             pending.append(pool.submit(phase_c, j0, j1, pk, pq, pb, poff))
         results = [f.result() for f in pending]
     for pairs, zero in results:
@@ -1433,7 +1447,12 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
         Q, QD, BD, FQ = np.zeros((B, K, K)), np.zeros((B, K)), np.zeros((B, K, K)), np.empty((B, K, K, 3))
         ev = _groups_den(0, B, Mb, shared, C.x, C.n_s, C.wi, C.t, C.bsdf, C.z, C.z_ng, C.pdf_wi, C.cos_i, C.frame,
                          C.wo_loc, C.kinds, C.itab, C.ftab, Q, QD, BD, FQ)
-        return (Q, QD, BD, FQ), ev
+        rays = None
+        if exact:
+            # The shadow rays' set-up here (on the pool), so that the caller's thread only traces.
+            pos, kk, jj = _positive_terms(Q, Mb)
+            rays = (pos, shadow_setup(occluded, kk, jj, C)) if len(pos) else None
+        return (Q, QD, BD, FQ), ev, rays
 
     def num(g0, g1, Q, QD, BD, FQ):
         B = g1 - g0
@@ -1442,10 +1461,10 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
                            C.albedo, C.itab, C.ftab, Q, QD, BD, FQ, out, np.zeros((B, K)),
                            np.empty((B * K * K, 3), np.int64))
 
-    def visibility(g0, g1, Q):
-        pos, kk, jj = _positive_terms(Q, M[g0:g1])
-        if len(pos):
-            blocked = shadow_rays(occluded, kk, jj, C, threads=False)
+    def visibility(Q, rays):
+        if rays is not None:
+            pos, setup = rays
+            blocked = shadow_trace(occluded, setup, C)
             cnt["shadow_rays"] += len(pos)
             Q.reshape(-1)[pos[blocked]] = 0.0
 
@@ -1453,8 +1472,8 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
     if not exact or workers <= 1:
         terms = run_threads(den, parts, workers)
         if exact:
-            for (g0, g1), (arrays, _) in zip(parts, terms):
-                visibility(g0, g1, arrays[0])
+            for arrays, _, rays in terms:
+                visibility(arrays[0], rays)
         results = run_threads(num, [p + t[0] for p, t in zip(parts, terms)], workers)
         cnt["smis_pdf_evals"] += int(sum(t[1] for t in terms))
     else:
@@ -1462,11 +1481,11 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
         nxt = pool.submit(den, *parts[0])
         pending = []
         for p, (g0, g1) in enumerate(parts):
-            arrays, ev = nxt.result()
+            arrays, ev, rays = nxt.result()
             cnt["smis_pdf_evals"] += int(ev)
             if p + 1 < len(parts):
                 nxt = pool.submit(den, *parts[p + 1])
-            visibility(g0, g1, arrays[0])
+            visibility(arrays[0], rays)
             pending.append(pool.submit(num, g0, g1, *arrays))
         results = [f.result() for f in pending]
     for pairs, zero in results:

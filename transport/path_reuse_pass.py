@@ -324,10 +324,26 @@ def build_clusters(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, cap:
     extra = np.zeros(len(rows), np.int64) if key is None else np.asarray(key, np.int64)[rows]
     # Singletons where r = 0: a unique cell per record.
     cell[alone] = np.stack([np.arange(len(rows))[alone], np.full(alone.sum(), -7), np.zeros(alone.sum(), np.int64)], 1)
-    order = np.lexsort((rng.random(len(rows)), cell[:, 2], cell[:, 1], cell[:, 0], level, extra, alone))
-    k_sorted = np.stack([alone[order], extra[order], level[order], cell[order, 0], cell[order, 1], cell[order, 2]], 1)
+    # Clusters = runs of equal (alone, key, level, cell) in a random order within each run: one
+    # int64 per record when the fields fit in its bits (the usual case), else a lexsort.
+    fields = (alone.astype(np.int64), extra, level, cell[:, 0], cell[:, 1], cell[:, 2])
+    bits = (1, 9, 8, 15, 15, 15)
+    packed = np.zeros(len(rows), np.int64)
+    fits = True
+    for f, b in zip(fields, bits):
+        lo_f = f.min()
+        fits = fits and int(f.max() - lo_f) < (1 << b)
+        packed = (packed << b) | (f - lo_f)
     new = np.ones(len(rows), bool)
-    new[1:] = np.any(k_sorted[1:] != k_sorted[:-1], axis=1)
+    if fits:
+        perm = rng.permutation(len(rows))
+        order = perm[np.argsort(packed[perm], kind="stable")]
+        ps = packed[order]
+        new[1:] = ps[1:] != ps[:-1]
+    else:
+        order = np.lexsort((rng.random(len(rows)), cell[:, 2], cell[:, 1], cell[:, 0], level, extra, alone))
+        k_sorted = np.stack([f[order] for f in fields], 1)
+        new[1:] = np.any(k_sorted[1:] != k_sorted[:-1], axis=1)
     start = np.maximum.accumulate(np.where(new, np.arange(len(rows)), 0))
     rank = np.arange(len(rows)) - start
     gnew = new | (rank % cap == 0)
