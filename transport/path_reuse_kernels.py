@@ -28,7 +28,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from .jit import kernel
-from .kernels_pt import fresnel_conductor1  # one conductor Fresnel for both kernel modules
+from .kernels_pt import build_frame1, fresnel_conductor1  # one frame and conductor Fresnel for both modules
 from .rays import _MISS_T, RAY_EPSILON, SHADOW_EPSILON
 
 _FAR = _MISS_T / 10            # Tracer.occluded's clamp of tmax
@@ -129,15 +129,6 @@ def bsdf_table(bsdfs):
     if not rows_i:
         return np.zeros((1, 4), np.int64), np.zeros((1, 14))
     return np.ascontiguousarray(rows_i), np.ascontiguousarray(rows_f)
-
-
-@kernel(inline="always")
-def _frame(nx, ny, nz):
-    """``build_frame`` for one normal: ``(s, t)`` as 6 scalars."""
-    sign = 1.0 if nz >= 0 else -1.0
-    a = -1.0 / (sign + nz)
-    b = nx * ny * a
-    return (1.0 + sign * nx * nx * a, sign * b, -sign * nx, b, sign + ny * ny * a, -ny)
 
 
 @kernel
@@ -256,7 +247,7 @@ def _suffix_R(itab, ftab, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, c
         c0, c1, c2, _ = _f_closed(kinds, albedo, b, nx, ny, nz, wx, wy, wz, cont_wo[j, 0], cont_wo[j, 1],
                                   cont_wo[j, 2])
     else:
-        fr = _frame(nx, ny, nz)
+        fr = build_frame1(nx, ny, nz)
         a0, a1, a2, _ = _eval_world(itab, ftab, b, fr, nx, ny, nz, wx, wy, wz, nee_wo[j, 0], nee_wo[j, 1],
                                     nee_wo[j, 2])
         c0, c1, c2, _ = _eval_world(itab, ftab, b, fr, nx, ny, nz, wx, wy, wz, cont_wo[j, 0], cont_wo[j, 1],
@@ -586,8 +577,7 @@ def _sort_by_key(cand, ck, nc, out, tk, cnt):
 @kernel(_nrt=False)
 def _gather_cells(x, radius, start, cells, sx, sj_, skey, b0, b1, mask, h, key, use_key, skk, nrm, snrm, min_cos,
                   use_nrm, out, cand, ck, ci_, tk, cnt):
-    """The queries of buckets ``b0 ≤ b < b1`` (every record is a query; a bucket's records grouped
-    by cell): for each cell, the
+    """The queries of buckets ``b0 ≤ b < b1`` (every record is a query): for each cell, the
     records of its 27 neighbouring cells (edge ``h`` = the largest radius, so they hold every
     ball) are listed once and sorted by key; each query of the cell takes them in that order, and
     the first ``m = cap − 1`` within ``r_i`` that pass the mask are exactly its ``m`` smallest
@@ -598,8 +588,14 @@ def _gather_cells(x, radius, start, cells, sx, sj_, skey, b0, b1, mask, h, key, 
         s0, s1 = start[bk], start[bk + 1]
         for s in range(s0, s1):
             gx, gy, gz = cells[s, 0], cells[s, 1], cells[s, 2]
-            # A bucket's records are grouped by cell: a cell's queries are the run starting here.
-            if s > s0 and cells[s - 1, 0] == gx and cells[s - 1, 1] == gy and cells[s - 1, 2] == gz:
+            # A cell's queries are handled at its first slot in the bucket (a bucket rarely holds
+            # more than one cell, so the search ends at once).
+            first = True
+            for t in range(s0, s):
+                if cells[t, 0] == gx and cells[t, 1] == gy and cells[t, 2] == gz:
+                    first = False
+                    break
+            if not first:
                 continue
             # Candidates: the 27 cells around (gx, gy, gz).
             nc = 0
@@ -617,7 +613,7 @@ def _gather_cells(x, radius, start, cells, sx, sj_, skey, b0, b1, mask, h, key, 
             # The cell's queries.
             for q in range(s, s1):
                 if cells[q, 0] != gx or cells[q, 1] != gy or cells[q, 2] != gz:
-                    break
+                    continue
                 i = sj_[q]
                 out[i, 0] = i
                 ri = radius[i]
@@ -665,9 +661,7 @@ def gather_ball(x, rows, radius, *, cap, kc, keys, key=None, normals=None, min_c
         # Cells of the largest radius, each record's slot in bucket order carrying what the scans
         # read (positions, keys, mask keys, normals), so that they stream through memory.
         T = 1 << int(np.ceil(np.log2(max(2 * len(rows), 2))))
-        c = np.floor(x[rows] / r_max).astype(np.int64)
-        by_cell = rows[np.lexsort((c[:, 2], c[:, 1], c[:, 0]))]   # buckets keep this order
-        start, cells, sx, sj = _grid_build(x, by_cell, r_max, T - 1)
+        start, cells, sx, sj = _grid_build(x, rows, r_max, T - 1)
         skk = kk[sj] if key is not None else kk
         snn = np.ascontiguousarray(nn[sj]) if normals is not None else nn
         skey = keys[sj]
@@ -717,33 +711,49 @@ def _sentinel_rows(idx, n):
     return out
 
 
-@kernel
-def _uses(idx, rows, okj0, okj, n):
-    """Inverse neighbour table: for every sample ``j``, its uses ``(i, slot)`` (CSR, by ``i``), and
-    ``upos[i, slot]``, the use's position in the CSR (−1: not used)."""
-    K = idx.shape[1]
+@kernel(_nrt=False)
+def _uses_count(idx, rows, okj0, okj, r0, r1, cnt):
+    """Part ``rows[r0:r1]`` of :func:`uses`: ``cnt[j]`` = its uses of sample ``j``."""
+    for r in range(r0, r1):
+        i = rows[r]
+        for a in range(idx.shape[1]):
+            j = idx[i, a]
+            if j >= 0 and (okj0[j] if a == 0 else okj[j]):
+                cnt[j] += 1
+
+
+@kernel(_nrt=False)
+def _uses_fill(idx, rows, okj0, okj, r0, r1, fill, ui, ua, upos):
+    """Part ``rows[r0:r1]`` of :func:`uses`: its uses into the CSR from ``fill[j]`` on."""
+    for r in range(r0, r1):
+        i = rows[r]
+        for a in range(idx.shape[1]):
+            j = idx[i, a]
+            if j >= 0 and (okj0[j] if a == 0 else okj[j]):
+                f = fill[j]
+                ui[f] = i
+                ua[f] = a
+                upos[i, a] = f
+                fill[j] = f + 1
+
+
+def uses(idx, rows, okj0, okj, n):
+    """Inverse neighbour table: for every sample ``j``, its uses ``(i, slot)`` (CSR ``off, ui, ua``,
+    by ascending ``i``), and ``upos[i, slot]``, the use's position in the CSR (−1: not used).
+    Counted and filled on the pool by parts of rows; each part writes its own stretch of every
+    sample's list, so the CSR is the same as one sequential pass would make."""
+    from .parallel import default_workers
+    spans = _spans(len(rows), default_workers())
+    cnt = np.zeros((len(spans), n), np.int64)
+    run_threads(_uses_count, [(idx, rows, okj0, okj, a, b, cnt[p]) for p, (a, b) in enumerate(spans)])
+    total = cnt.sum(axis=0)
     off = np.zeros(n + 1, np.int64)
-    for r in range(len(rows)):
-        i = rows[r]
-        for a in range(K):
-            j = idx[i, a]
-            if j >= 0 and (okj0[j] if a == 0 else okj[j]):
-                off[j + 1] += 1
-    for j in range(n):
-        off[j + 1] += off[j]
-    ui = np.empty(off[n], np.int64)
-    ua = np.empty(off[n], np.int64)
-    upos = np.full((idx.shape[0], K), -1, np.int32)
-    fill = off[:-1].copy()
-    for r in range(len(rows)):
-        i = rows[r]
-        for a in range(K):
-            j = idx[i, a]
-            if j >= 0 and (okj0[j] if a == 0 else okj[j]):
-                ui[fill[j]] = i
-                ua[fill[j]] = a
-                upos[i, a] = fill[j]
-                fill[j] += 1
+    np.cumsum(total, out=off[1:])
+    fill = off[:-1] + np.cumsum(cnt, axis=0) - cnt       # where each part starts in each list
+    ui = np.empty(off[n], np.int32)
+    ua = np.empty(off[n], np.int32)
+    upos = np.full(idx.shape, -1, np.int32)
+    run_threads(_uses_fill, [(idx, rows, okj0, okj, a, b, fill[p], ui, ua, upos) for p, (a, b) in enumerate(spans)])
     return off, ui, ua, upos
 
 
@@ -1049,11 +1059,28 @@ def shadow_trace(occluded, setup, rec):
     return np.asarray(occluded(rec.x[kk], rec.n_g[kk], rec.z[jj], rec.z_ng[jj]), bool)
 
 
+@kernel(_nrt=False)
+def _frames_into(ns, wo, frame, wo_loc, cos_i, r0, r1):
+    """Records ``r0 ≤ k < r1``: the local shading frame (rows ``s, t, n``, Mitsuba's
+    ``coordinate_system``), ``ω_o`` in it and ``cos θ_o``."""
+    for k in range(r0, r1):
+        nx, ny, nz = ns[k, 0], ns[k, 1], ns[k, 2]
+        sx, sy, sz, tx, ty, tz = build_frame1(nx, ny, nz)
+        frame[k, 0, 0], frame[k, 0, 1], frame[k, 0, 2] = sx, sy, sz
+        frame[k, 1, 0], frame[k, 1, 1], frame[k, 1, 2] = tx, ty, tz
+        frame[k, 2, 0], frame[k, 2, 1], frame[k, 2, 2] = nx, ny, nz
+        wx, wy, wz = wo[k, 0], wo[k, 1], wo[k, 2]
+        wo_loc[k, 0] = sx * wx + sy * wy + sz * wz
+        wo_loc[k, 1] = tx * wx + ty * wy + tz * wz
+        c = nx * wx + ny * wy + nz * wz
+        wo_loc[k, 2] = c
+        cos_i[k] = c
+
+
 class _Ctx:
     """Record arrays and BSDF tables in the layout the kernels take (C-contiguous)."""
 
     def __init__(self, rec, bsdf):
-        from transport.sampling import build_frame
         c = np.ascontiguousarray
         self.itab, self.ftab = bsdf.kernel_table
         self.kinds = c(np.zeros(len(self.itab), np.int8) if getattr(bsdf, "pdf_kinds", None) is None
@@ -1065,10 +1092,10 @@ class _Ctx:
             setattr(self, name, c(getattr(rec, name), np.float64))
         self.bsdf = c(rec.bsdf, np.int64)
         self.z_bsdf = c(rec.z_bsdf, np.int64)
-        self.cos_i = self.n_s[:, 0] * self.wo[:, 0] + self.n_s[:, 1] * self.wo[:, 1] + self.n_s[:, 2] * self.wo[:, 2]
-        s, t = build_frame(self.n_s)
-        self.frame = c(np.stack([s, t, self.n_s], axis=1))
-        self.wo_loc = c(np.einsum("nij,nj->ni", self.frame, self.wo))
+        n = len(self.n_s)
+        self.frame, self.wo_loc, self.cos_i = np.empty((n, 3, 3)), np.empty((n, 3)), np.empty(n)
+        run_threads(_frames_into, [(self.n_s, self.wo, self.frame, self.wo_loc, self.cos_i, a, b)
+                                   for a, b in _spans(n, _parts(n, 16384))])
         self.tb, self.tq = np.empty(len(self.bsdf), np.int64), np.zeros((len(self.bsdf), 5))
         _technique_consts(self.itab, self.ftab, self.kinds, self.bsdf, self.wo_loc, self.tb, self.tq)
 
@@ -1086,8 +1113,8 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
     C = _Ctx(rec, bsdf)
     idx = np.ascontiguousarray(idx, np.int32)
     own_only = np.ascontiguousarray(own_only, np.bool_)
-    off, ui, ua, upos = _uses(idx, np.ascontiguousarray(rows, np.int64), np.ascontiguousarray(okj0, np.bool_),
-                              np.ascontiguousarray(okj, np.bool_), n)
+    off, ui, ua, upos = uses(idx, np.ascontiguousarray(rows, np.int64), np.ascontiguousarray(okj0, np.bool_),
+                             np.ascontiguousarray(okj, np.bool_), n)
     idx = _sentinel_rows(idx, n)
     n_uses = len(ui)
     NUM = np.empty((n_uses, 3))                # per use, in the CSR's order
