@@ -41,6 +41,39 @@ CDF search. The 60 % Embree target is still not reached: the remaining per-lane 
 NEE (emitter sampling, two square roots and about ten divisions on one dependency chain), sincos of
 the concentric map, and the compaction stores, with no single part above ≈ 5 ns left to remove
 without changing the arithmetic.
+
+Measured 2026-12-15 (issue 3, the 60 % Embree target; same 2-core VM, Sapphire-Rapids-class Xeon,
+shared with the lead's jobs, load average 1.4-2.0). ``k_bounce`` alone, replayed on 32 captured
+bounces of 4 Cornell-box blocks (16384 paths) in one process, each variant imported as its own package
+copy and the calls alternated rep by rep (20-40 paired reps, median of the per-rep time ratios; all
+variants bit-identical to the original on every output array): original 23.4-24.5 ms (median),
+i.e. ~96 ns per ray. A sampling profile (perf, cpu-clock, instruction addresses mapped onto the
+kernel's machine code) shows glibc's ``__sincos_fma`` (the concentric map's sin/cos, one call per
+diffuse sample) at 15 % of the samples, emitter sampling in NEE (two square roots and six divisions on
+one chain) at about 35 %, and ~720 hot instructions per ray, three quarters of them integer/memory
+work of numba's array indexing (array metadata reloaded from the stack, negative-index wraparound,
+row-stride multiplies). Removing sin/cos altogether (ablation, wrong results) saves 21 %: no
+bit-identical change comes near the 25-30 % asked for. Ratios against the original (< 1: faster):
+
+    branch-free selects (emitter cos test, power heuristic, NEE live store, RR, compaction)  1.03
+    numba-level inline="always" on the 13 small helpers (LLVM had inlined all but spawn1)    1.02-1.07
+    BSDF sampling before NEE (reordered, same operations)                                 0.97-1.06
+    unsigned indices (no wraparound) in surface1, emitter sampling, BSDF rows, stores     0.97-1.02
+      + wi's local frame computed once for NEE and BSDF sampling                          0.98
+      + one-emitter shortcut of the emitter selection                                     0.99
+      + 1-D views of the (n, 3) lane arrays (3·row + c)                                    1.10
+    concentric map + sincos at the top of the lane (fewer live registers at the call)     1.06
+
+None is outside the ±3 % the same comparison gives between equivalent builds, so none was kept. Full
+pipeline, single-threaded (CMIS_WORKERS=1, 64 blocks, 128², original code): Embree share 55-61 %
+depending on the load (59-61 % in quiet moments; k_bounce 0.37-0.58 s, closest hit 0.46-0.60 s,
+occlusion 0.19-0.24 s, other 0.05-0.07 s: "other" is the camera kernel, 0.3 ms per block, and the
+workspace set-up, 0.2 ms).
+``bench_pt.py`` at load 1.5-1.7: ours 1.262 M samples/s (threads) / 1.227 (processes), Mitsuba 3.640,
+ratios 0.347 / 0.337, Embree 56 % / 57 % of block time (54 % / 52 % of workers × wall); 512×512 @ 4 spp:
+36 MiB numpy peak, 690 MiB max RSS. The remaining per-ray cost is the arithmetic itself (libm sincos,
+the division/square-root chains) plus numba's indexing overhead; going further means changing the
+arithmetic (not allowed: images must stay bit-identical) or leaving numba for hand-written code.
 """
 from __future__ import annotations
 
