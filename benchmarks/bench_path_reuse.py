@@ -10,6 +10,47 @@ Prints, per method and neighbour cap, the median seconds of pass 1 and of pass 2
 passes and their ratio, wall clock and CPU (this process, its threads and pass 1's forked block
 workers). Timings depend on this machine and its load: compare ratios from one run.
 
+Measured 2026-12-15 (idle 2-core VM, load average 0.9–1.6 from these runs themselves), three runs
+of ``--reps 3`` each; ranges over the runs, ratio = pass 2 / pass 1 in wall time (CPU ratios are
+within ±0.1 of these). Pass 1 took 0.17–0.20 s wall, 0.28–0.34 s CPU:
+
+    method            pr_cbox K=16   K=32          pr_glossy K=16   K=32
+    psf               0.23–0.29      0.33–0.34     0.28–0.29        0.32–0.41
+    smis_practical    0.51–0.69      1.03–1.18     0.61–0.66        0.84–1.36
+    smis_exact        1.48–1.59      2.65–3.17     1.66–1.95        2.53–3.71
+    practical/groups  0.24–0.25      0.30–0.43     0.30–0.33        0.41–0.43
+    exact/groups      0.57–0.63      0.85–0.95     0.61–0.85        1.06–1.14
+    psf/groups        0.17–0.20      0.29–0.32     0.18–0.25        0.29–0.34
+
+Per pixel, K=16 / 32: the ball variants' live pairs 9.3 / 16.0 (pr_cbox), distinct technique terms
+25 / 49 (47 / 78 the day before) and, exact, as many shadow rays; groups 8.2 / 15.2 of each.
+What changed since the day before:
+
+* one random key per record instead of one per (query, candidate rank): each query still keeps a
+  uniformly random subset of its ball, but nearby queries now pick largely the same records (as
+  the paper's full balls do), so the distinct technique terms and shadow rays per pixel fell by
+  a third to a half; and the subset is taken from the whole ball within ``r_i`` (the
+  ``candidates`` nearest only when asked), which at 6 px holds ~45 records on ``pr_cbox``;
+* the gather lists each grid cell's 27-cell neighbourhood once, bucket-sorted by key, for all the
+  cell's queries (each query stops at its first ``cap − 1`` hits): 0.124 → 0.044 s (K=16) and
+  0.175 → 0.067 s (K=32) on one core;
+* the practical ball variant evaluates each technique term the first time a use needs it, in the
+  same sweep that sums the denominators (dense per-thread arrays instead of a per-sample list and
+  position map): its pass 2 fell from 0.28 / 0.50 s to 0.10–0.13 / 0.15–0.23 s wall;
+* per-use (CSR-ordered) numerator storage, a parallel CSR build, GGX technique pdfs from
+  per-technique constants (one square root and two divisions per pair), shadow-ray set-up on the
+  pool (the tracing thread only traces; embreex releases the GIL: two threads trace 1.4–1.6× as
+  fast as one), record frames by a kernel.
+
+Still above pass 1: the ball practical variant at K=32 (its denominators are Σ|S_i|² ≈ 28 M slot
+visits per pass, ~110 ms of one core at ~4 ns each, plus a ~70 ms serial share: gather set-up,
+CSR, record tables); grouped exact on ``pr_glossy`` at K=32 (15.3 shadow rays per pixel, 1 M per
+pass, and three GGX evaluations with per-channel conductor Fresnel per pair); and the ball exact
+variant at any K, whose own denominator alone needs ``|S_i| − 1`` shadow rays per pixel (25 / 49
+traced per pixel with the sharing, against ~6.5 rays per pixel for all of pass 1): with Embree at
+75–100 ns per ray that is 0.12–0.3 s of tracing alone, so no organisation of the other work can
+bring it under pass 1.
+
 Measured 2026-12-14 (2 cores shared with two other jobs, load average 2.3–2.7, so both passes
 got about 1–1.5 cores), ``--reps 3``, after the compiled pass 1 (``transport.kernels_pt``) and
 the compiled pass 2 (``transport.path_reuse_kernels``); ratio = pass 2 / pass 1, wall (CPU):
