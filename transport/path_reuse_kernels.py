@@ -893,6 +893,28 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t
     return p
 
 
+@kernel(inline="always")
+def _own_term(pdf_wi, wi, t, z_ng, j):
+    """``q_j(z_j)``: the area-measure pdf with which prefix ``j`` sampled its own suffix vertex."""
+    return pdf_wi[j] * abs(z_ng[j, 0] * wi[j, 0] + z_ng[j, 1] * wi[j, 1] + z_ng[j, 2] * wi[j, 2]) / t[j] ** 2
+
+
+@kernel(inline="always")
+def _weigh_use(NUM, u, vnum, den):
+    """Scale use ``u``'s numerator by ``vnum / den`` (0 where ``den`` is not positive); returns
+    1 for a zero denominator, else 0 (the counter)."""
+    if den > 0:
+        w = vnum / den
+        zero = 0
+    else:
+        w = 0.0
+        zero = 1
+    NUM[u, 0] *= w
+    NUM[u, 1] *= w
+    NUM[u, 2] *= w
+    return zero
+
+
 @kernel(_nrt=False)
 def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, pdf_wi, wi, t, z_ng, NUM, CIJ, LIVE,
                  q_front, q_back, pk, pq, pb, poff):
@@ -917,7 +939,7 @@ def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, pdf_wi, wi, t, z_ng,
                 q_front[pk[p]] = pq[p]
             else:
                 q_back[pk[p]] = pq[p]
-        qd = pdf_wi[j] * abs(z_ng[j, 0] * wi[j, 0] + z_ng[j, 1] * wi[j, 1] + z_ng[j, 2] * wi[j, 2]) / t[j] ** 2
+        qd = _own_term(pdf_wi, wi, t, z_ng, j)
         q_front[j] = qd
         q_back[j] = qd
         for u in range(off[j], off[j + 1]):
@@ -932,14 +954,7 @@ def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, pdf_wi, wi, t, z_ng,
             vnum = 1.0
             if exact and a != 0:
                 vnum = 1.0 if q[i] > 0 else 0.0        # V(x_i, z_j), traced as the technique term's ray
-            if den > 0:
-                w = vnum / den
-            else:
-                w = 0.0
-                zero += 1
-            NUM[u, 0] *= w
-            NUM[u, 1] *= w
-            NUM[u, 2] *= w
+            zero += _weigh_use(NUM, u, vnum, den)
         for p in range(p0, p1):
             q_front[pk[p]] = 0.0
             q_back[pk[p]] = 0.0
@@ -965,7 +980,7 @@ def _ball_denominators(j0, j1, off, ui, ua, idx, own_only, x, ns, pdf_wi, wi, t,
     for j in range(j0, j1):
         zx, zy, zz = z[j, 0], z[j, 1], z[j, 2]
         mx, my, mz = z_ng[j, 0], z_ng[j, 1], z_ng[j, 2]
-        qd = pdf_wi[j] * abs(mx * wi[j, 0] + my * wi[j, 1] + mz * wi[j, 2]) / t[j] ** 2
+        qd = _own_term(pdf_wi, wi, t, z_ng, j)
         q_front[j] = qd
         q_back[j] = qd
         stamp[j] = j
@@ -997,14 +1012,7 @@ def _ball_denominators(j0, j1, off, ui, ua, idx, own_only, x, ns, pdf_wi, wi, t,
                         else:
                             q_back[k] = v
                 den += q[k]
-            if den > 0:
-                w = 1.0 / den
-            else:
-                w = 0.0
-                zero += 1
-            NUM[u, 0] *= w
-            NUM[u, 1] *= w
-            NUM[u, 2] *= w
+            zero += _weigh_use(NUM, u, 1.0, den)
         for p in range(nt):
             q_front[touched[p]] = 0.0
             q_back[touched[p]] = 0.0
