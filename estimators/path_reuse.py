@@ -63,8 +63,9 @@ Variants
 --------
 * ``exact`` (``smis_exact``, unbiased): shadow rays for ``V(x_i, z_j)`` and every ``V(x_k, z_j)``
   (``k ≠ j``), true BSDF at ``z_j``. ``V(x_k, z_j)`` does not depend on the query, so the compiled
-  path traces each distinct ``(k, j)`` once for all queries that reuse ``j`` (about a third to a
-  fifth of the ``|S_i|² − |S_i|`` rays per query of a per-query evaluation; same estimator).
+  path traces each distinct ``(k, j)`` once for all queries that reuse ``j`` (25 / 49 rays per
+  pixel at K = 16 / 32 on ``pr_cbox`` instead of the ``|S_i|² − |S_i|`` of a per-query
+  evaluation; same estimator).
 * ``practical`` (``smis_practical``, biased, labelled so): visibility assumed (``V ≡ 1``) and the
   suffix's BSDF value reused (``R_j = L̂_j``), the paper's speed-ups (notes §4.3).
 

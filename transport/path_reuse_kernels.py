@@ -5,19 +5,23 @@ Everything here computes the same numbers as the numpy code of ``transport.path_
 work is organised:
 
 * :func:`gather_ball` — the capped random neighbourhoods of ``gather_neighbours`` from a hashed
-  uniform grid (exact k-nearest search in Chebyshev rings, stopped as soon as no unvisited cell can
-  hold a nearer record), the prefix-only mask and the random subset in one pass per query;
+  uniform grid: by default each grid cell's 27-cell neighbourhood is listed once, sorted by the
+  records' random keys, and every query of the cell takes the first ``cap − 1`` records within
+  its radius that pass the prefix-only mask (with ``candidates``: an exact k-nearest search in
+  Chebyshev rings first);
 * :func:`smis_ball` / :func:`smis_groups` — the SMIS numerators and denominators (eq. 17) with the
   BSDF values and pdfs of the pr_* materials compiled (:func:`bsdf_table`). The ball variant works
   *per sample* ``j``: the technique term ``q_k(z_j)`` (and, exact, its shadow ray
   ``V(x_k, z_j)``) does not depend on the query ``i``, so it is evaluated once per distinct pair
-  ``(k, j)`` over all queries that reuse ``j`` — the same estimator with about K/3 times fewer pdf
-  evaluations and shadow rays.
+  ``(k, j)`` over all queries that reuse ``j`` — the same estimator with about a tenth (K=16) to a
+  fifteenth (K=32) of the per-query ``|S_i|² − |S_i|`` pdf evaluations and shadow rays, since
+  nearby queries share most of their neighbours (one random key per record).
 
 Kernels run on :func:`run_threads` (a thread pool; numba releases the GIL): work items write
 disjoint output rows and every sum runs in a fixed order, so results do not depend on the schedule.
-embreex holds the GIL while it traces, so the exact variants trace one part's shadow rays on the
-calling thread while the pool runs the kernels of the neighbouring parts (pipelined).
+The exact variants trace one part's shadow rays on the calling thread (rays set up on the pool)
+while the pool runs the kernels of the neighbouring parts (pipelined; embreex releases the GIL
+for part of each call: two threads trace 1.4–1.6× as fast as one).
 No randomness inside kernels: the gather's random keys are drawn by the caller's Generator.
 """
 from __future__ import annotations
@@ -1198,8 +1202,8 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
                 visibility(pk, pq, rays)
             results += run_threads(phase_c, [s + r[:4] for s, r in zip(spans, res)], workers)
     else:
-        # Embree holds the GIL while it traces a part's rays here: meanwhile the pool computes the
-        # next part's terms and the previous part's weights (parts touch disjoint uses).
+        # This thread traces a part's rays while the pool computes the next part's terms and the
+        # previous part's weights (parts touch disjoint uses).
         parts = _spans(n, max(1, -(-n // 2048)))
         pool = _executor(workers)
         nxt = pool.submit(phase_a, *parts[0])
@@ -1461,8 +1465,8 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
 
     Groups are cut into parts of at most ``block`` groups; each part's technique terms
     (:func:`_groups_den`) and numerators (:func:`_groups_num`) are one kernel call each. Exact:
-    embree holds the GIL while it traces a part's shadow rays on this thread, so the kernels of
-    the next part's terms and the previous part's numerators run meanwhile on the pool (parts
+    this thread traces a part's shadow rays (set up by its terms' task), while the kernels of
+    the next part's terms and the previous part's numerators run on the pool (parts
     write disjoint rows of ``out``: groups are disjoint; same sums in the same order).
     """
     from .parallel import default_workers
