@@ -5,6 +5,8 @@ analytic answers); part 2 renders the path-reuse scenes against Mitsuba referenc
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from scipy import integrate, special
@@ -542,6 +544,13 @@ def test20_compiled_gather_equals_kdtree_reference():
         b = gather_reference(x, valid, rad, cap=cap, rng=np.random.default_rng(5), candidates=cand, accept=acc)
         assert np.array_equal(a[:, 0], b[:, 0])
         assert np.array_equal(np.sort(a[:, 1:], axis=1), np.sort(b[:, 1:], axis=1)), cap
+    # A radius far below the coordinates' resolution: no neighbours, and no quadratic scan (cell
+    # indices that overflowed would put all 2^17 records in one cell: minutes instead of ms).
+    big = rng.random((1 << 17, 3)) * 1e6
+    t0 = time.perf_counter()
+    a = gather_neighbours(big, np.ones(len(big), bool), 1e-290, cap=16, rng=np.random.default_rng(5))
+    assert np.array_equal(a[:, 0], np.arange(len(big))) and np.all(a[:, 1:] == -1)
+    assert time.perf_counter() - t0 < 5.0
     # Exact duplicates (distance ties): which of them ranks first may differ, the contract holds.
     x[:n // 2:7] = x[1:n // 2:7]
     a = gather_neighbours(x, valid, r, cap=16, rng=np.random.default_rng(5))

@@ -662,10 +662,13 @@ def gather_ball(x, rows, radius, *, cap, kc, keys, key=None, normals=None, min_c
     nn = np.zeros((1, 3)) if normals is None else np.ascontiguousarray(normals, np.float64)
     keys = np.ascontiguousarray(keys, np.float64)
     if kc is None:
-        # Cells of the largest radius, each record's slot in bucket order carrying what the scans
-        # read (positions, keys, mask keys, normals), so that they stream through memory.
+        # Cells of the largest radius (any edge >= every r_i works: 27 cells hold each ball), but
+        # not so small against the coordinates that cell indices overflow; each record's slot in
+        # bucket order carries what the scans read (positions, keys, mask keys, normals), so that
+        # they stream through memory.
+        h = max(r_max, 1e-9 * float(np.abs(x[rows]).max()))
         T = 1 << int(np.ceil(np.log2(max(2 * len(rows), 2))))
-        start, cells, sx, sj = _grid_build(x, rows, r_max, T - 1)
+        start, cells, sx, sj = _grid_build(x, rows, h, T - 1)
         skk = kk[sj] if key is not None else kk
         snn = np.ascontiguousarray(nn[sj]) if normals is not None else nn
         skey = keys[sj]
@@ -673,7 +676,7 @@ def gather_ball(x, rows, radius, *, cap, kc, keys, key=None, normals=None, min_c
         cuts = np.searchsorted(start, np.linspace(0, len(rows), _parts(len(rows)) + 1)[1:-1])
         bounds = np.unique(np.concatenate([[0], cuts, [T]]))
         args = (x, radius, start, cells, sx, sj, skey)
-        run_threads(_gather_cells, [args + (int(b0), int(b1), T - 1, r_max, kk, key is not None, skk, nn, snn,
+        run_threads(_gather_cells, [args + (int(b0), int(b1), T - 1, h, kk, key is not None, skk, nn, snn,
                                             float(min_cos), normals is not None, out, np.empty(len(rows), np.int64),
                                             np.empty(len(rows)), np.empty(len(rows), np.int64),
                                             np.empty(len(rows)), np.empty(len(rows) + 1, np.int64))
@@ -1166,7 +1169,7 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
         m = numerators(j0, j1, pk, pq, pb, poff, True)
         pk, pq, pb = pk[:m], pq[:m], pb[:m]
         # The shadow rays' set-up here (on the pool), so that the caller's thread only traces.
-        test = np.flatnonzero(pq > 0) if exact else np.empty(0, np.int64)
+        test = np.flatnonzero(pq > 0)
         setup = None
         if len(test):
             jj = np.repeat(np.arange(j0, j1), np.diff(poff))[test]
