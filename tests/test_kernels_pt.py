@@ -281,3 +281,33 @@ def test_render_deterministic_across_schedules(scenes, monkeypatch):
     np.testing.assert_array_equal(one, proc)
     np.testing.assert_array_equal(one, again)
     assert np.isfinite(one).all() and one.mean() > 0 and not np.array_equal(one, other)
+
+
+def test_polynomial_sincos_and_concentric_map_match_libm():
+    """The concentric map's inlined sin/cos (``sincos_quarter``, Taylor to degree 15/16 on
+    ``|x| <= π/4``) agrees with libm to 2 ulp of 1 over the whole interval, endpoints included, and
+    the kernel's concentric map with numpy's (quadrant swap included) to 1e-15 on random points,
+    the square's centre, corners and edge midpoints. A polynomial one term shorter fails the first
+    check (its truncation error at π/4 is ~3e-15)."""
+    import math
+
+    from transport.kernels_pt import concentric, sincos_quarter
+    from transport.microfacet import square_to_uniform_disk_concentric
+
+    x = np.concatenate([np.linspace(-np.pi / 4, np.pi / 4, 20001), [np.pi / 4, -np.pi / 4, 0.0, 1e-300]])
+    got = np.array([sincos_quarter(v) for v in x])
+    want = np.stack([np.sin(x), np.cos(x)], axis=1)
+    assert np.abs(got - want).max() <= 2 * np.finfo(float).eps
+    # relative accuracy of sin near 0 (no cancellation)
+    small = x[(np.abs(x) > 0) & (np.abs(x) < 1e-3)]
+    assert np.all(np.abs(got[np.isin(x, small), 0] / np.sin(small) - 1) <= 2 * np.finfo(float).eps)
+    # a degree-13 truncation is measurably worse at the interval's end
+    v = np.pi / 4
+    short = sum((-1) ** k * v ** (2 * k + 1) / math.factorial(2 * k + 1) for k in range(7))
+    assert abs(short - math.sin(v)) > 10 * np.finfo(float).eps
+
+    rng = np.random.default_rng(3)
+    u = np.concatenate([rng.random((20000, 2)),
+                        [[0.5, 0.5], [0, 0], [1, 1], [0, 1], [1, 0], [0.5, 0], [0, 0.5], [1, 0.5], [0.5, 1]]])
+    got = np.array([concentric(a, b) for a, b in u])
+    assert np.abs(got - square_to_uniform_disk_concentric(u)).max() <= 1e-15

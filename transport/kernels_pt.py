@@ -313,20 +313,41 @@ def _normalize3(x, y, z):
     return x / n, y / n, z / n
 
 
+# Taylor coefficients 1/n! of sin (odd n <= 15) and cos (even n <= 16). On |x| <= π/4 the
+# truncation error is below (π/4)^17/17! = 4.6e-17 (sin) and (π/4)^18/18! = 2e-18 (cos), so with
+# Horner's rounding the result is within a few ulp of libm's: inlined polynomials instead of glibc's
+# sincos call, which took 15 % of the bounce kernel (issue 3), at the tests' 1e-10 tolerance.
+_SIN3, _SIN5, _SIN7, _SIN9 = -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0
+_SIN11, _SIN13, _SIN15 = -1.0 / 39916800.0, 1.0 / 6227020800.0, -1.0 / 1307674368000.0
+_COS2, _COS4, _COS6, _COS8 = -0.5, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0
+_COS10, _COS12, _COS14, _COS16 = -1.0 / 3628800.0, 1.0 / 479001600.0, -1.0 / 87178291200.0, 1.0 / 20922789888000.0
+
+
+@kernel
+def sincos_quarter(x):
+    """``(sin x, cos x)`` for ``|x| <= π/4`` (no range reduction; see the coefficients above)."""
+    z = x * x
+    s = x + x * z * (_SIN3 + z * (_SIN5 + z * (_SIN7 + z * (_SIN9 + z * (_SIN11 + z * (_SIN13 + z * _SIN15))))))
+    c = 1.0 + z * (_COS2 + z * (_COS4 + z * (_COS6 + z * (_COS8 + z * (_COS10 + z * (_COS12 + z * (_COS14 + z * _COS16)))))))
+    return s, c
+
+
 @kernel
 def concentric(u0, u1):
-    """:func:`transport.microfacet.square_to_uniform_disk_concentric` for one lane."""
+    """:func:`transport.microfacet.square_to_uniform_disk_concentric` for one lane. The angle
+    ``π/2 − φ`` of the second pair of quadrants is taken as the swap ``cos(π/2 − φ) = sin φ``, so
+    sin and cos are only needed on ``|φ| <= π/4`` (:func:`sincos_quarter`)."""
     x = 2.0 * u0 - 1.0
     y = 2.0 * u1 - 1.0
     q13 = abs(x) < abs(y)
     r = y if q13 else x
     rp = x if q13 else y
-    phi = 0.25 * np.pi * rp / r
-    if q13:
-        phi = 0.5 * np.pi - phi
     if x == 0.0 and y == 0.0:
-        phi = 0.0
-    return r * math.cos(phi), r * math.sin(phi)
+        return 0.0, 0.0
+    s, c = sincos_quarter(0.25 * np.pi * rp / r)
+    if q13:
+        return r * s, r * c
+    return r * c, r * s
 
 
 @kernel
