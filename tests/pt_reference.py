@@ -161,7 +161,7 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
                 prev_p=None, prev_pdf=None, prev_delta=None, eta0=None,
                 skip_first_emission: bool = False, max_depth: int | None = None,
                 rr_depth: int | None = None, hide_emitters: bool | None = None,
-                tmax=None, stats=None) -> np.ndarray:
+                tmax=None, stats=None, seed=None) -> np.ndarray:
     """Radiance carried back along rays ``(o, d)`` by Mitsuba's ``path`` algorithm.
 
     Parameters
@@ -189,7 +189,7 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
     hide_emitters = integ.hide_emitters if hide_emitters is None else hide_emitters
     if max_depth < 0:
         max_depth = np.iinfo(np.int32).max
-    seed = draw_seed(rng)
+    seed = draw_seed(rng) if seed is None else np.uint64(seed)
     stats = stats if stats is not None else SimpleNamespace(rays=0, invalid=0)
     n = len(o)
     L = np.zeros((n, 3))

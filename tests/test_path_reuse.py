@@ -696,7 +696,9 @@ def test23_compiled_smis_equals_numpy_on_scene(name):
         a = smis_indirect(rec, idx, fast, exact=exact, occluded=sc.tracer, counters=ca)
         b = smis_indirect(rec, idx, slow, exact=exact, occluded=sc.tracer, counters=cb)
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-300)
-        assert ca["smis_pairs"] == cb["smis_pairs"] > 1000
+        # Pair counts may differ by rounding flips only: a suffix vertex z_j on x_i's own plane (a
+        # Cornell-box wall) has cos θ ≈ ±1e-17, zero on one side and not on the other (2 allowed).
+        assert abs(ca["smis_pairs"] - cb["smis_pairs"]) <= 2 and cb["smis_pairs"] > 1000
         if exact:
             assert ca["shadow_rays"] < 0.6 * cb["shadow_rays"]
         a = smis_indirect_groups(rec, M, fast, exact=exact, occluded=sc.tracer)
@@ -743,3 +745,64 @@ def test25_compiled_pass2_independent_of_threads(monkeypatch):
         for a, b in zip(out["1"], out[w]):
             assert np.array_equal(a, b)
     assert all(np.all(np.isfinite(a)) for a in out["1"])
+
+
+def _record_mismatches(a, b, rtol=1e-9, atol=1e-12):
+    """Rows of each record field that differ beyond rounding: ``{field: count}`` (non-zero only)."""
+    from dataclasses import fields
+    out = {}
+    for f in fields(a):
+        x = np.asarray(getattr(a, f.name), np.float64).reshape(len(a), -1)
+        y = np.asarray(getattr(b, f.name), np.float64).reshape(len(b), -1)
+        same = (x == y) | np.isclose(x, y, rtol=rtol, atol=atol)
+        bad = int((~same.all(axis=1)).sum())
+        if bad:
+            out[f.name] = bad
+    return out
+
+
+# Scenes with what pass 1 must handle: diffuse and GGX records, delta prefixes (glass, mirror),
+# a point light with an environment (emission on misses, delta NEE), plastic's delta coating at z.
+PASS1_SCENES = [("path_reuse", "pr_cbox"), ("path_reuse", "pr_glossy"), ("pt", "glass_mirror"), ("pt", "point_env"),
+                ("pt", "glossy")]
+
+
+@pytest.mark.parametrize("folder,name", PASS1_SCENES)
+def test26_compiled_pass1_equals_numpy_reference(folder, name):
+    """The compiled pass 1 against the numpy implementation it replaced (tests/reuse_reference.py, the
+    same uniforms), every record field of every pixel at 1e-9 relative. Rounding can flip a discrete
+    decision only when a uniform falls within ~1e-16 of a threshold, so at most 2 rows per field may
+    differ (none did when this was written). A different block seed must differ almost everywhere,
+    so the comparison is not vacuous."""
+    import reuse_reference
+    from transport.path_reuse_pass import _trace_block
+    from transport.scene import load_scene
+    sc = load_scene(SCENES / folder / f"{name}.xml", params={"width": 32, "height": 32})
+    pix = np.arange(32 * 32)
+    rec, stats = _trace_block(sc, pix, np.random.SeedSequence(4))
+    ref = reuse_reference.trace_block(sc, pix, np.random.SeedSequence(4))
+    bad = _record_mismatches(rec, ref)
+    assert all(v <= 2 for v in bad.values()), bad
+    assert rec.valid.sum() > 500 and stats.rays > 2 * len(pix) and stats.invalid == 0
+    other = reuse_reference.trace_block(sc, pix, np.random.SeedSequence(5))
+    assert _record_mismatches(rec, other).get("x", 0) > 0.9 * rec.valid.sum()
+
+
+def test27_pass1_independent_of_schedule(monkeypatch):
+    """The same records, bit for bit, serially, on 2 threads (written in place) and on 2 forked
+    workers (copied back), with several blocks."""
+    from dataclasses import fields
+    from transport.parallel import shutdown
+    from transport.path_reuse_pass import trace_reuse_pass
+    sc = load("pr_glossy", 48)
+    out = {}
+    for w, mode in (("1", "threads"), ("2", "threads"), ("2", "processes")):
+        monkeypatch.setenv("CMIS_WORKERS", w)
+        monkeypatch.setenv("CMIS_PARALLEL", mode)
+        out[w, mode], _ = trace_reuse_pass(sc, np.random.SeedSequence(27), block=500)
+    shutdown()
+    base = out["1", "threads"]
+    for k in (("2", "threads"), ("2", "processes")):
+        for f in fields(base):
+            assert np.array_equal(getattr(base, f.name), getattr(out[k], f.name)), (k, f.name)
+    assert base.valid.sum() > 0.9 * len(base)

@@ -986,17 +986,23 @@ def nee1(E, B, b, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, sx, sy, sz, tx, ty, 
     ox = oy = oz = 0.0
     far = 0.0
     if live:
-        if math.isfinite(dist):
-            if offset_q and (nqx != 0 or nqy != 0 or nqz != 0):
-                qx, qy, qz = spawn1(qx, qy, qz, nqx, nqy, nqz, -lx, -ly, -lz)
-            ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, qx - px, qy - py, qz - pz)
-            # Mitsuba's spawn_ray_to: the unnormalised segment, t in (0, 1 - ShadowEpsilon)
-            lx, ly, lz = qx - ox, qy - oy, qz - oz
-            far = 1.0 - SHADOW_EPSILON
-        else:
-            ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, lx, ly, lz)
-            far = 1e36
+        ox, oy, oz, lx, ly, lz, far = shadow_ray1(px, py, pz, ngx, ngy, ngz, lx, ly, lz, dist, qx, qy, qz,
+                                                  nqx, nqy, nqz, offset_q)
     return c0, c1, c2, live, ox, oy, oz, lx, ly, lz, far
+
+
+@kernel
+def shadow_ray1(px, py, pz, ngx, ngy, ngz, lx, ly, lz, dist, qx, qy, qz, nqx, nqy, nqz, offset_q):
+    """The shadow ray of an emitter sample ``(l, dist, q, nq)`` at ``p`` as Embree gets it:
+    ``(origin, direction, far)`` (see :func:`nee1`)."""
+    if math.isfinite(dist):
+        if offset_q and (nqx != 0 or nqy != 0 or nqz != 0):
+            qx, qy, qz = spawn1(qx, qy, qz, nqx, nqy, nqz, -lx, -ly, -lz)
+        ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, qx - px, qy - py, qz - pz)
+        # Mitsuba's spawn_ray_to: the unnormalised segment, t in (0, 1 - ShadowEpsilon)
+        return ox, oy, oz, qx - ox, qy - oy, qz - oz, 1.0 - SHADOW_EPSILON
+    ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, lx, ly, lz)
+    return ox, oy, oz, lx, ly, lz, 1e36
 
 
 # ---- The path loop ---------------------------------------------------------------------------

@@ -133,6 +133,10 @@ class ReuseVertices:
                    z_delta=np.zeros(n, bool), nee_wo=nz.copy(), nee_w=v3(), cont_wo=nz.copy(),
                    cont_L=v3(), L_hat=v3())
 
+    def rows(self, a: int, b: int) -> "ReuseVertices":
+        """Rows ``a .. b − 1`` as views (writing to them writes to these records)."""
+        return ReuseVertices(**{f.name: getattr(self, f.name)[a:b] for f in fields(self)})
+
     def check(self) -> None:
         """Raise ``ValueError`` naming the first field whose length differs from ``valid``'s."""
         n = len(self.valid)
@@ -453,238 +457,112 @@ def _pdf_kind(b) -> int:
     return 0
 
 
-def _nee_split(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, smooth):
-    """Next-event sample at surface points, kept apart from the BSDF value (for re-evaluation).
+def _trace_block(scene, pixels, seed_seq, out=None):
+    """Pass 1 for one block of pixels: ``(records, stats)``; with ``out`` (all-invalid rows of the
+    pass's records, e.g. :meth:`ReuseVertices.rows`) the records are written there and ``None`` is
+    returned in their place.
 
-    Returns ``(nee_wo, nee_w, shadow_rays)`` with ``nee_w = L_e G / p_light × w_MIS × V`` (power
-    heuristic against the BSDF pdf of the path's own incoming direction ``wi_world``), so that the
-    NEE contribution for any incoming direction ``ω`` is ``f_z(ω, nee_wo) · nee_w``. Lanes whose
-    BSDF has no smooth component get ``nee_w = 0`` (Mitsuba does NEE only on smooth BSDFs).
-    """
-    from .integrator import eval_bsdf_world
-    from .sampling import power_heuristic
-    n = len(p)
-    nee_wo = np.tile([0.0, 0.0, 1.0], (n, 1))
-    nee_w = np.zeros((n, 3))
-    es = scene.emitter_set
-    idx = np.flatnonzero(smooth)
-    if len(es) == 0 or len(idx) == 0:
-        return nee_wo, nee_w, 0
-    p, ng, ns, ids, wi = p[idx], ng[idx], ns[idx], bsdf_ids[idx], wi_world[idx]
-    ds = es.sample(p, u_sel[idx], u2[idx])
-    f, pdf_b = eval_bsdf_world(scene, ids, ns, wi, ds.wi)
-    w = np.where(ds.delta, 1.0, power_heuristic(ds.pdf, pdf_b))
-    weight = ds.weight * w[:, None]
-    live = np.any(f * weight != 0, axis=1)
-    li = np.flatnonzero(live)
-    rays = len(li)
-    if rays:
-        pl, ngl, wl, dl = p[li], ng[li], ds.wi[li], ds.dist[li]
-        finite = np.isfinite(dl)
-        occl = np.zeros(len(li), bool)
-        if finite.any():
-            q = ds.q[li][finite]
-            nq = ds.nq[li][finite]
-            has_n = np.any(nq != 0, axis=1)
-            q = np.where(has_n[:, None], _spawn_q(q, nq, has_n, -wl[finite]), q)
-            occl[finite] = scene.tracer.occluded_between(pl[finite], ngl[finite], q, None)
-        if (~finite).any():
-            from .rays import spawn_offset
-            o = spawn_offset(pl[~finite], ngl[~finite], wl[~finite])
-            occl[~finite] = scene.tracer.occluded(o, wl[~finite], np.inf)
-        weight[li[occl]] = 0.0
-    weight[~live] = 0.0
-    nee_wo[idx] = ds.wi
-    nee_w[idx] = weight
-    return nee_wo, nee_w, rays
+    Per-lane work is compiled (``transport.path_reuse_pass1_kernels``; their docstring gives the
+    random-number layout); Python only calls Embree between the kernels, and ``trace_paths`` for the
+    suffix beyond ``z`` (one call per depth of ``z``: its kernels take one depth per call).
+    tests/reuse_reference.py is the numpy version with the same numbers."""
+    from . import path_reuse_pass1_kernels as K
+    from .integrator import PathStats, trace_paths
+    from .kernels_pt import k_camera_rays, k_shadow_add, lane_uniforms
 
-
-def _spawn_q(q, nq, has_n, d):
-    """Offset emitter points off their surface towards ``d`` (the same rule as ``shade_nee``)."""
-    from .rays import spawn_offset
-    return spawn_offset(q, np.where(has_n[:, None], nq, 1.0), d)
-
-
-def _trace_block(scene, pixels, seed_seq):
-    """Pass 1 for one block of pixels: :class:`ReuseVertices` rows and the rays traced."""
-    from .integrator import camera_rays, sample_bsdf_world, shade_nee, trace_paths, PathStats
-    from .rays import spawn_offset
-
-    rng = np.random.default_rng(seed_seq)
     integ = scene.integrator
     max_depth = integ.max_depth if integ.max_depth >= 0 else np.iinfo(np.int32).max
     rr_depth = integ.rr_depth
-    es = scene.emitter_set
-    smooth_of = np.array([b.has_smooth for b in scene.bsdfs], bool)
-    delta_of = np.array([b.has_delta for b in scene.bsdfs], bool)
+    ks = scene.kernel_data
+    tracer = scene.tracer
     n = len(pixels)
-    rec = ReuseVertices.empty(n)
+    rec = ReuseVertices.empty(n) if out is None else out
+    ret = rec if out is None else None
     stats = PathStats()
-    if max_depth == 0:
-        return rec, stats
+    if max_depth == 0 or n == 0:
+        return ret, stats
+    seed, seed_suffix = seed_seq.generate_state(2, np.uint64)
 
     # ----- Camera prefix: through delta bounces to the first smooth vertex x -----
-    o, d, tmax = camera_rays(scene, pixels, rng)
-    lane = np.arange(n)
-    beta = np.ones((n, 3))                                   # camera throughput α
-    eta = np.ones(n)
-    plen = np.zeros(n)
-    depth = 0
-    at_x = np.zeros(n, bool)
-    x_lane = []
-    while len(lane):
-        hit = scene.tracer.intersect(o, d, tmax)
-        tmax = None
-        stats.rays += len(lane)
-        si = scene.surface_interaction(hit, o, d)
-        seg = np.where(si.valid, np.linalg.norm(si.p - (scene.camera.origin if depth == 0 else o), axis=1), 0.0)
-        plen[lane] += seg
-        # Emission seen along the prefix: camera ray or after a delta bounce, so full weight.
-        if not (integ.hide_emitters and depth == 0):
-            on_em = si.valid & (si.emitter >= 0)
-            if on_em.any():
-                k = np.flatnonzero(on_em)
-                rec.L_pre[lane[k]] += beta[k] * es.eval_area(si.prim[k], -d[k], si.ns[k])
-            if es.environment >= 0 and (~si.valid).any():
-                k = np.flatnonzero(~si.valid)
-                rec.L_pre[lane[k]] += beta[k] * es.eval_environment(d[k])
-        can_go = si.valid & (depth + 1 < max_depth)
-        smooth = can_go & smooth_of[np.where(si.valid, si.bsdf, 0)]
-        # Smooth vertex that may continue: this is x.
-        k = np.flatnonzero(smooth)
-        if len(k):
-            L = lane[k]
-            rec.valid[L] = True
-            rec.x[L], rec.n_s[L], rec.n_g[L] = si.p[k], si.ns[k], si.ng[k]
-            rec.wo[L] = -d[k]
-            rec.bsdf[L] = si.bsdf[k]
-            rec.depth[L] = depth
-            rec.alpha[L] = beta[k]
-            rec.path_len[L] = plen[L]
-            x_eta = eta[k]
-            x_lane.append((L, x_eta))
-        # Purely delta vertex: bounce on (Russian roulette as Mitsuba).
-        k = np.flatnonzero(can_go & ~smooth)
-        if not len(k):
-            break
-        u = rng.random((len(k), 4))
-        wo_w, weight, pdf, bs_eta, bs_delta, valid = sample_bsdf_world(
-            scene, si.bsdf[k], si.ns[k], -d[k], u[:, 0], u[:, 1:3])
-        b = beta[k] * weight
-        e = eta[k] * bs_eta
-        depth += 1
-        b_max = b.max(axis=1)
-        if depth >= rr_depth:
-            q = np.minimum(b_max * e * e, 0.95)
-            survive = u[:, 3] < q
-            b = np.where(survive[:, None], b / np.where(q > 0, q, 1.0)[:, None], 0.0)
-        else:
-            survive = np.ones(len(k), bool)
-        keep = valid & survive & (b_max > 0) & np.isfinite(b).all(axis=1)
-        kk = np.flatnonzero(keep)
-        lane, beta, eta = lane[k[kk]], b[kk], e[kk]
-        d = wo_w[kk]
-        o = spawn_offset(si.p[k[kk]], si.ng[k[kk]], d)
-
-    xs = np.flatnonzero(rec.valid)
-    if not len(xs):
-        return rec, stats
+    o, d, tmax = k_camera_rays(scene.camera, pixels, lane_uniforms(seed, 0, n, 0, 0), lane_uniforms(seed, 0, n, 0, 1))
+    lane = np.arange(n, dtype=np.int64)
+    o64 = o
+    o32, d32 = o.astype(np.float32), d.astype(np.float32)
+    beta, eta, plen = np.ones((n, 3)), np.ones(n), np.zeros(n)
     eta_x = np.ones(n)
-    for L, e in x_lane:
-        eta_x[L] = e
-    X = rec.x[xs]
-    Ng, Ns, Wo, B = rec.n_g[xs], rec.n_s[xs], rec.wo[xs], rec.bsdf[xs]
-    u = rng.random((len(xs), 9))
+    cam_o = np.asarray(scene.camera.origin, np.float64)
+    R = (rec.valid, rec.x, rec.n_s, rec.n_g, rec.wo, rec.bsdf, rec.depth, rec.path_len, rec.alpha, rec.L_pre)
+    far = np.minimum(tmax, 1e36).astype(np.float32)
+    m, depth = n, 0
+    while m:
+        prim, hu, hv = tracer.intersect_raw(o32[:m], d32[:m], far)
+        far = None
+        stats.rays += m
+        count_emission = not (integ.hide_emitters and depth == 0)
+        m, bad = K.k_prefix(ks.G, ks.E, ks.B, m, prim, hu, hv, seed, depth, rr_depth, count_emission,
+                            depth + 1 < max_depth, cam_o, lane, d, o64, beta, eta, plen, o32, d32, R, eta_x)
+        stats.invalid += bad
+        depth += 1
+    if not rec.valid.any():
+        return ret, stats
 
-    # ----- Next-event estimation at x, full weight (the suffix excludes emission at z) -----
-    direct, rays = shade_nee(scene, X, Ng, Ns, B, Wo, u[:, 0], u[:, 1:3], mis=False)
-    stats.rays += rays
-    rec.direct[xs] = direct
+    # ----- At x: NEE with full weight (the suffix excludes emission at z), the continuation -----
+    so32, sd32, sfar = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32), np.empty(n, np.float32)
+    slane, sc = np.empty(n, np.int64), np.empty((n, 3))
+    zlane, zo32, zd32 = np.empty(n, np.int64), np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
+    beta_z, eta_z = np.empty((n, 3)), np.empty(n)
+    n_sh, n_z = K.k_at_x(ks.E, ks.B, n, seed, (rec.valid, rec.x, rec.n_s, rec.n_g, rec.wo, rec.bsdf, rec.depth,
+                                                rec.alpha, rec.wi, rec.pdf_wi, rec.wi_delta, rec.f_wi),
+                         eta_x, so32, sd32, sfar, slane, sc, zlane, zo32, zd32, beta_z, eta_z)
+    if n_sh:
+        k_shadow_add(rec.direct, n_sh, tracer.occluded_raw(so32[:n_sh], sd32[:n_sh], sfar[:n_sh]), slane, sc)
+        stats.rays += n_sh
+    if not n_z:
+        return ret, stats
+    prim, hu, hv = tracer.intersect_raw(zo32[:n_z], zd32[:n_z])
+    stats.rays += n_z
 
-    # ----- Continuation at x (no Russian roulette here: every prefix yields its suffix) -----
-    wi, weight, pdf, bs_eta, bs_delta, valid = sample_bsdf_world(scene, B, Ns, Wo, u[:, 3], u[:, 4:6])
-    ok = valid & (pdf > 0) & np.isfinite(weight).all(axis=1) & np.any(weight > 0, axis=1)
-    rec.wi[xs] = np.where(ok[:, None], wi, rec.wi[xs])
-    rec.pdf_wi[xs] = np.where(ok, pdf, 0.0)
-    rec.wi_delta[xs] = ok & bs_delta
-    rec.f_wi[xs] = np.where(ok[:, None], weight * pdf[:, None], 0.0)
-    c = xs[ok]
-    if not len(c):
-        return rec, stats
-    beta_z = rec.alpha[c] * weight[ok]
-    eta_z = eta_x[c] * bs_eta[ok]
-    oz = spawn_offset(rec.x[c], rec.n_g[c], rec.wi[c])
-    hit = scene.tracer.intersect(oz, rec.wi[c])
-    stats.rays += len(c)
-    si = scene.surface_interaction(hit, oz, rec.wi[c])
-    rec.t[c] = np.where(si.valid, np.linalg.norm(si.p - rec.x[c], axis=1), np.inf)
-    zc = c[si.valid]
-    zi = np.flatnonzero(si.valid)
-    rec.z_hit[zc] = True
-    rec.z[zc], rec.z_ns[zc], rec.z_ng[zc] = si.p[zi], si.ns[zi], si.ng[zi]
-    rec.z_bsdf[zc] = si.bsdf[zi]
-    rec.z_delta[zc] = delta_of[si.bsdf[zi]]
-    # The suffix continues from z only where one more vertex is allowed (z is at depth d_x + 1).
-    go = rec.depth[zc] + 2 < max_depth
-    zc, zi = zc[go], zi[go]
-    if not len(zc):
-        return rec, stats
-    Pz, Ngz, Nsz, Bz = si.p[zi], si.ng[zi], si.ns[zi], si.bsdf[zi]
-    w_in = -rec.wi[zc]
-    uz = rng.random((len(zc), 7))
+    # ----- At z: the record's z, emitter sampling kept apart from z's BSDF, BSDF sampling, RR -----
+    S = (np.zeros(n, bool), np.zeros((n, 3)), np.zeros(n), np.zeros(n))
+    c_lane, co32, cd32, c_d = np.empty(n, np.int64), np.empty((n, 3), np.float32), np.empty((n, 3), np.float32), \
+        np.empty((n, 3))
+    c_beta, c_eta, c_prev_p = np.empty((n, 3)), np.empty(n), np.empty((n, 3))
+    c_prev_pdf, c_prev_delta, c_depth = np.empty(n), np.empty(n, bool), np.empty(n, np.int64)
+    n_sh, n_c, bad = K.k_at_z(ks.G, ks.E, ks.B, _delta_of(scene), n_z, prim, hu, hv, seed, max_depth, rr_depth,
+                              zlane, beta_z, eta_z,
+                              (rec.x, rec.depth, rec.wi, rec.t, rec.z_hit, rec.z, rec.z_ns, rec.z_ng, rec.z_bsdf,
+                               rec.z_delta, rec.nee_wo, rec.nee_w, rec.cont_wo), S,
+                              so32, sd32, sfar, slane, co32, cd32, c_d, c_lane, c_beta, c_eta, c_prev_p, c_prev_pdf,
+                              c_prev_delta, c_depth)
+    stats.invalid += bad
+    if n_sh:
+        K.k_occluded_zero(rec.nee_w, n_sh, tracer.occluded_raw(so32[:n_sh], sd32[:n_sh], sfar[:n_sh]), slane)
+        stats.rays += n_sh
 
-    # ----- Emitter sampling at z (kept apart from z's BSDF value) -----
-    nee_wo, nee_w, rays = _nee_split(scene, Pz, Ngz, Nsz, Bz, w_in, uz[:, 0], uz[:, 1:3], smooth_of[Bz])
-    stats.rays += rays
-    rec.nee_wo[zc], rec.nee_w[zc] = nee_wo, nee_w
-
-    # ----- BSDF sampling at z, Russian roulette as Mitsuba, then the rest of the path -----
-    wo2, w2, pdf2, eta2, delta2, valid2 = sample_bsdf_world(scene, Bz, Nsz, w_in, uz[:, 3], uz[:, 4:6])
-    b_full = beta_z[np.searchsorted(c, zc)] * w2
-    e_full = eta_z[np.searchsorted(c, zc)] * eta2
-    depth_after = rec.depth[zc] + 2
-    b_max = b_full.max(axis=1)
-    q = np.where(depth_after >= rr_depth, np.minimum(b_max * e_full * e_full, 0.95), 1.0)
-    survive = (uz[:, 6] < q) & valid2 & (pdf2 > 0) & (b_max > 0) & np.isfinite(w2).all(axis=1)
-    s_idx = np.flatnonzero(survive)
-    L_arr = np.zeros((len(zc), 3))
-    if len(s_idx):
-        # trace_paths multiplies by beta0; a grey beta0 = max channel of the full throughput keeps
-        # Mitsuba's RR decisions close and divides out exactly.
-        m = b_max[s_idx] / q[s_idx]
-        o2 = spawn_offset(Pz[s_idx], Ngz[s_idx], wo2[s_idx])
-        # Paths in a block share a depth only when all x are at the same depth; group by depth.
-        for dep in np.unique(depth_after[s_idx]):
-            g = s_idx[depth_after[s_idx] == dep]
-            gm = m[depth_after[s_idx] == dep]
-            Lg = trace_paths(scene, o2[depth_after[s_idx] == dep], wo2[g], rng,
-                             beta0=np.repeat(gm[:, None], 3, axis=1), depth0=int(dep),
-                             prev_p=Pz[g], prev_pdf=pdf2[g], prev_delta=delta2[g], eta0=e_full[g],
-                             stats=stats)
-            L_arr[g] = Lg / gm[:, None]
-    inv = np.zeros(len(zc))
-    inv[s_idx] = 1.0 / (pdf2[s_idx] * q[s_idx])
-    rec.cont_wo[zc] = np.where(survive[:, None], wo2, rec.cont_wo[zc])
-    rec.cont_L[zc] = L_arr * inv[:, None]
-    # L̂ for the path's own prefix: through the re-evaluation formula where z is smooth (so that
-    # reusing it with the same incoming direction is bit-identical), directly where z has a delta lobe.
-    smooth_z = ~rec.z_delta[zc]
-    if smooth_z.any():
-        rec.L_hat[zc[smooth_z]] = suffix_radiance(rec, zc[smooth_z], w_in[smooth_z], SceneBSDF(scene).eval_pdf)
-    if (~smooth_z).any():
-        dz = np.flatnonzero(~smooth_z)
-        from .integrator import eval_bsdf_world
-        f_nee, _ = eval_bsdf_world(scene, Bz[dz], Nsz[dz], w_in[dz], nee_wo[dz])
-        rr = np.where(survive[dz], 1.0 / q[dz], 0.0)
-        rec.L_hat[zc[dz]] = f_nee * nee_w[dz] + w2[dz] * L_arr[dz] * rr[:, None]
-    return rec, stats
+    # ----- The rest of the suffix (Mitsuba's path loop), one call per depth of z -----
+    L_cont = np.zeros((n, 3))
+    if n_c:
+        deps = c_depth[:n_c]
+        for dep in np.unique(deps):
+            g = np.flatnonzero(deps == dep)
+            grey = c_beta[g, 0]
+            Lg = trace_paths(scene, co32[g].astype(np.float64), c_d[g], None, beta0=c_beta[g], depth0=int(dep),
+                             prev_p=c_prev_p[g], prev_pdf=c_prev_pdf[g], prev_delta=c_prev_delta[g], eta0=c_eta[g],
+                             stats=stats, seed=_suffix_seed(seed_suffix, int(dep)))
+            L_cont[c_lane[g]] = Lg / grey[:, None]
+    K.k_finish(ks.B, n, (rec.wi, rec.z_ns, rec.z_bsdf, rec.z_delta, rec.nee_wo, rec.nee_w, rec.cont_wo, rec.cont_L,
+                         rec.L_hat), S, L_cont)
+    return ret, stats
 
 
-def _concat(parts, n):
-    out = ReuseVertices.empty(n)
-    for f in fields(ReuseVertices):
-        setattr(out, f.name, np.concatenate([getattr(p, f.name) for p in parts]))
-    return out
+def _suffix_seed(seed_suffix, depth: int) -> np.uint64:
+    """The stream of the suffix paths continued from ``z`` at ``depth`` (one ``trace_paths`` call)."""
+    from .kernels_pt import lane_key
+    return np.uint64(lane_key(np.uint64(seed_suffix), 0, depth))
+
+
+def _delta_of(scene) -> np.ndarray:
+    return np.array([b.has_delta for b in scene.bsdfs], np.bool_)
 
 
 def trace_reuse_pass(scene, seed_seq: np.random.SeedSequence, *, block: int = 16384):
@@ -692,21 +570,28 @@ def trace_reuse_pass(scene, seed_seq: np.random.SeedSequence, *, block: int = 16
 
     Pixel blocks get independent child streams (``seed_seq.spawn``) and run on
     :func:`transport.parallel.run_blocks` (threads or forked workers), so the records do not depend
-    on the schedule.
+    on the schedule. In one process (serial or threads) each block writes its rows of the pass's
+    records in place; forked workers return theirs and the parent copies them in.
     """
-    from .integrator import PathStats
-    from .parallel import run_blocks
+    from .integrator import PathStats, warm_up
+    from .parallel import default_mode, default_workers, run_blocks
     n_pix = scene.camera.width * scene.camera.height
     starts = list(range(0, n_pix, block))
     children = seed_seq.spawn(len(starts))
-    scene.emitter_set
+    warm_up(scene)  # tables, Embree scene and the path kernels exist before workers fork
+    workers, mode = default_workers(), default_mode()
+    in_place = workers == 1 or mode == "threads" or len(starts) <= 1
+    rec = ReuseVertices.empty(n_pix)
+    spans = [(a, min(a + block, n_pix)) for a in starts]
     results = run_blocks(scene, _trace_block,
-                         [(np.arange(a, min(a + block, n_pix)), ss) for a, ss in zip(starts, children)])
-    parts, stats = [], PathStats()
-    for r, st in results:
-        parts.append(r)
+                         [(np.arange(a, b), ss, rec.rows(a, b) if in_place else None)
+                          for (a, b), ss in zip(spans, children)], workers=workers, mode=mode)
+    stats = PathStats()
+    for (a, b), (part, st) in zip(spans, results):
+        if part is not None:
+            for f in fields(ReuseVertices):
+                getattr(rec, f.name)[a:b] = getattr(part, f.name)
         stats.add(st)
-    rec = _concat(parts, n_pix)
     rec.check()
     return rec, stats
 

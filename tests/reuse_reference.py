@@ -1,0 +1,219 @@
+"""Numpy reference of path reuse's pass 1 (``transport.path_reuse_pass._trace_block``, compiled in
+``transport.path_reuse_pass1_kernels``): the implementation the kernels replaced, operation for
+operation, on the same counter-based uniforms (``pt_reference.lane_uniforms``; lane = the pixel's row
+in its block, key depth ``k + 1`` at the prefix's ``k``-th vertex, ``d_x + 1`` at ``x``, ``d_x + 2``
+at ``z``; dimensions 0–2 emitter sampling, 3–5 BSDF sampling, 6 Russian roulette) and with the suffix
+beyond ``z`` traced by the numpy path loop of ``pt_reference`` on the same streams. Only the tests
+use it (record-by-record comparison in tests/test_path_reuse.py)."""
+from __future__ import annotations
+
+import numpy as np
+
+import pt_reference as ref
+from transport.path_reuse_pass import ReuseVertices, SceneBSDF, _suffix_seed, suffix_radiance
+from transport.rays import spawn_offset
+from transport.sampling import power_heuristic
+
+_GAMMA = np.uint64(0x9E3779B97F4A7C15)
+
+
+def lane_uniforms(seed, lanes, depths, dims) -> np.ndarray:
+    """``pt_reference.lane_uniforms`` with one depth per lane."""
+    lanes = np.asarray(lanes, np.uint64)
+    depths = np.asarray(depths, np.int64) & 0xFFFFF
+    idx = ((lanes << np.uint64(24)) | (depths.astype(np.uint64) << np.uint64(4)))[:, None] + np.asarray(dims, np.uint64)
+    z = np.uint64(seed) + idx * _GAMMA
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    z = z ^ (z >> np.uint64(31))
+    return (z >> np.uint64(11)).astype(np.float64) * 2.0 ** -53
+
+
+def _nee_split(scene, p, ng, ns, bsdf_ids, wi_world, u_sel, u2, smooth):
+    """Next-event sample at surface points kept apart from the BSDF value: ``(nee_wo, nee_w, rays)``
+    with ``nee_w = L_e G / p_light × w_MIS × V``."""
+    n = len(p)
+    nee_wo = np.tile([0.0, 0.0, 1.0], (n, 1))
+    nee_w = np.zeros((n, 3))
+    es = scene.emitter_set
+    idx = np.flatnonzero(smooth)
+    if len(es) == 0 or len(idx) == 0:
+        return nee_wo, nee_w, 0
+    p, ng, ns, ids, wi = p[idx], ng[idx], ns[idx], bsdf_ids[idx], wi_world[idx]
+    ds = es.sample(p, u_sel[idx], u2[idx])
+    f, pdf_b = ref.eval_bsdf_world(scene, ids, ns, wi, ds.wi)
+    w = np.where(ds.delta, 1.0, power_heuristic(ds.pdf, pdf_b))
+    weight = ds.weight * w[:, None]
+    live = np.any(f * weight != 0, axis=1)
+    li = np.flatnonzero(live)
+    rays = len(li)
+    if rays:
+        pl, ngl, wl, dl = p[li], ng[li], ds.wi[li], ds.dist[li]
+        finite = np.isfinite(dl)
+        occl = np.zeros(len(li), bool)
+        if finite.any():
+            q = ds.q[li][finite]
+            nq = ds.nq[li][finite]
+            has_n = np.any(nq != 0, axis=1)
+            q = np.where(has_n[:, None], spawn_offset(q, np.where(has_n[:, None], nq, 1.0), -wl[finite]), q)
+            occl[finite] = scene.tracer.occluded_between(pl[finite], ngl[finite], q, None)
+        if (~finite).any():
+            o = spawn_offset(pl[~finite], ngl[~finite], wl[~finite])
+            occl[~finite] = scene.tracer.occluded(o, wl[~finite], np.inf)
+        weight[li[occl]] = 0.0
+    weight[~live] = 0.0
+    nee_wo[idx] = ds.wi
+    nee_w[idx] = weight
+    return nee_wo, nee_w, rays
+
+
+def trace_block(scene, pixels, seed_seq):
+    """Pass 1 for one block of pixels (numpy): :class:`ReuseVertices` rows."""
+    seed, seed_suffix = seed_seq.generate_state(2, np.uint64)
+    integ = scene.integrator
+    max_depth = integ.max_depth if integ.max_depth >= 0 else np.iinfo(np.int32).max
+    rr_depth = integ.rr_depth
+    es = scene.emitter_set
+    smooth_of = np.array([b.has_smooth for b in scene.bsdfs], bool)
+    delta_of = np.array([b.has_delta for b in scene.bsdfs], bool)
+    n = len(pixels)
+    rec = ReuseVertices.empty(n)
+    if max_depth == 0:
+        return rec
+    W = scene.camera.width
+    u_cam = ref.lane_uniforms(seed, np.arange(n), 0, [0, 1])
+    o, d, tmax = scene.camera.generate_rays(pixels % W + u_cam[:, 0], pixels // W + u_cam[:, 1])
+    lane = np.arange(n)
+    beta = np.ones((n, 3))
+    eta = np.ones(n)
+    plen = np.zeros(n)
+    depth = 0
+    eta_x = np.ones(n)
+    while len(lane):
+        hit = scene.tracer.intersect(o, d, tmax)
+        tmax = None
+        si = ref.surface_interaction(scene, hit)
+        seg = np.where(si.valid, np.linalg.norm(si.p - (scene.camera.origin if depth == 0 else o), axis=1), 0.0)
+        plen += seg
+        if not (integ.hide_emitters and depth == 0):
+            on_em = si.valid & (si.emitter >= 0)
+            if on_em.any():
+                k = np.flatnonzero(on_em)
+                rec.L_pre[lane[k]] += beta[k] * es.eval_area(si.prim[k], -d[k], si.ns[k])
+            if es.environment >= 0 and (~si.valid).any():
+                k = np.flatnonzero(~si.valid)
+                rec.L_pre[lane[k]] += beta[k] * es.eval_environment(d[k])
+        can_go = si.valid & (depth + 1 < max_depth)
+        smooth = can_go & smooth_of[np.where(si.valid, si.bsdf, 0)]
+        k = np.flatnonzero(smooth)
+        if len(k):
+            L = lane[k]
+            rec.valid[L] = True
+            rec.x[L], rec.n_s[L], rec.n_g[L] = si.p[k], si.ns[k], si.ng[k]
+            rec.wo[L] = -d[k]
+            rec.bsdf[L] = si.bsdf[k]
+            rec.depth[L] = depth
+            rec.alpha[L] = beta[k]
+            rec.path_len[L] = plen[k]
+            eta_x[L] = eta[k]
+        k = np.flatnonzero(can_go & ~smooth)
+        if not len(k):
+            break
+        u = lane_uniforms(seed, lane[k], np.full(len(k), depth + 1), [3, 4, 5, 6])
+        wo_w, weight, pdf, bs_eta, bs_delta, valid = ref.sample_bsdf_world(
+            scene, si.bsdf[k], si.ns[k], -d[k], u[:, 0], u[:, 1:3])
+        b = beta[k] * weight
+        e = eta[k] * bs_eta
+        depth += 1
+        b_max = b.max(axis=1)
+        if depth >= rr_depth:
+            q = np.minimum(b_max * e * e, 0.95)
+            survive = u[:, 3] < q
+            b = np.where(survive[:, None], b / np.where(q > 0, q, 1.0)[:, None], 0.0)
+        else:
+            survive = np.ones(len(k), bool)
+        keep = valid & survive & (b_max > 0) & np.isfinite(b).all(axis=1)
+        kk = np.flatnonzero(keep)
+        lane, beta, eta, plen = lane[k[kk]], b[kk], e[kk], plen[k[kk]]
+        d = wo_w[kk]
+        o = spawn_offset(si.p[k[kk]], si.ng[k[kk]], d)
+
+    xs = np.flatnonzero(rec.valid)
+    if not len(xs):
+        return rec
+    X = rec.x[xs]
+    Ng, Ns, Wo, B = rec.n_g[xs], rec.n_s[xs], rec.wo[xs], rec.bsdf[xs]
+    u = lane_uniforms(seed, xs, rec.depth[xs] + 1, range(6))
+
+    # ----- Next-event estimation at x, full weight -----
+    direct, _ = ref.shade_nee(scene, X, Ng, Ns, B, Wo, u[:, 0], u[:, 1:3], mis=False)
+    rec.direct[xs] = direct
+
+    # ----- Continuation at x (no Russian roulette) -----
+    wi, weight, pdf, bs_eta, bs_delta, valid = ref.sample_bsdf_world(scene, B, Ns, Wo, u[:, 3], u[:, 4:6])
+    ok = valid & (pdf > 0) & np.isfinite(weight).all(axis=1) & np.any(weight > 0, axis=1)
+    rec.wi[xs] = np.where(ok[:, None], wi, rec.wi[xs])
+    rec.pdf_wi[xs] = np.where(ok, pdf, 0.0)
+    rec.wi_delta[xs] = ok & bs_delta
+    rec.f_wi[xs] = np.where(ok[:, None], weight * pdf[:, None], 0.0)
+    c = xs[ok]
+    if not len(c):
+        return rec
+    beta_z = rec.alpha[c] * weight[ok]
+    eta_z = eta_x[c] * bs_eta[ok]
+    oz = spawn_offset(rec.x[c], rec.n_g[c], rec.wi[c])
+    hit = scene.tracer.intersect(oz, rec.wi[c])
+    si = ref.surface_interaction(scene, hit)
+    rec.t[c] = np.where(si.valid, np.linalg.norm(si.p - rec.x[c], axis=1), np.inf)
+    zc = c[si.valid]
+    zi = np.flatnonzero(si.valid)
+    rec.z_hit[zc] = True
+    rec.z[zc], rec.z_ns[zc], rec.z_ng[zc] = si.p[zi], si.ns[zi], si.ng[zi]
+    rec.z_bsdf[zc] = si.bsdf[zi]
+    rec.z_delta[zc] = delta_of[si.bsdf[zi]]
+    go = rec.depth[zc] + 2 < max_depth
+    zc, zi = zc[go], zi[go]
+    if not len(zc):
+        return rec
+    Pz, Ngz, Nsz, Bz = si.p[zi], si.ng[zi], si.ns[zi], si.bsdf[zi]
+    w_in = -rec.wi[zc]
+    uz = lane_uniforms(seed, zc, rec.depth[zc] + 2, range(7))
+
+    # ----- Emitter sampling at z (kept apart from z's BSDF value) -----
+    nee_wo, nee_w, _ = _nee_split(scene, Pz, Ngz, Nsz, Bz, w_in, uz[:, 0], uz[:, 1:3], smooth_of[Bz])
+    rec.nee_wo[zc], rec.nee_w[zc] = nee_wo, nee_w
+
+    # ----- BSDF sampling at z, Russian roulette as Mitsuba, then the rest of the path -----
+    wo2, w2, pdf2, eta2, delta2, valid2 = ref.sample_bsdf_world(scene, Bz, Nsz, w_in, uz[:, 3], uz[:, 4:6])
+    b_full = beta_z[np.searchsorted(c, zc)] * w2
+    e_full = eta_z[np.searchsorted(c, zc)] * eta2
+    depth_after = rec.depth[zc] + 2
+    b_max = b_full.max(axis=1)
+    q = np.where(depth_after >= rr_depth, np.minimum(b_max * e_full * e_full, 0.95), 1.0)
+    survive = (uz[:, 6] < q) & valid2 & (pdf2 > 0) & (b_max > 0) & np.isfinite(w2).all(axis=1)
+    s_idx = np.flatnonzero(survive)
+    L_arr = np.zeros((len(zc), 3))
+    if len(s_idx):
+        m = b_max[s_idx] / q[s_idx]
+        o2 = spawn_offset(Pz[s_idx], Ngz[s_idx], wo2[s_idx])
+        for dep in np.unique(depth_after[s_idx]):
+            sel = depth_after[s_idx] == dep
+            g = s_idx[sel]
+            gm = m[sel]
+            Lg = ref.trace_paths(scene, o2[sel], wo2[g], None, beta0=np.repeat(gm[:, None], 3, axis=1),
+                                 depth0=int(dep), prev_p=Pz[g], prev_pdf=pdf2[g], prev_delta=delta2[g],
+                                 eta0=e_full[g], seed=_suffix_seed(seed_suffix, int(dep)))
+            L_arr[g] = Lg / gm[:, None]
+    inv = np.zeros(len(zc))
+    inv[s_idx] = 1.0 / (pdf2[s_idx] * q[s_idx])
+    rec.cont_wo[zc] = np.where(survive[:, None], wo2, rec.cont_wo[zc])
+    rec.cont_L[zc] = L_arr * inv[:, None]
+    smooth_z = ~rec.z_delta[zc]
+    if smooth_z.any():
+        rec.L_hat[zc[smooth_z]] = suffix_radiance(rec, zc[smooth_z], w_in[smooth_z], SceneBSDF(scene).eval_pdf)
+    if (~smooth_z).any():
+        dz = np.flatnonzero(~smooth_z)
+        f_nee, _ = ref.eval_bsdf_world(scene, Bz[dz], Nsz[dz], w_in[dz], nee_wo[dz])
+        rr = np.where(survive[dz], 1.0 / q[dz], 0.0)
+        rec.L_hat[zc[dz]] = f_nee * nee_w[dz] + w2[dz] * L_arr[dz] * rr[:, None]
+    return rec
