@@ -10,6 +10,26 @@ Prints, per method and neighbour cap, the median seconds of pass 1 and of pass 2
 passes and their ratio, wall clock and CPU (this process, its threads and pass 1's forked block
 workers). Timings depend on this machine and its load: compare ratios from one run.
 
+Measured 2026-12-15, latest (idle 2-core VM), two runs of ``--reps 3`` per scene, after pass 1
+was compiled (``transport.path_reuse_pass1_kernels``, on two threads): pass 1 takes 0.045–0.065 s
+wall (0.17–0.20 s before; a 1-spp pass of the path tracer takes ~0.04 s), so the same pass-2
+times now give ratios about three times as large. Ratio pass 2 / pass 1, wall (pass 2 seconds):
+
+    method                 pr_cbox K=16          K=32                  pr_glossy K=16        K=32
+    psf                    0.72–0.88 (0.039–0.040) 0.94–1.20 (0.051–0.054) 0.66–0.69 (0.035–0.043) 0.91–0.99 (0.050–0.060)
+    smis_practical         1.45–1.94 (0.079–0.088) 3.19–3.45 (0.156–0.173) 1.35–1.71 (0.086–0.088) 3.08–3.33 (0.168–0.202)
+    smis_exact             4.36–5.55 (0.236–0.251) 7.95–9.81 (0.432–0.444) 4.56–4.61 (0.233–0.298) 8.63–10.19 (0.515–0.564)
+    practical/groups       0.66–0.87 (0.036–0.039) 0.85–0.97 (0.044–0.046) 0.72–0.76 (0.037–0.049) 0.99–1.06 (0.053–0.065)
+    exact/groups           1.63–2.04 (0.089–0.092) 2.30–2.85 (0.125–0.129) 1.85–1.85 (0.093–0.121) 2.78–2.84 (0.144–0.182)
+    psf/groups             0.54–0.67 (0.029–0.030) 0.83–0.99 (0.045–0.045) 0.52–0.57 (0.029–0.034) 0.73–1.01 (0.048–0.051)
+
+Where pass 2 goes: the gather alone is 0.028 s (K=16) / 0.038 s (K=32) on two threads (0.040 /
+0.062 s on one: ~0.5 µs per query, each scanning ~70 of the ~290 key-sorted candidates of its 27
+cells for its ``cap − 1`` hits among the ~63 records of its ball), i.e. half to two thirds of a
+pass 1 before any SMIS work; the exact variants trace 8 (groups) to 25–50 (balls) shadow rays per
+pixel against ~6.5 rays per pixel of all kinds in pass 1, and the ball variants evaluate 25–50
+technique pdfs per pixel. Only PSF and grouped SMIS practical stay at or under pass 1.
+
 Measured 2026-12-15 (idle 2-core VM, load average 0.9–1.6 from these runs themselves), three runs
 of ``--reps 3`` each; ranges over the runs, ratio = pass 2 / pass 1 in wall time (CPU ratios are
 within ±0.1 of these). Pass 1 took 0.17–0.20 s wall, 0.28–0.34 s CPU:

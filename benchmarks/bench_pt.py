@@ -12,6 +12,19 @@ time of the blocks). It is also reported against the whole render (``embree_seco
 wall)``), which includes the scheduling gaps between blocks. CPU time is the blocks' thread CPU time;
 on a loaded machine wall time exceeds it.
 
+``--per-pass N`` renders N samples per ``render_pt_pass`` call (default: all of them in one call, as
+Mitsuba's single ``mi.render``).
+
+Measured 2026-12-15, latest (idle 2-core VM, three runs plus four A/B pairs), after the concentric
+map's sin/cos became inlined Taylor polynomials on ``|φ| <= π/4`` (``kernels_pt.sincos_quarter``,
+within 2 ulp of libm; glibc's ``__sincos_fma`` call had been 15 % of ``k_bounce``): ours 1.64–1.85 M
+samples/s (threads) and 1.43–1.80 (processes) against Mitsuba 3.6–4.0, ratio 0.42–0.57; Embree
+**60–63 % of block time** (threads and processes), 57–61 % of workers × wall (threads). Alternating
+the old and new kernel file, 4 pairs each (threads): old 55–59 %, new 60–62 % of block time, and
+1.24–1.64 vs 1.58–1.70 M samples/s. Reciprocals in the area-emitter sample (one division for the
+three direction components and one for the three weights) were A/B'd on top and gained nothing.
+512×512 @ 4 spp: 42 MiB numpy peak, 317 MiB max RSS.
+
 Measured 2026-12-14 (issue 3 follow-up: kernels draw their own uniforms, one fused bounce kernel,
 Mitsuba-style shadow rays) on the 2-core VM (Xeon), shared with two other helpers (load average
 1.9–2.2 during the runs, so absolute rates vary by ±40 % from run to run; each ratio comes from one
@@ -88,7 +101,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def bench_ours(scene_path, res, spp, workers, mode):
+def bench_ours(scene_path, res, spp, workers, mode, per_pass):
     from transport.integrator import PathStats, render_pt_pass
     from transport.parallel import shutdown
     from transport.scene import load_scene
@@ -96,7 +109,7 @@ def bench_ours(scene_path, res, spp, workers, mode):
     scene = load_scene(scene_path, params={"width": res, "height": res})
     render_pt_pass(scene, np.random.SeedSequence(0), 1, workers=workers, mode=mode)  # warm-up: BVH, kernels
     stats = PathStats()
-    per_pass = min(spp, 4)
+    per_pass = max(1, min(spp, per_pass))
     t0, c0 = time.perf_counter(), time.process_time()
     for k in range(spp // per_pass):
         _, st = render_pt_pass(scene, np.random.SeedSequence([1, k]), per_pass, workers=workers, mode=mode)
@@ -144,13 +157,16 @@ def main(argv=None):
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--spp", type=int, default=32)
     ap.add_argument("--threads", type=int, default=2, help="cores: our workers and Mitsuba's threads")
+    ap.add_argument("--per-pass", type=int, default=None,
+                    help="our samples per render_pt_pass call (default: all spp in one call, as Mitsuba's "
+                         "one mi.render call; the progressive renderer's passes use fewer)")
     ap.add_argument("--skip-memory", action="store_true")
     args = ap.parse_args(argv)
 
     print(f"scene {Path(args.scene).name}  {args.res}x{args.res}  {args.spp} spp  {args.threads} cores")
     results = {}
     for mode in ("threads", "processes"):
-        r = bench_ours(args.scene, args.res, args.spp, args.threads, mode)
+        r = bench_ours(args.scene, args.res, args.spp, args.threads, mode, args.per_pass or args.spp)
         results[mode] = r["samples_per_s"]
         st = r["stats"]
         print(f"ours ({mode:9s}) {r['samples_per_s'] / 1e6:8.3f} Msamples/s  wall {r['wall']:.2f} s, "

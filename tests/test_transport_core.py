@@ -207,6 +207,20 @@ def test10_area_sampling_pdf_consistent(box_scene):
     assert abs(z) < 4.5, z  # two-sided, false-alarm rate ~7e-6
 
 
+def test11b_parallel_mode_choice(monkeypatch):
+    """``CMIS_PARALLEL`` overrides a caller's preference; without it the preference holds; a bad
+    value is named in the error."""
+    from transport.parallel import default_mode
+    monkeypatch.delenv("CMIS_PARALLEL", raising=False)
+    assert default_mode(prefer="threads") == "threads"
+    assert default_mode() in ("threads", "processes")
+    monkeypatch.setenv("CMIS_PARALLEL", "processes")
+    assert default_mode(prefer="threads") == "processes"
+    monkeypatch.setenv("CMIS_PARALLEL", "fibres")
+    with pytest.raises(ValueError, match="fibres"):
+        default_mode(prefer="threads")
+
+
 def test11_pt_deterministic_and_thread_independent(box_scene):
     from baselines.pt import PathTracer
     from transport import Budget

@@ -37,7 +37,7 @@ import numpy as np
 
 from .kernels_pt import (k_bounce, k_camera_rays, k_eval_world, k_nee_batch, k_sample_world, k_shadow_add, k_surface,
                          lane_uniforms)
-from .parallel import run_blocks
+from .parallel import default_mode, run_blocks
 
 _FAR_MAX = 1e36  # transport.rays caps far distances at embreex's miss value / 10
 
@@ -307,7 +307,7 @@ def render_pt_pass(scene, seed_seq: np.random.SeedSequence, spp: int = 1, *, wor
     warm_up(scene)  # tables and compiled kernels exist before workers fork
     results = run_blocks(scene, _render_block,
                          [(a, min(BLOCK_PIXELS, n_items - a), n_pix, ss) for a, ss in zip(starts, children)],
-                         workers=workers, mode=mode)
+                         workers=workers, mode=default_mode(prefer="threads") if mode is None else mode)
     img = np.zeros((3, n_pix))
     stats = PathStats()
     for start, L, st in results:

@@ -5,8 +5,8 @@ schedule. Threads are cheap and share the scene, but numpy work between Embree c
 for its many small operations; forked workers scale across cores without it. A forked worker
 inherits the scene at pool creation (no pickling) and rebuilds its own Embree scene lazily.
 
-``CMIS_PARALLEL=threads|processes`` (default: processes where ``fork`` exists) and
-``CMIS_WORKERS=N`` choose the default; the harness sets
+``CMIS_PARALLEL=threads|processes`` (default: processes where ``fork`` exists, threads for callers
+whose per-lane work is compiled, see :func:`default_mode`) and ``CMIS_WORKERS=N`` choose the default; the harness sets
 ``CMIS_WORKERS=1`` inside a job when it runs one job per core.
 """
 from __future__ import annotations
@@ -33,10 +33,14 @@ def default_workers() -> int:
     return max(1, min(cores, 8))
 
 
-def default_mode() -> str:
-    # Forked workers where the platform has fork: measured 0.41 vs 0.25 Msamples/s for threads on
-    # 2 cores (benchmarks/bench_pt.py, Cornell box 256², idle machine).
-    fallback = "processes" if "fork" in mp.get_all_start_methods() else "threads"
+def default_mode(prefer: str | None = None) -> str:
+    """``CMIS_PARALLEL`` if set, else ``prefer``, else forked workers where the platform has fork.
+
+    Callers whose per-lane work is compiled and releases the GIL (the path tracer, path reuse's
+    pass 1) prefer threads: no pickling of results, and measured faster (benchmarks/bench_pt.py:
+    1.6-1.8 vs 1.3-1.5 M samples/s; path reuse's pass 1 at 256²: 0.06 vs 0.11 s). Numpy-heavy
+    work (the spectral tracer) keeps forked workers: there the GIL serialises threads."""
+    fallback = prefer or ("processes" if "fork" in mp.get_all_start_methods() else "threads")
     mode = os.environ.get("CMIS_PARALLEL", fallback)
     if mode not in ("threads", "processes"):
         raise ValueError(f"CMIS_PARALLEL must be 'threads' or 'processes', got {mode!r}")

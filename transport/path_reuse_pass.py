@@ -579,7 +579,7 @@ def trace_reuse_pass(scene, seed_seq: np.random.SeedSequence, *, block: int = 16
     starts = list(range(0, n_pix, block))
     children = seed_seq.spawn(len(starts))
     warm_up(scene)  # tables, Embree scene and the path kernels exist before workers fork
-    workers, mode = default_workers(), default_mode()
+    workers, mode = default_workers(), default_mode(prefer="threads")
     in_place = workers == 1 or mode == "threads" or len(starts) <= 1
     rec = ReuseVertices.empty(n_pix)
     spans = [(a, min(a + block, n_pix)) for a in starts]
