@@ -579,14 +579,15 @@ def _sort_by_key(cand, ck, nc, out, tk, cnt):
 
 
 @kernel(_nrt=False)
-def _gather_cells(x, radius, start, cells, sx, sj_, skey, b0, b1, mask, h, key, use_key, skk, nrm, snrm, min_cos,
-                  use_nrm, out, cand, ck, ci_, tk, cnt):
+def _gather_cells(radius, start, cells, sx, sj_, skey, b0, b1, mask, use_key, skk, snrm, min_cos,
+                  use_nrm, out, cand, ck, ci_, tk, cnt, cx, cm):
     """The queries of buckets ``b0 ≤ b < b1`` (every record is a query): for each cell, the
-    records of its 27 neighbouring cells (edge ``h`` = the largest radius, so they hold every
-    ball) are listed once and sorted by key; each query of the cell takes them in that order, and
-    the first ``m = cap − 1`` within ``r_i`` that pass the mask are exactly its ``m`` smallest
-    keys (``out[i, 1:]``, ascending keys). ``cand`` (slot indices), ``ck``, ``ci_`` are scratch of
-    the size of the record set."""
+    records of its 27 neighbouring cells (edge = the largest radius, so they hold every ball) are
+    listed once and sorted by key, and copied in that order into contiguous rows (``cx``:
+    position and, with ``use_nrm``, normal; ``cm``: slot, record, mask key); each query of the cell
+    scans them in order, and the first ``m = cap − 1`` within ``r_i`` that pass the mask are exactly
+    its ``m`` smallest keys (``out[i, 1:]``, ascending keys). ``cand``, ``ck``, ``ci_``, ``tk``,
+    ``cnt``, ``cx`` (n, 6), ``cm`` (n, 3) are scratch of the size of the record set."""
     m = out.shape[1] - 1
     for bk in range(b0, b1):
         s0, s1 = start[bk], start[bk + 1]
@@ -614,6 +615,13 @@ def _gather_cells(x, radius, start, cells, sx, sj_, skey, b0, b1, mask, h, key, 
                                 ck[nc] = skey[t]
                                 nc += 1
             _sort_by_key(cand, ck, nc, ci_, tk, cnt)
+            for p in range(nc):
+                t = ci_[p]
+                cx[p, 0], cx[p, 1], cx[p, 2] = sx[t, 0], sx[t, 1], sx[t, 2]
+                if use_nrm:
+                    cx[p, 3], cx[p, 4], cx[p, 5] = snrm[t, 0], snrm[t, 1], snrm[t, 2]
+                cm[p, 0], cm[p, 1] = t, sj_[t]
+                cm[p, 2] = skk[t] if use_key else 0
             # The cell's queries.
             for q in range(s, s1):
                 if cells[q, 0] != gx or cells[q, 1] != gy or cells[q, 2] != gz:
@@ -626,23 +634,29 @@ def _gather_cells(x, radius, start, cells, sx, sj_, skey, b0, b1, mask, h, key, 
                 bound = ri * ri
                 xi0, xi1, xi2 = sx[q, 0], sx[q, 1], sx[q, 2]
                 ki = skk[q] if use_key else 0
+                # Branch-free scan (a hit is a coin flip of ~20 %, so a branch per test mispredicts):
+                # every candidate is written to the next free slot, which only a hit keeps.
                 na = 0
-                for p in range(nc):
-                    t = ci_[p]
-                    if t == q:
-                        continue
-                    e0, e1, e2 = sx[t, 0] - xi0, sx[t, 1] - xi1, sx[t, 2] - xi2
-                    if not e0 * e0 + e1 * e1 + e2 * e2 < bound:
-                        continue
-                    if use_key and skk[t] != ki:
-                        continue
-                    if use_nrm and (snrm[q, 0] * snrm[t, 0] + snrm[q, 1] * snrm[t, 1]
-                                    + snrm[q, 2] * snrm[t, 2]) < min_cos:
-                        continue
-                    na += 1
-                    out[i, na] = sj_[t]
-                    if na == m:
-                        break
+                if use_nrm:
+                    qn0, qn1, qn2 = snrm[q, 0], snrm[q, 1], snrm[q, 2]
+                    for p in range(nc):
+                        e0, e1, e2 = cx[p, 0] - xi0, cx[p, 1] - xi1, cx[p, 2] - xi2
+                        hit = ((e0 * e0 + e1 * e1 + e2 * e2 < bound) & (cm[p, 0] != q) & (cm[p, 2] == ki)
+                               & (qn0 * cx[p, 3] + qn1 * cx[p, 4] + qn2 * cx[p, 5] >= min_cos))
+                        out[i, 1 + na] = cm[p, 1]
+                        na += hit
+                        if na == m:
+                            break
+                else:
+                    for p in range(nc):
+                        e0, e1, e2 = cx[p, 0] - xi0, cx[p, 1] - xi1, cx[p, 2] - xi2
+                        hit = (e0 * e0 + e1 * e1 + e2 * e2 < bound) & (cm[p, 0] != q) & (cm[p, 2] == ki)
+                        out[i, 1 + na] = cm[p, 1]
+                        na += hit
+                        if na == m:
+                            break
+                if na < m:
+                    out[i, 1 + na] = -1   # the last candidate written was not a hit
 
 
 def gather_ball(x, rows, radius, *, cap, kc, keys, key=None, normals=None, min_cos=-np.inf):
@@ -675,11 +689,12 @@ def gather_ball(x, rows, radius, *, cap, kc, keys, key=None, normals=None, min_c
         # Parts of about equal numbers of records, cut at bucket boundaries.
         cuts = np.searchsorted(start, np.linspace(0, len(rows), _parts(len(rows)) + 1)[1:-1])
         bounds = np.unique(np.concatenate([[0], cuts, [T]]))
-        args = (x, radius, start, cells, sx, sj, skey)
-        run_threads(_gather_cells, [args + (int(b0), int(b1), T - 1, h, kk, key is not None, skk, nn, snn,
-                                            float(min_cos), normals is not None, out, np.empty(len(rows), np.int64),
-                                            np.empty(len(rows)), np.empty(len(rows), np.int64),
-                                            np.empty(len(rows)), np.empty(len(rows) + 1, np.int64))
+        args = (radius, start, cells, sx, sj, skey)
+        nr = len(rows)
+        run_threads(_gather_cells, [args + (int(b0), int(b1), T - 1, key is not None, skk, snn,
+                                            float(min_cos), normals is not None, out, np.empty(nr, np.int64),
+                                            np.empty(nr), np.empty(nr, np.int64), np.empty(nr),
+                                            np.empty(nr + 1, np.int64), np.empty((nr, 6)), np.empty((nr, 3), np.int64))
                                     for b0, b1 in zip(bounds[:-1], bounds[1:])])
         return out
     # Cell edge: the largest radius (27 cells per query), unless that puts far more than ~kc records
