@@ -311,3 +311,25 @@ def test_polynomial_sincos_and_concentric_map_match_libm():
                         [[0.5, 0.5], [0, 0], [1, 1], [0, 1], [1, 0], [0.5, 0], [0, 0.5], [1, 0.5], [0.5, 1]]])
     got = np.array([concentric(a, b) for a, b in u])
     assert np.abs(got - square_to_uniform_disk_concentric(u)).max() <= 1e-15
+
+
+def test_camera_paths_into_workspace_equal_camera_rays_then_trace_paths():
+    """A block's camera rays written straight into the workspace (``k_camera_paths``: pixels stepped
+    along without integer division, uniforms 0/1 of depth 0) give the bits of ``k_camera_rays`` with
+    ``lane_uniforms`` followed by ``trace_paths``: mid-image starts, wrap-around over several passes
+    of the image, non-square images, a glass scene (delta bounces) and a point light."""
+    from transport.kernels_pt import k_camera_rays, lane_uniforms
+    for name, W, H in (("cbox_diffuse", 24, 17), ("glass_mirror", 13, 21), ("point_env", 16, 16)):
+        sc = load_scene(SCENES / f"{name}.xml", params={"width": W, "height": H})
+        n_pix = W * H
+        lit = 0
+        for start, count in ((5, 100), (0, 3 * n_pix + 7), (n_pix - 1, 3)):
+            _, L, _ = I._render_block(sc, start, count, n_pix, np.random.SeedSequence(start))
+            seed = np.random.SeedSequence(start).generate_state(1, np.uint64)[0]
+            pixels = np.arange(start, start + count) % n_pix
+            o, d, tmax = k_camera_rays(sc.camera, pixels, lane_uniforms(seed, 0, count, 0, 0),
+                                       lane_uniforms(seed, 0, count, 0, 1))
+            want = I.trace_paths(sc, o, d, None, tmax=tmax, seed=seed)
+            assert np.array_equal(L, want), (name, start, count)
+            lit += int(np.count_nonzero(L.sum(axis=1) > 0))
+        assert lit > n_pix  # not a comparison of black images

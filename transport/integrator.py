@@ -35,8 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels_pt import (k_bounce, k_camera_rays, k_eval_world, k_nee_batch, k_sample_world, k_shadow_add, k_surface,
-                         lane_uniforms)
+from .kernels_pt import (k_bounce, k_camera_paths, k_camera_rays, k_eval_world, k_nee_batch, k_sample_world,
+                         k_shadow_add, k_surface)
 from .parallel import default_mode, run_blocks
 
 _FAR_MAX = 1e36  # transport.rays caps far distances at embreex's miss value / 10
@@ -202,10 +202,6 @@ def trace_paths(scene, o, d_in, rng: np.random.Generator, *, beta0=None, depth0:
     L = np.zeros((n, 3))
     if max_depth == 0 or n == 0:  # Mitsuba returns nothing at all for max_depth = 0
         return L
-    ks = scene.kernel_data
-    tracer = scene.tracer
-    t_embree = 0.0           # this call's time inside embreex (the tracer's own counter is shared by threads)
-    clock = time.perf_counter
     ws = _workspace(n)
     lane, beta, eta, p_prev, pdf_prev, delta_prev = ws.lane, ws.beta, ws.eta, ws.p_prev, ws.pdf_prev, ws.delta_prev
     d, o32, d32 = ws.d, ws.o32, ws.d32
@@ -222,8 +218,20 @@ def trace_paths(scene, o, d_in, rng: np.random.Generator, *, beta0=None, depth0:
     if tmax is not None:
         far = ws.far[:n]
         far[:] = np.minimum(tmax, _FAR_MAX)
+    return _path_loop(scene, ws, n, L, seed, depth0, max_depth, rr_depth, hide_emitters, skip_first_emission,
+                      far, stats)
+
+
+def _path_loop(scene, ws, n, L, seed, depth, max_depth, rr_depth, hide_emitters, skip_first_emission, far, stats):
+    """``trace_paths``' loop over bounces on rays ``0..n-1`` already in the workspace ``ws``;
+    radiance is added into ``L``, which is returned."""
+    ks = scene.kernel_data
+    tracer = scene.tracer
+    t_embree = 0.0           # this call's time inside embreex (the tracer's own counter is shared by threads)
+    clock = time.perf_counter
+    lane, beta, eta, p_prev, pdf_prev, delta_prev = ws.lane, ws.beta, ws.eta, ws.p_prev, ws.pdf_prev, ws.delta_prev
+    d, o32, d32 = ws.d, ws.o32, ws.d32
     so32, sd32, sfar, slane, sc = ws.so32, ws.sd32, ws.sfar, ws.slane, ws.sc     # shadow rays
-    depth = depth0
     first = True
     m = n
     while m:
@@ -263,6 +271,7 @@ def warm_up(scene):
     ws = _Workspace(1)
     z = np.zeros(0)
     k_camera_rays(scene.camera, np.zeros(1, np.int64), np.zeros(1), np.zeros(1))
+    k_camera_paths(scene.camera, 0, 0, 1, np.uint64(0), ws, _FAR_MAX)
     k_bounce(ks.G, ks.E, ks.B, 0, np.zeros(0, np.int32), np.zeros(0, np.float32), np.zeros(0, np.float32),
              np.uint64(0), 1, 5, True, True, ws.d, ws.lane, ws.beta, ws.eta, ws.p_prev, ws.pdf_prev, ws.delta_prev,
              np.zeros((1, 3)), ws.o32, ws.d32, ws.so32, ws.sd32, ws.sfar, ws.slane, ws.sc)
@@ -281,11 +290,15 @@ def _render_block(scene, start, count, n_pix, seed_seq):
     t0, c0 = time.perf_counter(), time.thread_time()
     seed = seed_seq.generate_state(1, np.uint64)[0]   # the block's stream (kernels_pt.lane_key)
     stats = PathStats()
-    pixels = np.arange(start, start + count) % n_pix
-    # Pixel jitter: dimensions 0 and 1 of depth 0 (the bounces use depths >= 1).
-    o, d, tmax = k_camera_rays(scene.camera, pixels, lane_uniforms(seed, 0, count, 0, 0),
-                               lane_uniforms(seed, 0, count, 0, 1))
-    L = trace_paths(scene, o, d, None, tmax=tmax, stats=stats, seed=seed)
+    integ = scene.integrator
+    L = np.zeros((count, 3))
+    if integ.max_depth != 0 and count:
+        # Camera rays straight into the workspace: uniforms 0 and 1 of depth 0 (bounces use depths >= 1).
+        ws = _workspace(count)
+        k_camera_paths(scene.camera, start, count, n_pix, seed, ws, _FAR_MAX)
+        max_depth = integ.max_depth if integ.max_depth >= 0 else np.iinfo(np.int32).max
+        _path_loop(scene, ws, count, L, seed, 0, max_depth, integ.rr_depth, integ.hide_emitters, False,
+                   ws.far[:count], stats)
     stats.block_seconds = time.perf_counter() - t0
     stats.cpu_seconds = time.thread_time() - c0
     return start, L, stats

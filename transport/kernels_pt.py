@@ -55,7 +55,7 @@ from .rays import RAY_EPSILON, SHADOW_EPSILON
 
 __all__ = ["KernelScene", "BSDFTable", "pack_bsdfs", "bsdf_eval_pdf", "bsdf_sample", "eval_local", "sample_local",
            "erfinv", "k_bounce", "k_shadow_add", "k_surface", "k_nee_batch", "k_sample_world",
-           "k_eval_world", "k_emitter_sample", "k_camera_rays", "lane_key", "uniform1", "lane_uniforms"]
+           "k_eval_world", "k_emitter_sample", "k_camera_rays", "k_camera_paths", "lane_key", "uniform1", "lane_uniforms"]
 
 E_AREA, E_POINT, E_CONSTANT = 0, 1, 2
 
@@ -1144,6 +1144,53 @@ def _camera_into(R, org, tan_x, tan_y, width, height, near, far, pix, r1, r2, o,
             d[i, j] = dj
             o[i, j] = org[j] + dj * dist_near
         tmax[i] = far / inv_len - dist_near
+
+
+@kernel(_nrt=False)
+def _camera_paths_into(R, org, tan_x, tan_y, width, height, near, far, far_max, start, count, n_pix, seed,
+                       lane, beta, eta, p_prev, pdf_prev, delta_prev, d, o32, d32, farr):
+    """Work items ``start .. start + count − 1`` (item ``i`` is pixel ``i % n_pix``): jittered camera
+    rays (uniforms 0 and 1 of depth 0 of lane ``i − start``, as ``_render_block`` drew them with
+    :func:`lane_uniforms`) straight into ``trace_paths``' workspace, with its camera-ray path state."""
+    pix = start % n_pix
+    px, py = pix % width, pix // width      # stepped along, no integer division per ray
+    for k in range(count):
+        key = lane_key(seed, k, 0)
+        sx = (px + uniform1(key, 0)) / width
+        sy = (py + uniform1(key, 1)) / height
+        px += 1
+        if px == width:
+            px = 0
+            py += 1
+            if py == height:
+                py = 0
+        x = -(2.0 * sx - 1.0) * tan_x
+        y = -(2.0 * sy - 1.0) * tan_y
+        inv_len = 1.0 / math.sqrt(x * x + y * y + 1.0)
+        x, y, z = x * inv_len, y * inv_len, inv_len
+        dist_near = near / inv_len
+        for j in range(3):
+            dj = x * R[j, 0] + y * R[j, 1] + z * R[j, 2]
+            d[k, j] = dj
+            d32[k, j] = dj
+            o32[k, j] = org[j] + dj * dist_near
+        farr[k] = min(far / inv_len - dist_near, far_max)
+        lane[k] = k
+        beta[k, 0] = beta[k, 1] = beta[k, 2] = 1.0
+        eta[k] = 1.0
+        p_prev[k, 0] = p_prev[k, 1] = p_prev[k, 2] = 0.0
+        pdf_prev[k] = 1.0
+        delta_prev[k] = True
+
+
+def k_camera_paths(camera, start, count, n_pix, seed, ws, far_max):
+    """Camera rays of work items ``start ..`` into the path tracer's workspace ``ws`` (compiled,
+    no temporaries): the same rays and path state as ``k_camera_rays`` + ``trace_paths``' set-up."""
+    tx, ty = camera.tan_half_fov
+    _camera_paths_into(np.ascontiguousarray(camera.to_world[:3, :3], np.float64), _f64(camera.origin), float(tx),
+                       float(ty), int(camera.width), int(camera.height), float(camera.near_clip),
+                       float(camera.far_clip), float(far_max), int(start), int(count), int(n_pix), np.uint64(seed),
+                       ws.lane, ws.beta, ws.eta, ws.p_prev, ws.pdf_prev, ws.delta_prev, ws.d, ws.o32, ws.d32, ws.far)
 
 
 def k_camera_rays(camera, pixel_index, r1, r2):
