@@ -546,6 +546,7 @@ def _trace_block(scene, pixels, seed_seq, out=None):
         for dep in np.unique(deps):
             g = np.flatnonzero(deps == dep)
             grey = c_beta[g, 0]
+            # (origins: trace_paths only hands them to Embree in float32, so these are exact)
             Lg = trace_paths(scene, co32[g].astype(np.float64), c_d[g], None, beta0=c_beta[g], depth0=int(dep),
                              prev_p=c_prev_p[g], prev_pdf=c_prev_pdf[g], prev_delta=c_prev_delta[g], eta0=c_eta[g],
                              stats=stats, seed=_suffix_seed(seed_suffix, int(dep)))
@@ -556,9 +557,10 @@ def _trace_block(scene, pixels, seed_seq, out=None):
 
 
 def _suffix_seed(seed_suffix, depth: int) -> np.uint64:
-    """The stream of the suffix paths continued from ``z`` at ``depth`` (one ``trace_paths`` call)."""
-    from .kernels_pt import lane_key
-    return np.uint64(lane_key(np.uint64(seed_suffix), 0, depth))
+    """The stream of the suffix paths continued from ``z`` at ``depth`` (one ``trace_paths`` call):
+    hashed, so that the calls of one block (one per depth of ``z``) draw unrelated numbers although
+    their lanes are renumbered from 0 (stream positions are linear in lane and depth)."""
+    return np.random.SeedSequence([int(seed_suffix), int(depth)]).generate_state(1, np.uint64)[0]
 
 
 def _delta_of(scene) -> np.ndarray:
