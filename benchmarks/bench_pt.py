@@ -15,15 +15,26 @@ on a loaded machine wall time exceeds it.
 ``--per-pass N`` renders N samples per ``render_pt_pass`` call (default: all of them in one call, as
 Mitsuba's single ``mi.render``).
 
-Measured 2026-12-15, latest (idle 2-core VM, three runs plus four A/B pairs), after the concentric
-map's sin/cos became inlined Taylor polynomials on ``|φ| <= π/4`` (``kernels_pt.sincos_quarter``,
-within 2 ulp of libm; glibc's ``__sincos_fma`` call had been 15 % of ``k_bounce``): ours 1.64–1.85 M
-samples/s (threads) and 1.43–1.80 (processes) against Mitsuba 3.6–4.0, ratio 0.42–0.57; Embree
-**60–63 % of block time** (threads and processes), 57–61 % of workers × wall (threads). Alternating
-the old and new kernel file, 4 pairs each (threads): old 55–59 %, new 60–62 % of block time, and
-1.24–1.64 vs 1.58–1.70 M samples/s. Reciprocals in the area-emitter sample (one division for the
-three direction components and one for the three weights) were A/B'd on top and gained nothing.
-512×512 @ 4 spp: 42 MiB numpy peak, 317 MiB max RSS.
+Measured 2026-12-15, latest (idle 2-core VM; the VM's speed drifts by up to 30 % between runs, so
+each ratio comes from one run). Two changes since the runs below:
+
+* the concentric map's sin/cos are inlined Taylor polynomials on ``|φ| <= π/4``
+  (``kernels_pt.sincos_quarter``, within 2 ulp of libm; glibc's ``__sincos_fma`` call had been 15 %
+  of ``k_bounce``). Old and new kernel file alternated, 4 pairs (threads, 4 spp per pass): Embree
+  55–59 % → 60–62 % of block time, 1.24–1.64 → 1.58–1.70 M samples/s;
+* a block's camera rays and their path state are written straight into the path loop's workspace
+  by one kernel (``k_camera_paths``, pixels stepped along without integer division; bit-identical
+  to ``k_camera_rays`` + ``trace_paths``): one thread's block time went from Embree 58 % / bounce
+  kernel 35.5 % / camera 2 % / Python and copies 3.2 % to 64–65 % / 31 % / 2.1 % / 1.1 %.
+
+Five runs at the default (all 32 spp in one ``render_pt_pass`` call, as Mitsuba's one
+``mi.render``): ours 1.59–1.94 M samples/s with threads (the path tracer's default now), 1.40–1.82
+with forked workers, against Mitsuba 2.97–3.93: **ratio 0.42–0.61** (threads), 0.38–0.49
+(processes). **Embree 61–64 % of block time and 60–62 % of workers × wall** (threads); processes
+60–65 % / 55–59 % (their results are pickled back between blocks). With ``--per-pass 4``: 60 % /
+57 % in a slow moment of the VM. Reciprocals in the area-emitter sample (one division for the
+three direction components, one for the three weights) were A/B'd and gained nothing.
+512×512 @ 4 spp: 42 MiB numpy peak, 317–330 MiB max RSS.
 
 Measured 2026-12-14 (issue 3 follow-up: kernels draw their own uniforms, one fused bounce kernel,
 Mitsuba-style shadow rays) on the 2-core VM (Xeon), shared with two other helpers (load average
