@@ -888,6 +888,24 @@ def power_heuristic1(a, b):
 
 
 @kernel(inline="always")
+def roulette1(b0, b1, b2, e, depth, rr_depth, key):
+    """Russian roulette as Mitsuba after a bounce to ``depth`` (throughput ``b`` after the BSDF
+    weight, relative IOR ``e``): ``q = min(max(b)·e², 0.95)`` from ``depth >= rr_depth`` on, with
+    uniform 6 of ``key``. Returns ``(b / q or 0, survived, max(b) before the division)``."""
+    beta_max = npmax(npmax(b0, b1), b2)
+    survive = True
+    if depth >= rr_depth:
+        q = npmin(beta_max * e * e, 0.95)
+        survive = uniform1(key, 6) < q
+        if survive:
+            qq = q if q > 0 else 1.0
+            b0, b1, b2 = b0 / qq, b1 / qq, b2 / qq
+        else:
+            b0 = b1 = b2 = 0.0
+    return b0, b1, b2, survive, beta_max
+
+
+@kernel(inline="always")
 def surface1(v0, e1, e2, fn, vn, faces, smooth_n, prim, b1, b2):
     """Point, geometric and shading normal of a hit (``Scene.surface_interaction``, one lane)."""
     px = v0[prim, 0] + e1[prim, 0] * b1 + e2[prim, 0] * b2
@@ -1083,18 +1101,8 @@ def k_bounce(G, E, B, n, prim, hu, hv, seed, depth, rr_depth, count_emission, co
         (wox, woy, woz, w0, w1, w2, pdf, bs_eta, bs_delta,
          valid) = bsdf_sample(types, P, T, b, ax, ay, az, uniform1(key, 3), uniform1(key, 4), uniform1(key, 5))
         dx, dy, dz = to_world1(wox, woy, woz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
-        b0, b1, b2 = b0 * w0, b1 * w1, b2 * w2
         e = eta_i * bs_eta
-        beta_max = npmax(npmax(b0, b1), b2)
-        survive = True
-        if depth >= rr_depth:
-            q = npmin(beta_max * e * e, 0.95)
-            survive = uniform1(key, 6) < q
-            if survive:
-                qq = q if q > 0 else 1.0
-                b0, b1, b2 = b0 / qq, b1 / qq, b2 / qq
-            else:
-                b0 = b1 = b2 = 0.0
+        b0, b1, b2, survive, beta_max = roulette1(b0 * w0, b1 * w1, b2 * w2, e, depth, rr_depth, key)
         keep = valid and survive and beta_max > 0
         if not math.isfinite(b0 + b1 + b2):
             n_bad += 1
@@ -1129,21 +1137,29 @@ def k_shadow_add(L, n, occ, slane, sc):
 
 # ---- Batched helpers behind the public functions ----------------------------------------------
 
+@kernel(inline="always")
+def camera_ray1(R, org, tan_x, tan_y, near, far, sx, sy):
+    """``Camera.generate_rays`` at film position ``(sx, sy)`` in [0, 1)²: direction, origin on the
+    near plane and the distance to the far plane."""
+    x = -(2.0 * sx - 1.0) * tan_x
+    y = -(2.0 * sy - 1.0) * tan_y
+    inv_len = 1.0 / math.sqrt(x * x + y * y + 1.0)
+    x, y, z = x * inv_len, y * inv_len, inv_len
+    dist_near = near / inv_len
+    dx = x * R[0, 0] + y * R[0, 1] + z * R[0, 2]
+    dy = x * R[1, 0] + y * R[1, 1] + z * R[1, 2]
+    dz = x * R[2, 0] + y * R[2, 1] + z * R[2, 2]
+    return (dx, dy, dz, org[0] + dx * dist_near, org[1] + dy * dist_near, org[2] + dz * dist_near,
+            far / inv_len - dist_near)
+
+
 @kernel(_nrt=False)
 def _camera_into(R, org, tan_x, tan_y, width, height, near, far, pix, r1, r2, o, d, tmax):
     for i in range(pix.shape[0]):
         sx = ((pix[i] % width) + r1[i]) / width
         sy = ((pix[i] // width) + r2[i]) / height
-        x = -(2.0 * sx - 1.0) * tan_x
-        y = -(2.0 * sy - 1.0) * tan_y
-        inv_len = 1.0 / math.sqrt(x * x + y * y + 1.0)
-        x, y, z = x * inv_len, y * inv_len, inv_len
-        dist_near = near / inv_len
-        for j in range(3):
-            dj = x * R[j, 0] + y * R[j, 1] + z * R[j, 2]
-            d[i, j] = dj
-            o[i, j] = org[j] + dj * dist_near
-        tmax[i] = far / inv_len - dist_near
+        d[i, 0], d[i, 1], d[i, 2], o[i, 0], o[i, 1], o[i, 2], tmax[i] = camera_ray1(R, org, tan_x, tan_y, near, far,
+                                                                                   sx, sy)
 
 
 @kernel(_nrt=False)
@@ -1164,17 +1180,11 @@ def _camera_paths_into(R, org, tan_x, tan_y, width, height, near, far, far_max, 
             py += 1
             if py == height:
                 py = 0
-        x = -(2.0 * sx - 1.0) * tan_x
-        y = -(2.0 * sy - 1.0) * tan_y
-        inv_len = 1.0 / math.sqrt(x * x + y * y + 1.0)
-        x, y, z = x * inv_len, y * inv_len, inv_len
-        dist_near = near / inv_len
-        for j in range(3):
-            dj = x * R[j, 0] + y * R[j, 1] + z * R[j, 2]
-            d[k, j] = dj
-            d32[k, j] = dj
-            o32[k, j] = org[j] + dj * dist_near
-        farr[k] = min(far / inv_len - dist_near, far_max)
+        dx, dy, dz, ox, oy, oz, tmax = camera_ray1(R, org, tan_x, tan_y, near, far, sx, sy)
+        d[k, 0], d[k, 1], d[k, 2] = dx, dy, dz
+        d32[k, 0], d32[k, 1], d32[k, 2] = dx, dy, dz
+        o32[k, 0], o32[k, 1], o32[k, 2] = ox, oy, oz
+        farr[k] = min(tmax, far_max)
         lane[k] = k
         beta[k, 0] = beta[k, 1] = beta[k, 2] = 1.0
         eta[k] = 1.0

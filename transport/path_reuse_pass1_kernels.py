@@ -32,7 +32,7 @@ import numpy as np
 
 from .jit import kernel
 from .kernels_pt import (bsdf_eval_pdf, bsdf_sample, build_frame1, emitter_sample1, lane_key, nee1, npmax,
-                         npmin, power_heuristic1, shadow_ray1, spawn1, surface1, to_local1, to_world1, uniform1)
+                         npmin, power_heuristic1, roulette1, shadow_ray1, spawn1, surface1, to_local1, to_world1, uniform1)
 
 __all__ = ["k_prefix", "k_at_x", "k_at_z", "k_occluded_zero", "k_finish"]
 
@@ -99,18 +99,8 @@ def k_prefix(G, E, B, n, prim, hu, hv, seed, depth, rr_depth, count_emission, co
         (wox, woy, woz, w0, w1, w2, _pdf, bs_eta, _delta,
          ok) = bsdf_sample(types, P, T, b, ax, ay, az, uniform1(key, 3), uniform1(key, 4), uniform1(key, 5))
         dx, dy, dz = to_world1(wox, woy, woz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
-        b0, b1, b2 = b0 * w0, b1 * w1, b2 * w2
         e = eta[i] * bs_eta
-        b_max = npmax(npmax(b0, b1), b2)
-        survive = True
-        if depth + 1 >= rr_depth:
-            q = npmin(b_max * e * e, 0.95)
-            survive = uniform1(key, 6) < q
-            if survive:
-                qq = q if q > 0 else 1.0
-                b0, b1, b2 = b0 / qq, b1 / qq, b2 / qq
-            else:
-                b0 = b1 = b2 = 0.0
+        b0, b1, b2, survive, b_max = roulette1(b0 * w0, b1 * w1, b2 * w2, e, depth + 1, rr_depth, key)
         keep = ok and survive and b_max > 0
         if not math.isfinite(b0 + b1 + b2):
             n_bad += 1
