@@ -806,3 +806,26 @@ def test27_pass1_independent_of_schedule(monkeypatch):
         for f in fields(base):
             assert np.array_equal(getattr(base, f.name), getattr(out[k], f.name)), (k, f.name)
     assert base.valid.sum() > 0.9 * len(base)
+
+
+@pytest.mark.parametrize("folder,name,max_depth", [("path_reuse", "pr_glossy", 1), ("path_reuse", "pr_glossy", 2),
+                                                   ("path_reuse", "pr_glossy", 3), ("pt", "glass_mirror", 3),
+                                                   ("pt", "glass_mirror", -1)])
+def test26b_compiled_pass1_max_depth(folder, name, max_depth):
+    """``max_depth`` semantics of pass 1 against the numpy reference: 1 (emitters seen directly, no
+    record), 2 (x without a suffix beyond z), 3, and unlimited (Russian roulette alone ends the
+    suffix), on a glossy scene and behind glass."""
+    import reuse_reference
+    from transport.path_reuse_pass import _trace_block
+    from transport.scene import load_scene
+    sc = load_scene(SCENES / folder / f"{name}.xml", params={"width": 24, "height": 24, "max_depth": max_depth})
+    pix = np.arange(24 * 24)
+    rec, _ = _trace_block(sc, pix, np.random.SeedSequence(6))
+    ref = reuse_reference.trace_block(sc, pix, np.random.SeedSequence(6))
+    bad = _record_mismatches(rec, ref)
+    assert all(v <= 2 for v in bad.values()), bad
+    if max_depth == 1:
+        assert not rec.valid.any() and np.any(rec.L_pre > 0)
+    else:
+        assert rec.valid.sum() > 200
+        assert np.any(rec.L_hat > 0) == (max_depth != 2)   # a suffix beyond z needs one more vertex
