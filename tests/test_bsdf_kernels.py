@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import sys
+import zlib
 
 import numpy as np
 import pytest
@@ -29,6 +30,23 @@ def directions(rng, n):
     return v
 
 
+def _seed(name: str) -> int:
+    """A fixed seed per configuration (``hash(str)`` is salted per process)."""
+    return zlib.crc32(name.encode())
+
+
+def close_dirs(a, b, what, rtol=RTOL, max_bad=0):
+    """Unit directions, row by row, relative to their length: a component near 0 carries the
+    rounding of the whole vector (the concentric map's inlined sin/cos differ from libm's by an ulp),
+    so a per-component relative test would read ~1e-16 / |component| there."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    assert a.shape == b.shape, what
+    same_nan = np.isnan(a).any(axis=1) & np.isnan(b).any(axis=1)
+    err = np.abs(a - b).max(axis=1) / np.maximum(np.linalg.norm(b, axis=1), 1e-12)
+    bad = ~same_nan & ~(err <= rtol)
+    assert bad.sum() <= max_bad, f"{what}: {bad.sum()} lanes differ, worst {np.nanmax(np.where(same_nan, 0, err))}"
+
+
 def close(a, b, what, rtol=RTOL, max_bad=0):
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     assert a.shape == b.shape, what
@@ -42,7 +60,7 @@ def close(a, b, what, rtol=RTOL, max_bad=0):
 def test_eval_pdf_match_numpy(name):
     _, b = load(name)
     tab = pack_bsdfs([b])
-    rng = np.random.default_rng(abs(hash(name)) % 2**32)
+    rng = np.random.default_rng(_seed(name))
     wi, wo = directions(rng, N), directions(rng, N)
     ids = np.zeros(N, np.int32)
     f, pdf = eval_local(*tab.args, ids, wi, wo)
@@ -54,7 +72,7 @@ def test_eval_pdf_match_numpy(name):
 def test_sample_matches_numpy(name):
     _, b = load(name)
     tab = pack_bsdfs([b])
-    rng = np.random.default_rng(1 + abs(hash(name)) % 2**32)
+    rng = np.random.default_rng(1 + _seed(name))
     wi = directions(rng, N)
     u1, u2 = rng.random(N), rng.random((N, 2))
     u2[:3] = [[0.5, 0.5], [0.0, 0.0], [1e-9, 0.999999]]
@@ -65,7 +83,7 @@ def test_sample_matches_numpy(name):
     # Beckmann's visible-normal sampler inverts erf() by Newton steps: our erfinv and scipy's agree
     # to ~1e-15, which the three Newton steps can amplify at grazing incidence.
     rtol = 1e-8 if "beckmann" in str(ALL_CONFIGS[name]) or "roughconductor-default" == name else RTOL
-    close(wo, ref.wo, f"{name} wo", rtol)
+    close_dirs(wo, ref.wo, f"{name} wo", rtol)
     close(weight, ref.weight, f"{name} weight", rtol)
     close(pdf, ref.pdf, f"{name} pdf", rtol)
     close(eta, ref.eta, f"{name} eta")
