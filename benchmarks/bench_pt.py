@@ -30,7 +30,10 @@ each ratio comes from one run). Two changes since the runs below:
 Five runs at the default (all 32 spp in one ``render_pt_pass`` call, as Mitsuba's one
 ``mi.render``): ours 1.59–1.94 M samples/s with threads (the path tracer's default now), 1.40–1.82
 with forked workers, against Mitsuba 2.97–3.93: **ratio 0.42–0.61** (threads), 0.38–0.49
-(processes). **Embree 61–64 % of block time and 60–62 % of workers × wall** (threads); processes
+(processes). **Embree 61–64 % of block time and 60–62 % of workers × wall** (threads); about 20
+more runs later the same day (A/B pairs of this code and of it without the ``roulette1`` /
+``camera_ray1`` helpers, indistinguishable) in a slower phase of the VM read 59–64 % and 57–63 %,
+medians 61 % and 60 %: the kernels slow down more than Embree when the VM does. Processes
 60–65 % / 55–59 % (their results are pickled back between blocks). With ``--per-pass 4``: 60 % /
 57 % in a slow moment of the VM. Reciprocals in the area-emitter sample (one division for the
 three direction components, one for the three weights) were A/B'd and gained nothing.
