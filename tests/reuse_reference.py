@@ -217,3 +217,83 @@ def trace_block(scene, pixels, seed_seq):
         rr = np.where(survive[dz], 1.0 / q[dz], 0.0)
         rec.L_hat[zc[dz]] = f_nee * nee_w[dz] + w2[dz] * L_arr[dz] * rr[:, None]
     return rec
+
+
+# The numpy build_clusters the compiled one (transport.path_reuse_kernels.cluster_cells / fill_groups)
+# replaced, for the equality test.
+def build_clusters_numpy(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, cap: int,
+                   rng: np.random.Generator, key: np.ndarray | None = None) -> np.ndarray:
+    """Shared neighbourhoods: disjoint groups of at most ``cap`` records (a jittered hashed grid).
+
+    Each valid record gets a grid level from its radius (cell edge ``h = 2^round(log2(2 r_i))``, so
+    records at similar distances share a level) and a cell ``floor((x + jitter_h) / h)``; the
+    jitter is random per pass and level. Records with the same (level, cell, ``key``) form a
+    cluster, which is cut at random into groups of at most ``cap``. Every query then uses its own
+    group as ``S_i``: the same set for all its members, so SMIS denominators are shared (``O(cap)``
+    work per record instead of ``O(cap²)``). The rule depends only on prefix data and independent
+    randomness.
+
+    Parameters
+    ----------
+    x, valid, radius : see :func:`gather_neighbours` (radius 0 gives singleton groups).
+    cap : int
+        Maximum group size (``>= 1``).
+    rng : numpy Generator
+    key : (n,) int, optional
+        Extra integer that must agree within a group (e.g. the prefix depth).
+
+    Returns
+    -------
+    M : (G, cap) int64, the members of each group (``−1`` padding); every valid record is in
+    exactly one group.
+    """
+    if cap < 1:
+        raise ValueError(f'"max_neighbours" must be >= 1, got {cap}')
+    x = np.asarray(x, np.float64)
+    valid = np.asarray(valid, bool)
+    n = len(x)
+    radius = np.broadcast_to(np.asarray(radius, np.float64), (n,))
+    if np.any(~np.isfinite(radius[valid])) or np.any(radius[valid] < 0):
+        raise ValueError("gather radius must be finite and >= 0")
+    rows = np.flatnonzero(valid)
+    if len(rows) == 0:
+        return np.zeros((0, cap), np.int64)
+    r = radius[rows]
+    alone = r <= 0
+    level = np.where(alone, 0, np.round(np.log2(np.where(alone, 1.0, 2.0 * r)))).astype(np.int64)
+    h = np.exp2(level.astype(np.float64))
+    levels = np.unique(level)
+    jitter = rng.random((len(levels), 3))
+    jit = jitter[np.searchsorted(levels, level)] * h[:, None]
+    cell = np.floor((x[rows] + jit) / h[:, None]).astype(np.int64)
+    extra = np.zeros(len(rows), np.int64) if key is None else np.asarray(key, np.int64)[rows]
+    # Singletons where r = 0: a unique cell per record.
+    cell[alone] = np.stack([np.arange(len(rows))[alone], np.full(alone.sum(), -7), np.zeros(alone.sum(), np.int64)], 1)
+    # Clusters = runs of equal (alone, key, level, cell) in a random order within each run: one
+    # int64 per record when the fields fit in its bits (the usual case), else a lexsort.
+    fields = (alone.astype(np.int64), extra, level, cell[:, 0], cell[:, 1], cell[:, 2])
+    bits = (1, 9, 8, 15, 15, 15)
+    packed = np.zeros(len(rows), np.int64)
+    fits = True
+    for f, b in zip(fields, bits):
+        lo_f = f.min()
+        fits = fits and int(f.max() - lo_f) < (1 << b)
+        packed = (packed << b) | (f - lo_f)
+    new = np.ones(len(rows), bool)
+    if fits:
+        perm = rng.permutation(len(rows))
+        order = perm[np.argsort(packed[perm], kind="stable")]
+        ps = packed[order]
+        new[1:] = ps[1:] != ps[:-1]
+    else:
+        order = np.lexsort((rng.random(len(rows)), cell[:, 2], cell[:, 1], cell[:, 0], level, extra, alone))
+        k_sorted = np.stack([f[order] for f in fields], 1)
+        new[1:] = np.any(k_sorted[1:] != k_sorted[:-1], axis=1)
+    start = np.maximum.accumulate(np.where(new, np.arange(len(rows)), 0))
+    rank = np.arange(len(rows)) - start
+    gnew = new | (rank % cap == 0)
+    gid = np.cumsum(gnew) - 1
+    slot = rank % cap
+    M = np.full((int(gid[-1]) + 1, cap), -1, np.int64)
+    M[gid, slot] = rows[order]
+    return M

@@ -829,3 +829,27 @@ def test26b_compiled_pass1_max_depth(folder, name, max_depth):
     else:
         assert rec.valid.sum() > 200
         assert np.any(rec.L_hat > 0) == (max_depth != 2)   # a suffix beyond z needs one more vertex
+
+
+def test02c_compiled_clusters_equal_numpy():
+    """``build_clusters`` (compiled cells, packed keys and group fill) gives the groups of the numpy
+    version it replaced (tests/reuse_reference.py) for the same generator: with and without a mask
+    key, with records of radius 0 (singletons), several levels, and coordinates too spread for the
+    packed key (the lexsort path)."""
+    import reuse_reference
+    rng = np.random.default_rng(2)
+    n = 5000
+    x = rng.random((n, 3)) * [4.0, 3.0, 0.0] + [0, 0, 1.0]
+    valid = rng.random(n) < 0.9
+    radius = rng.uniform(0.02, 0.3, n)
+    radius[rng.random(n) < 0.05] = 0.0
+    key = rng.integers(0, 3, n)
+    far = x.copy()
+    far[0] = [1e7, 0, 0]
+    valid[0], radius[0] = True, 0.1
+    for xx, k in ((x, None), (x, key), (far, key)):
+        for seed in range(3):
+            a = build_clusters(xx, valid, radius, cap=8, rng=np.random.default_rng(seed), key=k)
+            b = reuse_reference.build_clusters_numpy(xx, valid, radius, cap=8, rng=np.random.default_rng(seed), key=k)
+            assert np.array_equal(a, b)
+    assert len(a) > n / 8

@@ -320,42 +320,37 @@ def build_clusters(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, cap:
     r = radius[rows]
     alone = r <= 0
     level = np.where(alone, 0, np.round(np.log2(np.where(alone, 1.0, 2.0 * r)))).astype(np.int64)
-    h = np.exp2(level.astype(np.float64))
-    levels = np.unique(level)
-    jitter = rng.random((len(levels), 3))
-    jit = jitter[np.searchsorted(levels, level)] * h[:, None]
-    cell = np.floor((x[rows] + jit) / h[:, None]).astype(np.int64)
-    extra = np.zeros(len(rows), np.int64) if key is None else np.asarray(key, np.int64)[rows]
-    # Singletons where r = 0: a unique cell per record.
-    cell[alone] = np.stack([np.arange(len(rows))[alone], np.full(alone.sum(), -7), np.zeros(alone.sum(), np.int64)], 1)
+    # One jitter per grid level present (in ascending order of level), drawn before the permutation.
+    lo = int(level.min())
+    present = np.zeros(int(level.max()) - lo + 1, bool)
+    present[level - lo] = True
+    jitter = rng.random((int(present.sum()), 3))
+    jitter_row = (np.cumsum(present) - 1)[level - lo]
+    extra = np.zeros(len(rows), np.int64) if key is None else np.ascontiguousarray(np.asarray(key, np.int64)[rows])
+    from .path_reuse_kernels import cluster_cells, fill_groups
     # Clusters = runs of equal (alone, key, level, cell) in a random order within each run: one
     # int64 per record when the fields fit in its bits (the usual case), else a lexsort.
-    fields = (alone.astype(np.int64), extra, level, cell[:, 0], cell[:, 1], cell[:, 2])
-    bits = (1, 9, 8, 15, 15, 15)
-    packed = np.zeros(len(rows), np.int64)
-    fits = True
-    for f, b in zip(fields, bits):
-        lo_f = f.min()
-        fits = fits and int(f.max() - lo_f) < (1 << b)
-        packed = (packed << b) | (f - lo_f)
-    new = np.ones(len(rows), bool)
+    cell, packed, fits = cluster_cells(x, rows, level, jitter, jitter_row, alone, extra, _CLUSTER_BITS)
     if fits:
         perm = rng.permutation(len(rows))
         order = perm[np.argsort(packed[perm], kind="stable")]
-        ps = packed[order]
-        new[1:] = ps[1:] != ps[:-1]
-    else:
-        order = np.lexsort((rng.random(len(rows)), cell[:, 2], cell[:, 1], cell[:, 0], level, extra, alone))
-        k_sorted = np.stack([f[order] for f in fields], 1)
-        new[1:] = np.any(k_sorted[1:] != k_sorted[:-1], axis=1)
+        return fill_groups(packed, order, rows, cap)
+    order = np.lexsort((rng.random(len(rows)), cell[:, 2], cell[:, 1], cell[:, 0], level, extra, alone))
+    fields = (alone.astype(np.int64), extra, level, cell[:, 0], cell[:, 1], cell[:, 2])
+    k_sorted = np.stack([f[order] for f in fields], 1)
+    new = np.ones(len(rows), bool)
+    new[1:] = np.any(k_sorted[1:] != k_sorted[:-1], axis=1)
     start = np.maximum.accumulate(np.where(new, np.arange(len(rows)), 0))
     rank = np.arange(len(rows)) - start
     gnew = new | (rank % cap == 0)
     gid = np.cumsum(gnew) - 1
-    slot = rank % cap
     M = np.full((int(gid[-1]) + 1, cap), -1, np.int64)
-    M[gid, slot] = rows[order]
+    M[gid, rank % cap] = rows[order]
     return M
+
+
+# Bits of the packed cluster key: (alone, key, level, cell x, y, z), each offset by its minimum.
+_CLUSTER_BITS = np.array([1, 9, 8, 15, 15, 15], np.int64)
 
 
 def rows_from_groups(M: np.ndarray, n: int) -> np.ndarray:
