@@ -23,6 +23,13 @@ times now give ratios about three times as large. Ratio pass 2 / pass 1, wall (p
     exact/groups           1.63–2.04 (0.089–0.092) 2.30–2.85 (0.125–0.129) 1.85–1.85 (0.093–0.121) 2.78–2.84 (0.144–0.182)
     psf/groups             0.54–0.67 (0.029–0.030) 0.83–0.99 (0.045–0.045) 0.52–0.57 (0.029–0.034) 0.73–1.01 (0.048–0.051)
 
+Two more runs per scene after ``build_clusters`` was compiled (16.6 → 6.6 ms; a slower phase of
+the VM, pass 1 0.053–0.080 s): psf 0.53–0.63 / 0.75–0.78 | 0.60–0.72 / 0.76–0.82, smis_practical
+1.19–1.72 / 2.31–3.27 | 1.46–1.91 / 2.41–2.63, smis_exact 3.40–4.35 / 6.49–8.67 | 4.11–4.71 /
+7.06–7.82, practical/groups 0.48–0.60 / 0.64–0.76 | 0.65–0.70 / 0.74–0.97, exact/groups 1.33–1.48 /
+1.74–2.43 | 1.73–1.88 / 2.28–3.09, psf/groups 0.40–0.52 / 0.68–0.80 | 0.41–0.45 / 0.67–0.96
+(pr_cbox K=16 / 32 | pr_glossy K=16 / 32).
+
 Where pass 2 goes: the gather alone is 0.028 s (K=16) / 0.038 s (K=32) on two threads (0.040 /
 0.062 s on one: ~0.5 µs per query, each scanning ~70 of the ~290 key-sorted candidates of its 27
 cells for its ``cap − 1`` hits among the ~63 records of its ball), i.e. half to two thirds of a
