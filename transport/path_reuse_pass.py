@@ -462,7 +462,7 @@ def _trace_block(scene, pixels, seed_seq, out=None):
     suffix beyond ``z`` (one call per depth of ``z``: its kernels take one depth per call).
     tests/reuse_reference.py is the numpy version with the same numbers."""
     from . import path_reuse_pass1_kernels as K
-    from .integrator import PathStats, trace_paths
+    from .integrator import _FAR_MAX, PathStats, trace_paths
     from .kernels_pt import k_camera_rays, k_shadow_add, lane_uniforms
 
     integ = scene.integrator
@@ -487,7 +487,7 @@ def _trace_block(scene, pixels, seed_seq, out=None):
     eta_x = np.ones(n)
     cam_o = np.asarray(scene.camera.origin, np.float64)
     R = (rec.valid, rec.x, rec.n_s, rec.n_g, rec.wo, rec.bsdf, rec.depth, rec.path_len, rec.alpha, rec.L_pre)
-    far = np.minimum(tmax, 1e36).astype(np.float32)
+    far = np.minimum(tmax, _FAR_MAX).astype(np.float32)
     m, depth = n, 0
     while m:
         prim, hu, hv = tracer.intersect_raw(o32[:m], d32[:m], far)
