@@ -31,9 +31,10 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from .embree_packets import packet_blocked, packet_lane, packet_trace
 from .jit import kernel
 from .kernels_pt import build_frame1, fresnel_conductor1  # one frame and conductor Fresnel for both modules
-from .rays import _MISS_T, RAY_EPSILON, SHADOW_EPSILON
+from .rays import _MISS_T, RAY_EPSILON, SHADOW_EPSILON, Tracer
 
 _FAR = _MISS_T / 10            # Tracer.occluded's clamp of tmax
 
@@ -1104,33 +1105,48 @@ def _ball_denominators(j0, j1, off, ui, ua, idx, own_only, x, ns, pdf_wi, wi, t,
     return pairs, zero, evals
 
 
+@kernel(inline="always")
+def _segment_ray(x, n_g, z, z_ng, k, j):
+    """``Tracer.occluded_between(x_k, n_g_k, z_j, m_j)``'s float32 ray ``(o, d, tmax)`` as nine
+    values (computed in float64, rounded once, as ``Tracer.occluded`` would round it)."""
+    D0, D1, D2 = z[j, 0] - x[k, 0], z[j, 1] - x[k, 1], z[j, 2] - x[k, 2]
+    mp = (1.0 + max(max(abs(x[k, 0]), abs(x[k, 1])), abs(x[k, 2]))) * RAY_EPSILON
+    sp = mp if D0 * n_g[k, 0] + D1 * n_g[k, 1] + D2 * n_g[k, 2] >= 0.0 else -mp
+    mq = (1.0 + max(max(abs(z[j, 0]), abs(z[j, 1])), abs(z[j, 2]))) * RAY_EPSILON
+    sq = mq if -D0 * z_ng[j, 0] - D1 * z_ng[j, 1] - D2 * z_ng[j, 2] >= 0.0 else -mq
+    p0, p1, p2 = x[k, 0] + n_g[k, 0] * sp, x[k, 1] + n_g[k, 1] * sp, x[k, 2] + n_g[k, 2] * sp
+    q0, q1, q2 = z[j, 0] + z_ng[j, 0] * sq, z[j, 1] + z_ng[j, 1] * sq, z[j, 2] + z_ng[j, 2] * sq
+    e0, e1, e2 = q0 - p0, q1 - p1, q2 - p2
+    dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    sd = dist if dist > 0 else 1.0
+    return (np.float32(p0), np.float32(p1), np.float32(p2), np.float32(e0 / sd), np.float32(e1 / sd),
+            np.float32(e2 / sd), np.float32(min(dist * (1.0 - SHADOW_EPSILON), _FAR)))
+
+
+@kernel(inline="always")
+def _ray_end(x, n_g, z, z_ng, k, j, o, d, tmax, r):
+    """Row ``r`` of ``(o, d, tmax)``: the ray of :func:`_segment_ray`."""
+    o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmax[r] = _segment_ray(x, n_g, z, z_ng, k, j)
+
+
+@kernel(inline="always")
+def _segment_lane(x, n_g, z, z_ng, k, j, rays, rays_u, lane):
+    """Lane ``lane`` of an Embree packet: the ray of :func:`_segment_ray`."""
+    o0, o1, o2, d0, d1, d2, tm = _segment_ray(x, n_g, z, z_ng, k, j)
+    packet_lane(rays, rays_u, lane, o0, o1, o2, d0, d1, d2, tm)
+
+
 @kernel(_nrt=False)
 def _ray_ends(kk, jj, x, n_g, z, z_ng, o, d, tmax, r0, r1):
-    """``Tracer.occluded_between(x_k, n_g_k, z_j, m_j)``'s rays ``r0 ≤ r < r1`` into the float32
-    ``(o, d, tmax)`` that embree takes (computed in float64, rounded once, as ``Tracer.occluded``
-    would round them)."""
+    """Rays ``r0 ≤ r < r1`` of the segments ``x_kk[r] → z_jj[r]`` (:func:`_ray_end`)."""
     for r in range(r0, r1):
-        k, j = kk[r], jj[r]
-        D0, D1, D2 = z[j, 0] - x[k, 0], z[j, 1] - x[k, 1], z[j, 2] - x[k, 2]
-        mp = (1.0 + max(max(abs(x[k, 0]), abs(x[k, 1])), abs(x[k, 2]))) * RAY_EPSILON
-        sp = mp if D0 * n_g[k, 0] + D1 * n_g[k, 1] + D2 * n_g[k, 2] >= 0.0 else -mp
-        mq = (1.0 + max(max(abs(z[j, 0]), abs(z[j, 1])), abs(z[j, 2]))) * RAY_EPSILON
-        sq = mq if -D0 * z_ng[j, 0] - D1 * z_ng[j, 1] - D2 * z_ng[j, 2] >= 0.0 else -mq
-        p0, p1, p2 = x[k, 0] + n_g[k, 0] * sp, x[k, 1] + n_g[k, 1] * sp, x[k, 2] + n_g[k, 2] * sp
-        q0, q1, q2 = z[j, 0] + z_ng[j, 0] * sq, z[j, 1] + z_ng[j, 1] * sq, z[j, 2] + z_ng[j, 2] * sq
-        e0, e1, e2 = q0 - p0, q1 - p1, q2 - p2
-        dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-        sd = dist if dist > 0 else 1.0
-        o[r, 0], o[r, 1], o[r, 2] = np.float32(p0), np.float32(p1), np.float32(p2)
-        d[r, 0], d[r, 1], d[r, 2] = np.float32(e0 / sd), np.float32(e1 / sd), np.float32(e2 / sd)
-        tmax[r] = np.float32(min(dist * (1.0 - SHADOW_EPSILON), _FAR))
+        _ray_end(x, n_g, z, z_ng, kk[r], jj[r], o, d, tmax, r)
 
 
 def shadow_setup(occluded, kk, jj, rec):
     """Shadow rays, first half (safe on any pool thread): for a ``Tracer`` the float32 rays
     ``(o, d, tmax)`` of the segments ``x_k → z_j`` (as ``occluded_between`` sets them up), else
     the index pairs for the callable."""
-    from .rays import Tracer
     kk, jj = np.ascontiguousarray(kk, np.int64), np.ascontiguousarray(jj, np.int64)
     if isinstance(occluded, Tracer):
         m = len(kk)
@@ -1143,11 +1159,43 @@ def shadow_setup(occluded, kk, jj, rec):
 def shadow_trace(occluded, setup, rec):
     """Shadow rays, second half: which segments ``x_k → z_j`` are blocked (bool). ``occluded`` is a
     ``Tracer`` or a callable ``occluded(p, ng_p, q, ng_q)``."""
-    from .rays import Tracer
     if isinstance(occluded, Tracer):
         return occluded.occluded(*setup)
     kk, jj = setup
     return np.asarray(occluded(rec.x[kk], rec.n_g[kk], rec.z[jj], rec.z_ng[jj]), bool)
+
+
+@kernel(_nrt=False)
+def _terms_visibility(j0, pk, pq, poff, x, n_g, z, z_ng, fn, scene, rays, rays_u, valid, lanes):
+    """Shadow rays of the positive technique terms ``pq[p] > 0`` of samples ``j0 + s`` (terms
+    ``poff[s] ≤ p < poff[s + 1]``, technique ``pk[p]``) in Embree packets of 8; a blocked term
+    becomes 0. Returns the rays traced. A sample's terms are consecutive rays to the same
+    ``z_j`` from nearby ``x_k``, so a packet is coherent."""
+    m = 0
+    traced = 0
+    for s in range(len(poff) - 1):
+        j = j0 + s
+        for p in range(poff[s], poff[s + 1]):
+            if pq[p] > 0:
+                _segment_lane(x, n_g, z, z_ng, pk[p], j, rays, rays_u, m)
+                lanes[m] = p
+                m += 1
+                if m == 8:
+                    traced += _trace_list(fn, scene, rays, valid, m, lanes, pq)
+                    m = 0
+    if m:
+        traced += _trace_list(fn, scene, rays, valid, m, lanes, pq)
+    return traced
+
+
+@kernel(inline="always")
+def _trace_list(fn, scene, rays, valid, m, lanes, pq):
+    """Trace the packet's ``m`` lanes; zero the term ``pq[lanes[l]]`` of each blocked lane."""
+    packet_trace(fn, scene, rays, valid, m)
+    for lane in range(m):
+        if packet_blocked(rays, lane):
+            pq[lanes[lane]] = 0.0
+    return m
 
 
 @kernel(_nrt=False)
@@ -1196,9 +1244,11 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
 
     ``okj0``/``okj``: the sample ``j`` may be used by its own pixel / by others (carries radiance,
     reusable); ``own_only``: only the generating prefix may weight it. Returns ``(L (n, 3),
-    counters dict)``. Practical: one sweep per part (:func:`_ball_denominators`). Exact: samples
-    in blocks of ``block`` on one worker; on several, in parts of 2048 samples with the shadow rays
-    pipelined (module docstring).
+    counters dict)``. Practical: one sweep per part (:func:`_ball_denominators`). Exact, with a
+    ``Tracer`` whose Embree packets are available: each part's terms, shadow rays
+    (:func:`_terms_visibility`) and weights on one pool thread. Otherwise samples in blocks of
+    ``block`` on one worker; on several, in parts of 2048 samples with the shadow rays pipelined
+    through embreex (module docstring).
     """
     n, K = idx.shape
     C = _Ctx(rec, bsdf)
@@ -1236,7 +1286,7 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
                                   C.z, C.z_ng, C.cos_i, C.frame, C.wo_loc, C.kinds, C.itab, C.ftab, C.tb, C.tq,
                                   NUM, CIJ, LIVE, stamp, q_front, q_back, touched)
 
-    def phase_a(j0, j1):
+    def phase_a(j0, j1, setup=True):
         bound = (K - 1) * int(off[j1] - off[j0])
         pk = np.empty(bound, np.int32)
         pq = np.empty(bound)
@@ -1244,6 +1294,8 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
         poff = np.empty(j1 - j0 + 1, np.int64)
         m = numerators(j0, j1, pk, pq, pb, poff, True)
         pk, pq, pb = pk[:m], pq[:m], pb[:m]
+        if not setup:
+            return pk, pq, pb, poff, None
         # The shadow rays' set-up here (on the pool), so that the caller's thread only traces.
         test = np.flatnonzero(pq > 0)
         setup = None
@@ -1265,6 +1317,15 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
             cnt["shadow_rays"] += len(test)
             pq[test[blocked]] = 0.0
 
+    packets = occluded.packets if exact and isinstance(occluded, Tracer) else None
+
+    def whole_part(j0, j1):
+        # Packets: terms, their shadow rays (traced in the kernel) and weights on one thread.
+        pk, pq, pb, poff, _ = phase_a(j0, j1, setup=False)
+        rays = _terms_visibility(j0, pk, pq, poff, C.x, C.n_g, C.z, C.z_ng, np.uint64(packets.fn),
+                                 np.uint64(packets.handle), *packets.buffers(), np.empty(8, np.int64))
+        return phase_c(j0, j1, pk, pq, pb, poff), len(pk), rays
+
     from .parallel import default_workers
     workers = default_workers()
     results = []
@@ -1272,6 +1333,12 @@ def smis_ball(rec, idx, bsdf, *, exact, occluded, rows, okj0, okj, own_only, blo
         for pairs, zero, evals in run_threads(practical, _spans(n, _parts(n, 1024)), workers):
             cnt["smis_pdf_evals"] += int(evals)
             results.append((pairs, zero))
+    elif packets is not None:
+        for res, evals, rays in run_threads(whole_part, _spans(n, max(_parts(n, 1024), -(-n // 2048))), workers):
+            results.append(res)
+            cnt["smis_pdf_evals"] += int(evals)
+            cnt["shadow_rays"] += int(rays)
+        occluded.rays_traced += cnt["shadow_rays"]
     elif workers <= 1:
         for b0 in range(0, n, block):
             b1 = min(n, b0 + block)
@@ -1513,9 +1580,11 @@ def neighbour_mean(c, idx):
 
 
 @kernel
-def _positive_terms(Q, M):
+def _positive_terms(Q, M, x, n_g, z, z_ng, rays):
     """The technique terms ``Q[g, c, a] > 0`` in C order: flat positions, techniques ``M[g, c]``
-    and samples ``M[g, a]`` (``np.nonzero(Q > 0)`` and its gathers in one pass)."""
+    and samples ``M[g, a]`` (``np.nonzero(Q > 0)`` and its gathers in one pass), and, if
+    ``rays``, their shadow rays ``x_k → z_j`` as float32 ``(o, d, tmax)`` (:func:`_ray_end`;
+    empty otherwise)."""
     G, K, _ = Q.shape
     m = 0
     for g in range(G):
@@ -1526,16 +1595,63 @@ def _positive_terms(Q, M):
     pos = np.empty(m, np.int64)
     kk = np.empty(m, np.int64)
     jj = np.empty(m, np.int64)
+    mr = m if rays else 0
+    o = np.empty((mr, 3), np.float32)
+    d = np.empty((mr, 3), np.float32)
+    tmax = np.empty(mr, np.float32)
     p = 0
     for g in range(G):
         for c in range(K):
+            k = M[g, c]
             for a in range(K):
                 if Q[g, c, a] > 0:
+                    j = M[g, a]
                     pos[p] = (g * K + c) * K + a
-                    kk[p] = M[g, c]
-                    jj[p] = M[g, a]
+                    kk[p] = k
+                    jj[p] = j
+                    if rays:
+                        _ray_end(x, n_g, z, z_ng, k, j, o, d, tmax, p)
                     p += 1
-    return pos, kk, jj
+    return pos, kk, jj, o, d, tmax
+
+
+@kernel(inline="always")
+def _trace_terms(fn, scene, rays, valid, m, lanes, Q):
+    """Trace the packet's ``m`` lanes; zero the term ``Q.flat[lanes[l]]`` of each blocked lane."""
+    packet_trace(fn, scene, rays, valid, m)
+    K = Q.shape[1]
+    for lane in range(m):
+        if packet_blocked(rays, lane):
+            p = lanes[lane]
+            Q[p // (K * K), (p // K) % K, p % K] = 0.0
+    return m
+
+
+@kernel(_nrt=False)
+def _groups_visibility(Q, M, x, n_g, z, z_ng, fn, scene, rays, rays_u, valid, lanes):
+    """Shadow rays of the positive technique terms ``Q[g, c, a] > 0`` (segments ``x_k → z_j``,
+    ``k = M[g, c]``, ``j = M[g, a]``) in Embree packets of 8, in C order; a blocked term becomes 0.
+    Returns the rays traced. The terms of one technique row are consecutive rays from the same
+    ``x_k``, so a packet is coherent."""
+    G, K, _ = Q.shape
+    m = 0
+    traced = 0
+    for g in range(G):
+        for c in range(K):
+            k = M[g, c]
+            if k < 0:
+                continue
+            for a in range(K):
+                if Q[g, c, a] > 0:
+                    _segment_lane(x, n_g, z, z_ng, k, M[g, a], rays, rays_u, m)
+                    lanes[m] = (g * K + c) * K + a
+                    m += 1
+                    if m == 8:
+                        traced += _trace_terms(fn, scene, rays, valid, m, lanes, Q)
+                        m = 0
+    if m:
+        traced += _trace_terms(fn, scene, rays, valid, m, lanes, Q)
+    return traced
 
 
 def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
@@ -1543,10 +1659,13 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
     returns the counters.
 
     Groups are cut into parts of at most ``block`` groups; each part's technique terms
-    (:func:`_groups_den`) and numerators (:func:`_groups_num`) are one kernel call each. Exact:
-    this thread traces a part's shadow rays (set up by its terms' task), while the kernels of
-    the next part's terms and the previous part's numerators run on the pool (parts
-    write disjoint rows of ``out``: groups are disjoint; same sums in the same order).
+    (:func:`_groups_den`) and numerators (:func:`_groups_num`) are one kernel call each (parts
+    write disjoint rows of ``out``: groups are disjoint; same sums in the same order). Exact,
+    with a ``Tracer`` whose Embree packets are available (``Tracer.packets``): the part's shadow
+    rays are traced between the two in packets of 8 by :func:`_groups_visibility`, all on one pool
+    thread per part. Otherwise this thread traces a part's shadow rays through embreex (set up by
+    its terms' task), while the kernels of the next part's terms and the previous part's
+    numerators run on the pool.
     """
     from .parallel import default_workers
     G, K = M.shape
@@ -1558,18 +1677,21 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
         return cnt
     workers = default_workers()
     per = 128 if exact else 256
+    traced = isinstance(occluded, Tracer)     # rays set up here; a callable gets the index pairs
     parts = _spans(G, max(-(-G // block), min(4 * max(workers, 2), -(-G // per))))
 
-    def den(g0, g1):
+    packets = occluded.packets if exact and traced else None
+
+    def den(g0, g1, setup=True):
         B, Mb = g1 - g0, M[g0:g1]
         Q, QD, BD, FQ = np.zeros((B, K, K)), np.zeros((B, K)), np.zeros((B, K, K)), np.empty((B, K, K, 3))
         ev = _groups_den(0, B, Mb, shared, C.x, C.n_s, C.wi, C.t, C.bsdf, C.z, C.z_ng, C.pdf_wi, C.cos_i, C.frame,
                          C.wo_loc, C.kinds, C.itab, C.ftab, Q, QD, BD, FQ)
         rays = None
-        if exact:
+        if exact and setup:
             # The shadow rays' set-up here (on the pool), so that the caller's thread only traces.
-            pos, kk, jj = _positive_terms(Q, Mb)
-            rays = (pos, shadow_setup(occluded, kk, jj, C)) if len(pos) else None
+            pos, kk, jj, o, d, tmax = _positive_terms(Q, Mb, C.x, C.n_g, C.z, C.z_ng, traced)
+            rays = (pos, (o, d, tmax) if traced else (kk, jj)) if len(pos) else None
         return (Q, QD, BD, FQ), ev, rays
 
     def num(g0, g1, Q, QD, BD, FQ):
@@ -1586,8 +1708,21 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
             cnt["shadow_rays"] += len(pos)
             Q.reshape(-1)[pos[blocked]] = 0.0
 
+    def whole_part(g0, g1):
+        # Packets: terms, their shadow rays (traced in the kernel) and numerators on one thread.
+        arrays, ev, _ = den(g0, g1, setup=False)
+        rays = _groups_visibility(arrays[0], M[g0:g1], C.x, C.n_g, C.z, C.z_ng, np.uint64(packets.fn),
+                                  np.uint64(packets.handle), *packets.buffers(), np.empty(8, np.int64))
+        return num(g0, g1, *arrays), ev, rays
+
     results = []
-    if not exact or workers <= 1:
+    if packets is not None:
+        for res, ev, rays in run_threads(whole_part, parts, workers):
+            results.append(res)
+            cnt["smis_pdf_evals"] += int(ev)
+            cnt["shadow_rays"] += int(rays)
+        occluded.rays_traced += cnt["shadow_rays"]
+    elif not exact or workers <= 1:
         terms = run_threads(den, parts, workers)
         if exact:
             for arrays, _, rays in terms:
