@@ -832,8 +832,8 @@ def test26b_compiled_pass1_max_depth(folder, name, max_depth):
 
 
 def test02c_compiled_clusters_equal_numpy():
-    """``build_clusters`` (compiled cells, packed keys and group fill) gives the groups of the numpy
-    version it replaced (tests/reuse_reference.py) for the same generator: with and without a mask
+    """``build_clusters`` (compiled cells, packed keys, hashed runs and group fill) gives the groups
+    of the numpy version it replaced (tests/reuse_reference.py) for the same generator: with and without a mask
     key, with records of radius 0 (singletons), several levels, and coordinates too spread for the
     packed key (the lexsort path)."""
     import reuse_reference
@@ -851,5 +851,6 @@ def test02c_compiled_clusters_equal_numpy():
         for seed in range(3):
             a = build_clusters(xx, valid, radius, cap=8, rng=np.random.default_rng(seed), key=k)
             b = reuse_reference.build_clusters_numpy(xx, valid, radius, cap=8, rng=np.random.default_rng(seed), key=k)
-            assert np.array_equal(a, b)
+            # The same groups, each with its members in the same order; the groups' order may differ.
+            assert np.array_equal(a[np.lexsort(a.T[::-1])], b[np.lexsort(b.T[::-1])])
     assert len(a) > n / 8

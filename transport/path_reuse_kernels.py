@@ -757,6 +757,47 @@ def cluster_cells(x, rows, level, jitter, jitter_row, alone, extra, bits):
 
 
 @kernel
+def cluster_order(packed, perm):
+    """Records ``0 … m−1`` grouped by equal ``packed`` key: each cluster's records contiguous, in
+    the order of ``perm`` within a cluster, the clusters in the order ``perm`` first meets them
+    (one pass through a hash table instead of a sort: the same runs as
+    ``perm[argsort(packed[perm], kind="stable")]``, only the runs' order differs)."""
+    m = len(perm)
+    size = 1
+    while size < 2 * m:
+        size *= 2
+    mask = size - 1
+    slot_key = np.full(size, -1, np.int64)
+    slot_id = np.empty(size, np.int64)
+    cid = np.empty(m, np.int64)
+    count = np.zeros(m + 1, np.int64)
+    nc = 0
+    for p in range(m):
+        r = perm[p]
+        key = packed[r]
+        h = (key * np.int64(-7046029254386353131)) >> np.int64(20)   # multiplicative hash (SplitMix64 constant)
+        s = h & mask
+        while slot_key[s] != -1 and slot_key[s] != key:
+            s = (s + 1) & mask
+        if slot_key[s] == -1:
+            slot_key[s] = key
+            slot_id[s] = nc
+            nc += 1
+        c = slot_id[s]
+        cid[r] = c
+        count[c + 1] += 1
+    for c in range(nc):
+        count[c + 1] += count[c]
+    order = np.empty(m, np.int64)
+    for p in range(m):
+        r = perm[p]
+        c = cid[r]
+        order[count[c]] = r
+        count[c] += 1
+    return order
+
+
+@kernel
 def fill_groups(packed, order, rows, cap):
     """Groups from records sorted by cluster key (``order``): each run of equal ``packed`` cut into
     consecutive groups of at most ``cap``; ``(G, cap)`` members, ``−1`` padding."""

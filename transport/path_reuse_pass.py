@@ -327,14 +327,13 @@ def build_clusters(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, cap:
     jitter = rng.random((int(present.sum()), 3))
     jitter_row = (np.cumsum(present) - 1)[level - lo]
     extra = np.zeros(len(rows), np.int64) if key is None else np.ascontiguousarray(np.asarray(key, np.int64)[rows])
-    from .path_reuse_kernels import cluster_cells, fill_groups
+    from .path_reuse_kernels import cluster_cells, cluster_order, fill_groups
     # Clusters = runs of equal (alone, key, level, cell) in a random order within each run: one
-    # int64 per record when the fields fit in its bits (the usual case), else a lexsort.
+    # int64 per record when the fields fit in its bits (the usual case; runs found by hashing),
+    # else a lexsort.
     cell, packed, fits = cluster_cells(x, rows, level, jitter, jitter_row, alone, extra, _CLUSTER_BITS)
     if fits:
-        perm = rng.permutation(len(rows))
-        order = perm[np.argsort(packed[perm], kind="stable")]
-        return fill_groups(packed, order, rows, cap)
+        return fill_groups(packed, cluster_order(packed, rng.permutation(len(rows))), rows, cap)
     order = np.lexsort((rng.random(len(rows)), cell[:, 2], cell[:, 1], cell[:, 0], level, extra, alone))
     fields = (alone.astype(np.int64), extra, level, cell[:, 0], cell[:, 1], cell[:, 2])
     k_sorted = np.stack([f[order] for f in fields], 1)
