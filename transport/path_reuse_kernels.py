@@ -1091,11 +1091,12 @@ def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, pdf_wi, wi, t, z_ng,
 @kernel(_nrt=False)
 def _ball_denominators(j0, j1, off, ui, ua, idx, own_only, x, ns, pdf_wi, wi, t, bsdf, z, z_ng, cos_i, frame,
                        wo_loc, kinds, itab, ftab, tb, tq, NUM, CIJ, LIVE, stamp, q_front, q_back, touched):
-    """Phases B and C in one sweep where no visibility is traced (practical variant): for samples
-    ``j0 ≤ j < j1``, each live use's denominator over its ``S_i``, every technique term
-    ``q_k(z_j)`` evaluated the first time a use needs it and kept in the dense per-thread arrays of
-    :func:`_ball_finish` (``stamp[k] == j``: evaluated; ``touched`` lists them for the reset). The
-    same terms and sums, in the same order, as :func:`_ball_numerators` + :func:`_ball_finish`.
+    """Phases B and C in one kernel where no visibility is traced (practical variant): for each
+    sample ``j0 ≤ j < j1``, every technique term ``q_k(z_j)`` some live use needs, evaluated once
+    into the dense per-thread arrays of :func:`_ball_finish` (``stamp[k] == j``: evaluated;
+    ``touched`` lists them for the reset), then each live use's denominator over its ``S_i`` as a
+    branch-free sum over its row. The same terms and sums, in the same order, as
+    :func:`_ball_numerators` + :func:`_ball_finish`.
     Returns ``(live pairs, zero denominators, technique terms evaluated)``."""
     K = idx.shape[1]
     n_rec = idx.shape[0]
@@ -1110,17 +1111,17 @@ def _ball_denominators(j0, j1, off, ui, ua, idx, own_only, x, ns, pdf_wi, wi, t,
         q_back[j] = qd
         stamp[j] = j
         nt = 0
-        mine = own_only[j]
-        for u in range(off[j], off[j + 1]):
-            i, a = ui[u], ua[u]
-            if not LIVE[u]:
-                continue
-            pairs += 1
-            q = q_front if CIJ[u] > 0 else q_back
-            den = 0.0
-            for s in range(K):
-                k = idx[i, s]
-                if k != n_rec and stamp[k] != j and not mine:
+        if not own_only[j]:
+            # Every technique term some live use needs, evaluated once (then the sums below are
+            # branch-free gathers over the rows).
+            for u in range(off[j], off[j + 1]):
+                if not LIVE[u]:
+                    continue
+                i = ui[u]
+                for s in range(K):
+                    k = idx[i, s]
+                    if k == n_rec or stamp[k] == j:
+                        continue
                     stamp[k] = j
                     touched[nt] = k
                     nt += 1
@@ -1136,7 +1137,15 @@ def _ball_denominators(j0, j1, off, ui, ua, idx, own_only, x, ns, pdf_wi, wi, t,
                             q_front[k] = v
                         else:
                             q_back[k] = v
-                den += q[k]
+        for u in range(off[j], off[j + 1]):
+            if not LIVE[u]:
+                continue
+            i = ui[u]
+            pairs += 1
+            q = q_front if CIJ[u] > 0 else q_back
+            den = 0.0
+            for s in range(K):
+                den += q[idx[i, s]]
             zero += _weigh_use(NUM, u, 1.0, den)
         for p in range(nt):
             q_front[touched[p]] = 0.0
