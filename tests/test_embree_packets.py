@@ -42,6 +42,11 @@ def _rays(rng, n):
     return o, d, tmax
 
 
+def _embreex(tr, o32, d32, far32):
+    """The reference: embreex's own single-ray query on the same float32 rays."""
+    return tr._scene.run(o32, d32, dists=far32.copy(), query="OCCLUDED") >= 0
+
+
 def _as_tracer_passes(o, d, tmax):
     """The float32 rays ``Tracer.occluded`` hands to embreex."""
     from transport.rays import _MISS_T
@@ -49,17 +54,21 @@ def _as_tracer_passes(o, d, tmax):
             np.minimum(tmax, _MISS_T / 10).astype(np.float32))
 
 
-@pytest.mark.parametrize("n", [1, 7, 8, 9, 4099])
-def test_packet_occlusion_equals_embreex(n):
-    """Same float32 rays, same answers, including partial packets (n not a multiple of 8)."""
+@pytest.mark.parametrize("n, threads", [(1, 1), (7, 1), (8, 1), (9, 1), (4099, 1), (70001, 2)])
+def test_packet_occlusion_equals_embreex(n, threads):
+    """Same float32 rays, same answers, including partial packets (n not a multiple of 8) and
+    batches the Tracer splits over its threads."""
     rng = np.random.default_rng(n)
     v, f = _box_with_slats()
-    tr = Tracer(v, f, threads=1)
+    tr = Tracer(v, f, threads=threads)
     assert tr.packets is not None
     o, d, tmax = _rays(rng, n)
-    ref = tr.occluded(o, d, tmax)
-    got = tr.packets.occluded(*_as_tracer_passes(o, d, tmax))
-    np.testing.assert_array_equal(got, ref)
+    ref = _embreex(tr, *_as_tracer_passes(o, d, tmax))
+    np.testing.assert_array_equal(tr.packets.occluded(*_as_tracer_passes(o, d, tmax)), ref)
+    np.testing.assert_array_equal(tr.occluded(o, d, tmax), ref)          # Tracer's own (packet) path
+    raw = tr.occluded_raw(*_as_tracer_passes(o, d, tmax))
+    assert raw.dtype == np.int32 and set(np.unique(raw)) <= {0, -1}
+    np.testing.assert_array_equal(raw >= 0, ref)
     if n > 1000:
         assert 0.2 < ref.mean() < 0.9                          # both outcomes well represented
 
@@ -78,16 +87,16 @@ def test_packet_occlusion_on_scene_segments():
     ng = np.cross(V[tri, 1] - V[tri, 0], V[tri, 2] - V[tri, 0])
     ng /= np.linalg.norm(ng, axis=-1, keepdims=True)
     p, q = pts
-    ref = tr.occluded_between(p, ng[0], q, ng[1])
-    # occluded_between's own rays, traced by packets
+    # occluded_between's rays, traced by embreex and by packets
     from transport.rays import SHADOW_EPSILON, spawn_offset
     dd = q - p
     p2, q2 = spawn_offset(p, ng[0], dd), spawn_offset(q, ng[1], -dd)
     e = q2 - p2
     dist = np.sqrt((e * e).sum(1))
-    got = tr.packets.occluded(*_as_tracer_passes(p2, e / np.where(dist > 0, dist, 1)[:, None],
-                                                 dist * (1 - SHADOW_EPSILON)))
-    np.testing.assert_array_equal(got, ref)
+    rays = _as_tracer_passes(p2, e / np.where(dist > 0, dist, 1)[:, None], dist * (1 - SHADOW_EPSILON))
+    ref = _embreex(tr, *rays)
+    np.testing.assert_array_equal(tr.packets.occluded(*rays), ref)
+    np.testing.assert_array_equal(tr.occluded_between(p, ng[0], q, ng[1]), ref)
     assert 0.05 < ref.mean() < 0.95
 
 

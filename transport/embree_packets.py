@@ -15,6 +15,12 @@ robust scene (``RTC_SCENE_FLAG_ROBUST``), the soup as one triangle geometry, flo
 ``tnear = 0``, ``tfar``) therefore gets the same answer as ``Tracer.occluded`` (tested on random
 and on path-reuse rays, partial packets included).
 
+``Tracer.occluded`` and ``Tracer.occluded_raw`` trace their batches (consecutive rays as
+packets) with it too, so every shadow ray of the project, path tracing and both passes of path
+reuse included, goes through the same code; on the path tracer's incoherent shadow rays it is
+no faster than embreex (bench_pt: 1.81–1.85 against 1.78–1.87 M samples/s), on path reuse's
+pass 1 about 1–5 % faster.
+
 Kernels call Embree through :func:`occluded8`, an intrinsic that calls a function pointer passed
 in as an integer, so the kernels that use it stay cacheable (no address is baked into their
 machine code). Where the library cannot be found (an embreex built against another Embree),
@@ -147,16 +153,19 @@ class PacketScene:
         rays = aligned(_RAY_FLOATS * PACKET, np.float32)
         return rays, rays.view(np.uint32), aligned(PACKET, np.int32)
 
+    def occluded_raw(self, o32: np.ndarray, d32: np.ndarray, far32: np.ndarray) -> np.ndarray:
+        """Occlusion of float32 rays ``o + t d``, ``0 < t < far``, coded as embreex codes it
+        (int32, 0: occluded, −1: not), so that it can stand in for embreex's ``run``."""
+        out = np.empty(len(o32), np.int32)
+        rays, rays_u, valid = self.buffers()
+        occluded_packets(np.uint64(self.fn), np.uint64(self.handle), o32, d32, far32, rays, rays_u, valid, out)
+        return out
+
     def occluded(self, o: np.ndarray, d: np.ndarray, tmax: np.ndarray) -> np.ndarray:
         """True where something blocks ``o + t d``, ``0 < t < tmax`` (float32 rays, as
-        ``Tracer.occluded`` passes them to embreex). For tests and one-off queries."""
-        o = np.ascontiguousarray(o, np.float32)
-        d = np.ascontiguousarray(d, np.float32)
-        tmax = np.ascontiguousarray(np.broadcast_to(tmax, (len(o),)), np.float32)
-        out = np.zeros(len(o), np.bool_)
-        rays, rays_u, valid = self.buffers()
-        occluded_packets(np.uint64(self.fn), np.uint64(self.handle), o, d, tmax, rays, rays_u, valid, out)
-        return out
+        ``Tracer.occluded`` passes them to embreex)."""
+        return self.occluded_raw(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32),
+                                 np.ascontiguousarray(np.broadcast_to(tmax, (len(o),)), np.float32)) >= 0
 
 
 def packet_scene(tris: np.ndarray) -> PacketScene | None:
@@ -219,7 +228,8 @@ def packet_blocked(rays, lane):
 
 @kernel(_nrt=False)
 def occluded_packets(fn, scene, o, d, tmax, rays, rays_u, valid, out):
-    """``out[r]``: ray ``r`` is occluded, for float32 arrays ``o, d (n, 3)``, ``tmax (n,)``."""
+    """``out[r]`` = 0 where ray ``r`` is occluded, else −1 (embreex's codes), for float32 arrays
+    ``o, d (n, 3)``, ``tmax (n,)``, in packets of consecutive rays."""
     n = len(o)
     for r0 in range(0, n, 8):
         m = min(8, n - r0)
@@ -228,4 +238,4 @@ def occluded_packets(fn, scene, o, d, tmax, rays, rays_u, valid, out):
             packet_lane(rays, rays_u, lane, o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmax[r])
         packet_trace(fn, scene, rays, valid, m)
         for lane in range(m):
-            out[r0 + lane] = packet_blocked(rays, lane)
+            out[r0 + lane] = 0 if packet_blocked(rays, lane) else -1

@@ -50,6 +50,10 @@ def spawn_offset(p: np.ndarray, ng: np.ndarray, d: np.ndarray) -> np.ndarray:
 class Tracer:
     """Closest-hit and occlusion queries against a triangle soup.
 
+    Closest hits go through embreex; occlusion through Embree's 8-wide packets
+    (``transport.embree_packets``, the same answers) where that library is available, else
+    embreex.
+
     Parameters
     ----------
     vertices : ndarray (NV, 3)
@@ -141,8 +145,13 @@ class Tracer:
         d32 = np.ascontiguousarray(d, np.float32)
         far = np.ascontiguousarray(np.broadcast_to(np.minimum(tmax, _MISS_T / 10), (n,)), np.float32)
 
+        packets = self.packets
+
         def work(a, b):
-            res = self._scene.run(o32[a:b], d32[a:b], dists=far[a:b].copy(), query="OCCLUDED")
+            if packets is not None:
+                res = packets.occluded_raw(o32[a:b], d32[a:b], far[a:b])
+            else:
+                res = self._scene.run(o32[a:b], d32[a:b], dists=far[a:b].copy(), query="OCCLUDED")
             out[a:b] = np.asarray(res) >= 0
 
         self._run(work, n)
@@ -178,16 +187,23 @@ class Tracer:
         n = len(o32)
         if n == 0 or self.n_prims == 0:
             return np.full(n, -1, np.int32)
+        packets = self.packets
+
+        def trace(a, b):
+            if packets is not None:
+                return packets.occluded_raw(o32[a:b], d32[a:b], far32[a:b])
+            return self._scene.run(o32[a:b], d32[a:b], dists=far32[a:b], query="OCCLUDED")
+
         if self._pool is None or n < 2 * self.chunk:
             t0 = time.perf_counter()
-            res = self._scene.run(o32, d32, dists=far32, query="OCCLUDED")
+            res = trace(0, n)
             self.embree_seconds += time.perf_counter() - t0
             self.rays_traced += n
             return res
         out = np.empty(n, np.int32)
 
         def work(a, b):
-            out[a:b] = self._scene.run(o32[a:b], d32[a:b], dists=far32[a:b], query="OCCLUDED")
+            out[a:b] = trace(a, b)
 
         self._run(work, n)
         return out
