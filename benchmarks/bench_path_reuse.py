@@ -8,9 +8,37 @@ pass 1. Usage::
 
 Prints, per method and neighbour cap, the median seconds of pass 1 and of pass 2 over ``reps``
 passes and their ratio, wall clock and CPU (this process, its threads and pass 1's forked block
-workers). Timings depend on this machine and its load: compare ratios from one run.
+workers), the mean neighbourhood size ``|S_i|`` (the query included) and the live pairs, technique
+terms and shadow rays per pixel. Timings depend on this machine and its load: compare ratios
+from one run.
 
-Measured 2026-12-15, latest (idle 2-core VM), two runs of ``--reps 3`` per scene, after pass 1
+Measured 2026-12-15, latest (idle 2-core VM, two runs of ``--reps 3`` per scene), after the exact
+variants' shadow rays moved to Embree's 8-wide packets traced inside the kernels
+(``transport.embree_packets``; pass 1's shadow rays use the same packets, so both sides of the
+ratio trace shadow rays with the same code) and ``build_clusters`` found its runs by hashing
+(8.1 → 4.6 ms). Pass 1 took 0.044–0.058 s wall. Ratio pass 2 / pass 1, wall (pass 2 seconds;
+mean ``|S_i|``, the query included):
+
+    method                 pr_cbox K=16                K=32                        pr_glossy K=16              K=32
+    psf                    0.59–0.71 (0.031–0.033, 14.7) 0.69–1.09 (0.039–0.048, 25.4) 0.57–0.65 (0.033–0.036, 14.5) 0.72–0.73 (0.040–0.042, 25.1)
+    smis_practical         1.69–1.86 (0.081–0.096, 14.8) 2.28–3.03 (0.129–0.133, 25.8) 1.77–1.90 (0.098–0.111, 14.5) 2.73–2.75 (0.152–0.159, 25.5)
+    smis_exact             2.49–3.08 (0.135–0.141, 14.8) 4.09–6.27 (0.232–0.274, 25.8) 2.75–3.28 (0.152–0.191, 14.5) 4.86–5.28 (0.283–0.292, 25.5)
+    practical/groups       0.49–0.61 (0.027–0.028, 13.9) 0.72–0.86 (0.037–0.041, 25.1) 0.62–0.74 (0.034–0.043, 13.6) 0.83–1.01 (0.048–0.056, 24.7)
+    exact/groups           0.94–1.08 (0.047–0.054, 13.9) 1.38–1.61 (0.070–0.078, 25.1) 1.15–1.29 (0.064–0.075, 13.6) 1.74–1.84 (0.101–0.102, 24.7)
+    psf/groups             0.42–0.50 (0.022–0.024, 13.5) 0.73–0.83 (0.036–0.042, 24.3) 0.42–0.42 (0.023–0.025, 12.8) 0.63–0.71 (0.037–0.039, 23.1)
+
+Against the previous runs (below): grouped exact 1.33–2.04 / 1.74–2.85 → 0.94–1.08 / 1.38–1.61 on
+``pr_cbox`` (and 1.73–1.88 / 2.28–3.09 → 1.15–1.29 / 1.74–1.84 on ``pr_glossy``), ball exact about
+halved. In one process (same records, pass 2 alternating), packets against embreex: grouped exact
+K=16 71 vs 97 ms, K=32 119 vs 199 ms, ball exact K=16 176 vs 303 ms; the images are identical.
+The shadow rays are ~70 ns each in packets (~115 ns through embreex, of which ~25 ns is embreex's
+per-ray overhead; the rest is Embree's single-ray traversal). What stays above pass 1 is the work
+the estimators need by construction: the exact variants' ``|S_i| − 1`` shadow rays per pixel
+(8 / 15 per pixel grouped, 25 / 49 for the balls, against ~6.5 rays per pixel of all kinds in pass 1)
+and the balls' ``Σ |S_i|²`` denominator slots (9.7 M / 28 M per pass) plus the gather (half of a
+pass 1 on its own).
+
+Measured 2026-12-15, earlier (idle 2-core VM), two runs of ``--reps 3`` per scene, after pass 1
 was compiled (``transport.path_reuse_pass1_kernels``, on two threads): pass 1 takes 0.045–0.065 s
 wall (0.17–0.20 s before; a 1-spp pass of the path tracer takes ~0.04 s), so the same pass-2
 times now give ratios about three times as large. Ratio pass 2 / pass 1, wall (pass 2 seconds):
@@ -203,7 +231,7 @@ def main(argv=None) -> int:
     print(f"scene {a.scene} {a.res}x{a.res}, {a.reps} passes, load average {os.getloadavg()[0]:.1f}")
     print(f"pass 1 (trace): {p1:.3f} s wall, {u1:.3f} s CPU")
     print(f"{'method':22s} {'cap':>4s} {'pass 2 [s]':>10s} {'CPU [s]':>8s} {'ratio':>6s} {'CPU ratio':>9s} "
-          f"{'pairs/px':>9s} {'pdf/px':>7s} {'shadow/px':>9s}")
+          f"{'|S_i|':>6s} {'pairs/px':>9s} {'pdf/px':>7s} {'shadow/px':>9s}")
     npx = a.res * a.res * a.reps
     for key in methods:
         p2, u2 = float(np.median(t2[key])), float(np.median(c2[key]))
@@ -213,7 +241,8 @@ def main(argv=None) -> int:
                    pairs_per_px=c.get("smis_pairs", 0) / npx, pdf_evals_per_px=c.get("smis_pdf_evals", 0) / npx,
                    shadow_rays_per_px=c.get("shadow_rays", 0) / npx, neighbours_per_px=c["neighbours"] / npx)
         rows.append(row)
-        print(f"{key[0]:22s} {key[1]:4d} {p2:10.3f} {u2:8.3f} {p2 / p1:6.2f} {u2 / u1:9.2f} {row['pairs_per_px']:9.1f} "
+        print(f"{key[0]:22s} {key[1]:4d} {p2:10.3f} {u2:8.3f} {p2 / p1:6.2f} {u2 / u1:9.2f} "
+              f"{row['neighbours_per_px']:6.1f} {row['pairs_per_px']:9.1f} "
               f"{row['pdf_evals_per_px']:7.1f} {row['shadow_rays_per_px']:9.1f}")
     if a.json is not None:
         a.json.parent.mkdir(parents=True, exist_ok=True)
