@@ -31,8 +31,8 @@ Against the previous runs (below): grouped exact 1.33–2.04 / 1.74–2.85 → 0
 ``pr_cbox`` (and 1.73–1.88 / 2.28–3.09 → 1.15–1.29 / 1.74–1.84 on ``pr_glossy``), ball exact about
 halved. In one process (same records, pass 2 alternating), packets against embreex: grouped exact
 K=16 71 vs 97 ms, K=32 119 vs 199 ms, ball exact K=16 176 vs 303 ms; the images are identical.
-The shadow rays are ~70 ns each in packets (~115 ns through embreex, of which ~25 ns is embreex's
-per-ray overhead; the rest is Embree's single-ray traversal). What stays above pass 1 is the work
+The shadow rays are ~75 ns each in packets against ~115 ns one by one (embreex and a direct
+``rtcOccluded1`` from a kernel differ by only ~3 ns: the gain is Embree's packet traversal). What stays above pass 1 is the work
 the estimators need by construction: the exact variants' ``|S_i| − 1`` shadow rays per pixel
 (8 / 15 per pixel grouped, 25 / 49 for the balls, against ~6.5 rays per pixel of all kinds in pass 1)
 and the balls' ``Σ |S_i|²`` denominator slots (9.7 M / 28 M per pass) plus the gather (half of a
