@@ -1240,7 +1240,8 @@ def _terms_visibility(j0, pk, pq, poff, x, n_g, z, z_ng, fn, scene, rays, rays_u
 
 @kernel(inline="always")
 def _trace_list(fn, scene, rays, valid, m, lanes, pq):
-    """Trace the packet's ``m`` lanes; zero the term ``pq[lanes[l]]`` of each blocked lane."""
+    """Trace the packet's ``m`` lanes; zero the term ``pq[lanes[l]]`` of each blocked lane (``pq``
+    a flat array of terms)."""
     packet_trace(fn, scene, rays, valid, m)
     for lane in range(m):
         if packet_blocked(rays, lane):
@@ -1665,24 +1666,12 @@ def _positive_terms(Q, M, x, n_g, z, z_ng, rays):
     return pos, kk, jj, o, d, tmax
 
 
-@kernel(inline="always")
-def _trace_terms(fn, scene, rays, valid, m, lanes, Q):
-    """Trace the packet's ``m`` lanes; zero the term ``Q.flat[lanes[l]]`` of each blocked lane."""
-    packet_trace(fn, scene, rays, valid, m)
-    K = Q.shape[1]
-    for lane in range(m):
-        if packet_blocked(rays, lane):
-            p = lanes[lane]
-            Q[p // (K * K), (p // K) % K, p % K] = 0.0
-    return m
-
-
 @kernel(_nrt=False)
-def _groups_visibility(Q, M, x, n_g, z, z_ng, fn, scene, rays, rays_u, valid, lanes):
+def _groups_visibility(Q, Qflat, M, x, n_g, z, z_ng, fn, scene, rays, rays_u, valid, lanes):
     """Shadow rays of the positive technique terms ``Q[g, c, a] > 0`` (segments ``x_k → z_j``,
-    ``k = M[g, c]``, ``j = M[g, a]``) in Embree packets of 8, in C order; a blocked term becomes 0.
-    Returns the rays traced. The terms of one technique row are consecutive rays from the same
-    ``x_k``, so a packet is coherent."""
+    ``k = M[g, c]``, ``j = M[g, a]``) in Embree packets of 8, in C order; a blocked term becomes 0
+    (through ``Qflat``, the same memory flat). Returns the rays traced. The terms of one technique
+    row are consecutive rays from the same ``x_k``, so a packet is coherent."""
     G, K, _ = Q.shape
     m = 0
     traced = 0
@@ -1697,10 +1686,10 @@ def _groups_visibility(Q, M, x, n_g, z, z_ng, fn, scene, rays, rays_u, valid, la
                     lanes[m] = (g * K + c) * K + a
                     m += 1
                     if m == 8:
-                        traced += _trace_terms(fn, scene, rays, valid, m, lanes, Q)
+                        traced += _trace_list(fn, scene, rays, valid, m, lanes, Qflat)
                         m = 0
     if m:
-        traced += _trace_terms(fn, scene, rays, valid, m, lanes, Q)
+        traced += _trace_list(fn, scene, rays, valid, m, lanes, Qflat)
     return traced
 
 
@@ -1761,7 +1750,8 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
     def whole_part(g0, g1):
         # Packets: terms, their shadow rays (traced in the kernel) and numerators on one thread.
         arrays, ev, _ = den(g0, g1, setup=False)
-        rays = _groups_visibility(arrays[0], M[g0:g1], C.x, C.n_g, C.z, C.z_ng, np.uint64(packets.fn),
+        Q = arrays[0]
+        rays = _groups_visibility(Q, Q.reshape(-1), M[g0:g1], C.x, C.n_g, C.z, C.z_ng, np.uint64(packets.fn),
                                   np.uint64(packets.handle), *packets.buffers(), np.empty(8, np.int64))
         return num(g0, g1, *arrays), ev, rays
 
