@@ -74,8 +74,10 @@ class Tracer:
         if self.n_prims:
             tris = np.ascontiguousarray(np.asarray(vertices, np.float32)[np.asarray(faces)], np.float32)
             self._mesh = TriangleMesh(self._scene, tris)
-        self._tris = tris if self.n_prims else np.zeros((0, 3, 3), np.float32)
-        self._packets = None
+        # The packet scene is built with the embreex one (not lazily), so that both live in the
+        # same process and no two threads race to build it.
+        from .embree_packets import packet_scene
+        self._packets = packet_scene(tris) if self.n_prims else None
         from .parallel import default_workers
         self.threads = max(1, min(8, threads or default_workers()))
         self.chunk = int(chunk)
@@ -89,10 +91,7 @@ class Tracer:
     @property
     def packets(self):
         """The same triangles as a ``transport.embree_packets.PacketScene`` for kernels that trace
-        8-wide packets of shadow rays (built on first use), or None where packets are unavailable."""
-        if self._packets is None:
-            from .embree_packets import packet_scene
-            self._packets = packet_scene(self._tris) or False
+        8-wide packets of shadow rays, or None where packets are unavailable."""
         return self._packets or None
 
     # ----- Batching -----
