@@ -1227,25 +1227,34 @@ def _terms_visibility(j0, pk, pq, poff, x, n_g, z, z_ng, fn, scene, rays, rays_u
         j = j0 + s
         for p in range(poff[s], poff[s + 1]):
             if pq[p] > 0:
-                _segment_lane(x, n_g, z, z_ng, pk[p], j, rays, rays_u, m)
-                lanes[m] = p
-                m += 1
-                if m == 8:
-                    traced += _trace_list(fn, scene, rays, valid, m, lanes, pq)
-                    m = 0
-    if m:
-        traced += _trace_list(fn, scene, rays, valid, m, lanes, pq)
+                m = _push_segment(x, n_g, z, z_ng, pk[p], j, p, fn, scene, rays, rays_u, valid, lanes, m, pq)
+                traced += 1
+    _trace_list(fn, scene, rays, valid, m, lanes, pq)
     return traced
 
 
 @kernel(inline="always")
 def _trace_list(fn, scene, rays, valid, m, lanes, pq):
-    """Trace the packet's ``m`` lanes; zero the term ``pq[lanes[l]]`` of each blocked lane (``pq``
-    a flat array of terms)."""
+    """Trace the packet's ``m`` lanes (none: no call); zero the term ``pq[lanes[l]]`` of each
+    blocked lane (``pq`` a flat array of terms)."""
+    if m == 0:
+        return
     packet_trace(fn, scene, rays, valid, m)
     for lane in range(m):
         if packet_blocked(rays, lane):
             pq[lanes[lane]] = 0.0
+
+
+@kernel(inline="always")
+def _push_segment(x, n_g, z, z_ng, k, j, pos, fn, scene, rays, rays_u, valid, lanes, m, pq):
+    """Add the shadow ray of term ``pq[pos]`` (segment ``x_k → z_j``) as lane ``m`` of the packet,
+    tracing the packet when it is full (:func:`_trace_list`); returns the lanes now filled."""
+    _segment_lane(x, n_g, z, z_ng, k, j, rays, rays_u, m)
+    lanes[m] = pos
+    m += 1
+    if m == 8:
+        _trace_list(fn, scene, rays, valid, m, lanes, pq)
+        m = 0
     return m
 
 
@@ -1682,14 +1691,10 @@ def _groups_visibility(Q, Qflat, M, x, n_g, z, z_ng, fn, scene, rays, rays_u, va
                 continue
             for a in range(K):
                 if Q[g, c, a] > 0:
-                    _segment_lane(x, n_g, z, z_ng, k, M[g, a], rays, rays_u, m)
-                    lanes[m] = (g * K + c) * K + a
-                    m += 1
-                    if m == 8:
-                        traced += _trace_list(fn, scene, rays, valid, m, lanes, Qflat)
-                        m = 0
-    if m:
-        traced += _trace_list(fn, scene, rays, valid, m, lanes, Qflat)
+                    m = _push_segment(x, n_g, z, z_ng, k, M[g, a], (g * K + c) * K + a, fn, scene, rays, rays_u,
+                                      valid, lanes, m, Qflat)
+                    traced += 1
+    _trace_list(fn, scene, rays, valid, m, lanes, Qflat)
     return traced
 
 
