@@ -137,24 +137,12 @@ class Tracer:
     def occluded(self, o: np.ndarray, d: np.ndarray, tmax: np.ndarray | float) -> np.ndarray:
         """True where something blocks ``o + t d`` for ``0 < t < tmax``."""
         n = len(o)
-        out = np.zeros(n, bool)
         if n == 0 or self.n_prims == 0:
-            return out
+            return np.zeros(n, bool)
         o32 = np.ascontiguousarray(o, np.float32)
         d32 = np.ascontiguousarray(d, np.float32)
-        far = np.ascontiguousarray(np.broadcast_to(np.minimum(tmax, _MISS_T / 10), (n,)), np.float32)
-
-        packets = self.packets
-
-        def work(a, b):
-            if packets is not None:
-                res = packets.occluded_raw(o32[a:b], d32[a:b], far[a:b])
-            else:
-                res = self._scene.run(o32[a:b], d32[a:b], dists=far[a:b].copy(), query="OCCLUDED")
-            out[a:b] = np.asarray(res) >= 0
-
-        self._run(work, n)
-        return out
+        far = np.array(np.broadcast_to(np.minimum(tmax, _MISS_T / 10), (n,)), np.float32)   # a copy: overwritten
+        return self.occluded_raw(o32, d32, far) >= 0
 
     def intersect_raw(self, o32: np.ndarray, d32: np.ndarray, far32: np.ndarray | None = None):
         """Closest hits of float32 rays as embreex returns them: ``(prim int32, u, v float32)``
