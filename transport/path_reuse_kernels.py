@@ -1157,7 +1157,7 @@ def _ball_denominators(j0, j1, off, ui, ua, idx, own_only, x, ns, pdf_wi, wi, t,
 
 @kernel(inline="always")
 def _segment_ray(x, n_g, z, z_ng, k, j):
-    """``Tracer.occluded_between(x_k, n_g_k, z_j, m_j)``'s float32 ray ``(o, d, tmax)`` as nine
+    """``Tracer.occluded_between(x_k, n_g_k, z_j, m_j)``'s float32 ray ``(o, d, tmax)`` as seven
     values (computed in float64, rounded once, as ``Tracer.occluded`` would round it)."""
     D0, D1, D2 = z[j, 0] - x[k, 0], z[j, 1] - x[k, 1], z[j, 2] - x[k, 2]
     mp = (1.0 + max(max(abs(x[k, 0]), abs(x[k, 1])), abs(x[k, 2]))) * RAY_EPSILON
