@@ -23,11 +23,12 @@ $(VENV)/.installed: $(VENV)/bin/python pyproject.toml
 	$(PY) -m pip install --quiet -e .
 	@touch $@
 
-# Mitsuba's LLVM variants need a system libLLVM >= 16. Install Debian's libllvm19 when we are root
-# and it is missing; otherwise the harness falls back to the scalar variants (with a warning).
+# Mitsuba's LLVM variants need a libLLVM >= 16: harness.mitsuba_backend probes each one in a
+# subprocess (a real render, so an old LLVM cannot abort us), installs Debian's libllvm19 when root,
+# and otherwise falls back to the scalar variants. The stamp is written only when LLVM works, so a
+# fallback is retried on the next run. The harness makes the same decision when called directly.
 $(VENV)/.llvm-checked: $(VENV)/.installed
-	@bash scripts/ensure_llvm.sh $(PY)
-	@touch $@
+	@$(PY) -m harness.mitsuba_backend && touch $@ || echo "[setup] (the LLVM check runs again next time)"
 
 llvm: $(VENV)/.llvm-checked
 

@@ -1,4 +1,4 @@
-"""Benchmark: our path tracer against Mitsuba ``llvm_ad_rgb`` on the same scene (issue 3).
+"""Benchmark: our path tracer against Mitsuba (``llvm_ad_rgb`` where LLVM works) on the same scene.
 
 Measured in one run, on one machine, as ratios: samples per second of each renderer (same scene,
 resolution, max depth and number of cores), the share of our time spent inside Embree, and the peak
@@ -112,6 +112,8 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.references import mitsuba_variant
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -138,7 +140,8 @@ def bench_mitsuba(scene_path, res, spp, threads):
     import drjit as dr
     import mitsuba as mi
 
-    mi.set_variant("llvm_ad_rgb")
+    variant = mitsuba_variant("rgb")
+    mi.set_variant(variant)
     dr.set_thread_count(threads)
     scene = mi.load_file(str(scene_path), width=res, height=res)
     img = mi.render(scene, spp=4, seed=0)
@@ -188,7 +191,7 @@ def main(argv=None):
               f"Embree share: {st.embree_seconds / st.block_seconds:.0%} of block time, "
               f"{st.embree_seconds / (r['workers'] * r['wall']):.0%} of workers x wall")
     theirs, their_cpu = bench_mitsuba(args.scene, args.res, args.spp, args.threads)
-    print(f"mitsuba              {theirs / 1e6:8.3f} Msamples/s   (llvm_ad_rgb, CPU {their_cpu:.2f} s)")
+    print(f"mitsuba              {theirs / 1e6:8.3f} Msamples/s   ({mitsuba_variant('rgb')}, CPU {their_cpu:.2f} s)")
     for mode, ours in results.items():
         print(f"ratio ours ({mode}) / mitsuba = {ours / theirs:.3f}  (target >= 1/6 = 0.167)")
     if not args.skip_memory:

@@ -21,6 +21,8 @@ import sys
 import time
 from pathlib import Path
 
+from .mitsuba_backend import backend
+
 log = logging.getLogger("cmis_bench")
 
 REPO = Path(__file__).resolve().parent.parent
@@ -294,6 +296,7 @@ def cmd_bench(args, deps) -> int:
     return 0
 
 
+NEEDS_REFERENCES = ("refs", "sweep", "bench")
 COMMANDS = {"list": cmd_list, "refs": cmd_refs, "sweep": cmd_sweep, "report": cmd_report,
             "bench": cmd_bench, "compile": cmd_compile}
 
@@ -302,6 +305,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     _setup_logging(args)
     try:
+        if args.command in NEEDS_REFERENCES:  # decide before anything imports Dr.Jit
+            try:
+                log.info("%s", backend().describe())
+            except RuntimeError as e:  # CMIS_MITSUBA_VARIANT=llvm without a working LLVM
+                raise ValueError(str(e)) from e
         deps = _load_deps(args.deps)
         return COMMANDS[args.command](args, deps)
     except ValueError as e:  # a bad request: unknown scene/method, malformed manifest, ...

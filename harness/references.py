@@ -1,11 +1,12 @@
 """Stock-Mitsuba reference renders with per-pixel variance, cached by content.
 
 Every application compares its estimators against a reference rendered by **stock Mitsuba 3**
-from the same scene file (issue 3). This module renders such references:
+from the same scene file. This module renders such references:
 
-* in the LLVM variant (``llvm_ad_rgb`` / ``llvm_ad_spectral``) when the LLVM backend works on this
+* in the LLVM variant (``llvm_ad_rgb`` / ``llvm_ad_spectral``) when a libLLVM >= 16 renders on this
   machine, else in the scalar variant (``scalar_rgb`` / ``scalar_spectral``) with a one-line
-  warning; detected once per process. ``CMIS_MITSUBA_VARIANT=scalar`` (or ``llvm``) forces a choice;
+  warning (:mod:`harness.mitsuba_backend` probes, fixes and decides, once per process tree).
+  ``CMIS_MITSUBA_VARIANT=scalar`` (or ``llvm``) forces a choice;
 * as ``passes`` independent, seeded renders ``mi.render(scene, spp=spp/passes, seed=s_k)`` whose
   per-pass means give the variance of the final mean (see :func:`render_reference`);
 * to float32 EXR (``mi.Bitmap(...).write``; never the asynchronous writer, which deadlocks after an
@@ -40,6 +41,8 @@ import numpy as np
 
 from transport.errors import SceneError
 
+from .mitsuba_backend import backend
+
 __all__ = [
     "Reference",
     "render_reference",
@@ -62,9 +65,7 @@ MAX_SAMPLES_PER_RENDER = 1 << 24
 CACHE_VERSION = 1
 
 _VARIANTS = ("rgb", "spectral")
-_ENV_VARIANT = "CMIS_MITSUBA_VARIANT"
 _ENV_THREADS = "CMIS_THREADS"
-_llvm_ok: bool | None = None  # LLVM detection result, computed once per process
 
 
 @dataclass(frozen=True)
@@ -125,29 +126,6 @@ class Reference:
 # Variant selection
 # ------------------------------------------------------------------------------------------------
 
-def _llvm_available() -> bool:
-    """Whether Mitsuba's LLVM backend runs here (needs a system libLLVM >= 16). Detected once."""
-    global _llvm_ok
-    if _llvm_ok is None:
-        import mitsuba as mi
-        prev = mi.variant()
-        try:
-            mi.set_variant("llvm_ad_rgb")
-            import drjit as dr
-            x = dr.llvm.Float([1.0, 2.0]) * 2
-            dr.eval(x)
-            _llvm_ok = bool(np.allclose(np.array(x), [2.0, 4.0]))
-        except Exception:  # noqa: BLE001 - any failure means "no LLVM"
-            _llvm_ok = False
-        finally:
-            if prev is not None:
-                mi.set_variant(prev)
-        if not _llvm_ok:
-            warnings.warn("Mitsuba LLVM variants unavailable (no libLLVM >= 16): references use the "
-                          "scalar variants (about 3x slower)", RuntimeWarning, stacklevel=3)
-    return _llvm_ok
-
-
 def mitsuba_variant(variant: str = "rgb") -> str:
     """The Mitsuba variant that renders references of colour mode ``variant``.
 
@@ -158,22 +136,14 @@ def mitsuba_variant(variant: str = "rgb") -> str:
     Returns
     -------
     str
-        ``"llvm_ad_<variant>"`` when the LLVM backend works, else ``"scalar_<variant>"``.
-        The environment variable ``CMIS_MITSUBA_VARIANT`` set to ``scalar`` or ``llvm`` forces
-        the backend (``llvm`` raises ``RuntimeError`` when LLVM does not work).
+        ``"llvm_ad_<variant>"`` when a libLLVM >= 16 renders here (found, or installed when root, by
+        :func:`harness.mitsuba_backend.backend`), else ``"scalar_<variant>"``.
+        ``CMIS_MITSUBA_VARIANT`` set to ``scalar`` or ``llvm`` forces the backend (``llvm`` raises
+        ``RuntimeError`` when LLVM does not work).
     """
     if variant not in _VARIANTS:
         raise ValueError(f"unknown reference variant {variant!r}; valid: {list(_VARIANTS)}")
-    forced = os.environ.get(_ENV_VARIANT, "").strip().lower()
-    if forced not in ("", "auto", "scalar", "llvm"):
-        raise ValueError(f"{_ENV_VARIANT}={forced!r} is not valid; valid: 'scalar', 'llvm', 'auto'")
-    if forced == "scalar":
-        return f"scalar_{variant}"
-    if forced == "llvm":
-        if not _llvm_available():
-            raise RuntimeError(f"{_ENV_VARIANT}=llvm but Mitsuba's LLVM backend does not work here")
-        return f"llvm_ad_{variant}"
-    return f"llvm_ad_{variant}" if _llvm_available() else f"scalar_{variant}"
+    return backend().variant(variant)
 
 
 def _thread_count(threads: int | None) -> int:
