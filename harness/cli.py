@@ -10,7 +10,9 @@ Verbs::
     cmis-bench compile              compile (or load from numba's disk cache) every compiled kernel
 
 Errors in the user's request (unknown scene or method, a method that does not apply to a scene, a
-malformed manifest) print one line and exit with status 2.
+malformed manifest, a bad flag value, a scene that cannot be loaded, an unreachable scheduler, a
+store that cannot be written) print one line and exit with status 2, before any work starts; any
+other failure prints one line too (status 1). ``-v`` shows the traceback.
 """
 from __future__ import annotations
 
@@ -106,6 +108,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--results", type=Path, default=REPO / "results",
                    help="output directory (default: %(default)s)")
     p.add_argument("--no-figures", action="store_true", help="tables only")
+    p.add_argument("--allow-empty", action="store_true",
+                   help="write a report even from an empty or missing store (never over an "
+                        "existing report)")
     p = sub.add_parser("bench", help="Fig. 2 study + refs + sweep + report (make bench)")
     _add_common(p)
     p.add_argument("--results", type=Path, default=REPO / "results",
@@ -122,9 +127,56 @@ def _setup_logging(args) -> None:
                         datefmt="%H:%M:%S", stream=sys.stderr)
 
 
+def _check_run_flags(args) -> None:
+    """The flags the manifest does not see, checked before any work starts (ValueError)."""
+    if getattr(args, "root_seed", None) is not None and args.root_seed < 0:
+        raise ValueError(f"--root-seed must be a non-negative integer, got {args.root_seed}")
+    if getattr(args, "jobs", None) is not None and args.jobs < 0:
+        raise ValueError(f"--jobs must be >= 1 (or 0 for the default), got {args.jobs}")
+    limit = getattr(args, "time_limit", None)
+    if limit is not None and not (limit > 0 and limit != float("inf")):
+        raise ValueError(f"--time-limit must be a positive number of minutes, got {limit:g} "
+                         f"(leave it out for no limit)")
+    if getattr(args, "scheduler", None):
+        _check_scheduler(args.scheduler)
+
+
+SCHEDULER_CONNECT_S = 5.0  # fail fast on a scheduler that does not answer
+
+
+def _check_scheduler(address: str) -> None:
+    """A ``tcp://host:port`` scheduler address that accepts a connection, else ValueError."""
+    import socket
+    from urllib.parse import urlsplit
+    u = urlsplit(address if "://" in address else f"tcp://{address}")
+    try:
+        port = u.port
+    except ValueError:
+        port = None
+    if u.scheme not in ("tcp", "tls") or not u.hostname or port is None:
+        raise ValueError(f"--scheduler {address!r} is not an address of the form "
+                         f"tcp://HOST:PORT")
+    try:
+        socket.create_connection((u.hostname, port), timeout=SCHEDULER_CONNECT_S).close()
+    except OSError as e:
+        raise ValueError(f"--scheduler {address}: cannot connect "
+                         f"({e.strerror or type(e).__name__})") from None
+
+
+def _check_store_writable(root: Path) -> None:
+    """The store directory exists (or can be made) and takes a file, else ValueError."""
+    import tempfile
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=root).close()
+    except OSError as e:
+        raise ValueError(f"--store {root} cannot be written: {e.strerror or e}") from None
+
+
 def _plan(args, deps):
     from .manifest import load_manifests
     from .runner import plan_sweep
+    _check_run_flags(args)
     manifest = load_manifests(args.scenes_dir)
     overrides = {"resolution": args.resolution, "samples": args.samples, "seconds": args.seconds,
                  "reference_spp": args.reference_spp}
@@ -132,9 +184,16 @@ def _plan(args, deps):
         overrides["seconds"] = ()
     elif args.budget_kind == "seconds":
         overrides["samples"] = ()
-    return plan_sweep(manifest, args.profile, scenes=args.scene, methods=args.method,
+    plan = plan_sweep(manifest, args.profile, scenes=args.scene, methods=args.method,
                       applications=args.application, seeds=args.seeds, root_seed=args.root_seed,
                       overrides=overrides, deps=deps)
+    if plan.errors:  # a scene that cannot be loaded, a method that cannot be made
+        more = f" (and {len(plan.errors) - 1} more)" if len(plan.errors) > 1 else ""
+        raise ValueError(plan.errors[0].removesuffix("; skipped") + more)
+    if not plan.jobs:
+        why = f": {plan.warnings[0]}" if plan.warnings else ""
+        raise ValueError(f"profile {args.profile!r} gives no job to run{why}")
+    return plan
 
 
 def cmd_list(args, deps) -> int:
@@ -161,6 +220,7 @@ def cmd_refs(args, deps) -> int:
     from .runner import ensure_references
     from .store import ResultsStore
     plan = _plan(args, deps)
+    _check_store_writable(args.store)
     for w in plan.warnings:
         log.warning(w)
     metas = ensure_references(plan, ResultsStore(args.store), deps=deps)
@@ -177,6 +237,7 @@ def cmd_sweep(args, deps) -> int:
         _print_plan(plan, ResultsStore(args.store), args.jobs, deps,
                     calibrate_first=args.calibrate)
         return 0
+    _check_store_writable(args.store)
     deadline = None
     limit = args.time_limit
     if limit is None and args.command == "bench":
@@ -209,7 +270,7 @@ def _print_plan(plan, store, jobs, deps, *, calibrate_first: bool = False) -> No
     for run in plan.scene_runs:
         n = [j for j in plan.jobs if j.scene == run.entry.name]
         w, h = run.settings.resolution
-        ref = "cached" if (store.refs_dir / f"{run.ref_key}.npz").exists() else "to render"
+        ref = "cached" if store.reference_problem(run.ref_key) is None else "to render"
         print(f"  {run.entry.name:<26} {w}x{h}  methods: {', '.join(m.name for m in run.methods)}"
               f"  jobs: {len(n)}  reference {run.settings.reference_spp} spp ({ref})")
     cal = calibrate(plan, deps=deps) if calibrate_first else None
@@ -225,10 +286,29 @@ def _print_plan(plan, store, jobs, deps, *, calibrate_first: bool = False) -> No
         print(f"profile time limit: {plan.time_limit_minutes:g} min")
 
 
+def _check_report_input(args, store) -> None:
+    """Refuse to write a report from a missing or empty store (a mistyped --store would otherwise
+    overwrite results/ with an empty report), unless --allow-empty; and never replace an existing
+    report with an empty one. Damaged rows are named (they are left out of the report)."""
+    for path, why in store.damaged():
+        log.warning("results store row %s %s: left out of the report (a sweep reruns it)",
+                    path.name, why)
+    if store.rows():
+        return
+    what = "does not exist" if not store.root.is_dir() else "holds no valid row"
+    if not getattr(args, "allow_empty", False):
+        raise ValueError(f"results store {store.root} {what}; nothing to report (check --store, "
+                         f"or pass --allow-empty to write an empty report)")
+    if (args.results / "README.md").exists():
+        raise ValueError(f"results store {store.root} {what}; refusing to replace the report in "
+                         f"{args.results} with an empty one")
+
+
 def cmd_report(args, deps) -> int:
     from .report import write_reports
     from .store import ResultsStore
     store = ResultsStore(args.store)
+    _check_report_input(args, store)
     write_reports(store, args.results, profile=args.profile, figures=not args.no_figures)
     try:
         html = importlib.import_module("harness.html_report")
@@ -274,6 +354,8 @@ def cmd_compile(args, deps) -> int:
 def cmd_bench(args, deps) -> int:
     t0 = time.perf_counter()
     args._t0 = time.monotonic()
+    _plan(args, deps)  # every check (flags, manifests, scenes) before the Fig. 2 study
+    _check_store_writable(args.store)
     if not args.no_fig2:
         try:
             fig2 = importlib.import_module("harness.fig2")
@@ -305,12 +387,25 @@ def main(argv: list[str] | None = None) -> int:
         deps = _load_deps(args.deps)
         return COMMANDS[args.command](args, deps)
     except ValueError as e:  # a bad request: unknown scene/method, malformed manifest, ...
-        print(f"cmis-bench {args.command}: error: {e}", file=sys.stderr)
+        if args.verbose:
+            log.exception("traceback (-v)")
+        print(f"cmis-bench {args.command}: error: {_one_line(e)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("cmis-bench: interrupted; finished jobs are in the store, rerun to resume",
               file=sys.stderr)
         return 130
+    except Exception as e:  # noqa: BLE001 - one line; the traceback with -v
+        if args.verbose:
+            log.exception("traceback (-v)")
+        print(f"cmis-bench {args.command}: error: {type(e).__name__}: {_one_line(e)} "
+              f"(-v shows the traceback)", file=sys.stderr)
+        return 1
+
+
+def _one_line(e: BaseException) -> str:
+    lines = str(e).strip().splitlines()
+    return " ".join(x.strip() for x in lines[:3]) if lines else type(e).__name__
 
 
 if __name__ == "__main__":

@@ -191,7 +191,7 @@ def _scene_data(store: ResultsStore, g, *, scene_id: str, budgets: str, seed_ind
     ok = ok[ok["ref_key"] == ref_key]
     try:
         ref, _ = store.load_reference(ref_key)
-    except (OSError, KeyError) as e:
+    except (OSError, KeyError, ValueError) as e:  # missing or damaged (StoreDamageError)
         log.warning("scene %s: reference %s cannot be read (%s); no viewer", scene_id, ref_key, e)
         return None
     ref = np.asarray(ref, np.float32)

@@ -30,6 +30,7 @@ A malformed file raises ``ValueError`` naming the file, the entry and the key.
 """
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -191,16 +192,58 @@ def _check_keys(d: dict, valid: set, path: Path, entry: str) -> None:
                          f"valid: {sorted(valid)}")
 
 
-def _pos_int(v: Any, path: Path, entry: str, key: str) -> int:
+def check_pos_int(v: Any, label: str) -> int:
+    """``v`` as an int if it is a positive integer, else ``ValueError`` naming ``label``."""
     if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-        raise ValueError(f"{_where(path, entry, key)} must be a positive integer, got {v!r}")
+        raise ValueError(f"{label} must be a positive integer, got {v!r}")
     return int(v)
 
 
-def _pos_float(v: Any, path: Path, entry: str, key: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
-        raise ValueError(f"{_where(path, entry, key)} must be a positive number, got {v!r}")
+def check_pos_float(v: Any, label: str) -> float:
+    """``v`` as a float if it is a positive finite number, else ``ValueError`` naming ``label``."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0 and math.isfinite(v)):
+        raise ValueError(f"{label} must be a positive finite number, got {v!r}")
     return float(v)
+
+
+def check_resolution(res: Any, label: str) -> tuple[int, int]:
+    """``[width, height]`` of positive integers, else ``ValueError`` naming ``label``."""
+    if (not isinstance(res, (list, tuple)) or len(res) != 2
+            or any(isinstance(x, bool) or not isinstance(x, int) or x < 1 for x in res)):
+        raise ValueError(f"{label} must be [width, height] of positive integers, got "
+                         f"{list(res) if isinstance(res, tuple) else res!r}")
+    return int(res[0]), int(res[1])
+
+
+def check_reference_spp(spp: Any, passes: int, label: str) -> int:
+    """A reference's spp: a positive multiple of its independent passes (each renders spp/passes)."""
+    spp = check_pos_int(spp, label)
+    if spp % passes:
+        raise ValueError(f"{label} must be a multiple of the reference passes ({passes}), "
+                         f"got {spp}")
+    return spp
+
+
+def _pos_int(v: Any, path: Path, entry: str, key: str) -> int:
+    return check_pos_int(v, _where(path, entry, key))
+
+
+def _pos_float(v: Any, path: Path, entry: str, key: str) -> float:
+    return check_pos_float(v, _where(path, entry, key))
+
+
+def _known_mitsuba_integrator(name: str) -> bool:
+    """Whether Mitsuba ships an integrator plugin of that name (a compiled plugin library or one
+    of its Python integrators); True when Mitsuba's files cannot be located (no check)."""
+    import importlib.util
+    spec = importlib.util.find_spec("mitsuba")
+    if spec is None or not spec.submodule_search_locations:
+        return True
+    root = Path(list(spec.submodule_search_locations)[0])
+    if not (root / "plugins").is_dir():
+        return True
+    return ((root / "plugins" / f"{name}.so").is_file()
+            or (root / "python" / "ad" / "integrators" / f"{name}.py").is_file())
 
 
 def _table(v: Any, path: Path, entry: str, key: str) -> dict:
@@ -217,10 +260,10 @@ def _parse_profile(name: str, d: Any, defaults: dict, path: Path, entry: str) ->
         if req not in d:
             raise ValueError(f"{_where(path, where, req)} is missing")
     res = d["resolution"]
-    if (not isinstance(res, list) or len(res) != 2
-            or any(isinstance(x, bool) or not isinstance(x, int) or x < 1 for x in res)):
+    if not isinstance(res, list):
         raise ValueError(f"{_where(path, where, 'resolution')} must be [width, height] of positive "
                          f"integers, got {res!r}")
+    res = check_resolution(res, _where(path, where, "resolution"))
     samples = d.get("samples", [])
     seconds = d.get("seconds", [])
     for key, vals in (("samples", samples), ("seconds", seconds)):
@@ -236,8 +279,8 @@ def _parse_profile(name: str, d: Any, defaults: dict, path: Path, entry: str) ->
                          f"got {seeds}")
     passes = _pos_int(d.get("reference_passes", defaults.get("reference_passes", 8)),
                       path, where, "reference_passes")
-    return ProfileSettings(name=name, resolution=(int(res[0]), int(res[1])),
-                           reference_spp=_pos_int(d["reference_spp"], path, where, "reference_spp"),
+    ref_spp = check_reference_spp(d["reference_spp"], passes, _where(path, where, "reference_spp"))
+    return ProfileSettings(name=name, resolution=res, reference_spp=ref_spp,
                            reference_passes=passes, samples=samples, seconds=seconds, seeds=seeds)
 
 
@@ -282,6 +325,9 @@ def _parse_entry(name: str, d: Any, path: Path, scenes_dir: Path,
         integ = _table(ref["integrator"], path, entry, "reference.integrator")
         if "type" not in integ:
             raise ValueError(f"{_where(path, entry, 'reference.integrator.type')} is missing")
+        if not isinstance(integ["type"], str) or not _known_mitsuba_integrator(integ["type"]):
+            raise ValueError(f"{_where(path, entry, 'reference.integrator.type')} is "
+                             f"{integ['type']!r}: Mitsuba has no integrator of that name")
     params = _table(d.get("params", {}), path, entry, "params")
     for k in ("width", "height"):
         if k in params:
@@ -355,6 +401,11 @@ def load_manifests(scenes_dir: Path | str | None = None) -> Manifest:
         A malformed file; the message names the file, the entry and the key.
     """
     scenes_dir = Path(scenes_dir) if scenes_dir is not None else DEFAULT_SCENES_DIR
+    if not scenes_dir.is_dir():
+        raise ValueError(f"scenes directory {scenes_dir} "
+                         f"{'is not a directory' if scenes_dir.exists() else 'does not exist'}")
+    if not any(p.name != PROFILES_FILE for p in scenes_dir.glob("*.toml")):
+        raise ValueError(f"scenes directory {scenes_dir} holds no scene manifest (*.toml)")
     profile_defaults = _parse_profile_defaults(scenes_dir / PROFILES_FILE)
     scenes: dict[str, SceneEntry] = {}
     for path in sorted(scenes_dir.glob("*.toml")):
@@ -371,12 +422,26 @@ def load_manifests(scenes_dir: Path | str | None = None) -> Manifest:
     return Manifest(scenes=scenes, profile_defaults=profile_defaults, scenes_dir=scenes_dir)
 
 
+#: The command-line flag of each overridable profile field (for error messages).
+OVERRIDE_FLAGS = {"resolution": "--resolution", "samples": "--samples", "seconds": "--seconds",
+                  "reference_spp": "--reference-spp"}
+
+
 def override_profile(p: ProfileSettings, **overrides) -> ProfileSettings:
-    """A copy of ``p`` with the given fields replaced (None values are ignored); CLI overrides."""
+    """A copy of ``p`` with the given fields replaced (None values are ignored); CLI overrides.
+
+    Every value goes through the checks the manifest's own values pass; a bad one raises
+    ``ValueError`` naming its command-line flag, before any work starts.
+    """
     clean = {k: v for k, v in overrides.items() if v is not None}
+    flag = lambda k: OVERRIDE_FLAGS.get(k, k)  # noqa: E731
     for k in ("samples", "seconds"):
         if k in clean:
-            clean[k] = tuple(clean[k])
+            check = check_pos_int if k == "samples" else check_pos_float
+            clean[k] = tuple(check(v, flag(k)) for v in clean[k])
     if "resolution" in clean:
-        clean["resolution"] = tuple(int(x) for x in clean["resolution"])
-    return replace(p, **clean)
+        clean["resolution"] = check_resolution(tuple(clean["resolution"]), flag("resolution"))
+    out = replace(p, **clean)
+    if "reference_spp" in clean:
+        check_reference_spp(clean["reference_spp"], out.reference_passes, flag("reference_spp"))
+    return out

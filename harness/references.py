@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import logging
 import os
 import re
 import sys
@@ -53,6 +54,7 @@ __all__ = [
 
 #: Default cache folder (relative to the working directory, i.e. the repository root).
 DEFAULT_CACHE_DIR = Path("cache/refs")
+log = logging.getLogger("cmis_bench.references")
 
 #: Largest number of samples (pixels × spp) handed to one ``mi.render`` call. A pass with more
 #: samples is rendered in several chunks (the LLVM wavefront holds all of them in memory at once).
@@ -467,8 +469,9 @@ def render_reference(scene_path, *, spp: int, passes: int = 8, seed: int = 0, va
             ref = load_reference(exr)
             if ref.key == key:
                 return ref
-        except (OSError, ValueError, KeyError):
-            pass  # a damaged cache entry is re-rendered
+        except Exception as exc:  # noqa: BLE001 - truncated EXR, bad JSON, wrong checksum ...
+            log.warning("cached reference %s is damaged (%s: %s); rendering it again", exr,
+                        type(exc).__name__, _first_line(exc))
 
     with _MitsubaSession(scene_path, variant=variant, integrator=integrator, params=params,
                          threads=threads) as s:
@@ -578,8 +581,15 @@ def _write_exr(path: Path, arr: np.ndarray):
     os.replace(tmp, path)
 
 
+def _pixels_checksum(arr) -> str:
+    """SHA-256 of an image as the float32 pixels an EXR of it holds."""
+    return hashlib.sha256(np.ascontiguousarray(arr, dtype=np.float32).tobytes()).hexdigest()
+
+
 def _write_reference(exr: Path, image, variance, meta):
     exr.parent.mkdir(parents=True, exist_ok=True)
+    meta = {**meta, "image_sha256": _pixels_checksum(image),
+            "variance_sha256": _pixels_checksum(variance)}
     _write_exr(_var_path(exr), variance)
     tmp = _meta_path(exr).with_suffix(f".{os.getpid()}.tmp")
     tmp.write_text(json.dumps(meta, indent=1, default=str))
@@ -619,6 +629,10 @@ def load_reference(path) -> Reference:
     variance = read_exr(_var_path(path))
     if image.shape != variance.shape:
         raise ValueError(f"{path}: image {image.shape} and variance {variance.shape} differ in shape")
+    for name, arr in (("image", image), ("variance", variance)):
+        # Entries written before checksums existed have none: then only the EXR decoder checks.
+        if meta.get(f"{name}_sha256") not in (None, _pixels_checksum(arr)):
+            raise ValueError(f"{path}: the {name} fails its checksum (damaged)")
     return Reference(image=image, variance=variance, spp=int(meta["spp"]), passes=int(meta["passes"]),
                      variant=meta["variant"], mitsuba_variant=meta["mitsuba_variant"],
                      wall_time=float(meta["wall_time"]), path=path, seed=int(meta["seed"]),

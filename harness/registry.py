@@ -68,6 +68,26 @@ class MethodSpec:
         """Instantiate the method with its default options updated by ``overrides``."""
         return self.factory(**{**self.options, **overrides})
 
+    def accepted_options(self) -> set[str] | None:
+        """The factory options the method accepts (from its renderer class's ``__init__``
+        signatures), or None when the factory is an opaque function."""
+        cls = self.factory
+        if isinstance(cls, LazyFactory):
+            cls = getattr(importlib.import_module(cls.module), cls.cls)
+        if not isinstance(cls, type):
+            return None
+        from transport.progressive import accepted_options
+        return accepted_options(cls)
+
+    def check_options(self, options: dict, where: str = "") -> None:
+        """Raise ``ValueError`` naming any key of ``options`` the method does not accept (and the
+        valid ones), before any work starts."""
+        valid = self.accepted_options()
+        bad = sorted(set(options) - valid) if valid is not None else []
+        if bad:
+            raise ValueError(f"{where}{': ' if where else ''}method {self.name!r} has no option(s) "
+                             f"{bad}; valid: {sorted(valid)}")
+
     def check_applicable(self, scene_name: str, features) -> None:
         missing = set(self.requires) - set(features)
         if missing:

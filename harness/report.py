@@ -197,7 +197,7 @@ def _plot_grid(df, store: ResultsStore, path: Path, title: str) -> bool:
     ok = ok.sort_values("seed_index").groupby("method").head(1).sort_values("method")
     try:
         ref, _ = store.load_reference(ok["ref_key"].iloc[0])
-    except (OSError, KeyError):
+    except (OSError, KeyError, ValueError):  # missing or damaged (StoreDamageError)
         return False
     n = len(ok)
     fig, axes = plt.subplots(2, n + 1, figsize=(2.2 * (n + 1), 4.6), dpi=110, squeeze=False)

@@ -282,6 +282,8 @@ def plan_sweep(manifest: Manifest, profile: str, *, scenes: list[str] | None = N
         for spec in specs:
             used_methods.add(spec.name)
             opts = {**spec.options, **entry.method_options.get(spec.name, {})}
+            spec.check_options(entry.method_options.get(spec.name, {}),
+                               f"{entry.manifest}: [scene.{entry.name}] key 'method_options'")
             try:
                 renderer = spec.make(**entry.method_options.get(spec.name, {}))
                 version = str(getattr(renderer, "version", "1"))
@@ -324,10 +326,13 @@ def ensure_references(plan: Plan, store: ResultsStore, *, deps: Deps = Deps()) -
     for run in plan.scene_runs:
         if not run.methods:
             continue
-        path = store.refs_dir / f"{run.ref_key}.npz"
-        if path.exists():
+        problem = store.reference_problem(run.ref_key)
+        if problem is None:
             metas[run.ref_key] = {"cached": True}
             continue
+        if problem != "missing":
+            log.warning("stored reference of scene %r is damaged (%s); rendering it again",
+                        run.entry.name, problem)
         log.info("reference %s: %d spp at %dx%d", run.entry.name, run.settings.reference_spp,
                  *run.settings.resolution)
         t0 = time.perf_counter()
@@ -429,6 +434,25 @@ def score(ref: np.ndarray, img: np.ndarray) -> dict[str, float]:
             "mse": float(M.mse(ref, img))}
 
 
+#: Largest radiance magnitude a stored image or reference may hold: the store keeps float32
+#: images and per-pixel variances (squares), so beyond sqrt(float32 max) ~ 1.8e19 they overflow.
+RADIANCE_LIMIT = float(np.sqrt(np.finfo(np.float32).max))
+
+
+def out_of_range(ref: np.ndarray, img: np.ndarray, metrics: dict) -> str | None:
+    """Why a scored job cannot be trusted numerically (None if it can): image or reference
+    values beyond :data:`RADIANCE_LIMIT`, or a metric that overflowed to inf/NaN."""
+    for name, a in (("image", img), ("reference", ref)):
+        peak = float(np.max(np.abs(a))) if np.size(a) else 0.0
+        if not peak <= RADIANCE_LIMIT:
+            return (f"{name} values reach {peak:.3g}, beyond the float range the store keeps "
+                    f"({RADIANCE_LIMIT:.3g})")
+    bad = sorted(k for k, v in metrics.items() if not np.isfinite(v))
+    if bad:
+        return f"metric(s) {bad} overflowed"
+    return None
+
+
 def _finish_row(row: dict, image, store: ResultsStore, refs: dict) -> dict:
     """Score a worker's row against the reference and append it to the store."""
     row = dict(row)
@@ -441,6 +465,9 @@ def _finish_row(row: dict, image, store: ResultsStore, refs: dict) -> dict:
                 raise ValueError(f"image shape {image.shape} differs from the reference's "
                                  f"{ref.shape}")
             row["metrics"] = score(ref, image)
+            problem = out_of_range(ref, image, row["metrics"])
+            if problem:
+                row.update(status="failed", error=f"out of range: {problem}")
         except Exception as e:  # noqa: BLE001
             row.update(status="failed", error=f"scoring failed: {type(e).__name__}: {e}")
     store.write(row, image if row.get("status") == "ok" else None)
@@ -545,8 +572,10 @@ def _run_local(jobs: list[Job], workers: int, pin: bool, deps: Deps, on_done: Ca
     if not jobs:
         return
     if workers <= 1 and not pin:
-        for j in jobs:
+        for i, j in enumerate(jobs):
             if should_stop():
+                log.warning("time limit reached: %d job(s) not started; rerun to continue",
+                            len(jobs) - i)
                 return
             on_done(j, *run_job(j, deps))
         return
@@ -672,6 +701,10 @@ def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, sched
         The rows written by this call.
     """
     workers = jobs or plan.jobs_default or available_cores()
+    # ----- Damaged rows count as missing: move them aside, their jobs run again -----
+    for path, why in store.quarantine_damaged():
+        log.warning("results store row %s %s: moved to %s/, its job runs again", path.name, why,
+                    store.damaged_dir.name)
     # ----- Invalidate rows of the same identity with another key -----
     current = {j.identity: j.key for j in plan.jobs}
     stale = []
@@ -715,18 +748,18 @@ def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, sched
     if not todo:
         return []
     # A job without its reference cannot be scored: fail it without rendering.
-    missing_ref = {j.ref_key for j in todo if not (store.refs_dir / f"{j.ref_key}.npz").exists()}
+    written: list[dict] = []
+    missing_ref = {j.ref_key for j in todo if store.reference_problem(j.ref_key) is not None}
     if missing_ref:
-        n = 0
         for j in todo:
             if j.ref_key in missing_ref:
-                store.write(_failed_row(j, RuntimeError(f"the reference of scene {j.scene!r} is "
-                                                        f"not available (see the log)")))
-                n += 1
-        log.error("%d job(s) failed: their scene's reference is missing", n)
+                row = _failed_row(j, RuntimeError(f"the reference of scene {j.scene!r} is not "
+                                                  f"available (see the log)"))
+                store.write(row)
+                written.append(row)
+        log.error("%d job(s) failed: their scene's reference is missing", len(written))
         todo = [j for j in todo if j.ref_key not in missing_ref]
 
-    written: list[dict] = []
     refs_cache: dict = {}
     bar = None
     if progress:

@@ -39,6 +39,12 @@ class Camera:
     far_clip: float = 1e4
     medium: int = -1
 
+    def __post_init__(self):
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or v < 1:
+                raise ValueError(f"camera {name} must be a positive integer (pixels), got {v!r}")
+
     @property
     def origin(self) -> np.ndarray:
         return self.to_world[:3, 3].astype(np.float64)

@@ -9,7 +9,8 @@ Reusable pieces for every method that traces surface paths:
 * :func:`sample_bsdf_world` — BSDF sampling at a batch of surface points, returning world directions.
 * :func:`trace_paths` — the path loop from a batch of rays: emission with MIS, NEE on smooth BSDFs,
   BSDF sampling, Russian roulette exactly as Mitsuba (``depth >= rr_depth``,
-  ``q = min(max(β)·η², 0.95)``), ``max_depth`` semantics (1: emitters seen directly, 2: direct light).
+  ``q = min(max(β)·η², 0.95)``), ``max_depth`` semantics (1: emitters seen directly, 2: direct light),
+  and a hard bound of :data:`MAX_PATH_DEPTH` bounces even with roulette disabled.
   Paths can start mid-way (``depth0``, ``beta0``, previous-vertex MIS state) and can skip emission at
   their first hit, so path reuse can continue suffixes.
 * :func:`render_pt_pass` — one pass of plain path tracing over the image, split into pixel blocks
@@ -42,7 +43,22 @@ from .parallel import default_mode, run_blocks
 _FAR_MAX = 1e36  # transport.rays caps far distances at embreex's miss value / 10
 
 __all__ = ["camera_rays", "shade_nee", "sample_bsdf_world", "trace_paths", "render_pt_pass",
-           "PathStats", "eval_bsdf_world", "warm_up", "draw_seed"]
+           "PathStats", "eval_bsdf_world", "warm_up", "draw_seed", "MAX_PATH_DEPTH",
+           "path_depth_bound"]
+
+#: Hard bound on the bounces of one path, whatever ``max_depth`` (-1 = unbounded) and ``rr_depth``
+#: say. Mitsuba's loop is bounded too (its depth counter is a 32-bit integer); ours must stay below
+#: 2^20, where the per-lane random stream's depth index wraps (``transport.kernels_pt.lane_key``) and
+#: a path with Russian roulette disabled could cycle forever. With roulette on (``rr_depth`` 5), a
+#: path survives 2^16 bounces with probability below 0.95^65531, so normal renders never meet it.
+MAX_PATH_DEPTH = 1 << 16
+
+
+def path_depth_bound(max_depth: int) -> int:
+    """The bounce limit actually used for a scene's ``max_depth``: -1 (unbounded) and values above
+    :data:`MAX_PATH_DEPTH` become :data:`MAX_PATH_DEPTH`."""
+    return MAX_PATH_DEPTH if max_depth < 0 else min(int(max_depth), MAX_PATH_DEPTH)
+
 
 BLOCK_PIXELS = 16384  # paths per block: bounded memory, and two blocks in flight keep both cores busy
 
@@ -194,8 +210,7 @@ def trace_paths(scene, o, d_in, rng: np.random.Generator, *, beta0=None, depth0:
     max_depth = integ.max_depth if max_depth is None else max_depth
     rr_depth = integ.rr_depth if rr_depth is None else rr_depth
     hide_emitters = integ.hide_emitters if hide_emitters is None else hide_emitters
-    if max_depth < 0:
-        max_depth = np.iinfo(np.int32).max
+    max_depth = path_depth_bound(max_depth)
     seed = draw_seed(rng) if seed is None else np.uint64(seed)
     stats = stats if stats is not None else PathStats()
     n = len(o)
@@ -296,7 +311,7 @@ def _render_block(scene, start, count, n_pix, seed_seq):
         # Camera rays straight into the workspace: uniforms 0 and 1 of depth 0 (bounces use depths >= 1).
         ws = _workspace(count)
         k_camera_paths(scene.camera, start, count, n_pix, seed, ws, _FAR_MAX)
-        max_depth = integ.max_depth if integ.max_depth >= 0 else np.iinfo(np.int32).max
+        max_depth = path_depth_bound(integ.max_depth)
         _path_loop(scene, ws, count, L, seed, 0, max_depth, integ.rr_depth, integ.hide_emitters, False,
                    ws.far[:count], stats)
     stats.block_seconds = time.perf_counter() - t0

@@ -19,7 +19,7 @@ import numpy as np
 
 from .result import Budget, RenderResult
 
-__all__ = ["ProgressiveRenderer", "PassTimer", "pass_seed"]
+__all__ = ["ProgressiveRenderer", "PassTimer", "pass_seed", "accepted_options"]
 
 ProgressFn = Callable[[int, int], None]  # progress(samples_done, passes_done)
 
@@ -42,6 +42,21 @@ class PassTimer:
             yield
         finally:
             self.times[phase] += time.perf_counter() - t0
+
+
+def accepted_options(cls) -> set[str]:
+    """The keyword options a renderer class accepts: the named keyword parameters of every
+    ``__init__`` along its MRO (each passes the rest on with ``**options``)."""
+    import inspect
+    names: set[str] = set()
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        for p in inspect.signature(init).parameters.values():
+            if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD) and p.name != "self":
+                names.add(p.name)
+    return names
 
 
 class ProgressiveRenderer:
@@ -70,6 +85,9 @@ class ProgressiveRenderer:
     sample_unit: str = "spp"
 
     def __init__(self, *, samples_per_pass: int = 1, **options: Any):
+        if options:
+            raise ValueError(f"method {type(self).name!r} has no option(s) {sorted(options)}; "
+                             f"valid: {sorted(accepted_options(type(self)))}")
         if samples_per_pass < 1:
             raise ValueError(f'"samples_per_pass" must be >= 1, got {samples_per_pass}')
         self.samples_per_pass = int(samples_per_pass)

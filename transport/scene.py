@@ -207,8 +207,14 @@ def _np(x) -> np.ndarray:
 
 
 def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__
+    """The first line of Mitsuba's message; when it ends in ':' (a list follows, e.g. "Found
+    unused parameters:"), the listed items too, so the message names the problem."""
+    text = [t.strip() for t in str(exc).strip().splitlines() if t.strip()]
+    if not text:
+        return type(exc).__name__
+    if text[0].endswith(":") and len(text) > 1:
+        return " ".join(text[:6])
+    return text[0]
 
 
 def _hash_files(paths, params: dict) -> str:
@@ -244,7 +250,16 @@ def _emitter_radiance(mi, emitter, where: str) -> np.ndarray:
                                      f"only a constant radiance is supported (parameters: {keys})")
     si = mi.SurfaceInteraction3f()
     si.wi = mi.Vector3f(0, 0, 1)
-    return _np(emitter.eval(si))[:3]
+    return _check_finite(_np(emitter.eval(si))[:3], emitter, where, "radiance")
+
+
+def _check_finite(value: np.ndarray, emitter, where: str, what: str) -> np.ndarray:
+    """An emitter's radiance or intensity must be finite: NaN/Inf would only be zeroed per pixel
+    (a silently black image) or poison the reference."""
+    if not np.all(np.isfinite(value)):
+        name = emitter.id() or emitter.class_name()
+        raise SceneError(f"{where}: emitter {name!r} has a non-finite {what} {value.tolist()}")
+    return value
 
 
 def load_scene(path, *, params: dict | None = None) -> Scene:
@@ -324,6 +339,9 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
         raise UnsupportedPluginError(
             rfilter, where, 'only the box reconstruction filter is supported: add <rfilter type="box"/> to the film')
     size = [int(x) for x in film.size()]
+    for axis, n in zip(("width", "height"), size):
+        if n < 1:
+            raise SceneError(f"{where}: film {axis} must be >= 1 pixel, got {n}")
     if [int(x) for x in film.crop_size()] != size or any(int(x) for x in film.crop_offset()):
         raise UnsupportedPluginError("hdrfilm", where, "film cropping is not supported")
     sampler_nodes = nodes_by_type.get("Sampler", [])
@@ -440,7 +458,7 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
             it = mi.Interaction3f()
             it.p = mi.Point3f(*(pos + np.array([0.0, 0.0, 1.0])))
             ds, spec = me.sample_direction(it, mi.Point2f(0.5, 0.5))
-            intensity = _np(spec)[:3]   # = I / d² with d = 1 (no selection pdf inside the emitter)
+            intensity = _check_finite(_np(spec)[:3], me, where, "intensity")  # = I / d² at d = 1
             emitters.append(PointEmitter(position=pos, intensity=intensity, sampling_weight=sw))
         elif cls == "ConstantBackgroundEmitter":
             emitters.append(ConstantEmitter(radiance=_emitter_radiance(mi, me, where), sampling_weight=sw))
