@@ -21,6 +21,7 @@ import importlib
 import logging
 import sys
 import time
+import traceback
 from pathlib import Path
 
 log = logging.getLogger("cmis_bench")
@@ -81,6 +82,9 @@ def _add_common(p: argparse.ArgumentParser, *, selection: bool = True, run: bool
         p.add_argument("--time-limit", type=float, metavar="MIN",
                        help="start no new job after MIN minutes (bench: default the profile's "
                             "time_limit_minutes); a rerun does the rest")
+        p.add_argument("--job-timeout", type=float, metavar="S",
+                       help="fail an equal-sample job that cannot finish its budget within S "
+                            "seconds (checked after every pass; default: no limit)")
         p.add_argument("--dry-run", action="store_true",
                        help="print the plan (jobs, planned time) and run nothing")
         p.add_argument("--calibrate", action="store_true",
@@ -137,6 +141,9 @@ def _check_run_flags(args) -> None:
     if limit is not None and not (limit > 0 and limit != float("inf")):
         raise ValueError(f"--time-limit must be a positive number of minutes, got {limit:g} "
                          f"(leave it out for no limit)")
+    timeout = getattr(args, "job_timeout", None)
+    if timeout is not None and not (timeout > 0 and timeout != float("inf")):
+        raise ValueError(f"--job-timeout must be a positive number of seconds, got {timeout:g}")
     if getattr(args, "scheduler", None):
         _check_scheduler(args.scheduler)
 
@@ -248,7 +255,7 @@ def cmd_sweep(args, deps) -> int:
         deadline = t0 + 60 * limit - (REPORT_RESERVE_S if args.command == "bench" else 0)
     rows = run_sweep(plan, ResultsStore(args.store), jobs=args.jobs, scheduler=args.scheduler,
                      deps=deps, retry_failed=not args.keep_failed, progress=not args.no_progress,
-                     deadline=deadline)
+                     deadline=deadline, job_time_limit=args.job_timeout)
     failed = sum(r["status"] != "ok" for r in rows)
     if failed:
         log.warning("%d job(s) failed; their rows record the error (see results/README.md after "
@@ -388,7 +395,7 @@ def main(argv: list[str] | None = None) -> int:
         return COMMANDS[args.command](args, deps)
     except ValueError as e:  # a bad request: unknown scene/method, malformed manifest, ...
         if args.verbose:
-            log.exception("traceback (-v)")
+            traceback.print_exc(file=sys.stderr)
         print(f"cmis-bench {args.command}: error: {_one_line(e)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
@@ -397,7 +404,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except Exception as e:  # noqa: BLE001 - one line; the traceback with -v
         if args.verbose:
-            log.exception("traceback (-v)")
+            traceback.print_exc(file=sys.stderr)
         print(f"cmis-bench {args.command}: error: {type(e).__name__}: {_one_line(e)} "
               f"(-v shows the traceback)", file=sys.stderr)
         return 1

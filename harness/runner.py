@@ -384,11 +384,13 @@ def one_pass_budget(renderer):
     return Budget(samples=max(1, int(getattr(renderer, "samples_per_pass", 1))))
 
 
-def run_job(job: Job, deps: Deps = Deps()) -> tuple[dict, np.ndarray | None]:
+def run_job(job: Job, deps: Deps = Deps(),
+            time_limit: float | None = None) -> tuple[dict, np.ndarray | None]:
     """Render one job and return ``(row, image)``; an exception becomes a failed row.
 
     The row holds the render's facts (samples, passes, wall time, phase times, counters); the
-    caller adds the metrics against the reference.
+    caller adds the metrics against the reference. ``time_limit`` (seconds) fails an
+    equal-sample job that cannot finish its budget in that time (checked after every pass).
     """
     from transport.result import Budget
     row: dict[str, Any] = {**asdict(job), "started_at": time.time(), "host": socket.gethostname(),
@@ -400,6 +402,7 @@ def run_job(job: Job, deps: Deps = Deps()) -> tuple[dict, np.ndarray | None]:
         renderer = spec.make(**job.method_options)
         if job.budget_kind == "seconds":
             _warm_up(renderer, scene, job)
+        renderer.time_limit = time_limit
         result = renderer.render(scene, Budget.parse(job.budget_kind, job.budget_value),
                                  seed=job.seed)
         row.update(status="ok", error=None, samples=int(result.samples),
@@ -567,7 +570,8 @@ def _init_worker(core_queue, pin: bool) -> None:
 
 
 def _run_local(jobs: list[Job], workers: int, pin: bool, deps: Deps, on_done: Callable,
-               should_stop: Callable[[], bool] = lambda: False) -> None:
+               should_stop: Callable[[], bool] = lambda: False,
+               time_limit: float | None = None) -> None:
     """Run jobs on a local process pool (in this process when ``workers <= 1``), in order."""
     if not jobs:
         return
@@ -577,7 +581,7 @@ def _run_local(jobs: list[Job], workers: int, pin: bool, deps: Deps, on_done: Ca
                 log.warning("time limit reached: %d job(s) not started; rerun to continue",
                             len(jobs) - i)
                 return
-            on_done(j, *run_job(j, deps))
+            on_done(j, *run_job(j, deps, time_limit))
         return
     import multiprocessing as mp
     from concurrent.futures import CancelledError
@@ -594,7 +598,7 @@ def _run_local(jobs: list[Job], workers: int, pin: bool, deps: Deps, on_done: Ca
         stopped = False
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
                                  initargs=(core_queue, pin)) as ex:
-            futs = {ex.submit(run_job, j, deps): j for j in pending}
+            futs = {ex.submit(run_job, j, deps, time_limit): j for j in pending}
             try:
                 for f in as_completed(futs):
                     if not stopped and should_stop():
@@ -634,7 +638,8 @@ def _failed_row(job: Job, e: BaseException) -> dict:
 
 # ----- Dask -----
 def _run_dask(jobs: list[Job], scheduler, deps: Deps, on_done: Callable,
-              should_stop: Callable[[], bool] = lambda: False) -> None:
+              should_stop: Callable[[], bool] = lambda: False,
+              time_limit: float | None = None) -> None:
     """Run jobs on a dask.distributed cluster: ``scheduler`` is an address or a ``Client``.
 
     Jobs are submitted with decreasing priority, so the cluster starts them in the given order.
@@ -645,7 +650,7 @@ def _run_dask(jobs: list[Job], scheduler, deps: Deps, on_done: Callable,
     own = not isinstance(scheduler, Client)
     client = Client(scheduler) if own else scheduler
     try:
-        futs = [client.submit(run_job, j, deps=deps, pure=False, key=f"cmis-{j.key}",
+        futs = [client.submit(run_job, j, deps=deps, time_limit=time_limit, pure=False, key=f"cmis-{j.key}",
                               priority=len(jobs) - i) for i, j in enumerate(jobs)]
         by_key = {f.key: j for f, j in zip(futs, jobs)}
         stopped = False
@@ -675,7 +680,8 @@ def _run_dask(jobs: list[Job], scheduler, deps: Deps, on_done: Callable,
 # ----- The sweep -----
 def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, scheduler=None,
               deps: Deps = Deps(), retry_failed: bool = True, progress: bool = True,
-              references: bool = True, deadline: float | None = None) -> list[dict]:
+              references: bool = True, deadline: float | None = None,
+              job_time_limit: float | None = None) -> list[dict]:
     """Run every job of ``plan`` that is not already in ``store``.
 
     Parameters
@@ -694,6 +700,9 @@ def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, sched
     deadline : float, optional
         A ``time.monotonic()`` instant after which no new job starts (running jobs finish and are
         stored; a rerun does the rest).
+    job_time_limit : float, optional
+        Seconds an equal-sample job may take; one that cannot finish its budget in that time
+        fails, saying how far it got (``transport.progressive.RenderTimeout``).
 
     Returns
     -------
@@ -789,17 +798,18 @@ def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, sched
 
     try:
         if scheduler is not None:
-            _run_dask(todo, scheduler, deps, on_done, should_stop)
+            _run_dask(todo, scheduler, deps, on_done, should_stop, job_time_limit)
         else:
             cores = available_cores()
             if workers <= cores:
                 # One worker per core, each pinned: fair for equal-time and equal-sample jobs.
-                _run_local(todo, workers, workers > 1, deps, on_done, should_stop)
+                _run_local(todo, workers, workers > 1, deps, on_done, should_stop,
+                           job_time_limit)
             else:
                 # More workers than cores: equal-sample jobs on all of them, then equal-time
                 # jobs at one (pinned) worker per core.
                 _run_local([j for j in todo if j.budget_kind == "samples"], workers, False, deps,
-                           on_done, should_stop)
+                           on_done, should_stop, job_time_limit)
                 _run_local([j for j in todo if j.budget_kind == "seconds"], cores, cores > 1,
                            deps, on_done, should_stop)
     finally:

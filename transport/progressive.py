@@ -19,7 +19,7 @@ import numpy as np
 
 from .result import Budget, RenderResult
 
-__all__ = ["ProgressiveRenderer", "PassTimer", "pass_seed", "accepted_options"]
+__all__ = ["ProgressiveRenderer", "PassTimer", "pass_seed", "accepted_options", "RenderTimeout"]
 
 ProgressFn = Callable[[int, int], None]  # progress(samples_done, passes_done)
 
@@ -42,6 +42,10 @@ class PassTimer:
             yield
         finally:
             self.times[phase] += time.perf_counter() - t0
+
+
+class RenderTimeout(RuntimeError):
+    """An equal-sample render ran past its renderer's ``time_limit`` before finishing its budget."""
 
 
 def accepted_options(cls) -> set[str]:
@@ -83,6 +87,10 @@ class ProgressiveRenderer:
     biased: bool = False
     version: str = "1"
     sample_unit: str = "spp"
+    #: Seconds an equal-sample render may take (None: no limit); checked after every pass, so a
+    #: render that cannot finish its budget in that time stops with :class:`RenderTimeout`
+    #: saying how far it got. Set on an instance (the harness's ``--job-timeout``).
+    time_limit: float | None = None
 
     def __init__(self, *, samples_per_pass: int = 1, **options: Any):
         if options:
@@ -107,6 +115,14 @@ class ProgressiveRenderer:
         with ``with timer("trace"): ...``.
         """
         raise NotImplementedError(f"{type(self).__name__} must implement render_pass()")
+
+    def _check_time_limit(self, budget: Budget, done: int, elapsed: float) -> None:
+        limit = self.time_limit
+        if limit is not None and budget.samples is not None and done < budget.samples \
+                and elapsed > limit:
+            raise RenderTimeout(f"method {self.name!r} did not finish its budget of "
+                                f"{budget.samples} {self.sample_unit} within the time limit of "
+                                f"{limit:g} s: {done} done after {elapsed:.1f} s")
 
     # ----- The pipeline -----
     def render(self, scene, budget: Budget, seed: int = 0,
@@ -152,6 +168,7 @@ class ProgressiveRenderer:
             passes += 1
             if progress is not None:
                 progress(done, passes)
+            self._check_time_limit(budget, done, time.perf_counter() - t_start)
         wall = time.perf_counter() - t_start
 
         variance = None
