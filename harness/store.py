@@ -225,7 +225,7 @@ class ResultsStore:
     def _load_row(self, path: Path) -> tuple[dict | None, str | None]:
         """``(row, None)`` for a sound row, ``(None, reason)`` for a damaged one.
 
-        A row of another format version is not damage but another harness: ``ValueError``.
+        An intact row of another format version is not damage but another harness: ``ValueError``.
         """
         try:
             row = json.loads(path.read_text())
@@ -233,12 +233,14 @@ class ResultsStore:
             return None, f"cannot be read: {e}"
         if not isinstance(row, dict):
             return None, "is not a JSON object"
-        if row.get("api_version") != API_VERSION:
+        sound = "checksum" in row and row["checksum"] == _row_checksum(row)
+        if row.get("api_version") != API_VERSION and (sound or "checksum" not in row):
+            # Intact, but written by another harness version (older ones had no checksum).
             raise ValueError(f"results store row {str(path)!r} has api_version "
                              f"{row.get('api_version')!r}; this harness reads {API_VERSION}")
         if "checksum" not in row:
             return None, "has no checksum"
-        if row["checksum"] != _row_checksum(row):
+        if not sound:
             return None, "fails its checksum (edited or damaged)"
         if row.get("key") != path.stem:
             return None, f"has key {row.get('key')!r}, not its file name's"

@@ -214,6 +214,16 @@ def test_nan_radiance_is_rejected_at_load(tmp_path):
         load_scene(p, params={"width": 4, "height": 4})
 
 
+@pytest.mark.parametrize("transform", ['<translate x="nan"/>', '<scale value="inf"/>'])
+def test_non_finite_vertices_from_a_transform_are_rejected(tmp_path, transform):
+    from transport.scene import load_scene
+    old = '<shape type="cube" id="small-box">\n        <transform name="to_world">\n'
+    p = _edited_cbox(tmp_path, old, old + "            " + transform + "\n")
+    with pytest.raises(SceneError, match=r"shape 'small-box' has \d+ non-finite vertex "
+                                         r"coordinates \(check its transform\)"):
+        load_scene(p, params={"width": 4, "height": 4})
+
+
 def test_undeclared_param_message_names_the_parameter():
     from transport.scene import load_scene
     with pytest.raises(SceneError, match=r"Found unused parameters:.*no_such_param"):
@@ -335,6 +345,10 @@ def _damage(st: ResultsStore, how: str, key: str):
         r["metrics"]["smape"] = "NaN-garbage"
         r["budget_value"] = "two"
         row_p.write_text(json.dumps(r))
+    elif how == "api_version_99":
+        r = json.loads(row_p.read_text())
+        r["api_version"] = 99
+        row_p.write_text(json.dumps(r))
     elif how == "wrong_checksum":
         r = json.loads(row_p.read_text())
         r["checksum"] = "0" * 64
@@ -354,7 +368,7 @@ def _damage(st: ResultsStore, how: str, key: str):
         raise AssertionError(how)
 
 
-DAMAGE = ["missing_keys", "garbage_metrics", "wrong_checksum", "broken_json", "empty_row",
+DAMAGE = ["missing_keys", "garbage_metrics", "api_version_99", "wrong_checksum", "broken_json", "empty_row",
           "truncated_image", "missing_image", "truncated_ref"]
 
 

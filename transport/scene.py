@@ -401,6 +401,9 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
             raise UnsupportedPluginError(cls, where, f"shape {sid!r}: only triangle meshes (rectangle, cube, obj, ply) "
                                                      "are supported")
         V = _np(mshape.vertex_positions_buffer()).reshape(-1, 3)
+        if not np.isfinite(V).all():  # e.g. a NaN/Inf transform: the shape would silently vanish
+            raise SceneError(f"{where}: shape {sid!r} has {int((~np.isfinite(V)).sum())} non-finite "
+                             f"vertex coordinates (check its transform)")
         F = np.array(mshape.faces_buffer(), dtype=np.int64).reshape(-1, 3)
         N = _np(mshape.vertex_normals_buffer()).reshape(-1, 3) if mshape.has_vertex_normals() else None
         UV = _np(mshape.vertex_texcoords_buffer()).reshape(-1, 2) if mshape.has_vertex_texcoords() else None
