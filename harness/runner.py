@@ -341,6 +341,10 @@ def ensure_references(plan: Plan, store: ResultsStore, *, deps: Deps = Deps()) -
         except Exception as e:  # noqa: BLE001 - a failed reference fails its jobs, not the sweep
             log.error("reference of scene %r failed: %s: %s", run.entry.name, type(e).__name__, e)
             continue
+        if not np.any(np.asarray(image)):
+            log.warning("reference of scene %r is black everywhere: every method scores SMAPE 0 "
+                        "on it (no emitter, or everything beyond the camera's clip range?)",
+                        run.entry.name)
         meta = {**meta, "scene": run.entry.name, "scene_hash": run.scene_hash,
                 "seconds": time.perf_counter() - t0}
         store.put_reference(run.ref_key, image, variance, **meta)

@@ -224,6 +224,21 @@ def test_non_finite_vertices_from_a_transform_are_rejected(tmp_path, transform):
         load_scene(p, params={"width": 4, "height": 4})
 
 
+def test_zero_area_light_message_says_zero_area(tmp_path):
+    from transport.scene import load_scene
+    p = _edited_cbox(tmp_path, 'value="0.23 0 0 0 0 0 -1 0.99', 'value="0 0 0 0 0 0 -1 0.99')
+    with pytest.raises(SceneError, match=r"no probability mass found.*zero area"):
+        load_scene(p, params={"width": 4, "height": 4})
+
+
+def test_black_reference_is_flagged(world, caplog):
+    sd = D.write_world(world, methods=["dummy"], samples=(2,))
+    (sd / "pt" / "a.json").write_text(json.dumps({"value": 0.0}))
+    plan = plan_sweep(load_manifests(sd), "quick", scenes=["a"], deps=D.DEPS)
+    run_sweep(plan, ResultsStore(world / "store"), jobs=1, deps=D.DEPS, progress=False)
+    assert "reference of scene 'a' is black everywhere" in caplog.text
+
+
 def test_undeclared_param_message_names_the_parameter():
     from transport.scene import load_scene
     with pytest.raises(SceneError, match=r"Found unused parameters:.*no_such_param"):

@@ -217,6 +217,14 @@ def _first_line(exc: BaseException) -> str:
     return text[0]
 
 
+def _hint(exc: BaseException) -> str:
+    """What a cryptic Mitsuba message means, where we know it."""
+    if "no probability mass found" in str(exc):
+        return (" (a shape's surface has zero area, e.g. degenerate triangles, a 0 scale or a scene "
+                "so small that the area underflows; Mitsuba cannot sample it)")
+    return ""
+
+
 def _hash_files(paths, params: dict) -> str:
     h = hashlib.sha256()
     for p in sorted({str(Path(p).resolve()) for p in paths}):
@@ -292,7 +300,7 @@ def load_scene(path, *, params: dict | None = None) -> Scene:
             state = mi.parser.parse_file(mi.parser.ParserConfig("scalar_rgb"), str(path), **kwargs)
             mscene = mi.load_file(str(path), optimize=False, **kwargs)
         except Exception as exc:
-            raise SceneError(f"cannot load scene {path}: {_first_line(exc)}") from None
+            raise SceneError(f"cannot load scene {path}: {_first_line(exc)}{_hint(exc)}") from None
         return _convert(mi, mscene, state, path, params)
 
 
