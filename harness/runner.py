@@ -682,6 +682,29 @@ def _run_dask(jobs: list[Job], scheduler, deps: Deps, on_done: Callable,
 
 
 # ----- The sweep -----
+def _quarantine_damaged(store: ResultsStore) -> None:
+    """Damaged rows count as missing: move them aside (their jobs run again) and say so."""
+    for path, why in store.quarantine_damaged():
+        log.warning("results store row %s %s: moved to %s/, its job runs again", path.name, why,
+                    store.damaged_dir.name)
+
+
+def _fail_jobs_without_reference(todo: list[Job], store: ResultsStore):
+    """A job without its (sound) reference cannot be scored: store it as failed without
+    rendering. Returns ``(jobs still to run, rows written)``."""
+    missing = {j.ref_key for j in todo if store.reference_problem(j.ref_key) is not None}
+    written = []
+    for j in todo:
+        if j.ref_key in missing:
+            row = _failed_row(j, RuntimeError(f"the reference of scene {j.scene!r} is not "
+                                              f"available (see the log)"))
+            store.write(row)
+            written.append(row)
+    if written:
+        log.error("%d job(s) failed: their scene's reference is missing", len(written))
+    return [j for j in todo if j.ref_key not in missing], written
+
+
 def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, scheduler=None,
               deps: Deps = Deps(), retry_failed: bool = True, progress: bool = True,
               references: bool = True, deadline: float | None = None,
@@ -714,10 +737,7 @@ def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, sched
         The rows written by this call.
     """
     workers = jobs or plan.jobs_default or available_cores()
-    # ----- Damaged rows count as missing: move them aside, their jobs run again -----
-    for path, why in store.quarantine_damaged():
-        log.warning("results store row %s %s: moved to %s/, its job runs again", path.name, why,
-                    store.damaged_dir.name)
+    _quarantine_damaged(store)
     # ----- Invalidate rows of the same identity with another key -----
     current = {j.identity: j.key for j in plan.jobs}
     stale = []
@@ -761,18 +781,7 @@ def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, sched
     if not todo:
         return []
     # A job without its reference cannot be scored: fail it without rendering.
-    written: list[dict] = []
-    missing_ref = {j.ref_key for j in todo if store.reference_problem(j.ref_key) is not None}
-    if missing_ref:
-        for j in todo:
-            if j.ref_key in missing_ref:
-                row = _failed_row(j, RuntimeError(f"the reference of scene {j.scene!r} is not "
-                                                  f"available (see the log)"))
-                store.write(row)
-                written.append(row)
-        log.error("%d job(s) failed: their scene's reference is missing", len(written))
-        todo = [j for j in todo if j.ref_key not in missing_ref]
-
+    todo, written = _fail_jobs_without_reference(todo, store)
     refs_cache: dict = {}
     bar = None
     if progress:
