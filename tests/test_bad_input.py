@@ -317,6 +317,28 @@ def test_render_that_cannot_finish_in_its_time_limit_says_so(world):
     assert rows and all("RenderTimeout" in r["error"] for r in rows)
 
 
+def test_damaged_reference_exr_in_the_cache_is_rendered_again(tmp_path, caplog):
+    """The Mitsuba reference cache (EXR + JSON): a truncated EXR, or pixels that no longer match
+    the checksum in the JSON, read as missing and are rendered again."""
+    from harness.references import render_reference
+    kw = dict(spp=8, passes=2, params={"width": 4, "height": 4}, cache_dir=tmp_path / "refs")
+    first = render_reference(CBOX, **kw)
+    assert not first.cache_hit and render_reference(CBOX, **kw).cache_hit
+    meta_p = first.path.with_name(first.path.name[:-len(".exr")] + ".json")
+    assert "image_sha256" in json.loads(meta_p.read_text())
+    _truncate(first.path)
+    again = render_reference(CBOX, **kw)
+    assert not again.cache_hit and "is damaged" in caplog.text
+    np.testing.assert_array_equal(again.image, first.image)  # same seed, same reference
+    meta = json.loads(meta_p.read_text())
+    meta["image_sha256"] = "0" * 64
+    meta_p.write_text(json.dumps(meta))
+    caplog.clear()
+    third = render_reference(CBOX, **kw)
+    assert not third.cache_hit and "fails its checksum" in caplog.text
+    assert render_reference(CBOX, **kw).cache_hit
+
+
 # ----- Report -----
 def test_report_refuses_a_missing_or_empty_store(world, capsys):
     sd = D.write_world(world)
