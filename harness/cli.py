@@ -71,8 +71,8 @@ def _add_common(p: argparse.ArgumentParser, *, selection: bool = True, run: bool
                        help="only equal-sample ('samples') or only equal-time ('seconds') budgets")
     if run:
         p.add_argument("--jobs", "-j", type=int,
-                       help="local worker processes (default: profiles.toml, else the core "
-                            "count); equal-time jobs use at most one per core")
+                       help="local worker processes (default, or 0: profiles.toml, else the "
+                            "core count); equal-time jobs use at most one per core")
         p.add_argument("--scheduler", metavar="ADDRESS",
                        help="run on a Dask distributed scheduler (e.g. tcp://host:8786) instead "
                             "of the local pool")
