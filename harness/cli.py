@@ -300,9 +300,11 @@ def _check_report_input(args, store) -> None:
     for path, why in store.damaged():
         log.warning("results store row %s %s: left out of the report (a sweep reruns it)",
                     path.name, why)
-    if store.rows():
+    rows = store.rows()
+    if any(r.get("profile") == args.profile for r in rows):
         return
-    what = "does not exist" if not store.root.is_dir() else "holds no valid row"
+    what = ("does not exist" if not store.root.is_dir()
+            else f"holds no valid row of profile {args.profile!r}")
     if not getattr(args, "allow_empty", False):
         raise ValueError(f"results store {store.root} {what}; nothing to report (check --store, "
                          f"or pass --allow-empty to write an empty report)")

@@ -349,6 +349,11 @@ def test_report_refuses_a_missing_or_empty_store(world, capsys):
     (world / "empty").mkdir()
     rc, err = _cli(capsys, ["report", "--results", str(out)], sd, world / "empty")
     _one_line_error(rc, err, "holds no valid row")
+    _good_store(world)  # rows of profile 'quick' only
+    rc, err = _cli(capsys, ["report", "--profile", "paper", "--results", str(out)], sd,
+                   world / "store")
+    _one_line_error(rc, err, "holds no valid row of profile 'paper'")
+    assert not out.exists()
     # Told otherwise, an empty report is written, but never over an existing report.
     rc, _ = _cli(capsys, ["report", "--allow-empty", "--no-figures", "--results", str(out)], sd,
                  world / "empty")
