@@ -282,6 +282,8 @@ def plan_sweep(manifest: Manifest, profile: str, *, scenes: list[str] | None = N
         for spec in specs:
             used_methods.add(spec.name)
             opts = {**spec.options, **entry.method_options.get(spec.name, {})}
+            spec.check_options(entry.method_options.get(spec.name, {}),
+                               f"{entry.manifest}: [scene.{entry.name}] key 'method_options'")
             try:
                 renderer = spec.make(**entry.method_options.get(spec.name, {}))
                 version = str(getattr(renderer, "version", "1"))
@@ -324,10 +326,13 @@ def ensure_references(plan: Plan, store: ResultsStore, *, deps: Deps = Deps()) -
     for run in plan.scene_runs:
         if not run.methods:
             continue
-        path = store.refs_dir / f"{run.ref_key}.npz"
-        if path.exists():
+        problem = store.reference_problem(run.ref_key)
+        if problem is None:
             metas[run.ref_key] = {"cached": True}
             continue
+        if problem != "missing":
+            log.warning("stored reference of scene %r is damaged (%s); rendering it again",
+                        run.entry.name, problem)
         log.info("reference %s: %d spp at %dx%d", run.entry.name, run.settings.reference_spp,
                  *run.settings.resolution)
         t0 = time.perf_counter()
@@ -336,6 +341,10 @@ def ensure_references(plan: Plan, store: ResultsStore, *, deps: Deps = Deps()) -
         except Exception as e:  # noqa: BLE001 - a failed reference fails its jobs, not the sweep
             log.error("reference of scene %r failed: %s: %s", run.entry.name, type(e).__name__, e)
             continue
+        if not np.any(np.asarray(image)):
+            log.warning("reference of scene %r is black everywhere: every method scores SMAPE 0 "
+                        "on it (no emitter, or everything beyond the camera's clip range?)",
+                        run.entry.name)
         meta = {**meta, "scene": run.entry.name, "scene_hash": run.scene_hash,
                 "seconds": time.perf_counter() - t0}
         store.put_reference(run.ref_key, image, variance, **meta)
@@ -379,11 +388,13 @@ def one_pass_budget(renderer):
     return Budget(samples=max(1, int(getattr(renderer, "samples_per_pass", 1))))
 
 
-def run_job(job: Job, deps: Deps = Deps()) -> tuple[dict, np.ndarray | None]:
+def run_job(job: Job, deps: Deps = Deps(),
+            time_limit: float | None = None) -> tuple[dict, np.ndarray | None]:
     """Render one job and return ``(row, image)``; an exception becomes a failed row.
 
     The row holds the render's facts (samples, passes, wall time, phase times, counters); the
-    caller adds the metrics against the reference.
+    caller adds the metrics against the reference. ``time_limit`` (seconds) fails an
+    equal-sample job that cannot finish its budget in that time (checked after every pass).
     """
     from transport.result import Budget
     row: dict[str, Any] = {**asdict(job), "started_at": time.time(), "host": socket.gethostname(),
@@ -395,6 +406,7 @@ def run_job(job: Job, deps: Deps = Deps()) -> tuple[dict, np.ndarray | None]:
         renderer = spec.make(**job.method_options)
         if job.budget_kind == "seconds":
             _warm_up(renderer, scene, job)
+        renderer.time_limit = time_limit
         result = renderer.render(scene, Budget.parse(job.budget_kind, job.budget_value),
                                  seed=job.seed)
         row.update(status="ok", error=None, samples=int(result.samples),
@@ -429,6 +441,25 @@ def score(ref: np.ndarray, img: np.ndarray) -> dict[str, float]:
             "mse": float(M.mse(ref, img))}
 
 
+#: Largest radiance magnitude a stored image or reference may hold: the store keeps float32
+#: images and per-pixel variances (squares), so beyond sqrt(float32 max) ~ 1.8e19 they overflow.
+RADIANCE_LIMIT = float(np.sqrt(np.finfo(np.float32).max))
+
+
+def out_of_range(ref: np.ndarray, img: np.ndarray, metrics: dict) -> str | None:
+    """Why a scored job cannot be trusted numerically (None if it can): image or reference
+    values beyond :data:`RADIANCE_LIMIT`, or a metric that overflowed to inf/NaN."""
+    for name, a in (("image", img), ("reference", ref)):
+        peak = float(np.max(np.abs(a))) if np.size(a) else 0.0
+        if not peak <= RADIANCE_LIMIT:
+            return (f"{name} values reach {peak:.3g}, beyond the float range the store keeps "
+                    f"({RADIANCE_LIMIT:.3g})")
+    bad = sorted(k for k, v in metrics.items() if not np.isfinite(v))
+    if bad:
+        return f"metric(s) {bad} overflowed"
+    return None
+
+
 def _finish_row(row: dict, image, store: ResultsStore, refs: dict) -> dict:
     """Score a worker's row against the reference and append it to the store."""
     row = dict(row)
@@ -441,6 +472,9 @@ def _finish_row(row: dict, image, store: ResultsStore, refs: dict) -> dict:
                 raise ValueError(f"image shape {image.shape} differs from the reference's "
                                  f"{ref.shape}")
             row["metrics"] = score(ref, image)
+            problem = out_of_range(ref, image, row["metrics"])
+            if problem:
+                row.update(status="failed", error=f"out of range: {problem}")
         except Exception as e:  # noqa: BLE001
             row.update(status="failed", error=f"scoring failed: {type(e).__name__}: {e}")
     store.write(row, image if row.get("status") == "ok" else None)
@@ -540,15 +574,18 @@ def _init_worker(core_queue, pin: bool) -> None:
 
 
 def _run_local(jobs: list[Job], workers: int, pin: bool, deps: Deps, on_done: Callable,
-               should_stop: Callable[[], bool] = lambda: False) -> None:
+               should_stop: Callable[[], bool] = lambda: False,
+               time_limit: float | None = None) -> None:
     """Run jobs on a local process pool (in this process when ``workers <= 1``), in order."""
     if not jobs:
         return
     if workers <= 1 and not pin:
-        for j in jobs:
+        for i, j in enumerate(jobs):
             if should_stop():
+                log.warning("time limit reached: %d job(s) not started; rerun to continue",
+                            len(jobs) - i)
                 return
-            on_done(j, *run_job(j, deps))
+            on_done(j, *run_job(j, deps, time_limit))
         return
     import multiprocessing as mp
     from concurrent.futures import CancelledError
@@ -565,7 +602,7 @@ def _run_local(jobs: list[Job], workers: int, pin: bool, deps: Deps, on_done: Ca
         stopped = False
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
                                  initargs=(core_queue, pin)) as ex:
-            futs = {ex.submit(run_job, j, deps): j for j in pending}
+            futs = {ex.submit(run_job, j, deps, time_limit): j for j in pending}
             try:
                 for f in as_completed(futs):
                     if not stopped and should_stop():
@@ -605,7 +642,8 @@ def _failed_row(job: Job, e: BaseException) -> dict:
 
 # ----- Dask -----
 def _run_dask(jobs: list[Job], scheduler, deps: Deps, on_done: Callable,
-              should_stop: Callable[[], bool] = lambda: False) -> None:
+              should_stop: Callable[[], bool] = lambda: False,
+              time_limit: float | None = None) -> None:
     """Run jobs on a dask.distributed cluster: ``scheduler`` is an address or a ``Client``.
 
     Jobs are submitted with decreasing priority, so the cluster starts them in the given order.
@@ -616,7 +654,7 @@ def _run_dask(jobs: list[Job], scheduler, deps: Deps, on_done: Callable,
     own = not isinstance(scheduler, Client)
     client = Client(scheduler) if own else scheduler
     try:
-        futs = [client.submit(run_job, j, deps=deps, pure=False, key=f"cmis-{j.key}",
+        futs = [client.submit(run_job, j, deps=deps, time_limit=time_limit, pure=False, key=f"cmis-{j.key}",
                               priority=len(jobs) - i) for i, j in enumerate(jobs)]
         by_key = {f.key: j for f, j in zip(futs, jobs)}
         stopped = False
@@ -644,9 +682,33 @@ def _run_dask(jobs: list[Job], scheduler, deps: Deps, on_done: Callable,
 
 
 # ----- The sweep -----
+def _quarantine_damaged(store: ResultsStore) -> None:
+    """Damaged rows count as missing: move them aside (their jobs run again) and say so."""
+    for path, why in store.quarantine_damaged():
+        log.warning("results store row %s %s: moved to %s/, its job runs again", path.name, why,
+                    store.damaged_dir.name)
+
+
+def _fail_jobs_without_reference(todo: list[Job], store: ResultsStore):
+    """A job without its (sound) reference cannot be scored: store it as failed without
+    rendering. Returns ``(jobs still to run, rows written)``."""
+    missing = {j.ref_key for j in todo if store.reference_problem(j.ref_key) is not None}
+    written = []
+    for j in todo:
+        if j.ref_key in missing:
+            row = _failed_row(j, RuntimeError(f"the reference of scene {j.scene!r} is not "
+                                              f"available (see the log)"))
+            store.write(row)
+            written.append(row)
+    if written:
+        log.error("%d job(s) failed: their scene's reference is missing", len(written))
+    return [j for j in todo if j.ref_key not in missing], written
+
+
 def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, scheduler=None,
               deps: Deps = Deps(), retry_failed: bool = True, progress: bool = True,
-              references: bool = True, deadline: float | None = None) -> list[dict]:
+              references: bool = True, deadline: float | None = None,
+              job_time_limit: float | None = None) -> list[dict]:
     """Run every job of ``plan`` that is not already in ``store``.
 
     Parameters
@@ -665,6 +727,9 @@ def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, sched
     deadline : float, optional
         A ``time.monotonic()`` instant after which no new job starts (running jobs finish and are
         stored; a rerun does the rest).
+    job_time_limit : float, optional
+        Seconds an equal-sample job may take; one that cannot finish its budget in that time
+        fails, saying how far it got (``transport.progressive.RenderTimeout``).
 
     Returns
     -------
@@ -672,6 +737,7 @@ def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, sched
         The rows written by this call.
     """
     workers = jobs or plan.jobs_default or available_cores()
+    _quarantine_damaged(store)
     # ----- Invalidate rows of the same identity with another key -----
     current = {j.identity: j.key for j in plan.jobs}
     stale = []
@@ -715,18 +781,7 @@ def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, sched
     if not todo:
         return []
     # A job without its reference cannot be scored: fail it without rendering.
-    missing_ref = {j.ref_key for j in todo if not (store.refs_dir / f"{j.ref_key}.npz").exists()}
-    if missing_ref:
-        n = 0
-        for j in todo:
-            if j.ref_key in missing_ref:
-                store.write(_failed_row(j, RuntimeError(f"the reference of scene {j.scene!r} is "
-                                                        f"not available (see the log)")))
-                n += 1
-        log.error("%d job(s) failed: their scene's reference is missing", n)
-        todo = [j for j in todo if j.ref_key not in missing_ref]
-
-    written: list[dict] = []
+    todo, written = _fail_jobs_without_reference(todo, store)
     refs_cache: dict = {}
     bar = None
     if progress:
@@ -756,17 +811,18 @@ def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, sched
 
     try:
         if scheduler is not None:
-            _run_dask(todo, scheduler, deps, on_done, should_stop)
+            _run_dask(todo, scheduler, deps, on_done, should_stop, job_time_limit)
         else:
             cores = available_cores()
             if workers <= cores:
                 # One worker per core, each pinned: fair for equal-time and equal-sample jobs.
-                _run_local(todo, workers, workers > 1, deps, on_done, should_stop)
+                _run_local(todo, workers, workers > 1, deps, on_done, should_stop,
+                           job_time_limit)
             else:
                 # More workers than cores: equal-sample jobs on all of them, then equal-time
                 # jobs at one (pinned) worker per core.
                 _run_local([j for j in todo if j.budget_kind == "samples"], workers, False, deps,
-                           on_done, should_stop)
+                           on_done, should_stop, job_time_limit)
                 _run_local([j for j in todo if j.budget_kind == "seconds"], cores, cores > 1,
                            deps, on_done, should_stop)
     finally:

@@ -19,7 +19,7 @@ import numpy as np
 
 from .result import Budget, RenderResult
 
-__all__ = ["ProgressiveRenderer", "PassTimer", "pass_seed"]
+__all__ = ["ProgressiveRenderer", "PassTimer", "pass_seed", "accepted_options", "RenderTimeout"]
 
 ProgressFn = Callable[[int, int], None]  # progress(samples_done, passes_done)
 
@@ -42,6 +42,25 @@ class PassTimer:
             yield
         finally:
             self.times[phase] += time.perf_counter() - t0
+
+
+class RenderTimeout(RuntimeError):
+    """An equal-sample render ran past its renderer's ``time_limit`` before finishing its budget."""
+
+
+def accepted_options(cls) -> set[str]:
+    """The keyword options a renderer class accepts: the named keyword parameters of every
+    ``__init__`` along its MRO (each passes the rest on with ``**options``)."""
+    import inspect
+    names: set[str] = set()
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        for p in inspect.signature(init).parameters.values():
+            if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD) and p.name != "self":
+                names.add(p.name)
+    return names
 
 
 class ProgressiveRenderer:
@@ -68,8 +87,15 @@ class ProgressiveRenderer:
     biased: bool = False
     version: str = "1"
     sample_unit: str = "spp"
+    #: Seconds an equal-sample render may take (None: no limit); checked after every pass, so a
+    #: render that cannot finish its budget in that time stops with :class:`RenderTimeout`
+    #: saying how far it got. Set on an instance (the harness's ``--job-timeout``).
+    time_limit: float | None = None
 
     def __init__(self, *, samples_per_pass: int = 1, **options: Any):
+        if options:
+            raise ValueError(f"method {type(self).name!r} has no option(s) {sorted(options)}; "
+                             f"valid: {sorted(accepted_options(type(self)))}")
         if samples_per_pass < 1:
             raise ValueError(f'"samples_per_pass" must be >= 1, got {samples_per_pass}')
         self.samples_per_pass = int(samples_per_pass)
@@ -89,6 +115,14 @@ class ProgressiveRenderer:
         with ``with timer("trace"): ...``.
         """
         raise NotImplementedError(f"{type(self).__name__} must implement render_pass()")
+
+    def _check_time_limit(self, budget: Budget, done: int, elapsed: float) -> None:
+        limit = self.time_limit
+        if limit is not None and budget.samples is not None and done < budget.samples \
+                and elapsed > limit:
+            raise RenderTimeout(f"method {self.name!r} did not finish its budget of "
+                                f"{budget.samples} {self.sample_unit} within the time limit of "
+                                f"{limit:g} s: {done} done after {elapsed:.1f} s")
 
     # ----- The pipeline -----
     def render(self, scene, budget: Budget, seed: int = 0,
@@ -134,6 +168,7 @@ class ProgressiveRenderer:
             passes += 1
             if progress is not None:
                 progress(done, passes)
+            self._check_time_limit(budget, done, time.perf_counter() - t_start)
         wall = time.perf_counter() - t_start
 
         variance = None
