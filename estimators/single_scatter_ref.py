@@ -25,10 +25,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from transport.errors import SceneError
 from transport.media import (phase_eval, sample_hg, sample_truncated_exponential, sampling_coefficient,
                              truncated_exponential_pdf)
 from transport.progressive import ProgressiveRenderer
+from transport.quad_lights import check_single_scatter_scene, rect_lights_of
 
 __all__ = ["BruteForceSingleScatter", "ray_rect_lights"]
 
@@ -79,9 +79,10 @@ class BruteForceSingleScatter(ProgressiveRenderer):
 
     Notes
     -----
-    Supports rectangular area lights and one homogeneous medium around the camera (isotropic or
-    HG phase); surfaces only occlude. Rays that hit nothing end where they leave the scene's
-    bounding box (the photon planes' convention).
+    Supports rectangular area lights (a ``rectangle`` or a mesh forming one) and one homogeneous
+    medium around the camera (isotropic or HG phase); surfaces only occlude; the scene must mean
+    single scattering in Mitsuba (``transport.quad_lights.check_single_scatter_scene``). Rays that
+    hit nothing end where they leave the scene's bounding box (the photon planes' convention).
     """
 
     name = "ss_bruteforce"
@@ -100,12 +101,9 @@ class BruteForceSingleScatter(ProgressiveRenderer):
         return super().render(scene, budget, seed, progress)
 
     def prepare(self, scene, seed, timer):
-        if len(scene.emitters) != len(scene.rect_lights) or not scene.rect_lights:
-            raise SceneError(f"{scene.path}: ss_bruteforce supports rectangular area lights only")
-        if scene.camera.medium < 0:
-            raise SceneError(f"{scene.path}: ss_bruteforce needs the camera inside a homogeneous medium")
+        check_single_scatter_scene(scene, "ss_bruteforce")
+        L = rect_lights_of(scene, "ss_bruteforce")
         med = scene.media[scene.camera.medium]
-        L = scene.rect_lights
         pts = np.concatenate([np.asarray(scene.vertices64, np.float64), scene.camera.origin[None, :]])
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         pad = 1e-4 * max(float(np.max(hi - lo)), 1e-6)

@@ -50,8 +50,9 @@ class ConstantEmitter:
 
 @dataclass
 class RectLight:
-    """An area light on a Mitsuba ``rectangle``: origin corner ``origin``, unit edges ``u``, ``v``
-    with lengths ``u_len``, ``v_len``, front normal ``normal`` (photon planes need this form)."""
+    """An area light on a Mitsuba ``rectangle`` (or a mesh forming a parallelogram): origin corner
+    ``origin``, unit edges ``u``, ``v`` with lengths ``u_len``, ``v_len``, front normal ``normal``
+    (photon planes need this form)."""
 
     emitter: int
     origin: np.ndarray

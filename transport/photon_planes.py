@@ -1,5 +1,7 @@
 """Photon planes for single scattering from rectangular lights (Deng et al. 2019; CMIS paper §6).
 
+A light is a ``rectangle`` shape or any emitting triangle mesh that forms one (``transport.quad_lights``).
+
 Shared machinery of every photon-plane method, baselines and estimators alike:
 
 * :func:`generate_planes` — the plane generator of ``../shared/paper/NOTES.md`` §6.2 (the authors'
@@ -48,6 +50,7 @@ from .errors import SceneError
 from .media import phase_eval, sampling_coefficient
 from .photon_plane_kernels import W_DMIS
 from .progressive import PassTimer, ProgressiveRenderer
+from .quad_lights import check_single_scatter_scene, rect_lights_of
 from .sampling import build_frame, square_to_cosine_hemisphere
 
 __all__ = [
@@ -880,16 +883,12 @@ def photon_plane_setup(scene) -> PhotonPlaneSetup:
     Raises
     ------
     SceneError
-        No rectangular light, an emitter that is not a rectangle light, or a camera outside a
-        homogeneous medium.
+        One line: no light, an emitter that is not a rectangle (a ``rectangle`` shape or a mesh
+        forming one), a light of zero area, a camera outside a homogeneous medium, or a scene whose
+        Mitsuba meaning is not single scattering (``transport.quad_lights.check_single_scatter_scene``).
     """
-    if len(scene.emitters) != len(scene.rect_lights):
-        raise SceneError(f"{scene.path}: photon planes support rectangular area lights only "
-                         f"({len(scene.emitters)} emitters, {len(scene.rect_lights)} rectangles)")
-    if scene.camera.medium < 0:
-        raise SceneError(f"{scene.path}: photon planes need the camera inside a homogeneous medium "
-                         "(<ref name=\"medium\" .../> in the sensor)")
-    lights = LightArrays.from_rect_lights(scene.rect_lights)
+    check_single_scatter_scene(scene, "photon planes")
+    lights = LightArrays.from_rect_lights(rect_lights_of(scene, "photon planes"))
     pts = np.concatenate([np.asarray(scene.vertices64, np.float64), scene.camera.origin[None, :]])
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     pad = 1e-4 * max(float(np.max(hi - lo)), 1e-6)

@@ -281,6 +281,15 @@ def load_scene(path, *, params: dict | None = None) -> Scene:
         return _convert(mi, mscene, state, path, params)
 
 
+def _parallelogram_or_none(V, F):
+    """``transport.quad_lights.parallelogram_corners`` of an emitting mesh, or None if it is not one."""
+    from .quad_lights import parallelogram_corners
+    try:
+        return parallelogram_corners(V, F)
+    except ValueError:
+        return None
+
+
 def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
     from .bsdfs import from_mitsuba
 
@@ -407,14 +416,18 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
             e_idx = len(emitters)
             emitters.append(AreaEmitter(shape=si, radiance=rad, sampling_weight=sw,
                                         prims=np.arange(f_off, f_off + len(F)), areas=areas, area=float(areas.sum())))
-            if cls == "Rectangle":
-                # Mitsuba's rectangle: local [-1,1]^2 at z=0 mapped by to_world; vertices 0..3 = (-1,-1),(1,-1),(-1,1),(1,1).
-                o, pu, pv = V[0], V[1] - V[0], V[2] - V[0]
+            # Mitsuba's rectangle: local [-1,1]^2 at z=0 mapped by to_world; vertices 0..3 = (-1,-1),(1,-1),(-1,1),(1,1).
+            # A mesh whose triangles form a planar parallelogram gets the same form (transport.quad_lights).
+            corners = (0, 1, 2) if cls == "Rectangle" else _parallelogram_or_none(V, F)
+            if corners is not None:
+                i0, i1, i2 = corners
+                o, pu, pv = V[i0], V[i1] - V[i0], V[i2] - V[i0]
                 ul, vl = np.linalg.norm(pu), np.linalg.norm(pv)
                 nrm = np.cross(pu, pv)
-                nrm /= np.linalg.norm(nrm)
-                rect_lights.append(RectLight(emitter=e_idx, origin=o, u=pu / ul, v=pv / vl, u_len=float(ul),
-                                             v_len=float(vl), normal=nrm, radiance=rad))
+                if ul > 0 and vl > 0 and np.linalg.norm(nrm) > 0:     # zero area: photon planes say why
+                    nrm /= np.linalg.norm(nrm)
+                    rect_lights.append(RectLight(emitter=e_idx, origin=o, u=pu / ul, v=pv / vl, u_len=float(ul),
+                                                 v_len=float(vl), normal=nrm, radiance=rad))
         interior = medium_id(mshape.interior_medium())
         exterior = medium_id(mshape.exterior_medium())
         shapes.append(Shape(id=sid, kind=_SUPPORTED_SHAPES[cls], V=V, F=F, N=N, UV=UV, bsdf=b, emitter=e_idx,
