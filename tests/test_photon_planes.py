@@ -714,3 +714,224 @@ def test17b_in_plane_visibility_special_cases(case):
         assert not emb.any()
     else:
         assert 0.05 < emb.mean() < 0.95
+
+
+# ------------------------------------------------------------------------------------------------
+# 6. Lights from triangle meshes; the scene's single-scattering meaning; bad inputs
+# ------------------------------------------------------------------------------------------------
+
+def _plane_method_names():
+    from harness.registry import methods_for
+    return sorted(m.name for m in methods_for("photon_planes"))
+
+
+def _render_all(scene, seed):
+    return {name: _method(name, samples_per_pass=256).render(scene, Budget(samples=512), seed=seed).image
+            for name in _plane_method_names()}
+
+
+def test18_obj_light_renders_like_the_rectangle():
+    """pp_room_obj (pp_room with its light as a two-triangle OBJ) gives the rectangle's light
+    parametrisation exactly, and every registered photon-plane method renders the same image seed
+    for seed. Twin: the same OBJ split along the other diagonal is the same parallelogram with
+    another origin corner, so the images differ seed for seed (the comparison can fail)."""
+    from transport.photon_planes import photon_plane_setup
+    from transport.scene import load_scene
+    p = {"width": 24, "height": 20}
+    rect = load_scene(SCENES / "pp_room.xml", params=p)
+    mesh = load_scene(SCENES / "pp_room_obj.xml", params=p)
+    assert mesh.shapes[1].kind == "obj" and "rect_light" in mesh.features
+    a, b = rect.rect_lights[0], mesh.rect_lights[0]
+    for f in ("origin", "u", "v", "u_len", "v_len", "normal", "radiance"):
+        assert np.array_equal(getattr(a, f), getattr(b, f)), f
+    sa, sb = photon_plane_setup(rect), photon_plane_setup(mesh)
+    for f in ("origin", "u", "v", "n", "ul", "vl", "radiance"):
+        assert np.array_equal(getattr(sa.lights, f), getattr(sb.lights, f)), f
+    assert np.array_equal(sa.triangles, sb.triangles)
+    names = _plane_method_names()
+    assert len(names) >= 8
+    for seed in (1, 2):
+        ia, ib = _render_all(rect, seed), _render_all(mesh, seed)
+        for name in names:
+            assert ia[name].max() > 0, name
+            assert np.array_equal(ia[name], ib[name]), (name, seed, np.abs(ia[name] - ib[name]).max())
+    # Twin: the other diagonal (faces 1 2 4 / 1 4 3): origin corner moves, the sampling changes.
+    other = _mesh_light_scene(None, "other_diagonal", p, directory=SCENES.parent / "photon_planes")
+    c = other.rect_lights[0]
+    assert not np.array_equal(c.origin, a.origin)
+    assert np.isclose(c.u_len * c.v_len, a.u_len * a.v_len) and np.allclose(c.normal, a.normal)
+    io = _render_all(other, 1)
+    ia = _render_all(rect, 1)
+    assert not np.array_equal(io["pp_ualpha"], ia["pp_ualpha"])
+    assert abs(io["pp_ualpha"].mean() / ia["pp_ualpha"].mean() - 1) < 0.2   # the same light, other noise
+
+
+_LIGHT_OBJS = {
+    # corners of pp_room's light (y = 1.98, facing down), as OBJ text
+    "other_diagonal": ["v -0.25 1.98 -0.25", "v 0.25 1.98 -0.25", "v -0.25 1.98 0.25", "v 0.25 1.98 0.25",
+                       "f 1 2 4", "f 1 4 3"],
+    "trapezoid": ["v -0.25 1.98 -0.25", "v 0.25 1.98 -0.25", "v -0.1 1.98 0.25", "v 0.1 1.98 0.25",
+                  "f 2 3 1", "f 2 4 3"],
+    "non_planar": ["v -0.25 1.98 -0.25", "v 0.25 1.98 -0.25", "v -0.25 1.98 0.25", "v 0.25 1.9 0.25",
+                   "f 2 3 1", "f 2 4 3"],
+    "skewed": ["v -0.25 1.98 -0.25", "v 0.25 1.98 -0.25", "v -0.1 1.98 0.25", "v 0.4 1.98 0.25",
+               "f 2 3 1", "f 2 4 3"],
+    "triangle": ["v -0.25 1.98 -0.25", "v 0.25 1.98 -0.25", "v -0.25 1.98 0.25", "f 2 3 1"],
+    "overlap": ["v -0.25 1.98 -0.25", "v 0.25 1.98 -0.25", "v -0.25 1.98 0.25", "v 0.25 1.98 0.25",
+                "f 2 3 1", "f 2 4 3", "f 2 3 1"],
+    "mixed_winding": ["v -0.25 1.98 -0.25", "v 0.25 1.98 -0.25", "v -0.25 1.98 0.25", "v 0.25 1.98 0.25",
+                      "f 2 3 1", "f 2 3 4"],
+}
+
+
+def _mesh_light_scene(tmp_path, case, params, directory=None):
+    """pp_room_obj with its OBJ replaced by ``_LIGHT_OBJS[case]`` (written to ``tmp_path``)."""
+    from transport.scene import load_scene
+    d = Path(directory) if directory is not None else tmp_path
+    if directory is not None:          # the twin of test18: a temporary file next to the scene
+        import tempfile
+        d = Path(tempfile.mkdtemp())
+    obj = d / f"{case}.obj"
+    obj.write_text("\n".join(_LIGHT_OBJS[case]) + "\n")
+    xml = (SCENES / "pp_room_obj.xml").read_text().replace('value="pp_room_light.obj"', f'value="{obj}"')
+    path = d / f"{case}.xml"
+    path.write_text(xml)
+    return load_scene(path, params=params)
+
+
+@pytest.mark.parametrize("case,reason", [
+    ("trapezoid", "its four corners are not a parallelogram"),
+    ("non_planar", "it is not planar"),
+    ("triangle", "its outline has 3 corners, not 4"),
+    ("overlap", "its triangles overlap"),
+    ("mixed_winding", "its triangles do not all face the same side"),
+    ("skewed", "is a parallelogram with a"),
+])
+def test19_bad_mesh_lights_one_line_error(tmp_path, case, reason):
+    """A mesh light that is not a planar rectangle: every single-scattering method refuses it with
+    one line naming the shape and why; the scene itself still loads (other methods take any mesh)."""
+    scene = _mesh_light_scene(tmp_path, case, {"width": 8, "height": 8})
+    for name in ("pp_analytic", "pp_smis_all_k2", "ss_bruteforce"):
+        with pytest.raises(SceneError) as exc:
+            _method(name).render(scene, Budget(samples=16))
+        msg = str(exc.value)
+        assert "'light'" in msg and reason in msg and "\n" not in msg, msg
+
+
+def _rect(n_seed=0):
+    """A rotated 0.7 × 0.3 rectangle in 3-D: corners c0..c3 (counter-clockwise about its normal)."""
+    rng = np.random.default_rng(n_seed)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    u, v = q[:, 0] * 0.7, q[:, 1] * 0.3
+    o = rng.normal(size=3)
+    return np.array([o, o + u, o + u + v, o + v]), np.cross(u, v) / np.linalg.norm(np.cross(u, v))
+
+
+def _triangulations(C):
+    """(V, F, facing) triangulations of the quad ``C`` (counter-clockwise): both diagonals, rotated
+    and reordered faces, reversed winding, split vertices, a centre fan and a 3 × 3 grid."""
+    out = []
+    for diag in ([[0, 1, 2], [0, 2, 3]], [[1, 2, 3], [1, 3, 0]]):
+        F = np.array(diag)
+        out += [(C, F, 1), (C, np.roll(F, 1, axis=1), 1), (C, F[::-1], 1), (C, F[:, ::-1], -1)]
+    perm = np.array([2, 0, 3, 1])              # vertex buffer in another order
+    inv = np.argsort(perm)
+    out.append((C[perm], inv[np.array([[0, 1, 2], [0, 2, 3]])], 1))
+    out.append((np.concatenate([C, C[[0, 2]]]), np.array([[0, 1, 2], [4, 5, 3]]), 1))     # split vertices
+    centre = C.mean(axis=0)
+    out.append((np.concatenate([C, centre[None]]), np.array([[k, (k + 1) % 4, 4] for k in range(4)]), 1))
+    s = np.linspace(0, 1, 4)
+    G = np.array([C[0] + a * (C[1] - C[0]) + b * (C[3] - C[0]) for b in s for a in s])
+    F = []
+    for j in range(3):
+        for i in range(3):
+            k = 4 * j + i
+            F += [[k, k + 1, k + 5], [k, k + 5, k + 4]]
+    out.append((G, np.array(F), 1))
+    return out
+
+
+def test20_parallelogram_corners_any_triangulation():
+    """Any triangulation, vertex order, diagonal or face order of a rectangle gives its four corners,
+    its area and the emitting side of the winding; Mitsuba's rectangle triangles give the
+    rectangle's own parametrisation (vertex 0, edges to vertices 1 and 2)."""
+    from transport.quad_lights import parallelogram_corners
+    for seed in range(3):
+        C, n = _rect(seed)
+        area = float(np.linalg.norm(np.cross(C[1] - C[0], C[3] - C[0])))
+        for V, F, facing in _triangulations(C):
+            i0, i1, i2 = parallelogram_corners(V, F)
+            o, pu, pv = V[i0], V[i1] - V[i0], V[i2] - V[i0]
+            got = np.array([o, o + pu, o + pv, o + pu + pv])
+            dist = np.linalg.norm(got[:, None, :] - C[None, :, :], axis=2)
+            assert np.all(dist.min(axis=1) < 1e-12) and np.all(dist.min(axis=0) < 1e-12)
+            cr = np.cross(pu, pv)
+            assert np.isclose(np.linalg.norm(cr), area, rtol=1e-12)
+            assert np.dot(cr, n) * facing > 0
+    # Mitsuba's rectangle: vertices (-1,-1), (1,-1), (-1,1), (1,1), faces (1,2,0), (1,3,2).
+    V = np.array([[-1.0, -1, 0], [1, -1, 0], [-1, 1, 0], [1, 1, 0]])
+    assert parallelogram_corners(V, np.array([[1, 2, 0], [1, 3, 2]])) == (0, 1, 2)
+    with pytest.raises(ValueError, match="zero area"):
+        parallelogram_corners(V * [1.0, 0.0, 1.0], np.array([[1, 2, 0], [1, 3, 2]]))
+    G, F, _ = _triangulations(_rect(0)[0])[-1]
+    with pytest.raises(ValueError, match="hole or a crack"):
+        parallelogram_corners(G, np.delete(F, 7, axis=0))
+
+
+_INTEGRATOR_XML = ('<integer name="max_depth" value="2"/>\n        <boolean name="hide_emitters" value="true"/>')
+
+
+@pytest.mark.parametrize("case,edit,reason", [
+    ("max_depth_0", ('value="2"/>\n        <boolean', 'value="0"/>\n        <boolean'), "max_depth = 0"),
+    ("max_depth_1", ('value="2"/>\n        <boolean', 'value="1"/>\n        <boolean'), "max_depth = 1"),
+    ("max_depth_3", ('value="2"/>\n        <boolean', 'value="3"/>\n        <boolean'), "max_depth = 3"),
+    ("max_depth_inf", ('value="2"/>\n        <boolean', 'value="-1"/>\n        <boolean'), "max_depth = -1"),
+    ("emitters_shown", ('name="hide_emitters" value="true"', 'name="hide_emitters" value="false"'),
+     "set hide_emitters = true"),
+    ("path_integrator", ('<integrator type="volpath">', '<integrator type="path">'), "which ignores media"),
+    ("grey_walls", ('<rgb name="reflectance" value="0, 0, 0"/>', '<rgb name="reflectance" value="0.5, 0.5, 0.5"/>'),
+     "non-black BSDF 'black'"),
+    ("camera_outside", ('<ref name="medium" id="fog"/>', ''), "need the camera inside a homogeneous medium"),
+])
+def test21_scenes_that_are_not_single_scattering_are_refused(tmp_path, case, edit, reason):
+    """The methods compute Mitsuba volpath's max_depth = 2, hide_emitters = true, black surfaces:
+    any other meaning (max_depth 0, 1, 3 or ∞, emitters shown, a media-blind integrator, lit
+    surfaces) or a camera outside the medium is refused with one line, by every photon-plane method
+    and the brute force."""
+    from transport.scene import load_scene
+    text = (SCENES / "pp_room.xml").read_text()
+    assert edit[0] in text
+    path = tmp_path / f"{case}.xml"
+    path.write_text(text.replace(edit[0], edit[1], 1))
+    scene = load_scene(path, params={"width": 8, "height": 8})
+    for name in _plane_method_names():
+        with pytest.raises(SceneError) as exc:
+            _method(name).render(scene, Budget(samples=16))
+        msg = str(exc.value)
+        assert reason in msg and "\n" not in msg, (name, msg)
+
+
+def test22_bad_budgets_resolution_and_light_area(tmp_path):
+    """Zero planes (per pass or in the budget), an image without pixels and a light of zero area
+    (Mitsuba refuses to load an emitter without area; a hand-built one is refused here): one-line
+    errors."""
+    from transport.scene import load_scene
+    text = (SCENES / "pp_room.xml").read_text().replace('<scale value="0.25, 0.25, 1"/>',
+                                                        '<scale value="0.25, 0, 1"/>')
+    (tmp_path / "flat.xml").write_text(text)
+    with pytest.raises(SceneError, match="no probability mass") as exc:
+        load_scene(tmp_path / "flat.xml", params={"width": 8, "height": 8})
+    assert "\n" not in str(exc.value)
+    flat = _hand_scene(ul=0.0)
+    for name in _plane_method_names():
+        with pytest.raises(SceneError, match="need lights of positive area; the light of emitter 0 has area 0"):
+            _method(name).render(flat, Budget(samples=16))
+    for name in _plane_method_names():
+        with pytest.raises(ValueError, match='"samples_per_pass" must be >= 1'):
+            _method(name, samples_per_pass=0)
+    with pytest.raises(ValueError, match="Budget.samples must be a positive integer"):
+        Budget(samples=0)
+    scene = load_scene(SCENES / "pp_room.xml", params={"width": 0, "height": 16})
+    for name in _plane_method_names():
+        with pytest.raises(SceneError, match="need an image of at least 1 x 1 pixels, got 0 x 16"):
+            _method(name).render(scene, Budget(samples=16))

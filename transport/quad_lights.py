@@ -88,16 +88,18 @@ def parallelogram_corners(V, F) -> tuple[int, int, int]:
     size = float(np.max(np.ptp(P, axis=0)))
     tol = _REL_TOL * size + 8.0 * _F32_EPS * float(np.max(np.abs(P)))
     cr = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    total = cr.sum(axis=0)
-    if not (size > 0 and np.linalg.norm(total) > 2.0 * tol * size):
+    fa = np.linalg.norm(cr, axis=1)
+    big = int(np.argmax(fa))
+    if not (size > 0 and fa[big] > 2.0 * tol * size):
         raise ValueError("it has zero area")
-    n = total / np.linalg.norm(total)
+    n = cr[big] / fa[big]                     # the largest triangle's side; all must agree with it
     off = np.abs((P - P[0]) @ n)
     if off.max() > tol:
         raise ValueError(f"it is not planar (a vertex lies {off.max():.3g} off the plane of the others)")
-    fa = np.linalg.norm(cr, axis=1)
     if np.any((cr @ n <= 0) & (fa > 2.0 * tol * size)):
         raise ValueError("its triangles do not all face the same side (mixed winding)")
+    n = cr.sum(axis=0)
+    n /= np.linalg.norm(n)
     # Exact duplicates of a position (split vertices) are one point.
     pos, canon = np.unique(P, axis=0, return_inverse=True)
     canon = canon.reshape(-1)
