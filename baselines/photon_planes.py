@@ -60,7 +60,7 @@ class AnalyticPhotonPlanes(PhotonPlaneRenderer):
     def hit_factor(self, planes, hits, setup, counts, rng):
         L = setup.lights
         A = hits.per_light(L.area)
-        mean_J = orientation_mean_jacobian(hits.per_light(L.u), hits.per_light(L.v), hits.omega_l,
+        mean_J = orientation_mean_jacobian(hits.per_light(L.u), hits.per_light(L.w), hits.omega_l,
                                            hits.omega_e)
         # sqrt(a² + b²) >= J mathematically; guard against rounding so the factor stays finite.
         den = np.maximum(mean_J, (2.0 / np.pi) * hits.J)
@@ -77,8 +77,9 @@ class DiscreteMISPhotonPlanes(PhotonPlaneRenderer):
     to UT then VT). For a path through light point ``x0``, direction ``ω_l`` and photon distance
     ``t``, the families' densities (per unit of the shared path measure) are
 
-    * ``q_UT = T̄(t) |(u × ω_l)·ω_e| / (π v_l)``, ``q_VT = T̄(t) |(v × ω_l)·ω_e| / (π u_l)``
-      (``T̄(t) = e^{-σ̄ t}``: the probability that the truncated plane reaches ``t``);
+    * ``q_UT = T̄(t) |(u × ω_l)·ω_e| / (π v_l sin θ)``, ``q_VT = T̄(t) |(v × ω_l)·ω_e| / (π u_l sin θ)``
+      (``T̄(t) = e^{-σ̄ t}``: the probability that the truncated plane reaches ``t``; ``θ`` the
+      light's corner angle, 90° for a rectangle: ``v_l sin θ`` is the width across the UT planes);
     * ``q_UV = σ_uv e^{-σ_uv t} |n·ω_e| / π`` (the translation distance is sampled),
 
     and every hit contributes ``f / Σ_s n_s q_s``. See ``PhotonPlaneRenderer`` for the parameters.
@@ -99,8 +100,8 @@ class DiscreteMISPhotonPlanes(PhotonPlaneRenderer):
         t = hits.t_ph
         T_bar = np.exp(-med.sigma_bar * t)
         q = {
-            UT: T_bar * jacobian(L.u[li], hits.omega_l, hits.omega_e) / (np.pi * L.vl[li]),
-            VT: T_bar * jacobian(L.v[li], hits.omega_l, hits.omega_e) / (np.pi * L.ul[li]),
+            UT: T_bar * jacobian(L.u[li], hits.omega_l, hits.omega_e) / (np.pi * L.vl[li] * L.sin[li]),
+            VT: T_bar * jacobian(L.v[li], hits.omega_l, hits.omega_e) / (np.pi * L.ul[li] * L.sin[li]),
             UV: med.sigma_uv * np.exp(-med.sigma_uv * t) * np.abs(
                 np.einsum("ij,ij->i", L.n[li], hits.omega_e)) / np.pi,
         }

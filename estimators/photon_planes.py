@@ -59,17 +59,22 @@ def virtual_orientations(alpha_u: np.ndarray, k: int, *, stratified: bool = True
 
 def smis_orientation_pdfs(x_local: np.ndarray, alphas: np.ndarray, u: np.ndarray, v: np.ndarray,
                           ul: np.ndarray, vl: np.ndarray, omega_l: np.ndarray, omega_e: np.ndarray,
-                          *, exact: bool):
+                          *, exact: bool, sin: np.ndarray | None = None, cot: np.ndarray | None = None):
     """Per-orientation pdfs of the path, up to a factor common to all orientations.
 
     Returns ``(m, k)``: ``‖e_j‖ J(ê_j)`` if ``exact`` (``p(x̄|α_j) = p(ω_l) ‖e_j‖/A · J_j``
-    without the common factors) else ``J(ê_j)`` (eq. 26's approximation).
+    without the common factors) else ``J(ê_j)`` (eq. 26's approximation). ``ê_j = cos α_j u +
+    sin α_j v``: for a parallelogram light pass its in-plane ``w`` as ``v`` and its ``sin``/``cot``
+    (``transport.photon_planes.LightArrays``), so that the chords are clipped in its light
+    coordinates; without them the light is a rectangle.
     """
     c, s = np.cos(alphas), np.sin(alphas)
     ehat = c[..., None] * u[:, None, :] + s[..., None] * v[:, None, :]
     J = jacobian(ehat, omega_l[:, None, :], omega_e[:, None, :])
     if not exact:
         return J
+    if sin is not None:
+        c, s = c - s * cot[:, None], s / sin[:, None]
     return chord_length_upper(x_local, c, s, ul, vl) * J
 
 
@@ -122,8 +127,9 @@ class _SMISPhotonPlanes(PhotonPlaneRenderer):
         alphas = virtual_orientations(planes.alpha_u[hits.plane], self.k, stratified=self.stratified,
                                       rng=rng)[:, 1:]
         x_local = light_local(L, li, hits.p_light)
-        others = smis_orientation_pdfs(x_local, alphas, L.u[li], L.v[li], L.ul[li], L.vl[li],
-                                       hits.omega_l, hits.omega_e, exact=self.exact)
+        others = smis_orientation_pdfs(x_local, alphas, L.u[li], L.w[li], L.ul[li], L.vl[li],
+                                       hits.omega_l, hits.omega_e, exact=self.exact, sin=L.sin[li],
+                                       cot=L.cot[li])
         den = own + others.sum(axis=1)
         num = self.k * np.pi * A
         if not self.exact:

@@ -28,16 +28,18 @@ import numpy as np
 from transport.media import (phase_eval, sample_hg, sample_truncated_exponential, sampling_coefficient,
                              truncated_exponential_pdf)
 from transport.progressive import ProgressiveRenderer
-from transport.quad_lights import check_single_scatter_scene, rect_lights_of
+from transport.quad_lights import PERPENDICULAR_TOL, check_single_scatter_scene, rect_lights_of
 
 __all__ = ["BruteForceSingleScatter", "ray_rect_lights"]
 
 
 def ray_rect_lights(o: np.ndarray, d: np.ndarray, origin: np.ndarray, u: np.ndarray, v: np.ndarray,
                     ul: np.ndarray, vl: np.ndarray, n: np.ndarray):
-    """Nearest front-facing rectangle light along each ray.
+    """Nearest front-facing rectangle (or parallelogram) light along each ray.
 
-    Returns ``(t, light)`` with ``t = inf`` and ``light = -1`` where the ray meets none; a light
+    ``u``, ``v`` give the light coordinates of a point ``p`` of the light's plane as
+    ``((p − o)·u, (p − o)·v)``: the unit edges of a rectangle, the dual basis of the edges of a
+    parallelogram. Returns ``(t, light)`` with ``t = inf`` and ``light = -1`` where the ray meets none; a light
     counts only from its front side (``d · n < 0``), as Mitsuba's one-sided area emitter.
     """
     m = len(o)
@@ -109,9 +111,18 @@ class BruteForceSingleScatter(ProgressiveRenderer):
         pad = 1e-4 * max(float(np.max(hi - lo)), 1e-6)
         u = np.array([r.u / np.linalg.norm(r.u) for r in L])
         v = np.array([r.v / np.linalg.norm(r.v) for r in L])
+        n = np.cross(u, v)
+        sin = np.linalg.norm(n, axis=1)
+        # A parallelogram (not a rectangle): unit normal, the dual basis for its light coordinates.
+        skew = np.abs(np.einsum("ij,ij->i", u, v)) > PERPENDICULAR_TOL
+        n[skew] /= sin[skew, None]
+        u_co, v_co = u.copy(), v.copy()
+        u_co[skew] = np.cross(v[skew], n[skew]) / sin[skew, None]
+        v_co[skew] = np.cross(n[skew], u[skew]) / sin[skew, None]
         return dict(
             med=med, sigma_t=np.asarray(med.sigma_t, np.float64), sigma_s=np.asarray(med.sigma_s, np.float64),
-            origin=np.array([r.origin for r in L], np.float64), u=u, v=v, n=np.cross(u, v),
+            origin=np.array([r.origin for r in L], np.float64), u=u, v=v, n=n, u_co=u_co, v_co=v_co,
+            sin=np.where(skew, sin, 1.0),
             ul=np.array([r.u_len for r in L], np.float64), vl=np.array([r.v_len for r in L], np.float64),
             Le=np.array([np.broadcast_to(r.radiance, (3,)) for r in L], np.float64),
             lo=lo - pad, hi=hi + pad)
@@ -125,7 +136,7 @@ class BruteForceSingleScatter(ProgressiveRenderer):
         sig_t, sig_s = st["sigma_t"], st["sigma_s"]
         sbar = sampling_coefficient(sig_t)
         nL = len(st["ul"])
-        area = st["ul"] * st["vl"]
+        area = st["ul"] * st["vl"] * st["sin"]
         for _ in range(int(samples)):
             # ----- Camera ray up to the first surface -----
             with timer("camera"):
@@ -167,7 +178,7 @@ class BruteForceSingleScatter(ProgressiveRenderer):
                 g = float(getattr(st["med"], "g", 0.0))
                 wo = sample_hg(d, g if getattr(st["med"], "phase", "isotropic") == "hg" else 0.0,
                                rng.random((P, 2)))
-                tl, jl = ray_rect_lights(x, wo, st["origin"], st["u"], st["v"], st["ul"], st["vl"], st["n"])
+                tl, jl = ray_rect_lights(x, wo, st["origin"], st["u_co"], st["v_co"], st["ul"], st["vl"], st["n"])
                 live = ok & (jl >= 0)
                 jj = np.where(live, jl, 0)
                 yl = x + wo * np.where(live, tl, 0.0)[:, None]

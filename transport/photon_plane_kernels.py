@@ -420,7 +420,7 @@ def occluded_uv_hits(tris, origin, e0, e1, omega_l, t_uv, l_n, light, plane, p_h
 @kernel
 def gather_planes_kernel(keep, polx, poly, row0, row1, consts, origin, e0, e1, omega_l, len0, len1,
                          light, alpha_u, is_uv, t_uv, shadow_off, vo, vd, near, lim1, W, tris,
-                         l_origin, l_u, l_v, l_n, l_ul, l_vl, colw, sigma_t, sigma_bar, sigma_uv,
+                         l_origin, l_u, l_v, l_n, l_ul, l_vl, l_w, l_sin, l_cot, colw, sigma_t, sigma_bar, sigma_uv,
                          grey, isotropic, g, mode, k, exact, n_ut, n_vt, n_uv, scale0, shadow_eps, ray_eps,
                          acc, row_start, row_step, stats):
     """Gather the planes ``keep`` (indices into the plane arrays) into ``acc`` (P, C).
@@ -431,14 +431,17 @@ def gather_planes_kernel(keep, polx, poly, row0, row1, consts, origin, e0, e1, o
     planes; ``vo``/``vd``/``near``/``lim1`` the camera rays and their ``τ`` limits.
     ``C = 1``: grey medium and one light, the colour ``colw[0]`` is applied by the caller. ``mode``,
     ``k``, ``exact``, ``n_ut/n_vt/n_uv``: the strategy's weight (``UV`` planes: ``W_DMIS`` only).
-    ``stats`` (3,) int64 gets candidates, hits (before visibility) and visible hits added."""
+    ``stats`` (3,) int64 gets candidates, hits (before visibility) and visible hits added. The
+    lights are parallelograms (``transport.photon_planes.LightArrays``: ``l_w``, ``l_sin``,
+    ``l_cot``; a rectangle has ``w = v``, ``sin = 1``, ``cot = 0``)."""
     n_tri = tris.shape[0]
     segs, ex, eo, tx, to = _envelope_buffers(n_tri)
     near_tris = np.empty(max(n_tri, 1), np.int64)
     cv = np.empty(max(k - 1, 1))
     sv = np.empty(max(k - 1, 1))
-    icv = np.empty(max(k - 1, 1))       # 1/|cos α_j|, 1/sin α_j: the chord clipping multiplies
-    isv = np.empty(max(k - 1, 1))
+    icv = np.empty(max(k - 1, 1))       # 1/|ê_j's a|, 1/(ê_j's b) in light coordinates (a rectangle:
+    isv = np.empty(max(k - 1, 1))       # 1/|cos α_j|, 1/sin α_j): the chord clipping multiplies
+    csk = np.empty(max(k - 1, 1))       # ê_j's a in light coordinates
     C = acc.shape[1]
     n_cand = 0
     n_hit = 0
@@ -466,8 +469,9 @@ def gather_planes_kernel(keep, polx, poly, row0, row1, consts, origin, e0, e1, o
                 al = np.pi * ((alpha_u[pl] + j / k) % 1.0)
                 cv[j - 1] = math.cos(al)
                 sv[j - 1] = math.sin(al)
-                icv[j - 1] = 1.0 / abs(cv[j - 1])
-                isv[j - 1] = 1.0 / sv[j - 1]
+                csk[j - 1] = cv[j - 1] - sv[j - 1] * l_cot[li]
+                icv[j - 1] = 1.0 / abs(csk[j - 1])
+                isv[j - 1] = 1.0 / (sv[j - 1] / l_sin[li])
         for r in range(r_first, row1[q] + 1, row_step):
             # x-extent of the polygon within the band [r, r + 1] (as _row_extents)
             y0 = float(r)
@@ -558,23 +562,24 @@ def gather_planes_kernel(keep, polx, poly, row0, row1, consts, origin, e0, e1, o
                 n_vis += 1
                 # ----- strategy weight S -----
                 J = abs(dn) / (L0 * L1)
-                area = l_ul[li] * l_vl[li]
+                area = l_ul[li] * l_vl[li] * l_sin[li]
                 cx = oly * dz - olz * dy_
                 cy = olz * dx - olx * dz
                 cz = olx * dy_ - oly * dx
                 ux, uy, uz = l_u[li, 0], l_u[li, 1], l_u[li, 2]
                 vx, vy, vz = l_v[li, 0], l_v[li, 1], l_v[li, 2]
+                wx, wy, wz = l_w[li, 0], l_w[li, 1], l_w[li, 2]
                 if mode == W_UALPHA:
                     S = np.pi * area / (L0 * J)
                 elif mode == W_ANALYTIC:
                     a_ = ux * cx + uy * cy + uz * cz
-                    b_ = vx * cx + vy * cy + vz * cz
+                    b_ = wx * cx + wy * cy + wz * cz
                     mean_J = _TWO_OVER_PI * math.sqrt(a_ * a_ + b_ * b_)
                     S = np.pi * area / (L0 * _nmax(mean_J, _TWO_OVER_PI * J))
                 elif mode == W_DMIS:
                     T_bar = math.exp(-sigma_bar * t_ph)
-                    q_ut = T_bar * abs(ux * cx + uy * cy + uz * cz) / (np.pi * l_vl[li])
-                    q_vt = T_bar * abs(vx * cx + vy * cy + vz * cz) / (np.pi * l_ul[li])
+                    q_ut = T_bar * abs(ux * cx + uy * cy + uz * cz) / (np.pi * l_vl[li] * l_sin[li])
+                    q_vt = T_bar * abs(vx * cx + vy * cy + vz * cz) / (np.pi * l_ul[li] * l_sin[li])
                     q_uv = sigma_uv * math.exp(-sigma_uv * t_ph) * abs(
                         l_n[li, 0] * dx + l_n[li, 1] * dy_ + l_n[li, 2] * dz) / np.pi
                     den = n_ut * q_ut + n_vt * q_vt + n_uv * q_uv
@@ -589,15 +594,16 @@ def gather_planes_kernel(keep, polx, poly, row0, row1, consts, origin, e0, e1, o
                             qx = origin[pl, 0] + e0[pl, 0] * aa - l_origin[li, 0]
                             qy = origin[pl, 1] + e0[pl, 1] * aa - l_origin[li, 1]
                             qz = origin[pl, 2] + e0[pl, 2] * aa - l_origin[li, 2]
-                            xl = min(max(qx * ux + qy * uy + qz * uz, 0.0), l_ul[li])
-                            yl = min(max(qx * vx + qy * vy + qz * vz, 0.0), l_vl[li])
+                            qw = qx * wx + qy * wy + qz * wz
+                            xl = min(max(qx * ux + qy * uy + qz * uz - l_cot[li] * qw, 0.0), l_ul[li])
+                            yl = min(max(qw / l_sin[li], 0.0), l_vl[li])
                         others = 0.0
                         for j in range(k - 1):
                             c_, s_ = cv[j], sv[j]
-                            Jj = abs((c_ * ux + s_ * vx) * cx + (c_ * uy + s_ * vy) * cy
-                                     + (c_ * uz + s_ * vz) * cz)
+                            Jj = abs((c_ * ux + s_ * wx) * cx + (c_ * uy + s_ * wy) * cy
+                                     + (c_ * uz + s_ * wz) * cz)
                             if exact:
-                                xf = l_ul[li] - xl if c_ > 0 else xl
+                                xf = l_ul[li] - xl if csk[j] > 0 else xl
                                 ahead = _fmin(xf * icv[j], (l_vl[li] - yl) * isv[j])
                                 behind = _fmin((l_ul[li] - xf) * icv[j], yl * isv[j])
                                 Jj = (_nmax(ahead, 0.0) + _nmax(behind, 0.0)) * Jj

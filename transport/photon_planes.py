@@ -50,7 +50,7 @@ from .errors import SceneError
 from .media import phase_eval, sampling_coefficient
 from .photon_plane_kernels import W_DMIS
 from .progressive import PassTimer, ProgressiveRenderer
-from .quad_lights import check_single_scatter_scene, rect_lights_of
+from .quad_lights import PERPENDICULAR_TOL, check_single_scatter_scene, rect_lights_of
 from .sampling import build_frame, square_to_cosine_hemisphere
 
 __all__ = [
@@ -72,26 +72,49 @@ KIND_NAMES = {UALPHA: "ualpha", UT: "ut", VT: "vt", UV: "uv"}
 
 @dataclass
 class LightArrays:
-    """Rectangular lights as arrays (L lights)."""
+    """Parallelogram lights as arrays (L lights): ``origin + a·u + b·v``, ``a ∈ [0, u_l]``,
+    ``b ∈ [0, v_l]`` (``(a, b)``: the light coordinates, a chord's end points and the light point
+    are clipped and found in them).
+
+    ``w`` completes ``u`` to an orthonormal frame of the light's plane (orientations ``α`` are
+    angles in it: ``ê = cos α u + sin α w``); ``v = cot·u·sin + sin·w``, i.e. ``sin = |u × v|``
+    and ``cot = (u·v)/sin``. A rectangle (``|u·v| <= PERPENDICULAR_TOL``) has ``w = v``,
+    ``sin = 1`` and ``cot = 0`` exactly, so its arithmetic is the plain rectangle's.
+    """
 
     origin: np.ndarray      # (L, 3) corner
     u: np.ndarray           # (L, 3) unit edge
     v: np.ndarray           # (L, 3) unit edge
-    n: np.ndarray           # (L, 3) front normal u × v
+    n: np.ndarray           # (L, 3) front normal (unit; u × v for a rectangle)
     ul: np.ndarray          # (L,) edge lengths
     vl: np.ndarray          # (L,)
     radiance: np.ndarray    # (L, 3)
+    w: np.ndarray | None = None       # (L, 3) unit, in the plane, ⊥ u (default: from u, v)
+    sin: np.ndarray | None = None     # (L,) |u × v|
+    cot: np.ndarray | None = None     # (L,) (u·v) / |u × v|
+
+    def __post_init__(self):
+        if self.w is None or self.sin is None or self.cot is None:
+            cos = np.einsum("ij,ij->i", self.u, self.v)
+            rect = np.abs(cos) <= PERPENDICULAR_TOL
+            sin = np.where(rect, 1.0, np.linalg.norm(np.cross(self.u, self.v), axis=1))
+            w = np.cross(self.n, self.u)
+            w /= np.linalg.norm(w, axis=1, keepdims=True)
+            self.w = np.where(rect[:, None], self.v, w)
+            self.sin = sin
+            self.cot = np.where(rect, 0.0, cos / sin)
 
     @property
     def area(self) -> np.ndarray:
-        return self.ul * self.vl
+        return self.ul * self.vl * self.sin
 
     def __len__(self) -> int:
         return len(self.ul)
 
     @classmethod
     def from_rect_lights(cls, rect_lights) -> "LightArrays":
-        """From ``Scene.rect_lights`` (``RectLight(origin, u, v, u_len, v_len, normal, radiance)``)."""
+        """From ``Scene.rect_lights`` (``RectLight(origin, u, v, u_len, v_len, normal, radiance)``;
+        the edges need not be perpendicular)."""
         if not rect_lights:
             raise SceneError("photon planes need at least one rectangular area light")
         o = np.array([np.asarray(r.origin, np.float64) for r in rect_lights])
@@ -99,9 +122,9 @@ class LightArrays:
         v = np.array([np.asarray(r.v, np.float64) for r in rect_lights])
         u /= np.linalg.norm(u, axis=1, keepdims=True)
         v /= np.linalg.norm(v, axis=1, keepdims=True)
-        if np.any(np.abs(np.einsum("ij,ij->i", u, v)) > 1e-6):
-            raise SceneError("photon planes need rectangular lights with perpendicular edges")
         n = np.cross(u, v)
+        skew = np.abs(np.einsum("ij,ij->i", u, v)) > PERPENDICULAR_TOL
+        n[skew] /= np.linalg.norm(n[skew], axis=1, keepdims=True)
         return cls(origin=o, u=u, v=v, n=n,
                    ul=np.array([float(r.u_len) for r in rect_lights]),
                    vl=np.array([float(r.v_len) for r in rect_lights]),
@@ -327,10 +350,12 @@ def generate_planes(lights: LightArrays, medium: MediumParams, counts: dict[int,
         if kind == UALPHA:
             x0 = np.stack([xi[:, 0] * ul, xi[:, 1] * vl], axis=1)
             alpha = np.pi * xi[:, 2]
-            d2 = np.stack([np.cos(alpha), np.sin(alpha)], axis=1)
+            ca, sa = np.cos(alpha), np.sin(alpha)
+            # ê = cos α u + sin α w in the light coordinates (a, b) (exactly (cos α, sin α) on a rectangle)
+            d2 = np.stack([ca - sa * lights.cot[li], sa / lights.sin[li]], axis=1)
             s_m, s_p = chord_through(x0, d2, ul, vl)
             p1 = x0 - d2 * s_m[:, None]
-            ehat = d2[:, 0:1] * L_u + d2[:, 1:2] * L_v
+            ehat = ca[:, None] * L_u + sa[:, None] * lights.w[li]
             length0 = s_m + s_p
             origin = L_o + p1[:, 0:1] * L_u + p1[:, 1:2] * L_v
             e0 = ehat * length0[:, None]
@@ -388,10 +413,12 @@ def orientation_mean_jacobian(u: np.ndarray, v: np.ndarray, omega_l: np.ndarray,
 
 
 def light_local(lights: "LightArrays", li: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Light-local coordinates ``((p − o)·u, (p − o)·v)`` (m, 2), clamped into the rectangle."""
+    """Light coordinates ``(a, b)`` of points ``p = o + a u + b v`` of the light's plane (m, 2),
+    clamped into the light (a rectangle: ``((p − o)·u, (p − o)·v)``)."""
     q = p - lights.origin[li]
-    x = np.clip(np.einsum("ij,ij->i", q, lights.u[li]), 0.0, lights.ul[li])
-    y = np.clip(np.einsum("ij,ij->i", q, lights.v[li]), 0.0, lights.vl[li])
+    qw = np.einsum("ij,ij->i", q, lights.w[li])
+    x = np.clip(np.einsum("ij,ij->i", q, lights.u[li]) - lights.cot[li] * qw, 0.0, lights.ul[li])
+    y = np.clip(qw / lights.sin[li], 0.0, lights.vl[li])
     return np.stack([x, y], axis=1)
 
 
@@ -840,7 +867,8 @@ def gather_planes_compiled(planes: PlaneSet, setup: PhotonPlaneSetup, view: Came
                     is_uv, c(planes.t_uv, np.float64), shadow_off, c(view.o, np.float64), c(view.d, np.float64), c(view.near, np.float64), c(lim1, np.float64), int(W),
                     c(tris, np.float64), c(lights.origin, np.float64),
                     c(lights.u, np.float64), c(lights.v, np.float64), c(lights.n, np.float64),
-                    c(lights.ul, np.float64), c(lights.vl, np.float64), colw, c(med.sigma_t, np.float64),
+                    c(lights.ul, np.float64), c(lights.vl, np.float64), c(lights.w, np.float64),
+                    c(lights.sin, np.float64), c(lights.cot, np.float64), colw, c(med.sigma_t, np.float64),
                     float(med.sigma_bar), float(med.sigma_uv), grey, bool(isotropic), float(med.g),
                     int(weight.mode), int(weight.k), bool(weight.exact), int(weight.n_ut), int(weight.n_vt),
                     int(weight.n_uv), float(len(lights)) / float(n_total), float(SHADOW_EPSILON), float(RAY_EPSILON),

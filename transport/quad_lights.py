@@ -28,8 +28,8 @@ from .errors import SceneError
 
 __all__ = ["parallelogram_corners", "rect_lights_of", "check_single_scatter_scene", "PERPENDICULAR_TOL"]
 
-# |û·v̂| above this: the parallelogram is not a rectangle (the photon planes' chord and light
-# coordinates assume perpendicular edges).
+# |û·v̂| at most this: the light is a rectangle, and the photon planes use its plain arithmetic
+# (w = v, sin = 1, cot = 0 in transport.photon_planes.LightArrays).
 PERPENDICULAR_TOL = 1e-6
 _REL_TOL = 1e-5                 # planarity / corner / coverage tolerance, relative to the light's size
 _F32_EPS = float(np.finfo(np.float32).eps)
@@ -198,10 +198,11 @@ def _unsupported_emitter(scene, index: int) -> str:
 
 
 def rect_lights_of(scene, who: str = "photon planes") -> list:
-    """The scene's lights as ``RectLight`` s, each checked: a rectangle of positive, finite area.
+    """The scene's lights as ``RectLight`` s, each checked: a parallelogram of positive, finite area.
 
-    Every emitter must be an area light on a ``rectangle`` or on a triangle mesh that forms one
-    (``transport.scene`` derives the corner and edges with :func:`parallelogram_corners`).
+    Every emitter must be an area light on a ``rectangle`` or on a triangle mesh that forms a
+    parallelogram (``transport.scene`` derives the corner and edges with
+    :func:`parallelogram_corners`); the edges need not be perpendicular.
 
     Raises
     ------
@@ -227,12 +228,6 @@ def rect_lights_of(scene, who: str = "photon planes") -> list:
         area = float(r.u_len) * float(r.v_len)
         if not (np.isfinite(area) and area > 0):
             raise SceneError(f"{where}: {who} need lights of positive area; the light {name} has area {area:g}")
-        u = np.asarray(r.u, np.float64) / np.linalg.norm(r.u)
-        v = np.asarray(r.v, np.float64) / np.linalg.norm(r.v)
-        cos = float(np.dot(u, v))
-        if abs(cos) > PERPENDICULAR_TOL:
-            raise SceneError(f"{where}: {who} need rectangular lights; the light {name} is a parallelogram "
-                             f"with a {np.degrees(np.arccos(np.clip(abs(cos), 0, 1))):.4g} degree corner")
     return lights
 
 
