@@ -805,7 +805,6 @@ def _mesh_light_scene(tmp_path, case, params, directory=None):
     ("triangle", "its outline has 3 corners, not 4"),
     ("overlap", "its triangles overlap"),
     ("mixed_winding", "its triangles do not all face the same side"),
-    ("skewed", "is a parallelogram with a"),
 ])
 def test19_bad_mesh_lights_one_line_error(tmp_path, case, reason):
     """A mesh light that is not a planar rectangle: every single-scattering method refuses it with
@@ -935,3 +934,80 @@ def test22_bad_budgets_resolution_and_light_area(tmp_path):
     for name in _plane_method_names():
         with pytest.raises(SceneError, match="need an image of at least 1 x 1 pixels, got 0 x 16"):
             _method(name).render(scene, Budget(samples=16))
+
+
+def _skewed_scene(tmp_path, res):
+    """pp_room with a parallelogram light of corner angle 73.3° (edges 0.5 and 0.522, OBJ)."""
+    return _mesh_light_scene(tmp_path, "skewed", {"width": res, "height": res})
+
+
+def test23_parallelogram_light_geometry(tmp_path):
+    """A skewed parallelogram light: its corner and edges from the mesh; light coordinates round
+    trip; the generator's chords have density ‖e‖/A (Crofton: E[A/‖e‖] = perimeter/π); and the
+    compiled gatherer agrees with the numpy one for every stratified method."""
+    from transport.photon_planes import LightArrays, MediumParams, generate_planes, light_local
+    scene = _skewed_scene(tmp_path, 40)
+    r = scene.rect_lights[0]
+    np.testing.assert_allclose(r.origin, [-0.25, 1.98, -0.25], atol=1e-7)
+    np.testing.assert_allclose(r.u * r.u_len, [0.5, 0, 0], atol=1e-7)
+    np.testing.assert_allclose(r.v * r.v_len, [0.15, 0, 0.5], atol=1e-7)
+    L = LightArrays.from_rect_lights([r])
+    np.testing.assert_allclose(L.area, [0.25], rtol=1e-6)
+    np.testing.assert_allclose(L.n, [[0, -1, 0]], atol=1e-7)
+    rng = np.random.default_rng(4)
+    ab = rng.random((100, 2)) * [L.ul[0], L.vl[0]]
+    p = L.origin[0] + ab[:, :1] * L.u[0] + ab[:, 1:] * L.v[0]
+    np.testing.assert_allclose(light_local(L, np.zeros(100, int), p), ab, atol=1e-12)
+    med = MediumParams.from_medium(HomogeneousMedium(id="m", sigma_t=np.full(3, 0.5), albedo=np.full(3, 0.9)), 10.0)
+    planes = generate_planes(L, med, {UALPHA: 400_000}, np.random.default_rng(5))
+    est = L.area[0] / planes.len0
+    mean_width = 2.0 * (L.ul[0] + L.vl[0]) / np.pi
+    assert abs(est.mean() - mean_width) < 4 * est.std() / np.sqrt(len(est)), (est.mean(), mean_width)
+    # the chord ends lie on the light's boundary, its start inside: light coordinates in [0, u_l] × [0, v_l]
+    li = np.zeros(1000, int)
+    for q in (planes.origin[:1000], planes.origin[:1000] + planes.e0[:1000]):
+        x = light_local(L, li, q)
+        raw = q - L.origin[0]
+        assert np.allclose(L.origin[0] + x[:, :1] * L.u[0] + x[:, 1:] * L.v[0] - L.origin[0], raw, atol=1e-9)
+        on_edge = np.minimum.reduce([x[:, 0], L.ul[0] - x[:, 0], x[:, 1], L.vl[0] - x[:, 1]])
+        assert np.all(on_edge < 1e-9)
+    for name in ALL_PLANE_METHODS:
+        (a, ca), (b, cb) = _compiled_vs_numpy(scene, name).values()
+        assert ca["plane_hits"] == cb["plane_hits"] > 10_000, name
+        assert a.max() > 0 and np.all(np.isfinite(b)), name
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-9 * a.max(), err_msg=name)
+
+
+def test24_parallelogram_light_unbiased(tmp_path):
+    """Every photon-plane method and the brute force on the skewed light, against Mitsuba (the
+    tests of test04/test05; 16 renders of 8192 planes). Twins: at that budget the error of treating
+    the light as its u_l × v_l rectangle (4.4 % too bright) is detected; with 32768 planes
+    pp_smis_all_k2 passes and the same renders 2 % too bright fail."""
+    from harness.references import render_reference
+    from baselines.photon_planes import UAlphaPhotonPlanes
+    scene = _skewed_scene(tmp_path, RES)
+    ref = render_reference(scene.path, spp=REF_SPP, passes=16, seed=7, variant="rgb",
+                           integrator=REF_INTEGRATOR, params={"width": RES, "height": RES})
+    ref = (np.asarray(ref.image, np.float64), np.asarray(ref.variance, np.float64))
+    bf = _method("ss_bruteforce", samples_scale=1.0, samples_per_pass=16).render(scene, Budget(samples=256), seed=11)
+    res = _ztest(bf.image.astype(np.float64), bf.variance, *ref)
+    assert res.passed, res
+    planes = 8192
+    for name in ALL_PLANE_METHODS:
+        imgs = _independent_renders(name, scene, seed=13, planes=planes)
+        ok, p, z = _pass_ztest(imgs, *ref, 16)
+        assert ok, (name, p, np.round(z[..., 0], 2))
+
+    class RectangleArea(UAlphaPhotonPlanes):
+        def hit_factor(self, planes, hits, setup, counts, rng):
+            return super().hit_factor(planes, hits, setup, counts, rng) / setup.lights.sin[0]
+
+    m = RectangleArea(samples_per_pass=planes)
+    imgs = [m.render(scene, Budget(samples=planes), seed=13_000 + k).image.astype(np.float64) for k in range(16)]
+    ok, p, z = _pass_ztest(imgs, *ref, 16)
+    assert not ok, ("rectangle area", p)
+    imgs = _independent_renders("pp_smis_all_k2", scene, seed=17, planes=4 * planes)
+    ok, p, z = _pass_ztest(imgs, *ref, 16)
+    assert ok, ("pp_smis_all_k2, 32768 planes", p)
+    ok, p, z = _pass_ztest([1.02 * im for im in imgs], *ref, 16)
+    assert not ok, ("2 % too bright", p)
