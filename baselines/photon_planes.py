@@ -51,7 +51,8 @@ class AnalyticPhotonPlanes(PhotonPlaneRenderer):
     ``w = J / ((2/π) sqrt(((u × ω_l)·ω_e)² + ((v × ω_l)·ω_e)²))`` replaces ``1/J`` by the inverse
     mean Jacobian over orientations, so each hit contributes ``W / ((2/π) sqrt(a² + b²))``. The
     weight is exact CMIS balance heuristic only if ``‖e‖`` were constant; it is a valid partition of
-    unity over orientations either way, so the estimator is unbiased.
+    unity over orientations either way, so the estimator is unbiased. ``u``, ``v``: an orthonormal
+    frame of the light's plane (a parallelogram's ``u`` and ``w``, ``LightArrays``).
     See ``PhotonPlaneRenderer`` for the parameters.
     """
 

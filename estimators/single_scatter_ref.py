@@ -81,7 +81,7 @@ class BruteForceSingleScatter(ProgressiveRenderer):
 
     Notes
     -----
-    Supports rectangular area lights (a ``rectangle`` or a mesh forming one) and one homogeneous
+    Supports parallelogram area lights (a ``rectangle`` or a mesh forming one) and one homogeneous
     medium around the camera (isotropic or HG phase); surfaces only occlude; the scene must mean
     single scattering in Mitsuba (``transport.quad_lights.check_single_scatter_scene``). Rays that
     hit nothing end where they leave the scene's bounding box (the photon planes' convention).

@@ -529,7 +529,7 @@ def test13_bad_input_messages():
         _method("pp_analytic").render(scene, Budget(samples=16))
     scene = _hand_scene()
     scene.emitters = [object(), object()]
-    with pytest.raises(SceneError, match="photon planes support rectangular area lights only"):
+    with pytest.raises(SceneError, match="photon planes support parallelogram area lights only"):
         _method("pp_ualpha").render(scene, Budget(samples=16))
 
 

@@ -1,6 +1,8 @@
-"""Photon planes for single scattering from rectangular lights (Deng et al. 2019; CMIS paper §6).
+"""Photon planes for single scattering from parallelogram lights (Deng et al. 2019; CMIS paper §6).
 
-A light is a ``rectangle`` shape or any emitting triangle mesh that forms one (``transport.quad_lights``).
+A light is a ``rectangle`` shape or any emitting triangle mesh that forms a planar parallelogram
+(``transport.quad_lights``); a parallelogram that is not a rectangle is handled in its light
+coordinates ``(a, b)`` (``LightArrays``), a rectangle with exactly the rectangle's arithmetic.
 
 Shared machinery of every photon-plane method, baselines and estimators alike:
 
@@ -30,8 +32,9 @@ Shared machinery of every photon-plane method, baselines and estimators alike:
   compiled path, :meth:`PhotonPlaneRenderer.weight_spec`.
 
 Notation (NOTES §6): light origin ``o``, unit edges ``u``, ``v`` with lengths ``u_l``, ``v_l``,
-area ``A``, normal ``n = u × v``; plane edges ``e0`` (the chord ``e``, length ``‖e‖``) and ``e1``
-(``ω_l`` times the truncated length); camera ray direction ``ω_e``; Jacobian
+area ``A``, normal ``n = u × v`` (normalised; ``w``: the unit in-plane vector ⊥ ``u``, ``= v`` on a
+rectangle, in which orientations ``α`` are measured); plane edges ``e0`` (the chord ``e``, length
+``‖e‖``) and ``e1`` (``ω_l`` times the truncated length); camera ray direction ``ω_e``; Jacobian
 ``J = |(ê × ω_l)·ω_e|``. A hit's contribution is
 
     L_e · σ_s · ρ · T(t_cam) · V · [T(t)/P_len(t)] · S / N_planes · N_lights,
@@ -116,7 +119,7 @@ class LightArrays:
         """From ``Scene.rect_lights`` (``RectLight(origin, u, v, u_len, v_len, normal, radiance)``;
         the edges need not be perpendicular)."""
         if not rect_lights:
-            raise SceneError("photon planes need at least one rectangular area light")
+            raise SceneError("photon planes need at least one parallelogram area light")
         o = np.array([np.asarray(r.origin, np.float64) for r in rect_lights])
         u = np.array([np.asarray(r.u, np.float64) for r in rect_lights])
         v = np.array([np.asarray(r.v, np.float64) for r in rect_lights])
@@ -931,7 +934,7 @@ def photon_plane_setup(scene) -> PhotonPlaneSetup:
 
 
 class PhotonPlaneRenderer(ProgressiveRenderer):
-    """Base class of the photon-plane methods: single scattering from rectangular lights.
+    """Base class of the photon-plane methods: single scattering from parallelogram lights.
 
     Budget unit: planes (``sample_unit = "planes"``); a pass generates ``samples`` planes and
     gathers them along one jittered camera ray per pixel, so each pass image is an independent

@@ -2,10 +2,13 @@
 
 Photon planes (``transport.photon_planes``) and their brute-force cross-check
 (``estimators.single_scatter_ref``) need every light as a corner ``o`` and two edge vectors
-``p_u``, ``p_v`` whose cross product is the emitting side's normal (``RectLight``). A Mitsuba
-``rectangle`` has that form by construction; :func:`parallelogram_corners` finds it in any
-emitting triangle mesh (a two-triangle OBJ or PLY, or a finer triangulation) whose triangles
-together cover a planar parallelogram exactly once, and says why when they do not.
+``p_u``, ``p_v`` whose cross product is the emitting side's normal (``RectLight``; the edges need
+not be perpendicular). A Mitsuba ``rectangle`` has that form by construction;
+:func:`parallelogram_corners` finds it in any emitting triangle mesh (a two-triangle OBJ or PLY,
+or a finer triangulation) whose triangles together cover a planar parallelogram exactly once, and
+says why when they do not. ``transport.scene`` runs it on every emitting mesh at load time (a
+failure only leaves the mesh out of ``Scene.rect_lights``); :func:`rect_lights_of` turns a missing
+light into the one-line error.
 
 The corner and edge choice is a fixed rule, so that a mesh with the triangles of a Mitsuba
 rectangle gets exactly the rectangle's parametrisation (then the lights sample identically and a
@@ -176,6 +179,9 @@ def _origin_corner(pos, G, hull, corner_of, tol) -> int:
     return first
 
 
+_ONLY = "support parallelogram area lights only (a rectangle or a mesh forming one)"
+
+
 def _where(scene) -> str:
     return str(getattr(scene, "path", "scene"))
 
@@ -213,15 +219,14 @@ def rect_lights_of(scene, who: str = "photon planes") -> list:
     where = _where(scene)
     if not scene.emitters or not lights:
         if scene.emitters:
-            raise SceneError(f"{where}: {who} support rectangular area lights only: "
-                             f"{_unsupported_emitter(scene, 0)}")
-        raise SceneError(f"{where}: {who} need at least one rectangular area light (the scene has no emitter)")
+            raise SceneError(f"{where}: {who} {_ONLY}: {_unsupported_emitter(scene, 0)}")
+        raise SceneError(f"{where}: {who} need at least one parallelogram area light (the scene has no emitter)")
     if len(scene.emitters) != len(lights):
         covered = {int(r.emitter) for r in lights}
         bad = next((i for i in range(len(scene.emitters)) if i not in covered), None)
         detail = (_unsupported_emitter(scene, bad) if bad is not None else
                   f"{len(scene.emitters)} emitters, {len(lights)} rectangles")
-        raise SceneError(f"{where}: {who} support rectangular area lights only: {detail}")
+        raise SceneError(f"{where}: {who} {_ONLY}: {detail}")
     shapes = getattr(scene, "shapes", None)
     for r in lights:
         name = repr(shapes[scene.emitters[r.emitter].shape].id) if shapes is not None else f"of emitter {r.emitter}"
