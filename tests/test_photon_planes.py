@@ -781,6 +781,10 @@ _LIGHT_OBJS = {
                 "f 2 3 1", "f 2 4 3", "f 2 3 1"],
     "mixed_winding": ["v -0.25 1.98 -0.25", "v 0.25 1.98 -0.25", "v -0.25 1.98 0.25", "v 0.25 1.98 0.25",
                       "f 2 3 1", "f 2 3 4"],
+    "normals_up": ["v -0.25 1.98 -0.25", "v 0.25 1.98 -0.25", "v -0.25 1.98 0.25", "v 0.25 1.98 0.25",
+                   "vn 0 1 0", "f 2//1 3//1 1//1", "f 2//1 4//1 3//1"],
+    "normals_tilted": ["v -0.25 1.98 -0.25", "v 0.25 1.98 -0.25", "v -0.25 1.98 0.25", "v 0.25 1.98 0.25",
+                       "vn 0.3 -1 0", "f 2//1 3//1 1//1", "f 2//1 4//1 3//1"],
 }
 
 
@@ -805,6 +809,7 @@ def _mesh_light_scene(tmp_path, case, params, directory=None):
     ("triangle", "its outline has 3 corners, not 4"),
     ("overlap", "its triangles overlap"),
     ("mixed_winding", "its triangles do not all face the same side"),
+    ("normals_tilted", "its vertex normals are not all the plane's normal"),
 ])
 def test19_bad_mesh_lights_one_line_error(tmp_path, case, reason):
     """A mesh light that is not a planar rectangle: every single-scattering method refuses it with
@@ -875,6 +880,22 @@ def test20_parallelogram_corners_any_triangulation():
     G, F, _ = _triangulations(_rect(0)[0])[-1]
     with pytest.raises(ValueError, match="hole or a crack"):
         parallelogram_corners(G, np.delete(F, 7, axis=0))
+    # Vertex normals decide the emitting side (Mitsuba emits along them): all against the winding
+    # flips it, mixed ones are refused.
+    C, n = _rect(1)
+    F = np.array([[0, 1, 2], [0, 2, 3]])
+    i0, i1, i2 = parallelogram_corners(C, F, np.tile(-n, (4, 1)))
+    assert np.dot(np.cross(C[i1] - C[i0], C[i2] - C[i0]), n) < 0
+    assert parallelogram_corners(C, F, np.tile(n, (4, 1))) == parallelogram_corners(C, F)
+    with pytest.raises(ValueError, match="vertex normals"):
+        parallelogram_corners(C, F, np.array([n, n, -n, n]))
+
+
+def test20b_mesh_light_emits_on_its_normals_side(tmp_path):
+    """An OBJ light whose vertex normals face up, against its downward winding: Mitsuba emits
+    upwards, and so does the light the photon planes build from it."""
+    scene = _mesh_light_scene(tmp_path, "normals_up", {"width": 8, "height": 8})
+    np.testing.assert_allclose(scene.rect_lights[0].normal, [0, 1, 0], atol=1e-7)
 
 
 _INTEGRATOR_XML = ('<integer name="max_depth" value="2"/>\n        <boolean name="hide_emitters" value="true"/>')

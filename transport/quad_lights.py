@@ -18,7 +18,8 @@ render is the same image seed for seed):
   parallelogram angle there (both of its edges at that vertex run along the sides); if no triangle
   has one, the first corner met in face order;
 * ``p_u`` and ``p_v`` run to the two adjacent corners, ordered so that ``p_u × p_v`` points to the
-  emitting side (the triangles' winding, which Mitsuba's computed vertex normals follow).
+  emitting side: that of the vertex normals, which Mitsuba computes from the winding when a mesh
+  file has none (a mesh with normals facing against its winding emits on the normals' side).
 
 :func:`check_single_scatter_scene` refuses, with one line, scenes whose Mitsuba meaning
 (``volpath``) is not what single scattering computes (see its docstring).
@@ -36,6 +37,7 @@ __all__ = ["parallelogram_corners", "rect_lights_of", "check_single_scatter_scen
 PERPENDICULAR_TOL = 1e-6
 _REL_TOL = 1e-5                 # planarity / corner / coverage tolerance, relative to the light's size
 _F32_EPS = float(np.finfo(np.float32).eps)
+_NORMAL_TOL = 1e-4              # 1 − cos of the largest accepted angle between a vertex normal and the plane's
 
 
 def _hull_2d(q: np.ndarray, tol: float) -> list[int]:
@@ -61,7 +63,7 @@ def _hull_2d(q: np.ndarray, tol: float) -> list[int]:
     return lower[:-1] + upper[:-1]
 
 
-def parallelogram_corners(V, F) -> tuple[int, int, int]:
+def parallelogram_corners(V, F, N=None) -> tuple[int, int, int]:
     """Vertex indices ``(origin, u_end, v_end)`` of the parallelogram the triangles ``F`` cover.
 
     Parameters
@@ -69,7 +71,10 @@ def parallelogram_corners(V, F) -> tuple[int, int, int]:
     V : ndarray (nv, 3)
         Vertex positions.
     F : ndarray (nf, 3)
-        Triangles (indices into ``V``); their winding gives the emitting side.
+        Triangles (indices into ``V``); their winding gives the emitting side, unless ``N`` is given.
+    N : ndarray (nv, 3), optional
+        Vertex normals: Mitsuba emits on their side. They must all be the plane's normal, on the
+        winding's side or all on the other (then that is the emitting side).
 
     Returns
     -------
@@ -79,8 +84,9 @@ def parallelogram_corners(V, F) -> tuple[int, int, int]:
     Raises
     ------
     ValueError
-        With the reason: no triangles, zero area, not planar, triangles facing different sides, an
-        outline that is not a parallelogram, or triangles that do not cover it exactly once.
+        With the reason: no triangles, zero area, not planar, triangles facing different sides,
+        vertex normals off the plane's normal, an outline that is not a parallelogram, or triangles
+        that do not cover it exactly once.
     """
     V = np.asarray(V, np.float64).reshape(-1, 3)
     F = np.asarray(F, np.int64).reshape(-1, 3)
@@ -103,6 +109,13 @@ def parallelogram_corners(V, F) -> tuple[int, int, int]:
         raise ValueError("its triangles do not all face the same side (mixed winding)")
     n = cr.sum(axis=0)
     n /= np.linalg.norm(n)
+    if N is not None:
+        Nu = np.asarray(N, np.float64).reshape(-1, 3)[used]
+        d = (Nu @ n) / np.maximum(np.linalg.norm(Nu, axis=1), 1e-300)
+        if np.all(d < -(1.0 - _NORMAL_TOL)):
+            n = -n                                # the normals' side emits
+        elif not np.all(d > 1.0 - _NORMAL_TOL):
+            raise ValueError("its vertex normals are not all the plane's normal (Mitsuba emits along them)")
     # Exact duplicates of a position (split vertices) are one point.
     pos, canon = np.unique(P, axis=0, return_inverse=True)
     canon = canon.reshape(-1)
@@ -196,7 +209,7 @@ def _unsupported_emitter(scene, index: int) -> str:
         return f"emitter {index} is a {kind} light"
     shape = shapes[em.shape]
     try:
-        parallelogram_corners(shape.V, shape.F)
+        parallelogram_corners(shape.V, shape.F, shape.N)
         reason = "its edges could not be derived"
     except ValueError as exc:
         reason = str(exc)

@@ -281,11 +281,11 @@ def load_scene(path, *, params: dict | None = None) -> Scene:
         return _convert(mi, mscene, state, path, params)
 
 
-def _parallelogram_or_none(V, F):
+def _parallelogram_or_none(V, F, N):
     """``transport.quad_lights.parallelogram_corners`` of an emitting mesh, or None if it is not one."""
     from .quad_lights import parallelogram_corners
     try:
-        return parallelogram_corners(V, F)
+        return parallelogram_corners(V, F, N)
     except ValueError:
         return None
 
@@ -418,7 +418,7 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
                                         prims=np.arange(f_off, f_off + len(F)), areas=areas, area=float(areas.sum())))
             # Mitsuba's rectangle: local [-1,1]^2 at z=0 mapped by to_world; vertices 0..3 = (-1,-1),(1,-1),(-1,1),(1,1).
             # A mesh whose triangles form a planar parallelogram gets the same form (transport.quad_lights).
-            corners = (0, 1, 2) if cls == "Rectangle" else _parallelogram_or_none(V, F)
+            corners = (0, 1, 2) if cls == "Rectangle" else _parallelogram_or_none(V, F, N)
             if corners is not None:
                 i0, i1, i2 = corners
                 o, pu, pv = V[i0], V[i1] - V[i0], V[i2] - V[i0]
