@@ -119,8 +119,8 @@ def parallelogram_corners(V, F, N=None) -> tuple[int, int, int]:
     # Exact duplicates of a position (split vertices) are one point.
     pos, canon = np.unique(P, axis=0, return_inverse=True)
     canon = canon.reshape(-1)
-    rep = np.full(len(pos), -1, np.int64)
-    rep[canon[::-1]] = used[::-1]                   # lowest vertex index per position
+    rep = np.full(len(pos), np.iinfo(np.int64).max, np.int64)
+    np.minimum.at(rep, canon, used)                 # lowest vertex index per position
     vid = np.full(len(V), -1, np.int64)
     vid[used] = canon
     s_ax = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
@@ -189,6 +189,8 @@ def _origin_corner(pos, G, hull, corner_of, tol) -> int:
             if ((_on_segment(x, o, nxt, tol) and _on_segment(y, o, prv, tol))
                     or (_on_segment(x, o, prv, tol) and _on_segment(y, o, nxt, tol))):
                 return k
+    if first is None:
+        raise ValueError("no triangle has a corner of its outline")
     return first
 
 
