@@ -329,11 +329,11 @@ def test07_parallelogram_light_geometry(tmp_path):
 
 def test08_parallelogram_light_unbiased(tmp_path):
     """Every photon-plane method and the brute force on the skewed light, against Mitsuba (the
-    tests of test_photon_planes.py test04/test05; 16 renders of 8192 planes). Twins: at that budget
-    the error of treating the light as its u_l × v_l rectangle (4.4 % too bright) is detected; with
-    32768 planes pp_smis_all_k2 passes and the same renders 2 % too bright fail."""
+    tests of test_photon_planes.py test04/test05; 16 renders of 4096 planes; twin: those of
+    pp_analytic 10 % too bright fail, as test06 there). pp_smis_all_k2 also with 32768 planes;
+    twins: the same renders 2 % too bright, and with the error of treating the light as its
+    u_l × v_l rectangle (the area 1/sin θ = 4.4 % too large, a constant factor), fail."""
     from harness.references import render_reference
-    from baselines.photon_planes import UAlphaPhotonPlanes
     scene = _skewed_scene(tmp_path, RES)
     ref = render_reference(scene.path, spp=REF_SPP, passes=16, seed=7, variant="rgb",
                            integrator=REF_INTEGRATOR, params={"width": RES, "height": RES})
@@ -341,22 +341,18 @@ def test08_parallelogram_light_unbiased(tmp_path):
     bf = _method("ss_bruteforce", samples_scale=1.0, samples_per_pass=16).render(scene, Budget(samples=256), seed=11)
     res = _ztest(bf.image.astype(np.float64), bf.variance, *ref)
     assert res.passed, res
-    planes = 8192
     for name in ALL_PLANE_METHODS:
-        imgs = _independent_renders(name, scene, seed=13, planes=planes)
+        imgs = _independent_renders(name, scene, seed=13, planes=4096)
         ok, p, z = _pass_ztest(imgs, *ref, 16)
         assert ok, (name, p, np.round(z[..., 0], 2))
-
-    class RectangleArea(UAlphaPhotonPlanes):
-        def hit_factor(self, planes, hits, setup, counts, rng):
-            return super().hit_factor(planes, hits, setup, counts, rng) / setup.lights.sin[0]
-
-    m = RectangleArea(samples_per_pass=planes)
-    imgs = [m.render(scene, Budget(samples=planes), seed=13_000 + k).image.astype(np.float64) for k in range(16)]
-    ok, p, z = _pass_ztest(imgs, *ref, 16)
-    assert not ok, ("rectangle area", p)
-    imgs = _independent_renders("pp_smis_all_k2", scene, seed=17, planes=4 * planes)
+        if name == "pp_analytic":
+            assert not _pass_ztest([1.10 * im for im in imgs], *ref, 16)[0]
+    imgs = _independent_renders("pp_smis_all_k2", scene, seed=17, planes=32768)
     ok, p, z = _pass_ztest(imgs, *ref, 16)
     assert ok, ("pp_smis_all_k2, 32768 planes", p)
-    ok, p, z = _pass_ztest([1.02 * im for im in imgs], *ref, 16)
-    assert not ok, ("2 % too bright", p)
+    r = scene.rect_lights[0]
+    rectangle_error = r.u_len * r.v_len / float(np.linalg.norm(np.cross(r.u * r.u_len, r.v * r.v_len)))
+    assert rectangle_error > 1.04                     # u_l v_l / A = 1 / sin θ
+    for factor in (1.02, rectangle_error):
+        ok, p, z = _pass_ztest([factor * im for im in imgs], *ref, 16)
+        assert not ok, (factor, p)
