@@ -914,9 +914,10 @@ def photon_plane_setup(scene) -> PhotonPlaneSetup:
     Raises
     ------
     SceneError
-        One line: no light, an emitter that is not a rectangle (a ``rectangle`` shape or a mesh
-        forming one), a light of zero area, a camera outside a homogeneous medium, or a scene whose
-        Mitsuba meaning is not single scattering (``transport.quad_lights.check_single_scatter_scene``).
+        One line: no light, an emitter that is not a parallelogram (a ``rectangle`` shape or a
+        mesh forming one), a light of zero area, a camera outside a homogeneous medium, or a scene
+        whose Mitsuba meaning is not single scattering
+        (``transport.quad_lights.check_single_scatter_scene``).
     """
     check_single_scatter_scene(scene, "photon planes")
     lights = LightArrays.from_rect_lights(rect_lights_of(scene, "photon planes"))
