@@ -529,7 +529,7 @@ def test13_bad_input_messages():
         _method("pp_analytic").render(scene, Budget(samples=16))
     scene = _hand_scene()
     scene.emitters = [object(), object()]
-    with pytest.raises(SceneError, match="photon planes support rectangular area lights only"):
+    with pytest.raises(SceneError, match="photon planes support parallelogram area lights only"):
         _method("pp_ualpha").render(scene, Budget(samples=16))
 
 
@@ -714,3 +714,4 @@ def test17b_in_plane_visibility_special_cases(case):
         assert not emb.any()
     else:
         assert 0.05 < emb.mean() < 0.95
+
