@@ -40,7 +40,7 @@ __all__ = [
     "balance_heuristic", "power_heuristic", "smis_weights", "smis_group_estimate",
     "robust_rowsum", "gauss_legendre_marginal",
     "dmis_one_sample", "dmis_multi_sample", "cmis_u", "cmis_b", "smis", "smis_one_sample",
-    "smis_from_samples",
+    "smis_from_samples", "invert_cdf",
 ]
 
 HEURISTICS = ("balance", "power", "uniform")
@@ -276,6 +276,63 @@ def _mis_contribution(fx, Q, sel, heuristic: str, beta: float):
         return np.where(bad, 0.0, c), bad
     # uniform: w = 1/T
     return _safe_quotient(fx, Q.shape[1] * q_sel)
+
+
+def invert_cdf(cdf_pdf, u, lo: float = 0.0, hi: float = 1.0, *, x0=None, max_iter: int = 200):
+    """Solve ``cdf(x) = u`` elementwise on ``[lo, hi]``: the exact inverse-CDF warp of a density.
+
+    Safeguarded Newton: each element keeps a bracket ``[l, h]`` with ``cdf(l) ≤ u ≤ cdf(h)``; a
+    Newton step ``x − (cdf(x) − u)/pdf(x)`` that leaves the bracket (or meets ``pdf ≤ 0``) is
+    replaced by bisection, so it converges for any increasing ``cdf``, quadratically near the
+    root. An element stops after the step from a residual ``|cdf(x) − u|`` at rounding level
+    (``≤ 2 eps``, the CDF's own float64 precision), or when its step is below 2 ulp of ``x`` or its
+    bracket has collapsed. Only the unconverged elements are evaluated in each iteration.
+
+    Parameters
+    ----------
+    cdf_pdf : callable
+        ``cdf_pdf(x, idx) -> (cdf, pdf)`` at points ``x`` (1D) that belong to elements ``idx`` of
+        ``u`` (``idx`` is ``None`` while all elements are evaluated), so per-element parameters
+        can be gathered as ``param[idx]``.
+    u : array_like, 1D
+        Targets in ``[cdf(lo), cdf(hi)]``.
+    x0 : array_like, optional
+        Starting points (e.g. an interpolated table of the inverse); default the uniform warp.
+        A good start only saves iterations: the bracket is always ``[lo, hi]`` at first.
+
+    Returns
+    -------
+    ndarray
+        ``x`` with ``cdf(x) = u`` to float64 precision, in ``[lo, hi]``.
+    """
+    u = _as_f64(u)
+    if u.ndim != 1:
+        raise ValueError(f"invert_cdf: u must be 1D, got shape {u.shape}")
+    eps = np.finfo(np.float64).eps
+    x = np.clip(lo + (hi - lo) * u if x0 is None else _as_f64(x0), lo, hi)
+    l, h = np.full(u.shape, float(lo)), np.full(u.shape, float(hi))
+    act = None                                          # None: every element is active
+    for _ in range(max_iter):
+        xa, ua, la, ha = (x, u, l, h) if act is None else (x[act], u[act], l[act], h[act])
+        F, d = cdf_pdf(xa, act)
+        r = F - ua
+        la = np.where(r <= 0, xa, la)                   # shrink the bracket
+        ha = np.where(r >= 0, xa, ha)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xn = xa - r / d
+        ok = (d > 0) & (xn >= la) & (xn <= ha)          # a step onto an end: converged
+        small = np.abs(r) <= 2 * eps                    # residual at rounding level
+        xn = np.where(ok, xn, np.where(small, xa, 0.5 * (la + ha)))
+        done = small | (np.abs(xn - xa) <= 2 * eps * np.abs(xn)) | (ha - la <= 2 * eps * np.abs(ha))
+        if act is None:
+            x, l, h = xn, la, ha
+            act = np.flatnonzero(~done)
+        else:
+            x[act], l[act], h[act] = xn, la, ha
+            act = act[~done]
+        if act.size == 0:
+            break
+    return x
 
 
 # ----------------------------------------------------------------------------------------------
