@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from estimators import mis
-from harness.fig2 import CASES, INTEGRANDS
+# The triangle-wave spaces: piecewise polynomial, so quadrature marginals are exact (test04).
+from harness.fig2 import TRIANGLE_CASES as CASES, TRIANGLE_INTEGRANDS as INTEGRANDS
 
 Z = 4.5
 
