@@ -16,10 +16,17 @@ The integrands of panel (a), read off the figure
 Fitting the drawn curves (pixel centres of the purple line; rms 0.7 % of the panel height):
 
 * top: ``f(x) = x``, a straight line from corner to corner;
-* bottom: ``f(x) = 0.1 + x (1 + sin(29.04 x − 0.067))``: 4.62 periods of a sinusoid whose peaks
+* bottom: ``f(x) = 0.75 + x (1 + sin(29.04 x − 0.067))``: 4.62 periods of a sinusoid whose peaks
   grow linearly (0.12, 0.31, 0.52, 0.74, 0.95 of the panel height at x = 0.09, 0.28, 0.49, 0.69,
-  0.90) over minima that sit at a constant 5 % of the height (the offset 0.1 of a peak height
-  ~2), ending on a descent at x = 1.
+  0.90) over minima that all sit at 5 % of the height, ending on a descent at x = 1.
+
+Panel (a) has no y axis, so the drawing fixes the bottom integrand only up to a scale and an
+additive constant (its minima sit on the 5 % margin of an autoscaled plot). The constant comes
+from the variance curves of the bottom row (see :mod:`harness.fig2_densities` for the method):
+the gaps (b)/(c) CMIS_b, (c) CMIS_u, (d) CMIS_u and (e) SMIS_1 share one scale only for a
+constant near 0.75 or above, and at 0.75 that scale is 1.078 times the top row's, as the axis
+labels demand (ln(0.250/0.024) / ln(0.089/0.010) = 1.072). With the constant 0 the four gaps
+would disagree by 30 % and CMIS_u/CMIS_b in (e) would be 1.6 instead of the figure's ~3.
 
 The triangle variant keeps its own oscillating integrand ``x (1 − cos 9.5πx)``.
 
@@ -76,7 +83,7 @@ def _f_linear(x):
 
 
 # ----- The paper's oscillating integrand (module docstring) -----
-_OMEGA, _PHI, _OFFSET = 29.04, -0.067, 0.1
+_OMEGA, _PHI, _OFFSET = 29.04, -0.067, 0.75
 
 
 def _f_osc(x):
@@ -103,7 +110,7 @@ _I_OSC_TRI = 0.5 - (math.sin(_OMEGA_TRI) / _OMEGA_TRI
 
 INTEGRANDS = {
     "linear": Integrand("linear", "f(x) = x", _f_linear, 0.5),
-    "oscillating": Integrand("oscillating", "f(x) = 0.1 + x (1 + sin(29.04x - 0.067))", _f_osc,
+    "oscillating": Integrand("oscillating", "f(x) = 0.75 + x (1 + sin(29.04x - 0.067))", _f_osc,
                              _I_OSC),
 }
 TRIANGLE_INTEGRANDS = {

@@ -19,11 +19,21 @@ each map (rms 0.007–0.014 in colour units) give:
   minimum is 0.17, 9 % of the maximum (black in the figure).
 * (c) the transpose: ``p(t) = q_b(t)``, ``p(x|t) = 1`` (measured 2.72 periods, first maximum at
   t = 0.170).
-* (d) ``p(t) ∝ 1 + 0.70 cos(2π·5.27·t)`` (5.27 periods, maximum at t = 0: bright top row) and
+* (d) ``p(t) ∝ 1 + 0.83 cos(2π·5.27·t)`` (5.27 periods, maximum at t = 0: bright top row) and
   ``p(x|t) = 1 + 0.78 (1 − t)(2x − 1)``: linear in x at t = 0 (near-zero at x = 0), uniform at
   t = 1; the fitted slope ``0.780 − 0.777 t`` is ``0.78 (1 − t)``.
 * (e) ``p(t) = 1``, ``p(x|t) = 1 + 0.83 sin(4πt) sin(4πx)``: a 4×4 checkerboard (2 periods each
   way, measured 2.01 and 1.98, phases 0), bright blob at the top left; uniform marginals.
+
+Periods, phases and orientation come straight from the colours. The amplitudes less so: the
+darkest colours fall off the ``magma`` map (all four maps bottom out at the same off-map
+blue-black), so the minima are only "near zero". The fits give 0.83 for (b), (c), (e) and 0.70 for
+(d)'s p(t), whose fit has to leave out the darkest pixels. The variance curves settle it: in the
+log–log panels the vertical gap between two curves of one row is their log variance ratio times
+one scale per row. With f(x) = x, five such gaps of the top row ((b)/(c) CMIS_b, (c) CMIS_u,
+(d) CMIS_u, (c)/(d) CMIS_b, (e) SMIS_1) give one consistent scale (3.19 ± 0.13 per panel height)
+when every amplitude is 0.83, while 0.70 in (d) puts its CMIS_u gap 30 % below the others. So
+all four use 0.83.
 
 The shapes with a non-integer number of periods are normalised exactly (``Z`` below). All
 sinusoidal densities are sampled by inverting their closed-form CDFs with the safeguarded Newton
@@ -420,7 +430,7 @@ class AffineSpace(TechniqueSpace):
 
 # ----- The paper's sinusoids (module docstring) -----
 BUMP_BC = CosineBump(8.0 / 3.0, 0.162, 0.83)       # (b) in x, (c) in t
-BUMP_D = CosineBump(5.27, 0.0, 0.70)               # (d) in t
+BUMP_D = CosineBump(5.27, 0.0, 0.83)               # (d) in t
 
 SINUSOID_CASES = {
     "b": AffineSpace("b", a_kind="const", alpha=1.0, g_shape=BUMP_BC,
@@ -429,7 +439,7 @@ SINUSOID_CASES = {
                      description="p(t)=q(t) ∝ 1+0.83 cos(2π(8/3)(t-0.162)), p(x|t)=1"),
     "d": AffineSpace("d", t_shape=BUMP_D, c_t=1.0, a_kind="ramp_down", alpha=0.78,
                      g_shape=LinearShape(),
-                     description="p(t) ∝ 1+0.70 cos(2π·5.27 t), p(x|t)=1+0.78(1-t)(2x-1)"),
+                     description="p(t) ∝ 1+0.83 cos(2π·5.27 t), p(x|t)=1+0.78(1-t)(2x-1)"),
     "e": AffineSpace("e", a_kind="shape", alpha=0.83, a_shape=SineShape(2), g_shape=SineShape(2),
                      description="p(t)=1, p(x|t)=1+0.83 sin(4πt) sin(4πx)"),
 }

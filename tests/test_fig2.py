@@ -121,7 +121,7 @@ def test03b_the_sinusoids_read_off_the_figure():
     d = CASES["d"]
     assert d.pdf_x_given_t(0.0, 0.0) == pytest.approx(0.22)           # linear at t = 0 ...
     np.testing.assert_allclose(d.pdf_x_given_t(y, 1.0), 1.0)          # ... uniform at t = 1
-    assert d.pdf_t(0.0) == pytest.approx(1.7 / fd.BUMP_D.Z)           # p(t) maximal at t = 0
+    assert d.pdf_t(0.0) == pytest.approx(1.83 / fd.BUMP_D.Z)           # p(t) maximal at t = 0
 
 
 # ----- Chi-square of the joint samplers (tests/chi2.py) ----------------------------------------
