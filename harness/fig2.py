@@ -58,7 +58,7 @@ from harness.fig2_densities import (AffineSpace, SINUSOID_CASES, TRIANGLE_CASES,
 __all__ = ["tri", "tri_breakpoints", "sample_tri", "sample_linear", "AffineSpace", "Integrand",
            "INTEGRANDS", "CASES", "TRIANGLE_CASES", "TRIANGLE_INTEGRANDS", "VARIANTS", "SMIS_NS",
            "analytic_variances", "ESTIMATORS", "DEFAULT_BUDGETS", "DEFAULT_REALISATIONS",
-           "run_fig2", "simulate", "main"]
+           "FIGURE_GAPS", "run_fig2", "simulate", "main"]
 
 SMIS_NS = (1, 2, 4, 8, 16, 32, 64)
 ESTIMATORS = ("CMIS_u",) + tuple(f"SMIS_{n}" for n in SMIS_NS) + ("CMIS_b",)
@@ -460,6 +460,46 @@ def _ratio_lines(top: pd.DataFrame, cases, integrands, panel_f=("e", "oscillatin
     return lines
 
 
+# Vertical gaps log Var(CMIS_b) - log Var(estimator) between the parallel curves of the paper's
+# Fig. 2, in panel heights (line fits to the curves' pixels in shared/paper/figures/exp2.png).
+FIGURE_GAPS = {
+    "linear": {("c", "CMIS_u"): 0.410, ("d", "CMIS_u"): 0.632, ("d", "SMIS_1"): 0.048,
+               ("d", "SMIS_2"): 0.026, ("d", "SMIS_4"): 0.011, ("e", "CMIS_u"): 0.247,
+               ("e", "SMIS_1"): 0.245, ("e", "SMIS_2"): 0.122, ("e", "SMIS_4"): 0.049},
+    "oscillating": {("c", "CMIS_u"): 0.535, ("d", "CMIS_u"): 0.692, ("d", "SMIS_1"): 0.167,
+                    ("d", "SMIS_2"): 0.078, ("d", "SMIS_4"): 0.033, ("e", "CMIS_u"): 0.326,
+                    ("e", "SMIS_1"): 0.323, ("e", "SMIS_2"): 0.185, ("e", "SMIS_4"): 0.083},
+}
+
+
+def _figure_lines(top: pd.DataFrame, integrands) -> list:
+    """Our ratios against the figure's: a gap g (panel heights) is a ratio ``exp(S g)`` with one
+    unknown scale S per row, fitted here by least squares of ``ln(ours) = S g``."""
+    lines = ["## Against the paper's figure", "",
+             "The figure's log-log curves are parallel; the vertical gap g between a curve and "
+             "CMIS_b (in panel heights, read off `exp2.png`) is a variance ratio exp(S·g) with one "
+             "unknown scale S per row (no tick values). S is fitted per row to our ratios, so this "
+             "compares the *pattern* of gaps.", ""]
+    scales = {}
+    for integrand, gaps in FIGURE_GAPS.items():
+        sel = top[top.integrand == integrand]
+        ours = {k: sel[(sel.case == k[0]) & (sel.estimator == k[1])].variance.iloc[0]
+                / sel[(sel.case == k[0]) & (sel.estimator == "CMIS_b")].variance.iloc[0]
+                for k in gaps}
+        g = np.array(list(gaps.values()))
+        S = float(np.sum(np.log(list(ours.values())) * g) / np.sum(g * g))
+        scales[integrand] = S
+        lines += [f"### {integrands[integrand].label}: S = {S:.2f} per panel height", "",
+                  "| case | estimator | figure gap | figure ratio exp(S·g) | ours |",
+                  "|---|---|---:|---:|---:|"]
+        lines += [f"| ({c}) | {e} | {gap:.3f} | {math.exp(S * gap):.3f} | {ours[(c, e)]:.3f} |"
+                  for (c, e), gap in gaps.items()]
+        lines.append("")
+    lines += [f"Scale ratio bottom/top row: {scales['oscillating'] / scales['linear']:.3f} (the "
+              "axis labels imply ln(0.250/0.024) / ln(0.089/0.010) = 1.072).", ""]
+    return lines
+
+
 def write_markdown(df: pd.DataFrame, path: Path, *, realisations: int, seed: int,
                    seconds: float, variant: str = "sinusoid") -> None:
     """``fig2.md``: the ratio tables (every estimator over CMIS_b, panel (f)), the variance table
@@ -481,6 +521,8 @@ def write_markdown(df: pd.DataFrame, path: Path, *, realisations: int, seed: int
     top = df[df.budget == N].copy()
     top.attrs["variant"] = variant
     lines += _ratio_lines(top, cases, integrands)
+    if variant == "sinusoid" and N == 64 and set("cde") <= set(cases):
+        lines += _figure_lines(top, integrands)
     lines += [f"## Variance at N = {N}", "",
               "Measured ± one standard error; *analytic* by quadrature where known (CMIS_u, SMIS_1, "
               "CMIS_b); ratio to the measured CMIS_b (the estimators share their random numbers, so "

@@ -33,7 +33,11 @@ log–log panels the vertical gap between two curves of one row is their log var
 one scale per row. With f(x) = x, five such gaps of the top row ((b)/(c) CMIS_b, (c) CMIS_u,
 (d) CMIS_u, (c)/(d) CMIS_b, (e) SMIS_1) give one consistent scale (3.19 ± 0.13 per panel height)
 when every amplitude is 0.83, while 0.70 in (d) puts its CMIS_u gap 30 % below the others. So
-all four use 0.83.
+all four use 0.83. The rest of the figure's gaps then follow without further fitting, (e)'s
+SMIS_2 and SMIS_4 in both rows within 4 % (``harness.fig2.FIGURE_GAPS`` and the comparison table
+of ``results/fig2/fig2.md``). What does not: (d)'s SMIS_1, 2, 4 sit further above CMIS_b in the
+figure than here (with the oscillating integrand, SMIS_1/CMIS_b 1.76 against 1.27), which the
+linear p(x|t) read off the colours does not reproduce.
 
 The shapes with a non-integer number of periods are normalised exactly (``Z`` below). All
 sinusoidal densities are sampled by inverting their closed-form CDFs with the safeguarded Newton

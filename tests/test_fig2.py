@@ -348,6 +348,7 @@ def test09_run_fig2_writes_its_outputs(tmp_path):
     assert "| SMIS_64 | 4096 |" in md and "| CMIS_b | 64 |" in md
     assert "sinusoid densities" in md and "## Ratio to CMIS_b at N = 64" in md
     assert "## Panel (f): case (e)" in md and "0.83 sin(4πt) sin(4πx)" in md
+    assert "## Against the paper's figure" in md and "| (e) | SMIS_2 | 0.185 |" in md
     top = df[(df.budget == 64) & (df.case == "e") & (df.integrand == "oscillating")]
     ratio = (top.set_index("estimator").variance / top[top.estimator == "CMIS_b"].variance.iloc[0])
     panel_f = md.split("## Panel (f)")[1].split("##")[0]
