@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
-import os
 import sys
 import time
 import traceback
@@ -125,8 +124,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-fig2", action="store_true", help="skip the Fig. 2 study")
     p = sub.add_parser("compile", help="compile every numba kernel once (make's set-up runs it)")
     _add_common(p, run=False)
-    p.add_argument("--jobs", dest="compile_jobs", type=int, default=0,
-                   help="processes that compile side by side (default 0: one per core)")
     return ap
 
 
@@ -337,16 +334,6 @@ def cmd_report(args, deps) -> int:
 COMPILE_RESOLUTION = 8  # pixels per side of the throw-away renders that trigger compilation
 
 
-def _compile_pair(deps_spec: str | None, pair: tuple) -> None:
-    """Render one tiny, discarded pass of ``(scene file, params, method, options)``."""
-    from .runner import one_pass_budget
-    deps = _load_deps(deps_spec)
-    scene_file, params, method, options = pair
-    scene = deps.load_scene(scene_file, dict(params))
-    renderer = deps.get_method(method).make(**dict(options))
-    renderer.render(scene, one_pass_budget(renderer), seed=0)
-
-
 def cmd_compile(args, deps) -> int:
     """Render one tiny pass of every (scene, method) of the profile, untimed and discarded.
 
@@ -354,30 +341,24 @@ def cmd_compile(args, deps) -> int:
     code on disk (``__pycache__``). Running the real methods on the real scenes, only smaller,
     compiles exactly the specialisations a sweep uses, once, before any timed or parallel work:
     otherwise every fresh worker process on a cold cache would compile the same kernels (about a
-    minute each) inside its first job. Compilation is single-threaded, so ``--jobs`` processes (one
-    per core by default) share the pairs, one at a time each, in plan order.
+    minute each) inside its first job.
     """
+    from .runner import one_pass_budget
     t0 = time.perf_counter()
     plan = _plan(args, deps)
-    pairs = []
+    seen = set()
     for job in plan.jobs:
         params = {**job.params, "width": COMPILE_RESOLUTION, "height": COMPILE_RESOLUTION}
-        pair = (job.scene_file, tuple(sorted(params.items())), job.method,
-                tuple(sorted(job.method_options.items())))
-        if pair not in pairs:
-            pairs.append(pair)
-    jobs = getattr(args, "compile_jobs", 0) or len(os.sched_getaffinity(0))
-    if jobs == 1 or len(pairs) < 2:
-        for pair in pairs:
-            _compile_pair(args.deps, pair)
-    else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-            for _ in pool.map(_compile_pair, [args.deps] * len(pairs), pairs):
-                pass
-    log.info("kernels compiled or loaded for %d scene x method pairs in %.0f s (%d processes)",
-             len(pairs), time.perf_counter() - t0, min(jobs, len(pairs)))
+        key = (job.scene_file, tuple(sorted(params.items())), job.method,
+               tuple(sorted(job.method_options.items())))
+        if key in seen:
+            continue
+        seen.add(key)
+        scene = deps.load_scene(job.scene_file, params)
+        renderer = deps.get_method(job.method).make(**job.method_options)
+        renderer.render(scene, one_pass_budget(renderer), seed=0)
+    log.info("kernels compiled or loaded for %d scene x method pairs in %.0f s", len(seen),
+             time.perf_counter() - t0)
     return 0
 
 
