@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from transport.spectral_integrator import SpectralPathTracer, WavelengthStrategy
 
-__all__ = ["SpectralUniform", "SpectralIS", "HeroMIS"]
+__all__ = ["SpectralUniform", "SpectralIS", "HeroMIS", "HeroMISUniform"]
 
 
 class SpectralUniform(SpectralPathTracer):
@@ -34,18 +34,33 @@ class SpectralIS(SpectralPathTracer):
 
 
 class HeroMIS(SpectralPathTracer):
-    """*HeroMIS* (Wilkie et al. 2014; paper Eq. 19): hero ``λ_h ~ p(λ)``, C−1 wavelengths rotated
-    equidistantly, ``⟨I⟩ = Σ_i f(x̄,λ_i) / Σ_j p(λ_j) p(x̄|λ_j)``.
+    """*HeroMIS* as the paper compares against it (Wilkie et al. 2014; paper Eq. 19): the hero
+    ``λ_h ~ p(λ)``, the scene pdf that SMIS uses; C−1 wavelengths rotated equidistantly in λ,
+    ``λ_j = ((λ_h − λ_min + j·Λ/C) mod Λ) + λ_min``; and the balance heuristic over the rotated set
+    with each member's own density,
+    ``⟨I⟩ = Σ_i f(x̄,λ_i) / Σ_j p(λ_j) p(x̄|λ_j)``.
+
+    Unbiased for any p(λ): given the rotated set, each member is the hero with density p(λ_j),
+    and the weights sum to one over the set.
 
     Parameters
     ----------
     wavelengths : int, default 4
         C, including the hero.
-    pdf : {"uniform", "scene"}, default "uniform"
-        The hero's density: uniform (Wilkie et al.'s default) or the scene's p(λ).
+    pdf : {"scene", "uniform"}, default "scene"
+        The hero's density. ``"uniform"`` is Wilkie et al.'s default (:class:`HeroMISUniform`).
     samples_per_pass : int, default 1
     """
 
     name = "hero_mis"
+    version = "2"
+    default_strategy = WavelengthStrategy(count=4, draw="hero", pdf="scene", weighting="hero")
+
+
+class HeroMISUniform(HeroMIS):
+    """*HeroMIS* with Wilkie et al.'s uniform hero ``λ_h ~ U[360, 830]`` (their default), otherwise
+    as :class:`HeroMIS`."""
+
+    name = "hero_uniform"
     version = "1"
     default_strategy = WavelengthStrategy(count=4, draw="hero", pdf="uniform", weighting="hero")

@@ -26,6 +26,9 @@ __all__ = ["summarise", "write_reports", "tonemap"]
 
 log = logging.getLogger("cmis_bench.report")
 
+# Applications whose tables report each method against the strongest baseline of its cell.
+_STRONGEST_BASELINE_APPS = {"spectral"}
+
 _TABLE_COLS = ["method", "role", "biased", "budget_kind", "budget_value", "seeds", "failed",
                "smape_mean", "smape_std", "baseline", "ratio_to_baseline", "samples_mean",
                "wall_time_mean", "wall_time_std", "time_per_sample_ms", "smape_chroma_mean",
@@ -88,6 +91,8 @@ def summarise(df):
         return default_base
 
     out["baseline"] = out["method"].map(base_of)
+    if "application" in df and set(df["application"].dropna()) & _STRONGEST_BASELINE_APPS:
+        out["baseline"] = _strongest_baselines(out, baselines, out["baseline"])
     ref = out.set_index(keys)["smape_mean"]
 
     def ratio(r):
@@ -103,6 +108,16 @@ def summarise(df):
                           key=lambda s: s.map({"samples": 0, "seconds": 1}) if s.name == "budget_kind"
                           else s)
     return out[_TABLE_COLS].reset_index(drop=True)
+
+
+def _strongest_baselines(out, baselines, fallback):
+    """Per row, the baseline with the lowest mean SMAPE in the row's cell (same budget kind and
+    value); ``fallback`` where no baseline has a result in that cell."""
+    b = out[out["method"].isin(baselines) & out["smape_mean"].notna()]
+    best = b.loc[b.groupby(["budget_kind", "budget_value"])["smape_mean"].idxmin()]
+    best = best.set_index(["budget_kind", "budget_value"])["method"]
+    cells = list(zip(out["budget_kind"], out["budget_value"]))
+    return [best.get(c, f) for c, f in zip(cells, fallback)]
 
 
 # ----- Formatting -----
@@ -265,6 +280,9 @@ def write_reports(store: ResultsStore, results_dir: Path | str, *, profile: str 
                     f"over seeds. × baseline = mean SMAPE / the baseline's at the same budget "
                     f"(< 1 is better). Figures: [SMAPE vs time](smape_time.png), "
                     f"[SMAPE vs samples](smape_spp.png), [images](grid.png).")
+            if app in _STRONGEST_BASELINE_APPS:
+                note += (" Here × baseline is against the strongest baseline of each cell (the lowest "
+                         "mean SMAPE among the baselines at that budget), named in brackets.")
             chroma = app == "spectral"
             if chroma:
                 note += (" chroma SMAPE = SMAPE on the chromaticity (r, g)/(r+g+b): colour noise, the "

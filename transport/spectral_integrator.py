@@ -439,6 +439,8 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
     rr_depth, hide_emitters = integ.rr_depth, integ.hide_emitters
     stats = stats if stats is not None else SpectralPathStats()
     n, C = lam.shape
+    if max_depth == 0 or n == 0:     # Mitsuba returns nothing at all for max_depth = 0
+        return np.zeros((n, 3))
     S = np.zeros((n, C))                            # Σ over events of β_i L_e,i W_i (MIS included)
     lane = np.arange(n)
     beta = np.ones((n, C))                          # F(x̄, λ_i) / p(x̄ | λ_0)
@@ -457,8 +459,9 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
     es = scene.emitter_set
     emission = _EmissionTable(view, lam)
     bsdfs = view.bsdfs
-    smooth_of = np.array([b.has_smooth for b in bsdfs], bool)
-    null_of = np.array([b.is_null for b in bsdfs], bool)
+    # (one dummy entry for a scene without shapes: its rays all miss, the lookups are then masked)
+    smooth_of = np.array([b.has_smooth for b in bsdfs] or [False], bool)
+    null_of = np.array([b.is_null for b in bsdfs] or [False], bool)
     ray_tmax = tmax
     o = np.asarray(o, np.float64)
     d = np.asarray(d, np.float64)

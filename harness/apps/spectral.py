@@ -1,6 +1,7 @@
 """Application "spectral" (paper §5): wavelength sampling for spectral rendering.
 
-Six methods, the paper's names: single-wavelength *Uniform* and *SpectralIS*, *HeroMIS* (Eq. 19),
+The paper's methods: single-wavelength *Uniform* and *SpectralIS*, *HeroMIS* (Eq. 19; hero from
+p(λ), and Wilkie et al.'s uniform hero as ``hero_uniform``),
 and ours *SMIS* (stratified), *SMIS_i* (independent) and *CMIS* (brute force over 512 wavelengths).
 """
 from __future__ import annotations
@@ -14,7 +15,9 @@ _METHODS = [
     ("spec_is", "baselines.spectral", "SpectralIS", "baseline", None,
      "one wavelength per path from p(λ) ∝ CIE response × light spectra"),
     ("hero_mis", "baselines.spectral", "HeroMIS", "baseline", None,
-     "hero wavelength (Wilkie et al. 2014), 4 rotated wavelengths, spectral MIS (Eq. 19)"),
+     "hero wavelength from p(λ), 3 more rotated in λ, spectral MIS (Eq. 19; the paper's HeroMIS)"),
+    ("hero_uniform", "baselines.spectral", "HeroMISUniform", "baseline", None,
+     "hero wavelength uniform on [360, 830] nm (Wilkie et al. 2014's default), otherwise hero_mis"),
     ("spec_smis", "estimators.spectral", "SpectralSMIS", "ours", "hero_mis",
      "SMIS over 4 stratified wavelengths from p(λ) (paper §5)"),
     ("spec_smis_i", "estimators.spectral", "SpectralSMISIndependent", "ours", "hero_mis",
