@@ -1,7 +1,8 @@
 """Cost per sample of the spectral path tracer against the RGB path tracer on the same scenes.
 
-Target (issue 6): spectral PT (C = 4 wavelengths, Mitsuba's sampler) ≤ 1.5× RGB PT per sample.
-Also times every spectral method, so the equal-time tables can be read against it.
+Target: spectral PT (C = 4 wavelengths, Mitsuba's sampler) ≤ 1.5× RGB PT per sample. Also times
+every spectral method, so the equal-time tables can be read against it, and prints the cost per
+sample of CMIS (its 512-node marginal) against SMIS's.
 
 Usage::
 
@@ -26,6 +27,7 @@ SCENES = {
     "cbox_diffuse": ROOT / "scenes" / "pt" / "cbox_diffuse.xml",
     "spectral_checker_fl11": ROOT / "scenes" / "spectral" / "checker_fl11.xml",
     "spectral_chromatic_medium": ROOT / "scenes" / "spectral" / "chromatic_medium.xml",
+    "spectral_glass_dispersion": ROOT / "scenes" / "spectral" / "glass_dispersion.xml",
 }
 
 
@@ -34,7 +36,8 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=64)
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--methods", default="spec_uniform,spec_is,hero_mis,spec_smis,spec_smis_i,spec_cmis")
+    ap.add_argument("--methods",
+                    default="spec_uniform,spec_is,hero_mis,hero_uniform,spec_smis,spec_smis_i,spec_cmis")
     ap.add_argument("--scenes", default="cbox_diffuse,spectral_checker_fl11")
     ap.add_argument("--json", type=Path, default=None, help="also write the numbers here")
     args = ap.parse_args(argv)
@@ -53,8 +56,7 @@ def main(argv=None) -> int:
         if "medium" in sname:
             makers.pop("rgb_pt")   # the RGB core's path tracer has no media
         for m in args.methods.split(","):
-            spp_m = max(1, args.spp // 16) if m == "spec_cmis" else args.spp
-            makers[m] = (lambda m=m, s=spp_m: (get_method(m).make(samples_per_pass=s)))
+            makers[m] = (lambda m=m: (get_method(m).make(samples_per_pass=args.spp)))
         best = {k: float("inf") for k in makers}
         best_cpu = {k: float("inf") for k in makers}
         spp_of = {}
@@ -78,6 +80,9 @@ def main(argv=None) -> int:
             r1 = f"{us[k] / base:6.2f}x" if base else "      -"
             r2 = f"{cpu[k] / base_c:6.2f}x" if base_c else "      -"
             print(f"  {k:22s} {us[k]:9.2f} {r1} {cpu[k]:9.2f} {r2}")
+        if "spec_cmis" in us and "spec_smis" in us:
+            print(f"  spec_cmis / spec_smis per sample: wall {us['spec_cmis'] / us['spec_smis']:.2f}x, "
+                  f"cpu {cpu['spec_cmis'] / cpu['spec_smis']:.2f}x")
     if args.json:
         args.json.write_text(json.dumps(out, indent=2))
     return 0

@@ -1,15 +1,21 @@
 """SMIS and CMIS over the wavelength that drives path sampling (paper §5.2).
 
-One path ``x̄`` is traced with ``λ_1``; every carried wavelength ``λ_i`` is both an evaluation
-sample and a technique, and
+One path ``x̄`` is traced with a driving wavelength; every evaluated wavelength ``λ_i`` is an
+evaluation sample. *SMIS* makes each carried wavelength a technique too (the driver is ``λ_1``):
 
     ⟨I⟩_SMIS = Σ_i f(x̄, λ_i) / ( p(λ_i) · Σ_j p(x̄ | λ_j) ),
 
 with ``λ_j`` stratified (``λ_j = P⁻¹((u + j/n) mod 1)``, SMIS) or independent (SMIS_i) draws from the
-scene's p(λ) ∝ (x̄+ȳ+z̄) × light-spectrum mixture. *CMIS* is the brute-force version: the marginal
-``p̄(x̄) = ∫ p(ξ) p(x̄|ξ) dξ`` by stratified quadrature over 512 wavelengths of p(λ), all 512
-evaluated, i.e. SMIS with n = 512 (unbiased for any n, paper App. B). See ``HeroMIS`` in
-``baselines.spectral`` for the baseline (Eq. 19).
+scene's p(λ) ∝ (x̄+ȳ+z̄) × light-spectrum mixture. *CMIS* (brute force) is the CMIS balance
+heuristic: the same n evaluated wavelengths, and the marginal over the technique in the
+denominator,
+
+    ⟨I⟩_CMIS = (1/n) Σ_i f(x̄, λ_i) / ( p(λ_i) · p̄(x̄) ),    p̄(x̄) = ∫ p(ξ) p(x̄|ξ) dξ,
+
+with ``p̄`` by a 512-node stratified quadrature of p(λ) around the driver (f is evaluated at the n
+wavelengths only). See :meth:`transport.spectral_integrator.WavelengthStrategy.sample_cmis` for
+why the driver is a random node rather than ``λ_1``, and ``HeroMIS`` in ``baselines.spectral`` for
+the baseline (Eq. 19).
 """
 from __future__ import annotations
 
@@ -44,8 +50,25 @@ class SpectralSMISIndependent(SpectralPathTracer):
 
 
 class SpectralCMIS(SpectralPathTracer):
-    """*CMIS* brute force: the marginal over 512 stratified wavelengths of p(λ), all evaluated."""
+    """*CMIS* brute force (the CMIS balance heuristic): n = 4 stratified wavelengths from p(λ) are
+    evaluated; the path is traced with a driver drawn uniformly from the 512 stratified quadrature
+    nodes ``ξ_k = P⁻¹((u + k/512) mod 1)`` that contain them, and the denominator is the marginal
+    ``p̄(x̄) ≈ (1/512) Σ_k p(x̄|ξ_k)`` (only path pdfs are evaluated at the nodes).
+
+    Where no path pdf depends on λ (no dispersion, no chromatic medium) the quadrature is exact
+    and costs nothing. After a delta dispersive refraction only the driver carries the path, so
+    the estimate is nonzero with probability n/512 (and 512/n times larger): the marginal of a
+    delta lobe is what brute-force CMIS cannot use, unlike SMIS, whose driver is always evaluated.
+
+    Parameters
+    ----------
+    wavelengths : int, default 4
+        n, evaluated wavelengths.
+    nodes : int, default 512
+        Quadrature nodes of the marginal (a multiple of n).
+    samples_per_pass : int, default 1
+    """
 
     name = "spec_cmis"
-    version = "1"
-    default_strategy = WavelengthStrategy(count=512, draw="stratified", pdf="scene", weighting="smis")
+    version = "2"
+    default_strategy = WavelengthStrategy(count=4, draw="stratified", pdf="scene", weighting="cmis", nodes=512)

@@ -16,7 +16,11 @@ the spectral weight ``W_i`` of the estimator:
 
 * ``"smis"`` (paper Eq. 12 applied to §5.2; SMIS / SMIS_i / CMIS / single-wavelength):
   ``W_i = 1 / (p(λ_i) · Σ_j r_j)`` — i.e. ``Σ_i f(x̄,λ_i) / (p(λ_i) Σ_j p(x̄|λ_j))``;
-* ``"hero"`` (Eq. 19, HeroMIS): ``W_i = 1 / Σ_j p(λ_j) r_j`` — ``Σ_i f(x̄,λ_i) / Σ_j p(λ_j)p(x̄|λ_j)``.
+* ``"hero"`` (Eq. 19, HeroMIS): ``W_i = 1 / Σ_j p(λ_j) r_j`` — ``Σ_i f(x̄,λ_i) / Σ_j p(λ_j)p(x̄|λ_j)``;
+* ``"cmis"`` (the CMIS balance heuristic, brute force): lane 0 only drives the path (``W_0 = 0``),
+  lanes ``1..C`` are evaluated, and the denominator is the marginal ``p̄(x̄) = ∫ p(ξ) p(x̄|ξ) dξ``
+  by an N-node quadrature over techniques ``ξ_k`` (``nodes``, lane 0 the driver, r tracked over
+  them): ``W_i = 1 / (C p(λ_i) · (1/N) Σ_k r_k)`` (:meth:`WavelengthStrategy.sample_cmis`).
 
 With ``r ≡ 1`` and Mitsuba's stratified sampler, the SMIS weighting is Mitsuba's own spectral film
 estimator
@@ -234,22 +238,34 @@ class WavelengthStrategy:
     pdf : {"scene", "uniform", "mitsuba"}
         p(λ): the scene's :attr:`SpectralView.wavelength_pdf`, uniform on [360, 830], or Mitsuba's
         own visible-spectrum warp (for parity).
-    weighting : {"smis", "hero"}
+    weighting : {"smis", "hero", "cmis"}
         The spectral weight W_i (module docstring).
+    nodes : int
+        ``"cmis"`` only: N, the quadrature nodes of the marginal over techniques (a multiple of
+        ``count``); 0 otherwise.
     """
 
     count: int = 4
     draw: str = "stratified"
     pdf: str = "scene"
     weighting: str = "smis"
+    nodes: int = 0
 
     def __post_init__(self):
         if int(self.count) < 1:
             raise ValueError(f"wavelength count must be >= 1, got {self.count}")
         for name, valid in (("draw", ("stratified", "iid", "hero")), ("pdf", ("scene", "uniform", "mitsuba")),
-                            ("weighting", ("smis", "hero"))):
+                            ("weighting", ("smis", "hero", "cmis"))):
             if getattr(self, name) not in valid:
                 raise ValueError(f"unknown wavelength {name} {getattr(self, name)!r}; valid: {list(valid)}")
+        if self.weighting == "cmis":
+            if self.draw != "stratified" or int(self.nodes) < 1 or int(self.nodes) % int(self.count):
+                raise ValueError(f"cmis weighting needs stratified draws and a node count that is a positive "
+                                 f"multiple of the wavelength count, got draw {self.draw!r}, "
+                                 f"{self.nodes} nodes, {self.count} wavelengths")
+        elif int(self.nodes) != 0:
+            raise ValueError(f"quadrature nodes apply to the cmis weighting only, got {self.nodes} with "
+                             f"{self.weighting!r}")
 
     def sampler(self, view: SpectralView):
         if self.pdf == "scene":
@@ -269,10 +285,42 @@ class WavelengthStrategy:
         lam = sampler.rotate_hero(lam_h, C)
         return lam, sampler.pdf(lam)
 
+    def sample_cmis(self, sampler, rng: np.random.Generator, n: int, with_nodes: bool):
+        """Draw ``(lam, plam, nodes)`` for the ``"cmis"`` weighting.
+
+        ``u ~ U[0, 1)`` gives the evaluated wavelengths ``λ_j = P⁻¹((u + j/C) mod 1)`` (lanes
+        ``1..C`` of ``lam``, SMIS's draw) and the quadrature nodes ``ξ_k = P⁻¹((u + k/N) mod 1)``;
+        the driver (lane 0) is the node ``ξ_K`` with ``K`` uniform on ``0..N−1``, independent of u.
+        So given the nodes the driver is uniformly one of them, and the evaluated set (a coset
+        of the nodes) is independent of it: the estimate is SMIS over the N nodes with its
+        numerator evaluated on a random C-subset, unbiased (paper App. B). ``nodes`` (n, N), lane 0
+        the driver, or None when ``with_nodes`` is False (no pdf depends on λ: the quadrature is
+        exact, ``r ≡ 1``).
+        """
+        C, N = int(self.count), int(self.nodes)
+        u = rng.random(n)
+        K = rng.integers(N, size=n)
+        lam_e, p_e = sampler.sample_stratified(u, C)
+        if with_nodes:
+            s = u[:, None] + ((K[:, None] + np.arange(N)) % N) / N
+            nodes, p_nodes = sampler.sample(np.where(s >= 1.0, s - 1.0, s))
+            lam_d, p_d = nodes[:, :1], p_nodes[:, :1]
+        else:
+            s = u + K / N
+            lam_d, p_d = sampler.sample(np.where(s >= 1.0, s - 1.0, s)[:, None])
+            nodes = None
+        return np.concatenate([lam_d, lam_e], axis=1), np.concatenate([p_d, p_e], axis=1), nodes
+
 
 def _spectral_weight(weighting: str, plam: np.ndarray, r: np.ndarray | None) -> np.ndarray:
-    """``W_i`` (n, C): SMIS ``1/(p(λ_i) Σ_j r_j)`` or hero ``1/Σ_j p(λ_j) r_j``."""
+    """``W_i`` (n, C): SMIS ``1/(p(λ_i) Σ_j r_j)``, hero ``1/Σ_j p(λ_j) r_j`` or CMIS
+    ``1/(C p(λ_i) mean_k r_k)`` on lanes ``1..C`` (``r`` over the nodes; lane 0 only drives)."""
     C = plam.shape[1]
+    if weighting == "cmis":
+        denom = plam * ((C - 1) * (1.0 if r is None else r.mean(axis=1, keepdims=True)))
+        W = np.divide(1.0, denom, out=np.zeros(plam.shape), where=denom > 0)
+        W[:, 0] = 0.0
+        return W
     if weighting == "smis":
         denom = plam * (C if r is None else r.sum(axis=1, keepdims=True))
     else:
@@ -327,6 +375,29 @@ class _EmissionTable:
             if e >= 0:
                 Le[g] = self.view.emitter_spectra[e].eval(self.lam[lanes[g]])
         return Le
+
+
+class _QuadratureNodes:
+    """The ``"cmis"`` quadrature nodes ``ξ_k`` (n, N) of each original path, and the path pdfs under
+    them: free-flight distance pdfs (σt at the nodes cached per medium: a path's nodes never
+    change) and dispersive BSDF sampling pdfs."""
+
+    def __init__(self, view, nodes):
+        self.view, self.nodes, self.sigma_t = view, nodes, {}
+
+    def free_flight_pdf(self, med_ids, lanes, t, scattered):
+        """``p(t | ξ_k)`` (m, N) of the free flights of paths ``lanes`` in media ``med_ids``."""
+        st = np.zeros((len(lanes), self.nodes.shape[1]))
+        for mid, g in _group(med_ids):
+            if mid >= 0:
+                if mid not in self.sigma_t:
+                    self.sigma_t[mid] = np.maximum(self.view.media[mid].sigma_t.eval(self.nodes), 0.0)
+                st[g] = self.sigma_t[mid][lanes[g]]
+        return free_flight_factors(st, 0.0, t, scattered)[1]
+
+    def bsdf_pdf(self, bsdf, wi, u1, u2, lanes):
+        """Pdfs (m, N) under the nodes of the direction ``bsdf`` samples under lane 0 (the driver)."""
+        return bsdf.sample(wi, u1, u2, self.nodes[lanes]).pdf
 
 
 def _medium_coeffs(view, med_ids, lam):
@@ -417,8 +488,14 @@ def _shadow_transmittance_env(scene, view, topo, p, ng, d, med0, lam, stats):
     return T
 
 
+def _tracks_pdf_ratios(view: SpectralView) -> bool:
+    """Some path pdf depends on the wavelength (dispersion or chromatic media): ``r_j`` is tracked."""
+    return bool(view.dispersive or view.chromatic_media)
+
+
 def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Generator, *,
-                   weighting: str = "smis", tmax=None, stats: SpectralPathStats | None = None) -> np.ndarray:
+                   weighting: str = "smis", tmax=None, stats: SpectralPathStats | None = None,
+                   nodes=None) -> np.ndarray:
     """Trace camera rays ``(o, d)`` carrying wavelengths ``lam`` and return linear sRGB (n, 3).
 
     Mitsuba ``path``/``volpath`` semantics (``max_depth``, ``rr_depth``, ``hide_emitters``;
@@ -432,7 +509,10 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
     ----------
     lam, plam : ndarray (n, C)
         Wavelengths (nm) and their technique densities p(λ_j); lane 0 drives the path.
-    weighting : {"smis", "hero"}
+    weighting : {"smis", "hero", "cmis"}
+    nodes : ndarray (n, N), optional
+        ``"cmis"``: the quadrature nodes ``ξ_k`` of the marginal, lane 0 equal to ``lam[:, 0]``
+        (None where no pdf depends on λ); ``r`` is then tracked over the nodes, not over ``lam``.
     """
     integ = scene.integrator
     max_depth = integ.max_depth if integ.max_depth >= 0 else np.iinfo(np.int32).max
@@ -445,8 +525,11 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
     lane = np.arange(n)
     beta = np.ones((n, C))                          # F(x̄, λ_i) / p(x̄ | λ_0)
     has_media = bool(view.media)
-    track_r = (view.dispersive or view.chromatic_media) and C > 1
-    r = np.ones((n, C)) if track_r else None        # p(x̄ | λ_j) / p(x̄ | λ_0)
+    if nodes is not None and not np.array_equal(nodes[:, 0], lam[:, 0]):
+        raise ValueError("trace_spectral: the first quadrature node must be the driving wavelength")
+    quad = None if nodes is None else _QuadratureNodes(view, nodes)
+    track_r = _tracks_pdf_ratios(view) and (C if nodes is None else nodes.shape[1]) > 1
+    r = np.ones((n, C) if nodes is None else nodes.shape) if track_r else None   # p(x̄|λ_j) / p(x̄|λ_0)
     W = _spectral_weight(weighting, plam, r)        # spectral weights W_i at the current prefix
     eta = np.ones(n)
     depth = np.zeros(n, np.int64)
@@ -524,6 +607,8 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
                 ok = p0 > 0
                 beta[k] *= np.where(ok[:, None], f_ff / np.where(ok, p0, 1.0)[:, None], 0.0)
                 if track_r:
+                    if quad is not None:            # distance pdfs under the nodes' σt
+                        p_ff = quad.free_flight_pdf(med[k], lane[k], np.where(sc, t, t_surf), sc)
                     r[k] *= np.where(ok[:, None], p_ff / np.where(ok, p0, 1.0)[:, None], 0.0)
                     W[k] = _spectral_weight(weighting, plam_l[k], r[k])
                 scat[k] = sc & ok
@@ -634,7 +719,7 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
             # BSDF sampling under the driving wavelength
             wo_w = np.zeros((mb, 3))
             f_s = np.zeros((mb, C))
-            pdf_s = np.zeros((mb, C if track_r else 1))
+            pdf_s = np.zeros((mb, r.shape[1] if track_r else 1))
             delta = np.zeros(mb, bool)
             valid = np.zeros(mb, bool)
             bs_eta = np.ones(mb)
@@ -643,7 +728,12 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
                 bs = bsdfs[b].sample(wi[g], u_b[g, 3], u_b[g, 4:6], lam_b[g])
                 wo_w[g] = to_world(bs.wo, s_f[g], t_f[g], ns[g])
                 f_s[g], delta[g], valid[g], bs_eta[g] = bs.f, bs.delta, bs.valid, bs.eta
-                pdf_s[g] = bs.pdf if track_r else bs.pdf[:, :1]
+                if not track_r or (nodes is not None and not bsdfs[b].dispersive):
+                    pdf_s[g] = bs.pdf[:, :1]        # the same for every wavelength
+                elif nodes is None:
+                    pdf_s[g] = bs.pdf
+                else:                               # same direction (lane 0 drives), pdfs under the nodes
+                    pdf_s[g] = quad.bsdf_pdf(bsdfs[b], wi[g], u_b[g, 3], u_b[g, 4:6], lane[kb[g]])
             pdf0 = pdf_s[:, 0]
             safe0 = np.where(pdf0 > 0, pdf0, 1.0)
             beta[kb] *= np.where(valid[:, None], f_s / safe0[:, None], 0.0)
@@ -701,8 +791,13 @@ def _render_block(scene, view, strategy, sampler, items, n_pix, seed_seq):
     stats = SpectralPathStats()
     pixels = items % n_pix
     o, d, tmax = camera_rays(scene, pixels, rng)
-    lam, plam = strategy.sample(sampler, rng, len(pixels))
-    rgb = trace_spectral(scene, view, o, d, lam, plam, rng, weighting=strategy.weighting, tmax=tmax, stats=stats)
+    nodes = None
+    if strategy.weighting == "cmis":
+        lam, plam, nodes = strategy.sample_cmis(sampler, rng, len(pixels), _tracks_pdf_ratios(view))
+    else:
+        lam, plam = strategy.sample(sampler, rng, len(pixels))
+    rgb = trace_spectral(scene, view, o, d, lam, plam, rng, weighting=strategy.weighting, tmax=tmax, stats=stats,
+                         nodes=nodes)
     return pixels, rgb, stats
 
 
@@ -720,11 +815,14 @@ def render_spectral_pass(scene, strategy: WavelengthStrategy, seed_seq: np.rando
     Paths are cut into fixed blocks (fewer paths per block when C is large, to bound memory), each
     with its own stream from ``seed_seq.spawn``, so the image does not depend on thread scheduling.
     """
-    spectral_view(scene)  # build (and cache on the scene) before any worker forks
+    view = spectral_view(scene)  # build (and cache on the scene) before any worker forks
     W, H = scene.camera.width, scene.camera.height
     n_pix = W * H
     n_items = n_pix * spp
-    block = max(1024, min(BLOCK_PIXELS, (BLOCK_PIXELS * 4) // int(strategy.count)))
+    lanes = int(strategy.count)
+    if strategy.weighting == "cmis":
+        lanes += 1 + (int(strategy.nodes) if _tracks_pdf_ratios(view) else 0)
+    block = max(1024, min(BLOCK_PIXELS, (BLOCK_PIXELS * 4) // lanes))
     starts = list(range(0, n_items, block))
     children = seed_seq.spawn(len(starts))
     scene.tracer
@@ -750,7 +848,9 @@ class SpectralPathTracer(ProgressiveRenderer):
         C, wavelengths carried per path.
     draw : {"stratified", "iid", "hero"}, default "stratified"
     pdf : {"scene", "uniform", "mitsuba"}, default "scene"
-    weighting : {"smis", "hero"}, default "smis"
+    weighting : {"smis", "hero", "cmis"}, default "smis"
+    nodes : int, default 0
+        Quadrature nodes of the ``"cmis"`` marginal.
     samples_per_pass : int, default 1
 
     See :class:`WavelengthStrategy` and the module docstring. Subclasses in ``baselines.spectral``
@@ -762,14 +862,16 @@ class SpectralPathTracer(ProgressiveRenderer):
     default_strategy = WavelengthStrategy()
 
     def __init__(self, *, wavelengths: int | None = None, draw: str | None = None, pdf: str | None = None,
-                 weighting: str | None = None, samples_per_pass: int = 1, **options):
+                 weighting: str | None = None, nodes: int | None = None, samples_per_pass: int = 1,
+                 **options):
         super().__init__(samples_per_pass=samples_per_pass, **options)
         ds = self.default_strategy
         self.strategy = WavelengthStrategy(
             count=ds.count if wavelengths is None else int(wavelengths),
             draw=ds.draw if draw is None else draw,
             pdf=ds.pdf if pdf is None else pdf,
-            weighting=ds.weighting if weighting is None else weighting)
+            weighting=ds.weighting if weighting is None else weighting,
+            nodes=ds.nodes if nodes is None else int(nodes))
 
     def prepare(self, scene, seed, timer):
         return spectral_view(scene)

@@ -2,7 +2,8 @@
 
 The paper's methods: single-wavelength *Uniform* and *SpectralIS*, *HeroMIS* (Eq. 19; hero from
 p(λ), and Wilkie et al.'s uniform hero as ``hero_uniform``),
-and ours *SMIS* (stratified), *SMIS_i* (independent) and *CMIS* (brute force over 512 wavelengths).
+and ours *SMIS* (stratified), *SMIS_i* (independent) and *CMIS* (the CMIS balance heuristic, its
+marginal over a 512-node quadrature).
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ _METHODS = [
     ("spec_smis_i", "estimators.spectral", "SpectralSMISIndependent", "ours", "hero_mis",
      "SMIS over 4 independent wavelengths from p(λ)"),
     ("spec_cmis", "estimators.spectral", "SpectralCMIS", "ours", "hero_mis",
-     "brute-force CMIS: marginal over 512 stratified wavelengths"),
+     "brute-force CMIS: 4 evaluated wavelengths, marginal p̄(x̄) by a 512-node quadrature"),
 ]
 
 SPECS = [register(MethodSpec(name=name, application="spectral", factory=LazyFactory(mod, cls), biased=False,
