@@ -460,3 +460,207 @@ def test22_parity_pt_scenes(name):
     _check(r, ref, label=f"{name} parity")
     if name == "point_env":      # caustics keep glass_mirror's 512-spp block means noisier than 1 %
         assert _block_smape(r.image.astype(np.float64), ref.image) < 0.01
+
+
+# ------------------------------------------------------------------------------------------------
+# 4. HeroMIS at full strength, CMIS as the balance heuristic, Mitsuba's integrator semantics
+# ------------------------------------------------------------------------------------------------
+
+def _integrator_variant(directory, src, **props):
+    """A copy of ``src`` whose integrator also sets ``props`` (``hide_emitters``, ``rr_depth``)."""
+    text = src.read_text()
+    tags = "".join(f'\n        <{"boolean" if isinstance(v, bool) else "integer"} name="{k}" '
+                   f'value="{str(v).lower()}"/>' for k, v in props.items())
+    text = text.replace('<integer name="max_depth" value="$max_depth"/>',
+                        '<integer name="max_depth" value="$max_depth"/>' + tags)
+    text = text.replace('value="meshes/', f'value="{src.parent.as_posix()}/meshes/')
+    out = Path(directory) / (src.stem + "".join(f"_{k}{v}" for k, v in props.items()) + ".xml")
+    out.write_text(text)
+    return out
+
+
+def _tilted_cdf(cdf, eps=0.02):
+    """The CDF of a 2 %-perturbed density: ``(1 ± eps)·p`` below / above the median of ``cdf``."""
+    def g(x):
+        F = cdf(x)
+        return np.where(F <= 0.5, (1 + eps) * F, 0.5 * (1 + eps) + (1 - eps) * (F - 0.5))
+    return g
+
+
+@pytest.fixture(scope="module")
+def checker_scene():
+    return _scene(CHECKER)
+
+
+@pytest.mark.parametrize("method", ["hero_mis", "hero_uniform"])
+def test23_hero_wavelength_follows_its_pdf(checker_scene, method):
+    """hero_mis's hero follows the scene p(λ) that SMIS uses, hero_uniform's the uniform law on
+    [360, 830] nm (chi-square, 50 bins equiprobable under the law, 200k heroes); the same heroes
+    fail against a 2 %-perturbed law. The rotated wavelengths are equidistant in λ and carry their
+    own densities p(λ_j)."""
+    from harness.registry import get_method
+    view = checker_scene.__dict__["_spectral_view"]
+    strategy = get_method(method).make().strategy
+    sampler = strategy.sampler(view)
+    lam, plam = strategy.sample(sampler, np.random.default_rng(23), 200_000)
+    if method == "hero_mis":
+        assert sampler is get_method("spec_smis").make().strategy.sampler(view) is view.wavelength_pdf
+        law = view.wavelength_pdf
+        cdf = law.cdf
+        edges = law.sample(np.linspace(0.0, 1.0, 51))[0]
+    else:
+        cdf = lambda x: np.clip((np.asarray(x, float) - 360.0) / 470.0, 0.0, 1.0)  # noqa: E731
+        edges = np.linspace(360.0, 830.0, 51)
+    edges[0], edges[-1] = 360.0, 830.0
+    ok, p = _chi2_1d(lam[:, 0], cdf, edges, test_count=2)
+    assert ok, f"{method}: hero against its law, p = {p:.3g}"
+    ok_twin, p_twin = _chi2_1d(lam[:, 0], _tilted_cdf(cdf), edges, test_count=2)
+    assert not ok_twin, f"{method}: negative twin (2 % perturbed law) passed, p = {p_twin:.3g}"
+    # Rotation: λ_j = ((λ_h − 360 + j·470/4) mod 470) + 360, each with its own p(λ_j).
+    steps = np.mod(lam[:, 1:] - lam[:, :1], 470.0)
+    assert np.allclose(steps, [117.5, 235.0, 352.5], atol=1e-9)
+    assert np.array_equal(plam, sampler.pdf(lam))
+
+
+def _mean_ztest_over_seeds(results, ref, scale=1.0):
+    """Per-channel z-test of the image mean, averaged over independent seeds, against the
+    reference's (variances of the means from each render's per-pixel variance), Šidák over the
+    three channels at ALPHA."""
+    from harness.stats import sidak_level, ztest_mean
+    npix = ref.image.shape[0] * ref.image.shape[1]
+    means = np.array([scale * r.image.astype(np.float64).mean(axis=(0, 1)) for r in results])
+    var = np.array([scale ** 2 * r.variance.sum(axis=(0, 1)) / npix ** 2 for r in results]).sum(0) / len(results) ** 2
+    z = ztest_mean(means.mean(0), var + ref.variance.sum(axis=(0, 1)) / npix ** 2,
+                   expected=ref.image.mean(axis=(0, 1)))
+    return z.passed(sidak_level(ALPHA, 3)), z
+
+
+@pytest.fixture(scope="module")
+def hidden_lamp_scenes(tmp_path_factory):
+    """The F11 chart and the chromatic medium with ``hide_emitters`` (Mitsuba references with the
+    same setting): without the directly seen lamp the image mean is precise enough at a few
+    hundred spp for a 2 % error to show."""
+    d = tmp_path_factory.mktemp("hidden")
+    chart = _integrator_variant(d, CHECKER, hide_emitters=True)
+    medium = _integrator_variant(d, MEDIUM, hide_emitters=True)
+    return {"checker": (_scene(chart), _ref(chart, spp=4096)),
+            "medium": (_scene(medium), _ref(medium, spp=2048, integrator={**VOLPATHMIS, "hide_emitters": True}))}
+
+
+@pytest.mark.parametrize("method,case,seeds,spp", [
+    ("hero_mis", "checker", 8, 128), ("hero_uniform", "checker", 8, 256), ("spec_cmis", "checker", 4, 64),
+    ("hero_mis", "medium", 8, 64), ("hero_uniform", "medium", 8, 64), ("spec_cmis", "medium", 4, 64)])
+def test24_unbiased_image_mean_over_seeds(hidden_lamp_scenes, method, case, seeds, spp):
+    """hero_mis (hero from p(λ)), hero_uniform and spec_cmis (512-node marginal; in the chromatic
+    medium the quadrature is live) are unbiased against Mitsuba: the image mean over independent
+    seeds passes a per-channel z-test, and the same renders scaled by 1.02 fail it."""
+    scene, ref = hidden_lamp_scenes[case]
+    results = [_render(scene, method, spp, seed=240 + k) for k in range(seeds)]
+    ok, z = _mean_ztest_over_seeds(results, ref)
+    assert ok, f"{method} on {case}: z = {np.round(z.z, 2)}, relative s.e. {np.round(z.std_err / z.mean, 4)}"
+    ok_twin, z_twin = _mean_ztest_over_seeds(results, ref, scale=1.02)
+    assert not ok_twin, f"{method} on {case}: negative twin (×1.02) passed, z = {np.round(z_twin.z, 2)}"
+
+
+def test25_cmis_draw_and_weights():
+    """spec_cmis: the evaluated wavelengths are SMIS's stratified draw, they and the driver lie on
+    the 512-node stratified grid, the driver is a uniformly random node, and the weights are
+    1/(C p(λ_i) mean_k r_k) on the evaluated lanes and 0 on the driver's."""
+    from harness.registry import get_method
+    from transport.spectral_integrator import WavelengthStrategy, _spectral_weight
+    pdf = S.WavelengthPdf.from_spectra([S.cie_fluorescent("FL11")])
+    st = get_method("spec_cmis").make().strategy
+    assert (st.count, st.nodes, st.weighting) == (4, 512, "cmis")
+    lam, plam, nodes = st.sample_cmis(pdf, np.random.default_rng(25), 20_000, True)
+    assert lam.shape == (20_000, 5) and nodes.shape == (20_000, 512)
+    lam_s, _ = pdf.sample_stratified(np.random.default_rng(25).random(20_000), 4)
+    assert np.array_equal(lam[:, 1:], lam_s) and np.array_equal(lam[:, 0], nodes[:, 0])
+    u = pdf.cdf(nodes)
+    assert np.allclose(np.mod(u[:, 1:] - u[:, :1], 1.0), np.arange(1, 512) / 512, atol=1e-7)
+    k_drv = np.rint(np.mod(pdf.cdf(lam[:, 0]) - pdf.cdf(lam[:, 1]), 1.0) * 512).astype(int) % 512
+    ok, p = _chi2_1d(k_drv + 0.5, lambda x: np.clip(x / 512, 0, 1), np.arange(0, 513, 16.0))
+    assert ok, f"driver node index not uniform, p = {p:.3g}"
+    _, _, none = st.sample_cmis(pdf, np.random.default_rng(25), 10, False)
+    assert none is None
+    r = np.array([[1.0, 0.0, 3.0, 0.0]])
+    W = _spectral_weight("cmis", np.array([[0.5, 0.25, 0.5, 1.0, 2.0]]), r)
+    assert np.allclose(W, [[0.0, 1 / (4 * 0.25), 1 / (4 * 0.5), 1 / 4, 1 / 8]])
+    with pytest.raises(ValueError, match="positive multiple of the wavelength count"):
+        WavelengthStrategy(count=4, weighting="cmis", nodes=510)
+    with pytest.raises(ValueError, match="cmis weighting only"):
+        WavelengthStrategy(count=4, weighting="smis", nodes=512)
+
+
+SPECTRAL_METHODS = ["spec_uniform", "spec_is", "hero_mis", "hero_uniform", "spec_smis", "spec_smis_i", "spec_cmis"]
+
+
+def test26_every_spectral_method_is_registered():
+    from harness.registry import methods_for
+    specs = {m.name: m for m in methods_for("spectral")}
+    assert sorted(specs) == sorted(SPECTRAL_METHODS)
+    assert specs["hero_mis"].role == specs["hero_uniform"].role == "baseline"
+
+
+@pytest.mark.parametrize("method", SPECTRAL_METHODS)
+def test27_max_depth_hide_emitters_rr_depth_as_mitsuba(tmp_path, method):
+    """Mitsuba's semantics in every spectral method: max_depth 0 renders black (no rays);
+    max_depth 1 shows only emitters seen directly (pixels the RGB tracer also sees lit), and with
+    hide_emitters nothing; Russian roulette first applies when depth == rr_depth after a bounce
+    (max_depth 3: rr_depth 3 never fires and equals rr_depth 1000 exactly, rr_depth 2 fires)."""
+    scene0 = _scene(CHECKER, {"max_depth": 0})
+    r0 = _render(scene0, method, 2, per_pass=2)
+    assert not r0.image.any() and r0.counters.get("rays", 0) == 0
+    lit = _render(_scene(CHECKER, {"max_depth": 1}), "pt", 64, per_pass=64).image.max(axis=2) > 0
+    r1 = _render(_scene(CHECKER, {"max_depth": 1}), method, 4, per_pass=4).image
+    assert r1.any() and not np.any(r1[~lit]), "max_depth 1 lit a pixel that sees no emitter"
+    hidden = _scene(_integrator_variant(tmp_path, CHECKER, hide_emitters=True), {"max_depth": 1})
+    assert not _render(hidden, method, 4, per_pass=4).image.any()
+    img = {rr: _render(_scene(_integrator_variant(tmp_path, CHECKER, rr_depth=rr), {"max_depth": 3}),
+                       method, 2, per_pass=2, seed=27).image for rr in (2, 3, 1000)}
+    assert np.array_equal(img[3], img[1000]) and not np.array_equal(img[2], img[3])
+
+
+def test28_scene_without_shapes_and_bad_rr_depth(tmp_path):
+    """No shapes: black under a point light, the environment under a constant emitter, for every
+    spectral method; rr_depth 0 is a one-line SceneError (Mitsuba's own check)."""
+    from transport.errors import SceneError
+    from transport.spectral_integrator import load_spectral_scene
+    base = ('<scene version="3.0.0"><integrator type="path"/><sensor type="perspective">'
+            '<float name="fov" value="40"/><film type="hdrfilm"><integer name="width" value="8"/>'
+            '<integer name="height" value="8"/><rfilter type="box"/></film></sensor>{}</scene>')
+    (tmp_path / "point.xml").write_text(base.format(
+        '<emitter type="point"><point name="position" x="0" y="1" z="0"/><rgb name="intensity" value="5"/></emitter>'))
+    (tmp_path / "env.xml").write_text(base.format('<emitter type="constant"><rgb name="radiance" value="0.5"/></emitter>'))
+    point, env = load_spectral_scene(tmp_path / "point.xml"), load_spectral_scene(tmp_path / "env.xml")
+    for m in SPECTRAL_METHODS:
+        assert not _render(point, m, 2, per_pass=2).image.any(), m
+        e = _render(env, m, 64, per_pass=64).image.astype(np.float64)
+        assert abs(e.mean() - 0.5) < 0.05 and np.all(np.isfinite(e)), m
+    (tmp_path / "rr0.xml").write_text(CHECKER.read_text().replace(
+        '<integer name="max_depth" value="$max_depth"/>', '<integer name="rr_depth" value="0"/>'))
+    with pytest.raises(SceneError, match="rr_depth") as exc:
+        load_spectral_scene(tmp_path / "rr0.xml")
+    assert "\n" not in str(exc.value)
+
+
+def test29_spectral_tables_rate_against_the_strongest_baseline():
+    """Spectral tables: each row's ratio is against the baseline with the lowest mean SMAPE in
+    its cell (named); other applications keep their declared baseline."""
+    import pandas as pd
+    from harness.report import summarise
+    rows = []
+    for (method, role), errs in {("hero_mis", "baseline"): (0.20, 0.10), ("hero_uniform", "baseline"): (0.30, 0.05),
+                                 ("spec_smis", "ours"): (0.10, 0.04)}.items():
+        for (kind, value), e in zip((("samples", 4), ("seconds", 1.0)), errs):
+            for seed in range(2):
+                rows.append(dict(application="spectral", method=method, role=role, biased=False,
+                                 baseline_of="hero_mis" if role == "ours" else None, budget_kind=kind,
+                                 budget_value=value, seed_index=seed, status="ok", smape=e, samples=4,
+                                 wall_time=1.0, time_per_sample=0.1, smape_chroma=e))
+    s = summarise(pd.DataFrame(rows)).set_index(["method", "budget_kind"])
+    assert s.loc[("spec_smis", "samples"), "baseline"] == "hero_mis"
+    assert np.isclose(s.loc[("spec_smis", "samples"), "ratio_to_baseline"], 0.5)
+    assert s.loc[("spec_smis", "seconds"), "baseline"] == "hero_uniform"
+    assert np.isclose(s.loc[("spec_smis", "seconds"), "ratio_to_baseline"], 0.8)
+    other = summarise(pd.DataFrame(rows).assign(application="path_reuse")).set_index(["method", "budget_kind"])
+    assert other.loc[("spec_smis", "seconds"), "baseline"] == "hero_mis"
