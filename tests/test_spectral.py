@@ -294,7 +294,8 @@ def test10_parity_fluorescent_chart(checker):
 
 
 @pytest.mark.parametrize("method,spp", [("spec_uniform", 256), ("spec_is", 256), ("hero_mis", 128),
-                                        ("spec_smis", 128), ("spec_smis_i", 128), ("spec_cmis", 16)])
+                                        ("hero_uniform", 128), ("spec_smis", 128), ("spec_smis_i", 128),
+                                        ("spec_cmis", 128)])
 def test11_every_method_unbiased(checker, method, spp):
     scene, ref = checker
     _check(_render(scene, method, spp, seed=1), ref, label=method)
@@ -302,11 +303,11 @@ def test11_every_method_unbiased(checker, method, spp):
 
 def test12_smis_beats_hero_under_spiky_light(checker):
     """The paper's claim, on the F11 chart at equal samples: SMIS has lower error than HeroMIS
-    (uniform hero) and single-wavelength spectral IS."""
+    (hero from p(λ), and Wilkie et al.'s uniform hero) and single-wavelength spectral IS."""
     scene, ref = checker
     err = {m: float(np.mean((_render(scene, m, 64, seed=2).image - ref.image) ** 2))
-           for m in ("hero_mis", "spec_is", "spec_smis")}
-    assert err["spec_smis"] < err["hero_mis"] and err["spec_smis"] < err["spec_is"], err
+           for m in ("hero_mis", "hero_uniform", "spec_is", "spec_smis")}
+    assert all(err["spec_smis"] < err[m] for m in ("hero_mis", "hero_uniform", "spec_is")), err
 
 
 def test13_medium_parity_volpathmis():
@@ -362,15 +363,15 @@ STIFF_LIGHTS = {
 @pytest.mark.parametrize("light", sorted(STIFF_LIGHTS))
 def test16_stiff_light_spectra(light):
     """A 1 nm line and a spectrum zero over most of the range: finite everywhere, and unbiased for
-    SMIS and for HeroMIS with its hero drawn from p(λ). (HeroMIS with a uniform hero finds the
-    1 nm line on ~1 % of paths: its low-spp image is too heavy-tailed for a z-test, so it is only
-    checked for finiteness here.)"""
+    SMIS and for HeroMIS with its hero drawn from p(λ). (HeroMIS with a uniform hero,
+    ``hero_uniform``, finds the 1 nm line on ~1 % of paths: its low-spp image is too heavy-tailed
+    for a z-test, so it is only checked for finiteness here.)"""
     params = {"light_spd": STIFF_LIGHTS[light]}
     scene = _scene(CHECKER, params)
     ref = _ref(CHECKER, spp=4096, params=params)
     _check(_render(scene, "spec_smis", 128, seed=7), ref, label=f"{light} smis")
-    _check(_render(scene, "hero_mis", 128, seed=8, pdf="scene"), ref, label=f"{light} hero p(λ)")
-    for m in ("spec_uniform", "spec_is", "spec_smis_i", "hero_mis"):
+    _check(_render(scene, "hero_mis", 128, seed=8), ref, label=f"{light} hero p(λ)")
+    for m in ("spec_uniform", "spec_is", "spec_smis_i", "hero_uniform", "spec_cmis"):
         img = _render(scene, m, 8, seed=9).image
         assert np.all(np.isfinite(img)), m
 

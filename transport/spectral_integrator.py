@@ -14,7 +14,7 @@ lobes, dispersive refraction and NEE/BSDF MIS use λ_0. Per path the tracer keep
 Every emission or NEE event adds ``Σ_i rgbbar(λ_i)·β_i·L_e(λ_i)·W_i`` (times MIS) to the pixel, with
 the spectral weight ``W_i`` of the estimator:
 
-* ``"smis"`` (paper Eq. 12 applied to §5.2; SMIS / SMIS_i / CMIS / single-wavelength):
+* ``"smis"`` (paper Eq. 12 applied to §5.2; SMIS / SMIS_i / single-wavelength):
   ``W_i = 1 / (p(λ_i) · Σ_j r_j)`` — i.e. ``Σ_i f(x̄,λ_i) / (p(λ_i) Σ_j p(x̄|λ_j))``;
 * ``"hero"`` (Eq. 19, HeroMIS): ``W_i = 1 / Σ_j p(λ_j) r_j`` — ``Σ_i f(x̄,λ_i) / Σ_j p(λ_j)p(x̄|λ_j)``;
 * ``"cmis"`` (the CMIS balance heuristic, brute force): lane 0 only drives the path (``W_0 = 0``),
