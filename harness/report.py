@@ -335,6 +335,8 @@ def _write_index(results_dir: Path, summary, profile: str, df) -> Path:
             link = f"[{r['scene']}]({r['application']}/{r['scene']}/table.md)"
             ratio = (_fmt(r["ratio_to_baseline"], ".3f")
                      if isinstance(r["baseline"], str) and r["baseline"] != r["method"] else "–")
+            if r["application"] in _STRONGEST_BASELINE_APPS and ratio != "–":
+                ratio += f" ({r['baseline']})"
             lines.append(f"| {r['application']} | {link} | {r['budget_value']:g} {unit} | "
                          f"{_method_label(r['method'], bool(r['biased']))} | "
                          f"{_fmt(r['smape_mean'])} ± {_fmt(r['smape_std'])} | {ratio} | "
