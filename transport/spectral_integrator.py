@@ -527,6 +527,9 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
     has_media = bool(view.media)
     if nodes is not None and not np.array_equal(nodes[:, 0], lam[:, 0]):
         raise ValueError("trace_spectral: the first quadrature node must be the driving wavelength")
+    if weighting == "cmis" and nodes is None and _tracks_pdf_ratios(view):
+        raise ValueError("trace_spectral: the cmis weighting needs its quadrature nodes in a scene whose "
+                         "path pdfs depend on the wavelength")
     quad = None if nodes is None else _QuadratureNodes(view, nodes)
     track_r = _tracks_pdf_ratios(view) and (C if nodes is None else nodes.shape[1]) > 1
     r = np.ones((n, C) if nodes is None else nodes.shape) if track_r else None   # p(x̄|λ_j) / p(x̄|λ_0)
