@@ -824,7 +824,9 @@ def render_spectral_pass(scene, strategy: WavelengthStrategy, seed_seq: np.rando
     n_items = n_pix * spp
     lanes = int(strategy.count)
     if strategy.weighting == "cmis":
-        lanes += 1 + (int(strategy.nodes) if _tracks_pdf_ratios(view) else 0)
+        lanes += 1                   # the driver's lane
+        if _tracks_pdf_ratios(view):  # the nodes' arrays, ~37 kB a path: 4096-path blocks (~150 MB)
+            lanes = max(lanes, 16)
     block = max(1024, min(BLOCK_PIXELS, (BLOCK_PIXELS * 4) // lanes))
     starts = list(range(0, n_items, block))
     children = seed_seq.spawn(len(starts))
