@@ -1,5 +1,5 @@
 """Tests of the spectral application (issue 6): Mitsuba's spectral conventions, the wavelength pdf,
-the spectral path tracer and the six methods.
+the spectral path tracer and the spectral methods.
 
 Statistical tests use fixed seeds. Chi-square tests run at significance 0.01 (Šidák-corrected
 over the tests of one function); block z-tests use ``harness.stats.block_ztest`` at a family
