@@ -267,12 +267,9 @@ def test_huge_radiance_gives_failed_rows_not_ok(world):
 
 
 # ----- A hard bound on path length; a render that cannot finish in a stated time -----
-def test_closed_mirror_box_without_roulette_ends(tmp_path):
-    """A closed, two-sided, albedo-1 diffuse box with a point light inside, the camera inside,
-    max_depth -1 and Russian roulette disabled: paths end at MAX_PATH_DEPTH bounces."""
-    from baselines.pt import PathTracer
-    from transport.integrator import MAX_PATH_DEPTH, path_depth_bound
-    from transport.scene import load_scene
+def _closed_box(tmp_path) -> Path:
+    """A closed, two-sided, albedo-1 diffuse box with a point light and the camera inside,
+    max_depth -1 and Russian roulette disabled: no path ends before the hard bound."""
     p = tmp_path / "closed.xml"
     p.write_text("""<scene version="3.0.0">
     <default name="width" value="2"/><default name="height" value="2"/>
@@ -287,6 +284,16 @@ def test_closed_mirror_box_without_roulette_ends(tmp_path):
     <shape type="cube"><ref id="w"/></shape>
     <emitter type="point"><point name="position" x="0" y="0" z="0"/><rgb name="intensity" value="1, 1, 1"/></emitter>
 </scene>""")
+    return p
+
+
+def test_closed_mirror_box_without_roulette_ends(tmp_path):
+    """A closed, two-sided, albedo-1 diffuse box with a point light inside, the camera inside,
+    max_depth -1 and Russian roulette disabled: paths end at MAX_PATH_DEPTH bounces."""
+    from baselines.pt import PathTracer
+    from transport.integrator import MAX_PATH_DEPTH, path_depth_bound
+    from transport.scene import load_scene
+    p = _closed_box(tmp_path)
     assert path_depth_bound(-1) == MAX_PATH_DEPTH == path_depth_bound(10 ** 9)
     assert path_depth_bound(7) == 7
     scene = load_scene(p)
@@ -296,6 +303,21 @@ def test_closed_mirror_box_without_roulette_ends(tmp_path):
     assert np.isfinite(res.image).all() and res.image.min() > 0
     # Every one of the 4 paths ran to the bound: one closest-hit ray per bounce.
     assert res.counters["rays"] >= 4 * MAX_PATH_DEPTH
+
+
+@pytest.mark.parametrize("method", ["spec_uniform", "hero_mis"])
+def test_closed_box_without_roulette_ends_in_the_spectral_core(tmp_path, monkeypatch, method):
+    """The spectral loop obeys the same hard bound (lowered here so the numpy loop stays quick)."""
+    import transport.integrator as I
+    from harness.registry import get_method
+    bound = 48
+    monkeypatch.setattr(I, "MAX_PATH_DEPTH", bound)
+    from transport.scene import load_scene
+    res = get_method(method).make().render(load_scene(_closed_box(tmp_path)), Budget(samples=1), seed=0)
+    luminance = res.image @ np.array([0.2126, 0.7152, 0.0722])  # one λ may give a negative sRGB channel
+    assert np.isfinite(res.image).all() and luminance.min() > 0
+    rays = res.counters.get("rays", 0)
+    assert 4 * bound <= rays <= 8 * bound, rays  # camera + one ray per bounce, then the bound
 
 
 def test_render_that_cannot_finish_in_its_time_limit_says_so(world):

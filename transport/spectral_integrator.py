@@ -41,7 +41,7 @@ import numpy as np
 
 from .emitters import AreaEmitter, PointEmitter
 from .errors import SceneError, UnsupportedPluginError
-from .integrator import BLOCK_PIXELS, camera_rays
+from .integrator import BLOCK_PIXELS, camera_rays, path_depth_bound
 from .parallel import run_blocks
 from .progressive import ProgressiveRenderer
 from .rays import SHADOW_EPSILON, spawn_offset
@@ -515,7 +515,7 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
         (None where no pdf depends on λ); ``r`` is then tracked over the nodes, not over ``lam``.
     """
     integ = scene.integrator
-    max_depth = integ.max_depth if integ.max_depth >= 0 else np.iinfo(np.int32).max
+    max_depth = path_depth_bound(integ.max_depth)  # -1: unbounded, up to the hard bound
     rr_depth, hide_emitters = integ.rr_depth, integ.hide_emitters
     stats = stats if stats is not None else SpectralPathStats()
     n, C = lam.shape
