@@ -234,12 +234,15 @@ def _pos_float(v: Any, path: Path, entry: str, key: str) -> float:
 
 def _known_mitsuba_integrator(name: str) -> bool:
     """Whether Mitsuba ships an integrator plugin of that name (a compiled plugin library or one
-    of its Python integrators); True when Mitsuba's files cannot be located (no check)."""
-    import importlib.util
-    spec = importlib.util.find_spec("mitsuba")
-    if spec is None or not spec.submodule_search_locations:
+    of its Python integrators); True when Mitsuba's files cannot be located (no check).
+
+    The folder comes from the installed distribution, not from the module: once imported,
+    ``mitsuba`` is a variant module without a package path."""
+    from importlib import metadata
+    try:
+        root = Path(metadata.distribution("mitsuba").locate_file("mitsuba"))
+    except metadata.PackageNotFoundError:
         return True
-    root = Path(list(spec.submodule_search_locations)[0])
     if not (root / "plugins").is_dir():
         return True
     return ((root / "plugins" / f"{name}.so").is_file()

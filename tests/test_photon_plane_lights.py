@@ -279,7 +279,10 @@ def test06_bad_budgets_resolution_and_light_area(tmp_path):
             _method(name, samples_per_pass=0)
     with pytest.raises(ValueError, match="Budget.samples must be a positive integer"):
         Budget(samples=0)
-    scene = load_scene(SCENES / "pp_room.xml", params={"width": 0, "height": 16})
+    with pytest.raises(SceneError, match="film width must be >= 1 pixel, got 0"):
+        load_scene(SCENES / "pp_room.xml", params={"width": 0, "height": 16})
+    scene = load_scene(SCENES / "pp_room.xml", params={"width": 4, "height": 16})
+    scene.camera.width = 0  # a scene built by hand, past the loader's check
     for name in _plane_method_names():
         with pytest.raises(SceneError, match="need an image of at least 1 x 1 pixels, got 0 x 16"):
             _method(name).render(scene, Budget(samples=16))
