@@ -8,6 +8,7 @@ holds global defaults per profile (seeds, jobs, a time limit). Schema of a manif
     application = "pt"                    # one of harness.registry.APPLICATIONS
     methods = ["pt"]                      # optional; default: every registered method of the application
     method_options = { pt = { } }         # optional per-method factory options
+    tuned = "path_reuse/tuned.toml"       # optional: options chosen by a parameter search (below)
     reference = { variant = "rgb", integrator = { type = "path", max_depth = 8 } }  # optional
     params = { }                          # extra $param values for the XML
 
@@ -25,6 +26,11 @@ holds global defaults per profile (seeds, jobs, a time limit). Schema of a manif
     jobs = 2                              # default worker count (CLI --jobs overrides)
     time_limit_minutes = 15               # the runner warns when its plan is longer
     reference_passes = 8
+
+A ``tuned`` file (relative to scenes/, e.g. written by ``benchmarks/tune_path_reuse.py``) holds
+``[scene.<entry>.<method>]`` tables of options, merged under the entry's ``method_options`` (those
+win), and a ``[calibration]`` table whose one-line summary is passed to each tuned method as its
+``calibration`` option, so that results and reports record where the values came from.
 
 A malformed file raises ``ValueError`` naming the file, the entry and the key.
 """
@@ -44,7 +50,7 @@ DEFAULT_SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
 PROFILES_FILE = "profiles.toml"
 MIN_SEEDS = 3  # error bars need at least three seeds
 
-_ENTRY_KEYS = {"file", "application", "methods", "method_options", "reference", "params", "profile"}
+_ENTRY_KEYS = {"file", "application", "methods", "method_options", "reference", "params", "profile", "tuned"}
 _PROFILE_KEYS = {"resolution", "reference_spp", "reference_passes", "samples", "seconds", "seeds"}
 _REFERENCE_KEYS = {"variant", "integrator", "spp", "passes"}
 _GLOBAL_PROFILE_KEYS = {"seeds", "jobs", "time_limit_minutes", "reference_passes", "root_seed"}
@@ -272,6 +278,9 @@ def _parse_entry(name: str, d: Any, path: Path, scenes_dir: Path,
         if methods is not None and m not in methods:
             raise ValueError(f"{_where(path, entry, f'method_options.{m}')}: method {m!r} is not in "
                              f"'methods' {list(methods)}")
+    if "tuned" in d:
+        for m, o in _tuned_options(d["tuned"], name, methods, path, scenes_dir).items():
+            mopts[m] = {**o, **mopts.get(m, {})}
     ref = _table(d.get("reference", {}), path, entry, "reference")
     _check_keys(ref, _REFERENCE_KEYS, path, f"{entry}.reference")
     variant = ref.get("variant", "rgb")
@@ -297,6 +306,33 @@ def _parse_entry(name: str, d: Any, path: Path, scenes_dir: Path,
                       reference={"variant": variant, **{k: v for k, v in ref.items()
                                                         if k != "variant"}},
                       params=dict(params), profiles=profiles)
+
+
+def _tuned_options(rel: Any, name: str, methods, path: Path, scenes_dir: Path) -> dict:
+    """``{method: options}`` of entry ``name`` from its ``tuned`` file, each with a ``calibration``
+    string summarising the file's ``[calibration]`` table (root seed, seeds, the file)."""
+    where = _where(path, f"scene.{name}", "tuned")
+    if not isinstance(rel, str):
+        raise ValueError(f"{where} must be a string, got {rel!r}")
+    file = (scenes_dir / rel).resolve()
+    if not file.is_file():
+        raise ValueError(f"{where}: tuned file {str(file)!r} does not exist")
+    d = _read_toml(file)
+    cal = d.get("calibration")
+    if not isinstance(cal, dict) or "root_seed" not in cal or "seeds" not in cal:
+        raise ValueError(f"{file}: [calibration] with root_seed and seeds is missing")
+    per = d.get("scene", {}).get(name)
+    if not isinstance(per, dict):
+        raise ValueError(f"{where}: {file} has no [scene.{name}] table")
+    note = f"tuned on calibration root seed {cal['root_seed']}, seeds 0..{int(cal['seeds']) - 1} ({rel})"
+    out = {}
+    for m, o in per.items():
+        if not isinstance(o, dict):
+            continue                                   # scene-level facts (budgets, timings)
+        if methods is not None and m not in methods:
+            raise ValueError(f"{file}: [scene.{name}.{m}]: method {m!r} is not in 'methods' {list(methods)}")
+        out[m] = {k: v for k, v in o.items() if k != "score"} | {"calibration": note}
+    return out
 
 
 def _read_toml(path: Path) -> dict:

@@ -227,6 +227,29 @@ def _plot_grid(df, store: ResultsStore, path: Path, title: str) -> bool:
     return True
 
 
+def _options_note(df) -> str:
+    """The non-default method options of a scene's rows (e.g. tuned parameters) and, once, where
+    they came from (their ``calibration`` option), as a note line; "" when no method has any."""
+    import json
+    if "method_options" not in df:
+        return ""
+    parts, sources = [], []
+    for m, g in df.groupby("method"):
+        raw = g["method_options"].dropna()
+        opts = raw.iloc[0] if len(raw) else {}
+        opts = json.loads(opts) if isinstance(opts, str) else dict(opts or {})
+        src = opts.pop("calibration", None)
+        if src and src not in sources:
+            sources.append(src)
+        if opts:
+            parts.append(f"{m}: " + ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}"
+                                              for k, v in sorted(opts.items())))
+    if not parts:
+        return ""
+    note = " Method options: " + "; ".join(parts) + "."
+    return note + (" Parameters " + "; ".join(sources) + "." if sources else "")
+
+
 # ----- The whole report -----
 def write_reports(store: ResultsStore, results_dir: Path | str, *, profile: str = "quick",
                   figures: bool = True) -> list[Path]:
@@ -269,6 +292,7 @@ def write_reports(store: ResultsStore, results_dir: Path | str, *, profile: str 
             if chroma:
                 note += (" chroma SMAPE = SMAPE on the chromaticity (r, g)/(r+g+b): colour noise, the "
                          "spectral application's claim.")
+            note += _options_note(g)
             (out / "table.md").write_text(_markdown_table(s, title, note, chroma=chroma))
             written += [out / "table.csv", out / "table.md"]
             if figures:

@@ -297,3 +297,34 @@ def build_clusters_numpy(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *
     M = np.full((int(gid[-1]) + 1, cap), -1, np.int64)
     M[gid, slot] = rows[order]
     return M
+
+
+def psf_ball_mean_numpy(x, valid, radius, c, *, filt, key=None, normals=None, min_cos=-np.inf, block=256):
+    """Path space filtering's full-ball mean by brute force (``transport.psf_kernels.ball_mean``):
+    for each valid query with ``filt[i]`` and ``r_i > 0`` the mean of ``c_j`` over every valid
+    ``j`` with ``‖x_j − x_i‖ < r_i``, ``filt[j]`` and the mask (the query always counted); other
+    valid queries keep ``c_i``. Returns ``(mean (n, 3), count (n,))``."""
+    x = np.asarray(x, np.float64)
+    n = len(x)
+    radius = np.broadcast_to(np.asarray(radius, np.float64), (n,))
+    valid = np.asarray(valid, bool)
+    filt = np.asarray(filt, bool) & valid
+    out = np.zeros((n, 3))
+    count = np.zeros(n, np.int64)
+    rows = np.flatnonzero(valid)
+    own = rows[~filt[rows] | (radius[rows] <= 0)]
+    out[own], count[own] = c[own], 1
+    q_all = rows[filt[rows] & (radius[rows] > 0)]
+    cand = np.flatnonzero(filt)
+    for a in range(0, len(q_all), block):
+        q = q_all[a:a + block]
+        d2 = ((x[q][:, None, :] - x[cand][None, :, :]) ** 2).sum(-1)
+        ok = d2 < radius[q][:, None] ** 2
+        if key is not None:
+            ok &= key[q][:, None] == key[cand][None, :]
+        if normals is not None:
+            ok &= normals[q] @ normals[cand].T >= min_cos
+        ok |= q[:, None] == cand[None, :]
+        count[q] = ok.sum(1)
+        out[q] = (ok.astype(np.float64) @ c[cand]) / count[q][:, None]
+    return out, count

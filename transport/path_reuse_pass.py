@@ -625,6 +625,11 @@ class PathReuseRenderer(ProgressiveRenderer):
         jittered hashed grid with cells of about ``2 r_i`` (:func:`build_clusters`), shared by their
         members, so that SMIS needs ``O(cap)`` instead of ``O(cap²)`` pdfs/shadow rays per pixel.
 
+    calibration : str, optional
+        Where the parameter values came from (e.g. the calibration seeds of
+        ``benchmarks/tune_path_reuse.py``, set by the manifest's ``tuned`` file). Recorded with the
+        results and shown in the reports; it does not change the image.
+
     Notes
     -----
     Media are not supported (a scene with the ``medium`` feature raises ``SceneError``).
@@ -635,7 +640,7 @@ class PathReuseRenderer(ProgressiveRenderer):
 
     def __init__(self, *, radius_px: float = 6.0, radius_alpha: float = 0.25, max_neighbours: int = 16,
                  candidates: int | None = None, neighbourhood: str = "ball", samples_per_pass: int = 1,
-                 **options):
+                 calibration: str | None = None, **options):
         if samples_per_pass != 1:
             raise ValueError(f'"samples_per_pass" must be 1 for path reuse (one path per pixel per pass), '
                              f'got {samples_per_pass}')
@@ -653,6 +658,7 @@ class PathReuseRenderer(ProgressiveRenderer):
         if neighbourhood not in ("ball", "groups"):
             raise ValueError(f'unknown "neighbourhood" {neighbourhood!r}; valid: \'ball\', \'groups\'')
         self.neighbourhood = neighbourhood
+        self.calibration = None if calibration is None else str(calibration)
 
     #: With ``neighbourhood="groups"``: does :meth:`combine` need the per-record table ``idx``
     #: (else, when :meth:`accept` masks nothing, it gets ``idx=None`` and works on ``groups``).

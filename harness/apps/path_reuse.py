@@ -16,8 +16,8 @@ REQUIRES = frozenset({"surfaces"})
 # name, module, class, biased, role, baseline_of, description
 _METHODS = [
     ("psf", "baselines.path_space_filtering", "PathSpaceFiltering", True, "baseline", None,
-     "path space filtering (Keller et al. 2014): masked neighbour average of path contributions, "
-     "r = r0 n^-alpha, normal >= 0.95, same material"),
+     "path space filtering (Keller et al. 2014): masked average over every in-ball neighbour's path "
+     "contribution, r = r0 n^-alpha, normal >= 0.95, same material, diffuse vertices only"),
     ("smis_practical", "estimators.path_reuse", "SMISPractical", True, "ours", "psf",
      "SMIS path reuse (eq. 17), practical: visibility assumed, suffix BSDF reused (biased)"),
     ("smis_exact", "estimators.path_reuse", "SMISExact", False, "ours", "psf",
