@@ -96,7 +96,7 @@ def run_seed(scene, ref, cfgs, seed, *, samples, seconds):
         k += 1
         if k == samples:
             e_samples = np.array([smape(ref, acc_s[c] / samples) for c in range(C)])
-    e_time = np.array([smape(ref, acc_t[c] / n_t[c]) for c in range(C)])
+    e_time = np.array([smape(ref, acc_t[c] / n_t[c]) if n_t[c] else np.nan for c in range(C)])
     return e_samples, e_time, n_t, t2_sum / np.maximum(n_t, 1), t1_sum / k
 
 

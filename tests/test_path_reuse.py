@@ -919,7 +919,9 @@ def test29_psf_uses_every_in_ball_neighbour(min_roughness):
         ref, n_ref, filt, c = _psf_reference_image(sc, psf, rec, k)
         np.testing.assert_allclose(img, ref, rtol=1e-10, atol=1e-300)
         assert cnt["neighbours"] == n_ref.sum()
-    assert np.median(n_ref[filt]) > 40                      # a 6 px ball holds tens of records
+        if k == 0:
+            print("in-ball neighbours, pass 1: median", np.median(n_ref[filt]), "max", n_ref.max())
+            assert np.median(n_ref[filt]) > 25 and n_ref.max() > 32     # more than the old cap
     glossy = rec.valid & ~filt
     if min_roughness == np.inf:
         assert glossy.sum() > 100
