@@ -10,7 +10,7 @@ the profile's ``root_seed`` (0), which must differ.
 
 Objective: the geometric mean over the seeds and two budgets of SMAPE: equal samples at the
 profile's largest sample budget, and **equal time** at ``--seconds`` (default: the profile's
-middle time budget). Equal time uses the measured cost: all configurations share each pass's
+largest time budget; the two budgets that ``results/README.md`` summarises). Equal time uses the measured cost: all configurations share each pass's
 pass-1 records (a render of pass ``k`` with a seed draws the same records whatever its pass 2,
 ``transport.progressive.pass_seed``), each configuration's pass 2 is timed, and a configuration
 gets the passes that a real render would run in that time (passes until its pass-1 plus pass-2
@@ -43,8 +43,9 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))     # run as a script
 CALIBRATION_ROOT = 0xCA11B  # root seed of the calibration seeds (the reported runs use profiles.toml's)
 
-PSF_GRID = {"radius_px": [3.0, 6.0, 10.0], "radius_alpha": [0.1, 0.25, 0.5], "normal_threshold": [0.95, 0.99]}
-SMIS_GRID = {"max_neighbours": [8, 16, 32], "radius_px": [4.0, 6.0, 10.0]}
+PSF_GRID = {"radius_px": [1.5, 3.0, 6.0, 10.0, 16.0], "radius_alpha": [0.1, 0.25, 0.5],
+            "normal_threshold": [0.95, 0.99, 0.999]}
+SMIS_GRID = {"max_neighbours": [8, 16, 32, 64], "radius_px": [4.0, 6.0, 10.0, 16.0]}
 TUNED = {"psf": PSF_GRID, "smis_practical": SMIS_GRID, "smis_exact": SMIS_GRID, "smis_exact_groups": SMIS_GRID}
 
 
@@ -111,7 +112,7 @@ def tune_scene(name, *, seeds, seconds, methods, log):
     ref, _, _ = default_get_reference(entry, prof, params)
     scene = default_load_scene(str(entry.file), params)
     samples = int(max(prof.samples))
-    seconds = float(sorted(prof.seconds)[len(prof.seconds) // 2]) if seconds is None else float(seconds)
+    seconds = float(max(prof.seconds)) if seconds is None else float(seconds)
     cfgs = configs(methods)
     # Warm-up (compiled kernels, Embree scene): one pass of each configuration, not timed.
     run_seed(scene, ref, cfgs, 12345, samples=1, seconds=0.0)
@@ -151,7 +152,7 @@ def _inline(d):
     return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in d.items()) + " }"
 
 
-def write_toml(path, results, *, seeds, argv):
+def write_toml(path, results, *, seeds, methods, argv):
     """The tuned options (one table per scene and method) and the calibration settings."""
     from harness.registry import get_method
     lines = ["# Path-reuse parameters chosen by benchmarks/tune_path_reuse.py on calibration seeds: do not edit",
@@ -164,12 +165,10 @@ def write_toml(path, results, *, seeds, argv):
              'the seeds at the largest equal-sample budget and at one equal-time budget (shared pass-1 records, '
              'measured per-pass cost)"',
              f"command = {_toml_value('python -m benchmarks.tune_path_reuse ' + ' '.join(argv))}",
-             "grid = { " + ", ".join(f"{m} = {_inline(g)}" for m, g in TUNED.items()) + " }", ""]
+             "grid = { " + ", ".join(f"{m} = {_inline(TUNED[m])}" for m in methods) + " }", ""]
     for name, (cfgs, obj, det) in results.items():
-        for m in TUNED:
+        for m in methods:
             idx = [c for c, (mm, _) in enumerate(cfgs) if mm == m]
-            if not idx:
-                continue
             best = min(idx, key=lambda c: obj[c])
             defaults = get_method(m).make()
             dflt = [c for c in idx if all(getattr(defaults, k) == v for k, v in cfgs[c][1].items())]
@@ -193,7 +192,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", nargs="+", default=["pr_cbox", "pr_glossy", "pr_slats", "pr_detail"])
     ap.add_argument("--seeds", type=int, default=2, help="calibration seeds per scene")
     ap.add_argument("--seconds", type=float, default=None, help="equal-time budget (default: the quick "
-                    "profile's middle one)")
+                    "profile's largest)")
     ap.add_argument("--methods", nargs="+", default=list(TUNED), choices=list(TUNED))
     ap.add_argument("--out", default=str(ROOT / "scenes" / "path_reuse" / "tuned.toml"))
     a = ap.parse_args(argv)
@@ -215,7 +214,7 @@ def main(argv=None) -> int:
             print(f"  {m:18s} best {cfgs[best][1]}  objective {obj[best]:.4f} "
                   f"(samples {det['smape_samples'][best]:.4f}, time {det['smape_time'][best]:.4f}, "
                   f"{det['passes_time'][best]:.0f} passes)", flush=True)
-    write_toml(a.out, results, seeds=a.seeds, argv=argv)
+    write_toml(a.out, results, seeds=a.seeds, methods=a.methods, argv=argv)
     print(f"wrote {a.out} in {time.perf_counter() - t0:.0f} s")
     return 0
 

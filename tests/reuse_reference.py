@@ -93,6 +93,13 @@ def trace_block(scene, pixels, seed_seq):
         hit = scene.tracer.intersect(o, d, tmax)
         tmax = None
         si = ref.surface_interaction(scene, hit)
+        # hide_emitters (Mitsuba): camera rays pass through area emitters, no far limit after them.
+        while depth == 0 and integ.hide_emitters and np.any(si.valid & (si.emitter >= 0)):
+            k = np.flatnonzero(si.valid & (si.emitter >= 0))
+            h2 = scene.tracer.intersect(spawn_offset(si.p[k], si.ng[k], d[k]), d[k], None)
+            for f in ("t", "prim", "u", "v"):
+                getattr(hit, f)[k] = getattr(h2, f)
+            si = ref.surface_interaction(scene, hit)
         seg = np.where(si.valid, np.linalg.norm(si.p - (scene.camera.origin if depth == 0 else o), axis=1), 0.0)
         plen += seg
         if not (integ.hide_emitters and depth == 0):

@@ -989,13 +989,14 @@ def test30_max_depth_zero_and_one():
             else:
                 np.testing.assert_array_equal(img, imgs["smis_exact"], err_msg=m)
     assert not np.any(render_reference(xml, spp=16, passes=2, params={"width": 16, "height": 16, "max_depth": 0}).image)
-    res = 32
+    res = 64                              # only the lamp's edge pixels vary: many cheap passes
     sc = load_scene(xml, params={"width": res, "height": res, "max_depth": 1})
-    imgs = pass_images(sc, {"psf": get_method("psf").make()}, 64, seed=31)
+    imgs = pass_images(sc, {"psf": get_method("psf").make()}, 512, seed=31)
     assert np.array_equal(imgs["psf"], imgs["pt"]) and imgs["pt"].max() > 1.0
     ref = render_reference(xml, spp=1024, passes=16, params={"width": res, "height": res, "max_depth": 1})
-    assert np.all(np.abs(image_mean_z(imgs["pt"], ref)) < Z_CRIT)
-    assert np.all(np.abs(image_mean_z(imgs["pt"], ref, scale=1.02)) > Z_CRIT)
+    z, z_bad = image_mean_z(imgs["pt"], ref), image_mean_z(imgs["pt"], ref, scale=1.02)
+    print("max_depth 1: z", np.round(z, 2), "z at +2 %", np.round(z_bad, 2))
+    assert np.all(np.abs(z) < Z_CRIT) and np.all(np.abs(z_bad) > Z_CRIT), (z, z_bad)
 
 
 @pytest.mark.parametrize("props", [{"hide_emitters": True}, {"rr_depth": 1, "max_depth": -1}],
@@ -1010,15 +1011,16 @@ def test31_hide_emitters_and_rr_depth_as_mitsuba(tmp_path, props):
     from harness.references import render_reference
     from transport.scene import load_scene
     path = cbox_variant(tmp_path, **props)
-    res, P = 32, 192
+    res, P = 32, 384
     sc = load_scene(path, params={"width": res, "height": res})
     assert (sc.integrator.hide_emitters, sc.integrator.rr_depth) == (props.get("hide_emitters", False),
                                                                      props.get("rr_depth", 5))
     imgs = pass_images(sc, {"smis_exact": SMISExact()}, P, seed=32)
     ref = render_reference(path, spp=4096, passes=16, params={"width": res, "height": res})
     for k in ("pt", "smis_exact"):
-        assert np.all(np.abs(image_mean_z(imgs[k], ref)) < Z_CRIT), k
-        assert np.all(np.abs(image_mean_z(imgs[k], ref, scale=1.02)) > Z_CRIT), k
+        z, z_bad = image_mean_z(imgs[k], ref), image_mean_z(imgs[k], ref, scale=1.02)
+        print(props, k, "z", np.round(z, 2), "z at +2 %", np.round(z_bad, 2))
+        assert np.all(np.abs(z) < Z_CRIT) and np.all(np.abs(z_bad) > Z_CRIT), (k, z, z_bad)
     if "hide_emitters" in props:
         assert imgs["pt"].mean(0).max() < 2.0 and ref.image.max() < 2.0
 
@@ -1055,3 +1057,24 @@ def test32_tuned_options_reach_methods_and_reports(tmp_path):
         (tmp_path / "path_reuse.toml").write_text(text.replace(head, head + f"tuned = {bad}\n"))
         with pytest.raises(ValueError, match=msg):
             load_manifests(tmp_path)
+
+
+@pytest.mark.parametrize("props", [{"hide_emitters": True}, {"rr_depth": 1, "max_depth": -1}],
+                         ids=["hide_emitters", "rr_depth1"])
+def test26c_compiled_pass1_integrator_options_equal_numpy(tmp_path, props):
+    """hide_emitters (camera rays pass through the lamp) and rr_depth = 1: the compiled pass 1
+    against the numpy reference, record by record (as test26); with hide_emitters the lamp's
+    pixels hold records behind the lamp and no emission."""
+    import reuse_reference
+    from transport.path_reuse_pass import _trace_block
+    from transport.scene import load_scene
+    sc = load_scene(cbox_variant(tmp_path, **props), params={"width": 32, "height": 32})
+    pix = np.arange(32 * 32)
+    rec, _ = _trace_block(sc, pix, np.random.SeedSequence(7))
+    ref = reuse_reference.trace_block(sc, pix, np.random.SeedSequence(7))
+    bad = _record_mismatches(rec, ref)
+    assert all(v <= 2 for v in bad.values()), bad
+    assert rec.valid.sum() > 900
+    if "hide_emitters" in props:
+        assert not np.any(rec.L_pre)
+        assert rec.x[rec.valid, 1].max() > 0.99         # the ceiling behind the lamp is seen
