@@ -106,7 +106,7 @@ def tune_scene(name, *, seeds, seconds, methods, log):
     from harness.manifest import load_manifests
     from harness.runner import default_get_reference, default_load_scene, job_seed
     from transport.progressive import PassTimer
-    entry = load_manifests(ROOT / "scenes").scene(name)
+    entry = load_manifests(ROOT / "scenes", tuned=False).scene(name)
     prof = entry.profile("quick")
     params = entry.scene_params(prof)
     ref, _, _ = default_get_reference(entry, prof, params)
@@ -199,7 +199,7 @@ def main(argv=None) -> int:
     if a.seeds < 1:
         ap.error(f"--seeds must be >= 1, got {a.seeds}")
     from harness.manifest import load_manifests
-    roots = {p.get("root_seed", 0) for p in load_manifests(ROOT / "scenes").profile_defaults.values()}
+    roots = {p.get("root_seed", 0) for p in load_manifests(ROOT / "scenes", tuned=False).profile_defaults.values()}
     if CALIBRATION_ROOT in roots:
         ap.error(f"the calibration root seed {CALIBRATION_ROOT} is a reported profile's root_seed")
     results = {}

@@ -248,7 +248,7 @@ def _parse_profile(name: str, d: Any, defaults: dict, path: Path, entry: str) ->
 
 
 def _parse_entry(name: str, d: Any, path: Path, scenes_dir: Path,
-                 profile_defaults: dict) -> SceneEntry:
+                 profile_defaults: dict, tuned: bool = True) -> SceneEntry:
     entry = f"scene.{name}"
     d = _table(d, path, "scene", name)
     _check_keys(d, _ENTRY_KEYS, path, entry)
@@ -278,7 +278,7 @@ def _parse_entry(name: str, d: Any, path: Path, scenes_dir: Path,
         if methods is not None and m not in methods:
             raise ValueError(f"{_where(path, entry, f'method_options.{m}')}: method {m!r} is not in "
                              f"'methods' {list(methods)}")
-    if "tuned" in d:
+    if "tuned" in d and tuned:
         for m, o in _tuned_options(d["tuned"], name, methods, path, scenes_dir).items():
             mopts[m] = {**o, **mopts.get(m, {})}
     ref = _table(d.get("reference", {}), path, entry, "reference")
@@ -324,7 +324,8 @@ def _tuned_options(rel: Any, name: str, methods, path: Path, scenes_dir: Path) -
     per = d.get("scene", {}).get(name)
     if not isinstance(per, dict):
         raise ValueError(f"{where}: {file} has no [scene.{name}] table")
-    note = f"tuned on calibration root seed {cal['root_seed']}, seeds 0..{int(cal['seeds']) - 1} ({rel})"
+    note = (f"tuned ({rel}) on calibration seeds 0..{int(cal['seeds']) - 1} of root seed {cal['root_seed']}, "
+            f"which no reported run uses")
     out = {}
     for m, o in per.items():
         if not isinstance(o, dict):
@@ -373,13 +374,15 @@ def _parse_profile_defaults(path: Path) -> dict[str, dict]:
     return out
 
 
-def load_manifests(scenes_dir: Path | str | None = None) -> Manifest:
+def load_manifests(scenes_dir: Path | str | None = None, *, tuned: bool = True) -> Manifest:
     """Read and validate every ``scenes/*.toml`` manifest and ``scenes/profiles.toml``.
 
     Parameters
     ----------
     scenes_dir : path, optional
         Directory holding the manifests (default: the repository's ``scenes/``).
+    tuned : bool, default True
+        Merge the entries' ``tuned`` files (False: the parameter search itself, which writes them).
 
     Returns
     -------
@@ -399,7 +402,7 @@ def load_manifests(scenes_dir: Path | str | None = None) -> Manifest:
         d = _read_toml(path)
         _check_keys(d, {"scene"}, path, "top level")
         for name, ed in _table(d.get("scene", {}), path, "top level", "scene").items():
-            e = _parse_entry(name, ed, path, scenes_dir, profile_defaults)
+            e = _parse_entry(name, ed, path, scenes_dir, profile_defaults, tuned)
             if name in scenes:
                 raise ValueError(f"{_where(path, f'scene.{name}')}: scene name {name!r} is already "
                                  f"defined in {scenes[name].manifest}")

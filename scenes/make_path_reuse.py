@@ -150,6 +150,7 @@ def manifest() -> str:
             f'file = "path_reuse/{name}.xml"',
             'application = "path_reuse"',
             f"methods = {METHODS}",
+            'tuned = "path_reuse/tuned.toml"  # benchmarks/tune_path_reuse.py (calibration seeds)',
             'reference = { variant = "rgb" }',
             "params = { }",
             "",

@@ -1040,13 +1040,15 @@ def test32_tuned_options_reach_methods_and_reports(tmp_path):
         'score = { objective = 0.1 }\n\n[scene.pr_cbox.smis_exact]\nmax_neighbours = 8\n')
     text = (SCENES / "path_reuse.toml").read_text()
     head = '[scene.pr_cbox]\nfile = "path_reuse/pr_cbox.xml"\n'
-    assert head in text
+    line = 'tuned = "path_reuse/tuned.toml"'
+    assert head in text and line in text
+    text = text.replace(line, "", 1)                        # pr_cbox's line: set below
     (tmp_path / "path_reuse.toml").write_text(text.replace(
         head, head + 'tuned = "path_reuse/t.toml"\nmethod_options = { psf = { radius_px = 4.0 } }\n'))
     e = load_manifests(tmp_path).scene("pr_cbox")
     psf = e.method_options["psf"]
     assert psf["radius_px"] == 4.0 and psf["normal_threshold"] == 0.99 and "score" not in psf
-    assert "root seed 77, seeds 0..1" in psf["calibration"]
+    assert "calibration seeds 0..1 of root seed 77" in psf["calibration"]
     m = get_method("psf").make(**psf)
     assert (m.radius_px, m.normal_threshold) == (4.0, 0.99)
     assert get_method("smis_exact").make(**e.method_options["smis_exact"]).max_neighbours == 8
