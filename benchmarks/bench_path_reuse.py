@@ -197,7 +197,7 @@ def main(argv=None) -> int:
 
     sc = load_scene(ROOT / "scenes" / "path_reuse" / f"{a.scene}.xml",
                     params={"width": str(a.res), "height": str(a.res)})
-    methods = {}
+    methods = {("psf/all", 0): PathSpaceFiltering()}        # every in-ball neighbour (cap 0 = none)
     for cap in a.caps:
         methods[("psf", cap)] = PathSpaceFiltering(max_neighbours=cap)
         methods[("smis_practical", cap)] = SMISPractical(max_neighbours=cap)

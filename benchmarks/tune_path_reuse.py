@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import math
 import sys
 import time
 from collections import defaultdict
@@ -164,7 +163,7 @@ def write_toml(path, results, *, seeds, methods, argv):
              'objective = "geometric mean of SMAPE (luminance, vs the quick profile\'s Mitsuba reference) over '
              'the seeds at the largest equal-sample budget and at one equal-time budget (shared pass-1 records, '
              'measured per-pass cost)"',
-             f"command = {_toml_value('python -m benchmarks.tune_path_reuse ' + ' '.join(argv))}",
+             f"command = {_toml_value(('python -m benchmarks.tune_path_reuse ' + ' '.join(argv)).strip())}",
              "grid = { " + ", ".join(f"{m} = {_inline(TUNED[m])}" for m in methods) + " }", ""]
     for name, (cfgs, obj, det) in results.items():
         for m in methods:
