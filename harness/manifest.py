@@ -329,7 +329,7 @@ def _tuned_options(rel: Any, name: str, methods, path: Path, scenes_dir: Path) -
     out = {}
     for m, o in per.items():
         if not isinstance(o, dict):
-            continue                                   # scene-level facts (budgets, timings)
+            continue                                   # only tables name methods
         if methods is not None and m not in methods:
             raise ValueError(f"{file}: [scene.{name}.{m}]: method {m!r} is not in 'methods' {list(methods)}")
         out[m] = {k: v for k, v in o.items() if k != "score"} | {"calibration": note}

@@ -228,8 +228,8 @@ def _plot_grid(df, store: ResultsStore, path: Path, title: str) -> bool:
 
 
 def _options_note(df) -> str:
-    """The non-default method options of a scene's rows (e.g. tuned parameters) and, once, where
-    they came from (their ``calibration`` option), as a note line; "" when no method has any."""
+    """The options each method of a scene's rows ran with (the manifest's, e.g. tuned parameters)
+    and, once, where they came from (their ``calibration`` option), as a note; "" if none has any."""
     import json
     if "method_options" not in df:
         return ""
