@@ -461,10 +461,18 @@ def _section_html(app, scene, sid, g, summary, data, plots, results_dir, page_di
     return (f'<section class="scene" id="{e(sid)}"><h2>{e(scene)} '
             f'<span class="app">{e(app)}</span></h2>'
             f'<p class="facts">{facts}{" · " + " · ".join(links) if links else ""}</p>'
+            f'{_options_html(g)}'
             f'{viewer}<div class="below"><div class="tables"><h3>Tables</h3>'
             f'{_html_table(summary)}</div>'
             f'<div class="plots"><h3>Plots</h3>{figs or "<p class=dim>No plots.</p>"}</div>'
             f'</div></section>')
+
+
+def _options_html(g) -> str:
+    """The methods' options and their provenance (:func:`harness.report._options_note`), if any."""
+    from .report import _options_note
+    note = _options_note(g).strip()
+    return f'<p class="facts dim">{html.escape(note)}</p>' if note else ""
 
 
 def _page_html(title, profile, toc, sections, scripts, results_dir, page_dir, *, empty) -> str:
