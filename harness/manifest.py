@@ -8,6 +8,7 @@ holds global defaults per profile (seeds, jobs, a time limit). Schema of a manif
     application = "pt"                    # one of harness.registry.APPLICATIONS
     methods = ["pt"]                      # optional; default: every registered method of the application
     method_options = { pt = { } }         # optional per-method factory options
+    tuned = "path_reuse/tuned.toml"       # optional: options chosen by a parameter search (below)
     reference = { variant = "rgb", integrator = { type = "path", max_depth = 8 } }  # optional
     params = { }                          # extra $param values for the XML
 
@@ -25,6 +26,11 @@ holds global defaults per profile (seeds, jobs, a time limit). Schema of a manif
     jobs = 2                              # default worker count (CLI --jobs overrides)
     time_limit_minutes = 15               # the runner warns when its plan is longer
     reference_passes = 8
+
+A ``tuned`` file (relative to scenes/, e.g. written by ``benchmarks/tune_path_reuse.py``) holds
+``[scene.<entry>.<method>]`` tables of options, merged under the entry's ``method_options`` (those
+win), and a ``[calibration]`` table whose one-line summary is passed to each tuned method as its
+``calibration`` option, so that results and reports record where the values came from.
 
 A malformed file raises ``ValueError`` naming the file, the entry and the key.
 """
@@ -45,7 +51,7 @@ DEFAULT_SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
 PROFILES_FILE = "profiles.toml"
 MIN_SEEDS = 3  # error bars need at least three seeds
 
-_ENTRY_KEYS = {"file", "application", "methods", "method_options", "reference", "params", "profile"}
+_ENTRY_KEYS = {"file", "application", "methods", "method_options", "reference", "params", "profile", "tuned"}
 _PROFILE_KEYS = {"resolution", "reference_spp", "reference_passes", "samples", "seconds", "seeds"}
 _REFERENCE_KEYS = {"variant", "integrator", "spp", "passes"}
 _GLOBAL_PROFILE_KEYS = {"seeds", "jobs", "time_limit_minutes", "reference_passes", "root_seed"}
@@ -288,7 +294,7 @@ def _parse_profile(name: str, d: Any, defaults: dict, path: Path, entry: str) ->
 
 
 def _parse_entry(name: str, d: Any, path: Path, scenes_dir: Path,
-                 profile_defaults: dict) -> SceneEntry:
+                 profile_defaults: dict, tuned: bool = True) -> SceneEntry:
     entry = f"scene.{name}"
     d = _table(d, path, "scene", name)
     _check_keys(d, _ENTRY_KEYS, path, entry)
@@ -318,6 +324,9 @@ def _parse_entry(name: str, d: Any, path: Path, scenes_dir: Path,
         if methods is not None and m not in methods:
             raise ValueError(f"{_where(path, entry, f'method_options.{m}')}: method {m!r} is not in "
                              f"'methods' {list(methods)}")
+    if "tuned" in d and tuned:
+        for m, o in _tuned_options(d["tuned"], name, methods, path, scenes_dir).items():
+            mopts[m] = {**o, **mopts.get(m, {})}
     ref = _table(d.get("reference", {}), path, entry, "reference")
     _check_keys(ref, _REFERENCE_KEYS, path, f"{entry}.reference")
     variant = ref.get("variant", "rgb")
@@ -346,6 +355,34 @@ def _parse_entry(name: str, d: Any, path: Path, scenes_dir: Path,
                       reference={"variant": variant, **{k: v for k, v in ref.items()
                                                         if k != "variant"}},
                       params=dict(params), profiles=profiles)
+
+
+def _tuned_options(rel: Any, name: str, methods, path: Path, scenes_dir: Path) -> dict:
+    """``{method: options}`` of entry ``name`` from its ``tuned`` file, each with a ``calibration``
+    string summarising the file's ``[calibration]`` table (root seed, seeds, the file)."""
+    where = _where(path, f"scene.{name}", "tuned")
+    if not isinstance(rel, str):
+        raise ValueError(f"{where} must be a string, got {rel!r}")
+    file = (scenes_dir / rel).resolve()
+    if not file.is_file():
+        raise ValueError(f"{where}: tuned file {str(file)!r} does not exist")
+    d = _read_toml(file)
+    cal = d.get("calibration")
+    if not isinstance(cal, dict) or "root_seed" not in cal or "seeds" not in cal:
+        raise ValueError(f"{file}: [calibration] with root_seed and seeds is missing")
+    per = d.get("scene", {}).get(name)
+    if not isinstance(per, dict):
+        raise ValueError(f"{where}: {file} has no [scene.{name}] table")
+    note = (f"tuned ({rel}) on calibration seeds 0..{int(cal['seeds']) - 1} of root seed {cal['root_seed']}, "
+            f"which no reported run uses")
+    out = {}
+    for m, o in per.items():
+        if not isinstance(o, dict):
+            continue                                   # only tables name methods
+        if methods is not None and m not in methods:
+            raise ValueError(f"{file}: [scene.{name}.{m}]: method {m!r} is not in 'methods' {list(methods)}")
+        out[m] = {k: v for k, v in o.items() if k != "score"} | {"calibration": note}
+    return out
 
 
 def _read_toml(path: Path) -> dict:
@@ -386,13 +423,15 @@ def _parse_profile_defaults(path: Path) -> dict[str, dict]:
     return out
 
 
-def load_manifests(scenes_dir: Path | str | None = None) -> Manifest:
+def load_manifests(scenes_dir: Path | str | None = None, *, tuned: bool = True) -> Manifest:
     """Read and validate every ``scenes/*.toml`` manifest and ``scenes/profiles.toml``.
 
     Parameters
     ----------
     scenes_dir : path, optional
         Directory holding the manifests (default: the repository's ``scenes/``).
+    tuned : bool, default True
+        Merge the entries' ``tuned`` files (False: the parameter search itself, which writes them).
 
     Returns
     -------
@@ -417,7 +456,7 @@ def load_manifests(scenes_dir: Path | str | None = None) -> Manifest:
         d = _read_toml(path)
         _check_keys(d, {"scene"}, path, "top level")
         for name, ed in _table(d.get("scene", {}), path, "top level", "scene").items():
-            e = _parse_entry(name, ed, path, scenes_dir, profile_defaults)
+            e = _parse_entry(name, ed, path, scenes_dir, profile_defaults, tuned)
             if name in scenes:
                 raise ValueError(f"{_where(path, f'scene.{name}')}: scene name {name!r} is already "
                                  f"defined in {scenes[name].manifest}")

@@ -339,8 +339,9 @@ def test10_radius_zero_is_pt_on_scene():
     imgs = pass_images(sc, ms, 2)
     for k in ms:
         np.testing.assert_allclose(imgs[k], imgs["pt"], rtol=1e-12, atol=1e-300)
-    # With neighbours the albedo-demodulated filter stays finite and differs from the plain one.
-    ms = {"a": PathSpaceFiltering(demodulate_albedo=True), "p": PathSpaceFiltering()}
+    # With neighbours the albedo-demodulated filter stays finite and differs from the plain one at
+    # the glossy vertices (a diffuse material's albedo is the same for all its neighbours).
+    ms = {"a": PathSpaceFiltering(demodulate_albedo=True, min_roughness=0.0), "p": PathSpaceFiltering(min_roughness=0.0)}
     imgs = pass_images(sc, ms, 1)
     assert np.all(np.isfinite(imgs["a"])) and not np.allclose(imgs["a"], imgs["p"])
 
