@@ -11,6 +11,7 @@ import numpy as np
 
 import pt_reference as ref
 from transport.path_reuse_pass import ReuseVertices, SceneBSDF, _suffix_seed, suffix_radiance
+from transport.integrator import path_depth_bound
 from transport.rays import spawn_offset
 from transport.sampling import power_heuristic
 
@@ -71,7 +72,7 @@ def trace_block(scene, pixels, seed_seq):
     """Pass 1 for one block of pixels (numpy): :class:`ReuseVertices` rows."""
     seed, seed_suffix = seed_seq.generate_state(2, np.uint64)
     integ = scene.integrator
-    max_depth = integ.max_depth if integ.max_depth >= 0 else np.iinfo(np.int32).max
+    max_depth = path_depth_bound(integ.max_depth)
     rr_depth = integ.rr_depth
     es = scene.emitter_set
     smooth_of = np.array([b.has_smooth for b in scene.bsdfs], bool)

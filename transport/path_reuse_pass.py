@@ -467,11 +467,11 @@ def _trace_block(scene, pixels, seed_seq, out=None):
     suffix beyond ``z`` (one call per depth of ``z``: its kernels take one depth per call).
     tests/reuse_reference.py is the numpy version with the same numbers."""
     from . import path_reuse_pass1_kernels as K
-    from .integrator import _FAR_MAX, PathStats, trace_paths
+    from .integrator import _FAR_MAX, PathStats, path_depth_bound, trace_paths
     from .kernels_pt import k_camera_rays, k_shadow_add, lane_uniforms
 
     integ = scene.integrator
-    max_depth = integ.max_depth if integ.max_depth >= 0 else np.iinfo(np.int32).max
+    max_depth = path_depth_bound(integ.max_depth)  # -1: unbounded, up to the hard bound
     rr_depth = integ.rr_depth
     ks = scene.kernel_data
     tracer = scene.tracer
