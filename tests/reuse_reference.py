@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 import pt_reference as ref
-from transport.path_reuse_pass import ReuseVertices, SceneBSDF, _suffix_seed, suffix_radiance
 from transport.integrator import path_depth_bound
+from transport.path_reuse_pass import ReuseVertices, SceneBSDF, _suffix_seed, suffix_radiance
 from transport.rays import spawn_offset
 from transport.sampling import power_heuristic
 
