@@ -28,7 +28,7 @@ $(VENV)/.installed: $(VENV)/bin/python pyproject.toml
 # and otherwise falls back to the scalar variants. The stamp is written only when LLVM works, so a
 # fallback is retried on the next run. The harness makes the same decision when called directly.
 $(VENV)/.llvm-checked: $(VENV)/.installed
-	@$(PY) -m harness.mitsuba_backend && touch $@ || echo "[setup] (the LLVM check runs again next time)"
+	@$(PY) -m harness.cli backend --prefix "[setup] " && touch $@ || echo "[setup] (the LLVM check runs again next time)"
 
 llvm: $(VENV)/.llvm-checked
 

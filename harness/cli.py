@@ -24,7 +24,7 @@ import time
 import traceback
 from pathlib import Path
 
-from .mitsuba_backend import backend
+from .mitsuba_backend import backend, check
 
 log = logging.getLogger("cmis_bench")
 
@@ -103,6 +103,10 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Examples: cmis-bench list; cmis-bench sweep --profile quick --scene cbox_diffuse "
                "-j 2; cmis-bench report; cmis-bench sweep --scheduler tcp://head:8786")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    p = sub.add_parser("backend", help="probe Mitsuba's LLVM backend (installing libllvm19 when "
+                       "root) and print the variant references use; exit 1 on the scalar fallback")
+    _add_common(p, selection=False, run=False)
+    p.add_argument("--prefix", default="", help="text before each printed line")
     p = sub.add_parser("list", help="list scenes and registered methods")
     _add_common(p, selection=False, run=False)
     p = sub.add_parser("refs", help="render or load the Mitsuba references of the selected scenes")
@@ -203,6 +207,10 @@ def _plan(args, deps):
         why = f": {plan.warnings[0]}" if plan.warnings else ""
         raise ValueError(f"profile {args.profile!r} gives no job to run{why}")
     return plan
+
+
+def cmd_backend(args, deps) -> int:
+    return check(args.prefix)
 
 
 def cmd_list(args, deps) -> int:
@@ -388,7 +396,7 @@ def cmd_bench(args, deps) -> int:
 
 
 NEEDS_REFERENCES = ("refs", "sweep", "bench")
-COMMANDS = {"list": cmd_list, "refs": cmd_refs, "sweep": cmd_sweep, "report": cmd_report,
+COMMANDS = {"backend": cmd_backend, "list": cmd_list, "refs": cmd_refs, "sweep": cmd_sweep, "report": cmd_report,
             "bench": cmd_bench, "compile": cmd_compile}
 
 

@@ -23,7 +23,7 @@ by an in-process version check and renders its references in scalar. A successfu
 virtual environment (keyed by the library file, Mitsuba and Dr.Jit versions); a fallback is not,
 so it is retried next time.
 
-``python -m harness.mitsuba_backend`` prints the decision (make's set-up and CI call it); its exit
+``cmis-bench backend`` (:func:`check`) prints the decision (make's set-up and CI call it); its exit
 status is 0 for LLVM and 1 for the scalar fallback.
 """
 from __future__ import annotations
@@ -40,7 +40,7 @@ import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-__all__ = ["Backend", "backend", "prepare", "probe", "candidate_libraries", "MIN_LLVM"]
+__all__ = ["Backend", "backend", "check", "prepare", "probe", "candidate_libraries", "MIN_LLVM"]
 
 MIN_LLVM = (16, 0, 0)
 ENV_VARIANT = "CMIS_MITSUBA_VARIANT"
@@ -353,21 +353,13 @@ def backend(*, log=None) -> Backend:
     return _resolved
 
 
-def main(argv: list[str] | None = None) -> int:
-    import argparse
-    p = argparse.ArgumentParser(prog="python -m harness.mitsuba_backend",
-                                description="Probe Mitsuba's LLVM backend (fixing it when root) and "
-                                            "print the variant references use.")
-    p.add_argument("--prefix", default="[setup] ", help="text before the printed line")
-    args = p.parse_args(argv)
+def check(prefix: str = "[setup] ") -> int:
+    """Decide, print the decision in one line, and return 0 for LLVM, 1 for the scalar fallback and
+    2 for a bad ``CMIS_MITSUBA_VARIANT`` (``cmis-bench backend``: make's set-up and CI)."""
     try:
-        be = backend(log=lambda msg: print(f"{args.prefix}{msg}", flush=True))
+        be = backend(log=lambda msg: print(f"{prefix}{msg}", flush=True))
     except (ValueError, RuntimeError) as e:
-        print(f"{args.prefix}error: {e}", file=sys.stderr)
+        print(f"{prefix}error: {e}", file=sys.stderr)
         return 2
-    print(f"{args.prefix}{be.describe()}", flush=True)
+    print(f"{prefix}{be.describe()}", flush=True)
     return 0 if be.kind == "llvm" else 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

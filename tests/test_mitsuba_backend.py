@@ -155,8 +155,8 @@ def test08_forced_scalar_and_bad_setting(fresh, monkeypatch):
 
 
 def test09_cli_prints_the_decision():
-    """``python -m harness.mitsuba_backend`` (make's set-up, CI) prints the variant in one line."""
-    proc = subprocess.run([sys.executable, "-m", "harness.mitsuba_backend"], cwd=ROOT, env=_child_env(),
+    """``cmis-bench backend`` (make's set-up, CI) prints the variant in one line."""
+    proc = subprocess.run([sys.executable, "-m", "harness.cli", "backend"], cwd=ROOT, env=_child_env(),
                           capture_output=True, text=True, timeout=600)
     line = proc.stdout.strip().splitlines()[-1]
     assert "Mitsuba backend:" in line
