@@ -406,9 +406,30 @@ def cmd_bench(args, deps) -> int:
     return 0
 
 
-NEEDS_REFERENCES = ("refs", "sweep", "bench")
+def cmd_thresholds(args, deps) -> int:
+    """Parse every thresholds file (names and provenance are checked by the regression tests);
+    with ``--update``, re-measure the selected files' checks and rewrite them."""
+    from . import thresholds
+    files = sorted(thresholds.THRESHOLD_DIR.glob("*.toml"))
+    if args.application:
+        wanted = {f"{a}.toml" for a in args.application}
+        missing = sorted(wanted - {f.name for f in files})
+        if missing:
+            raise ValueError(f"no thresholds file(s) {missing} in {thresholds.THRESHOLD_DIR}; "
+                             f"valid: {[f.stem for f in files]}")
+        files = [f for f in files if f.name in wanted]
+    for f in files:
+        if args.update:
+            from .store import ResultsStore
+            thresholds.update_file(f, ResultsStore(args.store), log=log.info)
+        checks = thresholds.parse_file(f)
+        print(f"{f.name}: {len(checks)} check(s) with provenance")
+    return 0
+
+
+NEEDS_REFERENCES = ("refs", "sweep", "bench", "thresholds")
 COMMANDS = {"list": cmd_list, "refs": cmd_refs, "sweep": cmd_sweep, "report": cmd_report,
-            "bench": cmd_bench, "compile": cmd_compile}
+            "bench": cmd_bench, "compile": cmd_compile, "thresholds": cmd_thresholds}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,110 +1,88 @@
-"""Regression tests on error thresholds, read from ``scenes/thresholds/*.toml``.
+"""Regression tests on the thresholds of ``scenes/thresholds/*.toml`` (:mod:`harness.thresholds`).
 
-Each ``[[smape]]`` check renders a scene × method at a small fixed budget with fixed seeds (the
-runner's seed derivation, root seed 0, seed indices ``0 .. seeds-1``) and asserts that the mean
-SMAPE over the seeds is below ``max``; each ``[[ordering]]`` check asserts ``mean SMAPE(better) <
-factor · mean SMAPE(worse)`` at one budget. The schema is in ``scenes/thresholds/README.md``; every
-threshold records where it came from (measured value + margin).
+* ``[[bias]]``: independent seeds of an unbiased method against the Mitsuba reference; a t-test
+  per channel on the image mean and per block, with the variance across seeds (valid for
+  estimators that correlate pixels). Each has negative twins: the same renders scaled by 1.02 and
+  0.98 must fail the image-mean test, one block scaled by ``BLOCK_TWIN`` must fail the block test.
+* ``[[smape]]``: mean SMAPE over the seeds below ``max`` (noise); ``noise_only`` for biased methods.
+* ``[[ordering]]``: mean SMAPE(better) < factor · mean SMAPE(worse).
 
-Equal-sample checks are deterministic (same seeds, same code -> the same SMAPE), so a threshold
-set at the measured value plus a margin only fails when the code's error really changed. Checks of
-methods that are not registered yet, or of scenes not in any manifest, are skipped with the reason.
+A check fails (never skips) when it names an unknown method or scene, lacks its measurement or
+provenance, records a measurement that fails its own threshold, or was measured with another
+version of the method. When the package source hash is the one that measured a check, the
+recomputed value must equal the recorded one (equal-sample renders are deterministic), so a
+recorded measurement is the current code's output. ``cmis-bench thresholds --update`` rewrites a
+file with fresh measurements.
 """
 from __future__ import annotations
-
-import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parent.parent
-THRESHOLD_DIR = REPO / "scenes" / "thresholds"
+from harness import thresholds as T
 
-_SETTINGS_KEYS = {"profile", "seeds", "resolution", "reference_spp"}
-_SMAPE_KEYS = {"scene", "method", "budget", "max", "measured", "source"} | _SETTINGS_KEYS
-_ORDER_KEYS = ({"scene", "budget", "better", "worse", "factor", "measured", "source"}
-               | _SETTINGS_KEYS)
-
-
-class ThresholdFileError(ValueError):
-    pass
-
-
-def _budget(b, where: str) -> tuple[str, float]:
-    if not isinstance(b, dict) or len(b) != 1 or next(iter(b)) not in ("samples", "seconds"):
-        raise ThresholdFileError(f"{where}: 'budget' must be {{ samples = N }} or "
-                                 f"{{ seconds = S }}, got {b!r}")
-    (kind, value), = b.items()
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-        raise ThresholdFileError(f"{where}: budget {kind} must be a positive number, got {value!r}")
-    return kind, float(value)
-
-
-def _parse_file(path: Path) -> list[dict]:
-    """The checks of one thresholds file, each a dict with ``kind`` "smape" or "ordering"."""
-    with open(path, "rb") as f:
-        try:
-            d = tomllib.load(f)
-        except tomllib.TOMLDecodeError as e:
-            raise ThresholdFileError(f"{path.name}: invalid TOML: {e}") from None
-    unknown = set(d) - {"settings", "smape", "ordering"}
-    if unknown:
-        raise ThresholdFileError(f"{path.name}: unknown top-level key(s) {sorted(unknown)}; valid: "
-                                 f"['ordering', 'settings', 'smape']")
-    settings = d.get("settings", {})
-    bad = set(settings) - _SETTINGS_KEYS
-    if bad:
-        raise ThresholdFileError(f"{path.name}: [settings] has unknown key(s) {sorted(bad)}")
-    checks = []
-    for kind, valid, required in (("smape", _SMAPE_KEYS, ("scene", "method", "budget", "max",
-                                                          "source")),
-                                  ("ordering", _ORDER_KEYS, ("scene", "budget", "better", "worse",
-                                                             "source"))):
-        for i, c in enumerate(d.get(kind, [])):
-            where = f"{path.name}: [[{kind}]] #{i + 1}"
-            bad = set(c) - valid
-            if bad:
-                raise ThresholdFileError(f"{where} has unknown key(s) {sorted(bad)}; "
-                                         f"valid: {sorted(valid)}")
-            for k in required:
-                if k not in c:
-                    raise ThresholdFileError(f"{where}: key {k!r} is missing (every threshold "
-                                             f"records its source)" if k == "source"
-                                             else f"{where}: key {k!r} is missing")
-            merged = {**settings, **c, "kind": kind, "where": where}
-            merged["budget"] = _budget(c["budget"], where)
-            if kind == "smape" and not (isinstance(c["max"], (int, float)) and c["max"] > 0):
-                raise ThresholdFileError(f"{where}: 'max' must be a positive number")
-            checks.append(merged)
-    return checks
+#: Factor applied to one block in the block test's negative twin.
+BLOCK_TWIN = 1.5
 
 
 def _all_checks():
     params = []
-    if not THRESHOLD_DIR.is_dir():
-        return params
-    for path in sorted(THRESHOLD_DIR.glob("*.toml")):
+    for path in sorted(T.THRESHOLD_DIR.glob("*.toml")):
         try:
-            checks = _parse_file(path)
-        except ThresholdFileError as e:
+            checks = T.parse_file(path)
+        except T.ThresholdFileError as e:
             params.append(pytest.param({"kind": "error", "error": str(e)}, id=f"{path.stem}-error"))
             continue
         for c in checks:
             kind, value = c["budget"]
             unit = "spp" if kind == "samples" else "s"
-            name = (c["method"] if c["kind"] == "smape" else f"{c['better']}<{c['worse']}")
-            params.append(pytest.param(c, id=f"{path.stem}-{c['scene']}-{name}-{value:g}{unit}"))
+            name = c["method"] if "method" in c else f"{c['better']}<{c['worse']}"
+            params.append(pytest.param(c, id=f"{path.stem}-{c['kind']}-{c['scene']}-{name}-"
+                                             f"{value:g}{unit}"))
     return params
 
 
 CHECKS = _all_checks()
+BIAS_CHECKS = [p for p in CHECKS if p.values[0]["kind"] == "bias"]
 
 
 def test_threshold_files_parse():
-    """Every thresholds file is well formed (a malformed file fails here and in its checks)."""
+    """Every thresholds file is well formed, with provenance (a malformed file fails here)."""
+    assert CHECKS, f"no thresholds under {T.THRESHOLD_DIR}"
     errors = [c.values[0]["error"] for c in CHECKS if c.values[0]["kind"] == "error"]
     assert not errors, errors
+
+
+def test_every_unbiased_smape_check_has_a_bias_check():
+    """An unbiased method checked for noise on a scene is also checked for bias there."""
+    from harness.registry import load_all
+    registered = load_all()
+    checks = [c.values[0] for c in CHECKS if c.values[0]["kind"] != "error"]
+    bias = {(c["scene"], c["method"]) for c in checks if c["kind"] == "bias"}
+    missing = [c["where"] for c in checks if c["kind"] == "smape" and c["method"] in registered
+               and not registered[c["method"]].biased and (c["scene"], c["method"]) not in bias]
+    assert not missing, f"SMAPE checks of unbiased methods without a [[bias]] check: {missing}"
+
+
+def test_bad_names_and_provenance_fail(tmp_path):
+    """Unknown names are errors, and so are missing measurements and stale or self-failing ones."""
+    from harness.registry import load_all
+    c = {"scene": "no_such_scene", "method": "no_such_method", "where": "x"}
+    assert len(T.name_errors(c, load_all(), {"cbox_diffuse"})) == 2
+    f = tmp_path / "t.toml"
+    f.write_text('[[smape]]\nscene = "cbox_diffuse"\nmethod = "pt"\nbudget = { samples = 4 }\n'
+                 'max = 0.1\nsource = "s"\nmethod_version = "1"\npackage_hash = "h"\n')
+    with pytest.raises(T.ThresholdFileError, match="'measured' is missing"):
+        T.parse_file(f)
+    check = T.parse_file(f, require_provenance=False)[0] | {"measured": 0.1, "where": "x"}
+    errs = T.provenance_errors(check, {"pt": "2"}, "h", {"pt": False})
+    assert any("version '1'" in e for e in errs) and any("max 0.1 <= measured" in e for e in errs)
+    bias = {**check, "kind": "bias", "method_version": "2", "measured": 0.5,
+            "measured_block": 1e-4}
+    assert T.provenance_errors(bias, {"pt": "2"}, "h", {"pt": False}) == [
+        "x: measured_block p = 0.0001 <= alpha 0.001"]
+    assert any("biased method" in e
+               for e in T.provenance_errors(bias, {"pt": "2"}, "h", {"pt": True}))
 
 
 # ----- Measuring -----
@@ -117,51 +95,82 @@ def regression_store(tmp_path_factory):
     return ResultsStore(tmp_path_factory.mktemp("regression_store"))
 
 
-def _mean_smape(check: dict, method: str, store) -> float:
-    """Mean SMAPE over the seeds of one scene × method at the check's budget."""
+def _renders(check: dict, method: str, store) -> T.Renders:
+    key = (check["scene"], method, check["budget"], check["seeds"], str(check.get("resolution")),
+           check.get("reference_spp"), check["profile"])
+    if key not in _MEMO:
+        _MEMO[key] = T.render_check(check, method, store)
+    return _MEMO[key]
+
+
+def _checked_renders(check: dict, store) -> list[T.Renders]:
+    """The renders of a check's method(s), after its names and provenance are checked."""
     from harness.manifest import load_manifests
     from harness.registry import load_all
-    from harness.runner import plan_sweep, run_sweep
     registered = load_all()
-    if method not in registered:
-        pytest.skip(f"method {method!r} is not registered (yet): no harness/apps module "
-                    f"registers it")
-    manifest = load_manifests()
-    if check["scene"] not in manifest.scenes:
-        pytest.skip(f"scene {check['scene']!r} is not in any scenes/*.toml manifest (yet)")
-    kind, value = check["budget"]
-    profile = check.get("profile", "quick")
-    overrides = {"samples": (int(value),) if kind == "samples" else (),
-                 "seconds": (value,) if kind == "seconds" else (),
-                 "resolution": check.get("resolution"),
-                 "reference_spp": check.get("reference_spp")}
-    memo_key = (check["scene"], method, kind, value, profile, check.get("seeds"),
-                str(check.get("resolution")), check.get("reference_spp"))
-    if memo_key not in _MEMO:
-        plan = plan_sweep(manifest, profile, scenes=[check["scene"]], methods=[method],
-                          seeds=check.get("seeds", 3), root_seed=0, overrides=overrides)
-        run_sweep(plan, store, jobs=1, progress=False)
-        rows = [store.get(j.key) for j in plan.jobs]
-        failed = [r for r in rows if r is None or r["status"] != "ok"]
-        assert not failed, f"{check['where']}: jobs failed: {[r and r.get('error') for r in failed]}"
-        _MEMO[memo_key] = float(np.mean([r["metrics"]["smape"] for r in rows]))
-    return _MEMO[memo_key]
+    errors = T.name_errors(check, registered, load_manifests().scenes)
+    assert not errors, errors
+    methods = [check[k] for k in ("method", "better", "worse") if k in check]
+    renders = [_renders(check, m, store) for m in methods]
+    errors = T.provenance_errors(check, {m: r.method_version for m, r in zip(methods, renders)},
+                                 renders[0].package_hash,
+                                 {m: registered[m].biased for m in methods})
+    assert not errors, errors
+    return renders
+
+
+def _reproduced(check: dict, renders: T.Renders, value, recorded, rel: float) -> None:
+    """With the code that measured it, a check's recorded value is reproduced exactly."""
+    if check["package_hash"] == renders.package_hash and check["budget"][0] == "samples":
+        np.testing.assert_allclose(value, recorded, rtol=rel, err_msg=(
+            f"{check['where']}: recorded measurement is not this code's output "
+            f"(same package hash {check['package_hash']})"))
 
 
 @pytest.mark.parametrize("check", CHECKS)
 def test_threshold(check, regression_store):
     if check["kind"] == "error":
         pytest.fail(check["error"])
+    renders = _checked_renders(check, regression_store)
     if check["kind"] == "smape":
-        got = _mean_smape(check, check["method"], regression_store)
+        got = float(np.mean(renders[0].smape))
+        _reproduced(check, renders[0], got, check["measured"], 1e-4)
         assert got < check["max"], (
             f"{check['where']}: mean SMAPE of {check['method']} on {check['scene']} is {got:.5f}, "
-            f"threshold {check['max']} (set from: {check['source']})")
-    else:
-        better = _mean_smape(check, check["better"], regression_store)
-        worse = _mean_smape(check, check["worse"], regression_store)
+            f"threshold {check['max']} ({check['source']})")
+    elif check["kind"] == "ordering":
+        better, worse = (float(np.mean(r.smape)) for r in renders)
+        _reproduced(check, renders[0], [better, worse], check["measured"], 1e-3)
         factor = float(check.get("factor", 1.0))
         assert better < factor * worse, (
             f"{check['where']}: claimed ordering broken on {check['scene']}: "
             f"SMAPE({check['better']}) = {better:.5f} is not below {factor} x "
-            f"SMAPE({check['worse']}) = {worse:.5f} (recorded: {check['source']})")
+            f"SMAPE({check['worse']}) = {worse:.5f} ({check['source']})")
+    else:
+        r = renders[0]
+        res = T.seed_ttest(r.images, r.ref, r.ref_var, block=int(check["block"]))
+        _reproduced(check, r, [res.p_mean, res.p_block],
+                    [check["measured"], check["measured_block"]], 1e-3)
+        assert res.p_mean > check["alpha"] and res.p_block > check["alpha"], (
+            f"{check['where']}: {check['method']} on {check['scene']} differs from the reference: "
+            f"{res.summary()} (alpha {check['alpha']})")
+
+
+@pytest.mark.parametrize("check", BIAS_CHECKS)
+def test_bias_negative_twin(check, regression_store):
+    """The same renders 2 % brighter or darker fail the image-mean test; one block scaled by
+    BLOCK_TWIN fails the block test."""
+    r = _checked_renders(check, regression_store)[0]
+    for f in (1.02, 0.98):
+        res = T.seed_ttest(r.images * f, r.ref, r.ref_var, block=int(check["block"]))
+        assert res.p_mean <= check["alpha"], (
+            f"{check['where']}: a {100 * (f - 1):+.0f} % change passes: {res.summary()}")
+    b = int(check["block"])
+    H, W = r.ref.shape[:2]
+    lum = T.block_reduce(r.ref, b)[0].sum(axis=-1)
+    by, bx = np.unravel_index(int(np.argmax(lum)), lum.shape)   # the brightest block
+    scaled = r.images.copy()
+    scaled[:, by * b:(by + 1) * b, bx * b:(bx + 1) * b] *= BLOCK_TWIN
+    res = T.seed_ttest(scaled, r.ref, r.ref_var, block=b)
+    assert res.p_block <= check["alpha"], (
+        f"{check['where']}: block ({by * b}, {bx * b}) x{BLOCK_TWIN} passes: {res.summary()}")

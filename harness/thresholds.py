@@ -1,0 +1,397 @@
+"""Regression thresholds: ``scenes/thresholds/<application>.toml`` parsed, measured and rewritten.
+
+Three kinds of check (schema in ``scenes/thresholds/README.md``):
+
+* ``[[bias]]`` (unbiased methods only): ``seeds`` independent renders of a scene × method; per
+  colour channel a t-test of the image mean against the Mitsuba reference, with the variance taken
+  **across seeds** (valid for estimators that correlate pixels: path reuse, photon planes), plus the
+  same t-test per ``block × block`` tile. Each family is Šidák-corrected to the level ``alpha``.
+* ``[[smape]]``: mean SMAPE over the seeds below ``max`` (noise, not bias: a +2 % bias barely moves
+  SMAPE at low spp). For biased methods it is labelled ``noise_only = true``: their bias against
+  the reference is not a regression check (``benchmarks/bias_path_reuse.py`` measures it).
+* ``[[ordering]]``: mean SMAPE(better) < factor · mean SMAPE(worse).
+
+Every check carries its provenance, written by :func:`update_file` (``cmis-bench thresholds
+--update``): the measured value, the method's ``version`` and the package source hash of the code
+that measured it, the git commit and the date.
+"""
+from __future__ import annotations
+
+import datetime
+import math
+import subprocess
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import stats as sps
+
+from .stats import block_reduce
+
+__all__ = ["ThresholdFileError", "THRESHOLD_DIR", "parse_file", "Renders", "render_check",
+           "SeedTTest", "seed_ttest", "name_errors", "provenance_errors", "update_file"]
+
+REPO = Path(__file__).resolve().parent.parent
+THRESHOLD_DIR = REPO / "scenes" / "thresholds"
+
+_SETTINGS_KEYS = {"profile", "seeds", "resolution", "reference_spp", "alpha", "block"}
+_PROVENANCE = {"method_version", "package_hash", "commit", "date", "source"}
+_KEYS = {
+    "bias": {"scene", "method", "budget", "measured", "measured_block"} | _PROVENANCE,
+    "smape": {"scene", "method", "budget", "max", "measured", "noise_only"} | _PROVENANCE,
+    "ordering": {"scene", "budget", "better", "worse", "factor", "measured"} | _PROVENANCE,
+}
+_REQUIRED = {
+    "bias": ("scene", "method", "budget", "measured", "measured_block", "method_version",
+             "package_hash", "source"),
+    "smape": ("scene", "method", "budget", "max", "measured", "method_version", "package_hash",
+              "source"),
+    "ordering": ("scene", "budget", "better", "worse", "measured", "method_version",
+                 "package_hash", "source"),
+}
+#: Defaults of [settings] keys a file may leave out.
+DEFAULTS = {"profile": "quick", "seeds": 3, "alpha": 1e-3, "block": 8}
+
+
+class ThresholdFileError(ValueError):
+    """A thresholds file is malformed (one line naming the file, check and key)."""
+
+
+def _budget(b, where: str) -> tuple[str, float]:
+    if not isinstance(b, dict) or len(b) != 1 or next(iter(b)) not in ("samples", "seconds"):
+        raise ThresholdFileError(f"{where}: 'budget' must be {{ samples = N }} or "
+                                 f"{{ seconds = S }}, got {b!r}")
+    (kind, value), = b.items()
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+        raise ThresholdFileError(f"{where}: budget {kind} must be a positive number, got {value!r}")
+    return kind, float(value)
+
+
+def _number(c: dict, key: str, where: str, *, lo: float = 0.0, hi: float = math.inf) -> None:
+    v = c[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo < v <= hi:
+        raise ThresholdFileError(f"{where}: {key!r} must be a number in ({lo}, {hi}], got {v!r}")
+
+
+def parse_file(path: Path, *, require_provenance: bool = True) -> list[dict]:
+    """The checks of one thresholds file, each a dict with ``kind`` "bias", "smape" or "ordering",
+    the [settings] defaults merged in, ``budget`` as ``(kind, value)`` and ``where`` (file + index).
+    ``require_provenance=False`` reads a file that is about to be (re)measured."""
+    with open(path, "rb") as f:
+        try:
+            d = tomllib.load(f)
+        except tomllib.TOMLDecodeError as e:
+            raise ThresholdFileError(f"{path.name}: invalid TOML: {e}") from None
+    unknown = set(d) - {"settings", *_KEYS}
+    if unknown:
+        raise ThresholdFileError(f"{path.name}: unknown top-level key(s) {sorted(unknown)}; valid: "
+                                 f"{sorted({'settings', *_KEYS})}")
+    settings = d.get("settings", {})
+    bad = set(settings) - _SETTINGS_KEYS
+    if bad:
+        raise ThresholdFileError(f"{path.name}: [settings] has unknown key(s) {sorted(bad)}")
+    checks = []
+    for kind in ("bias", "smape", "ordering"):
+        for i, c in enumerate(d.get(kind, [])):
+            where = f"{path.name}: [[{kind}]] #{i + 1}"
+            bad = set(c) - _KEYS[kind] - _SETTINGS_KEYS
+            if bad:
+                raise ThresholdFileError(f"{where} has unknown key(s) {sorted(bad)}; "
+                                         f"valid: {sorted(_KEYS[kind] | _SETTINGS_KEYS)}")
+            required = _REQUIRED[kind] if require_provenance else ("scene", "budget")
+            for k in required:
+                if k not in c:
+                    raise ThresholdFileError(f"{where}: key {k!r} is missing (every threshold "
+                                             f"records its measurement and provenance)")
+            merged = {**DEFAULTS, **settings, **c, "kind": kind, "where": where}
+            merged["budget"] = _budget(c["budget"], where)
+            if kind == "smape" and "max" in c:
+                _number(c, "max", where)
+            if kind == "ordering":
+                if "factor" in c:
+                    _number(c, "factor", where, hi=1.0)
+                if "measured" in c and not (isinstance(c["measured"], list)
+                                            and len(c["measured"]) == 2):
+                    raise ThresholdFileError(f"{where}: 'measured' must be [better, worse]")
+            _number(merged, "alpha", where, hi=0.5)
+            checks.append(merged)
+    return checks
+
+
+# ----- Rendering -----
+@dataclass
+class Renders:
+    """The per-seed images of one scene × method at one budget, with the reference.
+
+    ``images`` (n_seeds, H, W, 3); ``ref`` (H, W, 3) and ``ref_var`` (its per-pixel variance of
+    the mean, or None); ``smape`` per seed; ``method_version`` and ``package_hash`` of the code
+    that rendered them (the runner's job fields); ``biased`` from the registry."""
+
+    images: np.ndarray
+    ref: np.ndarray
+    ref_var: np.ndarray | None
+    smape: list
+    method_version: str
+    package_hash: str
+    biased: bool
+
+
+def render_check(check: dict, method: str, store) -> Renders:
+    """Render the seeds of ``check`` for ``method`` with the sweep runner (root seed 0, seed
+    indices ``0 .. seeds-1``) into ``store``; a failed job raises ``RuntimeError``."""
+    from .manifest import load_manifests
+    from .runner import plan_sweep, run_sweep
+    kind, value = check["budget"]
+    overrides = {"samples": (int(value),) if kind == "samples" else (),
+                 "seconds": (value,) if kind == "seconds" else (),
+                 "resolution": check.get("resolution"),
+                 "reference_spp": check.get("reference_spp")}
+    plan = plan_sweep(load_manifests(), check["profile"], scenes=[check["scene"]],
+                      methods=[method], seeds=int(check["seeds"]), root_seed=0,
+                      overrides=overrides)
+    run_sweep(plan, store, jobs=1, progress=False)
+    rows = [store.get(j.key) for j in plan.jobs]
+    failed = [r for r in rows if r is None or r["status"] != "ok"]
+    if failed:
+        raise RuntimeError(f"{check['where']}: {method} jobs failed: "
+                           f"{[r and r.get('error') for r in failed]}")
+    ref, ref_var = store.load_reference(plan.jobs[0].ref_key)
+    images = np.stack([store.load_image(r["key"]) for r in rows]).astype(np.float64)
+    job = plan.jobs[0]
+    return Renders(images=images, ref=np.asarray(ref, np.float64),
+                   ref_var=None if ref_var is None else np.asarray(ref_var, np.float64),
+                   smape=[float(r["metrics"]["smape"]) for r in rows],
+                   method_version=str(job.method_version), package_hash=str(job.package_hash),
+                   biased=bool(job.biased))
+
+
+# ----- Statistics across seeds -----
+@dataclass(frozen=True)
+class SeedTTest:
+    """Result of :func:`seed_ttest`.
+
+    ``rel_bias`` (3,) relative difference of the image mean from the reference per channel, with
+    its standard error ``rel_se``; ``p_mean`` the Šidák-adjusted (family) p-value of the three
+    channel t-tests; ``p_block`` that of the block × channel t-tests, with the worst block
+    ``worst_block`` (pixel coordinates y, x) and its ``t``."""
+
+    rel_bias: np.ndarray
+    rel_se: np.ndarray
+    p_mean: float
+    p_block: float
+    worst_block: tuple
+    worst_block_t: float
+    n_seeds: int
+
+    def summary(self) -> str:
+        return (f"{self.n_seeds} seeds: image mean vs reference {np.round(100 * self.rel_bias, 2)}"
+                f" % (SE {np.round(100 * self.rel_se, 2)} %), family p = {self.p_mean:.3g}; "
+                f"blocks: family p = {self.p_block:.3g}, worst block (y, x) = {self.worst_block}, "
+                f"t = {self.worst_block_t:.2f}")
+
+
+def _family_p(p_min: float, n_tests: int) -> float:
+    """Šidák-adjusted p-value of the smallest of ``n_tests`` p-values."""
+    return float(-np.expm1(n_tests * np.log1p(-min(p_min, 1 - 1e-16))))
+
+
+def _tstats(means: np.ndarray, ref: np.ndarray, ref_var_of_mean: np.ndarray):
+    """Welch t statistic and degrees of freedom of per-seed means (n, ...) against a reference
+    mean with a known variance (its own df taken as infinite)."""
+    n = means.shape[0]
+    v_img = means.var(axis=0, ddof=1) / n
+    var = v_img + ref_var_of_mean
+    diff = means.mean(axis=0) - ref
+    floor = (1e-6 * np.maximum(np.abs(ref), np.abs(means.mean(axis=0)))) ** 2
+    t = diff / np.sqrt(var + floor)
+    df = np.where(v_img > 0, (var + floor) ** 2 / np.maximum(v_img ** 2 / (n - 1), 1e-300), n - 1)
+    return t, np.maximum(df, n - 1)
+
+
+def seed_ttest(images, ref, ref_var=None, *, block: int = 8) -> SeedTTest:
+    """t-tests of ``images`` (n_seeds, H, W, C; independent renders) against ``ref`` (H, W, C):
+    per channel on the whole-image mean, and per ``block × block`` tile and channel, each with
+    the variance across seeds (no assumption on the correlation of pixels) plus the reference's
+    variance of the mean (``ref_var``, per pixel; pixels of the reference are independent)."""
+    images = np.asarray(images, np.float64)
+    ref = np.asarray(ref, np.float64)
+    n, H, W, C = images.shape
+    if n < 3:
+        raise ValueError(f"seed t-test needs at least 3 independent renders, got {n}")
+    rv = np.zeros_like(ref) if ref_var is None else np.asarray(ref_var, np.float64)
+    npix = H * W
+    m_img = images.reshape(n, npix, C).mean(axis=1)
+    m_ref = ref.reshape(npix, C).mean(axis=0)
+    v_ref = rv.reshape(npix, C).sum(axis=0) / npix ** 2
+    t, df = _tstats(m_img, m_ref, v_ref)
+    p = 2 * sps.t.sf(np.abs(t), df)
+    se = np.sqrt(m_img.var(axis=0, ddof=1) / n + v_ref)
+    rel_bias = m_img.mean(axis=0) / np.where(m_ref != 0, m_ref, 1.0) - 1
+    rel_se = se / np.where(m_ref != 0, np.abs(m_ref), 1.0)
+    sums = np.stack([block_reduce(im, block)[0] for im in images])
+    rsum, counts = block_reduce(ref, block)
+    rvsum, _ = block_reduce(rv, block)
+    tb, dfb = _tstats(sums / counts, rsum / counts, rvsum / counts ** 2)
+    pb = 2 * sps.t.sf(np.abs(tb), dfb)
+    k = np.unravel_index(int(np.argmin(pb)), pb.shape)
+    return SeedTTest(rel_bias=rel_bias, rel_se=rel_se, p_mean=_family_p(float(p.min()), C),
+                     p_block=_family_p(float(pb.min()), pb.size),
+                     worst_block=(int(k[0]) * block, int(k[1]) * block),
+                     worst_block_t=float(tb[k]), n_seeds=n)
+
+
+# ----- Names and provenance -----
+def name_errors(check: dict, registered: dict, scenes) -> list[str]:
+    """Why a check names something that does not exist (unknown method or scene)."""
+    names = [check[k] for k in ("method", "better", "worse") if k in check]
+    out = [f"{check['where']}: method {m!r} is not registered; valid: {sorted(registered)}"
+           for m in names if m not in registered]
+    if check["scene"] not in scenes:
+        out.append(f"{check['where']}: scene {check['scene']!r} is not in any scenes/*.toml "
+                   f"manifest")
+    return out
+
+
+def provenance_errors(check: dict, versions: dict, package_hash: str, biased: dict) -> list[str]:
+    """Why a check's recorded measurement cannot stand for the current code: the method's
+    version changed since it was measured, the measured value fails its own threshold, or a
+    biased method carries a bias check (or an unlabelled SMAPE check)."""
+    w = check["where"]
+    out = []
+    version = ",".join(versions[m] for m in (check.get("method"), check.get("better"),
+                                              check.get("worse")) if m)
+    if str(check["method_version"]) != version:
+        out.append(f"{w}: measured with method version {check['method_version']!r}, the method "
+                   f"is now version {version!r}: re-measure (cmis-bench thresholds --update)")
+    kind = check["kind"]
+    if kind == "smape" and not check["max"] > check["measured"]:
+        out.append(f"{w}: max {check['max']} <= measured {check['measured']}")
+    if kind == "ordering" and not (check["measured"][0]
+                                   < check.get("factor", 1.0) * check["measured"][1]):
+        out.append(f"{w}: measured {check['measured']} already breaks the ordering")
+    if kind == "bias":
+        if biased[check["method"]]:
+            out.append(f"{w}: {check['method']} is a biased method: it has no bias check against "
+                       f"the reference (benchmarks/bias_path_reuse.py measures its bias)")
+        for key in ("measured", "measured_block"):
+            if not check[key] > check["alpha"]:
+                out.append(f"{w}: {key} p = {check[key]} <= alpha {check['alpha']}")
+    if kind == "smape" and biased[check["method"]] and check.get("noise_only") is not True:
+        out.append(f"{w}: SMAPE check of the biased method {check['method']} must be labelled "
+                   f"noise_only = true")
+    return out
+
+
+# ----- Writing -----
+def _git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short=10", "HEAD"], cwd=REPO,
+                             capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "transport", "estimators",
+                                "baselines", "harness"], cwd=REPO, capture_output=True,
+                               text=True, timeout=10).stdout.strip()
+        return out.stdout.strip() + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"cannot write {v!r} to TOML")
+
+
+def _sig(x: float, digits: int = 4) -> float:
+    return float(f"{x:.{digits}g}")
+
+
+def _header(path: Path) -> list[str]:
+    lines = []
+    for line in path.read_text().splitlines():
+        if not line.startswith("#"):
+            break
+        lines.append(line)
+    return lines
+
+
+def update_file(path: Path, store, *, log=print) -> list[dict]:
+    """Re-measure every check of one thresholds file and rewrite it with fresh provenance.
+
+    SMAPE maxima keep the file's margin (``max / measured`` of the old entry, else 1.25); bias
+    checks record the family p-values of the current code; orderings their two SMAPEs. Returns
+    the new checks (as written)."""
+    checks = parse_file(path, require_provenance=False)
+    with open(path, "rb") as f:
+        raw = tomllib.load(f)
+    settings = raw.get("settings", {})
+    date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d")
+    commit = _git_commit()
+    memo: dict = {}
+
+    def renders(c, method):
+        key = (c["scene"], method, c["budget"], c["seeds"], str(c.get("resolution")),
+               c.get("reference_spp"), c["profile"])
+        if key not in memo:
+            memo[key] = render_check(c, method, store)
+        return memo[key]
+
+    out_tables: dict[str, list[dict]] = {"bias": [], "smape": [], "ordering": []}
+    for c, old in zip(checks, [t for k in ("bias", "smape", "ordering") for t in raw.get(k, [])]):
+        entry = {k: v for k, v in old.items() if k not in _PROVENANCE | {"measured",
+                                                                          "measured_block"}}
+        how = (f"{c['seeds']} seeds, {c['budget'][1]:g} "
+               f"{'spp' if c['budget'][0] == 'samples' else 's'}, resolution "
+               f"{c.get('resolution', 'of the profile')}, reference "
+               f"{c.get('reference_spp', 'of the profile')} spp")
+        if c["kind"] == "ordering":
+            rb, rw = renders(c, c["better"]), renders(c, c["worse"])
+            entry["measured"] = [_sig(np.mean(rb.smape)), _sig(np.mean(rw.smape))]
+            entry["method_version"] = f"{rb.method_version},{rw.method_version}"
+            entry["package_hash"] = rb.package_hash
+            ratio = entry["measured"][0] / entry["measured"][1]
+            entry["source"] = f"thresholds --update: {how}; ratio {ratio:.3f}"
+        else:
+            r = renders(c, c["method"])
+            entry["method_version"], entry["package_hash"] = r.method_version, r.package_hash
+            if c["kind"] == "smape":
+                measured = float(np.mean(r.smape))
+                margin = (old["max"] / old["measured"] if "max" in old and old.get("measured")
+                          else 1.25)
+                entry["measured"] = _sig(measured, 6)
+                entry["max"] = _sig(measured * margin)
+                if r.biased:
+                    entry["noise_only"] = True
+                entry["source"] = (f"thresholds --update: {how}; mean SMAPE {measured:.4f} "
+                                   f"(std {np.std(r.smape, ddof=1):.4f}) x {margin:.3f}")
+            else:
+                res = seed_ttest(r.images, r.ref, r.ref_var, block=int(c["block"]))
+                entry["measured"] = _sig(res.p_mean)
+                entry["measured_block"] = _sig(res.p_block)
+                entry["source"] = (f"thresholds --update: {how}; rel. bias "
+                                   f"{np.round(100 * res.rel_bias, 2).tolist()} % (SE "
+                                   f"{np.round(100 * res.rel_se, 2).tolist()} %)")
+        entry["commit"], entry["date"] = commit, date
+        out_tables[c["kind"]].append(entry)
+        log(f"{c['where']}: {entry['source']}")
+    lines = _header(path) + ["", "[settings]"]
+    lines += [f"{k} = {_toml_value(v)}" for k, v in settings.items()]
+    order = ["scene", "method", "better", "worse", "budget", "factor", "max", "measured",
+             "measured_block", "noise_only", "method_version", "package_hash", "commit", "date",
+             "source"]
+    for kind in ("bias", "smape", "ordering"):
+        for e in out_tables[kind]:
+            lines += ["", f"[[{kind}]]"]
+            keys = [k for k in order if k in e] + [k for k in e if k not in order]
+            lines += [f"{k} = {_toml_value(e[k])}" for k in keys]
+    path.write_text("\n".join(lines) + "\n")
+    parse_file(path)  # what was written reads back
+    return [e for t in out_tables.values() for e in t]
