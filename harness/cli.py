@@ -127,6 +127,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p, run=False)
     p.add_argument("--jobs", dest="compile_jobs", type=int, default=0,
                    help="processes that compile side by side (default 0: one per core)")
+    p = sub.add_parser("thresholds", help="check or re-measure scenes/thresholds/*.toml")
+    p.add_argument("--update", action="store_true",
+                   help="re-measure every check and rewrite the file(s) with fresh provenance")
+    p.add_argument("--application", action="append", metavar="APP",
+                   help="only scenes/thresholds/APP.toml (repeatable); default: every file")
+    p.add_argument("--store", type=Path, default=REPO / "cache" / "threshold_store",
+                   help="results store of the measuring renders (default: %(default)s)")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv: debug)")
+    p.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    p.add_argument("--deps", help=argparse.SUPPRESS)
     return ap
 
 
