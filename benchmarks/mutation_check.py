@@ -5,7 +5,8 @@ Runs ``pytest tests/test_regression.py`` twice in subprocesses:
 1. unchanged: every check must pass;
 2. mutated: the first area light of every scene the core loads gets ``SCALE`` x its radiance, by
    wrapping the core's emitter code (``transport.scene._emitter_radiance``, reset per
-   ``load_scene``) before anything else is imported. The scene files, and so the Mitsuba
+   ``load_scene``; in the spectral core ``transport.spectral_integrator._emitter_spectrum``, reset
+   per ``spectral_view``) before anything else is imported. The scene files, and so the Mitsuba
    references, are unchanged. Every ``[[bias]]`` check of a scene lit by an area light must fail.
 
 Prints which checks fail in each run and exits non-zero when the regression tests missed the
@@ -40,6 +41,21 @@ def _emitter_radiance(mi, emitter, where):
             value = value * {scale!r}
     return value
 S.load_scene, S._emitter_radiance = load_scene, _emitter_radiance
+import transport.spectral_integrator as SI
+from transport.spectra import ScaledSpectrum
+_spectrum, _view = SI._emitter_spectrum, SI.spectral_view
+_area_spectra = [0]
+def spectral_view(*args, **kwargs):
+    _area_spectra[0] = 0
+    return _view(*args, **kwargs)
+def _emitter_spectrum(mi, emitter, name, where):
+    value = _spectrum(mi, emitter, name, where)
+    if emitter.class_name() == "AreaLight":
+        _area_spectra[0] += 1
+        if _area_spectra[0] == 1:
+            value = ScaledSpectrum(value, {scale!r})
+    return value
+SI._emitter_spectrum, SI.spectral_view = _emitter_spectrum, spectral_view
 """
 
 
@@ -74,7 +90,7 @@ def lit_bias_checks() -> list[str]:
         name = p.values[0]["scene"]
         if name not in lit:
             entry = scenes[name]
-            scene = load_scene(entry.file, params=dict(getattr(entry, "params", {}) or {}))
+            scene = load_scene(entry.file, params=entry.scene_params(entry.profile("quick")))
             lit[name] = any(isinstance(e, AreaEmitter) for e in scene.emitters)
         if lit[name]:
             ids.append(f"test_threshold[{p.id}]")
