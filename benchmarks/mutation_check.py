@@ -65,7 +65,7 @@ def run_pytest(args: list[str], scale: float | None) -> dict[str, str]:
         xml = Path(tmp) / "junit.xml"
         pre = MUTATION.format(scale=scale) if scale is not None else ""
         code = (pre + "\nimport sys, pytest\n"
-                f"sys.exit(pytest.main({['tests/test_regression.py', '-q', '-p', 'no:cacheprovider', f'--junitxml={xml}', *args]!r}))")
+                f"sys.exit(pytest.main({['tests/test_regression.py', '-q', '-p', 'no:cacheprovider', '--tb=no', f'--junitxml={xml}', *args]!r}))")
         subprocess.run([sys.executable, "-c", code], cwd=REPO)
         outcomes = {}
         for case in ET.parse(xml).getroot().iter("testcase"):
@@ -107,13 +107,17 @@ def main(argv=None) -> int:
     clean = run_pytest(extra, None)
     mutated = run_pytest(extra, args.scale)
     bad_clean = sorted(t for t, o in clean.items() if o != "passed")
-    caught = sorted(t for t, o in mutated.items() if o != "passed")
     missed = sorted(t for t in expected if t in mutated and mutated[t] == "passed")
     print(f"unchanged: {len(clean)} tests, not passed: {bad_clean or 'none'}")
-    print(f"area light x{args.scale}: failing: {caught or 'none'}")
-    print(f"bias checks on area-lit scenes that missed the mutation: {missed or 'none'}")
+    print(f"area light x{args.scale}: not passed, by test:")
+    for test in sorted({t.split("[")[0] for t in mutated}):
+        failed = sorted(t[len(test):] for t, o in mutated.items()
+                        if t.startswith(test + "[") and o != "passed")
+        total = sum(t.startswith(test + "[") or t == test for t in mutated)
+        print(f"  {test}: {len(failed)}/{total}: {failed}")
+    print(f"bias checks of area-lit scenes: {len(expected)}; missed the mutation: "
+          f"{missed or 'none'}")
     return 1 if bad_clean or missed or not any(t in mutated for t in expected) else 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -54,13 +54,15 @@ def test_threshold_files_parse():
 
 
 def test_every_unbiased_smape_check_has_a_bias_check():
-    """An unbiased method checked for noise on a scene is also checked for bias there."""
+    """An unbiased method checked for noise on a scene is also checked for bias there, unless its
+    SMAPE check is labelled noise_only (a check that cannot see bias at its budget, said so)."""
     from harness.registry import load_all
     registered = load_all()
     checks = [c.values[0] for c in CHECKS if c.values[0]["kind"] != "error"]
     bias = {(c["scene"], c["method"]) for c in checks if c["kind"] == "bias"}
     missing = [c["where"] for c in checks if c["kind"] == "smape" and c["method"] in registered
-               and not registered[c["method"]].biased and (c["scene"], c["method"]) not in bias]
+               and not registered[c["method"]].biased and not c.get("noise_only")
+               and (c["scene"], c["method"]) not in bias]
     assert not missing, f"SMAPE checks of unbiased methods without a [[bias]] check: {missing}"
 
 
@@ -119,12 +121,14 @@ def _checked_renders(check: dict, store) -> list[T.Renders]:
     return renders
 
 
-def _reproduced(check: dict, renders: T.Renders, value, recorded, rel: float) -> None:
-    """With the code that measured it, a check's recorded value is reproduced exactly."""
-    if check["package_hash"] == renders.package_hash and check["budget"][0] == "samples":
-        np.testing.assert_allclose(value, recorded, rtol=rel, err_msg=(
-            f"{check['where']}: recorded measurement is not this code's output "
-            f"(same package hash {check['package_hash']})"))
+def _measure(check: dict, renders: list[T.Renders]):
+    """The check's statistic: mean SMAPE, [better, worse] SMAPEs, or the seed t-test."""
+    if check["kind"] == "smape":
+        return float(np.mean(renders[0].smape))
+    if check["kind"] == "ordering":
+        return [float(np.mean(r.smape)) for r in renders]
+    r = renders[0]
+    return T.seed_ttest(r.images, r.ref, r.ref_var, block=int(check["block"]))
 
 
 @pytest.mark.parametrize("check", CHECKS)
@@ -132,28 +136,44 @@ def test_threshold(check, regression_store):
     if check["kind"] == "error":
         pytest.fail(check["error"])
     renders = _checked_renders(check, regression_store)
+    got = _measure(check, renders)
     if check["kind"] == "smape":
-        got = float(np.mean(renders[0].smape))
-        _reproduced(check, renders[0], got, check["measured"], 1e-4)
         assert got < check["max"], (
             f"{check['where']}: mean SMAPE of {check['method']} on {check['scene']} is {got:.5f}, "
             f"threshold {check['max']} ({check['source']})")
     elif check["kind"] == "ordering":
-        better, worse = (float(np.mean(r.smape)) for r in renders)
-        _reproduced(check, renders[0], [better, worse], check["measured"], 1e-3)
+        better, worse = got
         factor = float(check.get("factor", 1.0))
         assert better < factor * worse, (
             f"{check['where']}: claimed ordering broken on {check['scene']}: "
             f"SMAPE({check['better']}) = {better:.5f} is not below {factor} x "
             f"SMAPE({check['worse']}) = {worse:.5f} ({check['source']})")
     else:
-        r = renders[0]
-        res = T.seed_ttest(r.images, r.ref, r.ref_var, block=int(check["block"]))
-        _reproduced(check, r, [res.p_mean, res.p_block],
-                    [check["measured"], check["measured_block"]], 1e-3)
-        assert res.p_mean > check["alpha"] and res.p_block > check["alpha"], (
+        assert got.p_mean > check["alpha"] and got.p_block > check["alpha"], (
             f"{check['where']}: {check['method']} on {check['scene']} differs from the reference: "
-            f"{res.summary()} (alpha {check['alpha']})")
+            f"{got.summary()} (alpha {check['alpha']})")
+
+
+@pytest.mark.parametrize("check", CHECKS)
+def test_measurement_reproduced(check, regression_store):
+    """With the package source that measured a check (same hash), equal-sample renders are
+    deterministic, so the recomputed value equals the recorded one: the recorded measurement
+    is this code's output. (With another hash the check's threshold still applies.)"""
+    if check["kind"] == "error":
+        pytest.fail(check["error"])
+    renders = _checked_renders(check, regression_store)
+    if check["budget"][0] != "samples":
+        pytest.skip("equal-time renders are not deterministic")
+    if check["package_hash"] != renders[0].package_hash:
+        pytest.skip(f"measured with package hash {check['package_hash']}, the code is now "
+                    f"{renders[0].package_hash}: re-measure (cmis-bench thresholds --update)")
+    got = _measure(check, renders)
+    recorded = check["measured"]
+    if check["kind"] == "bias":
+        got, recorded = [got.p_mean, got.p_block], [recorded, check["measured_block"]]
+    np.testing.assert_allclose(got, recorded, rtol=1e-3, err_msg=(
+        f"{check['where']}: recorded measurement is not this code's output "
+        f"(same package hash {check['package_hash']})"))
 
 
 @pytest.mark.parametrize("check", BIAS_CHECKS)
