@@ -20,7 +20,7 @@ from transport.bsdfs import (BSDF, Conductor, Dielectric, Diffuse, Null, Plastic
 from transport.errors import UnsupportedPluginError  # noqa: E402
 from transport.fresnel import fresnel_conductor, fresnel_dielectric  # noqa: E402
 
-mi = pytest.importorskip("mitsuba")
+import mitsuba as mi  # noqa: E402  (a hard dependency: missing, these tests fail)
 
 RTOL = 1e-4          # parity tolerance (relative), issue 3
 FLOOR = 1e-8         # pairs where both values are below this are ignored
@@ -467,10 +467,22 @@ def test04_chi2_beckmann_rational_g1_is_visible():
 
 # ---- 05: energy and albedo -------------------------------------------------------------------
 
+def _hemisphere_albedo(b, wi1, n=1000):
+    """``∫ f(wi, wo)·cos θo dωo`` by the midpoint rule on a grid in (cos θo, φo) (dω = dcos dφ),
+    from ``eval`` alone: independent of the BSDF's sampler."""
+    c = (np.arange(n) + 0.5) / n
+    phi = 2 * np.pi * (np.arange(n) + 0.5) / n
+    cc, pp = np.meshgrid(c, phi, indexing="ij")
+    s_ = np.sqrt(np.maximum(0.0, 1 - cc ** 2))
+    wo = np.stack([s_ * np.cos(pp), s_ * np.sin(pp), cc], axis=-1).reshape(-1, 3)
+    return b.eval(np.repeat(wi1, len(wo), axis=0), wo)[:, 0].sum() * 2 * np.pi / n ** 2
+
+
 def test05_white_furnace():
-    """With unit reflectance no BSDF reflects more than it receives: the mean sample weight (an
-    unbiased estimate of the directional albedo) is ≤ 1 up to 4 standard errors (one-sided
-    z-test per (BSDF, angle), false-alarm rate ~3e-5 each); diffuse is exactly 1."""
+    """With unit reflectance the mean sample weight (an unbiased estimate of the directional
+    albedo) equals the albedo integrated from ``eval`` by quadrature, two-sided within 4 standard
+    errors (+0.2 % quadrature error), so energy gain and energy loss of the sampler both fail;
+    and no BSDF reflects more than it receives (albedo ≤ 1); diffuse is exactly 1."""
     rng = np.random.default_rng(11)
     n = 100_000
     cases = [Diffuse(1.0), RoughConductor("beckmann", 0.3), RoughConductor("ggx", 0.7),
@@ -481,9 +493,23 @@ def test05_white_furnace():
             bs = b.sample(wi, rng.random(n), rng.random((n, 2)))
             w = bs.weight[:, 0]
             mean, se = w.mean(), w.std(ddof=1) / np.sqrt(n)
-            assert mean <= 1.0 + 4 * se + 1e-12, (b, theta, mean, se)
+            quad = _hemisphere_albedo(b, incident(theta))
+            assert abs(mean - quad) <= 4 * se + 2e-3 * quad + 1e-12, (b, theta, mean, se, quad)
+            assert quad <= 1.0 + 2e-3 and mean <= 1.0 + 4 * se + 1e-12, (b, theta, mean, quad)
             if isinstance(b, Diffuse):
                 np.testing.assert_allclose(bs.weight[bs.valid], 1.0)
+
+
+def test05_white_furnace_negative_twin():
+    """The furnace test sees a sampler that loses 2 % of its energy (weights × 0.98)."""
+    rng = np.random.default_rng(11)
+    n = 100_000
+    b = RoughConductor("ggx", 0.7)
+    wi = np.repeat(incident(45.0), n, axis=0)
+    w = 0.98 * b.sample(wi, rng.random(n), rng.random((n, 2))).weight[:, 0]
+    mean, se = w.mean(), w.std(ddof=1) / np.sqrt(n)
+    quad = _hemisphere_albedo(b, incident(45.0))
+    assert abs(mean - quad) > 4 * se + 2e-3 * quad, (mean, se, quad)
 
 
 def test05_albedo():

@@ -271,7 +271,7 @@ def test11_resume_after_sigkill(world):
 
 
 def test12_dask_gives_the_same_table_as_the_local_pool(world):
-    distributed = pytest.importorskip("distributed")
+    import distributed  # a hard dependency: missing, this test fails
     sd = D.write_world(world, methods=["dummy", "dummy_better"], samples=(2, 5), seconds=())
     plan = plan_sweep(load_manifests(sd), "quick", deps=D.DEPS)
     local, dask = ResultsStore(world / "local"), ResultsStore(world / "dask")

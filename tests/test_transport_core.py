@@ -267,6 +267,40 @@ def test12_max_depth_semantics(box_scene):
     assert np.all(L0 == 0)
 
 
+def _direct_light_means(scene, tmp_path):
+    """Image means per channel, with their variances, of our max_depth = 2 render (emission +
+    direct light; 16384 spp) and of Mitsuba's ``path`` at max_depth = 2 (16384 spp)."""
+    from harness.references import render_reference
+    from transport.integrator import camera_rays, trace_paths
+    n_pix, chunk, chunks = scene.width * scene.height, 4096, 4
+    s1 = np.zeros((n_pix, 3))
+    s2 = np.zeros((n_pix, 3))
+    for k in range(chunks):     # the camera sees the lit floor in few pixels: many samples
+        pix = np.tile(np.arange(n_pix), chunk)
+        o, d, tmax = camera_rays(scene, pix, np.random.default_rng([3, k]))
+        L = trace_paths(scene, o, d, np.random.default_rng([4, k]), max_depth=2, tmax=tmax)
+        L = L.reshape(chunk, n_pix, 3)
+        s1 += L.sum(axis=0)
+        s2 += (L ** 2).sum(axis=0)
+    n = chunk * chunks
+    var_of_mean = (s2 / n - (s1 / n) ** 2) / (n - 1)
+    ref = render_reference(tmp_path / "scene.xml", spp=16384, passes=8,
+                           cache_dir=tmp_path / "refs", integrator={"type": "path", "max_depth": 2})
+    return (s1.mean(axis=0) / n, var_of_mean.sum(axis=0) / n_pix ** 2,
+            ref.image.reshape(-1, 3).mean(axis=0), ref.variance.reshape(-1, 3).sum(axis=0) / n_pix ** 2)
+
+
+def test12b_max_depth_2_is_direct_light(tmp_path):
+    """max_depth = 2 renders emission plus direct light: its image mean equals Mitsuba's at
+    max_depth = 2 (|z| < 4.5 per channel, false-alarm rate ~2e-5); the twins, 2 % brighter or
+    darker, fail."""
+    scene = load_scene(write_scene(tmp_path))
+    ours, var, ref, ref_var = _direct_light_means(scene, tmp_path)
+    for scale in (1.0, 1.02, 0.98):
+        z = (scale * ours - ref) / np.sqrt(scale ** 2 * var + ref_var)
+        assert np.all(np.abs(z) < 4.5) == (scale == 1.0), (scale, z)
+
+
 # ----- Emitter sampling: chi-square goodness of fit of NEE directions against the solid-angle pdf -----
 
 EMITTER_SCENE = """\
