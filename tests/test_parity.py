@@ -13,7 +13,8 @@ The check has two parts, both at a stated false-alarm rate:
 and the SMAPE between the two images after 8×8 box filtering (the z-test's blocks; this stands in for
 convergence at test-time budgets, where caustics through glass are still noisy per pixel) must be
 below 1 %. A negative test perturbs one BSDF parameter by 2 % and shows
-that the check fails.
+that the check fails. The per-sample variance matches Mitsuba's too (a t-test of the log variance
+ratio over 8x8 tiles); its negative test changes only the Russian roulette.
 """
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ from scipy import special
 
 from baselines.pt import PathTracer
 from harness.references import render_reference
-from harness.stats import block_ztest, sidak_level
+from harness.stats import block_reduce, block_ztest, sidak_level
 from harness.metrics import smape
 from transport import Budget
 from transport.scene import load_scene
@@ -67,6 +68,17 @@ def render_ours(scene_path, seed=1, scene=None):
 
 
 @pytest.fixture(scope="module")
+def ours_renders():
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = render_ours(SCENES / f"{name}.xml")
+        return cache[name]
+    return get
+
+
+@pytest.fixture(scope="module")
 def references():
     cache = {}
 
@@ -79,9 +91,9 @@ def references():
 
 
 @pytest.mark.parametrize("name", ["cbox_diffuse", "glossy", "glass_mirror", "point_env"])
-def test01_pt_matches_mitsuba(name, references):
+def test01_pt_matches_mitsuba(name, references, ours_renders):
     ref = references(name)
-    ours = render_ours(SCENES / f"{name}.xml")
+    ours = ours_renders(name)
     blocks, z, global_ok, err = parity_check(ours.image, ours.variance, ref.image, ref.variance)
     assert blocks.passed, blocks.summary()
     assert global_ok, f"image-mean z-scores {z}"
@@ -104,3 +116,45 @@ def test02_perturbed_bsdf_fails(references):
     blocks, z, global_ok, err = parity_check(ours.image, ours.variance, ref.image, ref.variance)
     assert not (blocks.passed and global_ok and err < 0.01), \
         f"a 2 % reflectance change went undetected (z={z}, smape={err:.4f})"
+
+
+# t of the mean log variance ratio over the 64 blocks of 8x8 pixels (63 degrees of freedom): a
+# two-sided false-alarm rate of ~3e-5 per scene.
+VARIANCE_T_MAX = 4.5
+
+
+def variance_ratio_t(ours_var, ours_spp, ref_var, ref_spp, block=8):
+    """Per-sample variance of our PT against Mitsuba's, per ``block × block`` tile.
+
+    The per-pixel variance of one sample is ``spp · Var[mean]`` on both sides (estimated from
+    the passes); per tile ``r_b = log(Σ σ²_ours / Σ σ²_mitsuba)`` over its pixels and channels.
+    Tiles are independent (box filter), so the mean of ``r_b`` over tiles has a t statistic with
+    ``tiles − 1`` degrees of freedom. Returns ``(mean r, its standard error, t)``."""
+    so = block_reduce((ours_spp * np.asarray(ours_var, np.float64)).sum(-1, keepdims=True), block)[0]
+    sm = block_reduce((ref_spp * np.asarray(ref_var, np.float64)).sum(-1, keepdims=True), block)[0]
+    ok = (so > 0) & (sm > 0)
+    r = np.log(so[ok] / sm[ok])
+    se = r.std(ddof=1) / np.sqrt(r.size)
+    return float(r.mean()), float(se), float(r.mean() / se)
+
+
+@pytest.mark.parametrize("name", ["cbox_diffuse", "glossy", "glass_mirror", "point_env"])
+def test03_pt_variance_matches_mitsuba(name, references, ours_renders):
+    """Our PT has Mitsuba's per-pixel variance (same strategies, MIS heuristic and Russian
+    roulette), not only its mean: |t| of the mean log variance ratio over 8x8 tiles < 4.5
+    (measured: mean log ratio within ±0.05, standard error 1.4-2.7 %, so a variance change of
+    ~10 % fails)."""
+    ref, ours = references(name), ours_renders(name)
+    mean, se, t = variance_ratio_t(ours.variance, N_SPP, ref.variance, REF_SPP)
+    assert abs(t) < VARIANCE_T_MAX, f"per-sample variance / Mitsuba's: exp({mean:.3f} ± {se:.3f})"
+
+
+def test04_variance_check_sees_other_roulette(references):
+    """Negative twin of test03: the same path tracer with Russian roulette from depth 1 (unbiased,
+    more variance: +30 % on the Cornell box) fails the variance check."""
+    name = "cbox_diffuse"
+    scene = load_scene(SCENES / f"{name}.xml", params=RES)
+    scene.integrator.rr_depth = 1
+    ours = render_ours(None, scene=scene)
+    mean, se, t = variance_ratio_t(ours.variance, N_SPP, references(name).variance, REF_SPP)
+    assert abs(t) >= VARIANCE_T_MAX, f"roulette from depth 1 went undetected: t = {t:.2f}"
