@@ -449,8 +449,9 @@ def test04_chi2_detects_a_wrong_pdf():
                                     (RoughConductor("ggx", 0.3), RoughConductor("ggx", 0.31), 30.0),
                                     (RoughConductor("ggx", 0.3, 0.31), RoughConductor("ggx", 0.31, 0.3), 60.0)):
         passed, p, details = chi2_test(*bsdf_adapter(Mismatched(sampler, density), incident(theta)),
-                                       n=200_000, seed=5)
-        assert not passed and p < 1e-3, details["reason"]
+                                       n=200_000, significance=CHI2_SIGNIFICANCE,
+                                       test_count=CHI2_COUNT, seed=5)
+        assert not passed, details["reason"]     # rejected at test04's own (Šidák) level
 
 
 def test04_chi2_beckmann_rational_g1_is_visible():
@@ -534,6 +535,14 @@ def test05_albedo():
     for b in (Plastic(), RoughPlastic()):
         a = b.albedo(wi)
         assert np.all(a[up] > 0) and np.all(a[up] <= 1.0) and np.all(a[~up] == 0)
+    # Values (path space filtering demodulates by them): at normal incidence Ks·F0 + Kd·(1 − F0)
+    # with F0 = ((η − 1)/(η + 1))²; a nearly smooth rough plastic agrees with the smooth one.
+    normal = np.array([[0.0, 0.0, 1.0]])
+    p = Plastic(diffuse_reflectance=0.5)
+    f0 = ((p.eta - 1) / (p.eta + 1)) ** 2
+    np.testing.assert_allclose(p.albedo(normal), f0 + 0.5 * (1 - f0), rtol=1e-6)
+    np.testing.assert_allclose(RoughPlastic(alpha=0.05, diffuse_reflectance=0.5).albedo(normal),
+                               p.albedo(normal), rtol=1e-4)
 
 
 def test05_dielectric_radiance_scaling():

@@ -201,6 +201,7 @@ def test_render_block_stats(scenes):
     I.warm_up(sc)
     start, L, st = I._render_block(sc, 0, 512, RES * RES, np.random.SeedSequence(1))
     assert np.isfinite(L).all() and st.rays >= 512
+    assert (L >= 0).all() and L.shape == (512, 3) and (L.sum(axis=1) > 0).mean() > 0.5  # lit
     assert 0 < st.embree_seconds <= st.block_seconds and st.cpu_seconds > 0
 
 
