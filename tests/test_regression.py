@@ -194,3 +194,14 @@ def test_bias_negative_twin(check, regression_store):
     res = T.seed_ttest(scaled, r.ref, r.ref_var, block=b)
     assert res.p_block <= check["alpha"], (
         f"{check['where']}: block ({by * b}, {bx * b}) x{BLOCK_TWIN} passes: {res.summary()}")
+
+
+def test_thresholds_command(capsys):
+    """``cmis-bench thresholds`` lists every file's checks; an unknown application is a one-line
+    usage error naming the valid ones."""
+    from harness import cli
+    assert cli.main(["thresholds", "-q"]) == 0
+    assert "pt.toml:" in capsys.readouterr().out
+    assert cli.main(["thresholds", "--application", "no_such_app", "-q"]) == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "no_such_app" in err and "'pt'" in err and len(err.strip().splitlines()) == 1
