@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from harness import thresholds as T
+from harness.stats import block_reduce
 
 #: Factor applied to one block in the block test's negative twin.
 BLOCK_TWIN = 1.5
@@ -187,7 +188,7 @@ def test_bias_negative_twin(check, regression_store):
             f"{check['where']}: a {100 * (f - 1):+.0f} % change passes: {res.summary()}")
     b = int(check["block"])
     H, W = r.ref.shape[:2]
-    lum = T.block_reduce(r.ref, b)[0].sum(axis=-1)
+    lum = block_reduce(r.ref, b)[0].sum(axis=-1)
     by, bx = np.unravel_index(int(np.argmax(lum)), lum.shape)   # the brightest block
     scaled = r.images.copy()
     scaled[:, by * b:(by + 1) * b, bx * b:(bx + 1) * b] *= BLOCK_TWIN
