@@ -5,13 +5,15 @@
   estimators that correlate pixels). Each has negative twins: the same renders scaled by 1.02 and
   0.98 must fail the image-mean test, one block scaled by ``BLOCK_TWIN`` must fail the block test.
 * ``[[smape]]``: mean SMAPE over the seeds below ``max`` (noise); ``noise_only`` for biased methods.
+  Negative twin: the renders' error against the reference scaled by ``NOISE_TWIN`` fails it.
 * ``[[ordering]]``: mean SMAPE(better) < factor · mean SMAPE(worse).
 
 A check fails (never skips) when it names an unknown method or scene, lacks its measurement or
 provenance, records a measurement that fails its own threshold, or was measured with another
 version of the method. When the package source hash is the one that measured a check, the
 recomputed value must equal the recorded one (equal-sample renders are deterministic), so a
-recorded measurement is the current code's output. ``cmis-bench thresholds --update`` rewrites a
+recorded measurement is the current code's output (with another hash that test is skipped, naming
+both hashes: re-measure). ``cmis-bench thresholds --update`` rewrites a
 file with fresh measurements.
 """
 from __future__ import annotations
@@ -206,3 +208,20 @@ def test_thresholds_command(capsys):
     assert cli.main(["thresholds", "--application", "no_such_app", "-q"]) == cli.EXIT_USAGE
     err = capsys.readouterr().err
     assert "no_such_app" in err and "'pt'" in err and len(err.strip().splitlines()) == 1
+
+
+#: Factor applied to each seed's error image in the SMAPE checks' negative twin (noise std × 1.5).
+NOISE_TWIN = 1.5
+SMAPE_CHECKS = [p for p in CHECKS if p.values[0]["kind"] == "smape"]
+
+
+@pytest.mark.parametrize("check", SMAPE_CHECKS)
+def test_smape_negative_twin(check, regression_store):
+    """The SMAPE checks see noise (not bias): the same renders with their error against the
+    reference scaled by NOISE_TWIN fail the threshold."""
+    from harness.metrics import smape
+    r = _checked_renders(check, regression_store)[0]
+    noisier = [smape(r.ref, r.ref + NOISE_TWIN * (im - r.ref)) for im in r.images]
+    assert np.mean(noisier) >= check["max"], (
+        f"{check['where']}: noise x{NOISE_TWIN} passes: SMAPE {np.mean(noisier):.4f} < "
+        f"{check['max']}")
