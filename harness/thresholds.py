@@ -253,7 +253,7 @@ def name_errors(check: dict, registered: dict, scenes) -> list[str]:
     return out
 
 
-def provenance_errors(check: dict, versions: dict, package_hash: str, biased: dict) -> list[str]:
+def provenance_errors(check: dict, versions: dict, biased: dict) -> list[str]:
     """Why a check's recorded measurement cannot stand for the current code: the method's
     version changed since it was measured, the measured value fails its own threshold, or a
     biased method carries a bias check (or an unlabelled SMAPE check)."""

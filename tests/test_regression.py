@@ -80,14 +80,14 @@ def test_bad_names_and_provenance_fail(tmp_path):
     with pytest.raises(T.ThresholdFileError, match="'measured' is missing"):
         T.parse_file(f)
     check = T.parse_file(f, require_provenance=False)[0] | {"measured": 0.1, "where": "x"}
-    errs = T.provenance_errors(check, {"pt": "2"}, "h", {"pt": False})
+    errs = T.provenance_errors(check, {"pt": "2"}, {"pt": False})
     assert any("version '1'" in e for e in errs) and any("max 0.1 <= measured" in e for e in errs)
     bias = {**check, "kind": "bias", "method_version": "2", "measured": 0.5,
             "measured_block": 1e-4}
-    assert T.provenance_errors(bias, {"pt": "2"}, "h", {"pt": False}) == [
+    assert T.provenance_errors(bias, {"pt": "2"}, {"pt": False}) == [
         "x: measured_block p = 0.0001 <= alpha 0.001"]
     assert any("biased method" in e
-               for e in T.provenance_errors(bias, {"pt": "2"}, "h", {"pt": True}))
+               for e in T.provenance_errors(bias, {"pt": "2"}, {"pt": True}))
 
 
 # ----- Measuring -----
@@ -118,7 +118,6 @@ def _checked_renders(check: dict, store) -> list[T.Renders]:
     methods = [check[k] for k in ("method", "better", "worse") if k in check]
     renders = [_renders(check, m, store) for m in methods]
     errors = T.provenance_errors(check, {m: r.method_version for m, r in zip(methods, renders)},
-                                 renders[0].package_hash,
                                  {m: registered[m].biased for m in methods})
     assert not errors, errors
     return renders
