@@ -128,6 +128,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-fig2", action="store_true", help="skip the Fig. 2 study")
     p = sub.add_parser("compile", help="compile every numba kernel once (make's set-up runs it)")
     _add_common(p, run=False)
+    p = sub.add_parser("thresholds", help="check or re-measure scenes/thresholds/*.toml")
+    p.add_argument("--update", action="store_true",
+                   help="re-measure every check and rewrite the file(s) with fresh provenance")
+    p.add_argument("--application", action="append", metavar="APP",
+                   help="only scenes/thresholds/APP.toml (repeatable); default: every file")
+    p.add_argument("--store", type=Path, default=REPO / "cache" / "threshold_store",
+                   help="results store of the measuring renders (default: %(default)s)")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv: debug)")
+    p.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    p.add_argument("--deps", help=argparse.SUPPRESS)
     return ap
 
 
@@ -395,9 +405,31 @@ def cmd_bench(args, deps) -> int:
     return 0
 
 
-NEEDS_REFERENCES = ("refs", "sweep", "bench")
-COMMANDS = {"backend": cmd_backend, "list": cmd_list, "refs": cmd_refs, "sweep": cmd_sweep, "report": cmd_report,
-            "bench": cmd_bench, "compile": cmd_compile}
+def cmd_thresholds(args, deps) -> int:
+    """Parse every thresholds file (names and provenance are checked by the regression tests);
+    with ``--update``, re-measure the selected files' checks and rewrite them."""
+    from . import thresholds
+    files = sorted(thresholds.THRESHOLD_DIR.glob("*.toml"))
+    if args.application:
+        wanted = {f"{a}.toml" for a in args.application}
+        missing = sorted(wanted - {f.name for f in files})
+        if missing:
+            raise ValueError(f"no thresholds file(s) {missing} in {thresholds.THRESHOLD_DIR}; "
+                             f"valid: {[f.stem for f in files]}")
+        files = [f for f in files if f.name in wanted]
+    for f in files:
+        if args.update:
+            from .store import ResultsStore
+            thresholds.update_file(f, ResultsStore(args.store), log=log.info)
+        checks = thresholds.parse_file(f)
+        print(f"{f.name}: {len(checks)} check(s) with provenance")
+    return 0
+
+
+NEEDS_REFERENCES = ("refs", "sweep", "bench", "thresholds")
+COMMANDS = {"backend": cmd_backend, "list": cmd_list, "refs": cmd_refs, "sweep": cmd_sweep,
+            "report": cmd_report, "bench": cmd_bench, "compile": cmd_compile,
+            "thresholds": cmd_thresholds}
 
 
 def main(argv: list[str] | None = None) -> int:
