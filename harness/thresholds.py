@@ -25,12 +25,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy import stats as sps
 
-from .stats import block_reduce
+from .stats import seed_ttest
 
 __all__ = ["ThresholdFileError", "THRESHOLD_DIR", "parse_file", "Renders", "render_check",
-           "SeedTTest", "seed_ttest", "name_errors", "provenance_errors", "update_file"]
+           "name_errors", "provenance_errors", "update_file"]
 
 REPO = Path(__file__).resolve().parent.parent
 THRESHOLD_DIR = REPO / "scenes" / "thresholds"
@@ -164,81 +163,6 @@ def render_check(check: dict, method: str, store) -> Renders:
                    smape=[float(r["metrics"]["smape"]) for r in rows],
                    method_version=str(job.method_version), package_hash=str(job.package_hash),
                    biased=bool(job.biased))
-
-
-# ----- Statistics across seeds -----
-@dataclass(frozen=True)
-class SeedTTest:
-    """Result of :func:`seed_ttest`.
-
-    ``rel_bias`` (3,) relative difference of the image mean from the reference per channel, with
-    its standard error ``rel_se``; ``p_mean`` the Šidák-adjusted (family) p-value of the three
-    channel t-tests; ``p_block`` that of the block × channel t-tests, with the worst block
-    ``worst_block`` (pixel coordinates y, x) and its ``t``."""
-
-    rel_bias: np.ndarray
-    rel_se: np.ndarray
-    p_mean: float
-    p_block: float
-    worst_block: tuple
-    worst_block_t: float
-    n_seeds: int
-
-    def summary(self) -> str:
-        return (f"{self.n_seeds} seeds: image mean vs reference {np.round(100 * self.rel_bias, 2)}"
-                f" % (SE {np.round(100 * self.rel_se, 2)} %), family p = {self.p_mean:.3g}; "
-                f"blocks: family p = {self.p_block:.3g}, worst block (y, x) = {self.worst_block}, "
-                f"t = {self.worst_block_t:.2f}")
-
-
-def _family_p(p_min: float, n_tests: int) -> float:
-    """Šidák-adjusted p-value of the smallest of ``n_tests`` p-values."""
-    return float(-np.expm1(n_tests * np.log1p(-min(p_min, 1 - 1e-16))))
-
-
-def _tstats(means: np.ndarray, ref: np.ndarray, ref_var_of_mean: np.ndarray):
-    """Welch t statistic and degrees of freedom of per-seed means (n, ...) against a reference
-    mean with a known variance (its own df taken as infinite)."""
-    n = means.shape[0]
-    v_img = means.var(axis=0, ddof=1) / n
-    var = v_img + ref_var_of_mean
-    diff = means.mean(axis=0) - ref
-    floor = (1e-6 * np.maximum(np.abs(ref), np.abs(means.mean(axis=0)))) ** 2
-    t = diff / np.sqrt(var + floor)
-    df = np.where(v_img > 0, (var + floor) ** 2 / np.maximum(v_img ** 2 / (n - 1), 1e-300), n - 1)
-    return t, np.maximum(df, n - 1)
-
-
-def seed_ttest(images, ref, ref_var=None, *, block: int = 8) -> SeedTTest:
-    """t-tests of ``images`` (n_seeds, H, W, C; independent renders) against ``ref`` (H, W, C):
-    per channel on the whole-image mean, and per ``block × block`` tile and channel, each with
-    the variance across seeds (no assumption on the correlation of pixels) plus the reference's
-    variance of the mean (``ref_var``, per pixel; pixels of the reference are independent)."""
-    images = np.asarray(images, np.float64)
-    ref = np.asarray(ref, np.float64)
-    n, H, W, C = images.shape
-    if n < 3:
-        raise ValueError(f"seed t-test needs at least 3 independent renders, got {n}")
-    rv = np.zeros_like(ref) if ref_var is None else np.asarray(ref_var, np.float64)
-    npix = H * W
-    m_img = images.reshape(n, npix, C).mean(axis=1)
-    m_ref = ref.reshape(npix, C).mean(axis=0)
-    v_ref = rv.reshape(npix, C).sum(axis=0) / npix ** 2
-    t, df = _tstats(m_img, m_ref, v_ref)
-    p = 2 * sps.t.sf(np.abs(t), df)
-    se = np.sqrt(m_img.var(axis=0, ddof=1) / n + v_ref)
-    rel_bias = m_img.mean(axis=0) / np.where(m_ref != 0, m_ref, 1.0) - 1
-    rel_se = se / np.where(m_ref != 0, np.abs(m_ref), 1.0)
-    sums = np.stack([block_reduce(im, block)[0] for im in images])
-    rsum, counts = block_reduce(ref, block)
-    rvsum, _ = block_reduce(rv, block)
-    tb, dfb = _tstats(sums / counts, rsum / counts, rvsum / counts ** 2)
-    pb = 2 * sps.t.sf(np.abs(tb), dfb)
-    k = np.unravel_index(int(np.argmin(pb)), pb.shape)
-    return SeedTTest(rel_bias=rel_bias, rel_se=rel_se, p_mean=_family_p(float(p.min()), C),
-                     p_block=_family_p(float(pb.min()), pb.size),
-                     worst_block=(int(k[0]) * block, int(k[1]) * block),
-                     worst_block_t=float(tb[k]), n_seeds=n)
 
 
 # ----- Names and provenance -----

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from harness import thresholds as T
-from harness.stats import block_reduce
+from harness.stats import block_reduce, seed_ttest
 
 #: Factor applied to one block in the block test's negative twin.
 BLOCK_TWIN = 1.5
@@ -130,7 +130,7 @@ def _measure(check: dict, renders: list[T.Renders]):
     if check["kind"] == "ordering":
         return [float(np.mean(r.smape)) for r in renders]
     r = renders[0]
-    return T.seed_ttest(r.images, r.ref, r.ref_var, block=int(check["block"]))
+    return seed_ttest(r.images, r.ref, r.ref_var, block=int(check["block"]))
 
 
 @pytest.mark.parametrize("check", CHECKS)
@@ -184,7 +184,7 @@ def test_bias_negative_twin(check, regression_store):
     BLOCK_TWIN fails the block test."""
     r = _checked_renders(check, regression_store)[0]
     for f in (1.02, 0.98):
-        res = T.seed_ttest(r.images * f, r.ref, r.ref_var, block=int(check["block"]))
+        res = seed_ttest(r.images * f, r.ref, r.ref_var, block=int(check["block"]))
         assert res.p_mean <= check["alpha"], (
             f"{check['where']}: a {100 * (f - 1):+.0f} % change passes: {res.summary()}")
     b = int(check["block"])
@@ -193,7 +193,7 @@ def test_bias_negative_twin(check, regression_store):
     by, bx = np.unravel_index(int(np.argmax(lum)), lum.shape)   # the brightest block
     scaled = r.images.copy()
     scaled[:, by * b:(by + 1) * b, bx * b:(bx + 1) * b] *= BLOCK_TWIN
-    res = T.seed_ttest(scaled, r.ref, r.ref_var, block=b)
+    res = seed_ttest(scaled, r.ref, r.ref_var, block=b)
     assert res.p_block <= check["alpha"], (
         f"{check['where']}: block ({by * b}, {bx * b}) x{BLOCK_TWIN} passes: {res.summary()}")
 
