@@ -35,7 +35,7 @@ llvm: $(VENV)/.llvm-checked
 # Compile every numba kernel once (about a minute on a cold cache; numba keeps the machine code in
 # __pycache__), so test and sweep worker processes load it instead of each compiling it. numba
 # itself recompiles a kernel whose defining file changed; the stamp only skips this warm-up.
-KERNEL_SOURCES := $(wildcard transport/*.py estimators/*.py baselines/*.py)
+KERNEL_SOURCES := $(shell find transport estimators baselines -name "*.py")
 $(VENV)/.kernels-compiled: $(VENV)/.installed $(KERNEL_SOURCES)
 	@echo "[setup] compiling the numba kernels (cached after the first time)"
 	$(PY) -m harness.cli compile --quiet

@@ -19,7 +19,7 @@ Measured 2026-12-15, latest (idle 2-core VM; the VM's speed drifts by up to 30 %
 each ratio comes from one run). Two changes since the runs below:
 
 * the concentric map's sin/cos are inlined Taylor polynomials on ``|φ| <= π/4``
-  (``kernels_pt.sincos_quarter``, within 2 ulp of libm; glibc's ``__sincos_fma`` call had been 15 %
+  (``sampling_kernels.sincos_quarter``, within 2 ulp of libm; glibc's ``__sincos_fma`` call had been 15 %
   of ``k_bounce``). Old and new kernel file alternated, 4 pairs (threads, 4 spp per pass): Embree
   55–59 % → 60–62 % of block time, 1.24–1.64 → 1.58–1.70 M samples/s;
 * a block's camera rays and their path state are written straight into the path loop's workspace

@@ -3,7 +3,7 @@ as the reference the kernels are tested against (tests/test_kernels_pt.py): same
 random numbers, whole-array numpy operations on the numpy BSDFs (``transport.bsdfs``) and
 emitters (``transport.emitters.EmitterSet``).
 
-The random numbers: the kernels' counter-based per-lane generator (``transport.kernels_pt.lane_key``
+The random numbers: the kernels' counter-based per-lane generator (``transport.sampling_kernels.lane_key``
 / ``uniform1``) written again in numpy (:func:`lane_uniforms`), with the stream seed drawn from the
 caller's ``Generator`` the same way (``transport.integrator.draw_seed``). Shadow rays towards points
 are Mitsuba's unnormalised segments (``spawn_ray_to``), as in the kernels; the path loop does not

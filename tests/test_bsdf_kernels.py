@@ -15,7 +15,8 @@ from scipy.special import erfinv as scipy_erfinv
 sys.path.insert(0, os.path.dirname(__file__))
 from test_bsdfs import ALL_CONFIGS, load, scalar_rgb  # noqa: E402,F401  (the fixture sets the variant)
 
-from transport.kernels_pt import erfinv, eval_local, pack_bsdfs, sample_local  # noqa: E402
+from transport.bsdf_kernels import eval_local, pack_bsdfs, sample_local
+from transport.sampling_kernels import erfinv  # noqa: E402
 from transport.jit import kernel  # noqa: E402
 
 N = 4000

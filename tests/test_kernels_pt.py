@@ -205,11 +205,11 @@ def test_render_block_stats(scenes):
     assert 0 < st.embree_seconds <= st.block_seconds and st.cpu_seconds > 0
 
 
-# ----- The kernels' per-lane generator (transport.kernels_pt.lane_key / uniform1) -----
+# ----- The kernels' per-lane generator (transport.sampling_kernels.lane_key / uniform1) -----
 
 from scipy import stats  # noqa: E402
 
-from transport.kernels_pt import lane_uniforms  # noqa: E402
+from transport.sampling_kernels import lane_uniforms  # noqa: E402
 
 SEEDS = [0, 1, 0x9E3779B97F4A7C15, 2 ** 64 - 1, 123456789123456789]
 N_GEN = 1 << 17
@@ -292,7 +292,7 @@ def test_polynomial_sincos_and_concentric_map_match_libm():
     check (its truncation error at π/4 is ~3e-15)."""
     import math
 
-    from transport.kernels_pt import concentric, sincos_quarter
+    from transport.sampling_kernels import concentric, sincos_quarter
     from transport.microfacet import square_to_uniform_disk_concentric
 
     x = np.concatenate([np.linspace(-np.pi / 4, np.pi / 4, 20001), [np.pi / 4, -np.pi / 4, 0.0, 1e-300]])
@@ -319,7 +319,8 @@ def test_camera_paths_into_workspace_equal_camera_rays_then_trace_paths():
     along without integer division, uniforms 0/1 of depth 0) give the bits of ``k_camera_rays`` with
     ``lane_uniforms`` followed by ``trace_paths``: mid-image starts, wrap-around over several passes
     of the image, non-square images, a glass scene (delta bounces) and a point light."""
-    from transport.kernels_pt import k_camera_rays, lane_uniforms
+    from transport.kernels_pt import k_camera_rays
+    from transport.sampling_kernels import lane_uniforms
     for name, W, H in (("cbox_diffuse", 24, 17), ("glass_mirror", 13, 21), ("point_env", 16, 16)):
         sc = load_scene(SCENES / f"{name}.xml", params={"width": W, "height": H})
         n_pix = W * H

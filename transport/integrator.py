@@ -19,7 +19,7 @@ Reusable pieces for every method that traces surface paths:
 
 All per-lane work is compiled (``transport.kernels_pt``, numba): per bounce, ``trace_paths`` makes
 one closest-hit and one shadow-ray call to Embree and two kernel calls. The kernels draw their
-uniforms from a counter-based per-lane stream (``transport.kernels_pt.lane_key``/``uniform1``:
+uniforms from a counter-based per-lane stream (``transport.sampling_kernels.lane_key``/``uniform1``:
 SplitMix64 indexed by (block seed, lane, bounce, dimension)); a block's seed comes from its
 ``SeedSequence``, a ``trace_paths`` call's from the caller's ``Generator``, so images stay
 deterministic for a seed and independent of the schedule. The numpy implementation these kernels
@@ -48,7 +48,7 @@ __all__ = ["camera_rays", "shade_nee", "sample_bsdf_world", "trace_paths", "rend
 
 #: Hard bound on the bounces of one path, whatever ``max_depth`` (-1 = unbounded) and ``rr_depth``
 #: say. Mitsuba's loop is bounded too (its depth counter is a 32-bit integer); ours must stay below
-#: 2^20, where the per-lane random stream's depth index wraps (``transport.kernels_pt.lane_key``) and
+#: 2^20, where the per-lane random stream's depth index wraps (``transport.sampling_kernels.lane_key``) and
 #: a path with Russian roulette disabled could cycle forever. With roulette on (``rr_depth`` 5), a
 #: path survives 2^16 bounces with probability below 0.95^65531, so normal renders never meet it.
 MAX_PATH_DEPTH = 1 << 16
@@ -303,7 +303,7 @@ def _render_block(scene, start, count, n_pix, seed_seq):
     """Trace one path per work item ``start .. start + count - 1``; item ``i`` belongs to pixel
     ``i % n_pix``. Returns ``(start, L, stats)`` (the items are implied, so nothing large is sent)."""
     t0, c0 = time.perf_counter(), time.thread_time()
-    seed = seed_seq.generate_state(1, np.uint64)[0]   # the block's stream (kernels_pt.lane_key)
+    seed = seed_seq.generate_state(1, np.uint64)[0]   # the block's stream (sampling_kernels.lane_key)
     stats = PathStats()
     integ = scene.integrator
     L = np.zeros((count, 3))

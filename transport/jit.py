@@ -28,8 +28,9 @@ __all__ = ["kernel", "KERNEL_SOURCES", "cache_dir"]
 
 _HERE = Path(__file__).resolve().parent
 # Every module whose code or constants end up inside a compiled kernel.
-KERNEL_SOURCES = ("jit.py", "rays.py", "embree_packets.py", "kernels_pt.py", "path_reuse_kernels.py",
-                  "path_reuse_pass1_kernels.py", "photon_plane_kernels.py")
+KERNEL_SOURCES = ("jit.py", "rays.py", "embree_packets.py", "sampling_kernels.py", "bsdf_kernels.py",
+                  "kernels_pt.py", "path_reuse_kernels.py", "path_reuse_pass1_kernels.py",
+                  "psf_kernels.py", "photon_plane_kernels.py")
 
 
 def cache_dir() -> Path:

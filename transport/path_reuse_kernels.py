@@ -33,7 +33,8 @@ import numpy as np
 
 from .embree_packets import packet_blocked, packet_lane, packet_trace
 from .jit import kernel
-from .kernels_pt import build_frame1, fresnel_conductor1  # one frame and conductor Fresnel for both modules
+from .bsdf_kernels import fresnel_conductor1
+from .sampling_kernels import build_frame1
 from .rays import _MISS_T, RAY_EPSILON, SHADOW_EPSILON, Tracer
 
 _FAR = _MISS_T / 10            # Tracer.occluded's clamp of tmax

@@ -468,7 +468,8 @@ def _trace_block(scene, pixels, seed_seq, out=None):
     tests/reuse_reference.py is the numpy version with the same numbers."""
     from . import path_reuse_pass1_kernels as K
     from .integrator import _FAR_MAX, PathStats, path_depth_bound, trace_paths
-    from .kernels_pt import k_camera_rays, k_shadow_add, lane_uniforms
+    from .kernels_pt import k_camera_rays, k_shadow_add
+    from .sampling_kernels import lane_uniforms
 
     integ = scene.integrator
     max_depth = path_depth_bound(integ.max_depth)  # -1: unbounded, up to the hard bound

@@ -16,7 +16,7 @@ One block of pixels goes through five kernels, with Embree called between them f
 4. :func:`k_occluded_zero` clears ``nee_w`` of the occluded next-event samples at ``z``;
 5. :func:`k_finish` turns the suffix radiance into ``cont_L`` and ``L̂``.
 
-Uniforms come from the path tracer's counter-based stream (``kernels_pt.lane_key``/``uniform1``)
+Uniforms come from the path tracer's counter-based stream (``sampling_kernels.lane_key``/``uniform1``)
 keyed by (block seed, lane = the pixel's row in its block, vertex depth + 1, dimension): dimensions
 0–2 for emitter sampling, 3–5 for BSDF sampling and 6 for Russian roulette, as ``k_bounce``; the
 prefix uses depth ``k + 1`` at its ``k``-th vertex, ``x`` depth ``d_x + 1`` and ``z`` depth ``d_x + 2``.
@@ -31,8 +31,9 @@ import math
 import numpy as np
 
 from .jit import kernel
-from .kernels_pt import (bsdf_eval_pdf, bsdf_sample, build_frame1, emitter_sample1, lane_key, nee1, npmax,
-                         npmin, power_heuristic1, roulette1, shadow_ray1, spawn1, surface1, to_local1, to_world1, uniform1)
+from .bsdf_kernels import bsdf_eval_pdf, bsdf_sample
+from .kernels_pt import emitter_sample1, nee1, power_heuristic1, roulette1, shadow_ray1, spawn1, surface1
+from .sampling_kernels import build_frame1, lane_key, npmax, npmin, to_local1, to_world1, uniform1
 
 __all__ = ["k_prefix", "k_at_x", "k_at_z", "k_occluded_zero", "k_finish"]
 
