@@ -6,15 +6,21 @@ import shutil
 import transport.jit as jit
 
 
-def test_cache_dir_follows_every_kernel_source(tmp_path, monkeypatch):
+def _copy_tree(tmp_path, monkeypatch):
     for name in jit.KERNEL_SOURCES:
-        shutil.copy(jit._HERE / name, tmp_path / name)
-    (tmp_path / "unrelated.py").write_text("x = 1\n")
-    monkeypatch.setattr(jit, "_HERE", tmp_path)
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(jit._ROOT / name, tmp_path / name)
+    monkeypatch.setattr(jit, "_ROOT", tmp_path)
+    monkeypatch.setattr(jit, "_HERE", tmp_path / "transport")
+
+
+def test_cache_dir_follows_every_kernel_source(tmp_path, monkeypatch):
+    _copy_tree(tmp_path, monkeypatch)
+    (tmp_path / "transport" / "unrelated.py").write_text("x = 1\n")
     base = jit.cache_dir()
-    assert base.parent == tmp_path / "__pycache__"
+    assert base.parent == tmp_path / "transport" / "__pycache__"
     assert jit.cache_dir() == base                      # deterministic
-    (tmp_path / "unrelated.py").write_text("x = 2\n")
+    (tmp_path / "transport" / "unrelated.py").write_text("x = 2\n")
     assert jit.cache_dir() == base                      # only kernel sources count
     seen = {base}
     for name in jit.KERNEL_SOURCES:                     # an edit to any one of them moves the cache
@@ -25,6 +31,16 @@ def test_cache_dir_follows_every_kernel_source(tmp_path, monkeypatch):
         path.write_bytes(original)
     assert len(seen) == 1 + len(jit.KERNEL_SOURCES)
     assert jit.cache_dir() == base
+
+
+def test_kernel_sources_find_every_module_that_builds_kernels(tmp_path, monkeypatch):
+    _copy_tree(tmp_path, monkeypatch)
+    sub = tmp_path / "estimators" / "sub"
+    sub.mkdir(parents=True)
+    (sub / "weights.py").write_text("from transport.jit import kernel\n")
+    (sub / "plain.py").write_text("import numpy\n")
+    found = {str(p.relative_to(tmp_path)) for p in jit.kernel_sources()}
+    assert found == set(jit.KERNEL_SOURCES) | {"estimators/sub/weights.py"}
 
 
 def test_kernels_cache_into_the_keyed_directory():

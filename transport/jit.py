@@ -11,7 +11,9 @@ Cache invalidation. numba keys a cached kernel on the source of the file that *d
 a kernel that inlines helpers from another module, or bakes in a constant from one (``RAY_EPSILON``
 from ``rays.py``), would silently keep stale machine code when only that other file changed. So
 the cache directory itself is keyed by a hash of every module kernels are built from
-(:data:`KERNEL_SOURCES`, plus the numba version): any edit to one of them starts a fresh cache.
+(:data:`KERNEL_SOURCES`: every module of ``transport``, ``estimators`` and ``baselines`` that
+imports :func:`kernel`, plus ``rays.py``'s constants; and the numba version): any edit to one of
+them starts a fresh cache.
 A user's own ``NUMBA_CACHE_DIR`` takes precedence (and then the caveat is theirs).
 
 ``NUMBA_DISABLE_JIT=1`` runs the same kernels as plain Python, for debugging only (very slow).
@@ -27,19 +29,33 @@ import numba
 __all__ = ["kernel", "KERNEL_SOURCES", "cache_dir"]
 
 _HERE = Path(__file__).resolve().parent
-# Every module whose code or constants end up inside a compiled kernel.
-KERNEL_SOURCES = ("jit.py", "rays.py", "embree_packets.py", "sampling_kernels.py", "bsdf_kernels.py",
-                  "kernels_pt.py", "path_reuse_kernels.py", "path_reuse_pass1_kernels.py",
-                  "psf_kernels.py", "photon_plane_kernels.py")
+_ROOT = _HERE.parent
+# Modules whose constants are frozen into kernels without defining any.
+_CONSTANT_SOURCES = ("transport/rays.py",)
+_PACKAGES = ("transport", "estimators", "baselines")
+
+
+def kernel_sources() -> list[Path]:
+    """Every module whose code or constants end up inside a compiled kernel: this one, the
+    constant sources, and every module of the packages that imports ``kernel`` from here."""
+    found = {_HERE / "jit.py", *(_ROOT / s for s in _CONSTANT_SOURCES)}
+    for pkg in _PACKAGES:
+        for path in (_ROOT / pkg).rglob("*.py"):
+            text = path.read_text(encoding="utf-8", errors="replace")
+            if "jit import kernel" in text or "jit import (kernel" in text:
+                found.add(path)
+    return sorted(found)
+
+
+KERNEL_SOURCES = tuple(str(p.relative_to(_ROOT)) for p in kernel_sources())
 
 
 def cache_dir() -> Path:
     """``transport/__pycache__/numba-<hash of KERNEL_SOURCES and the numba version>``."""
     h = hashlib.sha256(numba.__version__.encode())
     for name in KERNEL_SOURCES:
-        path = _HERE / name
         h.update(name.encode())
-        h.update(path.read_bytes() if path.exists() else b"")
+        h.update((_ROOT / name).read_bytes())
     return _HERE / "__pycache__" / f"numba-{h.hexdigest()[:16]}"
 
 
