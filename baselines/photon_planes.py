@@ -1,4 +1,4 @@
-"""Photon-plane baselines for single scattering (Deng et al. 2019; CMIS paper §6, NOTES §6.2–6.3).
+"""Photon-plane baselines for single scattering (Deng et al. 2019; CMIS paper §6).
 
 Three prior estimators over the shared generator/gatherer of :mod:`transport.photon_planes`:
 
@@ -13,18 +13,84 @@ Three prior estimators over the shared generator/gatherer of :mod:`transport.pho
 
 All three are unbiased. See :class:`transport.photon_planes.PhotonPlaneRenderer` for the pipeline
 and the parameters (``samples_per_pass`` planes per pass, ``chunk``). Each ``hit_factor`` (numpy)
-has its compiled twin named by ``weight_spec`` (computed in ``transport.photon_plane_kernels``);
-the tests check that both give the same images.
+has its compiled twin here: a weight record (:class:`UAlphaWeight`, :class:`AnalyticWeight`,
+:class:`DiscreteMISWeight`) bound to its per-hit function (``ualpha_weight``, ``analytic_weight``,
+``dmis_weight``), which the shared gather kernel calls (``transport.photon_planes.weights``); the
+tests check that both give the same images.
 """
 from __future__ import annotations
 
+import math
+from typing import NamedTuple
+
 import numpy as np
 
-from transport.photon_plane_kernels import W_ANALYTIC, W_DMIS, W_UALPHA
-from transport.photon_planes import (UT, UV, VT, PhotonPlaneRenderer, WeightSpec, jacobian,
+from transport.jit import kernel
+from transport.photon_planes import (UT, UV, VT, PhotonPlaneRenderer, compiled_weight, jacobian,
                                      orientation_mean_jacobian)
+from transport.photon_planes.weights import nmax, no_plane_state, no_scratch
 
-__all__ = ["UAlphaPhotonPlanes", "AnalyticPhotonPlanes", "DiscreteMISPhotonPlanes"]
+__all__ = ["UAlphaPhotonPlanes", "AnalyticPhotonPlanes", "DiscreteMISPhotonPlanes", "UAlphaWeight",
+           "AnalyticWeight", "DiscreteMISWeight"]
+
+_TWO_OVER_PI = 2.0 / np.pi
+
+
+# ----- Compiled plane weights (the per-hit grey factor S; see transport.photon_planes.weights) -----
+
+@kernel(inline="always")
+def ualpha_weight(spec, scratch, P, pl, L, li, M, uv, a, t_ph, dx, dy, dz, J, L0, cx, cy, cz):
+    """Random orientation, no MIS (eq. 22): ``S = π A / (‖e‖ J)``."""
+    area = L.ul[li] * L.vl[li] * L.sin[li]
+    return np.pi * area / (L0 * J)
+
+
+@kernel(inline="always")
+def analytic_weight(spec, scratch, P, pl, L, li, M, uv, a, t_ph, dx, dy, dz, J, L0, cx, cy, cz):
+    """Eq. 26: ``S = π A / (‖e‖ (2/π) sqrt(((u × ω_l)·ω_e)² + ((w × ω_l)·ω_e)²))``, the
+    denominator kept at least ``(2/π) J`` against rounding."""
+    area = L.ul[li] * L.vl[li] * L.sin[li]
+    a_ = L.u[li, 0] * cx + L.u[li, 1] * cy + L.u[li, 2] * cz
+    b_ = L.w[li, 0] * cx + L.w[li, 1] * cy + L.w[li, 2] * cz
+    mean_J = _TWO_OVER_PI * math.sqrt(a_ * a_ + b_ * b_)
+    return np.pi * area / (L0 * nmax(mean_J, _TWO_OVER_PI * J))
+
+
+@kernel(inline="always")
+def dmis_weight(spec, scratch, P, pl, L, li, M, uv, a, t_ph, dx, dy, dz, J, L0, cx, cy, cz):
+    """Balance heuristic over the UT, VT and UV families: ``S = N P_len,own / Σ_s n_s q_s``
+    (:class:`DiscreteMISPhotonPlanes`)."""
+    T_bar = math.exp(-M.sigma_bar * t_ph)
+    q_ut = T_bar * abs(L.u[li, 0] * cx + L.u[li, 1] * cy + L.u[li, 2] * cz) / (np.pi * L.vl[li] * L.sin[li])
+    q_vt = T_bar * abs(L.v[li, 0] * cx + L.v[li, 1] * cy + L.v[li, 2] * cz) / (np.pi * L.ul[li] * L.sin[li])
+    q_uv = M.sigma_uv * math.exp(-M.sigma_uv * t_ph) * abs(
+        L.n[li, 0] * dx + L.n[li, 1] * dy + L.n[li, 2] * dz) / np.pi
+    den = spec.n_ut * q_ut + spec.n_vt * q_vt + spec.n_uv * q_uv
+    p_len = M.sigma_uv * math.exp(-M.sigma_uv * t_ph) if uv else T_bar
+    n_counts = spec.n_ut + spec.n_vt + spec.n_uv
+    return n_counts * p_len / den if den > 0 else 0.0
+
+
+class UAlphaWeight(NamedTuple):
+    """Compiled weight record of :class:`UAlphaPhotonPlanes` (no parameters)."""
+
+
+class AnalyticWeight(NamedTuple):
+    """Compiled weight record of :class:`AnalyticPhotonPlanes` (no parameters)."""
+
+
+class DiscreteMISWeight(NamedTuple):
+    """Compiled weight record of :class:`DiscreteMISPhotonPlanes`: the pass's plane counts per family."""
+
+    n_ut: int
+    n_vt: int
+    n_uv: int
+
+
+compiled_weight(UAlphaWeight, scratch=no_scratch, per_plane=no_plane_state, per_hit=ualpha_weight)
+compiled_weight(AnalyticWeight, scratch=no_scratch, per_plane=no_plane_state, per_hit=analytic_weight)
+compiled_weight(DiscreteMISWeight, scratch=no_scratch, per_plane=no_plane_state, per_hit=dmis_weight,
+                handles_uv=True)
 
 
 class UAlphaPhotonPlanes(PhotonPlaneRenderer):
@@ -42,7 +108,7 @@ class UAlphaPhotonPlanes(PhotonPlaneRenderer):
         return np.pi * A / (hits.len0 * hits.J)
 
     def weight_spec(self, counts):
-        return WeightSpec(W_UALPHA)
+        return UAlphaWeight()
 
 
 class AnalyticPhotonPlanes(PhotonPlaneRenderer):
@@ -68,7 +134,7 @@ class AnalyticPhotonPlanes(PhotonPlaneRenderer):
         return np.pi * A / (hits.len0 * den)
 
     def weight_spec(self, counts):
-        return WeightSpec(W_ANALYTIC)
+        return AnalyticWeight()
 
 
 class DiscreteMISPhotonPlanes(PhotonPlaneRenderer):
@@ -113,5 +179,4 @@ class DiscreteMISPhotonPlanes(PhotonPlaneRenderer):
         return np.where(den > 0, n_total * p_len / np.where(den > 0, den, 1.0), 0.0)
 
     def weight_spec(self, counts):
-        return WeightSpec(W_DMIS, n_ut=int(counts.get(UT, 0)), n_vt=int(counts.get(VT, 0)),
-                          n_uv=int(counts.get(UV, 0)))
+        return DiscreteMISWeight(int(counts.get(UT, 0)), int(counts.get(VT, 0)), int(counts.get(UV, 0)))

@@ -1,4 +1,4 @@
-"""Benchmark: gathering photon planes (issue 7) — wall time, peak memory, and SMIS's extra cost.
+"""Benchmark: gathering photon planes — wall time, peak memory, and SMIS's extra cost.
 
 Gathers ``--planes`` planes (default 40,960, the paper's Fig. 11) for a ``--res``² image (default
 256²) at 1 camera ray per pixel, one pass, for each method, each in its own subprocess so that its
@@ -15,31 +15,8 @@ of SMIS's k pdf evaluations per hit is the difference of its CPU time to the ana
     .venv/bin/python benchmarks/bench_photon_planes.py [--scene scenes/photon_planes/pp_room.xml]
         [--res 256] [--planes 40960] [--methods pp_analytic,pp_smis_all_k2,...] [--numpy pp_analytic]
 
-Not a test; the acceptance target is < 30 s on 2 cores with bounded memory.
-
-Measured 2026-12-14 after the compiled gatherer (transport/photon_plane_kernels.py), 2 vCPU
-shared with two other jobs (load 2-3.8 during the runs, so wall times are inflated and CPU time is
-the steadier number; idle 2-core wall ≈ CPU / 2), 256², 40,960 planes, 1 spp:
-
-* ``pp_room.xml`` (σt 0.5; 227.6 M candidate pairs, 198.4 M plane hits, ~3000 per pixel), CPU s
-  (wall s): pp_analytic 5.6 (8.4), pp_ualpha 5.1 (6.8), pp_dmis 7.1 (7.1, 150 M hits),
-  pp_smis_jacobian_k2 4.6 (4.9), pp_smis_all_k2 5.6 (5.8), pp_smis_all_k4 7.1 (10.2); i.e.
-  23-36 ns of CPU per hit. Same run, numpy path: pp_analytic 83 (115), pp_smis_all_k2 134 (176):
-  the compiled gatherer is 15x (analytic) and 24x (SMIS-all k2) less CPU. Before it (start of
-  the session, load 0.3): pp_analytic 93 s CPU, 71 s wall.
-* ``pp_dense.xml`` (79.6 M candidates, 68.0 M hits): 1.8-4.4 s CPU, 2.8-6.6 s wall for all six.
-* ``pp_grazing.xml`` (193 M candidates, 184 M hits; pp_dmis 349 M / 336 M): 5.6-8.6 s CPU
-  (7.3-13.2 s wall), pp_dmis 13.0 s CPU (15.5 s wall).
-* Single-thread split (pp_room, 10,240 planes, 48.8 M hits): no visibility 0.95 s, with the
-  in-plane envelope visibility 0.90-1.0 s (pp_ualpha) — visibility is now ~free; embreex shadow
-  rays alone would cost ~70 ns per hit (14 M rays/s per core measured on this scene, 198 M hits
-  = 14 s CPU). pp_analytic 1.2 s, SMIS-all k2 1.4 s, k4 1.9 s.
-* Peak RSS 303-305 MB for every method and scene, of which 132 MB before the render and
-  ~145 MB numba/LLVM with the loaded kernels (a 64-plane render already peaks at 276 MB); the
-  gather itself holds O(planes + pixels) (numpy path: 370-400 MB).
-
-So the 30 s target holds on every scene and method, pp_room included (idle 2-core estimate
-2.3-3.6 s for all six methods).
+Not a test; the acceptance target is < 30 s on 2 cores with bounded memory. ``--json`` writes the
+rows (e.g. to ``results/benchmarks/photon_planes.json``); measurements live there, not here.
 """
 from __future__ import annotations
 
@@ -57,7 +34,6 @@ DEFAULT_METHODS = "pp_analytic,pp_ualpha,pp_dmis,pp_smis_jacobian_k2,pp_smis_all
 
 
 def _one(scene_path: str, res: int, planes: int, method: str, seed: int, numpy_path: bool = False) -> dict:
-    sys.path.insert(0, str(ROOT))
     from harness.registry import get_method
     from transport.result import Budget
     from transport.scene import load_scene

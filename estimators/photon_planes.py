@@ -1,4 +1,4 @@
-"""SMIS over photon-plane orientations (CMIS paper §6, eqs. 12 and 24–27; NOTES §3.4 and §6.2).
+"""SMIS over photon-plane orientations (CMIS paper §6, eqs. 12 and 24–27).
 
 One plane is generated per sample (uniform light point ``x0``, orientation ``α``, emission
 direction ``ω_l``, truncated length). At each of its hits, ``k − 1`` *virtual* orientations
@@ -7,29 +7,34 @@ balance heuristic over the ``k`` orientations (one-sample SMIS with ``P = 1/k``,
 
     ⟨I⟩ = k f(x̄) / Σ_j p(x̄ | α_j).
 
-* :class:`SMISJacobianPhotonPlanes` (``"pp_smis_jacobian"``): the pdfs use only the Jacobian,
+* :class:`SMISJacobianPhotonPlanes` (registered as ``pp_smis_jacobian_k2``/``_k4``): the pdfs use only the Jacobian,
   ``p(x̄|α_j) ∝ J(ê_j)`` — the approximation of eq. 26 (``‖e‖`` constant) — which gives the
   per-hit factor ``k W / Σ_j J(ê_j)``. Any partition of unity over the sampled set is unbiased, so
   the approximation costs variance, not bias.
-* :class:`SMISAllPhotonPlanes` (``"pp_smis_all"``): the exact balance heuristic,
+* :class:`SMISAllPhotonPlanes` (``pp_smis_all_k2``/``_k4``): the exact balance heuristic,
   ``p(x̄|α_j) ∝ ‖e_j‖ J(ê_j)`` with the true chord lengths, factor ``k π L_e A / Σ_j ‖e_j‖ J(ê_j)``.
 
 Virtual orientations are stratified, ``α_j = π ((ξ_α + j/k) mod 1)`` (the authors' ``-x``), or
 independent uniform (``stratified=False``); both keep the generating orientation uniformly one of
-the ``k`` members of an exchangeable set, which is what unbiasedness needs (NOTES §3.3–3.4).
+the ``k`` members of an exchangeable set, which is what unbiasedness needs (paper §3.3–3.4).
 The cost is ``k`` Jacobians (and for SMIS-all ``k`` chord clippings) per hit. With stratified
-orientations the weight is also computed by the compiled gatherer (``weight_spec``,
-``transport.photon_plane_kernels``); ``hit_factor`` is its numpy twin (tests compare them).
+orientations the weight is also computed by the compiled gatherer: the record :class:`SMISWeight`
+bound to :func:`smis_orientations` (per plane) and :func:`smis_weight` (per hit);
+``hit_factor`` is its numpy twin (tests compare them).
 """
 from __future__ import annotations
 
+import math
+from typing import NamedTuple
+
 import numpy as np
 
-from transport.photon_plane_kernels import W_SMIS
-from transport.photon_planes import PhotonPlaneRenderer, WeightSpec, jacobian, light_local
+from transport.jit import kernel
+from transport.photon_planes import PhotonPlaneRenderer, compiled_weight, jacobian, light_local
+from transport.photon_planes.weights import fmin, nmax
 
-__all__ = ["SMISJacobianPhotonPlanes", "SMISAllPhotonPlanes", "virtual_orientations",
-           "smis_orientation_pdfs", "smis_weights", "chord_length_upper"]
+__all__ = ["SMISJacobianPhotonPlanes", "SMISAllPhotonPlanes", "SMISWeight", "virtual_orientations",
+           "smis_orientation_pdfs", "chord_length_upper"]
 
 
 def virtual_orientations(alpha_u: np.ndarray, k: int, *, stratified: bool = True,
@@ -96,10 +101,75 @@ def chord_length_upper(x_local: np.ndarray, c: np.ndarray, s: np.ndarray, ul: np
     return np.maximum(ahead, 0.0) + np.maximum(behind, 0.0)
 
 
-def smis_weights(pdfs: np.ndarray) -> np.ndarray:
-    """Balance-heuristic weights ``p_i / Σ_j p_j`` over the last axis (rows summing to zero give 0)."""
-    tot = pdfs.sum(axis=-1, keepdims=True)
-    return np.where(tot > 0, pdfs / np.where(tot > 0, tot, 1.0), 0.0)
+# ----- Compiled plane weight (see transport.photon_planes.weights) -----
+
+class SMISWeight(NamedTuple):
+    """Compiled weight record of the SMIS methods: ``k`` stratified orientations, ``exact``: the
+    true chord lengths in the pdfs."""
+
+    k: int
+    exact: bool
+
+
+@kernel(inline="always")
+def smis_scratch(spec):
+    """Per plane: cos, sin, ê's light coordinate a, 1/|a|, 1/b of the ``k − 1`` virtual orientations."""
+    return np.empty((5, max(spec.k - 1, 1)))
+
+
+@kernel(inline="always")
+def smis_orientations(spec, scratch, alpha_u, li, L):
+    """The plane's virtual orientations ``α_j = π ((ξ_α + j/k) mod 1)``, ``j = 1 … k−1``, and what the
+    chord clipping multiplies by (a rectangle: ``1/|cos α_j|``, ``1/sin α_j``)."""
+    k = spec.k
+    for j in range(1, k):
+        al = np.pi * ((alpha_u + j / k) % 1.0)
+        scratch[0, j - 1] = math.cos(al)
+        scratch[1, j - 1] = math.sin(al)
+        scratch[2, j - 1] = scratch[0, j - 1] - scratch[1, j - 1] * L.cot[li]
+        scratch[3, j - 1] = 1.0 / abs(scratch[2, j - 1])
+        scratch[4, j - 1] = 1.0 / (scratch[1, j - 1] / L.sin[li])
+
+
+@kernel(inline="always")
+def smis_weight(spec, scratch, P, pl, L, li, M, uv, a, t_ph, dx, dy, dz, J, L0, cx, cy, cz):
+    """``S = k π A / Σ_j ‖e_j‖ J_j`` (exact) or ``k π A / (‖e‖ Σ_j J_j)`` (Jacobian-only), the
+    generating orientation's term as the gatherer measured it."""
+    k = spec.k
+    exact = spec.exact
+    area = L.ul[li] * L.vl[li] * L.sin[li]
+    if k == 1:
+        return np.pi * area / (L0 * J)
+    ux, uy, uz = L.u[li, 0], L.u[li, 1], L.u[li, 2]
+    wx, wy, wz = L.w[li, 0], L.w[li, 1], L.w[li, 2]
+    den = L0 * J if exact else J
+    xl = 0.0
+    yl = 0.0
+    if exact:
+        qx = P.origin[pl, 0] + P.e0[pl, 0] * a - L.origin[li, 0]
+        qy = P.origin[pl, 1] + P.e0[pl, 1] * a - L.origin[li, 1]
+        qz = P.origin[pl, 2] + P.e0[pl, 2] * a - L.origin[li, 2]
+        qw = qx * wx + qy * wy + qz * wz
+        xl = min(max(qx * ux + qy * uy + qz * uz - L.cot[li] * qw, 0.0), L.ul[li])
+        yl = min(max(qw / L.sin[li], 0.0), L.vl[li])
+    others = 0.0
+    for j in range(k - 1):
+        c_, s_ = scratch[0, j], scratch[1, j]
+        Jj = abs((c_ * ux + s_ * wx) * cx + (c_ * uy + s_ * wy) * cy + (c_ * uz + s_ * wz) * cz)
+        if exact:
+            xf = L.ul[li] - xl if scratch[2, j] > 0 else xl
+            ahead = fmin(xf * scratch[3, j], (L.vl[li] - yl) * scratch[4, j])
+            behind = fmin((L.ul[li] - xf) * scratch[3, j], yl * scratch[4, j])
+            Jj = (nmax(ahead, 0.0) + nmax(behind, 0.0)) * Jj
+        others += Jj
+    den = den + others
+    num = k * np.pi * area
+    if not exact:
+        num = num / L0
+    return num / den
+
+
+compiled_weight(SMISWeight, scratch=smis_scratch, per_plane=smis_orientations, per_hit=smis_weight)
 
 
 class _SMISPhotonPlanes(PhotonPlaneRenderer):
@@ -139,11 +209,11 @@ class _SMISPhotonPlanes(PhotonPlaneRenderer):
     def weight_spec(self, counts):
         # Compiled twin of hit_factor for stratified orientations (a function of the plane's α);
         # i.i.d. virtual orientations draw random numbers per hit and stay in numpy.
-        return WeightSpec(W_SMIS, k=self.k, exact=bool(self.exact)) if self.stratified else None
+        return SMISWeight(self.k, bool(self.exact)) if self.stratified else None
 
 
 class SMISJacobianPhotonPlanes(_SMISPhotonPlanes):
-    """SMIS over ``k`` orientations with Jacobian-only pdfs (``"pp_smis_jacobian"``):
+    """SMIS over ``k`` orientations with Jacobian-only pdfs:
     per-hit factor ``k W / Σ_j J(ê_j)``. Options ``k`` (default 2) and ``stratified`` (default True)."""
 
     name = "pp_smis_jacobian"
@@ -151,7 +221,7 @@ class SMISJacobianPhotonPlanes(_SMISPhotonPlanes):
 
 
 class SMISAllPhotonPlanes(_SMISPhotonPlanes):
-    """SMIS over ``k`` orientations with the exact pdfs ``‖e_j‖ J(ê_j)`` (``"pp_smis_all"``):
+    """SMIS over ``k`` orientations with the exact pdfs ``‖e_j‖ J(ê_j)``:
     per-hit factor ``k π L_e A / Σ_j ‖e_j‖ J(ê_j)``. Options ``k`` (default 2) and
     ``stratified`` (default True)."""
 

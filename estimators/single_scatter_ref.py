@@ -1,4 +1,4 @@
-"""Brute-force single scattering: the independent cross-check of the photon planes (NOTES §9.2).
+"""Brute-force single scattering: the independent cross-check of the photon planes.
 
 Along each jittered camera ray (up to its first surface) one distance ``s`` is drawn from the
 free-flight distribution truncated to the segment; at ``x = o + s ω_e`` the light is sampled by
@@ -15,11 +15,12 @@ Each technique's sample ``(s, ω)`` hitting light point ``y`` at distance ``r`` 
 
 (the balance heuristic turns ``w_t f / p_t`` into ``f / Σ_t p_t``); the sum of the two is one
 sample's estimate. It stays bounded near the light, where light sampling alone has infinite
-variance. Nothing here shares code
-with the photon planes except the scene's camera and tracer.
+variance. It shares with the photon planes the scene's camera and tracer, the light detection of
+``transport.quad_lights`` and the phase function and free-flight helpers of ``transport.media``;
+the Mitsuba references (``tests/test_photon_planes.py``) check those independently.
 
-:class:`BruteForceSingleScatter` (``"ss_bruteforce"``): sample unit samples per pixel;
-``samples_per_pass`` (default 16) camera rays per pixel per pass.
+:class:`BruteForceSingleScatter` (``"ss_bruteforce"``): its budget unit is samples (camera rays)
+per pixel; ``samples_per_pass`` (default 16) camera rays per pixel per pass.
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Tests of application 3 (issue 7): photon planes for single scattering.
+"""Tests of the photon-plane application: photon planes for single scattering.
 
 * Orientation maths: eq. 26 integrates to one over orientations; SMIS weights sum to one; chords.
 * Unbiasedness: every photon-plane method against the stock-Mitsuba reference (``volpath``,
@@ -76,7 +76,8 @@ def test01_eq26_integrates_to_one():
 
 
 def test02_smis_weights_sum_to_one():
-    from estimators.photon_planes import smis_orientation_pdfs, smis_weights, virtual_orientations
+    from estimators.mis import balance_heuristic
+    from estimators.photon_planes import smis_orientation_pdfs, virtual_orientations
 
     rng = np.random.default_rng(2)
     m, k = 200, 4
@@ -94,7 +95,7 @@ def test02_smis_weights_sum_to_one():
             gaps = np.mod(np.diff(al, axis=1), np.pi)
             np.testing.assert_allclose(gaps, np.pi / k, atol=1e-12)
         for exact in (True, False):
-            w = smis_weights(smis_orientation_pdfs(x, al, u, v, ul, vl, wl, we, exact=exact))
+            w = balance_heuristic(smis_orientation_pdfs(x, al, u, v, ul, vl, wl, we, exact=exact))
             np.testing.assert_allclose(w.sum(axis=1), 1.0, atol=1e-12)
             assert np.all(w >= 0)
     with pytest.raises(ValueError, match="k >= 1"):
@@ -107,7 +108,7 @@ def test03_chords():
     s_m, s_p = chord_through(x0, np.array([[1.0, 0.0], [0.0, 1.0], [np.sqrt(0.5), np.sqrt(0.5)]]), ul, vl)
     np.testing.assert_allclose(s_m + s_p, [2.0, 0.5, np.sqrt(2) * 0.5])
     np.testing.assert_allclose(s_m, [0.5, 0.1, 0.0])
-    # Chord density p(offset | α) = ‖e‖ / A (NOTES §6.2): then E_{x0, α}[A / ‖e(x0, α)‖] is the
+    # Chord density p(offset | α) = ‖e‖ / A (the generator's chord step): then E_{x0, α}[A / ‖e(x0, α)‖] is the
     # mean width of the rectangle across α, (1/π) ∫_0^π (u_l |sin α| + v_l |cos α|) dα
     # = 2 (u_l + v_l) / π (Crofton).
     rng = np.random.default_rng(3)
@@ -241,7 +242,7 @@ def test06_biased_plane_weight_is_caught(room, room_reference):
     from harness.registry import get_method
     imgs = []
     for k in range(16):
-        imgs.append(Wrong(samples_per_pass=256).render(room, Budget(samples=256), seed=5000 + k)
+        imgs.append(Wrong(samples_per_pass=256, compiled=False).render(room, Budget(samples=256), seed=5000 + k)
                     .image.astype(np.float64))
     ok, p, z = _pass_ztest(imgs, *room_reference, 16)
     assert not ok, p
@@ -546,7 +547,7 @@ def test14_registration():
 
 
 # ------------------------------------------------------------------------------------------------
-# 5. The compiled gatherer (transport.photon_plane_kernels) against the numpy path
+# 5. The compiled gatherer (transport.photon_planes.gather_kernel) against the numpy path
 # ------------------------------------------------------------------------------------------------
 
 def _compiled_vs_numpy(scene, name, *, planes=1024, res_seed=8, **opts):
@@ -597,13 +598,13 @@ def test15b_compiled_gather_matches_numpy_media(medium):
 
 def test16_compiled_threads_give_the_same_image(room):
     """Rows are interleaved over threads, each pixel written by one thread: bitwise the same image."""
-    from transport.photon_planes import (camera_view, gather_planes_compiled, generate_planes,
-                                         photon_plane_setup, WeightSpec)
-    from transport.photon_plane_kernels import W_DMIS, W_SMIS
+    from baselines.photon_planes import DiscreteMISWeight
+    from estimators.photon_planes import SMISWeight
+    from transport.photon_planes import camera_view, gather_planes_compiled, generate_planes, photon_plane_setup
     setup = photon_plane_setup(room)
     view = camera_view(room, np.random.default_rng(2).random((RES * RES, 2)), setup.bbox)
-    for counts, spec in (({UALPHA: 600}, WeightSpec(W_SMIS, k=4, exact=True)),
-                         ({UT: 200, VT: 200, UV: 200}, WeightSpec(W_DMIS, n_ut=200, n_vt=200, n_uv=200))):
+    for counts, spec in (({UALPHA: 600}, SMISWeight(4, True)),
+                         ({UT: 200, VT: 200, UV: 200}, DiscreteMISWeight(200, 200, 200))):
         planes = generate_planes(setup.lights, setup.medium, counts, np.random.default_rng(3))
         imgs = [gather_planes_compiled(planes, setup, view, spec, 600.0, threads=t) for t in (1, 2, 5)]
         assert imgs[0].max() > 0
@@ -613,8 +614,9 @@ def test16_compiled_threads_give_the_same_image(room):
 
 def _visibility_both_ways(tracer, tris, planes, lights, view, exhaustive=True):
     """All hits (no occlusion), then embreex's _occluded and the in-plane envelope test."""
-    from transport.photon_plane_kernels import occluded_chord_hits
-    from transport.photon_planes import _occluded, _shadow_offsets, gather_planes
+    from transport.photon_planes import gather_planes
+    from transport.photon_planes.gather import _occluded, _shadow_offsets
+    from transport.photon_planes.visibility_kernels import occluded_chord_hits
     from transport.rays import SHADOW_EPSILON
     hs = []
     gather_planes(planes, lights, view, _NoOcclusion(), hs.append, exhaustive=exhaustive)
@@ -654,8 +656,9 @@ def test17c_uv_visibility_matches_embreex(room):
     """UV planes: the kernel's float64 shadow rays (triangles culled by the plane's prism) against
     Tracer.occluded_between on every hit of 5000 UV planes in the room (64 × 48 rays) — measured:
     0 of 141,466 hits differ (9 % occluded); allowed: 1e-4 of the hits."""
-    from transport.photon_plane_kernels import occluded_uv_hits
-    from transport.photon_planes import _light_point, camera_view, gather_planes, generate_planes, photon_plane_setup
+    from transport.photon_planes import camera_view, gather_planes, generate_planes, photon_plane_setup
+    from transport.photon_planes.gather import _light_point
+    from transport.photon_planes.visibility_kernels import occluded_uv_hits
     from transport.rays import RAY_EPSILON, SHADOW_EPSILON
     from transport.scene import load_scene
     scene = load_scene(SCENES / "pp_room.xml", params={"width": 64, "height": 48})
