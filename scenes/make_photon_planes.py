@@ -31,6 +31,11 @@ estimator (``estimators/single_scatter_ref.py``, 1024 spp) gives 0.05032 ± 0.00
     first use in the faces, so the triangles come out vertex for vertex the same). Photon planes
     then derive the rectangle's corner and edges from the mesh and render the same image seed for
     seed (``tests/test_photon_planes.py``). Not in the manifest: it would repeat ``pp_room``.
+``pp_mixed.xml``
+    ``pp_room`` with what the other scenes lack: a chromatic medium (σt = 1.6·(0.1875, 0.5, 1) = (0.3, 0.8, 1.6), albedo
+    (0.9, 0.7, 0.5)), a Henyey–Greenstein phase (g = 0.3) and a second, smaller and coloured light
+    (0.4 × 0.2, radiance (8, 4, 2)) off the ceiling. ``tests/test_photon_planes.py`` checks the
+    photon planes on it against stock Mitsuba ``volpath``. Not in the manifest (a test scene).
 """
 from __future__ import annotations
 
@@ -164,6 +169,33 @@ OBJ_LIGHT = """
     </shape>
 """
 
+MIXED_MEDIUM = """    <medium type="homogeneous" id="fog">
+        <rgb name="sigma_t" value="0.1875, 0.5, 1.0"/>
+        <float name="scale" value="1.6"/>
+        <rgb name="albedo" value="0.9, 0.7, 0.5"/>
+        <phase type="hg">
+            <float name="g" value="0.3"/>
+        </phase>
+    </medium>
+"""
+
+SECOND_LIGHT = """
+    <shape type="rectangle" id="light2">
+        <transform name="to_world">
+            <scale value="0.2, 0.1, 1"/>
+            <rotate x="1" angle="90"/>
+            <translate value="-0.45, 1.9, -0.35"/>
+        </transform>
+        <ref id="black"/>
+        <emitter type="area">
+            <rgb name="radiance" value="8, 4, 2"/>
+        </emitter>
+    </shape>
+"""
+
+# Test scenes: pp_room with a chromatic HG medium and two lights (not in the manifest).
+MIXED_VARIANTS = {"pp_mixed": "pp_room"}
+
 # Scenes that are another scene with its light as an OBJ mesh (not in the manifest).
 OBJ_VARIANTS = {"pp_room_obj": "pp_room"}
 
@@ -184,7 +216,25 @@ def rectangle_light_obj(name: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def mixed_scene_xml(name: str) -> str:
+    """``pp_room`` with the chromatic HG medium and the second light (``pp_mixed``)."""
+    base = MIXED_VARIANTS[name]
+    s = SCENES[base]
+    fields = {k: v for k, v in s.items() if k != "occluder"}
+    fields["doc"] = (f"{base} with a chromatic HG medium (sigma_t 0.3, 0.8, 1.6; albedo 0.9, 0.7, 0.5; "
+                     "g 0.3) and a second, coloured light.")
+    text = HEADER.format(**fields)
+    head, rest = text.split('    <medium type="homogeneous" id="fog">', 1)
+    rest = rest.split("    </medium>\n", 1)[1]
+    text = head + MIXED_MEDIUM + rest + SECOND_LIGHT
+    if s["occluder"]:
+        text += OCCLUDER.format(**s["occluder"])
+    return text + "</scene>\n"
+
+
 def scene_xml(name: str) -> str:
+    if name in MIXED_VARIANTS:
+        return mixed_scene_xml(name)
     base = OBJ_VARIANTS.get(name)
     s = SCENES[base or name]
     fields = {k: v for k, v in s.items() if k != "occluder"}
@@ -211,7 +261,7 @@ def manifest_text() -> str:
 
 def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
-    for name in [*SCENES, *OBJ_VARIANTS]:
+    for name in [*SCENES, *OBJ_VARIANTS, *MIXED_VARIANTS]:
         (OUT / f"{name}.xml").write_text(scene_xml(name))
     for base in OBJ_VARIANTS.values():
         (OUT / f"{base}_light.obj").write_text(rectangle_light_obj(base))

@@ -27,8 +27,9 @@ from transport.scene import HomogeneousMedium
 
 
 def _plane_method_names():
+    """Every registered photon-plane method but the 1-spp twins (same weights, one camera ray)."""
     from harness.registry import methods_for
-    return sorted(m.name for m in methods_for("photon_planes"))
+    return sorted(m.name for m in methods_for("photon_planes") if not m.name.endswith("_1spp"))
 
 
 def _render_all(scene, seed):

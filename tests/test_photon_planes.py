@@ -542,7 +542,8 @@ def test14_registration():
     for m in methods_for("photon_planes"):
         assert m.requires == frozenset({"medium", "rect_light"})
         if m.role == "ours":
-            assert m.baseline_of == "pp_analytic"
+            assert m.baseline_of == ("pp_analytic_1spp" if m.name.endswith("_1spp") else "pp_analytic")
+        assert m.name.endswith("_1spp") == m.make().one_spp if m.name.startswith("pp_") else True
         assert getattr(m.make(), "sample_unit") in ("planes", "spp")
 
 
@@ -718,3 +719,154 @@ def test17b_in_plane_visibility_special_cases(case):
     else:
         assert 0.05 < emb.mean() < 0.95
 
+
+
+# ------------------------------------------------------------------------------------------------
+# 7. 1-spp mode, Mitsuba checks of HG / chromatic / two-light media, heavy-tail diagnostics
+# ------------------------------------------------------------------------------------------------
+
+SEED_ALPHA = 0.01         # family false-alarm rate of each seed t-test (whole-image mean; blocks)
+SEED_RENDERS = 16
+LOW = RES // 2            # seed tests render at 16²; the 32² references are box-downsampled to it
+
+
+def _downsample(ref, ref_var):
+    """A 32² box-filtered reference as the 16² one: 2 × 2 pixel means (variances / 16)."""
+    H, W, C = ref.shape
+    r = ref.reshape(H // 2, 2, W // 2, 2, C).mean(axis=(1, 3))
+    v = ref_var.reshape(H // 2, 2, W // 2, 2, C).sum(axis=(1, 3)) / 16.0
+    return r, v
+
+
+def _seed_renders(name, scene, *, planes, seed, **opts):
+    """``SEED_RENDERS`` independent renders (seeds ``seed·1000 + k``) of ``planes`` planes each."""
+    m = _method(name, samples_per_pass=min(planes, 4096), **opts)
+    out, counters = [], []
+    for k in range(SEED_RENDERS):
+        r = m.render(scene, Budget(samples=planes), seed=seed * 1000 + k)
+        assert r.counters.get("nonfinite_pixels", 0) == 0
+        out.append(r.image.astype(np.float64))
+        counters.append(r.counters)
+    return np.array(out), counters
+
+
+def _seed_check(imgs, ref, ref_var):
+    """Seed t-tests (``harness.stats.seed_ttest``): per-channel whole-image mean and 8 × 8 blocks,
+    and the twin: the same renders times 1.02 (a light 2 % too bright, by linearity in L_e)."""
+    from harness.stats import seed_ttest
+    return seed_ttest(imgs, ref, ref_var), seed_ttest(imgs * 1.02, ref, ref_var)
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    from harness.references import render_reference
+    from transport.scene import load_scene
+    ref = render_reference(SCENES / "pp_mixed.xml", spp=REF_SPP, passes=16, seed=7, variant="rgb",
+                           integrator=REF_INTEGRATOR, params={"width": RES, "height": RES})
+    scene = load_scene(SCENES / "pp_mixed.xml", params={"width": LOW, "height": LOW})
+    return (scene, *_downsample(np.asarray(ref.image, np.float64), np.asarray(ref.variance, np.float64)))
+
+
+def test22_mixed_scene_is_what_it_claims(mixed):
+    """pp_mixed has a chromatic σt, an HG phase and two lights of different colour."""
+    from transport.photon_planes import photon_plane_setup
+    setup = photon_plane_setup(mixed[0])
+    np.testing.assert_allclose(setup.medium.sigma_t, [0.3, 0.8, 1.6], rtol=1e-6)
+    assert setup.medium.phase == "hg" and abs(setup.medium.g - 0.3) < 1e-6
+    assert len(setup.lights) == 2 and not np.allclose(setup.lights.radiance[0], setup.lights.radiance[1])
+
+
+def test23_hg_chromatic_two_lights_vs_mitsuba(mixed):
+    """Photon planes (SMIS-all, k = 2) on pp_mixed (chromatic σt, HG g = 0.3, two lights) against
+    stock Mitsuba ``volpath`` max_depth 2: seed t-tests over 16 renders of 61,440 planes, family
+    rate 0.01 each; the 2 % twin must fail the whole-image test at the same budget."""
+    scene, ref, ref_var = mixed
+    imgs, _ = _seed_renders("pp_smis_all_k2", scene, planes=61440, seed=31)
+    res, twin = _seed_check(imgs, ref, ref_var)
+    assert res.p_mean >= SEED_ALPHA and res.p_block >= SEED_ALPHA, res
+    assert twin.p_mean < SEED_ALPHA, ("2 % twin not caught", twin)
+
+
+@pytest.fixture(scope="module")
+def room_low(room_reference):
+    from transport.scene import load_scene
+    return (load_scene(SCENES / "pp_room.xml", params={"width": LOW, "height": LOW}),
+            *_downsample(*room_reference))
+
+
+def test24_one_spp_mode_unbiased_across_seeds(room_low):
+    """1-spp mode (all planes of a render against one camera ray per pixel, as the authors' code
+    renders Fig. 11), pp_analytic: unbiased across 16 seeds of 24,576 planes against Mitsuba; the
+    2 % twin fails. Within a render the passes share the rays: ``camera_rays_per_pixel`` is 1."""
+    scene, ref, ref_var = room_low
+    imgs, counters = _seed_renders("pp_analytic_1spp", scene, planes=24576, seed=41)
+    assert all(c["camera_rays_per_pixel"] == 1 for c in counters)
+    res, twin = _seed_check(imgs, ref, ref_var)
+    assert res.p_mean >= SEED_ALPHA and res.p_block >= SEED_ALPHA, res
+    assert twin.p_mean < SEED_ALPHA, ("2 % twin not caught", twin)
+
+
+def test24b_one_spp_mode_options(room):
+    """1-spp mode reports one camera ray per pixel and no pass variance; seed for seed it differs
+    from pass-based mode (same planes, other camera rays); a bad option value is a one-line error."""
+    from harness.registry import get_method
+    one = get_method("pp_analytic_1spp").make(samples_per_pass=64)
+    r = one.render(room, Budget(samples=128), seed=3)
+    assert r.variance is None and r.counters["camera_rays_per_pixel"] == 1
+    pass_based = get_method("pp_analytic").make(samples_per_pass=64).render(room, Budget(samples=128), seed=3)
+    assert pass_based.counters["camera_rays_per_pixel"] == 2 and pass_based.variance is not None
+    first_one = one.render(room, Budget(samples=64), seed=3).image
+    first_pb = get_method("pp_analytic").make(samples_per_pass=64).render(room, Budget(samples=64), seed=3).image
+    assert not np.array_equal(first_one, first_pb)
+    with pytest.raises(ValueError, match="one_spp"):
+        get_method("pp_analytic").make(one_spp="yes")
+
+
+def test25_heavy_tail_flag_synthetic():
+    """One huge contribution among many small ones is flagged; Gaussian and exponential ones are
+    not; pass-by-pass accumulation gives the statistics of all contributions at once."""
+    from transport.photon_planes.tail import TailAccumulator, heavy_tail_counters
+    rng = np.random.default_rng(20)
+    gauss = np.abs(rng.normal(10.0, 1.0, 4096))
+    assert heavy_tail_counters(gauss)["heavy_tail"] == 0
+    assert heavy_tail_counters(rng.exponential(1.0, 4096))["heavy_tail"] == 0
+    assert heavy_tail_counters(rng.lognormal(0.0, 1.0, 4096))["heavy_tail"] == 0
+    spike = np.concatenate([rng.uniform(0.5, 1.5, 4095), [1e6]])
+    c = heavy_tail_counters(spike)
+    assert c["heavy_tail"] == 1 and c["tail_max_share"] > 0.99
+    # Pareto tails: index 1.2 (infinite variance, k = 0.83) is flagged by the shape fit, index 3
+    # (k = 0.33, finite variance) is not
+    c = heavy_tail_counters(rng.pareto(1.2, 40960) + 1.0)
+    assert c["heavy_tail"] == 1 and c["tail_k"] > 0.7 and c["tail_max_share"] < 0.5
+    c = heavy_tail_counters(rng.pareto(3.0, 40960) + 1.0)
+    assert c["heavy_tail"] == 0 and 0.2 < c["tail_k"] < 0.5
+    acc = TailAccumulator()
+    for part in np.array_split(rng.permutation(spike), 37):
+        acc.add(part)
+    for k, v in heavy_tail_counters(spike).items():
+        assert acc.counters()[k] == pytest.approx(v, rel=1e-12), k
+    assert heavy_tail_counters(np.zeros(10))["heavy_tail"] == 0
+    assert heavy_tail_counters(np.ones(10))["heavy_tail"] == 0       # too few planes to say
+
+
+def test26_heavy_tail_counters_in_renders(room):
+    """Every photon-plane render records the heavy-tail statistics; on the room they are light, and
+    the per-plane contributions add up to the image's sum (compiled and numpy paths)."""
+    for compiled in (True, False):
+        r = _method("pp_analytic", samples_per_pass=256, compiled=compiled).render(room, Budget(samples=512), seed=2)
+        c = r.counters
+        assert c["tail_planes"] > 64 and c["heavy_tail"] == 0, c
+        assert 0 < c["tail_max_share"] <= c["tail_top_share"] < 0.5
+    from transport.photon_planes import camera_view, generate_planes, photon_plane_setup
+    from harness.registry import get_method
+    setup = photon_plane_setup(room)
+    rng = np.random.default_rng(4)
+    view = camera_view(room, rng.random((RES * RES, 2)), setup.bbox)
+    planes = generate_planes(setup.lights, setup.medium, {UALPHA: 300}, rng)
+    for compiled in (True, False):
+        m = get_method("pp_smis_all_k2").make(compiled=compiled)
+        sums = []
+        img = m.gather_image(planes, setup, view, room.tracer, {UALPHA: 300}, np.random.default_rng(0),
+                             plane_sums=sums)
+        assert len(sums) == 1 and sums[0].shape == (300,)
+        np.testing.assert_allclose(sums[0].sum(), img.sum(), rtol=1e-9)

@@ -4,7 +4,8 @@ Baselines (``baselines/photon_planes.py``): the eq. 26 analytic orientation weig
 every table's ratios refer to), random orientation without MIS (``CMIS_u``) and discrete MIS over
 fixed plane families. Ours (``estimators/photon_planes.py``): SMIS over k = 2 and 4 stratified
 orientations, with Jacobian-only pdfs and with the exact pdfs. ``ss_bruteforce``
-(``estimators/single_scatter_ref.py``) is the independent cross-check. Budgets are in planes.
+(``estimators/single_scatter_ref.py``) is the independent cross-check. Budgets are in planes. Each
+plane method also has a ``_1spp`` twin (option ``one_spp``).
 """
 from __future__ import annotations
 
@@ -34,6 +35,12 @@ _METHODS = [
      "budgets in planes are converted to spp at 64 planes per spp"),
 ]
 
+# The same plane methods in 1-spp mode (all planes against one camera ray per pixel, as the authors'
+# code renders Fig. 11): "<name>_1spp", compared with pp_analytic_1spp.
+_ONE_SPP = [(f"{name}_1spp", mod, cls, role, None if name == "pp_analytic" else "pp_analytic_1spp",
+             {**opts, "one_spp": True}, desc + "; 1-spp mode (one camera ray per pixel for all planes)")
+            for name, mod, cls, role, base, opts, desc in _METHODS if name.startswith("pp_")]
+
 SPECS = [register(MethodSpec(name=name, application="photon_planes", factory=LazyFactory(mod, cls), biased=False,
                              requires=REQUIRES, role=role, baseline_of=base, options=opts, description=desc))
-         for name, mod, cls, role, base, opts, desc in _METHODS]
+         for name, mod, cls, role, base, opts, desc in _METHODS + _ONE_SPP]

@@ -136,7 +136,8 @@ def _uv_visible(tris, P, pl, L, li, cam, pix, t_cam, aa, bb, t_ph, ray_eps, shad
 @kernel(inline="always")
 def _add_colour(acc, pix, S, scale0, M, L, li, uv, t_ph, t_cam, olx, oly, olz, dx, dy_, dz):
     """Add a hit's ``L_e σ_s ρ T(t_cam) T(t)/P_len(t) · S / N`` to ``acc[pix]`` (one channel: the
-    caller applies the colour)."""
+    caller applies the colour) and return the sum over channels of what was added (one channel:
+    the grey value)."""
     C = acc.shape[1]
     scale = S * scale0
     if M.isotropic:
@@ -150,25 +151,31 @@ def _add_colour(acc, pix, S, scale0, M, L, li, uv, t_ph, t_cam, olx, oly, olz, d
     if uv:      # the translation distance is sampled with rate σ_uv (density, not probability)
         scale = scale / M.sigma_uv
         s_ref = M.sigma_uv
+    added = 0.0
     if M.grey:
         st = M.sigma_t[0]
         scale *= math.exp(-(st - s_ref) * t_ph - st * t_cam)
         if C == 1:
             acc[pix, 0] += scale
+            added = scale
         else:
             for ch in range(3):
-                acc[pix, ch] += scale * L.colw[li, ch]
+                v = scale * L.colw[li, ch]
+                acc[pix, ch] += v
+                added += v
     else:
         for ch in range(3):
-            acc[pix, ch] += (L.colw[li, ch] * math.exp(-(M.sigma_t[ch] - s_ref) * t_ph
-                                                       - M.sigma_t[ch] * t_cam) * scale)
+            v = L.colw[li, ch] * math.exp(-(M.sigma_t[ch] - s_ref) * t_ph - M.sigma_t[ch] * t_cam) * scale
+            acc[pix, ch] += v
+            added += v
+    return added
 
 
 @kernel(inline="always")
-def _gather_plane(spec, scratch, q, R, P, cam, tris, L, M, scale0, shadow_eps, ray_eps, acc, row_start,
-                  row_step, bufs, vis, near_tris, cnt):
-    """Gather plane ``R.keep[q]`` over this call's image rows into ``acc``; ``cnt`` (3,) gets the
-    candidates, hits (before visibility) and visible hits."""
+def _gather_plane(spec, scratch, q, R, P, cam, tris, L, M, scale0, shadow_eps, ray_eps, acc, plane_sum,
+                  row_start, row_step, bufs, vis, near_tris, cnt):
+    """Gather plane ``R.keep[q]`` over this call's image rows into ``acc`` and its contribution into
+    ``plane_sum``; ``cnt`` (3,) gets the candidates, hits (before visibility) and visible hits."""
     r_first = R.row0[q] + ((row_start - R.row0[q]) % row_step)
     if r_first > R.row1[q]:
         return
@@ -234,13 +241,14 @@ def _gather_plane(spec, scratch, q, R, P, cam, tris, L, M, scale0, shadow_eps, r
             cy = olz * dx - olx * dz
             cz = olx * dy_ - oly * dx
             S = weight_hit(spec, scratch, P, pl, L, li, M, uv, aa, t_ph, dx, dy_, dz, J, L0, cx, cy, cz)
-            _add_colour(acc, pix, S, scale0, M, L, li, uv, t_ph, t_cam, olx, oly, olz, dx, dy_, dz)
+            plane_sum[pl] += _add_colour(acc, pix, S, scale0, M, L, li, uv, t_ph, t_cam, olx, oly, olz, dx, dy_, dz)
 
 
 @kernel
-def gather_planes_kernel(spec, R, P, cam, tris, L, M, scale0, shadow_eps, ray_eps, acc, row_start, row_step,
-                         stats):
-    """Gather the planes ``R.keep`` into ``acc`` (P, C) with the weight record ``spec``.
+def gather_planes_kernel(spec, R, P, cam, tris, L, M, scale0, shadow_eps, ray_eps, acc, plane_sum, row_start,
+                         row_step, stats):
+    """Gather the planes ``R.keep`` into ``acc`` (P, C) with the weight record ``spec``; each plane's
+    contribution (summed over its hits and channels; ``C = 1``: grey) is added to ``plane_sum`` (N,).
 
     ``R``: :class:`KernelRaster`; ``P``: :class:`~.weights.KernelPlanes`; ``cam``:
     :class:`KernelCamera`; ``tris`` (T, 3, 3) the scene's triangles; ``L``, ``M``: the lights and
@@ -254,8 +262,8 @@ def gather_planes_kernel(spec, R, P, cam, tris, L, M, scale0, shadow_eps, ray_ep
     cnt = np.zeros(3, np.int64)
     scratch = weight_scratch(spec)
     for q in range(R.keep.shape[0]):
-        _gather_plane(spec, scratch, q, R, P, cam, tris, L, M, scale0, shadow_eps, ray_eps, acc, row_start,
-                      row_step, bufs, vis, near_tris, cnt)
+        _gather_plane(spec, scratch, q, R, P, cam, tris, L, M, scale0, shadow_eps, ray_eps, acc, plane_sum,
+                      row_start, row_step, bufs, vis, near_tris, cnt)
     stats[0] += cnt[0]
     stats[1] += cnt[1]
     stats[2] += cnt[2]
@@ -288,7 +296,7 @@ def kernel_records(planes: PlaneSet, setup: PhotonPlaneSetup, view: CameraView):
 
 def gather_planes_compiled(planes: PlaneSet, setup: PhotonPlaneSetup, view: CameraView, weight,
                            n_total: float, *, timer: PassTimer | None = None, counters: dict | None = None,
-                           threads: int | None = None) -> np.ndarray:
+                           threads: int | None = None, plane_sums: list | None = None) -> np.ndarray:
     """Gather planes with the compiled kernel and the weight record ``weight``: the flat image
     ``(H·W, 3)``.
 
@@ -298,7 +306,9 @@ def gather_planes_compiled(planes: PlaneSet, setup: PhotonPlaneSetup, view: Came
     ``handles_uv`` only) from float64 shadow rays against the triangles near the plane's prism.
     ``threads`` (default: the cores) each take every ``threads``-th image row, so the image does
     not depend on it. ``n_total``: planes of the whole pass. Counters: ``planes``, ``candidates``,
-    ``plane_hits`` (before visibility), ``visible_hits``; phases "raster" (set-up) and "gather"."""
+    ``plane_hits`` (before visibility), ``visible_hits``; phases "raster" (set-up) and "gather".
+    ``plane_sums``: if given, each plane's contribution to the image (summed over pixels and
+    channels, (N,)) is appended to it (:mod:`.tail`)."""
     from ..parallel import default_workers
     from ..rays import RAY_EPSILON, SHADOW_EPSILON
 
@@ -320,16 +330,21 @@ def gather_planes_compiled(planes: PlaneSet, setup: PhotonPlaneSetup, view: Came
                 float(RAY_EPSILON), acc)
         G = max(1, min(int(threads or default_workers()), H))
         stats = np.zeros((G, 3), np.int64)
+        per_plane = np.zeros((G, len(planes)))      # one row per thread: no two threads add to one cell
         with timer("gather"):
             if G == 1:
-                gather_planes_kernel(*args, 0, 1, stats[0])
+                gather_planes_kernel(*args, per_plane[0], 0, 1, stats[0])
             else:
                 from concurrent.futures import ThreadPoolExecutor
                 with ThreadPoolExecutor(G) as ex:
-                    list(ex.map(lambda t: gather_planes_kernel(*args, t, G, stats[t]), range(G)))
+                    list(ex.map(lambda t: gather_planes_kernel(*args, per_plane[t], t, G, stats[t]), range(G)))
+        if plane_sums is not None:
+            plane_sums.append(per_plane.sum(axis=0) * (colw[0].sum() if scalar else 1.0))
         tot = stats.sum(axis=0)
         for key, v in zip(("candidates", "plane_hits", "visible_hits"), tot):
             counters[key] = counters.get(key, 0) + int(v)
+    elif plane_sums is not None:
+        plane_sums.append(np.zeros(0))
     if scalar:
         return acc * colw[0][None, :]
     return acc

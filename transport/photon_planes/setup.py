@@ -200,6 +200,10 @@ class PhotonPlaneSetup:
     # The tracer's triangles (T, 3, 3) as Embree holds them (float32 vertices, here in float64), for
     # the compiled in-plane visibility; None: unknown (the numpy path traces shadow rays instead).
     triangles: np.ndarray | None = None
+    # One camera ray per pixel for the whole render (``one_spp`` mode); None: a fresh one per pass.
+    view: CameraView | None = None
+    # The render's heavy-tail statistics (``tail.TailAccumulator``); None: not kept.
+    tail: object | None = None
 
 
 def photon_plane_setup(scene) -> PhotonPlaneSetup:
