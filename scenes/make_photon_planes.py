@@ -31,6 +31,10 @@ estimator (``estimators/single_scatter_ref.py``, 1024 spp) gives 0.05032 ± 0.00
     first use in the faces, so the triangles come out vertex for vertex the same). Photon planes
     then derive the rectangle's corner and edges from the mesh and render the same image seed for
     seed (``tests/test_photon_planes.py``). Not in the manifest: it would repeat ``pp_room``.
+``pp_fig11.xml``
+    The room of ``pp_room`` (light, occluder, camera) with the medium of the paper's Fig. 11:
+    σs = 0.2, σa = 0. Paper profile only: 256², 40,960 planes, in pass-based mode and in 1-spp
+    mode (the ``_1spp`` methods: all planes against one camera ray per pixel, as the authors' code).
 ``pp_mixed.xml``
     ``pp_room`` with what the other scenes lack: a chromatic medium (σt = 1.6·(0.1875, 0.5, 1) = (0.3, 0.8, 1.6), albedo
     (0.9, 0.7, 0.5)), a Henyey–Greenstein phase (g = 0.3) and a second, smaller and coloured light
@@ -130,7 +134,14 @@ SCENES = {
                      sigma_t="2.0", albedo="0.9", fov="70", origin="0, 1.0, 0.99", target="0, 1.15, -1",
                      lsx="0.25", lsy="0.25", lpos="0, 1.98, 0", radiance="10, 10, 10",
                      occluder=dict(s="0.15", pos="0.1, 1.45, -0.1")),
+    "pp_fig11": dict(doc="Photon-plane room with the medium of the paper's Fig. 11: sigma_s 0.2, sigma_a 0.",
+                     sigma_t="0.2", albedo="1.0", fov="70", origin="0, 1.0, 0.99", target="0, 1.15, -1",
+                     lsx="0.25", lsy="0.25", lpos="0, 1.98, 0", radiance="10, 10, 10",
+                     occluder=dict(s="0.15", pos="0.1, 1.45, -0.1")),
 }
+
+# Scenes of the paper profile only (their manifest entries have no quick profile).
+PAPER_ONLY = {"pp_fig11"}
 
 METHODS = ["pp_analytic", "pp_ualpha", "pp_dmis", "pp_smis_jacobian_k2", "pp_smis_jacobian_k4",
            "pp_smis_all_k2", "pp_smis_all_k4", "ss_bruteforce"]
@@ -156,6 +167,26 @@ reference_spp = 16384
 samples = [4096, 40960]
 seconds = [5.0, 20.0]
 seeds = 5
+"""
+
+
+PLANE_METHODS = [m for m in METHODS if m.startswith("pp_")]
+PAPER_METHODS = PLANE_METHODS + [f"{m}_1spp" for m in PLANE_METHODS]
+
+PAPER_ENTRY = """
+[scene.{name}]
+file = "photon_planes/{name}.xml"
+application = "photon_planes"
+methods = [{methods}]
+reference = {{ variant = "rgb", integrator = {{ type = "volpath", max_depth = 2, hide_emitters = true }} }}
+params = {{ }}
+
+[scene.{name}.profile.paper]
+resolution = [256, 256]
+reference_spp = 16384
+samples = [40960]
+seconds = [10.0]
+seeds = 3
 """
 
 
@@ -256,7 +287,9 @@ def manifest_text() -> str:
             "# The reference is Mitsuba volpath, max_depth 2, emitters hidden: single scattering only\n"
             "# (black surfaces).\n")
     methods = ", ".join(f'"{m}"' for m in METHODS)
-    return head + "".join(MANIFEST_ENTRY.format(name=n, methods=methods) for n in SCENES)
+    paper = ", ".join(f'"{m}"' for m in PAPER_METHODS)
+    return head + "".join(PAPER_ENTRY.format(name=n, methods=paper) if n in PAPER_ONLY
+                          else MANIFEST_ENTRY.format(name=n, methods=methods) for n in SCENES)
 
 
 def main() -> None:
