@@ -653,7 +653,7 @@ def test17_in_plane_visibility_matches_embreex(room):
     assert np.count_nonzero(emb != env) <= 1e-4 * len(emb), (np.count_nonzero(emb != env), len(emb))
 
 
-def test17c_uv_visibility_matches_embreex(room):
+def test17b_uv_visibility_matches_embreex(room):
     """UV planes: the kernel's float64 shadow rays (triangles culled by the plane's prism) against
     Tracer.occluded_between on every hit of 5000 UV planes in the room (64 × 48 rays) — measured:
     0 of 141,466 hits differ (9 % occluded); allowed: 1e-4 of the hits."""
@@ -683,7 +683,7 @@ def test17c_uv_visibility_matches_embreex(room):
 
 
 @pytest.mark.parametrize("case", ["grazing", "sliver", "near_light_occluder", "open"])
-def test17b_in_plane_visibility_special_cases(case):
+def test17c_in_plane_visibility_special_cases(case):
     """Hand-built planes: a grazing plane (the light-end offset capped at half the segment), an
     occluder 1e-3 from the light (it shadows short segments only: for long ones it lies within the
     light-end offset and is ignored), the same with an occluder behind it (the envelope's scan
