@@ -307,7 +307,9 @@ def test08_stiff_scenes_finite(case):
         assert np.all(np.isfinite(r.image)) and np.all(r.image >= 0), (case, name)
         if case == "sigma_zero":      # σs = σt·albedo = 0: planes are hit, nothing scatters
             assert r.counters["plane_hits"] > 0 and r.image.max() == 0, (case, name)
-        elif case != "sigma_large":
+        elif case == "sigma_large":   # every light path is >= 1 long: T <= e^-60, the image is ~0
+            assert r.counters["plane_hits"] > 0 and r.image.max() < 1e-20, (case, name)
+        else:
             assert r.counters["plane_hits"] > 0 and r.image.max() > 0, (case, name)
 
 
