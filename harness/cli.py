@@ -57,8 +57,8 @@ def _add_common(p: argparse.ArgumentParser, *, selection: bool = True, run: bool
         p.add_argument("--method", action="append", metavar="NAME",
                        help="only this method (repeatable); default: the methods each scene lists")
         p.add_argument("--application", action="append", metavar="APP",
-                       help="only scenes of this application (pt, path_reuse, spectral, "
-                            "photon_planes; repeatable)")
+                       help="only scenes of this application (a harness/apps/<APP>.py; "
+                            "repeatable)")
         p.add_argument("--seeds", type=int, help="seeds per method and budget (override; >= 3 "
                                                  "for error bars)")
         p.add_argument("--root-seed", type=int, help="root of every job's seed (default 0)")
@@ -232,8 +232,8 @@ def cmd_list(args, deps) -> int:
         print(f"  {e.name:<24} {e.application:<14} profiles: {', '.join(sorted(e.profiles)):<12} "
               f"methods: {methods}")
     print("Methods:")
-    from .registry import APPLICATIONS
-    for app in APPLICATIONS:
+    from .registry import application_names
+    for app in application_names():
         for m in sorted(deps.methods_for(app), key=lambda m: m.name):
             flags = [m.role] + (["biased"] if m.biased else [])
             if m.baseline_of:

@@ -49,8 +49,6 @@ __all__ = ["write_html_report", "encode_half", "decode_half", "image_metrics", "
 log = logging.getLogger("cmis_bench.html_report")
 
 ASSETS = Path(__file__).resolve().parent / "html_assets"
-LUMINANCE = np.array([0.21268, 0.7152, 0.0722])  # the authors' script (notes §3.5)
-RELMSE_EPS = 1e-2
 MANTISSA_BITS_DROPPED = 3  # half floats keep 7 of their 10 mantissa bits
 _BUDGETS = ("all", "largest")
 
@@ -105,27 +103,14 @@ def decode_half(data: str, shape: tuple[int, int]) -> np.ndarray:
 
 # ----- Metrics of the shown image -----
 def image_metrics(ref: np.ndarray, img: np.ndarray) -> dict[str, float]:
-    """SMAPE (luminance) and relMSE of ``img`` against ``ref`` at full precision.
-
-    Uses :mod:`harness.metrics` (``smape(mode="luminance")``, ``relmse``) when it exists, else
-    the same definitions here: SMAPE ``(1/P) Σ |r − e| / (|r| + |e|)`` on luminance with 0 where
-    both are 0 (paper §3.5), relMSE ``mean((e − r)² / (r² + 10⁻²))`` over pixels and channels.
-    """
+    """SMAPE (luminance) and relMSE of ``img`` against ``ref`` at full precision
+    (:mod:`harness.metrics`, the same definitions as the tables)."""
+    from . import metrics as M
     ref = np.asarray(ref, np.float64)
     img = np.asarray(img, np.float64)
     if ref.shape != img.shape:
         raise ValueError(f"image shape {img.shape} differs from the reference's {ref.shape}")
-    try:
-        from . import metrics as M
-        return {"smape": float(M.smape(ref, img, mode="luminance")),
-                "relmse": float(M.relmse(ref, img))}
-    except (ImportError, AttributeError):
-        pass
-    r, e = ref @ LUMINANCE, img @ LUMINANCE
-    den = np.abs(r) + np.abs(e)
-    smape = np.mean(np.where(den > 0, np.abs(r - e) / np.where(den > 0, den, 1.0), 0.0))
-    relmse = np.mean((img - ref) ** 2 / (ref ** 2 + RELMSE_EPS))
-    return {"smape": float(smape), "relmse": float(relmse)}
+    return {"smape": float(M.smape(ref, img, mode="luminance")), "relmse": float(M.relmse(ref, img))}
 
 
 # ----- Store access -----
@@ -140,24 +125,13 @@ def _reference_meta(store: ResultsStore, ref_key: str) -> dict:
 
 
 def _write_exr(path: Path, img: np.ndarray) -> bool:
-    """A float32 RGB EXR (ZIP), atomically; False if OpenEXR is missing or the write fails."""
+    """:func:`harness.exr.write_exr`; False (a missing link, not a missing page) if it fails."""
+    from .exr import write_exr
     try:
-        import OpenEXR
-    except ImportError:
-        return False
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.exr")
-    try:
-        header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-        OpenEXR.File(header, {"RGB": np.ascontiguousarray(img, np.float32)}).write(str(tmp))
-        os.replace(tmp, path)
+        write_exr(path, img)
         return True
-    except Exception as e:  # noqa: BLE001 - a missing link, not a missing page
+    except Exception as e:  # noqa: BLE001 - OpenEXR missing, disk full ...
         log.warning("could not write %s: %s", path, e)
-        try:
-            tmp.unlink()
-        except FileNotFoundError:
-            pass
         return False
 
 
@@ -330,14 +304,18 @@ def _json_script(obj: Any) -> str:
             .replace("</", "<\\/").replace("<!--", "<\\!--"))
 
 
-APP_TITLES = {"pt": "Path tracing", "path_reuse": "Path reuse", "spectral": "Spectral rendering",
-              "photon_planes": "Photon planes"}
+def _app_title(app: str) -> str:
+    """The application's declared title (its own name for an undeclared one)."""
+    from .registry import applications
+    rec = applications().get(app)
+    return rec.title if rec is not None else app
 
 
 def _app_rank(app: str) -> int:
-    """Applications in the registry's order (pt, path reuse, spectral, photon planes), then others."""
-    from .registry import APPLICATIONS
-    return APPLICATIONS.index(app) if app in APPLICATIONS else len(APPLICATIONS)
+    """Applications in their declared order, then undeclared ones."""
+    from .registry import application_names
+    names = application_names()
+    return names.index(app) if app in names else len(names)
 
 
 def _slug(s: str) -> str:
@@ -482,7 +460,7 @@ def _page_html(title, profile, toc, sections, scripts, results_dir, page_dir, *,
     nav = []
     for app, scenes in toc.items():
         items = "".join(f'<li><a href="#{e(sid)}">{e(sc)}</a></li>' for sid, sc in scenes)
-        nav.append(f'<li><span class="navapp">{e(APP_TITLES.get(app, app))}</span>'
+        nav.append(f'<li><span class="navapp">{e(_app_title(app))}</span>'
                    f'<ul>{items}</ul></li>')
     extra = []
     readme = results_dir / "README.md"

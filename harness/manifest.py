@@ -5,17 +5,18 @@ holds global defaults per profile (seeds, jobs, a time limit). Schema of a manif
 
     [scene.cbox_diffuse]                  # entry name, unique across all manifests
     file = "pt/cbox_diffuse.xml"          # relative to scenes/; declares $width / $height
-    application = "pt"                    # one of harness.registry.APPLICATIONS
+    application = "pt"                    # a harness/apps/<application>.py
     methods = ["pt"]                      # optional; default: every registered method of the application
     method_options = { pt = { } }         # optional per-method factory options
     tuned = "path_reuse/tuned.toml"       # optional: options chosen by a parameter search (below)
-    reference = { variant = "rgb", integrator = { type = "path", max_depth = 8 } }  # optional
+    reference = { variant = "rgb", integrator = { type = "path", max_depth = 8 } }  # optional;
+                                          # plugin = NAME: one of the application's reference_plugins
     params = { }                          # extra $param values for the XML
 
     [scene.cbox_diffuse.profile.quick]
     resolution = [64, 64]                 # [width, height]; passed to the XML as $width / $height
     reference_spp = 1024
-    samples = [4, 16]                     # equal-sample budgets in the method's sample unit
+    samples = [4, 16]                     # equal-sample budgets in the application's budget unit
     seconds = [1.0, 2.0]                  # equal-time budgets
     seeds = 3                             # optional; else profiles.toml, else 3
 
@@ -42,7 +43,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from .registry import APPLICATIONS
+from .registry import application_names, get_application
 
 __all__ = ["ProfileSettings", "SceneEntry", "Manifest", "load_manifests", "DEFAULT_SCENES_DIR",
            "MIN_SEEDS"]
@@ -53,7 +54,7 @@ MIN_SEEDS = 3  # error bars need at least three seeds
 
 _ENTRY_KEYS = {"file", "application", "methods", "method_options", "reference", "params", "profile", "tuned"}
 _PROFILE_KEYS = {"resolution", "reference_spp", "reference_passes", "samples", "seconds", "seeds"}
-_REFERENCE_KEYS = {"variant", "integrator", "spp", "passes"}
+_REFERENCE_KEYS = {"variant", "integrator", "spp", "passes", "plugin"}
 _GLOBAL_PROFILE_KEYS = {"seeds", "jobs", "time_limit_minutes", "reference_passes", "root_seed"}
 
 
@@ -108,7 +109,8 @@ class SceneEntry:
         Methods to run; None means every registered method of the application that applies.
     method_options : dict[str, dict]
     reference : dict
-        ``variant`` (``"rgb"`` or ``"spectral"``), optional ``integrator`` override dict.
+        ``variant`` (``"rgb"`` or ``"spectral"``), optional ``integrator`` override dict and
+        ``plugin``, one of the application's ``reference_plugins``.
     params : dict
         Extra ``$param`` values for the XML (``width``/``height`` come from the profile).
     profiles : dict[str, ProfileSettings]
@@ -174,9 +176,9 @@ class Manifest:
         else:
             chosen = [e for e in self.scenes.values() if profile in e.profiles]
         if applications:
-            bad = set(applications) - set(APPLICATIONS)
+            bad = set(applications) - set(application_names())
             if bad:
-                raise ValueError(f"unknown application(s) {sorted(bad)}; valid: {list(APPLICATIONS)}")
+                raise ValueError(f"unknown application(s) {sorted(bad)}; valid: {list(application_names())}")
             chosen = [e for e in chosen if e.application in applications]
         return chosen
 
@@ -307,9 +309,9 @@ def _parse_entry(name: str, d: Any, path: Path, scenes_dir: Path,
     if not file.is_file():
         raise ValueError(f"{_where(path, entry, 'file')}: scene file {str(file)!r} does not exist")
     app = d["application"]
-    if app not in APPLICATIONS:
+    if app not in application_names():
         raise ValueError(f"{_where(path, entry, 'application')} is {app!r}; "
-                         f"valid: {list(APPLICATIONS)}")
+                         f"valid: {list(application_names())}")
     methods = d.get("methods")
     if methods is not None:
         if not isinstance(methods, list) or not methods or not all(isinstance(m, str) for m in methods):
@@ -333,6 +335,11 @@ def _parse_entry(name: str, d: Any, path: Path, scenes_dir: Path,
     if variant not in ("rgb", "spectral"):
         raise ValueError(f"{_where(path, entry, 'reference.variant')} is {variant!r}; "
                          f"valid: 'rgb', 'spectral'")
+    if "plugin" in ref:
+        try:
+            get_application(app).reference_hook(ref["plugin"])
+        except ValueError as e:
+            raise ValueError(f"{_where(path, entry, 'reference.plugin')}: {e}") from None
     if "integrator" in ref:
         integ = _table(ref["integrator"], path, entry, "reference.integrator")
         if "type" not in integ:

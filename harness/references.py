@@ -9,8 +9,8 @@ from the same scene file. This module renders such references:
   ``CMIS_MITSUBA_VARIANT=scalar`` (or ``llvm``) forces a choice;
 * as ``passes`` independent, seeded renders ``mi.render(scene, spp=spp/passes, seed=s_k)`` whose
   per-pass means give the variance of the final mean (see :func:`render_reference`);
-* to float32 EXR (``mi.Bitmap(...).write``; never the asynchronous writer, which deadlocks after an
-  LLVM render, Mitsuba NOTES §1.3), cached under ``cache/refs/`` by a key over the content hash of
+* to float32 EXR (:func:`harness.exr.write_exr`, synchronous: Mitsuba's asynchronous writer
+  deadlocks after an LLVM render), cached under ``cache/refs/`` by a key over the content hash of
   the scene file and every file it references, the variant, spp, passes, seed, integrator
   override, ``$param`` values and the Mitsuba version.
 
@@ -42,12 +42,14 @@ import numpy as np
 
 from transport.errors import SceneError
 
+from .exr import read_exr, write_exr as _write_exr
 from .mitsuba_backend import backend
 
 __all__ = [
     "Reference",
     "render_reference",
     "render_reference_equal_time",
+    "stock_reference",
     "load_reference",
     "mitsuba_variant",
     "scene_files",
@@ -469,6 +471,19 @@ def render_reference(scene_path, *, spp: int, passes: int = 8, seed: int = 0, va
                      key=key, threads=threads_used, cache_hit=False, pass_times=tuple(times))
 
 
+def stock_reference(entry, profile, params: dict):
+    """A manifest entry's stock-Mitsuba reference at its profile's settings, as the runner's
+    reference hook returns it: ``(image, variance, meta)`` (cached by :func:`render_reference`)."""
+    ref_opts = entry.reference
+    ref = render_reference(entry.file, spp=profile.reference_spp, passes=profile.reference_passes,
+                           seed=0, variant=ref_opts.get("variant", "rgb"),
+                           integrator=ref_opts.get("integrator"), params=params)
+    meta = {"spp": int(ref.spp), "passes": int(ref.passes), "variant": ref.variant,
+            "mitsuba_variant": ref.mitsuba_variant, "wall_time": float(ref.wall_time),
+            "path": str(ref.path)}
+    return ref.image, ref.variance, meta
+
+
 def render_reference_equal_time(scene_path, *, seconds: float, spp_per_pass: int, seed: int = 0,
                                 variant: str = "rgb", integrator: dict | None = None,
                                 params: dict | None = None, threads: int | None = None,
@@ -543,14 +558,6 @@ def _meta_path(path: Path) -> Path:
     return path.with_name(path.name[: -len(".exr")] + ".json")
 
 
-def _write_exr(path: Path, arr: np.ndarray):
-    """float32 EXR via ``mi.Bitmap(...).write`` (synchronous), atomically (tmp + rename)."""
-    import mitsuba as mi
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.exr")
-    mi.Bitmap(np.ascontiguousarray(arr, dtype=np.float32)).write(str(tmp))
-    os.replace(tmp, path)
-
-
 def _pixels_checksum(arr) -> str:
     """SHA-256 of an image as the float32 pixels an EXR of it holds."""
     return hashlib.sha256(np.ascontiguousarray(arr, dtype=np.float32).tobytes()).hexdigest()
@@ -565,25 +572,6 @@ def _write_reference(exr: Path, image, variance, meta):
     tmp.write_text(json.dumps(meta, indent=1, default=str))
     os.replace(tmp, _meta_path(exr))
     _write_exr(exr, image)  # last: its presence marks a complete entry
-
-
-def read_exr(path) -> np.ndarray:
-    """Read an RGB EXR into an (H, W, 3) float32 array (OpenEXR; no Mitsuba variant needed)."""
-    import OpenEXR
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: EXR file not found")
-    with OpenEXR.File(str(path)) as f:
-        ch = f.channels()
-        if "RGB" in ch:
-            arr = ch["RGB"].pixels
-        elif "RGBA" in ch:
-            arr = ch["RGBA"].pixels[..., :3]
-        elif all(c in ch for c in "RGB"):
-            arr = np.stack([ch[c].pixels for c in "RGB"], axis=-1)
-        else:
-            raise ValueError(f"{path}: no RGB channels (found {sorted(ch)})")
-    return np.ascontiguousarray(arr, dtype=np.float32)
 
 
 def load_reference(path) -> Reference:

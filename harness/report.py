@@ -4,7 +4,10 @@ For each scene of a profile, under ``results/<application>/<scene>/``:
 
 * ``table.md`` / ``table.csv`` — per method and budget (equal-sample and equal-time): SMAPE mean ±
   std over seeds, the ratio of the mean SMAPE to the baseline's at the same budget, samples reached
-  (spp at equal time), wall time and time per sample; biased methods are labelled.
+  (at equal time), wall time and time per sample, in the application's budget unit (a method that
+  counts in another unit says so in its cell); biased methods are labelled. Which baseline a row
+  compares with, the unit and any extra metric come from the application's record
+  (:class:`harness.registry.Application`).
 * ``smape_time.png`` — SMAPE against wall time (log-log, error bars = std over seeds);
   ``smape_spp.png`` — SMAPE against samples (equal-sample budgets);
   ``grid.png`` — reference, each method's image and its per-pixel SMAPE map, SMAPE in the labels.
@@ -25,9 +28,6 @@ from .store import ResultsStore
 __all__ = ["summarise", "write_reports", "tonemap"]
 
 log = logging.getLogger("cmis_bench.report")
-
-# Applications whose tables report each method against the strongest baseline of its cell.
-_STRONGEST_BASELINE_APPS = {"spectral"}
 
 _TABLE_COLS = ["method", "role", "biased", "budget_kind", "budget_value", "seeds", "failed",
                "smape_mean", "smape_std", "baseline", "ratio_to_baseline", "samples_mean",
@@ -60,9 +60,10 @@ def summarise(df):
     if "sample_unit" not in df:
         df["sample_unit"] = "spp"
     df["sample_unit"] = df["sample_unit"].fillna("spp")
-    # A scene's budgets are in one unit (its manifest's); a method that converts them (e.g. the
-    # brute-force reference renders 64 planes' worth per spp) still reports its own samples.
-    budget_unit = df["sample_unit"].mode().iloc[0]
+    app = _application(df)
+    # A scene's budgets are in its application's unit; a method that converts them (the
+    # brute-force reference renders 64 planes' worth per spp) reports its own samples and unit.
+    budget_unit = app.budget_unit if app is not None else df["sample_unit"].mode().iloc[0]
     meta = df.groupby("method").agg(role=("role", "first"), biased=("biased", "first"),
                                     baseline_of=("baseline_of", "first"),
                                     sample_unit=("sample_unit", "first"))
@@ -82,17 +83,22 @@ def summarise(df):
     # ----- Ratio to the baseline at the same budget -----
     methods = set(out["method"])
     baselines = [m for m in meta.index if meta.loc[m, "role"] == "baseline"]
-    default_base = "pt" if "pt" in baselines else (sorted(baselines)[0] if baselines else None)
+    default_base = (app.default_baseline if app is not None and app.default_baseline in methods
+                    else None)
 
     def base_of(m):
+        if meta.loc[m, "role"] == "reference":   # a cross-check, not a competitor
+            return None
         b = meta.loc[m, "baseline_of"]
         if isinstance(b, str) and b in methods:
             return b
         return default_base
 
     out["baseline"] = out["method"].map(base_of)
-    if "application" in df and set(df["application"].dropna()) & _STRONGEST_BASELINE_APPS:
-        out["baseline"] = _strongest_baselines(out, baselines, out["baseline"])
+    if app is not None and app.ratio_to == "strongest":
+        compared = out["baseline"].notna()
+        out.loc[compared, "baseline"] = _strongest_baselines(out[compared], baselines,
+                                                             out.loc[compared, "baseline"])
     ref = out.set_index(keys)["smape_mean"]
 
     def ratio(r):
@@ -108,6 +114,13 @@ def summarise(df):
                           key=lambda s: s.map({"samples": 0, "seconds": 1}) if s.name == "budget_kind"
                           else s)
     return out[_TABLE_COLS].reset_index(drop=True)
+
+
+def _application(df):
+    """The :class:`harness.registry.Application` of a scene's rows (None if undeclared)."""
+    from .registry import applications
+    names = set(df["application"].dropna()) if "application" in df else set()
+    return applications().get(next(iter(names))) if len(names) == 1 else None
 
 
 def _strongest_baselines(out, baselines, fallback):
@@ -142,22 +155,31 @@ def _markdown_table(summary, title: str, note: str = "", *, chroma: bool = False
         if s.empty:
             continue
         extra_head, extra_rule = (" chroma SMAPE |", "---|") if chroma else ("", "")
+        unit = s["budget_unit"].iloc[0]
         lines += [f"## {head}", "",
-                  "| budget | method | SMAPE (mean ± std) | × baseline |" + extra_head + " samples | time (s) | "
-                  "time/sample (ms) | seeds |",
+                  "| budget | method | SMAPE (mean ± std) | × baseline |" + extra_head +
+                  f" samples ({unit}) | time (s) | time per sample (ms/{_singular(unit)}) | seeds |",
                   "|---|---|---|---|" + extra_rule + "---|---|---|---|"]
         for _, r in s.iterrows():
             ratio = (f"{_fmt(r['ratio_to_baseline'], '.3f')} ({r['baseline']})"
                      if isinstance(r["baseline"], str) and r["baseline"] != r["method"] else "–")
             seeds = f"{r['seeds']}" + (f" ({r['failed']} failed)" if r["failed"] else "")
             extra = (f" {_fmt(r['smape_chroma_mean'])} ± {_fmt(r['smape_chroma_std'])} |" if chroma else "")
-            unit = r["budget_unit"] if kind == "samples" else "s"
-            lines.append(f"| {r['budget_value']:g} {unit} | {_method_label(r['method'], r['biased'])} "
+            budget = r["budget_unit"] if kind == "samples" else "s"
+            # A method counting in another unit than the table's says so in its cells.
+            own = r["sample_unit"] if r["sample_unit"] != r["budget_unit"] else ""
+            samples = _fmt(r["samples_mean"], ".0f") + (f" {own}" if own else "")
+            tps = _fmt(r["time_per_sample_ms"], ".3g") + (f" ms/{_singular(own)}" if own else "")
+            lines.append(f"| {r['budget_value']:g} {budget} | {_method_label(r['method'], r['biased'])} "
                          f"| {_fmt(r['smape_mean'])} ± {_fmt(r['smape_std'])} | {ratio} |{extra} "
-                         f"{_fmt(r['samples_mean'], '.0f')} | {_fmt(r['wall_time_mean'], '.2f')} | "
-                         f"{_fmt(r['time_per_sample_ms'], '.3g')} | {seeds} |")
+                         f"{samples} | {_fmt(r['wall_time_mean'], '.2f')} | {tps} | {seeds} |")
         lines.append("")
     return "\n".join(lines) + "\n"
+
+
+def _singular(unit: str) -> str:
+    """Singular of a budget unit: "planes" -> "plane"; "spp" stays."""
+    return unit[:-1] if unit.endswith("s") else unit
 
 
 def tonemap(img: np.ndarray) -> np.ndarray:
@@ -188,7 +210,8 @@ def _plot_curves(summary, kind: str, path: Path, title: str) -> bool:
                     ms=4, capsize=3, label=_method_label(m, bool(g["biased"].iloc[0])))
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel("wall time (s)" if kind == "seconds" else "samples")
+    unit = s["budget_unit"].iloc[0] if "budget_unit" in s else "spp"
+    ax.set_xlabel("wall time (s)" if kind == "seconds" else f"samples ({unit})")
     ax.set_ylabel("SMAPE")
     ax.set_title(title, fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
@@ -219,8 +242,8 @@ def _plot_grid(df, store: ResultsStore, path: Path, title: str) -> bool:
     axes[0, 0].imshow(tonemap(ref))
     axes[0, 0].set_title("reference", fontsize=8)
     axes[1, 0].axis("off")
-    units = ok["sample_unit"].dropna() if "sample_unit" in ok else []
-    budget_unit = units.mode().iloc[0] if len(units) else "spp"
+    app = _application(df)
+    budget_unit = app.budget_unit if app is not None else "spp"
     imgs = [store.load_image(k) for k in ok["key"]]
     errs = [_smape_map(ref, img) for img in imgs]
     vmax = max(max(float(np.percentile(e, 99)) for e in errs), 1e-3)  # one scale for all maps
@@ -303,10 +326,11 @@ def write_reports(store: ResultsStore, results_dir: Path | str, *, profile: str 
                     f"over seeds. × baseline = mean SMAPE / the baseline's at the same budget "
                     f"(< 1 is better). Figures: [SMAPE vs time](smape_time.png), "
                     f"[SMAPE vs samples](smape_spp.png), [images](grid.png).")
-            if app in _STRONGEST_BASELINE_APPS:
+            rec = _application(g)
+            if rec is not None and rec.ratio_to == "strongest":
                 note += (" Here × baseline is against the strongest baseline of each cell (the lowest "
                          "mean SMAPE among the baselines at that budget), named in brackets.")
-            chroma = app == "spectral"
+            chroma = rec is not None and "smape_chroma" in rec.extra_metrics
             if chroma:
                 note += (" chroma SMAPE = SMAPE on the chromaticity (r, g)/(r+g+b): colour noise, the "
                          "spectral application's claim.")
@@ -333,6 +357,7 @@ def write_reports(store: ResultsStore, results_dir: Path | str, *, profile: str 
 
 
 def _write_index(results_dir: Path, summary, profile: str, df) -> Path:
+    from .registry import applications
     results_dir.mkdir(parents=True, exist_ok=True)
     lines = ["# Results", "",
              f"Generated by `cmis-bench report --profile {profile}` from the results store; do not "
@@ -353,18 +378,19 @@ def _write_index(results_dir: Path, summary, profile: str, df) -> Path:
     if not summary.empty:
         lines += ["## Rendering applications", "",
                   "| application | scene | budget | method | SMAPE (mean ± std) | × baseline | "
-                  "samples | seeds |", "|---|---|---|---|---|---|---|---|"]
+                  "samples reached | seeds |", "|---|---|---|---|---|---|---|---|"]
         for _, r in summary.iterrows():
             unit = r["budget_unit"] if r["budget_kind"] == "samples" else "s"
             link = f"[{r['scene']}]({r['application']}/{r['scene']}/table.md)"
             ratio = (_fmt(r["ratio_to_baseline"], ".3f")
                      if isinstance(r["baseline"], str) and r["baseline"] != r["method"] else "–")
-            if r["application"] in _STRONGEST_BASELINE_APPS and ratio != "–":
+            rec = applications().get(r["application"])
+            if rec is not None and rec.ratio_to == "strongest" and ratio != "–":
                 ratio += f" ({r['baseline']})"
             lines.append(f"| {r['application']} | {link} | {r['budget_value']:g} {unit} | "
                          f"{_method_label(r['method'], bool(r['biased']))} | "
                          f"{_fmt(r['smape_mean'])} ± {_fmt(r['smape_std'])} | {ratio} | "
-                         f"{_fmt(r['samples_mean'], '.0f')} | {int(r['seeds'])} |")
+                         f"{_fmt(r['samples_mean'], '.0f')} {r['sample_unit']} | {int(r['seeds'])} |")
         lines.append("")
     else:
         lines += ["No rendering results in the store for this profile yet.", ""]

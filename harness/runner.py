@@ -57,23 +57,17 @@ def default_load_scene(path: str, params: dict):
 
 
 def default_get_reference(entry: SceneEntry, profile: ProfileSettings, params: dict):
-    """The cached Mitsuba reference of a scene: ``(image, variance, meta)``.
+    """The cached reference of a scene: ``(image, variance, meta)``.
 
-    Mitsuba has no dispersive dielectric, so dispersive scenes are rendered with the Python BSDF
-    plugin of :mod:`harness.spectral_refs`; every other scene with stock Mitsuba."""
-    from .references import render_reference
-    from .spectral_refs import get_reference as plugin_reference, is_dispersive_scene
-    if is_dispersive_scene(entry.file):
-        return plugin_reference(entry, profile, params)
-    ref_opts = entry.reference
-    ref = render_reference(entry.file, spp=profile.reference_spp, passes=profile.reference_passes,
-                           seed=0, variant=ref_opts.get("variant", "rgb"),
-                           integrator=ref_opts.get("integrator"), params=params)
-    meta = {"spp": int(ref.spp), "passes": int(ref.passes), "variant": ref.variant,
-            "mitsuba_variant": getattr(ref, "mitsuba_variant", None),
-            "wall_time": float(getattr(ref, "wall_time", float("nan"))),
-            "path": str(getattr(ref, "path", ""))}
-    return ref.image, ref.variance, meta
+    An entry that names ``reference = { plugin = NAME }`` gets its application's plugin hook
+    (:attr:`harness.registry.Application.reference_plugins`, e.g. spectral's Python BSDF for
+    dispersion, which Mitsuba lacks); every other entry the stock Mitsuba reference."""
+    plugin = entry.reference.get("plugin")
+    if plugin is not None:
+        hook = registry.get_application(entry.application).reference_hook(plugin)
+        return hook(entry, profile, params)
+    from .references import stock_reference
+    return stock_reference(entry, profile, params)
 
 
 @dataclass(frozen=True)
@@ -273,7 +267,8 @@ def plan_sweep(manifest: Manifest, profile: str, *, scenes: list[str] | None = N
         ref_key = stable_hash({"scene_hash": scene.content_hash, "variant": ref_opts.get("variant"),
                                "integrator": ref_opts.get("integrator"),
                                "spp": settings.reference_spp,
-                               "passes": settings.reference_passes})
+                               "passes": settings.reference_passes,
+                               **({"plugin": ref_opts["plugin"]} if "plugin" in ref_opts else {})})
         run = SceneRun(entry=entry, settings=settings, params=params,
                        scene_hash=scene.content_hash, features=features, methods=specs,
                        ref_key=ref_key)

@@ -158,15 +158,14 @@ def is_dispersive_scene(scene_path) -> bool:
 
 
 def get_reference(entry, profile, params: dict):
-    """Reference hook with the signature of ``harness.runner.Deps.get_reference``.
-
-    Dispersive scenes (:func:`is_dispersive_scene`) get :func:`render_dispersive_reference`; every
-    other scene goes to ``harness.runner.default_get_reference``. Returns ``(image, variance, meta)``.
-    """
-    from .runner import default_get_reference
-
+    """The spectral application's ``dispersive`` reference plugin (a manifest entry chooses it
+    with ``reference = { plugin = "dispersive" }``), with the signature of
+    ``harness.runner.Deps.get_reference``: :func:`render_dispersive_reference` at the profile's
+    settings, ``(image, variance, meta)``. A scene without Cauchy dispersion is a ``ValueError``."""
     if not is_dispersive_scene(entry.file):
-        return default_get_reference(entry, profile, params)
+        raise ValueError(f"{entry.file}: the 'dispersive' reference plugin needs a scene with a "
+                         f"'glass_type' default and a 'cauchy_b__<id>' dispersion "
+                         f"(scenes/make_spectral.py's convention)")
     ref = render_dispersive_reference(entry.file, spp=profile.reference_spp, passes=profile.reference_passes,
                                       seed=0, params=params, integrator=entry.reference.get("integrator"))
     meta = {"spp": int(ref.spp), "passes": int(ref.passes), "variant": ref.variant,

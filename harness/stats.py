@@ -359,20 +359,6 @@ def seed_ttest(images, ref, ref_var=None, *, block: int = 8) -> SeedTTest:
                      worst_block_t=float(tb[k]), n_seeds=n)
 
 
-def _write_exr(path: Path, arr: np.ndarray):
-    import OpenEXR
-    arr = np.ascontiguousarray(arr, dtype=np.float32)
-    if arr.ndim == 2:
-        channels = {"Y": arr}
-    elif arr.shape[-1] == 3:
-        channels = {"RGB": arr}
-    else:
-        channels = {f"C{i}": np.ascontiguousarray(arr[..., i]) for i in range(arr.shape[-1])}
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    with OpenEXR.File(header, channels) as f:
-        f.write(str(path))
-
-
 def _srgb8(img: np.ndarray, exposure: float = 1.0) -> np.ndarray:
     x = np.clip(np.nan_to_num(np.asarray(img, dtype=np.float64) * exposure, nan=0.0), 0, 1)
     y = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
@@ -412,9 +398,9 @@ def save_error_images(directory, img, ref, *, img_var=None, ref_var=None,
         writer(p, arr)
         out.append(p)
 
-    put("img.exr", _write_exr, img)
-    put("ref.exr", _write_exr, ref)
-    put("error.exr", _write_exr, img - ref)
+    put("img.exr", write_exr, img)
+    put("ref.exr", write_exr, ref)
+    put("error.exr", write_exr, img - ref)
     put("img.png", lambda p, a: mimage.imsave(p, a), _srgb8(img))
     put("ref.png", lambda p, a: mimage.imsave(p, a), _srgb8(ref))
     rel = (img - ref) / (np.abs(ref) + 1e-2)
@@ -424,10 +410,10 @@ def save_error_images(directory, img, ref, *, img_var=None, ref_var=None,
         v = np.asarray(img_var, dtype=np.float64) + np.asarray(ref_var, dtype=np.float64)
         with np.errstate(divide="ignore", invalid="ignore"):
             zpix = np.where(v > 0, (img - ref) / np.sqrt(v), 0.0)
-        put("zscore.exr", _write_exr, zpix)
+        put("zscore.exr", write_exr, zpix)
     if result is not None:
         pmin = result.p_values.min(axis=-1)
-        put("pvalues.exr", _write_exr, pmin)
+        put("pvalues.exr", write_exr, pmin)
         score = -np.log10(np.maximum(pmin, 1e-300))
         vmax = max(float(-np.log10(result.alpha_per_test)) * 1.5, 1.0)
         rgba = cm.viridis(np.clip(score / vmax, 0, 1))

@@ -1,1 +1,2 @@
-"""Method registrations, one module per application (imported by harness.registry)."""
+"""One module per application: its :class:`harness.registry.Application` record and its methods
+(imported by :func:`harness.registry.load_all`)."""

@@ -9,7 +9,11 @@ O(K²) pdfs and shadow rays per pixel). The manifest ``scenes/path_reuse.toml`` 
 """
 from __future__ import annotations
 
-from harness.registry import LazyFactory, MethodSpec, register
+from harness.registry import Application, LazyFactory, MethodSpec, register, register_application
+
+# Rows without baseline_of (psf) compare with the plain path tracer; ours compare with psf.
+APPLICATION = register_application(Application(
+    name="path_reuse", title="Path reuse", order=1, default_baseline="pt", budget_unit="spp"))
 
 REQUIRES = frozenset({"surfaces"})
 

@@ -8,7 +8,11 @@ orientations, with Jacobian-only pdfs and with the exact pdfs. ``ss_bruteforce``
 """
 from __future__ import annotations
 
-from harness.registry import LazyFactory, MethodSpec, register
+from harness.registry import Application, LazyFactory, MethodSpec, register, register_application
+
+APPLICATION = register_application(Application(
+    name="photon_planes", title="Photon planes", order=3, default_baseline="pp_analytic",
+    budget_unit="planes"))
 
 REQUIRES = frozenset({"medium", "rect_light"})
 

@@ -5,8 +5,10 @@ on is the manifest's business, not the registry's.
 """
 from __future__ import annotations
 
-from harness.registry import LazyFactory, MethodSpec, register
+from harness.registry import Application, LazyFactory, MethodSpec, register, register_application
 
+APPLICATION = register_application(Application(
+    name="pt", title="Path tracing", order=0, default_baseline="pt", budget_unit="spp"))
 
 PT = register(MethodSpec(
     name="pt",

@@ -7,7 +7,15 @@ marginal over a 512-node quadrature).
 """
 from __future__ import annotations
 
-from harness.registry import LazyFactory, MethodSpec, register
+from harness.registry import Application, LazyFactory, MethodSpec, register, register_application
+
+# No single baseline is best on every scene, so each row compares with the strongest baseline of
+# its cell; chroma SMAPE measures the colour noise the application is about. Scenes with Cauchy
+# dispersion choose the Python "dispersive" BSDF reference (Mitsuba has none).
+APPLICATION = register_application(Application(
+    name="spectral", title="Spectral rendering", order=2, default_baseline="hero_mis",
+    budget_unit="spp", ratio_to="strongest", extra_metrics=("smape_chroma",),
+    reference_plugins={"dispersive": LazyFactory("harness.spectral_refs", "get_reference")}))
 
 
 _METHODS = [
