@@ -12,17 +12,22 @@ The significance is Šidák-corrected over ``test_count`` tests: each test is ru
 ``1 − (1 − significance)^(1/test_count)``, so that with ``test_count`` true null hypotheses the
 chance of any false alarm is ``significance``.
 
+The suite's one chi-square module: :func:`pearson_test` (pooled Pearson statistic, Šidák level)
+is the core; :func:`chi2_test` (directions on the sphere), :func:`chi2_1d` (1-D samples against a
+CDF) and :func:`uniform_p` (counts that should be equal) are its domains.
+
 Usage::
 
     passed, p_value, details = chi2_test(lambda u: bsdf.sample(wi, u[:, 0], u[:, 1:]).wo ...,
                                          lambda wo: bsdf.pdf(wi, wo), n=200_000, seed=1)
+    passed, p_value = chi2_1d(lam, pdf.cdf, np.linspace(360, 830, 236), test_count=4)
 """
 from __future__ import annotations
 
 import numpy as np
 from scipy import stats
 
-__all__ = ["chi2_test"]
+__all__ = ["chi2_test", "chi2_1d", "uniform_p", "pearson_test"]
 
 
 def chi2_test(sample_func, pdf_func, *, n: int = 200_000, res_theta: int = 40, res_phi: int = 80,
@@ -76,7 +81,8 @@ def chi2_test(sample_func, pdf_func, *, n: int = 200_000, res_theta: int = 40, r
         raise ValueError(f"chi2_test: significance must be in (0, 1), got {significance}")
     if test_count < 1:
         raise ValueError(f"chi2_test: test_count must be >= 1, got {test_count}")
-    alpha = 1.0 - (1.0 - significance) ** (1.0 / test_count)             # Šidák correction
+    from harness.stats import sidak_level
+    alpha = sidak_level(significance, test_count)
 
     # ----- Histogram of the samples -----
     rng = np.random.default_rng(seed)
@@ -125,14 +131,34 @@ def chi2_test(sample_func, pdf_func, *, n: int = 200_000, res_theta: int = 40, r
     details = dict(observed=observed, expected=expected, observed_none=observed_none,
                    expected_none=expected_none, pdf_integral=pdf_integral, alpha=alpha)
 
-    # ----- Pearson statistic with pooling of sparse cells -----
     obs = np.append(observed.ravel(), observed_none).astype(np.float64)
     exp = np.append(expected.ravel(), expected_none)
+    passed, p_value, stat = pearson_test(obs, exp, significance=significance,
+                                         test_count=test_count, min_expected=min_expected)
+    details.update(stat)
+    if np.isfinite(stat["statistic"]) and stat["dof"] >= 1:
+        details["reason"] += (f"; pdf integral {pdf_integral:.5f}, no-sample cell "
+                              f"{observed_none} observed vs {expected_none:.1f} expected")
+    return passed, p_value, details
+
+
+def pearson_test(observed, expected, *, significance: float = 0.01, test_count: int = 1,
+                 min_expected: float = 5.0):
+    """Pearson chi-square of counts ``observed`` against ``expected`` (same shape, any).
+
+    Cells with ``expected < min_expected`` are pooled into one cell (folded into the smallest
+    cell when the pool itself is too small). A count where ``expected == 0`` fails outright.
+    Returns ``(passed, p_value, details)``: ``passed`` is ``p_value >=`` the Šidák level of
+    ``significance`` over ``test_count`` tests; ``details`` has ``statistic``, ``dof``,
+    ``alpha`` (per-test level) and ``reason`` (one line)."""
+    from harness.stats import sidak_level
+    alpha = sidak_level(significance, test_count)
+    obs = np.asarray(observed, np.float64).ravel()
+    exp = np.asarray(expected, np.float64).ravel()
     impossible = (exp == 0.0) & (obs > 0)
     if impossible.any():
-        details.update(statistic=np.inf, dof=0,
-                       reason=f"{int(obs[impossible].sum())} samples fell in cells where the pdf is 0")
-        return False, 0.0, details
+        return False, 0.0, dict(statistic=np.inf, dof=0, alpha=alpha, reason=(
+            f"{int(obs[impossible].sum())} samples fell in cells where the pdf is 0"))
     sparse = exp < min_expected
     obs_c, exp_c = obs[~sparse], exp[~sparse]
     if sparse.any():
@@ -146,16 +172,37 @@ def chi2_test(sample_func, pdf_func, *, n: int = 200_000, res_theta: int = 40, r
             exp_c[j] += pooled_e
     dof = exp_c.size - 1
     if dof < 1:
-        details.update(statistic=0.0, dof=dof, reason="too few cells for a chi-square test")
-        return False, 0.0, details
+        return False, 0.0, dict(statistic=0.0, dof=dof, alpha=alpha,
+                                reason="too few cells for a chi-square test")
     statistic = float(np.sum((obs_c - exp_c) ** 2 / exp_c))
     p_value = float(stats.chi2.sf(statistic, dof))
     passed = p_value >= alpha
-    details.update(statistic=statistic, dof=dof,
-                   reason=(f"chi2 = {statistic:.1f} with {dof} dof, p = {p_value:.3g} "
-                           f"{'>=' if passed else '<'} {alpha:.3g}; pdf integral {pdf_integral:.5f}, "
-                           f"no-sample cell {observed_none} observed vs {expected_none:.1f} expected"))
-    return passed, p_value, details
+    return passed, p_value, dict(statistic=statistic, dof=dof, alpha=alpha, reason=(
+        f"chi2 = {statistic:.1f} with {dof} dof, p = {p_value:.3g} "
+        f"{'>=' if passed else '<'} {alpha:.3g}"))
+
+
+def chi2_1d(samples, cdf, edges, *, significance: float = 0.01, test_count: int = 1,
+            min_expected: float = 5.0):
+    """Pearson chi-square of 1-D ``samples`` against the distribution with CDF ``cdf``,
+    histogrammed on ``edges`` (mass outside them is one more cell); ``(passed, p_value)``."""
+    samples = np.asarray(samples, np.float64).ravel()
+    edges = np.asarray(edges, np.float64)
+    n = samples.size
+    inside = np.histogram(samples, bins=edges)[0].astype(np.float64)
+    exp_inside = n * np.diff(cdf(edges))
+    obs = np.append(inside, n - inside.sum())
+    exp = np.append(exp_inside, max(n - exp_inside.sum(), 0.0))
+    passed, p, _ = pearson_test(obs, exp, significance=significance, test_count=test_count,
+                                min_expected=min_expected)
+    return passed, p
+
+
+def uniform_p(counts) -> float:
+    """p-value of Pearson's test that every cell of ``counts`` has the same expectation."""
+    counts = np.asarray(counts, np.float64).ravel()
+    expected = np.full(counts.shape, counts.sum() / counts.size)
+    return pearson_test(counts, expected, min_expected=0.0)[1]
 
 
 def _cell_integrals(pdf_func, it, ip, dt, dp, q):

@@ -427,3 +427,98 @@ def test31_compile_renders_each_scene_method_pair_once_tiny(world, monkeypatch):
     assert rc == 0
     assert sorted(renders) == sorted((m, f, n, n, 1) for m in ("dummy", "dummy_better")
                                      for f in ("a.json", "b.json"))
+
+
+# ----- Applications and method metadata -----
+def test32_applications_declare_their_policy_once():
+    """Every manifest's application has a record; its default baseline is one of its registered
+    baselines; every method's application exists; unknown settings are refused."""
+    from harness import registry as R
+    apps = R.applications()
+    assert list(apps) == ["pt", "path_reuse", "spectral", "photon_planes"]
+    assert R.APPLICATIONS == tuple(apps)
+    methods = R.load_all()
+    for app in apps.values():
+        base = methods[app.default_baseline]
+        assert base.role == "baseline" and (base.application == app.name
+                                            or base.name == "pt"), app
+    assert {e.application for e in load_manifests().scenes.values()} <= set(apps)
+    assert apps["photon_planes"].budget_unit == "planes"
+    with pytest.raises(ValueError, match=r"unknown budget_unit 'rays'; valid: \['spp', 'planes'\]"):
+        R.register_application(R.Application(name="x", title="X", order=9, default_baseline="pt",
+                                             budget_unit="rays"))
+    with pytest.raises(ValueError, match="no reference plugin 'nope'; valid: \\['dispersive'\\]"):
+        apps["spectral"].reference_hook("nope")
+
+
+def test33_method_name_and_biased_have_one_source():
+    """The registry names every renderer it makes, and each renderer class's ``biased`` agrees
+    with the registration (negative twin: a disagreeing registration is refused by make())."""
+    from harness.registry import load_all
+    for name, spec in load_all().items():
+        r = spec.make()
+        assert r.name == name and bool(r.biased) == spec.biased, name
+    wrong = replace(D.get_method("dummy"), biased=True)
+    with pytest.raises(ValueError, match="registered with biased=True but NoiseRenderer.biased is "
+                                         "False"):
+        wrong.make()
+
+
+def test34_dispersive_scenes_choose_their_reference_plugin():
+    """A scene with Cauchy dispersion names the spectral 'dispersive' reference plugin in its
+    manifest, and only such scenes do (the runner reads the manifest, never the XML); an unknown
+    plugin is a manifest error naming the valid ones."""
+    from harness.spectral_refs import is_dispersive_scene
+    for e in load_manifests().scenes.values():
+        dispersive = e.file.suffix == ".xml" and is_dispersive_scene(e.file)
+        assert (e.reference.get("plugin") == "dispersive") == dispersive, e.name
+
+
+def test35_unknown_reference_plugin_is_a_manifest_error(tmp_path):
+    sd = tmp_path / "scenes"
+    (sd / "pt").mkdir(parents=True)
+    (sd / "pt" / "a.json").write_text("{}")
+    (sd / "pt.toml").write_text('[scene.x]\nfile = "pt/a.json"\napplication = "pt"\n'
+                                'reference = { plugin = "dispersive" }\n'
+                                '[scene.x.profile.quick]\nresolution = [4, 4]\n'
+                                'reference_spp = 8\nsamples = [1]\n')
+    with pytest.raises(ValueError, match=r"\[scene\.x\] key 'reference\.plugin'.*application 'pt' "
+                                         r"has no reference plugin 'dispersive'; valid: \[\]"):
+        load_manifests(sd)
+
+
+def _rows(app, methods):
+    """Store-like rows of one scene: ``methods`` = [(name, role, baseline_of, unit, smape)]."""
+    import pandas as pd
+    rows = []
+    for name, role, base, unit, smape in methods:
+        for seed in range(3):
+            rows.append(dict(method=name, role=role, biased=False, baseline_of=base,
+                             application=app, status="ok", budget_kind="samples",
+                             budget_value=1024.0, smape=smape * (1 + 0.01 * seed),
+                             samples=16 if unit == "spp" else 1024, wall_time=1.0,
+                             time_per_sample=1e-3, smape_chroma=0.1, sample_unit=unit))
+    return pd.DataFrame(rows)
+
+
+def test36_report_ratios_and_units_follow_the_application():
+    """Photon planes: ratios against pp_analytic, none for the brute-force cross-check; the table
+    states planes, and the brute force's spp cells say spp. Spectral: the strongest baseline."""
+    from harness.report import _markdown_table, summarise
+    s = summarise(_rows("photon_planes", [("pp_analytic", "baseline", None, "planes", 0.05),
+                                          ("pp_ualpha", "baseline", None, "planes", 0.07),
+                                          ("pp_smis_all_k4", "ours", "pp_analytic", "planes", 0.04),
+                                          ("ss_bruteforce", "reference", None, "spp", 0.06)]))
+    by = s.set_index("method")
+    assert by.loc["pp_ualpha", "baseline"] == "pp_analytic"
+    assert by.loc["pp_smis_all_k4", "baseline"] == "pp_analytic"
+    assert not isinstance(by.loc["ss_bruteforce", "baseline"], str)
+    assert np.isnan(by.loc["ss_bruteforce", "ratio_to_baseline"])
+    md = _markdown_table(s, "t")
+    assert "samples (planes)" in md and "ms/plane" in md
+    bf = next(line for line in md.splitlines() if "ss_bruteforce" in line)
+    assert "| – |" in bf and "16 spp" in bf and "ms/spp" in bf
+    s = summarise(_rows("spectral", [("hero_mis", "baseline", None, "spp", 0.2),
+                                     ("spec_is", "baseline", None, "spp", 0.1),
+                                     ("spec_smis", "ours", "hero_mis", "spp", 0.05)]))
+    assert set(s["baseline"]) == {"spec_is"}

@@ -1,23 +1,33 @@
-"""Run independent blocks of work on both cores: threads or forked worker processes.
+"""The project's one pool: independent blocks of work on every core, as threads or forked workers.
 
 Wavefront blocks are independent (each has its own random stream), so results never depend on the
 schedule. Threads are cheap and share the scene, but numpy work between Embree calls holds the GIL
 for its many small operations; forked workers scale across cores without it. A forked worker
 inherits the scene at pool creation (no pickling) and rebuilds its own Embree scene lazily.
 
-``CMIS_PARALLEL=threads|processes`` (default: processes where ``fork`` exists, threads for callers
-whose per-lane work is compiled, see :func:`default_mode`) and ``CMIS_WORKERS=N`` choose the default; the harness sets
-``CMIS_WORKERS=1`` inside a job when it runs one job per core.
+* :func:`run_blocks` ``(scene, fn, arg_list)``: blocks of one scene, threads or processes;
+* :func:`run_threads` ``(fn, arg_list)``: calls on the shared thread pool (compiled kernels that
+  release the GIL), in order; a call made from a pool thread runs inline, so nesting never
+  deadlocks;
+* :func:`thread_pool` the shared executor itself, for callers that pipeline with ``submit``.
+
+``CMIS_PARALLEL=threads|processes`` (:func:`default_mode`) and ``CMIS_WORKERS=N``
+(:func:`default_workers`) choose the defaults; the harness sets ``CMIS_WORKERS=1`` inside a job
+when it runs one job per core.
 """
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import threading
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 
-__all__ = ["run_blocks", "default_workers", "default_mode", "shutdown"]
+__all__ = ["run_blocks", "run_threads", "thread_pool", "default_workers", "default_mode",
+           "shutdown"]
 
 _THREADS: dict[int, ThreadPoolExecutor] = {}
+_LOCK = threading.Lock()
+_ON_POOL = threading.local()        # .active is True on the shared pool's threads
 _PROCS: dict[int, tuple] = {}        # 0 -> (scene, executor, workers, cached attribute names)
 _WORKER_SCENE = None
 
@@ -37,14 +47,47 @@ def default_mode(prefer: str | None = None) -> str:
     """``CMIS_PARALLEL`` if set, else ``prefer``, else forked workers where the platform has fork.
 
     Callers whose per-lane work is compiled and releases the GIL (the path tracer, path reuse's
-    pass 1) prefer threads: no pickling of results, and measured faster (benchmarks/bench_pt.py:
-    1.6-1.8 vs 1.3-1.5 M samples/s; path reuse's pass 1 at 256²: 0.06 vs 0.11 s). Numpy-heavy
-    work (the spectral tracer) keeps forked workers: there the GIL serialises threads."""
+    pass 1) prefer threads: no pickling of results, and faster (``benchmarks/bench_pt.py``
+    measures both). Numpy-heavy work keeps forked workers: there the GIL serialises threads."""
     fallback = prefer or ("processes" if "fork" in mp.get_all_start_methods() else "threads")
     mode = os.environ.get("CMIS_PARALLEL", fallback)
     if mode not in ("threads", "processes"):
         raise ValueError(f"CMIS_PARALLEL must be 'threads' or 'processes', got {mode!r}")
     return mode
+
+
+def _mark_pool_thread():
+    _ON_POOL.active = True
+
+
+def thread_pool(workers: int | None = None) -> ThreadPoolExecutor:
+    """The shared thread pool of ``workers`` threads (default :func:`default_workers`), made once.
+
+    Do not block on its futures from one of its own threads (use :func:`run_threads`, which runs
+    such calls inline)."""
+    workers = default_workers() if workers is None else max(1, int(workers))
+    with _LOCK:
+        pool = _THREADS.get(workers)
+        if pool is None:
+            pool = _THREADS[workers] = ThreadPoolExecutor(
+                workers, thread_name_prefix="cmis", initializer=_mark_pool_thread)
+    return pool
+
+
+def on_pool_thread() -> bool:
+    """True when called from a thread of the shared pool."""
+    return getattr(_ON_POOL, "active", False)
+
+
+def run_threads(fn, arg_list, workers: int | None = None) -> list:
+    """``[fn(*args) for args in arg_list]`` on the shared thread pool, results in order.
+
+    Serial for one worker, one item, or when already on a pool thread (no nested deadlock)."""
+    workers = default_workers() if workers is None else max(1, int(workers))
+    if workers <= 1 or len(arg_list) <= 1 or on_pool_thread():
+        return [fn(*a) for a in arg_list]
+    pool = thread_pool(workers)
+    return [f.result() for f in [pool.submit(fn, *a) for a in arg_list]]
 
 
 def _init_worker(scene):
@@ -68,11 +111,8 @@ def run_blocks(scene, fn, arg_list, *, workers: int | None = None, mode: str | N
     if workers == 1 or len(arg_list) <= 1:
         return [fn(scene, *args) for args in arg_list]
     if mode == "threads":
-        pool = _THREADS.get(workers)
-        if pool is None:
-            pool = _THREADS[workers] = ThreadPoolExecutor(workers)
         scene.tracer  # build once, before the threads race for it
-        return [f.result() for f in [pool.submit(fn, scene, *args) for args in arg_list]]
+        return run_threads(fn, [(scene, *args) for args in arg_list], workers)
     # One process pool at a time, bound to the scene it was forked with (a sweep moves on to the
     # next scene and the old workers go away).
     # Workers are re-forked when the scene has gained cached data since (e.g. its spectral view),
