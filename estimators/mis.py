@@ -1,8 +1,7 @@
 """Generic DMIS / CMIS / SMIS estimators over a technique space, vectorised in numpy.
 
 This module is the paper's Section 2–3 mathematics as a small library. Equation numbers refer to
-West, Georgiev, Gruson, Hachisuka, *Continuous Multiple Importance Sampling*, ACM TOG 39(4) 2020
-(reconstructed in ``shared/paper/NOTES.md`` §1–3).
+West, Georgiev, Gruson, Hachisuka, *Continuous Multiple Importance Sampling*, ACM TOG 39(4) 2020.
 
 * Discrete MIS (DMIS): one-sample (eq. 3) and multi-sample (eq. 4) estimators over a finite list of
   :class:`Technique` objects, with the balance heuristic (eq. 5), the power heuristic, or uniform
@@ -13,7 +12,7 @@ West, Georgiev, Gruson, Hachisuka, *Continuous Multiple Importance Sampling*, AC
 * Stochastic MIS (SMIS, eq. 12): draw n techniques t_j ~ p(t) (i.i.d., or stratified by rotating one
   uniform in primary-sample space), one sample x_i ~ p(x|t_i) each, and estimate
   ``Σ_i f(x_i) / Σ_j p(x_i|t_j)``; and the one-sample SMIS with "virtual" rotated techniques
-  (notes §3.4): one sample, n techniques ``t_j = T((u + j/n) mod 1)``, ``⟨I⟩ = n f(x) / Σ_j p(x|t_j)``.
+  (paper §3.4): one sample, n techniques ``t_j = T((u + j/n) mod 1)``, ``⟨I⟩ = n f(x) / Σ_j p(x|t_j)``.
 
 Robustness, by construction
 ---------------------------
@@ -572,7 +571,7 @@ def cmis_b(f, space: TechniqueSpace, n_realisations: int, n_samples: int, rng, *
 
 
 # ----------------------------------------------------------------------------------------------
-# Stochastic MIS (eqs. 11-12, notes §3.4)
+# Stochastic MIS (eqs. 11-12, paper §3.4)
 # ----------------------------------------------------------------------------------------------
 
 def smis_from_samples(f_values, x, t, space: TechniqueSpace):
@@ -612,7 +611,7 @@ def smis(f, space: TechniqueSpace, n_realisations: int, n: int, rng, *, groups: 
 
 def smis_one_sample(f, space: TechniqueSpace, n_realisations: int, n: int, rng, *,
                     n_samples: int = 1) -> Estimate:
-    """One-sample SMIS with ``n`` "virtual" rotated techniques (notes §3.4).
+    """One-sample SMIS with ``n`` "virtual" rotated techniques (paper §3.4).
 
     Draw ``u``; the techniques are ``t_j = warp_t((u + j/n) mod 1)``, ``j = 0..n-1``; draw one
     ``x ~ p(x|t_0)`` and estimate ``n f(x) / Σ_j p(x|t_j)``. Given the rotated set the generating

@@ -1,4 +1,4 @@
-"""The paper's Fig. 2 variance study (§3.3; reconstruction in ``shared/paper/NOTES.md`` §3.5).
+"""The paper's Fig. 2 variance study (§3.3).
 
 Two 1D integrands on [0, 1] (a) times four normalised joint densities ``p(t, x)`` on [0, 1]² (b–e);
 for each pair, the variance of CMIS_u, SMIS_1, 2, 4, …, 64 and CMIS_b at equal total sample counts N

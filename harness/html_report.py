@@ -23,7 +23,7 @@ the browser's ``DecompressionStream``. A 64×64 render takes about 22 kB. The SM
 shown are computed here at full precision (the store's values when it has them); the heat map is
 computed in the page from the decoded data.
 
-Metrics (paper §3.5 / notes §3.5): SMAPE ``E = (1/P) Σ_i |r_i − e_i| / (|r_i| + |e_i|)`` on
+Metrics (paper §3.5): SMAPE ``E = (1/P) Σ_i |r_i − e_i| / (|r_i| + |e_i|)`` on
 luminance (0.21268 R + 0.7152 G + 0.0722 B), 0 where both are 0, no factor 2; relMSE
 ``(1/(3P)) Σ (e − r)² / (r² + ε)`` with ``ε = 10⁻²`` (``harness.metrics`` when present).
 """

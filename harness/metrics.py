@@ -3,7 +3,7 @@
 Every metric takes a reference ``ref`` and a test image ``img`` of the same shape ``(H, W, 3)``
 (linear RGB, float) and returns a Python float; :func:`smape_map` returns the per-pixel image.
 
-SMAPE follows the paper (notes §3.5): ``E = (1/P) Σ_i |r_i - e_i| / (|r_i| + |e_i|)`` with no
+SMAPE follows the paper (§3.5): ``E = (1/P) Σ_i |r_i - e_i| / (|r_i| + |e_i|)`` with no
 factor 2, so ``E ∈ [0, 1]``; a pixel where both values are 0 scores 0. Like the authors' figure
 script (rustlight ``scripts/paper_figures.py``) it is computed on luminance
 ``Y = 0.21268 R + 0.7152 G + 0.0722 B`` by default, or per channel and averaged.
@@ -71,7 +71,7 @@ def smape_map(ref, img, mode: str = "luminance"):
 
 
 def smape(ref, img, mode: str = "luminance") -> float:
-    """Symmetric mean absolute percentage error (the paper's metric, notes §3.5).
+    """Symmetric mean absolute percentage error (the paper's metric, §3.5).
 
     ``E = (1/P) Σ_i |r_i - e_i| / (|r_i| + |e_i|)`` over pixels ``i`` (``mode="luminance"``, on
     ``Y``) or over pixels and channels (``mode="channel"``); a term is 0 where ``r_i = e_i = 0``.

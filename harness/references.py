@@ -15,9 +15,9 @@ from the same scene file. This module renders such references:
   override, ``$param`` values and the Mitsuba version.
 
 :func:`render_reference_equal_time` accumulates passes until a wall-clock budget is spent (the
-``timeout`` integrator property is ignored by the LLVM variants, NOTES §6).
+``timeout`` integrator property is ignored by the LLVM variants).
 
-Timing hygiene (NOTES §6): an explicit thread count (``dr.set_thread_count``), one warm-up render
+Timing hygiene: an explicit thread count (``dr.set_thread_count``), one warm-up render
 that compiles the kernel before any clock starts, ``dr.sync_thread()`` before each clock start and
 ``dr.eval(img); dr.sync_thread()`` before each clock stop.
 
@@ -491,7 +491,7 @@ def render_reference_equal_time(scene_path, *, seconds: float, spp_per_pass: int
     """Render stock Mitsuba for a wall-clock budget by accumulating seeded passes.
 
     After one warm-up render (kernel compilation, excluded), passes of ``spp_per_pass`` samples
-    per pixel are rendered until their summed render time reaches ``seconds`` (NOTES §6: the
+    per pixel are rendered until their summed render time reaches ``seconds`` (the
     ``timeout`` property is ignored by LLVM variants). The returned ``wall_time`` therefore lies in
     ``[seconds, seconds + one pass)``, unless ``min_passes``/``max_passes`` bind. Not cached.
 

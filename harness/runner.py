@@ -183,6 +183,41 @@ def _applies(spec, entry: SceneEntry, features) -> str | None:
     return None
 
 
+def _select_methods(entry: SceneEntry, features, wanted, scenes, plan: "Plan",
+                    deps: Deps) -> list:
+    """The methods to run on ``entry``: the named ones (``wanted``; one that does not apply is an
+    error when scenes were named too), else the manifest's list or every method of the
+    application; what does not apply becomes a plan warning."""
+    if wanted is not None:
+        specs = []
+        for spec in wanted:
+            why = _applies(spec, entry, features)
+            if why is None:
+                specs.append(spec)
+            elif scenes:
+                raise ValueError(why)
+    else:
+        if entry.methods is not None:
+            specs = []
+            for name in entry.methods:
+                try:
+                    specs.append(deps.get_method(name))
+                except ValueError:
+                    plan.warnings.append(f"{entry.manifest.name} [scene.{entry.name}] lists method "
+                                         f"{name!r}, which is not registered; skipped")
+        else:
+            specs = list(deps.methods_for(entry.application))
+        kept = []
+        for spec in specs:
+            why = _applies(spec, entry, features)
+            if why is None:
+                kept.append(spec)
+            else:
+                plan.warnings.append(why + "; skipped")
+        specs = kept
+    return specs
+
+
 def plan_sweep(manifest: Manifest, profile: str, *, scenes: list[str] | None = None,
                methods: list[str] | None = None, applications: list[str] | None = None,
                seeds: int | None = None, root_seed: int | None = None,
@@ -235,34 +270,7 @@ def plan_sweep(manifest: Manifest, profile: str, *, scenes: list[str] | None = N
                                f"{type(e).__name__}: {e}; skipped")
             continue
         features = frozenset(scene.features)
-        # ----- Pick the methods -----
-        if wanted is not None:
-            specs = []
-            for spec in wanted:
-                why = _applies(spec, entry, features)
-                if why is None:
-                    specs.append(spec)
-                elif scenes:
-                    raise ValueError(why)
-        else:
-            if entry.methods is not None:
-                specs = []
-                for name in entry.methods:
-                    try:
-                        specs.append(deps.get_method(name))
-                    except ValueError:
-                        plan.warnings.append(f"{entry.manifest.name} [scene.{entry.name}] lists method "
-                                             f"{name!r}, which is not registered; skipped")
-            else:
-                specs = list(deps.methods_for(entry.application))
-            kept = []
-            for spec in specs:
-                why = _applies(spec, entry, features)
-                if why is None:
-                    kept.append(spec)
-                else:
-                    plan.warnings.append(why + "; skipped")
-            specs = kept
+        specs = _select_methods(entry, features, wanted, scenes, plan, deps)
         ref_opts = entry.reference
         ref_key = stable_hash({"scene_hash": scene.content_hash, "variant": ref_opts.get("variant"),
                                "integrator": ref_opts.get("integrator"),
@@ -700,6 +708,56 @@ def _fail_jobs_without_reference(todo: list[Job], store: ResultsStore):
     return [j for j in todo if j.ref_key not in missing], written
 
 
+def _invalidate_stale(plan: Plan, store: ResultsStore) -> None:
+    """Move stored rows of a planned identity but another key (scene, method or package
+    changed) to ``stale/``."""
+    current = {j.identity: j.key for j in plan.jobs}
+    stale = []
+    for r in store.rows():
+        ident = tuple(r.get(k) for k in IDENTITY)
+        if ident in current and r["key"] != current[ident]:
+            stale.append(r["key"])
+    if stale:
+        log.info("%d stored row(s) are stale (scene, method or package changed); moved to stale/",
+                 store.mark_stale(stale))
+
+
+def _pending(plan: Plan, store: ResultsStore, retry_failed: bool) -> list[Job]:
+    """The planned jobs the store has no row for (or only a failed one, with ``retry_failed``)."""
+    done = store.keys()
+    todo = []
+    for j in plan.jobs:
+        if j.key in done:
+            if not retry_failed:
+                continue
+            r = store.get(j.key)
+            if r is not None and r.get("status") == "ok":
+                continue
+        todo.append(j)
+    return todo
+
+
+def _log_plan(plan: Plan, todo: list[Job], store: ResultsStore, workers: int, scheduler) -> None:
+    """Log the plan's warnings and errors, its size and its estimated time."""
+    for w in plan.warnings:
+        log.warning(w)
+    for e in plan.errors:
+        log.error(e)
+    est = estimate_plan_seconds(todo, store, workers)
+    log.info("plan '%s': %d job(s), %d already stored, %d to run (%d equal-sample, %d equal-time) "
+             "on %s", plan.profile, len(plan.jobs), len(plan.jobs) - len(todo), len(todo),
+             sum(j.budget_kind == "samples" for j in todo),
+             sum(j.budget_kind == "seconds" for j in todo),
+             f"Dask {scheduler}" if scheduler is not None else f"{workers} local worker(s)")
+    unknown = (f" + {est['unknown_cost_jobs']} equal-sample job(s) of unknown cost"
+               if est["unknown_cost_jobs"] else "")
+    log.info("planned time: ~%.0f s of renders (equal-time %.0f s, equal-sample ~%.0f s)%s",
+             est["wall_s"], est["equal_time_s"], est["equal_sample_s"], unknown)
+    if plan.time_limit_minutes and est["wall_s"] > 60 * plan.time_limit_minutes:
+        log.warning("the plan (~%.0f s) exceeds the profile's time limit of %.0f min",
+                    est["wall_s"], plan.time_limit_minutes)
+
+
 def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, scheduler=None,
               deps: Deps = Deps(), retry_failed: bool = True, progress: bool = True,
               references: bool = True, deadline: float | None = None,
@@ -733,44 +791,9 @@ def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, sched
     """
     workers = jobs or plan.jobs_default or available_cores()
     _quarantine_damaged(store)
-    # ----- Invalidate rows of the same identity with another key -----
-    current = {j.identity: j.key for j in plan.jobs}
-    stale = []
-    for r in store.rows():
-        ident = tuple(r.get(k) for k in IDENTITY)
-        if ident in current and r["key"] != current[ident]:
-            stale.append(r["key"])
-    if stale:
-        log.info("%d stored row(s) are stale (scene, method or package changed); moved to stale/",
-                 store.mark_stale(stale))
-    # ----- Skip finished jobs -----
-    done = store.keys()
-    todo = []
-    for j in plan.jobs:
-        if j.key in done:
-            if not retry_failed:
-                continue
-            r = store.get(j.key)
-            if r is not None and r.get("status") == "ok":
-                continue
-        todo.append(j)
-    for w in plan.warnings:
-        log.warning(w)
-    for e in plan.errors:
-        log.error(e)
-    est = estimate_plan_seconds(todo, store, workers)
-    log.info("plan '%s': %d job(s), %d already stored, %d to run (%d equal-sample, %d equal-time) "
-             "on %s", plan.profile, len(plan.jobs), len(plan.jobs) - len(todo), len(todo),
-             sum(j.budget_kind == "samples" for j in todo),
-             sum(j.budget_kind == "seconds" for j in todo),
-             f"Dask {scheduler}" if scheduler is not None else f"{workers} local worker(s)")
-    unknown = (f" + {est['unknown_cost_jobs']} equal-sample job(s) of unknown cost"
-               if est["unknown_cost_jobs"] else "")
-    log.info("planned time: ~%.0f s of renders (equal-time %.0f s, equal-sample ~%.0f s)%s",
-             est["wall_s"], est["equal_time_s"], est["equal_sample_s"], unknown)
-    if plan.time_limit_minutes and est["wall_s"] > 60 * plan.time_limit_minutes:
-        log.warning("the plan (~%.0f s) exceeds the profile's time limit of %.0f min",
-                    est["wall_s"], plan.time_limit_minutes)
+    _invalidate_stale(plan, store)
+    todo = _pending(plan, store, retry_failed)
+    _log_plan(plan, todo, store, workers, scheduler)
     if references:
         ensure_references(plan, store, deps=deps)
     if not todo:

@@ -1,8 +1,7 @@
 """Mitsuba references for dispersive scenes: a Python ``dispersive`` BSDF for the spectral variants.
 
-Mitsuba 3.9.1 has no wavelength-dependent index of refraction (``../shared/mitsuba/NOTES.md`` §5.4),
-so the reference registers a Python BSDF, :class:`DispersiveDielectric` (the probe of NOTES §5.4),
-with Cauchy's ``η(λ) = A + B/λ_µm²``, ``A = int_ior/ext_ior``. It is a stateless, per-event unbiased
+Mitsuba 3.9.1 has no wavelength-dependent index of refraction, so the reference registers a
+Python BSDF, :class:`DispersiveDielectric`, with Cauchy's ``η(λ) = A + B/λ_µm²``, ``A = int_ior/ext_ior``. It is a stateless, per-event unbiased
 estimator: pick a lane k uniformly, reflect or refract with lane k's Fresnel term, weight
 reflection ``R_i / mean_j R_j`` and refraction towards lane k's direction
 ``[η_i = η_k]·(1−R_i)·η_ti,i² / ((1/N) Σ_{j: η_j = η_k} (1−R_j))``. At ``B = 0`` it equals the stock
@@ -12,7 +11,8 @@ The scenes written by ``scenes/make_spectral.py`` declare their glass as
 ``<bsdf type="$glass_type" id="glass">`` and the dispersion as the parameter ``cauchy_b__glass``;
 :func:`render_dispersive_reference` registers the plugin with that B and renders the scene with
 ``glass_type = "dispersive"`` through :func:`harness.references.render_reference` (cached like
-every reference).
+every reference). A manifest entry chooses it with ``reference = { plugin = "dispersive" }``
+(the spectral application's reference plugin, ``harness/apps/spectral.py``).
 """
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def _make_plugin_class(mi, dr, B: float):
     N = mi.MI_WAVELENGTH_SAMPLES
 
     class DispersiveDielectric(mi.BSDF):
-        """Smooth dielectric with Cauchy dispersion (NOTES §5.4), ``η(λ) = A + B/λ_µm²``."""
+        """Smooth dielectric with Cauchy dispersion, ``η(λ) = A + B/λ_µm²``."""
 
         def __init__(self, props):
             mi.BSDF.__init__(self, props)

@@ -197,7 +197,7 @@ WHITE = (0.885809, 0.698859, 0.666422)
 RED = (0.570068, 0.0430135, 0.0443706)
 GREEN = (0.105421, 0.37798, 0.076425)
 CBOX_LIGHT = (18.387, 13.9873, 6.75357)
-# RGB eta/k of gold and copper as Mitsuba's RGB variants convert the presets (NOTES §2), given
+# RGB eta/k of gold and copper as Mitsuba's RGB variants convert the presets, given
 # explicitly so no spectral preset lookup is needed.
 AU_ETA, AU_K = (0.143, 0.375, 1.442), (3.983, 2.386, 1.603)
 CU_ETA, CU_K = (0.200, 0.924, 1.102), (3.912, 2.452, 2.142)

@@ -1,4 +1,4 @@
-"""The interactive results page (issue 8): encoding, metrics, the page's content, and a real
+"""The interactive results page: encoding, metrics, the page's content, and a real
 headless Chromium (Debian's ``chromium`` driven by Playwright's Python client with the system
 browser; never ``playwright install``).
 

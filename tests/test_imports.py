@@ -141,3 +141,33 @@ def test03_checks_see_a_cycle_and_a_wrong_arrow(tmp_path):
     assert any("transport.spectral.tracer imports transport.path_reuse.gather" in e
                for e in errors)
     assert not any("gather imports transport.core" in e for e in errors)
+
+
+#: Packages held to the size rule (the others follow as their re-layout lands).
+SIZE_CHECKED = ("harness",)
+MAX_MODULE_LINES, MAX_FUNCTION_LINES = 1000, 120
+
+
+def size_errors(root: Path = ROOT, packages=SIZE_CHECKED) -> list[str]:
+    """Modules over MAX_MODULE_LINES lines and functions over MAX_FUNCTION_LINES lines."""
+    out = []
+    for pkg in packages:
+        for path in sorted((root / pkg).rglob("*.py")):
+            text = path.read_text()
+            rel = path.relative_to(root)
+            if text.count("\n") > MAX_MODULE_LINES:
+                out.append(f"{rel}: {text.count(chr(10))} lines")
+            for node in ast.walk(ast.parse(text)):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    n = node.end_lineno - node.lineno + 1
+                    if n > MAX_FUNCTION_LINES:
+                        out.append(f"{rel}:{node.lineno} {node.name}: {n} lines")
+    return out
+
+
+def test04_module_and_function_sizes(tmp_path):
+    assert not size_errors(), size_errors()
+    # Negative twin: a 121-line function is reported.
+    (tmp_path / "harness").mkdir()
+    (tmp_path / "harness" / "big.py").write_text("def f():\n" + "    x = 1\n" * 120)
+    assert size_errors(tmp_path) == ["harness/big.py:1 f: 121 lines"]

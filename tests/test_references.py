@@ -87,7 +87,7 @@ def test03_manifest_schema():
         q = e["profile"]["quick"]
         assert q["resolution"] == [64, 64] and q["reference_spp"] == 2048
         assert q["samples"] == [4, 16, 64] and q["seconds"] == [0.5, 1.0, 2.0] and q["seeds"] == 3
-        # issue 3: the reference has >= 16x the samples of the largest equal-sample budget
+        # the reference has >= 16x the samples of the largest equal-sample budget
         for prof in e["profile"].values():
             assert prof["reference_spp"] >= 16 * max(prof["samples"]), name
 
@@ -448,7 +448,7 @@ def test36_pooled_variance_for_heavy_tailed_pixels():
 
 def test22_spectral_variant(cbox_ref, cache):
     """variant="spectral" renders in Mitsuba's spectral variant; the Cornell box's mean colour is
-    within 5 % of the RGB render (NOTES §5: spectral/RGB per-channel ratios 0.971–0.995 at 64²)."""
+    within 5 % of the RGB render (the spectral upsampling of the RGB colours is not exact)."""
     s = R.render_reference(CBOX, spp=64, passes=4, variant="spectral", params=TINY, cache_dir=cache)
     assert s.mitsuba_variant in ("llvm_ad_spectral", "scalar_spectral") and s.variant == "spectral"
     assert s.path.name.startswith("cbox_diffuse-spectral-64spp-")

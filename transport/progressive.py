@@ -2,7 +2,7 @@
 
 The base class owns ``render()`` (budget, timing, pass accumulation, per-pass variance, counters);
 a method implements only ``prepare()`` and ``render_pass()``. This is Mitsuba's
-"the base class owns the pipeline" pattern (``../shared/STYLE.md``).
+"the base class owns the pipeline" pattern.
 
 Determinism: pass ``k`` of a render with seed ``s`` draws from ``SeedSequence(s, spawn_key=(k,))``
 (:func:`pass_seed`), so the same seed gives the same image whatever the budget kind, and a method
@@ -71,7 +71,9 @@ class ProgressiveRenderer:
     Class attributes
     ----------------
     name : str
-        Stable method name used by the registry and the results store.
+        The method family's name in messages. The harness's registry is the one source of the
+        registered name and sets it on every renderer it makes (one class may be registered under
+        several names, e.g. with ``k = 2`` and ``k = 4``).
     biased : bool
         True for consistent-but-biased methods.
     version : str

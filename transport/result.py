@@ -1,7 +1,7 @@
 """Shared result types: what every estimator and baseline returns.
 
 An estimator and its baseline take the same inputs ``(scene, budget, seed, progress)`` and return a
-:class:`RenderResult`, so the harness treats them alike (see ``../shared/STYLE.md``).
+:class:`RenderResult`, so the harness treats them alike.
 """
 from __future__ import annotations
 
