@@ -7,7 +7,9 @@ Runs ``pytest tests/test_regression.py`` twice in subprocesses:
    wrapping the core's emitter code (``transport.scene._emitter_radiance``, reset per
    ``load_scene``; in the spectral core ``transport.spectral_integrator._emitter_spectrum``, reset
    per ``spectral_view``) before anything else is imported. The scene files, and so the Mitsuba
-   references, are unchanged. Every ``[[bias]]`` check of a scene lit by an area light must fail.
+   references, are unchanged. Every ``[[bias]]`` check (unbiased methods) and every
+   ``[[bias_bound]]`` check (biased methods: their bias measured on long runs) of a scene lit by
+   an area light must fail.
 
 Prints which checks fail in each run and exits non-zero when the regression tests missed the
 mutation or failed without it::
@@ -78,15 +80,15 @@ def run_pytest(args: list[str], scale: float | None) -> dict[str, str]:
 
 
 def lit_bias_checks() -> list[str]:
-    """Test ids of the ``[[bias]]`` checks whose scene has an area light."""
+    """Test ids of the ``[[bias]]`` and ``[[bias_bound]]`` checks whose scene has an area light."""
     sys.path.insert(0, str(REPO))
     from harness.manifest import load_manifests
     from transport.emitters import AreaEmitter
     from transport.scene import load_scene
-    from tests.test_regression import BIAS_CHECKS
+    from tests.test_regression import BIAS_CHECKS, BOUND_CHECKS
     scenes = load_manifests().scenes
     ids, lit = [], {}
-    for p in BIAS_CHECKS:
+    for p in BIAS_CHECKS + BOUND_CHECKS:
         name = p.values[0]["scene"]
         if name not in lit:
             entry = scenes[name]

@@ -33,6 +33,8 @@ import numpy as np
 from scipy import special
 from scipy import stats as sps
 
+from .exr import write_exr
+
 __all__ = ["ZTestResult", "SeedTTest", "block_ztest", "block_reduce", "seed_ttest", "sidak_level",
            "ztest_mean", "MeanZTest", "save_error_images"]
 
@@ -327,11 +329,17 @@ def _tstats(means: np.ndarray, ref: np.ndarray, ref_var_of_mean: np.ndarray):
     return t, np.maximum(df, n - 1)
 
 
-def seed_ttest(images, ref, ref_var=None, *, block: int = 8) -> SeedTTest:
+def seed_ttest(images, ref, ref_var=None, *, block: int = 8, expected_rel_bias=None,
+               expected_rel_bias_se=None) -> SeedTTest:
     """t-tests of ``images`` (n_seeds, H, W, C; independent renders) against ``ref`` (H, W, C):
     per channel on the whole-image mean, and per ``block × block`` tile and channel, each with
     the variance across seeds (no assumption on the correlation of pixels) plus the reference's
-    variance of the mean (``ref_var``, per pixel; pixels of the reference are independent)."""
+    variance of the mean (``ref_var``, per pixel; pixels of the reference are independent).
+
+    ``expected_rel_bias`` (C,) tests the image mean against ``m(ref) · (1 + b)`` instead, with
+    ``expected_rel_bias_se`` (C,) the standard error of ``b`` added to the variance: a biased
+    method's known bias (measured on long runs). ``rel_bias`` stays relative to ``ref``; the
+    block test is against ``ref`` unchanged."""
     images = np.asarray(images, np.float64)
     ref = np.asarray(ref, np.float64)
     n, H, W, C = images.shape
@@ -342,7 +350,13 @@ def seed_ttest(images, ref, ref_var=None, *, block: int = 8) -> SeedTTest:
     m_img = images.reshape(n, npix, C).mean(axis=1)
     m_ref = ref.reshape(npix, C).mean(axis=0)
     v_ref = rv.reshape(npix, C).sum(axis=0) / npix ** 2
-    t, df = _tstats(m_img, m_ref, v_ref)
+    if expected_rel_bias is None:
+        t, df = _tstats(m_img, m_ref, v_ref)
+    else:
+        b = np.asarray(expected_rel_bias, np.float64)
+        b_se = (np.zeros(C) if expected_rel_bias_se is None
+                else np.asarray(expected_rel_bias_se, np.float64))
+        t, df = _tstats(m_img, m_ref * (1 + b), v_ref * (1 + b) ** 2 + (m_ref * b_se) ** 2)
     p = 2 * sps.t.sf(np.abs(t), df)
     se = np.sqrt(m_img.var(axis=0, ddof=1) / n + v_ref)
     rel_bias = m_img.mean(axis=0) / np.where(m_ref != 0, m_ref, 1.0) - 1

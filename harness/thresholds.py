@@ -10,6 +10,11 @@ Three kinds of check (schema in ``scenes/thresholds/README.md``):
   SMAPE at low spp). For biased methods it is labelled ``noise_only = true``: their bias against
   the reference is not a regression check (``benchmarks/bias_path_reuse.py`` measures it).
 * ``[[ordering]]``: mean SMAPE(better) < factor · mean SMAPE(worse).
+* ``[[bias_bound]]`` (biased methods only): the method's relative bias ``rel_bias`` per channel,
+  measured on a long run (``long_seeds`` independent renders at the check's budget), lies within
+  ``max_abs_bias`` (with three standard errors), and the ``seeds`` renders of the check agree with
+  the reference × (1 + ``rel_bias``) (image-mean t-test across seeds): a 2 % change of the biased
+  method fails it as a 2 % bias fails an unbiased method's ``[[bias]]`` check.
 
 Every check carries its provenance, written by :func:`update_file` (``cmis-bench thresholds
 --update``): the measured value, the method's ``version`` and the package source hash of the code
@@ -40,7 +45,10 @@ _KEYS = {
     "bias": {"scene", "method", "budget", "measured", "measured_block"} | _PROVENANCE,
     "smape": {"scene", "method", "budget", "max", "measured", "noise_only"} | _PROVENANCE,
     "ordering": {"scene", "budget", "better", "worse", "factor", "measured"} | _PROVENANCE,
+    "bias_bound": {"scene", "method", "budget", "measured", "rel_bias", "rel_bias_se",
+                   "long_seeds", "max_abs_bias"} | _PROVENANCE,
 }
+KINDS = ("bias", "smape", "ordering", "bias_bound")
 _REQUIRED = {
     "bias": ("scene", "method", "budget", "measured", "measured_block", "method_version",
              "package_hash", "source"),
@@ -48,7 +56,11 @@ _REQUIRED = {
               "source"),
     "ordering": ("scene", "budget", "better", "worse", "measured", "method_version",
                  "package_hash", "source"),
+    "bias_bound": ("scene", "method", "budget", "measured", "rel_bias", "rel_bias_se",
+                   "long_seeds", "max_abs_bias", "method_version", "package_hash", "source"),
 }
+#: Standard errors of the long run's bias that must fit inside ``max_abs_bias``.
+BOUND_SE = 3.0
 #: Defaults of [settings] keys a file may leave out.
 DEFAULTS = {"profile": "quick", "seeds": 3, "alpha": 1e-3, "block": 8}
 
@@ -74,7 +86,7 @@ def _number(c: dict, key: str, where: str, *, lo: float = 0.0, hi: float = math.
 
 
 def parse_file(path: Path, *, require_provenance: bool = True) -> list[dict]:
-    """The checks of one thresholds file, each a dict with ``kind`` "bias", "smape" or "ordering",
+    """The checks of one thresholds file, each a dict with ``kind`` one of :data:`KINDS`,
     the [settings] defaults merged in, ``budget`` as ``(kind, value)`` and ``where`` (file + index).
     ``require_provenance=False`` reads a file that is about to be (re)measured."""
     with open(path, "rb") as f:
@@ -91,7 +103,7 @@ def parse_file(path: Path, *, require_provenance: bool = True) -> list[dict]:
     if bad:
         raise ThresholdFileError(f"{path.name}: [settings] has unknown key(s) {sorted(bad)}")
     checks = []
-    for kind in ("bias", "smape", "ordering"):
+    for kind in KINDS:
         for i, c in enumerate(d.get(kind, [])):
             where = f"{path.name}: [[{kind}]] #{i + 1}"
             bad = set(c) - _KEYS[kind] - _SETTINGS_KEYS
@@ -113,9 +125,31 @@ def parse_file(path: Path, *, require_provenance: bool = True) -> list[dict]:
                 if "measured" in c and not (isinstance(c["measured"], list)
                                             and len(c["measured"]) == 2):
                     raise ThresholdFileError(f"{where}: 'measured' must be [better, worse]")
+            if kind == "bias_bound":
+                _bias_bound_keys(c, where)
             _number(merged, "alpha", where, hi=0.5)
             checks.append(merged)
     return checks
+
+
+def _bias_bound_keys(c: dict, where: str) -> None:
+    if "max_abs_bias" in c:
+        _number(c, "max_abs_bias", where, hi=1.0)
+    for key in ("rel_bias", "rel_bias_se"):
+        v = c.get(key)
+        if v is not None and not (isinstance(v, list) and len(v) == 3 and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
+            raise ThresholdFileError(f"{where}: {key!r} must be 3 numbers (one per channel)")
+    if "long_seeds" in c and not (isinstance(c["long_seeds"], int) and c["long_seeds"] >= 3):
+        raise ThresholdFileError(f"{where}: 'long_seeds' must be an integer >= 3")
+
+
+def bias_bound_test(check: dict, images, ref, ref_var):
+    """The ``[[bias_bound]]`` statistic: :func:`harness.stats.seed_ttest` of the check's renders
+    against the reference times (1 + the recorded ``rel_bias``)."""
+    return seed_ttest(images, ref, ref_var, block=int(check["block"]),
+                      expected_rel_bias=check["rel_bias"],
+                      expected_rel_bias_se=check["rel_bias_se"])
 
 
 # ----- Rendering -----
@@ -201,6 +235,19 @@ def provenance_errors(check: dict, versions: dict, biased: dict) -> list[str]:
         for key in ("measured", "measured_block"):
             if not check[key] > check["alpha"]:
                 out.append(f"{w}: {key} p = {check[key]} <= alpha {check['alpha']}")
+    if kind == "bias_bound":
+        if not biased[check["method"]]:
+            out.append(f"{w}: {check['method']} is unbiased: it gets a [[bias]] check, not a "
+                       f"bias bound")
+        reach = max(abs(b) + BOUND_SE * s for b, s in zip(check["rel_bias"], check["rel_bias_se"]))
+        if not reach <= check["max_abs_bias"]:
+            out.append(f"{w}: measured bias {check['rel_bias']} (SE {check['rel_bias_se']}) "
+                       f"exceeds the bound max_abs_bias = {check['max_abs_bias']}")
+        if check["long_seeds"] < check["seeds"]:
+            out.append(f"{w}: long_seeds {check['long_seeds']} < seeds {check['seeds']}: the "
+                       f"bias is measured on a longer run than the check")
+        if not check["measured"] > check["alpha"]:
+            out.append(f"{w}: measured p = {check['measured']} <= alpha {check['alpha']}")
     if kind == "smape" and biased[check["method"]] and check.get("noise_only") is not True:
         out.append(f"{w}: SMAPE check of the biased method {check['method']} must be labelled "
                    f"noise_only = true")
@@ -247,6 +294,23 @@ def _header(path: Path) -> list[str]:
     return lines
 
 
+def _measure_bias_bound(c: dict, old: dict, r: Renders, renders) -> dict:
+    """A bias bound's long run (``long_seeds`` seeds, default 4 × ``seeds``) and the check's
+    p-value against it; ``max_abs_bias`` is kept, or for a new check the long run's reach
+    (|bias| + BOUND_SE standard errors) × 1.5, rounded up to 0.5 %."""
+    long_seeds = int(old.get("long_seeds", 4 * int(c["seeds"])))
+    long = renders({**c, "seeds": long_seeds}, c["method"])
+    res = seed_ttest(long.images, long.ref, long.ref_var, block=int(c["block"]))
+    rel_bias = [_sig(float(b)) for b in res.rel_bias]
+    rel_se = [_sig(float(s)) for s in res.rel_se]
+    reach = max(abs(b) + BOUND_SE * s for b, s in zip(rel_bias, rel_se))
+    bound = old.get("max_abs_bias", math.ceil(1.5 * reach * 200) / 200)
+    p = bias_bound_test({**c, "rel_bias": rel_bias, "rel_bias_se": rel_se}, r.images, r.ref,
+                        r.ref_var).p_mean
+    return {"rel_bias": rel_bias, "rel_bias_se": rel_se, "long_seeds": long_seeds,
+            "max_abs_bias": bound, "measured": _sig(p)}
+
+
 def update_file(path: Path, store, *, log=print) -> list[dict]:
     """Re-measure every check of one thresholds file and rewrite it with fresh provenance.
 
@@ -268,10 +332,10 @@ def update_file(path: Path, store, *, log=print) -> list[dict]:
             memo[key] = render_check(c, method, store)
         return memo[key]
 
-    out_tables: dict[str, list[dict]] = {"bias": [], "smape": [], "ordering": []}
-    for c, old in zip(checks, [t for k in ("bias", "smape", "ordering") for t in raw.get(k, [])]):
-        entry = {k: v for k, v in old.items() if k not in _PROVENANCE | {"measured",
-                                                                          "measured_block"}}
+    out_tables: dict[str, list[dict]] = {k: [] for k in KINDS}
+    for c, old in zip(checks, [t for k in KINDS for t in raw.get(k, [])]):
+        entry = {k: v for k, v in old.items() if k not in _PROVENANCE | {
+            "measured", "measured_block", "rel_bias", "rel_bias_se"}}
         how = (f"{c['seeds']} seeds, {c['budget'][1]:g} "
                f"{'spp' if c['budget'][0] == 'samples' else 's'}, resolution "
                f"{c.get('resolution', 'of the profile')}, reference "
@@ -296,6 +360,13 @@ def update_file(path: Path, store, *, log=print) -> list[dict]:
                     entry["noise_only"] = True
                 entry["source"] = (f"thresholds --update: {how}; mean SMAPE {measured:.4f} "
                                    f"(std {np.std(r.smape, ddof=1):.4f}) x {margin:.3f}")
+            elif c["kind"] == "bias_bound":
+                entry.update(_measure_bias_bound(c, old, r, renders))
+                entry["source"] = (f"thresholds --update: {how}; long run of "
+                                   f"{entry['long_seeds']} seeds: rel. bias "
+                                   f"{np.round(100 * np.array(entry['rel_bias']), 2).tolist()} % "
+                                   f"(SE {np.round(100 * np.array(entry['rel_bias_se']), 2).tolist()}"
+                                   f" %)")
             else:
                 res = seed_ttest(r.images, r.ref, r.ref_var, block=int(c["block"]))
                 entry["measured"] = _sig(res.p_mean)
@@ -308,10 +379,10 @@ def update_file(path: Path, store, *, log=print) -> list[dict]:
         log(f"{c['where']}: {entry['source']}")
     lines = _header(path) + ["", "[settings]"]
     lines += [f"{k} = {_toml_value(v)}" for k, v in settings.items()]
-    order = ["scene", "method", "better", "worse", "budget", "factor", "max", "measured",
-             "measured_block", "noise_only", "method_version", "package_hash", "commit", "date",
-             "source"]
-    for kind in ("bias", "smape", "ordering"):
+    order = ["scene", "method", "better", "worse", "budget", "factor", "max", "max_abs_bias",
+             "rel_bias", "rel_bias_se", "long_seeds", "measured", "measured_block", "noise_only",
+             "method_version", "package_hash", "commit", "date", "source"]
+    for kind in KINDS:
         for e in out_tables[kind]:
             lines += ["", f"[[{kind}]]"]
             keys = [k for k in order if k in e] + [k for k in e if k not in order]

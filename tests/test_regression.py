@@ -7,6 +7,9 @@
 * ``[[smape]]``: mean SMAPE over the seeds below ``max`` (noise); ``noise_only`` for biased methods.
   Negative twin: the renders' error against the reference scaled by ``NOISE_TWIN`` fails it.
 * ``[[ordering]]``: mean SMAPE(better) < factor · mean SMAPE(worse).
+* ``[[bias_bound]]`` (biased methods): the bias measured on a long run lies within the bound, and
+  the check's seeds agree with the reference × (1 + that bias). Negative twins: the same renders
+  scaled by 1.02 and 0.98 fail it.
 
 A check fails (never skips) when it names an unknown method or scene, lacks its measurement or
 provenance, records a measurement that fails its own threshold, or was measured with another
@@ -47,6 +50,7 @@ def _all_checks():
 
 CHECKS = _all_checks()
 BIAS_CHECKS = [p for p in CHECKS if p.values[0]["kind"] == "bias"]
+BOUND_CHECKS = [p for p in CHECKS if p.values[0]["kind"] == "bias_bound"]
 
 
 def test_threshold_files_parse():
@@ -67,6 +71,17 @@ def test_every_unbiased_smape_check_has_a_bias_check():
                and not registered[c["method"]].biased and not c.get("noise_only")
                and (c["scene"], c["method"]) not in bias]
     assert not missing, f"SMAPE checks of unbiased methods without a [[bias]] check: {missing}"
+
+
+def test_every_biased_smape_check_has_a_bias_bound():
+    """A biased method checked for noise on a scene also has its bias bounded there."""
+    from harness.registry import load_all
+    registered = load_all()
+    checks = [c.values[0] for c in CHECKS if c.values[0]["kind"] != "error"]
+    bound = {(c["scene"], c["method"]) for c in checks if c["kind"] == "bias_bound"}
+    missing = [c["where"] for c in checks if c["kind"] == "smape" and c["method"] in registered
+               and registered[c["method"]].biased and (c["scene"], c["method"]) not in bound]
+    assert not missing, f"SMAPE checks of biased methods without a [[bias_bound]]: {missing}"
 
 
 def test_bad_names_and_provenance_fail(tmp_path):
@@ -130,6 +145,8 @@ def _measure(check: dict, renders: list[T.Renders]):
     if check["kind"] == "ordering":
         return [float(np.mean(r.smape)) for r in renders]
     r = renders[0]
+    if check["kind"] == "bias_bound":
+        return T.bias_bound_test(check, r.images, r.ref, r.ref_var)
     return seed_ttest(r.images, r.ref, r.ref_var, block=int(check["block"]))
 
 
@@ -150,6 +167,11 @@ def test_threshold(check, regression_store):
             f"{check['where']}: claimed ordering broken on {check['scene']}: "
             f"SMAPE({check['better']}) = {better:.5f} is not below {factor} x "
             f"SMAPE({check['worse']}) = {worse:.5f} ({check['source']})")
+    elif check["kind"] == "bias_bound":
+        assert got.p_mean > check["alpha"], (
+            f"{check['where']}: {check['method']} on {check['scene']} moved from its measured bias "
+            f"{check['rel_bias']}: {got.summary()} (alpha {check['alpha']}; the p-value is "
+            f"against the reference x (1 + that bias))")
     else:
         assert got.p_mean > check["alpha"] and got.p_block > check["alpha"], (
             f"{check['where']}: {check['method']} on {check['scene']} differs from the reference: "
@@ -173,6 +195,8 @@ def test_measurement_reproduced(check, regression_store):
     recorded = check["measured"]
     if check["kind"] == "bias":
         got, recorded = [got.p_mean, got.p_block], [recorded, check["measured_block"]]
+    elif check["kind"] == "bias_bound":
+        got = got.p_mean
     np.testing.assert_allclose(got, recorded, rtol=1e-3, err_msg=(
         f"{check['where']}: recorded measurement is not this code's output "
         f"(same package hash {check['package_hash']})"))
@@ -196,6 +220,34 @@ def test_bias_negative_twin(check, regression_store):
     res = seed_ttest(scaled, r.ref, r.ref_var, block=b)
     assert res.p_block <= check["alpha"], (
         f"{check['where']}: block ({by * b}, {bx * b}) x{BLOCK_TWIN} passes: {res.summary()}")
+
+
+@pytest.mark.parametrize("check", BOUND_CHECKS)
+def test_bias_bound_negative_twin(check, regression_store):
+    """The same renders of the biased method 2 % brighter or darker fail its bias bound check."""
+    r = _checked_renders(check, regression_store)[0]
+    for f in (1.02, 0.98):
+        res = T.bias_bound_test(check, r.images * f, r.ref, r.ref_var)
+        assert res.p_mean <= check["alpha"], (
+            f"{check['where']}: a {100 * (f - 1):+.0f} % change passes: {res.summary()}")
+
+
+def test_bias_bound_schema(tmp_path):
+    """A bias bound's measured bias must fit its bound, on an at least as long run, for a
+    biased method (each broken in turn)."""
+    f = tmp_path / "t.toml"
+    f.write_text('[[bias_bound]]\nscene = "pr_cbox"\nmethod = "psf"\nbudget = { samples = 32 }\n'
+                 'rel_bias = [-0.02, -0.01, 0.0]\nrel_bias_se = [0.001, 0.001, 0.001]\n'
+                 'long_seeds = 40\nmax_abs_bias = 0.03\nmeasured = 0.5\nmethod_version = "5"\n'
+                 'package_hash = "h"\nsource = "s"\n')
+    c = T.parse_file(f)[0]
+    assert T.provenance_errors(c, {"psf": "5"}, {"psf": True}) == []
+    errs = T.provenance_errors({**c, "max_abs_bias": 0.02, "long_seeds": 2}, {"psf": "5"},
+                               {"psf": False})
+    assert len(errs) == 3 and "exceeds the bound" in errs[1] and "is unbiased" in errs[0]
+    f.write_text(f.read_text().replace("rel_bias = [-0.02, -0.01, 0.0]", "rel_bias = 0.1"))
+    with pytest.raises(T.ThresholdFileError, match="'rel_bias' must be 3 numbers"):
+        T.parse_file(f)
 
 
 def test_thresholds_command(capsys):
