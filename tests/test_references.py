@@ -52,11 +52,7 @@ def _copy_scene(src: Path, dst_dir: Path) -> Path:
 
 def test01_scenes_are_reproducible(tmp_path):
     """scenes/make_scenes.py regenerates the committed files byte for byte."""
-    sys.path.insert(0, str(SCENES))
-    try:
-        import make_scenes
-    finally:
-        sys.path.remove(str(SCENES))
+    from scenes import make_scenes
     written = make_scenes.generate(tmp_path)
     assert len(written) == 6
     for p in written:

@@ -325,7 +325,7 @@ def test13_emitter_sampling_chi2(tmp_path):
     """NEE directions from a point follow the pdf that MIS evaluates (area lights with
     sampling weights, a cube light seen from outside, and the environment). Šidák-corrected to a
     family false-alarm rate of 1 % over the 2 reference points."""
-    from chi2 import chi2_test  # tests/ is on sys.path under pytest (rootdir-relative import)
+    from chi2 import chi2_test
     p = tmp_path / "emitters.xml"
     p.write_text(EMITTER_SCENE)
     s = load_scene(p)
