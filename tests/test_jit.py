@@ -44,10 +44,10 @@ def test_kernel_sources_find_every_module_that_builds_kernels(tmp_path, monkeypa
 
 
 def test_kernels_cache_into_the_keyed_directory():
+    """Kernels cache into the source-keyed directory, unless the user set NUMBA_CACHE_DIR, which
+    wins by design (checked instead of skipped)."""
     import os
 
     import numba
-    import pytest
-    if os.environ.get("NUMBA_CACHE_DIR"):
-        pytest.skip("NUMBA_CACHE_DIR is set: the user's directory wins by design")
-    assert numba.config.CACHE_DIR == str(jit.cache_dir())
+    user_dir = os.environ.get("NUMBA_CACHE_DIR")
+    assert numba.config.CACHE_DIR == (user_dir if user_dir else str(jit.cache_dir()))

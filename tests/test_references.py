@@ -353,11 +353,14 @@ def test32_false_alarm_rate_is_nominal():
 
 
 def test33_power_against_two_percent_offset():
-    """A 2 % offset is detected in every one of 20 replicates.
+    """A 2 % offset of the whole image is detected in every one of 20 replicates.
 
     Block std of the difference is 0.625 % of the value, so each of the 48 tests has z ≈ 3.2
     against a Šidák threshold of 3.7 (α = 0.01): the miss probability per replicate is ≈ 2e-8,
-    so this check fails spuriously with probability < 1e-6.
+    so this check fails spuriously with probability < 1e-6. This is the test's power on synthetic
+    images, not the parity renders': their block std is 1.1-1.3 %, where a 2 % error confined to
+    one block is found with probability well below 0.1 (whole-image errors are caught by the
+    per-channel image-mean tests instead).
     """
     rng = np.random.default_rng(20260002)
     truth = rng.uniform(0.2, 1.0, (32, 32, 3))
