@@ -32,9 +32,10 @@ $(VENV)/.llvm-checked: $(VENV)/.installed
 
 llvm: $(VENV)/.llvm-checked
 
-# Compile every numba kernel once (about a minute on a cold cache; numba keeps the machine code in
-# __pycache__), so test and sweep worker processes load it instead of each compiling it. numba
-# itself recompiles a kernel whose defining file changed; the stamp only skips this warm-up.
+# Compile every numba kernel once (minutes on a cold cache; numba keeps the machine code under
+# __pycache__/numba-<hash>/, the hash of every kernel module, transport/jit.py), so test and sweep
+# worker processes load it instead of each compiling it. Any kernel module's edit changes the hash
+# and so recompiles everything; the stamp only skips this warm-up.
 KERNEL_SOURCES := $(shell find transport estimators baselines -name "*.py")
 $(VENV)/.kernels-compiled: $(VENV)/.installed $(KERNEL_SOURCES)
 	@echo "[setup] compiling the numba kernels (cached after the first time)"
