@@ -289,7 +289,7 @@ def plan_sweep(manifest: Manifest, profile: str, *, scenes: list[str] | None = N
                                f"{entry.manifest}: [scene.{entry.name}] key 'method_options'")
             try:
                 renderer = spec.make(**entry.method_options.get(spec.name, {}))
-                version = str(getattr(renderer, "version", "1"))
+                version = str(renderer.version)
             except Exception as e:  # noqa: BLE001 - its jobs fail as values, visibly
                 version = f"unavailable ({type(e).__name__})"
                 plan.errors.append(f"method {spec.name!r} cannot be created for scene "
@@ -388,7 +388,7 @@ def _warm_up(renderer, scene, job: Job) -> None:
 def one_pass_budget(renderer):
     """The smallest budget a renderer accepts: one pass of its ``samples_per_pass``."""
     from transport.result import Budget
-    return Budget(samples=max(1, int(getattr(renderer, "samples_per_pass", 1))))
+    return Budget(samples=max(1, int(renderer.samples_per_pass)))
 
 
 def run_job(job: Job, deps: Deps = Deps(),
@@ -415,7 +415,7 @@ def run_job(job: Job, deps: Deps = Deps(),
         row.update(status="ok", error=None, samples=int(result.samples),
                    passes=int(result.passes), wall_time=float(result.wall_time),
                    time_per_sample=float(result.time_per_sample),
-                   sample_unit=getattr(renderer, "sample_unit", "spp"),
+                   sample_unit=renderer.sample_unit,
                    phase_times={k: float(v) for k, v in result.phase_times.items()},
                    counters={k: float(v) for k, v in result.counters.items()},
                    width=int(result.image.shape[1]), height=int(result.image.shape[0]))
@@ -538,7 +538,7 @@ def calibrate(plan: Plan, *, deps: Deps = Deps(), samples: int | None = None) ->
         try:
             scene = _cached_scene(deps.load_scene, j.scene_file, j.params)
             renderer = deps.get_method(j.method).make(**j.method_options)
-            n = samples or max(1, int(getattr(renderer, "samples_per_pass", 1)))
+            n = samples or max(1, int(renderer.samples_per_pass))
             renderer.render(scene, Budget(samples=n), seed=1)  # warm-up
             res = renderer.render(scene, Budget(samples=n), seed=2)
             out[(j.scene, j.method)] = res.wall_time / (res.samples * _pixels(j))

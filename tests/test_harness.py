@@ -452,12 +452,17 @@ def test32_applications_declare_their_policy_once():
 
 
 def test33_method_name_and_biased_have_one_source():
-    """The registry names every renderer it makes, and each renderer class's ``biased`` agrees
-    with the registration (negative twin: a disagreeing registration is refused by make())."""
-    from harness.registry import load_all
+    """The registry names every renderer it makes, each renderer class's ``biased`` agrees with
+    the registration (negative twin: a disagreeing registration is refused by make()), and
+    competitors count samples in their application's budget unit."""
+    from harness.registry import applications, load_all
+    apps = applications()
     for name, spec in load_all().items():
         r = spec.make()
         assert r.name == name and bool(r.biased) == spec.biased, name
+        # Every competitor counts its samples in its application's unit (the cross-check may not).
+        if spec.role != "reference":
+            assert r.sample_unit == apps[spec.application].budget_unit, name
     wrong = replace(D.get_method("dummy"), biased=True)
     with pytest.raises(ValueError, match="registered with biased=True but NoiseRenderer.biased is "
                                          "False"):
