@@ -52,11 +52,7 @@ def _copy_scene(src: Path, dst_dir: Path) -> Path:
 
 def test01_scenes_are_reproducible(tmp_path):
     """scenes/make_scenes.py regenerates the committed files byte for byte."""
-    sys.path.insert(0, str(SCENES))
-    try:
-        import make_scenes
-    finally:
-        sys.path.remove(str(SCENES))
+    from scenes import make_scenes
     written = make_scenes.generate(tmp_path)
     assert len(written) == 6
     for p in written:
@@ -87,7 +83,7 @@ def test03_manifest_schema():
         q = e["profile"]["quick"]
         assert q["resolution"] == [64, 64] and q["reference_spp"] == 2048
         assert q["samples"] == [4, 16, 64] and q["seconds"] == [0.5, 1.0, 2.0] and q["seeds"] == 3
-        # issue 3: the reference has >= 16x the samples of the largest equal-sample budget
+        # the reference has >= 16x the samples of the largest equal-sample budget
         for prof in e["profile"].values():
             assert prof["reference_spp"] >= 16 * max(prof["samples"]), name
 
@@ -357,11 +353,14 @@ def test32_false_alarm_rate_is_nominal():
 
 
 def test33_power_against_two_percent_offset():
-    """A 2 % offset is detected in every one of 20 replicates.
+    """A 2 % offset of the whole image is detected in every one of 20 replicates.
 
     Block std of the difference is 0.625 % of the value, so each of the 48 tests has z ≈ 3.2
     against a Šidák threshold of 3.7 (α = 0.01): the miss probability per replicate is ≈ 2e-8,
-    so this check fails spuriously with probability < 1e-6.
+    so this check fails spuriously with probability < 1e-6. This is the test's power on synthetic
+    images, not the parity renders': their block std is 1.1-1.3 %, where a 2 % error confined to
+    one block is found with probability well below 0.1 (whole-image errors are caught by the
+    per-channel image-mean tests instead).
     """
     rng = np.random.default_rng(20260002)
     truth = rng.uniform(0.2, 1.0, (32, 32, 3))
@@ -448,7 +447,7 @@ def test36_pooled_variance_for_heavy_tailed_pixels():
 
 def test22_spectral_variant(cbox_ref, cache):
     """variant="spectral" renders in Mitsuba's spectral variant; the Cornell box's mean colour is
-    within 5 % of the RGB render (NOTES §5: spectral/RGB per-channel ratios 0.971–0.995 at 64²)."""
+    within 5 % of the RGB render (the spectral upsampling of the RGB colours is not exact)."""
     s = R.render_reference(CBOX, spp=64, passes=4, variant="spectral", params=TINY, cache_dir=cache)
     assert s.mitsuba_variant in ("llvm_ad_spectral", "scalar_spectral") and s.variant == "spectral"
     assert s.path.name.startswith("cbox_diffuse-spectral-64spp-")
