@@ -161,7 +161,7 @@ def manifest() -> str:
             "seconds = [0.5, 1.0, 2.0]",
             "seeds = 3",
             "",
-            f"[scene.{name}.profile.paper]",
+            f"[scene.{name}.profile.paper-full]",
             "resolution = [256, 256]",
             "reference_spp = 8192",
             "samples = [4, 16, 64]",

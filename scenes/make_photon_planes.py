@@ -146,7 +146,7 @@ samples = [1024, 4096]
 seconds = [0.5, 1.0]
 seeds = 3
 
-[scene.{name}.profile.paper]
+[scene.{name}.profile.paper-full]
 resolution = [256, 256]
 reference_spp = 16384
 samples = [4096, 40960]

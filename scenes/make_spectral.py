@@ -198,7 +198,7 @@ samples = [4, 16]
 seconds = [0.5, 1.0]
 seeds = 3
 
-[scene.{name}.profile.paper]
+[scene.{name}.profile.paper-full]
 resolution = [256, 256]
 reference_spp = 16384
 samples = [4, 16, 64, 256]
