@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import logging
 import sys
 import time
@@ -121,6 +122,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-empty", action="store_true",
                    help="write a report even from an empty or missing store (never over an "
                         "existing report)")
+    p = sub.add_parser("claims", help="results/CLAIMS.md: the paper's claims with verdicts from the store")
+    _add_common(p, selection=False, run=False)
+    p.add_argument("--results", type=Path, default=REPO / "results",
+                   help="output directory (default: %(default)s); reads its fig2/fig2.csv")
     p = sub.add_parser("bench", help="Fig. 2 study + refs + sweep + report (make bench)")
     _add_common(p)
     p.add_argument("--results", type=Path, default=REPO / "results",
@@ -196,11 +201,24 @@ def _check_store_writable(root: Path) -> None:
         raise ValueError(f"--store {root} cannot be written: {e.strerror or e}") from None
 
 
+def _ensure_scene_meshes(scenes_dir: Path) -> None:
+    """Write the meshes that scene scripts generate on demand instead of committing them
+    (``scenes/make_paper_scenes.py``: ``ensure_meshes()``, a no-op when they are current)."""
+    script = Path(scenes_dir) / "make_paper_scenes.py"
+    if script.is_file():
+        spec = importlib.util.spec_from_file_location("_make_paper_scenes", script)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        for path in module.ensure_meshes():
+            log.info("generated %s", path)
+
+
 def _plan(args, deps):
     from .manifest import load_manifests
     from .runner import plan_sweep
     _check_run_flags(args)
     manifest = load_manifests(args.scenes_dir)
+    _ensure_scene_meshes(manifest.scenes_dir)
     overrides = {"resolution": args.resolution, "samples": args.samples, "seconds": args.seconds,
                  "reference_spp": args.reference_spp}
     if args.budget_kind == "samples":
@@ -284,7 +302,7 @@ def cmd_sweep(args, deps) -> int:
 
 
 def _print_plan(plan, store, jobs, deps, *, calibrate_first: bool = False) -> None:
-    from .runner import available_cores, calibrate, estimate_plan_seconds
+    from .runner import available_cores, calibrate, estimate_plan_seconds, estimate_reference_seconds
     workers = jobs or plan.jobs_default or available_cores()
     done = store.keys()
     todo = [j for j in plan.jobs if j.key not in done]
@@ -309,8 +327,14 @@ def _print_plan(plan, store, jobs, deps, *, calibrate_first: bool = False) -> No
                if est["unknown_cost_jobs"] else "")
     print(f"planned render time: ~{est['wall_s']:.0f} s (equal-time {est['equal_time_s']:.0f} s "
           f"of budgets, equal-sample ~{est['equal_sample_s']:.0f} s){unknown}")
+    ref = estimate_reference_seconds(plan, store)
+    total = est["wall_s"] + ref["reference_s"]
+    print(f"planned reference time: ~{ref['reference_s']:.0f} s"
+          + (f" + {ref['unknown_references']} reference(s) of unknown cost" if ref["unknown_references"] else ""))
+    print(f"planned total: ~{total:.0f} s")
     if plan.time_limit_minutes:
-        print(f"profile time limit: {plan.time_limit_minutes:g} min")
+        fits = "within" if total <= 60 * plan.time_limit_minutes else "EXCEEDS"
+        print(f"profile time limit: {plan.time_limit_minutes:g} min ({fits} it)")
 
 
 def _check_report_input(args, store) -> None:
@@ -427,9 +451,20 @@ def cmd_thresholds(args, deps) -> int:
 
 
 NEEDS_REFERENCES = ("refs", "sweep", "bench", "thresholds")
+def cmd_claims(args, deps) -> int:
+    from .claims import write_claims
+    from .store import ResultsStore
+    store = ResultsStore(args.store)
+    _check_report_input(args, store)
+    path = write_claims(store, args.results / "CLAIMS.md", profile=args.profile,
+                        fig2_csv=args.results / "fig2" / "fig2.csv")
+    log.info("claims: %s", path)
+    return 0
+
+
 COMMANDS = {"backend": cmd_backend, "list": cmd_list, "refs": cmd_refs, "sweep": cmd_sweep,
             "report": cmd_report, "bench": cmd_bench, "compile": cmd_compile,
-            "thresholds": cmd_thresholds}
+            "thresholds": cmd_thresholds, "claims": cmd_claims}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -22,6 +22,7 @@ need the repository (scene files at the same paths) but not the store.
 """
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
@@ -44,7 +45,7 @@ from .manifest import MIN_SEEDS, Manifest, ProfileSettings, SceneEntry, override
 from .store import IDENTITY, ResultsStore, package_source_hash, stable_hash
 
 __all__ = ["Job", "Plan", "Deps", "SceneRun", "plan_sweep", "ensure_references", "run_sweep",
-           "run_job", "job_seed", "score", "estimate_plan_seconds", "calibrate", "available_cores"]
+           "run_job", "job_seed", "score", "estimate_plan_seconds", "estimate_reference_seconds", "calibrate", "available_cores"]
 
 log = logging.getLogger("cmis_bench.runner")
 
@@ -518,6 +519,37 @@ def estimate_plan_seconds(jobs: list[Job], store: ResultsStore, workers: int,
             "wall_s": eq_samples / max(workers, 1) + eq_time / max(cores, 1)}
 
 
+def estimate_reference_seconds(plan: Plan, store: ResultsStore, cache_dir=None) -> dict:
+    """Rough time of the references a plan still has to render.
+
+    Each missing reference takes its spp × pixels × the smallest time per sample and pixel of
+    any cached Mitsuba reference of the same scene file (``cache/refs`` metas, any resolution
+    or spp; a pass's time, so one-off kernel compilation is left out). Scenes with none are
+    counted as unknown (render a small one, e.g. ``python -m harness.references``, to know)."""
+    from .references import DEFAULT_CACHE_DIR
+    per: dict[str, float] = {}
+    for f in Path(cache_dir or DEFAULT_CACHE_DIR).rglob("*.json"):
+        try:
+            m = json.loads(f.read_text())
+            px = int(m["resolution"][0]) * int(m["resolution"][1]) * int(m["spp"]) / int(m["passes"])
+            t = min(float(x) for x in m["pass_times"]) / px
+        except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
+            continue
+        scene = str(Path(m.get("scene", "")).resolve())
+        per[scene] = min(t, per.get(scene, float("inf")))
+    seconds, unknown = 0.0, 0
+    for run in plan.scene_runs:
+        if not run.methods or store.reference_problem(run.ref_key) is None:
+            continue
+        t = per.get(str(Path(run.entry.file).resolve()))
+        w, h = run.settings.resolution
+        if t is None:
+            unknown += 1
+        else:
+            seconds += t * run.settings.reference_spp * w * h
+    return {"reference_s": seconds, "unknown_references": unknown}
+
+
 def calibrate(plan: Plan, *, deps: Deps = Deps(), samples: int | None = None) -> dict:
     """Time one small render per scene × method of a plan (in this process).
 
@@ -771,11 +803,13 @@ def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, sched
              f"Dask {scheduler}" if scheduler is not None else f"{workers} local worker(s)")
     unknown = (f" + {est['unknown_cost_jobs']} equal-sample job(s) of unknown cost"
                if est["unknown_cost_jobs"] else "")
-    log.info("planned time: ~%.0f s of renders (equal-time %.0f s, equal-sample ~%.0f s)%s",
-             est["wall_s"], est["equal_time_s"], est["equal_sample_s"], unknown)
-    if plan.time_limit_minutes and est["wall_s"] > 60 * plan.time_limit_minutes:
+    ref = estimate_reference_seconds(plan, store) if references else {"reference_s": 0.0}
+    log.info("planned time: ~%.0f s of renders (equal-time %.0f s, equal-sample ~%.0f s)%s"
+             " + ~%.0f s of references", est["wall_s"], est["equal_time_s"], est["equal_sample_s"],
+             unknown, ref["reference_s"])
+    if plan.time_limit_minutes and est["wall_s"] + ref["reference_s"] > 60 * plan.time_limit_minutes:
         log.warning("the plan (~%.0f s) exceeds the profile's time limit of %.0f min",
-                    est["wall_s"], plan.time_limit_minutes)
+                    est["wall_s"] + ref["reference_s"], plan.time_limit_minutes)
     if references:
         ensure_references(plan, store, deps=deps)
     if not todo:
