@@ -119,6 +119,11 @@ def _grade(n_ok: int, n_cells: int) -> str:
     return "partly supported" if n_ok > 0 else "not supported"
 
 
+def _grade_all(n_ok: int, n_cells: int) -> str:
+    """For claims that one counter-example refutes (unbiasedness, exact counts)."""
+    return "not measured" if n_cells == 0 else ("supported" if n_ok == n_cells else "not supported")
+
+
 # ----- Evaluators on the store -----
 def beats(ev: Evidence, ours: tuple[str, ...], theirs: str, kind: str, application: str) -> Verdict:
     """Each of ``ours`` has lower mean SMAPE than ``theirs`` at every ``kind`` budget (interval
@@ -247,7 +252,7 @@ def unbiased(ev: Evidence, methods: tuple[str, ...], application: str,
     n_ok = sum(min(t.p_mean, t.p_block) >= level for _, t in tests)
     cells = tuple(f"{name}: {t.summary()}" for name, t in tests)
     worst = min(min(t.p_mean, t.p_block) for _, t in tests)
-    return Verdict(_grade(n_ok, len(tests)),
+    return Verdict(_grade_all(n_ok, len(tests)),
                    f"{n_ok} of {len(tests)} cells pass (smallest family p {worst:.3g}, level {level:.3g})", cells)
 
 
@@ -353,7 +358,7 @@ def _g2(ev: Evidence) -> Verdict:
     from scipy import stats
     zcrit = float(stats.norm.isf(level / 2))
     n_ok = int((z <= zcrit).sum())
-    return Verdict(_grade(n_ok, len(d)),
+    return Verdict(_grade_all(n_ok, len(d)),
                    f"{n_ok} of {len(d)} SMIS rows within |z| ≤ {zcrit:.2f} of the integral (max |z| {z.max():.2f})",
                    (f"max |z| row: {d.iloc[int(np.argmax(z.values))][['integrand', 'case', 'estimator', 'budget']].to_dict()}",))
 
@@ -364,7 +369,7 @@ def _f5(ev: Evidence) -> Verdict:
         return Verdict("not measured", "no Fig. 2 rows", ())
     d = f[f["estimator"].str.startswith("SMIS_")]
     ok = np.isclose(d["pdf_evals_per_sample"].astype(float), d["n"].astype(float))
-    return Verdict(_grade(int(ok.sum()), len(d)),
+    return Verdict(_grade_all(int(ok.sum()), len(d)),
                    f"{int(ok.sum())} of {len(d)} SMIS rows count n pdf evaluations per sample (n² per group)",
                    tuple(f"{e}: {p:g} per sample" for e, p in
                          d.groupby("estimator")["pdf_evals_per_sample"].first().items()))
