@@ -214,7 +214,7 @@ def room_shell() -> str:
 
 def window_with_slats(radiance_xml: str) -> str:
     """A window light on the left wall (facing +x) behind 9 thin horizontal slats."""
-    s = rect("window", (-0.995, 0.25, -0.3), (0, 0, 0.35), (0, 0.4, 0), "black", area(radiance_xml))
+    s = rect("window", (-0.995, 0.25, -0.3), (0, 0, -0.35), (0, 0.4, 0), "black", area(radiance_xml))
     for k in range(9):
         y = -0.1 + 0.0875 * k
         s += box(f"slat{k}", (-0.95, y, -0.3), (0.03, 0.006, 0.37), "wall")
@@ -264,7 +264,7 @@ def reuse_room() -> str:
     s += rough_conductor("copper", 0.2, ms.CU_ETA, ms.CU_K)
     s += room_shell() + furniture()
     s += window_with_slats(ms.rgb("radiance", (14, 13, 11)))
-    s += rect("ceiling-light", (0.3, 0.995, 0.3), (0.12, 0, 0), (0, 0, -0.12), "black", area(ms.rgb("radiance", (3, 3, 3))))
+    s += rect("ceiling-light", (0.3, 0.995, 0.3), (0.12, 0, 0), (0, 0, 0.12), "black", area(ms.rgb("radiance", (3, 3, 3))))
     s += rect("glossy-panel", (0.1, 0.05, -0.995), (0.35, 0, 0), (0, 0.25, 0), "copper")
     s += mesh("blob-gold", "blob_a.ply", blob_matrix((-0.25, -0.38, -0.45), 0.12, 15.0), "gold")
     s += mesh("blob-silver", "blob_b.ply", blob_matrix((0.05, -0.85, 0.1), 0.14, -30.0), "silver")
@@ -292,7 +292,7 @@ def spectral_room() -> str:
           '        <float name="ext_ior" value="1"/>\n    </bsdf>')
     s += room_shell() + furniture()
     s += window_with_slats('<spectrum name="radiance" value="$window_spd"/>')
-    s += rect("lamp", (0.3, 0.995, 0.3), (0.2, 0, 0), (0, 0, -0.2), "black",
+    s += rect("lamp", (0.3, 0.995, 0.3), (0.2, 0, 0), (0, 0, 0.2), "black",
               area('<spectrum name="radiance" value="$lamp_spd"/>'))
     s += mesh("glass-sphere", "glass_sphere.ply", blob_matrix((-0.05, -0.38, -0.42), 0.12), "glass", face_normals=False)
     s += mesh("blob-clay", "blob_a.ply", blob_matrix((0.05, -0.85, 0.1), 0.14, -30.0), "clay")

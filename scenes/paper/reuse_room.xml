@@ -249,7 +249,7 @@
     </shape>
     <shape type="rectangle" id="window">
         <transform name="to_world">
-            <matrix value="0 0 -1 -0.995 0 0.4 0 0.25 0.35 0 0 -0.3 0 0 0 1"/>
+            <matrix value="0 0 1 -0.995 0 0.4 0 0.25 -0.35 0 0 -0.3 0 0 0 1"/>
         </transform>
         <ref id="black"/>
         <emitter type="area">
@@ -312,7 +312,7 @@
     </shape>
     <shape type="rectangle" id="ceiling-light">
         <transform name="to_world">
-            <matrix value="0.12 0 0 0.3 0 0 1 0.995 0 -0.12 0 0.3 0 0 0 1"/>
+            <matrix value="0.12 0 0 0.3 0 0 -1 0.995 0 0.12 0 0.3 0 0 0 1"/>
         </transform>
         <ref id="black"/>
         <emitter type="area">

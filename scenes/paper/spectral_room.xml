@@ -246,7 +246,7 @@
     </shape>
     <shape type="rectangle" id="window">
         <transform name="to_world">
-            <matrix value="0 0 -1 -0.995 0 0.4 0 0.25 0.35 0 0 -0.3 0 0 0 1"/>
+            <matrix value="0 0 1 -0.995 0 0.4 0 0.25 -0.35 0 0 -0.3 0 0 0 1"/>
         </transform>
         <ref id="black"/>
         <emitter type="area">
@@ -309,7 +309,7 @@
     </shape>
     <shape type="rectangle" id="lamp">
         <transform name="to_world">
-            <matrix value="0.2 0 0 0.3 0 0 1 0.995 0 -0.2 0 0.3 0 0 0 1"/>
+            <matrix value="0.2 0 0 0.3 0 0 -1 0.995 0 0.2 0 0.3 0 0 0 1"/>
         </transform>
         <ref id="black"/>
         <emitter type="area">
