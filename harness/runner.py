@@ -537,10 +537,11 @@ def estimate_reference_seconds(plan: Plan, store: ResultsStore, cache_dir=None) 
             continue
         scene = str(Path(m.get("scene", "")).resolve())
         per[scene] = min(t, per.get(scene, float("inf")))
-    seconds, unknown = 0.0, 0
+    seconds, unknown, seen = 0.0, 0, set()
     for run in plan.scene_runs:
-        if not run.methods or store.reference_problem(run.ref_key) is None:
+        if not run.methods or run.ref_key in seen or store.reference_problem(run.ref_key) is None:
             continue
+        seen.add(run.ref_key)                   # entries that share a scene share its reference
         t = per.get(str(Path(run.entry.file).resolve()))
         w, h = run.settings.resolution
         if t is None:

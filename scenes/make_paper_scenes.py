@@ -330,32 +330,35 @@ PP_METHODS = ["pp_analytic", "pp_ualpha", "pp_dmis", "pp_smis_jacobian_k2", "pp_
 FIG11_PLANES = 40960
 
 #: (entry, file, application, methods, method options, reference, comment, {profile: settings}).
-#: ``paper`` fits 2 hours on 2 cores (``cmis-bench sweep --profile paper --dry-run``); references
-#: have >= 16x the samples of the largest equal-sample budget and of what PT reaches in the
-#: largest equal-time budget. ``paper-full`` is for clusters (``--scheduler``).
+#: ``paper`` fits 2 hours on 2 cores (``cmis-bench sweep --profile paper --dry-run``); its
+#: references have 32x the samples of the largest equal-sample budget (path reuse 2048 spp vs 64,
+#: spectral 512 vs 16) and photon planes 10,240 spp, 16x the 640 spp that 40,960 planes are worth
+#: at ``ss_bruteforce``'s 64 planes per spp. Equal-time renders may reach more samples than that
+#: (PT at 60 s); CLAIMS.md's ratios then include the reference's noise. ``paper-full`` is for
+#: clusters (``--scheduler``).
 ENTRIES = [
     ("paper_reuse_room", "paper/reuse_room.xml", "path_reuse", REUSE_METHODS, {},
      '{ variant = "rgb" }',
      "path reuse: glossy blobs and panel, slat shadows, 517k triangles, max_depth 16",
-     {"paper": dict(resolution=[256, 256], reference_spp=8192, samples=[4, 16, 64], seconds=[5.0, 20.0, 60.0], seeds=3),
+     {"paper": dict(resolution=[256, 256], reference_spp=2048, samples=[4, 16, 64], seconds=[5.0, 20.0, 60.0], seeds=3),
       "paper-full": dict(resolution=[512, 512], reference_spp=32768, samples=[4, 16, 64, 256],
                          seconds=[5.0, 20.0, 60.0, 180.0], seeds=8)}),
     ("paper_spectral_room", "paper/spectral_room.xml", "spectral", SPECTRAL_METHODS, {},
      '{ variant = "spectral", integrator = { type = "volpathmis", max_depth = 16 } }',
      "spectral: F11 lines + broad window, dispersive glass, chromatic medium, 522k triangles, max_depth 16",
-     {"paper": dict(resolution=[256, 256], reference_spp=4096, samples=[4, 16], seconds=[5.0, 20.0, 60.0], seeds=3),
+     {"paper": dict(resolution=[256, 256], reference_spp=512, samples=[4, 16], seconds=[5.0, 20.0, 60.0], seeds=3),
       "paper-full": dict(resolution=[512, 512], reference_spp=16384, samples=[4, 16, 64],
                          seconds=[5.0, 20.0, 60.0, 180.0], seeds=8)}),
     ("paper_pp_fig11_1spp", "paper/pp_fig11_room.xml", "photon_planes", PP_METHODS,
      {m: {"samples_per_pass": FIG11_PLANES} for m in PP_METHODS},
      '{ variant = "rgb", integrator = { type = "volpath", max_depth = 2, hide_emitters = true } }',
      "photon planes, Fig. 11 setting: all 40,960 planes against one camera sample per pixel (one pass)",
-     {"paper": dict(resolution=[256, 256], reference_spp=16384, samples=[FIG11_PLANES], seeds=3),
+     {"paper": dict(resolution=[256, 256], reference_spp=10240, samples=[FIG11_PLANES], seeds=3),
       "paper-full": dict(resolution=[512, 512], reference_spp=65536, samples=[FIG11_PLANES], seeds=8)}),
     ("paper_pp_fig11_passes", "paper/pp_fig11_room.xml", "photon_planes", PP_METHODS, {},
      '{ variant = "rgb", integrator = { type = "volpath", max_depth = 2, hide_emitters = true } }',
      "photon planes, pass-based: 256 planes per jittered camera pass, equal planes and equal time",
-     {"paper": dict(resolution=[256, 256], reference_spp=16384, samples=[4096, FIG11_PLANES],
+     {"paper": dict(resolution=[256, 256], reference_spp=10240, samples=[4096, FIG11_PLANES],
                     seconds=[5.0, 20.0], seeds=3),
       "paper-full": dict(resolution=[512, 512], reference_spp=65536, samples=[4096, FIG11_PLANES, 409600],
                          seconds=[5.0, 20.0, 60.0], seeds=8)}),
