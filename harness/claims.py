@@ -125,42 +125,46 @@ def _grade_all(n_ok: int, n_cells: int) -> str:
 
 
 # ----- Evaluators on the store -----
-def beats(ev: Evidence, ours: tuple[str, ...], theirs: str, kind: str, application: str) -> Verdict:
-    """Each of ``ours`` has lower mean SMAPE than ``theirs`` at every ``kind`` budget (interval
-    of the ratio below 1); cells with the interval above 1 count against the claim."""
-    cells, n_ok, n_against, worst = [], 0, 0, None
+def _comparisons(ev: Evidence, ours: tuple[str, ...], theirs: str, kind: str, application: str) -> list:
+    """``(label, ratio, lo, hi)`` of mean SMAPE ``ours/theirs`` at every shared ``kind`` budget."""
+    out = []
     for m in ours:
         for scene in ev.scenes_with(m, theirs, application=application):
             for v in ev.budgets(scene, kind):
                 a, b = ev.smape(scene, m, kind, v), ev.smape(scene, theirs, kind, v)
                 r, lo, hi = ratio_ci(a, b)
-                if not np.isfinite(r):
-                    continue
-                n_ok += hi < 1
-                n_against += lo > 1
-                cells.append(f"{scene} {m}/{theirs} {kind}={v:g}: {_fmt_ratio(r, lo, hi)} ({len(a)}/{len(b)} seeds)")
-                if worst is None or r > worst[0]:
-                    worst = (r, lo, hi, f"{m} vs {theirs} on {scene} at {v:g}")
-    if not cells:
+                if np.isfinite(r):
+                    out.append((f"{scene} {m}/{theirs} {kind}={v:g} ({len(a)}/{len(b)} seeds)", r, lo, hi))
+    return out
+
+
+def _summary(comps: list, n_better: int, n_worse: int) -> str:
+    label, r, lo, hi = max(comps, key=lambda c: c[1])
+    return (f"{n_better} of {len(comps)} cells better, {n_worse} worse; worst ratio "
+            f"{_fmt_ratio(r, lo, hi)} ({label})")
+
+
+def beats(ev: Evidence, ours: tuple[str, ...], theirs: str, kind: str, application: str) -> Verdict:
+    """Each of ``ours`` has lower mean SMAPE than ``theirs`` at every ``kind`` budget (the
+    ratio's interval below 1)."""
+    comps = _comparisons(ev, ours, theirs, kind, application)
+    if not comps:
         return Verdict("not measured", "no cell", ())
-    measured = (f"{n_ok} of {len(cells)} cells better, {n_against} worse; worst ratio {_fmt_ratio(*worst[:3])} "
-                f"({worst[3]})")
-    return Verdict(_grade(n_ok, len(cells)), measured, tuple(cells))
+    better = sum(hi < 1 for _, _, _, hi in comps)
+    worse = sum(lo > 1 for _, _, lo, _ in comps)
+    return Verdict(_grade(better, len(comps)), _summary(comps, better, worse),
+                   tuple(f"{c[0]}: {_fmt_ratio(*c[1:])}" for c in comps))
 
 
 def not_worse(ev: Evidence, ours: str, theirs: str, kind: str, application: str) -> Verdict:
     """``ours`` is never significantly worse than ``theirs`` (no ratio interval above 1)."""
-    v = beats(ev, (ours,), theirs, kind, application)
-    if v.verdict == "not measured":
-        return v
-    against = sum(1 for c in v.cells if _lo_of(c) > 1)
-    verdict = "supported" if against == 0 else ("partly supported" if against < len(v.cells) else "not supported")
-    return Verdict(verdict, f"{against} of {len(v.cells)} cells significantly worse; " + v.measured.split("; ", 1)[1],
-                   v.cells)
-
-
-def _lo_of(cell_text: str) -> float:
-    return float(cell_text.split("[", 1)[1].split(",", 1)[0])
+    comps = _comparisons(ev, (ours,), theirs, kind, application)
+    if not comps:
+        return Verdict("not measured", "no cell", ())
+    better = sum(hi < 1 for _, _, _, hi in comps)
+    worse = sum(lo > 1 for _, _, lo, _ in comps)
+    return Verdict(_grade(len(comps) - worse, len(comps)), _summary(comps, better, worse),
+                   tuple(f"{c[0]}: {_fmt_ratio(*c[1:])}" for c in comps))
 
 
 def consistent(ev: Evidence, method: str, application: str, min_slope: float = -0.25) -> Verdict:
@@ -202,12 +206,6 @@ def cheap(ev: Evidence, ours: tuple[str, ...], theirs: str, application: str, to
     n_ok = sum(r <= tol for r, _ in ratios)
     return Verdict(_grade(n_ok, len(ratios)),
                    f"time per sample ratio max {max(r for r, _ in ratios):.3f}", tuple(cells))
-
-
-def worst_of(ev: Evidence, method: str, others: tuple[str, ...], kind: str, application: str) -> Verdict:
-    """``method`` has the highest SMAPE of all: every other method beats it (interval below 1)."""
-    v = beats(ev, others, method, kind, application)
-    return Verdict(v.verdict, v.measured, v.cells)
 
 
 def close_and_cheaper(ev: Evidence, ours: str, brute: str, application: str) -> Verdict:
@@ -254,6 +252,37 @@ def unbiased(ev: Evidence, methods: tuple[str, ...], application: str,
     worst = min(min(t.p_mean, t.p_block) for _, t in tests)
     return Verdict(_grade_all(n_ok, len(tests)),
                    f"{n_ok} of {len(tests)} cells pass (smallest family p {worst:.3g}, level {level:.3g})", cells)
+
+
+def pass2_cost(ev: Evidence, methods: tuple[str, ...], report: tuple[str, ...], application: str,
+               max_ratio: float = 1.0) -> Verdict:
+    """Pass 2 (every phase but ``pass1`` and ``prepare``) of each of ``methods`` costs at most
+    ``max_ratio`` × its pass 1, at the largest equal-sample budget; ``report``'s methods (the
+    per-pixel-ball variants) only list their cost per pixel and sample in shadow rays and SMIS
+    pdf evaluations (denominator terms)."""
+    cells, n_ok, n = [], 0, 0
+    for m in methods + report:
+        for scene in ev.scenes_with(m, application=application):
+            if not ev.budgets(scene, "samples"):
+                continue
+            v = ev.budgets(scene, "samples")[-1]
+            c = ev.cell(scene, m, "samples", v)
+            if "phase_pass1" not in c or not np.all(c["phase_pass1"] > 0):
+                continue
+            p2 = sum(c[k] for k in c.columns if k.startswith("phase_") and k not in ("phase_pass1", "phase_prepare"))
+            ratio = float(np.mean(p2 / c["phase_pass1"]))
+            per = c["samples"] * c["width"] * c["height"]
+            extra = ", ".join(f"{what} {float(np.mean(c[f'counter_{k}'] / per)):.2f}"
+                              for k, what in (("shadow_rays", "shadow rays"), ("smis_pdf_evals", "pdf evaluations"))
+                              if f"counter_{k}" in c)
+            cells.append(f"{scene} {m} at {v:g}: pass 2 / pass 1 = {ratio:.3f}"
+                         + (f"; per pixel and sample: {extra}" if extra else ""))
+            if m in methods:
+                n += 1
+                n_ok += ratio <= max_ratio
+    if n == 0:
+        return Verdict("not measured", "no cell with pass-1 timings", tuple(cells))
+    return Verdict(_grade(n_ok, n), f"{n_ok} of {n} cells with pass 2 ≤ {max_ratio:g} × pass 1", tuple(cells))
 
 
 # ----- Evaluators on the Fig. 2 table -----
@@ -411,6 +440,11 @@ CLAIMS: list[Claim] = [
           f"smis_practical / pt and smis_exact_groups / pt at every equal-time budget ({_EQ_RATIO})",
           "every interval below 1", partial(beats, ours=("smis_practical", "smis_exact_groups"), theirs="pt",
                                             kind="seconds", application=_R)),
+    Claim("R4", "§4 (benchmark criterion)", "pass 2 of grouped SMIS and PSF costs at most one pass 1 at 16–32 neighbours",
+          "pass-2 / pass-1 time at the largest equal-sample budget; per-pixel-ball variants report shadow rays and "
+          "pdf evaluations per pixel and sample", "≤ 1 for smis_exact_groups and psf",
+          partial(pass2_cost, methods=("smis_exact_groups", "psf"), report=("smis_exact", "smis_practical"),
+                  application=_R)),
     Claim("S1", "§5", "SMIS over wavelengths beats hero wavelength sampling, most under spiky spectra",
           f"spec_smis / hero_mis at every equal-time budget ({_EQ_RATIO})", "every interval below 1",
           partial(beats, ours=("spec_smis",), theirs="hero_mis", kind="seconds", application=_S)),
@@ -437,7 +471,7 @@ CLAIMS: list[Claim] = [
           partial(beats, ours=("pp_smis_all_k2",), theirs="pp_analytic", kind="samples", application=_P)),
     Claim("P3", "§6, Fig. 11", "random orientation (ualpha) is the worst of the plane weightings at equal planes",
           f"every other plane method / pp_ualpha at every equal-plane budget ({_EQ_RATIO})", "every interval below 1",
-          partial(worst_of, method="pp_ualpha", others=_PLANES, kind="samples", application=_P)),
+          partial(beats, ours=_PLANES, theirs="pp_ualpha", kind="samples", application=_P)),
     Claim("P4", "§6", "SMIS-Jacobian and SMIS-all cost little more than the analytic weight (k = 2)",
           "time per plane of pp_smis_jacobian_k2 and pp_smis_all_k2 over pp_analytic, equal-plane cells",
           f"≤ {COST_TOL}×", partial(cheap, ours=("pp_smis_jacobian_k2", "pp_smis_all_k2"), theirs="pp_analytic",

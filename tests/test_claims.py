@@ -105,6 +105,22 @@ def test_p4_cheap_weights_supported_and_expensive_not():
     assert _claim("P4").evaluate(_ev(_p4(2.0))).verdict == "not supported"
 
 
+def _r4(pass2: float) -> list[dict]:
+    rows = _rows({(m, "samples", 64): (0.1, 1e-6) for m in ("smis_exact_groups", "psf", "smis_exact")},
+                 application="path_reuse")
+    for r in rows:
+        r.update(width=RES, height=RES, phase_pass1=1.0, phase_prepare=0.5, phase_smis=pass2,
+                 counter_shadow_rays=3.0 * 64 * RES * RES)
+    return rows
+
+
+def test_r4_pass2_within_one_pass1_and_not():
+    v = _claim("R4").evaluate(_ev(_r4(0.8)))
+    assert v.verdict == "supported", v
+    assert any("smis_exact at 64" in c and "shadow rays 3.00" in c for c in v.cells)
+    assert _claim("R4").evaluate(_ev(_r4(1.3))).verdict == "not supported"
+
+
 def test_s2_not_worse():
     ok = _rows({("spec_smis", "samples", 16): (0.1, 1e-6), ("spec_smis_i", "samples", 16): (0.1, 1e-6)},
                application="spectral")
