@@ -455,7 +455,9 @@ def cmd_claims(args, deps) -> int:
     from .claims import write_claims
     from .store import ResultsStore
     store = ResultsStore(args.store)
-    _check_report_input(args, store)
+    if not any(r.get("profile") == args.profile for r in store.rows()):
+        raise ValueError(f"results store {store.root} holds no valid row of profile {args.profile!r}; "
+                         f"run `cmis-bench sweep --profile {args.profile}` first (check --store)")
     path = write_claims(store, args.results / "CLAIMS.md", profile=args.profile,
                         fig2_csv=args.results / "fig2" / "fig2.csv")
     log.info("claims: %s", path)
