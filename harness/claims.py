@@ -6,8 +6,9 @@ images and references) for the application claims, and the Fig. 2 study's table
 metric and the threshold of each claim are fixed in :data:`CLAIMS`, before any run.
 
 Verdicts: **supported** (every tested cell meets the threshold), **partly supported** (some do),
-**not supported** (none does, or a cell contradicts the claim), **not measured** (the store holds
-no cell the claim needs). Comparisons of two methods use the ratio of their mean SMAPE over seeds
+**not supported** (no cell does: the claim is contradicted, or inconclusive at the seeds run;
+the measured column's "better" / "worse" counts tell which), **not measured** (the store holds no
+cell the claim needs). Comparisons of two methods use the ratio of their mean SMAPE over seeds
 with a 95 % confidence interval (delta method on the log ratio, Student t over the seeds); a cell
 counts as "better" only when the whole interval lies below 1.
 """
