@@ -804,13 +804,11 @@ def run_sweep(plan: Plan, store: ResultsStore, *, jobs: int | None = None, sched
              f"Dask {scheduler}" if scheduler is not None else f"{workers} local worker(s)")
     unknown = (f" + {est['unknown_cost_jobs']} equal-sample job(s) of unknown cost"
                if est["unknown_cost_jobs"] else "")
-    ref = estimate_reference_seconds(plan, store) if references else {"reference_s": 0.0}
-    log.info("planned time: ~%.0f s of renders (equal-time %.0f s, equal-sample ~%.0f s)%s"
-             " + ~%.0f s of references", est["wall_s"], est["equal_time_s"], est["equal_sample_s"],
-             unknown, ref["reference_s"])
-    if plan.time_limit_minutes and est["wall_s"] + ref["reference_s"] > 60 * plan.time_limit_minutes:
+    log.info("planned time: ~%.0f s of renders (equal-time %.0f s, equal-sample ~%.0f s)%s",
+             est["wall_s"], est["equal_time_s"], est["equal_sample_s"], unknown)
+    if plan.time_limit_minutes and est["wall_s"] > 60 * plan.time_limit_minutes:
         log.warning("the plan (~%.0f s) exceeds the profile's time limit of %.0f min",
-                    est["wall_s"] + ref["reference_s"], plan.time_limit_minutes)
+                    est["wall_s"], plan.time_limit_minutes)
     if references:
         ensure_references(plan, store, deps=deps)
     if not todo:
