@@ -333,8 +333,8 @@ FIG11_PLANES = 40960
 
 #: (entry, file, application, methods, method options, reference, comment, {profile: settings}).
 #: ``paper`` fits 2 hours on 2 cores (``cmis-bench sweep --profile paper --dry-run``); its
-#: references have 32x the samples of the largest equal-sample budget (path reuse 2048 spp vs 64;
-#: spectral 384 vs 8, 48x) and photon planes 10,240 spp, 16x the 640 spp that 40,960 planes are worth
+#: references have >= 64x the samples of the largest equal-sample budget (path reuse 2048 spp vs
+#: 32; spectral 384 vs 4, 96x) and photon planes 10,240 spp, 16x the 640 spp that 40,960 planes are worth
 #: at ``ss_bruteforce``'s 64 planes per spp. Equal-time renders may reach more samples than that
 #: (PT at 60 s); CLAIMS.md's ratios then include the reference's noise. ``paper-full`` is for
 #: clusters (``--scheduler``).
@@ -342,13 +342,13 @@ ENTRIES = [
     ("paper_reuse_room", "paper/reuse_room.xml", "path_reuse", REUSE_METHODS, {},
      '{ variant = "rgb" }',
      "path reuse: glossy blobs and panel, slat shadows, 517k triangles, max_depth 16",
-     {"paper": dict(resolution=[256, 256], reference_spp=2048, samples=[4, 16, 64], seconds=[5.0, 20.0, 40.0], seeds=3),
+     {"paper": dict(resolution=[256, 256], reference_spp=2048, samples=[4, 16, 32], seconds=[5.0, 20.0, 40.0], seeds=3),
       "paper-full": dict(resolution=[512, 512], reference_spp=32768, samples=[4, 16, 64, 256],
                          seconds=[5.0, 20.0, 60.0, 180.0], seeds=8)}),
     ("paper_spectral_room", "paper/spectral_room.xml", "spectral", SPECTRAL_METHODS, {},
      '{ variant = "spectral", integrator = { type = "volpathmis", max_depth = 16 } }',
      "spectral: F11 lines + broad window, dispersive glass, chromatic medium, 522k triangles, max_depth 16",
-     {"paper": dict(resolution=[256, 256], reference_spp=384, samples=[2, 8], seconds=[5.0, 20.0, 40.0], seeds=3),
+     {"paper": dict(resolution=[256, 256], reference_spp=384, samples=[2, 4], seconds=[5.0, 20.0, 40.0], seeds=3),
       "paper-full": dict(resolution=[512, 512], reference_spp=16384, samples=[4, 16, 64],
                          seconds=[5.0, 20.0, 60.0, 180.0], seeds=8)}),
     ("paper_pp_fig11_1spp", "paper/pp_fig11_room.xml", "photon_planes", PP_METHODS,
