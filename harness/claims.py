@@ -15,7 +15,7 @@ counts as "better" only when the whole interval lies below 1.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import Callable
@@ -64,7 +64,6 @@ class Evidence:
     rows: object
     store: object = None
     fig2: object = None
-    _images: dict = field(default_factory=dict)
 
     def cell(self, scene: str, method: str, kind: str, value: float):
         df = self.rows
