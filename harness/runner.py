@@ -22,6 +22,7 @@ need the repository (scene files at the same paths) but not the store.
 """
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
@@ -44,7 +45,7 @@ from .manifest import MIN_SEEDS, Manifest, ProfileSettings, SceneEntry, override
 from .store import IDENTITY, ResultsStore, package_source_hash, stable_hash
 
 __all__ = ["Job", "Plan", "Deps", "SceneRun", "plan_sweep", "ensure_references", "run_sweep",
-           "run_job", "job_seed", "score", "estimate_plan_seconds", "calibrate", "available_cores"]
+           "run_job", "job_seed", "score", "estimate_plan_seconds", "estimate_reference_seconds", "calibrate", "available_cores"]
 
 log = logging.getLogger("cmis_bench.runner")
 
@@ -519,6 +520,38 @@ def estimate_plan_seconds(jobs: list[Job], store: ResultsStore, workers: int,
     cores = min(workers, available_cores())
     return {"equal_time_s": eq_time, "equal_sample_s": eq_samples, "unknown_cost_jobs": unknown,
             "wall_s": eq_samples / max(workers, 1) + eq_time / max(cores, 1)}
+
+
+def estimate_reference_seconds(plan: Plan, store: ResultsStore, cache_dir=None) -> dict:
+    """Rough time of the references a plan still has to render.
+
+    Each missing reference takes its spp × pixels × the smallest time per sample and pixel of
+    any cached Mitsuba reference of the same scene file (``cache/refs`` metas, any resolution
+    or spp; a pass's time, so one-off kernel compilation is left out). Scenes with none are
+    counted as unknown (render a small one, e.g. ``python -m harness.references``, to know)."""
+    from .references import DEFAULT_CACHE_DIR
+    per: dict[str, float] = {}
+    for f in Path(cache_dir or DEFAULT_CACHE_DIR).rglob("*.json"):
+        try:
+            m = json.loads(f.read_text())
+            px = int(m["resolution"][0]) * int(m["resolution"][1]) * int(m["spp"]) / int(m["passes"])
+            t = min(float(x) for x in m["pass_times"]) / px
+        except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
+            continue
+        scene = str(Path(m.get("scene", "")).resolve())
+        per[scene] = min(t, per.get(scene, float("inf")))
+    seconds, unknown, seen = 0.0, 0, set()
+    for run in plan.scene_runs:
+        if not run.methods or run.ref_key in seen or store.reference_problem(run.ref_key) is None:
+            continue
+        seen.add(run.ref_key)                   # entries that share a scene share its reference
+        t = per.get(str(Path(run.entry.file).resolve()))
+        w, h = run.settings.resolution
+        if t is None:
+            unknown += 1
+        else:
+            seconds += t * run.settings.reference_spp * w * h
+    return {"reference_s": seconds, "unknown_references": unknown}
 
 
 def calibrate(plan: Plan, *, deps: Deps = Deps(), samples: int | None = None) -> dict:
