@@ -14,8 +14,8 @@ Three prior estimators over the shared generator/gatherer of :mod:`transport.pho
 All three are unbiased. See :class:`transport.photon_planes.PhotonPlaneRenderer` for the pipeline
 and the parameters (``samples_per_pass`` planes per pass, ``chunk``). Each ``hit_factor`` (numpy)
 has its compiled twin here: a weight record (:class:`UAlphaWeight`, :class:`AnalyticWeight`,
-:class:`DiscreteMISWeight`) bound to its per-hit function (``ualpha_weight``, ``analytic_weight``,
-``dmis_weight``), which the shared gather kernel calls (``transport.photon_planes.weights``); the
+:class:`DiscreteMISWeight`) registered with its per-hit function (``ualpha_weight``,
+``analytic_weight``, ``dmis_weight``), which the shared gather kernel calls (``transport.photon_planes.weights``); the
 tests check that both give the same images.
 """
 from __future__ import annotations

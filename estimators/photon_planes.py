@@ -19,8 +19,8 @@ independent uniform (``stratified=False``); both keep the generating orientation
 the ``k`` members of an exchangeable set, which is what unbiasedness needs (paper §3.3–3.4).
 The cost is ``k`` Jacobians (and for SMIS-all ``k`` chord clippings) per hit. With stratified
 orientations the weight is also computed by the compiled gatherer: the record :class:`SMISWeight`
-bound to :func:`smis_orientations` (per plane) and :func:`smis_weight` (per hit);
-``hit_factor`` is its numpy twin (tests compare them).
+registered (``compiled_weight``) with :func:`smis_orientations` (per plane) and :func:`smis_weight`
+(per hit); ``hit_factor`` is its numpy twin (tests compare them).
 """
 from __future__ import annotations
 

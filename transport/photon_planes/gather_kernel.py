@@ -9,7 +9,8 @@ identical), then the visibility (:mod:`.visibility_kernels`), the method's grey 
 weight record, :mod:`.weights`) and the colour terms, added straight into the image.
 
 **Threads.** A call handles the image rows ``r ≡ row_start (mod row_step)``; the caller runs
-``row_step`` calls on as many threads (the kernel releases the GIL). Each pixel is written by one
+``row_step`` calls on the project's thread pool (``transport.parallel.run_threads``; the kernel
+releases the GIL). Each pixel is written by one
 thread only, planes in index order, so the image does not depend on the thread count or schedule.
 """
 from __future__ import annotations
@@ -20,13 +21,15 @@ from typing import NamedTuple
 import numpy as np
 
 from ..jit import kernel
+from ..parallel import default_workers, run_threads
 from ..progressive import PassTimer
 from .gather import _exact_test_constants, _raster_setup, _shadow_offsets
 from .generate import PlaneSet
 from .setup import UV, CameraView, PhotonPlaneSetup
 from .visibility_kernels import (_envelope_buffers, _envelope_verdict, _plane_envelope, _scan_occluded,
                                  _uv_candidate_triangles, _uv_shadowed)
-from .weights import KernelLights, KernelMedium, KernelPlanes, weight_hit, weight_plane, weight_scratch
+from .weights import (KernelLights, KernelMedium, KernelPlanes, weight_functions, weight_hit, weight_plane,
+                      weight_scratch)
 
 __all__ = ["KernelRaster", "KernelCamera", "gather_planes_kernel", "gather_planes_compiled",
            "COMPILED_MAX_TRIANGLES"]
@@ -309,12 +312,11 @@ def gather_planes_compiled(planes: PlaneSet, setup: PhotonPlaneSetup, view: Came
     ``plane_hits`` (before visibility), ``visible_hits``; phases "raster" (set-up) and "gather".
     ``plane_sums``: if given, each plane's contribution to the image (summed over pixels and
     channels, (N,)) is appended to it (:mod:`.tail`)."""
-    from ..parallel import default_workers
     from ..rays import RAY_EPSILON, SHADOW_EPSILON
 
     timer = timer if timer is not None else PassTimer()
     counters = counters if counters is not None else {}
-    if not type(weight).handles_uv and bool(np.any(planes.kind == UV)):
+    if not weight_functions(weight).handles_uv and bool(np.any(planes.kind == UV)):
         raise ValueError(f"the compiled weight {type(weight).__name__} does not weight UV planes")
     med, lights = setup.medium, setup.lights
     W, H = view.width, view.height
@@ -332,12 +334,7 @@ def gather_planes_compiled(planes: PlaneSet, setup: PhotonPlaneSetup, view: Came
         stats = np.zeros((G, 3), np.int64)
         per_plane = np.zeros((G, len(planes)))      # one row per thread: no two threads add to one cell
         with timer("gather"):
-            if G == 1:
-                gather_planes_kernel(*args, per_plane[0], 0, 1, stats[0])
-            else:
-                from concurrent.futures import ThreadPoolExecutor
-                with ThreadPoolExecutor(G) as ex:
-                    list(ex.map(lambda t: gather_planes_kernel(*args, per_plane[t], t, G, stats[t]), range(G)))
+            run_threads(gather_planes_kernel, [(*args, per_plane[t], t, G, stats[t]) for t in range(G)], G)
         if plane_sums is not None:
             plane_sums.append(per_plane.sum(axis=0) * (colw[0].sum() if scalar else 1.0))
         tot = stats.sum(axis=0)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..parallel import run_threads
 from ..progressive import PassTimer, ProgressiveRenderer
 from .gather import PlaneHits, gather_planes
 from .gather_kernel import COMPILED_MAX_TRIANGLES, gather_planes_compiled
@@ -17,6 +18,7 @@ from .generate import PlaneSet, generate_planes
 from .geometry import _dot
 from .setup import UALPHA, UV, CameraView, PhotonPlaneSetup, camera_view, photon_plane_setup
 from .tail import TailAccumulator
+from .weights import weight_functions
 
 __all__ = ["PhotonPlaneRenderer", "ONE_SPP_CAMERA_KEY"]
 
@@ -148,7 +150,7 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
         timer = timer if timer is not None else PassTimer()
         counters = counters if counters is not None else {}
         spec = None if exhaustive else self._compiled_weight(counts, setup)
-        if spec is not None and not type(spec).handles_uv and bool(np.any(planes.kind == UV)):
+        if spec is not None and not weight_functions(spec).handles_uv and bool(np.any(planes.kind == UV)):
             spec = None      # the record does not weight UV planes
         n_total = float(len(planes))
         if spec is None:
@@ -163,8 +165,8 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
                            n_total: float | None = None, plane_sums: list | None = None) -> np.ndarray:
         """The numpy gatherer (:func:`gather_planes` and :meth:`hit_factor`): flat image ``(H·W, 3)``.
 
-        The planes are split into ``self.groups`` fixed groups, gathered on as many threads (numpy
-        and embreex release the GIL), each with its own image, counters and a child of ``rng``; the
+        The planes are split into ``self.groups`` fixed groups, gathered on as many threads of the
+        project's pool (``transport.parallel.run_threads``; numpy and embreex release the GIL), each with its own image, counters and a child of ``rng``; the
         images are summed in group order, so the result does not depend on the scheduling. Phase
         times are summed over the threads. ``n_total``: planes of the whole pass (default: these);
         ``plane_sums`` as in :meth:`gather_image`."""
@@ -181,12 +183,7 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
                                                counts, rngs[g], n_total, t_g, c_g, exhaustive)
             return acc_g, t_g, c_g, sums_g
 
-        if G == 1:
-            results = [work(0)]
-        else:
-            from concurrent.futures import ThreadPoolExecutor
-            with ThreadPoolExecutor(G) as ex:
-                results = list(ex.map(work, range(G)))
+        results = run_threads(work, [(g,) for g in range(G)], G)
         acc = results[0][0]
         for acc_g, t_g, c_g, _ in results[1:]:
             acc += acc_g

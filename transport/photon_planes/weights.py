@@ -1,7 +1,7 @@
 """How a method hands its plane weight to the compiled gatherer.
 
-A method's compiled weight is a record type (a ``typing.NamedTuple`` of its parameters) bound by
-:func:`compiled_weight` to three jitted functions of the method's own module:
+A method's compiled weight is a record type (a ``typing.NamedTuple`` of its parameters) that its
+own module registers with :func:`compiled_weight`, naming three jitted functions of that module:
 
 * ``scratch(spec)`` → a float64 array the method may fill per plane;
 * ``per_plane(spec, scratch, alpha_u, li, L)`` — once per plane with a hit candidate (``alpha_u``:
@@ -12,25 +12,27 @@ A method's compiled weight is a record type (a ``typing.NamedTuple`` of its para
   ``e0``, ``t_ph`` the photon distance, ``(dx, dy, dz)`` the camera ray, ``J`` the Jacobian,
   ``L0 = ‖e0‖``, ``(cx, cy, cz) = ω_l × ω_e``).
 
-The gather kernel calls :func:`weight_scratch`, :func:`weight_plane` and :func:`weight_hit`, which
-numba resolves, per record type, to the bound functions: one kernel is compiled (and cached on
-disk) per method, with the method's formula inlined. ``handles_uv`` says whether the weight is
-defined for ``UV`` planes (else a pass with ``UV`` planes is gathered in numpy).
+Dispatch is one explicit table, record type → :class:`WeightFunctions`. The gather kernel calls
+:func:`weight_scratch`, :func:`weight_plane` and :func:`weight_hit`; when numba types a call, it
+looks the record's class up in that table and inlines the registered function, so one kernel is
+compiled (and cached on disk, keyed by the record type in its signature) per method, with the
+method's formula inlined. Passing the jitted functions as kernel arguments instead would not
+survive numba's disk cache across processes (a function-typed argument is keyed by the
+dispatcher object of one process). ``handles_uv`` says whether the weight is defined for ``UV``
+planes (else a pass with ``UV`` planes is gathered in numpy).
 """
 from __future__ import annotations
 
 from typing import NamedTuple
 
 import numpy as np
-from numba import types
 from numba.extending import overload
 
 from ..jit import kernel
 
-__all__ = ["compiled_weight", "weight_scratch", "weight_plane", "weight_hit", "nmax", "fmin",
-           "no_scratch", "no_plane_state", "KernelLights", "KernelPlanes", "KernelMedium"]
-
-_BINDING = "__plane_weight__"
+__all__ = ["compiled_weight", "weight_functions", "WeightFunctions", "weight_scratch", "weight_plane",
+           "weight_hit", "nmax", "fmin", "no_scratch", "no_plane_state", "KernelLights", "KernelPlanes",
+           "KernelMedium"]
 
 
 class KernelLights(NamedTuple):
@@ -75,17 +77,39 @@ class KernelMedium(NamedTuple):
     isotropic: bool
 
 
+class WeightFunctions(NamedTuple):
+    """What a method registers for its weight record type (module docstring)."""
+
+    scratch: object
+    per_plane: object
+    per_hit: object
+    handles_uv: bool
+
+
+_REGISTERED: dict[type, WeightFunctions] = {}
+
+
 def compiled_weight(record, *, scratch, per_plane, per_hit, handles_uv: bool = False):
-    """Bind a method's weight record type to its three jitted functions (module docstring)."""
-    setattr(record, _BINDING, (scratch, per_plane, per_hit))
-    record.handles_uv = bool(handles_uv)
+    """Register a method's weight record type with its three jitted functions (module docstring);
+    returns the record type."""
+    if record in _REGISTERED:
+        raise ValueError(f"the plane weight {record.__name__} is registered twice")
+    _REGISTERED[record] = WeightFunctions(scratch, per_plane, per_hit, bool(handles_uv))
     return record
 
 
-def _bound(spec, slot):
-    cls = getattr(spec, "instance_class", None)
-    fns = getattr(cls, _BINDING, None) if isinstance(spec, (types.NamedTuple, types.NamedUniTuple)) else None
-    return None if fns is None else fns[slot]
+def weight_functions(weight) -> WeightFunctions:
+    """The registered functions of the weight record ``weight`` (an instance)."""
+    fns = _REGISTERED.get(type(weight))
+    if fns is None:
+        raise ValueError(f"{type(weight).__name__} is not a registered compiled plane weight "
+                         "(transport.photon_planes.weights.compiled_weight)")
+    return fns
+
+
+def _typed_functions(spec) -> WeightFunctions:
+    """The registered functions of the record whose numba type is ``spec`` (typing time)."""
+    return _REGISTERED[spec.instance_class]
 
 
 def weight_scratch(spec):
@@ -105,25 +129,19 @@ def weight_hit(spec, scratch, P, pl, L, li, M, uv, a, t_ph, dx, dy, dz, J, L0, c
 
 @overload(weight_scratch, inline="always")
 def _weight_scratch(spec):
-    fn = _bound(spec, 0)
-    if fn is None:
-        return None
+    fn = _typed_functions(spec).scratch
     return lambda spec: fn(spec)
 
 
 @overload(weight_plane, inline="always")
 def _weight_plane(spec, scratch, alpha_u, li, L):
-    fn = _bound(spec, 1)
-    if fn is None:
-        return None
+    fn = _typed_functions(spec).per_plane
     return lambda spec, scratch, alpha_u, li, L: fn(spec, scratch, alpha_u, li, L)
 
 
 @overload(weight_hit, inline="always")
 def _weight_hit(spec, scratch, P, pl, L, li, M, uv, a, t_ph, dx, dy, dz, J, L0, cx, cy, cz):
-    fn = _bound(spec, 2)
-    if fn is None:
-        return None
+    fn = _typed_functions(spec).per_hit
 
     def impl(spec, scratch, P, pl, L, li, M, uv, a, t_ph, dx, dy, dz, J, L0, cx, cy, cz):
         return fn(spec, scratch, P, pl, L, li, M, uv, a, t_ph, dx, dy, dz, J, L0, cx, cy, cz)
