@@ -7,7 +7,9 @@ For every application and scene of a profile the page has
   error panes, an exposure control (applied in the page to the linear data), a per-pixel
   relative-error heat map with its colour bar, and the SMAPE and relMSE of the shown image;
 * the **tables** of :func:`harness.report.summarise` (SMAPE mean ± std over seeds per method and
-  budget, ratio to the baseline, samples, time per sample), equal-sample and equal-time;
+  budget, ratio to the baseline, samples, time per sample; where the renders record them, camera
+  rays per pixel and the share of heavy-tailed seeds, marked ⚠, with the legend), equal-sample and
+  equal-time;
 * the **error-against-time plots** (the PNGs :mod:`harness.report` writes under
   ``results/<application>/<scene>/``; drawn here with the same code if they are missing);
 * links to the EXR files: the cached Mitsuba reference, and a float EXR of every shown render
@@ -42,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from .report import HEAVY_TAIL_LEGEND, heavy_tail_cell
 from .store import ResultsStore
 
 __all__ = ["write_html_report", "encode_half", "decode_half", "image_metrics", "main"]
@@ -227,6 +230,8 @@ def _html_table(summary) -> str:
         if s.empty:
             continue
         rows = []
+        rays = "camera_rays_per_pixel_mean" in s and s["camera_rays_per_pixel_mean"].notna().any()
+        tails = "heavy_tail_seeds" in s and s["heavy_tail_seeds"].notna().any()
         for value, sb in s.groupby("budget_value", sort=True):
             best = sb["smape_mean"].min(skipna=True)
             for i, (_, r) in enumerate(sb.iterrows()):
@@ -242,22 +247,37 @@ def _html_table(summary) -> str:
                                                          if bool(r["biased"]) else "")
                 seeds = f"{int(r['seeds'])}" + (f" ({int(r['failed'])} failed)"
                                                  if int(r["failed"]) else "")
-                unit = "spp" if kind == "samples" else "s"
-                budget = f"{value:g} {unit}" if i == 0 else ""
+                unit = r.get("budget_unit", "spp") if kind == "samples" else "s"
+                budget = f"{value:g} {html.escape(str(unit))}" if i == 0 else ""
+                ray_cell = (f"<td class=\"num\">{_fmt(r['camera_rays_per_pixel_mean'], '.0f')}</td>"
+                            if rays else "")
+                tail_cell = f"<td class=\"num\">{_heavy_tail_html(r)}</td>" if tails else ""
                 rows.append(
                     f"<tr{cls}><td class=\"budget\">{budget}</td><td>{name}</td>"
                     f"<td class=\"num\">{_fmt(sm, '.4f')} ± {_fmt(sd, '.4f')}</td>"
                     f"<td class=\"num{rcls}\">{rtxt}</td>"
-                    f"<td class=\"num\">{_fmt(r['samples_mean'], '.0f')}</td>"
+                    f"<td class=\"num\">{_fmt(r['samples_mean'], '.0f')}</td>{ray_cell}"
                     f"<td class=\"num\">{_fmt(r['wall_time_mean'], '.2f')}</td>"
                     f"<td class=\"num\">{_fmt(r['time_per_sample_ms'], '.3g')}</td>"
-                    f"<td class=\"num\">{seeds}</td></tr>")
+                    f"<td class=\"num\">{seeds}</td>{tail_cell}</tr>")
         parts.append(
             f"<h4>{head}</h4><table class=\"results\" data-kind=\"{kind}\"><thead><tr>"
             "<th>budget</th><th>method</th><th>SMAPE (mean ± std)</th><th>× baseline</th>"
-            "<th>samples</th><th>time (s)</th><th>time/sample (ms)</th><th>seeds</th>"
+            "<th>samples</th>" + ("<th>camera rays / pixel</th>" if rays else "") +
+            "<th>time (s)</th><th>time/sample (ms)</th><th>seeds</th>" +
+            ("<th>heavy tail</th>" if tails else "") +
             "</tr></thead><tbody>" + "".join(rows) + "</tbody></table>")
+    if "heavy_tail_seeds" in summary and summary["heavy_tail_seeds"].notna().any():
+        parts.append(f"<p class=\"dim legend\">{html.escape(HEAVY_TAIL_LEGEND)}</p>")
     return "".join(parts) or "<p class=\"dim\">No finished jobs.</p>"
+
+
+def _heavy_tail_html(r) -> str:
+    """The heavy-tail cell (:func:`harness.report.heavy_tail_cell`), the warning mark in red."""
+    text = html.escape(heavy_tail_cell(r))
+    if text.startswith("⚠"):
+        return f'<span class="worse heavy-tail" title="{html.escape(HEAVY_TAIL_LEGEND)}">{text}</span>'
+    return text
 
 
 def _fmt(v, spec: str) -> str:

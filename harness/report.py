@@ -5,7 +5,10 @@ For each scene of a profile, under ``results/<application>/<scene>/``:
 * ``table.md`` / ``table.csv`` — per method and budget (equal-sample and equal-time): SMAPE mean ±
   std over seeds, the ratio of the mean SMAPE to the baseline's at the same budget, samples reached
   (at equal time), wall time and time per sample, in the application's budget unit (a method that
-  counts in another unit says so in its cell); biased methods are labelled. Which baseline a row
+  counts in another unit says so in its cell); biased methods are labelled. Where the renders
+  record them (any application), the mean ``camera_rays_per_pixel`` counter beside the samples
+  and the share of seeds whose render has ``heavy_tail`` = 1, marked ⚠ when any seed is flagged,
+  with a legend. Which baseline a row
   compares with, the unit and any extra metric come from the application's record
   (:class:`harness.registry.Application`).
 * ``smape_time.png`` — SMAPE against wall time (log-log, error bars = std over seeds);
@@ -25,14 +28,21 @@ import numpy as np
 
 from .store import ResultsStore
 
-__all__ = ["summarise", "write_reports", "tonemap"]
+__all__ = ["summarise", "write_reports", "tonemap", "heavy_tail_cell", "HEAVY_TAIL_LEGEND"]
 
 log = logging.getLogger("cmis_bench.report")
 
 _TABLE_COLS = ["method", "role", "biased", "budget_kind", "budget_value", "seeds", "failed",
                "smape_mean", "smape_std", "baseline", "ratio_to_baseline", "samples_mean",
                "wall_time_mean", "wall_time_std", "time_per_sample_ms", "smape_chroma_mean",
-               "smape_chroma_std", "sample_unit", "budget_unit"]
+               "smape_chroma_std", "sample_unit", "budget_unit", "heavy_tail_flagged",
+               "heavy_tail_seeds", "heavy_tail_share", "camera_rays_per_pixel_mean"]
+
+#: What a render's ``heavy_tail`` counter means (``transport.photon_planes.tail``), for the tables.
+HEAVY_TAIL_LEGEND = ("⚠ heavy tail = share of seeds whose render was flagged: the Pareto k̂ of its "
+                     "largest per-plane contributions > min(1 − 1/log10 n, 0.7) (n contributing "
+                     "planes), or one plane > 50 % of the image: that render rests on a few rare "
+                     "planes.")
 
 
 def summarise(df):
@@ -75,7 +85,7 @@ def summarise(df):
                                smape_chroma_mean=("smape_chroma", "mean"),
                                smape_chroma_std=("smape_chroma", "std"))
     failed = df[df["status"] != "ok"].groupby(keys).size().rename("failed")
-    out = agg.join(failed, how="outer").reset_index()
+    out = agg.join(failed, how="outer").join(_counter_columns(ok, keys), how="left").reset_index()
     out["seeds"] = out["seeds"].fillna(0).astype(int)
     out["failed"] = out["failed"].fillna(0).astype(int)
     out["time_per_sample_ms"] = out.pop("tps") * 1e3
@@ -114,6 +124,30 @@ def summarise(df):
                           key=lambda s: s.map({"samples": 0, "seconds": 1}) if s.name == "budget_kind"
                           else s)
     return out[_TABLE_COLS].reset_index(drop=True)
+
+
+def _counter_columns(ok, keys):
+    """Per cell, from the render counters any application may record: ``heavy_tail_flagged`` /
+    ``heavy_tail_seeds`` / ``heavy_tail_share`` (seeds whose render has ``heavy_tail`` = 1, of
+    those that report it) and ``camera_rays_per_pixel_mean``; NaN where no row carries them."""
+    import pandas as pd
+    cols = pd.DataFrame(index=pd.MultiIndex.from_frame(ok[keys].drop_duplicates()) if len(ok)
+                        else pd.MultiIndex.from_tuples([], names=keys))
+    if "counter_heavy_tail" in ok:
+        flag = ok["counter_heavy_tail"]
+        g = ok.assign(_seen=flag.notna(), _flag=flag == 1).groupby(keys)
+        cols["heavy_tail_flagged"] = g["_flag"].sum().astype(float)
+        cols["heavy_tail_seeds"] = g["_seen"].sum().astype(float)
+        seen = cols["heavy_tail_seeds"] > 0
+        for c in ("heavy_tail_flagged", "heavy_tail_seeds"):
+            cols[c] = cols[c].where(seen)
+        cols["heavy_tail_share"] = cols["heavy_tail_flagged"] / cols["heavy_tail_seeds"]
+    if "counter_camera_rays_per_pixel" in ok:
+        cols["camera_rays_per_pixel_mean"] = ok.groupby(keys)["counter_camera_rays_per_pixel"].mean()
+    for c in ("heavy_tail_flagged", "heavy_tail_seeds", "heavy_tail_share", "camera_rays_per_pixel_mean"):
+        if c not in cols:
+            cols[c] = np.nan
+    return cols
 
 
 def _application(df):
@@ -155,11 +189,16 @@ def _markdown_table(summary, title: str, note: str = "", *, chroma: bool = False
         if s.empty:
             continue
         extra_head, extra_rule = (" chroma SMAPE |", "---|") if chroma else ("", "")
+        rays = s["camera_rays_per_pixel_mean"].notna().any()
+        tails = s["heavy_tail_seeds"].notna().any()
         unit = s["budget_unit"].iloc[0]
         lines += [f"## {head}", "",
                   "| budget | method | SMAPE (mean ± std) | × baseline |" + extra_head +
-                  f" samples ({unit}) | time (s) | time per sample (ms/{_singular(unit)}) | seeds |",
-                  "|---|---|---|---|" + extra_rule + "---|---|---|---|"]
+                  f" samples ({unit}) |" + (" camera rays / pixel |" if rays else "") +
+                  f" time (s) | time per sample (ms/{_singular(unit)}) | seeds |" +
+                  (" heavy tail |" if tails else ""),
+                  "|---|---|---|---|" + extra_rule + "---|" + ("---|" if rays else "") +
+                  "---|---|---|" + ("---|" if tails else "")]
         for _, r in s.iterrows():
             ratio = (f"{_fmt(r['ratio_to_baseline'], '.3f')} ({r['baseline']})"
                      if isinstance(r["baseline"], str) and r["baseline"] != r["method"] else "–")
@@ -170,11 +209,28 @@ def _markdown_table(summary, title: str, note: str = "", *, chroma: bool = False
             own = r["sample_unit"] if r["sample_unit"] != r["budget_unit"] else ""
             samples = _fmt(r["samples_mean"], ".0f") + (f" {own}" if own else "")
             tps = _fmt(r["time_per_sample_ms"], ".3g") + (f" ms/{_singular(own)}" if own else "")
+            ray_cell = f" {_fmt(r['camera_rays_per_pixel_mean'], '.0f')} |" if rays else ""
+            tail_cell = f" {heavy_tail_cell(r)} |" if tails else ""
             lines.append(f"| {r['budget_value']:g} {budget} | {_method_label(r['method'], r['biased'])} "
                          f"| {_fmt(r['smape_mean'])} ± {_fmt(r['smape_std'])} | {ratio} |{extra} "
-                         f"{samples} | {_fmt(r['wall_time_mean'], '.2f')} | {tps} | {seeds} |")
+                         f"{samples} |{ray_cell} {_fmt(r['wall_time_mean'], '.2f')} | {tps} | {seeds} |"
+                         f"{tail_cell}")
         lines.append("")
+    if summary["heavy_tail_seeds"].notna().any():
+        lines += [HEAVY_TAIL_LEGEND, ""]
     return "\n".join(lines) + "\n"
+
+
+def heavy_tail_cell(r) -> str:
+    """A summary row's heavy-tail cell: "⚠ 2/5 (40 %)" when any seed is flagged, "0/5" when none,
+    "–" when its renders do not report the flag."""
+    seen = r["heavy_tail_seeds"]
+    if not (isinstance(seen, (int, float)) and np.isfinite(seen)) or seen <= 0:
+        return "–"
+    flagged = int(r["heavy_tail_flagged"])
+    if flagged == 0:
+        return f"0/{int(seen)}"
+    return f"⚠ {flagged}/{int(seen)} ({100.0 * r['heavy_tail_share']:.0f} %)"
 
 
 def _singular(unit: str) -> str:
@@ -379,6 +435,7 @@ def _write_index(results_dir: Path, summary, profile: str, df) -> Path:
         lines += ["## Rendering applications", "",
                   "| application | scene | budget | method | SMAPE (mean ± std) | × baseline | "
                   "samples reached | seeds |", "|---|---|---|---|---|---|---|---|"]
+        any_flagged = False
         for _, r in summary.iterrows():
             unit = r["budget_unit"] if r["budget_kind"] == "samples" else "s"
             link = f"[{r['scene']}]({r['application']}/{r['scene']}/table.md)"
@@ -387,11 +444,17 @@ def _write_index(results_dir: Path, summary, profile: str, df) -> Path:
             rec = applications().get(r["application"])
             if rec is not None and rec.ratio_to == "strongest" and ratio != "–":
                 ratio += f" ({r['baseline']})"
+            tail = heavy_tail_cell(r)
+            flagged = tail.startswith("⚠")
+            any_flagged = any_flagged or flagged
             lines.append(f"| {r['application']} | {link} | {r['budget_value']:g} {unit} | "
                          f"{_method_label(r['method'], bool(r['biased']))} | "
                          f"{_fmt(r['smape_mean'])} ± {_fmt(r['smape_std'])} | {ratio} | "
-                         f"{_fmt(r['samples_mean'], '.0f')} {r['sample_unit']} | {int(r['seeds'])} |")
+                         f"{_fmt(r['samples_mean'], '.0f')} {r['sample_unit']} | {int(r['seeds'])}"
+                         + (f" ({tail} heavy tail)" if flagged else "") + " |")
         lines.append("")
+        if any_flagged:
+            lines += [HEAVY_TAIL_LEGEND, ""]
     else:
         lines += ["No rendering results in the store for this profile yet.", ""]
     if not df.empty and (df["status"] != "ok").any():

@@ -527,3 +527,51 @@ def test36_report_ratios_and_units_follow_the_application():
                                      ("spec_is", "baseline", None, "spp", 0.1),
                                      ("spec_smis", "ours", "hero_mis", "spp", 0.05)]))
     assert set(s["baseline"]) == {"spec_is"}
+
+
+def _tail_store(root, *, flags):
+    """A synthetic store of one scene of application "pt": methods "a" and "b", 3 seeds at 64
+    samples; ``flags[method]`` = the seeds' ``heavy_tail`` counters (None: not recorded)."""
+    st = ResultsStore(root)
+    for method, seeds in flags.items():
+        for seed, flag in enumerate(seeds):
+            counters = {"camera_rays_per_pixel": 1.0}
+            if flag is not None:
+                counters["heavy_tail"] = float(flag)
+            st.write({"key": f"{method}-{seed}", "status": "ok", "profile": "quick", "scene": "s",
+                      "application": "pt", "method": method, "role": "baseline", "biased": False,
+                      "baseline_of": None, "budget_kind": "samples", "budget_value": 64.0,
+                      "seed_index": seed, "samples": 64, "wall_time": 1.0, "time_per_sample": 1e-3,
+                      "sample_unit": "spp", "metrics": {"smape": 0.1 + 0.01 * seed},
+                      "counters": counters})
+    return st
+
+
+def test37_tables_flag_heavy_tails_from_any_application(tmp_path):
+    """Rows carrying a ``heavy_tail`` counter (here application "pt": nothing photon-plane
+    specific) get the share of flagged seeds per cell, a ⚠ where any seed is flagged, the legend,
+    and the camera rays per pixel; the negative twins: a cell whose seeds are all unflagged shows
+    "0/3" and no mark, and rows without the counter get no column and no legend."""
+    from harness.report import HEAVY_TAIL_LEGEND, write_reports
+    st = _tail_store(tmp_path / "store", flags={"a": [0, 1, 0], "b": [0, 0, 0]})
+    write_reports(st, tmp_path / "results", figures=False)
+    md = (tmp_path / "results" / "pt" / "s" / "table.md").read_text()
+    head = next(line for line in md.splitlines() if line.startswith("| budget"))
+    assert "camera rays / pixel" in head and head.rstrip().endswith("heavy tail |")
+    row_a = next(line for line in md.splitlines() if "| a |" in line)
+    row_b = next(line for line in md.splitlines() if "| b |" in line)
+    assert row_a.rstrip().endswith("| ⚠ 1/3 (33 %) |")
+    assert row_b.rstrip().endswith("| 0/3 |") and "⚠" not in row_b
+    assert HEAVY_TAIL_LEGEND in md and "min(1 − 1/log10 n, 0.7)" in md and "50 %" in md
+    index = (tmp_path / "results" / "README.md").read_text()
+    assert "| 3 (⚠ 1/3 (33 %) heavy tail) |" in index and HEAVY_TAIL_LEGEND in index
+    assert next(line for line in index.splitlines() if "| b |" in line).rstrip().endswith("| 3 |")
+    csv = (tmp_path / "results" / "pt" / "s" / "table.csv").read_text().splitlines()
+    assert "heavy_tail_share" in csv[0] and "camera_rays_per_pixel_mean" in csv[0]
+    # Negative twin: no heavy_tail counter in the rows, no column, no legend, no mark.
+    st = _tail_store(tmp_path / "store2", flags={"a": [None] * 3, "b": [None] * 3})
+    write_reports(st, tmp_path / "results2", figures=False)
+    md = (tmp_path / "results2" / "pt" / "s" / "table.md").read_text()
+    assert "heavy tail" not in md and "⚠" not in md and HEAVY_TAIL_LEGEND not in md
+    assert "⚠" not in (tmp_path / "results2" / "README.md").read_text()
+    assert "camera rays / pixel" in md

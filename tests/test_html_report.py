@@ -285,3 +285,31 @@ def test07_page_in_headless_chromium(page, chromium):
     pg.screenshot(path=str(ARTIFACTS / "html_report.png"), full_page=True)
     pg.close()
     assert not problems, problems
+
+
+def test08_heavy_tails_are_marked_in_the_page_tables(tmp_path, page):
+    """A cell with a seed whose render has ``heavy_tail`` = 1 shows the share with a red ⚠ and the
+    page gives the legend; the negative twins: the unflagged cell of the same table has no mark,
+    and the fabricated store of the other tests (no such counter) gets no column and no legend."""
+    from harness.report import HEAVY_TAIL_LEGEND
+    store = ResultsStore(tmp_path / "store")
+    for method, flags in (("flagged", [0, 1, 1]), ("clean", [0, 0, 0])):
+        for seed, flag in enumerate(flags):
+            store.write({"key": f"{method}-{seed}", "profile": "quick", "scene": "toy",
+                         "application": "pt", "method": method, "role": "baseline", "biased": False,
+                         "baseline_of": None, "budget_kind": "samples", "budget_value": 16.0,
+                         "seed_index": seed, "status": "ok", "samples": 16, "wall_time": 0.1,
+                         "time_per_sample": 0.01, "sample_unit": "spp", "metrics": {"smape": 0.1},
+                         "counters": {"heavy_tail": float(flag), "camera_rays_per_pixel": 1.0}})
+    text = write_html_report(store, tmp_path / "results" / "index.html", exr_dir=None).read_text()
+    rows = re.findall(r"<tr[^>]*>.*?</tr>", text)
+    flagged = next(r for r in rows if ">flagged<" in r)
+    clean = next(r for r in rows if ">clean<" in r)
+    assert '<span class="worse heavy-tail"' in flagged and "⚠ 2/3 (67 %)" in flagged
+    assert "heavy-tail" not in clean and "⚠" not in clean and "<td class=\"num\">0/3</td>" in clean
+    assert "<th>heavy tail</th>" in text and "<th>camera rays / pixel</th>" in text
+    import html as html_lib
+    assert html_lib.escape(HEAVY_TAIL_LEGEND) in text
+    assert '<td class="budget">16 spp</td>' in text      # the budget in the application's unit
+    other = page["out"].read_text()
+    assert "<th>heavy tail</th>" not in other and html_lib.escape(HEAVY_TAIL_LEGEND) not in other
