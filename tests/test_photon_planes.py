@@ -615,6 +615,71 @@ def test16_compiled_threads_give_the_same_image(room):
             np.testing.assert_array_equal(img, imgs[0])
 
 
+# Gathers once with every registered compiled weight in a fresh process and prints, per weight,
+# the gather kernel's signatures loaded from numba's disk cache and those compiled.
+_CACHE_PROBE = """
+import json
+import numpy as np
+from baselines.photon_planes import AnalyticWeight, DiscreteMISWeight, UAlphaWeight
+from estimators.photon_planes import SMISWeight
+from transport.photon_planes import (UALPHA, UT, UV, VT, camera_view, gather_planes_compiled,
+                                     generate_planes, photon_plane_setup)
+from transport.photon_planes.gather_kernel import gather_planes_kernel
+from transport.scene import load_scene
+scene = load_scene("scenes/photon_planes/pp_room.xml", params={"width": 8, "height": 8})
+setup = photon_plane_setup(scene)
+view = camera_view(scene, np.random.default_rng(0).random((64, 2)), setup.bbox)
+out = {}
+for counts, spec in (({UALPHA: 8}, UAlphaWeight()), ({UALPHA: 8}, AnalyticWeight()),
+                     ({UT: 3, VT: 3, UV: 2}, DiscreteMISWeight(3, 3, 2)),
+                     ({UALPHA: 8}, SMISWeight(2, True))):
+    planes = generate_planes(setup.lights, setup.medium, counts, np.random.default_rng(1))
+    before_hits = sum(gather_planes_kernel.stats.cache_hits.values())
+    before_misses = sum(gather_planes_kernel.stats.cache_misses.values())
+    gather_planes_compiled(planes, setup, view, spec, 8.0, threads=1)
+    out[type(spec).__name__] = [sum(gather_planes_kernel.stats.cache_hits.values()) - before_hits,
+                                sum(gather_planes_kernel.stats.cache_misses.values()) - before_misses]
+print(json.dumps(out))
+"""
+
+
+def test16b_weight_dispatch_is_explicit_and_cached_across_processes():
+    """Every method's weight record is found in the explicit table (an unregistered record is a
+    one-line ValueError, and cannot be registered twice), and a fresh process loads each record's
+    gather kernel from numba's disk cache instead of compiling it (a probe that had to compile,
+    on a cold cache, is run again: the second must not)."""
+    import json
+    import subprocess
+    import sys
+    from typing import NamedTuple
+
+    from baselines.photon_planes import DiscreteMISWeight, UAlphaWeight
+    from estimators.photon_planes import SMISWeight
+    from transport.photon_planes.weights import compiled_weight, no_plane_state, no_scratch, weight_functions
+    assert weight_functions(DiscreteMISWeight(1, 1, 1)).handles_uv
+    assert not weight_functions(SMISWeight(2, True)).handles_uv
+
+    class Unregistered(NamedTuple):
+        k: int
+
+    with pytest.raises(ValueError, match="Unregistered is not a registered compiled plane weight"):
+        weight_functions(Unregistered(1))
+    with pytest.raises(ValueError, match="the plane weight UAlphaWeight is registered twice"):
+        compiled_weight(UAlphaWeight, scratch=no_scratch, per_plane=no_plane_state, per_hit=None)
+
+    def probe():
+        done = subprocess.run([sys.executable, "-c", _CACHE_PROBE], cwd=ROOT, capture_output=True, text=True,
+                              check=True, timeout=900)
+        return json.loads(done.stdout.splitlines()[-1])
+
+    run = probe()
+    if any(misses for _, misses in run.values()):      # a cold cache: this probe filled it
+        run = probe()
+    assert set(run) == {"UAlphaWeight", "AnalyticWeight", "DiscreteMISWeight", "SMISWeight"}
+    for name, (hits, misses) in run.items():
+        assert (hits, misses) == (1, 0), (name, run)
+
+
 def _visibility_both_ways(tracer, tris, planes, lights, view, exhaustive=True):
     """All hits (no occlusion), then embreex's _occluded and the in-plane envelope test."""
     from transport.photon_planes import gather_planes

@@ -166,8 +166,9 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
         """The numpy gatherer (:func:`gather_planes` and :meth:`hit_factor`): flat image ``(H·W, 3)``.
 
         The planes are split into ``self.groups`` fixed groups, gathered on as many threads of the
-        project's pool (``transport.parallel.run_threads``; numpy and embreex release the GIL), each with its own image, counters and a child of ``rng``; the
-        images are summed in group order, so the result does not depend on the scheduling. Phase
+        project's pool (``transport.parallel.run_threads``; numpy and embreex release the GIL),
+        each with its own image, counters and a child of ``rng``; the images are summed in group
+        order, so the result does not depend on the scheduling. Phase
         times are summed over the threads. ``n_total``: planes of the whole pass (default: these);
         ``plane_sums`` as in :meth:`gather_image`."""
         timer = timer if timer is not None else PassTimer()
