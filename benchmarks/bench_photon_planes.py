@@ -12,7 +12,7 @@ methods on the numpy reference path (``compiled=False``) and prints the speed-up
 of SMIS's k pdf evaluations per hit is the difference of its CPU time to the analytic baseline's
 (same planes, same hits).
 
-    .venv/bin/python benchmarks/bench_photon_planes.py [--scene scenes/photon_planes/pp_room.xml]
+    .venv/bin/python -m benchmarks.bench_photon_planes [--scene scenes/photon_planes/pp_room.xml]
         [--res 256] [--planes 40960] [--methods pp_analytic,pp_smis_all_k2,...] [--numpy pp_analytic]
 
 Not a test; the acceptance target is < 30 s on 2 cores with bounded memory. ``--json`` writes the
@@ -73,11 +73,13 @@ def main() -> None:
     rows = []
     print(f"scene {args.scene}  {args.res}x{args.res}  {args.planes} planes  1 spp  "
           f"cpus {os.cpu_count()}  load {os.getloadavg()[0]:.2f}")
+    scene = str(Path(args.scene).resolve())
     jobs = args.methods.split(",") + [f"{m}:numpy" for m in args.numpy.split(",") if m]
     for m in jobs:
-        out = subprocess.run([sys.executable, __file__, "--scene", args.scene, "--res", str(args.res),
-                              "--planes", str(args.planes), "--seed", str(args.seed), "--_child", m],
-                             capture_output=True, text=True, check=True)
+        # Run as a module from the repository root, so the child imports this checkout's packages.
+        out = subprocess.run([sys.executable, "-m", "benchmarks.bench_photon_planes", "--scene", scene,
+                              "--res", str(args.res), "--planes", str(args.planes), "--seed", str(args.seed),
+                              "--_child", m], cwd=ROOT, capture_output=True, text=True, check=True)
         row = json.loads(out.stdout.strip().splitlines()[-1])
         rows.append(row)
         print(f"{row['method']:30s} wall {row['wall_s']:8.2f} s  cpu {row['cpu_s']:8.2f} s  {row['phases']}  "

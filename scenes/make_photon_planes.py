@@ -1,7 +1,8 @@
 """Generate the photon-plane scenes (Mitsuba XML) and the manifest scenes/photon_planes.toml.
 
-Run from anywhere: ``python scenes/make_photon_planes.py``. The output is a pure function of this
-script (no randomness, fixed formatting), so re-running it reproduces the committed files.
+Run ``python -m scenes.make_photon_planes`` from the repository root (or the script from
+anywhere). The output is a pure function of this script (no randomness, fixed formatting), so
+re-running it reproduces the committed files.
 
 Every scene: a closed room ``[-1, 1] × [0, 2] × [-1, 1]`` (y up) with **black** walls (diffuse
 reflectance 0), a rectangular area light just below the ceiling facing down, a homogeneous
