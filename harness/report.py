@@ -5,12 +5,12 @@ For each scene of a profile, under ``results/<application>/<scene>/``:
 * ``table.md`` / ``table.csv`` — per method and budget (equal-sample and equal-time): SMAPE mean ±
   std over seeds, the ratio of the mean SMAPE to the baseline's at the same budget, samples reached
   (at equal time), wall time and time per sample, in the application's budget unit (a method that
-  counts in another unit says so in its cell); biased methods are labelled. Where the renders
-  record them (any application), the mean ``camera_rays_per_pixel`` counter beside the samples
-  and the share of seeds whose render has ``heavy_tail`` = 1, marked ⚠ when any seed is flagged,
-  with a legend. Which baseline a row
+  counts in another unit says so in its cell); biased methods are labelled. Which baseline a row
   compares with, the unit and any extra metric come from the application's record
-  (:class:`harness.registry.Application`).
+  (:class:`harness.registry.Application`). Where the renders record them (any application), the
+  mean ``camera_rays_per_pixel`` counter beside the samples and the share of seeds whose render
+  has ``heavy_tail`` = 1, marked ⚠ when any seed is flagged, with a legend
+  (:data:`HEAVY_TAIL_LEGEND`).
 * ``smape_time.png`` — SMAPE against wall time (log-log, error bars = std over seeds);
   ``smape_spp.png`` — SMAPE against samples (equal-sample budgets);
   ``grid.png`` — reference, each method's image and its per-pixel SMAPE map, SMAPE in the labels.
