@@ -2,7 +2,7 @@
 
 The baseline of the path-reuse application. Every pixel's path stores, at its first non-specular
 vertex ``x_i``, the radiance contribution ``c_i`` leaving ``x_i`` towards the camera except
-emission (full-weight NEE plus the path's indirect estimate; ``transport.path_reuse_pass``). The
+emission (full-weight NEE plus the path's indirect estimate; ``transport.path_reuse``). The
 filtered value is the masked neighbour average
 
     c̄_i = Σ_j χ(‖x_j − x_i‖ < r) w_ij c_j / Σ_j χ(‖x_j − x_i‖ < r) w_ij,
@@ -15,7 +15,7 @@ positions, normals, incident directions and visibility (blurred shadows and glos
 At full strength, as Keller et al. describe it:
 
 * **every** record in the ball that passes the mask is averaged (no cap, no random subset;
-  compiled, ``transport.psf_kernels.ball_mean``); a cap (``max_neighbours``) remains an option;
+  compiled, ``baselines.path_space_filtering_kernels.ball_mean``); a cap (``max_neighbours``) remains an option;
 * only vertices whose BSDF is rough enough are filtered ("the first suitable, usually diffuse,
   vertex"): a vertex whose roughness (:func:`bsdf_roughness`: ∞ for diffuse, the smaller GGX /
   Beckmann α of a rough conductor or rough plastic, 0 for anything with a delta lobe) is below
@@ -32,8 +32,9 @@ import math
 
 import numpy as np
 
-from transport.path_reuse_kernels import neighbour_mean
-from transport.path_reuse_pass import NeighbourMask, PathReuseRenderer
+from baselines.path_space_filtering_kernels import neighbour_mean
+from transport.path_reuse.records import NeighbourMask
+from transport.path_reuse.renderer import PathReuseRenderer
 
 __all__ = ["PathSpaceFiltering", "bsdf_roughness"]
 
@@ -62,7 +63,7 @@ class PathSpaceFiltering(PathReuseRenderer):
     ----------
     radius_px, radius_alpha
         ``r_0`` in pixels of screen space and the shrink exponent α of ``r(n) = r_0 n^(−α)`` (see
-        :class:`transport.path_reuse_pass.PathReuseRenderer`; defaults 6 px, 0.25).
+        :class:`transport.path_reuse.renderer.PathReuseRenderer`; defaults 6 px, 0.25).
     max_neighbours : int, optional
         Default: every in-ball neighbour. An int caps ``|S_i|`` with a uniformly random subset
         (``gather_neighbours``); ``neighbourhood="groups"`` always caps (default 32).
@@ -119,7 +120,7 @@ class PathSpaceFiltering(PathReuseRenderer):
     def image_from_records(self, scene, state, rec, pass_index, rng, counters, timer):
         if self.max_neighbours is not None:
             return super().image_from_records(scene, state, rec, pass_index, rng, counters, timer)
-        from transport.psf_kernels import ball_mean
+        from baselines.path_space_filtering_kernels import ball_mean
         with timer("filter"):
             c, a, filt = self._contributions(state, rec)
             c_bar, count = ball_mean(rec.x, rec.valid, self.radius(scene, rec, pass_index), c, filt=filt,

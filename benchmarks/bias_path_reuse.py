@@ -34,7 +34,7 @@ def main(argv=None) -> int:
     from estimators.path_reuse import SMISExact, SMISExactGroups, SMISPractical
     from harness.metrics import smape
     from harness.references import render_reference
-    from transport.path_reuse_pass import trace_reuse_pass
+    from transport.path_reuse.pass1 import trace_reuse_pass
     from transport.progressive import PassTimer, pass_seed
     from transport.scene import load_scene
 

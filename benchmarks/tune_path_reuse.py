@@ -63,7 +63,7 @@ def run_seed(scene, ref, cfgs, seed, *, samples, seconds):
     one seed: ``(smape_samples (C,), smape_time (C,), passes_time (C,), t2 per pass (C,), t1)``."""
     from harness.metrics import smape
     from harness.registry import get_method
-    from transport.path_reuse_pass import trace_reuse_pass
+    from transport.path_reuse.pass1 import trace_reuse_pass
     from transport.progressive import PassTimer, pass_seed
     ms = [get_method(m).make(**o) for m, o in cfgs]
     states = [m.prepare(scene, seed, PassTimer()) for m in ms]

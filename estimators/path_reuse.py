@@ -44,7 +44,7 @@ Dividing, the factor ``q_j(z_j)`` and ``p_rest`` of the generating prefix cancel
 
 with ``R_j(ω) = f_z(ω, ω_nee) nee_w + f_z(ω, ω_2) cont_L`` the suffix re-evaluated with the true
 BSDF at ``z_j`` for the new incoming direction and the rest of suffix ``j``'s own estimate
-(``transport.path_reuse_pass.suffix_radiance``): ``f_rest(·|ω_{z→x_i})/p_rest(·|ω_{z→x_j})``.
+(``transport.path_reuse.records.suffix_radiance``): ``f_rest(·|ω_{z→x_i})/p_rest(·|ω_{z→x_j})``.
 This needs ``p_rest(·|ω_{z→x_j}) > 0`` wherever ``f_rest(·|ω_{z→x_i}) ≠ 0``, true for every
 non-delta BSDF on the same side; the MIS weights between z's NEE and BSDF sampling stay those of
 prefix ``j`` (a partition of unity for its rest integral). The ``|m_j·ω|`` factors do **not**
@@ -76,7 +76,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from transport.path_reuse_pass import NeighbourMask, PathReuseRenderer, ReuseVertices, suffix_radiance
+from transport.path_reuse.records import NeighbourMask, ReuseVertices, suffix_radiance
+from transport.path_reuse.renderer import PathReuseRenderer
 
 __all__ = ["smis_indirect", "smis_indirect_groups", "SMISPathReuse", "SMISPractical", "SMISExact",
            "SMISPracticalGroups", "SMISExactGroups"]
@@ -125,7 +126,7 @@ def _technique_inputs(rec, bsdf):
     """What :func:`_technique_pdf_area` needs per record: ``(kinds, cos_i_rec, frame, wo_loc)``.
     Cosine-only BSDFs (diffuse, twosided diffuse) need only n_k·ω; the others their local frames
     (built once per record, only when some record needs them)."""
-    kinds = getattr(bsdf, "pdf_kinds", None)
+    kinds = bsdf.pdf_kinds
     cos_i_rec = np.einsum("ij,ij->i", rec.n_s, rec.wo)
     frame = wo_loc = None
     if kinds is None or np.any(kinds[rec.bsdf[rec.valid]] == 0):
@@ -167,6 +168,41 @@ def _occluded_fn(occluded):
     return occluded.occluded_between if isinstance(occluded, Tracer) else occluded
 
 
+def _smis_ball_compiled(rec, idx, bsdf, exact, occluded, rows, cnt):
+    """:func:`smis_indirect` by the compiled kernels (``estimators.path_reuse_ball.smis_ball``)."""
+    from estimators.path_reuse_ball import smis_ball
+    lhat = np.any(rec.L_hat != 0, axis=1) & rec.z_hit
+    if exact:
+        okj = rec.z_hit & ~rec.z_delta & ~rec.wi_delta & (np.any(rec.nee_w != 0, axis=1)
+                                                            | np.any(rec.cont_L != 0, axis=1))
+    else:
+        okj = lhat & ~rec.wi_delta
+    L, c = smis_ball(rec, idx, bsdf, exact=exact, occluded=occluded, rows=rows, okj0=lhat, okj=okj,
+                     own_only=rec.wi_delta | (exact & rec.z_delta))
+    for key, v in c.items():
+        cnt[key] += v
+    return L
+
+
+def _candidate_pairs(rec, idx, rows, exact):
+    """Candidate pairs (query ``i``, sample ``j``) whose suffix carries radiance: query rows, sample
+    rows and the slot of ``j`` in ``S_i`` (0: ``j == i``)."""
+    K = idx.shape[1]
+    J = idx[rows]                                                   # (m, K)
+    slot = np.broadcast_to(np.arange(K), J.shape)
+    ok = J >= 0
+    Jc = np.where(ok, J, 0)
+    if exact:
+        carries = np.where(slot == 0, np.any(rec.L_hat[Jc] != 0, axis=-1),
+                           rec.z_hit[Jc] & ~rec.z_delta[Jc]
+                           & (np.any(rec.nee_w[Jc] != 0, axis=-1) | np.any(rec.cont_L[Jc] != 0, axis=-1)))
+    else:
+        carries = np.any(rec.L_hat[Jc] != 0, axis=-1)
+    # A suffix sampled from a delta lobe at x_j is used only by its own pixel.
+    ok &= carries & rec.z_hit[Jc] & ((slot == 0) | ~rec.wi_delta[Jc])
+    return np.broadcast_to(rows[:, None], J.shape)[ok], J[ok], slot[ok]
+
+
 def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
                   occluded=None, chunk: int = 1 << 19, counters: dict | None = None) -> np.ndarray:
     """SMIS estimate of the indirect radiance leaving each ``x_i`` towards its camera (eq. 17).
@@ -182,10 +218,8 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
         world space, ``w_in`` towards the viewer and ``w_out`` towards the light (Mitsuba's
         ``wi``/``wo``), and ``pdf_local(bsdf_id, wi_local, wo_local) -> (m,)`` for one BSDF in its
         local shading frame (``z`` = shading normal; frames from ``transport.sampling.build_frame``).
-        An adapter with a ``kernel_table`` (``SceneBSDF`` of a scene whose materials the kernels
-        know, ``transport.path_reuse_kernels.bsdf_table``) runs the compiled path
-        (``path_reuse_kernels.smis_ball``: per sample ``j``, every distinct technique term and
-        shadow ray once, on both cores); otherwise the numpy code below (the test reference).
+        Its ``kernel_table`` (``SceneBSDF``) selects the compiled path (``path_reuse_ball``); None
+        selects the numpy code below, the tests' reference. ``pdf_kinds``: closed-form kinds or None.
     exact : bool
         True: shadow rays and the true BSDF at ``z_j`` (unbiased); False: the practical variant.
     occluded : Tracer or callable, optional
@@ -214,38 +248,10 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
     cnt = counters if counters is not None else {}
     for key in ("smis_pairs", "smis_pdf_evals", "shadow_rays", "smis_zero_denominator"):
         cnt.setdefault(key, 0)
-    if getattr(bsdf, "kernel_table", None) is not None:
-        from transport.path_reuse_kernels import smis_ball
-        lhat = np.any(rec.L_hat != 0, axis=1) & rec.z_hit
-        if exact:
-            okj = rec.z_hit & ~rec.z_delta & ~rec.wi_delta & (np.any(rec.nee_w != 0, axis=1)
-                                                                | np.any(rec.cont_L != 0, axis=1))
-        else:
-            okj = lhat & ~rec.wi_delta
-        L, c = smis_ball(rec, idx, bsdf, exact=exact, occluded=occluded, rows=rows, okj0=lhat, okj=okj,
-                         own_only=rec.wi_delta | (exact & rec.z_delta))
-        for key, v in c.items():
-            cnt[key] += v
-        return L
+    if bsdf.kernel_table is not None:
+        return _smis_ball_compiled(rec, idx, bsdf, exact, occluded, rows, cnt)
     occluded = _occluded_fn(occluded)
-
-    # ----- Candidate pairs (query i, sample j) whose suffix carries radiance -----
-    J = idx[rows]                                                   # (m, K)
-    slot = np.broadcast_to(np.arange(K), J.shape)
-    ok = J >= 0
-    Jc = np.where(ok, J, 0)
-    if exact:
-        carries = np.where(slot == 0, np.any(rec.L_hat[Jc] != 0, axis=-1),
-                           rec.z_hit[Jc] & ~rec.z_delta[Jc]
-                           & (np.any(rec.nee_w[Jc] != 0, axis=-1) | np.any(rec.cont_L[Jc] != 0, axis=-1)))
-    else:
-        carries = np.any(rec.L_hat[Jc] != 0, axis=-1)
-    # A suffix sampled from a delta lobe at x_j is used only by its own pixel.
-    ok &= carries & rec.z_hit[Jc] & ((slot == 0) | ~rec.wi_delta[Jc])
-    pi_all = np.broadcast_to(rows[:, None], J.shape)[ok]            # query rows
-    pj_all = J[ok]                                                  # sample rows
-    pa_all = slot[ok]                                               # slot of j in S_i (0: j == i)
-
+    pi_all, pj_all, pa_all = _candidate_pairs(rec, idx, rows, exact)
     kinds, cos_i_rec, frame, wo_loc = _technique_inputs(rec, bsdf)
 
     step = max(1, chunk // K)
@@ -327,7 +333,7 @@ def smis_indirect_groups(rec: ReuseVertices, M: np.ndarray, bsdf, *, exact: bool
     sample ``j`` independent of the query, so that it is computed once per group (``O(K)`` pdf
     evaluations and shadow rays per record instead of ``O(K²)``):
 
-    * ``S_i`` is the query's group (``transport.path_reuse_pass.build_clusters``), the same set
+    * ``S_i`` is the query's group (``transport.path_reuse.records.build_clusters``), the same set
       for all its members;
     * the side indicator is taken relative to the sample's own prefix, ``s_k = [x_k on the side of
       z_j's surface where x_j is]``. As a function of the suffix this is "``x_k`` on the side into
@@ -340,7 +346,7 @@ def smis_indirect_groups(rec: ReuseVertices, M: np.ndarray, bsdf, *, exact: bool
 
     Suffixes that can only be used by their own pixel (delta continuation at ``x_j``, or, exact,
     a delta BSDF at ``z_j``) contribute the path tracer's own term to their own pixel only.
-    With a ``kernel_table`` adapter the groups run compiled (``path_reuse_kernels.smis_groups``).
+    With a ``kernel_table`` adapter the groups run compiled (``estimators.path_reuse_groups.smis_groups``).
 
     Parameters
     ----------
@@ -374,8 +380,8 @@ def smis_indirect_groups(rec: ReuseVertices, M: np.ndarray, bsdf, *, exact: bool
     oo = np.flatnonzero(own_only & rec.valid)
     if len(oo):
         out[oo] += rec.pt_indirect()[oo]
-    if getattr(bsdf, "kernel_table", None) is not None:
-        from transport.path_reuse_kernels import smis_groups
+    if bsdf.kernel_table is not None:
+        from estimators.path_reuse_groups import smis_groups
         c = smis_groups(rec, M, bsdf, exact=exact, occluded=occluded, shared=shared, out=out)
         for key, v in c.items():
             cnt[key] += v
@@ -425,30 +431,37 @@ def smis_indirect_groups(rec: ReuseVertices, M: np.ndarray, bsdf, *, exact: bool
         same = mok[:, :, None] & sj[:, None, :] & (eye | (bdot * own_side[:, None, :] > 0))
         if exact:
             same &= eye | (q > 0)                                   # V(x_i, z_j) (and p_i > 0)
-        pb, pc, pa = np.nonzero(same)
-        if not len(pb):
-            continue
-        pi, pj = Mg[pb, pc], Mg[pb, pa]
-        own = pc == pa
-        w_ij = np.empty((len(pi), 3))
-        d2_ij = np.empty(len(pi))
-        w_ij[own] = rec.wi[pi[own]]
-        d2_ij[own] = rec.t[pi[own]] ** 2
-        Do = D[pb[~own], pc[~own], pa[~own]]
-        d2o = d2[pb[~own], pc[~own], pa[~own]]
-        w_ij[~own] = Do / np.sqrt(np.where(d2o > 0, d2o, 1.0))[:, None]
-        d2_ij[~own] = d2o
-        f_i, R = _pair_terms(rec, pi, pj, own, w_ij, bsdf, exact)
-        c_ij = np.abs(np.einsum("ij,ij->i", rec.z_ng[pj], w_ij))
-        dd = den[pb, pa]
-        good = dd > 0
-        cnt["smis_pairs"] += len(pi)
-        cnt["smis_zero_denominator"] += int(np.count_nonzero(~good))
-        scale = np.where(good & (d2_ij > 0), c_ij / np.where(d2_ij > 0, d2_ij, 1.0) / np.where(good, dd, 1.0), 0.0)
-        contrib = f_i * R * scale[:, None]
-        for ch in range(3):
-            out[:, ch] += np.bincount(pi, weights=contrib[:, ch], minlength=n)
+        _group_numerators(rec, Mg, same, D, d2, den, bsdf, exact, cnt, out)
     return out
+
+
+def _group_numerators(rec, Mg, same, D, d2, den, bsdf, exact, cnt, out):
+    """Adds the group pairs ``same[b, c, a]`` (query ``Mg[b, c]``, sample ``Mg[b, a]``) into ``out``,
+    weighted by the per-sample denominators ``den[b, a]``."""
+    n = len(out)
+    pb, pc, pa = np.nonzero(same)
+    if not len(pb):
+        return
+    pi, pj = Mg[pb, pc], Mg[pb, pa]
+    own = pc == pa
+    w_ij = np.empty((len(pi), 3))
+    d2_ij = np.empty(len(pi))
+    w_ij[own] = rec.wi[pi[own]]
+    d2_ij[own] = rec.t[pi[own]] ** 2
+    Do = D[pb[~own], pc[~own], pa[~own]]
+    d2o = d2[pb[~own], pc[~own], pa[~own]]
+    w_ij[~own] = Do / np.sqrt(np.where(d2o > 0, d2o, 1.0))[:, None]
+    d2_ij[~own] = d2o
+    f_i, R = _pair_terms(rec, pi, pj, own, w_ij, bsdf, exact)
+    c_ij = np.abs(np.einsum("ij,ij->i", rec.z_ng[pj], w_ij))
+    dd = den[pb, pa]
+    good = dd > 0
+    cnt["smis_pairs"] += len(pi)
+    cnt["smis_zero_denominator"] += int(np.count_nonzero(~good))
+    scale = np.where(good & (d2_ij > 0), c_ij / np.where(d2_ij > 0, d2_ij, 1.0) / np.where(good, dd, 1.0), 0.0)
+    contrib = f_i * R * scale[:, None]
+    for ch in range(3):
+        out[:, ch] += np.bincount(pi, weights=contrib[:, ch], minlength=n)
 
 
 class SMISPathReuse(PathReuseRenderer):
@@ -459,7 +472,7 @@ class SMISPathReuse(PathReuseRenderer):
     exact : bool
         Shadow rays and the true BSDF at ``z_j`` (unbiased) or the practical variant (biased).
     radius_px, radius_alpha, max_neighbours, candidates
-        See :class:`transport.path_reuse_pass.PathReuseRenderer` (defaults 6 px, α = 0.25, 16).
+        See :class:`transport.path_reuse.renderer.PathReuseRenderer` (defaults 6 px, α = 0.25, 16).
     chunk : int, default 2**19
         Pair × neighbour elements handled at once by the numpy path (memory bound of its n² pdf
         evaluations; the compiled path works per sample and needs ``O(n K)`` memory).

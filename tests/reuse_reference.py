@@ -1,5 +1,5 @@
-"""Numpy reference of path reuse's pass 1 (``transport.path_reuse_pass._trace_block``, compiled in
-``transport.path_reuse_pass1_kernels``): the implementation the kernels replaced, operation for
+"""Numpy reference of path reuse's pass 1 (``transport.path_reuse.pass1._trace_block``, compiled in
+``transport.path_reuse.pass1_kernels``): the implementation the kernels replaced, operation for
 operation, on the same counter-based uniforms (``pt_reference.lane_uniforms``; lane = the pixel's row
 in its block, key depth ``k + 1`` at the prefix's ``k``-th vertex, ``d_x + 1`` at ``x``, ``d_x + 2``
 at ``z``; dimensions 0–2 emitter sampling, 3–5 BSDF sampling, 6 Russian roulette) and with the suffix
@@ -11,7 +11,8 @@ import numpy as np
 
 import pt_reference as ref
 from transport.integrator import path_depth_bound
-from transport.path_reuse_pass import ReuseVertices, SceneBSDF, _suffix_seed, suffix_radiance
+from transport.path_reuse.pass1 import SceneBSDF, _suffix_seed
+from transport.path_reuse.records import ReuseVertices, suffix_radiance
 from transport.rays import spawn_offset
 from transport.sampling import power_heuristic
 
@@ -227,7 +228,7 @@ def trace_block(scene, pixels, seed_seq):
     return rec
 
 
-# The numpy build_clusters the compiled one (transport.path_reuse_kernels.cluster_cells / fill_groups)
+# The numpy build_clusters the compiled one (transport.path_reuse.cluster_kernels)
 # replaced, for the equality test.
 def build_clusters_numpy(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, cap: int,
                    rng: np.random.Generator, key: np.ndarray | None = None) -> np.ndarray:
@@ -308,7 +309,7 @@ def build_clusters_numpy(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *
 
 
 def psf_ball_mean_numpy(x, valid, radius, c, *, filt, key=None, normals=None, min_cos=-np.inf, block=256):
-    """Path space filtering's full-ball mean by brute force (``transport.psf_kernels.ball_mean``):
+    """Path space filtering's full-ball mean by brute force (``baselines.path_space_filtering_kernels.ball_mean``):
     for each valid query with ``filt[i]`` and ``r_i > 0`` the mean of ``c_j`` over every valid
     ``j`` with ``‖x_j − x_i‖ < r_i``, ``filt[j]`` and the mask (the query always counted); other
     valid queries keep ``c_i``. Returns ``(mean (n, 3), count (n,))``."""

@@ -12,8 +12,8 @@ import pytest
 from scipy import integrate, special
 
 from estimators.path_reuse import smis_indirect, smis_indirect_groups
-from transport.path_reuse_pass import (NeighbourMask, ReuseVertices, build_clusters, footprint_radius,
-                                       gather_neighbours, progressive_radius, rows_from_groups, suffix_radiance)
+from transport.path_reuse.records import (NeighbourMask, ReuseVertices, build_clusters, footprint_radius,
+                                          gather_neighbours, progressive_radius, rows_from_groups, suffix_radiance)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -23,6 +23,8 @@ from transport.path_reuse_pass import (NeighbourMask, ReuseVertices, build_clust
 
 class Lambert:
     """One-sided Lambertian BSDFs by id; id 2 is a 'specular' BSDF whose pdf is 0 everywhere."""
+
+    kernel_table = pdf_kinds = kernel_albedo = None    # no compiled tables: the numpy path
 
     def __init__(self, albedo):
         self.albedo = np.asarray(albedo, float)
@@ -308,7 +310,7 @@ def load(name, res):
 def pass_images(scene, methods: dict, passes: int, seed: int = 0):
     """Per-pass images of several path-reuse methods on *shared* pass-1 records, plus plain PT
     from the same records: ``{name: (P, H, W, 3)}``."""
-    from transport.path_reuse_pass import trace_reuse_pass
+    from transport.path_reuse.pass1 import trace_reuse_pass
     states = {k: m.prepare(scene, seed, PassTimer()) for k, m in methods.items()}
     out = defaultdict(list)
     H, W = scene.camera.height, scene.camera.width
@@ -443,7 +445,7 @@ def test15_scenes_reproducible(tmp_path):
 def test16_cosine_pdf_fast_path_matches_local_frames():
     """The diffuse / two-sided-diffuse pdf shortcut equals the BSDFs' own local-frame pdfs
     (pt/glossy.xml: diffuse, twosided diffuse, roughconductors, plastic, roughplastic)."""
-    from transport.path_reuse_pass import SceneBSDF, trace_reuse_pass
+    from transport.path_reuse.pass1 import SceneBSDF, trace_reuse_pass
     from transport.scene import load_scene
     from estimators.path_reuse import smis_indirect
     sc = load_scene(SCENES / "pt" / "glossy.xml", params={"width": "24", "height": "24"})
@@ -474,7 +476,7 @@ def test16_cosine_pdf_fast_path_matches_local_frames():
 
 
 # ---------------------------------------------------------------------------------------------
-# Part 3: the compiled pass 2 (transport.path_reuse_kernels) against numpy references
+# Part 3: the compiled pass 2 (transport.path_reuse) against numpy references
 # ---------------------------------------------------------------------------------------------
 
 def gather_reference(x, valid, radius, *, cap, rng, candidates=None, accept=None):
@@ -566,7 +568,7 @@ def test20_compiled_gather_equals_kdtree_reference():
 def test21_compiled_bsdfs_equal_numpy():
     """The kernels' BSDF values and pdfs equal transport.bsdfs on random direction pairs."""
     import numba
-    from transport import path_reuse_kernels as K
+    from transport.path_reuse import bsdf_terms as K
     from transport.bsdfs import Conductor, Diffuse, RoughConductor, TwoSided
     au = dict(eta=[0.143, 0.375, 1.442], k=[3.983, 2.386, 1.603])
     bsdfs = [Diffuse([0.2, 0.5, 0.8]), RoughConductor("ggx", 0.3, **au), RoughConductor("beckmann", 0.05, 0.2, **au),
@@ -604,7 +606,7 @@ def test21b_ggx_technique_pdf_shortcut_equals_general_path():
     give the same area-measure technique pdf as the general BSDF path, on random techniques and
     points: front and back sides of a twosided GGX, anisotropic, grazing, and zero-pdf cases."""
     import numba
-    from transport import path_reuse_kernels as K
+    from transport.path_reuse import bsdf_terms as K
     from transport.bsdfs import Diffuse, RoughConductor, TwoSided
     au = dict(eta=[0.143, 0.375, 1.442], k=[3.983, 2.386, 1.603])
     bsdfs = [RoughConductor("ggx", 0.3, **au), RoughConductor("ggx", 0.05, 0.4, **au),
@@ -642,7 +644,7 @@ class LambertK(Lambert):
     """:class:`Lambert` with the compiled kernels' BSDF table (id 2: a delta-only BSDF)."""
 
     def __init__(self, albedo):
-        from transport import path_reuse_kernels as K
+        from transport.path_reuse import bsdf_terms as K
         from transport.bsdfs import Conductor, Diffuse
         super().__init__(albedo)
         self.kernel_table = K.bsdf_table([Diffuse(a) for a in albedo[:2]] + [Conductor()])
@@ -682,7 +684,7 @@ def test22_compiled_smis_equals_numpy_synthetic(exact):
 def test23_compiled_smis_equals_numpy_on_scene(name):
     """Kernels vs numpy (SceneBSDF without its kernel table) on real pass-1 records: diffuse and GGX
     roughconductor prefixes and suffixes, Embree visibility; shared shadow rays are fewer."""
-    from transport.path_reuse_pass import SceneBSDF, trace_reuse_pass
+    from transport.path_reuse.pass1 import SceneBSDF, trace_reuse_pass
     sc = load(name, 32)
     rec, _ = trace_reuse_pass(sc, np.random.SeedSequence(23))
     fast, slow = SceneBSDF(sc), SceneBSDF(sc)
@@ -708,7 +710,8 @@ def test23_compiled_smis_equals_numpy_on_scene(name):
 
 
 def test24_compiled_mask_and_mean():
-    from transport.path_reuse_kernels import mask_rows, neighbour_mean
+    from baselines.path_space_filtering_kernels import neighbour_mean
+    from transport.path_reuse.gather_kernels import mask_rows
     rng = np.random.default_rng(24)
     n, K = 500, 8
     idx = rng.integers(-1, n, (n, K))
@@ -732,7 +735,7 @@ def test25_compiled_pass2_independent_of_threads(monkeypatch):
     """The same image bits with 1, 2 or 3 threads (96²: the kernels' spans and schedule differ)."""
     from baselines.path_space_filtering import PathSpaceFiltering
     from estimators.path_reuse import SMISExact, SMISPractical
-    from transport.path_reuse_pass import trace_reuse_pass
+    from transport.path_reuse.pass1 import trace_reuse_pass
     sc = load("pr_glossy", 96)
     rec, _ = trace_reuse_pass(sc, np.random.SeedSequence(25))
     ms = [SMISExact(), SMISPractical(max_neighbours=32), SMISExact(neighbourhood="groups"), PathSpaceFiltering()]
@@ -776,7 +779,7 @@ def test26_compiled_pass1_equals_numpy_reference(folder, name):
     differ (none did when this was written). A different block seed must differ almost everywhere,
     so the comparison is not vacuous."""
     import reuse_reference
-    from transport.path_reuse_pass import _trace_block
+    from transport.path_reuse.pass1 import _trace_block
     from transport.scene import load_scene
     sc = load_scene(SCENES / folder / f"{name}.xml", params={"width": 32, "height": 32})
     pix = np.arange(32 * 32)
@@ -794,7 +797,7 @@ def test27_pass1_independent_of_schedule(monkeypatch):
     workers (copied back), with several blocks."""
     from dataclasses import fields
     from transport.parallel import shutdown
-    from transport.path_reuse_pass import trace_reuse_pass
+    from transport.path_reuse.pass1 import trace_reuse_pass
     sc = load("pr_glossy", 48)
     out = {}
     for w, mode in (("1", "threads"), ("2", "threads"), ("2", "processes")):
@@ -817,7 +820,7 @@ def test26b_compiled_pass1_max_depth(folder, name, max_depth):
     record), 2 (x without a suffix beyond z), 3, and unlimited (Russian roulette alone ends the
     suffix), on a glossy scene and behind glass."""
     import reuse_reference
-    from transport.path_reuse_pass import _trace_block
+    from transport.path_reuse.pass1 import _trace_block
     from transport.scene import load_scene
     sc = load_scene(SCENES / folder / f"{name}.xml", params={"width": 24, "height": 24, "max_depth": max_depth})
     pix = np.arange(24 * 24)

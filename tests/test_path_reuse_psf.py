@@ -21,7 +21,7 @@ def test28_psf_ball_mean_equals_numpy():
     """The compiled full-ball filter equals the brute-force numpy one (1e-10, counts exact): masks,
     a filter rule, radius 0 and a radius holding every record."""
     import reuse_reference
-    from transport.psf_kernels import ball_mean
+    from baselines.path_space_filtering_kernels import ball_mean
     rng = np.random.default_rng(28)
     n = 4000
     x = rng.random((n, 3))
@@ -63,7 +63,7 @@ def test29_psf_uses_every_in_ball_neighbour(min_roughness):
     leaves the GGX floor's vertices (α 0.05–0.3) at their own estimate; ``min_roughness = 0``
     filters them. Negative twin: the old random subset of ≤ 32 does not match."""
     from baselines.path_space_filtering import PathSpaceFiltering
-    from transport.path_reuse_pass import trace_reuse_pass
+    from transport.path_reuse.pass1 import trace_reuse_pass
     sc = load("pr_glossy", 48)
     rec, _ = trace_reuse_pass(sc, np.random.SeedSequence(29))
     psf = PathSpaceFiltering(min_roughness=min_roughness)
@@ -223,7 +223,7 @@ def test26c_compiled_pass1_integrator_options_equal_numpy(tmp_path, props):
     against the numpy reference, record by record (as test26); with hide_emitters the lamp's
     pixels hold records behind the lamp and no emission."""
     import reuse_reference
-    from transport.path_reuse_pass import _trace_block
+    from transport.path_reuse.pass1 import _trace_block
     from transport.scene import load_scene
     sc = load_scene(cbox_variant(tmp_path, **props), params={"width": 32, "height": 32})
     pix = np.arange(32 * 32)

@@ -15,10 +15,11 @@ import math
 
 import numpy as np
 
-from .jit import kernel
-from .path_reuse_kernels import _grid_build, _hash, _parts, _spans, run_threads
+from transport.jit import kernel
+from transport.path_reuse.gather_kernels import _grid_build, _hash
+from transport.path_reuse.threads import parts as _parts, run_threads, spans as _spans
 
-__all__ = ["ball_mean"]
+__all__ = ["ball_mean", "neighbour_mean"]
 
 
 @kernel(_nrt=False)
@@ -108,3 +109,27 @@ def ball_mean(x, valid, radius, c, *, filt, key=None, normals=None, min_cos=-np.
             filt, c, out, count)
     run_threads(_ball_mean_rows, [args + s for s in _spans(len(rows), _parts(len(rows)))])
     return out, count
+
+
+@kernel(_nrt=False)
+def _neighbour_mean(c, idx, out):
+    n, K = idx.shape
+    for i in range(n):
+        s0 = s1 = s2 = 0.0
+        m = 0
+        for a in range(K):
+            j = idx[i, a]
+            if j >= 0:
+                s0 += c[j, 0]
+                s1 += c[j, 1]
+                s2 += c[j, 2]
+                m += 1
+        m = max(m, 1)
+        out[i, 0], out[i, 1], out[i, 2] = s0 / m, s1 / m, s2 / m
+
+
+def neighbour_mean(c, idx):
+    """``mean_{a: idx[i, a] >= 0} c[idx[i, a]]`` per row (0 for an empty row), ``(n, 3)``."""
+    out = np.zeros((len(idx), 3))
+    _neighbour_mean(np.ascontiguousarray(c, np.float64), np.ascontiguousarray(idx, np.int64), out)
+    return out

@@ -1,4 +1,4 @@
-"""Compiled pass 1 of path reuse (:func:`transport.path_reuse_pass.trace_reuse_pass`): the per-lane
+"""Compiled pass 1 of path reuse (:func:`transport.path_reuse.pass1.trace_reuse_pass`): the per-lane
 work between Embree calls, on the path tracer's building blocks (``transport.kernels_pt``).
 
 One block of pixels goes through five kernels, with Embree called between them from Python:
@@ -30,10 +30,10 @@ import math
 
 import numpy as np
 
-from .jit import kernel
-from .bsdf_kernels import bsdf_eval_pdf, bsdf_sample
-from .kernels_pt import emitter_sample1, nee1, power_heuristic1, roulette1, shadow_ray1, spawn1, surface1
-from .sampling_kernels import build_frame1, lane_key, npmax, npmin, to_local1, to_world1, uniform1
+from ..jit import kernel
+from ..bsdf_kernels import bsdf_eval_pdf, bsdf_sample
+from ..kernels_pt import emitter_sample1, nee1, power_heuristic1, roulette1, shadow_ray1, spawn1, surface1
+from ..sampling_kernels import build_frame1, lane_key, npmax, npmin, to_local1, to_world1, uniform1
 
 __all__ = ["k_prefix", "k_at_x", "k_at_z", "k_occluded_zero", "k_finish"]
 
