@@ -86,7 +86,7 @@ def uses(idx, rows, okj0, okj, n):
 @kernel(_nrt=False)
 def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
                      z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, L_hat, cos_i, frame, wo_loc, kinds, albedo,
-                     itab, ftab, tb, tq, NUM, CIJ, LIVE, stamp, pk, pq, pb, poff, list_techniques):
+                     B, NUM, CIJ, LIVE, stamp, pk, pq, pb, poff, list_techniques):
     """Phase A for samples ``j0 ≤ j < j1``: numerators of all their uses, and (``list_techniques``)
     the distinct techniques ``k`` some live use needs (``q_k(z_j)`` evaluated once each); returns
     their count.
@@ -147,10 +147,10 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t
             dist = math.sqrt(d2)
             sd = dist if dist > 0 else 1.0
             wx, wy, wz = ex / sd, ey / sd, ez / sd
-            f0, f1, f2, _ = _eval_x(itab, ftab, kinds, albedo, bsdf[i], ns, frame, i,
+            f0, f1, f2, _ = _eval_x(B, kinds, albedo, bsdf[i], ns, frame, i,
                                     wo[i, 0], wo[i, 1], wo[i, 2], wx, wy, wz)
             if exact:
-                R0, R1, R2 = _suffix_R(itab, ftab, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j,
+                R0, R1, R2 = _suffix_R(B, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j,
                                        -wx, -wy, -wz)
             else:
                 R0, R1, R2 = L_hat[j, 0], L_hat[j, 1], L_hat[j, 2]
@@ -198,7 +198,7 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t
             if pq[q] < 0:
                 k = pk[q]
                 Dx, Dy, Dz = z[j, 0] - x[k, 0], z[j, 1] - x[k, 1], z[j, 2] - x[k, 2]
-                pq[q] = _q_general(itab, ftab, bsdf, frame, wo_loc, tb, tq, k, Dx, Dy, Dz,
+                pq[q] = _q_general(B, bsdf, frame, wo_loc, k, Dx, Dy, Dz,
                                    Dx * Dx + Dy * Dy + Dz * Dz, abs(pb[q]))
     return p
 
@@ -275,7 +275,7 @@ def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, pdf_wi, wi, t, z_ng,
 
 @kernel(_nrt=False)
 def _ball_denominators(j0, j1, off, ui, ua, idx, own_only, x, ns, pdf_wi, wi, t, bsdf, z, z_ng, cos_i, frame,
-                       wo_loc, kinds, itab, ftab, tb, tq, NUM, CIJ, LIVE, stamp, q_front, q_back, touched):
+                       wo_loc, kinds, B, NUM, CIJ, LIVE, stamp, q_front, q_back, touched):
     """Phases B and C in one kernel where no visibility is traced (practical variant): for each
     sample ``j0 ≤ j < j1``, every technique term ``q_k(z_j)`` some live use needs, evaluated once
     into the dense per-thread arrays of :func:`_ball_finish` (``stamp[k] == j``: evaluated;
@@ -316,7 +316,7 @@ def _ball_denominators(j0, j1, off, ui, ua, idx, own_only, x, ns, pdf_wi, wi, t,
                         dd = Dx * Dx + Dy * Dy + Dz * Dz
                         v = _q_closed(kinds, bsdf, ns, cos_i, k, Dx, Dy, Dz, dd, abs(b))
                         if v < 0:
-                            v = _q_general(itab, ftab, bsdf, frame, wo_loc, tb, tq, k, Dx, Dy, Dz, dd, abs(b))
+                            v = _q_general(B, bsdf, frame, wo_loc, k, Dx, Dy, Dz, dd, abs(b))
                         evals += 1
                         if b > 0:
                             q_front[k] = v
@@ -407,8 +407,7 @@ class _BallPass:
         C = self.C
         return _ball_numerators(j0, j1, self.off, self.ui, self.ua, self.idx, self.exact, self.own_only, C.x, C.n_s,
                                 C.wo, C.wi, C.t, C.f_wi, C.bsdf, C.z, C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w,
-                                C.cont_wo, C.cont_L, C.L_hat, C.cos_i, C.frame, C.wo_loc, C.kinds, C.albedo, C.itab,
-                                C.ftab, C.tb, C.tq, self.NUM, self.CIJ, self.LIVE, self.per_thread()[0], pk, pq, pb,
+                                C.cont_wo, C.cont_L, C.L_hat, C.cos_i, C.frame, C.wo_loc, C.kinds, C.albedo, C.B, self.NUM, self.CIJ, self.LIVE, self.per_thread()[0], pk, pq, pb,
                                 poff, list_techniques)
 
     def practical(self, j0, j1):
@@ -417,8 +416,7 @@ class _BallPass:
         stamp, q_front, q_back, touched = self.per_thread()
         C = self.C
         return _ball_denominators(j0, j1, self.off, self.ui, self.ua, self.idx, self.own_only, C.x, C.n_s, C.pdf_wi,
-                                  C.wi, C.t, C.bsdf, C.z, C.z_ng, C.cos_i, C.frame, C.wo_loc, C.kinds, C.itab,
-                                  C.ftab, C.tb, C.tq, self.NUM, self.CIJ, self.LIVE, stamp, q_front, q_back, touched)
+                                  C.wi, C.t, C.bsdf, C.z, C.z_ng, C.cos_i, C.frame, C.wo_loc, C.kinds, C.B, self.NUM, self.CIJ, self.LIVE, stamp, q_front, q_back, touched)
 
     def terms(self, j0, j1, setup=True):
         """Phase A; with ``setup`` also the shadow rays' set-up (on the pool, so that the caller's

@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from transport.jit import kernel
-from transport.path_reuse.bsdf_terms import PassTwoRecords, _eval_local, _eval_x, _f_closed, _q_closed, _suffix_R
+from transport.path_reuse.bsdf_terms import PassTwoRecords, eval_local, _eval_x, _f_closed, _q_closed, _suffix_R
 from transport.path_reuse.shadow_rays import groups_visibility, positive_terms, shadow_trace
 from transport.path_reuse.threads import executor, run_threads, spans as _spans
 from transport.parallel import default_workers
@@ -18,7 +18,7 @@ __all__ = ["smis_groups"]
 
 
 @kernel(_nrt=False)
-def _groups_den(g0, g1, M, shared, x, ns, wi, t, bsdf, z, z_ng, pdf_wi, cos_i, frame, wo_loc, kinds, itab, ftab,
+def _groups_den(g0, g1, M, shared, x, ns, wi, t, bsdf, z, z_ng, pdf_wi, cos_i, frame, wo_loc, kinds, B,
                 Q, QD, BD, FQ):
     """Technique terms of groups ``g0 ≤ g < g1``: ``Q[g, c, a]`` for technique ``M[g, c]`` and
     sample ``M[g, a]`` (side-tested), the generating term ``QD[g, a]``, ``BD = m_j·(z_j − x_k)``.
@@ -64,8 +64,7 @@ def _groups_den(g0, g1, M, shared, x, ns, wi, t, bsdf, z, z_ng, pdf_wi, cos_i, f
                     lx = frame[k, 0, 0] * ux + frame[k, 0, 1] * uy + frame[k, 0, 2] * uz
                     ly = frame[k, 1, 0] * ux + frame[k, 1, 1] * uy + frame[k, 1, 2] * uz
                     lz = frame[k, 2, 0] * ux + frame[k, 2, 1] * uy + frame[k, 2, 2] * uz
-                    f0, f1, f2, p = _eval_local(itab, ftab, bsdf[k], wo_loc[k, 0], wo_loc[k, 1], wo_loc[k, 2],
-                                                lx, ly, lz, True)
+                    f0, f1, f2, p = eval_local(B, bsdf[k], wo_loc[k, 0], wo_loc[k, 1], wo_loc[k, 2], lx, ly, lz)
                     FQ[g, c, a, 0], FQ[g, c, a, 1], FQ[g, c, a, 2] = f0, f1, f2
                     Q[g, c, a] = p * abs(BD[g, c, a]) / dist / d2
     return evals
@@ -73,7 +72,7 @@ def _groups_den(g0, g1, M, shared, x, ns, wi, t, bsdf, z, z_ng, pdf_wi, cos_i, f
 
 @kernel(_nrt=False)
 def _groups_num(g0, g1, M, shared, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng, z_bsdf, z_ns, nee_wo, nee_w,
-                cont_wo, cont_L, L_hat, frame, kinds, albedo, itab, ftab, Q, QD, BD, FQ, out, den_, pend):
+                cont_wo, cont_L, L_hat, frame, kinds, albedo, B, Q, QD, BD, FQ, out, den_, pend):
     """Numerators of groups ``g0 ≤ g < g1`` over the shared denominators; adds into ``out``.
     Returns ``(pairs, zero denominators)``. Pairs whose BSDFs have no closed form are done in a
     loop of their own (the hot loop stays small)."""
@@ -152,10 +151,10 @@ def _groups_num(g0, g1, M, shared, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
         if kinds[bsdf[i]] == 0:           # evaluated with the technique term
             f0, f1, f2 = FQ[g, c, a, 0], FQ[g, c, a, 1], FQ[g, c, a, 2]
         else:
-            f0, f1, f2, _ = _eval_x(itab, ftab, kinds, albedo, bsdf[i], ns, frame, i, wo[i, 0], wo[i, 1], wo[i, 2],
+            f0, f1, f2, _ = _eval_x(B, kinds, albedo, bsdf[i], ns, frame, i, wo[i, 0], wo[i, 1], wo[i, 2],
                                     wx, wy, wz)
         if exact:
-            R0, R1, R2 = _suffix_R(itab, ftab, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j,
+            R0, R1, R2 = _suffix_R(B, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j,
                                    -wx, -wy, -wz)
         else:
             R0, R1, R2 = L_hat[j, 0], L_hat[j, 1], L_hat[j, 2]
@@ -197,7 +196,7 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
         B, Mb = g1 - g0, M[g0:g1]
         Q, QD, BD, FQ = np.zeros((B, K, K)), np.zeros((B, K)), np.zeros((B, K, K)), np.empty((B, K, K, 3))
         ev = _groups_den(0, B, Mb, shared, C.x, C.n_s, C.wi, C.t, C.bsdf, C.z, C.z_ng, C.pdf_wi, C.cos_i, C.frame,
-                         C.wo_loc, C.kinds, C.itab, C.ftab, Q, QD, BD, FQ)
+                         C.wo_loc, C.kinds, C.B, Q, QD, BD, FQ)
         rays = None
         if exact and setup:
             # The shadow rays' set-up here (on the pool), so that the caller's thread only traces.
@@ -209,7 +208,7 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
         B = g1 - g0
         return _groups_num(0, B, M[g0:g1], shared, exact, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi, C.bsdf, C.z, C.z_ng,
                            C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L, C.L_hat, C.frame, C.kinds,
-                           C.albedo, C.itab, C.ftab, Q, QD, BD, FQ, out, np.zeros((B, K)),
+                           C.albedo, C.B, Q, QD, BD, FQ, out, np.zeros((B, K)),
                            np.empty((B * K * K, 3), np.int64))
 
     def visibility(Q, rays):

@@ -566,23 +566,31 @@ def test20_compiled_gather_equals_kdtree_reference():
 
 
 def test21_compiled_bsdfs_equal_numpy():
-    """The kernels' BSDF values and pdfs equal transport.bsdfs on random direction pairs."""
+    """Pass 2's per-lane BSDF values and pdfs (the path tracer's compiled BSDFs on the packed table)
+    equal transport.bsdfs on random direction pairs, for every BSDF family the path tracer knows;
+    delta-only BSDFs evaluate to 0 (their suffixes are own-only)."""
     import numba
+    from transport.bsdf_kernels import pack_bsdfs
+    from transport.bsdfs import (Conductor, Dielectric, Diffuse, Null, Plastic, RoughConductor, RoughPlastic,
+                                 TwoSided)
     from transport.path_reuse import bsdf_terms as K
-    from transport.bsdfs import Conductor, Diffuse, RoughConductor, TwoSided
     au = dict(eta=[0.143, 0.375, 1.442], k=[3.983, 2.386, 1.603])
     bsdfs = [Diffuse([0.2, 0.5, 0.8]), RoughConductor("ggx", 0.3, **au), RoughConductor("beckmann", 0.05, 0.2, **au),
              RoughConductor("ggx", 0.1, sample_visible=False, **au), RoughConductor("beckmann", 0.3),
-             TwoSided(Diffuse(0.4), RoughConductor("ggx", 0.2, **au)), Conductor()]
-    itab, ftab = K.bsdf_table(bsdfs)
+             TwoSided(Diffuse(0.4), RoughConductor("ggx", 0.2, **au)), Conductor(), Conductor(**au), Dielectric(),
+             Plastic([0.2, 0.35, 0.7]), Plastic(0.5, nonlinear=True), RoughPlastic("ggx", 0.2, diffuse_reflectance=0.45),
+             RoughPlastic("beckmann", 0.1, sample_visible=False, diffuse_reflectance=[0.3, 0.2, 0.1]),
+             TwoSided(Plastic(0.3)), Null()]
+    t = pack_bsdfs(bsdfs)
+    B = (t.types, t.params, t.tables)
 
     @numba.njit
     def batch(ids, wi, wo):
         f = np.zeros((len(ids), 3))
         p = np.zeros(len(ids))
         for r in range(len(ids)):
-            f[r, 0], f[r, 1], f[r, 2], p[r] = K._eval_local(itab, ftab, ids[r], wi[r, 0], wi[r, 1], wi[r, 2],
-                                                             wo[r, 0], wo[r, 1], wo[r, 2], True)
+            f[r, 0], f[r, 1], f[r, 2], p[r] = K.eval_local(B, ids[r], wi[r, 0], wi[r, 1], wi[r, 2],
+                                                            wo[r, 0], wo[r, 1], wo[r, 2])
         return f, p
 
     rng = np.random.default_rng(21)
@@ -594,60 +602,21 @@ def test21_compiled_bsdfs_equal_numpy():
     wo[:200] = wi[:200] * [-1, -1, 1]                     # mirror directions (the lobes' peaks)
     for b, bs in enumerate(bsdfs):
         f, p = batch(np.full(m, b), wi, wo)
-        np.testing.assert_allclose(f, bs.eval(wi, wo), rtol=1e-10, atol=1e-300)
+        np.testing.assert_allclose(f, bs.eval(wi, wo), rtol=1e-10, atol=1e-300, err_msg=type(bs).__name__)
         np.testing.assert_allclose(p, bs.pdf(wi, wo) if bs.has_smooth else 0.0, rtol=1e-10, atol=1e-300)
         assert np.count_nonzero(p) > (100 if bs.has_smooth else -1)
-    from transport.bsdfs import Plastic
-    assert K.bsdf_table(bsdfs + [Plastic()]) is None     # unknown smooth BSDF: the numpy path
-
-
-def test21b_ggx_technique_pdf_shortcut_equals_general_path():
-    """The per-technique GGX constants (``_technique_consts``: G1(ω_o), 1/α², twosided side)
-    give the same area-measure technique pdf as the general BSDF path, on random techniques and
-    points: front and back sides of a twosided GGX, anisotropic, grazing, and zero-pdf cases."""
-    import numba
-    from transport.path_reuse import bsdf_terms as K
-    from transport.bsdfs import Diffuse, RoughConductor, TwoSided
-    au = dict(eta=[0.143, 0.375, 1.442], k=[3.983, 2.386, 1.603])
-    bsdfs = [RoughConductor("ggx", 0.3, **au), RoughConductor("ggx", 0.05, 0.4, **au),
-             TwoSided(Diffuse(0.4), RoughConductor("ggx", 0.2, **au)), TwoSided(RoughConductor("ggx", 0.1, **au)),
-             RoughConductor("beckmann", 0.2, **au)]
-    itab, ftab = K.bsdf_table(bsdfs)
-    rng = np.random.default_rng(121)
-    m = 20000
-    bsdf = rng.integers(0, len(bsdfs), m)
-    frame = np.linalg.qr(rng.normal(size=(m, 3, 3)))[0].transpose(0, 2, 1).copy()
-    wo_loc = rng.normal(size=(m, 3))
-    wo_loc /= np.linalg.norm(wo_loc, axis=1)[:, None]
-    wo_loc[::10, 2] = 1e-7                                  # grazing camera directions
-    D = rng.normal(size=(m, 3)) * rng.uniform(0.01, 3.0, (m, 1))
-    kinds = np.zeros(len(itab), np.int8)
-    tb, tq = np.empty(m, np.int64), np.zeros((m, 5))
-    K._technique_consts(itab, ftab, kinds, bsdf, wo_loc, tb, tq)
-    assert {-3, -1}.issubset(set(tb)) and np.count_nonzero(tb >= 0) > m // 2
-
-    @numba.njit
-    def pdfs(tb):
-        out = np.empty(m)
-        for k in range(m):
-            Dx, Dy, Dz = D[k, 0], D[k, 1], D[k, 2]
-            out[k] = K._q_general(itab, ftab, bsdf, frame, wo_loc, tb, tq, k, Dx, Dy, Dz,
-                                  Dx * Dx + Dy * Dy + Dz * Dz, 0.7)
-        return out
-
-    fast, general = pdfs(tb), pdfs(np.where(tb >= 0, -3, tb))
-    np.testing.assert_allclose(fast, general, rtol=1e-12, atol=0)
-    assert np.count_nonzero(fast) > m // 4
+        if not bs.has_smooth:
+            assert not np.any(f) and not np.any(p)
 
 
 class LambertK(Lambert):
     """:class:`Lambert` with the compiled kernels' BSDF table (id 2: a delta-only BSDF)."""
 
     def __init__(self, albedo):
-        from transport.path_reuse import bsdf_terms as K
+        from transport.bsdf_kernels import pack_bsdfs
         from transport.bsdfs import Conductor, Diffuse
         super().__init__(albedo)
-        self.kernel_table = K.bsdf_table([Diffuse(a) for a in albedo[:2]] + [Conductor()])
+        self.kernel_table = pack_bsdfs([Diffuse(a) for a in albedo[:2]] + [Conductor()])
 
 
 @pytest.mark.parametrize("exact", [False, True])
@@ -680,10 +649,11 @@ def test22_compiled_smis_equals_numpy_synthetic(exact):
         assert np.all(np.isfinite(a))
 
 
-@pytest.mark.parametrize("name", ["pr_glossy", "pr_cbox"])
+@pytest.mark.parametrize("name", ["pr_glossy", "pr_cbox", "pr_materials"])
 def test23_compiled_smis_equals_numpy_on_scene(name):
-    """Kernels vs numpy (SceneBSDF without its kernel table) on real pass-1 records: diffuse and GGX
-    roughconductor prefixes and suffixes, Embree visibility; shared shadow rays are fewer."""
+    """Kernels vs numpy (SceneBSDF without its kernel table) on real pass-1 records: diffuse, GGX
+    roughconductor and (pr_materials) roughplastic, plastic, Beckmann roughconductor prefixes and
+    suffixes behind dielectric and conductor bounces, Embree visibility; shared shadow rays are fewer."""
     from transport.path_reuse.pass1 import SceneBSDF, trace_reuse_pass
     sc = load(name, 32)
     rec, _ = trace_reuse_pass(sc, np.random.SeedSequence(23))

@@ -32,9 +32,9 @@ class SceneBSDF:
                 self._albedo[i] = b._colour("reflectance")
             elif k == 2:
                 self._albedo[i] = b.front._colour("reflectance")
-        from .bsdf_terms import bsdf_table
-        #: BSDF tables of the compiled SMIS kernels (None: a material they do not cover; numpy path).
-        self.kernel_table = bsdf_table(scene.bsdfs)
+        from ..bsdf_kernels import pack_bsdfs
+        #: The path tracer's packed BSDFs for pass 2's kernels (None: the numpy path, the reference).
+        self.kernel_table = pack_bsdfs(scene.bsdfs)
         self.kernel_albedo = self._albedo
 
     def eval_pdf(self, ids, n_s, w_in, w_out):
