@@ -12,8 +12,8 @@ import pytest
 from scipy import integrate, special
 
 from estimators.path_reuse import smis_indirect, smis_indirect_groups
-from transport.path_reuse_pass import (NeighbourMask, ReuseVertices, build_clusters, footprint_radius,
-                                       gather_neighbours, progressive_radius, rows_from_groups, suffix_radiance)
+from transport.path_reuse.records import (NeighbourMask, ReuseVertices, build_clusters, footprint_radius,
+                                          gather_neighbours, progressive_radius, rows_from_groups, suffix_radiance)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -23,6 +23,8 @@ from transport.path_reuse_pass import (NeighbourMask, ReuseVertices, build_clust
 
 class Lambert:
     """One-sided Lambertian BSDFs by id; id 2 is a 'specular' BSDF whose pdf is 0 everywhere."""
+
+    kernel_table = pdf_kinds = kernel_albedo = None    # no compiled tables: the numpy path
 
     def __init__(self, albedo):
         self.albedo = np.asarray(albedo, float)
@@ -308,7 +310,7 @@ def load(name, res):
 def pass_images(scene, methods: dict, passes: int, seed: int = 0):
     """Per-pass images of several path-reuse methods on *shared* pass-1 records, plus plain PT
     from the same records: ``{name: (P, H, W, 3)}``."""
-    from transport.path_reuse_pass import trace_reuse_pass
+    from transport.path_reuse.pass1 import trace_reuse_pass
     states = {k: m.prepare(scene, seed, PassTimer()) for k, m in methods.items()}
     out = defaultdict(list)
     H, W = scene.camera.height, scene.camera.width
@@ -443,7 +445,7 @@ def test15_scenes_reproducible(tmp_path):
 def test16_cosine_pdf_fast_path_matches_local_frames():
     """The diffuse / two-sided-diffuse pdf shortcut equals the BSDFs' own local-frame pdfs
     (pt/glossy.xml: diffuse, twosided diffuse, roughconductors, plastic, roughplastic)."""
-    from transport.path_reuse_pass import SceneBSDF, trace_reuse_pass
+    from transport.path_reuse.pass1 import SceneBSDF, trace_reuse_pass
     from transport.scene import load_scene
     from estimators.path_reuse import smis_indirect
     sc = load_scene(SCENES / "pt" / "glossy.xml", params={"width": "24", "height": "24"})
@@ -474,7 +476,7 @@ def test16_cosine_pdf_fast_path_matches_local_frames():
 
 
 # ---------------------------------------------------------------------------------------------
-# Part 3: the compiled pass 2 (transport.path_reuse_kernels) against numpy references
+# Part 3: the compiled pass 2 (transport.path_reuse) against numpy references
 # ---------------------------------------------------------------------------------------------
 
 def gather_reference(x, valid, radius, *, cap, rng, candidates=None, accept=None):
@@ -564,23 +566,31 @@ def test20_compiled_gather_equals_kdtree_reference():
 
 
 def test21_compiled_bsdfs_equal_numpy():
-    """The kernels' BSDF values and pdfs equal transport.bsdfs on random direction pairs."""
+    """Pass 2's per-lane BSDF values and pdfs (the path tracer's compiled BSDFs on the packed table)
+    equal transport.bsdfs on random direction pairs, for every BSDF family the path tracer knows;
+    delta-only BSDFs evaluate to 0 (their suffixes are own-only)."""
     import numba
-    from transport import path_reuse_kernels as K
-    from transport.bsdfs import Conductor, Diffuse, RoughConductor, TwoSided
+    from transport.bsdf_kernels import pack_bsdfs
+    from transport.bsdfs import (Conductor, Dielectric, Diffuse, Null, Plastic, RoughConductor, RoughPlastic,
+                                 TwoSided)
+    from transport.path_reuse import bsdf_terms as K
     au = dict(eta=[0.143, 0.375, 1.442], k=[3.983, 2.386, 1.603])
     bsdfs = [Diffuse([0.2, 0.5, 0.8]), RoughConductor("ggx", 0.3, **au), RoughConductor("beckmann", 0.05, 0.2, **au),
              RoughConductor("ggx", 0.1, sample_visible=False, **au), RoughConductor("beckmann", 0.3),
-             TwoSided(Diffuse(0.4), RoughConductor("ggx", 0.2, **au)), Conductor()]
-    itab, ftab = K.bsdf_table(bsdfs)
+             TwoSided(Diffuse(0.4), RoughConductor("ggx", 0.2, **au)), Conductor(), Conductor(**au), Dielectric(),
+             Plastic([0.2, 0.35, 0.7]), Plastic(0.5, nonlinear=True), RoughPlastic("ggx", 0.2, diffuse_reflectance=0.45),
+             RoughPlastic("beckmann", 0.1, sample_visible=False, diffuse_reflectance=[0.3, 0.2, 0.1]),
+             TwoSided(Plastic(0.3)), Null()]
+    t = pack_bsdfs(bsdfs)
+    B = (t.types, t.params, t.tables)
 
     @numba.njit
     def batch(ids, wi, wo):
         f = np.zeros((len(ids), 3))
         p = np.zeros(len(ids))
         for r in range(len(ids)):
-            f[r, 0], f[r, 1], f[r, 2], p[r] = K._eval_local(itab, ftab, ids[r], wi[r, 0], wi[r, 1], wi[r, 2],
-                                                             wo[r, 0], wo[r, 1], wo[r, 2], True)
+            f[r, 0], f[r, 1], f[r, 2], p[r] = K.eval_local(B, ids[r], wi[r, 0], wi[r, 1], wi[r, 2],
+                                                            wo[r, 0], wo[r, 1], wo[r, 2])
         return f, p
 
     rng = np.random.default_rng(21)
@@ -592,60 +602,21 @@ def test21_compiled_bsdfs_equal_numpy():
     wo[:200] = wi[:200] * [-1, -1, 1]                     # mirror directions (the lobes' peaks)
     for b, bs in enumerate(bsdfs):
         f, p = batch(np.full(m, b), wi, wo)
-        np.testing.assert_allclose(f, bs.eval(wi, wo), rtol=1e-10, atol=1e-300)
+        np.testing.assert_allclose(f, bs.eval(wi, wo), rtol=1e-10, atol=1e-300, err_msg=type(bs).__name__)
         np.testing.assert_allclose(p, bs.pdf(wi, wo) if bs.has_smooth else 0.0, rtol=1e-10, atol=1e-300)
         assert np.count_nonzero(p) > (100 if bs.has_smooth else -1)
-    from transport.bsdfs import Plastic
-    assert K.bsdf_table(bsdfs + [Plastic()]) is None     # unknown smooth BSDF: the numpy path
-
-
-def test21b_ggx_technique_pdf_shortcut_equals_general_path():
-    """The per-technique GGX constants (``_technique_consts``: G1(ω_o), 1/α², twosided side)
-    give the same area-measure technique pdf as the general BSDF path, on random techniques and
-    points: front and back sides of a twosided GGX, anisotropic, grazing, and zero-pdf cases."""
-    import numba
-    from transport import path_reuse_kernels as K
-    from transport.bsdfs import Diffuse, RoughConductor, TwoSided
-    au = dict(eta=[0.143, 0.375, 1.442], k=[3.983, 2.386, 1.603])
-    bsdfs = [RoughConductor("ggx", 0.3, **au), RoughConductor("ggx", 0.05, 0.4, **au),
-             TwoSided(Diffuse(0.4), RoughConductor("ggx", 0.2, **au)), TwoSided(RoughConductor("ggx", 0.1, **au)),
-             RoughConductor("beckmann", 0.2, **au)]
-    itab, ftab = K.bsdf_table(bsdfs)
-    rng = np.random.default_rng(121)
-    m = 20000
-    bsdf = rng.integers(0, len(bsdfs), m)
-    frame = np.linalg.qr(rng.normal(size=(m, 3, 3)))[0].transpose(0, 2, 1).copy()
-    wo_loc = rng.normal(size=(m, 3))
-    wo_loc /= np.linalg.norm(wo_loc, axis=1)[:, None]
-    wo_loc[::10, 2] = 1e-7                                  # grazing camera directions
-    D = rng.normal(size=(m, 3)) * rng.uniform(0.01, 3.0, (m, 1))
-    kinds = np.zeros(len(itab), np.int8)
-    tb, tq = np.empty(m, np.int64), np.zeros((m, 5))
-    K._technique_consts(itab, ftab, kinds, bsdf, wo_loc, tb, tq)
-    assert {-3, -1}.issubset(set(tb)) and np.count_nonzero(tb >= 0) > m // 2
-
-    @numba.njit
-    def pdfs(tb):
-        out = np.empty(m)
-        for k in range(m):
-            Dx, Dy, Dz = D[k, 0], D[k, 1], D[k, 2]
-            out[k] = K._q_general(itab, ftab, bsdf, frame, wo_loc, tb, tq, k, Dx, Dy, Dz,
-                                  Dx * Dx + Dy * Dy + Dz * Dz, 0.7)
-        return out
-
-    fast, general = pdfs(tb), pdfs(np.where(tb >= 0, -3, tb))
-    np.testing.assert_allclose(fast, general, rtol=1e-12, atol=0)
-    assert np.count_nonzero(fast) > m // 4
+        if not bs.has_smooth:
+            assert not np.any(f) and not np.any(p)
 
 
 class LambertK(Lambert):
     """:class:`Lambert` with the compiled kernels' BSDF table (id 2: a delta-only BSDF)."""
 
     def __init__(self, albedo):
-        from transport import path_reuse_kernels as K
+        from transport.bsdf_kernels import pack_bsdfs
         from transport.bsdfs import Conductor, Diffuse
         super().__init__(albedo)
-        self.kernel_table = K.bsdf_table([Diffuse(a) for a in albedo[:2]] + [Conductor()])
+        self.kernel_table = pack_bsdfs([Diffuse(a) for a in albedo[:2]] + [Conductor()])
 
 
 @pytest.mark.parametrize("exact", [False, True])
@@ -678,11 +649,12 @@ def test22_compiled_smis_equals_numpy_synthetic(exact):
         assert np.all(np.isfinite(a))
 
 
-@pytest.mark.parametrize("name", ["pr_glossy", "pr_cbox"])
+@pytest.mark.parametrize("name", ["pr_glossy", "pr_cbox", "pr_materials"])
 def test23_compiled_smis_equals_numpy_on_scene(name):
-    """Kernels vs numpy (SceneBSDF without its kernel table) on real pass-1 records: diffuse and GGX
-    roughconductor prefixes and suffixes, Embree visibility; shared shadow rays are fewer."""
-    from transport.path_reuse_pass import SceneBSDF, trace_reuse_pass
+    """Kernels vs numpy (SceneBSDF without its kernel table) on real pass-1 records: diffuse, GGX
+    roughconductor and (pr_materials) roughplastic, plastic, Beckmann roughconductor prefixes and
+    suffixes behind dielectric and conductor bounces, Embree visibility; shared shadow rays are fewer."""
+    from transport.path_reuse.pass1 import SceneBSDF, trace_reuse_pass
     sc = load(name, 32)
     rec, _ = trace_reuse_pass(sc, np.random.SeedSequence(23))
     fast, slow = SceneBSDF(sc), SceneBSDF(sc)
@@ -708,7 +680,8 @@ def test23_compiled_smis_equals_numpy_on_scene(name):
 
 
 def test24_compiled_mask_and_mean():
-    from transport.path_reuse_kernels import mask_rows, neighbour_mean
+    from baselines.path_space_filtering_kernels import neighbour_mean
+    from transport.path_reuse.gather_kernels import mask_rows
     rng = np.random.default_rng(24)
     n, K = 500, 8
     idx = rng.integers(-1, n, (n, K))
@@ -732,7 +705,7 @@ def test25_compiled_pass2_independent_of_threads(monkeypatch):
     """The same image bits with 1, 2 or 3 threads (96²: the kernels' spans and schedule differ)."""
     from baselines.path_space_filtering import PathSpaceFiltering
     from estimators.path_reuse import SMISExact, SMISPractical
-    from transport.path_reuse_pass import trace_reuse_pass
+    from transport.path_reuse.pass1 import trace_reuse_pass
     sc = load("pr_glossy", 96)
     rec, _ = trace_reuse_pass(sc, np.random.SeedSequence(25))
     ms = [SMISExact(), SMISPractical(max_neighbours=32), SMISExact(neighbourhood="groups"), PathSpaceFiltering()]
@@ -776,7 +749,7 @@ def test26_compiled_pass1_equals_numpy_reference(folder, name):
     differ (none did when this was written). A different block seed must differ almost everywhere,
     so the comparison is not vacuous."""
     import reuse_reference
-    from transport.path_reuse_pass import _trace_block
+    from transport.path_reuse.pass1 import _trace_block
     from transport.scene import load_scene
     sc = load_scene(SCENES / folder / f"{name}.xml", params={"width": 32, "height": 32})
     pix = np.arange(32 * 32)
@@ -794,7 +767,7 @@ def test27_pass1_independent_of_schedule(monkeypatch):
     workers (copied back), with several blocks."""
     from dataclasses import fields
     from transport.parallel import shutdown
-    from transport.path_reuse_pass import trace_reuse_pass
+    from transport.path_reuse.pass1 import trace_reuse_pass
     sc = load("pr_glossy", 48)
     out = {}
     for w, mode in (("1", "threads"), ("2", "threads"), ("2", "processes")):
@@ -817,7 +790,7 @@ def test26b_compiled_pass1_max_depth(folder, name, max_depth):
     record), 2 (x without a suffix beyond z), 3, and unlimited (Russian roulette alone ends the
     suffix), on a glossy scene and behind glass."""
     import reuse_reference
-    from transport.path_reuse_pass import _trace_block
+    from transport.path_reuse.pass1 import _trace_block
     from transport.scene import load_scene
     sc = load_scene(SCENES / folder / f"{name}.xml", params={"width": 24, "height": 24, "max_depth": max_depth})
     pix = np.arange(24 * 24)
