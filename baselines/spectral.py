@@ -1,14 +1,33 @@
 """Spectral-rendering baselines (paper §5): single-wavelength Uniform and SpectralIS, and HeroMIS.
 
-All are :class:`transport.spectral_integrator.SpectralPathTracer` configurations: they take the
+All are :class:`transport.spectral.SpectralPathTracer` configurations: they take the
 same inputs and return the same RGB :class:`~transport.result.RenderResult` as the SMIS estimators
 (``estimators.spectral``), so the harness treats them alike.
 """
 from __future__ import annotations
 
-from transport.spectral_integrator import SpectralPathTracer, WavelengthStrategy
+import numpy as np
 
-__all__ = ["SpectralUniform", "SpectralIS", "HeroMIS", "HeroMISUniform"]
+from transport.spectral import SpectralPathTracer, WavelengthStrategy
+
+__all__ = ["single_wavelength_weight", "hero_weight", "SpectralUniform", "SpectralIS", "HeroMIS",
+           "HeroMISUniform"]
+
+
+def single_wavelength_weight(plam: np.ndarray, r: np.ndarray | None) -> np.ndarray:
+    """One wavelength per path (Uniform, SpectralIS): ``W = 1/p(λ)`` (n, 1), the plain estimate
+    ``f(x̄,λ) / (p(λ) p(x̄|λ))`` (the path pdf is the driver's own, so ``r ≡ 1``)."""
+    if plam.shape[1] != 1:
+        raise ValueError(f"single-wavelength weight needs one wavelength per path, got {plam.shape[1]}")
+    return np.divide(1.0, plam, out=np.zeros(plam.shape), where=plam > 0)
+
+
+def hero_weight(plam: np.ndarray, r: np.ndarray | None) -> np.ndarray:
+    """HeroMIS's spectral weight ``W_i = 1 / Σ_j p(λ_j) r_j`` (n, C), the same for every lane
+    (paper Eq. 19): ``Σ_i W_i f(x̄,λ_i) = Σ_i f(x̄,λ_i) / Σ_j p(λ_j) p(x̄|λ_j)``, the balance
+    heuristic over the rotated set with each member's own density (``r`` None: ``r ≡ 1``)."""
+    denom = np.broadcast_to((plam.sum(axis=1) if r is None else (plam * r).sum(axis=1))[:, None], plam.shape)
+    return np.divide(1.0, denom, out=np.zeros(plam.shape), where=denom > 0)
 
 
 class SpectralUniform(SpectralPathTracer):
@@ -21,7 +40,7 @@ class SpectralUniform(SpectralPathTracer):
 
     name = "spec_uniform"
     version = "1"
-    default_strategy = WavelengthStrategy(count=1, draw="stratified", pdf="uniform", weighting="smis")
+    default_strategy = WavelengthStrategy(weight=single_wavelength_weight, count=1, draw="stratified", pdf="uniform")
 
 
 class SpectralIS(SpectralPathTracer):
@@ -30,7 +49,7 @@ class SpectralIS(SpectralPathTracer):
 
     name = "spec_is"
     version = "1"
-    default_strategy = WavelengthStrategy(count=1, draw="stratified", pdf="scene", weighting="smis")
+    default_strategy = WavelengthStrategy(weight=single_wavelength_weight, count=1, draw="stratified", pdf="scene")
 
 
 class HeroMIS(SpectralPathTracer):
@@ -54,7 +73,7 @@ class HeroMIS(SpectralPathTracer):
 
     name = "hero_mis"
     version = "2"
-    default_strategy = WavelengthStrategy(count=4, draw="hero", pdf="scene", weighting="hero")
+    default_strategy = WavelengthStrategy(weight=hero_weight, count=4, draw="hero", pdf="scene")
 
 
 class HeroMISUniform(HeroMIS):
@@ -63,4 +82,4 @@ class HeroMISUniform(HeroMIS):
 
     name = "hero_uniform"
     version = "1"
-    default_strategy = WavelengthStrategy(count=4, draw="hero", pdf="uniform", weighting="hero")
+    default_strategy = WavelengthStrategy(weight=hero_weight, count=4, draw="hero", pdf="uniform")

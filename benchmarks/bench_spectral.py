@@ -45,14 +45,15 @@ def main(argv=None) -> int:
     from baselines.pt import PathTracer
     from harness.registry import get_method
     from transport.result import Budget
-    from transport.spectral_integrator import SpectralPathTracer, load_spectral_scene
+    from transport.spectral import load_spectral_scene
 
     out = {}
     for sname in args.scenes.split(","):
         scene = load_spectral_scene(SCENES[sname], params={"width": args.res, "height": args.res})
         n_paths = args.res * args.res
         makers = {"rgb_pt": lambda: PathTracer(samples_per_pass=args.spp),
-                  "spectral_pt_mitsuba": lambda: SpectralPathTracer(samples_per_pass=args.spp, pdf="mitsuba")}
+                  "spectral_pt_mitsuba": lambda: get_method("spec_smis").make(samples_per_pass=args.spp,
+                                                                              pdf="mitsuba")}
         if "medium" in sname:
             makers.pop("rgb_pt")   # the RGB core's path tracer has no media
         for m in args.methods.split(","):

@@ -5,7 +5,7 @@ Runs ``pytest tests/test_regression.py`` twice in subprocesses:
 1. unchanged: every check must pass;
 2. mutated: the first area light of every scene the core loads gets ``SCALE`` x its radiance, by
    wrapping the core's emitter code (``transport.scene._emitter_radiance``, reset per
-   ``load_scene``; in the spectral core ``transport.spectral_integrator._emitter_spectrum``, reset
+   ``load_scene``; in the spectral core ``transport.spectral.view._emitter_spectrum``, reset
    per ``spectral_view``) before anything else is imported. The scene files, and so the Mitsuba
    references, are unchanged. Every ``[[bias]]`` check of a scene lit by an area light must fail.
 
@@ -41,7 +41,8 @@ def _emitter_radiance(mi, emitter, where):
             value = value * {scale!r}
     return value
 S.load_scene, S._emitter_radiance = load_scene, _emitter_radiance
-import transport.spectral_integrator as SI
+import transport.spectral.view as SI
+import transport.spectral.tracer as ST
 from transport.spectra import ScaledSpectrum
 _spectrum, _view = SI._emitter_spectrum, SI.spectral_view
 _area_spectra = [0]
@@ -55,7 +56,7 @@ def _emitter_spectrum(mi, emitter, name, where):
         if _area_spectra[0] == 1:
             value = ScaledSpectrum(value, {scale!r})
     return value
-SI._emitter_spectrum, SI.spectral_view = _emitter_spectrum, spectral_view
+SI._emitter_spectrum, SI.spectral_view, ST.spectral_view = _emitter_spectrum, spectral_view, spectral_view
 """
 
 

@@ -13,15 +13,39 @@ denominator,
     ⟨I⟩_CMIS = (1/n) Σ_i f(x̄, λ_i) / ( p(λ_i) · p̄(x̄) ),    p̄(x̄) = ∫ p(ξ) p(x̄|ξ) dξ,
 
 with ``p̄`` by a 512-node stratified quadrature of p(λ) around the driver (f is evaluated at the n
-wavelengths only). See :meth:`transport.spectral_integrator.WavelengthStrategy.sample_cmis` for
+wavelengths only). See :meth:`transport.spectral.strategy.WavelengthStrategy.sample_cmis` for
 why the driver is a random node rather than ``λ_1``, and ``HeroMIS`` in ``baselines.spectral`` for
 the baseline (Eq. 19).
 """
 from __future__ import annotations
 
-from transport.spectral_integrator import SpectralPathTracer, WavelengthStrategy
+import numpy as np
 
-__all__ = ["SpectralSMIS", "SpectralSMISIndependent", "SpectralCMIS"]
+from transport.spectral import SpectralPathTracer, WavelengthStrategy
+
+__all__ = ["smis_weight", "cmis_weight", "SpectralSMIS", "SpectralSMISIndependent", "SpectralCMIS"]
+
+
+def smis_weight(plam: np.ndarray, r: np.ndarray | None) -> np.ndarray:
+    """SMIS's spectral weight ``W_i = 1 / (p(λ_i) Σ_j r_j)`` (n, C), eq. 12 over the carried
+    wavelengths: ``Σ_i W_i f(x̄,λ_i)`` is ``Σ_i f(x̄,λ_i) / (p(λ_i) Σ_j p(x̄|λ_j))`` with the path pdfs
+    relative to the driver's (``r`` (n, C), None: ``r ≡ 1``). This is the balance weight
+    ``r_i/Σ_j r_j`` of :func:`estimators.mis.balance_heuristic` over the one-sample estimate
+    ``f/(p(λ_i) r_i)``, written without the division by ``r_i`` that may vanish."""
+    C = plam.shape[1]
+    denom = plam * (C if r is None else r.sum(axis=1, keepdims=True))
+    return np.divide(1.0, denom, out=np.zeros(plam.shape), where=denom > 0)
+
+
+def cmis_weight(plam: np.ndarray, r: np.ndarray | None) -> np.ndarray:
+    """CMIS's spectral weight ``W_i = 1 / (C p(λ_i) mean_k r_k)`` on the evaluated lanes ``1..C``
+    and 0 on the driver's lane 0 (``plam`` (n, C+1)); ``r`` (n, N) over the quadrature nodes of
+    the marginal ``p̄(x̄) ≈ (1/N) Σ_k p(x̄|ξ_k)`` (None: the quadrature is exact, ``r ≡ 1``)."""
+    C = plam.shape[1]
+    denom = plam * ((C - 1) * (1.0 if r is None else r.mean(axis=1, keepdims=True)))
+    W = np.divide(1.0, denom, out=np.zeros(plam.shape), where=denom > 0)
+    W[:, 0] = 0.0
+    return W
 
 
 class SpectralSMIS(SpectralPathTracer):
@@ -38,7 +62,7 @@ class SpectralSMIS(SpectralPathTracer):
 
     name = "spec_smis"
     version = "1"
-    default_strategy = WavelengthStrategy(count=4, draw="stratified", pdf="scene", weighting="smis")
+    default_strategy = WavelengthStrategy(weight=smis_weight, count=4, draw="stratified", pdf="scene")
 
 
 class SpectralSMISIndependent(SpectralPathTracer):
@@ -46,7 +70,7 @@ class SpectralSMISIndependent(SpectralPathTracer):
 
     name = "spec_smis_i"
     version = "1"
-    default_strategy = WavelengthStrategy(count=4, draw="iid", pdf="scene", weighting="smis")
+    default_strategy = WavelengthStrategy(weight=smis_weight, count=4, draw="iid", pdf="scene")
 
 
 class SpectralCMIS(SpectralPathTracer):
@@ -71,4 +95,5 @@ class SpectralCMIS(SpectralPathTracer):
 
     name = "spec_cmis"
     version = "2"
-    default_strategy = WavelengthStrategy(count=4, draw="stratified", pdf="scene", weighting="cmis", nodes=512)
+    default_strategy = WavelengthStrategy(weight=cmis_weight, count=4, draw="stratified", pdf="scene",
+                                          nodes=512)

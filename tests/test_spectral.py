@@ -1,4 +1,4 @@
-"""Tests of the spectral application (issue 6): Mitsuba's spectral conventions, the wavelength pdf,
+"""Tests of the spectral application: Mitsuba's spectral conventions, the wavelength pdf,
 the spectral path tracer and the spectral methods.
 
 Statistical tests use fixed seeds. Chi-square tests run at significance 0.01 (Šidák-corrected
@@ -244,7 +244,7 @@ def _ref(path, *, spp, integrator=None, params=None, dispersive=False):
 
 
 def _scene(path, params=None, source=None):
-    from transport.spectral_integrator import load_spectral_scene
+    from transport.spectral import load_spectral_scene
     return load_spectral_scene(path, params={**RES, **(params or {})}, source=source)
 
 
@@ -406,7 +406,7 @@ def test18_stiff_glass(tmp_path, case):
 
 def test19_spectral_bookkeeping_zero_after_dispersive_refraction():
     """A dispersive refraction keeps only the wavelengths whose index equals λ_0's (f = pdf = 0)."""
-    from transport.spectral_bsdf import SpectralDielectric
+    from transport.spectral.bsdf import SpectralDielectric
     bsdf = SpectralDielectric(1.5, 0.05)
     n = 1000
     wi = np.tile([[0.3, 0.0, np.sqrt(1 - 0.09)]], (n, 1))
@@ -436,11 +436,16 @@ def test20_reference_hook_routes_dispersive_scenes():
 
 
 def test21_strategy_validation_and_no_cost_for_absent_features(checker):
-    from transport.spectral_integrator import SpectralPathTracer, WavelengthStrategy
+    from estimators.spectral import SpectralSMIS, smis_weight
+    from transport.spectral import SpectralPathTracer, WavelengthStrategy
     with pytest.raises(ValueError, match="unknown wavelength draw 'sobol'"):
-        WavelengthStrategy(draw="sobol")
+        WavelengthStrategy(weight=smis_weight, draw="sobol")
     with pytest.raises(ValueError, match="wavelength count must be >= 1"):
-        SpectralPathTracer(wavelengths=0)
+        SpectralSMIS(wavelengths=0)
+    with pytest.raises(ValueError, match="needs a weight function"):
+        WavelengthStrategy(count=4)
+    with pytest.raises(ValueError, match="has no default_strategy"):
+        SpectralPathTracer()
     view = checker[0].__dict__["_spectral_view"]
     assert not view.dispersive and not view.chromatic_media      # r_j is never tracked here
     # p(λ) of the F11 scene concentrates on the lamp's three lines (436, 546, 611 nm): ±4 nm around
@@ -568,10 +573,11 @@ def test25_cmis_draw_and_weights():
     the 512-node stratified grid, the driver is a uniformly random node, and the weights are
     1/(C p(λ_i) mean_k r_k) on the evaluated lanes and 0 on the driver's."""
     from harness.registry import get_method
-    from transport.spectral_integrator import WavelengthStrategy, _spectral_weight
+    from estimators.spectral import cmis_weight, smis_weight
+    from transport.spectral import WavelengthStrategy
     pdf = S.WavelengthPdf.from_spectra([S.cie_fluorescent("FL11")])
     st = get_method("spec_cmis").make().strategy
-    assert (st.count, st.nodes, st.weighting) == (4, 512, "cmis")
+    assert (st.count, st.nodes, st.weight, st.quadrature) == (4, 512, cmis_weight, True)
     lam, plam, nodes = st.sample_cmis(pdf, np.random.default_rng(25), 20_000, True)
     assert lam.shape == (20_000, 5) and nodes.shape == (20_000, 512)
     lam_s, _ = pdf.sample_stratified(np.random.default_rng(25).random(20_000), 4)
@@ -584,12 +590,12 @@ def test25_cmis_draw_and_weights():
     _, _, none = st.sample_cmis(pdf, np.random.default_rng(25), 10, False)
     assert none is None
     r = np.array([[1.0, 0.0, 3.0, 0.0]])
-    W = _spectral_weight("cmis", np.array([[0.5, 0.25, 0.5, 1.0, 2.0]]), r)
+    W = cmis_weight(np.array([[0.5, 0.25, 0.5, 1.0, 2.0]]), r)
     assert np.allclose(W, [[0.0, 1 / (4 * 0.25), 1 / (4 * 0.5), 1 / 4, 1 / 8]])
     with pytest.raises(ValueError, match="positive multiple of the wavelength count"):
-        WavelengthStrategy(count=4, weighting="cmis", nodes=510)
-    with pytest.raises(ValueError, match="cmis weighting only"):
-        WavelengthStrategy(count=4, weighting="smis", nodes=512)
+        WavelengthStrategy(weight=cmis_weight, count=4, nodes=510)
+    with pytest.raises(ValueError, match="needs stratified draws"):
+        WavelengthStrategy(weight=smis_weight, count=4, draw="iid", nodes=512)
 
 
 SPECTRAL_METHODS = ["spec_uniform", "spec_is", "hero_mis", "hero_uniform", "spec_smis", "spec_smis_i", "spec_cmis"]
@@ -625,7 +631,7 @@ def test28_scene_without_shapes_and_bad_rr_depth(tmp_path):
     """No shapes: black under a point light, the environment under a constant emitter, for every
     spectral method; rr_depth 0 is a one-line SceneError (Mitsuba's own check)."""
     from transport.errors import SceneError
-    from transport.spectral_integrator import load_spectral_scene
+    from transport.spectral import load_spectral_scene
     base = ('<scene version="3.0.0"><integrator type="path"/><sensor type="perspective">'
             '<float name="fov" value="40"/><film type="hdrfilm"><integer name="width" value="8"/>'
             '<integer name="height" value="8"/><rfilter type="box"/></film></sensor>{}</scene>')

@@ -24,9 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import UnsupportedPluginError
-from .media import hg_phase, sample_hg
-from .spectra import ConstantSpectrum, ScaledSpectrum, Spectrum, spectrum_from_mitsuba_params
+from ..errors import UnsupportedPluginError
+from ..media import hg_phase, sample_hg
+from ..spectra import ConstantSpectrum, ScaledSpectrum, Spectrum, spectrum_from_mitsuba_params
 
 __all__ = ["SpectralMedium", "from_mitsuba_spectral", "free_flight_factors", "sample_free_flight",
            "transmittance"]

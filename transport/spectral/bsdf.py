@@ -26,10 +26,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import UnsupportedPluginError
-from .fresnel import fresnel_conductor, fresnel_dielectric, reflect, refract
-from .sampling import square_to_cosine_hemisphere
-from .spectra import ConstantSpectrum, Spectrum, spectrum_from_mitsuba_params
+from ..errors import UnsupportedPluginError
+from ..fresnel import fresnel_conductor, fresnel_dielectric, reflect, refract
+from ..sampling import square_to_cosine_hemisphere
+from ..spectra import ConstantSpectrum, Spectrum, spectrum_from_mitsuba_params
 
 __all__ = ["SpectralBSDFSample", "SpectralBSDF", "SpectralDiffuse", "SpectralDielectric",
            "SpectralConductor", "SpectralNull", "from_mitsuba_spectral", "cauchy_eta"]

@@ -1,0 +1,119 @@
+"""Wavelength strategies: how a path's C wavelengths are drawn, and which spectral weight W_i
+combines them.
+
+The weight is a function ``weight(plam, r) -> W`` (``plam`` the technique densities p(λ_j) (n, C),
+``r`` the per-technique path-pdf ratios or None where no path pdf depends on λ) that each method
+defines in its own module (``baselines.spectral``, ``estimators.spectral``) and passes in here;
+the shared tracer only calls it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from ..spectra import MitsubaWavelengthPdf, WavelengthPdf
+from .view import SpectralView
+
+__all__ = ["WavelengthStrategy"]
+
+@dataclass(frozen=True)
+class WavelengthStrategy:
+    """How a path's C wavelengths are drawn and weighted.
+
+    Attributes
+    ----------
+    count : int
+        C, wavelengths per path.
+    draw : {"stratified", "iid", "hero"}
+        ``stratified``: ``λ_j = P⁻¹((u + j/C) mod 1)``; ``iid``: ``λ_j = P⁻¹(u_j)``; ``hero``:
+        ``λ_0 = P⁻¹(u)``, the others rotated equidistantly in λ (Wilkie et al. 2014).
+    pdf : {"scene", "uniform", "mitsuba"}
+        p(λ): the scene's :attr:`~transport.spectral.view.SpectralView.wavelength_pdf`, uniform on [360, 830], or Mitsuba's
+        own visible-spectrum warp (for parity).
+    weight : callable
+        ``weight(plam, r) -> W`` (n, C), the method's spectral weight W_i (module docstring).
+    nodes : int
+        N > 0: the wavelengths are drawn for a quadrature over techniques (CMIS,
+        :meth:`sample_cmis`): N nodes of the marginal (a multiple of ``count``), lane 0 the
+        driver, ``r`` tracked over the nodes; 0 otherwise.
+    """
+
+    weight: Callable | None = None
+    count: int = 4
+    draw: str = "stratified"
+    pdf: str = "scene"
+    nodes: int = 0
+
+    def __post_init__(self):
+        if not callable(self.weight):
+            raise ValueError(f"a wavelength strategy needs a weight function weight(plam, r), got {self.weight!r}")
+        if int(self.count) < 1:
+            raise ValueError(f"wavelength count must be >= 1, got {self.count}")
+        for name, valid in (("draw", ("stratified", "iid", "hero")), ("pdf", ("scene", "uniform", "mitsuba"))):
+            if getattr(self, name) not in valid:
+                raise ValueError(f"unknown wavelength {name} {getattr(self, name)!r}; valid: {list(valid)}")
+        if int(self.nodes) < 0:
+            raise ValueError(f"quadrature node count must be >= 0, got {self.nodes}")
+        if self.quadrature and (self.draw != "stratified" or int(self.nodes) % int(self.count)):
+            raise ValueError(f"a quadrature over techniques needs stratified draws and a node count that is a "
+                             f"positive multiple of the wavelength count, got draw {self.draw!r}, "
+                             f"{self.nodes} nodes, {self.count} wavelengths")
+
+    @property
+    def quadrature(self) -> bool:
+        """The wavelengths are drawn for a quadrature over techniques (CMIS): lane 0 only drives."""
+        return int(self.nodes) > 0
+
+    def sampler(self, view: SpectralView):
+        if self.pdf == "scene":
+            return view.wavelength_pdf
+        if self.pdf == "uniform":
+            return WavelengthPdf.uniform()
+        return MitsubaWavelengthPdf()
+
+    def sample(self, sampler, rng: np.random.Generator, n: int):
+        """Draw ``(lam, plam)``, both ``(n, C)``: wavelengths and the technique density p(λ_j)."""
+        C = int(self.count)
+        if self.draw == "stratified":
+            return sampler.sample_stratified(rng.random(n), C)
+        if self.draw == "iid":
+            return sampler.sample_iid(rng.random((n, C)))
+        lam_h, _ = sampler.sample(rng.random(n))
+        lam = sampler.rotate_hero(lam_h, C)
+        return lam, sampler.pdf(lam)
+
+    def draw_wavelengths(self, sampler, rng: np.random.Generator, n: int, with_nodes: bool):
+        """``(lam, plam, nodes)`` of ``n`` paths: :meth:`sample_cmis` for a quadrature strategy,
+        else :meth:`sample` and no nodes."""
+        if self.quadrature:
+            return self.sample_cmis(sampler, rng, n, with_nodes)
+        lam, plam = self.sample(sampler, rng, n)
+        return lam, plam, None
+
+    def sample_cmis(self, sampler, rng: np.random.Generator, n: int, with_nodes: bool):
+        """Draw ``(lam, plam, nodes)`` for a quadrature over techniques (CMIS).
+
+        ``u ~ U[0, 1)`` gives the evaluated wavelengths ``λ_j = P⁻¹((u + j/C) mod 1)`` (lanes
+        ``1..C`` of ``lam``, SMIS's draw) and the quadrature nodes ``ξ_k = P⁻¹((u + k/N) mod 1)``;
+        the driver (lane 0) is the node ``ξ_K`` with ``K`` uniform on ``0..N−1``, independent of u.
+        So given the nodes the driver is uniformly one of them, and the evaluated set (a coset
+        of the nodes) is independent of it: the estimate is SMIS over the N nodes with its
+        numerator evaluated on a random C-subset, unbiased (paper App. B). ``nodes`` (n, N), lane 0
+        the driver, or None when ``with_nodes`` is False (no pdf depends on λ: the quadrature is
+        exact, ``r ≡ 1``).
+        """
+        C, N = int(self.count), int(self.nodes)
+        u = rng.random(n)
+        K = rng.integers(N, size=n)
+        lam_e, p_e = sampler.sample_stratified(u, C)
+        if with_nodes:
+            s = u[:, None] + ((K[:, None] + np.arange(N)) % N) / N
+            nodes, p_nodes = sampler.sample(np.where(s >= 1.0, s - 1.0, s))
+            lam_d, p_d = nodes[:, :1], p_nodes[:, :1]
+        else:
+            s = u + K / N
+            lam_d, p_d = sampler.sample(np.where(s >= 1.0, s - 1.0, s)[:, None])
+            nodes = None
+        return np.concatenate([lam_d, lam_e], axis=1), np.concatenate([p_d, p_e], axis=1), nodes

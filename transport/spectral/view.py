@@ -1,0 +1,187 @@
+"""The spectral side of a scene: BSDF, emitter and medium spectra and the scene wavelength pdf.
+
+The same XML that the RGB core loads is loaded again in Mitsuba's ``scalar_spectral`` variant, and
+every spectrum is read from ``mi.traverse`` in the order :func:`transport.scene.load_scene` builds
+its lists, so the spectral and RGB cores see one scene.
+"""
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..emitters import AreaEmitter, PointEmitter
+from ..errors import SceneError, UnsupportedPluginError
+from ..spectra import Spectrum, WavelengthPdf, sensor_response, spectrum_from_mitsuba_params
+from .bsdf import SpectralBSDF, from_mitsuba_spectral
+from .media import SpectralMedium
+from .media import from_mitsuba_spectral as medium_from_mitsuba_spectral
+
+__all__ = ["SpectralView", "spectral_view", "load_spectral_scene", "tracks_pdf_ratios"]
+
+@dataclass
+class SpectralView:
+    """The spectral side of a :class:`transport.scene.Scene` (indices match the scene's lists).
+
+    Attributes
+    ----------
+    bsdfs : list of SpectralBSDF, aligned with ``scene.bsdfs``.
+    emitter_spectra : list of Spectrum, aligned with ``scene.emitters`` (radiance, or intensity
+        for point lights).
+    wavelength_pdf : WavelengthPdf
+        p(λ) ∝ (x̄+ȳ+z̄) × mixture of the light spectra (paper §5.2), mixture weights ∝ each
+        light's sensor-weighted power (area × ∫S·L for area lights, 4π·∫S·I for point lights,
+        equal otherwise), 1 % uniform share.
+    dispersive : bool
+        Some BSDF's pdfs depend on the wavelength (``r_j`` must be tracked).
+    media : list of SpectralMedium, aligned with ``scene.media`` (matched by Mitsuba id).
+    chromatic_media : bool
+        Some medium's σt varies with the wavelength (distance pdfs differ: ``r_j`` is tracked).
+    """
+
+    bsdfs: list
+    emitter_spectra: list
+    wavelength_pdf: WavelengthPdf
+    dispersive: bool
+    media: list = field(default_factory=list)
+    chromatic_media: bool = False
+
+
+def _xml_defaults(path: Path) -> dict[str, str]:
+    """``<default name=... value=...>`` of the top-level scene file."""
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError) as exc:
+        raise SceneError(f"cannot parse scene {path}: {exc}") from None
+    return {e.get("name"): e.get("value") for e in root.iter("default")}
+
+
+def _cauchy_b(scene, bsdf_id: str) -> float:
+    """Dispersion of dielectric ``bsdf_id``: the XML ``<default name="cauchy_b__<id>">`` (default 0).
+
+    It is a ``<default>`` that the XML does not use (stock Mitsuba rejects unknown BSDF
+    properties and unused ``$parameters``), so it is read from the top-level file itself.
+    """
+    key = f"cauchy_b__{bsdf_id}"
+    if key in scene.params:
+        return float(scene.params[key])
+    return float(_xml_defaults(Path(scene.path)).get(key, 0.0))
+
+
+def spectral_view(scene, *, source=None) -> SpectralView:
+    """Build (once, cached on the scene) the spectral data of ``scene``.
+
+    Loads ``scene.path`` (or ``source``: an XML with the same structure whose spectra differ, e.g.
+    explicit σt spectra that the RGB loader cannot read) with ``scene.params`` in Mitsuba's
+    ``scalar_spectral`` variant and reads every BSDF, emitter and medium spectrum from
+    ``mi.traverse``, in the same order as :func:`transport.scene.load_scene` builds its lists
+    (media matched by id).
+
+    Raises
+    ------
+    UnsupportedPluginError
+        For unsupported BSDFs, emitter spectra or media.
+    """
+    cached = scene.__dict__.get("_spectral_view")
+    if cached is not None:
+        return cached
+    import mitsuba as mi
+    from ..scene import _mitsuba_lock
+
+    where = str(scene.path)
+    src = Path(source) if source is not None else Path(scene.path)
+    kwargs = {k: str(v) for k, v in scene.params.items()}
+    with _mitsuba_lock:
+        mi.set_variant("scalar_spectral")
+        try:
+            ms = mi.load_file(str(src), optimize=False, **kwargs)
+        except Exception as exc:
+            raise SceneError(f"cannot load scene {scene.path} in scalar_spectral: "
+                             f"{str(exc).strip().splitlines()[0]}") from None
+        bsdfs: list[SpectralBSDF] = []
+        seen: dict[str, int] = {}
+        area_spectra: list[Spectrum] = []
+        media_by_id: dict[str, SpectralMedium] = {}
+        for si, mshape in enumerate(ms.shapes()):
+            mb = mshape.bsdf()
+            key = mb.id() or f"__shape_{si}"
+            if key not in seen:
+                seen[key] = len(bsdfs)
+                bsdfs.append(from_mitsuba_spectral(mb, where=f"{where} (shape {mshape.id()!r})",
+                                                   cauchy_b=_cauchy_b(scene, mb.id())))
+            if mshape.emitter() is not None:
+                area_spectra.append(_emitter_spectrum(mi, mshape.emitter(), "radiance", where))
+            for mm in (mshape.interior_medium(), mshape.exterior_medium()):
+                if mm is not None and mm.id() not in media_by_id:
+                    media_by_id[mm.id()] = medium_from_mitsuba_spectral(mm, where=where)
+        sensor = ms.sensors()[0]
+        mm = sensor.get_medium() if hasattr(sensor, "get_medium") else None
+        if mm is not None and mm.id() not in media_by_id:
+            media_by_id[mm.id()] = medium_from_mitsuba_spectral(mm, where=where)
+        others = []
+        for me in ms.emitters():
+            cls = me.class_name()
+            if cls == "AreaLight":
+                continue
+            if cls == "PointLight":
+                others.append(_emitter_spectrum(mi, me, "intensity", where))
+            elif cls == "ConstantBackgroundEmitter":
+                others.append(_emitter_spectrum(mi, me, "radiance", where))
+            else:
+                raise UnsupportedPluginError(cls, where, "spectral emitters supported: area, point, constant")
+    if len(bsdfs) != len(scene.bsdfs):
+        raise SceneError(f"{where}: spectral and RGB loads disagree on the BSDF list "
+                         f"({len(bsdfs)} vs {len(scene.bsdfs)})")
+    spectra, ai, oi = [], iter(area_spectra), iter(others)
+    weights = []
+    for e in scene.emitters:
+        s = next(ai) if isinstance(e, AreaEmitter) else next(oi)
+        spectra.append(s)
+        power = s.integral(sensor_response)
+        if isinstance(e, AreaEmitter):
+            power *= e.area * np.pi
+        elif isinstance(e, PointEmitter):
+            power *= 4.0 * np.pi
+        weights.append(max(power, 0.0))
+    w = np.asarray(weights) if weights and sum(weights) > 0 else None
+    pdf = WavelengthPdf.from_spectra(spectra, w, uniform_share=0.01)
+    media = []
+    for hm in scene.media:
+        if hm.id not in media_by_id:
+            raise SceneError(f"{where}: medium {hm.id!r} not found in the spectral load "
+                             f"(media need an id in spectral mode; found {sorted(media_by_id)})")
+        media.append(media_by_id[hm.id])
+    grid = np.linspace(360.0, 830.0, 95)
+    chromatic = any(np.ptp(md.sigma_t.eval(grid)) > 0 for md in media)
+    view = SpectralView(bsdfs=bsdfs, emitter_spectra=spectra, wavelength_pdf=pdf,
+                        dispersive=any(b.dispersive for b in bsdfs), media=media, chromatic_media=chromatic)
+    scene.__dict__["_spectral_view"] = view
+    return view
+
+
+def _emitter_spectrum(mi, emitter, name: str, where: str) -> Spectrum:
+    """The ``name`` spectrum (radiance or intensity) of a spectral-variant Mitsuba emitter."""
+    params = dict(mi.traverse(emitter))
+    try:
+        return spectrum_from_mitsuba_params(params, name)
+    except ValueError as exc:
+        raise UnsupportedPluginError(emitter.class_name(), where, str(exc)) from None
+
+
+def load_spectral_scene(path, *, params: dict | None = None, source=None):
+    """:func:`transport.scene.load_scene` plus the spectral view, built eagerly (``source`` as in
+    :func:`spectral_view`). Explicit spectra in the XML (``<spectrum value="λ:v, ...">``) load in
+    the RGB core too: Mitsuba's RGB variant converts them to RGB while parsing."""
+    from ..scene import load_scene
+
+    scene = load_scene(path, params=params)
+    spectral_view(scene, source=source)
+    return scene
+
+
+def tracks_pdf_ratios(view: SpectralView) -> bool:
+    """Some path pdf depends on the wavelength (dispersion or chromatic media): ``r_j`` is tracked."""
+    return bool(view.dispersive or view.chromatic_media)
+
