@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from transport.jit import kernel
 from transport.spectral import SpectralPathTracer, WavelengthStrategy
 
-__all__ = ["single_wavelength_weight", "hero_weight", "SpectralUniform", "SpectralIS", "HeroMIS",
+__all__ = ["single_wavelength_weight", "hero_weight", "hero_weight_into", "SpectralUniform", "SpectralIS", "HeroMIS",
            "HeroMISUniform"]
 
 
@@ -28,6 +29,20 @@ def hero_weight(plam: np.ndarray, r: np.ndarray | None) -> np.ndarray:
     heuristic over the rotated set with each member's own density (``r`` None: ``r ≡ 1``)."""
     denom = np.broadcast_to((plam.sum(axis=1) if r is None else (plam * r).sum(axis=1))[:, None], plam.shape)
     return np.divide(1.0, denom, out=np.zeros(plam.shape), where=denom > 0)
+
+
+@kernel(_nrt=False)
+def hero_weight_into(plam, lane, r, W, n):
+    """:func:`hero_weight` of paths ``0..n-1`` into ``W`` (compiled; ``plam`` per original path
+    ``lane[i]``, ``r`` (n, C) per live path), for the compiled spectral path loop."""
+    C = W.shape[1]
+    for i in range(n):
+        s = 0.0
+        for j in range(C):
+            s += plam[lane[i], j] * r[i, j]
+        w = 1.0 / s if s > 0 else 0.0
+        for c in range(C):
+            W[i, c] = w
 
 
 class SpectralUniform(SpectralPathTracer):
@@ -73,7 +88,7 @@ class HeroMIS(SpectralPathTracer):
 
     name = "hero_mis"
     version = "2"
-    default_strategy = WavelengthStrategy(weight=hero_weight, count=4, draw="hero", pdf="scene")
+    default_strategy = WavelengthStrategy(weight=hero_weight, weight_kernel=hero_weight_into, count=4, draw="hero", pdf="scene")
 
 
 class HeroMISUniform(HeroMIS):
@@ -82,4 +97,4 @@ class HeroMISUniform(HeroMIS):
 
     name = "hero_uniform"
     version = "1"
-    default_strategy = WavelengthStrategy(weight=hero_weight, count=4, draw="hero", pdf="uniform")
+    default_strategy = WavelengthStrategy(weight=hero_weight, weight_kernel=hero_weight_into, count=4, draw="hero", pdf="uniform")

@@ -9,13 +9,17 @@ Usage::
     .venv/bin/python benchmarks/bench_spectral.py [--res 64] [--spp 16] [--repeats 3]
 
 Runs are interleaved and the minimum over ``--repeats`` is reported, of both the wall time and the
-process CPU time (the machine is shared; the minimum is the least disturbed run, and CPU time is
-less sensitive to other processes than wall time). Benchmarks are not tests.
+process CPU time of all threads (the machine is shared; the minimum is the least disturbed run,
+and CPU time is less sensitive to other processes than wall time). Blocks run on threads
+(``--mode threads``, the default here) so that the CPU column counts every worker: forked workers'
+CPU time is not the benchmark process's. ``--numpy`` times the numpy reference tracer instead of
+the compiled loop. Benchmarks are not tests.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -40,24 +44,29 @@ def main(argv=None) -> int:
                     default="spec_uniform,spec_is,hero_mis,hero_uniform,spec_smis,spec_smis_i,spec_cmis")
     ap.add_argument("--scenes", default="cbox_diffuse,spectral_checker_fl11")
     ap.add_argument("--json", type=Path, default=None, help="also write the numbers here")
+    ap.add_argument("--mode", choices=("threads", "processes"), default="threads",
+                    help="block workers (CPU time counts threads only)")
+    ap.add_argument("--numpy", action="store_true", help="the numpy reference tracer, not the compiled loop")
     args = ap.parse_args(argv)
+    os.environ["CMIS_PARALLEL"] = args.mode
 
     from baselines.pt import PathTracer
     from harness.registry import get_method
     from transport.result import Budget
     from transport.spectral import load_spectral_scene
 
-    out = {}
+    compiled = not args.numpy
+    out = {"mode": args.mode, "compiled": compiled}
     for sname in args.scenes.split(","):
         scene = load_spectral_scene(SCENES[sname], params={"width": args.res, "height": args.res})
         n_paths = args.res * args.res
         makers = {"rgb_pt": lambda: PathTracer(samples_per_pass=args.spp),
                   "spectral_pt_mitsuba": lambda: get_method("spec_smis").make(samples_per_pass=args.spp,
-                                                                              pdf="mitsuba")}
+                                                                              pdf="mitsuba", compiled=compiled)}
         if "medium" in sname:
             makers.pop("rgb_pt")   # the RGB core's path tracer has no media
         for m in args.methods.split(","):
-            makers[m] = (lambda m=m: (get_method(m).make(samples_per_pass=args.spp)))
+            makers[m] = (lambda m=m: (get_method(m).make(samples_per_pass=args.spp, compiled=compiled)))
         best = {k: float("inf") for k in makers}
         best_cpu = {k: float("inf") for k in makers}
         spp_of = {}

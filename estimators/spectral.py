@@ -21,9 +21,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from transport.jit import kernel
 from transport.spectral import SpectralPathTracer, WavelengthStrategy
 
-__all__ = ["smis_weight", "cmis_weight", "SpectralSMIS", "SpectralSMISIndependent", "SpectralCMIS"]
+__all__ = ["smis_weight", "smis_weight_into", "cmis_weight", "SpectralSMIS", "SpectralSMISIndependent", "SpectralCMIS"]
 
 
 def smis_weight(plam: np.ndarray, r: np.ndarray | None) -> np.ndarray:
@@ -35,6 +36,20 @@ def smis_weight(plam: np.ndarray, r: np.ndarray | None) -> np.ndarray:
     C = plam.shape[1]
     denom = plam * (C if r is None else r.sum(axis=1, keepdims=True))
     return np.divide(1.0, denom, out=np.zeros(plam.shape), where=denom > 0)
+
+
+@kernel(_nrt=False)
+def smis_weight_into(plam, lane, r, W, n):
+    """:func:`smis_weight` of paths ``0..n-1`` into ``W`` (compiled; ``plam`` per original path
+    ``lane[i]``, ``r`` (n, C) per live path), for the compiled spectral path loop."""
+    C = W.shape[1]
+    for i in range(n):
+        s = 0.0
+        for j in range(r.shape[1]):
+            s += r[i, j]
+        for c in range(C):
+            denom = plam[lane[i], c] * s
+            W[i, c] = 1.0 / denom if denom > 0 else 0.0
 
 
 def cmis_weight(plam: np.ndarray, r: np.ndarray | None) -> np.ndarray:
@@ -62,7 +77,7 @@ class SpectralSMIS(SpectralPathTracer):
 
     name = "spec_smis"
     version = "1"
-    default_strategy = WavelengthStrategy(weight=smis_weight, count=4, draw="stratified", pdf="scene")
+    default_strategy = WavelengthStrategy(weight=smis_weight, weight_kernel=smis_weight_into, count=4, draw="stratified", pdf="scene")
 
 
 class SpectralSMISIndependent(SpectralPathTracer):
@@ -70,7 +85,7 @@ class SpectralSMISIndependent(SpectralPathTracer):
 
     name = "spec_smis_i"
     version = "1"
-    default_strategy = WavelengthStrategy(weight=smis_weight, count=4, draw="iid", pdf="scene")
+    default_strategy = WavelengthStrategy(weight=smis_weight, weight_kernel=smis_weight_into, count=4, draw="iid", pdf="scene")
 
 
 class SpectralCMIS(SpectralPathTracer):

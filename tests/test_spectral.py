@@ -671,3 +671,81 @@ def test29_spectral_tables_rate_against_the_strongest_baseline():
     assert np.isclose(s.loc[("spec_smis", "seconds"), "ratio_to_baseline"], 0.8)
     other = summarise(pd.DataFrame(rows).assign(application="path_reuse")).set_index(["method", "budget_kind"])
     assert other.loc[("spec_smis", "seconds"), "baseline"] == "hero_mis"
+
+
+# ------------------------------------------------------------------------------------------------
+# 5. The compiled path loop against the numpy tracer (the reference), same random numbers
+# ------------------------------------------------------------------------------------------------
+
+def _trace_both(scene, method, n=2048, seed=27, weight=None):
+    """One block of ``n`` camera paths through the numpy tracer and the compiled loop with the same
+    generator state: ``(rgb_numpy, rgb_compiled, stats_numpy, stats_compiled)``. ``weight``
+    replaces the method's weight in the numpy run only (the negative twins)."""
+    from harness.registry import get_method
+    from transport.integrator import camera_rays
+    from transport.spectral.compiled import trace_spectral_compiled
+    from transport.spectral.tracer import SpectralPathStats, trace_spectral
+    from transport.spectral.view import tracks_pdf_ratios
+    view = scene.__dict__["_spectral_view"]
+    st = get_method(method).make().strategy
+    out = []
+    for compiled in (False, True):
+        rng = np.random.default_rng(seed)
+        pixels = np.arange(n) % (scene.camera.width * scene.camera.height)
+        o, d, tmax = camera_rays(scene, pixels, rng)
+        lam, plam, nodes = st.draw_wavelengths(st.sampler(view), rng, n, tracks_pdf_ratios(view))
+        stats = SpectralPathStats()
+        if compiled:
+            rgb = trace_spectral_compiled(scene, view, o, d, lam, plam, rng, weight=st.weight,
+                                          weight_kernel=st.weight_kernel, tmax=tmax, stats=stats)
+        else:
+            rgb = trace_spectral(scene, view, o, d, lam, plam, rng, weight=weight or st.weight, tmax=tmax,
+                                 stats=stats, nodes=nodes)
+        out.append((rgb, stats))
+    return out[0][0], out[1][0], out[0][1], out[1][1]
+
+
+COMPILED_CASES = [(CHECKER, m) for m in ["spec_uniform", "spec_is", "hero_mis", "hero_uniform", "spec_smis",
+                                          "spec_smis_i", "spec_cmis"]] + \
+                 [(GLASS, m) for m in ["spec_is", "hero_mis", "hero_uniform", "spec_smis", "spec_smis_i"]] + \
+                 [(ROOT / "scenes" / "pt" / f"{s}.xml", "spec_smis") for s in ("glass_mirror", "point_env")]
+
+
+@pytest.mark.parametrize("path,method", COMPILED_CASES, ids=[f"{p.stem}-{m}" for p, m in COMPILED_CASES])
+def test27_compiled_loop_matches_numpy_tracer(path, method):
+    """The compiled loop gives the numpy tracer's estimates path by path (1e-10 relative to the
+    largest), with the same ray and invalid-sample counts: diffuse, dispersive glass (r_j and the
+    compiled weights), smooth conductor, point light and constant environment. Negative twin: the
+    numpy tracer with the method's weight 2 % larger on the driving wavelength fails the comparison."""
+    scene = _scene(path)
+    a, b, sa, sb = _trace_both(scene, method)
+    scale = np.abs(a).max()
+    assert scale > 0 and np.isfinite(b).all()
+    assert np.allclose(a, b, rtol=0.0, atol=1e-10 * scale), \
+        f"{method} on {path.stem}: max |diff| / max = {np.abs(a - b).max() / scale:.3g}"
+    assert (sa.rays, sa.invalid) == (sb.rays, sb.invalid)
+    from harness.registry import get_method
+    w0 = get_method(method).make().strategy.weight
+
+    def tilted(plam, r):
+        W = w0(plam, r).copy()
+        W[:, -1] *= 1.02
+        return W
+    a2, b2, _, _ = _trace_both(scene, method, weight=tilted)
+    assert not np.allclose(a2, b2, rtol=0.0, atol=1e-10 * scale), "negative twin (weight x1.02) passed"
+
+
+def test28_compiled_loop_covers_what_it_claims():
+    """Media keep the numpy tracer (the render is then bit-identical to ``compiled=False``); CMIS with
+    tracked pdf ratios too; every method on a surface-only scene runs compiled."""
+    from harness.registry import get_method
+    from transport.spectral.compiled import supports
+    medium, glass, checker_ = _scene(MEDIUM), _scene(GLASS), _scene(CHECKER)
+    for m in SPECTRAL_METHODS:
+        st = get_method(m).make().strategy
+        assert not supports(medium.__dict__["_spectral_view"], st)
+        assert supports(checker_.__dict__["_spectral_view"], st)
+        assert supports(glass.__dict__["_spectral_view"], st) == (m != "spec_cmis")
+    a = _render(medium, "spec_smis", 2, per_pass=1).image
+    b = _render(medium, "spec_smis", 2, per_pass=1, compiled=False).image
+    assert np.array_equal(a, b)

@@ -34,6 +34,9 @@ class WavelengthStrategy:
         own visible-spectrum warp (for parity).
     weight : callable
         ``weight(plam, r) -> W`` (n, C), the method's spectral weight W_i (module docstring).
+    weight_kernel : callable, optional
+        The same weight compiled, ``weight_into(plam, lane, r, W, n)``, for the compiled path loop
+        where ``r`` changes along a path (dispersion); None: such scenes use the numpy tracer.
     nodes : int
         N > 0: the wavelengths are drawn for a quadrature over techniques (CMIS,
         :meth:`sample_cmis`): N nodes of the marginal (a multiple of ``count``), lane 0 the
@@ -41,6 +44,7 @@ class WavelengthStrategy:
     """
 
     weight: Callable | None = None
+    weight_kernel: Callable | None = None
     count: int = 4
     draw: str = "stratified"
     pdf: str = "scene"

@@ -30,11 +30,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..integrator import BLOCK_PIXELS, camera_rays, path_depth_bound
-from ..parallel import run_blocks
+from ..parallel import default_mode, run_blocks
 from ..progressive import ProgressiveRenderer
 from ..rays import SHADOW_EPSILON, spawn_offset
 from ..sampling import build_frame, dot, power_heuristic, to_local, to_world
 from ..spectra import film_srgb
+from .compiled import supports, trace_spectral_compiled, warm_up_compiled
 from .media import free_flight_factors, sample_free_flight, transmittance
 from .strategy import WavelengthStrategy
 from .view import SpectralView, spectral_view, tracks_pdf_ratios
@@ -559,30 +560,37 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
     return film_srgb(S, lam)
 
 
-def _render_block(scene, view, strategy, sampler, items, n_pix, seed_seq):
+def _render_block(scene, view, strategy, sampler, items, n_pix, seed_seq, compiled):
     rng = np.random.default_rng(seed_seq)
     stats = SpectralPathStats()
     pixels = items % n_pix
     o, d, tmax = camera_rays(scene, pixels, rng)
     lam, plam, nodes = strategy.draw_wavelengths(sampler, rng, len(pixels), tracks_pdf_ratios(view))
-    rgb = trace_spectral(scene, view, o, d, lam, plam, rng, weight=strategy.weight, tmax=tmax, stats=stats,
-                         nodes=nodes)
+    if compiled:
+        rgb = trace_spectral_compiled(scene, view, o, d, lam, plam, rng, weight=strategy.weight,
+                                      weight_kernel=strategy.weight_kernel, tmax=tmax, stats=stats)
+    else:
+        rgb = trace_spectral(scene, view, o, d, lam, plam, rng, weight=strategy.weight, tmax=tmax, stats=stats,
+                             nodes=nodes)
     return pixels, rgb, stats
 
 
-def _render_block_of_strategy(scene, strategy, items, n_pix, seed_seq):
+def _render_block_of_strategy(scene, strategy, items, n_pix, seed_seq, compiled):
     """A block for :func:`transport.parallel.run_blocks`: the view and sampler come from the scene
     (cached on it, so forked workers inherit them instead of unpickling them per block)."""
     view = spectral_view(scene)
-    return _render_block(scene, view, strategy, strategy.sampler(view), items, n_pix, seed_seq)
+    return _render_block(scene, view, strategy, strategy.sampler(view), items, n_pix, seed_seq, compiled)
 
 
 def render_spectral_pass(scene, strategy: WavelengthStrategy, seed_seq: np.random.SeedSequence,
-                         spp: int = 1):
+                         spp: int = 1, *, compiled: bool = True):
     """One pass of spectral path tracing: ``spp`` paths per pixel; returns ``(image (H,W,3), stats)``.
 
     Paths are cut into fixed blocks (fewer paths per block when C is large, to bound memory), each
     with its own stream from ``seed_seq.spawn``, so the image does not depend on thread scheduling.
+    ``compiled``: use the compiled path loop where it covers the scene and method
+    (:func:`transport.spectral.compiled.supports`; on threads, its kernels release the GIL), else
+    the numpy tracer (forked workers by default); the two agree to rounding.
     """
     view = spectral_view(scene)  # build (and cache on the scene) before any worker forks
     W, H = scene.camera.width, scene.camera.height
@@ -598,9 +606,13 @@ def render_spectral_pass(scene, strategy: WavelengthStrategy, seed_seq: np.rando
     children = seed_seq.spawn(len(starts))
     scene.tracer
     scene.emitter_set
+    compiled = bool(compiled) and supports(view, strategy)
+    if compiled:
+        warm_up_compiled(scene, view, strategy)
     results = run_blocks(scene, _render_block_of_strategy,
-                         [(strategy, np.arange(a, min(a + block, n_items)), n_pix, ss)
-                          for a, ss in zip(starts, children)])
+                         [(strategy, np.arange(a, min(a + block, n_items)), n_pix, ss, compiled)
+                          for a, ss in zip(starts, children)],
+                         mode=default_mode(prefer="threads") if compiled else None)
     img = np.zeros((3, n_pix))
     stats = SpectralPathStats()
     for pixels, rgb, st in results:
@@ -622,6 +634,9 @@ class SpectralPathTracer(ProgressiveRenderer):
     nodes : int, optional
         Quadrature nodes of a CMIS marginal.
     samples_per_pass : int, default 1
+    compiled : bool, default True
+        Use the compiled path loop where it covers the scene and method (else the numpy tracer,
+        the reference; both give the same image to rounding).
 
     Unset options keep the method's :attr:`default_strategy` (:class:`WavelengthStrategy`), which
     also carries the method's weight function. Subclasses in ``baselines.spectral`` and
@@ -633,14 +648,15 @@ class SpectralPathTracer(ProgressiveRenderer):
     default_strategy: WavelengthStrategy | None = None
 
     def __init__(self, *, wavelengths: int | None = None, draw: str | None = None, pdf: str | None = None,
-                 nodes: int | None = None, samples_per_pass: int = 1, **options):
+                 nodes: int | None = None, samples_per_pass: int = 1, compiled: bool = True, **options):
         super().__init__(samples_per_pass=samples_per_pass, **options)
+        self.compiled = bool(compiled)
         ds = self.default_strategy
         if ds is None:
             raise ValueError(f"{type(self).__name__} has no default_strategy: use a spectral method "
                              f"(baselines.spectral, estimators.spectral)")
         self.strategy = WavelengthStrategy(
-            weight=ds.weight,
+            weight=ds.weight, weight_kernel=ds.weight_kernel,
             count=ds.count if wavelengths is None else int(wavelengths),
             draw=ds.draw if draw is None else draw,
             pdf=ds.pdf if pdf is None else pdf,
@@ -651,7 +667,8 @@ class SpectralPathTracer(ProgressiveRenderer):
 
     def render_pass(self, scene, state, pass_index, samples, rng_seed, timer, counters):
         with timer("trace"):
-            img, stats = render_spectral_pass(scene, self.strategy, rng_seed, spp=samples)
+            img, stats = render_spectral_pass(scene, self.strategy, rng_seed, spp=samples,
+                                               compiled=self.compiled)
         counters["rays"] += stats.rays
         counters["invalid_samples"] += stats.invalid
         return img

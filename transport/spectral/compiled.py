@@ -1,0 +1,121 @@
+"""The compiled spectral path loop's driver: Python calls Embree and the kernels of
+:mod:`transport.spectral.kernels`, bounce by bounce.
+
+It covers scenes without participating media, and pdf ratios ``r_j`` over the carried
+wavelengths (dispersion) where the method has a compiled weight; media, and a quadrature over
+techniques whose ``r`` is tracked over its nodes (CMIS in dispersive scenes), stay on the numpy
+tracer (:func:`supports`). Both take the same random numbers and give the same image to rounding.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..integrator import path_depth_bound
+from ..rays import _MISS_T
+from ..spectra import film_srgb
+from .kernels import block_spectra, k_spectral_bounce, k_spectral_shadow_add, pack_spectral_bsdfs
+from .view import tracks_pdf_ratios
+
+__all__ = ["supports", "trace_spectral_compiled", "warm_up_compiled"]
+
+
+def supports(view, strategy) -> bool:
+    """The compiled loop covers this scene and method: no media, and where ``r`` is tracked over
+    the carried wavelengths the method has a compiled weight."""
+    if view.media:
+        return False
+    if tracks_pdf_ratios(view) and int(strategy.count) > 1:
+        return strategy.weight_kernel is not None and not strategy.quadrature
+    return True
+
+
+def _emission_table(view, lam):
+    """``L_e`` (E, n, C) of every emitter at each path's wavelengths (one zero row without lights)."""
+    if not view.emitter_spectra:
+        return np.zeros((1,) + lam.shape)
+    return np.ascontiguousarray(np.stack([sp.eval(lam) for sp in view.emitter_spectra]))
+
+
+def _state(n, C, Cr, lam):
+    """A path state ``(lane, beta, r, eta, depth, d, p_prev, pdf_prev, delta_prev, W, lam)``."""
+    return (np.zeros(n, np.int64), np.zeros((n, C)), np.zeros((n, Cr)), np.zeros(n), np.zeros(n, np.int64),
+            np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), np.zeros(n, np.bool_), np.zeros((n, C)), lam)
+
+
+def trace_spectral_compiled(scene, view, o, d, lam, plam, rng: np.random.Generator, *, weight, weight_kernel,
+                            tmax=None, stats=None) -> np.ndarray:
+    """:func:`transport.spectral.tracer.trace_spectral` (no nodes) with the compiled path loop;
+    the same arguments, random numbers and result (linear sRGB (n, 3)) to rounding."""
+    integ = scene.integrator
+    max_depth = path_depth_bound(integ.max_depth)
+    n, C = lam.shape
+    if max_depth == 0 or n == 0:
+        return np.zeros((n, 3))
+    track_r = tracks_pdf_ratios(view) and C > 1
+    lam = np.ascontiguousarray(lam, np.float64)
+    plam = np.ascontiguousarray(plam, np.float64)
+    table = pack_spectral_bsdfs(view)
+    SPEC = block_spectra(table, lam)
+    LE = _emission_table(view, lam)
+    ks = scene.kernel_data
+    tracer = scene.tracer
+    Cr = C if track_r else 1
+    A, N = _state(n, C, Cr, lam), _state(n, C, Cr, lam)
+    A[0][:] = np.arange(n)
+    A[1][:] = 1.0
+    A[2][:] = 1.0
+    A[3][:] = 1.0
+    A[5][:] = d
+    A[7][:] = 1.0
+    A[8][:] = True
+    A[9][:] = weight(plam, A[2] if track_r else None)
+    S = np.zeros((n, C))
+    o32 = np.ascontiguousarray(o, np.float32)
+    d32 = np.ascontiguousarray(d, np.float32)
+    far = None if tmax is None else np.ascontiguousarray(
+        np.broadcast_to(np.minimum(tmax, _MISS_T / 10), (n,)), np.float32)
+    sh = (np.zeros((n, 3), np.float32), np.zeros((n, 3), np.float32), np.zeros(n, np.float32),
+          np.zeros(n, np.int64), np.zeros((n, C)))
+    fs, ps, fe = np.zeros((n, C)), np.zeros((n, C)), np.zeros((n, C))
+    m = n
+    while m:
+        prim, hu, hv = tracer.intersect_raw(o32[:m], d32[:m], far)
+        far = None
+        stats.rays += m
+        u = rng.random((m, 8))
+        m, n_sh, n_bad = k_spectral_bounce(ks.G, ks.E, table.B, SPEC, LE, m, prim, hu, hv, u, max_depth,
+                                           integ.rr_depth, integ.hide_emitters, track_r, A, N, S, o32, d32, sh,
+                                           fs, ps, fe)
+        stats.invalid += n_bad
+        if n_sh:
+            occ = tracer.occluded_raw(sh[0][:n_sh], sh[1][:n_sh], sh[2][:n_sh])
+            k_spectral_shadow_add(S, n_sh, occ, sh[3], sh[4])
+            stats.rays += n_sh
+        if track_r and m:
+            weight_kernel(plam, N[0], N[2], N[9], m)
+        A, N = N, A
+    bad = ~np.isfinite(S).all(axis=1)
+    if bad.any():
+        stats.invalid += int(bad.sum())
+        S[bad] = 0.0
+    return film_srgb(S, lam)
+
+
+def warm_up_compiled(scene, view, strategy):
+    """Build the scene's tables and compile (or load from numba's cache) the kernels with one
+    path, once per process and method weight, before the block threads start."""
+    done = scene.__dict__.setdefault("_spectral_compiled_warm", set())
+    key = strategy.weight_kernel
+    if key in done:
+        return
+    from .tracer import SpectralPathStats
+    C = int(strategy.count) + (1 if strategy.quadrature else 0)
+    lam = np.full((1, C), 550.0)
+    o = np.zeros((1, 3))
+    d = np.array([[0.0, 0.0, 1.0]])
+    trace_spectral_compiled(scene, view, o, d, lam, np.full((1, C), 1.0 / 470.0), np.random.default_rng(0),
+                            weight=strategy.weight, weight_kernel=strategy.weight_kernel, stats=SpectralPathStats())
+    if strategy.weight_kernel is not None:
+        z = np.zeros((1, C))
+        strategy.weight_kernel(z, np.zeros(1, np.int64), z, z.copy(), 0)
+    done.add(key)

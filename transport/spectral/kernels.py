@@ -1,0 +1,402 @@
+"""Compiled (numba) path loop of the spectral path tracer for scenes without media.
+
+Per bounce, Python only calls Embree between kernel calls (as :mod:`transport.kernels_pt`):
+
+* :func:`k_spectral_bounce` — per lane after a closest hit: the surface interaction, emission with
+  MIS (area emitters, the constant environment), then at surfaces NEE (emitter sampling from
+  :mod:`transport.kernels_pt`, the spectral BSDF evaluated at every carried wavelength, the power
+  heuristic under λ_0), BSDF sampling under λ_0 with ``f`` and ``pdf`` at every wavelength (a
+  dispersive refraction zeroes the wavelengths whose index differs: the pdf ratios ``r_j``),
+  null crossings, Russian roulette and the next rays;
+* :func:`k_spectral_shadow_add` — adds the unoccluded NEE contributions.
+
+The method's spectral weight ``W = weight(plam, r)`` is its own compiled kernel
+(``weight_into(plam, lane, r, W, n)`` in ``estimators.spectral`` / ``baselines.spectral``), called
+between bounces where ``r`` changed; numba cannot cache a kernel that takes a function argument,
+so the weight is not inlined.
+
+The kernels follow :mod:`transport.spectral.tracer` operation by operation and take the same
+uniforms (``u (m, 8)`` per bounce, drawn by the caller from the same generator, in the same lane
+order: null crossings first, then surface vertices), so both give the same image to rounding
+(tests/test_spectral.py compares them). Spectra enter as tables evaluated once per block at the
+block's wavelengths (:func:`block_spectra`).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..bsdf_kernels import fresnel_conductor1, fresnel_dielectric1
+from ..jit import kernel
+from ..kernels_pt import emitter_sample1, power_heuristic1, spawn1, surface1
+from ..rays import SHADOW_EPSILON, _MISS_T
+from ..sampling_kernels import build_frame1, cosine_hemisphere, npmax, npmin, to_local1, to_world1
+from .bsdf import SpectralConductor, SpectralDielectric, SpectralDiffuse, SpectralNull
+
+__all__ = ["SpectralBSDFTable", "pack_spectral_bsdfs", "block_spectra", "k_spectral_bounce",
+           "k_spectral_shadow_add"]
+
+S_DIFFUSE, S_DIFFUSE_TWOSIDED, S_DIELECTRIC, S_CONDUCTOR, S_NULL = 0, 1, 2, 3, 4
+_FAR_MAX = _MISS_T / 10
+
+
+class SpectralBSDFTable:
+    """The spectral BSDFs packed for the kernels: ``types`` (nb,), Cauchy ``(A, B)`` (nb, 2),
+    ``smooth`` (NEE applies) and ``null`` (nb,)."""
+
+    def __init__(self, bsdfs):
+        nb = max(len(bsdfs), 1)
+        self.types = np.full(nb, S_NULL, np.int32)
+        self.cauchy = np.zeros((nb, 2))
+        self.smooth = np.zeros(nb, np.bool_)
+        self.null = np.zeros(nb, np.bool_)
+        for i, b in enumerate(bsdfs):
+            if isinstance(b, SpectralDiffuse):
+                self.types[i] = S_DIFFUSE_TWOSIDED if b.twosided else S_DIFFUSE
+            elif isinstance(b, SpectralDielectric):
+                self.types[i] = S_DIELECTRIC
+                self.cauchy[i] = (b.A, b.B)
+            elif isinstance(b, SpectralConductor):
+                self.types[i] = S_CONDUCTOR
+            elif not isinstance(b, SpectralNull):
+                raise TypeError(f"no compiled spectral BSDF for {type(b).__name__}")
+            self.smooth[i] = b.has_smooth
+            self.null[i] = b.is_null
+        self.bsdfs = list(bsdfs)
+
+    @property
+    def B(self):
+        return self.types, self.cauchy, self.smooth, self.null
+
+
+def pack_spectral_bsdfs(view) -> SpectralBSDFTable:
+    """The view's BSDFs packed once per view (cached on it)."""
+    t = view.__dict__.get("_kernel_bsdfs")
+    if t is None:
+        t = SpectralBSDFTable(view.bsdfs)
+        view.__dict__["_kernel_bsdfs"] = t
+    return t
+
+
+def block_spectra(table: SpectralBSDFTable, lam: np.ndarray) -> np.ndarray:
+    """The BSDF spectra at a block's wavelengths ``lam`` (n, C): ``(nb, 3, n, C)``; slot 0 the
+    diffuse reflectance, slots 0–2 a conductor's ``η, k, k_s`` (unused slots 0)."""
+    nb = len(table.types)
+    out = np.zeros((nb, 3) + lam.shape)
+    for i, b in enumerate(table.bsdfs):
+        if isinstance(b, SpectralDiffuse):
+            out[i, 0] = b.reflectance.eval(lam)
+        elif isinstance(b, SpectralConductor):
+            out[i, 0], out[i, 1], out[i, 2] = b.eta_s.eval(lam), b.k_s.eval(lam), b.ks.eval(lam)
+    return out
+
+
+# ---- Spectral BSDFs, one lane -------------------------------------------------------------------
+
+@kernel(inline="always")
+def _cauchy1(A, B, lam):
+    """:func:`transport.spectral.bsdf.cauchy_eta` (``A`` itself where ``B = 0``)."""
+    if B == 0.0:
+        return A
+    lam_um = lam * 1e-3
+    return A + B / (lam_um * lam_um)
+
+
+@kernel(inline="always")
+def bsdf_eval_spectral1(B, SPEC, b, ln, lam, wix, wiy, wiz, wox, woy, woz, f_out, i):
+    """``f·|cos θo|`` at every wavelength into ``f_out[i]`` and the pdf under λ_0 (local frame);
+    non-smooth BSDFs give 0 (:meth:`SpectralBSDF.eval` / ``pdf``)."""
+    types = B[0]
+    t = types[b]
+    C = f_out.shape[1]
+    pdf = 0.0
+    if t == S_DIFFUSE or t == S_DIFFUSE_TWOSIDED:
+        if t == S_DIFFUSE_TWOSIDED and wiz < 0:
+            wiz, woz = -wiz, -woz
+        ok = wiz > 0 and woz > 0
+        cos_o = woz * (1.0 / np.pi) if ok else 0.0
+        pdf = woz / np.pi if ok else 0.0
+        for c in range(C):
+            f_out[i, c] = SPEC[b, 0, ln, c] * cos_o
+    else:
+        for c in range(C):
+            f_out[i, c] = 0.0
+    return pdf
+
+
+@kernel(inline="always")
+def bsdf_sample_spectral1(B, SPEC, b, ln, lam, wix, wiy, wiz, u1, u2a, u2b, f_out, pdf_out, i):
+    """A direction sampled under λ_0 with ``f`` and ``pdf`` at every wavelength into ``f_out[i]``,
+    ``pdf_out[i]`` (:meth:`SpectralBSDF.sample`). Returns ``(wo xyz, delta, valid, eta)``."""
+    types, cauchy = B[0], B[1]
+    t = types[b]
+    C = f_out.shape[1]
+    if t == S_DIFFUSE or t == S_DIFFUSE_TWOSIDED:
+        wox, woy, woz = cosine_hemisphere(u2a, u2b)
+        pdf_ = woz * (1.0 / np.pi)
+        if t == S_DIFFUSE_TWOSIDED:
+            s = -1.0 if wiz < 0 else 1.0
+            valid = wiz * s > 0 and pdf_ > 0
+            wox, woy, woz = wox * s, woy * s, woz * s
+        else:
+            valid = wiz > 0 and pdf_ > 0
+        pdf = pdf_ if valid else 0.0
+        for c in range(C):
+            f_out[i, c] = SPEC[b, 0, ln, c] * pdf
+            pdf_out[i, c] = pdf
+        return wox, woy, woz, False, valid, 1.0
+    if t == S_DIELECTRIC:
+        A, Bc = cauchy[b, 0], cauchy[b, 1]
+        eta0 = _cauchy1(A, Bc, lam[ln, 0])
+        R0, cos_t0, eta_it0, eta_ti0 = fresnel_dielectric1(wiz, eta0)
+        sel_r = u1 <= R0
+        if sel_r:
+            wox, woy, woz = -wix, -wiy, wiz
+        else:
+            wox, woy, woz = -eta_ti0 * wix, -eta_ti0 * wiy, cos_t0
+        valid = (R0 if sel_r else 1.0 - R0) > 0
+        for c in range(C):
+            eta_c = _cauchy1(A, Bc, lam[ln, c])
+            R, _ct, _eit, eta_ti = fresnel_dielectric1(wiz, eta_c)
+            same = eta_c == eta0
+            if sel_r:
+                f, p = R, R
+            elif same:
+                f, p = (1.0 - R) * eta_ti * eta_ti, 1.0 - R
+            else:
+                f, p = 0.0, 0.0
+            f_out[i, c] = f if valid else 0.0
+            pdf_out[i, c] = p if valid else 0.0
+        return wox, woy, woz, True, valid, (1.0 if sel_r else eta_it0)
+    if t == S_CONDUCTOR:
+        valid = wiz > 0
+        c0 = npmax(wiz, 0.0)
+        for c in range(C):
+            F = fresnel_conductor1(c0, SPEC[b, 0, ln, c], SPEC[b, 1, ln, c])
+            f_out[i, c] = SPEC[b, 2, ln, c] * F if valid else 0.0
+            pdf_out[i, c] = 1.0 if valid else 0.0
+        return -wix, -wiy, wiz, True, valid, 1.0
+    for c in range(C):                 # null: straight through
+        f_out[i, c] = 1.0
+        pdf_out[i, c] = 1.0
+    return -wix, -wiy, -wiz, True, True, 1.0
+
+
+# ---- Shadow rays, one lane ---------------------------------------------------------------------
+
+@kernel(inline="always")
+def shadow_ray_spectral1(px, py, pz, ngx, ngy, ngz, lx, ly, lz, dist, qx, qy, qz, nqx, nqy, nqz):
+    """The NEE shadow ray as the numpy tracer builds it (``occluded_between`` towards a point, the
+    emitter point offset off its surface; ``occluded`` with an offset origin towards the
+    environment): ``(origin, unit direction, far)``."""
+    if math.isfinite(dist):
+        if nqx != 0 or nqy != 0 or nqz != 0:
+            qx, qy, qz = spawn1(qx, qy, qz, nqx, nqy, nqz, -lx, -ly, -lz)
+        ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, qx - px, qy - py, qz - pz)
+        dx, dy, dz = qx - ox, qy - oy, qz - oz
+        dd = math.sqrt(dx * dx + dy * dy + dz * dz)
+        s = dd if dd > 0 else 1.0
+        return ox, oy, oz, dx / s, dy / s, dz / s, npmin(dd * (1.0 - SHADOW_EPSILON), _FAR_MAX)
+    ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, lx, ly, lz)
+    return ox, oy, oz, lx, ly, lz, _FAR_MAX
+
+
+# ---- The path loop ------------------------------------------------------------------------------
+
+@kernel(inline="always")
+def _copy_state(A, N, i, j, C, Cr):
+    """Copy path ``i`` of state ``A`` to slot ``j`` of ``N`` (a null crossing: nothing changes)."""
+    lane, beta, r, eta, depth, d, p_prev, pdf_prev, delta_prev, W, _lam = A
+    lane2, beta2, r2, eta2, depth2, d2_, p_prev2, pdf_prev2, delta_prev2, W2, _lam2 = N
+    lane2[j] = lane[i]
+    for c in range(C):
+        beta2[j, c] = beta[i, c]
+        W2[j, c] = W[i, c]
+    for c in range(Cr):
+        r2[j, c] = r[i, c]
+    eta2[j] = eta[i]
+    depth2[j] = depth[i]
+    for k in range(3):
+        d2_[j, k] = d[i, k]
+        p_prev2[j, k] = p_prev[i, k]
+    pdf_prev2[j] = pdf_prev[i]
+    delta_prev2[j] = delta_prev[i]
+
+
+@kernel(_nrt=False)
+def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, u, max_depth, rr_depth, hide_emitters, track_r,
+                      A, N, S, o32, d32, sh, fs, ps, fe):
+    """One bounce of paths ``0..n-1`` (state ``A``) after Embree's closest hits ``prim, hu, hv``.
+
+    ``A`` and ``N`` are the current and next path states ``(lane, beta (n, C), r (n, C or 1),
+    eta, depth, d (n, 3), p_prev (n, 3), pdf_prev, delta_prev)``; survivors go to ``N`` in the
+    numpy tracer's order (null crossings first, then surface vertices) with their next rays in
+    ``o32, d32``. ``LE`` (E, n0, C): emitter spectra at each path's wavelengths; ``S`` (n0, C) the
+    film accumulator. ``sh = (so32, sd32, sfar, slane, sc)``: NEE shadow rays and their
+    contributions before visibility. ``fs, ps, fe`` (n, C): scratch. Uniforms ``u (n, 8)`` as the
+    numpy tracer: 0–2 NEE, 3–5 BSDF, 6 roulette. Returns ``(n_next, n_shadow, n_invalid)``.
+    """
+    v0, e1, e2, fn, vn, faces, smooth_n, prim_bsdf, prim_em, _prim_shape = G
+    em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area, tv0, te1, te2, tn, env_info = E
+    _types, _cauchy, smooth, null = B
+    lane, beta, r, eta, depth, d, p_prev, pdf_prev, delta_prev, W, lam = A
+    lane2, beta2, r2, eta2, depth2, d2_, p_prev2, pdf_prev2, delta_prev2, W2, _lam2 = N
+    so32, sd32, sfar, slane, sc = sh
+    C = beta.shape[1]
+    env = int(env_info[0])
+    env_sel = env_info[1]
+    ne = em_type.shape[0]
+    # Null crossings that survive come first (the numpy tracer's part order): count them.
+    n_null = 0
+    for i in range(n):
+        pr = prim[i]
+        if pr >= 0 and null[prim_bsdf[pr]]:
+            bm = beta[i, 0]
+            fin = True
+            for c in range(C):
+                bm = npmax(bm, beta[i, c])
+                fin = fin and math.isfinite(beta[i, c])
+            if bm > 0 and fin:
+                n_null += 1
+    j_null = 0
+    j_surf = n_null
+    n_sh = 0
+    n_bad = 0
+    for i in range(n):
+        pr = prim[i]
+        ln = lane[i]
+        dx, dy, dz = d[i, 0], d[i, 1], d[i, 2]
+        show = not (hide_emitters and depth[i] == 0)
+        if pr < 0:
+            if show and env >= 0:
+                pdf_em = 0.0 if delta_prev[i] else env_sel / (4.0 * np.pi)
+                w = power_heuristic1(pdf_prev[i], pdf_em)
+                for c in range(C):
+                    S[ln, c] += beta[i, c] * LE[env, ln, c] * W[i, c] * w
+            continue
+        px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz = surface1(v0, e1, e2, fn, vn, faces, smooth_n, pr,
+                                                            np.float64(hu[i]), np.float64(hv[i]))
+        em = prim_em[pr]
+        if show and em >= 0:
+            front = (-dx) * nsx + (-dy) * nsy + (-dz) * nsz > 0
+            if delta_prev[i]:
+                pdf_em = 0.0
+            else:
+                qx, qy, qz = px - p_prev[i, 0], py - p_prev[i, 1], pz - p_prev[i, 2]
+                dq2 = qx * qx + qy * qy + qz * qz
+                cos_l = abs(qx * ngx + qy * ngy + qz * ngz) / math.sqrt(dq2 if dq2 > 0 else 1.0)
+                pdf_em = sel_pmf[em] * dq2 / (npmax(cos_l, 1e-300) * em_area[em])
+            w = power_heuristic1(pdf_prev[i], pdf_em)
+            if front:
+                for c in range(C):
+                    S[ln, c] += beta[i, c] * LE[em, ln, c] * W[i, c] * w
+        b = prim_bsdf[pr]
+        if null[b]:
+            ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, dx, dy, dz)
+            bm = beta[i, 0]
+            fin = True
+            for c in range(C):
+                bm = npmax(bm, beta[i, c])
+                fin = fin and math.isfinite(beta[i, c])
+            if not fin:
+                n_bad += 1
+            if bm > 0 and fin:
+                j = j_null
+                j_null += 1
+                _copy_state(A, N, i, j, C, r.shape[1])
+                o32[j, 0], o32[j, 1], o32[j, 2] = ox, oy, oz
+                d32[j, 0], d32[j, 1], d32[j, 2] = dx, dy, dz
+            continue
+        if not depth[i] + 1 < max_depth:
+            continue
+        # ----- Surface vertex: NEE, then BSDF sampling under λ_0 -----
+        wix, wiy, wiz = -dx, -dy, -dz
+        sx, sy, sz, tx, ty, tz = build_frame1(nsx, nsy, nsz)
+        ax, ay, az = to_local1(wix, wiy, wiz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
+        if smooth[b] and ne > 0:
+            (lx, ly, lz, dist, _w0, _w1, _w2, pdf_e, delta, qx, qy, qz, nqx, nqy, nqz,
+             emi) = emitter_sample1(em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area,
+                                    tv0, te1, te2, tn, px, py, pz, u[i, 0], u[i, 1], u[i, 2])
+            bx, by, bz = to_local1(lx, ly, lz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
+            pdf_b = bsdf_eval_spectral1(B, SPEC, b, ln, lam, ax, ay, az, bx, by, bz, fe, i)
+            if delta:
+                geo = 1.0 / npmax(sel_pmf[emi] * dist ** 2, 1e-300)
+                w_mis = 1.0
+            else:
+                geo = 1.0 / pdf_e if pdf_e > 0 else 0.0
+                w_mis = power_heuristic1(pdf_e, pdf_b)
+            gw = geo * w_mis
+            live = False
+            for c in range(C):
+                v = beta[i, c] * fe[i, c] * LE[emi, ln, c] * W[i, c] * gw
+                sc[n_sh, c] = v
+                live = live or v != 0
+            if live:
+                ox, oy, oz, rx, ry, rz, far = shadow_ray_spectral1(px, py, pz, ngx, ngy, ngz, lx, ly, lz, dist,
+                                                                   qx, qy, qz, nqx, nqy, nqz)
+                so32[n_sh, 0], so32[n_sh, 1], so32[n_sh, 2] = ox, oy, oz
+                sd32[n_sh, 0], sd32[n_sh, 1], sd32[n_sh, 2] = rx, ry, rz
+                sfar[n_sh] = far
+                slane[n_sh] = ln
+                n_sh += 1
+        wox, woy, woz, bs_delta, valid, bs_eta = bsdf_sample_spectral1(B, SPEC, b, ln, lam, ax, ay, az, u[i, 3],
+                                                                       u[i, 4], u[i, 5], fs, ps, i)
+        wx, wy, wz = to_world1(wox, woy, woz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
+        pdf0 = ps[i, 0]
+        safe0 = pdf0 if pdf0 > 0 else 1.0
+        new_depth = depth[i] + 1
+        e_new = eta[i] * bs_eta
+        bm = 0.0
+        for c in range(C):
+            bv = beta[i, c] * (fs[i, c] / safe0) if valid else 0.0
+            fs[i, c] = bv
+            bm = bv if c == 0 else npmax(bm, bv)
+        rr_on = new_depth >= rr_depth
+        survive = True
+        q = 1.0
+        if rr_on:
+            q = npmin(bm * e_new * e_new, 0.95)
+            survive = u[i, 6] < q
+        j = j_surf
+        fin = True
+        for c in range(C):
+            bv = fs[i, c] / (q if q > 0 else 1.0) if (rr_on and survive) else fs[i, c]
+            beta2[j, c] = bv
+            fin = fin and math.isfinite(bv)
+        if not fin:
+            n_bad += 1
+            continue
+        if not (survive and bm > 0):
+            continue
+        j_surf += 1
+        if track_r:
+            for c in range(r.shape[1]):
+                r2[j, c] = r[i, c] * (ps[i, c] / safe0) if valid else 0.0
+        else:
+            r2[j, 0] = r[i, 0]
+        for c in range(C):
+            W2[j, c] = W[i, c]
+        lane2[j] = ln
+        eta2[j] = e_new
+        depth2[j] = new_depth
+        d2_[j, 0], d2_[j, 1], d2_[j, 2] = wx, wy, wz
+        ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, wx, wy, wz)
+        o32[j, 0], o32[j, 1], o32[j, 2] = ox, oy, oz
+        d32[j, 0], d32[j, 1], d32[j, 2] = wx, wy, wz
+        p_prev2[j, 0], p_prev2[j, 1], p_prev2[j, 2] = px, py, pz
+        pdf_prev2[j] = pdf0
+        delta_prev2[j] = bs_delta
+    # surface survivors sit at n_null .. j_surf; null survivors filled 0 .. n_null exactly
+    return j_surf, n_sh, n_bad
+
+
+@kernel(_nrt=False)
+def k_spectral_shadow_add(S, n, occ, slane, sc):
+    """Add the contributions of the shadow rays that reached their light (``occ < 0``)."""
+    C = S.shape[1]
+    for k in range(n):
+        if occ[k] < 0:
+            ln = slane[k]
+            for c in range(C):
+                S[ln, c] += sc[k, c]
