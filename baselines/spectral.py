@@ -12,7 +12,7 @@ from transport.jit import kernel
 from transport.spectral import SpectralPathTracer, WavelengthStrategy
 
 __all__ = ["single_wavelength_weight", "hero_weight", "hero_weight_into", "SpectralUniform", "SpectralIS", "HeroMIS",
-           "HeroMISUniform"]
+           "HeroMISUniform", "SpectralISAdaptive", "HeroMISAdaptive"]
 
 
 def single_wavelength_weight(plam: np.ndarray, r: np.ndarray | None) -> np.ndarray:
@@ -98,3 +98,22 @@ class HeroMISUniform(HeroMIS):
     name = "hero_uniform"
     version = "1"
     default_strategy = WavelengthStrategy(weight=hero_weight, weight_kernel=hero_weight_into, count=4, draw="hero", pdf="uniform")
+
+
+class SpectralISAdaptive(SpectralIS):
+    """*SpectralIS* with the adaptive p(λ) (beyond the paper; :mod:`transport.spectral.adaptive`)."""
+
+    name = "spec_is_adaptive"
+    version = "1"
+    default_strategy = WavelengthStrategy(weight=single_wavelength_weight, count=1, draw="stratified",
+                                          pdf="adaptive")
+
+
+class HeroMISAdaptive(HeroMIS):
+    """*HeroMIS* with its hero from the adaptive p(λ) (beyond the paper), so that SMIS with the
+    adaptive pdf meets the baseline at the same strength."""
+
+    name = "hero_mis_adaptive"
+    version = "1"
+    default_strategy = WavelengthStrategy(weight=hero_weight, weight_kernel=hero_weight_into, count=4, draw="hero",
+                                          pdf="adaptive")

@@ -24,7 +24,8 @@ import numpy as np
 from transport.jit import kernel
 from transport.spectral import SpectralPathTracer, WavelengthStrategy
 
-__all__ = ["smis_weight", "smis_weight_into", "cmis_weight", "SpectralSMIS", "SpectralSMISIndependent", "SpectralCMIS"]
+__all__ = ["smis_weight", "smis_weight_into", "cmis_weight", "SpectralSMIS", "SpectralSMISIndependent", "SpectralCMIS",
+           "SpectralSMISAdaptive"]
 
 
 def smis_weight(plam: np.ndarray, r: np.ndarray | None) -> np.ndarray:
@@ -112,3 +113,14 @@ class SpectralCMIS(SpectralPathTracer):
     version = "2"
     default_strategy = WavelengthStrategy(weight=cmis_weight, count=4, draw="stratified", pdf="scene",
                                           nodes=512)
+
+
+class SpectralSMISAdaptive(SpectralSMIS):
+    """*SMIS* with the adaptive p(λ) (beyond the paper): the light mixture weighted by a pilot's
+    per-light image contributions instead of the lights' power (:mod:`transport.spectral.adaptive`;
+    the pilot runs inside the timed render)."""
+
+    name = "spec_smis_adaptive"
+    version = "1"
+    default_strategy = WavelengthStrategy(weight=smis_weight, weight_kernel=smis_weight_into, count=4,
+                                          draw="stratified", pdf="adaptive")

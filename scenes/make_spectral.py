@@ -19,6 +19,11 @@ Scenes (under ``scenes/spectral/``; every XML declares and uses ``$width``, ``$h
     loads), and the Mitsuba reference sets it to the Python ``dispersive`` plugin of
     ``harness/spectral_refs.py``. The Cauchy B (µm²) is ``$cauchy_b__glass`` (η(λ) = A + B/λ²),
     read by ``transport.spectral``. max_depth 10.
+``lines_sky.xml``
+    A street between two building fronts under a small lamp with two 2 nm emission lines (436,
+    589 nm) and a dim RGB sky (constant emitter): the lamp holds ~98 % of the lights' power, the
+    sky lights most pixels. Not in the manifest; ``benchmarks/bench_spectral_pdf.py`` measures the
+    adaptive wavelength pdf on it.
 ``chromatic_medium.xml``
     A cube of chromatic homogeneous medium (null boundary; σt = 4·JH(0, 0.02, 1)(λ), i.e. about
     0.07 to 4 per unit across the spectrum, a ~54× spread; albedo 0.8; Henyey–Greenstein g = 0.4)
@@ -190,6 +195,29 @@ def medium_scene() -> str:
     return s + "</scene>\n"
 
 
+def lines_sky_spd(peak: float = 3000.0) -> str:
+    """A lamp with two narrow emission lines, 436 and 589 nm (triangles 2 nm either side)."""
+    pts = [(360, 0), (434, 0), (436, peak), (438, 0), (587, 0), (589, peak), (591, 0), (830, 0)]
+    return spd_string([p[0] for p in pts], [p[1] for p in pts])
+
+
+def lines_sky_scene() -> str:
+    """A street between two building fronts, lit by a small lamp with two narrow lines and a dim
+    broad (RGB) sky: the lamp dominates the lights' power, the sky lights most pixels."""
+    s = header(6, "Street under a two-line (436/589 nm) lamp and a dim RGB sky.",
+               f'    <default name="light_spd" value="{lines_sky_spd()}"/>\n')
+    s += "\n" + diffuse("asphalt", (0.25, 0.25, 0.25)) + diffuse("brick", (0.5, 0.22, 0.15))
+    s += diffuse("plaster", (0.7, 0.68, 0.6)) + diffuse("black", (0.0, 0.0, 0.0))
+    s += rect("street", (0, -1, -1.5), (1.5, 0, 0), (0, 0, -4.5), "asphalt")
+    s += rect("left-front", (-1.2, -0.2, -2), (0, 0, -4), (0, 0.8, 0), "brick")       # faces +x
+    s += rect("right-front", (1.2, -0.2, -2), (0, 0, 4), (0, 0.8, 0), "plaster")      # faces -x
+    em = '        <emitter type="area">\n            <spectrum name="radiance" value="$light_spd"/>\n        </emitter>\n'
+    s += rect("lamp", (-0.6, 0.45, -1.0), (0.1, 0, 0), (0, 0, 0.1), "black", em)       # faces -y
+    s += ('    <emitter type="constant">\n        <rgb name="radiance" value="0.15, 0.2, 0.3"/>\n'
+          '    </emitter>\n')
+    return s + "</scene>\n"
+
+
 PROFILES = """
 [scene.{name}.profile.quick]
 resolution = [{qres}, {qres}]
@@ -238,6 +266,7 @@ def main() -> None:
     (OUT / "checker_fl11.xml").write_text(checker_scene())
     (OUT / "glass_dispersion.xml").write_text(glass_scene())
     (OUT / "chromatic_medium.xml").write_text(medium_scene())
+    (OUT / "lines_sky.xml").write_text(lines_sky_scene())   # adaptive p(λ) study (bench_spectral_pdf)
     (HERE / "spectral.toml").write_text(manifest())
     print("wrote", OUT, "and", HERE / "spectral.toml")
 

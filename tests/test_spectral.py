@@ -599,12 +599,13 @@ def test25_cmis_draw_and_weights():
 
 
 SPECTRAL_METHODS = ["spec_uniform", "spec_is", "hero_mis", "hero_uniform", "spec_smis", "spec_smis_i", "spec_cmis"]
+ADAPTIVE_METHODS = ["spec_is_adaptive", "hero_mis_adaptive", "spec_smis_adaptive"]
 
 
 def test26_every_spectral_method_is_registered():
     from harness.registry import methods_for
     specs = {m.name: m for m in methods_for("spectral")}
-    assert sorted(specs) == sorted(SPECTRAL_METHODS)
+    assert sorted(specs) == sorted(SPECTRAL_METHODS + ADAPTIVE_METHODS)
     assert specs["hero_mis"].role == specs["hero_uniform"].role == "baseline"
 
 
@@ -712,7 +713,7 @@ COMPILED_CASES = [(CHECKER, m) for m in ["spec_uniform", "spec_is", "hero_mis", 
 
 
 @pytest.mark.parametrize("path,method", COMPILED_CASES, ids=[f"{p.stem}-{m}" for p, m in COMPILED_CASES])
-def test27_compiled_loop_matches_numpy_tracer(path, method):
+def test29_compiled_loop_matches_numpy_tracer(path, method):
     """The compiled loop gives the numpy tracer's estimates path by path (1e-10 relative to the
     largest), with the same ray and invalid-sample counts: diffuse, dispersive glass (r_j and the
     compiled weights), smooth conductor, point light and constant environment. Negative twin: the
@@ -735,7 +736,7 @@ def test27_compiled_loop_matches_numpy_tracer(path, method):
     assert not np.allclose(a2, b2, rtol=0.0, atol=1e-10 * scale), "negative twin (weight x1.02) passed"
 
 
-def test28_compiled_loop_covers_what_it_claims():
+def test30_compiled_loop_covers_what_it_claims():
     """Media keep the numpy tracer (the render is then bit-identical to ``compiled=False``); CMIS with
     tracked pdf ratios too; every method on a surface-only scene runs compiled."""
     from harness.registry import get_method
@@ -749,3 +750,48 @@ def test28_compiled_loop_covers_what_it_claims():
     a = _render(medium, "spec_smis", 2, per_pass=1).image
     b = _render(medium, "spec_smis", 2, per_pass=1, compiled=False).image
     assert np.array_equal(a, b)
+
+
+# ------------------------------------------------------------------------------------------------
+# 6. The adaptive wavelength pdf (beyond the paper): a pilot's per-light contributions
+# ------------------------------------------------------------------------------------------------
+
+LINES_SKY = SCENES / "lines_sky.xml"
+
+
+@pytest.fixture(scope="module")
+def lines_sky_hidden(tmp_path_factory):
+    """The two-line lamp + sky street with hidden emitters (the image is then lit light only via
+    bounces, its mean precise at a few hundred spp), and its Mitsuba reference."""
+    path = _integrator_variant(tmp_path_factory.mktemp("lines"), LINES_SKY, hide_emitters=True)
+    return _scene(path), _ref(path, spp=4096)
+
+
+def test31_adaptive_pdf_follows_the_image_and_its_pilot_is_timed(lines_sky_hidden):
+    """On the lamp + sky street the power weights give the sky ~2 % of p(λ)'s light mixture; the
+    pilot, which sees the sky light most pixels, gives it most. The pilot runs inside the timed
+    render (phase "pilot"), once per render."""
+    from transport.spectral.adaptive import pilot_light_contributions
+    scene, _ = lines_sky_hidden
+    view = scene.__dict__["_spectral_view"]
+    sky = [k for k, e in enumerate(scene.emitter_set.emitters) if type(e).__name__ == "ConstantEmitter"][0]
+    lamp = 1 - sky
+    band = (586.0, 592.0)
+    power_share = view.wavelength_pdf.cdf(band[1]) - view.wavelength_pdf.cdf(band[0])
+    w = pilot_light_contributions(scene, view, np.random.SeedSequence(31))
+    assert w[sky] > w[lamp] > 0, f"pilot contributions {w}"
+    r = _render(scene, "spec_smis_adaptive", 2, per_pass=1)
+    assert r.phase_times.get("pilot", 0.0) > 0.0
+    assert power_share > 0.3, f"the 589 nm line holds {power_share:.2f} of the power-weighted p(λ)"
+
+
+@pytest.mark.parametrize("method", ["spec_is_adaptive", "spec_smis_adaptive", "hero_mis_adaptive"])
+def test32_adaptive_pdf_is_unbiased_over_seeds(lines_sky_hidden, method):
+    """With the pilot's p(λ) (a new pilot per seed) the image mean over independent seeds passes a
+    per-channel z-test against Mitsuba, and the same renders scaled by 1.02 fail it."""
+    scene, ref = lines_sky_hidden
+    results = [_render(scene, method, 128, seed=320 + k) for k in range(6)]
+    ok, z = _mean_ztest_over_seeds(results, ref)
+    assert ok, f"{method}: z = {np.round(z.z, 2)}, relative s.e. {np.round(z.std_err / z.mean, 4)}"
+    ok_twin, z_twin = _mean_ztest_over_seeds(results, ref, scale=1.02)
+    assert not ok_twin, f"{method}: negative twin (x1.02) passed, z = {np.round(z_twin.z, 2)}"

@@ -3,7 +3,8 @@
 The paper's methods: single-wavelength *Uniform* and *SpectralIS*, *HeroMIS* (Eq. 19; hero from
 p(λ), and Wilkie et al.'s uniform hero as ``hero_uniform``),
 and ours *SMIS* (stratified), *SMIS_i* (independent) and *CMIS* (the CMIS balance heuristic, its
-marginal over a 512-node quadrature).
+marginal over a 512-node quadrature). Beyond the paper: ``*_adaptive`` variants whose p(λ)
+weights the light mixture by a pilot's per-light image contributions instead of the power.
 """
 from __future__ import annotations
 
@@ -25,6 +26,12 @@ _METHODS = [
      "SMIS over 4 independent wavelengths from p(λ)"),
     ("spec_cmis", "estimators.spectral", "SpectralCMIS", "ours", "hero_mis",
      "brute-force CMIS: 4 evaluated wavelengths, marginal p̄(x̄) by a 512-node quadrature"),
+    ("spec_is_adaptive", "baselines.spectral", "SpectralISAdaptive", "baseline", None,
+     "spec_is with p(λ)'s light mixture weighted by a pilot's per-light image contributions"),
+    ("hero_mis_adaptive", "baselines.spectral", "HeroMISAdaptive", "baseline", None,
+     "hero_mis with its hero from the adaptive (pilot-weighted) p(λ)"),
+    ("spec_smis_adaptive", "estimators.spectral", "SpectralSMISAdaptive", "ours", "hero_mis_adaptive",
+     "spec_smis with the adaptive p(λ): light mixture weighted by a pilot (beyond the paper)"),
 ]
 
 SPECS = [register(MethodSpec(name=name, application="spectral", factory=LazyFactory(mod, cls), biased=False,

@@ -575,22 +575,25 @@ def _render_block(scene, view, strategy, sampler, items, n_pix, seed_seq, compil
     return pixels, rgb, stats
 
 
-def _render_block_of_strategy(scene, strategy, items, n_pix, seed_seq, compiled):
-    """A block for :func:`transport.parallel.run_blocks`: the view and sampler come from the scene
-    (cached on it, so forked workers inherit them instead of unpickling them per block)."""
+def _render_block_of_strategy(scene, strategy, items, n_pix, seed_seq, compiled, sampler):
+    """A block for :func:`transport.parallel.run_blocks`: the view and (unless given) the sampler
+    come from the scene (cached on it, so forked workers inherit them instead of unpickling them
+    per block)."""
     view = spectral_view(scene)
-    return _render_block(scene, view, strategy, strategy.sampler(view), items, n_pix, seed_seq, compiled)
+    sampler = strategy.sampler(view) if sampler is None else sampler
+    return _render_block(scene, view, strategy, sampler, items, n_pix, seed_seq, compiled)
 
 
 def render_spectral_pass(scene, strategy: WavelengthStrategy, seed_seq: np.random.SeedSequence,
-                         spp: int = 1, *, compiled: bool = True):
+                         spp: int = 1, *, compiled: bool = True, sampler=None):
     """One pass of spectral path tracing: ``spp`` paths per pixel; returns ``(image (H,W,3), stats)``.
 
     Paths are cut into fixed blocks (fewer paths per block when C is large, to bound memory), each
     with its own stream from ``seed_seq.spawn``, so the image does not depend on thread scheduling.
     ``compiled``: use the compiled path loop where it covers the scene and method
     (:func:`transport.spectral.compiled.supports`; on threads, its kernels release the GIL), else
-    the numpy tracer (forked workers by default); the two agree to rounding.
+    the numpy tracer (forked workers by default); the two agree to rounding. ``sampler``: the
+    wavelength pdf, where not the strategy's fixed one (the adaptive pdf).
     """
     view = spectral_view(scene)  # build (and cache on the scene) before any worker forks
     W, H = scene.camera.width, scene.camera.height
@@ -610,7 +613,7 @@ def render_spectral_pass(scene, strategy: WavelengthStrategy, seed_seq: np.rando
     if compiled:
         warm_up_compiled(scene, view, strategy)
     results = run_blocks(scene, _render_block_of_strategy,
-                         [(strategy, np.arange(a, min(a + block, n_items)), n_pix, ss, compiled)
+                         [(strategy, np.arange(a, min(a + block, n_items)), n_pix, ss, compiled, sampler)
                           for a, ss in zip(starts, children)],
                          mode=default_mode(prefer="threads") if compiled else None)
     img = np.zeros((3, n_pix))
@@ -663,12 +666,20 @@ class SpectralPathTracer(ProgressiveRenderer):
             nodes=ds.nodes if nodes is None else int(nodes))
 
     def prepare(self, scene, seed, timer):
-        return spectral_view(scene)
+        """The spectral view, and for the adaptive pdf the pilot's p(λ) (its own random stream;
+        timed with the render, so its cost counts against an equal-time budget)."""
+        view = spectral_view(scene)
+        if self.strategy.pdf != "adaptive":
+            return None
+        from .adaptive import adaptive_wavelength_pdf
+        with timer("pilot"):
+            return adaptive_wavelength_pdf(scene, view, np.random.SeedSequence(entropy=int(seed),
+                                                                               spawn_key=(2 ** 32 - 1,)))
 
     def render_pass(self, scene, state, pass_index, samples, rng_seed, timer, counters):
         with timer("trace"):
             img, stats = render_spectral_pass(scene, self.strategy, rng_seed, spp=samples,
-                                               compiled=self.compiled)
+                                               compiled=self.compiled, sampler=state)
         counters["rays"] += stats.rays
         counters["invalid_samples"] += stats.invalid
         return img
