@@ -88,7 +88,8 @@ class HeroMIS(SpectralPathTracer):
 
     name = "hero_mis"
     version = "2"
-    default_strategy = WavelengthStrategy(weight=hero_weight, weight_kernel=hero_weight_into, count=4, draw="hero", pdf="scene")
+    default_strategy = WavelengthStrategy(weight=hero_weight, weight_kernel=hero_weight_into, count=4,
+                                          draw="hero", pdf="scene")
 
 
 class HeroMISUniform(HeroMIS):
@@ -97,7 +98,8 @@ class HeroMISUniform(HeroMIS):
 
     name = "hero_uniform"
     version = "1"
-    default_strategy = WavelengthStrategy(weight=hero_weight, weight_kernel=hero_weight_into, count=4, draw="hero", pdf="uniform")
+    default_strategy = WavelengthStrategy(weight=hero_weight, weight_kernel=hero_weight_into, count=4,
+                                          draw="hero", pdf="uniform")
 
 
 class SpectralISAdaptive(SpectralIS):

@@ -78,7 +78,8 @@ class SpectralSMIS(SpectralPathTracer):
 
     name = "spec_smis"
     version = "1"
-    default_strategy = WavelengthStrategy(weight=smis_weight, weight_kernel=smis_weight_into, count=4, draw="stratified", pdf="scene")
+    default_strategy = WavelengthStrategy(weight=smis_weight, weight_kernel=smis_weight_into, count=4,
+                                          draw="stratified", pdf="scene")
 
 
 class SpectralSMISIndependent(SpectralPathTracer):
@@ -86,7 +87,8 @@ class SpectralSMISIndependent(SpectralPathTracer):
 
     name = "spec_smis_i"
     version = "1"
-    default_strategy = WavelengthStrategy(weight=smis_weight, weight_kernel=smis_weight_into, count=4, draw="iid", pdf="scene")
+    default_strategy = WavelengthStrategy(weight=smis_weight, weight_kernel=smis_weight_into, count=4,
+                                          draw="iid", pdf="scene")
 
 
 class SpectralCMIS(SpectralPathTracer):

@@ -224,39 +224,146 @@ def _copy_state(A, N, i, j, C, Cr):
     delta_prev2[j] = delta_prev[i]
 
 
+@kernel(inline="always")
+def _beta_max_finite(beta, i, C):
+    """``(max_c β[i, c], all finite)`` (NaN propagates into the maximum, as ``np.max``)."""
+    bm = beta[i, 0]
+    fin = True
+    for c in range(C):
+        bm = npmax(bm, beta[i, c])
+        fin = fin and math.isfinite(beta[i, c])
+    return bm, fin
+
+
+@kernel(inline="always")
+def _add_emission(S, LE, beta, W, i, ln, em, w, C):
+    """``S[ln] += β · L_e · W · w`` (the numpy tracer's order of operations)."""
+    for c in range(C):
+        S[ln, c] += beta[i, c] * LE[em, ln, c] * W[i, c] * w
+
+
+@kernel(inline="always")
+def _nee_spectral1(E, B, SPEC, LE, A, i, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, frame, ax, ay, az, b, u,
+                   sh, n_sh, fe):
+    """NEE at a surface vertex: the emitter sample, the spectral BSDF at every wavelength, the power
+    heuristic under λ_0; a live contribution becomes shadow ray ``n_sh``. Returns the new count."""
+    em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area, tv0, te1, te2, tn, _env = E
+    beta, W, lam = A[1], A[9], A[10]
+    so32, sd32, sfar, slane, sc = sh
+    sx, sy, sz, tx, ty, tz = frame
+    C = beta.shape[1]
+    (lx, ly, lz, dist, _w0, _w1, _w2, pdf_e, delta, qx, qy, qz, nqx, nqy, nqz,
+     emi) = emitter_sample1(em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area,
+                            tv0, te1, te2, tn, px, py, pz, u[i, 0], u[i, 1], u[i, 2])
+    bx, by, bz = to_local1(lx, ly, lz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
+    pdf_b = bsdf_eval_spectral1(B, SPEC, b, ln, lam, ax, ay, az, bx, by, bz, fe, i)
+    if delta:
+        geo = 1.0 / npmax(sel_pmf[emi] * dist ** 2, 1e-300)
+        w_mis = 1.0
+    else:
+        geo = 1.0 / pdf_e if pdf_e > 0 else 0.0
+        w_mis = power_heuristic1(pdf_e, pdf_b)
+    gw = geo * w_mis
+    live = False
+    for c in range(C):
+        v = beta[i, c] * fe[i, c] * LE[emi, ln, c] * W[i, c] * gw
+        sc[n_sh, c] = v
+        live = live or v != 0
+    if not live:
+        return n_sh
+    ox, oy, oz, rx, ry, rz, far = shadow_ray_spectral1(px, py, pz, ngx, ngy, ngz, lx, ly, lz, dist,
+                                                       qx, qy, qz, nqx, nqy, nqz)
+    so32[n_sh, 0], so32[n_sh, 1], so32[n_sh, 2] = ox, oy, oz
+    sd32[n_sh, 0], sd32[n_sh, 1], sd32[n_sh, 2] = rx, ry, rz
+    sfar[n_sh] = far
+    slane[n_sh] = ln
+    return n_sh + 1
+
+
+@kernel(inline="always")
+def _scatter_spectral1(B, SPEC, A, N, i, j, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, frame, ax, ay, az, b,
+                       u, rr_depth, track_r, o32, d32, fs, ps):
+    """BSDF sampling under λ_0 at a surface vertex, the pdf ratios, Russian roulette (Mitsuba:
+    after depth += 1, from ``depth >= rr_depth`` on) and, for a survivor, its state in slot ``j``
+    of ``N`` and its next ray. Returns ``(kept, invalid)``."""
+    beta, r, eta, depth, W, lam = A[1], A[2], A[3], A[4], A[9], A[10]
+    lane2, beta2, r2, eta2, depth2, d2_, p_prev2, pdf_prev2, delta_prev2, W2, _lam2 = N
+    sx, sy, sz, tx, ty, tz = frame
+    C = beta.shape[1]
+    wox, woy, woz, bs_delta, valid, bs_eta = bsdf_sample_spectral1(B, SPEC, b, ln, lam, ax, ay, az, u[i, 3],
+                                                                   u[i, 4], u[i, 5], fs, ps, i)
+    wx, wy, wz = to_world1(wox, woy, woz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
+    pdf0 = ps[i, 0]
+    safe0 = pdf0 if pdf0 > 0 else 1.0
+    new_depth = depth[i] + 1
+    e_new = eta[i] * bs_eta
+    bm = 0.0
+    for c in range(C):
+        bv = beta[i, c] * (fs[i, c] / safe0) if valid else 0.0
+        fs[i, c] = bv
+        bm = bv if c == 0 else npmax(bm, bv)
+    rr_on = new_depth >= rr_depth
+    survive = True
+    q = 1.0
+    if rr_on:
+        q = npmin(bm * e_new * e_new, 0.95)
+        survive = u[i, 6] < q
+    fin = True
+    for c in range(C):
+        bv = fs[i, c] / (q if q > 0 else 1.0) if (rr_on and survive) else fs[i, c]
+        beta2[j, c] = bv
+        fin = fin and math.isfinite(bv)
+    if not fin:
+        return False, True
+    if not (survive and bm > 0):
+        return False, False
+    if track_r:
+        for c in range(r.shape[1]):
+            r2[j, c] = r[i, c] * (ps[i, c] / safe0) if valid else 0.0
+    else:
+        r2[j, 0] = r[i, 0]
+    for c in range(C):
+        W2[j, c] = W[i, c]
+    lane2[j] = ln
+    eta2[j] = e_new
+    depth2[j] = new_depth
+    d2_[j, 0], d2_[j, 1], d2_[j, 2] = wx, wy, wz
+    ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, wx, wy, wz)
+    o32[j, 0], o32[j, 1], o32[j, 2] = ox, oy, oz
+    d32[j, 0], d32[j, 1], d32[j, 2] = wx, wy, wz
+    p_prev2[j, 0], p_prev2[j, 1], p_prev2[j, 2] = px, py, pz
+    pdf_prev2[j] = pdf0
+    delta_prev2[j] = bs_delta
+    return True, False
+
+
 @kernel(_nrt=False)
 def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, u, max_depth, rr_depth, hide_emitters, track_r,
                       A, N, S, o32, d32, sh, fs, ps, fe):
     """One bounce of paths ``0..n-1`` (state ``A``) after Embree's closest hits ``prim, hu, hv``.
 
     ``A`` and ``N`` are the current and next path states ``(lane, beta (n, C), r (n, C or 1),
-    eta, depth, d (n, 3), p_prev (n, 3), pdf_prev, delta_prev)``; survivors go to ``N`` in the
-    numpy tracer's order (null crossings first, then surface vertices) with their next rays in
-    ``o32, d32``. ``LE`` (E, n0, C): emitter spectra at each path's wavelengths; ``S`` (n0, C) the
-    film accumulator. ``sh = (so32, sd32, sfar, slane, sc)``: NEE shadow rays and their
-    contributions before visibility. ``fs, ps, fe`` (n, C): scratch. Uniforms ``u (n, 8)`` as the
-    numpy tracer: 0–2 NEE, 3–5 BSDF, 6 roulette. Returns ``(n_next, n_shadow, n_invalid)``.
+    eta, depth, d (n, 3), p_prev (n, 3), pdf_prev, delta_prev, W (n, C), lam (n0, C))``; survivors
+    go to ``N`` in the numpy tracer's order (null crossings first, then surface vertices) with
+    their next rays in ``o32, d32``. ``LE`` (E, n0, C): emitter spectra at each path's
+    wavelengths; ``S`` (n0, C) the film accumulator. ``sh = (so32, sd32, sfar, slane, sc)``: NEE
+    shadow rays and their contributions before visibility. ``fs, ps, fe`` (n, C): scratch.
+    Uniforms ``u (n, 8)`` as the numpy tracer: 0–2 NEE, 3–5 BSDF, 6 roulette. Returns
+    ``(n_next, n_shadow, n_invalid)``.
     """
     v0, e1, e2, fn, vn, faces, smooth_n, prim_bsdf, prim_em, _prim_shape = G
-    em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area, tv0, te1, te2, tn, env_info = E
+    em_type, sel_pmf, _sel_cdf, _em_rad, _em_pos, em_area = E[0], E[1], E[2], E[3], E[4], E[5]
+    env_info = E[13]
     _types, _cauchy, smooth, null = B
     lane, beta, r, eta, depth, d, p_prev, pdf_prev, delta_prev, W, lam = A
-    lane2, beta2, r2, eta2, depth2, d2_, p_prev2, pdf_prev2, delta_prev2, W2, _lam2 = N
-    so32, sd32, sfar, slane, sc = sh
     C = beta.shape[1]
     env = int(env_info[0])
     env_sel = env_info[1]
     ne = em_type.shape[0]
-    # Null crossings that survive come first (the numpy tracer's part order): count them.
-    n_null = 0
+    n_null = 0                  # surviving null crossings come first (the numpy tracer's part order)
     for i in range(n):
-        pr = prim[i]
-        if pr >= 0 and null[prim_bsdf[pr]]:
-            bm = beta[i, 0]
-            fin = True
-            for c in range(C):
-                bm = npmax(bm, beta[i, c])
-                fin = fin and math.isfinite(beta[i, c])
+        if prim[i] >= 0 and null[prim_bsdf[prim[i]]]:
+            bm, fin = _beta_max_finite(beta, i, C)
             if bm > 0 and fin:
                 n_null += 1
     j_null = 0
@@ -268,18 +375,16 @@ def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, u, max_depth, rr_depth
         ln = lane[i]
         dx, dy, dz = d[i, 0], d[i, 1], d[i, 2]
         show = not (hide_emitters and depth[i] == 0)
+        # ----- Emission (MIS against the previous vertex's NEE) -----
         if pr < 0:
             if show and env >= 0:
                 pdf_em = 0.0 if delta_prev[i] else env_sel / (4.0 * np.pi)
-                w = power_heuristic1(pdf_prev[i], pdf_em)
-                for c in range(C):
-                    S[ln, c] += beta[i, c] * LE[env, ln, c] * W[i, c] * w
+                _add_emission(S, LE, beta, W, i, ln, env, power_heuristic1(pdf_prev[i], pdf_em), C)
             continue
         px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz = surface1(v0, e1, e2, fn, vn, faces, smooth_n, pr,
                                                             np.float64(hu[i]), np.float64(hv[i]))
         em = prim_em[pr]
         if show and em >= 0:
-            front = (-dx) * nsx + (-dy) * nsy + (-dz) * nsz > 0
             if delta_prev[i]:
                 pdf_em = 0.0
             else:
@@ -287,107 +392,36 @@ def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, u, max_depth, rr_depth
                 dq2 = qx * qx + qy * qy + qz * qz
                 cos_l = abs(qx * ngx + qy * ngy + qz * ngz) / math.sqrt(dq2 if dq2 > 0 else 1.0)
                 pdf_em = sel_pmf[em] * dq2 / (npmax(cos_l, 1e-300) * em_area[em])
-            w = power_heuristic1(pdf_prev[i], pdf_em)
-            if front:
-                for c in range(C):
-                    S[ln, c] += beta[i, c] * LE[em, ln, c] * W[i, c] * w
+            if (-dx) * nsx + (-dy) * nsy + (-dz) * nsz > 0:
+                _add_emission(S, LE, beta, W, i, ln, em, power_heuristic1(pdf_prev[i], pdf_em), C)
+        # ----- Null boundaries: straight on, no bounce -----
         b = prim_bsdf[pr]
         if null[b]:
-            ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, dx, dy, dz)
-            bm = beta[i, 0]
-            fin = True
-            for c in range(C):
-                bm = npmax(bm, beta[i, c])
-                fin = fin and math.isfinite(beta[i, c])
+            bm, fin = _beta_max_finite(beta, i, C)
             if not fin:
                 n_bad += 1
-            if bm > 0 and fin:
-                j = j_null
+            elif bm > 0:
+                _copy_state(A, N, i, j_null, C, r.shape[1])
+                ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, dx, dy, dz)
+                o32[j_null, 0], o32[j_null, 1], o32[j_null, 2] = ox, oy, oz
+                d32[j_null, 0], d32[j_null, 1], d32[j_null, 2] = dx, dy, dz
                 j_null += 1
-                _copy_state(A, N, i, j, C, r.shape[1])
-                o32[j, 0], o32[j, 1], o32[j, 2] = ox, oy, oz
-                d32[j, 0], d32[j, 1], d32[j, 2] = dx, dy, dz
             continue
         if not depth[i] + 1 < max_depth:
             continue
         # ----- Surface vertex: NEE, then BSDF sampling under λ_0 -----
-        wix, wiy, wiz = -dx, -dy, -dz
-        sx, sy, sz, tx, ty, tz = build_frame1(nsx, nsy, nsz)
-        ax, ay, az = to_local1(wix, wiy, wiz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
+        frame = build_frame1(nsx, nsy, nsz)
+        sx, sy, sz, tx, ty, tz = frame
+        ax, ay, az = to_local1(-dx, -dy, -dz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
         if smooth[b] and ne > 0:
-            (lx, ly, lz, dist, _w0, _w1, _w2, pdf_e, delta, qx, qy, qz, nqx, nqy, nqz,
-             emi) = emitter_sample1(em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area,
-                                    tv0, te1, te2, tn, px, py, pz, u[i, 0], u[i, 1], u[i, 2])
-            bx, by, bz = to_local1(lx, ly, lz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
-            pdf_b = bsdf_eval_spectral1(B, SPEC, b, ln, lam, ax, ay, az, bx, by, bz, fe, i)
-            if delta:
-                geo = 1.0 / npmax(sel_pmf[emi] * dist ** 2, 1e-300)
-                w_mis = 1.0
-            else:
-                geo = 1.0 / pdf_e if pdf_e > 0 else 0.0
-                w_mis = power_heuristic1(pdf_e, pdf_b)
-            gw = geo * w_mis
-            live = False
-            for c in range(C):
-                v = beta[i, c] * fe[i, c] * LE[emi, ln, c] * W[i, c] * gw
-                sc[n_sh, c] = v
-                live = live or v != 0
-            if live:
-                ox, oy, oz, rx, ry, rz, far = shadow_ray_spectral1(px, py, pz, ngx, ngy, ngz, lx, ly, lz, dist,
-                                                                   qx, qy, qz, nqx, nqy, nqz)
-                so32[n_sh, 0], so32[n_sh, 1], so32[n_sh, 2] = ox, oy, oz
-                sd32[n_sh, 0], sd32[n_sh, 1], sd32[n_sh, 2] = rx, ry, rz
-                sfar[n_sh] = far
-                slane[n_sh] = ln
-                n_sh += 1
-        wox, woy, woz, bs_delta, valid, bs_eta = bsdf_sample_spectral1(B, SPEC, b, ln, lam, ax, ay, az, u[i, 3],
-                                                                       u[i, 4], u[i, 5], fs, ps, i)
-        wx, wy, wz = to_world1(wox, woy, woz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
-        pdf0 = ps[i, 0]
-        safe0 = pdf0 if pdf0 > 0 else 1.0
-        new_depth = depth[i] + 1
-        e_new = eta[i] * bs_eta
-        bm = 0.0
-        for c in range(C):
-            bv = beta[i, c] * (fs[i, c] / safe0) if valid else 0.0
-            fs[i, c] = bv
-            bm = bv if c == 0 else npmax(bm, bv)
-        rr_on = new_depth >= rr_depth
-        survive = True
-        q = 1.0
-        if rr_on:
-            q = npmin(bm * e_new * e_new, 0.95)
-            survive = u[i, 6] < q
-        j = j_surf
-        fin = True
-        for c in range(C):
-            bv = fs[i, c] / (q if q > 0 else 1.0) if (rr_on and survive) else fs[i, c]
-            beta2[j, c] = bv
-            fin = fin and math.isfinite(bv)
-        if not fin:
+            n_sh = _nee_spectral1(E, B, SPEC, LE, A, i, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, frame,
+                                  ax, ay, az, b, u, sh, n_sh, fe)
+        kept, bad = _scatter_spectral1(B, SPEC, A, N, i, j_surf, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz,
+                                       frame, ax, ay, az, b, u, rr_depth, track_r, o32, d32, fs, ps)
+        if kept:
+            j_surf += 1
+        if bad:
             n_bad += 1
-            continue
-        if not (survive and bm > 0):
-            continue
-        j_surf += 1
-        if track_r:
-            for c in range(r.shape[1]):
-                r2[j, c] = r[i, c] * (ps[i, c] / safe0) if valid else 0.0
-        else:
-            r2[j, 0] = r[i, 0]
-        for c in range(C):
-            W2[j, c] = W[i, c]
-        lane2[j] = ln
-        eta2[j] = e_new
-        depth2[j] = new_depth
-        d2_[j, 0], d2_[j, 1], d2_[j, 2] = wx, wy, wz
-        ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, wx, wy, wz)
-        o32[j, 0], o32[j, 1], o32[j, 2] = ox, oy, oz
-        d32[j, 0], d32[j, 1], d32[j, 2] = wx, wy, wz
-        p_prev2[j, 0], p_prev2[j, 1], p_prev2[j, 2] = px, py, pz
-        pdf_prev2[j] = pdf0
-        delta_prev2[j] = bs_delta
-    # surface survivors sit at n_null .. j_surf; null survivors filled 0 .. n_null exactly
     return j_surf, n_sh, n_bad
 
 

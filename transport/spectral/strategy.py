@@ -30,7 +30,7 @@ class WavelengthStrategy:
         ``stratified``: ``λ_j = P⁻¹((u + j/C) mod 1)``; ``iid``: ``λ_j = P⁻¹(u_j)``; ``hero``:
         ``λ_0 = P⁻¹(u)``, the others rotated equidistantly in λ (Wilkie et al. 2014).
     pdf : {"scene", "adaptive", "uniform", "mitsuba"}
-        p(λ): the scene's :attr:`~transport.spectral.view.SpectralView.wavelength_pdf` (light
+        p(λ): the scene's ``SpectralView.wavelength_pdf`` (light
         mixture weighted by power), the same mixture weighted by a pilot's per-light image
         contributions (:mod:`transport.spectral.adaptive`; built by the renderer's ``prepare``),
         uniform on [360, 830], or Mitsuba's own visible-spectrum warp (for parity).
@@ -57,7 +57,8 @@ class WavelengthStrategy:
             raise ValueError(f"a wavelength strategy needs a weight function weight(plam, r), got {self.weight!r}")
         if int(self.count) < 1:
             raise ValueError(f"wavelength count must be >= 1, got {self.count}")
-        for name, valid in (("draw", ("stratified", "iid", "hero")), ("pdf", ("scene", "adaptive", "uniform", "mitsuba"))):
+        for name, valid in (("draw", ("stratified", "iid", "hero")),
+                            ("pdf", ("scene", "adaptive", "uniform", "mitsuba"))):
             if getattr(self, name) not in valid:
                 raise ValueError(f"unknown wavelength {name} {getattr(self, name)!r}; valid: {list(valid)}")
         if int(self.nodes) < 0:

@@ -22,6 +22,11 @@ With ``r ≡ 1`` and Mitsuba's stratified sampler, the SMIS weighting is Mitsuba
 estimator ``Y_norm · (1/C) Σ_i rgbbar(λ_i) L(λ_i) / p(λ_i)`` (``../shared/mitsuba/NOTES.md`` §5.2).
 The scene's spectral data comes from :func:`transport.spectral.view.spectral_view`; homogeneous
 chromatic media with null boundaries are supported (:mod:`transport.spectral.media`).
+
+This numpy tracer is the reference. Renders use the compiled loop of
+:mod:`transport.spectral.compiled` where it covers the scene and method (no media; ``r`` over the
+carried wavelengths only), which takes the same random numbers and gives the same estimates to
+rounding.
 """
 from __future__ import annotations
 
