@@ -19,6 +19,7 @@ import numpy as np
 from ..integrator import camera_rays
 from ..spectra import ScaledSpectrum, WavelengthPdf
 from .compiled import supports, trace_spectral_compiled
+from .stats import SpectralPathStats
 from .strategy import WavelengthStrategy
 
 __all__ = ["pilot_light_contributions", "adaptive_wavelength_pdf", "PILOT_PATHS"]
@@ -35,12 +36,13 @@ def _pilot_weight(plam, r):
     return np.divide(1.0, denom, out=np.zeros(plam.shape), where=denom > 0)
 
 
-def pilot_light_contributions(scene, view, seed_seq: np.random.SeedSequence, *, paths: int | None = None):
+def pilot_light_contributions(scene, view, seed_seq: np.random.SeedSequence, *, paths: int | None = None,
+                              trace_numpy=None):
     """The luminance each light adds to the image, estimated by a pilot (len(lights),): ``paths``
     camera paths at random pixels, uniform p(λ), 4 stratified wavelengths, traced once per light
-    with the other lights' spectra set to zero (the same paths for every light)."""
-    from .tracer import SpectralPathStats, trace_spectral
-
+    with the other lights' spectra set to zero (the same paths for every light). The compiled loop
+    traces them where it covers the scene, else ``trace_numpy``
+    (:func:`transport.spectral.tracer.trace_spectral`)."""
     n_pix = scene.camera.width * scene.camera.height
     n = int(paths) if paths is not None else max(PILOT_PATHS, n_pix // 16)
     strategy = WavelengthStrategy(weight=_pilot_weight, count=4, draw="stratified", pdf="uniform")
@@ -58,18 +60,21 @@ def pilot_light_contributions(scene, view, seed_seq: np.random.SeedSequence, *, 
             rgb = trace_spectral_compiled(scene, masked, o, d, lam, plam, rng, weight=_pilot_weight,
                                           weight_kernel=None, tmax=tmax, stats=stats)
         else:
-            rgb = trace_spectral(scene, masked, o, d, lam, plam, rng, weight=_pilot_weight, tmax=tmax, stats=stats)
+            if trace_numpy is None:
+                raise ValueError("the pilot needs the numpy tracer (trace_numpy) in scenes the compiled loop "
+                                 "does not cover")
+            rgb = trace_numpy(scene, masked, o, d, lam, plam, rng, weight=_pilot_weight, tmax=tmax, stats=stats)
         out[e] = max(float((rgb @ _LUMINANCE).sum()) / n, 0.0)
     return out
 
 
 def adaptive_wavelength_pdf(scene, view, seed_seq: np.random.SeedSequence, *, paths: int | None = None,
-                            uniform_share: float = 0.01) -> WavelengthPdf:
+                            uniform_share: float = 0.01, trace_numpy=None) -> WavelengthPdf:
     """p(λ) with the light mixture weighted by :func:`pilot_light_contributions` (the scene's
     power-weighted pdf where the pilot saw no light at all)."""
     if not view.emitter_spectra:
         return view.wavelength_pdf
-    w = pilot_light_contributions(scene, view, seed_seq, paths=paths)
+    w = pilot_light_contributions(scene, view, seed_seq, paths=paths, trace_numpy=trace_numpy)
     if not w.sum() > 0:
         return view.wavelength_pdf
     return WavelengthPdf.from_spectra(view.emitter_spectra, w, uniform_share=uniform_share)

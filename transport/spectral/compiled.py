@@ -14,6 +14,7 @@ from ..integrator import path_depth_bound
 from ..rays import _MISS_T
 from ..spectra import film_srgb
 from .kernels import block_spectra, k_spectral_bounce, k_spectral_shadow_add, pack_spectral_bsdfs
+from .stats import SpectralPathStats
 from .view import tracks_pdf_ratios
 
 __all__ = ["supports", "trace_spectral_compiled", "warm_up_compiled"]
@@ -108,7 +109,6 @@ def warm_up_compiled(scene, view, strategy):
     key = strategy.weight_kernel
     if key in done:
         return
-    from .tracer import SpectralPathStats
     C = int(strategy.count) + (1 if strategy.quadrature else 0)
     lam = np.full((1, C), 550.0)
     o = np.zeros((1, 3))

@@ -40,22 +40,14 @@ from ..progressive import ProgressiveRenderer
 from ..rays import SHADOW_EPSILON, spawn_offset
 from ..sampling import build_frame, dot, power_heuristic, to_local, to_world
 from ..spectra import film_srgb
+from .adaptive import adaptive_wavelength_pdf
 from .compiled import supports, trace_spectral_compiled, warm_up_compiled
 from .media import free_flight_factors, sample_free_flight, transmittance
+from .stats import SpectralPathStats
 from .strategy import WavelengthStrategy
 from .view import SpectralView, spectral_view, tracks_pdf_ratios
 
 __all__ = ["SpectralPathStats", "trace_spectral", "render_spectral_pass", "SpectralPathTracer"]
-
-
-@dataclass
-class SpectralPathStats:
-    rays: int = 0
-    invalid: int = 0
-
-    def add(self, other: "SpectralPathStats"):
-        self.rays += other.rays
-        self.invalid += other.invalid
 
 
 def _group(ids: np.ndarray):
@@ -676,10 +668,10 @@ class SpectralPathTracer(ProgressiveRenderer):
         view = spectral_view(scene)
         if self.strategy.pdf != "adaptive":
             return None
-        from .adaptive import adaptive_wavelength_pdf
         with timer("pilot"):
             return adaptive_wavelength_pdf(scene, view, np.random.SeedSequence(entropy=int(seed),
-                                                                               spawn_key=(2 ** 32 - 1,)))
+                                                                               spawn_key=(2 ** 32 - 1,)),
+                                           trace_numpy=trace_spectral)
 
     def render_pass(self, scene, state, pass_index, samples, rng_seed, timer, counters):
         with timer("trace"):
