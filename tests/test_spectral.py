@@ -768,21 +768,23 @@ def lines_sky_hidden(tmp_path_factory):
 
 
 def test31_adaptive_pdf_follows_the_image_and_its_pilot_is_timed(lines_sky_hidden):
-    """On the lamp + sky street the power weights give the sky ~2 % of p(λ)'s light mixture; the
-    pilot, which sees the sky light most pixels, gives it most. The pilot runs inside the timed
-    render (phase "pilot"), once per render."""
-    from transport.spectral.adaptive import pilot_light_contributions
+    """On the lamp + sky street the power-weighted p(λ) puts ~97 % of its mass on the lamp's two
+    lines (the sky gets ~2 % of the light mixture); the pilot sees the sky light about as much of
+    the image as the lamp and gives the rest of the spectrum over 5x more mass. The pilot runs
+    inside the timed render (phase "pilot")."""
+    from transport.spectral.adaptive import adaptive_wavelength_pdf, pilot_light_contributions
     scene, _ = lines_sky_hidden
     view = scene.__dict__["_spectral_view"]
-    sky = [k for k, e in enumerate(scene.emitter_set.emitters) if type(e).__name__ == "ConstantEmitter"][0]
-    lamp = 1 - sky
-    band = (586.0, 592.0)
-    power_share = view.wavelength_pdf.cdf(band[1]) - view.wavelength_pdf.cdf(band[0])
+
+    def off_lines(pdf):
+        return 1.0 - sum(pdf.cdf(c + 3.0) - pdf.cdf(c - 3.0) for c in (436.0, 589.0))
     w = pilot_light_contributions(scene, view, np.random.SeedSequence(31))
-    assert w[sky] > w[lamp] > 0, f"pilot contributions {w}"
+    assert np.all(w > 0), f"pilot contributions {w}"
+    adaptive = adaptive_wavelength_pdf(scene, view, np.random.SeedSequence(31))
+    assert off_lines(view.wavelength_pdf) < 0.05
+    assert off_lines(adaptive) > 5 * off_lines(view.wavelength_pdf), (off_lines(adaptive), w)
     r = _render(scene, "spec_smis_adaptive", 2, per_pass=1)
     assert r.phase_times.get("pilot", 0.0) > 0.0
-    assert power_share > 0.3, f"the 589 nm line holds {power_share:.2f} of the power-weighted p(λ)"
 
 
 @pytest.mark.parametrize("method", ["spec_is_adaptive", "spec_smis_adaptive", "hero_mis_adaptive"])
