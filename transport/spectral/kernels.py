@@ -43,7 +43,8 @@ _FAR_MAX = _MISS_T / 10
 
 class SpectralBSDFTable:
     """The spectral BSDFs packed for the kernels: ``types`` (nb,), Cauchy ``(A, B)`` (nb, 2),
-    ``smooth`` (NEE applies) and ``null`` (nb,)."""
+    ``smooth`` (NEE applies), ``null`` (nb,) and ``spec_off`` (nb,): each BSDF's first row in the
+    block's spectrum table (:func:`block_spectra`; diffuse 1 row, conductor 3, others none)."""
 
     def __init__(self, bsdfs):
         nb = max(len(bsdfs), 1)
@@ -51,7 +52,11 @@ class SpectralBSDFTable:
         self.cauchy = np.zeros((nb, 2))
         self.smooth = np.zeros(nb, np.bool_)
         self.null = np.zeros(nb, np.bool_)
+        self.spec_off = np.zeros(nb, np.int64)
+        rows = 0
         for i, b in enumerate(bsdfs):
+            self.spec_off[i] = rows
+            rows += 1 if isinstance(b, SpectralDiffuse) else 3 if isinstance(b, SpectralConductor) else 0
             if isinstance(b, SpectralDiffuse):
                 self.types[i] = S_DIFFUSE_TWOSIDED if b.twosided else S_DIFFUSE
             elif isinstance(b, SpectralDielectric):
@@ -64,10 +69,11 @@ class SpectralBSDFTable:
             self.smooth[i] = b.has_smooth
             self.null[i] = b.is_null
         self.bsdfs = list(bsdfs)
+        self.rows = rows
 
     @property
     def B(self):
-        return self.types, self.cauchy, self.smooth, self.null
+        return self.types, self.cauchy, self.smooth, self.null, self.spec_off
 
 
 def pack_spectral_bsdfs(view) -> SpectralBSDFTable:
@@ -80,15 +86,15 @@ def pack_spectral_bsdfs(view) -> SpectralBSDFTable:
 
 
 def block_spectra(table: SpectralBSDFTable, lam: np.ndarray) -> np.ndarray:
-    """The BSDF spectra at a block's wavelengths ``lam`` (n, C): ``(nb, 3, n, C)``; slot 0 the
-    diffuse reflectance, slots 0–2 a conductor's ``η, k, k_s`` (unused slots 0)."""
-    nb = len(table.types)
-    out = np.zeros((nb, 3) + lam.shape)
+    """The BSDF spectra at a block's wavelengths ``lam`` (n, C): ``(rows, n, C)``, from row
+    ``spec_off[b]`` a diffuse reflectance, or a conductor's ``η, k, k_s``."""
+    out = np.empty((max(table.rows, 1),) + lam.shape)
     for i, b in enumerate(table.bsdfs):
+        k = table.spec_off[i]
         if isinstance(b, SpectralDiffuse):
-            out[i, 0] = b.reflectance.eval(lam)
+            out[k] = b.reflectance.eval(lam)
         elif isinstance(b, SpectralConductor):
-            out[i, 0], out[i, 1], out[i, 2] = b.eta_s.eval(lam), b.k_s.eval(lam), b.ks.eval(lam)
+            out[k], out[k + 1], out[k + 2] = b.eta_s.eval(lam), b.k_s.eval(lam), b.ks.eval(lam)
     return out
 
 
@@ -107,8 +113,9 @@ def _cauchy1(A, B, lam):
 def bsdf_eval_spectral1(B, SPEC, b, ln, lam, wix, wiy, wiz, wox, woy, woz, f_out, i):
     """``f·|cos θo|`` at every wavelength into ``f_out[i]`` and the pdf under λ_0 (local frame);
     non-smooth BSDFs give 0 (:meth:`SpectralBSDF.eval` / ``pdf``)."""
-    types = B[0]
+    types, off = B[0], B[4]
     t = types[b]
+    k = off[b]
     C = f_out.shape[1]
     pdf = 0.0
     if t == S_DIFFUSE or t == S_DIFFUSE_TWOSIDED:
@@ -118,7 +125,7 @@ def bsdf_eval_spectral1(B, SPEC, b, ln, lam, wix, wiy, wiz, wox, woy, woz, f_out
         cos_o = woz * (1.0 / np.pi) if ok else 0.0
         pdf = woz / np.pi if ok else 0.0
         for c in range(C):
-            f_out[i, c] = SPEC[b, 0, ln, c] * cos_o
+            f_out[i, c] = SPEC[k, ln, c] * cos_o
     else:
         for c in range(C):
             f_out[i, c] = 0.0
@@ -129,8 +136,9 @@ def bsdf_eval_spectral1(B, SPEC, b, ln, lam, wix, wiy, wiz, wox, woy, woz, f_out
 def bsdf_sample_spectral1(B, SPEC, b, ln, lam, wix, wiy, wiz, u1, u2a, u2b, f_out, pdf_out, i):
     """A direction sampled under λ_0 with ``f`` and ``pdf`` at every wavelength into ``f_out[i]``,
     ``pdf_out[i]`` (:meth:`SpectralBSDF.sample`). Returns ``(wo xyz, delta, valid, eta)``."""
-    types, cauchy = B[0], B[1]
+    types, cauchy, off = B[0], B[1], B[4]
     t = types[b]
+    k = off[b]
     C = f_out.shape[1]
     if t == S_DIFFUSE or t == S_DIFFUSE_TWOSIDED:
         wox, woy, woz = cosine_hemisphere(u2a, u2b)
@@ -143,7 +151,7 @@ def bsdf_sample_spectral1(B, SPEC, b, ln, lam, wix, wiy, wiz, u1, u2a, u2b, f_ou
             valid = wiz > 0 and pdf_ > 0
         pdf = pdf_ if valid else 0.0
         for c in range(C):
-            f_out[i, c] = SPEC[b, 0, ln, c] * pdf
+            f_out[i, c] = SPEC[k, ln, c] * pdf
             pdf_out[i, c] = pdf
         return wox, woy, woz, False, valid, 1.0
     if t == S_DIELECTRIC:
@@ -173,8 +181,8 @@ def bsdf_sample_spectral1(B, SPEC, b, ln, lam, wix, wiy, wiz, u1, u2a, u2b, f_ou
         valid = wiz > 0
         c0 = npmax(wiz, 0.0)
         for c in range(C):
-            F = fresnel_conductor1(c0, SPEC[b, 0, ln, c], SPEC[b, 1, ln, c])
-            f_out[i, c] = SPEC[b, 2, ln, c] * F if valid else 0.0
+            F = fresnel_conductor1(c0, SPEC[k, ln, c], SPEC[k + 1, ln, c])
+            f_out[i, c] = SPEC[k + 2, ln, c] * F if valid else 0.0
             pdf_out[i, c] = 1.0 if valid else 0.0
         return -wix, -wiy, wiz, True, valid, 1.0
     for c in range(C):                 # null: straight through
@@ -354,7 +362,7 @@ def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, u, max_depth, rr_depth
     v0, e1, e2, fn, vn, faces, smooth_n, prim_bsdf, prim_em, _prim_shape = G
     em_type, sel_pmf, _sel_cdf, _em_rad, _em_pos, em_area = E[0], E[1], E[2], E[3], E[4], E[5]
     env_info = E[13]
-    _types, _cauchy, smooth, null = B
+    _types, _cauchy, smooth, null, _off = B
     lane, beta, r, eta, depth, d, p_prev, pdf_prev, delta_prev, W, lam = A
     C = beta.shape[1]
     env = int(env_info[0])
