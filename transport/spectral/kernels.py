@@ -32,6 +32,7 @@ from ..jit import kernel
 from ..kernels_pt import emitter_sample1, power_heuristic1, spawn1, surface1
 from ..rays import SHADOW_EPSILON, _MISS_T
 from ..sampling_kernels import build_frame1, cosine_hemisphere, npmax, npmin, to_local1, to_world1
+from ..spectra import RGBSpectrum
 from .bsdf import SpectralConductor, SpectralDielectric, SpectralDiffuse, SpectralNull
 
 __all__ = ["SpectralBSDFTable", "pack_spectral_bsdfs", "block_spectra", "k_spectral_bounce",
@@ -43,8 +44,10 @@ _FAR_MAX = _MISS_T / 10
 
 class SpectralBSDFTable:
     """The spectral BSDFs packed for the kernels: ``types`` (nb,), Cauchy ``(A, B)`` (nb, 2),
-    ``smooth`` (NEE applies), ``null`` (nb,) and ``spec_off`` (nb,): each BSDF's first row in the
-    block's spectrum table (:func:`block_spectra`; diffuse 1 row, conductor 3, others none)."""
+    ``smooth`` (NEE applies), ``null`` (nb,), ``spec_off`` (nb,): each BSDF's first row in the
+    block's spectrum table (:func:`block_spectra`; diffuse 1 row, conductor 3, others none), and
+    ``jh`` (nb, 4) with ``jh_on`` (nb,): a diffuse reflectance that is a Jakob–Hanika spectrum
+    ``scale · s(λ)`` (coefficients, scale) is evaluated in the kernel at the hit instead."""
 
     def __init__(self, bsdfs):
         nb = max(len(bsdfs), 1)
@@ -53,10 +56,16 @@ class SpectralBSDFTable:
         self.smooth = np.zeros(nb, np.bool_)
         self.null = np.zeros(nb, np.bool_)
         self.spec_off = np.zeros(nb, np.int64)
+        self.jh = np.zeros((nb, 4))
+        self.jh_on = np.zeros(nb, np.bool_)
         rows = 0
         for i, b in enumerate(bsdfs):
             self.spec_off[i] = rows
-            rows += 1 if isinstance(b, SpectralDiffuse) else 3 if isinstance(b, SpectralConductor) else 0
+            if isinstance(b, SpectralDiffuse) and _is_jh_reflectance(b.reflectance):
+                self.jh_on[i] = True
+                self.jh[i, :3], self.jh[i, 3] = b.reflectance.coeffs, b.reflectance.scale
+            else:
+                rows += 1 if isinstance(b, SpectralDiffuse) else 3 if isinstance(b, SpectralConductor) else 0
             if isinstance(b, SpectralDiffuse):
                 self.types[i] = S_DIFFUSE_TWOSIDED if b.twosided else S_DIFFUSE
             elif isinstance(b, SpectralDielectric):
@@ -73,7 +82,12 @@ class SpectralBSDFTable:
 
     @property
     def B(self):
-        return self.types, self.cauchy, self.smooth, self.null, self.spec_off
+        return self.types, self.cauchy, self.smooth, self.null, self.spec_off, self.jh_on, self.jh
+
+
+def _is_jh_reflectance(spectrum) -> bool:
+    """A plain Jakob–Hanika reflectance (no illuminant factor)."""
+    return type(spectrum) is RGBSpectrum and spectrum.illuminant is None
 
 
 def pack_spectral_bsdfs(view) -> SpectralBSDFTable:
@@ -91,7 +105,7 @@ def block_spectra(table: SpectralBSDFTable, lam: np.ndarray) -> np.ndarray:
     out = np.empty((max(table.rows, 1),) + lam.shape)
     for i, b in enumerate(table.bsdfs):
         k = table.spec_off[i]
-        if isinstance(b, SpectralDiffuse):
+        if isinstance(b, SpectralDiffuse) and not table.jh_on[i]:
             out[k] = b.reflectance.eval(lam)
         elif isinstance(b, SpectralConductor):
             out[k], out[k + 1], out[k + 2] = b.eta_s.eval(lam), b.k_s.eval(lam), b.ks.eval(lam)
@@ -99,6 +113,17 @@ def block_spectra(table: SpectralBSDFTable, lam: np.ndarray) -> np.ndarray:
 
 
 # ---- Spectral BSDFs, one lane -------------------------------------------------------------------
+
+@kernel(inline="always")
+def _reflectance1(B, SPEC, b, k, ln, lam_c, c):
+    """A diffuse reflectance at ``lam_c``: the Jakob–Hanika model in place
+    (:func:`transport.spectra.srgb_model_eval` times the scale), else the block's table."""
+    jh_on, jh = B[5], B[6]
+    if jh_on[b]:
+        v = (jh[b, 0] * lam_c + jh[b, 1]) * lam_c + jh[b, 2]
+        return npmax(0.0, 0.5 + 0.5 * v / math.sqrt(1.0 + v * v)) * jh[b, 3]
+    return SPEC[k, ln, c]
+
 
 @kernel(inline="always")
 def _cauchy1(A, B, lam):
@@ -125,7 +150,7 @@ def bsdf_eval_spectral1(B, SPEC, b, ln, lam, wix, wiy, wiz, wox, woy, woz, f_out
         cos_o = woz * (1.0 / np.pi) if ok else 0.0
         pdf = woz / np.pi if ok else 0.0
         for c in range(C):
-            f_out[i, c] = SPEC[k, ln, c] * cos_o
+            f_out[i, c] = _reflectance1(B, SPEC, b, k, ln, lam[ln, c], c) * cos_o
     else:
         for c in range(C):
             f_out[i, c] = 0.0
@@ -151,7 +176,7 @@ def bsdf_sample_spectral1(B, SPEC, b, ln, lam, wix, wiy, wiz, u1, u2a, u2b, f_ou
             valid = wiz > 0 and pdf_ > 0
         pdf = pdf_ if valid else 0.0
         for c in range(C):
-            f_out[i, c] = SPEC[k, ln, c] * pdf
+            f_out[i, c] = _reflectance1(B, SPEC, b, k, ln, lam[ln, c], c) * pdf
             pdf_out[i, c] = pdf
         return wox, woy, woz, False, valid, 1.0
     if t == S_DIELECTRIC:
@@ -362,7 +387,7 @@ def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, u, max_depth, rr_depth
     v0, e1, e2, fn, vn, faces, smooth_n, prim_bsdf, prim_em, _prim_shape = G
     em_type, sel_pmf, _sel_cdf, _em_rad, _em_pos, em_area = E[0], E[1], E[2], E[3], E[4], E[5]
     env_info = E[13]
-    _types, _cauchy, smooth, null, _off = B
+    smooth, null = B[2], B[3]
     lane, beta, r, eta, depth, d, p_prev, pdf_prev, delta_prev, W, lam = A
     C = beta.shape[1]
     env = int(env_info[0])
