@@ -1,4 +1,4 @@
-"""Tests of the spectral application (issue 6): Mitsuba's spectral conventions, the wavelength pdf,
+"""Tests of the spectral application: Mitsuba's spectral conventions, the wavelength pdf,
 the spectral path tracer and the spectral methods.
 
 Statistical tests use fixed seeds. Chi-square tests run at significance 0.01 (Šidák-corrected
@@ -244,7 +244,7 @@ def _ref(path, *, spp, integrator=None, params=None, dispersive=False):
 
 
 def _scene(path, params=None, source=None):
-    from transport.spectral_integrator import load_spectral_scene
+    from transport.spectral import load_spectral_scene
     return load_spectral_scene(path, params={**RES, **(params or {})}, source=source)
 
 
@@ -406,7 +406,7 @@ def test18_stiff_glass(tmp_path, case):
 
 def test19_spectral_bookkeeping_zero_after_dispersive_refraction():
     """A dispersive refraction keeps only the wavelengths whose index equals λ_0's (f = pdf = 0)."""
-    from transport.spectral_bsdf import SpectralDielectric
+    from transport.spectral.bsdf import SpectralDielectric
     bsdf = SpectralDielectric(1.5, 0.05)
     n = 1000
     wi = np.tile([[0.3, 0.0, np.sqrt(1 - 0.09)]], (n, 1))
@@ -436,11 +436,16 @@ def test20_reference_hook_routes_dispersive_scenes():
 
 
 def test21_strategy_validation_and_no_cost_for_absent_features(checker):
-    from transport.spectral_integrator import SpectralPathTracer, WavelengthStrategy
+    from estimators.spectral import SpectralSMIS, smis_weight
+    from transport.spectral import SpectralPathTracer, WavelengthStrategy
     with pytest.raises(ValueError, match="unknown wavelength draw 'sobol'"):
-        WavelengthStrategy(draw="sobol")
+        WavelengthStrategy(weight=smis_weight, draw="sobol")
     with pytest.raises(ValueError, match="wavelength count must be >= 1"):
-        SpectralPathTracer(wavelengths=0)
+        SpectralSMIS(wavelengths=0)
+    with pytest.raises(ValueError, match="needs a weight function"):
+        WavelengthStrategy(count=4)
+    with pytest.raises(ValueError, match="has no default_strategy"):
+        SpectralPathTracer()
     view = checker[0].__dict__["_spectral_view"]
     assert not view.dispersive and not view.chromatic_media      # r_j is never tracked here
     # p(λ) of the F11 scene concentrates on the lamp's three lines (436, 546, 611 nm): ±4 nm around
@@ -568,10 +573,11 @@ def test25_cmis_draw_and_weights():
     the 512-node stratified grid, the driver is a uniformly random node, and the weights are
     1/(C p(λ_i) mean_k r_k) on the evaluated lanes and 0 on the driver's."""
     from harness.registry import get_method
-    from transport.spectral_integrator import WavelengthStrategy, _spectral_weight
+    from estimators.spectral import cmis_weight, smis_weight
+    from transport.spectral import WavelengthStrategy
     pdf = S.WavelengthPdf.from_spectra([S.cie_fluorescent("FL11")])
     st = get_method("spec_cmis").make().strategy
-    assert (st.count, st.nodes, st.weighting) == (4, 512, "cmis")
+    assert (st.count, st.nodes, st.weight, st.quadrature) == (4, 512, cmis_weight, True)
     lam, plam, nodes = st.sample_cmis(pdf, np.random.default_rng(25), 20_000, True)
     assert lam.shape == (20_000, 5) and nodes.shape == (20_000, 512)
     lam_s, _ = pdf.sample_stratified(np.random.default_rng(25).random(20_000), 4)
@@ -584,21 +590,22 @@ def test25_cmis_draw_and_weights():
     _, _, none = st.sample_cmis(pdf, np.random.default_rng(25), 10, False)
     assert none is None
     r = np.array([[1.0, 0.0, 3.0, 0.0]])
-    W = _spectral_weight("cmis", np.array([[0.5, 0.25, 0.5, 1.0, 2.0]]), r)
+    W = cmis_weight(np.array([[0.5, 0.25, 0.5, 1.0, 2.0]]), r)
     assert np.allclose(W, [[0.0, 1 / (4 * 0.25), 1 / (4 * 0.5), 1 / 4, 1 / 8]])
     with pytest.raises(ValueError, match="positive multiple of the wavelength count"):
-        WavelengthStrategy(count=4, weighting="cmis", nodes=510)
-    with pytest.raises(ValueError, match="cmis weighting only"):
-        WavelengthStrategy(count=4, weighting="smis", nodes=512)
+        WavelengthStrategy(weight=cmis_weight, count=4, nodes=510)
+    with pytest.raises(ValueError, match="needs stratified draws"):
+        WavelengthStrategy(weight=smis_weight, count=4, draw="iid", nodes=512)
 
 
 SPECTRAL_METHODS = ["spec_uniform", "spec_is", "hero_mis", "hero_uniform", "spec_smis", "spec_smis_i", "spec_cmis"]
+ADAPTIVE_METHODS = ["spec_is_adaptive", "hero_mis_adaptive", "spec_smis_adaptive"]
 
 
 def test26_every_spectral_method_is_registered():
     from harness.registry import methods_for
     specs = {m.name: m for m in methods_for("spectral")}
-    assert sorted(specs) == sorted(SPECTRAL_METHODS)
+    assert sorted(specs) == sorted(SPECTRAL_METHODS + ADAPTIVE_METHODS)
     assert specs["hero_mis"].role == specs["hero_uniform"].role == "baseline"
 
 
@@ -625,7 +632,7 @@ def test28_scene_without_shapes_and_bad_rr_depth(tmp_path):
     """No shapes: black under a point light, the environment under a constant emitter, for every
     spectral method; rr_depth 0 is a one-line SceneError (Mitsuba's own check)."""
     from transport.errors import SceneError
-    from transport.spectral_integrator import load_spectral_scene
+    from transport.spectral import load_spectral_scene
     base = ('<scene version="3.0.0"><integrator type="path"/><sensor type="perspective">'
             '<float name="fov" value="40"/><film type="hdrfilm"><integer name="width" value="8"/>'
             '<integer name="height" value="8"/><rfilter type="box"/></film></sensor>{}</scene>')
@@ -665,3 +672,128 @@ def test29_spectral_tables_rate_against_the_strongest_baseline():
     assert np.isclose(s.loc[("spec_smis", "seconds"), "ratio_to_baseline"], 0.8)
     other = summarise(pd.DataFrame(rows).assign(application="path_reuse")).set_index(["method", "budget_kind"])
     assert other.loc[("spec_smis", "seconds"), "baseline"] == "hero_mis"
+
+
+# ------------------------------------------------------------------------------------------------
+# 5. The compiled path loop against the numpy tracer (the reference), same random numbers
+# ------------------------------------------------------------------------------------------------
+
+def _trace_both(scene, method, n=2048, seed=27, weight=None):
+    """One block of ``n`` camera paths through the numpy tracer and the compiled loop with the same
+    generator state: ``(rgb_numpy, rgb_compiled, stats_numpy, stats_compiled)``. ``weight``
+    replaces the method's weight in the numpy run only (the negative twins)."""
+    from harness.registry import get_method
+    from transport.integrator import camera_rays
+    from transport.spectral.compiled import trace_spectral_compiled
+    from transport.spectral.tracer import SpectralPathStats, trace_spectral
+    from transport.spectral.view import tracks_pdf_ratios
+    view = scene.__dict__["_spectral_view"]
+    st = get_method(method).make().strategy
+    out = []
+    for compiled in (False, True):
+        rng = np.random.default_rng(seed)
+        pixels = np.arange(n) % (scene.camera.width * scene.camera.height)
+        o, d, tmax = camera_rays(scene, pixels, rng)
+        lam, plam, nodes = st.draw_wavelengths(st.sampler(view), rng, n, tracks_pdf_ratios(view))
+        stats = SpectralPathStats()
+        if compiled:
+            rgb = trace_spectral_compiled(scene, view, o, d, lam, plam, rng, weight=st.weight,
+                                          weight_kernel=st.weight_kernel, tmax=tmax, stats=stats)
+        else:
+            rgb = trace_spectral(scene, view, o, d, lam, plam, rng, weight=weight or st.weight, tmax=tmax,
+                                 stats=stats, nodes=nodes)
+        out.append((rgb, stats))
+    return out[0][0], out[1][0], out[0][1], out[1][1]
+
+
+COMPILED_CASES = [(CHECKER, m) for m in ["spec_uniform", "spec_is", "hero_mis", "hero_uniform", "spec_smis",
+                                          "spec_smis_i", "spec_cmis"]] + \
+                 [(GLASS, m) for m in ["spec_is", "hero_mis", "hero_uniform", "spec_smis", "spec_smis_i"]] + \
+                 [(ROOT / "scenes" / "pt" / f"{s}.xml", "spec_smis") for s in ("glass_mirror", "point_env")]
+
+
+@pytest.mark.parametrize("path,method", COMPILED_CASES, ids=[f"{p.stem}-{m}" for p, m in COMPILED_CASES])
+def test29_compiled_loop_matches_numpy_tracer(path, method):
+    """The compiled loop gives the numpy tracer's estimates path by path (1e-10 relative to the
+    largest), with the same ray and invalid-sample counts: diffuse, dispersive glass (r_j and the
+    compiled weights), smooth conductor, point light and constant environment. Negative twin: the
+    numpy tracer with the method's weight 2 % larger on the driving wavelength fails the comparison."""
+    scene = _scene(path)
+    a, b, sa, sb = _trace_both(scene, method)
+    scale = np.abs(a).max()
+    assert scale > 0 and np.isfinite(b).all()
+    assert np.allclose(a, b, rtol=0.0, atol=1e-10 * scale), \
+        f"{method} on {path.stem}: max |diff| / max = {np.abs(a - b).max() / scale:.3g}"
+    assert (sa.rays, sa.invalid) == (sb.rays, sb.invalid)
+    from harness.registry import get_method
+    w0 = get_method(method).make().strategy.weight
+
+    def tilted(plam, r):
+        W = w0(plam, r).copy()
+        W[:, -1] *= 1.02
+        return W
+    a2, b2, _, _ = _trace_both(scene, method, weight=tilted)
+    assert not np.allclose(a2, b2, rtol=0.0, atol=1e-10 * scale), "negative twin (weight x1.02) passed"
+
+
+def test30_compiled_loop_covers_what_it_claims():
+    """Media keep the numpy tracer (the render is then bit-identical to ``compiled=False``); CMIS with
+    tracked pdf ratios too; every method on a surface-only scene runs compiled."""
+    from harness.registry import get_method
+    from transport.spectral.compiled import supports
+    medium, glass, checker_ = _scene(MEDIUM), _scene(GLASS), _scene(CHECKER)
+    for m in SPECTRAL_METHODS:
+        st = get_method(m).make().strategy
+        assert not supports(medium.__dict__["_spectral_view"], st)
+        assert supports(checker_.__dict__["_spectral_view"], st)
+        assert supports(glass.__dict__["_spectral_view"], st) == (m != "spec_cmis")
+    a = _render(medium, "spec_smis", 2, per_pass=1).image
+    b = _render(medium, "spec_smis", 2, per_pass=1, compiled=False).image
+    assert np.array_equal(a, b)
+
+
+# ------------------------------------------------------------------------------------------------
+# 6. The adaptive wavelength pdf (beyond the paper): a pilot's per-light contributions
+# ------------------------------------------------------------------------------------------------
+
+LINES_SKY = SCENES / "lines_sky.xml"
+
+
+@pytest.fixture(scope="module")
+def lines_sky_hidden(tmp_path_factory):
+    """The two-line lamp + sky street with hidden emitters (the image is then lit light only via
+    bounces, its mean precise at a few hundred spp), and its Mitsuba reference."""
+    path = _integrator_variant(tmp_path_factory.mktemp("lines"), LINES_SKY, hide_emitters=True)
+    return _scene(path), _ref(path, spp=4096)
+
+
+def test31_adaptive_pdf_follows_the_image_and_its_pilot_is_timed(lines_sky_hidden):
+    """On the lamp + sky street the power-weighted p(λ) puts ~97 % of its mass on the lamp's two
+    lines (the sky gets ~2 % of the light mixture); the pilot sees the sky light about as much of
+    the image as the lamp and gives the rest of the spectrum over 5x more mass. The pilot runs
+    inside the timed render (phase "pilot")."""
+    from transport.spectral.adaptive import adaptive_wavelength_pdf, pilot_light_contributions
+    scene, _ = lines_sky_hidden
+    view = scene.__dict__["_spectral_view"]
+
+    def off_lines(pdf):
+        return 1.0 - sum(pdf.cdf(c + 3.0) - pdf.cdf(c - 3.0) for c in (436.0, 589.0))
+    w = pilot_light_contributions(scene, view, np.random.SeedSequence(31))
+    assert np.all(w > 0), f"pilot contributions {w}"
+    adaptive = adaptive_wavelength_pdf(scene, view, np.random.SeedSequence(31))
+    assert off_lines(view.wavelength_pdf) < 0.05
+    assert off_lines(adaptive) > 5 * off_lines(view.wavelength_pdf), (off_lines(adaptive), w)
+    r = _render(scene, "spec_smis_adaptive", 2, per_pass=1)
+    assert r.phase_times.get("pilot", 0.0) > 0.0
+
+
+@pytest.mark.parametrize("method", ["spec_is_adaptive", "spec_smis_adaptive", "hero_mis_adaptive"])
+def test32_adaptive_pdf_is_unbiased_over_seeds(lines_sky_hidden, method):
+    """With the pilot's p(λ) (a new pilot per seed) the image mean over independent seeds passes a
+    per-channel z-test against Mitsuba, and the same renders scaled by 1.02 fail it."""
+    scene, ref = lines_sky_hidden
+    results = [_render(scene, method, 128, seed=320 + k) for k in range(6)]
+    ok, z = _mean_ztest_over_seeds(results, ref)
+    assert ok, f"{method}: z = {np.round(z.z, 2)}, relative s.e. {np.round(z.std_err / z.mean, 4)}"
+    ok_twin, z_twin = _mean_ztest_over_seeds(results, ref, scale=1.02)
+    assert not ok_twin, f"{method}: negative twin (x1.02) passed, z = {np.round(z_twin.z, 2)}"
