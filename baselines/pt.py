@@ -6,6 +6,7 @@ path-reuse and spectral methods build on too.
 """
 from __future__ import annotations
 
+from transport.film import SUPPORTED_FILTERS
 from transport.integrator import render_pt_pass
 from transport.progressive import ProgressiveRenderer
 
@@ -22,12 +23,13 @@ class PathTracer(ProgressiveRenderer):
 
     Notes
     -----
-    Reads ``max_depth``, ``rr_depth`` and ``hide_emitters`` from the scene's integrator. A pixel is
-    the plain mean of its samples (box filter, as the scenes require).
+    Reads ``max_depth``, ``rr_depth`` and ``hide_emitters`` from the scene's integrator, and the
+    film's reconstruction filter (box, gaussian or tent, splatted as Mitsuba does).
     """
 
     name = "pt"
     version = "1"
+    pixel_filters = SUPPORTED_FILTERS
 
     def render_pass(self, scene, state, pass_index, samples, rng_seed, timer, counters):
         with timer("trace"):

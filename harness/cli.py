@@ -25,6 +25,7 @@ import traceback
 from pathlib import Path
 
 from .mitsuba_backend import backend, check
+from . import oneoff
 
 log = logging.getLogger("cmis_bench")
 
@@ -138,6 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv: debug)")
     p.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
     p.add_argument("--deps", help=argparse.SUPPRESS)
+    oneoff.add_parsers(sub)       # render / compare: one scene file, no manifest
     return ap
 
 
@@ -426,10 +428,10 @@ def cmd_thresholds(args, deps) -> int:
     return 0
 
 
-NEEDS_REFERENCES = ("refs", "sweep", "bench", "thresholds")
+NEEDS_REFERENCES = ("refs", "sweep", "bench", "thresholds", "compare")
 COMMANDS = {"backend": cmd_backend, "list": cmd_list, "refs": cmd_refs, "sweep": cmd_sweep,
             "report": cmd_report, "bench": cmd_bench, "compile": cmd_compile,
-            "thresholds": cmd_thresholds}
+            "thresholds": cmd_thresholds, "render": oneoff.cmd_render, "compare": oneoff.cmd_compare}
 
 
 def main(argv: list[str] | None = None) -> int:

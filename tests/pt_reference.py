@@ -212,6 +212,15 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
         stats.rays += len(lane)
         ray_tmax = None
         si = surface_interaction(scene, hit)
+        while depth == 0 and hide_emitters and np.any(si.valid & (si.emitter >= 0)):
+            # hide_emitters (Mitsuba): camera rays pass through area emitters, no far limit after them.
+            k = np.flatnonzero(si.valid & (si.emitter >= 0))
+            o_k = spawn_offset(si.p[k], si.ng[k], d[k])
+            hit_k = scene.tracer.intersect(o_k, d[k])
+            stats.rays += len(k)
+            for name in ("prim", "u", "v", "t"):
+                getattr(hit, name)[k] = getattr(hit_k, name)
+            si = surface_interaction(scene, hit)
         count_emission = not (first and skip_first_emission) and not (hide_emitters and depth == 0)
 
         # ----- Emission from the hit (MIS against the NEE that the previous vertex did) -----

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import UnsupportedPluginError
+from .errors import RGB_UNRENDERABLE_SPECTRA, UnsupportedPluginError, rgb_spectrum_detail, xml_plugin_name
 from .fresnel import (fresnel_conductor, fresnel_dielectric, fresnel_diffuse_reflectance, reflect,
                       reflect_about, refract)
 from .microfacet import DISTRIBUTIONS, MicrofacetDistribution, eval_reflectance, eval_transmittance, \
@@ -777,13 +777,16 @@ class _Reader:
     def colour(self, name: str, default=None, *, scalar: bool = False):
         """A constant colour (or, with ``scalar``, float) parameter; textures are refused."""
         keys = [k for k in self.params if k == name or k.startswith(name + ".")]
+        kind = xml_plugin_name(_texture_type(self.text, name))
+        if kind in RGB_UNRENDERABLE_SPECTRA:
+            self.fail(rgb_spectrum_detail(name, kind))
         if not keys:
             if default is None and _texture_type(self.text, name) != "unknown":
-                self.fail(f"parameter {name!r} is a {_texture_type(self.text, name)} texture; "
+                self.fail(f"parameter {name!r} is a {xml_plugin_name(_texture_type(self.text, name))!r} texture; "
                           f"only constant (uniform/rgb) values are supported")
             return default
         if keys != [name + ".value"]:
-            self.fail(f"parameter {name!r} is a {_texture_type(self.text, name)} texture; "
+            self.fail(f"parameter {name!r} is a {xml_plugin_name(_texture_type(self.text, name))!r} texture; "
                       f"only constant (uniform/rgb) values are supported")
         v = np.asarray(self.params[name + ".value"], dtype=np.float64).ravel()
         if scalar:

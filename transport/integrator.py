@@ -38,7 +38,11 @@ import numpy as np
 
 from .kernels_pt import (k_bounce, k_camera_paths, k_camera_rays, k_eval_world, k_nee_batch, k_sample_world,
                          k_shadow_add, k_surface)
+from .errors import SceneError
+from .film import splat_samples
 from .parallel import default_mode, run_blocks
+from .rays import spawn_offset
+from .sampling_kernels import lane_uniforms
 
 _FAR_MAX = 1e36  # transport.rays caps far distances at embreex's miss value / 10
 
@@ -255,6 +259,10 @@ def _path_loop(scene, ws, n, L, seed, depth, max_depth, rr_depth, hide_emitters,
         t_embree += clock() - t0
         far = None
         stats.rays += m
+        if hide_emitters and depth == 0:
+            t0 = clock()
+            prim, hu, hv = skip_area_emitters(ks.G, tracer, d[:m], prim, hu, hv, stats)
+            t_embree += clock() - t0
         count_emission = not (first and skip_first_emission) and not (hide_emitters and depth == 0)
         first = False
         m, n_sh, n_bad = k_bounce(ks.G, ks.E, ks.B, m, prim, hu, hv, seed, depth + 1, rr_depth, count_emission,
@@ -270,6 +278,29 @@ def _path_loop(scene, ws, n, L, seed, depth, max_depth, rr_depth, hide_emitters,
             stats.rays += n_sh
     stats.embree_seconds += t_embree
     return L
+
+
+def skip_area_emitters(G, tracer, d, prim, hu, hv, stats, max_layers: int = 64):
+    """``hide_emitters`` as Mitsuba 3's ``path`` and ``direct``: a camera ray (direction ``d``,
+    float64) that hits an area emitter passes through it, and through any emitter behind it,
+    continuing from the hit in the same direction with no far limit (``si.spawn_ray(ray.d)``), so
+    the pixel shows what lies behind the lamp. Returns the new ``(prim, u, v)`` of every ray (the
+    environment stays hidden because emission is not counted at depth 0)."""
+    v0, e1, e2, fn, prim_em = G[0], G[1], G[2], G[3], G[8]
+    copied = False
+    for _ in range(max_layers):
+        k = np.flatnonzero(prim >= 0)
+        k = k[prim_em[prim[k]] >= 0]
+        if not len(k):
+            break
+        if not copied:
+            prim, hu, hv, copied = prim.copy(), hu.copy(), hv.copy(), True
+        pr = prim[k]
+        p = v0[pr] + e1[pr] * hu[k].astype(np.float64)[:, None] + e2[pr] * hv[k].astype(np.float64)[:, None]
+        o = spawn_offset(p, fn[pr], d[k])
+        prim[k], hu[k], hv[k] = tracer.intersect_raw(o.astype(np.float32), d[k].astype(np.float32))
+        stats.rays += len(k)
+    return prim, hu, hv
 
 
 _WARM = threading.Event()
@@ -325,8 +356,14 @@ def render_pt_pass(scene, seed_seq: np.random.SeedSequence, spp: int = 1, *, wor
 
     The ``W·H·spp`` paths are cut into fixed blocks of work items, each with its own stream from
     ``seed_seq.spawn``, so the result does not depend on which worker renders which block
-    (``transport.parallel``: threads or forked processes).
+    (``transport.parallel``: threads or forked processes). A film with a gaussian or tent filter
+    gets each pass's samples splatted as Mitsuba does (``transport.film``); the box filter is the
+    plain per-pixel mean. Scenes with participating media are refused: this tracer is surface-only.
     """
+    if scene.media:
+        raise SceneError(f"{scene.path}: method 'pt' does not render participating media (medium "
+                         f"{scene.media[0].id!r}); it is a surface path tracer: remove the medium, or use "
+                         "a method with media (the spectral ones)")
     W, H = scene.camera.width, scene.camera.height
     n_pix = W * H
     n_items = n_pix * spp
@@ -336,8 +373,21 @@ def render_pt_pass(scene, seed_seq: np.random.SeedSequence, spp: int = 1, *, wor
     results = run_blocks(scene, _render_block,
                          [(a, min(BLOCK_PIXELS, n_items - a), n_pix, ss) for a, ss in zip(starts, children)],
                          workers=workers, mode=default_mode(prefer="threads") if mode is None else mode)
-    img = np.zeros((3, n_pix))
     stats = PathStats()
+    if not scene.rfilter.is_box:
+        num, den = np.zeros((n_pix, 3)), np.zeros(n_pix)
+        for (start, L, st), ss in zip(results, children):
+            # The in-pixel offsets the camera kernel drew (uniforms 0, 1 of depth 0 of each lane).
+            seed = ss.generate_state(1, np.uint64)[0]
+            jx, jy = lane_uniforms(seed, 0, len(L), 0, 0), lane_uniforms(seed, 0, len(L), 0, 1)
+            pixels = np.arange(start, start + len(L)) % n_pix
+            n_b, d_b = splat_samples(scene.rfilter, pixels, jx, jy, L, W, H)
+            num += n_b
+            den += d_b
+            stats.add(st)
+        img = num / np.where(den > 0, den, 1.0)[:, None]
+        return img.reshape(H, W, 3), stats
+    img = np.zeros((3, n_pix))
     for start, L, st in results:
         p0, count = start % n_pix, len(L)
         if p0 + count <= n_pix:           # one sample per pixel of a contiguous range (the usual case)

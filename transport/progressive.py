@@ -91,6 +91,12 @@ class ProgressiveRenderer:
     #: render that cannot finish its budget in that time stops with :class:`RenderTimeout`
     #: saying how far it got. Set on an instance (the harness's ``--job-timeout``).
     time_limit: float | None = None
+    #: Reconstruction filters (``transport.film``) the method's images honour; a scene whose film
+    #: names another is refused rather than rendered with the wrong filter.
+    pixel_filters: tuple = ("box",)
+    #: True for methods that read the scene's spectra themselves (spectral rendering); RGB methods
+    #: refuse scenes with spectra that Mitsuba's RGB variants cannot render (``Scene.rgb_refusals``).
+    reads_spectra: bool = False
 
     def __init__(self, *, samples_per_pass: int = 1, **options: Any):
         if options:
@@ -129,6 +135,14 @@ class ProgressiveRenderer:
                progress: ProgressFn | None = None) -> RenderResult:
         if not isinstance(budget, Budget):
             raise TypeError(f"budget must be a transport.Budget, got {type(budget).__name__}")
+        rfilter = getattr(getattr(scene, "rfilter", None), "type", "box")
+        if rfilter not in self.pixel_filters:
+            raise ValueError(f"method {self.name!r} renders with the {'/'.join(self.pixel_filters)} filter only, "
+                             f"but {getattr(scene, 'path', 'the scene')} has <rfilter type=\"{rfilter}\">: use "
+                             "<rfilter type=\"box\"/> in its film, or method 'pt'")
+        refusals = getattr(scene, "rgb_refusals", None)
+        if refusals and not self.reads_spectra:
+            raise ValueError(f"method {self.name!r} renders in RGB: {refusals[0]}")
         timer = PassTimer()
         counters: dict[str, float] = defaultdict(float)
         t_start = time.perf_counter()

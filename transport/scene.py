@@ -20,7 +20,8 @@ import numpy as np
 
 from .camera import Camera
 from .emitters import AreaEmitter, ConstantEmitter, EmitterSet, PointEmitter, RectLight
-from .errors import SceneError, UnsupportedPluginError
+from .errors import SceneError, UnsupportedPluginError, rgb_spectrum_detail, xml_plugin_name
+from .film import SUPPORTED_FILTERS, PixelFilter
 
 __all__ = ["Scene", "Shape", "HomogeneousMedium", "IntegratorSettings", "SurfaceInteraction",
            "load_scene", "SUPPORTED_INTEGRATORS"]
@@ -117,6 +118,8 @@ class Scene:
     features: frozenset
     content_hash: str
     files: list = field(default_factory=list)
+    rfilter: PixelFilter = field(default_factory=PixelFilter)   # the film's reconstruction filter
+    rgb_refusals: list = field(default_factory=list)  # one line per spectrum only spectral methods render
     _tracer: Any = field(default=None, repr=False)
     _emitter_set: Any = field(default=None, repr=False)
     _edges: Any = field(default=None, repr=False)
@@ -248,17 +251,41 @@ def _referenced_files(state, scene_dir: Path) -> list[Path]:
     return files
 
 
-def _emitter_radiance(mi, emitter, where: str) -> np.ndarray:
+def _emitter_radiance(mi, emitter, where: str, rgb_refusals: list, name: str = "radiance") -> np.ndarray:
     """Radiance of an area/constant emitter as Mitsuba evaluates it in RGB (so uniform spectra,
-    srgb values and scale factors are all handled by Mitsuba itself)."""
+    srgb values and scale factors are all handled by Mitsuba itself).
+
+    An ``irregular``/``regular``/``blackbody`` spectrum, which Mitsuba's RGB variants cannot evaluate,
+    gets its film RGB (``transport.spectra.emission_to_linear_srgb``) as a stand-in and a line in
+    ``rgb_refusals``: RGB methods refuse such a scene, spectral ones read the spectrum itself."""
     params = mi.traverse(emitter)
     keys = [k for k in params.keys() if k not in ("sampling_weight",)]
+    kind = _spectrum_kind(params, name)
+    if kind is not None:
+        from .spectra import emission_to_linear_srgb, spectrum_from_mitsuba_params
+        label = f"{xml_plugin_name(emitter.class_name())} emitter {emitter.id() or ''}".replace("  ", " ").strip()
+        rgb_refusals.append(f"{where}: {label}: {rgb_spectrum_detail(name, kind)}")
+        values = {k: params[k] for k in params.keys()}
+        return emission_to_linear_srgb(spectrum_from_mitsuba_params(values, name))
     if any(not (k.startswith("radiance.value") or k.startswith("scale")) for k in keys):
         raise UnsupportedPluginError(emitter.class_name(), where,
                                      f"only a constant radiance is supported (parameters: {keys})")
     si = mi.SurfaceInteraction3f()
     si.wi = mi.Vector3f(0, 0, 1)
     return _check_finite(_np(emitter.eval(si))[:3], emitter, where, "radiance")
+
+
+def _spectrum_kind(params, name: str):
+    """The RGB-unrenderable spectrum plugin (``irregular``, ``regular``, ``blackbody``) that
+    parameter ``name`` holds, from its traversed keys, or None."""
+    sub = {k[len(name) + 1:] for k in params.keys() if k.startswith(name + ".")}
+    if "temperature" in sub:
+        return "blackbody"
+    if "wavelengths" in sub and "values" in sub:
+        return "irregular"
+    if "range" in sub and "values" in sub:
+        return "regular"
+    return None
 
 
 def _check_finite(value: np.ndarray, emitter, where: str, what: str) -> np.ndarray:
@@ -296,12 +323,57 @@ def load_scene(path, *, params: dict | None = None) -> Scene:
     kwargs = {k: str(v) for k, v in params.items()}
     with _mitsuba_lock:
         mi.set_variant("scalar_rgb")
-        try:
+        resolver = mi.file_resolver()
+        resolver.prepend(str(path.parent.resolve()))  # relative file names resolve next to the scene, as
+        try:                                          # mi.load_file does for its own parse
             state = mi.parser.parse_file(mi.parser.ParserConfig("scalar_rgb"), str(path), **kwargs)
             mscene = mi.load_file(str(path), optimize=False, **kwargs)
         except Exception as exc:
             raise SceneError(f"cannot load scene {path}: {_first_line(exc)}{_hint(exc)}") from None
+        finally:
+            _drop_first_path(mi, resolver)
         return _convert(mi, mscene, state, path, params)
+
+
+def _drop_first_path(mi, resolver) -> None:
+    """Undo one ``resolver.prepend``: rebuild the search path without its first entry."""
+    rest = [resolver[i] for i in range(1, len(resolver))]
+    resolver.clear()
+    for p in rest:
+        resolver.append(p)
+
+
+def _integrator_settings(plugin: str, p, where: str) -> IntegratorSettings:
+    """The integrator's settings. ``direct`` (emitter samples and BSDF samples, MIS-weighted) has
+    the expectation of ``path`` with ``max_depth`` 2: visible emitters, NEE at the first hit and the
+    BSDF-sampled ray's emitter, the same ``hide_emitters`` pass-through and no roulette. With
+    ``bsdf_samples`` 0 it drops what only BSDF sampling finds (lights seen through delta BSDFs), which
+    no method here reproduces, so that is refused."""
+    keys = set(p.keys())
+    hide = bool(p["hide_emitters"]) if "hide_emitters" in keys else False
+    if plugin == "direct":
+        shading = int(p["shading_samples"]) if "shading_samples" in keys else 1
+        bsdf_samples = int(p["bsdf_samples"]) if "bsdf_samples" in keys else shading
+        if bsdf_samples < 1:
+            raise UnsupportedPluginError("direct", where, "bsdf_samples = 0 (emitter sampling only) is not "
+                                                          "supported; use bsdf_samples >= 1 or <integrator type=\"path\">")
+        return IntegratorSettings(type=plugin, max_depth=2, rr_depth=5, hide_emitters=hide)
+    return IntegratorSettings(type=plugin, max_depth=int(p["max_depth"]) if "max_depth" in keys else -1,
+                              rr_depth=int(p["rr_depth"]) if "rr_depth" in keys else 5, hide_emitters=hide)
+
+
+def _pixel_filter(film, where: str) -> PixelFilter:
+    """The film's reconstruction filter (``transport.film``); others are refused."""
+    rf = film.rfilter()
+    name = xml_plugin_name(rf.class_name())
+    if name not in SUPPORTED_FILTERS:
+        raise UnsupportedPluginError(name, where, f"reconstruction filters supported: {list(SUPPORTED_FILTERS)} "
+                                                  '(e.g. <rfilter type="gaussian"/>)')
+    if film.sample_border():
+        raise UnsupportedPluginError("hdrfilm", where, "sample_border = true is not supported")
+    radius = float(rf.radius())
+    stddev = radius / 4.0 if name == "gaussian" else 0.5
+    return PixelFilter(type=name, radius=radius, stddev=stddev)
 
 
 def _parallelogram_or_none(V, F, N):
@@ -328,12 +400,7 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
         plugin = node.props.plugin_name()
         if plugin not in SUPPORTED_INTEGRATORS:
             raise UnsupportedPluginError(plugin, where, f"integrators supported: {list(SUPPORTED_INTEGRATORS)}")
-        p = node.props
-        integrator = IntegratorSettings(
-            type=plugin,
-            max_depth=int(p["max_depth"]) if "max_depth" in p.keys() else -1,
-            rr_depth=int(p["rr_depth"]) if "rr_depth" in p.keys() else 5,
-            hide_emitters=bool(p["hide_emitters"]) if "hide_emitters" in p.keys() else False)
+        integrator = _integrator_settings(plugin, node.props, where)
     else:
         integrator = IntegratorSettings()
 
@@ -351,10 +418,7 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
     film = sensor.film()
     if film.class_name() != "HDRFilm":
         raise UnsupportedPluginError(film.class_name(), where, "only 'hdrfilm' is supported")
-    rfilter = film.rfilter().class_name()
-    if rfilter != "BoxFilter":
-        raise UnsupportedPluginError(
-            rfilter, where, 'only the box reconstruction filter is supported: add <rfilter type="box"/> to the film')
+    rfilter = _pixel_filter(film, where)
     size = [int(x) for x in film.size()]
     for axis, n in zip(("width", "height"), size):
         if n < 1:
@@ -401,6 +465,8 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
                     near_clip=float(sp["near_clip"]), far_clip=float(sp["far_clip"]), medium=cam_medium)
     default_spp = int(sensor.sampler().sample_count())
 
+    rgb_refusals: list[str] = []      # what Mitsuba's RGB variants cannot render (spectra only)
+
     # ----- Shapes, BSDFs, area emitters -----
     shapes: list[Shape] = []
     bsdfs: list = []
@@ -438,7 +504,7 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
             me = mshape.emitter()
             if me.class_name() != "AreaLight":
                 raise UnsupportedPluginError(me.class_name(), where, f"emitter on shape {sid!r}")
-            rad = _emitter_radiance(mi, me, where)
+            rad = _emitter_radiance(mi, me, where, rgb_refusals)
             e0, e1 = V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]
             areas = 0.5 * np.linalg.norm(np.cross(e0, e1), axis=1)
             sw = float(mi.traverse(me)["sampling_weight"]) if "sampling_weight" in mi.traverse(me).keys() else 1.0
@@ -477,7 +543,11 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
             continue
         mp = mi.traverse(me)
         sw = float(mp["sampling_weight"]) if "sampling_weight" in mp.keys() else 1.0
-        if cls == "PointLight":
+        if cls == "PointLight" and _spectrum_kind(mp, "intensity") is not None:
+            pos = _np(mp["position"]).ravel()
+            intensity = _emitter_radiance(mi, me, where, rgb_refusals, "intensity")
+            emitters.append(PointEmitter(position=pos, intensity=intensity, sampling_weight=sw))
+        elif cls == "PointLight":
             pos = _np(mp["position"]).ravel()
             it = mi.Interaction3f()
             it.p = mi.Point3f(*(pos + np.array([0.0, 0.0, 1.0])))
@@ -485,7 +555,8 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
             intensity = _check_finite(_np(spec)[:3], me, where, "intensity")  # = I / d² at d = 1
             emitters.append(PointEmitter(position=pos, intensity=intensity, sampling_weight=sw))
         elif cls == "ConstantBackgroundEmitter":
-            emitters.append(ConstantEmitter(radiance=_emitter_radiance(mi, me, where), sampling_weight=sw))
+            emitters.append(ConstantEmitter(radiance=_emitter_radiance(mi, me, where, rgb_refusals),
+                                            sampling_weight=sw))
         else:
             raise UnsupportedPluginError(cls, where, "emitters supported: area, point, constant")
 
@@ -521,4 +592,5 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
         prim_smooth_normals=np.concatenate(smooth_flags) if smooth_flags else np.zeros(0, bool),
         face_normals=face_normals, bsdfs=bsdfs, bsdf_names=bsdf_names, emitters=emitters,
         rect_lights=rect_lights, media=media, camera=camera, integrator=integrator, default_spp=default_spp,
-        features=frozenset(features), content_hash=_hash_files(files, params), files=[str(f) for f in files])
+        features=frozenset(features), content_hash=_hash_files(files, params), files=[str(f) for f in files],
+        rfilter=rfilter, rgb_refusals=rgb_refusals)

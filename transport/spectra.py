@@ -38,7 +38,8 @@ __all__ = [
     "srgb_model_fetch", "srgb_model_eval",
     "Spectrum", "IrregularSpectrum", "RegularSpectrum", "RGBSpectrum", "ConstantSpectrum",
     "ScaledSpectrum", "emitter_spectrum_from_rgb", "reflectance_spectrum_from_rgb",
-    "cie_fluorescent", "line_spectrum", "spectrum_from_mitsuba_params",
+    "cie_fluorescent", "line_spectrum", "spectrum_from_mitsuba_params", "BlackbodySpectrum",
+    "emission_to_linear_srgb",
     "spectrum_to_srgb", "MitsubaWavelengthPdf", "WavelengthPdf", "shift_stratified",
 ]
 
@@ -324,6 +325,34 @@ class ScaledSpectrum(Spectrum):
 
 
 @lru_cache(maxsize=1)
+class BlackbodySpectrum(Spectrum):
+    """Mitsuba's ``blackbody``: Planck's spectral radiance in W·m⁻²·sr⁻¹·nm⁻¹ at ``temperature``
+    (K), zero outside ``[wavelength_min, wavelength_max]`` (360–830 nm by default)."""
+
+    C0 = 2 * 6.62607004e-34 * 2.99792458e+8 ** 2
+    C1 = 6.62607004e-34 * 2.99792458e+8 / 1.38064852e-23
+
+    def __init__(self, temperature: float, wavelength_min: float = LAMBDA_MIN, wavelength_max: float = LAMBDA_MAX):
+        if not temperature > 0:
+            raise ValueError(f"blackbody temperature must be > 0 K, got {temperature}")
+        self.temperature, self.range = float(temperature), (float(wavelength_min), float(wavelength_max))
+        self.nodes = np.array(self.range)
+
+    def eval(self, lam):
+        lam = np.asarray(lam, dtype=np.float64)
+        x = lam * 1e-9
+        with np.errstate(over="ignore"):
+            P = 1e-9 * self.C0 / (x ** 5 * np.expm1(self.C1 / (x * self.temperature)))
+        return np.where((lam >= self.range[0]) & (lam <= self.range[1]), P, 0.0)
+
+
+def emission_to_linear_srgb(spectrum: Spectrum, *, step: float = 0.5) -> np.ndarray:
+    """Linear sRGB of an emission spectrum, as the film integrates it:
+    ``MI_CIE_Y_NORMALIZATION · ∫ S(λ) rgbbar(λ) dλ`` over 360–830 nm (midpoint rule)."""
+    lam = np.arange(LAMBDA_MIN + 0.5 * step, LAMBDA_MAX, step)
+    return CIE_Y_NORMALIZATION * step * (spectrum.eval(lam)[:, None] * linear_rgb_rec(lam)).sum(axis=0)
+
+
 def _d65_spectrum() -> IrregularSpectrum:
     t = _tables()
     return IrregularSpectrum(t["wavelengths"], t["d65"])
@@ -377,7 +406,8 @@ def spectrum_from_mitsuba_params(params: dict, prefix: str) -> Spectrum:
     Recognised layouts (key suffixes after ``prefix``): ``.d65.values`` + ``.d65.range`` +
     ``.value`` (D65Spectrum: RGB or float emitters, scale folded into the D65 values),
     ``.wavelengths`` + ``.values`` (irregular), ``.range`` + ``.values`` (regular), ``.value``
-    alone as a float (uniform) or as 3 Jakob–Hanika coefficients (an RGB reflectance).
+    alone as a float (uniform) or as 3 Jakob–Hanika coefficients (an RGB reflectance), ``.temperature``
+    (blackbody; Mitsuba does not traverse its wavelength range, so the default 360–830 nm is assumed).
 
     Raises
     ------
@@ -397,13 +427,16 @@ def spectrum_from_mitsuba_params(params: dict, prefix: str) -> Spectrum:
         return IrregularSpectrum(wl, vals)
     if rng is not None and vals is not None:
         return RegularSpectrum(rng[0], rng[1], vals)
+    temp = get(".temperature")
+    if temp is not None and temp.size == 1:
+        return BlackbodySpectrum(float(temp[0]))
     if val is not None and val.size == 1:
         return ConstantSpectrum(float(val[0]))
     if val is not None and val.size == 3:
         return RGBSpectrum(val)             # SRGBReflectanceSpectrum: Jakob-Hanika coefficients
     keys = sorted(k for k in params if k.startswith(prefix))
     raise ValueError(f"cannot rebuild a spectrum from Mitsuba parameters {keys} "
-                     f"(supported: d65/irregular/regular/uniform)")
+                     f"(supported: d65/irregular/regular/uniform/blackbody)")
 
 
 # ---- Film --------------------------------------------------------------------------------------
