@@ -489,3 +489,92 @@ def test_store_fuzz_rerun_repairs_and_report_never_crashes(world, capsys):
             assert np.isfinite(st.load_image(k)).all()
         rc, err = _cli(capsys, ["report", "--results", str(world / "res")], sd, st.root)
         assert rc == 0, err
+
+
+# ----- Plugins the cores do not honour: one line naming the XML plugin, never a wrong image -----
+PLUGINS = REPO / "scenes" / "pt" / "plugins"
+
+
+def _variant(tmp_path, old, new, name="v.xml", src=PLUGINS / "hide_emitters.xml"):
+    text = src.read_text()
+    assert old in text, old
+    path = tmp_path / name
+    path.write_text(text.replace(old, new))
+    return path
+
+
+def _pt(scene):
+    from baselines.pt import PathTracer
+    return PathTracer().render(scene, Budget(samples=1))
+
+
+def test_unsupported_filter_and_texture_errors_name_xml_plugins(tmp_path):
+    from transport.scene import load_scene
+    f = _variant(tmp_path, '<rfilter type="box"/>', '<rfilter type="mitchell"/>')
+    with pytest.raises(SceneError, match=r"unsupported Mitsuba plugin 'mitchell' in .*v\.xml: reconstruction "
+                                         r"filters supported: \['box', 'gaussian', 'tent'\]"):
+        load_scene(f)
+    t = _variant(tmp_path, '<rgb name="reflectance" value="0.7, 0.5, 0.3"/>',
+                 '<texture type="checkerboard" name="reflectance"/>', "t.xml")
+    with pytest.raises(SceneError, match=r"plugin 'diffuse' .*'reflectance' is a 'checkerboard' texture"):
+        load_scene(t)
+
+
+def test_direct_without_bsdf_samples_is_refused(tmp_path):
+    from transport.scene import load_scene
+    p = _variant(tmp_path, '<integrator type="path"><integer name="max_depth" value="6"/><boolean '
+                 'name="hide_emitters" value="true"/></integrator>',
+                 '<integrator type="direct"><integer name="bsdf_samples" value="0"/></integrator>')
+    with pytest.raises(SceneError, match="plugin 'direct' .*bsdf_samples = 0"):
+        load_scene(p)
+
+
+def test_pt_refuses_a_medium(tmp_path):
+    from transport.scene import load_scene
+    p = _variant(tmp_path, '<shape type="cube" id="box">',
+                 '<shape type="cube" id="box"><medium type="homogeneous" name="interior" id="fog">'
+                 '<rgb name="albedo" value="0.8, 0.7, 0.6"/><float name="sigma_t" value="1.5"/></medium>')
+    p.write_text(p.read_text().replace('<bsdf type="diffuse"><rgb name="reflectance" value="0.7, 0.5, 0.3"/></bsdf>',
+                                       '<bsdf type="null"/>'))
+    scene = load_scene(p)
+    with pytest.raises(SceneError, match="method 'pt' does not render participating media \\(medium 'fog'\\)"):
+        _pt(scene)
+
+
+def test_rgb_methods_refuse_spectra_mitsuba_rgb_cannot_render(tmp_path):
+    """An irregular spectrum lamp loads (spectral methods read it), but RGB methods refuse it."""
+    from transport.scene import load_scene
+    p = _variant(tmp_path, '<rgb name="radiance" value="12, 11, 9"/>',
+                 '<spectrum type="irregular" name="radiance"><string name="wavelengths" value="400, 700"/>'
+                 '<string name="values" value="10, 12"/></spectrum>')
+    scene = load_scene(p)
+    assert len(scene.rgb_refusals) == 1
+    with pytest.raises(ValueError, match="method 'pt' renders in RGB: .*'irregular' spectrum"):
+        _pt(scene)
+
+
+def test_relative_spectrum_file_resolves_next_to_the_scene(tmp_path, monkeypatch):
+    from transport.scene import load_scene
+    (tmp_path / "box.spd").write_text("400 0.5\n700 0.9\n")
+    p = _variant(tmp_path, '<rgb name="reflectance" value="0.7, 0.5, 0.3"/>',
+                 '<spectrum name="reflectance" filename="box.spd"/>')
+    monkeypatch.chdir(REPO)
+    scene = load_scene(p)
+    box = scene.bsdfs[[s.id for s in scene.shapes].index("box")]
+    assert np.all(box.reflectance > 0.5)
+
+
+def test_methods_without_filters_refuse_a_gaussian_film():
+    """Methods that render box-filtered pixels refuse a gaussian film instead of ignoring it."""
+    from transport.progressive import ProgressiveRenderer
+    from transport.scene import load_scene
+
+    class BoxOnly(ProgressiveRenderer):
+        name = "box_only"
+
+        def render_pass(self, *a, **k):  # pragma: no cover - never reached
+            raise AssertionError
+    scene = load_scene(PLUGINS / "gaussian_default.xml")
+    with pytest.raises(ValueError, match="method 'box_only' renders with the box filter only, .*"
+                                         "<rfilter type=\"gaussian\">"):
+        BoxOnly().render(scene, Budget(samples=1))

@@ -158,3 +158,104 @@ def test04_variance_check_sees_other_roulette(references):
     ours = render_ours(None, scene=scene)
     mean, se, t = variance_ratio_t(ours.variance, N_SPP, references(name).variance, REF_SPP)
     assert abs(t) >= VARIANCE_T_MAX, f"roulette from depth 1 went undetected: t = {t:.2f}"
+
+
+# ---------------------------------------------------------------------------------------------
+# Plugin parity across independent seeds: filters (which correlate neighbouring pixels), the
+# direct integrator, hide_emitters with the lamp in view, the spectrum forms RGB variants render.
+# Each side renders SEEDS independent images; Welch t-tests per channel on the image mean and per
+# 8x8 block and channel (Šidák over all tests), so no independence of pixels is assumed.
+# ---------------------------------------------------------------------------------------------
+
+PLUGINS = SCENES / "plugins"
+SEEDS = 8
+PLUGIN_SPP, PLUGIN_REF_SPP = 64, 256
+_plugin_refs: dict = {}
+
+
+def _mitsuba_seeds(path):
+    """SEEDS independent Mitsuba llvm_ad_rgb images (PLUGIN_REF_SPP each) of ``path``, cached."""
+    from harness.references import _MitsubaSession
+    key = str(path)
+    if key not in _plugin_refs:
+        with _MitsubaSession(path, variant="rgb", integrator=None, params=None, threads=None) as s:
+            s.warm_up()
+            _plugin_refs[key] = np.stack([s.render_pass(PLUGIN_REF_SPP, 7, k)[0] for k in range(SEEDS)])
+    return _plugin_refs[key]
+
+
+def _ours_seeds(scene):
+    return np.stack([PathTracer(samples_per_pass=PLUGIN_SPP).render(scene, Budget(samples=PLUGIN_SPP),
+                                                                    seed=100 + k).image for k in range(SEEDS)])
+
+
+def seed_parity(ours, ref, *, block=8, alpha_global=1e-3, alpha_blocks=1e-2):
+    """``(passed, worst)``: Welch t-tests of per-seed image means (per channel) and 8x8 block means
+    (per block and channel) of ``ours`` against ``ref`` (both (seeds, H, W, 3))."""
+    from scipy import stats as sps
+
+    def means(x):
+        n, H, W, C = x.shape
+        return x.reshape(n, -1, C).mean(1), x.reshape(n, H // block, block, W // block, block, C).mean((2, 4))
+    (go, bo), (gr, br) = means(np.asarray(ours, np.float64)), means(np.asarray(ref, np.float64))
+    pg = sps.ttest_ind(go, gr, axis=0, equal_var=False).pvalue
+    pb = sps.ttest_ind(bo, br, axis=0, equal_var=False).pvalue
+    pb = np.where(np.isnan(pb), 1.0, pb)       # black blocks on both sides
+    ok_g = bool(np.all(pg >= sidak_level(alpha_global, pg.size)))
+    ok_b = bool(np.all(pb >= sidak_level(alpha_blocks, pb.size)))
+    ratio = go.mean(0) / gr.mean(0)
+    return ok_g and ok_b, f"mean ratio {np.round(ratio, 4)}, min p global {pg.min():.2e}, blocks {pb.min():.2e}"
+
+
+PLUGIN_SCENES = ["gaussian_default", "tent", "direct", "hide_emitters", "spectrum_forms"]
+
+
+@pytest.mark.parametrize("name", PLUGIN_SCENES)
+def test05_plugin_scene_matches_mitsuba(name):
+    path = PLUGINS / f"{name}.xml"
+    ok, why = seed_parity(_ours_seeds(load_scene(path)), _mitsuba_seeds(path))
+    assert ok, f"{name}: {why}"
+
+
+@pytest.mark.parametrize("name", PLUGIN_SCENES)
+def test06_plugin_parity_sees_2_percent(name):
+    """Negative twin of test05: every emitter 2 % brighter fails the same check at the same budget."""
+    path = PLUGINS / f"{name}.xml"
+    scene = load_scene(path)
+    for e in scene.emitters:
+        for attr in ("radiance", "intensity"):
+            if hasattr(e, attr):
+                setattr(e, attr, getattr(e, attr) * 1.02)
+    ok, why = seed_parity(_ours_seeds(scene), _mitsuba_seeds(path))
+    assert not ok, f"{name}: a 2 % brighter light went undetected ({why})"
+
+
+def test07_filter_is_not_box():
+    """The gaussian scene's reference is not matched by the box-filtered image (the filter test
+    sees the filter, not only the light)."""
+    from transport.film import PixelFilter
+    path = PLUGINS / "gaussian_default.xml"
+    scene = load_scene(path)
+    scene.rfilter = PixelFilter("box")
+    ok, why = seed_parity(_ours_seeds(scene), _mitsuba_seeds(path), block=4)
+    assert not ok, f"box instead of gaussian went undetected ({why})"
+
+
+def test08_render_and_compare_verbs(tmp_path, capsys):
+    """``cmis-bench render`` writes an EXR; ``compare`` writes the table, the images and the page,
+    with methods that cannot honour the scene (box-only methods on a gaussian film) refused."""
+    from harness import cli
+    from harness.references import read_exr
+    out = tmp_path / "x.exr"
+    assert cli.main(["render", str(PLUGINS / "hide_emitters.xml"), "--method", "pt", "--spp", "2",
+                     "-o", str(out), "-q"]) == 0
+    assert read_exr(out).shape == (32, 32, 3)
+    cmp = tmp_path / "cmp"
+    assert cli.main(["compare", str(PLUGINS / "gaussian_default.xml"), "--methods", "pt,smis_exact",
+                     "--spp", "32", "--ref-spp", "512", "--out", str(cmp), "-q"]) == 0
+    table = (cmp / "table.md").read_text()
+    assert "| pt | 32 |" in table, table
+    assert "| smis_exact | – |" in table and 'rfilter type="gaussian"' in table, table
+    assert {"reference.exr", "pt.exr", "pt.png", "index.html", "table.json"} <= {p.name for p in cmp.iterdir()}
+    assert cli.main(["render", str(PLUGINS / "nope.xml"), "--method", "pt", "--spp", "1", "-o", str(out)]) == 2
+    assert "scene file not found" in capsys.readouterr().err
