@@ -28,7 +28,7 @@
         <bsdf type="diffuse"><rgb name="reflectance" value="0.7, 0.5, 0.3"/></bsdf>
     </shape>
     <shape type="rectangle" id="light">
-        <transform name="to_world"><scale value="0.5"/><rotate x="1" angle="90"/><translate y="2.4" z="0.6"/></transform>
+        <transform name="to_world"><scale value="0.5"/><rotate x="1" angle="90"/><translate y="3.2"/></transform>
         <bsdf type="diffuse"><rgb name="reflectance" value="0.2, 0.2, 0.2"/></bsdf>
         <emitter type="area"><rgb name="radiance" value="12, 11, 9"/></emitter>
     </shape>
