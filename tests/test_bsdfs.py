@@ -589,21 +589,21 @@ def test06_bad_parameters_raise():
 
 
 def test06_unsupported_mitsuba_plugins_raise():
-    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'RoughDielectric' in "
+    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'roughdielectric' in "
                                                      r"scene\.xml \(shape 'glass'\): supported BSDFs are diffuse, "):
         from_mitsuba(mi.load_dict({"type": "roughdielectric"}), "scene.xml (shape 'glass')")
     checker = mi.load_dict({"type": "diffuse", "reflectance": {"type": "checkerboard"}})
-    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'SmoothDiffuse' in a\.xml: "
-                                                     r"parameter 'reflectance' is a Checkerboard texture; only "
+    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'diffuse' in a\.xml: "
+                                                     r"parameter 'reflectance' is a 'checkerboard' texture; only "
                                                      r"constant \(uniform/rgb\) values are supported$"):
         from_mitsuba(checker, "a.xml")
     bitmap = mi.Bitmap(np.full((2, 2, 1), 0.3, dtype=np.float32))
     textured = mi.load_dict({"type": "roughconductor", "alpha": {"type": "bitmap", "bitmap": bitmap}})
-    with pytest.raises(UnsupportedPluginError, match=r"parameter 'alpha' is a BitmapTexture texture"):
+    with pytest.raises(UnsupportedPluginError, match=r"parameter 'alpha' is a 'bitmap' texture"):
         from_mitsuba(textured, "b.xml")
     nested = mi.load_dict({"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {"type": "checkerboard"}}})
     with pytest.raises(UnsupportedPluginError, match=r"in c\.xml \(twosided brdf\[0\]\): parameter 'reflectance'"):
         from_mitsuba(nested, "c.xml")
-    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'BumpMap'"):
+    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'bumpmap'"):
         from_mitsuba(mi.load_dict({"type": "bumpmap", "arbitrary": {"type": "bitmap", "bitmap": bitmap},
                                    "bsdf": {"type": "diffuse"}}))

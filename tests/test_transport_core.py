@@ -79,10 +79,10 @@ def test02_params_and_hash(tmp_path):
 
 
 @pytest.mark.parametrize("extra, plugin", [
-    ('<shape type="sphere"><float name="radius" value="0.1"/></shape>', "Sphere"),
+    ('<shape type="sphere"><float name="radius" value="0.1"/></shape>', "'sphere'"),
     ('<shape type="cube"><bsdf type="roughconductor"><float name="alpha_u" value="0.1"/>'
      '<float name="alpha_v" value="0.3"/></bsdf></shape>', "anisotropic"),
-    ('<emitter type="directional"><vector name="direction" value="0,-1,0"/></emitter>', "DirectionalEmitter"),
+    ('<emitter type="directional"><vector name="direction" value="0,-1,0"/></emitter>', "'directional'"),
 ])
 def test03_unsupported_plugin(tmp_path, extra, plugin):
     p = write_scene(tmp_path, extra=extra)
@@ -91,9 +91,12 @@ def test03_unsupported_plugin(tmp_path, extra, plugin):
     assert str(p) in str(exc.value)
 
 
-def test04_gaussian_filter_rejected(tmp_path):
+def test04_filters_read_and_others_rejected(tmp_path):
     p = write_scene(tmp_path, rfilter="")  # hdrfilm's default is gaussian
-    with pytest.raises(UnsupportedPluginError, match="box reconstruction filter"):
+    f = load_scene(p).rfilter
+    assert (f.type, f.radius, f.stddev) == ("gaussian", 2.0, 0.5)
+    p = write_scene(tmp_path, rfilter='<rfilter type="lanczos"/>')
+    with pytest.raises(UnsupportedPluginError, match="'lanczos' .*reconstruction filters supported"):
         load_scene(p)
 
 
