@@ -578,3 +578,12 @@ def test_methods_without_filters_refuse_a_gaussian_film():
     with pytest.raises(ValueError, match="method 'box_only' renders with the box filter only, .*"
                                          "<rfilter type=\"gaussian\">"):
         BoxOnly().render(scene, Budget(samples=1))
+
+
+def test_mirrored_sphere_is_refused(tmp_path):
+    from transport.scene import load_scene
+    p = _variant(tmp_path, '<shape type="cube" id="box">\n        <transform name="to_world">',
+                 '<shape type="sphere" id="box">\n        <transform name="to_world"><scale x="-1"/>',
+                 src=PLUGINS / "gaussian_default.xml")
+    with pytest.raises(SceneError, match="plugin 'sphere' .*shape 'box': a mirroring to_world"):
+        load_scene(p)

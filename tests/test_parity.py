@@ -207,7 +207,7 @@ def seed_parity(ours, ref, *, block=8, alpha_global=1e-3, alpha_blocks=1e-2):
     return ok_g and ok_b, f"mean ratio {np.round(ratio, 4)}, min p global {pg.min():.2e}, blocks {pb.min():.2e}"
 
 
-PLUGIN_SCENES = ["gaussian_default", "tent", "direct", "hide_emitters", "spectrum_forms"]
+PLUGIN_SCENES = ["gaussian_default", "tent", "direct", "hide_emitters", "spectrum_forms", "analytic_shapes"]
 
 
 @pytest.mark.parametrize("name", PLUGIN_SCENES)

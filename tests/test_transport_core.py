@@ -79,7 +79,8 @@ def test02_params_and_hash(tmp_path):
 
 
 @pytest.mark.parametrize("extra, plugin", [
-    ('<shape type="sphere"><float name="radius" value="0.1"/></shape>', "'sphere'"),
+    ('<shape type="shapegroup" id="g"><shape type="cube"/></shape><shape type="instance"><ref id="g"/></shape>',
+     "'instance'"),
     ('<shape type="cube"><bsdf type="roughconductor"><float name="alpha_u" value="0.1"/>'
      '<float name="alpha_v" value="0.3"/></bsdf></shape>', "anisotropic"),
     ('<emitter type="directional"><vector name="direction" value="0,-1,0"/></emitter>', "'directional'"),

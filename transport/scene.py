@@ -22,6 +22,7 @@ from .camera import Camera
 from .emitters import AreaEmitter, ConstantEmitter, EmitterSet, PointEmitter, RectLight
 from .errors import SceneError, UnsupportedPluginError, rgb_spectrum_detail, xml_plugin_name
 from .film import SUPPORTED_FILTERS, PixelFilter
+from .shapes import ANALYTIC_SHAPES, tessellate
 
 __all__ = ["Scene", "Shape", "HomogeneousMedium", "IntegratorSettings", "SurfaceInteraction",
            "load_scene", "SUPPORTED_INTEGRATORS"]
@@ -36,7 +37,7 @@ _mitsuba_lock = threading.Lock()
 @dataclass
 class Shape:
     id: str
-    kind: str                         # rectangle | cube | obj | ply | mesh
+    kind: str                         # rectangle | cube | obj | ply | mesh | sphere | disk | cylinder
     V: np.ndarray                     # (nv, 3) float64 world space
     F: np.ndarray                     # (nf, 3) int64 (local vertex indices)
     N: np.ndarray | None              # (nv, 3) vertex normals or None
@@ -376,6 +377,24 @@ def _pixel_filter(film, where: str) -> PixelFilter:
     return PixelFilter(type=name, radius=radius, stddev=stddev)
 
 
+def _mesh_buffers(mshape):
+    """``(V, F, N or None, UV or None)`` of a Mitsuba mesh (world space)."""
+    V = _np(mshape.vertex_positions_buffer()).reshape(-1, 3)
+    F = np.array(mshape.faces_buffer(), dtype=np.int64).reshape(-1, 3)
+    N = _np(mshape.vertex_normals_buffer()).reshape(-1, 3) if mshape.has_vertex_normals() else None
+    UV = _np(mshape.vertex_texcoords_buffer()).reshape(-1, 2) if mshape.has_vertex_texcoords() else None
+    return V, F, N, UV
+
+
+def _analytic_mesh(mi, mshape, cls: str, where: str, sid: str):
+    """A sphere, disk or cylinder as a fine mesh (``transport.shapes``)."""
+    M = _np(mi.traverse(mshape)["to_world"].matrix)
+    if cls != "Disk" and np.linalg.det(M[:3, :3]) < 0:
+        raise UnsupportedPluginError(cls, where, f"shape {sid!r}: a mirroring to_world (negative determinant) is "
+                                                 "not supported; use flip_normals")
+    return tessellate(cls, M, bool(mshape.has_flipped_normals()))
+
+
 def _parallelogram_or_none(V, F, N):
     """``transport.quad_lights.parallelogram_corners`` of an emitting mesh, or None if it is not one."""
     from .quad_lights import parallelogram_corners
@@ -480,16 +499,16 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
     for si, mshape in enumerate(mscene.shapes()):
         cls = mshape.class_name()
         sid = mshape.id() or f"shape{si}"
-        if not mshape.is_mesh() or cls not in _SUPPORTED_SHAPES:
-            raise UnsupportedPluginError(cls, where, f"shape {sid!r}: only triangle meshes (rectangle, cube, obj, ply) "
-                                                     "are supported")
-        V = _np(mshape.vertex_positions_buffer()).reshape(-1, 3)
+        if cls in ANALYTIC_SHAPES:
+            V, F, N, UV = _analytic_mesh(mi, mshape, cls, where, sid)
+        elif not mshape.is_mesh() or cls not in _SUPPORTED_SHAPES:
+            raise UnsupportedPluginError(cls, where, f"shape {sid!r}: supported shapes are rectangle, cube, obj, ply, "
+                                                     "sphere, disk and cylinder")
+        else:
+            V, F, N, UV = _mesh_buffers(mshape)
         if not np.isfinite(V).all():  # e.g. a NaN/Inf transform: the shape would silently vanish
             raise SceneError(f"{where}: shape {sid!r} has {int((~np.isfinite(V)).sum())} non-finite "
                              f"vertex coordinates (check its transform)")
-        F = np.array(mshape.faces_buffer(), dtype=np.int64).reshape(-1, 3)
-        N = _np(mshape.vertex_normals_buffer()).reshape(-1, 3) if mshape.has_vertex_normals() else None
-        UV = _np(mshape.vertex_texcoords_buffer()).reshape(-1, 2) if mshape.has_vertex_texcoords() else None
         mb = mshape.bsdf()
         key = mb.id() or f"__shape_{si}"
         if key not in bsdf_key:
@@ -525,7 +544,7 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
                                                  v_len=float(vl), normal=nrm, radiance=rad))
         interior = medium_id(mshape.interior_medium())
         exterior = medium_id(mshape.exterior_medium())
-        shapes.append(Shape(id=sid, kind=_SUPPORTED_SHAPES[cls], V=V, F=F, N=N, UV=UV, bsdf=b, emitter=e_idx,
+        shapes.append(Shape(id=sid, kind=_SUPPORTED_SHAPES.get(cls) or ANALYTIC_SHAPES[cls], V=V, F=F, N=N, UV=UV, bsdf=b, emitter=e_idx,
                             interior=interior, exterior=exterior, prim_offset=f_off))
         Vs.append(V)
         Fs.append(F + v_off)

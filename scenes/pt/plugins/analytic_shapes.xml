@@ -1,0 +1,40 @@
+<?xml version="1.0" encoding="utf-8"?>
+<!-- Plugin parity scene: analytic shapes (sphere, cylinder, disk light), tessellated by transport.shapes; gaussian filter. -->
+<scene version="3.0.0">
+    <default name="width" value="32"/>
+    <default name="height" value="32"/>
+    <default name="spp" value="64"/>
+    <integrator type="path"><integer name="max_depth" value="6"/></integrator>
+    <sensor type="perspective">
+        <float name="fov" value="45"/>
+        <transform name="to_world"><lookat origin="0, 2.2, 5" target="0, 0.9, 0" up="0, 1, 0"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="$width"/>
+            <integer name="height" value="$height"/>
+            
+        </film>
+    </sensor>
+    <shape type="rectangle" id="floor">
+        <transform name="to_world"><scale value="2.5"/><rotate x="1" angle="-90"/></transform>
+        <bsdf type="diffuse"><rgb name="reflectance" value="0.6, 0.6, 0.6"/></bsdf>
+    </shape>
+    <shape type="rectangle" id="wall">
+        <transform name="to_world"><scale value="2.5"/><translate z="-2"/></transform>
+        <bsdf type="diffuse"><rgb name="reflectance" value="0.3, 0.5, 0.7"/></bsdf>
+    </shape>
+    <shape type="sphere" id="ball">
+        <point name="center" x="-0.6" y="0.45" z="0.3"/><float name="radius" value="0.45"/>
+        <bsdf type="diffuse"><rgb name="reflectance" value="0.7, 0.5, 0.3"/></bsdf>
+    </shape>
+    <shape type="cylinder" id="post">
+        <point name="p0" x="0.8" y="0" z="-0.3"/><point name="p1" x="0.8" y="1.2" z="-0.3"/><float name="radius" value="0.25"/>
+        <bsdf type="twosided"><bsdf type="diffuse"><rgb name="reflectance" value="0.3, 0.7, 0.4"/></bsdf></bsdf>
+    </shape>
+    <shape type="disk" id="light">
+        <transform name="to_world"><scale value="0.6"/><rotate x="1" angle="90"/><translate y="3.2"/></transform>
+        <bsdf type="diffuse"><rgb name="reflectance" value="0.2, 0.2, 0.2"/></bsdf>
+        <emitter type="area"><rgb name="radiance" value="12, 11, 9"/></emitter>
+    </shape>
+    
+</scene>
