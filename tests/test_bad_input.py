@@ -587,3 +587,22 @@ def test_mirrored_sphere_is_refused(tmp_path):
                  src=PLUGINS / "gaussian_default.xml")
     with pytest.raises(SceneError, match="plugin 'sphere' .*shape 'box': a mirroring to_world"):
         load_scene(p)
+
+
+def test_spectral_only_reflectance_and_medium_load_but_rgb_refuses(tmp_path):
+    """Irregular reflectances and medium spectra load (for the spectral methods); RGB ones refuse."""
+    from transport.scene import load_scene
+    p = _variant(tmp_path, '<rgb name="reflectance" value="0.7, 0.5, 0.3"/>',
+                 '<spectrum type="regular" name="reflectance"><float name="wavelength_min" value="400"/>'
+                 '<float name="wavelength_max" value="700"/><string name="values" value="0.2, 0.8"/></spectrum>')
+    p.write_text(p.read_text().replace(
+        '<shape type="cube" id="box">', '<shape type="cube" id="box"><medium type="homogeneous" name="exterior" '
+        'id="air"><spectrum type="irregular" name="sigma_t"><string name="wavelengths" value="400, 700"/>'
+        '<string name="values" value="0.1, 0.3"/></spectrum><float name="albedo" value="0.5"/></medium>'))
+    scene = load_scene(p)
+    assert len(scene.rgb_refusals) == 2
+    assert any("homogeneous medium 'air': parameter 'sigma_t' is a 'irregular'" in r for r in scene.rgb_refusals)
+    assert any("diffuse: parameter 'reflectance' is a 'regular'" in r for r in scene.rgb_refusals)
+    np.testing.assert_allclose(scene.media[0].sigma_t, 0.2, rtol=1e-3)
+    with pytest.raises(ValueError, match="method 'pt' renders in RGB: .*'regular' spectrum"):
+        _pt(scene)

@@ -22,6 +22,7 @@ as the ``f_s`` in its path integrals (eq. 1); its estimators never change them.
 """
 from __future__ import annotations
 
+import contextvars
 import functools
 import re
 from dataclasses import dataclass
@@ -779,7 +780,15 @@ class _Reader:
         keys = [k for k in self.params if k == name or k.startswith(name + ".")]
         kind = xml_plugin_name(_texture_type(self.text, name))
         if kind in RGB_UNRENDERABLE_SPECTRA:
-            self.fail(rgb_spectrum_detail(name, kind))
+            refusals = _RGB_REFUSALS.get()
+            if refusals is None:
+                self.fail(rgb_spectrum_detail(name, kind))
+            # A stand-in (the spectrum's mean over 400-700 nm) for a scene only spectral methods
+            # render: RGB methods refuse it through the recorded line (transport.scene.Scene.rgb_refusals).
+            from .spectra import spectrum_from_mitsuba_params
+            refusals.append(f"{self.where}: {xml_plugin_name(self.cls)}: {rgb_spectrum_detail(name, kind)}")
+            mean = float(spectrum_from_mitsuba_params(self.params, name).eval(np.linspace(400, 700, 301)).mean())
+            return mean if scalar else np.full(3, min(mean, 1.0) if name not in ("eta", "k") else mean)
         if not keys:
             if default is None and _texture_type(self.text, name) != "unknown":
                 self.fail(f"parameter {name!r} is a {xml_plugin_name(_texture_type(self.text, name))!r} texture; "
@@ -899,7 +908,12 @@ def _dedent(block: str) -> str:
     return "\n".join(line[2:] if line.startswith("  ") else line for line in block.split("\n"))
 
 
-def from_mitsuba(mi_bsdf, where: str = "") -> BSDF:
+#: While set (``transport.scene`` sets it around a scene's BSDFs), spectra that Mitsuba's RGB
+#: variants cannot evaluate get a stand-in value and a line in this list instead of an error.
+_RGB_REFUSALS: contextvars.ContextVar = contextvars.ContextVar("rgb_refusals", default=None)
+
+
+def from_mitsuba(mi_bsdf, where: str = "", *, rgb_refusals: list | None = None) -> BSDF:
     """Build our BSDF from a Mitsuba BSDF object loaded in an RGB variant (e.g. ``scalar_rgb``).
 
     Numeric parameters come from ``mi.traverse(mi_bsdf)``; properties that are not traversed
@@ -913,6 +927,9 @@ def from_mitsuba(mi_bsdf, where: str = "") -> BSDF:
         The object, e.g. ``shape.bsdf()`` of ``mi.load_file(path, optimize=False)``.
     where : str
         Where it came from (scene file, shape id), for error messages.
+    rgb_refusals : list, optional
+        Where given, an ``irregular``/``regular``/``blackbody`` spectrum (which Mitsuba's RGB
+        variants cannot evaluate) gets a stand-in value and a line here instead of an error.
 
     Raises
     ------
@@ -929,4 +946,8 @@ def from_mitsuba(mi_bsdf, where: str = "") -> BSDF:
     cls = mi_bsdf.class_name()
     params = mi.traverse(mi_bsdf)
     values = {k: params[k] for k in params.keys()}
-    return _build(cls, str(mi_bsdf), values, where)
+    token = _RGB_REFUSALS.set(rgb_refusals)
+    try:
+        return _build(cls, str(mi_bsdf), values, where)
+    finally:
+        _RGB_REFUSALS.reset(token)

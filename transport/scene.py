@@ -448,6 +448,7 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
     if sampler_nodes and sampler_nodes[0].props.plugin_name() not in _SUPPORTED_SAMPLERS:
         raise UnsupportedPluginError(sampler_nodes[0].props.plugin_name(), where, "unknown sampler")
     to_world = _np(sp["to_world"].matrix)
+    rgb_refusals: list[str] = []      # what Mitsuba's RGB variants cannot render (spectra only)
     media_index: dict[str, int] = {}
     media: list[HomogeneousMedium] = []
 
@@ -460,15 +461,24 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
                 raise UnsupportedPluginError(med.class_name(), where, "only the 'homogeneous' medium is supported")
             mp = mi.traverse(med)
             keys = set(mp.keys())
-            sig_key = next((k for k in keys if k.startswith("sigma_t")), None)
-            alb_key = next((k for k in keys if k.startswith("albedo")), None)
-            if sig_key is None or alb_key is None:
-                raise UnsupportedPluginError("homogeneous", where, "sigma_t and albedo must be constants")
+            values = {k: mp[k] for k in keys}
+            coeffs = {}
+            for name in ("sigma_t", "albedo"):
+                kind = _spectrum_kind(mp, name + ".value")      # a constant volume holding the spectrum
+                if kind is not None:
+                    # Spectral methods read the medium themselves; RGB methods refuse the scene. The
+                    # stand-in is the spectrum's mean over 400-700 nm.
+                    from .spectra import spectrum_from_mitsuba_params
+                    rgb_refusals.append(f"{where}: homogeneous medium {key!r}: {rgb_spectrum_detail(name, kind)}")
+                    spectrum = spectrum_from_mitsuba_params(values, name + ".value")
+                    coeffs[name] = np.full(3, float(spectrum.eval(np.linspace(400, 700, 301)).mean()))
+                elif name + ".value.value" in keys and np.size(mp[name + ".value.value"]) in (1, 3):
+                    coeffs[name] = np.broadcast_to(_np(mp[name + ".value.value"]).ravel(), (3,)).copy()
+                else:
+                    raise UnsupportedPluginError("homogeneous", where, f"{name} must be a constant or a spectrum "
+                                                                       f"(parameters: {sorted(keys)})")
+            sig, alb = coeffs["sigma_t"], coeffs["albedo"]
             scale = float(mp["scale"]) if "scale" in keys else 1.0
-            sig = np.broadcast_to(_np(mp[sig_key]).ravel(), (3,)).copy() if np.size(mp[sig_key]) in (1, 3) else None
-            alb = np.broadcast_to(_np(mp[alb_key]).ravel(), (3,)).copy() if np.size(mp[alb_key]) in (1, 3) else None
-            if sig is None or alb is None:
-                raise UnsupportedPluginError("homogeneous", where, "sigma_t and albedo must be constants")
             g = float(mp["phase_function.g"]) if "phase_function.g" in keys else 0.0
             phase = "hg" if "phase_function.g" in keys else "isotropic"
             other = [k for k in keys if not (k.startswith("sigma_t") or k.startswith("albedo") or k == "scale"
@@ -483,8 +493,6 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
     camera = Camera(to_world=to_world, x_fov=float(sp["x_fov"]), width=size[0], height=size[1],
                     near_clip=float(sp["near_clip"]), far_clip=float(sp["far_clip"]), medium=cam_medium)
     default_spp = int(sensor.sampler().sample_count())
-
-    rgb_refusals: list[str] = []      # what Mitsuba's RGB variants cannot render (spectra only)
 
     # ----- Shapes, BSDFs, area emitters -----
     shapes: list[Shape] = []
@@ -513,7 +521,7 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
         key = mb.id() or f"__shape_{si}"
         if key not in bsdf_key:
             bsdf_key[key] = len(bsdfs)
-            ours = from_mitsuba(mb, where=f"{where} (shape {sid!r})")
+            ours = from_mitsuba(mb, where=f"{where} (shape {sid!r})", rgb_refusals=rgb_refusals)
             _check_isotropic(ours, where, sid)
             bsdfs.append(ours)
             bsdf_names.append(mb.id() or mb.class_name())
