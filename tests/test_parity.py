@@ -259,3 +259,35 @@ def test08_render_and_compare_verbs(tmp_path, capsys):
     assert {"reference.exr", "pt.exr", "pt.png", "index.html", "table.json"} <= {p.name for p in cmp.iterdir()}
     assert cli.main(["render", str(PLUGINS / "nope.xml"), "--method", "pt", "--spp", "1", "-o", str(out)]) == 2
     assert "scene file not found" in capsys.readouterr().err
+
+
+def _spectral_seeds(path, scale=1.0):
+    """SEEDS spectral renders (``spec_uniform``, 128 spp) and SEEDS Mitsuba llvm_ad_spectral images
+    (1024 spp) of ``path``; ours times ``scale``."""
+    from harness.references import _MitsubaSession
+    from harness.registry import get_method
+    key = ("spectral", str(path))
+    if key not in _plugin_refs:
+        with _MitsubaSession(path, variant="spectral", integrator=None, params=None, threads=None) as s:
+            s.warm_up()
+            ref = np.stack([s.render_pass(1024, 7, k)[0] for k in range(SEEDS)])
+        scene = load_scene(path)
+        ours = []
+        for k in range(SEEDS):
+            renderer = get_method("spec_uniform").make(samples_per_pass=128)
+            renderer.reads_spectra = True     # the spectral methods read these spectra themselves
+            ours.append(renderer.render(scene, Budget(samples=128), seed=100 + k).image)
+        _plugin_refs[key] = (np.stack(ours), ref)
+    ours, ref = _plugin_refs[key]
+    return ours * scale, ref
+
+
+@pytest.mark.parametrize("scale, match", [(1.0, True), (1.02, False)])
+def test09_spectral_only_forms_match_mitsuba_spectral(scale, match):
+    """irregular / regular / blackbody spectra (which RGB methods refuse) load, and the spectral
+    core renders them at parity with llvm_ad_spectral; its twin, 2 % brighter (the same as every
+    light 2 % brighter), fails at the same budget."""
+    path = PLUGINS / "spectral_forms.xml"
+    assert len(load_scene(path).rgb_refusals) == 3
+    ok, why = seed_parity(*_spectral_seeds(path, scale))
+    assert ok == match, why

@@ -1,0 +1,36 @@
+<?xml version="1.0" encoding="utf-8"?>
+<!-- Spectral parity scene: spectra only spectral variants render: irregular (area light), regular (reflectance), blackbody (point light), uniform. -->
+<scene version="3.0.0">
+    <default name="width" value="32"/>
+    <default name="height" value="32"/>
+    <default name="spp" value="64"/>
+    <integrator type="path"><integer name="max_depth" value="4"/></integrator>
+    <sensor type="perspective">
+        <float name="fov" value="45"/>
+        <transform name="to_world"><lookat origin="0, 2.2, 5" target="0, 0.9, 0" up="0, 1, 0"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="$width"/>
+            <integer name="height" value="$height"/>
+            <rfilter type="box"/>
+        </film>
+    </sensor>
+    <shape type="rectangle" id="floor">
+        <transform name="to_world"><scale value="2.5"/><rotate x="1" angle="-90"/></transform>
+        <bsdf type="diffuse"><rgb name="reflectance" value="0.6, 0.6, 0.6"/></bsdf>
+    </shape>
+    <shape type="rectangle" id="wall">
+        <transform name="to_world"><scale value="2.5"/><translate z="-2"/></transform>
+        <bsdf type="diffuse"><spectrum type="uniform" name="reflectance"><float name="value" value="0.45"/></spectrum></bsdf>
+    </shape>
+    <shape type="cube" id="box">
+        <transform name="to_world"><scale value="0.5"/><rotate y="1" angle="30"/><translate y="0.52"/></transform>
+        <bsdf type="diffuse"><spectrum type="regular" name="reflectance"><float name="wavelength_min" value="400"/><float name="wavelength_max" value="700"/><string name="values" value="0.3, 0.5, 0.7, 0.8"/></spectrum></bsdf>
+    </shape>
+    <shape type="rectangle" id="light">
+        <transform name="to_world"><scale value="0.5"/><rotate x="1" angle="90"/><translate y="3.2"/></transform>
+        <bsdf type="diffuse"><rgb name="reflectance" value="0.2, 0.2, 0.2"/></bsdf>
+        <emitter type="area"><spectrum type="irregular" name="radiance"><string name="wavelengths" value="400, 500, 600, 700"/><string name="values" value="10, 12, 11, 9"/></spectrum></emitter>
+    </shape>
+    <emitter type="point"><point name="position" x="-1.2" y="1.6" z="1.2"/><spectrum type="blackbody" name="intensity"><float name="temperature" value="2700"/></spectrum></emitter>
+</scene>
