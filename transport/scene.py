@@ -270,7 +270,8 @@ def _emitter_radiance(mi, emitter, where: str, rgb_refusals: list, name: str = "
         return emission_to_linear_srgb(spectrum_from_mitsuba_params(values, name))
     if any(not (k.startswith("radiance.value") or k.startswith("scale")) for k in keys):
         raise UnsupportedPluginError(emitter.class_name(), where,
-                                     f"only a constant radiance is supported (parameters: {keys})")
+                                     f"'{name}' is a texture; only a constant radiance (<rgb>, <spectrum>) is "
+                                     f"supported (parameters: {keys})")
     si = mi.SurfaceInteraction3f()
     si.wi = mi.Vector3f(0, 0, 1)
     return _check_finite(_np(emitter.eval(si))[:3], emitter, where, "radiance")
