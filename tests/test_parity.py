@@ -291,3 +291,18 @@ def test09_spectral_only_forms_match_mitsuba_spectral(scale, match):
     assert len(load_scene(path).rgb_refusals) == 3
     ok, why = seed_parity(*_spectral_seeds(path, scale))
     assert ok == match, why
+
+
+def test10_the_old_silently_wrong_images_fail(monkeypatch):
+    """The plugin tests see the images the core used to render: ``direct`` as full path tracing,
+    and hide_emitters shading the lamp's own surface instead of what lies behind it."""
+    import transport.integrator as I
+    path = PLUGINS / "direct.xml"
+    scene = load_scene(path)
+    scene.integrator.max_depth = -1
+    ok, why = seed_parity(_ours_seeds(scene), _mitsuba_seeds(path))
+    assert not ok, f"direct rendered as path max_depth -1 went undetected ({why})"
+    monkeypatch.setattr(I, "skip_area_emitters", lambda G, tracer, d, prim, hu, hv, stats: (prim, hu, hv))
+    path = PLUGINS / "hide_emitters.xml"
+    ok, why = seed_parity(_ours_seeds(load_scene(path)), _mitsuba_seeds(path))
+    assert not ok, f"hide_emitters without the pass-through went undetected ({why})"
