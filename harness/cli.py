@@ -25,7 +25,7 @@ import traceback
 from pathlib import Path
 
 from .mitsuba_backend import backend, check
-from . import oneoff
+from . import coverage, oneoff
 
 log = logging.getLogger("cmis_bench")
 
@@ -140,6 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
     p.add_argument("--deps", help=argparse.SUPPRESS)
     oneoff.add_parsers(sub)       # render / compare: one scene file, no manifest
+    coverage.add_parser(sub)      # one-plugin variants against Mitsuba
     return ap
 
 
@@ -428,10 +429,11 @@ def cmd_thresholds(args, deps) -> int:
     return 0
 
 
-NEEDS_REFERENCES = ("refs", "sweep", "bench", "thresholds", "compare")
+NEEDS_REFERENCES = ("refs", "sweep", "bench", "thresholds", "compare", "coverage")
 COMMANDS = {"backend": cmd_backend, "list": cmd_list, "refs": cmd_refs, "sweep": cmd_sweep,
             "report": cmd_report, "bench": cmd_bench, "compile": cmd_compile,
-            "thresholds": cmd_thresholds, "render": oneoff.cmd_render, "compare": oneoff.cmd_compare}
+            "thresholds": cmd_thresholds, "render": oneoff.cmd_render, "compare": oneoff.cmd_compare,
+            "coverage": coverage.cmd_coverage}
 
 
 def main(argv: list[str] | None = None) -> int:

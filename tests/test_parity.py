@@ -25,6 +25,7 @@ import pytest
 from scipy import special
 
 from baselines.pt import PathTracer
+from harness.coverage import seed_parity
 from harness.references import render_reference
 from harness.stats import block_reduce, block_ztest, sidak_level
 from harness.metrics import smape
@@ -189,24 +190,6 @@ def _ours_seeds(scene):
                                                                     seed=100 + k).image for k in range(SEEDS)])
 
 
-def seed_parity(ours, ref, *, block=8, alpha_global=1e-3, alpha_blocks=1e-2):
-    """``(passed, worst)``: Welch t-tests of per-seed image means (per channel) and 8x8 block means
-    (per block and channel) of ``ours`` against ``ref`` (both (seeds, H, W, 3))."""
-    from scipy import stats as sps
-
-    def means(x):
-        n, H, W, C = x.shape
-        return x.reshape(n, -1, C).mean(1), x.reshape(n, H // block, block, W // block, block, C).mean((2, 4))
-    (go, bo), (gr, br) = means(np.asarray(ours, np.float64)), means(np.asarray(ref, np.float64))
-    pg = sps.ttest_ind(go, gr, axis=0, equal_var=False).pvalue
-    pb = sps.ttest_ind(bo, br, axis=0, equal_var=False).pvalue
-    pb = np.where(np.isnan(pb), 1.0, pb)       # black blocks on both sides
-    ok_g = bool(np.all(pg >= sidak_level(alpha_global, pg.size)))
-    ok_b = bool(np.all(pb >= sidak_level(alpha_blocks, pb.size)))
-    ratio = go.mean(0) / gr.mean(0)
-    return ok_g and ok_b, f"mean ratio {np.round(ratio, 4)}, min p global {pg.min():.2e}, blocks {pb.min():.2e}"
-
-
 PLUGIN_SCENES = ["gaussian_default", "tent", "direct", "hide_emitters", "spectrum_forms", "analytic_shapes"]
 
 
@@ -306,3 +289,17 @@ def test10_the_old_silently_wrong_images_fail(monkeypatch):
     path = PLUGINS / "hide_emitters.xml"
     ok, why = seed_parity(_ours_seeds(load_scene(path)), _mitsuba_seeds(path))
     assert not ok, f"hide_emitters without the pass-through went undetected ({why})"
+
+
+def test11_coverage_table_fast_subset(tmp_path):
+    """``cmis-bench coverage`` on a few rows: the base scene at parity, an unsupported filter and
+    media for pt refused with their one-line reasons, and the table written."""
+    from harness.coverage import VARIANTS, coverage_rows, write_coverage
+    pick = {"base (gaussian filter, the default)", "rfilter mitchell", "volpath + homogeneous medium"}
+    rows = coverage_rows([v for v in VARIANTS if v[0] in pick], seeds=SEEDS, spp=PLUGIN_SPP)
+    by = {r["plugin"]: r for r in rows}
+    assert by["base (gaussian filter, the default)"]["status"] == "parity", by
+    assert by["rfilter mitchell"]["status"] == "refused" and "'mitchell'" in by["rfilter mitchell"]["detail"]
+    assert "does not render participating media" in by["volpath + homogeneous medium"]["detail"]
+    write_coverage(rows, tmp_path / "coverage.md", seeds=SEEDS, spp=PLUGIN_SPP)
+    assert (tmp_path / "coverage.md").read_text().count("\n| ") == 4
