@@ -361,8 +361,9 @@ def render_pt_pass(scene, seed_seq: np.random.SeedSequence, spp: int = 1, *, wor
     plain per-pixel mean. Scenes with participating media are refused: this tracer is surface-only.
     """
     if scene.media:
+        name = scene.media[0].id.splitlines()[0].rstrip("[")      # unnamed media are keyed by their description
         raise SceneError(f"{scene.path}: method 'pt' does not render participating media (medium "
-                         f"{scene.media[0].id!r}); it is a surface path tracer: remove the medium, or use "
+                         f"{name!r}); it is a surface path tracer: remove the medium, or use "
                          "a method with media (the spectral ones)")
     W, H = scene.camera.width, scene.camera.height
     n_pix = W * H

@@ -470,7 +470,8 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
                     # Spectral methods read the medium themselves; RGB methods refuse the scene. The
                     # stand-in is the spectrum's mean over 400-700 nm.
                     from .spectra import spectrum_from_mitsuba_params
-                    rgb_refusals.append(f"{where}: homogeneous medium {key!r}: {rgb_spectrum_detail(name, kind)}")
+                    label = key.splitlines()[0].rstrip("[")             # unnamed: keyed by its description
+                    rgb_refusals.append(f"{where}: homogeneous medium {label!r}: {rgb_spectrum_detail(name, kind)}")
                     spectrum = spectrum_from_mitsuba_params(values, name + ".value")
                     coeffs[name] = np.full(3, float(spectrum.eval(np.linspace(400, 700, 301)).mean()))
                 elif name + ".value.value" in keys and np.size(mp[name + ".value.value"]) in (1, 3):
