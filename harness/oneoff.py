@@ -76,8 +76,6 @@ def _progress(label: str, budget, quiet: bool):
             frac = min((time.perf_counter() - t0) / budget.seconds, 1.0)
         bar = "#" * int(30 * frac)
         print(f"\r{label:>16} [{bar:<30}] {done} spp, {passes} passes", end="", file=sys.stderr, flush=True)
-        if frac >= 1.0:
-            print(file=sys.stderr)
     return show
 
 
@@ -92,7 +90,10 @@ def _render_method(spec, scene, args, budget):
     opts = {} if args.samples_per_pass is None else {"samples_per_pass": args.samples_per_pass}
     renderer = spec.make(**opts)
     spec.check_applicable(scene.name, scene.features)
-    return renderer.render(scene, budget, seed=args.seed, progress=_progress(spec.name, budget, args.quiet))
+    result = renderer.render(scene, budget, seed=args.seed, progress=_progress(spec.name, budget, args.quiet))
+    if not args.quiet:
+        print(file=sys.stderr)            # end the progress line
+    return result
 
 
 def cmd_render(args, deps=None) -> int:
