@@ -190,7 +190,8 @@ def _ours_seeds(scene):
                                                                     seed=100 + k).image for k in range(SEEDS)])
 
 
-PLUGIN_SCENES = ["gaussian_default", "tent", "direct", "hide_emitters", "spectrum_forms", "analytic_shapes"]
+PLUGIN_SCENES = ["gaussian_default", "tent", "direct", "hide_emitters", "spectrum_forms", "spectrum_slots",
+                 "analytic_shapes"]
 
 
 @pytest.mark.parametrize("name", PLUGIN_SCENES)
