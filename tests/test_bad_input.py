@@ -606,3 +606,19 @@ def test_spectral_only_reflectance_and_medium_load_but_rgb_refuses(tmp_path):
     np.testing.assert_allclose(scene.media[0].sigma_t, 0.2, rtol=1e-3)
     with pytest.raises(ValueError, match="method 'pt' renders in RGB: .*'regular' spectrum"):
         _pt(scene)
+
+
+def test_methods_without_thindielectric_refuse_it():
+    """Only 'pt' renders thindielectric: the others refuse the scene rather than guess."""
+    from transport.progressive import ProgressiveRenderer
+    from transport.scene import load_scene
+
+    class Other(ProgressiveRenderer):
+        name = "other"
+
+        def render_pass(self, *a, **k):  # pragma: no cover - never reached
+            raise AssertionError
+    Other.pixel_filters = ("box", "gaussian")
+    scene = load_scene(PLUGINS / "thindielectric.xml")
+    with pytest.raises(ValueError, match="method 'other' does not render the 'thindielectric' BSDF of"):
+        Other().render(scene, Budget(samples=1))

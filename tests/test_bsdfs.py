@@ -84,9 +84,12 @@ DELTA_CONFIGS = {
     "dielectric-inverted": {"type": "dielectric", "int_ior": 1.0, "ext_ior": 1.6},
     "twosided-conductor": {"type": "twosided", "bsdf": {"type": "conductor", "material": "Cu"}},
     "null": {"type": "null"},
+    "thindielectric-default": {"type": "thindielectric"},
+    "thindielectric-tinted": {"type": "thindielectric", "int_ior": 1.33, "specular_reflectance": 0.8,
+                              "specular_transmittance": rgb(0.4, 0.6, 0.9)},
 }
 ALL_CONFIGS = {**SMOOTH_CONFIGS, **DELTA_CONFIGS}
-TWO_SIDED = ("twosided", "dielectric", "null")
+TWO_SIDED = ("twosided", "dielectric", "null", "thindielectric")
 
 
 def load(name):

@@ -191,7 +191,7 @@ def _ours_seeds(scene):
 
 
 PLUGIN_SCENES = ["gaussian_default", "tent", "direct", "hide_emitters", "spectrum_forms", "spectrum_slots",
-                 "analytic_shapes"]
+                 "analytic_shapes", "thindielectric"]
 
 
 @pytest.mark.parametrize("name", PLUGIN_SCENES)

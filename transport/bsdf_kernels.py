@@ -34,7 +34,7 @@ __all__ = ["BSDFTable", "pack_bsdfs", "bsdf_eval_pdf", "bsdf_sample", "eval_loca
 
 # Type ids
 T_NONE, T_DIFFUSE, T_CONDUCTOR, T_ROUGHCONDUCTOR, T_DIELECTRIC, T_PLASTIC, T_ROUGHPLASTIC, T_TWOSIDED, \
-    T_NULL = range(9)
+    T_NULL, T_THINDIELECTRIC = range(10)
 NPAR = 20
 TABLE_RES = 64
 _INV_SQRT_PI = 1.0 / math.sqrt(math.pi)
@@ -87,6 +87,10 @@ def pack_bsdfs(bsdfs) -> BSDFTable:
                 ptype = T_CONDUCTOR
         elif isinstance(b, B.Dielectric):
             ptype = T_DIELECTRIC
+            par[0] = b.eta
+            par[1:4], par[4:7] = col("specular_reflectance"), col("specular_transmittance")
+        elif isinstance(b, B.ThinDielectric):
+            ptype = T_THINDIELECTRIC
             par[0] = b.eta
             par[1:4], par[4:7] = col("specular_reflectance"), col("specular_transmittance")
         elif isinstance(b, B.Plastic):               # plastic and roughplastic
@@ -484,6 +488,13 @@ def _sample_onesided(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b):
         return wox, woy, woz, f0 / den, f1 / den, f2 / den, pdf, 1.0, False, valid
     if t == T_NULL:
         return -wix, -wiy, -wiz, 1.0, 1.0, 1.0, 1.0, 1.0, True, True
+    if t == T_THINDIELECTRIC:
+        r = fresnel_dielectric1(abs(wiz), P[b, 0])[0]
+        r = r * (2.0 / (1.0 + r))
+        if u1 <= r:
+            return -wix, -wiy, wiz, P[b, 1], P[b, 2], P[b, 3], r, 1.0, True, r > 0.0
+        pdf = 1.0 - r                        # Mitsuba's null transmission (a delta lobe too)
+        return -wix, -wiy, -wiz, P[b, 4], P[b, 5], P[b, 6], pdf, 1.0, True, pdf > 0.0
     return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, False, False
 
 

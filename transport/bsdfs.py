@@ -36,7 +36,7 @@ from .microfacet import DISTRIBUTIONS, MicrofacetDistribution, eval_reflectance,
     square_to_uniform_disk_concentric
 
 __all__ = [
-    "BSDF", "BSDFSample", "Diffuse", "Conductor", "RoughConductor", "Dielectric", "Plastic",
+    "BSDF", "BSDFSample", "Diffuse", "Conductor", "RoughConductor", "Dielectric", "ThinDielectric", "Plastic",
     "RoughPlastic", "TwoSided", "Null", "from_mitsuba", "square_to_cosine_hemisphere",
     "ROUGH_TRANSMITTANCE_RES", "IOR_AIR", "IOR_BK7", "IOR_POLYPROPYLENE",
 ]
@@ -416,6 +416,43 @@ class Dielectric(BSDF):
         return {"eta": self.eta, **super()._describe()}
 
 
+class ThinDielectric(BSDF):
+    """Mitsuba's ``thindielectric``: a thin two-sided glass sheet. Internal reflections are summed,
+    ``R = 2F/(1 + F)`` with ``F = fresnel(|cos θi|, η)``; the reflection (probability ``R``, weight
+    ``specular_reflectance``) is a delta lobe, the transmission (``wo = −wi``, probability ``1 − R``,
+    weight ``specular_transmittance``) is Mitsuba's *null* component (``BSDFFlags::Delta`` includes
+    ``Null``, so both are delta lobes for MIS); ``eta`` stays 1.
+    """
+    plugin = "thindielectric"
+    has_delta = True
+    colour_params = ("specular_reflectance", "specular_transmittance")
+
+    def __init__(self, eta=IOR_BK7 / IOR_AIR, specular_reflectance=1.0, specular_transmittance=1.0):
+        self.eta = _positive("thindielectric", "eta", eta)
+        self.specular_reflectance = _rgb("thindielectric", "specular_reflectance", specular_reflectance)
+        self.specular_transmittance = _rgb("thindielectric", "specular_transmittance", specular_transmittance)
+
+    def _reflectance(self, cos_theta_i):
+        r = fresnel_dielectric(np.abs(cos_theta_i), self.eta)[0]
+        return r * (2.0 / (1.0 + r))
+
+    def sample(self, wi, u1, u2):
+        r = self._reflectance(wi[:, 2])
+        selected_r = u1 <= r
+        pdf = np.where(selected_r, r, 1.0 - r)
+        wo = np.where(selected_r[:, None], reflect(wi), -wi)
+        weight = np.where(selected_r[:, None], self._colour("specular_reflectance"),
+                          self._colour("specular_transmittance"))
+        return BSDFSample(wo, weight, pdf, np.ones(len(wi)), np.ones(len(wi), dtype=bool), pdf > 0.0)._finish()
+
+    def albedo(self, wi):
+        r = self._reflectance(wi[:, 2])[:, None]
+        return self._colour("specular_reflectance") * r + self._colour("specular_transmittance") * (1.0 - r)
+
+    def _describe(self):
+        return {"eta": self.eta, **super()._describe()}
+
+
 # ---- plastic / roughplastic ------------------------------------------------------------------
 
 def _diffuse_scale(Rd, internal_reflectance, nonlinear):
@@ -747,7 +784,7 @@ class Null(BSDF):
 _CLASS_NAMES = {           # Mitsuba class_name() and to_string() prefix -> plugin name
     "SmoothDiffuse": "diffuse", "SmoothConductor": "conductor", "RoughConductor": "roughconductor",
     "SmoothDielectric": "dielectric", "SmoothPlastic": "plastic", "RoughPlastic": "roughplastic",
-    "TwoSidedBRDF": "twosided", "TwoSided": "twosided", "Null": "null",
+    "TwoSidedBRDF": "twosided", "TwoSided": "twosided", "Null": "null", "ThinDielectric": "thindielectric",
 }
 
 
@@ -874,6 +911,9 @@ def _build(cls: str, text: str, params: dict, where: str) -> BSDF:
     if plugin == "dielectric":
         return Dielectric(r.number("eta"), r.colour("specular_reflectance", np.ones(3)),
                           r.colour("specular_transmittance", np.ones(3)))
+    if plugin == "thindielectric":
+        return ThinDielectric(r.number("eta"), r.colour("specular_reflectance", np.ones(3)),
+                              r.colour("specular_transmittance", np.ones(3)))
     if plugin == "plastic":
         return Plastic(r.colour("diffuse_reflectance"), r.colour("specular_reflectance", None),
                        r.number("eta"), r.flag("nonlinear"))
@@ -900,7 +940,7 @@ def _build(cls: str, text: str, params: dict, where: str) -> BSDF:
     if plugin == "null":
         return Null()
     raise UnsupportedPluginError(cls, where, "supported BSDFs are diffuse, conductor, roughconductor, "
-                                             "dielectric, plastic, roughplastic, twosided and null")
+                                             "dielectric, thindielectric, plastic, roughplastic, twosided and null")
 
 
 def _dedent(block: str) -> str:

@@ -97,6 +97,9 @@ class ProgressiveRenderer:
     #: True for methods that read the scene's spectra themselves (spectral rendering); RGB methods
     #: refuse scenes with spectra that Mitsuba's RGB variants cannot render (``Scene.rgb_refusals``).
     reads_spectra: bool = False
+    #: BSDF plugins the method renders; a scene with another (transport.bsdfs ``plugin``) is refused.
+    bsdf_plugins: tuple = ("diffuse", "conductor", "roughconductor", "dielectric", "plastic", "roughplastic",
+                           "twosided", "null")
 
     def __init__(self, *, samples_per_pass: int = 1, **options: Any):
         if options:
@@ -140,6 +143,12 @@ class ProgressiveRenderer:
             raise ValueError(f"method {self.name!r} renders with the {'/'.join(self.pixel_filters)} filter only, "
                              f"but {getattr(scene, 'path', 'the scene')} has <rfilter type=\"{rfilter}\">: use "
                              "<rfilter type=\"box\"/> in its film, or method 'pt'")
+        for b in getattr(scene, "bsdfs", ()):
+            for part in (b, getattr(b, "front", None), getattr(b, "back", None)):
+                plugin = getattr(part, "plugin", None)
+                if plugin is not None and plugin not in self.bsdf_plugins:
+                    raise ValueError(f"method {self.name!r} does not render the {plugin!r} BSDF of "
+                                     f"{getattr(scene, 'path', 'the scene')}; method 'pt' does")
         refusals = getattr(scene, "rgb_refusals", None)
         if refusals and not self.reads_spectra:
             raise ValueError(f"method {self.name!r} renders in RGB: {refusals[0]}")
