@@ -26,6 +26,7 @@ import traceback
 from pathlib import Path
 
 from .mitsuba_backend import backend, check
+from . import coverage, oneoff
 
 log = logging.getLogger("cmis_bench")
 
@@ -143,6 +144,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv: debug)")
     p.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
     p.add_argument("--deps", help=argparse.SUPPRESS)
+    oneoff.add_parsers(sub)       # render / compare: one scene file, no manifest
+    coverage.add_parser(sub)      # one-plugin variants against Mitsuba
     return ap
 
 
@@ -450,7 +453,9 @@ def cmd_thresholds(args, deps) -> int:
     return 0
 
 
-NEEDS_REFERENCES = ("refs", "sweep", "bench", "thresholds")
+NEEDS_REFERENCES = ("refs", "sweep", "bench", "thresholds", "compare", "coverage")
+
+
 def cmd_claims(args, deps) -> int:
     from .claims import write_claims
     from .store import ResultsStore
@@ -466,7 +471,8 @@ def cmd_claims(args, deps) -> int:
 
 COMMANDS = {"backend": cmd_backend, "list": cmd_list, "refs": cmd_refs, "sweep": cmd_sweep,
             "report": cmd_report, "bench": cmd_bench, "compile": cmd_compile,
-            "thresholds": cmd_thresholds, "claims": cmd_claims}
+            "thresholds": cmd_thresholds, "claims": cmd_claims, "render": oneoff.cmd_render,
+            "compare": oneoff.cmd_compare, "coverage": coverage.cmd_coverage}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -25,6 +25,7 @@ import pytest
 from scipy import special
 
 from baselines.pt import PathTracer
+from harness.coverage import seed_parity
 from harness.references import render_reference
 from harness.stats import block_reduce, block_ztest, sidak_level
 from harness.metrics import smape
@@ -158,3 +159,148 @@ def test04_variance_check_sees_other_roulette(references):
     ours = render_ours(None, scene=scene)
     mean, se, t = variance_ratio_t(ours.variance, N_SPP, references(name).variance, REF_SPP)
     assert abs(t) >= VARIANCE_T_MAX, f"roulette from depth 1 went undetected: t = {t:.2f}"
+
+
+# ---------------------------------------------------------------------------------------------
+# Plugin parity across independent seeds: filters (which correlate neighbouring pixels), the
+# direct integrator, hide_emitters with the lamp in view, the spectrum forms RGB variants render.
+# Each side renders SEEDS independent images; Welch t-tests per channel on the image mean and per
+# 8x8 block and channel (Šidák over all tests), so no independence of pixels is assumed.
+# ---------------------------------------------------------------------------------------------
+
+PLUGINS = SCENES / "plugins"
+SEEDS = 8
+PLUGIN_SPP, PLUGIN_REF_SPP = 64, 256
+_plugin_refs: dict = {}
+
+
+def _mitsuba_seeds(path):
+    """SEEDS independent Mitsuba llvm_ad_rgb images (PLUGIN_REF_SPP each) of ``path``, cached."""
+    from harness.references import _MitsubaSession
+    key = str(path)
+    if key not in _plugin_refs:
+        with _MitsubaSession(path, variant="rgb", integrator=None, params=None, threads=None) as s:
+            s.warm_up()
+            _plugin_refs[key] = np.stack([s.render_pass(PLUGIN_REF_SPP, 7, k)[0] for k in range(SEEDS)])
+    return _plugin_refs[key]
+
+
+def _ours_seeds(scene):
+    return np.stack([PathTracer(samples_per_pass=PLUGIN_SPP).render(scene, Budget(samples=PLUGIN_SPP),
+                                                                    seed=100 + k).image for k in range(SEEDS)])
+
+
+PLUGIN_SCENES = ["gaussian_default", "tent", "direct", "hide_emitters", "spectrum_forms", "spectrum_slots",
+                 "analytic_shapes", "thindielectric"]
+
+
+@pytest.mark.parametrize("name", PLUGIN_SCENES)
+def test05_plugin_scene_matches_mitsuba(name):
+    path = PLUGINS / f"{name}.xml"
+    ok, why = seed_parity(_ours_seeds(load_scene(path)), _mitsuba_seeds(path))
+    assert ok, f"{name}: {why}"
+
+
+@pytest.mark.parametrize("name", PLUGIN_SCENES)
+def test06_plugin_parity_sees_2_percent(name):
+    """Negative twin of test05: every emitter 2 % brighter fails the same check at the same budget."""
+    path = PLUGINS / f"{name}.xml"
+    scene = load_scene(path)
+    for e in scene.emitters:
+        for attr in ("radiance", "intensity"):
+            if hasattr(e, attr):
+                setattr(e, attr, getattr(e, attr) * 1.02)
+    ok, why = seed_parity(_ours_seeds(scene), _mitsuba_seeds(path))
+    assert not ok, f"{name}: a 2 % brighter light went undetected ({why})"
+
+
+def test07_filter_is_not_box():
+    """The gaussian scene's reference is not matched by the box-filtered image (the filter test
+    sees the filter, not only the light)."""
+    from transport.film import PixelFilter
+    path = PLUGINS / "gaussian_default.xml"
+    scene = load_scene(path)
+    scene.rfilter = PixelFilter("box")
+    ok, why = seed_parity(_ours_seeds(scene), _mitsuba_seeds(path), block=4)
+    assert not ok, f"box instead of gaussian went undetected ({why})"
+
+
+def test08_render_and_compare_verbs(tmp_path, capsys):
+    """``cmis-bench render`` writes an EXR; ``compare`` writes the table, the images and the page,
+    with methods that cannot honour the scene (box-only methods on a gaussian film) refused."""
+    from harness import cli
+    from harness.references import read_exr
+    out = tmp_path / "x.exr"
+    assert cli.main(["render", str(PLUGINS / "hide_emitters.xml"), "--method", "pt", "--spp", "2",
+                     "-o", str(out), "-q"]) == 0
+    assert read_exr(out).shape == (32, 32, 3)
+    cmp = tmp_path / "cmp"
+    assert cli.main(["compare", str(PLUGINS / "gaussian_default.xml"), "--methods", "pt,smis_exact",
+                     "--spp", "32", "--ref-spp", "512", "--out", str(cmp), "-q"]) == 0
+    table = (cmp / "table.md").read_text()
+    assert "| pt | 32 |" in table, table
+    assert "| smis_exact | – |" in table and 'rfilter type="gaussian"' in table, table
+    assert {"reference.exr", "pt.exr", "pt.png", "index.html", "table.json"} <= {p.name for p in cmp.iterdir()}
+    assert cli.main(["render", str(PLUGINS / "nope.xml"), "--method", "pt", "--spp", "1", "-o", str(out)]) == 2
+    assert "scene file not found" in capsys.readouterr().err
+
+
+def _spectral_seeds(path, scale=1.0):
+    """SEEDS spectral renders (``spec_uniform``, 128 spp) and SEEDS Mitsuba llvm_ad_spectral images
+    (1024 spp) of ``path``; ours times ``scale``."""
+    from harness.references import _MitsubaSession
+    from harness.registry import get_method
+    key = ("spectral", str(path))
+    if key not in _plugin_refs:
+        with _MitsubaSession(path, variant="spectral", integrator=None, params=None, threads=None) as s:
+            s.warm_up()
+            ref = np.stack([s.render_pass(1024, 7, k)[0] for k in range(SEEDS)])
+        scene = load_scene(path)
+        ours = []
+        for k in range(SEEDS):
+            renderer = get_method("spec_uniform").make(samples_per_pass=128)
+            renderer.reads_spectra = True     # the spectral methods read these spectra themselves
+            ours.append(renderer.render(scene, Budget(samples=128), seed=100 + k).image)
+        _plugin_refs[key] = (np.stack(ours), ref)
+    ours, ref = _plugin_refs[key]
+    return ours * scale, ref
+
+
+@pytest.mark.parametrize("scale, match", [(1.0, True), (1.02, False)])
+def test09_spectral_only_forms_match_mitsuba_spectral(scale, match):
+    """irregular / regular / blackbody spectra (which RGB methods refuse) load, and the spectral
+    core renders them at parity with llvm_ad_spectral; its twin, 2 % brighter (the same as every
+    light 2 % brighter), fails at the same budget."""
+    path = PLUGINS / "spectral_forms.xml"
+    assert len(load_scene(path).rgb_refusals) == 3
+    ok, why = seed_parity(*_spectral_seeds(path, scale))
+    assert ok == match, why
+
+
+def test10_the_old_silently_wrong_images_fail(monkeypatch):
+    """The plugin tests see the images the core used to render: ``direct`` as full path tracing,
+    and hide_emitters shading the lamp's own surface instead of what lies behind it."""
+    import transport.integrator as I
+    path = PLUGINS / "direct.xml"
+    scene = load_scene(path)
+    scene.integrator.max_depth = -1
+    ok, why = seed_parity(_ours_seeds(scene), _mitsuba_seeds(path))
+    assert not ok, f"direct rendered as path max_depth -1 went undetected ({why})"
+    monkeypatch.setattr(I, "skip_area_emitters", lambda G, tracer, d, prim, hu, hv, stats: (prim, hu, hv))
+    path = PLUGINS / "hide_emitters.xml"
+    ok, why = seed_parity(_ours_seeds(load_scene(path)), _mitsuba_seeds(path))
+    assert not ok, f"hide_emitters without the pass-through went undetected ({why})"
+
+
+def test11_coverage_table_fast_subset(tmp_path):
+    """``cmis-bench coverage`` on a few rows: the base scene at parity, an unsupported filter and
+    media for pt refused with their one-line reasons, and the table written."""
+    from harness.coverage import VARIANTS, coverage_rows, write_coverage
+    pick = {"base (gaussian filter, the default)", "rfilter mitchell", "volpath + homogeneous medium"}
+    rows = coverage_rows([v for v in VARIANTS if v[0] in pick], seeds=SEEDS, spp=PLUGIN_SPP)
+    by = {r["plugin"]: r for r in rows}
+    assert by["base (gaussian filter, the default)"]["status"] == "parity", by
+    assert by["rfilter mitchell"]["status"] == "refused" and "'mitchell'" in by["rfilter mitchell"]["detail"]
+    assert "does not render participating media" in by["volpath + homogeneous medium"]["detail"]
+    write_coverage(rows, tmp_path / "coverage.md", seeds=SEEDS, spp=PLUGIN_SPP)
+    assert (tmp_path / "coverage.md").read_text().count("\n| ") == 4

@@ -22,20 +22,21 @@ as the ``f_s`` in its path integrals (eq. 1); its estimators never change them.
 """
 from __future__ import annotations
 
+import contextvars
 import functools
 import re
 from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import UnsupportedPluginError
+from .errors import RGB_UNRENDERABLE_SPECTRA, UnsupportedPluginError, rgb_spectrum_detail, xml_plugin_name
 from .fresnel import (fresnel_conductor, fresnel_dielectric, fresnel_diffuse_reflectance, reflect,
                       reflect_about, refract)
 from .microfacet import DISTRIBUTIONS, MicrofacetDistribution, eval_reflectance, eval_transmittance, \
     square_to_uniform_disk_concentric
 
 __all__ = [
-    "BSDF", "BSDFSample", "Diffuse", "Conductor", "RoughConductor", "Dielectric", "Plastic",
+    "BSDF", "BSDFSample", "Diffuse", "Conductor", "RoughConductor", "Dielectric", "ThinDielectric", "Plastic",
     "RoughPlastic", "TwoSided", "Null", "from_mitsuba", "square_to_cosine_hemisphere",
     "ROUGH_TRANSMITTANCE_RES", "IOR_AIR", "IOR_BK7", "IOR_POLYPROPYLENE",
 ]
@@ -415,6 +416,43 @@ class Dielectric(BSDF):
         return {"eta": self.eta, **super()._describe()}
 
 
+class ThinDielectric(BSDF):
+    """Mitsuba's ``thindielectric``: a thin two-sided glass sheet. Internal reflections are summed,
+    ``R = 2F/(1 + F)`` with ``F = fresnel(|cos θi|, η)``; the reflection (probability ``R``, weight
+    ``specular_reflectance``) is a delta lobe, the transmission (``wo = −wi``, probability ``1 − R``,
+    weight ``specular_transmittance``) is Mitsuba's *null* component (``BSDFFlags::Delta`` includes
+    ``Null``, so both are delta lobes for MIS); ``eta`` stays 1.
+    """
+    plugin = "thindielectric"
+    has_delta = True
+    colour_params = ("specular_reflectance", "specular_transmittance")
+
+    def __init__(self, eta=IOR_BK7 / IOR_AIR, specular_reflectance=1.0, specular_transmittance=1.0):
+        self.eta = _positive("thindielectric", "eta", eta)
+        self.specular_reflectance = _rgb("thindielectric", "specular_reflectance", specular_reflectance)
+        self.specular_transmittance = _rgb("thindielectric", "specular_transmittance", specular_transmittance)
+
+    def _reflectance(self, cos_theta_i):
+        r = fresnel_dielectric(np.abs(cos_theta_i), self.eta)[0]
+        return r * (2.0 / (1.0 + r))
+
+    def sample(self, wi, u1, u2):
+        r = self._reflectance(wi[:, 2])
+        selected_r = u1 <= r
+        pdf = np.where(selected_r, r, 1.0 - r)
+        wo = np.where(selected_r[:, None], reflect(wi), -wi)
+        weight = np.where(selected_r[:, None], self._colour("specular_reflectance"),
+                          self._colour("specular_transmittance"))
+        return BSDFSample(wo, weight, pdf, np.ones(len(wi)), np.ones(len(wi), dtype=bool), pdf > 0.0)._finish()
+
+    def albedo(self, wi):
+        r = self._reflectance(wi[:, 2])[:, None]
+        return self._colour("specular_reflectance") * r + self._colour("specular_transmittance") * (1.0 - r)
+
+    def _describe(self):
+        return {"eta": self.eta, **super()._describe()}
+
+
 # ---- plastic / roughplastic ------------------------------------------------------------------
 
 def _diffuse_scale(Rd, internal_reflectance, nonlinear):
@@ -746,7 +784,7 @@ class Null(BSDF):
 _CLASS_NAMES = {           # Mitsuba class_name() and to_string() prefix -> plugin name
     "SmoothDiffuse": "diffuse", "SmoothConductor": "conductor", "RoughConductor": "roughconductor",
     "SmoothDielectric": "dielectric", "SmoothPlastic": "plastic", "RoughPlastic": "roughplastic",
-    "TwoSidedBRDF": "twosided", "TwoSided": "twosided", "Null": "null",
+    "TwoSidedBRDF": "twosided", "TwoSided": "twosided", "Null": "null", "ThinDielectric": "thindielectric",
 }
 
 
@@ -777,13 +815,24 @@ class _Reader:
     def colour(self, name: str, default=None, *, scalar: bool = False):
         """A constant colour (or, with ``scalar``, float) parameter; textures are refused."""
         keys = [k for k in self.params if k == name or k.startswith(name + ".")]
+        kind = xml_plugin_name(_texture_type(self.text, name))
+        if kind in RGB_UNRENDERABLE_SPECTRA:
+            refusals = _RGB_REFUSALS.get()
+            if refusals is None:
+                self.fail(rgb_spectrum_detail(name, kind))
+            # A stand-in (the spectrum's mean over 400-700 nm) for a scene only spectral methods
+            # render: RGB methods refuse it through the recorded line (transport.scene.Scene.rgb_refusals).
+            from .spectra import spectrum_from_mitsuba_params
+            refusals.append(f"{self.where}: {xml_plugin_name(self.cls)}: {rgb_spectrum_detail(name, kind)}")
+            mean = float(spectrum_from_mitsuba_params(self.params, name).eval(np.linspace(400, 700, 301)).mean())
+            return mean if scalar else np.full(3, min(mean, 1.0) if name not in ("eta", "k") else mean)
         if not keys:
             if default is None and _texture_type(self.text, name) != "unknown":
-                self.fail(f"parameter {name!r} is a {_texture_type(self.text, name)} texture; "
+                self.fail(f"parameter {name!r} is a {xml_plugin_name(_texture_type(self.text, name))!r} texture; "
                           f"only constant (uniform/rgb) values are supported")
             return default
         if keys != [name + ".value"]:
-            self.fail(f"parameter {name!r} is a {_texture_type(self.text, name)} texture; "
+            self.fail(f"parameter {name!r} is a {xml_plugin_name(_texture_type(self.text, name))!r} texture; "
                       f"only constant (uniform/rgb) values are supported")
         v = np.asarray(self.params[name + ".value"], dtype=np.float64).ravel()
         if scalar:
@@ -862,6 +911,9 @@ def _build(cls: str, text: str, params: dict, where: str) -> BSDF:
     if plugin == "dielectric":
         return Dielectric(r.number("eta"), r.colour("specular_reflectance", np.ones(3)),
                           r.colour("specular_transmittance", np.ones(3)))
+    if plugin == "thindielectric":
+        return ThinDielectric(r.number("eta"), r.colour("specular_reflectance", np.ones(3)),
+                              r.colour("specular_transmittance", np.ones(3)))
     if plugin == "plastic":
         return Plastic(r.colour("diffuse_reflectance"), r.colour("specular_reflectance", None),
                        r.number("eta"), r.flag("nonlinear"))
@@ -888,7 +940,7 @@ def _build(cls: str, text: str, params: dict, where: str) -> BSDF:
     if plugin == "null":
         return Null()
     raise UnsupportedPluginError(cls, where, "supported BSDFs are diffuse, conductor, roughconductor, "
-                                             "dielectric, plastic, roughplastic, twosided and null")
+                                             "dielectric, thindielectric, plastic, roughplastic, twosided and null")
 
 
 def _dedent(block: str) -> str:
@@ -896,7 +948,12 @@ def _dedent(block: str) -> str:
     return "\n".join(line[2:] if line.startswith("  ") else line for line in block.split("\n"))
 
 
-def from_mitsuba(mi_bsdf, where: str = "") -> BSDF:
+#: While set (``transport.scene`` sets it around a scene's BSDFs), spectra that Mitsuba's RGB
+#: variants cannot evaluate get a stand-in value and a line in this list instead of an error.
+_RGB_REFUSALS: contextvars.ContextVar = contextvars.ContextVar("rgb_refusals", default=None)
+
+
+def from_mitsuba(mi_bsdf, where: str = "", *, rgb_refusals: list | None = None) -> BSDF:
     """Build our BSDF from a Mitsuba BSDF object loaded in an RGB variant (e.g. ``scalar_rgb``).
 
     Numeric parameters come from ``mi.traverse(mi_bsdf)``; properties that are not traversed
@@ -910,6 +967,9 @@ def from_mitsuba(mi_bsdf, where: str = "") -> BSDF:
         The object, e.g. ``shape.bsdf()`` of ``mi.load_file(path, optimize=False)``.
     where : str
         Where it came from (scene file, shape id), for error messages.
+    rgb_refusals : list, optional
+        Where given, an ``irregular``/``regular``/``blackbody`` spectrum (which Mitsuba's RGB
+        variants cannot evaluate) gets a stand-in value and a line here instead of an error.
 
     Raises
     ------
@@ -926,4 +986,8 @@ def from_mitsuba(mi_bsdf, where: str = "") -> BSDF:
     cls = mi_bsdf.class_name()
     params = mi.traverse(mi_bsdf)
     values = {k: params[k] for k in params.keys()}
-    return _build(cls, str(mi_bsdf), values, where)
+    token = _RGB_REFUSALS.set(rgb_refusals)
+    try:
+        return _build(cls, str(mi_bsdf), values, where)
+    finally:
+        _RGB_REFUSALS.reset(token)

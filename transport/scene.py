@@ -20,7 +20,9 @@ import numpy as np
 
 from .camera import Camera
 from .emitters import AreaEmitter, ConstantEmitter, EmitterSet, PointEmitter, RectLight
-from .errors import SceneError, UnsupportedPluginError
+from .errors import SceneError, UnsupportedPluginError, rgb_spectrum_detail, xml_plugin_name
+from .film import SUPPORTED_FILTERS, PixelFilter
+from .shapes import ANALYTIC_SHAPES, tessellate
 
 __all__ = ["Scene", "Shape", "HomogeneousMedium", "IntegratorSettings", "SurfaceInteraction",
            "load_scene", "SUPPORTED_INTEGRATORS"]
@@ -35,7 +37,7 @@ _mitsuba_lock = threading.Lock()
 @dataclass
 class Shape:
     id: str
-    kind: str                         # rectangle | cube | obj | ply | mesh
+    kind: str                         # rectangle | cube | obj | ply | mesh | sphere | disk | cylinder
     V: np.ndarray                     # (nv, 3) float64 world space
     F: np.ndarray                     # (nf, 3) int64 (local vertex indices)
     N: np.ndarray | None              # (nv, 3) vertex normals or None
@@ -117,6 +119,8 @@ class Scene:
     features: frozenset
     content_hash: str
     files: list = field(default_factory=list)
+    rfilter: PixelFilter = field(default_factory=PixelFilter)   # the film's reconstruction filter
+    rgb_refusals: list = field(default_factory=list)  # one line per spectrum only spectral methods render
     _tracer: Any = field(default=None, repr=False)
     _emitter_set: Any = field(default=None, repr=False)
     _edges: Any = field(default=None, repr=False)
@@ -248,17 +252,42 @@ def _referenced_files(state, scene_dir: Path) -> list[Path]:
     return files
 
 
-def _emitter_radiance(mi, emitter, where: str) -> np.ndarray:
+def _emitter_radiance(mi, emitter, where: str, rgb_refusals: list, name: str = "radiance") -> np.ndarray:
     """Radiance of an area/constant emitter as Mitsuba evaluates it in RGB (so uniform spectra,
-    srgb values and scale factors are all handled by Mitsuba itself)."""
+    srgb values and scale factors are all handled by Mitsuba itself).
+
+    An ``irregular``/``regular``/``blackbody`` spectrum, which Mitsuba's RGB variants cannot evaluate,
+    gets its film RGB (``transport.spectra.emission_to_linear_srgb``) as a stand-in and a line in
+    ``rgb_refusals``: RGB methods refuse such a scene, spectral ones read the spectrum itself."""
     params = mi.traverse(emitter)
     keys = [k for k in params.keys() if k not in ("sampling_weight",)]
+    kind = _spectrum_kind(params, name)
+    if kind is not None:
+        from .spectra import emission_to_linear_srgb, spectrum_from_mitsuba_params
+        label = f"{xml_plugin_name(emitter.class_name())} emitter {emitter.id() or ''}".replace("  ", " ").strip()
+        rgb_refusals.append(f"{where}: {label}: {rgb_spectrum_detail(name, kind)}")
+        values = {k: params[k] for k in params.keys()}
+        return emission_to_linear_srgb(spectrum_from_mitsuba_params(values, name))
     if any(not (k.startswith("radiance.value") or k.startswith("scale")) for k in keys):
         raise UnsupportedPluginError(emitter.class_name(), where,
-                                     f"only a constant radiance is supported (parameters: {keys})")
+                                     f"'{name}' is a texture; only a constant radiance (<rgb>, <spectrum>) is "
+                                     f"supported (parameters: {keys})")
     si = mi.SurfaceInteraction3f()
     si.wi = mi.Vector3f(0, 0, 1)
     return _check_finite(_np(emitter.eval(si))[:3], emitter, where, "radiance")
+
+
+def _spectrum_kind(params, name: str):
+    """The RGB-unrenderable spectrum plugin (``irregular``, ``regular``, ``blackbody``) that
+    parameter ``name`` holds, from its traversed keys, or None."""
+    sub = {k[len(name) + 1:] for k in params.keys() if k.startswith(name + ".")}
+    if "temperature" in sub:
+        return "blackbody"
+    if "wavelengths" in sub and "values" in sub:
+        return "irregular"
+    if "range" in sub and "values" in sub:
+        return "regular"
+    return None
 
 
 def _check_finite(value: np.ndarray, emitter, where: str, what: str) -> np.ndarray:
@@ -296,12 +325,75 @@ def load_scene(path, *, params: dict | None = None) -> Scene:
     kwargs = {k: str(v) for k, v in params.items()}
     with _mitsuba_lock:
         mi.set_variant("scalar_rgb")
-        try:
+        resolver = mi.file_resolver()
+        resolver.prepend(str(path.parent.resolve()))  # relative file names resolve next to the scene, as
+        try:                                          # mi.load_file does for its own parse
             state = mi.parser.parse_file(mi.parser.ParserConfig("scalar_rgb"), str(path), **kwargs)
             mscene = mi.load_file(str(path), optimize=False, **kwargs)
         except Exception as exc:
             raise SceneError(f"cannot load scene {path}: {_first_line(exc)}{_hint(exc)}") from None
+        finally:
+            _drop_first_path(mi, resolver)
         return _convert(mi, mscene, state, path, params)
+
+
+def _drop_first_path(mi, resolver) -> None:
+    """Undo one ``resolver.prepend``: rebuild the search path without its first entry."""
+    rest = [resolver[i] for i in range(1, len(resolver))]
+    resolver.clear()
+    for p in rest:
+        resolver.append(p)
+
+
+def _integrator_settings(plugin: str, p, where: str) -> IntegratorSettings:
+    """The integrator's settings. ``direct`` (emitter samples and BSDF samples, MIS-weighted) has
+    the expectation of ``path`` with ``max_depth`` 2: visible emitters, NEE at the first hit and the
+    BSDF-sampled ray's emitter, the same ``hide_emitters`` pass-through and no roulette. With
+    ``bsdf_samples`` 0 it drops what only BSDF sampling finds (lights seen through delta BSDFs), which
+    no method here reproduces, so that is refused."""
+    keys = set(p.keys())
+    hide = bool(p["hide_emitters"]) if "hide_emitters" in keys else False
+    if plugin == "direct":
+        shading = int(p["shading_samples"]) if "shading_samples" in keys else 1
+        bsdf_samples = int(p["bsdf_samples"]) if "bsdf_samples" in keys else shading
+        if bsdf_samples < 1:
+            raise UnsupportedPluginError("direct", where, "bsdf_samples = 0 (emitter sampling only) is not "
+                                                          "supported; use bsdf_samples >= 1 or <integrator type=\"path\">")
+        return IntegratorSettings(type=plugin, max_depth=2, rr_depth=5, hide_emitters=hide)
+    return IntegratorSettings(type=plugin, max_depth=int(p["max_depth"]) if "max_depth" in keys else -1,
+                              rr_depth=int(p["rr_depth"]) if "rr_depth" in keys else 5, hide_emitters=hide)
+
+
+def _pixel_filter(film, where: str) -> PixelFilter:
+    """The film's reconstruction filter (``transport.film``); others are refused."""
+    rf = film.rfilter()
+    name = xml_plugin_name(rf.class_name())
+    if name not in SUPPORTED_FILTERS:
+        raise UnsupportedPluginError(name, where, f"reconstruction filters supported: {list(SUPPORTED_FILTERS)} "
+                                                  '(e.g. <rfilter type="gaussian"/>)')
+    if film.sample_border():
+        raise UnsupportedPluginError("hdrfilm", where, "sample_border = true is not supported")
+    radius = float(rf.radius())
+    stddev = radius / 4.0 if name == "gaussian" else 0.5
+    return PixelFilter(type=name, radius=radius, stddev=stddev)
+
+
+def _mesh_buffers(mshape):
+    """``(V, F, N or None, UV or None)`` of a Mitsuba mesh (world space)."""
+    V = _np(mshape.vertex_positions_buffer()).reshape(-1, 3)
+    F = np.array(mshape.faces_buffer(), dtype=np.int64).reshape(-1, 3)
+    N = _np(mshape.vertex_normals_buffer()).reshape(-1, 3) if mshape.has_vertex_normals() else None
+    UV = _np(mshape.vertex_texcoords_buffer()).reshape(-1, 2) if mshape.has_vertex_texcoords() else None
+    return V, F, N, UV
+
+
+def _analytic_mesh(mi, mshape, cls: str, where: str, sid: str):
+    """A sphere, disk or cylinder as a fine mesh (``transport.shapes``)."""
+    M = _np(mi.traverse(mshape)["to_world"].matrix)
+    if cls != "Disk" and np.linalg.det(M[:3, :3]) < 0:
+        raise UnsupportedPluginError(cls, where, f"shape {sid!r}: a mirroring to_world (negative determinant) is "
+                                                 "not supported; use flip_normals")
+    return tessellate(cls, M, bool(mshape.has_flipped_normals()))
 
 
 def _parallelogram_or_none(V, F, N):
@@ -328,12 +420,7 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
         plugin = node.props.plugin_name()
         if plugin not in SUPPORTED_INTEGRATORS:
             raise UnsupportedPluginError(plugin, where, f"integrators supported: {list(SUPPORTED_INTEGRATORS)}")
-        p = node.props
-        integrator = IntegratorSettings(
-            type=plugin,
-            max_depth=int(p["max_depth"]) if "max_depth" in p.keys() else -1,
-            rr_depth=int(p["rr_depth"]) if "rr_depth" in p.keys() else 5,
-            hide_emitters=bool(p["hide_emitters"]) if "hide_emitters" in p.keys() else False)
+        integrator = _integrator_settings(plugin, node.props, where)
     else:
         integrator = IntegratorSettings()
 
@@ -351,10 +438,7 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
     film = sensor.film()
     if film.class_name() != "HDRFilm":
         raise UnsupportedPluginError(film.class_name(), where, "only 'hdrfilm' is supported")
-    rfilter = film.rfilter().class_name()
-    if rfilter != "BoxFilter":
-        raise UnsupportedPluginError(
-            rfilter, where, 'only the box reconstruction filter is supported: add <rfilter type="box"/> to the film')
+    rfilter = _pixel_filter(film, where)
     size = [int(x) for x in film.size()]
     for axis, n in zip(("width", "height"), size):
         if n < 1:
@@ -365,6 +449,7 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
     if sampler_nodes and sampler_nodes[0].props.plugin_name() not in _SUPPORTED_SAMPLERS:
         raise UnsupportedPluginError(sampler_nodes[0].props.plugin_name(), where, "unknown sampler")
     to_world = _np(sp["to_world"].matrix)
+    rgb_refusals: list[str] = []      # what Mitsuba's RGB variants cannot render (spectra only)
     media_index: dict[str, int] = {}
     media: list[HomogeneousMedium] = []
 
@@ -377,15 +462,25 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
                 raise UnsupportedPluginError(med.class_name(), where, "only the 'homogeneous' medium is supported")
             mp = mi.traverse(med)
             keys = set(mp.keys())
-            sig_key = next((k for k in keys if k.startswith("sigma_t")), None)
-            alb_key = next((k for k in keys if k.startswith("albedo")), None)
-            if sig_key is None or alb_key is None:
-                raise UnsupportedPluginError("homogeneous", where, "sigma_t and albedo must be constants")
+            values = {k: mp[k] for k in keys}
+            coeffs = {}
+            for name in ("sigma_t", "albedo"):
+                kind = _spectrum_kind(mp, name + ".value")      # a constant volume holding the spectrum
+                if kind is not None:
+                    # Spectral methods read the medium themselves; RGB methods refuse the scene. The
+                    # stand-in is the spectrum's mean over 400-700 nm.
+                    from .spectra import spectrum_from_mitsuba_params
+                    label = key.splitlines()[0].rstrip("[")             # unnamed: keyed by its description
+                    rgb_refusals.append(f"{where}: homogeneous medium {label!r}: {rgb_spectrum_detail(name, kind)}")
+                    spectrum = spectrum_from_mitsuba_params(values, name + ".value")
+                    coeffs[name] = np.full(3, float(spectrum.eval(np.linspace(400, 700, 301)).mean()))
+                elif name + ".value.value" in keys and np.size(mp[name + ".value.value"]) in (1, 3):
+                    coeffs[name] = np.broadcast_to(_np(mp[name + ".value.value"]).ravel(), (3,)).copy()
+                else:
+                    raise UnsupportedPluginError("homogeneous", where, f"{name} must be a constant or a spectrum "
+                                                                       f"(parameters: {sorted(keys)})")
+            sig, alb = coeffs["sigma_t"], coeffs["albedo"]
             scale = float(mp["scale"]) if "scale" in keys else 1.0
-            sig = np.broadcast_to(_np(mp[sig_key]).ravel(), (3,)).copy() if np.size(mp[sig_key]) in (1, 3) else None
-            alb = np.broadcast_to(_np(mp[alb_key]).ravel(), (3,)).copy() if np.size(mp[alb_key]) in (1, 3) else None
-            if sig is None or alb is None:
-                raise UnsupportedPluginError("homogeneous", where, "sigma_t and albedo must be constants")
             g = float(mp["phase_function.g"]) if "phase_function.g" in keys else 0.0
             phase = "hg" if "phase_function.g" in keys else "isotropic"
             other = [k for k in keys if not (k.startswith("sigma_t") or k.startswith("albedo") or k == "scale"
@@ -414,21 +509,21 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
     for si, mshape in enumerate(mscene.shapes()):
         cls = mshape.class_name()
         sid = mshape.id() or f"shape{si}"
-        if not mshape.is_mesh() or cls not in _SUPPORTED_SHAPES:
-            raise UnsupportedPluginError(cls, where, f"shape {sid!r}: only triangle meshes (rectangle, cube, obj, ply) "
-                                                     "are supported")
-        V = _np(mshape.vertex_positions_buffer()).reshape(-1, 3)
+        if cls in ANALYTIC_SHAPES:
+            V, F, N, UV = _analytic_mesh(mi, mshape, cls, where, sid)
+        elif not mshape.is_mesh() or cls not in _SUPPORTED_SHAPES:
+            raise UnsupportedPluginError(cls, where, f"shape {sid!r}: supported shapes are rectangle, cube, obj, ply, "
+                                                     "sphere, disk and cylinder")
+        else:
+            V, F, N, UV = _mesh_buffers(mshape)
         if not np.isfinite(V).all():  # e.g. a NaN/Inf transform: the shape would silently vanish
             raise SceneError(f"{where}: shape {sid!r} has {int((~np.isfinite(V)).sum())} non-finite "
                              f"vertex coordinates (check its transform)")
-        F = np.array(mshape.faces_buffer(), dtype=np.int64).reshape(-1, 3)
-        N = _np(mshape.vertex_normals_buffer()).reshape(-1, 3) if mshape.has_vertex_normals() else None
-        UV = _np(mshape.vertex_texcoords_buffer()).reshape(-1, 2) if mshape.has_vertex_texcoords() else None
         mb = mshape.bsdf()
         key = mb.id() or f"__shape_{si}"
         if key not in bsdf_key:
             bsdf_key[key] = len(bsdfs)
-            ours = from_mitsuba(mb, where=f"{where} (shape {sid!r})")
+            ours = from_mitsuba(mb, where=f"{where} (shape {sid!r})", rgb_refusals=rgb_refusals)
             _check_isotropic(ours, where, sid)
             bsdfs.append(ours)
             bsdf_names.append(mb.id() or mb.class_name())
@@ -438,7 +533,7 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
             me = mshape.emitter()
             if me.class_name() != "AreaLight":
                 raise UnsupportedPluginError(me.class_name(), where, f"emitter on shape {sid!r}")
-            rad = _emitter_radiance(mi, me, where)
+            rad = _emitter_radiance(mi, me, where, rgb_refusals)
             e0, e1 = V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]
             areas = 0.5 * np.linalg.norm(np.cross(e0, e1), axis=1)
             sw = float(mi.traverse(me)["sampling_weight"]) if "sampling_weight" in mi.traverse(me).keys() else 1.0
@@ -459,7 +554,7 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
                                                  v_len=float(vl), normal=nrm, radiance=rad))
         interior = medium_id(mshape.interior_medium())
         exterior = medium_id(mshape.exterior_medium())
-        shapes.append(Shape(id=sid, kind=_SUPPORTED_SHAPES[cls], V=V, F=F, N=N, UV=UV, bsdf=b, emitter=e_idx,
+        shapes.append(Shape(id=sid, kind=_SUPPORTED_SHAPES.get(cls) or ANALYTIC_SHAPES[cls], V=V, F=F, N=N, UV=UV, bsdf=b, emitter=e_idx,
                             interior=interior, exterior=exterior, prim_offset=f_off))
         Vs.append(V)
         Fs.append(F + v_off)
@@ -477,7 +572,11 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
             continue
         mp = mi.traverse(me)
         sw = float(mp["sampling_weight"]) if "sampling_weight" in mp.keys() else 1.0
-        if cls == "PointLight":
+        if cls == "PointLight" and _spectrum_kind(mp, "intensity") is not None:
+            pos = _np(mp["position"]).ravel()
+            intensity = _emitter_radiance(mi, me, where, rgb_refusals, "intensity")
+            emitters.append(PointEmitter(position=pos, intensity=intensity, sampling_weight=sw))
+        elif cls == "PointLight":
             pos = _np(mp["position"]).ravel()
             it = mi.Interaction3f()
             it.p = mi.Point3f(*(pos + np.array([0.0, 0.0, 1.0])))
@@ -485,7 +584,8 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
             intensity = _check_finite(_np(spec)[:3], me, where, "intensity")  # = I / d² at d = 1
             emitters.append(PointEmitter(position=pos, intensity=intensity, sampling_weight=sw))
         elif cls == "ConstantBackgroundEmitter":
-            emitters.append(ConstantEmitter(radiance=_emitter_radiance(mi, me, where), sampling_weight=sw))
+            emitters.append(ConstantEmitter(radiance=_emitter_radiance(mi, me, where, rgb_refusals),
+                                            sampling_weight=sw))
         else:
             raise UnsupportedPluginError(cls, where, "emitters supported: area, point, constant")
 
@@ -521,4 +621,5 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
         prim_smooth_normals=np.concatenate(smooth_flags) if smooth_flags else np.zeros(0, bool),
         face_normals=face_normals, bsdfs=bsdfs, bsdf_names=bsdf_names, emitters=emitters,
         rect_lights=rect_lights, media=media, camera=camera, integrator=integrator, default_spp=default_spp,
-        features=frozenset(features), content_hash=_hash_files(files, params), files=[str(f) for f in files])
+        features=frozenset(features), content_hash=_hash_files(files, params), files=[str(f) for f in files],
+        rfilter=rfilter, rgb_refusals=rgb_refusals)
