@@ -17,7 +17,8 @@ import numpy as np
 
 from transport.jit import kernel
 from transport.path_reuse.gather_kernels import _grid_build, _hash
-from transport.path_reuse.threads import parts as _parts, run_threads, spans as _spans
+from transport.parallel import run_threads
+from transport.path_reuse.threads import parts as _parts, spans as _spans
 
 __all__ = ["ball_mean", "neighbour_mean"]
 

@@ -6,7 +6,7 @@ sample of CMIS (its 512-node marginal) against SMIS's.
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_spectral.py [--res 64] [--spp 16] [--repeats 3]
+    .venv/bin/python -m benchmarks.bench_spectral [--res 64] [--spp 16] [--repeats 3]
 
 Runs are interleaved and the minimum over ``--repeats`` is reported, of both the wall time and the
 process CPU time of all threads (the machine is shared; the minimum is the least disturbed run,
@@ -25,7 +25,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 SCENES = {
     "cbox_diffuse": ROOT / "scenes" / "pt" / "cbox_diffuse.xml",

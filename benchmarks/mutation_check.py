@@ -82,7 +82,6 @@ def run_pytest(args: list[str], scale: float | None) -> dict[str, str]:
 
 def lit_bias_checks() -> list[str]:
     """Test ids of the ``[[bias]]`` and ``[[bias_bound]]`` checks whose scene has an area light."""
-    sys.path.insert(0, str(REPO))
     from harness.manifest import load_manifests
     from transport.emitters import AreaEmitter
     from transport.scene import load_scene

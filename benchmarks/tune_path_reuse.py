@@ -38,8 +38,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))     # run as a script
 CALIBRATION_ROOT = 0xCA11B  # root seed of the calibration seeds (the reported runs use profiles.toml's)
 
 PSF_GRID = {"radius_px": [1.5, 3.0, 6.0, 10.0, 16.0], "radius_alpha": [0.1, 0.25, 0.5],

@@ -17,7 +17,8 @@ from transport.jit import kernel
 from transport.path_reuse.bsdf_terms import (PassTwoRecords, _eval_x, _f_closed, _q_closed, _q_general,
                                              _suffix_R)
 from transport.path_reuse.shadow_rays import shadow_setup, shadow_trace, terms_visibility
-from transport.path_reuse.threads import executor, parts as _parts, run_threads, spans as _spans
+from transport.parallel import run_threads, thread_pool
+from transport.path_reuse.threads import parts as _parts, spans as _spans
 from transport.parallel import default_workers
 from transport.rays import Tracer
 
@@ -493,7 +494,7 @@ class _BallPass:
         """This thread traces a part's rays while the pool computes the next part's terms and the
         previous part's weights (parts touch disjoint uses)."""
         parts = _spans(self.n, max(1, -(-self.n // 2048)))
-        pool = executor(workers)
+        pool = thread_pool(workers)
         nxt = pool.submit(self.terms, *parts[0])
         pending = []
         for p, (j0, j1) in enumerate(parts):

@@ -10,7 +10,8 @@ import numpy as np
 from transport.jit import kernel
 from transport.path_reuse.bsdf_terms import PassTwoRecords, eval_local, _eval_x, _f_closed, _q_closed, _suffix_R
 from transport.path_reuse.shadow_rays import groups_visibility, positive_terms, shadow_trace
-from transport.path_reuse.threads import executor, run_threads, spans as _spans
+from transport.parallel import run_threads, thread_pool
+from transport.path_reuse.threads import spans as _spans
 from transport.parallel import default_workers
 from transport.rays import Tracer
 
@@ -241,7 +242,7 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
         results = run_threads(num, [p + t[0] for p, t in zip(parts, terms)], workers)
         cnt["smis_pdf_evals"] += int(sum(t[1] for t in terms))
     else:
-        pool = executor(workers)
+        pool = thread_pool(workers)
         nxt = pool.submit(den, *parts[0])
         pending = []
         for p, (g0, g1) in enumerate(parts):

@@ -1,6 +1,6 @@
 """Generate the paper-scale scenes (profile ``paper``) and their meshes: ``scenes/paper/``.
 
-Run from anywhere: ``python scenes/make_paper_scenes.py`` writes the XML files (committed) and the
+``python -m scenes.make_paper_scenes`` writes the XML files (committed) and the
 meshes; :func:`ensure_meshes` writes only missing or outdated meshes and is what the harness calls
 before it plans a sweep. The meshes (about 10 MB of binary PLY) are not committed: they are a pure
 function of this script (closed-form displacement, no randomness), so every clone regenerates
@@ -31,11 +31,14 @@ independent sampler, float32 RGB film):
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from scenes import make_photon_planes as pp
+from scenes import make_scenes as ms
+from scenes import make_spectral as spec
 
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "paper"
@@ -43,14 +46,6 @@ MESHES = OUT / "meshes"
 MAX_DEPTH = 16
 
 
-def _load(name: str):
-    spec = importlib.util.spec_from_file_location(f"_{name}", HERE / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-ms = _load("make_scenes")
 fmt, rect_matrix, trs_matrix, matrix_xml = ms.fmt, ms.rect_matrix, ms.trs_matrix, ms.matrix_xml
 
 # ------------------------------------------------------------------------------------------------
@@ -275,7 +270,6 @@ BROAD_SPD = "380:7, 420:10, 460:12.5, 500:13, 540:13, 580:12.5, 620:12, 660:11, 
 
 
 def spectral_room() -> str:
-    spec = _load("make_spectral")
     defaults = (f'    <default name="lamp_spd" value="{spec.fl11_spd(20.0)}"/>\n'
                 f'    <default name="window_spd" value="{BROAD_SPD}"/>\n'
                 '    <default name="window_scale" value="8"/>\n'
@@ -308,7 +302,6 @@ def spectral_room() -> str:
 
 
 def pp_fig11_room() -> str:
-    pp = _load("make_photon_planes")
     text = pp.HEADER.format(doc="Fig. 11 medium (sigma_s 0.2, sigma_a 0) in a black room with a ceiling light, "
                                 "an occluder and a table.",
                             sigma_t="0.2", albedo="1", fov="70", origin="0, 1.0, 0.99", target="0, 1.1, -1",
@@ -345,7 +338,7 @@ ENTRIES = [
       "paper-full": dict(resolution=[512, 512], reference_spp=32768, samples=[4, 16, 64, 256],
                          seconds=[5.0, 20.0, 60.0, 180.0], seeds=8)}),
     ("paper_spectral_room", "paper/spectral_room.xml", "spectral", SPECTRAL_METHODS, {},
-     '{ variant = "spectral", integrator = { type = "volpathmis", max_depth = 16 } }',
+     '{ variant = "spectral", plugin = "dispersive", integrator = { type = "volpathmis", max_depth = 16 } }',
      "spectral: F11 lines + broad window, dispersive glass, chromatic medium, 522k triangles, max_depth 16",
      {"paper": dict(resolution=[256, 256], reference_spp=384, samples=[2, 4], seconds=[5.0, 20.0, 40.0], seeds=3),
       "paper-full": dict(resolution=[512, 512], reference_spp=16384, samples=[4, 16, 64],

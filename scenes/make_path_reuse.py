@@ -1,7 +1,7 @@
 """Generate the path-reuse scenes (application 'path_reuse', paper §4) and scenes/path_reuse.toml.
 
-Run from anywhere: ``python scenes/make_path_reuse.py``. The output is a pure function of this
-script (no randomness, fixed number formatting). The XML helpers come from ``make_scenes.py``.
+Run ``python -m scenes.make_path_reuse``. The output is a pure function of this script (no
+randomness, fixed number formatting). The XML helpers come from :mod:`scenes.make_scenes`.
 
 Scenes (``scenes/path_reuse/``; every XML declares ``$width``, ``$height``, ``$spp``,
 ``$max_depth``; box filter, independent sampler, float32 RGB film, ``path`` integrator):
@@ -26,13 +26,11 @@ Scenes (``scenes/path_reuse/``; every XML declares ``$width``, ``$height``, ``$s
 """
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
+from scenes import make_scenes as ms
+
 HERE = Path(__file__).resolve().parent
-_spec = importlib.util.spec_from_file_location("_make_scenes", HERE / "make_scenes.py")
-ms = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(ms)
 
 OUT = HERE / "path_reuse"
 MAX_DEPTH = 6

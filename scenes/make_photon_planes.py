@@ -34,8 +34,10 @@ estimator (``estimators/single_scatter_ref.py``, 1024 spp) gives 0.05032 ± 0.00
     seed (``tests/test_photon_planes.py``). Not in the manifest: it would repeat ``pp_room``.
 ``pp_fig11.xml``
     The room of ``pp_room`` (light, occluder, camera) with the medium of the paper's Fig. 11:
-    σs = 0.2, σa = 0. Paper profile only: 256², 40,960 planes, in pass-based mode and in 1-spp
-    mode (the ``_1spp`` methods: all planes against one camera ray per pixel, as the authors' code).
+    σs = 0.2, σa = 0. ``paper-full`` profile only: 256², 40,960 planes, every plane weight in
+    pass-based mode and in 1-spp mode (the ``_1spp`` methods: all planes against one camera ray
+    per pixel, as the authors' code). The ``paper`` profile's Fig. 11 scene is the cluttered
+    ``scenes/paper/pp_fig11_room.xml`` with the four weightings the claims compare.
 ``pp_mixed.xml``
     ``pp_room`` with what the other scenes lack: a chromatic medium (σt = 1.6·(0.1875, 0.5, 1) = (0.3, 0.8, 1.6), albedo
     (0.9, 0.7, 0.5)), a Henyey–Greenstein phase (g = 0.3) and a second, smaller and coloured light
@@ -141,7 +143,7 @@ SCENES = {
                      occluder=dict(s="0.15", pos="0.1, 1.45, -0.1")),
 }
 
-# Scenes of the paper profile only (their manifest entries have no quick profile).
+# Scenes of the paper-full profile only (their manifest entries have no quick profile).
 PAPER_ONLY = {"pp_fig11"}
 
 METHODS = ["pp_analytic", "pp_ualpha", "pp_dmis", "pp_smis_jacobian_k2", "pp_smis_jacobian_k4",
@@ -182,7 +184,7 @@ methods = [{methods}]
 reference = {{ variant = "rgb", integrator = {{ type = "volpath", max_depth = 2, hide_emitters = true }} }}
 params = {{ }}
 
-[scene.{name}.profile.paper]
+[scene.{name}.profile.paper-full]
 resolution = [256, 256]
 reference_spp = 16384
 samples = [40960]

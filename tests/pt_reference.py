@@ -1,4 +1,4 @@
-"""The numpy path tracer that ``transport.integrator``'s compiled kernels replaced (issue 3), kept
+"""The numpy path tracer that ``transport.integrator``'s compiled kernels replaced, kept
 as the reference the kernels are tested against (tests/test_kernels_pt.py): same formulas, same
 random numbers, whole-array numpy operations on the numpy BSDFs (``transport.bsdfs``) and
 emitters (``transport.emitters.EmitterSet``).

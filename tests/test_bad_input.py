@@ -18,6 +18,7 @@ import pytest
 
 import harness_dummy as D
 from harness import cli
+from harness.metrics import luminance as luminance_of
 from harness.manifest import load_manifests
 from harness.runner import RADIANCE_LIMIT, out_of_range, plan_sweep, run_sweep
 from harness.store import ResultsStore, StoreDamageError
@@ -314,7 +315,7 @@ def test_closed_box_without_roulette_ends_in_the_spectral_core(tmp_path, monkeyp
     monkeypatch.setattr(I, "MAX_PATH_DEPTH", bound)
     from transport.scene import load_scene
     res = get_method(method).make().render(load_scene(_closed_box(tmp_path)), Budget(samples=1), seed=0)
-    luminance = res.image @ np.array([0.2126, 0.7152, 0.0722])  # one λ may give a negative sRGB channel
+    luminance = luminance_of(res.image)  # one λ may give a negative sRGB channel
     assert np.isfinite(res.image).all() and luminance.min() > 0
     rays = res.counters.get("rays", 0)
     assert 4 * bound <= rays <= 8 * bound, rays  # camera + one ray per bounce, then the bound

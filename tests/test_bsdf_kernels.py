@@ -4,15 +4,12 @@ configuration of tests/test_bsdfs.py (each plugin, several parameters, two-sided
 1e-10 relative; plus the double-precision erfinv against scipy."""
 from __future__ import annotations
 
-import os
-import sys
 import zlib
 
 import numpy as np
 import pytest
 from scipy.special import erfinv as scipy_erfinv
 
-sys.path.insert(0, os.path.dirname(__file__))
 from test_bsdfs import ALL_CONFIGS, load, scalar_rgb  # noqa: E402,F401  (the fixture sets the variant)
 
 from transport.bsdf_kernels import eval_local, pack_bsdfs, sample_local

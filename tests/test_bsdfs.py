@@ -5,13 +5,10 @@ Numbered like Mitsuba's own BSDF tests (``src/bsdfs/tests/test_*.py``).
 """
 from __future__ import annotations
 
-import os
-import sys
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.dirname(__file__))
 from chi2 import chi2_test  # noqa: E402
 
 from transport import bsdfs  # noqa: E402
@@ -22,7 +19,7 @@ from transport.fresnel import fresnel_conductor, fresnel_dielectric  # noqa: E40
 
 import mitsuba as mi  # noqa: E402  (a hard dependency: missing, these tests fail)
 
-RTOL = 1e-4          # parity tolerance (relative), issue 3
+RTOL = 1e-4          # parity tolerance (relative)
 FLOOR = 1e-8         # pairs where both values are below this are ignored
 
 
@@ -40,7 +37,7 @@ def rgb(*v):
     return {"type": "rgb", "value": list(v)}
 
 
-# Mitsuba plugin dictionaries covering every plugin and the parameter sets of issue 3.
+# Mitsuba plugin dictionaries covering every plugin and their main parameter sets.
 SMOOTH_CONFIGS = {
     "diffuse-default": {"type": "diffuse"},
     "diffuse-rgb": {"type": "diffuse", "reflectance": rgb(0.2, 0.5, 0.8)},

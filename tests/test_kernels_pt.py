@@ -9,16 +9,14 @@ uniform falls within ~1e-16 of a threshold, so at most ``MAX_FLIPS`` lanes per c
 (none did when this was written). A negative test shows the comparison detects a 2 % BSDF change."""
 from __future__ import annotations
 
-import os
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.dirname(__file__))
-import pt_reference as ref  # noqa: E402
+import pt_reference as ref
+from chi2 import uniform_p  # noqa: E402
 
 from transport import integrator as I  # noqa: E402
 from transport.kernels_pt import k_emitter_sample  # noqa: E402
@@ -221,12 +219,6 @@ GEN_TESTS = 4 * len(SEEDS)
 GEN_LEVEL = 1 - (1 - GEN_ALPHA) ** (1 / GEN_TESTS)
 
 
-def _chi2_p(counts):
-    counts = np.asarray(counts, np.float64).ravel()
-    expected = counts.sum() / len(counts)
-    return stats.chi2.sf(((counts - expected) ** 2 / expected).sum(), len(counts) - 1)
-
-
 def test_generator_matches_numpy_bitwise():
     """The compiled generator and its numpy twin in pt_reference give the same doubles."""
     for seed in SEEDS:
@@ -242,10 +234,10 @@ def test_generator_uniform_and_independent(seed):
     """Uniformity (1-D, 256 bins) and independence (2-D 16×16 histograms) across dimensions of a
     lane, neighbouring lanes, and consecutive bounces."""
     u = {(depth, dim): lane_uniforms(seed, 0, N_GEN, depth, dim) for depth in (1, 2) for dim in (0, 1, 6)}
-    p_uniform = _chi2_p(np.bincount((u[1, 0] * 256).astype(int), minlength=256))
+    p_uniform = uniform_p(np.bincount((u[1, 0] * 256).astype(int), minlength=256))
 
     def pair_p(a, b):
-        return _chi2_p(np.histogram2d(a, b, bins=16, range=[[0, 1], [0, 1]])[0])
+        return uniform_p(np.histogram2d(a, b, bins=16, range=[[0, 1], [0, 1]])[0])
 
     p_dims = pair_p(u[1, 0], u[1, 6])                 # two dimensions of the same lane and bounce
     p_lanes = pair_p(u[1, 1][:-1], u[1, 1][1:])       # neighbouring lanes, same dimension
@@ -259,8 +251,8 @@ def test_generator_tests_detect_a_bad_stream():
     repeats every other lane) and a non-uniform one (u²)."""
     u = lane_uniforms(1, 0, N_GEN, 1, 1)
     bad = np.repeat(u[::2], 2)
-    assert _chi2_p(np.histogram2d(bad[:-1], bad[1:], bins=16, range=[[0, 1], [0, 1]])[0]) < GEN_LEVEL
-    assert _chi2_p(np.bincount((u ** 1.05 * 256).astype(int), minlength=256)) < GEN_LEVEL
+    assert uniform_p(np.histogram2d(bad[:-1], bad[1:], bins=16, range=[[0, 1], [0, 1]])[0]) < GEN_LEVEL
+    assert uniform_p(np.bincount((u ** 1.05 * 256).astype(int), minlength=256)) < GEN_LEVEL
 
 
 def test_render_deterministic_across_schedules(scenes, monkeypatch):

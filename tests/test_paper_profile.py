@@ -6,7 +6,6 @@ spp × pixels from a cached reference's pass time (and counts a shared reference
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import json
 from pathlib import Path
 from types import SimpleNamespace
@@ -20,10 +19,8 @@ SCENES = Path(__file__).resolve().parent.parent / "scenes"
 
 
 def _generator():
-    spec = importlib.util.spec_from_file_location("_make_paper_scenes", SCENES / "make_paper_scenes.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from scenes import make_paper_scenes
+    return make_paper_scenes
 
 
 def _ply_faces(path: Path) -> int:

@@ -1,4 +1,4 @@
-"""Parity of our path tracer with stock Mitsuba 3 on the parity scenes (issue 3).
+"""Parity of our path tracer with stock Mitsuba 3 on the parity scenes.
 
 For each scene in ``scenes/pt/``: our PT at N spp against Mitsuba at 16·N spp.
 
@@ -35,7 +35,7 @@ from transport.scene import load_scene
 SCENES = Path(__file__).resolve().parents[1] / "scenes" / "pt"
 RES = {"width": 64, "height": 64}
 N_SPP = 128          # ours
-REF_SPP = 16 * N_SPP  # Mitsuba (>= 16 N, issue 3)
+REF_SPP = 16 * N_SPP  # Mitsuba (>= 16 N: its noise is negligible beside ours)
 # Mitsuba accumulates in float32: pixels that see only a constant emitter have zero sample
 # variance but differ from ours by float32 rounding (~1e-7 relative). Floor the variances at that
 # quantisation level so such blocks compare equal instead of dividing 1e-8 by 0.

@@ -433,10 +433,7 @@ def test14_registered_methods_and_manifest(tmp_path):
 
 
 def test15_scenes_reproducible(tmp_path):
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("mpr", SCENES / "make_path_reuse.py")
-    mpr = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mpr)
+    from scenes import make_path_reuse as mpr
     for p in mpr.generate(tmp_path):
         rel = p.relative_to(tmp_path)
         assert p.read_bytes() == (SCENES / rel).read_bytes(), rel

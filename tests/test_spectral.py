@@ -13,8 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy import stats
 
+from chi2 import chi2_1d
+from harness.metrics import luminance
 from transport import spectra as S
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -24,37 +25,9 @@ CACHE = ROOT / "cache" / "refs"
 
 @pytest.fixture(scope="module")
 def mi_spectral():
-    mi = pytest.importorskip("mitsuba")
+    import mitsuba as mi
     mi.set_variant("scalar_spectral")
     return mi
-
-
-def _chi2_1d(samples, cdf, edges, *, significance=0.01, test_count=1, min_expected=5.0):
-    """Pearson chi-square of 1-D ``samples`` against the distribution with CDF ``cdf`` on ``edges``;
-    cells with small expected counts are pooled with their right neighbour."""
-    n = len(samples)
-    obs = np.histogram(samples, bins=edges)[0].astype(float)
-    exp = n * np.diff(cdf(edges))
-    po, pe, acc_o, acc_e = [], [], 0.0, 0.0
-    for o, e in zip(obs, exp):
-        acc_o += o
-        acc_e += e
-        if acc_e >= min_expected:
-            po.append(acc_o)
-            pe.append(acc_e)
-            acc_o = acc_e = 0.0
-    if acc_e > 0 or acc_o > 0:
-        if pe:
-            po[-1] += acc_o
-            pe[-1] += acc_e
-        else:
-            po.append(acc_o)
-            pe.append(acc_e)
-    po, pe = np.array(po), np.array(pe)
-    stat = np.sum((po - pe) ** 2 / pe)
-    p = stats.chi2.sf(stat, max(len(pe) - 1, 1))
-    level = 1.0 - (1.0 - significance) ** (1.0 / test_count)
-    return p > level, p
 
 
 # ------------------------------------------------------------------------------------------------
@@ -156,7 +129,7 @@ def test05_wavelength_pdf_chi2(name):
     # Bins: a uniform 2 nm grid refined at the spectrum nodes (resolves the 1 nm line).
     edges = np.unique(np.concatenate([np.linspace(360, 830, 236)] + [s.nodes for s in lights]))
     edges = edges[(edges >= 360) & (edges <= 830)]
-    ok, pval = _chi2_1d(lam, pdf.cdf, edges, test_count=5)
+    ok, pval = chi2_1d(lam, pdf.cdf, edges, test_count=5)
     assert ok, f"chi-square p = {pval:.3g}"
     # The pdf integrates to 1.
     grid = np.unique(np.concatenate([np.linspace(360, 830, 47001), pdf.edges]))
@@ -169,26 +142,26 @@ def test06_wavelength_pdf_chi2_mitsuba_and_stratified():
     rng = np.random.default_rng(5)
     edges = np.linspace(360, 830, 236)
     m = S.MitsubaWavelengthPdf()
-    ok, p = _chi2_1d(m.sample(rng.random(100_000))[0], m.cdf, edges, test_count=4)
+    ok, p = chi2_1d(m.sample(rng.random(100_000))[0], m.cdf, edges, test_count=4)
     assert ok, p
     pdf = S.WavelengthPdf.from_spectra([S.cie_fluorescent("FL2")])
     lam, plam = pdf.sample_stratified(rng.random(100_000), 4)
     assert lam.shape == (100_000, 4) and np.array_equal(plam, pdf.pdf(lam))
-    ok, p = _chi2_1d(lam[:, 2], pdf.cdf, edges, test_count=4)   # a secondary lane
+    ok, p = chi2_1d(lam[:, 2], pdf.cdf, edges, test_count=4)   # a secondary lane
     assert ok, p
     # Stratification: the lanes' primary samples are u + j/4 mod 1.
     u = pdf.cdf(lam)
     du = np.mod(u[:, 1:] - u[:, :1], 1.0)
     assert np.allclose(du, [0.25, 0.5, 0.75], atol=1e-9)
     lam_i, _ = pdf.sample_iid(rng.random((100_000, 4)))
-    ok, p = _chi2_1d(lam_i[:, 3], pdf.cdf, edges, test_count=4)
+    ok, p = chi2_1d(lam_i[:, 3], pdf.cdf, edges, test_count=4)
     assert ok, p
     # Hero rotation (Wilkie et al.): equidistant in λ, wrapping within [360, 830].
     lam_h = pdf.rotate_hero(np.array([400.0, 800.0]), 4)
     assert np.allclose(lam_h, [[400.0, 517.5, 635.0, 752.5], [800.0, 447.5, 565.0, 682.5]])
     u_unif = S.WavelengthPdf.uniform()
     h = u_unif.rotate_hero(u_unif.sample(rng.random(100_000))[0], 4)[:, 1]
-    ok, p = _chi2_1d(h, u_unif.cdf, edges, test_count=4)
+    ok, p = chi2_1d(h, u_unif.cdf, edges, test_count=4)
     assert ok, p
 
 
@@ -266,10 +239,9 @@ def _check(result, ref, *, block=4, label=""):
 
 def _block_smape(a, b, block=8):
     """SMAPE (no factor 2) of block-mean luminance: a converged-image comparison."""
-    lum = np.array([0.21268, 0.7152, 0.0722])
     H, W = a.shape[:2]
-    am = (a @ lum).reshape(H // block, block, W // block, block).mean(axis=(1, 3))
-    bm = (b @ lum).reshape(H // block, block, W // block, block).mean(axis=(1, 3))
+    am = luminance(a).reshape(H // block, block, W // block, block).mean(axis=(1, 3))
+    bm = luminance(b).reshape(H // block, block, W // block, block).mean(axis=(1, 3))
     return float(np.mean(np.abs(am - bm) / (np.abs(am) + np.abs(bm))))
 
 
@@ -518,9 +490,9 @@ def test23_hero_wavelength_follows_its_pdf(checker_scene, method):
         cdf = lambda x: np.clip((np.asarray(x, float) - 360.0) / 470.0, 0.0, 1.0)  # noqa: E731
         edges = np.linspace(360.0, 830.0, 51)
     edges[0], edges[-1] = 360.0, 830.0
-    ok, p = _chi2_1d(lam[:, 0], cdf, edges, test_count=2)
+    ok, p = chi2_1d(lam[:, 0], cdf, edges, test_count=2)
     assert ok, f"{method}: hero against its law, p = {p:.3g}"
-    ok_twin, p_twin = _chi2_1d(lam[:, 0], _tilted_cdf(cdf), edges, test_count=2)
+    ok_twin, p_twin = chi2_1d(lam[:, 0], _tilted_cdf(cdf), edges, test_count=2)
     assert not ok_twin, f"{method}: negative twin (2 % perturbed law) passed, p = {p_twin:.3g}"
     # Rotation: λ_j = ((λ_h − 360 + j·470/4) mod 470) + 360, each with its own p(λ_j).
     steps = np.mod(lam[:, 1:] - lam[:, :1], 470.0)
@@ -585,7 +557,7 @@ def test25_cmis_draw_and_weights():
     u = pdf.cdf(nodes)
     assert np.allclose(np.mod(u[:, 1:] - u[:, :1], 1.0), np.arange(1, 512) / 512, atol=1e-7)
     k_drv = np.rint(np.mod(pdf.cdf(lam[:, 0]) - pdf.cdf(lam[:, 1]), 1.0) * 512).astype(int) % 512
-    ok, p = _chi2_1d(k_drv + 0.5, lambda x: np.clip(x / 512, 0, 1), np.arange(0, 513, 16.0))
+    ok, p = chi2_1d(k_drv + 0.5, lambda x: np.clip(x / 512, 0, 1), np.arange(0, 513, 16.0))
     assert ok, f"driver node index not uniform, p = {p:.3g}"
     _, _, none = st.sample_cmis(pdf, np.random.default_rng(25), 10, False)
     assert none is None

@@ -22,7 +22,7 @@ import os
 import threading
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 
-__all__ = ["run_blocks", "run_threads", "thread_pool", "default_workers", "default_mode",
+__all__ = ["run_blocks", "run_threads", "thread_pool", "on_pool_thread", "default_workers", "default_mode",
            "shutdown"]
 
 _THREADS: dict[int, ThreadPoolExecutor] = {}

@@ -1,8 +1,9 @@
 """Batched ray queries with embreex: closest hit and occlusion, on both cores.
 
 Geometry is float32 inside Embree; callers work in float64. embreex releases the GIL during
-``run``, so a batch is split into chunks traced by a small thread pool. Results do not depend on the
-scheduling (each chunk writes its own slice).
+``run``, so a batch is split into chunks traced on the shared thread pool
+(``transport.parallel.run_threads``). Results do not depend on the scheduling (each chunk writes
+its own slice).
 
 All ray-origin epsilons live here (:func:`spawn_offset`, :meth:`Tracer.spawn_ray`,
 :meth:`Tracer.occluded_between`), following Mitsuba's ``spawn_ray`` rule: offset along the
@@ -11,10 +12,11 @@ geometric normal by ``(1 + max|p|) · RAY_EPSILON`` on the side the ray leaves t
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+
+from .parallel import default_workers, on_pool_thread, run_threads
 
 __all__ = ["Hit", "Tracer", "spawn_offset", "RAY_EPSILON", "SHADOW_EPSILON"]
 
@@ -78,10 +80,8 @@ class Tracer:
         # same process and no two threads race to build it.
         from .embree_packets import packet_scene
         self._packets = packet_scene(tris) if self.n_prims else None
-        from .parallel import default_workers
         self.threads = max(1, min(8, threads or default_workers()))
         self.chunk = int(chunk)
-        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self.rays_traced = 0
         self.embree_seconds = 0.0  # wall time spent inside embreex calls (for the benchmark)
 
@@ -95,14 +95,19 @@ class Tracer:
         return self._packets or None
 
     # ----- Batching -----
+    def _one_call(self, n: int) -> bool:
+        """Trace ``n`` rays in one embreex call: one thread, a small batch, or already on a pool
+        thread (whose siblings trace the other blocks)."""
+        return self.threads == 1 or n < 2 * self.chunk or on_pool_thread()
+
     def _run(self, fn, n: int):
         t0 = time.perf_counter()
         self.rays_traced += n
-        if self._pool is None or n < 2 * self.chunk:
+        if self._one_call(n):
             fn(0, n)
         else:
             bounds = np.linspace(0, n, max(self.threads, -(-n // self.chunk)) + 1).astype(int)
-            list(self._pool.map(lambda ab: fn(*ab), zip(bounds[:-1], bounds[1:])))
+            run_threads(fn, list(zip(bounds[:-1], bounds[1:])), self.threads)
         self.embree_seconds += time.perf_counter() - t0
 
     # ----- Queries -----
@@ -150,7 +155,7 @@ class Tracer:
         n = len(o32)
         if n == 0 or self.n_prims == 0:
             return np.full(n, -1, np.int32), np.zeros(n, np.float32), np.zeros(n, np.float32)
-        if self._pool is None or n < 2 * self.chunk:   # one call, no copies
+        if self._one_call(n):   # no copies
             t0 = time.perf_counter()
             res = self._scene.run(o32, d32, dists=far32, query="INTERSECT", output=1)
             self.embree_seconds += time.perf_counter() - t0
@@ -181,7 +186,7 @@ class Tracer:
                 return packets.occluded_raw(o32[a:b], d32[a:b], far32[a:b])
             return self._scene.run(o32[a:b], d32[a:b], dists=far32[a:b], query="OCCLUDED")
 
-        if self._pool is None or n < 2 * self.chunk:
+        if self._one_call(n):
             t0 = time.perf_counter()
             res = trace(0, n)
             self.embree_seconds += time.perf_counter() - t0

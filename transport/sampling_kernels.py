@@ -168,7 +168,7 @@ def _normalize3(x, y, z):
 # Taylor coefficients 1/n! of sin (odd n <= 15) and cos (even n <= 16). On |x| <= π/4 the
 # truncation error is below (π/4)^17/17! = 4.6e-17 (sin) and (π/4)^18/18! = 2e-18 (cos), so with
 # Horner's rounding the result is within a few ulp of libm's: inlined polynomials instead of glibc's
-# sincos call, which took 15 % of the bounce kernel (issue 3), at the tests' 1e-10 tolerance.
+# sincos call, which took 15 % of the bounce kernel, at the tests' 1e-10 tolerance.
 _SIN3, _SIN5, _SIN7, _SIN9 = -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0
 _SIN11, _SIN13, _SIN15 = -1.0 / 39916800.0, 1.0 / 6227020800.0, -1.0 / 1307674368000.0
 _COS2, _COS4, _COS6, _COS8 = -0.5, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0

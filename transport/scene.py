@@ -405,26 +405,18 @@ def _parallelogram_or_none(V, F, N):
         return None
 
 
-def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
-    from .bsdfs import from_mitsuba
-
-    where = str(path)
-    nodes_by_type: dict[str, list] = {}
-    for node in state.nodes:
-        nodes_by_type.setdefault(str(node.type).split(".")[-1], []).append(node)
-
-    # ----- Integrator -----
+def _integrator(nodes_by_type: dict, where: str) -> IntegratorSettings:
     integ_nodes = nodes_by_type.get("Integrator", [])
-    if integ_nodes:
-        node = integ_nodes[0]
-        plugin = node.props.plugin_name()
-        if plugin not in SUPPORTED_INTEGRATORS:
-            raise UnsupportedPluginError(plugin, where, f"integrators supported: {list(SUPPORTED_INTEGRATORS)}")
-        integrator = _integrator_settings(plugin, node.props, where)
-    else:
-        integrator = IntegratorSettings()
+    if not integ_nodes:
+        return IntegratorSettings()
+    plugin = integ_nodes[0].props.plugin_name()
+    if plugin not in SUPPORTED_INTEGRATORS:
+        raise UnsupportedPluginError(plugin, where, f"integrators supported: {list(SUPPORTED_INTEGRATORS)}")
+    return _integrator_settings(plugin, integ_nodes[0].props, where)
 
-    # ----- Sensor, film, filter -----
+
+def _sensor(mi, mscene, nodes_by_type: dict, where: str):
+    """The one perspective sensor, its film's size and filter, checked for what we support."""
     sensors = mscene.sensors()
     if len(sensors) != 1:
         raise SceneError(f"{where}: expected exactly one sensor, found {len(sensors)}")
@@ -448,12 +440,20 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
     sampler_nodes = nodes_by_type.get("Sampler", [])
     if sampler_nodes and sampler_nodes[0].props.plugin_name() not in _SUPPORTED_SAMPLERS:
         raise UnsupportedPluginError(sampler_nodes[0].props.plugin_name(), where, "unknown sampler")
-    to_world = _np(sp["to_world"].matrix)
-    rgb_refusals: list[str] = []      # what Mitsuba's RGB variants cannot render (spectra only)
-    media_index: dict[str, int] = {}
-    media: list[HomogeneousMedium] = []
+    return sensor, sp, size, rfilter
 
-    def medium_id(med) -> int:
+
+class _Media:
+    """Homogeneous media of a scene, indexed in order of first use (``-1``: none)."""
+
+    def __init__(self, mi, where: str, rgb_refusals: list):
+        self.mi, self.where, self.rgb_refusals = mi, where, rgb_refusals
+        self.index: dict[str, int] = {}
+        self.media: list[HomogeneousMedium] = []
+
+    def id(self, med) -> int:
+        mi, where, rgb_refusals = self.mi, self.where, self.rgb_refusals
+        media_index, media = self.index, self.media
         if med is None:
             return -1
         key = med.id() or str(med)
@@ -491,8 +491,67 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
             media.append(HomogeneousMedium(id=key, sigma_t=sig * scale, albedo=alb, scale=scale, g=g, phase=phase))
         return media_index[key]
 
+
+def _rect_light(V, F, N, cls: str, e_idx: int, rad) -> RectLight | None:
+    """The emitter as a parallelogram light, or None when its triangles do not form one."""
+    # Mitsuba's rectangle: local [-1,1]^2 at z=0 mapped by to_world; vertices 0..3 = (-1,-1),(1,-1),(-1,1),(1,1).
+    # A mesh whose triangles form a planar parallelogram gets the same form (transport.quad_lights).
+    corners = (0, 1, 2) if cls == "Rectangle" else _parallelogram_or_none(V, F, N)
+    if corners is not None:
+        i0, i1, i2 = corners
+        o, pu, pv = V[i0], V[i1] - V[i0], V[i2] - V[i0]
+        ul, vl = np.linalg.norm(pu), np.linalg.norm(pv)
+        nrm = np.cross(pu, pv)
+        if ul > 0 and vl > 0 and np.linalg.norm(nrm) > 0:     # zero area: photon planes say why
+            nrm /= np.linalg.norm(nrm)
+            return RectLight(emitter=e_idx, origin=o, u=pu / ul, v=pv / vl, u_len=float(ul),
+                             v_len=float(vl), normal=nrm, radiance=rad)
+    return None
+
+
+def _other_emitters(mi, mscene, where: str, rgb_refusals: list) -> list:
+    """The scene's point and constant emitters (area lights come with their shapes)."""
+    emitters = []
+    for me in mscene.emitters():
+        cls = me.class_name()
+        if cls == "AreaLight":
+            continue
+        mp = mi.traverse(me)
+        sw = float(mp["sampling_weight"]) if "sampling_weight" in mp.keys() else 1.0
+        if cls == "PointLight" and _spectrum_kind(mp, "intensity") is not None:
+            pos = _np(mp["position"]).ravel()
+            intensity = _emitter_radiance(mi, me, where, rgb_refusals, "intensity")
+            emitters.append(PointEmitter(position=pos, intensity=intensity, sampling_weight=sw))
+        elif cls == "PointLight":
+            pos = _np(mp["position"]).ravel()
+            it = mi.Interaction3f()
+            it.p = mi.Point3f(*(pos + np.array([0.0, 0.0, 1.0])))
+            ds, spec = me.sample_direction(it, mi.Point2f(0.5, 0.5))
+            intensity = _check_finite(_np(spec)[:3], me, where, "intensity")  # = I / d² at d = 1
+            emitters.append(PointEmitter(position=pos, intensity=intensity, sampling_weight=sw))
+        elif cls == "ConstantBackgroundEmitter":
+            emitters.append(ConstantEmitter(radiance=_emitter_radiance(mi, me, where, rgb_refusals),
+                                            sampling_weight=sw))
+        else:
+            raise UnsupportedPluginError(cls, where, "emitters supported: area, point, constant")
+    return emitters
+
+
+def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
+    from .bsdfs import from_mitsuba
+
+    where = str(path)
+    nodes_by_type: dict[str, list] = {}
+    for node in state.nodes:
+        nodes_by_type.setdefault(str(node.type).split(".")[-1], []).append(node)
+
+    integrator = _integrator(nodes_by_type, where)
+    sensor, sp, size, rfilter = _sensor(mi, mscene, nodes_by_type, where)
+    rgb_refusals: list[str] = []      # what Mitsuba's RGB variants cannot render (spectra only)
+    media = _Media(mi, where, rgb_refusals)
+    medium_id = media.id
     cam_medium = medium_id(sensor.get_medium()) if hasattr(sensor, "get_medium") else -1
-    camera = Camera(to_world=to_world, x_fov=float(sp["x_fov"]), width=size[0], height=size[1],
+    camera = Camera(to_world=_np(sp["to_world"].matrix), x_fov=float(sp["x_fov"]), width=size[0], height=size[1],
                     near_clip=float(sp["near_clip"]), far_clip=float(sp["far_clip"]), medium=cam_medium)
     default_spp = int(sensor.sampler().sample_count())
 
@@ -540,18 +599,9 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
             e_idx = len(emitters)
             emitters.append(AreaEmitter(shape=si, radiance=rad, sampling_weight=sw,
                                         prims=np.arange(f_off, f_off + len(F)), areas=areas, area=float(areas.sum())))
-            # Mitsuba's rectangle: local [-1,1]^2 at z=0 mapped by to_world; vertices 0..3 = (-1,-1),(1,-1),(-1,1),(1,1).
-            # A mesh whose triangles form a planar parallelogram gets the same form (transport.quad_lights).
-            corners = (0, 1, 2) if cls == "Rectangle" else _parallelogram_or_none(V, F, N)
-            if corners is not None:
-                i0, i1, i2 = corners
-                o, pu, pv = V[i0], V[i1] - V[i0], V[i2] - V[i0]
-                ul, vl = np.linalg.norm(pu), np.linalg.norm(pv)
-                nrm = np.cross(pu, pv)
-                if ul > 0 and vl > 0 and np.linalg.norm(nrm) > 0:     # zero area: photon planes say why
-                    nrm /= np.linalg.norm(nrm)
-                    rect_lights.append(RectLight(emitter=e_idx, origin=o, u=pu / ul, v=pv / vl, u_len=float(ul),
-                                                 v_len=float(vl), normal=nrm, radiance=rad))
+            rect = _rect_light(V, F, N, cls, e_idx, rad)
+            if rect is not None:
+                rect_lights.append(rect)
         interior = medium_id(mshape.interior_medium())
         exterior = medium_id(mshape.exterior_medium())
         shapes.append(Shape(id=sid, kind=_SUPPORTED_SHAPES.get(cls) or ANALYTIC_SHAPES[cls], V=V, F=F, N=N, UV=UV, bsdf=b, emitter=e_idx,
@@ -565,29 +615,7 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
         v_off += len(V)
         f_off += len(F)
 
-    # ----- Other emitters -----
-    for me in mscene.emitters():
-        cls = me.class_name()
-        if cls == "AreaLight":
-            continue
-        mp = mi.traverse(me)
-        sw = float(mp["sampling_weight"]) if "sampling_weight" in mp.keys() else 1.0
-        if cls == "PointLight" and _spectrum_kind(mp, "intensity") is not None:
-            pos = _np(mp["position"]).ravel()
-            intensity = _emitter_radiance(mi, me, where, rgb_refusals, "intensity")
-            emitters.append(PointEmitter(position=pos, intensity=intensity, sampling_weight=sw))
-        elif cls == "PointLight":
-            pos = _np(mp["position"]).ravel()
-            it = mi.Interaction3f()
-            it.p = mi.Point3f(*(pos + np.array([0.0, 0.0, 1.0])))
-            ds, spec = me.sample_direction(it, mi.Point2f(0.5, 0.5))
-            intensity = _check_finite(_np(spec)[:3], me, where, "intensity")  # = I / d² at d = 1
-            emitters.append(PointEmitter(position=pos, intensity=intensity, sampling_weight=sw))
-        elif cls == "ConstantBackgroundEmitter":
-            emitters.append(ConstantEmitter(radiance=_emitter_radiance(mi, me, where, rgb_refusals),
-                                            sampling_weight=sw))
-        else:
-            raise UnsupportedPluginError(cls, where, "emitters supported: area, point, constant")
+    emitters += _other_emitters(mi, mscene, where, rgb_refusals)
 
     vertices64 = np.concatenate(Vs) if Vs else np.zeros((0, 3))
     faces = (np.concatenate(Fs) if Fs else np.zeros((0, 3), np.int64)).astype(np.int32)
@@ -607,7 +635,7 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
                       ConstantEmitter: "constant_light"}[type(e)])
     if rect_lights:
         features.add("rect_light")
-    if media:
+    if media.media:
         features.add("medium")
     if any(getattr(b, "has_delta", False) for b in bsdfs):
         features.add("delta_bsdf")
@@ -620,6 +648,6 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
         prim_bsdf=np.concatenate(prim_bsdf) if prim_bsdf else np.zeros(0, np.int32),
         prim_smooth_normals=np.concatenate(smooth_flags) if smooth_flags else np.zeros(0, bool),
         face_normals=face_normals, bsdfs=bsdfs, bsdf_names=bsdf_names, emitters=emitters,
-        rect_lights=rect_lights, media=media, camera=camera, integrator=integrator, default_spp=default_spp,
+        rect_lights=rect_lights, media=media.media, camera=camera, integrator=integrator, default_spp=default_spp,
         features=frozenset(features), content_hash=_hash_files(files, params), files=[str(f) for f in files],
         rfilter=rfilter, rgb_refusals=rgb_refusals)

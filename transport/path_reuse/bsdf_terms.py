@@ -14,7 +14,8 @@ import numpy as np
 from ..jit import kernel
 from ..bsdf_kernels import bsdf_eval_pdf
 from ..sampling_kernels import build_frame1
-from .threads import parts as _parts, run_threads, spans as _spans
+from ..parallel import run_threads
+from .threads import parts as _parts, spans as _spans
 
 __all__ = ["PassTwoRecords"]
 

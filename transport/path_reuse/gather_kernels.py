@@ -14,7 +14,8 @@ import math
 import numpy as np
 
 from ..jit import kernel
-from .threads import parts as _parts, run_threads, spans as _spans
+from ..parallel import run_threads
+from .threads import parts as _parts, spans as _spans
 
 __all__ = ["gather_ball", "mask_rows"]
 

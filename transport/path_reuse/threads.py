@@ -1,36 +1,11 @@
-"""A thread pool for path reuse's pass-2 kernels (numba releases the GIL), and how work is cut.
-
-``transport.parallel.run_blocks`` maps over a scene's blocks (``fn(scene, *args)``); these kernels
-take no scene, so they keep this small map of their own on the same worker count.
-"""
+"""How path reuse's pass-2 work is cut into parts for ``transport.parallel.run_threads``."""
 from __future__ import annotations
-
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from ..parallel import default_workers
 
-__all__ = ["run_threads", "executor", "spans", "parts"]
-
-_POOL: dict[int, ThreadPoolExecutor] = {}
-
-
-def run_threads(fn, arg_list, workers: int | None = None) -> list:
-    """``[fn(*args) for args in arg_list]`` on ``default_workers()`` threads, results in order."""
-    workers = default_workers() if workers is None else workers
-    if workers <= 1 or len(arg_list) <= 1:
-        return [fn(*a) for a in arg_list]
-    pool = executor(workers)
-    return [f.result() for f in [pool.submit(fn, *a) for a in arg_list]]
-
-
-def executor(workers: int) -> ThreadPoolExecutor:
-    """The shared pool of ``workers`` threads (created on first use)."""
-    pool = _POOL.get(workers)
-    if pool is None:
-        pool = _POOL[workers] = ThreadPoolExecutor(workers)
-    return pool
+__all__ = ["spans", "parts"]
 
 
 def spans(n: int, parts: int) -> list[tuple[int, int]]:
