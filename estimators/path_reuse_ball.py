@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from transport.jit import kernel
-from transport.path_reuse.bsdf_terms import (PassTwoRecords, _eval_x, _f_closed, _q_closed, _q_general,
+from transport.path_reuse.bsdf_terms import (PassTwoRecords, _eval_x, _f_closed, _q_closed, _q_general, _suffix_R_closed,
                                              _suffix_R)
 from transport.path_reuse.shadow_rays import shadow_setup, shadow_trace, terms_visibility
 from transport.parallel import run_threads, thread_pool
@@ -118,14 +118,9 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t
                 f0, f1, f2, okf = _f_closed(kinds, albedo, bsdf[i], ns[i, 0], ns[i, 1], ns[i, 2],
                                             wo[i, 0], wo[i, 1], wo[i, 2], wx, wy, wz)
                 if exact:
-                    b = z_bsdf[j]
-                    a0, a1, a2, oka = _f_closed(kinds, albedo, b, z_ns[j, 0], z_ns[j, 1], z_ns[j, 2], -wx, -wy, -wz,
-                                                nee_wo[j, 0], nee_wo[j, 1], nee_wo[j, 2])
-                    c0, c1, c2, _ = _f_closed(kinds, albedo, b, z_ns[j, 0], z_ns[j, 1], z_ns[j, 2], -wx, -wy, -wz,
-                                              cont_wo[j, 0], cont_wo[j, 1], cont_wo[j, 2])
+                    R0, R1, R2, oka = _suffix_R_closed(kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L,
+                                                       j, -wx, -wy, -wz)
                     okf = okf and oka
-                    R0, R1, R2 = (a0 * nee_w[j, 0] + c0 * cont_L[j, 0], a1 * nee_w[j, 1] + c1 * cont_L[j, 1],
-                                  a2 * nee_w[j, 2] + c2 * cont_L[j, 2])
                 else:
                     R0, R1, R2 = L_hat[j, 0], L_hat[j, 1], L_hat[j, 2]
                 if not okf:

@@ -8,7 +8,8 @@ import math
 import numpy as np
 
 from transport.jit import kernel
-from transport.path_reuse.bsdf_terms import PassTwoRecords, eval_local, _eval_x, _f_closed, _q_closed, _suffix_R
+from transport.path_reuse.bsdf_terms import (PassTwoRecords, eval_local, _eval_x, _f_closed, _q_closed, _suffix_R,
+                                             _suffix_R_closed)
 from transport.path_reuse.shadow_rays import groups_visibility, positive_terms, shadow_trace
 from transport.parallel import run_threads, thread_pool
 from transport.path_reuse.threads import spans as _spans
@@ -120,14 +121,9 @@ def _groups_num(g0, g1, M, shared, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
                     f0, f1, f2, okf = _f_closed(kinds, albedo, bsdf[i], ns[i, 0], ns[i, 1], ns[i, 2],
                                                 wo[i, 0], wo[i, 1], wo[i, 2], wx, wy, wz)
                     if exact:
-                        zb = z_bsdf[j]
-                        a0, a1, a2, oka = _f_closed(kinds, albedo, zb, z_ns[j, 0], z_ns[j, 1], z_ns[j, 2],
-                                                    -wx, -wy, -wz, nee_wo[j, 0], nee_wo[j, 1], nee_wo[j, 2])
-                        c0, c1, c2, _ = _f_closed(kinds, albedo, zb, z_ns[j, 0], z_ns[j, 1], z_ns[j, 2],
-                                                  -wx, -wy, -wz, cont_wo[j, 0], cont_wo[j, 1], cont_wo[j, 2])
+                        R0, R1, R2, oka = _suffix_R_closed(kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo,
+                                                           cont_L, j, -wx, -wy, -wz)
                         okf = okf and oka
-                        R0, R1, R2 = (a0 * nee_w[j, 0] + c0 * cont_L[j, 0], a1 * nee_w[j, 1] + c1 * cont_L[j, 1],
-                                      a2 * nee_w[j, 2] + c2 * cont_L[j, 2])
                     else:
                         R0, R1, R2 = L_hat[j, 0], L_hat[j, 1], L_hat[j, 2]
                     if not okf:

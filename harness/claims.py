@@ -189,18 +189,24 @@ def consistent(ev: Evidence, method: str, application: str, min_slope: float = -
                    f"log-log slope of SMAPE vs samples: {', '.join(f'{s:.3f}' for s in slopes)}", tuple(cells))
 
 
+def _sample_cells(ev: Evidence, ours: str, theirs: str, application: str):
+    """``(scene, budget, ours' rows, theirs' rows)`` of every equal-sample cell where both methods
+    have at least two seeds."""
+    for scene in ev.scenes_with(ours, theirs, application=application):
+        for v in ev.budgets(scene, "samples"):
+            a, b = ev.cell(scene, ours, "samples", v), ev.cell(scene, theirs, "samples", v)
+            if len(a) >= 2 and len(b) >= 2:
+                yield scene, v, a, b
+
+
 def cheap(ev: Evidence, ours: tuple[str, ...], theirs: str, application: str, tol: float = COST_TOL) -> Verdict:
     """Time per sample of each of ``ours`` ≤ ``tol`` × that of ``theirs`` (equal-sample cells)."""
     cells, ratios = [], []
     for m in ours:
-        for scene in ev.scenes_with(m, theirs, application=application):
-            for v in ev.budgets(scene, "samples"):
-                a, b = ev.cell(scene, m, "samples", v), ev.cell(scene, theirs, "samples", v)
-                if len(a) < 2 or len(b) < 2:
-                    continue
-                r, lo, hi = ratio_ci(a["time_per_sample"], b["time_per_sample"])
-                ratios.append((r, hi))
-                cells.append(f"{scene} {m}/{theirs} at {v:g}: time per sample ratio {_fmt_ratio(r, lo, hi)}")
+        for scene, v, a, b in _sample_cells(ev, m, theirs, application):
+            r, lo, hi = ratio_ci(a["time_per_sample"], b["time_per_sample"])
+            ratios.append((r, hi))
+            cells.append(f"{scene} {m}/{theirs} at {v:g}: time per sample ratio {_fmt_ratio(r, lo, hi)}")
     if not cells:
         return Verdict("not measured", "no cell", ())
     n_ok = sum(r <= tol for r, _ in ratios)
@@ -212,16 +218,12 @@ def close_and_cheaper(ev: Evidence, ours: str, brute: str, application: str) -> 
     """``ours`` reaches SMAPE ≤ ``CLOSE_TOL`` × ``brute``'s at equal samples, at most
     ``FRACTION_OF_COST`` of its time per sample."""
     cells, n_ok, n = [], 0, 0
-    for scene in ev.scenes_with(ours, brute, application=application):
-        for v in ev.budgets(scene, "samples"):
-            a, b = ev.cell(scene, ours, "samples", v), ev.cell(scene, brute, "samples", v)
-            if len(a) < 2 or len(b) < 2:
-                continue
-            r, lo, hi = ratio_ci(a["smape"], b["smape"])
-            c, _, _ = ratio_ci(a["time_per_sample"], b["time_per_sample"])
-            n += 1
-            n_ok += (r <= CLOSE_TOL) and (c <= FRACTION_OF_COST)
-            cells.append(f"{scene} at {v:g}: SMAPE ratio {_fmt_ratio(r, lo, hi)}, cost ratio {c:.3f}")
+    for scene, v, a, b in _sample_cells(ev, ours, brute, application):
+        r, lo, hi = ratio_ci(a["smape"], b["smape"])
+        c, _, _ = ratio_ci(a["time_per_sample"], b["time_per_sample"])
+        n += 1
+        n_ok += (r <= CLOSE_TOL) and (c <= FRACTION_OF_COST)
+        cells.append(f"{scene} at {v:g}: SMAPE ratio {_fmt_ratio(r, lo, hi)}, cost ratio {c:.3f}")
     if not cells:
         return Verdict("not measured", "no cell", ())
     return Verdict(_grade(n_ok, n), f"{n_ok} of {n} cells close and cheap", tuple(cells))

@@ -177,11 +177,7 @@ def register_application(app: Application) -> Application:
     if bad:
         raise ValueError(f"application {app.name!r}: unknown extra metric(s) {sorted(bad)}; "
                          f"valid: {list(EXTRA_METRICS)}")
-    old = _APPLICATIONS.get(app.name)
-    if old is not None and old != app:
-        raise ValueError(f"application {app.name!r} is declared twice")
-    _APPLICATIONS[app.name] = app
-    return app
+    return _add_once(_APPLICATIONS, app.name, app, f"application {app.name!r} is declared twice")
 
 
 def applications() -> dict[str, Application]:
@@ -214,11 +210,17 @@ def register(spec: MethodSpec) -> MethodSpec:
         raise ValueError(f"unknown application {spec.application!r}; valid: {list(_APPLICATIONS)}")
     if spec.role not in ("ours", "baseline", "reference"):
         raise ValueError(f"unknown role {spec.role!r}; valid: 'ours', 'baseline', 'reference'")
-    old = _REGISTRY.get(spec.name)
-    if old is not None and old != spec:
-        raise ValueError(f"method name {spec.name!r} is registered twice")
-    _REGISTRY[spec.name] = spec
-    return spec
+    return _add_once(_REGISTRY, spec.name, spec, f"method name {spec.name!r} is registered twice")
+
+
+def _add_once(table: dict, name: str, item, twice: str):
+    """``table[name] = item``; an equal item may come again, a different one under a name already
+    taken raises ``ValueError(twice)``."""
+    old = table.get(name)
+    if old is not None and old != item:
+        raise ValueError(twice)
+    table[name] = item
+    return item
 
 
 def load_all() -> dict[str, MethodSpec]:

@@ -157,32 +157,25 @@ def sample_bsdf_world(scene, bsdf_ids, ns, wi_world, u1, u2, *, frame=None):
     return wo_w, weight, pdf, eta, delta, valid
 
 
+def russian_roulette(beta, beta_max, eta, u, active: bool):
+    """Mitsuba's Russian roulette on throughputs ``beta`` (rows) with row maxima ``beta_max``:
+    where ``active``, survival with probability ``q = min(beta_max η², 0.95)`` (``u < q``) and
+    ``beta / q`` for the survivors, 0 for the others. Returns ``(beta, survive)``."""
+    if not active:
+        return beta, np.ones(len(beta), bool)
+    q = np.minimum(beta_max * eta * eta, 0.95)
+    survive = u < q
+    return np.where(survive[:, None], beta / np.where(q > 0, q, 1.0)[:, None], 0.0), survive
+
+
 def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: int = 0,
                 prev_p=None, prev_pdf=None, prev_delta=None, eta0=None,
                 skip_first_emission: bool = False, max_depth: int | None = None,
                 rr_depth: int | None = None, hide_emitters: bool | None = None,
                 tmax=None, stats=None, seed=None) -> np.ndarray:
-    """Radiance carried back along rays ``(o, d)`` by Mitsuba's ``path`` algorithm.
-
-    Parameters
-    ----------
-    o, d : ndarray (n, 3)
-        Ray origins (already offset) and unit directions.
-    beta0 : ndarray (n, 3), optional
-        Throughput before the first ray (1 by default); RR uses it as Mitsuba does.
-    depth0 : int
-        Number of bounces already made before these rays (0 for camera rays).
-    prev_p, prev_pdf, prev_delta : optional
-        MIS state of the vertex the rays leave (BSDF pdf of ``d`` and whether it was a delta lobe);
-        by default the rays are treated as camera rays (emission counted with weight 1).
-    skip_first_emission : bool
-        Do not count emission at the first hit (path reuse estimates direct light separately).
-
-    Returns
-    -------
-    L : ndarray (n, 3)
-        Radiance estimate times ``beta0`` (so camera rays give the pixel estimate directly).
-    """
+    """:func:`transport.integrator.trace_paths` in numpy (Mitsuba's ``path`` algorithm on whole
+    arrays): the same arguments, random numbers and result, radiance along rays ``(o, d)`` times
+    ``beta0``."""
     integ = scene.integrator
     max_depth = integ.max_depth if max_depth is None else max_depth
     rr_depth = integ.rr_depth if rr_depth is None else rr_depth
@@ -266,12 +259,7 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
 
         # ----- Russian roulette (Mitsuba: after depth += 1, active when depth >= rr_depth) -----
         beta_max = max3(beta)
-        if depth >= rr_depth:
-            q = np.minimum(beta_max * eta * eta, 0.95)
-            survive = u[:, 6] < q
-            beta = np.where(survive[:, None], beta / np.where(q > 0, q, 1.0)[:, None], 0.0)
-        else:
-            survive = np.ones(len(lane), bool)
+        beta, survive = russian_roulette(beta, beta_max, eta, u[:, 6], depth >= rr_depth)
         keep = valid & survive & (beta_max > 0)
         bad = ~np.isfinite(beta[:, 0] + beta[:, 1] + beta[:, 2])
         if bad.any():

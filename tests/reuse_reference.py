@@ -12,7 +12,7 @@ import numpy as np
 import pt_reference as ref
 from transport.integrator import path_depth_bound
 from transport.path_reuse.pass1 import SceneBSDF, _suffix_seed
-from transport.path_reuse.records import ReuseVertices, suffix_radiance
+from transport.path_reuse.records import ReuseVertices, check_gather_args, cluster_levels, suffix_radiance
 from transport.rays import spawn_offset
 from transport.sampling import power_heuristic
 
@@ -135,12 +135,7 @@ def trace_block(scene, pixels, seed_seq):
         e = eta[k] * bs_eta
         depth += 1
         b_max = b.max(axis=1)
-        if depth >= rr_depth:
-            q = np.minimum(b_max * e * e, 0.95)
-            survive = u[:, 3] < q
-            b = np.where(survive[:, None], b / np.where(q > 0, q, 1.0)[:, None], 0.0)
-        else:
-            survive = np.ones(len(k), bool)
+        b, survive = ref.russian_roulette(b, b_max, e, u[:, 3], depth >= rr_depth)
         keep = valid & survive & (b_max > 0) & np.isfinite(b).all(axis=1)
         kk = np.flatnonzero(keep)
         lane, beta, eta, plen = lane[k[kk]], b[kk], e[kk], plen[k[kk]]
@@ -228,48 +223,15 @@ def trace_block(scene, pixels, seed_seq):
     return rec
 
 
-# The numpy build_clusters the compiled one (transport.path_reuse.cluster_kernels)
-# replaced, for the equality test.
 def build_clusters_numpy(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, cap: int,
-                   rng: np.random.Generator, key: np.ndarray | None = None) -> np.ndarray:
-    """Shared neighbourhoods: disjoint groups of at most ``cap`` records (a jittered hashed grid).
-
-    Each valid record gets a grid level from its radius (cell edge ``h = 2^round(log2(2 r_i))``, so
-    records at similar distances share a level) and a cell ``floor((x + jitter_h) / h)``; the
-    jitter is random per pass and level. Records with the same (level, cell, ``key``) form a
-    cluster, which is cut at random into groups of at most ``cap``. Every query then uses its own
-    group as ``S_i``: the same set for all its members, so SMIS denominators are shared (``O(cap)``
-    work per record instead of ``O(cap²)``). The rule depends only on prefix data and independent
-    randomness.
-
-    Parameters
-    ----------
-    x, valid, radius : see :func:`gather_neighbours` (radius 0 gives singleton groups).
-    cap : int
-        Maximum group size (``>= 1``).
-    rng : numpy Generator
-    key : (n,) int, optional
-        Extra integer that must agree within a group (e.g. the prefix depth).
-
-    Returns
-    -------
-    M : (G, cap) int64, the members of each group (``−1`` padding); every valid record is in
-    exactly one group.
-    """
-    if cap < 1:
-        raise ValueError(f'"max_neighbours" must be >= 1, got {cap}')
-    x = np.asarray(x, np.float64)
-    valid = np.asarray(valid, bool)
-    n = len(x)
-    radius = np.broadcast_to(np.asarray(radius, np.float64), (n,))
-    if np.any(~np.isfinite(radius[valid])) or np.any(radius[valid] < 0):
-        raise ValueError("gather radius must be finite and >= 0")
-    rows = np.flatnonzero(valid)
+                         rng: np.random.Generator, key: np.ndarray | None = None) -> np.ndarray:
+    """:func:`transport.path_reuse.records.build_clusters` in numpy, as it was before its compiled
+    cells and groups (``transport.path_reuse.cluster_kernels``): same arguments, checks, grid levels
+    and random draws, so both must give the same groups (tests/test_path_reuse.py)."""
+    x, valid, radius, rows = check_gather_args(x, valid, radius, cap)
     if len(rows) == 0:
         return np.zeros((0, cap), np.int64)
-    r = radius[rows]
-    alone = r <= 0
-    level = np.where(alone, 0, np.round(np.log2(np.where(alone, 1.0, 2.0 * r)))).astype(np.int64)
+    alone, level = cluster_levels(radius[rows])
     h = np.exp2(level.astype(np.float64))
     levels = np.unique(level)
     jitter = rng.random((len(levels), 3))

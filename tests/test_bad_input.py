@@ -22,6 +22,7 @@ from harness.metrics import luminance as luminance_of
 from harness.manifest import load_manifests
 from harness.runner import RADIANCE_LIMIT, out_of_range, plan_sweep, run_sweep
 from harness.store import ResultsStore, StoreDamageError
+from test_harness import _GOOD, _manifest_refused
 from transport.errors import SceneError
 from transport.result import Budget
 
@@ -138,10 +139,6 @@ def test_scenes_dir_missing_or_a_file(world, capsys, verb):
         _one_line_error(rc, err, "scenes directory", needle)
 
 
-_GOOD = ('[scene.x]\nfile = "pt/a.json"\napplication = "pt"\n'
-         '[scene.x.profile.quick]\nresolution = [8, 8]\nreference_spp = 16\nsamples = [1]\n')
-
-
 @pytest.mark.parametrize("text, match", [
     (_GOOD.replace("samples = [1]", "seconds = [inf]"),
      r"key 'seconds' must be a positive finite number, got inf"),
@@ -152,11 +149,7 @@ _GOOD = ('[scene.x]\nfile = "pt/a.json"\napplication = "pt"\n'
      r"key 'reference\.integrator\.type' is 'nosuch_integrator': Mitsuba has no integrator"),
 ])
 def test_manifest_values_that_used_to_fail_later(tmp_path, text, match):
-    (tmp_path / "pt").mkdir()
-    (tmp_path / "pt" / "a.json").write_text("{}")
-    (tmp_path / "bad.toml").write_text(text)
-    with pytest.raises(ValueError, match=match):
-        load_manifests(tmp_path)
+    _manifest_refused(tmp_path, text, match)
 
 
 # ----- Method options -----
@@ -504,30 +497,45 @@ def _variant(tmp_path, old, new, name="v.xml", src=PLUGINS / "hide_emitters.xml"
     return path
 
 
+def _load_variant(tmp_path, old, new, **kw):
+    """The scene :func:`_variant` writes, loaded."""
+    from transport.scene import load_scene
+    return load_scene(_variant(tmp_path, old, new, **kw))
+
+
 def _pt(scene):
     from baselines.pt import PathTracer
     return PathTracer().render(scene, Budget(samples=1))
 
 
+def _method_without_passes(name, **attrs):
+    """A progressive method ``name`` (class attributes ``attrs``) that must refuse the scene before
+    its first pass."""
+    from transport.progressive import ProgressiveRenderer
+
+    class Method(ProgressiveRenderer):
+        def render_pass(self, *a, **k):  # pragma: no cover - never reached
+            raise AssertionError
+    Method.name = name
+    for k, v in attrs.items():
+        setattr(Method, k, v)
+    return Method()
+
+
 def test_unsupported_filter_and_texture_errors_name_xml_plugins(tmp_path):
-    from transport.scene import load_scene
-    f = _variant(tmp_path, '<rfilter type="box"/>', '<rfilter type="mitchell"/>')
     with pytest.raises(SceneError, match=r"unsupported Mitsuba plugin 'mitchell' in .*v\.xml: reconstruction "
                                          r"filters supported: \['box', 'gaussian', 'tent'\]"):
-        load_scene(f)
-    t = _variant(tmp_path, '<rgb name="reflectance" value="0.7, 0.5, 0.3"/>',
-                 '<texture type="checkerboard" name="reflectance"/>', "t.xml")
+        _load_variant(tmp_path, '<rfilter type="box"/>', '<rfilter type="mitchell"/>')
     with pytest.raises(SceneError, match=r"plugin 'diffuse' .*'reflectance' is a 'checkerboard' texture"):
-        load_scene(t)
+        _load_variant(tmp_path, '<rgb name="reflectance" value="0.7, 0.5, 0.3"/>',
+                      '<texture type="checkerboard" name="reflectance"/>', name="t.xml")
 
 
 def test_direct_without_bsdf_samples_is_refused(tmp_path):
-    from transport.scene import load_scene
-    p = _variant(tmp_path, '<integrator type="path"><integer name="max_depth" value="6"/><boolean '
-                 'name="hide_emitters" value="true"/></integrator>',
-                 '<integrator type="direct"><integer name="bsdf_samples" value="0"/></integrator>')
     with pytest.raises(SceneError, match="plugin 'direct' .*bsdf_samples = 0"):
-        load_scene(p)
+        _load_variant(tmp_path, '<integrator type="path"><integer name="max_depth" value="6"/><boolean '
+                      'name="hide_emitters" value="true"/></integrator>',
+                      '<integrator type="direct"><integer name="bsdf_samples" value="0"/></integrator>')
 
 
 def test_pt_refuses_a_medium(tmp_path):
@@ -544,50 +552,37 @@ def test_pt_refuses_a_medium(tmp_path):
 
 def test_rgb_methods_refuse_spectra_mitsuba_rgb_cannot_render(tmp_path):
     """An irregular spectrum lamp loads (spectral methods read it), but RGB methods refuse it."""
-    from transport.scene import load_scene
-    p = _variant(tmp_path, '<rgb name="radiance" value="12, 11, 9"/>',
-                 '<spectrum type="irregular" name="radiance"><string name="wavelengths" value="400, 700"/>'
-                 '<string name="values" value="10, 12"/></spectrum>')
-    scene = load_scene(p)
+    scene = _load_variant(tmp_path, '<rgb name="radiance" value="12, 11, 9"/>',
+                          '<spectrum type="irregular" name="radiance"><string name="wavelengths" value="400, 700"/>'
+                          '<string name="values" value="10, 12"/></spectrum>')
     assert len(scene.rgb_refusals) == 1
     with pytest.raises(ValueError, match="method 'pt' renders in RGB: .*'irregular' spectrum"):
         _pt(scene)
 
 
 def test_relative_spectrum_file_resolves_next_to_the_scene(tmp_path, monkeypatch):
-    from transport.scene import load_scene
     (tmp_path / "box.spd").write_text("400 0.5\n700 0.9\n")
-    p = _variant(tmp_path, '<rgb name="reflectance" value="0.7, 0.5, 0.3"/>',
-                 '<spectrum name="reflectance" filename="box.spd"/>')
     monkeypatch.chdir(REPO)
-    scene = load_scene(p)
+    scene = _load_variant(tmp_path, '<rgb name="reflectance" value="0.7, 0.5, 0.3"/>',
+                          '<spectrum name="reflectance" filename="box.spd"/>')
     box = scene.bsdfs[[s.id for s in scene.shapes].index("box")]
     assert np.all(box.reflectance > 0.5)
 
 
 def test_methods_without_filters_refuse_a_gaussian_film():
     """Methods that render box-filtered pixels refuse a gaussian film instead of ignoring it."""
-    from transport.progressive import ProgressiveRenderer
     from transport.scene import load_scene
-
-    class BoxOnly(ProgressiveRenderer):
-        name = "box_only"
-
-        def render_pass(self, *a, **k):  # pragma: no cover - never reached
-            raise AssertionError
     scene = load_scene(PLUGINS / "gaussian_default.xml")
     with pytest.raises(ValueError, match="method 'box_only' renders with the box filter only, .*"
                                          "<rfilter type=\"gaussian\">"):
-        BoxOnly().render(scene, Budget(samples=1))
+        _method_without_passes("box_only").render(scene, Budget(samples=1))
 
 
 def test_mirrored_sphere_is_refused(tmp_path):
-    from transport.scene import load_scene
-    p = _variant(tmp_path, '<shape type="cube" id="box">\n        <transform name="to_world">',
-                 '<shape type="sphere" id="box">\n        <transform name="to_world"><scale x="-1"/>',
-                 src=PLUGINS / "gaussian_default.xml")
     with pytest.raises(SceneError, match="plugin 'sphere' .*shape 'box': a mirroring to_world"):
-        load_scene(p)
+        _load_variant(tmp_path, '<shape type="cube" id="box">\n        <transform name="to_world">',
+                      '<shape type="sphere" id="box">\n        <transform name="to_world"><scale x="-1"/>',
+                      src=PLUGINS / "gaussian_default.xml")
 
 
 def test_spectral_only_reflectance_and_medium_load_but_rgb_refuses(tmp_path):
@@ -611,15 +606,7 @@ def test_spectral_only_reflectance_and_medium_load_but_rgb_refuses(tmp_path):
 
 def test_methods_without_thindielectric_refuse_it():
     """Only 'pt' renders thindielectric: the others refuse the scene rather than guess."""
-    from transport.progressive import ProgressiveRenderer
     from transport.scene import load_scene
-
-    class Other(ProgressiveRenderer):
-        name = "other"
-
-        def render_pass(self, *a, **k):  # pragma: no cover - never reached
-            raise AssertionError
-    Other.pixel_filters = ("box", "gaussian")
     scene = load_scene(PLUGINS / "thindielectric.xml")
     with pytest.raises(ValueError, match="method 'other' does not render the 'thindielectric' BSDF of"):
-        Other().render(scene, Budget(samples=1))
+        _method_without_passes("other", pixel_filters=("box", "gaussian")).render(scene, Budget(samples=1))

@@ -97,6 +97,20 @@ _GOOD = ('[scene.x]\nfile = "pt/a.json"\napplication = "pt"\n'
          '[scene.x.profile.quick]\nresolution = [8, 8]\nreference_spp = 16\nsamples = [1]\n')
 
 
+def _manifest_dir(tmp_path):
+    """``tmp_path`` as a scenes directory holding the scene file ``_GOOD`` names."""
+    (tmp_path / "pt").mkdir()
+    (tmp_path / "pt" / "a.json").write_text("{}")
+
+
+def _manifest_refused(tmp_path, text, match):
+    """``load_manifests`` refuses a ``bad.toml`` holding ``text`` with a ``ValueError`` matching ``match``."""
+    _manifest_dir(tmp_path)
+    (tmp_path / "bad.toml").write_text(text)
+    with pytest.raises(ValueError, match=match):
+        load_manifests(tmp_path)
+
+
 @pytest.mark.parametrize("text, match", [
     (_GOOD.replace('file = "pt/a.json"\n', ''), r"bad\.toml: \[scene\.x\] key 'file' is missing"),
     (_GOOD.replace('"pt/a.json"', '"pt/nope.xml"'), r"\[scene\.x\] key 'file'.*does not exist"),
@@ -117,16 +131,11 @@ _GOOD = ('[scene.x]\nfile = "pt/a.json"\napplication = "pt"\n'
     (_GOOD + "[oops\n", r"bad\.toml: invalid TOML"),
 ])
 def test04_manifest_errors_name_file_entry_key(tmp_path, text, match):
-    (tmp_path / "pt").mkdir()
-    (tmp_path / "pt" / "a.json").write_text("{}")
-    (tmp_path / "bad.toml").write_text(text)
-    with pytest.raises(ValueError, match=match):
-        load_manifests(tmp_path)
+    _manifest_refused(tmp_path, text, match)
 
 
 def test05_manifest_duplicate_scene_and_profiles_toml(tmp_path):
-    (tmp_path / "pt").mkdir()
-    (tmp_path / "pt" / "a.json").write_text("{}")
+    _manifest_dir(tmp_path)
     (tmp_path / "one.toml").write_text(_GOOD)
     (tmp_path / "profiles.toml").write_text("[profile.quick]\nseeds = 4\njobs = 1\n")
     m = load_manifests(tmp_path)

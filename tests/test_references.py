@@ -57,7 +57,7 @@ def test01_scenes_are_reproducible(tmp_path):
     assert len(written) == 6
     for p in written:
         committed = SCENES / p.relative_to(tmp_path)
-        assert committed.is_file(), f"{committed} is not committed (run python scenes/make_scenes.py)"
+        assert committed.is_file(), f"{committed} is not committed (run python -m scenes.make_scenes)"
         assert committed.read_bytes() == p.read_bytes(), f"{committed} differs from make_scenes.py output"
 
 

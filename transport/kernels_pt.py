@@ -131,6 +131,42 @@ def spawn1(px, py, pz, nx, ny, nz, dx, dy, dz):
     return px + nx * s, py + ny * s, pz + nz * s
 
 
+@kernel(inline="always")
+def push_ray1(j, d, o32, d32, p_prev, pdf_prev, delta_prev, px, py, pz, ngx, ngy, ngz, dx, dy, dz, pdf, delta):
+    """Write ray ``j`` of the next wave: its direction, its origin spawned off the surface (float32
+    copies for Embree), and the vertex, pdf and delta flag that MIS at the next hit reads."""
+    d[j, 0], d[j, 1], d[j, 2] = dx, dy, dz
+    ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, dx, dy, dz)
+    o32[j, 0], o32[j, 1], o32[j, 2] = ox, oy, oz
+    d32[j, 0], d32[j, 1], d32[j, 2] = dx, dy, dz
+    p_prev[j, 0], p_prev[j, 1], p_prev[j, 2] = px, py, pz
+    pdf_prev[j] = pdf
+    delta_prev[j] = delta
+
+@kernel(inline="always")
+def push_shadow1(n_sh, so32, sd32, sfar, slane, sc, ox, oy, oz, lx, ly, lz, far, ln, c0, c1, c2):
+    """Append shadow ray ``n_sh`` (float32 for Embree) with its lane and contribution; returns
+    the new count."""
+    so32[n_sh, 0], so32[n_sh, 1], so32[n_sh, 2] = ox, oy, oz
+    sd32[n_sh, 0], sd32[n_sh, 1], sd32[n_sh, 2] = lx, ly, lz
+    sfar[n_sh] = far
+    slane[n_sh] = ln
+    sc[n_sh, 0], sc[n_sh, 1], sc[n_sh, 2] = c0, c1, c2
+    return n_sh + 1
+
+
+@kernel(inline="always")
+def hit_emitter_pdf1(delta, qx0, qy0, qz0, px, py, pz, ngx, ngy, ngz, pmf, area):
+    """Solid-angle pdf with which NEE at the previous vertex ``q0`` samples the emitter point ``p``
+    (selection pmf ``pmf``, emitter area ``area``); 0 after a delta bounce."""
+    if delta:
+        return 0.0
+    qx, qy, qz = px - qx0, py - qy0, pz - qz0
+    d2 = qx * qx + qy * qy + qz * qz
+    cos_l = abs(qx * ngx + qy * ngy + qz * ngz) / math.sqrt(d2 if d2 > 0 else 1.0)
+    return pmf * d2 / (npmax(cos_l, 1e-300) * area)
+
+
 @kernel
 def power_heuristic1(a, b):
     a2 = a * a
@@ -154,6 +190,25 @@ def roulette1(b0, b1, b2, e, depth, rr_depth, key):
         else:
             b0 = b1 = b2 = 0.0
     return b0, b1, b2, survive, beta_max
+
+
+@kernel(inline="always")
+def continue_path1(types, P, T, b, wix, wiy, wiz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz, key,
+                   b0, b1, b2, eta_i, depth, rr_depth):
+    """Sample BSDF ``b`` for the world direction ``wi`` (towards the previous vertex) in the
+    shading frame ``(s, t, n_s)`` with uniforms 3-5 of ``key``, then Russian roulette at ``depth``:
+    ``(d, b, eta, pdf, delta, keep, bad)`` where ``bad`` flags a non-finite throughput (not kept)."""
+    ax, ay, az = to_local1(wix, wiy, wiz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
+    (wox, woy, woz, w0, w1, w2, pdf, bs_eta, bs_delta,
+     valid) = bsdf_sample(types, P, T, b, ax, ay, az, uniform1(key, 3), uniform1(key, 4), uniform1(key, 5))
+    dx, dy, dz = to_world1(wox, woy, woz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
+    e = eta_i * bs_eta
+    b0, b1, b2, survive, beta_max = roulette1(b0 * w0, b1 * w1, b2 * w2, e, depth, rr_depth, key)
+    keep = valid and survive and beta_max > 0
+    bad = not math.isfinite(b0 + b1 + b2)
+    if bad:
+        keep = False
+    return dx, dy, dz, b0, b1, b2, e, pdf, bs_delta, keep, bad
 
 
 @kernel(inline="always")
@@ -318,13 +373,8 @@ def k_bounce(G, E, B, n, prim, hu, hv, seed, depth, rr_depth, count_emission, co
             r0 = em_rad[em, 0] if front else 0.0
             r1 = em_rad[em, 1] if front else 0.0
             r2 = em_rad[em, 2] if front else 0.0
-            if delta_prev[i]:
-                pdf_em = 0.0
-            else:
-                qx, qy, qz = px - p_prev[i, 0], py - p_prev[i, 1], pz - p_prev[i, 2]
-                d2 = qx * qx + qy * qy + qz * qz
-                cos_l = abs(qx * ngx + qy * ngy + qz * ngz) / math.sqrt(d2 if d2 > 0 else 1.0)
-                pdf_em = sel_pmf[em] * d2 / (npmax(cos_l, 1e-300) * em_area[em])
+            pdf_em = hit_emitter_pdf1(delta_prev[i], p_prev[i, 0], p_prev[i, 1], p_prev[i, 2], px, py, pz,
+                                      ngx, ngy, ngz, sel_pmf[em], em_area[em])
             w = power_heuristic1(pdf_prev[i], pdf_em)
             L[ln, 0] += b0 * r0 * w
             L[ln, 1] += b1 * r1 * w
@@ -342,35 +392,21 @@ def k_bounce(G, E, B, n, prim, hu, hv, seed, depth, rr_depth, count_emission, co
                 E, B, b, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, sx, sy, sz, tx, ty, tz, wix, wiy, wiz,
                 uniform1(key, 0), uniform1(key, 1), uniform1(key, 2), True, False)
             if live:
-                so32[n_sh, 0], so32[n_sh, 1], so32[n_sh, 2] = ox, oy, oz
-                sd32[n_sh, 0], sd32[n_sh, 1], sd32[n_sh, 2] = lx, ly, lz
-                sfar[n_sh] = far
-                slane[n_sh] = ln
-                sc[n_sh, 0], sc[n_sh, 1], sc[n_sh, 2] = b0 * c0, b1 * c1, b2 * c2
-                n_sh += 1
-        ax, ay, az = to_local1(wix, wiy, wiz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
-        (wox, woy, woz, w0, w1, w2, pdf, bs_eta, bs_delta,
-         valid) = bsdf_sample(types, P, T, b, ax, ay, az, uniform1(key, 3), uniform1(key, 4), uniform1(key, 5))
-        dx, dy, dz = to_world1(wox, woy, woz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
-        e = eta_i * bs_eta
-        b0, b1, b2, survive, beta_max = roulette1(b0 * w0, b1 * w1, b2 * w2, e, depth, rr_depth, key)
-        keep = valid and survive and beta_max > 0
-        if not math.isfinite(b0 + b1 + b2):
+                n_sh = push_shadow1(n_sh, so32, sd32, sfar, slane, sc, ox, oy, oz, lx, ly, lz, far, ln,
+                                    b0 * c0, b1 * c1, b2 * c2)
+        (dx, dy, dz, b0, b1, b2, e, pdf, bs_delta, keep, bad) = continue_path1(
+            types, P, T, b, wix, wiy, wiz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz, key, b0, b1, b2, eta_i,
+            depth, rr_depth)
+        if bad:
             n_bad += 1
-            keep = False
         if not keep:
             continue
         j = n_next
         lane[j] = ln
         beta[j, 0], beta[j, 1], beta[j, 2] = b0, b1, b2
         eta[j] = e
-        d[j, 0], d[j, 1], d[j, 2] = dx, dy, dz
-        ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, dx, dy, dz)
-        o32[j, 0], o32[j, 1], o32[j, 2] = ox, oy, oz
-        d32[j, 0], d32[j, 1], d32[j, 2] = dx, dy, dz
-        p_prev[j, 0], p_prev[j, 1], p_prev[j, 2] = px, py, pz
-        pdf_prev[j] = pdf
-        delta_prev[j] = bs_delta
+        push_ray1(j, d, o32, d32, p_prev, pdf_prev, delta_prev, px, py, pz, ngx, ngy, ngz, dx, dy, dz, pdf,
+                  bs_delta)
         n_next += 1
     return n_next, n_sh, n_bad
 

@@ -76,6 +76,19 @@ def _suffix_R(B, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j,
 
 
 @kernel(inline="always")
+def _suffix_R_closed(kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j, wx, wy, wz):
+    """:func:`_suffix_R` where suffix ``j``'s BSDF has a closed form: ``(R, ok)``, ``ok`` false where
+    the NEE term cannot be evaluated."""
+    b = z_bsdf[j]
+    a0, a1, a2, ok = _f_closed(kinds, albedo, b, z_ns[j, 0], z_ns[j, 1], z_ns[j, 2], wx, wy, wz,
+                               nee_wo[j, 0], nee_wo[j, 1], nee_wo[j, 2])
+    c0, c1, c2, _ = _f_closed(kinds, albedo, b, z_ns[j, 0], z_ns[j, 1], z_ns[j, 2], wx, wy, wz,
+                              cont_wo[j, 0], cont_wo[j, 1], cont_wo[j, 2])
+    return (a0 * nee_w[j, 0] + c0 * cont_L[j, 0], a1 * nee_w[j, 1] + c1 * cont_L[j, 1],
+            a2 * nee_w[j, 2] + c2 * cont_L[j, 2], ok)
+
+
+@kernel(inline="always")
 def _q_closed(kinds, bsdf, ns, cos_i, k, Dx, Dy, Dz, d2, bn):
     """``_technique_pdf_area`` for one technique ``k`` (``D = z − x_k``, ``bn = |m_z·D|``) where
     ``x_k``'s BSDF is cosine-only (closed form); ``−1`` for any other BSDF (:func:`_q_general`).

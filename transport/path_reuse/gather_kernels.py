@@ -96,13 +96,36 @@ def _select(bd, bj, c, kc):
             break
 
 
+@kernel(inline="always")
+def _keep_nearest(bd, bj, c, kc):
+    """Keep the ``kc`` nearest of the ``c`` buffered candidates: ``(kc, their largest distance²)``."""
+    _select(bd, bj, c, kc)
+    bound = bd[0]
+    for p in range(1, kc):
+        bound = max(bound, bd[p])
+    return kc, bound
+
+
+@kernel(inline="always")
+def _offer(bd, bj, c, kc, full, bound, d2, j):
+    """Buffer record ``j`` at distance² ``d2`` when it lies inside ``bound`` (on it, once the buffer
+    was full); a full buffer keeps its ``kc`` nearest and tightens the bound: ``(c, full, bound)``."""
+    if d2 < bound or (full and d2 == bound):
+        bd[c] = d2
+        bj[c] = j
+        c += 1
+        if c == len(bd):
+            c, bound = _keep_nearest(bd, bj, c, kc)
+            full = True
+    return c, full, bound
+
+
 @kernel(_nrt=False)
 def _gather_rows(x, rows, radius, start, cells, sx, sj_, h, mask, lo, hi, kc, cap, keys, key, use_key, nrm,
                  min_cos, use_nrm, out, bd, bj, ak, aj, r0, r1):
     """Queries ``rows[r0:r1]``: the ``kc`` nearest records within ``r_i`` (self included, as a
     k-nearest query does); masked; the ``cap − 1`` with the smallest random keys ``keys[j]``.
     ``bd``, ``bj`` (``4 kc + 64``) and ``ak``, ``aj`` (``kc``) are the caller's scratch."""
-    B = len(bd)
     m = min(cap - 1, kc)
     m_rec = len(rows)
     for r in range(r0, r1):
@@ -131,17 +154,7 @@ def _gather_rows(x, rows, radius, start, cells, sx, sj_, h, mask, lo, hi, kc, ca
                 for s in range(m_rec):
                     e0, e1, e2 = sx[s, 0] - xi0, sx[s, 1] - xi1, sx[s, 2] - xi2
                     d2 = e0 * e0 + e1 * e1 + e2 * e2
-                    if d2 < bound or (full and d2 == bound):
-                        bd[c] = d2
-                        bj[c] = sj_[s]
-                        c += 1
-                        if c == B:
-                            _select(bd, bj, c, kc)
-                            c = kc
-                            full = True
-                            bound = bd[0]
-                            for p in range(1, kc):
-                                bound = max(bound, bd[p])
+                    c, full, bound = _offer(bd, bj, c, kc, full, bound, d2, sj_[s])
                 break
             for a in range(-ring, ring + 1):
                 gx = c0 + a
@@ -163,28 +176,14 @@ def _gather_rows(x, rows, radius, start, cells, sx, sj_, h, mask, lo, hi, kc, ca
                                 continue
                             e0, e1, e2 = sx[s, 0] - xi0, sx[s, 1] - xi1, sx[s, 2] - xi2
                             d2 = e0 * e0 + e1 * e1 + e2 * e2
-                            if d2 < bound or (full and d2 == bound):
-                                bd[c] = d2
-                                bj[c] = sj_[s]
-                                c += 1
-                                if c == B:    # keep the kc nearest so far; tighten the bound
-                                    _select(bd, bj, c, kc)
-                                    c = kc
-                                    full = True
-                                    bound = bd[0]
-                                    for p in range(1, kc):
-                                        bound = max(bound, bd[p])
+                            c, full, bound = _offer(bd, bj, c, kc, full, bound, d2, sj_[s])
             # Unvisited cells are at least ring·h away.
             reach = ring * h
             if reach >= ri or ring >= ring_last:
                 break
             if c >= kc:
-                _select(bd, bj, c, kc)
-                c = kc
+                c, bound = _keep_nearest(bd, bj, c, kc)
                 full = True
-                bound = bd[0]
-                for p in range(1, kc):
-                    bound = max(bound, bd[p])
                 if bound <= reach * reach:
                     break
             ring += 1

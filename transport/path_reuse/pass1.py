@@ -8,6 +8,7 @@ from dataclasses import fields
 
 import numpy as np
 
+from ..integrator import skip_area_emitters
 from .records import ReuseVertices
 
 __all__ = ["SceneBSDF", "trace_reuse_pass"]
@@ -135,7 +136,7 @@ def _trace_block(scene, pixels, seed_seq, out=None):
         far = None
         stats.rays += m
         if depth == 0 and integ.hide_emitters:
-            prim, hu, hv = _skip_emitters(ks.G, tracer, d[:m], prim, hu, hv, stats)
+            prim, hu, hv = skip_area_emitters(ks.G, tracer, d[:m], prim, hu, hv, stats)
         count_emission = not (integ.hide_emitters and depth == 0)
         m, bad = K.k_prefix(ks.G, ks.E, ks.B, m, prim, hu, hv, seed, depth, rr_depth, count_emission,
                             depth + 1 < max_depth, cam_o, lane, d, o64, beta, eta, plen, o32, d32, R, eta_x)
@@ -192,30 +193,6 @@ def _trace_block(scene, pixels, seed_seq, out=None):
     K.k_finish(ks.B, n, (rec.wi, rec.z_ns, rec.z_bsdf, rec.z_delta, rec.nee_wo, rec.nee_w, rec.cont_wo, rec.cont_L,
                          rec.L_hat), S, L_cont)
     return ret, stats
-
-
-def _skip_emitters(G, tracer, d, prim, hu, hv, stats, max_layers: int = 64):
-    """``hide_emitters`` as Mitsuba 3's ``path``: a camera ray (direction ``d``, float64) that hits
-    an area emitter passes through it, and through any emitter behind it, continuing from the hit
-    in the same direction with no far limit (``si.spawn_ray(ray.d)``), so the pixel shows what lies
-    behind the lamp. Returns the new ``(prim, u, v)`` of every ray (the environment is hidden by
-    not counting emission at depth 0)."""
-    from ..rays import spawn_offset
-    v0, e1, e2, fn, prim_em = G[0], G[1], G[2], G[3], G[8]
-    copied = False
-    for _ in range(max_layers):
-        k = np.flatnonzero(prim >= 0)
-        k = k[prim_em[prim[k]] >= 0]
-        if not len(k):
-            break
-        if not copied:
-            prim, hu, hv, copied = prim.copy(), hu.copy(), hv.copy(), True
-        pr = prim[k]
-        p = v0[pr] + e1[pr] * hu[k].astype(np.float64)[:, None] + e2[pr] * hv[k].astype(np.float64)[:, None]
-        o = spawn_offset(p, fn[pr], d[k])
-        prim[k], hu[k], hv[k] = tracer.intersect_raw(o.astype(np.float32), d[k].astype(np.float32))
-        stats.rays += len(k)
-    return prim, hu, hv
 
 
 def _suffix_seed(seed_suffix, depth: int) -> np.uint64:

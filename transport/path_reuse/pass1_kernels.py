@@ -32,7 +32,8 @@ import numpy as np
 
 from ..jit import kernel
 from ..bsdf_kernels import bsdf_eval_pdf, bsdf_sample
-from ..kernels_pt import emitter_sample1, nee1, power_heuristic1, roulette1, shadow_ray1, spawn1, surface1
+from ..kernels_pt import (continue_path1, emitter_sample1, nee1, power_heuristic1, push_shadow1, shadow_ray1,
+                          spawn1, surface1)
 from ..sampling_kernels import build_frame1, lane_key, npmax, npmin, to_local1, to_world1, uniform1
 
 __all__ = ["k_prefix", "k_at_x", "k_at_z", "k_occluded_zero", "k_finish"]
@@ -96,16 +97,11 @@ def k_prefix(G, E, B, n, prim, hu, hv, seed, depth, rr_depth, count_emission, co
         # A purely delta vertex: bounce on (Russian roulette as Mitsuba, depth after the bounce).
         sx, sy, sz, tx, ty, tz = build_frame1(nsx, nsy, nsz)
         key = lane_key(seed, ln, depth + 1)
-        ax, ay, az = to_local1(-dx, -dy, -dz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
-        (wox, woy, woz, w0, w1, w2, _pdf, bs_eta, _delta,
-         ok) = bsdf_sample(types, P, T, b, ax, ay, az, uniform1(key, 3), uniform1(key, 4), uniform1(key, 5))
-        dx, dy, dz = to_world1(wox, woy, woz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
-        e = eta[i] * bs_eta
-        b0, b1, b2, survive, b_max = roulette1(b0 * w0, b1 * w1, b2 * w2, e, depth + 1, rr_depth, key)
-        keep = ok and survive and b_max > 0
-        if not math.isfinite(b0 + b1 + b2):
+        (dx, dy, dz, b0, b1, b2, e, _pdf, _delta, keep, bad) = continue_path1(
+            types, P, T, b, -dx, -dy, -dz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz, key, b0, b1, b2, eta[i],
+            depth + 1, rr_depth)
+        if bad:
             n_bad += 1
-            keep = False
         if not keep:
             continue
         j = n_next
@@ -150,12 +146,7 @@ def k_at_x(E, B, n, seed, R, eta_x, so32, sd32, sfar, slane, sc, zlane, zo32, zd
                 E, B, b, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, sx, sy, sz, tx, ty, tz, wix, wiy, wiz,
                 uniform1(key, 0), uniform1(key, 1), uniform1(key, 2), False, True)
             if live:
-                so32[n_sh, 0], so32[n_sh, 1], so32[n_sh, 2] = ox, oy, oz
-                sd32[n_sh, 0], sd32[n_sh, 1], sd32[n_sh, 2] = lx, ly, lz
-                sfar[n_sh] = far
-                slane[n_sh] = ln
-                sc[n_sh, 0], sc[n_sh, 1], sc[n_sh, 2] = c0, c1, c2
-                n_sh += 1
+                n_sh = push_shadow1(n_sh, so32, sd32, sfar, slane, sc, ox, oy, oz, lx, ly, lz, far, ln, c0, c1, c2)
         # Continuation (no Russian roulette here: every prefix yields its suffix).
         ax, ay, az = to_local1(wix, wiy, wiz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
         (wox, woy, woz, w0, w1, w2, pdf, bs_eta, bs_delta,

@@ -227,6 +227,28 @@ class NeighbourMask:
     min_cos: float = -np.inf
 
 
+def check_gather_args(x, valid, radius, cap: int):
+    """The argument checks :func:`gather_neighbours` and :func:`build_clusters` share: ``cap >= 1``
+    and finite radii ``>= 0`` on valid rows. Returns ``(x, valid, radius, rows)``: float64 positions,
+    the bool mask, the radii broadcast to ``(n,)`` (read-only) and the valid rows."""
+    if cap < 1:
+        raise ValueError(f'"max_neighbours" must be >= 1, got {cap}')
+    x = np.asarray(x, np.float64)
+    valid = np.asarray(valid, bool)
+    radius = np.broadcast_to(np.asarray(radius, np.float64), (len(x),))
+    if np.any(~np.isfinite(radius[valid])) or np.any(radius[valid] < 0):
+        raise ValueError("gather radius must be finite and >= 0")
+    return x, valid, radius, np.flatnonzero(valid)
+
+
+def cluster_levels(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Grid levels of :func:`build_clusters` for radii ``r``: ``(alone, level)``, ``alone`` where
+    ``r <= 0`` (singleton groups, level 0), else ``level = round(log2(2 r))`` (cell edge ``2^level``)."""
+    alone = r <= 0
+    level = np.where(alone, 0, np.round(np.log2(np.where(alone, 1.0, 2.0 * r)))).astype(np.int64)
+    return alone, level
+
+
 def gather_neighbours(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, cap: int,
                       rng: np.random.Generator, candidates: int | None = None,
                       accept: NeighbourMask | None = None) -> np.ndarray:
@@ -266,15 +288,9 @@ def gather_neighbours(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, c
     subset) in no particular order.
     """
     from .gather_kernels import gather_ball
-    if cap < 1:
-        raise ValueError(f'"max_neighbours" must be >= 1, got {cap}')
-    x = np.ascontiguousarray(x, np.float64)
-    valid = np.asarray(valid, bool)
+    x, valid, radius, rows = check_gather_args(x, valid, radius, cap)
+    x, radius = np.ascontiguousarray(x), np.ascontiguousarray(radius)
     n = len(x)
-    radius = np.ascontiguousarray(np.broadcast_to(np.asarray(radius, np.float64), (n,)))
-    if np.any(~np.isfinite(radius[valid])) or np.any(radius[valid] < 0):
-        raise ValueError("gather radius must be finite and >= 0")
-    rows = np.flatnonzero(valid)
     if cap == 1 or len(rows) < 2 or float(radius[rows].max()) <= 0:
         idx = np.full((n, cap), -1, np.int64)
         idx[rows, 0] = rows
@@ -312,20 +328,10 @@ def build_clusters(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *, cap:
     M : (G, cap) int64, the members of each group (``−1`` padding); every valid record is in
     exactly one group.
     """
-    if cap < 1:
-        raise ValueError(f'"max_neighbours" must be >= 1, got {cap}')
-    x = np.asarray(x, np.float64)
-    valid = np.asarray(valid, bool)
-    n = len(x)
-    radius = np.broadcast_to(np.asarray(radius, np.float64), (n,))
-    if np.any(~np.isfinite(radius[valid])) or np.any(radius[valid] < 0):
-        raise ValueError("gather radius must be finite and >= 0")
-    rows = np.flatnonzero(valid)
+    x, valid, radius, rows = check_gather_args(x, valid, radius, cap)
     if len(rows) == 0:
         return np.zeros((0, cap), np.int64)
-    r = radius[rows]
-    alone = r <= 0
-    level = np.where(alone, 0, np.round(np.log2(np.where(alone, 1.0, 2.0 * r)))).astype(np.int64)
+    alone, level = cluster_levels(radius[rows])
     # One jitter per grid level present (in ascending order of level), drawn before the permutation.
     lo = int(level.min())
     present = np.zeros(int(level.max()) - lo + 1, bool)

@@ -29,7 +29,7 @@ import numpy as np
 
 from ..bsdf_kernels import fresnel_conductor1, fresnel_dielectric1
 from ..jit import kernel
-from ..kernels_pt import emitter_sample1, power_heuristic1, spawn1, surface1
+from ..kernels_pt import emitter_sample1, hit_emitter_pdf1, power_heuristic1, push_ray1, spawn1, surface1
 from ..rays import SHADOW_EPSILON, _MISS_T
 from ..sampling_kernels import build_frame1, cosine_hemisphere, npmax, npmin, to_local1, to_world1
 from ..spectra import RGBSpectrum
@@ -360,13 +360,8 @@ def _scatter_spectral1(B, SPEC, A, N, i, j, ln, px, py, pz, ngx, ngy, ngz, nsx, 
     lane2[j] = ln
     eta2[j] = e_new
     depth2[j] = new_depth
-    d2_[j, 0], d2_[j, 1], d2_[j, 2] = wx, wy, wz
-    ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, wx, wy, wz)
-    o32[j, 0], o32[j, 1], o32[j, 2] = ox, oy, oz
-    d32[j, 0], d32[j, 1], d32[j, 2] = wx, wy, wz
-    p_prev2[j, 0], p_prev2[j, 1], p_prev2[j, 2] = px, py, pz
-    pdf_prev2[j] = pdf0
-    delta_prev2[j] = bs_delta
+    push_ray1(j, d2_, o32, d32, p_prev2, pdf_prev2, delta_prev2, px, py, pz, ngx, ngy, ngz, wx, wy, wz, pdf0,
+              bs_delta)
     return True, False
 
 
@@ -418,13 +413,8 @@ def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, u, max_depth, rr_depth
                                                             np.float64(hu[i]), np.float64(hv[i]))
         em = prim_em[pr]
         if show and em >= 0:
-            if delta_prev[i]:
-                pdf_em = 0.0
-            else:
-                qx, qy, qz = px - p_prev[i, 0], py - p_prev[i, 1], pz - p_prev[i, 2]
-                dq2 = qx * qx + qy * qy + qz * qz
-                cos_l = abs(qx * ngx + qy * ngy + qz * ngz) / math.sqrt(dq2 if dq2 > 0 else 1.0)
-                pdf_em = sel_pmf[em] * dq2 / (npmax(cos_l, 1e-300) * em_area[em])
+            pdf_em = hit_emitter_pdf1(delta_prev[i], p_prev[i, 0], p_prev[i, 1], p_prev[i, 2], px, py, pz,
+                                      ngx, ngy, ngz, sel_pmf[em], em_area[em])
             if (-dx) * nsx + (-dy) * nsy + (-dz) * nsz > 0:
                 _add_emission(S, LE, beta, W, i, ln, em, power_heuristic1(pdf_prev[i], pdf_em), C)
         # ----- Null boundaries: straight on, no bounce -----
