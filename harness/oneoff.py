@@ -131,7 +131,8 @@ def cmd_compare(args, deps=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     ref_spp = args.ref_spp or max(1024, 16 * (args.spp or 64))
     ref_spp -= ref_spp % 8
-    variant = "spectral" if args.application == "spectral" else "rgb"
+    from harness.registry import get_application
+    variant = get_application(args.application).reference_variant
     print(f"Mitsuba reference: {ref_spp} spp ({variant})", file=sys.stderr)
     ref = render_reference(args.scene, spp=ref_spp, passes=8, seed=args.seed + 1000, variant=variant)
     _write_exr(out / "reference.exr", ref.image)

@@ -60,6 +60,9 @@ class Application:
         Reference hooks a manifest entry may choose with ``reference = { plugin = NAME }``, each
         ``hook(entry, profile, params) -> (image, variance, meta)``; entries without a plugin get
         the stock Mitsuba reference (:func:`harness.references.stock_reference`).
+    reference_variant : str
+        Mitsuba variant family (``"rgb"`` or ``"spectral"``) of a reference where no manifest
+        names one (``cmis-bench compare``).
     """
 
     name: str
@@ -70,6 +73,7 @@ class Application:
     ratio_to: str = "default"
     extra_metrics: tuple = ()
     reference_plugins: dict = field(default_factory=dict)
+    reference_variant: str = "rgb"
 
     def reference_hook(self, plugin: str) -> Callable:
         """The hook of ``plugin``; ``ValueError`` naming the valid ones for an unknown name."""

@@ -15,7 +15,7 @@ from harness.registry import Application, LazyFactory, MethodSpec, register, reg
 # dispersion choose the Python "dispersive" BSDF reference (Mitsuba has none).
 APPLICATION = register_application(Application(
     name="spectral", title="Spectral rendering", order=2, default_baseline="hero_mis",
-    budget_unit="spp", ratio_to="strongest", extra_metrics=("smape_chroma",),
+    budget_unit="spp", ratio_to="strongest", extra_metrics=("smape_chroma",), reference_variant="spectral",
     reference_plugins={"dispersive": LazyFactory("harness.spectral_refs", "get_reference")}))
 
 
