@@ -175,6 +175,14 @@ def trace_block(scene, pixels, seed_seq):
     rec.z[zc], rec.z_ns[zc], rec.z_ng[zc] = si.p[zi], si.ns[zi], si.ng[zi]
     rec.z_bsdf[zc] = si.bsdf[zi]
     rec.z_delta[zc] = delta_of[si.bsdf[zi]]
+    # A delta lobe at x (NEE at x cannot sample it): z's emission, or the environment, full weight.
+    dl = rec.wi_delta[c]
+    k = np.flatnonzero(dl & si.valid & (si.emitter >= 0))
+    if len(k):
+        rec.L_pre[c[k]] += beta_z[k] * es.eval_area(si.prim[k], -rec.wi[c[k]], si.ns[k])
+    k = np.flatnonzero(dl & ~si.valid)
+    if es.environment >= 0 and len(k):
+        rec.L_pre[c[k]] += beta_z[k] * es.eval_environment(rec.wi[c[k]])
     go = rec.depth[zc] + 2 < max_depth
     zc, zi = zc[go], zi[go]
     if not len(zc):

@@ -6,7 +6,7 @@ import numpy as np
 
 from test_path_reuse import SCENES, load, pass_images
 
-RES, SEEDS, REF_SPP = 32, 96, 4096
+RES, SEEDS, REF_SPP = 32, 384, 4096
 ALPHA = 0.01
 
 

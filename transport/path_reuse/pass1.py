@@ -170,7 +170,7 @@ def _trace_block(scene, pixels, seed_seq, out=None):
     n_sh, n_c, bad = K.k_at_z(ks.G, ks.E, ks.B, _delta_of(scene), n_z, prim, hu, hv, seed, max_depth, rr_depth,
                               zlane, beta_z, eta_z,
                               (rec.x, rec.depth, rec.wi, rec.t, rec.z_hit, rec.z, rec.z_ns, rec.z_ng, rec.z_bsdf,
-                               rec.z_delta, rec.nee_wo, rec.nee_w, rec.cont_wo), S,
+                               rec.z_delta, rec.nee_wo, rec.nee_w, rec.cont_wo, rec.wi_delta, rec.L_pre), S,
                               so32, sd32, sfar, slane, co32, cd32, c_d, c_lane, c_beta, c_eta, c_prev_p, c_prev_pdf,
                               c_prev_delta, c_depth)
     stats.invalid += bad

@@ -180,25 +180,35 @@ def k_at_z(G, E, B, delta_of, m, prim, hu, hv, seed, max_depth, rr_depth, zlane,
     with its shadow ray ``so32, sd32, sfar, slane``), BSDF sampling and Russian roulette (``cont_wo``
     and, per pixel, ``S = (go, w2, inv, rr)``: whether the suffix was continued here, the BSDF weight,
     ``1/(pdf·q)`` and ``1/q`` of survivors), and the surviving rays (``c_*``; grey throughput
-    ``max(β)/q`` as the numpy pass did, divided out again by :func:`k_finish`). ``R``: ``(x, depth,
-    wi, t, z_hit, z, z_ns, z_ng, z_bsdf, z_delta, nee_wo, nee_w, cont_wo)``. Returns ``(n_shadow,
+    ``max(β)/q`` as the numpy pass did, divided out again by :func:`k_finish`). Where ``x``'s
+    sample took a delta lobe, which NEE at ``x`` cannot sample, the emission seen at ``z`` (or the
+    environment on a miss) goes to ``L_pre`` with full weight. ``R``: ``(x, depth, wi, t, z_hit, z,
+    z_ns, z_ng, z_bsdf, z_delta, nee_wo, nee_w, cont_wo, wi_delta, L_pre)``. Returns ``(n_shadow,
     n_continued, n_invalid)``."""
     v0, e1, e2, fn, vn, faces, smooth_n, prim_bsdf, prim_em, _prim_shape = G
     em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area, tv0, te1, te2, tn, _env = E
     types, P, T, smooth = B
-    x, xdepth, wi, t, z_hit, z, z_ns, z_ng, z_bsdf, z_delta, nee_wo, nee_w, cont_wo = R
+    x, xdepth, wi, t, z_hit, z, z_ns, z_ng, z_bsdf, z_delta, nee_wo, nee_w, cont_wo, wi_delta, L_pre = R
     go, w2s, inv, rr = S
+    env = int(_env[0])
     do_nee = em_type.shape[0] > 0
     n_sh = 0
     n_c = 0
     n_bad = 0
     for i in range(m):
         pr = prim[i]
-        if pr < 0:
-            continue
         ln = zlane[i]
+        if pr < 0:
+            if wi_delta[ln] and env >= 0:
+                for c in range(3):
+                    L_pre[ln, c] += beta_z[i, c] * em_rad[env, c]
+            continue
         px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz = surface1(v0, e1, e2, fn, vn, faces, smooth_n, pr,
                                                             np.float64(hu[i]), np.float64(hv[i]))
+        em = prim_em[pr]
+        if wi_delta[ln] and em >= 0 and -(wi[ln, 0] * nsx + wi[ln, 1] * nsy + wi[ln, 2] * nsz) > 0:
+            for c in range(3):
+                L_pre[ln, c] += beta_z[i, c] * em_rad[em, c]
         qx, qy, qz = px - x[ln, 0], py - x[ln, 1], pz - x[ln, 2]
         t[ln] = math.sqrt(qx * qx + qy * qy + qz * qz)
         bz = prim_bsdf[pr]

@@ -10,7 +10,8 @@ The path split (eq. 13): a camera path ``x̄ = ȳ z̄`` with prefix ``ȳ`` endin
 suffix ``z̄`` starting at the first vertex ``z`` hit by the continuation ray from ``x``. The
 record keeps everything needed to re-evaluate a suffix for a *different* prefix:
 
-* ``L_pre``   — pixel contribution of emission seen before and at ``x`` (camera throughput included);
+* ``L_pre``   — pixel contribution of emission seen before and at ``x`` (camera throughput included),
+  and at ``z`` where ``x``'s sample took a delta lobe (which next-event estimation cannot sample);
 * ``direct``  — radiance leaving ``x`` towards the camera by next-event estimation **without MIS**
   (full weight), so the suffix part must exclude emission at ``z``;
 * ``wi, pdf_wi, t`` — the sampled continuation direction, its solid-angle pdf
@@ -65,7 +66,8 @@ class ReuseVertices:
     alpha : (n, 3)
         Camera throughput α = f_e(ȳ)/p(ȳ) up to ``x`` (delta bounces included).
     L_pre : (n, 3)
-        Pixel contribution of emission seen before and at ``x`` (α included).
+        Pixel contribution of emission seen before and at ``x`` (α included), and at ``z`` after a
+        delta lobe at ``x``.
     direct : (n, 3)
         Radiance leaving ``x`` towards the camera by NEE without MIS (α not included).
     wi : (n, 3)
