@@ -110,10 +110,10 @@ def main(argv=None) -> int:
     mutated = run_pytest(extra, args.scale)
     bad_clean = sorted(t for t, o in clean.items() if o != "passed")
     missed = sorted(t for t in expected if t in mutated and mutated[t] == "passed")
-    # The checks of scenes without an area light must still pass: a mutation that breaks loading
-    # (e.g. a wrapper out of step with the core's signature) would otherwise fail every check.
-    unlit = sorted(t for t in mutated if t.startswith("test_threshold[") and t not in expected)
-    broken = sorted(t for t in unlit if mutated[t] != "passed")
+    # The other checks (SMAPE, orderings, scenes without an area light) must still pass: a mutation
+    # that breaks loading (e.g. a wrapper out of step with the core's signature) fails every check.
+    others = sorted(t for t in mutated if t.startswith("test_threshold[") and t not in expected)
+    broken = sorted(t for t in others if mutated[t] != "passed")
     print(f"unchanged: {len(clean)} tests, not passed: {bad_clean or 'none'}")
     print(f"area light x{args.scale}: not passed, by test:")
     for test in sorted({t.split("[")[0] for t in mutated}):
@@ -123,9 +123,9 @@ def main(argv=None) -> int:
         print(f"  {test}: {len(failed)}/{total}: {failed}")
     print(f"bias checks of area-lit scenes: {len(expected)}; missed the mutation: "
           f"{missed or 'none'}")
-    print(f"checks of scenes without an area light: {len(unlit)}; failed under the mutation: "
-          f"{broken or 'none'}")
-    return 1 if bad_clean or missed or broken or not unlit or not any(t in mutated for t in expected) else 0
+    print(f"other checks (SMAPE, orderings, scenes without an area light): {len(others)}; failed under the "
+          f"mutation: {broken or 'none'}")
+    return 1 if bad_clean or missed or broken or not others or not any(t in mutated for t in expected) else 0
 
 if __name__ == "__main__":
     sys.exit(main())
