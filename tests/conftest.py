@@ -1,6 +1,9 @@
 """Suite-wide set-up: the Mitsuba backend is chosen before any test module imports Dr.Jit, and
 fixtures every test file may use. Imports need no ``sys.path`` patching: ``pyproject.toml`` puts
-the repository root and ``tests/`` on pytest's ``pythonpath``."""
+the repository root and ``tests/`` on pytest's ``pythonpath``. With ``CMIS_SKIPS_FAIL=1`` (CI sets
+it) a run with any skipped test exits non-zero: on the CI machine nothing should skip."""
+import os
+
 import numpy as np
 import pytest
 
@@ -9,6 +12,15 @@ from harness.mitsuba_backend import backend
 
 def pytest_configure(config):
     print(f"\n{backend().describe()}")
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if os.environ.get("CMIS_SKIPS_FAIL") == "1" and exitstatus == pytest.ExitCode.OK:
+        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        skipped = reporter.stats.get("skipped", []) if reporter else []
+        if skipped:
+            print(f"\nCMIS_SKIPS_FAIL=1: {len(skipped)} test(s) skipped, which CI counts as a failure")
+            session.exitstatus = pytest.ExitCode.TESTS_FAILED
 
 
 @pytest.fixture
