@@ -331,21 +331,50 @@ STIFF_LIGHTS = {
     "mostly_zero": "600:0, 605:60, 640:60, 645:0",
 }
 
+# (method, seeds, spp, twin) of the image-mean checks, sized for a relative standard error ≲ 0.6 %
+# so that the ×1.02 twin fails. Uniform wavelengths find the 1 nm line on under 1 % of paths: at
+# 8 × 128 spp their standard error is 3–7 %, and 2 % would take ~100× the samples, so their twins
+# are ×1.25 (hero_uniform) and ×1.5 (spec_uniform), several standard errors away.
+# Mitsuba's wavelength sampler does not follow the light either: the 1 nm line's reference needs
+# 16× the samples for its own standard error to stay below the renders'.
+STIFF_REF_SPP = {"line_1nm": 65536, "mostly_zero": 4096}
+STIFF_MEAN_BUDGETS = {
+    "line_1nm": [("spec_uniform", 8, 128, 1.5), ("hero_uniform", 8, 128, 1.25), ("spec_is", 8, 256, 1.02),
+                 ("spec_smis_i", 8, 256, 1.02), ("spec_cmis", 8, 64, 1.02)],
+    "mostly_zero": [("spec_uniform", 8, 512, 1.02), ("hero_uniform", 8, 128, 1.02), ("spec_is", 4, 128, 1.02),
+                    ("spec_smis_i", 4, 128, 1.02), ("spec_cmis", 8, 32, 1.02)],
+}
+
+
+@pytest.fixture(scope="module")
+def stiff_hidden(tmp_path_factory):
+    """The F11 chart with ``hide_emitters``, lit by each stiff spectrum: every pixel is lit only
+    through the chart, so the image mean is precise enough at a few hundred spp for 2 % to show."""
+    chart = _integrator_variant(tmp_path_factory.mktemp("stiff"), CHECKER, hide_emitters=True)
+    return {light: (_scene(chart, {"light_spd": spd}), _ref(chart, spp=STIFF_REF_SPP[light], params={"light_spd": spd}))
+            for light, spd in STIFF_LIGHTS.items()}
+
 
 @pytest.mark.parametrize("light", sorted(STIFF_LIGHTS))
-def test16_stiff_light_spectra(light):
-    """A 1 nm line and a spectrum zero over most of the range: finite everywhere, and unbiased for
-    SMIS and for HeroMIS with its hero drawn from p(λ). (HeroMIS with a uniform hero,
-    ``hero_uniform``, finds the 1 nm line on ~1 % of paths: its low-spp image is too heavy-tailed
-    for a z-test, so it is only checked for finiteness here.)"""
+def test16_stiff_light_spectra(light, stiff_hidden):
+    """A 1 nm line and a spectrum zero over most of the range. SMIS and HeroMIS (hero from p(λ))
+    pass the block z-test with the lamp in view; every method, uniform-hero HeroMIS included
+    (it finds the 1 nm line on ~1 % of paths, too heavy-tailed per pixel for a block test), has an
+    unbiased image mean over seeds with the lamp hidden, and the same renders scaled by the
+    budget table's twin factor fail."""
     params = {"light_spd": STIFF_LIGHTS[light]}
     scene = _scene(CHECKER, params)
     ref = _ref(CHECKER, spp=4096, params=params)
     _check(_render(scene, "spec_smis", 128, seed=7), ref, label=f"{light} smis")
     _check(_render(scene, "hero_mis", 128, seed=8), ref, label=f"{light} hero p(λ)")
-    for m in ("spec_uniform", "spec_is", "spec_smis_i", "hero_uniform", "spec_cmis"):
-        img = _render(scene, m, 8, seed=9).image
-        assert np.all(np.isfinite(img)), m
+    hidden, hidden_ref = stiff_hidden[light]
+    for m, seeds, spp, twin in STIFF_MEAN_BUDGETS[light]:
+        results = [_render(hidden, m, spp, seed=160 + k) for k in range(seeds)]
+        assert all(np.all(np.isfinite(r.image)) for r in results), f"{light} {m}: non-finite pixels"
+        ok, z = _mean_ztest_over_seeds(results, hidden_ref)
+        assert ok, f"{light} {m}: z = {np.round(z.z, 2)}, relative s.e. {np.round(z.std_err / z.mean, 4)}"
+        ok_twin, z_twin = _mean_ztest_over_seeds(results, hidden_ref, scale=twin)
+        assert not ok_twin, f"{light} {m}: negative twin (×{twin}) passed, z = {np.round(z_twin.z, 2)}"
 
 
 def test17_stiff_sigma_t_six_decades(tmp_path):
