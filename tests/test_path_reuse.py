@@ -246,6 +246,9 @@ def test05_exact_unbiased_with_occluder_practical_biased(nbh):
 
 
 def test06_stiff_cases_finite():
+    """Degenerate records (pdf 0 for a direction that was sampled, delta flags on a surface that is
+    not delta elsewhere): no value to compare with, so finite, non-negative and chunk-independent.
+    Consistent stiff worlds are checked against the integral in test06b."""
     rng = np.random.default_rng(7)
     rec, cx = make_world(rng, 30, 40)
     n = len(rec)
@@ -280,6 +283,36 @@ def test06_stiff_cases_finite():
     for exact in (False, True):
         L = smis_indirect(rec2, idx2, BSDF, exact=exact, occluded=wall_occluded(cx2, 10.0))
         assert np.all(np.isfinite(L))
+
+
+def _stiff_world(rng, worlds, case):
+    """A stiff but consistent world: ``delta_strip``, a mirror strip on the ceiling (every suffix
+    vertex in it is delta, so only the query's own suffix is used there); ``back_facing``, every
+    third neighbour faces down and its suffix leaves the scene (its pdf towards the ceiling is 0)."""
+    rec, cx = make_world(rng, worlds, 16)
+    if case == "delta_strip":
+        rec.z_delta[:] = np.abs(rec.z[:, 0] - cx - 0.03) < 0.005
+    else:
+        back = np.arange(len(rec)) % 16 % 3 == 1
+        rec.n_s[back] = rec.n_g[back] = [0.0, 0.0, -1.0]
+        rec.wi[back] *= -1
+        rec.z_hit[back], rec.t[back], rec.L_hat[back] = False, np.inf, 0.0
+    return rec
+
+
+@pytest.mark.parametrize("case,nbh,exact,worlds", [
+    ("delta_strip", "groups", True, 8000), ("delta_strip", "ball", True, 6000),
+    ("back_facing", "groups", True, 4000), ("back_facing", "ball", True, 4000),
+    ("back_facing", "groups", False, 4000)])
+def test06b_stiff_worlds_unbiased(case, nbh, exact, worlds):
+    """Mirror strips and back-facing neighbours keep SMIS's weights a partition of unity: the mean
+    over independent worlds equals the integral, and the same estimates ×1.02 fail the z-test."""
+    rng = np.random.default_rng(61)
+    rec = _stiff_world(rng, worlds, case)
+    L = smis_any(rec, nbh, exact, lambda p, a, q, b: np.zeros(len(p), bool), rng)[0][::16, 0]
+    mu = truth_unoccluded()
+    assert abs(ztest(L, mu)) < Z_CRIT, (case, nbh, ztest(L, mu))
+    assert abs(ztest(1.02 * L, mu)) >= Z_CRIT, (case, nbh, "negative twin passed", ztest(1.02 * L, mu))
 
 
 def test07_records_check_names_field():
