@@ -357,13 +357,14 @@ def test03_smooth_samples_match_mitsuba(name):
     ref_valid = np.any(ref["weight"] > 0, axis=1)   # Mitsuba masks the weight, not bs.pdf
     both = bs.valid & ref_valid
     assert both.sum() > 150
-    assert np.mean(bs.valid == ref_valid) > 0.98     # validity may flip only at the horizon
+    horizon = np.minimum(np.abs(bs.wo[:, 2]), np.abs(ref["wo"][:, 2]))
+    flips = bs.valid != ref_valid                    # float32 vs float64: only at the horizon
+    assert np.all(horizon[flips] < 1e-3), (name, np.flatnonzero(flips & (horizon >= 1e-3)))
     atol = 5e-4 if "beckmann" in name else 2e-5
     np.testing.assert_allclose(bs.wo[both], ref["wo"][both], rtol=0, atol=atol)
     close = np.all(np.abs(bs.wo - ref["wo"]) < 1e-5, axis=1) & both & (bs.wo[:, 2] > 1e-2)
     assert_rel_close(bs.pdf[close], ref["pdf"][close], f"{name} pdf")
-    big = np.maximum(np.abs(bs.weight[close]), np.abs(ref["weight"][close]))
-    assert np.all(np.abs(bs.weight[close] - ref["weight"][close]) <= 1e-3 * big + 1e-7), name
+    assert_rel_close(bs.weight[close], ref["weight"][close], f"{name} weight")
 
 
 # ---- 04: chi-square goodness of fit of sample() against pdf() --------------------------------
