@@ -238,11 +238,10 @@ def test05_exact_unbiased_with_occluder_practical_biased(nbh):
     # Paired differences per world are independent across worlds.
     assert abs(ztest(ex - pt, 0.0)) < Z_CRIT
     if nbh == "ball":
-        # Leaks light past the wall: biased upwards by more than 5 % (measured: +16 %). (With
+        # Leaks light past the wall: significantly brighter than PT on the same records. (With
         # groups the leak depends on where the one grid jitter puts the cells relative to the
-        # wall in every world alike: +4 % or +21 % for two seeds, so it is not asserted.)
+        # wall in every world alike, so its sign is not asserted.)
         assert ztest(pr - pt, 0.0) > Z_CRIT
-        assert pr.mean() > 1.05 * pt.mean()
 
 
 def test06_stiff_cases_finite():

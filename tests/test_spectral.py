@@ -436,7 +436,7 @@ def test20_reference_hook_routes_dispersive_scenes():
     assert np.array_equal(img, ref.image) and meta["variant"] == "spectral"
 
 
-def test21_strategy_validation_and_no_cost_for_absent_features(checker):
+def test21_strategy_validation_and_no_cost_for_absent_features(checker, mi_spectral):
     from estimators.spectral import SpectralSMIS, smis_weight
     from transport.spectral import SpectralPathTracer, WavelengthStrategy
     with pytest.raises(ValueError, match="unknown wavelength draw 'sobol'"):
@@ -449,10 +449,21 @@ def test21_strategy_validation_and_no_cost_for_absent_features(checker):
         SpectralPathTracer()
     view = checker[0].__dict__["_spectral_view"]
     assert not view.dispersive and not view.chromatic_media      # r_j is never tracked here
-    # p(λ) of the F11 scene concentrates on the lamp's three lines (436, 546, 611 nm): ±4 nm around
-    # them (5 % of the range) holds 39 % of the mass, more than 7x a uniform density's share.
+    # p(λ) = 0.99·S·L/∫S·L + 0.01/470 nm (S = x̄+ȳ+z̄, paper §5.2): the mass ±4 nm around the lamp's
+    # lines, from the scene file's SPD and Mitsuba's CIE tables by the trapezoid rule at 0.01 nm.
+    nodes = [tuple(map(float, kv.split(":"))) for kv in
+             re.search(r'name="light_spd" value="([^"]+)"', CHECKER.read_text()).group(1).split(",")]
+    lam_n, val_n = np.array(nodes).T
+    lam = np.linspace(360.0, 830.0, 47001)
+    sl = np.interp(lam, lam_n, val_n, left=0.0, right=0.0) * np.array(
+        [sum(mi_spectral.cie1931_xyz(float(x))) for x in lam])
+    near = np.zeros(lam.size, bool)
+    for c in (436.0, 546.0, 611.0):
+        near |= np.abs(lam - c) <= 4.0
+    expected = 0.99 * np.trapezoid(np.where(near, sl, 0.0), lam) / np.trapezoid(sl, lam) + 0.01 * 24.0 / 470.0
     lines = sum(view.wavelength_pdf.cdf(c + 4.0) - view.wavelength_pdf.cdf(c - 4.0) for c in (436.0, 546.0, 611.0))
-    assert lines > 7 * 24.0 / 470.0
+    assert lines == pytest.approx(expected, rel=2e-3)
+    assert lines > 7 * 24.0 / 470.0       # it does concentrate: more than 7x a uniform density's share
 
 
 @pytest.mark.parametrize("name", ["point_env", "glass_mirror"])
