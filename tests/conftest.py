@@ -1,7 +1,9 @@
 """Suite-wide set-up: the Mitsuba backend is chosen before any test module imports Dr.Jit, and
 fixtures every test file may use. Imports need no ``sys.path`` patching: ``pyproject.toml`` puts
-the repository root and ``tests/`` on pytest's ``pythonpath``. With ``CMIS_SKIPS_FAIL=1`` (CI sets
-it) a run with any skipped test exits non-zero: on the CI machine nothing should skip."""
+the repository root and ``tests/`` on pytest's ``pythonpath``. CI sets ``CMIS_SKIPS_FAIL=1`` (a run
+with any skipped test exits non-zero: on the CI machine nothing should skip) and
+``CMIS_REQUIRE_LLVM=1`` (the references, and the thresholds measured with them, use Mitsuba's
+LLVM variants: a scalar fallback there is a set-up failure, not a slower pass)."""
 import os
 
 import numpy as np
@@ -11,7 +13,11 @@ from harness.mitsuba_backend import backend
 
 
 def pytest_configure(config):
-    print(f"\n{backend().describe()}")
+    be = backend()
+    print(f"\n{be.describe()}")
+    if os.environ.get("CMIS_REQUIRE_LLVM") == "1" and be.kind != "llvm":
+        pytest.exit(f"CMIS_REQUIRE_LLVM=1 but Mitsuba's LLVM variants are unusable: {be.reason}",
+                    returncode=pytest.ExitCode.USAGE_ERROR)
 
 
 def pytest_sessionfinish(session, exitstatus):
