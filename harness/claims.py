@@ -125,8 +125,27 @@ def _grade_all(n_ok: int, n_cells: int) -> str:
 
 
 # ----- Evaluators on the store -----
+HEAVY_TAIL_MARK = "⚠ heavy tail"
+
+
+def _tail_note(*cells) -> str:
+    """" ⚠ heavy tail (2/3, 0/3 seeds)" when any seed of the cells' renders is flagged
+    rare-event-dominated (``counter_heavy_tail``, :mod:`transport.photon_planes.tail`), else ""."""
+    counts = []
+    for c in cells:
+        if c is None or "counter_heavy_tail" not in c:
+            counts.append(None)
+            continue
+        seen = c["counter_heavy_tail"].notna()
+        counts.append((int((c["counter_heavy_tail"][seen] > 0).sum()), int(seen.sum())))
+    if not any(k and k[0] for k in counts):
+        return ""
+    return f" {HEAVY_TAIL_MARK} ({', '.join('–' if k is None else f'{k[0]}/{k[1]}' for k in counts)} seeds)"
+
+
 def _comparisons(ev: Evidence, ours: tuple[str, ...], theirs: str, kind: str, application: str) -> list:
-    """``(label, ratio, lo, hi)`` of mean SMAPE ``ours/theirs`` at every shared ``kind`` budget."""
+    """``(label, ratio, lo, hi)`` of mean SMAPE ``ours/theirs`` at every shared ``kind`` budget; the
+    label carries :func:`_tail_note` of both cells."""
     out = []
     for m in ours:
         for scene in ev.scenes_with(m, theirs, application=application):
@@ -134,14 +153,21 @@ def _comparisons(ev: Evidence, ours: tuple[str, ...], theirs: str, kind: str, ap
                 a, b = ev.smape(scene, m, kind, v), ev.smape(scene, theirs, kind, v)
                 r, lo, hi = ratio_ci(a, b)
                 if np.isfinite(r):
-                    out.append((f"{scene} {m}/{theirs} {kind}={v:g} ({len(a)}/{len(b)} seeds)", r, lo, hi))
+                    tail = _tail_note(ev.cell(scene, m, kind, v), ev.cell(scene, theirs, kind, v))
+                    out.append((f"{scene} {m}/{theirs} {kind}={v:g} ({len(a)}/{len(b)} seeds){tail}", r, lo, hi))
     return out
+
+
+def _tails(labels) -> str:
+    """"; 2 cells ⚠ heavy tail (their ratios rest on rare events)" when any label is flagged."""
+    n = sum(HEAVY_TAIL_MARK in x for x in labels)
+    return f"; {n} cell{'s' if n > 1 else ''} {HEAVY_TAIL_MARK} (rare-event dominated: read with care)" if n else ""
 
 
 def _summary(comps: list, n_better: int, n_worse: int) -> str:
     label, r, lo, hi = max(comps, key=lambda c: c[1])
     return (f"{n_better} of {len(comps)} cells better, {n_worse} worse; worst ratio "
-            f"{_fmt_ratio(r, lo, hi)} ({label})")
+            f"{_fmt_ratio(r, lo, hi)} ({label})" + _tails(c[0] for c in comps))
 
 
 def beats(ev: Evidence, ours: tuple[str, ...], theirs: str, kind: str, application: str) -> Verdict:
@@ -245,7 +271,7 @@ def unbiased(ev: Evidence, methods: tuple[str, ...], application: str,
                 continue
             imgs = np.stack([ev.store.load_image(k) for k in c["key"]])
             ref, ref_var = ev.store.load_reference(c["ref_key"].iloc[0])
-            tests.append((f"{scene} {m} at {v:g}", seed_ttest(imgs, ref, ref_var)))
+            tests.append((f"{scene} {m} at {v:g}{_tail_note(c)}", seed_ttest(imgs, ref, ref_var)))
     if not tests:
         return Verdict("not measured", "no cell with 3 seeds and a stored reference", ())
     level = -math.expm1(math.log1p(-BIAS_ALPHA) / len(tests))
@@ -253,7 +279,8 @@ def unbiased(ev: Evidence, methods: tuple[str, ...], application: str,
     cells = tuple(f"{name}: {t.summary()}" for name, t in tests)
     worst = min(min(t.p_mean, t.p_block) for _, t in tests)
     return Verdict(_grade_all(n_ok, len(tests)),
-                   f"{n_ok} of {len(tests)} cells pass (smallest family p {worst:.3g}, level {level:.3g})", cells)
+                   f"{n_ok} of {len(tests)} cells pass (smallest family p {worst:.3g}, level {level:.3g})"
+                   + _tails(name for name, _ in tests), cells)
 
 
 def pass2_cost(ev: Evidence, methods: tuple[str, ...], report: tuple[str, ...], application: str,
@@ -509,7 +536,14 @@ def render_markdown(results: list[tuple[Claim, Verdict]], *, profile: str, sourc
         lines.append(f"| {c.id} | {_md(c.section)} | {_md(c.text)} | {_md(c.metric)} | {_md(c.threshold)} | "
                      f"{_md(v.measured)} | **{v.verdict}** |")
     counts = {k: sum(v.verdict == k for _, v in results) for k in VERDICTS}
-    lines += ["", "Summary: " + ", ".join(f"{n} {k}" for k, n in counts.items()), "", "## Cells", ""]
+    lines += ["", "Summary: " + ", ".join(f"{n} {k}" for k, n in counts.items())]
+    flagged = [c.id for c, v in results if HEAVY_TAIL_MARK in v.measured]
+    if flagged:
+        lines += ["", f"{HEAVY_TAIL_MARK}: claims {', '.join(flagged)} rest partly on cells whose renders "
+                  "are rare-event dominated (Pareto k̂ of the per-plane contributions, or the largest "
+                  "plane's share of the sum, above threshold in the seeds counted): their means and "
+                  "intervals understate the error."]
+    lines += ["", "## Cells", ""]
     for c, v in results:
         lines.append(f"### {c.id}: {v.verdict}")
         lines += [f"- {_md(x)}" for x in v.cells] or ["- (no cell)"]

@@ -196,3 +196,29 @@ def test_write_claims_lists_every_claim(tmp_path):
 @pytest.mark.parametrize("verdict", C.VERDICTS)
 def test_verdict_words_are_the_documented_ones(verdict):
     assert verdict in C.__doc__
+
+
+# ----- Heavy-tail flags reach CLAIMS.md -----
+def _plane_store(flag_ours: int) -> list[dict]:
+    rows = _rows({("pp_smis_all_k2", "samples", 4096): (0.08, 1e-6), ("pp_analytic", "samples", 4096): (0.1, 1e-6)},
+                 application="photon_planes")
+    for r in rows:
+        r["counter_heavy_tail"] = float(r["method"] == "pp_smis_all_k2" and r["seed_index"] < flag_ours)
+    return rows
+
+
+def test_heavy_tailed_cells_are_flagged_in_cells_summary_and_page():
+    results = C.evaluate_claims(_ev(_plane_store(2)), [_claim("P2")])
+    (_, v), = results
+    assert C.HEAVY_TAIL_MARK in v.cells[0] and "(2/4, 0/4 seeds)" in v.cells[0]
+    assert "1 cell " + C.HEAVY_TAIL_MARK in v.measured
+    md = C.render_markdown(results, profile="paper", sources="a test")
+    assert f"{C.HEAVY_TAIL_MARK}: claims P2" in md
+
+
+def test_unflagged_cells_carry_no_mark():
+    results = C.evaluate_claims(_ev(_plane_store(0)), [_claim("P2")])
+    (_, v), = results
+    assert v.verdict == "supported"
+    assert C.HEAVY_TAIL_MARK not in v.measured + "".join(v.cells)
+    assert C.HEAVY_TAIL_MARK not in C.render_markdown(results, profile="paper", sources="a test")
