@@ -473,6 +473,25 @@ def _options_html(g) -> str:
     return f'<p class="facts dim">{html.escape(note)}</p>' if note else ""
 
 
+def _related_pages(page_dir: Path) -> list[str]:
+    """Links to the other profiles' pages (``results/<profile>/index.html`` from ``results/``, and
+    back) and to ``CLAIMS.md``, where they exist."""
+    e = html.escape
+    links = []
+    parent = page_dir.parent / "index.html"
+    if (page_dir.parent / "README.md").is_file() and parent.is_file():
+        links.append(f'<a href="{e(_rel(parent, page_dir))}">results page of the default profile</a>')
+    for sub in sorted(page_dir.glob("*/index.html")):
+        if sub.parent.name != "html":
+            links.append(f'<a href="{e(_rel(sub, page_dir))}">results page of profile '
+                         f'\'{e(sub.parent.name)}\'</a>')
+    for claims in (page_dir / "CLAIMS.md", page_dir.parent / "CLAIMS.md"):
+        if claims.is_file():
+            links.append(f'<a href="{e(_rel(claims, page_dir))}">the paper\'s claims, measured verdicts (CLAIMS.md)</a>')
+            break
+    return links
+
+
 def _page_html(title, profile, toc, sections, scripts, results_dir, page_dir, *, empty) -> str:
     e = html.escape
     css = (ASSETS / "viewer.css").read_text()
@@ -486,6 +505,7 @@ def _page_html(title, profile, toc, sections, scripts, results_dir, page_dir, *,
     readme = results_dir / "README.md"
     if readme.is_file():
         extra.append(f'<a href="{e(_rel(readme, page_dir))}">summary table (README.md)</a>')
+    extra += _related_pages(page_dir)
     fig2 = results_dir / "fig2"
     fig2_html = ""
     if fig2.is_dir():

@@ -425,6 +425,15 @@ def _write_index(results_dir: Path, summary, profile: str, df) -> Path:
     if importlib.util.find_spec("harness.html_report") is not None:
         lines += ["Interactive page (image viewer with error maps, tables, plots): "
                   "[index.html](index.html), written by `cmis-bench report`.", ""]
+    others = [d.name for d in sorted(results_dir.iterdir()) if (d / "README.md").is_file()
+              and d.name not in applications() and d.name != "fig2"]
+    claims = next((c for c in (results_dir / "CLAIMS.md", results_dir.parent / "CLAIMS.md") if c.is_file()), None)
+    if (results_dir.parent / "index.html").is_file() and (results_dir.parent / "README.md").is_file():
+        others.insert(0, "..")
+    if others:
+        lines += ["Other profiles: " + ", ".join(f"[{'default' if n == '..' else n}]({n}/README.md)" for n in others)
+                  + (f" · the paper's claims with measured verdicts: [CLAIMS.md]({os.path.relpath(claims, results_dir)})"
+                     if claims else ""), ""]
     fig2 = results_dir / "fig2"
     if fig2.is_dir():
         md = sorted(fig2.glob("*.md"))

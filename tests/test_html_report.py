@@ -313,3 +313,23 @@ def test08_heavy_tails_are_marked_in_the_page_tables(tmp_path, page):
     assert '<td class="budget">16 spp</td>' in text      # the budget in the application's unit
     other = page["out"].read_text()
     assert "<th>heavy tail</th>" not in other and html_lib.escape(HEAVY_TAIL_LEGEND) not in other
+
+
+def test09_profile_pages_link_each_other_and_the_claims(tmp_path, page):
+    """A second profile's report under ``results/<profile>/``: the default page and README link to
+    it and to CLAIMS.md, and its own page and README link back."""
+    store, results = page["store"], tmp_path / "results"
+    paper = results / "paper"
+    write_reports(store, paper, profile="quick")
+    write_html_report(store, paper / "index.html", profile="quick", exr_dir=None)
+    (results / "CLAIMS.md").parent.mkdir(parents=True, exist_ok=True)
+    (results / "CLAIMS.md").write_text("# claims\n")
+    write_reports(store, results, profile="quick")
+    top = write_html_report(store, results / "index.html", profile="quick", exr_dir=None).read_text()
+    assert 'href="paper/index.html"' in top and 'href="CLAIMS.md"' in top
+    assert "[paper](paper/README.md)" in (results / "README.md").read_text()
+    write_reports(store, paper, profile="quick")
+    sub = write_html_report(store, paper / "index.html", profile="quick", exr_dir=None).read_text()
+    assert 'href="../index.html"' in sub and 'href="../CLAIMS.md"' in sub
+    readme = (paper / "README.md").read_text()
+    assert "[default](../README.md)" in readme and "(../CLAIMS.md)" in readme
