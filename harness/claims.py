@@ -298,7 +298,9 @@ def pass2_cost(ev: Evidence, methods: tuple[str, ...], report: tuple[str, ...], 
             c = ev.cell(scene, m, "samples", v)
             if "phase_pass1" not in c or not np.all(c["phase_pass1"] > 0):
                 continue
-            p2 = sum(c[k] for k in c.columns if k.startswith("phase_") and k not in ("phase_pass1", "phase_prepare"))
+            # Phases a method does not have are NaN in the store's union of columns: they cost 0.
+            p2 = sum(c[k].fillna(0.0) for k in c.columns
+                     if k.startswith("phase_") and k not in ("phase_pass1", "phase_prepare"))
             ratio = float(np.mean(p2 / c["phase_pass1"]))
             per = c["samples"] * c["width"] * c["height"]
             extra = ", ".join(f"{what} {float(np.mean(c[f'counter_{k}'] / per)):.2f}"

@@ -111,6 +111,8 @@ def _r4(pass2: float) -> list[dict]:
     for r in rows:
         r.update(width=RES, height=RES, phase_pass1=1.0, phase_prepare=0.5, phase_smis=pass2,
                  counter_shadow_rays=3.0 * 64 * RES * RES)
+        if r["method"] == "psf":               # a phase only one method has: NaN in the others' rows
+            r.update(phase_smis=0.0, phase_filter=pass2)
     return rows
 
 
