@@ -178,6 +178,42 @@ def _method_label(m: str, biased: bool) -> str:
     return f"{m} (biased)" if biased else m
 
 
+#: Render counters reported per pixel and sample in the cost breakdown (counter name, label).
+COST_COUNTERS = (("rays", "rays"), ("shadow_rays", "shadow rays"), ("smis_pdf_evals", "pdf evaluations"),
+                 ("neighbours", "neighbours"))
+
+
+def cost_breakdown(g) -> str:
+    """A Markdown section: per method, at the largest equal-sample budget, the time per sample of
+    each phase the renderer timed (``phase_*``: pass 1 vs pass 2 for path reuse) and the counters
+    of :data:`COST_COUNTERS` per pixel and sample, means over the finished seeds. "" when no
+    row timed phases."""
+    ok = g[(g["status"] == "ok") & (g["budget_kind"] == "samples")]
+    phases = [c for c in ok.columns if c.startswith("phase_") and ok[c].notna().any()]
+    if ok.empty or not phases:
+        return ""
+    counters = [(f"counter_{k}", label) for k, label in COST_COUNTERS if f"counter_{k}" in ok and ok[f"counter_{k}"].notna().any()]
+    units = str(ok["sample_unit"].iloc[0])
+    unit = _singular(units)
+    head = ([f"{c[len('phase_'):]} (ms/{unit})" for c in phases]
+            + [f"{label} / pixel / {unit}" for _, label in counters])
+    lines = ["## Cost per method", "",
+             f"At the largest equal-sample budget: wall time per {unit} of each timed phase (pass1 is "
+             f"path reuse's pass 1; the phases after it are pass 2), and work per pixel and {unit}; "
+             "means over seeds, blank where a method has no such phase.", "",
+             "| method | budget | " + " | ".join(head) + " |", "|---|---|" + "---|" * len(head)]
+    for method, m in sorted(ok.groupby("method"), key=lambda kv: kv[0]):
+        top = m[m["budget_value"] == m["budget_value"].max()]
+        n = top["samples"].astype(float)
+        per_pixel = n * top["width"].astype(float) * top["height"].astype(float)
+        cells = [_fmt(float((top[c] / n).mean()) * 1e3, ".3g") if top[c].notna().any() else ""
+                 for c in phases]
+        cells += [_fmt(float((top[c] / per_pixel).mean()), ".3g") if top[c].notna().any() else ""
+                  for c, _ in counters]
+        lines.append(f"| {method} | {top['budget_value'].iloc[0]:g} {units} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n\n"
+
+
 def _markdown_table(summary, title: str, note: str = "", *, chroma: bool = False) -> str:
     """Markdown tables; ``chroma`` adds the SMAPE on chromaticity (colour noise, the spectral
     application's claim)."""
@@ -391,7 +427,7 @@ def write_reports(store: ResultsStore, results_dir: Path | str, *, profile: str 
                 note += (" chroma SMAPE = SMAPE on the chromaticity (r, g)/(r+g+b): colour noise, the "
                          "spectral application's claim.")
             note += _options_note(g)
-            (out / "table.md").write_text(_markdown_table(s, title, note, chroma=chroma))
+            (out / "table.md").write_text(_markdown_table(s, title, note, chroma=chroma) + cost_breakdown(g))
             written += [out / "table.csv", out / "table.md"]
             if figures:
                 if _plot_curves(s, "seconds", out / "smape_time.png", f"{scene}: equal time"):

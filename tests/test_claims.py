@@ -224,3 +224,21 @@ def test_unflagged_cells_carry_no_mark():
     assert v.verdict == "supported"
     assert C.HEAVY_TAIL_MARK not in v.measured + "".join(v.cells)
     assert C.HEAVY_TAIL_MARK not in C.render_markdown(results, profile="paper", sources="a test")
+
+
+# ----- The tables' cost breakdown (harness.report.cost_breakdown) -----
+def test_cost_breakdown_splits_phases_and_counts_work_per_pixel():
+    from harness.report import cost_breakdown
+    rows = _r4(0.8)
+    for r in rows:
+        r.update(sample_unit="spp", counter_rays=10.0 * 64 * RES * RES)
+    md = cost_breakdown(pd.DataFrame(rows))
+    head = next(line for line in md.splitlines() if line.startswith("| method"))
+    assert "pass1 (ms/spp)" in head and "smis (ms/spp)" in head and "filter (ms/spp)" in head
+    cols = [c.strip() for c in head.strip("|").split("|")]
+    psf = next(line for line in md.splitlines() if line.startswith("| psf "))
+    cells = dict(zip(cols, (c.strip() for c in psf.strip("|").split("|"))))
+    # pass 1 of 1 s over 64 spp, PSF's filter 0.8 s, no SMIS phase; 10 rays and 3 shadow rays per pixel and spp
+    assert cells["pass1 (ms/spp)"] == "15.6" and cells["filter (ms/spp)"] == "12.5" and cells["smis (ms/spp)"] == "0"
+    assert cells["rays / pixel / spp"] == "10" and cells["shadow rays / pixel / spp"] == "3"
+    assert cost_breakdown(pd.DataFrame(_rows({("pt", "samples", 4): (0.1, 1e-6)}, application="pt"))) == ""
