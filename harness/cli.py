@@ -120,6 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--results", type=Path, default=REPO / "results",
                    help="output directory (default: %(default)s)")
     p.add_argument("--no-figures", action="store_true", help="tables only")
+    p.add_argument("--page-budgets", choices=("all", "largest"), default="all",
+                   help="renders in the HTML page's viewer: every budget, or only the largest "
+                        "equal-sample and equal-time budget (a smaller page; default: %(default)s)")
     p.add_argument("--allow-empty", action="store_true",
                    help="write a report even from an empty or missing store (never over an "
                         "existing report)")
@@ -371,7 +374,7 @@ def cmd_report(args, deps) -> int:
     except ImportError:
         return 0
     page = html.write_html_report(store, args.results / "index.html", profile=args.profile,
-                                  results_dir=args.results)
+                                  results_dir=args.results, budgets=getattr(args, "page_budgets", "all"))
     log.info("results page: %s", page)
     return 0
 
