@@ -207,12 +207,14 @@ ALPHA = 0.01
 
 
 def _ref(path, *, spp, integrator=None, params=None, dispersive=False):
+    # At most 4096 spp per pass: Mitsuba's LLVM variant holds every lane of a pass in memory.
+    passes = max(4, spp // 4096)
     if dispersive:
         from harness.spectral_refs import render_dispersive_reference
-        return render_dispersive_reference(path, spp=spp, passes=4, params={**RES, **(params or {})},
+        return render_dispersive_reference(path, spp=spp, passes=passes, params={**RES, **(params or {})},
                                            integrator=integrator, cache_dir=CACHE)
     from harness.references import render_reference
-    return render_reference(path, spp=spp, passes=4, variant="spectral", integrator=integrator,
+    return render_reference(path, spp=spp, passes=passes, variant="spectral", integrator=integrator,
                             params={**RES, **(params or {})}, cache_dir=CACHE)
 
 
@@ -436,7 +438,7 @@ def test20_reference_hook_routes_dispersive_scenes():
     assert np.array_equal(img, ref.image) and meta["variant"] == "spectral"
 
 
-def test21_strategy_validation_and_no_cost_for_absent_features(checker, mi_spectral):
+def test21_strategy_validation_and_no_cost_for_absent_features(checker):
     from estimators.spectral import SpectralSMIS, smis_weight
     from transport.spectral import SpectralPathTracer, WavelengthStrategy
     with pytest.raises(ValueError, match="unknown wavelength draw 'sobol'"):
@@ -450,13 +452,13 @@ def test21_strategy_validation_and_no_cost_for_absent_features(checker, mi_spect
     view = checker[0].__dict__["_spectral_view"]
     assert not view.dispersive and not view.chromatic_media      # r_j is never tracked here
     # p(λ) = 0.99·S·L/∫S·L + 0.01/470 nm (S = x̄+ȳ+z̄, paper §5.2): the mass ±4 nm around the lamp's
-    # lines, from the scene file's SPD and Mitsuba's CIE tables by the trapezoid rule at 0.01 nm.
+    # lines, from the scene file's SPD and the CIE tables (equal to Mitsuba's, test02) by the
+    # trapezoid rule at 0.01 nm.
     nodes = [tuple(map(float, kv.split(":"))) for kv in
              re.search(r'name="light_spd" value="([^"]+)"', CHECKER.read_text()).group(1).split(",")]
     lam_n, val_n = np.array(nodes).T
     lam = np.linspace(360.0, 830.0, 47001)
-    sl = np.interp(lam, lam_n, val_n, left=0.0, right=0.0) * np.array(
-        [sum(mi_spectral.cie1931_xyz(float(x))) for x in lam])
+    sl = np.interp(lam, lam_n, val_n, left=0.0, right=0.0) * S.cie1931_xyz(lam).sum(axis=-1)
     near = np.zeros(lam.size, bool)
     for c in (436.0, 546.0, 611.0):
         near |= np.abs(lam - c) <= 4.0
