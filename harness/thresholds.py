@@ -44,7 +44,7 @@ _PROVENANCE = {"method_version", "package_hash", "commit", "date", "source"}
 _KEYS = {
     "bias": {"scene", "method", "budget", "measured", "measured_block"} | _PROVENANCE,
     "smape": {"scene", "method", "budget", "max", "measured", "noise_only"} | _PROVENANCE,
-    "ordering": {"scene", "budget", "better", "worse", "factor", "measured"} | _PROVENANCE,
+    "ordering": {"scene", "budget", "better", "worse", "factor", "seeds", "measured"} | _PROVENANCE,
     "bias_bound": {"scene", "method", "budget", "measured", "rel_bias", "rel_bias_se",
                    "long_seeds", "max_abs_bias"} | _PROVENANCE,
 }

@@ -6,7 +6,9 @@
   0.98 must fail the image-mean test, one block scaled by ``BLOCK_TWIN`` must fail the block test.
 * ``[[smape]]``: mean SMAPE over the seeds below ``max`` (noise); ``noise_only`` for biased methods.
   Negative twin: the renders' error against the reference scaled by ``NOISE_TWIN`` fails it.
-* ``[[ordering]]``: mean SMAPE(better) < factor · mean SMAPE(worse).
+* ``[[ordering]]``: mean SMAPE(better) < factor · mean SMAPE(worse), significantly: the upper end
+  of the ratio's 95 % interval over seeds (:func:`harness.claims.ratio_ci`) lies below the factor.
+  Negative twin: the same renders with the two methods swapped fail it.
 * ``[[bias_bound]]`` (biased methods): the bias measured on a long run lies within the bound, and
   the check's seeds agree with the reference × (1 + that bias). Negative twins: the same renders
   scaled by 1.02 and 0.98 fail it.
@@ -150,6 +152,27 @@ def _measure(check: dict, renders: list[T.Renders]):
     return seed_ttest(r.images, r.ref, r.ref_var, block=int(check["block"]))
 
 
+def _ordering_holds(check: dict, better: T.Renders, worse: T.Renders) -> tuple[bool, str]:
+    """Mean SMAPE ratio better/worse and its 95 % interval over seeds: the upper end below the factor."""
+    from harness.claims import ratio_ci
+    factor = float(check.get("factor", 1.0))
+    r, lo, hi = ratio_ci(better.smape, worse.smape)
+    return hi < factor, (f"SMAPE({check['better']}) / SMAPE({check['worse']}) = {r:.4f} "
+                         f"[{lo:.4f}, {hi:.4f}], factor {factor}")
+
+
+ORDERING_CHECKS = [p for p in CHECKS if p.values[0]["kind"] == "ordering"]
+
+
+@pytest.mark.parametrize("check", ORDERING_CHECKS)
+def test_ordering_negative_twin(check, regression_store):
+    """The same renders with the two methods swapped break the ordering: the check sees which
+    method is better, not only that both rendered."""
+    better, worse = _checked_renders(check, regression_store)
+    ok, why = _ordering_holds(check, worse, better)
+    assert not ok, f"{check['where']}: the swapped ordering passes too: {why}"
+
+
 @pytest.mark.parametrize("check", CHECKS)
 def test_threshold(check, regression_store):
     if check["kind"] == "error":
@@ -161,12 +184,8 @@ def test_threshold(check, regression_store):
             f"{check['where']}: mean SMAPE of {check['method']} on {check['scene']} is {got:.5f}, "
             f"threshold {check['max']} ({check['source']})")
     elif check["kind"] == "ordering":
-        better, worse = got
-        factor = float(check.get("factor", 1.0))
-        assert better < factor * worse, (
-            f"{check['where']}: claimed ordering broken on {check['scene']}: "
-            f"SMAPE({check['better']}) = {better:.5f} is not below {factor} x "
-            f"SMAPE({check['worse']}) = {worse:.5f} ({check['source']})")
+        ok, why = _ordering_holds(check, *renders)
+        assert ok, f"{check['where']}: claimed ordering broken on {check['scene']}: {why} ({check['source']})"
     elif check["kind"] == "bias_bound":
         assert got.p_mean > check["alpha"], (
             f"{check['where']}: {check['method']} on {check['scene']} moved from its measured bias "
