@@ -130,14 +130,9 @@ HEAVY_TAIL_MARK = "⚠ heavy tail"
 
 def _tail_note(*cells) -> str:
     """" ⚠ heavy tail (2/3, 0/3 seeds)" when any seed of the cells' renders is flagged
-    rare-event-dominated (``counter_heavy_tail``, :mod:`transport.photon_planes.tail`), else ""."""
-    counts = []
-    for c in cells:
-        if c is None or "counter_heavy_tail" not in c:
-            counts.append(None)
-            continue
-        seen = c["counter_heavy_tail"].notna()
-        counts.append((int((c["counter_heavy_tail"][seen] > 0).sum()), int(seen.sum())))
+    rare-event-dominated (:func:`harness.report.heavy_tail_counts`), else ""."""
+    from .report import heavy_tail_counts
+    counts = [heavy_tail_counts(c) for c in cells]
     if not any(k and k[0] for k in counts):
         return ""
     return f" {HEAVY_TAIL_MARK} ({', '.join('–' if k is None else f'{k[0]}/{k[1]}' for k in counts)} seeds)"

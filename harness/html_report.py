@@ -474,21 +474,16 @@ def _options_html(g) -> str:
 
 
 def _related_pages(page_dir: Path) -> list[str]:
-    """Links to the other profiles' pages (``results/<profile>/index.html`` from ``results/``, and
-    back) and to ``CLAIMS.md``, where they exist."""
+    """Links to the other profiles' pages and to ``CLAIMS.md``
+    (:func:`harness.report.related_results`)."""
+    from .report import related_results
     e = html.escape
-    links = []
-    parent = page_dir.parent / "index.html"
-    if (page_dir.parent / "README.md").is_file() and parent.is_file():
-        links.append(f'<a href="{e(_rel(parent, page_dir))}">results page of the default profile</a>')
-    for sub in sorted(page_dir.glob("*/index.html")):
-        if sub.parent.name != "html":
-            links.append(f'<a href="{e(_rel(sub, page_dir))}">results page of profile '
-                         f'\'{e(sub.parent.name)}\'</a>')
-    for claims in (page_dir / "CLAIMS.md", page_dir.parent / "CLAIMS.md"):
-        if claims.is_file():
-            links.append(f'<a href="{e(_rel(claims, page_dir))}">the paper\'s claims, measured verdicts (CLAIMS.md)</a>')
-            break
+    parent, subs, claims = related_results(page_dir)
+    links = [f'<a href="{e(_rel(parent / "index.html", page_dir))}">results page of the default profile</a>'] if parent else []
+    links += [f'<a href="{e(_rel(d / "index.html", page_dir))}">results page of profile \'{e(d.name)}\'</a>'
+              for d in subs if (d / "index.html").is_file()]
+    if claims:
+        links.append(f'<a href="{e(_rel(claims, page_dir))}">the paper\'s claims, measured verdicts (CLAIMS.md)</a>')
     return links
 
 

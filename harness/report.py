@@ -150,6 +150,29 @@ def _counter_columns(ok, keys):
     return cols
 
 
+def heavy_tail_counts(rows) -> tuple[int, int] | None:
+    """``(flagged, seen)``: seeds of ``rows`` whose render has ``heavy_tail`` = 1, of those that
+    report it; None when no row carries the counter."""
+    if rows is None or "counter_heavy_tail" not in rows:
+        return None
+    flag = rows["counter_heavy_tail"]
+    return int((flag == 1).sum()), int(flag.notna().sum())
+
+
+def related_results(results_dir: Path) -> tuple[Path | None, list[Path], Path | None]:
+    """Reports beside ``results_dir``: the default profile's directory above it (when
+    ``results_dir`` is a profile's, e.g. ``results/paper``), the profiles' directories inside it
+    (``results/<profile>/`` with a README.md, not an application's or the Fig. 2 study's), and
+    ``CLAIMS.md`` (here or above)."""
+    from .registry import applications
+    up = results_dir.parent
+    parent = up if (up / "README.md").is_file() and (up / "index.html").is_file() else None
+    subs = [d for d in sorted(results_dir.iterdir()) if (d / "README.md").is_file()
+            and d.name not in applications() and d.name not in ("fig2", "html")] if results_dir.is_dir() else []
+    claims = next((c for c in (results_dir / "CLAIMS.md", up / "CLAIMS.md") if c.is_file()), None)
+    return parent, subs, claims
+
+
 def _application(df):
     """The :class:`harness.registry.Application` of a scene's rows (None if undeclared)."""
     from .registry import applications
@@ -461,13 +484,10 @@ def _write_index(results_dir: Path, summary, profile: str, df) -> Path:
     if importlib.util.find_spec("harness.html_report") is not None:
         lines += ["Interactive page (image viewer with error maps, tables, plots): "
                   "[index.html](index.html), written by `cmis-bench report`.", ""]
-    others = [d.name for d in sorted(results_dir.iterdir()) if (d / "README.md").is_file()
-              and d.name not in applications() and d.name != "fig2"]
-    claims = next((c for c in (results_dir / "CLAIMS.md", results_dir.parent / "CLAIMS.md") if c.is_file()), None)
-    if (results_dir.parent / "index.html").is_file() and (results_dir.parent / "README.md").is_file():
-        others.insert(0, "..")
+    parent, subs, claims = related_results(results_dir)
+    others = ([("default", "..")] if parent else []) + [(d.name, d.name) for d in subs]
     if others:
-        lines += ["Other profiles: " + ", ".join(f"[{'default' if n == '..' else n}]({n}/README.md)" for n in others)
+        lines += ["Other profiles: " + ", ".join(f"[{label}]({rel}/README.md)" for label, rel in others)
                   + (f" · the paper's claims with measured verdicts: [CLAIMS.md]({os.path.relpath(claims, results_dir)})"
                      if claims else ""), ""]
     fig2 = results_dir / "fig2"
