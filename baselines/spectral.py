@@ -107,6 +107,7 @@ class SpectralISAdaptive(SpectralIS):
 
     name = "spec_is_adaptive"
     version = "1"
+    correlates_pixels = True        # every pixel samples the pilot's p(λ)
     default_strategy = WavelengthStrategy(weight=single_wavelength_weight, count=1, draw="stratified",
                                           pdf="adaptive")
 
@@ -117,5 +118,6 @@ class HeroMISAdaptive(HeroMIS):
 
     name = "hero_mis_adaptive"
     version = "1"
+    correlates_pixels = True        # every pixel samples the pilot's p(λ)
     default_strategy = WavelengthStrategy(weight=hero_weight, weight_kernel=hero_weight_into, count=4, draw="hero",
                                           pdf="adaptive")

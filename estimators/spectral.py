@@ -124,5 +124,6 @@ class SpectralSMISAdaptive(SpectralSMIS):
 
     name = "spec_smis_adaptive"
     version = "1"
+    correlates_pixels = True        # every pixel samples the pilot's p(λ)
     default_strategy = WavelengthStrategy(weight=smis_weight, weight_kernel=smis_weight_into, count=4,
                                           draw="stratified", pdf="adaptive")

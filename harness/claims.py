@@ -254,6 +254,7 @@ def unbiased(ev: Evidence, methods: tuple[str, ...], application: str,
              scene_filter: Callable[[str], bool] = lambda s: True) -> Verdict:
     """Seed t-tests (:func:`harness.stats.seed_ttest`: image mean and blocks) of each method's
     largest equal-sample budget against the Mitsuba reference; Šidák level over the cells."""
+    from .registry import get_method
     from .stats import seed_ttest
     tests = []
     for m in methods:
@@ -266,7 +267,9 @@ def unbiased(ev: Evidence, methods: tuple[str, ...], application: str,
                 continue
             imgs = np.stack([ev.store.load_image(k) for k in c["key"]])
             ref, ref_var = ev.store.load_reference(c["ref_key"].iloc[0])
-            tests.append((f"{scene} {m} at {v:g}{_tail_note(c)}", seed_ttest(imgs, ref, ref_var)))
+            independent = not get_method(m).correlates_pixels
+            tests.append((f"{scene} {m} at {v:g}{_tail_note(c)}",
+                          seed_ttest(imgs, ref, ref_var, independent_pixels=independent)))
     if not tests:
         return Verdict("not measured", "no cell with 3 seeds and a stored reference", ())
     level = -math.expm1(math.log1p(-BIAS_ALPHA) / len(tests))
@@ -485,11 +488,13 @@ CLAIMS: list[Claim] = [
           f"spec_is / spec_uniform at every equal-sample budget ({_EQ_RATIO})", "every interval below 1",
           partial(beats, ours=("spec_is",), theirs="spec_uniform", kind="samples", application=_S)),
     Claim("S5", "§5", "the spectral estimators stay unbiased with dispersion and chromatic media",
-          "seed t-tests (mean and 8×8 blocks) at the largest equal-sample budget vs Mitsuba",
+          "seed t-tests (mean and 8×8 blocks; variances pooled over pixels, which these estimators keep "
+          "independent) at the largest equal-sample budget vs Mitsuba",
           f"every cell passes at family level {BIAS_ALPHA}",
           partial(unbiased, methods=("spec_smis", "spec_smis_i", "spec_cmis", "hero_mis"), application=_S)),
     Claim("P1", "§6", "photon planes are a CMIS estimator; eq. 26 is its analytic orientation weight",
-          "seed t-tests of pp_analytic at the largest equal-plane budget vs Mitsuba volpath",
+          "seed t-tests of pp_analytic (mean and 8×8 blocks; variances across seeds, n − 1 df: planes "
+          "correlate pixels) at the largest equal-plane budget vs Mitsuba volpath",
           f"every cell passes at family level {BIAS_ALPHA}",
           partial(unbiased, methods=("pp_analytic",), application=_P)),
     Claim("P2", "§6", "the balance-heuristic SMIS weight (SMIS-all) has lower variance than the analytic weight",

@@ -138,13 +138,25 @@ class MethodSpec:
             pass
         return renderer
 
-    def accepted_options(self) -> set[str] | None:
-        """The factory options the method accepts (from its renderer class's ``__init__``
-        signatures), or None when the factory is an opaque function."""
+    def renderer_class(self) -> type | None:
+        """The renderer class the factory makes, or None when the factory is an opaque function."""
         cls = self.factory
         if isinstance(cls, LazyFactory):
             cls = getattr(importlib.import_module(cls.module), cls.cls)
-        if not isinstance(cls, type):
+        return cls if isinstance(cls, type) else None
+
+    @property
+    def correlates_pixels(self) -> bool:
+        """Whether the method's pixels share random numbers within a render (the renderer class's
+        ``correlates_pixels``; True, the safe answer, for an opaque factory)."""
+        cls = self.renderer_class()
+        return True if cls is None else bool(getattr(cls, "correlates_pixels", True))
+
+    def accepted_options(self) -> set[str] | None:
+        """The factory options the method accepts (from its renderer class's ``__init__``
+        signatures), or None when the factory is an opaque function."""
+        cls = self.renderer_class()
+        if cls is None:
             return None
         from transport.progressive import accepted_options
         return accepted_options(cls)

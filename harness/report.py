@@ -38,11 +38,11 @@ _TABLE_COLS = ["method", "role", "biased", "budget_kind", "budget_value", "seeds
                "smape_chroma_std", "sample_unit", "budget_unit", "heavy_tail_flagged",
                "heavy_tail_seeds", "heavy_tail_share", "camera_rays_per_pixel_mean"]
 
-#: What a render's ``heavy_tail`` counter means (``transport.photon_planes.tail``), for the tables.
+#: What a render's ``heavy_tail`` counter means (``transport.tail``), for the tables.
 HEAVY_TAIL_LEGEND = ("⚠ heavy tail = share of seeds whose render was flagged: the Pareto k̂ of its "
-                     "largest per-plane contributions > min(1 − 1/log10 n, 0.7) (n contributing "
-                     "planes), or one plane > 50 % of the image: that render rests on a few rare "
-                     "planes.")
+                     "largest summands (a plane's contribution, or a pixel's value in one pass) > "
+                     "min(1 − 1/log10 n, 0.7) (n nonzero summands), or one summand > 50 % of the "
+                     "image: that render rests on a few rare samples.")
 
 
 def summarise(df):

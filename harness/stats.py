@@ -316,25 +316,55 @@ def _family_p(p_min: float, n_tests: int) -> float:
     return float(-np.expm1(n_tests * np.log1p(-min(p_min, 1 - 1e-16))))
 
 
-def _tstats(means: np.ndarray, ref: np.ndarray, ref_var_of_mean: np.ndarray):
-    """Welch t statistic and degrees of freedom of per-seed means (n, ...) against a reference
-    mean with a known variance (its own df taken as infinite)."""
+def _tstats(means: np.ndarray, ref: np.ndarray, ref_var_of_mean: np.ndarray, v_img=None, df_img=None):
+    """t statistic and degrees of freedom of per-seed means (n, ...) against a reference mean with
+    a known variance (its own df taken as infinite).
+
+    ``v_img`` / ``df_img``: the variance of the seeds' grand mean and its degrees of freedom when
+    known better than from the ``n`` means (pooled pixels, :func:`seed_ttest`). Without them the
+    variance is the seeds' and the df is ``n − 1``: Welch–Satterthwaite's plug-in df would grow
+    without bound whenever a few seeds agree by chance, while the reference term it would credit
+    is, by the references' design (≥ 16× the samples), a small part of the truth."""
     n = means.shape[0]
-    v_img = means.var(axis=0, ddof=1) / n
+    if v_img is None:
+        v_img = means.var(axis=0, ddof=1) / n
+        df_img = np.full(np.shape(v_img), n - 1.0)
     var = v_img + ref_var_of_mean
     diff = means.mean(axis=0) - ref
     floor = (1e-6 * np.maximum(np.abs(ref), np.abs(means.mean(axis=0)))) ** 2
     t = diff / np.sqrt(var + floor)
-    df = np.where(v_img > 0, (var + floor) ** 2 / np.maximum(v_img ** 2 / (n - 1), 1e-300), n - 1)
-    return t, np.maximum(df, n - 1)
+    return t, np.maximum(df_img, n - 1.0)
+
+
+def _pooled_pixel_variance(images: np.ndarray, block: int | None):
+    """Variance of the seeds' grand mean over each block (or the whole image: ``block`` None) from
+    the per-pixel variances across seeds, and its Satterthwaite df. Valid for estimators whose
+    pixels are independent: a block's variance is then the sum of its pixels'."""
+    n = images.shape[0]
+    pv = images.var(axis=0, ddof=1)                       # (H, W, C), n − 1 df each
+    if block is None:
+        npix = pv.shape[0] * pv.shape[1]
+        s, s2 = pv.reshape(npix, -1).sum(axis=0), (pv ** 2).reshape(npix, -1).sum(axis=0)
+        counts = float(npix)
+    else:
+        s, counts = block_reduce(pv, block)
+        s2, _ = block_reduce(pv ** 2, block)
+    v = s / counts ** 2 / n
+    df = np.where(s2 > 0, (n - 1.0) * s ** 2 / np.maximum(s2, 1e-300), n - 1.0)
+    return v, df
 
 
 def seed_ttest(images, ref, ref_var=None, *, block: int = 8, expected_rel_bias=None,
-               expected_rel_bias_se=None) -> SeedTTest:
+               expected_rel_bias_se=None, independent_pixels: bool = False) -> SeedTTest:
     """t-tests of ``images`` (n_seeds, H, W, C; independent renders) against ``ref`` (H, W, C):
     per channel on the whole-image mean, and per ``block × block`` tile and channel, each with
-    the variance across seeds (no assumption on the correlation of pixels) plus the reference's
-    variance of the mean (``ref_var``, per pixel; pixels of the reference are independent).
+    the variance across seeds plus the reference's variance of the mean (``ref_var``, per pixel;
+    pixels of the reference are independent).
+
+    The seeds' variance is, by default, that of the ``n`` per-seed means (no assumption on the
+    correlation of pixels; ``n − 1`` df). ``independent_pixels`` (estimators whose pixels are
+    independent, e.g. path tracing): the sum of the per-pixel variances across seeds instead, with
+    its Satterthwaite df, so that 3 seeds give a block test of many df rather than 2.
 
     ``expected_rel_bias`` (C,) tests the image mean against ``m(ref) · (1 + b)`` instead, with
     ``expected_rel_bias_se`` (C,) the standard error of ``b`` added to the variance: a biased
@@ -350,21 +380,23 @@ def seed_ttest(images, ref, ref_var=None, *, block: int = 8, expected_rel_bias=N
     m_img = images.reshape(n, npix, C).mean(axis=1)
     m_ref = ref.reshape(npix, C).mean(axis=0)
     v_ref = rv.reshape(npix, C).sum(axis=0) / npix ** 2
+    v_mean, df_mean = _pooled_pixel_variance(images, None) if independent_pixels else (None, None)
     if expected_rel_bias is None:
-        t, df = _tstats(m_img, m_ref, v_ref)
+        t, df = _tstats(m_img, m_ref, v_ref, v_mean, df_mean)
     else:
         b = np.asarray(expected_rel_bias, np.float64)
         b_se = (np.zeros(C) if expected_rel_bias_se is None
                 else np.asarray(expected_rel_bias_se, np.float64))
-        t, df = _tstats(m_img, m_ref * (1 + b), v_ref * (1 + b) ** 2 + (m_ref * b_se) ** 2)
+        t, df = _tstats(m_img, m_ref * (1 + b), v_ref * (1 + b) ** 2 + (m_ref * b_se) ** 2, v_mean, df_mean)
     p = 2 * sps.t.sf(np.abs(t), df)
-    se = np.sqrt(m_img.var(axis=0, ddof=1) / n + v_ref)
+    se = np.sqrt((m_img.var(axis=0, ddof=1) / n if v_mean is None else v_mean) + v_ref)
     rel_bias = m_img.mean(axis=0) / np.where(m_ref != 0, m_ref, 1.0) - 1
     rel_se = se / np.where(m_ref != 0, np.abs(m_ref), 1.0)
     sums = np.stack([block_reduce(im, block)[0] for im in images])
     rsum, counts = block_reduce(ref, block)
     rvsum, _ = block_reduce(rv, block)
-    tb, dfb = _tstats(sums / counts, rsum / counts, rvsum / counts ** 2)
+    v_blk, df_blk = _pooled_pixel_variance(images, block) if independent_pixels else (None, None)
+    tb, dfb = _tstats(sums / counts, rsum / counts, rvsum / counts ** 2, v_blk, df_blk)
     pb = 2 * sps.t.sf(np.abs(tb), dfb)
     k = np.unravel_index(int(np.argmin(pb)), pb.shape)
     return SeedTTest(rel_bias=rel_bias, rel_se=rel_se, p_mean=_family_p(float(p.min()), C),

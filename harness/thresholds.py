@@ -144,12 +144,19 @@ def _bias_bound_keys(c: dict, where: str) -> None:
         raise ThresholdFileError(f"{where}: 'long_seeds' must be an integer >= 3")
 
 
-def bias_bound_test(check: dict, images, ref, ref_var):
-    """The ``[[bias_bound]]`` statistic: :func:`harness.stats.seed_ttest` of the check's renders
-    against the reference times (1 + the recorded ``rel_bias``)."""
+def check_ttest(check: dict, images, ref, ref_var, **options):
+    """:func:`harness.stats.seed_ttest` of a check's renders, with the check's block size and
+    pooled pixel variances for a method whose pixels are independent."""
+    from .registry import get_method
     return seed_ttest(images, ref, ref_var, block=int(check["block"]),
-                      expected_rel_bias=check["rel_bias"],
-                      expected_rel_bias_se=check["rel_bias_se"])
+                      independent_pixels=not get_method(check["method"]).correlates_pixels, **options)
+
+
+def bias_bound_test(check: dict, images, ref, ref_var):
+    """The ``[[bias_bound]]`` statistic: :func:`check_ttest` of the check's renders against the
+    reference times (1 + the recorded ``rel_bias``)."""
+    return check_ttest(check, images, ref, ref_var, expected_rel_bias=check["rel_bias"],
+                       expected_rel_bias_se=check["rel_bias_se"])
 
 
 # ----- Rendering -----
@@ -300,7 +307,7 @@ def _measure_bias_bound(c: dict, old: dict, r: Renders, renders) -> dict:
     (|bias| + BOUND_SE standard errors) × 1.5, rounded up to 0.5 %."""
     long_seeds = int(old.get("long_seeds", 4 * int(c["seeds"])))
     long = renders({**c, "seeds": long_seeds}, c["method"])
-    res = seed_ttest(long.images, long.ref, long.ref_var, block=int(c["block"]))
+    res = check_ttest(c, long.images, long.ref, long.ref_var)
     rel_bias = [_sig(float(b)) for b in res.rel_bias]
     rel_se = [_sig(float(s)) for s in res.rel_se]
     reach = max(abs(b) + BOUND_SE * s for b, s in zip(rel_bias, rel_se))
@@ -368,7 +375,7 @@ def update_file(path: Path, store, *, log=print) -> list[dict]:
                                    f"(SE {np.round(100 * np.array(entry['rel_bias_se']), 2).tolist()}"
                                    f" %)")
             else:
-                res = seed_ttest(r.images, r.ref, r.ref_var, block=int(c["block"]))
+                res = check_ttest(c, r.images, r.ref, r.ref_var)
                 entry["measured"] = _sig(res.p_mean)
                 entry["measured_block"] = _sig(res.p_block)
                 entry["source"] = (f"thresholds --update: {how}; rel. bias "

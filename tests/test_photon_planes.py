@@ -892,7 +892,7 @@ def test24b_one_spp_mode_options(room):
 def test25_heavy_tail_flag_synthetic():
     """One huge contribution among many small ones is flagged; Gaussian and exponential ones are
     not; pass-by-pass accumulation gives the statistics of all contributions at once."""
-    from transport.photon_planes.tail import TailAccumulator, heavy_tail_counters
+    from transport.tail import TailAccumulator, heavy_tail_counters
     rng = np.random.default_rng(20)
     gauss = np.abs(rng.normal(10.0, 1.0, 4096))
     assert heavy_tail_counters(gauss)["heavy_tail"] == 0

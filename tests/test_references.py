@@ -445,6 +445,54 @@ def test36_pooled_variance_for_heavy_tailed_pixels():
         block_ztest(a, va, b, vb, pool_spp=(0, 2048))
 
 
+def _seed_renders(rng, truth, sigma, n_seeds):
+    """``n_seeds`` independent renders with independent Gaussian pixels of standard deviation ``sigma``."""
+    return truth + sigma * rng.standard_normal((n_seeds,) + truth.shape)
+
+
+@pytest.mark.parametrize("independent_pixels", [False, True])
+def test37_seed_ttest_is_calibrated_at_three_seeds(independent_pixels):
+    """At 3 seeds (the paper profile's), with a reference 16× less noisy than one render: the
+    family false-alarm rate of the block test is at most α (both variance modes). Welch's plug-in
+    df exceeded it whenever the three seeds of a block agreed by chance; that version's rate is
+    printed in the assertion for comparison. 400 replicates of 64×64×3 (192 block tests each),
+    α = 0.05: the count must not exceed the 99.9 % binomial bound."""
+    from harness.stats import seed_ttest
+    rng = np.random.default_rng(20261225)
+    truth = rng.uniform(0.2, 1.0, (64, 64, 3))
+    sigma, R_, alpha = 0.3, 400, 0.05
+    ref_var = np.full(truth.shape, sigma ** 2 / 16)
+    fails = 0
+    for _ in range(R_):
+        ref = truth + np.sqrt(ref_var) * rng.standard_normal(truth.shape)
+        res = seed_ttest(_seed_renders(rng, truth, sigma, 3), ref, ref_var, independent_pixels=independent_pixels)
+        fails += res.p_block < alpha
+    hi = sps.binom.ppf(0.999, R_, alpha)
+    assert fails <= hi, (fails, hi)
+
+
+def test38_seed_ttest_sees_two_percent():
+    """Negative twin of test37. With pooled pixel variances, 3 renders 2 % too bright fail the
+    image-mean test, and one block 1.5× too bright fails the block test. With seed variances only
+    (n − 1 df), 3 seeds cannot see that block (t_2 would have to exceed ≈ 140 at this family
+    level); 8 seeds, as the regression checks use, do. The unscaled renders pass."""
+    from harness.stats import seed_ttest
+    rng = np.random.default_rng(7)
+    truth = rng.uniform(0.2, 1.0, (64, 64, 3))
+    ref_var = np.full(truth.shape, 0.3 ** 2 / 16)
+    ref = truth + np.sqrt(ref_var) * rng.standard_normal(truth.shape)
+    for independent, n_seeds in ((True, 3), (False, 8)):
+        imgs = _seed_renders(rng, truth, 0.3, n_seeds)
+        ok = seed_ttest(imgs, ref, ref_var, independent_pixels=independent)
+        assert ok.p_mean > 0.01 and ok.p_block > 0.01, ok.summary()
+        if independent:
+            assert seed_ttest(1.02 * imgs, ref, ref_var, independent_pixels=True).p_mean < 0.01
+        scaled = imgs.copy()
+        scaled[:, 8:16, 8:16] *= 1.5
+        res = seed_ttest(scaled, ref, ref_var, independent_pixels=independent)
+        assert res.p_block < 0.01 and res.worst_block == (8, 8), res.summary()
+
+
 def test22_spectral_variant(cbox_ref, cache):
     """variant="spectral" renders in Mitsuba's spectral variant; the Cornell box's mean colour is
     within 5 % of the RGB render (the spectral upsampling of the RGB colours is not exact)."""

@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 from harness import thresholds as T
-from harness.stats import block_reduce, seed_ttest
+from harness.stats import block_reduce
 
 #: Factor applied to one block in the block test's negative twin.
 BLOCK_TWIN = 1.5
@@ -149,7 +149,7 @@ def _measure(check: dict, renders: list[T.Renders]):
     r = renders[0]
     if check["kind"] == "bias_bound":
         return T.bias_bound_test(check, r.images, r.ref, r.ref_var)
-    return seed_ttest(r.images, r.ref, r.ref_var, block=int(check["block"]))
+    return T.check_ttest(check, r.images, r.ref, r.ref_var)
 
 
 def _ordering_holds(check: dict, better: T.Renders, worse: T.Renders) -> tuple[bool, str]:
@@ -227,7 +227,7 @@ def test_bias_negative_twin(check, regression_store):
     BLOCK_TWIN fails the block test."""
     r = _checked_renders(check, regression_store)[0]
     for f in (1.02, 0.98):
-        res = seed_ttest(r.images * f, r.ref, r.ref_var, block=int(check["block"]))
+        res = T.check_ttest(check, r.images * f, r.ref, r.ref_var)
         assert res.p_mean <= check["alpha"], (
             f"{check['where']}: a {100 * (f - 1):+.0f} % change passes: {res.summary()}")
     b = int(check["block"])
@@ -236,7 +236,7 @@ def test_bias_negative_twin(check, regression_store):
     by, bx = np.unravel_index(int(np.argmax(lum)), lum.shape)   # the brightest block
     scaled = r.images.copy()
     scaled[:, by * b:(by + 1) * b, bx * b:(bx + 1) * b] *= BLOCK_TWIN
-    res = seed_ttest(scaled, r.ref, r.ref_var, block=b)
+    res = T.check_ttest(check, scaled, r.ref, r.ref_var)
     assert res.p_block <= check["alpha"], (
         f"{check['where']}: block ({by * b}, {bx * b}) x{BLOCK_TWIN} passes: {res.summary()}")
 

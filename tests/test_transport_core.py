@@ -357,3 +357,51 @@ def test13_emitter_sampling_chi2(tmp_path):
                                              test_count=2)
         assert passed, (k, p_value, details)
     assert len(area_idx) == 2
+
+
+class _SyntheticPasses:
+    """A stand-in scene and a renderer whose pass images are drawn by ``draw(rng, pass_index)``."""
+
+    @staticmethod
+    def renderer(draw):
+        from transport.progressive import ProgressiveRenderer
+
+        class Synthetic(ProgressiveRenderer):
+            name = "synthetic"
+
+            def render_pass(self, scene, state, pass_index, samples, rng_seed, timer, counters):
+                return draw(np.random.default_rng(rng_seed), pass_index)
+        return Synthetic()
+
+
+def test40_pixel_heavy_tail_flag_synthetic():
+    """Every progressive render records heavy-tail counters over its pixel samples (a pixel's
+    value in one pass): Gaussian or exponential pixels are not flagged; one pixel of one pass
+    carrying most of the image is, and so are Pareto(1.2) pixels (k̂ > 0.7, no dominant sample)."""
+    from transport.result import Budget
+    scene = type("S", (), {})()
+    def render(draw, spp=8):
+        return _SyntheticPasses.renderer(draw).render(scene, Budget(samples=spp), seed=1).counters
+    c = render(lambda rng, k: 1.0 + 0.1 * rng.standard_normal((32, 32, 3)))
+    assert c["heavy_tail"] == 0 and c["tail_samples"] == 8 * 32 * 32
+    assert render(lambda rng, k: rng.exponential(1.0, (32, 32, 3)))["heavy_tail"] == 0
+
+    def spike(rng, k):
+        img = np.full((32, 32, 3), 1.0)
+        if k == 3:
+            img[5, 7] = 1e6
+        return img
+    c = render(spike)
+    assert c["heavy_tail"] == 1 and c["tail_max_share"] > 0.5
+    c = render(lambda rng, k: np.repeat(rng.pareto(1.2, (32, 32, 1)) + 1.0, 3, axis=-1), spp=32)
+    assert c["heavy_tail"] == 1 and c["tail_k"] > 0.7 and c["tail_max_share"] < 0.5
+
+
+def test41_pixel_tail_is_the_planes_own_for_photon_planes():
+    """Photon planes keep their per-plane statistic (``tail_planes``), not the pixel one."""
+    from transport.photon_planes.renderer import PhotonPlaneRenderer
+    from transport.path_reuse.renderer import PathReuseRenderer
+    from baselines.pt import PathTracer
+    assert not PhotonPlaneRenderer.pixel_tail and PathTracer.pixel_tail and PathReuseRenderer.pixel_tail
+    assert PhotonPlaneRenderer.correlates_pixels and PathReuseRenderer.correlates_pixels
+    assert not PathTracer.correlates_pixels

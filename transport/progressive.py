@@ -18,6 +18,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .result import Budget, RenderResult
+from .tail import TailAccumulator
 
 __all__ = ["ProgressiveRenderer", "PassTimer", "pass_seed", "accepted_options", "RenderTimeout"]
 
@@ -99,6 +100,12 @@ class ProgressiveRenderer:
     #: True for methods that read the scene's spectra themselves (spectral rendering); RGB methods
     #: refuse scenes with spectra that Mitsuba's RGB variants cannot render (``Scene.rgb_refusals``).
     reads_spectra: bool = False
+    #: True for methods whose pixels share random numbers within a render (path reuse, photon
+    #: planes, a pilot-fitted pdf): their tests take variances across independent renders only.
+    correlates_pixels: bool = False
+    #: True: the render records heavy-tail counters (``transport.tail``) over its pixel samples,
+    #: each pixel's value in one pass; a method with its own summands (photon planes) sets False.
+    pixel_tail: bool = True
     #: BSDF plugins the method renders; a scene with another (transport.bsdfs ``plugin``) is refused.
     bsdf_plugins: tuple = ("diffuse", "conductor", "roughconductor", "dielectric", "plastic", "roughplastic",
                            "twosided", "null")
@@ -160,6 +167,7 @@ class ProgressiveRenderer:
         with timer("prepare"):
             state = self.prepare(scene, seed, timer)
 
+        tail = TailAccumulator("samples") if self.pixel_tail else None
         mean = None          # running sample-weighted mean image (float64)
         m2 = None            # running weighted sum of squared deviations of pass images (West 1979)
         done = 0
@@ -180,6 +188,8 @@ class ProgressiveRenderer:
                 # A method must never hand back NaN/Inf; count it and keep the image finite.
                 counters["nonfinite_pixels"] += int(bad.any(axis=-1).sum())
                 img = np.where(bad, 0.0, img)
+            if tail is not None:
+                tail.add(img.sum(axis=-1))
             # Weighted incremental mean and variance over passes (weights = samples in the pass).
             if mean is None:
                 mean = img.copy()
@@ -195,6 +205,8 @@ class ProgressiveRenderer:
                 progress(done, passes)
             self._check_time_limit(budget, done, time.perf_counter() - t_start)
         wall = time.perf_counter() - t_start
+        if tail is not None:
+            counters.update(tail.counters())
 
         variance = None
         if passes >= 2:

@@ -49,6 +49,7 @@ class PathReuseRenderer(ProgressiveRenderer):
     """
 
     sample_unit = "spp"
+    correlates_pixels = True        # a pixel reuses its neighbours' paths
     uses_gather = True
 
     def __init__(self, *, radius_px: float = 6.0, radius_alpha: float = 0.25, max_neighbours: int = 16,

@@ -17,7 +17,7 @@ from .gather_kernel import COMPILED_MAX_TRIANGLES, gather_planes_compiled
 from .generate import PlaneSet, generate_planes
 from .geometry import _dot
 from .setup import UALPHA, UV, CameraView, PhotonPlaneSetup, camera_view, photon_plane_setup
-from .tail import TailAccumulator
+from ..tail import TailAccumulator
 from .weights import weight_functions
 
 __all__ = ["PhotonPlaneRenderer", "ONE_SPP_CAMERA_KEY"]
@@ -63,6 +63,8 @@ class PhotonPlaneRenderer(ProgressiveRenderer):
 
     sample_unit = "planes"
     biased = False
+    correlates_pixels = True        # one plane lights a streak of pixels
+    pixel_tail = False              # its summands are planes (prepare's TailAccumulator)
 
     def __init__(self, *, samples_per_pass: int = 256, chunk: int = 1 << 17, groups: int = 2,
                  compiled: bool = True, one_spp: bool = False, **options):

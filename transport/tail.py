@@ -1,27 +1,28 @@
-"""Heavy-tail diagnostics of a photon-plane render: is the image carried by a few rare planes?
+"""Heavy-tail diagnostics of a render: is its image carried by a few rare samples?
 
-Each plane's contribution to the image (the sum over its hits, pixels and channels) is one sample
-of the estimator's summands, and the image is their mean. Whether that mean is reliable is the
-question Pareto-smoothed importance sampling asks of importance weights (Vehtari, Simpson,
-Gelman, Yao and Gabry, "Pareto smoothed importance sampling", JMLR 25, 2024): fit a generalised
-Pareto distribution to the ``M = ⌈min(n/5, 3√n)⌉`` largest of the ``n`` nonzero contributions
-(Zhang and Stephens 2009, with PSIS's weak prior); its shape ``k̂`` estimates the inverse tail
-index. ``k̂ < 0.5``: finite variance; ``k̂ > 0.7``: the mean is dominated by rare events and
-converges too slowly to be trusted, whatever ``n``; below ``n ≈ 2000`` the threshold is
-``min(1 − 1/log10 n, 0.7)`` (the paper's sample-size rule). The fit looks at the shape of the
-top ``M``; a single plane that carries most of the image (one huge sample among many small
-ones) is caught by its share instead: more than :data:`MAX_SHARE` of the sum.
+A render's image is a mean of summands: each photon plane's contribution to the image (the sum over
+its hits, pixels and channels), or, for the progressive pixel estimators, each pixel's value in one
+pass (its channels summed), since with the pixel drawn uniformly the image mean is their mean.
+Whether that mean is reliable is the question Pareto-smoothed importance sampling asks of
+importance weights (Vehtari, Simpson, Gelman, Yao and Gabry, "Pareto smoothed importance
+sampling", JMLR 25, 2024): fit a generalised Pareto distribution to the ``M = ⌈min(n/5, 3√n)⌉``
+largest of the ``n`` nonzero summands (Zhang and Stephens 2009, with PSIS's weak prior); its
+shape ``k̂`` estimates the inverse tail index. ``k̂ < 0.5``: finite variance; ``k̂ > 0.7``: the
+mean is dominated by rare events and converges too slowly to be trusted, whatever ``n``; below
+``n ≈ 2000`` the threshold is ``min(1 − 1/log10 n, 0.7)`` (the paper's sample-size rule). The fit
+looks at the shape of the top ``M``; a single summand that carries most of the image (one huge
+sample among many small ones) is caught by its share instead: more than :data:`MAX_SHARE` of the sum.
 
-:class:`TailAccumulator` keeps the total, the count of nonzero contributions and the largest
-values (exact up to :data:`TOP_CAPACITY`), pass by pass, in O(pass + capacity) per pass. Its
+:class:`TailAccumulator` keeps the total, the count of nonzero summands and the largest values
+(exact up to :data:`TOP_CAPACITY`), pass by pass, in O(pass + capacity) per pass. Its
 :meth:`TailAccumulator.counters` go into the render's counters:
 
-* ``tail_k`` — the Pareto shape ``k̂`` (0 when there are too few planes to fit);
-* ``tail_top_share`` — share of the sum in the ``⌈√n⌉`` largest contributions;
+* ``tail_k`` — the Pareto shape ``k̂`` (0 when there are too few summands to fit);
+* ``tail_top_share`` — share of the sum in the ``⌈√n⌉`` largest summands;
 * ``tail_max_share`` — share of the single largest;
-* ``tail_planes`` — ``n``, the planes that contributed;
+* ``tail_planes`` / ``tail_samples`` — ``n``, the planes or pixel samples that contributed;
 * ``heavy_tail`` — 1 when ``n >= MIN_PLANES`` and ``k̂`` exceeds the threshold or the largest
-  contribution carries more than ``MAX_SHARE`` of the sum, else 0.
+  summand carries more than ``MAX_SHARE`` of the sum, else 0.
 """
 from __future__ import annotations
 
@@ -32,9 +33,9 @@ import numpy as np
 __all__ = ["TailAccumulator", "heavy_tail_counters", "pareto_shape", "k_threshold", "MIN_PLANES",
            "MAX_SHARE", "TOP_CAPACITY"]
 
-#: Below this many contributing planes no flag is raised (the fit has under 30 points).
+#: Below this many contributing summands no flag is raised (the fit has under 30 points).
 MIN_PLANES = 100
-#: One plane carrying more than this share of the image flags the render.
+#: One summand carrying more than this share of the image flags the render.
 MAX_SHARE = 0.5
 #: Largest contributions kept (``3√n`` of them stay exact up to ``n ≈ 1.8·10⁶``).
 TOP_CAPACITY = 4096
@@ -69,15 +70,17 @@ def k_threshold(n: int) -> float:
 
 
 class TailAccumulator:
-    """Running heavy-tail statistics over the per-plane contributions of a render's passes."""
+    """Running heavy-tail statistics over the summands of a render's passes; ``unit`` names the
+    count counter (``tail_<unit>``)."""
 
-    def __init__(self):
+    def __init__(self, unit: str = "planes"):
+        self.unit = unit
         self.total = 0.0
         self.n = 0
         self.top = np.zeros(0)
 
     def add(self, contributions: np.ndarray) -> None:
-        """Add one pass's per-plane contributions (any order; zeros and negatives are ignored)."""
+        """Add one pass's summands (any order; zeros and negatives are ignored)."""
         x = np.asarray(contributions, np.float64).ravel()
         x = x[x > 0]
         self.total += float(x.sum())
@@ -90,7 +93,7 @@ class TailAccumulator:
     def counters(self) -> dict[str, float]:
         """The render counters of the module docstring."""
         if self.n == 0 or not self.total > 0:
-            return {"tail_k": 0.0, "tail_top_share": 0.0, "tail_max_share": 0.0, "tail_planes": 0.0,
+            return {"tail_k": 0.0, "tail_top_share": 0.0, "tail_max_share": 0.0, f"tail_{self.unit}": 0.0,
                     "heavy_tail": 0.0}
         top = np.sort(self.top)                       # ascending
         k_top = min(int(math.ceil(math.sqrt(self.n))), len(top))
@@ -99,7 +102,8 @@ class TailAccumulator:
         max_share = float(top[-1] / self.total)
         flagged = self.n >= MIN_PLANES and (k_hat > k_threshold(self.n) or max_share > MAX_SHARE)
         return {"tail_k": k_hat, "tail_top_share": float(top[-k_top:].sum() / self.total),
-                "tail_max_share": max_share, "tail_planes": float(self.n), "heavy_tail": float(flagged)}
+                "tail_max_share": max_share, f"tail_{self.unit}": float(self.n),
+                "heavy_tail": float(flagged)}
 
 
 def heavy_tail_counters(contributions: np.ndarray) -> dict[str, float]:
