@@ -56,7 +56,8 @@ def pareto_shape(exceedances: np.ndarray) -> float:
     theta = theta / (3.0 * (q if q > 0 else x[x > 0][0])) + 1.0 / x[-1]
     k = np.log1p(-theta[:, None] * x[None, :]).mean(axis=1)
     ll = n * (np.log(-theta / k) - k - 1.0)
-    w = 1.0 / np.exp(ll[None, :] - ll[:, None]).sum(axis=1)
+    with np.errstate(over="ignore"):                # exp → inf: that θ's weight is 0
+        w = 1.0 / np.exp(ll[None, :] - ll[:, None]).sum(axis=1)
     keep = w >= 10 * np.finfo(float).eps
     w, theta = w[keep], theta[keep]
     theta_hat = float(np.sum(theta * (w / w.sum())))
