@@ -11,7 +11,7 @@ PYTEST_ARGS ?=
 
 .PHONY: bench test setup llvm clean-cache
 
-setup: $(VENV)/.installed $(VENV)/.llvm-checked $(VENV)/.kernels-compiled
+setup: $(VENV)/.installed $(VENV)/.llvm-checked $(VENV)/.kernels-compiled $(VENV)/.browser-checked
 
 $(VENV)/bin/python:
 	@echo "[setup] creating virtual environment $(VENV)"
@@ -31,6 +31,19 @@ $(VENV)/.llvm-checked: $(VENV)/.installed
 	@$(PY) -m harness.cli backend --prefix "[setup] " && touch $@ || echo "[setup] (the LLVM check runs again next time)"
 
 llvm: $(VENV)/.llvm-checked
+
+# The results page's browser test (tests/test_html_report.py::test07) drives Debian's Chromium
+# through Playwright (a Python dependency; no `playwright install`). Installed with apt-get when
+# missing and we are root; the stamp is written only once the browser exists.
+CHROMIUM := /usr/bin/chromium
+$(VENV)/.browser-checked: $(VENV)/.installed
+	@if [ -x $(CHROMIUM) ]; then touch $@; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  echo "[setup] installing Debian's chromium (the results page's browser test)"; \
+	  export DEBIAN_FRONTEND=noninteractive; \
+	  { apt-get install -y -q chromium >/dev/null || { apt-get update -q >/dev/null && apt-get install -y -q chromium >/dev/null; }; } \
+	    && [ -x $(CHROMIUM) ] && touch $@ || echo "[setup] chromium could not be installed: the browser test will skip"; \
+	else echo "[setup] no $(CHROMIUM) and not root with apt-get: the browser test will skip"; fi
 
 # Compile every numba kernel once (minutes on a cold cache; numba keeps the machine code under
 # __pycache__/numba-<hash>/, the hash of every kernel module, transport/jit.py), so test and sweep

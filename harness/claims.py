@@ -542,8 +542,9 @@ def render_markdown(results: list[tuple[Claim, Verdict]], *, profile: str, sourc
     flagged = [c.id for c, v in results if HEAVY_TAIL_MARK in v.measured]
     if flagged:
         lines += ["", f"{HEAVY_TAIL_MARK}: claims {', '.join(flagged)} rest partly on cells whose renders "
-                  "are rare-event dominated (Pareto k̂ of the per-plane contributions, or the largest "
-                  "plane's share of the sum, above threshold in the seeds counted): their means and "
+                  "are rare-event dominated (Pareto k̂ of the summands, planes' contributions or pixels' "
+                  "values in one pass over their block's mean, or the largest summand's share of the "
+                  "sum, above threshold in the seeds counted; `transport/tail.py`): their means and "
                   "intervals understate the error."]
     lines += ["", "## Cells", ""]
     for c, v in results:

@@ -40,7 +40,8 @@ _TABLE_COLS = ["method", "role", "biased", "budget_kind", "budget_value", "seeds
 
 #: What a render's ``heavy_tail`` counter means (``transport.tail``), for the tables.
 HEAVY_TAIL_LEGEND = ("⚠ heavy tail = share of seeds whose render was flagged: the Pareto k̂ of its "
-                     "largest summands (a plane's contribution, or a pixel's value in one pass) > "
+                     "largest summands (a plane's contribution, or a pixel's value in one pass over its "
+                     "8 × 8 block's mean) > "
                      "min(1 − 1/log10 n, 0.7) (n nonzero summands), or one summand > 50 % of the "
                      "image: that render rests on a few rare samples.")
 

@@ -12,8 +12,6 @@ from __future__ import annotations
 import base64
 import os
 import re
-import shutil
-import subprocess
 import tempfile
 import zlib
 from pathlib import Path
@@ -154,33 +152,13 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-
 CHROMIUM = "/usr/bin/chromium"
 
 
-def _install_chromium() -> str:
-    """``apt-get install chromium chromium-driver`` (after ``apt-get update`` if the first try
-    fails); returns why it could not be installed."""
-    if not (shutil.which("apt-get") and os.geteuid() == 0):
-        return "we are not root with apt-get to install Debian's chromium"
-    env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
-    cmd = ["apt-get", "install", "-y", "-q", "chromium", "chromium-driver"]
-    try:
-        r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
-        if r.returncode != 0:
-            subprocess.run(["apt-get", "update", "-q"], env=env, capture_output=True, timeout=600)
-            r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
-    except (OSError, subprocess.TimeoutExpired) as e:
-        return f"`{' '.join(cmd)}` did not finish: {e}"
-    return f"`{' '.join(cmd)}` failed: {r.stderr.strip()[-300:]}"
-
-
 @pytest.fixture(scope="session")
 def chromium():
-    """Debian's Chromium: installed with apt-get when missing and we are root; else a skip."""
-    sync_api = pytest.importorskip(
-        "playwright.sync_api",
-        reason="the Playwright Python client is missing (pip install playwright; a dependency "
-               "in pyproject.toml); it drives the system Chromium, no `playwright install`")
-    why = "" if os.path.exists(CHROMIUM) else _install_chromium()
+    """Debian's Chromium, driven by the Playwright client (a dependency); ``make setup`` installs
+    the browser when it can, and without it the test skips (a failure where skips fail, as in CI)."""
+    from playwright import sync_api
     if not os.path.exists(CHROMIUM):
-        pytest.skip(f"no browser: {CHROMIUM} is missing and {why}")
+        pytest.skip(f"no browser: {CHROMIUM} is missing (`make setup` installs it when root with apt-get)")
     with tempfile.TemporaryDirectory(prefix="cmis-chromium-") as profile, \
             sync_api.sync_playwright() as p:
         ctx = p.chromium.launch_persistent_context(

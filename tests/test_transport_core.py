@@ -376,18 +376,31 @@ class _SyntheticPasses:
 
 def test40_pixel_heavy_tail_flag_synthetic():
     """Every progressive render records heavy-tail counters over its pixel samples (a pixel's
-    value in one pass): Gaussian or exponential pixels are not flagged; one pixel of one pass
-    carrying most of the image is, and so are Pareto(1.2) pixels (k̂ > 0.7, no dominant sample)."""
+    value in one pass, over its 8 × 8 block's mean; constant pixels left out). Not flagged:
+    Gaussian or exponential pixels, and a mixture of blocks 1000× apart in brightness with
+    constant lamp pixels (the ties and scales a whole-image fit mistook for a tail). Flagged: one
+    pixel of one pass carrying most of the image; Pareto(1.2) pixels (k̂ > 0.7, no dominant
+    sample); and Pareto pixels in one 8 × 8 block of an otherwise Gaussian image."""
     from transport.result import Budget
     scene = type("S", (), {})()
     def render(draw, spp=8):
         return _SyntheticPasses.renderer(draw).render(scene, Budget(samples=spp), seed=1).counters
-    c = render(lambda rng, k: 1.0 + 0.1 * rng.standard_normal((32, 32, 3)))
+    def gauss(rng, k):
+        return 1.0 + 0.1 * rng.standard_normal((32, 32, 3))
+    c = render(gauss)
     assert c["heavy_tail"] == 0 and c["tail_samples"] == 8 * 32 * 32
     assert render(lambda rng, k: rng.exponential(1.0, (32, 32, 3)))["heavy_tail"] == 0
+    scale = np.kron(10.0 ** np.arange(4).reshape(2, 2), np.ones((16, 16)))[..., None]
+
+    def mixture(rng, k):
+        img = scale * gauss(rng, k)
+        img[:4, :4] = 1e4                                  # a lamp seen directly
+        return img
+    c = render(mixture, spp=32)
+    assert c["heavy_tail"] == 0 and c["tail_samples"] == 32 * (32 * 32 - 16), c
 
     def spike(rng, k):
-        img = np.full((32, 32, 3), 1.0)
+        img = gauss(rng, k)
         if k == 3:
             img[5, 7] = 1e6
         return img
@@ -395,6 +408,13 @@ def test40_pixel_heavy_tail_flag_synthetic():
     assert c["heavy_tail"] == 1 and c["tail_max_share"] > 0.5
     c = render(lambda rng, k: np.repeat(rng.pareto(1.2, (32, 32, 1)) + 1.0, 3, axis=-1), spp=32)
     assert c["heavy_tail"] == 1 and c["tail_k"] > 0.7 and c["tail_max_share"] < 0.5
+
+    def local(rng, k):
+        img = gauss(rng, k)
+        img[8:16, 8:16] = np.repeat(rng.pareto(1.2, (8, 8, 1)) + 1.0, 3, axis=-1)
+        return img
+    c = render(local, spp=64)
+    assert c["heavy_tail"] == 1 and c["tail_k"] > 0.7, c
 
 
 def test41_pixel_tail_is_the_planes_own_for_photon_planes():

@@ -18,7 +18,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .result import Budget, RenderResult
-from .tail import TailAccumulator
+from .tail import PixelTail
 
 __all__ = ["ProgressiveRenderer", "PassTimer", "pass_seed", "accepted_options", "RenderTimeout"]
 
@@ -167,7 +167,7 @@ class ProgressiveRenderer:
         with timer("prepare"):
             state = self.prepare(scene, seed, timer)
 
-        tail = TailAccumulator("samples") if self.pixel_tail else None
+        tail = PixelTail() if self.pixel_tail else None
         mean = None          # running sample-weighted mean image (float64)
         m2 = None            # running weighted sum of squared deviations of pass images (West 1979)
         done = 0
@@ -206,7 +206,7 @@ class ProgressiveRenderer:
             self._check_time_limit(budget, done, time.perf_counter() - t_start)
         wall = time.perf_counter() - t_start
         if tail is not None:
-            counters.update(tail.counters())
+            counters.update(tail.counters(mean.sum(axis=-1), m2.sum(axis=-1) > 0))
 
         variance = None
         if passes >= 2:
