@@ -103,13 +103,20 @@ class TailAccumulator:
             return {"tail_k": 0.0, "tail_top_share": 0.0, "tail_max_share": 0.0, "tail_planes": 0.0,
                     "heavy_tail": 0.0}
         top = np.sort(self.top)                       # ascending
-        k_top = min(int(math.ceil(math.sqrt(self.n))), len(top))
-        m = min(int(math.ceil(min(0.2 * self.n, 3.0 * math.sqrt(self.n)))), len(top) - 1)
-        k_hat = pareto_shape(top[-m:] - top[-m - 1]) if m >= 5 else 0.0
+        k_hat, top_share = _top_fit(top, self.n, self.total)
         max_share = float(top[-1] / self.total)
         flagged = self.n >= MIN_PLANES and (k_hat > k_threshold(self.n) or max_share > MAX_SHARE)
-        return {"tail_k": k_hat, "tail_top_share": float(top[-k_top:].sum() / self.total),
-                "tail_max_share": max_share, "tail_planes": float(self.n), "heavy_tail": float(flagged)}
+        return {"tail_k": k_hat, "tail_top_share": top_share, "tail_max_share": max_share,
+                "tail_planes": float(self.n), "heavy_tail": float(flagged)}
+
+
+def _top_fit(top: np.ndarray, n: int, total: float) -> tuple[float, float]:
+    """``k̂`` of the ``M`` largest of ``n`` summands and the share of ``total`` in the ``⌈√n⌉``
+    largest, from ``top`` (ascending), the largest summands kept."""
+    k_top = min(int(math.ceil(math.sqrt(n))), len(top))
+    m = min(int(math.ceil(min(0.2 * n, 3.0 * math.sqrt(n)))), len(top) - 1)
+    k_hat = pareto_shape(top[-m:] - top[-m - 1]) if m >= 5 else 0.0
+    return k_hat, float(top[-k_top:].sum() / total)
 
 
 def _tail_fit(values: np.ndarray, total: float, largest: float) -> dict[str, float]:
@@ -123,9 +130,8 @@ def _tail_fit(values: np.ndarray, total: float, largest: float) -> dict[str, flo
     m = min(int(math.ceil(min(0.2 * n, 3.0 * math.sqrt(n)))), n - 1)
     k_top = min(int(math.ceil(math.sqrt(n))), n)
     top = np.sort(np.partition(x, n - max(m + 1, k_top))[n - max(m + 1, k_top):])
-    k_hat = pareto_shape(top[-m:] - top[-m - 1]) if m >= 5 else 0.0
-    return {"tail_k": k_hat, "tail_top_share": float(top[-k_top:].sum() / x.sum()),
-            "tail_max_share": max_share, "n": n}
+    k_hat, top_share = _top_fit(top, n, float(x.sum()))
+    return {"tail_k": k_hat, "tail_top_share": top_share, "tail_max_share": max_share, "n": n}
 
 
 #: Pixel samples a render keeps for :class:`PixelTail` (float32: 64 MiB); later passes are not fitted.
