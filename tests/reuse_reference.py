@@ -4,19 +4,56 @@ operation, on the same counter-based uniforms (``pt_reference.lane_uniforms``; l
 in its block, key depth ``k + 1`` at the prefix's ``k``-th vertex, ``d_x + 1`` at ``x``, ``d_x + 2``
 at ``z``; dimensions 0–2 emitter sampling, 3–5 BSDF sampling, 6 Russian roulette) and with the suffix
 beyond ``z`` traced by the numpy path loop of ``pt_reference`` on the same streams. Only the tests
-use it (record-by-record comparison in tests/test_path_reuse.py)."""
+use it (record-by-record comparison in tests/test_path_reuse.py).
+
+Independent of the implementation it checks: the suffix streams, the suffix re-evaluation, the MIS
+weight, the depth bound and the gather's argument checks and grid levels are written here again from
+their definitions (the docstrings of ``transport.path_reuse``); BSDF values come from the numpy BSDFs
+(``transport.bsdfs``, themselves tested against Mitsuba) through ``pt_reference``. Only the record
+container (``ReuseVertices``) and the ray offset convention (``spawn_offset``) are shared."""
 from __future__ import annotations
 
 import numpy as np
 
 import pt_reference as ref
-from transport.integrator import path_depth_bound
-from transport.path_reuse.pass1 import SceneBSDF, _suffix_seed
-from transport.path_reuse.records import ReuseVertices, check_gather_args, cluster_levels, suffix_radiance
+from transport.path_reuse.records import ReuseVertices
 from transport.rays import spawn_offset
-from transport.sampling import power_heuristic
 
 _GAMMA = np.uint64(0x9E3779B97F4A7C15)
+#: Bounce limit of an unbounded path (``max_depth = -1``) and the cap of any larger ``max_depth``.
+MAX_BOUNCES = 2 ** 16
+
+
+def depth_bound(max_depth: int) -> int:
+    """The bounce limit a scene's ``max_depth`` means: -1 (unbounded) and more than 2^16 give 2^16."""
+    return MAX_BOUNCES if max_depth < 0 else min(int(max_depth), MAX_BOUNCES)
+
+
+def power_heuristic(pdf_a, pdf_b):
+    """Mitsuba's ``mis_weight`` (β = 2): ``p_a² / (p_a² + p_b²)``, 0 where both vanish."""
+    a2, b2 = np.square(pdf_a), np.square(pdf_b)
+    d = a2 + b2
+    return np.divide(a2, d, out=np.zeros(np.broadcast(a2, b2).shape), where=d > 0)
+
+
+def suffix_seed(seed_suffix, depth: int) -> np.uint64:
+    """The stream of the suffix paths continued from ``z`` at ``depth``: the first 64-bit word of
+    ``SeedSequence([seed_suffix, depth])``."""
+    return np.random.SeedSequence([int(seed_suffix), int(depth)]).generate_state(1, np.uint64)[0]
+
+
+def suffix_radiance(scene, rec, j, w_in):
+    """Radiance leaving ``z_j`` towards ``w_in`` (unit, from ``z_j``) re-evaluated from the stored
+    split ``f_z(ω, ω_nee) nee_w + f_z(ω, ω_2) cont_L``; 0 where there is no ``z`` or it is delta."""
+    out = np.zeros((len(j), 3))
+    ok = rec.z_hit[j] & ~rec.z_delta[j]
+    jj = j[ok]
+    if len(jj):
+        ids, ns, w = rec.z_bsdf[jj], rec.z_ns[jj], w_in[ok]
+        f_nee, _ = ref.eval_bsdf_world(scene, ids, ns, w, rec.nee_wo[jj])
+        f_cont, _ = ref.eval_bsdf_world(scene, ids, ns, w, rec.cont_wo[jj])
+        out[ok] = f_nee * rec.nee_w[jj] + f_cont * rec.cont_L[jj]
+    return out
 
 
 def lane_uniforms(seed, lanes, depths, dims) -> np.ndarray:
@@ -73,7 +110,7 @@ def trace_block(scene, pixels, seed_seq):
     """Pass 1 for one block of pixels (numpy): :class:`ReuseVertices` rows."""
     seed, seed_suffix = seed_seq.generate_state(2, np.uint64)
     integ = scene.integrator
-    max_depth = path_depth_bound(integ.max_depth)
+    max_depth = depth_bound(integ.max_depth)
     rr_depth = integ.rr_depth
     es = scene.emitter_set
     smooth_of = np.array([b.has_smooth for b in scene.bsdfs], bool)
@@ -214,7 +251,7 @@ def trace_block(scene, pixels, seed_seq):
             gm = m[sel]
             Lg = ref.trace_paths(scene, o2[sel], wo2[g], None, beta0=np.repeat(gm[:, None], 3, axis=1),
                                  depth0=int(dep), prev_p=Pz[g], prev_pdf=pdf2[g], prev_delta=delta2[g],
-                                 eta0=e_full[g], seed=_suffix_seed(seed_suffix, int(dep)))
+                                 eta0=e_full[g], seed=suffix_seed(seed_suffix, int(dep)))
             L_arr[g] = Lg / gm[:, None]
     inv = np.zeros(len(zc))
     inv[s_idx] = 1.0 / (pdf2[s_idx] * q[s_idx])
@@ -222,7 +259,7 @@ def trace_block(scene, pixels, seed_seq):
     rec.cont_L[zc] = L_arr * inv[:, None]
     smooth_z = ~rec.z_delta[zc]
     if smooth_z.any():
-        rec.L_hat[zc[smooth_z]] = suffix_radiance(rec, zc[smooth_z], w_in[smooth_z], SceneBSDF(scene).eval_pdf)
+        rec.L_hat[zc[smooth_z]] = suffix_radiance(scene, rec, zc[smooth_z], w_in[smooth_z])
     if (~smooth_z).any():
         dz = np.flatnonzero(~smooth_z)
         f_nee, _ = ref.eval_bsdf_world(scene, Bz[dz], Nsz[dz], w_in[dz], nee_wo[dz])
@@ -236,10 +273,20 @@ def build_clusters_numpy(x: np.ndarray, valid: np.ndarray, radius: np.ndarray, *
     """:func:`transport.path_reuse.records.build_clusters` in numpy, as it was before its compiled
     cells and groups (``transport.path_reuse.cluster_kernels``): same arguments, checks, grid levels
     and random draws, so both must give the same groups (tests/test_path_reuse.py)."""
-    x, valid, radius, rows = check_gather_args(x, valid, radius, cap)
+    if cap < 1:
+        raise ValueError(f'"max_neighbours" must be >= 1, got {cap}')
+    x = np.asarray(x, np.float64)
+    valid = np.asarray(valid, bool)
+    radius = np.broadcast_to(np.asarray(radius, np.float64), (len(x),))
+    rows = np.flatnonzero(valid)
+    r = radius[rows]
+    if not np.all(np.isfinite(r) & (r >= 0)):
+        raise ValueError("gather radius must be finite and >= 0")
     if len(rows) == 0:
         return np.zeros((0, cap), np.int64)
-    alone, level = cluster_levels(radius[rows])
+    # Grid levels: a cell edge 2^level with level = round(log2(2 r)); r = 0 records stay alone.
+    alone = r <= 0
+    level = np.where(alone, 0, np.round(np.log2(np.where(alone, 1.0, 2.0 * r)))).astype(np.int64)
     h = np.exp2(level.astype(np.float64))
     levels = np.unique(level)
     jitter = rng.random((len(levels), 3))
