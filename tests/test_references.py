@@ -73,19 +73,80 @@ def test02_scenes_declare_defaults_and_box_filter():
             assert p in text, (xml, p)
 
 
-def test03_manifest_schema():
-    import tomllib
-    m = tomllib.loads((SCENES / "pt.toml").read_text())["scene"]
-    assert {"cbox_diffuse", "pt_glossy", "pt_glass_mirror", "pt_point_env"} == set(m)
-    for name, e in m.items():
-        assert (SCENES / e["file"]).is_file(), name
-        assert e["application"] == "pt" and e["methods"] == ["pt"]
-        q = e["profile"]["quick"]
-        assert q["resolution"] == [64, 64] and q["reference_spp"] == 2048
-        assert q["samples"] == [4, 16, 64] and q["seconds"] == [0.5, 1.0, 2.0] and q["seeds"] == 3
-        # the reference has >= 16x the samples of the largest equal-sample budget
-        for prof in e["profile"].values():
-            assert prof["reference_spp"] >= 16 * max(prof["samples"]), name
+#: A reference must have at least this many times the samples of a method's largest equal-sample
+#: budget (spp applications): its noise is then at most a quarter of the method's at equal
+#: per-sample variance, so the metrics and bias tests measure the method, not the reference.
+REFERENCE_SPP_FACTOR = 16
+
+
+def _manifest_problems(scenes: dict) -> list[str]:
+    """What breaks the manifests' properties (test03), one line per problem."""
+    from harness.manifest import MIN_SEEDS
+    from harness.registry import get_application, load_all
+    registered = load_all()
+    problems = []
+    for name, e in scenes.items():
+        if not e.file.is_file():
+            problems.append(f"{name}: {e.file} missing")
+        problems += [f"{name}: method {m!r} is not registered" for m in e.methods or ()
+                     if m not in registered]
+        spp_budgets = get_application(e.application).budget_unit == "spp"
+        for prof, p in e.profiles.items():
+            if p.seeds < MIN_SEEDS:
+                problems.append(f"{name}/{prof}: {p.seeds} seeds")
+            if spp_budgets and p.samples and p.reference_spp < REFERENCE_SPP_FACTOR * max(p.samples):
+                problems.append(f"{name}/{prof}: reference {p.reference_spp} spp < "
+                                f"{REFERENCE_SPP_FACTOR} x {max(p.samples)}")
+    return problems
+
+
+def test03_manifest_references_outconverge_budgets():
+    """Every profile of every manifest: the scene file exists, its methods are registered, at
+    least 3 seeds (error bars), and, where budgets are in samples per pixel, the reference has
+    REFERENCE_SPP_FACTOR x the largest equal-sample budget. Properties, not the profile values:
+    budgets and resolutions may change freely within them. Negative twin: a reference of 8 x the
+    largest budget, 2 seeds and an unknown method are each reported."""
+    from dataclasses import replace
+    from harness.manifest import load_manifests
+    scenes = load_manifests().scenes
+    assert not _manifest_problems(scenes)
+    e = scenes["cbox_diffuse"]
+    q = e.profile("quick")
+    broken = {"a": replace(e, profiles={"quick": replace(q, reference_spp=8 * max(q.samples))}),
+              "b": replace(e, profiles={"quick": replace(q, seeds=2)}),
+              "c": replace(e, methods=("no_such_method",))}
+    got = _manifest_problems(broken)
+    assert len(got) == 3 and [g[0] for g in got] == ["a", "b", "c"], got
+
+
+def test03b_job_seeds_distinct_and_apart_from_calibration():
+    """No two jobs of a profile share a random stream (scene x method x seed index), and none
+    uses a stream of the path-reuse parameter search's calibration seeds (its parameters would
+    then be tuned on the renders they are reported on)."""
+    from benchmarks.tune_path_reuse import CALIBRATION_ROOT
+    from harness.manifest import load_manifests
+    from harness.registry import load_all
+    from harness.runner import job_seed
+    manifest, registered = load_manifests(), load_all()
+    for prof in manifest.profile_names():
+        root = int(manifest.defaults(prof).get("root_seed", 0))
+        assert root != CALIBRATION_ROOT, prof
+        seeds, n_jobs = set(), 0
+        for name, e in manifest.scenes.items():
+            if prof not in e.profiles:
+                continue
+            methods = e.methods or [m for m, spec in registered.items() if spec.application == e.application]
+            for m in methods:
+                for i in range(e.profile(prof).seeds):
+                    seeds.add(job_seed(root, name, m, i)[0])
+                    n_jobs += 1
+        assert len(seeds) == n_jobs, f"{prof}: {n_jobs - len(seeds)} jobs share a seed"
+        calibration = {job_seed(CALIBRATION_ROOT, s, "calibration", i)[0]
+                       for s in manifest.scenes for i in range(8)}
+        assert not seeds & calibration, prof
+    # The check sees a shared stream: the same (scene, method, index) twice is one seed.
+    assert job_seed(0, "pr_cbox", "psf", 1) == job_seed(0, "pr_cbox", "psf", 1)
+    assert job_seed(0, "pr_cbox", "psf", 1)[0] != job_seed(0, "pr_cbox", "psf", 2)[0]
 
 
 def test04_scene_files_and_content_hash(tmp_path):
