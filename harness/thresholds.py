@@ -26,7 +26,7 @@ import datetime
 import math
 import subprocess
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -177,6 +177,17 @@ class Renders:
     biased: bool
 
 
+def _manifest_with(manifest, scene: str, method: str):
+    """``manifest`` with ``method`` added to ``scene``'s method list: a check may measure a method
+    of the scene's application that its sweep leaves out (e.g. ``smis_practical_groups``); the
+    runner still refuses one of another application or one whose scene features are missing."""
+    entry = manifest.scenes.get(scene)
+    if entry is None or entry.methods is None or method in entry.methods:
+        return manifest
+    entry = replace(entry, methods=(*entry.methods, method))
+    return replace(manifest, scenes={**manifest.scenes, scene: entry})
+
+
 def render_check(check: dict, method: str, store) -> Renders:
     """Render the seeds of ``check`` for ``method`` with the sweep runner (root seed 0, seed
     indices ``0 .. seeds-1``) into ``store``; a failed job raises ``RuntimeError``."""
@@ -187,9 +198,9 @@ def render_check(check: dict, method: str, store) -> Renders:
                  "seconds": (value,) if kind == "seconds" else (),
                  "resolution": check.get("resolution"),
                  "reference_spp": check.get("reference_spp")}
-    plan = plan_sweep(load_manifests(), check["profile"], scenes=[check["scene"]],
-                      methods=[method], seeds=int(check["seeds"]), root_seed=0,
-                      overrides=overrides)
+    plan = plan_sweep(_manifest_with(load_manifests(), check["scene"], method), check["profile"],
+                      scenes=[check["scene"]], methods=[method], seeds=int(check["seeds"]),
+                      root_seed=0, overrides=overrides)
     run_sweep(plan, store, jobs=1, progress=False)
     rows = [store.get(j.key) for j in plan.jobs]
     failed = [r for r in rows if r is None or r["status"] != "ok"]
