@@ -225,7 +225,13 @@ def test04_smis_unbiased_analytic(exact, nbh):
 
 @pytest.mark.parametrize("nbh", ["ball", "groups"])
 def test05_exact_unbiased_with_occluder_practical_biased(nbh):
-    """A black wall blocks part of the ceiling: exact SMIS stays unbiased, assumed visibility leaks."""
+    """A black wall blocks part of the ceiling: exact SMIS stays unbiased, assumed visibility leaks.
+
+    Practical SMIS counts every neighbour's suffix as seen from the query, so light the wall blocks
+    is added: on the same records and neighbourhoods it is significantly brighter than exact SMIS
+    (which is unbiased: paired with PT), for balls and for groups. Only the sign follows from the
+    definition, so only the sign is asserted; the size of the leak of the registered methods is a
+    measured bias bound (scenes/thresholds/path_reuse.toml, ``[[bias_bound]]``)."""
     rng = np.random.default_rng(7)
     W, N, wall = 2000, 16, 0.025
     rec, cx = make_world(rng, W, N, wall=wall)
@@ -237,11 +243,16 @@ def test05_exact_unbiased_with_occluder_practical_biased(nbh):
     pr = smis_any(rec, nbh, False, None, rng)[0][::N, 0]
     # Paired differences per world are independent across worlds.
     assert abs(ztest(ex - pt, 0.0)) < Z_CRIT
-    if nbh == "ball":
-        # Leaks light past the wall: significantly brighter than PT on the same records. (With
-        # groups the leak depends on where the one grid jitter puts the cells relative to the
-        # wall in every world alike, so its sign is not asserted.)
-        assert ztest(pr - pt, 0.0) > Z_CRIT
+    assert ztest(pr - ex, 0.0) > Z_CRIT
+    # Negative twin: without the wall the two variants are the same estimator (bit for bit), so
+    # the difference flagged above is the wall's light and nothing else.
+    rng = np.random.default_rng(7)
+    rec, cx = make_world(rng, W, N)
+    state = rng.bit_generator.state
+    ex = smis_any(rec, nbh, True, lambda p, a, q, b: np.zeros(len(p), bool), rng)[0][::N, 0]
+    rng.bit_generator.state = state
+    pr = smis_any(rec, nbh, False, None, rng)[0][::N, 0]
+    assert np.array_equal(pr, ex) and np.all(ex > 0)
 
 
 def test06_stiff_cases_finite():
