@@ -3,7 +3,7 @@
 For each path-reuse scene, every method renders the same ``passes`` one-path-per-pixel passes
 (shared pass-1 records, so the methods differ only in pass 2) and is compared with a high-spp
 Mitsuba reference. The unbiased methods (``pt`` from the records, ``smis_exact``) give the noise
-floor at that sample count; what ``psf`` and ``smis_practical`` add above it is their bias. Both
+floor at that sample count; what ``psf``, ``smis_practical`` and ``smis_practical_groups`` add above it is their bias. Both
 SMAPE per pixel (luminance, the paper's metric) and on 4×4 block means (less noise) are reported.
 
     .venv/bin/python benchmarks/bias_path_reuse.py [--res 32] [--passes 256] [--ref-spp 8192]
@@ -31,7 +31,7 @@ def block(img, b=4):
 
 def main(argv=None) -> int:
     from baselines.path_space_filtering import PathSpaceFiltering
-    from estimators.path_reuse import SMISExact, SMISExactGroups, SMISPractical
+    from estimators.path_reuse import SMISExact, SMISExactGroups, SMISPractical, SMISPracticalGroups
     from harness.metrics import smape
     from harness.references import render_reference
     from transport.path_reuse.pass1 import trace_reuse_pass
@@ -53,7 +53,7 @@ def main(argv=None) -> int:
         ref = render_reference(xml, spp=a.ref_spp, passes=16, params=params).image.astype(np.float64)
         sc = load_scene(xml, params={k: str(v) for k, v in params.items()})
         methods = {"psf": PathSpaceFiltering(), "smis_practical": SMISPractical(), "smis_exact": SMISExact(),
-                   "smis_exact_groups": SMISExactGroups()}
+                   "smis_exact_groups": SMISExactGroups(), "smis_practical_groups": SMISPracticalGroups()}
         states = {k: m.prepare(sc, 0, PassTimer()) for k, m in methods.items()}
         acc = defaultdict(lambda: np.zeros((a.res, a.res, 3)))
         t0 = time.perf_counter()
@@ -64,7 +64,7 @@ def main(argv=None) -> int:
             for m_name, m in methods.items():
                 acc[m_name] += m.image_from_records(sc, states[m_name], rec, k, np.random.default_rng(s_gather),
                                                     defaultdict(float), PassTimer())
-        for m_name in ("pt", "smis_exact", "smis_exact_groups", "smis_practical", "psf"):
+        for m_name in ("pt", "smis_exact", "smis_exact_groups", "smis_practical", "smis_practical_groups", "psf"):
             img = acc[m_name] / a.passes
             rows.append(dict(scene=name, method=m_name, smape=smape(ref, img),
                              smape_block4=smape(block(ref), block(img)),
