@@ -424,6 +424,14 @@ def test12_smis_exact_unbiased_against_mitsuba(name):
         bm = block_means(imgs[k])
         res = block_ztest(bm.mean(0), bm.var(0, ddof=1) / PASSES_Z, ref_b, ref_v, block=1, alpha=0.01)
         assert res.passed, (k, res.worst_p, res.worst_block, res.n_failed)
+        # Negative twin: the brightest block 1.5x too bright fails at the same budget. (A 2 % error
+        # of the whole image is below this test's power, z ~ 1; the seed-level bias checks of
+        # scenes/thresholds/path_reuse.toml, with their x1.02 twins, test that.)
+        worst = np.unravel_index(int(np.argmax(ref_b.sum(-1))), ref_b.shape[:2])
+        twin = bm.copy()
+        twin[(slice(None), *worst)] *= 1.5
+        res = block_ztest(twin.mean(0), twin.var(0, ddof=1) / PASSES_Z, ref_b, ref_v, block=1, alpha=0.01)
+        assert not res.passed and res.worst_block == worst, (k, "twin passed", res.worst_p)
     # and reuse pays: the per-pixel variance of SMIS exact is below the path tracer's (median pixel)
     v_s = imgs["smis_exact"].var(0).mean(-1)
     v_p = imgs["pt"].var(0).mean(-1)
