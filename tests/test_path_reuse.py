@@ -220,6 +220,8 @@ def test04_smis_unbiased_analytic(exact, nbh):
     mu = truth_unoccluded()
     assert abs(ztest(pt, mu)) < Z_CRIT
     assert abs(ztest(smis, mu)) < Z_CRIT
+    # Negative twins: the same estimates 2 % brighter or darker fail (|z| 5.7-8.6 when written).
+    assert min(abs(ztest(1.02 * smis, mu)), abs(ztest(0.98 * smis, mu))) >= Z_CRIT
     assert smis.var() < 0.5 * pt.var()                 # and reuse pays: variance at least halved
 
 
