@@ -230,13 +230,41 @@ def _render(scene, method, spp, *, seed=0, per_pass=None, **options):
     return get_method(method).make(samples_per_pass=per_pass, **options).render(scene, Budget(samples=spp), seed=seed)
 
 
+#: Factor of the block test's negative twin: the block where the test is most sensitive (largest
+#: reference mean over the render's standard error) this much too bright must fail. These block
+#: tests are weak: at their budgets 2 % of the whole image is far below their power, and so is
+#: x1.5 in the directly seen lamp's block (F11's lines make it the noisiest). The image-mean tests
+#: over seeds (test16, test24, test32, the [[bias]] checks), each with a x1.02 twin, test 2 %.
+BLOCK_TWIN = 1.5
+
+
 def _check(result, ref, *, block=4, label=""):
+    """Block z-test of a render against the reference, and its negative twin: the same render
+    with its most sensitive block x BLOCK_TWIN fails it."""
     from harness.stats import block_ztest
     img = result.image.astype(np.float64)
     assert np.all(np.isfinite(img)) and result.counters.get("nonfinite_pixels", 0) == 0, label
     z = block_ztest(img, result.variance, ref.image, ref.variance, block=block, alpha=ALPHA)
     assert z.passed, f"{label}: {z.n_failed} of {z.n_tests} block tests failed (worst p = {z.worst_p:.2e})"
+    _assert_block_twin_fails(img, result.variance, ref, block=block, label=label)
     return z
+
+
+def _assert_block_twin_fails(img, img_var, ref, *, block, label=""):
+    """The negative twin of a block test: ``img`` with its most sensitive block x BLOCK_TWIN (its
+    variance x BLOCK_TWIN²) fails the same test against ``ref``."""
+    from harness.stats import block_reduce, block_ztest
+    img = np.asarray(img, np.float64)
+    ref_sum, _ = block_reduce(ref.image.astype(np.float64), block)
+    var_sum, _ = block_reduce(np.asarray(img_var, np.float64) + ref.variance, block)
+    snr = (ref_sum / np.sqrt(np.maximum(var_sum, 1e-300))).max(axis=-1)
+    by, bx = np.unravel_index(int(np.argmax(snr)), snr.shape)
+    twin, twin_var = img.copy(), np.array(img_var, np.float64)
+    rows, cols = slice(by * block, (by + 1) * block), slice(bx * block, (bx + 1) * block)
+    twin[rows, cols] *= BLOCK_TWIN
+    twin_var[rows, cols] *= BLOCK_TWIN ** 2
+    zt = block_ztest(twin, twin_var, ref.image, ref.variance, block=block, alpha=ALPHA)
+    assert not zt.passed, f"{label}: block ({by * block}, {bx * block}) x{BLOCK_TWIN} passes (worst p = {zt.worst_p:.2e})"
 
 
 def _block_smape(a, b, block=8):
@@ -301,6 +329,7 @@ def test14_dispersive_plugin_equals_stock_at_zero_dispersion(tmp_path):
     stock = _ref(f, spp=1024, params={"cauchy_a": 1.5})
     z = block_ztest(disp.image, disp.variance, stock.image, stock.variance, block=4, alpha=ALPHA)
     assert z.passed
+    _assert_block_twin_fails(disp.image, disp.variance, stock, block=4, label="dispersive B = 0")
 
 
 def test15_dispersion_parity():
