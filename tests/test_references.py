@@ -348,6 +348,16 @@ def test20_cbox_matches_mitsuba_builtin(cbox_ref):
     img, var = passes.mean(0), passes.var(0, ddof=1) / 8
     res = block_ztest(img, var, cbox_ref.image, cbox_ref.variance, block=4, alpha=0.01)
     assert res.passed, res.summary()
+    # Negative twin: its most sensitive block (reference mean over standard error) 1.5x too
+    # bright fails. A 2 % error of the whole image is below this budget's power (image-mean
+    # standard error 0.7-1.1 %); test_parity checks 2 % against Mitsuba at parity budgets.
+    sums, _ = block_reduce(cbox_ref.image.astype(np.float64), 4)
+    vsums, _ = block_reduce(var + cbox_ref.variance, 4)
+    by, bx = np.unravel_index(int(np.argmax((sums / np.sqrt(vsums)).max(-1))), sums.shape[:2])
+    twin, twin_var = img.copy(), var.copy()
+    twin[by * 4:(by + 1) * 4, bx * 4:(bx + 1) * 4] *= 1.5
+    twin_var[by * 4:(by + 1) * 4, bx * 4:(bx + 1) * 4] *= 2.25
+    assert not block_ztest(twin, twin_var, cbox_ref.image, cbox_ref.variance, block=4, alpha=0.01).passed
 
 
 def test21_cli_prints_cache_path(tmp_path):
