@@ -7,7 +7,8 @@ direction is the reflected energy's: ``albedo(ω) / ρ(ω)`` the same for every 
 ``albedo()`` is meant to be ``ρ`` itself (the closed forms of ``diffuse`` and linear ``plastic``:
 ``spec F_i + R_d (1 − F_i)``, by the reciprocity of the coating's diffuse Fresnel terms) it is checked
 value for value; the rough and the non-linear plastics, whose ``albedo()`` leaves out the coating's
-losses and inter-reflections, are checked for the direction dependence PSF relies on.
+losses and inter-reflections, are checked for the direction dependence PSF relies on, and fail it
+(a defect of ``transport/bsdfs.py``, marked strict xfail in test04 until it is fixed).
 
 ``ρ`` comes from quadrature of ``eval`` (Gauss–Legendre in ``cos θo``, midpoints in ``φo``; the
 resolution is checked by halving it) plus the weight of the delta lobe from its definition
