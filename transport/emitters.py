@@ -1,6 +1,7 @@
-"""Emitters: area (mesh, front side only), point, constant — sampling for next-event estimation and
-evaluation for MIS, matching Mitsuba 3.9.1 (``src/emitters/{area,point,constant}.cpp``,
-``../shared/mitsuba/NOTES.md`` §3).
+"""Emitters: area (mesh, front side only), point, spot, directional, constant — sampling for
+next-event estimation and evaluation for MIS, matching Mitsuba 3.9.1
+(``src/emitters/{area,point,spot,directional,constant}.cpp``, ``../shared/mitsuba/NOTES.md`` §3).
+Spot and directional lights are delta lights: only NEE reaches them.
 
 Emitter selection for NEE is proportional to each emitter's ``sampling_weight`` (uniform by
 default), as in ``src/render/scene.cpp``.
@@ -13,8 +14,8 @@ import numpy as np
 
 from .sampling import dot, square_to_uniform_sphere
 
-__all__ = ["AreaEmitter", "PointEmitter", "ConstantEmitter", "RectLight", "DirectSample",
-           "EmitterSet"]
+__all__ = ["AreaEmitter", "PointEmitter", "SpotEmitter", "DirectionalEmitter", "ConstantEmitter", "RectLight",
+           "DirectSample", "EmitterSet", "spot_falloff"]
 
 
 @dataclass
@@ -38,6 +39,57 @@ class PointEmitter:
     sampling_weight: float = 1.0
     is_delta = True
     is_environment = False
+
+
+@dataclass
+class SpotEmitter:
+    """Mitsuba's ``spot``: a point light at ``position`` with ``intensity`` (W/sr on its axis) times
+    the falloff of :func:`spot_falloff`. ``to_local`` is the inverse of ``to_world``'s linear part
+    (the light's axis is local +z); angles in radians."""
+
+    position: np.ndarray                 # (3,)
+    intensity: np.ndarray                # (3,)
+    to_local: np.ndarray                 # (3, 3)
+    cutoff: float                        # cutoff_angle
+    beam_width: float
+    sampling_weight: float = 1.0
+    is_delta = True
+    is_environment = False
+
+    @property
+    def cos_cutoff(self) -> float:
+        return float(np.cos(self.cutoff))
+
+    @property
+    def cos_beam_width(self) -> float:
+        return float(np.cos(self.beam_width))
+
+    @property
+    def inv_transition_width(self) -> float:
+        w = self.cutoff - self.beam_width
+        return 1.0 / w if w > 0 else np.inf
+
+
+@dataclass
+class DirectionalEmitter:
+    """Mitsuba's ``directional``: irradiance ``irradiance`` (W/m² on a surface facing the light)
+    arriving from the unit direction ``to_light`` everywhere (a delta light at infinity)."""
+
+    to_light: np.ndarray                 # (3,) unit, towards the light (= -to_world·(0, 0, 1))
+    irradiance: np.ndarray               # (3,)
+    sampling_weight: float = 1.0
+    is_delta = True
+    is_environment = False
+
+
+def spot_falloff(e: SpotEmitter, local: np.ndarray) -> np.ndarray:
+    """Mitsuba's ``SpotLight::falloff_curve`` for light-space directions ``local`` (n, 3), any
+    length: 1 inside the beam, linear in the angle down to 0 at the cutoff."""
+    ln = np.sqrt(local[:, 0] * local[:, 0] + local[:, 1] * local[:, 1] + local[:, 2] * local[:, 2])
+    cos_t = local[:, 2] / np.where(ln > 0, ln, 1.0)
+    with np.errstate(invalid="ignore", over="ignore"):
+        ramp = (e.cutoff - np.arccos(np.clip(cos_t, -1.0, 1.0))) * e.inv_transition_width
+    return np.where(cos_t > e.cos_cutoff, np.where(cos_t >= e.cos_beam_width, 1.0, ramp), 0.0)
 
 
 @dataclass
@@ -172,6 +224,24 @@ class EmitterSet:
                 dist[m] = dd
                 q[m] = e.position
                 weight[m] = e.intensity[None, :] / (sel * np.where(d2 > 0, d2, np.inf))[:, None]
+                delta[m] = True
+            elif isinstance(e, SpotEmitter):
+                d = e.position[None, :] - p[m]
+                d2 = dot(d, d)
+                dd = np.sqrt(d2)
+                w = d / np.where(dd > 0, dd, 1.0)[:, None]
+                wi[m] = w
+                dist[m] = dd
+                q[m] = e.position
+                M = e.to_local       # the kernel's order of operations, so both agree to rounding
+                local = np.stack([-(M[j, 0] * w[:, 0] + M[j, 1] * w[:, 1] + M[j, 2] * w[:, 2]) for j in range(3)], 1)
+                fall = spot_falloff(e, local)
+                weight[m] = e.intensity[None, :] * (fall / (sel * np.where(d2 > 0, d2, np.inf)))[:, None]
+                delta[m] = True
+            elif isinstance(e, DirectionalEmitter):
+                wi[m] = e.to_light
+                dist[m] = np.inf
+                weight[m] = e.irradiance[None, :] / sel
                 delta[m] = True
             elif isinstance(e, ConstantEmitter):
                 w = square_to_uniform_sphere(u2[m])

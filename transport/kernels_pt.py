@@ -5,7 +5,7 @@ packing, emitter sampling, NEE and the path loop. The BSDFs they call are in
 Per bounce, Python only calls Embree between kernel calls; everything per lane happens here:
 
 * :func:`k_bounce` — per lane after a closest hit: surface interaction, emission with MIS (area
-  emitters and the constant environment), then emitter sampling (area / point / constant, as
+  emitters and the constant environment), then emitter sampling (area / point / spot / directional / constant, as
   :meth:`transport.emitters.EmitterSet.sample`), BSDF eval/pdf for the NEE direction with the power
   heuristic, the shadow ray, BSDF sampling, Russian roulette, spawn offsets and the next rays
   (float64, and float32 for Embree), compacted in place (one pass over the lanes, no per-vertex
@@ -49,7 +49,7 @@ from .sampling_kernels import build_frame1, lane_key, npmax, npmin, to_local1, t
 __all__ = ["KernelScene", "k_bounce", "k_shadow_add", "k_surface", "k_nee_batch", "k_sample_world",
            "k_eval_world", "k_emitter_sample", "k_camera_rays", "k_camera_paths"]
 
-E_AREA, E_POINT, E_CONSTANT = 0, 1, 2
+E_AREA, E_POINT, E_CONSTANT, E_SPOT, E_DIRECTIONAL = 0, 1, 2, 3, 4
 
 # ---- Scene packing ---------------------------------------------------------------------------
 
@@ -57,7 +57,7 @@ class KernelScene:
     """A scene's arrays packed for the kernels: geometry ``G``, emitters ``E`` and BSDFs ``B``."""
 
     def __init__(self, scene):
-        from .emitters import AreaEmitter, ConstantEmitter, PointEmitter
+        from .emitters import AreaEmitter, ConstantEmitter, DirectionalEmitter, PointEmitter, SpotEmitter
 
         F = np.asarray(scene.faces, np.int64).reshape(-1, 3)
         v0, e1, e2 = scene._face_edges() if len(F) else (np.zeros((0, 3)),) * 3
@@ -83,15 +83,30 @@ class KernelScene:
                 cdf, tv0, te1, te2, tn = es._area_tables(i)
                 tri.append((cdf, np.asarray(e.areas, np.float64), tv0, te1, te2, tn))
                 tri_off[i + 1] = tri_off[i] + len(cdf)
+            elif isinstance(e, SpotEmitter):
+                # One table row (the emitter_sample1 signature stays that of the triangle tables):
+                # v0 = (cutoff, cos cutoff, cos beam width), area = 1 / transition width, e1/e2/n =
+                # the rows of the world-to-light matrix.
+                em_type[i] = E_SPOT
+                em_rad[i] = e.intensity
+                em_pos[i] = e.position
+                M = np.asarray(e.to_local, np.float64)
+                tri.append((np.zeros(1), np.array([e.inv_transition_width]),
+                            np.array([[e.cutoff, e.cos_cutoff, e.cos_beam_width]]), M[0:1], M[1:2], M[2:3]))
+                tri_off[i + 1] = tri_off[i] + 1
             else:
                 if isinstance(e, PointEmitter):
                     em_type[i] = E_POINT
                     em_rad[i] = e.intensity
                     em_pos[i] = e.position
+                elif isinstance(e, DirectionalEmitter):
+                    em_type[i] = E_DIRECTIONAL
+                    em_rad[i] = e.irradiance
+                    em_pos[i] = e.to_light
                 elif isinstance(e, ConstantEmitter):
                     em_type[i] = E_CONSTANT
                     em_rad[i] = e.radiance
-                else:  # pragma: no cover - EmitterSet only holds these three
+                else:  # pragma: no cover - EmitterSet holds only these
                     raise TypeError(f"no compiled emitter for {type(e).__name__}")
                 tri_off[i + 1] = tri_off[i]
 
@@ -233,6 +248,18 @@ def surface1(v0, e1, e2, fn, vn, faces, smooth_n, prim, b1, b2):
 
 
 @kernel(inline="always")
+def spot_falloff1(lx, ly, lz, cutoff, cos_cutoff, cos_beam, inv_transition):
+    """``transport.emitters.spot_falloff`` of one light-space direction ``l`` (any length)."""
+    ln = math.sqrt(lx * lx + ly * ly + lz * lz)
+    cos_t = lz / (ln if ln > 0 else 1.0)
+    if not cos_t > cos_cutoff:
+        return 0.0
+    if cos_t >= cos_beam:
+        return 1.0
+    return (cutoff - math.acos(npmin(npmax(cos_t, -1.0), 1.0))) * inv_transition
+
+
+@kernel(inline="always")
 def emitter_sample1(em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area, tv0, te1, te2, tn,
                     px, py, pz, u_sel, u0, u1):
     """One lane of ``EmitterSet.sample``: ``(wi xyz, dist, weight RGB, pdf, delta, q xyz, nq xyz,
@@ -275,6 +302,23 @@ def emitter_sample1(em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off,
         den = sel * (d2 if d2 > 0 else np.inf)
         return (dx / s, dy / s, dz / s, dd, r0 / den, r1 / den, r2 / den, 0.0, True,
                 qx, qy, qz, 0.0, 0.0, 0.0, idx)
+    if t == E_SPOT:
+        qx, qy, qz = em_pos[idx, 0], em_pos[idx, 1], em_pos[idx, 2]
+        dx, dy, dz = qx - px, qy - py, qz - pz
+        d2 = dx * dx + dy * dy + dz * dz
+        dd = math.sqrt(d2)
+        s = dd if dd > 0 else 1.0
+        wx, wy, wz = dx / s, dy / s, dz / s
+        k = tri_off[idx]
+        lx = -(te1[k, 0] * wx + te1[k, 1] * wy + te1[k, 2] * wz)
+        ly = -(te2[k, 0] * wx + te2[k, 1] * wy + te2[k, 2] * wz)
+        lz = -(tn[k, 0] * wx + tn[k, 1] * wy + tn[k, 2] * wz)
+        fall = spot_falloff1(lx, ly, lz, tv0[k, 0], tv0[k, 1], tv0[k, 2], tri_area[k])
+        g = fall / (sel * (d2 if d2 > 0 else np.inf))
+        return wx, wy, wz, dd, r0 * g, r1 * g, r2 * g, 0.0, True, qx, qy, qz, 0.0, 0.0, 0.0, idx
+    if t == E_DIRECTIONAL:
+        return (em_pos[idx, 0], em_pos[idx, 1], em_pos[idx, 2], np.inf, r0 / sel, r1 / sel, r2 / sel, 0.0, True,
+                0.0, 0.0, 0.0, 0.0, 0.0, 0.0, idx)
     # constant environment: uniform sphere
     z = 1.0 - 2.0 * u0
     r = math.sqrt(npmax(0.0, 1.0 - z * z))

@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 
 from .camera import Camera
-from .emitters import AreaEmitter, ConstantEmitter, EmitterSet, PointEmitter, RectLight
+from .emitters import (AreaEmitter, ConstantEmitter, DirectionalEmitter, EmitterSet, PointEmitter, RectLight,
+                       SpotEmitter)
 from .errors import SceneError, UnsupportedPluginError, rgb_spectrum_detail, xml_plugin_name
 from .film import SUPPORTED_FILTERS, PixelFilter
 from .shapes import ANALYTIC_SHAPES, tessellate
@@ -510,7 +511,8 @@ def _rect_light(V, F, N, cls: str, e_idx: int, rad) -> RectLight | None:
 
 
 def _other_emitters(mi, mscene, where: str, rgb_refusals: list) -> list:
-    """The scene's point and constant emitters (area lights come with their shapes)."""
+    """The scene's point, spot, directional and constant emitters (area lights come with their
+    shapes)."""
     emitters = []
     for me in mscene.emitters():
         cls = me.class_name()
@@ -529,12 +531,56 @@ def _other_emitters(mi, mscene, where: str, rgb_refusals: list) -> list:
             ds, spec = me.sample_direction(it, mi.Point2f(0.5, 0.5))
             intensity = _check_finite(_np(spec)[:3], me, where, "intensity")  # = I / d² at d = 1
             emitters.append(PointEmitter(position=pos, intensity=intensity, sampling_weight=sw))
+        elif cls == "SpotLight":
+            emitters.append(_spot(mi, me, mp, where, rgb_refusals, sw))
+        elif cls == "DirectionalEmitter":
+            emitters.append(_directional(mi, me, mp, where, rgb_refusals, sw))
         elif cls == "ConstantBackgroundEmitter":
             emitters.append(ConstantEmitter(radiance=_emitter_radiance(mi, me, where, rgb_refusals),
                                             sampling_weight=sw))
         else:
-            raise UnsupportedPluginError(cls, where, "emitters supported: area, point, constant")
+            raise UnsupportedPluginError(cls, where, f"emitter {me.id()!r}: emitters supported: area, point, spot, "
+                                                     "directional, constant")
     return emitters
+
+
+def _spot(mi, me, mp, where: str, rgb_refusals: list, sw: float) -> SpotEmitter:
+    """A ``spot`` light; its intensity as Mitsuba evaluates it on the axis (distance 1)."""
+    textured = sorted(k for k in mp.keys() if k.startswith("texture.") and k != "texture.value")
+    if textured:
+        raise UnsupportedPluginError("spot", where, f"emitter {me.id()!r}: a spatially varying 'texture' is not "
+                                                    f"supported (parameters: {textured}); use a uniform 'intensity'")
+    M = _np(mp["to_world"].matrix)
+    pos = M[:3, 3].copy()
+    if _spectrum_kind(mp, "intensity") is not None:
+        intensity = _emitter_radiance(mi, me, where, rgb_refusals, "intensity")
+    else:
+        axis = M[:3, 2] / np.linalg.norm(M[:3, 2])
+        it = mi.Interaction3f()
+        it.p = mi.Point3f(*(pos + axis))
+        _ds, spec = me.sample_direction(it, mi.Point2f(0.5, 0.5))
+        intensity = _check_finite(_np(spec)[:3], me, where, "intensity")  # falloff 1 on the axis, d = 1
+    return SpotEmitter(position=pos, intensity=intensity, to_local=np.linalg.inv(M[:3, :3]),
+                       cutoff=float(np.deg2rad(float(mp["cutoff_angle"]))),
+                       beam_width=float(np.deg2rad(float(mp["beam_width"]))), sampling_weight=sw)
+
+
+def _directional(mi, me, mp, where: str, rgb_refusals: list, sw: float) -> DirectionalEmitter:
+    """A ``directional`` light; Mitsuba's direction ``to_world·(0, 0, 1)`` must be a unit vector
+    (Mitsuba does not normalise it, so a scaling to_world would change its shading)."""
+    d = _np(mp["to_world"].matrix)[:3, 2]
+    if abs(np.linalg.norm(d) - 1.0) > 1e-5:
+        raise UnsupportedPluginError("directional", where, f"emitter {me.id()!r}: to_world scales the direction "
+                                                           f"(|to_world·z| = {np.linalg.norm(d):.6g}); give "
+                                                           "<vector name=\"direction\"> or a rotation")
+    if _spectrum_kind(mp, "irradiance") is not None:
+        irradiance = _emitter_radiance(mi, me, where, rgb_refusals, "irradiance")
+    else:
+        it = mi.Interaction3f()
+        it.p = mi.Point3f(0.0, 0.0, 0.0)
+        _ds, spec = me.sample_direction(it, mi.Point2f(0.5, 0.5))
+        irradiance = _check_finite(_np(spec)[:3], me, where, "irradiance")
+    return DirectionalEmitter(to_light=-d / np.linalg.norm(d), irradiance=irradiance, sampling_weight=sw)
 
 
 def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
@@ -631,8 +677,8 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
 
     features = {"surfaces"} if len(faces) else set()
     for e in emitters:
-        features.add({AreaEmitter: "area_light", PointEmitter: "point_light",
-                      ConstantEmitter: "constant_light"}[type(e)])
+        features.add({AreaEmitter: "area_light", PointEmitter: "point_light", SpotEmitter: "spot_light",
+                      DirectionalEmitter: "directional_light", ConstantEmitter: "constant_light"}[type(e)])
     if rect_lights:
         features.add("rect_light")
     if media.media:
