@@ -70,15 +70,22 @@ VARIANTS = [
     ("point", [_before_light('<emitter type="point"><point name="position" x="1" y="2" z="1"/>'
                              '<rgb name="intensity" value="3"/></emitter>')]),
     ("constant", [_before_light('<emitter type="constant"><rgb name="radiance" value="0.2"/></emitter>')]),
-    ("spot", [_before_light('<emitter type="spot"><transform name="to_world"><lookat origin="0, 3, 0" '
-                            'target="0, 0, 0" up="0, 0, 1"/></transform></emitter>')]),
-    ("directional", [_before_light('<emitter type="directional"><vector name="direction" value="0, -1, 0"/>'
-                                   '</emitter>')]),
+    ("spot (the only light)", [(_RAD, ""), _before_light(
+        '<emitter type="spot"><transform name="to_world"><lookat origin="1, 3, 1.5" target="0, 0.4, 0" '
+        'up="0, 1, 0"/></transform><float name="cutoff_angle" value="30"/><rgb name="intensity" value="30"/>'
+        '</emitter>')]),
+    ("spot with a texture", [_before_light('<emitter type="spot"><texture type="checkerboard" name="texture"/>'
+                                           '</emitter>')]),
+    ("directional (the only light)", [(_RAD, ""), _before_light(
+        '<emitter type="directional"><vector name="direction" value="0.3, -1, -0.4"/><rgb name="irradiance" '
+        'value="3"/></emitter>')]),
     ("sphere", [('<shape type="cube" id="box">', '<shape type="sphere" id="box">')]),
     ("disk", [('<shape type="rectangle" id="light">', '<shape type="disk" id="light">')]),
     ("cylinder", [('<shape type="cube" id="box">', '<shape type="cylinder" id="box">')]),
-    ("instance of a shapegroup", [_before_light('<shape type="shapegroup" id="g"><shape type="cube"/></shape>'
-                                                '<shape type="instance"><ref id="g"/></shape>')]),
+    ("instance of a shapegroup", [_before_light(
+        '<shape type="shapegroup" id="g"><shape type="cube"><transform name="to_world"><scale value="0.3"/>'
+        '</transform></shape></shape><shape type="instance"><ref id="g"/><transform name="to_world"><scale '
+        'x="1.5" y="1" z="1"/><rotate y="1" angle="20"/><translate x="1.1" y="0.31" z="0.6"/></transform></shape>')]),
     ("thinlens sensor", [('<sensor type="perspective">', '<sensor type="thinlens"><float name="aperture_radius" '
                                                          'value="0.05"/><float name="focus_distance" value="5"/>')]),
     ("volpath + homogeneous medium", [(_INTEG, '<integrator type="volpath"/>'),

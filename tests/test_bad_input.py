@@ -610,3 +610,47 @@ def test_methods_without_thindielectric_refuse_it():
     scene = load_scene(PLUGINS / "thindielectric.xml")
     with pytest.raises(ValueError, match="method 'other' does not render the 'thindielectric' BSDF of"):
         _method_without_passes("other", pixel_filters=("box", "gaussian")).render(scene, Budget(samples=1))
+
+
+def test_spot_texture_and_scaling_directional_are_refused(tmp_path):
+    """A textured spot (a projector) and a directional light whose to_world scales its direction
+    (Mitsuba would shade with a non-unit direction) are refused in one line naming plugin and id."""
+    light = '    <shape type="rectangle" id="light">'
+    with pytest.raises(SceneError, match=r"plugin 'spot' in .*v\.xml: emitter 'proj': a spatially varying "
+                                         r"'texture' is not supported .*use a uniform 'intensity'"):
+        _load_variant(tmp_path, light, '<emitter type="spot" id="proj"><texture type="checkerboard" name="texture"/>'
+                      '</emitter>\n' + light, src=PLUGINS / "gaussian_default.xml")
+    with pytest.raises(SceneError, match=r"plugin 'directional' in .*d\.xml: emitter 'sun': to_world scales the "
+                                         r"direction .*<vector name=\"direction\">"):
+        _load_variant(tmp_path, light, '<emitter type="directional" id="sun"><transform name="to_world"><scale '
+                      'value="2"/></transform></emitter>\n' + light, name="d.xml", src=PLUGINS / "gaussian_default.xml")
+
+
+@pytest.mark.parametrize("name", ["spot", "directional"])
+def test_spectral_methods_and_photon_planes_refuse_spot_and_directional(name):
+    """pt renders spot and directional lights; the spectral core and photon planes refuse them in one
+    line naming the plugin, the file, the emitter's id and what renders it."""
+    from transport.quad_lights import rect_lights_of
+    from transport.scene import load_scene
+    from transport.spectral.view import spectral_view
+    path = PLUGINS / f"{name}.xml"
+    scene = load_scene(path)
+    eid = {"spot": "spot", "directional": "sun"}[name]
+    with pytest.raises(SceneError, match=rf"plugin '{name}' in {path}: emitter '{eid}': spectral emitters supported: "
+                                         r"area, point, constant \(the RGB methods, e.g. 'pt', render spot"):
+        spectral_view(scene)
+    with pytest.raises(SceneError, match=rf"{path}: photon planes support parallelogram area lights only .*emitter 0 "
+                                         rf"is a {name} light"):
+        rect_lights_of(scene)
+
+
+def test_spectral_methods_refuse_instances():
+    """pt expands instances of shapegroups; the spectral core refuses them in one line."""
+    from transport.scene import load_scene
+    from transport.spectral.view import spectral_view
+    path = PLUGINS / "instances.xml"
+    scene = load_scene(path)
+    assert [s.id for s in scene.shapes][2:6] == ["left/block", "left/ball", "right/block", "right/ball"]
+    with pytest.raises(SceneError, match=rf"plugin 'instance' in {path}: shape 'left': the spectral core does not "
+                                         r"expand instances of shapegroups; render the scene with an RGB method"):
+        spectral_view(scene)

@@ -167,9 +167,13 @@ def test_bsdf_world_matches_numpy(scenes, name):
     rows_close(pa, pb, f"{name} pdf", max_bad=0)
 
 
-@pytest.mark.parametrize("name", ["cbox_diffuse", "point_env", "glossy"])
+def _plugin_scene(name):
+    return load_scene(SCENES / "plugins" / f"{name}.xml", params={"width": RES, "height": RES})
+
+
+@pytest.mark.parametrize("name", ["cbox_diffuse", "point_env", "glossy", "spot", "directional"])
 def test_emitter_sampling_matches_numpy(scenes, name):
-    sc = scenes[name]
+    sc = scenes[name] if name in scenes else _plugin_scene(name)
     rng = np.random.default_rng(11)
     lo, hi = sc.vertices64.min(axis=0), sc.vertices64.max(axis=0)
     p = lo + (hi - lo) * rng.random((3000, 3))
@@ -180,6 +184,27 @@ def test_emitter_sampling_matches_numpy(scenes, name):
         fin = np.isfinite(y)
         np.testing.assert_array_equal(np.isfinite(x), fin)
         rows_close(np.where(fin, x, 0), np.where(fin, y, 0), f"{name} emitter sample", 1e-12, 0)
+
+
+@pytest.mark.parametrize("name", ["spot", "directional"])
+def test_trace_paths_with_delta_lights_matches_numpy(name):
+    """Spot (inside, on and beyond its falloff ramp) and directional lights: the compiled path
+    loop equals the numpy one; a spot 2 % brighter in the kernels' table only is seen."""
+    sc = _plugin_scene(name)
+    o, d, tmax = camera(sc, 1, spp=2)
+    a, b, st, st_ref = both_trace(sc, o, d, 2, tmax=tmax)
+    rows_close(a, b, f"{name} radiance")
+    assert st.invalid == st_ref.invalid and a.mean() > 0
+    if name == "spot":
+        u = np.random.default_rng(3).random((20000, 2))
+        p = np.column_stack([5 * u[:, 0] - 2.5, np.zeros(len(u)), 5 * u[:, 1] - 2.5])   # the floor
+        w = sc.emitter_set.sample(p, u[:, 0], u).weight[:, 0] * np.sum((p - sc.emitters[0].position) ** 2, 1)
+        ramp = (w > 0) & (w < 0.999 * sc.emitters[0].intensity[0])
+        assert ramp.sum() > 1000 and (w == 0).sum() > 1000, "the floor points miss the falloff ramp"
+        sc.kernel_data.E[3][:] *= 1.02
+        a, b, _, _ = both_trace(sc, o, d, 2, tmax=tmax)
+        with pytest.raises(AssertionError):
+            rows_close(a, b, "perturbed spot")
 
 
 def test_camera_rays_match_numpy(scenes):

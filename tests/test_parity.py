@@ -191,7 +191,7 @@ def _ours_seeds(scene):
 
 
 PLUGIN_SCENES = ["gaussian_default", "tent", "direct", "hide_emitters", "spectrum_forms", "spectrum_slots",
-                 "analytic_shapes", "thindielectric"]
+                 "analytic_shapes", "thindielectric", "spot", "directional", "instances"]
 
 
 @pytest.mark.parametrize("name", PLUGIN_SCENES)
@@ -207,7 +207,7 @@ def test06_plugin_parity_sees_2_percent(name):
     path = PLUGINS / f"{name}.xml"
     scene = load_scene(path)
     for e in scene.emitters:
-        for attr in ("radiance", "intensity"):
+        for attr in ("radiance", "intensity", "irradiance"):
             if hasattr(e, attr):
                 setattr(e, attr, getattr(e, attr) * 1.02)
     ok, why = seed_parity(_ours_seeds(scene), _mitsuba_seeds(path))
@@ -304,3 +304,49 @@ def test11_coverage_table_fast_subset(tmp_path):
     assert "does not render participating media" in by["volpath + homogeneous medium"]["detail"]
     write_coverage(rows, tmp_path / "coverage.md", seeds=SEEDS, spp=PLUGIN_SPP)
     assert (tmp_path / "coverage.md").read_text().count("\n| ") == 4
+
+
+@pytest.mark.parametrize("change", ["hard edge", "beam x1.02", "direction 1 degree"])
+def test12_spot_and_directional_shape_is_seen(change):
+    """The spot and directional tests see more than the lights' brightness: a spot without its
+    falloff ramp (beam_width = cutoff_angle), one with a 2 % wider beam and a sun turned by 1°
+    each fail the same check at the same budget."""
+    name = "directional" if change.startswith("direction") else "spot"
+    path = PLUGINS / f"{name}.xml"
+    scene = load_scene(path)
+    e = scene.emitters[0]
+    if change == "hard edge":
+        e.beam_width = e.cutoff
+    elif change == "beam x1.02":
+        e.cutoff, e.beam_width = e.cutoff * 1.02, e.beam_width * 1.02
+    else:
+        c, s = np.cos(np.radians(1.0)), np.sin(np.radians(1.0))
+        e.to_light = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ e.to_light
+    ok, why = seed_parity(_ours_seeds(scene), _mitsuba_seeds(path))
+    assert not ok, f"{name} with {change} went undetected ({why})"
+
+
+def _mapped_normals_by_M(V, N, M):
+    """Instance normals mapped by ``M`` itself, not its inverse transpose."""
+    V = V @ M[:3, :3].T + M[:3, 3]
+    if N is not None:
+        N = N @ M[:3, :3].T
+        N = N / np.linalg.norm(N, axis=1, keepdims=True)
+    return V, N
+
+
+@pytest.mark.parametrize("change", ["normals by to_world", "instances 2 % larger"])
+def test13_instance_transform_is_seen(change, monkeypatch):
+    """The instances test sees the instance's geometry, not only the light: normals mapped by the
+    instance's to_world instead of its inverse transpose (under the non-uniform scale), or every
+    instance 2 % larger, fail the same check at the same budget."""
+    import transport.scene as S
+    exact = S._transformed
+    if change == "normals by to_world":
+        monkeypatch.setattr(S, "_transformed", _mapped_normals_by_M)
+    else:
+        # scaled about each instance's origin: the linear part x 1.02, the translation kept
+        monkeypatch.setattr(S, "_transformed", lambda V, N, M: exact(V, N, M @ np.diag([1.02, 1.02, 1.02, 1.0])))
+    path = PLUGINS / "instances.xml"
+    ok, why = seed_parity(_ours_seeds(load_scene(path)), _mitsuba_seeds(path))
+    assert not ok, f"instances with {change} went undetected ({why})"

@@ -79,11 +79,11 @@ def test02_params_and_hash(tmp_path):
 
 
 @pytest.mark.parametrize("extra, plugin", [
-    ('<shape type="shapegroup" id="g"><shape type="cube"/></shape><shape type="instance"><ref id="g"/></shape>',
-     "'instance'"),
+    ('<shape type="shapegroup" id="g"><shape type="cube"/></shape><shape type="instance" id="m"><ref id="g"/>'
+     '<transform name="to_world"><scale x="-1"/></transform></shape>', "'instance' .*shape 'm': a mirroring"),
     ('<shape type="cube"><bsdf type="roughconductor"><float name="alpha_u" value="0.1"/>'
      '<float name="alpha_v" value="0.3"/></bsdf></shape>', "anisotropic"),
-    ('<emitter type="directional"><vector name="direction" value="0,-1,0"/></emitter>', "'directional'"),
+    ('<emitter type="spot"><texture type="checkerboard" name="texture"/></emitter>', "'spot' .*spatially varying"),
 ])
 def test03_unsupported_plugin(tmp_path, extra, plugin):
     p = write_scene(tmp_path, extra=extra)

@@ -397,6 +397,51 @@ def _analytic_mesh(mi, mshape, cls: str, where: str, sid: str):
     return tessellate(cls, M, bool(mshape.has_flipped_normals()))
 
 
+def _shape_pieces(mi, mscene, where: str) -> list:
+    """``(Mitsuba shape, id, instance to_world or None)`` of every surface: the scene's shapes, each
+    ``instance`` expanded into the shapes of its ``shapegroup`` (Mitsuba's Instance maps the group's
+    local geometry by its full affine to_world; emitters in groups Mitsuba itself refuses)."""
+    hierarchy = None
+    pieces = []
+    for si, mshape in enumerate(mscene.shapes()):
+        sid = mshape.id() or f"shape{si}"
+        if mshape.class_name() != "Instance":
+            pieces.append((mshape, sid, None))
+            continue
+        if hierarchy is None:
+            hierarchy = mi.traverse(mscene).hierarchy
+        M = _np(mi.traverse(mshape)["to_world"].matrix)
+        if np.linalg.det(M[:3, :3]) <= 0:
+            raise UnsupportedPluginError("instance", where, f"shape {sid!r}: a mirroring or singular to_world "
+                                                            "(determinant <= 0) is not supported")
+        group = _group_name(mshape)
+        members = [obj for obj, (parent, _depth) in hierarchy.items()
+                   if parent is not None and isinstance(obj, mi.Shape) and parent.class_name().startswith("ShapeGroup")
+                   and parent.id() == group]
+        if not members:
+            raise SceneError(f"{where}: instance {sid!r}: its shapegroup {group!r} has no shapes")
+        pieces += [(m, f"{sid}/{m.id() or f'shape{k}'}", M) for k, m in enumerate(members)]
+    return pieces
+
+
+def _group_name(instance) -> str:
+    """The id of the shapegroup an Mitsuba ``Instance`` refers to (its description names it)."""
+    import re
+    m = re.search(r'shapegroup\s*=\s*ShapeGroup\[\s*name\s*=\s*"([^"]*)"', str(instance))
+    if m is None:  # pragma: no cover - Mitsuba's to_string changed
+        raise SceneError(f"cannot find the shapegroup of instance {instance.id()!r}")
+    return m.group(1)
+
+
+def _transformed(V, N, M):
+    """Vertices and normals of a shape mapped by the affine ``M`` (normals by its inverse transpose)."""
+    V = V @ M[:3, :3].T + M[:3, 3]
+    if N is not None:
+        N = N @ np.linalg.inv(M[:3, :3])
+        N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+    return V, N
+
+
 def _parallelogram_or_none(V, F, N):
     """``transport.quad_lights.parallelogram_corners`` of an emitting mesh, or None if it is not one."""
     from .quad_lights import parallelogram_corners
@@ -611,16 +656,17 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
     Vs, Fs, Ns, smooth_flags, prim_shape, prim_bsdf = [], [], [], [], [], []
     v_off = 0
     f_off = 0
-    for si, mshape in enumerate(mscene.shapes()):
+    for si, (mshape, sid, outer) in enumerate(_shape_pieces(mi, mscene, where)):
         cls = mshape.class_name()
-        sid = mshape.id() or f"shape{si}"
         if cls in ANALYTIC_SHAPES:
             V, F, N, UV = _analytic_mesh(mi, mshape, cls, where, sid)
         elif not mshape.is_mesh() or cls not in _SUPPORTED_SHAPES:
             raise UnsupportedPluginError(cls, where, f"shape {sid!r}: supported shapes are rectangle, cube, obj, ply, "
-                                                     "sphere, disk and cylinder")
+                                                     "sphere, disk, cylinder and instances of shapegroups of them")
         else:
             V, F, N, UV = _mesh_buffers(mshape)
+        if outer is not None:
+            V, N = _transformed(V, N, outer)
         if not np.isfinite(V).all():  # e.g. a NaN/Inf transform: the shape would silently vanish
             raise SceneError(f"{where}: shape {sid!r} has {int((~np.isfinite(V)).sum())} non-finite "
                              f"vertex coordinates (check its transform)")

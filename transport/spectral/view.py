@@ -105,6 +105,10 @@ def spectral_view(scene, *, source=None) -> SpectralView:
         area_spectra: list[Spectrum] = []
         media_by_id: dict[str, SpectralMedium] = {}
         for si, mshape in enumerate(ms.shapes()):
+            if mshape.class_name() == "Instance":
+                raise UnsupportedPluginError("instance", where, f"shape {mshape.id()!r}: the spectral core does not "
+                                                                "expand instances of shapegroups; render the scene "
+                                                                "with an RGB method (e.g. 'pt'), or copy the shapes")
             mb = mshape.bsdf()
             key = mb.id() or f"__shape_{si}"
             if key not in seen:
@@ -130,7 +134,9 @@ def spectral_view(scene, *, source=None) -> SpectralView:
             elif cls == "ConstantBackgroundEmitter":
                 others.append(_emitter_spectrum(mi, me, "radiance", where))
             else:
-                raise UnsupportedPluginError(cls, where, "spectral emitters supported: area, point, constant")
+                raise UnsupportedPluginError(cls, where, f"emitter {me.id()!r}: spectral emitters supported: area, "
+                                                         "point, constant (the RGB methods, e.g. 'pt', render "
+                                                         "spot and directional lights)")
     if len(bsdfs) != len(scene.bsdfs):
         raise SceneError(f"{where}: spectral and RGB loads disagree on the BSDF list "
                          f"({len(bsdfs)} vs {len(scene.bsdfs)})")
