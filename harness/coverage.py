@@ -37,6 +37,7 @@ VARIANTS = [
     ("rfilter tent", [("</film>", '<rfilter type="tent"/></film>')]),
     ("rfilter mitchell", [("</film>", '<rfilter type="mitchell"/></film>')]),
     ("film crop window", [('<integer name="height" value="$height"/>', '<integer name="height" value="$height"/>'
+                           '<integer name="crop_offset_x" value="8"/><integer name="crop_offset_y" value="16"/>'
                            '<integer name="crop_width" value="16"/><integer name="crop_height" value="16"/>')]),
     ("integrator direct", [(_INTEG, '<integrator type="direct"/>')]),
     ("path hide_emitters", [(_INTEG, _INTEG.replace("</integrator>", '<boolean name="hide_emitters" '

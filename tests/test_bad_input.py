@@ -654,3 +654,17 @@ def test_spectral_methods_refuse_instances():
     with pytest.raises(SceneError, match=rf"plugin 'instance' in {path}: shape 'left': the spectral core does not "
                                          r"expand instances of shapegroups; render the scene with an RGB method"):
         spectral_view(scene)
+
+
+def test_methods_without_crop_windows_refuse_a_cropped_film(tmp_path):
+    """pt renders a crop window; methods whose screen-space machinery assumes the whole film (path
+    reuse, photon planes, the box-only methods) refuse it in one line instead of rendering it."""
+    from transport.scene import load_scene
+    p = _variant(tmp_path, '<integer name="crop_height" value="16"/>', '<integer name="crop_height" value="16"/>'
+                 '<rfilter type="box"/>', src=PLUGINS / "crop.xml")
+    scene = load_scene(p)
+    with pytest.raises(ValueError, match=r"method 'box_only' does not render a film crop window, but .*v\.xml has "
+                                         r"one \(hdrfilm crop_width.*24x16 at \(13, 11\)\): remove the crop, or use "
+                                         r"method 'pt'"):
+        _method_without_passes("box_only").render(scene, Budget(samples=1))
+    assert _pt(scene).image.shape == (16, 24, 3)

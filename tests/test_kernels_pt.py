@@ -207,6 +207,31 @@ def test_trace_paths_with_delta_lights_matches_numpy(name):
             rows_close(a, b, "perturbed spot")
 
 
+def test_crop_window_rays_are_the_whole_films():
+    """A crop window's pixel (i, j) gets the rays of the whole film's pixel (crop_x + i, crop_y + j),
+    compiled and in numpy (Mitsuba's crop), and a window one pixel off does not."""
+    from dataclasses import replace
+    from transport.kernels_pt import k_camera_rays
+    cam = load_scene(SCENES / "plugins" / "crop.xml").camera
+    assert cam.is_cropped and (cam.width, cam.height) == (24, 16)
+    full = replace(cam, width=cam.film_width, height=cam.film_height, crop_x=0, crop_y=0)
+    rng = np.random.default_rng(4)
+    pix = np.arange(cam.width * cam.height)
+    r1, r2 = rng.random(len(pix)), rng.random(len(pix))
+    fpix = (pix // cam.width + cam.crop_y) * full.width + pix % cam.width + cam.crop_x
+    a = k_camera_rays(cam, pix, r1, r2)
+    b = k_camera_rays(full, fpix, r1, r2)
+    c = cam.generate_rays(pix % cam.width + r1, pix // cam.width + r2)
+    for x, y, z in zip(a, b, c):
+        np.testing.assert_allclose(x, y, rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(x, z, rtol=1e-13, atol=1e-13)
+    off = k_camera_rays(full, fpix + 1, r1, r2)
+    assert np.abs(off[1] - a[1]).max() > 1e-3
+    px, py, _ = cam.project(a[0] + 2.0 * a[1])     # Mitsuba's float32 to_world: R^T inverts it to ~1e-6
+    np.testing.assert_allclose(px, pix % cam.width + r1, atol=1e-5)
+    np.testing.assert_allclose(py, pix // cam.width + r2, atol=1e-5)
+
+
 def test_camera_rays_match_numpy(scenes):
     sc = scenes["glossy"]
     pix = np.arange(sc.width * sc.height)

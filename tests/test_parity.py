@@ -191,7 +191,7 @@ def _ours_seeds(scene):
 
 
 PLUGIN_SCENES = ["gaussian_default", "tent", "direct", "hide_emitters", "spectrum_forms", "spectrum_slots",
-                 "analytic_shapes", "thindielectric", "spot", "directional", "instances"]
+                 "analytic_shapes", "thindielectric", "spot", "directional", "instances", "crop"]
 
 
 @pytest.mark.parametrize("name", PLUGIN_SCENES)
@@ -350,3 +350,14 @@ def test13_instance_transform_is_seen(change, monkeypatch):
     path = PLUGINS / "instances.xml"
     ok, why = seed_parity(_ours_seeds(load_scene(path)), _mitsuba_seeds(path))
     assert not ok, f"instances with {change} went undetected ({why})"
+
+
+def test14_crop_window_one_pixel_off_is_seen():
+    """The crop test sees where the window lies: the same 24x16 window one pixel to the right of
+    Mitsuba's fails the same check at the same budget (and a method that cannot render a crop
+    refuses it)."""
+    path = PLUGINS / "crop.xml"
+    scene = load_scene(path)
+    scene.camera.crop_x += 1
+    ok, why = seed_parity(_ours_seeds(scene), _mitsuba_seeds(path))
+    assert not ok, f"a window one pixel off went undetected ({why})"

@@ -485,26 +485,28 @@ def camera_ray1(R, org, tan_x, tan_y, near, far, sx, sy):
 
 
 @kernel(_nrt=False)
-def _camera_into(R, org, tan_x, tan_y, width, height, near, far, pix, r1, r2, o, d, tmax):
+def _camera_into(R, org, tan_x, tan_y, width, film, near, far, pix, r1, r2, o, d, tmax):
+    """``film``: ``(film width, film height, crop x, crop y)`` (``Camera``'s crop window)."""
     for i in range(pix.shape[0]):
-        sx = ((pix[i] % width) + r1[i]) / width
-        sy = ((pix[i] // width) + r2[i]) / height
+        sx = (film[2] + ((pix[i] % width) + r1[i])) / film[0]
+        sy = (film[3] + ((pix[i] // width) + r2[i])) / film[1]
         d[i, 0], d[i, 1], d[i, 2], o[i, 0], o[i, 1], o[i, 2], tmax[i] = camera_ray1(R, org, tan_x, tan_y, near, far,
                                                                                    sx, sy)
 
 
 @kernel(_nrt=False)
-def _camera_paths_into(R, org, tan_x, tan_y, width, height, near, far, far_max, start, count, n_pix, seed,
+def _camera_paths_into(R, org, tan_x, tan_y, width, height, film, near, far, far_max, start, count, n_pix, seed,
                        lane, beta, eta, p_prev, pdf_prev, delta_prev, d, o32, d32, farr):
-    """Work items ``start .. start + count − 1`` (item ``i`` is pixel ``i % n_pix``): jittered camera
-    rays (uniforms 0 and 1 of depth 0 of lane ``i − start``, as ``_render_block`` drew them with
+    """Work items ``start .. start + count − 1`` (item ``i`` is pixel ``i % n_pix`` of the
+    ``width × height`` image, ``film`` as in :func:`_camera_into`): jittered camera rays (uniforms 0
+    and 1 of depth 0 of lane ``i − start``, as ``_render_block`` drew them with
     :func:`lane_uniforms`) straight into ``trace_paths``' workspace, with its camera-ray path state."""
     pix = start % n_pix
     px, py = pix % width, pix // width      # stepped along, no integer division per ray
     for k in range(count):
         key = lane_key(seed, k, 0)
-        sx = (px + uniform1(key, 0)) / width
-        sy = (py + uniform1(key, 1)) / height
+        sx = (film[2] + (px + uniform1(key, 0))) / film[0]
+        sy = (film[3] + (py + uniform1(key, 1))) / film[1]
         px += 1
         if px == width:
             px = 0
@@ -529,18 +531,24 @@ def k_camera_paths(camera, start, count, n_pix, seed, ws, far_max):
     no temporaries): the same rays and path state as ``k_camera_rays`` + ``trace_paths``' set-up."""
     tx, ty = camera.tan_half_fov
     _camera_paths_into(np.ascontiguousarray(camera.to_world[:3, :3], np.float64), _f64(camera.origin), float(tx),
-                       float(ty), int(camera.width), int(camera.height), float(camera.near_clip),
+                       float(ty), int(camera.width), int(camera.height), _film(camera), float(camera.near_clip),
                        float(camera.far_clip), float(far_max), int(start), int(count), int(n_pix), np.uint64(seed),
                        ws.lane, ws.beta, ws.eta, ws.p_prev, ws.pdf_prev, ws.delta_prev, ws.d, ws.o32, ws.d32, ws.far)
 
 
+def _film(camera):
+    """``(film width, film height, crop x, crop y)`` as floats for the camera kernels."""
+    return np.array([camera.film_width, camera.film_height, camera.crop_x, camera.crop_y], np.float64)
+
+
 def k_camera_rays(camera, pixel_index, r1, r2):
-    """``Camera.generate_rays(pixel % W + r1, pixel // W + r2)`` compiled: ``(o, d, tmax)``."""
+    """``Camera.generate_rays(pixel % W + r1, pixel // W + r2)`` compiled (``W``: the image width, the
+    crop window's): ``(o, d, tmax)``."""
     n = len(pixel_index)
     o, d, tmax = np.empty((n, 3)), np.empty((n, 3)), np.empty(n)
     tx, ty = camera.tan_half_fov
     _camera_into(np.ascontiguousarray(camera.to_world[:3, :3], np.float64), _f64(camera.origin), float(tx), float(ty),
-                 int(camera.width), int(camera.height), float(camera.near_clip), float(camera.far_clip),
+                 int(camera.width), _film(camera), float(camera.near_clip), float(camera.far_clip),
                  np.ascontiguousarray(pixel_index, np.int64), _f64(r1), _f64(r2), o, d, tmax)
     return o, d, tmax
 

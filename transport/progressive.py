@@ -97,6 +97,11 @@ class ProgressiveRenderer:
     #: Reconstruction filters (``transport.film``) the method's images honour; a scene whose film
     #: names another is refused rather than rendered with the wrong filter.
     pixel_filters: tuple = ("box",)
+    #: Whether the method renders an ``hdrfilm`` crop window (only the window's pixels, each with the
+    #: whole film's rays: ``transport.camera.Camera``). None: the methods that reconstruct the film
+    #: as ``hdrfilm`` does (every filter of ``transport.film``) do; the others refuse a cropped film
+    #: (their screen-space radii and projections assume the whole film).
+    film_crop: bool | None = None
     #: True for methods that read the scene's spectra themselves (spectral rendering); RGB methods
     #: refuse scenes with spectra that Mitsuba's RGB variants cannot render (``Scene.rgb_refusals``).
     reads_spectra: bool = False
@@ -118,6 +123,14 @@ class ProgressiveRenderer:
             raise ValueError(f'"samples_per_pass" must be >= 1, got {samples_per_pass}')
         self.samples_per_pass = int(samples_per_pass)
         self.options = options
+
+    @property
+    def renders_film_crop(self) -> bool:
+        """:attr:`film_crop`, resolved."""
+        if self.film_crop is not None:
+            return bool(self.film_crop)
+        from .film import SUPPORTED_FILTERS
+        return set(SUPPORTED_FILTERS) <= set(self.pixel_filters)
 
     # ----- Method duties -----
     def prepare(self, scene, seed: int, timer: PassTimer) -> Any:
@@ -152,6 +165,12 @@ class ProgressiveRenderer:
             raise ValueError(f"method {self.name!r} renders with the {'/'.join(self.pixel_filters)} filter only, "
                              f"but {getattr(scene, 'path', 'the scene')} has <rfilter type=\"{rfilter}\">: use "
                              "<rfilter type=\"box\"/> in its film, or method 'pt'")
+        camera = getattr(scene, "camera", None)
+        if getattr(camera, "is_cropped", False) and not self.renders_film_crop:
+            raise ValueError(f"method {self.name!r} does not render a film crop window, but "
+                             f"{getattr(scene, 'path', 'the scene')} has one (hdrfilm crop_width/crop_height/"
+                             f"crop_offset_x/crop_offset_y: {camera.width}x{camera.height} at ({camera.crop_x}, "
+                             f"{camera.crop_y})): remove the crop, or use method 'pt'")
         for b in getattr(scene, "bsdfs", ()):
             for part in (b, getattr(b, "front", None), getattr(b, "back", None)):
                 plugin = getattr(part, "plugin", None)

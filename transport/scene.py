@@ -481,12 +481,11 @@ def _sensor(mi, mscene, nodes_by_type: dict, where: str):
     for axis, n in zip(("width", "height"), size):
         if n < 1:
             raise SceneError(f"{where}: film {axis} must be >= 1 pixel, got {n}")
-    if [int(x) for x in film.crop_size()] != size or any(int(x) for x in film.crop_offset()):
-        raise UnsupportedPluginError("hdrfilm", where, "film cropping is not supported")
     sampler_nodes = nodes_by_type.get("Sampler", [])
     if sampler_nodes and sampler_nodes[0].props.plugin_name() not in _SUPPORTED_SAMPLERS:
         raise UnsupportedPluginError(sampler_nodes[0].props.plugin_name(), where, "unknown sampler")
-    return sensor, sp, size, rfilter
+    crop = [int(x) for x in film.crop_size()] + [int(x) for x in film.crop_offset()]
+    return sensor, sp, size, crop, rfilter
 
 
 class _Media:
@@ -637,13 +636,14 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
         nodes_by_type.setdefault(str(node.type).split(".")[-1], []).append(node)
 
     integrator = _integrator(nodes_by_type, where)
-    sensor, sp, size, rfilter = _sensor(mi, mscene, nodes_by_type, where)
+    sensor, sp, size, crop, rfilter = _sensor(mi, mscene, nodes_by_type, where)
     rgb_refusals: list[str] = []      # what Mitsuba's RGB variants cannot render (spectra only)
     media = _Media(mi, where, rgb_refusals)
     medium_id = media.id
     cam_medium = medium_id(sensor.get_medium()) if hasattr(sensor, "get_medium") else -1
-    camera = Camera(to_world=_np(sp["to_world"].matrix), x_fov=float(sp["x_fov"]), width=size[0], height=size[1],
-                    near_clip=float(sp["near_clip"]), far_clip=float(sp["far_clip"]), medium=cam_medium)
+    camera = Camera(to_world=_np(sp["to_world"].matrix), x_fov=float(sp["x_fov"]), width=crop[0], height=crop[1],
+                    near_clip=float(sp["near_clip"]), far_clip=float(sp["far_clip"]), medium=cam_medium,
+                    film_width=size[0], film_height=size[1], crop_x=crop[2], crop_y=crop[3])
     default_spp = int(sensor.sampler().sample_count())
 
     # ----- Shapes, BSDFs, area emitters -----
