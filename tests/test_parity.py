@@ -361,3 +361,19 @@ def test14_crop_window_one_pixel_off_is_seen():
     scene.camera.crop_x += 1
     ok, why = seed_parity(_ours_seeds(scene), _mitsuba_seeds(path))
     assert not ok, f"a window one pixel off went undetected ({why})"
+
+
+def test15_coverage_rows_of_the_new_plugins():
+    """``cmis-bench coverage``'s rows for spot and directional lights (each the only light), an
+    instance of a shapegroup and an off-centre crop window are at parity; a textured spot is
+    refused in one line naming the XML plugin."""
+    from harness.coverage import VARIANTS, coverage_rows
+    pick = {"spot (the only light)", "directional (the only light)", "instance of a shapegroup",
+            "film crop window", "spot with a texture"}
+    rows = {r["plugin"]: r for r in coverage_rows([v for v in VARIANTS if v[0] in pick], seeds=SEEDS,
+                                                  spp=PLUGIN_SPP)}
+    assert set(rows) == pick
+    for label in pick - {"spot with a texture"}:
+        assert rows[label]["status"] == "parity", rows[label]
+    assert rows["spot with a texture"]["status"] == "refused"
+    assert "unsupported Mitsuba plugin 'spot'" in rows["spot with a texture"]["detail"]
