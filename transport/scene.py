@@ -583,16 +583,21 @@ def _other_emitters(mi, mscene, where: str, rgb_refusals: list) -> list:
             emitters.append(ConstantEmitter(radiance=_emitter_radiance(mi, me, where, rgb_refusals),
                                             sampling_weight=sw))
         else:
-            raise UnsupportedPluginError(cls, where, f"emitter {me.id()!r}: emitters supported: area, point, spot, "
+            raise UnsupportedPluginError(cls, where, f"{_emitter_label(me)}: emitters supported: area, point, spot, "
                                                      "directional, constant")
     return emitters
+
+
+def _emitter_label(me) -> str:
+    """``emitter 'id'`` for error lines (or ``emitter without an id``)."""
+    return f"emitter {me.id()!r}" if me.id() else "emitter without an id"
 
 
 def _spot(mi, me, mp, where: str, rgb_refusals: list, sw: float) -> SpotEmitter:
     """A ``spot`` light; its intensity as Mitsuba evaluates it on the axis (distance 1)."""
     textured = sorted(k for k in mp.keys() if k.startswith("texture.") and k != "texture.value")
     if textured:
-        raise UnsupportedPluginError("spot", where, f"emitter {me.id()!r}: a spatially varying 'texture' is not "
+        raise UnsupportedPluginError("spot", where, f"{_emitter_label(me)}: a spatially varying 'texture' is not "
                                                     f"supported (parameters: {textured}); use a uniform 'intensity'")
     M = _np(mp["to_world"].matrix)
     pos = M[:3, 3].copy()
@@ -614,7 +619,7 @@ def _directional(mi, me, mp, where: str, rgb_refusals: list, sw: float) -> Direc
     (Mitsuba does not normalise it, so a scaling to_world would change its shading)."""
     d = _np(mp["to_world"].matrix)[:3, 2]
     if abs(np.linalg.norm(d) - 1.0) > 1e-5:
-        raise UnsupportedPluginError("directional", where, f"emitter {me.id()!r}: to_world scales the direction "
+        raise UnsupportedPluginError("directional", where, f"{_emitter_label(me)}: to_world scales the direction "
                                                            f"(|to_world·z| = {np.linalg.norm(d):.6g}); give "
                                                            "<vector name=\"direction\"> or a rotation")
     if _spectrum_kind(mp, "irradiance") is not None:

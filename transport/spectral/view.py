@@ -134,9 +134,12 @@ def spectral_view(scene, *, source=None) -> SpectralView:
             elif cls == "ConstantBackgroundEmitter":
                 others.append(_emitter_spectrum(mi, me, "radiance", where))
             else:
-                raise UnsupportedPluginError(cls, where, f"emitter {me.id()!r}: spectral emitters supported: area, "
-                                                         "point, constant (the RGB methods, e.g. 'pt', render "
-                                                         "spot and directional lights)")
+                label = f"emitter {me.id()!r}" if me.id() else "emitter without an id"
+                rgb_only = cls in ("SpotLight", "DirectionalEmitter")
+                hint = ("the RGB methods, e.g. 'pt', render spot and directional lights" if rgb_only else
+                        "e.g. <emitter type=\"constant\"> for a uniform sky")
+                raise UnsupportedPluginError(cls, where, f"{label}: spectral emitters supported: area, point, "
+                                                         f"constant ({hint})")
     if len(bsdfs) != len(scene.bsdfs):
         raise SceneError(f"{where}: spectral and RGB loads disagree on the BSDF list "
                          f"({len(bsdfs)} vs {len(scene.bsdfs)})")
