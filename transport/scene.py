@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 
 from .camera import Camera
-from .emitters import AreaEmitter, ConstantEmitter, EmitterSet, PointEmitter, RectLight
+from .emitters import (AreaEmitter, ConstantEmitter, DirectionalEmitter, EmitterSet, PointEmitter, RectLight,
+                       SpotEmitter)
 from .errors import SceneError, UnsupportedPluginError, rgb_spectrum_detail, xml_plugin_name
 from .film import SUPPORTED_FILTERS, PixelFilter
 from .shapes import ANALYTIC_SHAPES, tessellate
@@ -396,6 +397,51 @@ def _analytic_mesh(mi, mshape, cls: str, where: str, sid: str):
     return tessellate(cls, M, bool(mshape.has_flipped_normals()))
 
 
+def _shape_pieces(mi, mscene, where: str) -> list:
+    """``(Mitsuba shape, id, instance to_world or None)`` of every surface: the scene's shapes, each
+    ``instance`` expanded into the shapes of its ``shapegroup`` (Mitsuba's Instance maps the group's
+    local geometry by its full affine to_world; emitters in groups Mitsuba itself refuses)."""
+    hierarchy = None
+    pieces = []
+    for si, mshape in enumerate(mscene.shapes()):
+        sid = mshape.id() or f"shape{si}"
+        if mshape.class_name() != "Instance":
+            pieces.append((mshape, sid, None))
+            continue
+        if hierarchy is None:
+            hierarchy = mi.traverse(mscene).hierarchy
+        M = _np(mi.traverse(mshape)["to_world"].matrix)
+        if np.linalg.det(M[:3, :3]) <= 0:
+            raise UnsupportedPluginError("instance", where, f"shape {sid!r}: a mirroring or singular to_world "
+                                                            "(determinant <= 0) is not supported")
+        group = _group_name(mshape)
+        members = [obj for obj, (parent, _depth) in hierarchy.items()
+                   if parent is not None and isinstance(obj, mi.Shape) and parent.class_name().startswith("ShapeGroup")
+                   and parent.id() == group]
+        if not members:
+            raise SceneError(f"{where}: instance {sid!r}: its shapegroup {group!r} has no shapes")
+        pieces += [(m, f"{sid}/{m.id() or f'shape{k}'}", M) for k, m in enumerate(members)]
+    return pieces
+
+
+def _group_name(instance) -> str:
+    """The id of the shapegroup an Mitsuba ``Instance`` refers to (its description names it)."""
+    import re
+    m = re.search(r'shapegroup\s*=\s*ShapeGroup\[\s*name\s*=\s*"([^"]*)"', str(instance))
+    if m is None:  # pragma: no cover - Mitsuba's to_string changed
+        raise SceneError(f"cannot find the shapegroup of instance {instance.id()!r}")
+    return m.group(1)
+
+
+def _transformed(V, N, M):
+    """Vertices and normals of a shape mapped by the affine ``M`` (normals by its inverse transpose)."""
+    V = V @ M[:3, :3].T + M[:3, 3]
+    if N is not None:
+        N = N @ np.linalg.inv(M[:3, :3])
+        N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+    return V, N
+
+
 def _parallelogram_or_none(V, F, N):
     """``transport.quad_lights.parallelogram_corners`` of an emitting mesh, or None if it is not one."""
     from .quad_lights import parallelogram_corners
@@ -435,12 +481,11 @@ def _sensor(mi, mscene, nodes_by_type: dict, where: str):
     for axis, n in zip(("width", "height"), size):
         if n < 1:
             raise SceneError(f"{where}: film {axis} must be >= 1 pixel, got {n}")
-    if [int(x) for x in film.crop_size()] != size or any(int(x) for x in film.crop_offset()):
-        raise UnsupportedPluginError("hdrfilm", where, "film cropping is not supported")
     sampler_nodes = nodes_by_type.get("Sampler", [])
     if sampler_nodes and sampler_nodes[0].props.plugin_name() not in _SUPPORTED_SAMPLERS:
         raise UnsupportedPluginError(sampler_nodes[0].props.plugin_name(), where, "unknown sampler")
-    return sensor, sp, size, rfilter
+    crop = [int(x) for x in film.crop_size()] + [int(x) for x in film.crop_offset()]
+    return sensor, sp, size, crop, rfilter
 
 
 class _Media:
@@ -510,7 +555,8 @@ def _rect_light(V, F, N, cls: str, e_idx: int, rad) -> RectLight | None:
 
 
 def _other_emitters(mi, mscene, where: str, rgb_refusals: list) -> list:
-    """The scene's point and constant emitters (area lights come with their shapes)."""
+    """The scene's point, spot, directional and constant emitters (area lights come with their
+    shapes)."""
     emitters = []
     for me in mscene.emitters():
         cls = me.class_name()
@@ -529,12 +575,61 @@ def _other_emitters(mi, mscene, where: str, rgb_refusals: list) -> list:
             ds, spec = me.sample_direction(it, mi.Point2f(0.5, 0.5))
             intensity = _check_finite(_np(spec)[:3], me, where, "intensity")  # = I / d² at d = 1
             emitters.append(PointEmitter(position=pos, intensity=intensity, sampling_weight=sw))
+        elif cls == "SpotLight":
+            emitters.append(_spot(mi, me, mp, where, rgb_refusals, sw))
+        elif cls == "DirectionalEmitter":
+            emitters.append(_directional(mi, me, mp, where, rgb_refusals, sw))
         elif cls == "ConstantBackgroundEmitter":
             emitters.append(ConstantEmitter(radiance=_emitter_radiance(mi, me, where, rgb_refusals),
                                             sampling_weight=sw))
         else:
-            raise UnsupportedPluginError(cls, where, "emitters supported: area, point, constant")
+            raise UnsupportedPluginError(cls, where, f"{_emitter_label(me)}: emitters supported: area, point, spot, "
+                                                     "directional, constant")
     return emitters
+
+
+def _emitter_label(me) -> str:
+    """``emitter 'id'`` for error lines (or ``emitter without an id``)."""
+    return f"emitter {me.id()!r}" if me.id() else "emitter without an id"
+
+
+def _spot(mi, me, mp, where: str, rgb_refusals: list, sw: float) -> SpotEmitter:
+    """A ``spot`` light; its intensity as Mitsuba evaluates it on the axis (distance 1)."""
+    textured = sorted(k for k in mp.keys() if k.startswith("texture.") and k != "texture.value")
+    if textured:
+        raise UnsupportedPluginError("spot", where, f"{_emitter_label(me)}: a spatially varying 'texture' is not "
+                                                    f"supported (parameters: {textured}); use a uniform 'intensity'")
+    M = _np(mp["to_world"].matrix)
+    pos = M[:3, 3].copy()
+    if _spectrum_kind(mp, "intensity") is not None:
+        intensity = _emitter_radiance(mi, me, where, rgb_refusals, "intensity")
+    else:
+        axis = M[:3, 2] / np.linalg.norm(M[:3, 2])
+        it = mi.Interaction3f()
+        it.p = mi.Point3f(*(pos + axis))
+        _ds, spec = me.sample_direction(it, mi.Point2f(0.5, 0.5))
+        intensity = _check_finite(_np(spec)[:3], me, where, "intensity")  # falloff 1 on the axis, d = 1
+    return SpotEmitter(position=pos, intensity=intensity, to_local=np.linalg.inv(M[:3, :3]),
+                       cutoff=float(np.deg2rad(float(mp["cutoff_angle"]))),
+                       beam_width=float(np.deg2rad(float(mp["beam_width"]))), sampling_weight=sw)
+
+
+def _directional(mi, me, mp, where: str, rgb_refusals: list, sw: float) -> DirectionalEmitter:
+    """A ``directional`` light; Mitsuba's direction ``to_world·(0, 0, 1)`` must be a unit vector
+    (Mitsuba does not normalise it, so a scaling to_world would change its shading)."""
+    d = _np(mp["to_world"].matrix)[:3, 2]
+    if abs(np.linalg.norm(d) - 1.0) > 1e-5:
+        raise UnsupportedPluginError("directional", where, f"{_emitter_label(me)}: to_world scales the direction "
+                                                           f"(|to_world·z| = {np.linalg.norm(d):.6g}); give "
+                                                           "<vector name=\"direction\"> or a rotation")
+    if _spectrum_kind(mp, "irradiance") is not None:
+        irradiance = _emitter_radiance(mi, me, where, rgb_refusals, "irradiance")
+    else:
+        it = mi.Interaction3f()
+        it.p = mi.Point3f(0.0, 0.0, 0.0)
+        _ds, spec = me.sample_direction(it, mi.Point2f(0.5, 0.5))
+        irradiance = _check_finite(_np(spec)[:3], me, where, "irradiance")
+    return DirectionalEmitter(to_light=-d / np.linalg.norm(d), irradiance=irradiance, sampling_weight=sw)
 
 
 def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
@@ -546,13 +641,14 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
         nodes_by_type.setdefault(str(node.type).split(".")[-1], []).append(node)
 
     integrator = _integrator(nodes_by_type, where)
-    sensor, sp, size, rfilter = _sensor(mi, mscene, nodes_by_type, where)
+    sensor, sp, size, crop, rfilter = _sensor(mi, mscene, nodes_by_type, where)
     rgb_refusals: list[str] = []      # what Mitsuba's RGB variants cannot render (spectra only)
     media = _Media(mi, where, rgb_refusals)
     medium_id = media.id
     cam_medium = medium_id(sensor.get_medium()) if hasattr(sensor, "get_medium") else -1
-    camera = Camera(to_world=_np(sp["to_world"].matrix), x_fov=float(sp["x_fov"]), width=size[0], height=size[1],
-                    near_clip=float(sp["near_clip"]), far_clip=float(sp["far_clip"]), medium=cam_medium)
+    camera = Camera(to_world=_np(sp["to_world"].matrix), x_fov=float(sp["x_fov"]), width=crop[0], height=crop[1],
+                    near_clip=float(sp["near_clip"]), far_clip=float(sp["far_clip"]), medium=cam_medium,
+                    film_width=size[0], film_height=size[1], crop_x=crop[2], crop_y=crop[3])
     default_spp = int(sensor.sampler().sample_count())
 
     # ----- Shapes, BSDFs, area emitters -----
@@ -565,16 +661,17 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
     Vs, Fs, Ns, smooth_flags, prim_shape, prim_bsdf = [], [], [], [], [], []
     v_off = 0
     f_off = 0
-    for si, mshape in enumerate(mscene.shapes()):
+    for si, (mshape, sid, outer) in enumerate(_shape_pieces(mi, mscene, where)):
         cls = mshape.class_name()
-        sid = mshape.id() or f"shape{si}"
         if cls in ANALYTIC_SHAPES:
             V, F, N, UV = _analytic_mesh(mi, mshape, cls, where, sid)
         elif not mshape.is_mesh() or cls not in _SUPPORTED_SHAPES:
             raise UnsupportedPluginError(cls, where, f"shape {sid!r}: supported shapes are rectangle, cube, obj, ply, "
-                                                     "sphere, disk and cylinder")
+                                                     "sphere, disk, cylinder and instances of shapegroups of them")
         else:
             V, F, N, UV = _mesh_buffers(mshape)
+        if outer is not None:
+            V, N = _transformed(V, N, outer)
         if not np.isfinite(V).all():  # e.g. a NaN/Inf transform: the shape would silently vanish
             raise SceneError(f"{where}: shape {sid!r} has {int((~np.isfinite(V)).sum())} non-finite "
                              f"vertex coordinates (check its transform)")
@@ -631,8 +728,8 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
 
     features = {"surfaces"} if len(faces) else set()
     for e in emitters:
-        features.add({AreaEmitter: "area_light", PointEmitter: "point_light",
-                      ConstantEmitter: "constant_light"}[type(e)])
+        features.add({AreaEmitter: "area_light", PointEmitter: "point_light", SpotEmitter: "spot_light",
+                      DirectionalEmitter: "directional_light", ConstantEmitter: "constant_light"}[type(e)])
     if rect_lights:
         features.add("rect_light")
     if media.media:
