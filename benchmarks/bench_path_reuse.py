@@ -49,6 +49,85 @@ def _pt_pass_seconds(scene, reps: int) -> tuple[float, float]:
     return float(np.median(wall)), float(np.median(cpu))
 
 
+def _best(fn, reps):
+    """Smallest wall seconds of ``reps`` calls of ``fn`` and its last result."""
+    best, out = np.inf, None
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def breakdown(sc, cap: int, reps: int) -> list[dict]:
+    """Stage times of grouped SMIS pass 2 (practical and exact) on one pass's records: the
+    clusters, the record set-up, each kernel on one thread over all groups (technique terms and
+    denominators, shadow rays in Embree packets, numerators) and the whole of ``smis_groups`` on
+    every worker; best of ``reps``. Returns one row per variant and stage."""
+    from estimators.path_reuse import SMISExact
+    from estimators.path_reuse_groups import _groups_den, _groups_num, smis_groups
+    from transport.path_reuse.bsdf_terms import PassTwoRecords
+    from transport.path_reuse.pass1 import SceneBSDF, trace_reuse_pass
+    from transport.path_reuse.records import build_clusters
+    from transport.path_reuse.shadow_rays import groups_visibility
+    from transport.progressive import PassTimer, pass_seed
+
+    bsdf = SceneBSDF(sc)
+    rec, _ = trace_reuse_pass(sc, pass_seed(5, 0).spawn(2)[0])
+    m = SMISExact(max_neighbours=cap, neighbourhood="groups")
+    r = m.radius(sc, rec, 0)
+    t_cl, M = _best(lambda: build_clusters(rec.x, rec.valid, r, cap=cap, rng=np.random.default_rng(0),
+                                           key=m.group_key(rec)), reps)
+    t_rec, C = _best(lambda: PassTwoRecords(rec, bsdf), reps)
+    npx = len(rec)
+    G, K = M.shape
+    rows = []
+    for exact in (False, True):
+        own_only = rec.wi_delta | (exact & rec.z_delta)
+        if exact:
+            shared = rec.z_hit & ~rec.z_delta & (np.any(rec.nee_w != 0, axis=1) | np.any(rec.cont_L != 0, axis=1))
+        else:
+            shared = rec.z_hit & np.any(rec.L_hat != 0, axis=1)
+        shared &= ~own_only & rec.valid & (rec.pdf_wi > 0)
+        shared = np.ascontiguousarray(shared)
+
+        def terms():
+            Q, QD, BD, FQ = np.zeros((G, K, K)), np.zeros((G, K)), np.zeros((G, K, K)), np.empty((G, K, K, 3))
+            ev = _groups_den(0, G, 0, M, shared, C.z_tr, C.x, C.n_s, C.wi, C.t, C.bsdf, C.z, C.z_ng, C.pdf_wi,
+                             C.cos_i, C.frame, C.wo_loc, C.kinds, C.B, Q, QD, BD, FQ)
+            return Q, QD, BD, FQ, ev
+        t_den, (Q, QD, BD, FQ, ev) = _best(terms, reps)
+        t_vis, rays = 0.0, 0
+        if exact:
+            P = sc.tracer.packets
+            Q0 = Q.copy()
+
+            def vis():
+                Q[...] = Q0
+                return groups_visibility(0, G, 0, Q, Q.reshape(-1), M, C.x, C.n_g, C.z, C.z_ng, np.uint64(P.fn),
+                                         np.uint64(P.handle), *P.buffers(), np.empty(8, np.int64))
+            t_vis, rays = _best(vis, reps)
+
+        def num():
+            out = np.zeros((npx, 3))
+            return _groups_num(0, G, 0, M, shared, C.z_tr, exact, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi, C.bsdf, C.z,
+                               C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L, C.L_hat, C.frame,
+                               C.kinds, C.albedo, C.B, Q, QD, BD, FQ, out, np.zeros((G, K)),
+                               np.empty((G * K * K, 3), np.int64))
+        t_num, (pairs, _) = _best(num, reps)
+        occ = sc.tracer if exact else None
+        t_all, _ = _best(lambda: smis_groups(rec, M, bsdf, exact=exact, occluded=occ, shared=shared,
+                                             out=np.zeros((npx, 3))), reps)
+        name = "smis_exact/groups" if exact else "smis_practical/groups"
+        for stage, t, count in (("clusters", t_cl, G), ("records", t_rec, npx), ("terms (1 thread)", t_den, int(ev)),
+                                ("shadow rays (1 thread)", t_vis, int(rays)), ("numerators (1 thread)", t_num, int(pairs)),
+                                ("smis_groups (all workers)", t_all, 0)):
+            rows.append(dict(method=name, cap=cap, stage=stage, seconds=t, items=count,
+                             items_per_px=count / npx, ns_per_item=1e9 * t / count if count else None,
+                             ns_per_px=1e9 * t / npx))
+    return rows
+
+
 def main(argv=None) -> int:
     from baselines.path_space_filtering import PathSpaceFiltering
     from estimators.path_reuse import SMISExact, SMISPractical
@@ -63,10 +142,31 @@ def main(argv=None) -> int:
     ap.add_argument("--caps", type=int, nargs="+", default=[16, 32])
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--methods", nargs="+", default=None, help="subset of the method keys (e.g. psf smis_exact)")
+    ap.add_argument("--breakdown", action="store_true",
+                    help="stage times of grouped SMIS pass 2 (breakdown()) at each cap instead")
     a = ap.parse_args(argv)
 
     sc = load_scene(ROOT / "scenes" / "path_reuse" / f"{a.scene}.xml",
                     params={"width": str(a.res), "height": str(a.res)})
+    if a.breakdown:
+        breakdown(sc, a.caps[0], 1)                              # warm-up: kernels, pools, tracer
+        pt_wall, pt_cpu = _pt_pass_seconds(sc, a.reps)
+        rows = [row for cap in a.caps for row in breakdown(sc, cap, a.reps)]
+        print(f"scene {a.scene} {a.res}x{a.res}, best of {a.reps}, load average {os.getloadavg()[0]:.1f}; "
+              f"PT pass (1 spp, all workers) {pt_wall:.4f} s wall = {1e9 * pt_wall / a.res ** 2:.0f} ns/px")
+        print(f"{'method':22s} {'cap':>4s} {'stage':26s} {'ms':>8s} {'ns/px':>7s} {'items/px':>8s} {'ns/item':>8s}")
+        for r in rows:
+            r["pt_pass_s"] = pt_wall
+            ni = f"{r['ns_per_item']:8.1f}" if r["ns_per_item"] else f"{'':8s}"
+            print(f"{r['method']:22s} {r['cap']:4d} {r['stage']:26s} {1e3 * r['seconds']:8.2f} {r['ns_per_px']:7.0f} "
+                  f"{r['items_per_px']:8.2f} {ni}")
+        if a.json is not None:
+            a.json.parent.mkdir(parents=True, exist_ok=True)
+            a.json.write_text(json.dumps(dict(scene=a.scene, res=a.res, reps=a.reps, machine=platform.node(),
+                                              cpus=os.cpu_count(), load=os.getloadavg()[0], rows=rows,
+                                              command=" ".join(["benchmarks/bench_path_reuse.py"] + list(argv or []))),
+                                         indent=1))
+        return 0
     methods = {("psf/all", 0): PathSpaceFiltering()}        # every in-ball neighbour (cap 0 = none)
     for cap in a.caps:
         methods[("psf", cap)] = PathSpaceFiltering(max_neighbours=cap)

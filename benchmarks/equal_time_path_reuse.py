@@ -61,6 +61,16 @@ def main(argv=None) -> int:
                    smape=float(np.mean(errs)), smape_seeds=errs, options=opts)
         rows.append(row)
         print(f"{name:24s} {row['passes']:7.1f} {row['ms_per_pass']:8.1f} {row['smape']:8.4f}")
+    pt = next((r for r in rows if r["method"] == "pt"), None)
+    if pt is not None:
+        # What limits a method at equal time: one of its passes is worth w PT passes (noise-limited
+        # SMAPE ∝ 1/√passes, so w = (SMAPE_pt² passes_pt) / (SMAPE² passes)) and costs c PT passes;
+        # it beats PT exactly when w > c.
+        print(f"{'method':24s} {'worth [PT passes]':>18s} {'cost [PT passes]':>17s}")
+        for r in rows:
+            r["worth_pt_passes"] = pt["smape"] ** 2 * pt["passes"] / (r["smape"] ** 2 * r["passes"])
+            r["cost_pt_passes"] = r["ms_per_pass"] / pt["ms_per_pass"]
+            print(f"{r['method']:24s} {r['worth_pt_passes']:18.2f} {r['cost_pt_passes']:17.2f}")
     if a.json is not None:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(json.dumps(dict(scene=a.scene, res=a.res, seconds=a.seconds, seeds=a.seeds,

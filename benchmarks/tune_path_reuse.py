@@ -43,14 +43,36 @@ CALIBRATION_ROOT = 0xCA11B  # root seed of the calibration seeds (the reported r
 PSF_GRID = {"radius_px": [1.5, 3.0, 6.0, 10.0, 16.0], "radius_alpha": [0.1, 0.25, 0.5],
             "normal_threshold": [0.95, 0.99, 0.999]}
 SMIS_GRID = {"max_neighbours": [8, 16, 32, 64], "radius_px": [4.0, 6.0, 10.0, 16.0]}
-TUNED = {"psf": PSF_GRID, "smis_practical": SMIS_GRID, "smis_exact": SMIS_GRID, "smis_exact_groups": SMIS_GRID}
+TUNED = {"psf": PSF_GRID, "smis_practical": SMIS_GRID, "smis_exact": SMIS_GRID,
+         "smis_practical_groups": SMIS_GRID, "smis_exact_groups": SMIS_GRID}
+DEFAULT_METHODS = ("psf", "smis_practical", "smis_exact", "smis_exact_groups")   # the manifests' tuned methods
+# Scenes without a manifest entry: the quick profile's settings of the path-reuse entries.
+UNLISTED = {"pr_materials": dict(file="path_reuse/pr_materials.xml", resolution=(48, 48), reference_spp=2048,
+                                 samples=8, seconds=2.0)}
 
 
-def configs(methods):
-    """``[(method, options)]`` over each method's grid."""
+def parse_grid(items, methods):
+    """``{method: grid}`` for ``methods``: ``TUNED``'s grids with ``[method.]param=v1,v2,...``
+    overrides (a reduced grid; without ``method.`` it applies to every method with that parameter)."""
+    grids = {m: dict(TUNED[m]) for m in methods}
+    for item in items or ():
+        key, eq, vals = item.partition("=")
+        meth, dot, param = key.rpartition(".")
+        targets = [meth] if dot else [m for m in methods if param in grids[m]]
+        if not eq or not targets or any(m not in grids or param not in grids[m] for m in targets):
+            raise ValueError(f"--grid {item!r}: expected [method.]param=v1,v2 with a method of {list(methods)} "
+                             f"and one of its parameters")
+        kind = type(TUNED[targets[0]][param][0])
+        for m in targets:
+            grids[m][param] = [kind(v) for v in vals.split(",")]
+    return grids
+
+
+def configs(methods, grids=None):
+    """``[(method, options)]`` over each method's grid (``grids``: ``parse_grid``'s, default ``TUNED``)."""
     out = []
     for m in methods:
-        grid = TUNED[m]
+        grid = (grids or TUNED)[m]
         for values in itertools.product(*grid.values()):
             out.append((m, dict(zip(grid, values))))
     return out
@@ -98,19 +120,32 @@ def run_seed(scene, ref, cfgs, seed, *, samples, seconds):
     return e_samples, e_time, n_t, t2_sum / np.maximum(n_t, 1), t1_sum / k
 
 
-def tune_scene(name, *, seeds, seconds, methods, log):
-    """Scores of every configuration on one scene: ``(cfgs, objective (C,), details)``."""
+def _scene_and_reference(name):
+    """``(scene, reference image, samples, seconds)``: the quick profile of the manifest entry, or
+    ``UNLISTED``'s settings."""
+    from harness.runner import default_get_reference, default_load_scene
+    if name in UNLISTED:
+        from harness.references import render_reference
+        from transport.scene import load_scene
+        u = UNLISTED[name]
+        params = {"width": u["resolution"][0], "height": u["resolution"][1]}
+        xml = ROOT / "scenes" / u["file"]
+        ref = render_reference(xml, spp=u["reference_spp"], passes=16, params=params).image.astype(np.float64)
+        return load_scene(xml, params={k: str(v) for k, v in params.items()}), ref, u["samples"], u["seconds"]
     from harness.manifest import load_manifests
-    from harness.runner import default_get_reference, default_load_scene, job_seed
-    from transport.progressive import PassTimer
     entry = load_manifests(ROOT / "scenes", tuned=False).scene(name)
     prof = entry.profile("quick")
     params = entry.scene_params(prof)
     ref, _, _ = default_get_reference(entry, prof, params)
-    scene = default_load_scene(str(entry.file), params)
-    samples = int(max(prof.samples))
-    seconds = float(max(prof.seconds)) if seconds is None else float(seconds)
-    cfgs = configs(methods)
+    return default_load_scene(str(entry.file), params), ref, int(max(prof.samples)), float(max(prof.seconds))
+
+
+def tune_scene(name, *, seeds, seconds, methods, log, grids=None):
+    """Scores of every configuration on one scene: ``(cfgs, objective (C,), details)``."""
+    from harness.runner import job_seed
+    scene, ref, samples, seconds_quick = _scene_and_reference(name)
+    seconds = seconds_quick if seconds is None else float(seconds)
+    cfgs = configs(methods, grids)
     # Warm-up (compiled kernels, Embree scene): one pass of each configuration, not timed.
     run_seed(scene, ref, cfgs, 12345, samples=1, seconds=0.0)
     logs = []
@@ -127,7 +162,8 @@ def tune_scene(name, *, seeds, seconds, methods, log):
                "passes_time": np.array([l[2] for l in logs]).mean(0),
                "ms_pass2": 1e3 * np.array([l[3] for l in logs]).mean(0),
                "ms_pass1": 1e3 * float(np.mean([l[4] for l in logs])),
-               "samples": samples, "seconds": seconds, "seed_list": seed_list}
+               "samples": samples, "seconds": seconds, "seed_list": seed_list,
+               "resolution": [scene.camera.width, scene.camera.height]}
     return cfgs, objective, details
 
 
@@ -142,6 +178,8 @@ def _toml_value(v):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return _inline(v)
     raise TypeError(type(v))
 
 
@@ -149,9 +187,16 @@ def _inline(d):
     return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in d.items()) + " }"
 
 
-def write_toml(path, results, *, seeds, methods, argv):
-    """The tuned options (one table per scene and method) and the calibration settings."""
+def write_toml(path, results, *, seeds, methods, argv, grids=None, keep=None):
+    """The tuned options (one table per scene and method) and the calibration settings.
+    ``keep``: the parsed file this run adds to (``--merge``): its other scenes' tables stay as they
+    were, and this run's command is listed under ``merged``."""
     from harness.registry import get_method
+    grids = grids or {m: TUNED[m] for m in methods}
+    command = ("python -m benchmarks.tune_path_reuse " + " ".join(argv)).strip()
+    cal = dict(keep["calibration"]) if keep else {}
+    header_grid = cal.get("grid") or {m: TUNED[m] for m in methods}
+    merged = list(cal.get("merged", [])) + [command] if keep else None
     lines = ["# Path-reuse parameters chosen by benchmarks/tune_path_reuse.py on calibration seeds: do not edit",
              "# by hand (rerun the script). Read by scenes/path_reuse.toml (each entry's 'tuned' key).", "",
              "[calibration]",
@@ -161,8 +206,16 @@ def write_toml(path, results, *, seeds, methods, argv):
              'objective = "geometric mean of SMAPE (luminance, vs the quick profile\'s Mitsuba reference) over '
              'the seeds at the largest equal-sample budget and at one equal-time budget (shared pass-1 records, '
              'measured per-pass cost)"',
-             f"command = {_toml_value(('python -m benchmarks.tune_path_reuse ' + ' '.join(argv)).strip())}",
-             "grid = { " + ", ".join(f"{m} = {_inline(TUNED[m])}" for m in methods) + " }", ""]
+             f"command = {_toml_value(cal.get('command', command))}",
+             "grid = { " + ", ".join(f"{m} = {_inline(g)}" for m, g in header_grid.items()) + " }"]
+    if merged:
+        lines.append(f"merged = {_toml_value(merged)}   # later runs, each adding the scenes it names")
+    lines.append("")
+    for name, tables in (keep or {}).get("scene", {}).items():
+        if name in results:
+            continue
+        for m, opts in tables.items():
+            lines += [f"[scene.{name}.{m}]"] + [f"{k} = {_toml_value(v)}" for k, v in opts.items()] + [""]
     for name, (cfgs, obj, det) in results.items():
         for m in methods:
             idx = [c for c, (mm, _) in enumerate(cfgs) if mm == m]
@@ -176,6 +229,9 @@ def write_toml(path, results, *, seeds, methods, argv):
                      "ms_pass2": round(float(det["ms_pass2"][best]), 3),
                      "ms_pass1": round(float(det["ms_pass1"]), 3), "samples": det["samples"],
                      "seconds": det["seconds"]}
+            if grids[m] != header_grid.get(m):
+                score["grid"] = grids[m]
+                score["resolution"] = det["resolution"]
             if dflt:
                 score["default_objective"] = round(float(obj[dflt[0]]), 5)
             lines += [f"[scene.{name}.{m}]"] + [f"{k} = {_toml_value(v)}" for k, v in cfgs[best][1].items()]
@@ -190,11 +246,23 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=2, help="calibration seeds per scene")
     ap.add_argument("--seconds", type=float, default=None, help="equal-time budget (default: the quick "
                     "profile's largest)")
-    ap.add_argument("--methods", nargs="+", default=list(TUNED), choices=list(TUNED))
+    ap.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=list(TUNED))
+    ap.add_argument("--grid", nargs="+", default=None, metavar="[METHOD.]PARAM=V1,V2",
+                    help="reduced grid, e.g. max_neighbours=8,16,32 radius_px=6,10 psf.radius_alpha=0.25")
+    ap.add_argument("--merge", action="store_true", help="add the scenes of this run to --out (its other "
+                    "scenes stay)")
     ap.add_argument("--out", default=str(ROOT / "scenes" / "path_reuse" / "tuned.toml"))
     a = ap.parse_args(argv)
     if a.seeds < 1:
         ap.error(f"--seeds must be >= 1, got {a.seeds}")
+    try:
+        grids = parse_grid(a.grid, a.methods)
+    except ValueError as e:
+        ap.error(str(e))
+    keep = None
+    if a.merge and Path(a.out).is_file():
+        import tomllib
+        keep = tomllib.loads(Path(a.out).read_text())
     from harness.manifest import load_manifests
     roots = {p.get("root_seed", 0) for p in load_manifests(ROOT / "scenes", tuned=False).profile_defaults.values()}
     if CALIBRATION_ROOT in roots:
@@ -203,7 +271,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     for name in a.scenes:
         results[name] = tune_scene(name, seeds=a.seeds, seconds=a.seconds, methods=a.methods,
-                                   log=lambda s: print(s, flush=True))
+                                   log=lambda s: print(s, flush=True), grids=grids)
         cfgs, obj, det = results[name]
         for m in a.methods:
             idx = [c for c, (mm, _) in enumerate(cfgs) if mm == m]
@@ -211,7 +279,7 @@ def main(argv=None) -> int:
             print(f"  {m:18s} best {cfgs[best][1]}  objective {obj[best]:.4f} "
                   f"(samples {det['smape_samples'][best]:.4f}, time {det['smape_time'][best]:.4f}, "
                   f"{det['passes_time'][best]:.0f} passes)", flush=True)
-    write_toml(a.out, results, seeds=a.seeds, methods=a.methods, argv=argv)
+    write_toml(a.out, results, seeds=a.seeds, methods=a.methods, argv=argv, grids=grids, keep=keep)
     print(f"wrote {a.out} in {time.perf_counter() - t0:.0f} s")
     return 0
 

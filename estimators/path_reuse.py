@@ -34,7 +34,12 @@ the first vertex only,
 which is a partition of unity over ``S_i`` for every ``z̄``. ``s_k(z) = 1`` when ``x_k`` lies on
 the same side of ``z``'s surface as ``x_i`` (else 0): a reflection-only BSDF at ``z`` continues into
 the hemisphere of the incoming direction, so a prefix on the other side cannot generate the rest
-``z̄'`` that query ``i`` integrates, and its weight must be 0 (condition C2). The query itself
+``z̄'`` that query ``i`` integrates, and its weight must be 0 (condition C2). Where ``z``'s BSDF
+transmits (``SceneBSDF.transmits``: the plugins in ``transport.path_reuse.pass1.TRANSMISSIVE_PLUGINS``)
+the rest continues on either side, so ``s_k = 1`` for every ``k`` and queries on both sides use the
+sample: the same denominator for all of them (keeping the side rule there while the generating
+prefix's own term is always counted would weight another side's sample over this side's
+techniques plus its own, no partition of unity). The query itself
 ``i ∈ S_i`` covers the whole support of ``f_l(ȳ_i, ·)`` (it is the path tracer's own technique).
 Dividing, the factor ``q_j(z_j)`` and ``p_rest`` of the generating prefix cancel into
 
@@ -76,7 +81,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from transport.path_reuse.records import NeighbourMask, ReuseVertices, suffix_radiance
+from transport.path_reuse.records import NeighbourMask, ReuseVertices, suffix_radiance, z_transmits
 from transport.path_reuse.renderer import PathReuseRenderer
 
 __all__ = ["smis_indirect", "smis_indirect_groups", "SMISPathReuse", "SMISPractical", "SMISExact",
@@ -252,6 +257,7 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
         return _smis_ball_compiled(rec, idx, bsdf, exact, occluded, rows, cnt)
     occluded = _occluded_fn(occluded)
     pi_all, pj_all, pa_all = _candidate_pairs(rec, idx, rows, exact)
+    z_tr = z_transmits(rec, bsdf)
     kinds, cos_i_rec, frame, wo_loc = _technique_inputs(rec, bsdf)
 
     step = max(1, chunk // K)
@@ -287,8 +293,10 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
         D = D3.reshape(-1, 3)
         pj_rep = np.repeat(pj, K)
         diag = kok & (kf == pj_rep)                                 # the generating prefix
-        # s_k: x_k on the same side of z_j's surface as x_i (b has the sign of m_j·ω_kj).
-        need = kok & ~diag & (b * np.repeat(c_ij, K) > 0)
+        # s_k: x_k on the same side of z_j's surface as x_i (b has the sign of m_j·ω_kj); every
+        # side where z_j's BSDF transmits.
+        side = np.where(np.repeat(z_tr[pj], K), b != 0, b * np.repeat(c_ij, K) > 0)
+        need = kok & ~diag & side
         # Own-only suffixes keep only k = i (slot 0).
         own_only = rec.wi_delta[pj] | (exact & rec.z_delta[pj])
         if own_only.any():
@@ -342,7 +350,8 @@ def smis_indirect_groups(rec: ReuseVertices, M: np.ndarray, bsdf, *, exact: bool
       rest of the suffix (condition C2), and for every query ``i`` on that side the weights
       ``q̃_j / Σ_k q̃_k`` still sum to 1 over the group. Pairs with ``x_i`` on the other side have
       ``f_l(ȳ_i, z̄_j) = 0`` for reflection-only BSDFs (exact variant: the re-evaluated BSDF is 0) and
-      are skipped in both variants.
+      are skipped in both variants. Where ``z_j``'s BSDF transmits, ``s_k = 1`` and every member
+      uses the sample (see the module docstring).
 
     Suffixes that can only be used by their own pixel (delta continuation at ``x_j``, or, exact,
     a delta BSDF at ``z_j``) contribute the path tracer's own term to their own pixel only.
@@ -387,7 +396,7 @@ def smis_indirect_groups(rec: ReuseVertices, M: np.ndarray, bsdf, *, exact: bool
             cnt[key] += v
         return out
     occluded = _occluded_fn(occluded)
-
+    z_tr = z_transmits(rec, bsdf)
     kinds, cos_i_rec, frame, wo_loc = _technique_inputs(rec, bsdf)
 
     step = max(1, chunk // (K * K))
@@ -406,7 +415,9 @@ def smis_indirect_groups(rec: ReuseVertices, M: np.ndarray, bsdf, *, exact: bool
         bdot = np.einsum("bcad,bad->bca", D, mj)                    # m_j · (z_j − x_k)
         own_side = np.einsum("bad,bad->ba", mj, rec.wi[Mc])         # sign of m_j · (z_j − x_j)
         eye = np.eye(K, dtype=bool)[None]
-        need = (mok[:, :, None] & sj[:, None, :] & ~eye & (bdot * own_side[:, None, :] > 0))
+        # x_k on x_j's side of z_j's surface; every side where z_j's BSDF transmits.
+        side = np.where(z_tr[Mc][:, None, :], bdot != 0, bdot * own_side[:, None, :] > 0)
+        need = mok[:, :, None] & sj[:, None, :] & ~eye & side
         q = np.zeros((B, K, K))
         bb, aa = np.nonzero(sj)
         jd = Mg[bb, aa]
@@ -428,7 +439,7 @@ def smis_indirect_groups(rec: ReuseVertices, M: np.ndarray, bsdf, *, exact: bool
         den = q.sum(axis=1)                                         # (B, K) per sample a
 
         # ----- Numerators: query i = Mg[b, c] (same side as x_j), sample j = Mg[b, a] -----
-        same = mok[:, :, None] & sj[:, None, :] & (eye | (bdot * own_side[:, None, :] > 0))
+        same = mok[:, :, None] & sj[:, None, :] & (eye | side)
         if exact:
             same &= eye | (q > 0)                                   # V(x_i, z_j) (and p_i > 0)
         _group_numerators(rec, Mg, same, D, d2, den, bsdf, exact, cnt, out)

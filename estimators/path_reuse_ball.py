@@ -85,7 +85,7 @@ def uses(idx, rows, okj0, okj, n):
 
 
 @kernel(_nrt=False)
-def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
+def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, z_tr, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
                      z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, L_hat, cos_i, frame, wo_loc, kinds, albedo,
                      B, NUM, CIJ, LIVE, stamp, pk, pq, pb, poff, list_techniques):
     """Phase A for samples ``j0 ≤ j < j1``: numerators of all their uses, and (``list_techniques``)
@@ -168,6 +168,7 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t
             continue
         zx, zy, zz = z[j, 0], z[j, 1], z[j, 2]
         mx, my, mz = z_ng[j, 0], z_ng[j, 1], z_ng[j, 2]
+        tr = z_tr[j]
         for u in range(off[j], off[j + 1]):
             i, a = ui[u], ua[u]
             if LIVE[u] == 0:
@@ -179,7 +180,7 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, x, ns, wo, wi, t
                     continue
                 Dx, Dy, Dz = zx - x[k, 0], zy - x[k, 1], zz - x[k, 2]
                 b = Dx * mx + Dy * my + Dz * mz
-                if not b * c > 0:
+                if not (b * c > 0 or (tr and b != 0)):    # z_j transmits: every side
                     continue
                 stamp[k] = j
                 dd = Dx * Dx + Dy * Dy + Dz * Dz
@@ -222,7 +223,7 @@ def _weigh_use(NUM, u, vnum, den):
 
 
 @kernel(_nrt=False)
-def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, pdf_wi, wi, t, z_ng, NUM, CIJ, LIVE,
+def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, z_tr, pdf_wi, wi, t, z_ng, NUM, CIJ, LIVE,
                  q_front, q_back, pk, pq, pb, poff):
     """Phase C for samples ``j0 ≤ j < j1``: each live use's denominator over its own ``S_i`` from
     the shared technique terms; ``NUM[u]`` becomes the contribution of use ``u``. Returns
@@ -231,7 +232,8 @@ def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, pdf_wi, wi, t, z_ng,
     The technique terms of sample ``j`` are scattered into two dense per-thread arrays (length
     ``n + 1``, zero between samples): ``q_front[k]`` for techniques on the side of ``z_j``'s
     surface its normal points to, ``q_back[k]`` for the other side (a technique only weights
-    queries on its own side), and ``q_*[j]`` the generating prefix's own term. A denominator is
+    queries on its own side; where ``z_j``'s BSDF transmits, both arrays get every term), and
+    ``q_*[j]`` the generating prefix's own term. A denominator is
     then a branch-free sum over the row ``idx[i]`` in slot order (empty slots hold the sentinel
     ``n``, whose entry stays 0; adding the zeros of absent terms leaves every sum unchanged).
     """
@@ -240,10 +242,11 @@ def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, pdf_wi, wi, t, z_ng,
     zero = 0
     for j in range(j0, j1):
         p0, p1 = poff[j - j0], poff[j - j0 + 1]
+        tr = z_tr[j]
         for p in range(p0, p1):
-            if pb[p] > 0:
+            if tr or pb[p] > 0:
                 q_front[pk[p]] = pq[p]
-            else:
+            if tr or pb[p] < 0:
                 q_back[pk[p]] = pq[p]
         qd = _own_term(pdf_wi, wi, t, z_ng, j)
         q_front[j] = qd
@@ -270,7 +273,7 @@ def _ball_finish(j0, j1, off, ui, ua, idx, exact, own_only, pdf_wi, wi, t, z_ng,
 
 
 @kernel(_nrt=False)
-def _ball_denominators(j0, j1, off, ui, ua, idx, own_only, x, ns, pdf_wi, wi, t, bsdf, z, z_ng, cos_i, frame,
+def _ball_denominators(j0, j1, off, ui, ua, idx, own_only, z_tr, x, ns, pdf_wi, wi, t, bsdf, z, z_ng, cos_i, frame,
                        wo_loc, kinds, B, NUM, CIJ, LIVE, stamp, q_front, q_back, touched):
     """Phases B and C in one kernel where no visibility is traced (practical variant): for each
     sample ``j0 ≤ j < j1``, every technique term ``q_k(z_j)`` some live use needs, evaluated once
@@ -291,6 +294,7 @@ def _ball_denominators(j0, j1, off, ui, ua, idx, own_only, x, ns, pdf_wi, wi, t,
         q_front[j] = qd
         q_back[j] = qd
         stamp[j] = j
+        tr = z_tr[j]
         nt = 0
         if not own_only[j]:
             # Every technique term some live use needs, evaluated once (then the sums below are
@@ -314,9 +318,9 @@ def _ball_denominators(j0, j1, off, ui, ua, idx, own_only, x, ns, pdf_wi, wi, t,
                         if v < 0:
                             v = _q_general(B, bsdf, frame, wo_loc, k, Dx, Dy, Dz, dd, abs(b))
                         evals += 1
-                        if b > 0:
+                        if tr or b > 0:
                             q_front[k] = v
-                        else:
+                        if tr or b < 0:
                             q_back[k] = v
         for u in range(off[j], off[j + 1]):
             if not LIVE[u]:
@@ -401,7 +405,7 @@ class _BallPass:
 
     def numerators(self, j0, j1, pk, pq, pb, poff, list_techniques):
         C = self.C
-        return _ball_numerators(j0, j1, self.off, self.ui, self.ua, self.idx, self.exact, self.own_only, C.x, C.n_s,
+        return _ball_numerators(j0, j1, self.off, self.ui, self.ua, self.idx, self.exact, self.own_only, C.z_tr, C.x, C.n_s,
                                 C.wo, C.wi, C.t, C.f_wi, C.bsdf, C.z, C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w,
                                 C.cont_wo, C.cont_L, C.L_hat, C.cos_i, C.frame, C.wo_loc, C.kinds, C.albedo, C.B, self.NUM, self.CIJ, self.LIVE, self.per_thread()[0], pk, pq, pb,
                                 poff, list_techniques)
@@ -411,7 +415,7 @@ class _BallPass:
         self.numerators(j0, j1, e, np.empty(0), np.empty(0), np.empty(1, np.int64), False)
         stamp, q_front, q_back, touched = self.per_thread()
         C = self.C
-        return _ball_denominators(j0, j1, self.off, self.ui, self.ua, self.idx, self.own_only, C.x, C.n_s, C.pdf_wi,
+        return _ball_denominators(j0, j1, self.off, self.ui, self.ua, self.idx, self.own_only, C.z_tr, C.x, C.n_s, C.pdf_wi,
                                   C.wi, C.t, C.bsdf, C.z, C.z_ng, C.cos_i, C.frame, C.wo_loc, C.kinds, C.B, self.NUM, self.CIJ, self.LIVE, stamp, q_front, q_back, touched)
 
     def terms(self, j0, j1, setup=True):
@@ -437,7 +441,7 @@ class _BallPass:
         """Phase C."""
         _, q_front, q_back, _ = self.per_thread()
         C = self.C
-        return _ball_finish(j0, j1, self.off, self.ui, self.ua, self.idx, self.exact, self.own_only, C.pdf_wi, C.wi,
+        return _ball_finish(j0, j1, self.off, self.ui, self.ua, self.idx, self.exact, self.own_only, C.z_tr, C.pdf_wi, C.wi,
                             C.t, C.z_ng, self.NUM, self.CIJ, self.LIVE, q_front, q_back, pk, pq, pb, poff)
 
     def visibility(self, pk, pq, rays):

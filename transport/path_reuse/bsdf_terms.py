@@ -15,6 +15,7 @@ from ..jit import kernel
 from ..bsdf_kernels import bsdf_eval_pdf
 from ..sampling_kernels import build_frame1
 from ..parallel import run_threads
+from .records import z_transmits
 from .threads import parts as _parts, spans as _spans
 
 __all__ = ["PassTwoRecords"]
@@ -66,11 +67,15 @@ def _suffix_R(B, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j,
         c0, c1, c2, _ = _f_closed(kinds, albedo, b, nx, ny, nz, wx, wy, wz, cont_wo[j, 0], cont_wo[j, 1],
                                   cont_wo[j, 2])
     else:
+        # A term of weight 0 (NEE blocked, or the path ended at z) is not evaluated.
         fr = build_frame1(nx, ny, nz)
-        a0, a1, a2, _ = _eval_world(B, b, fr, nx, ny, nz, wx, wy, wz, nee_wo[j, 0], nee_wo[j, 1],
-                                    nee_wo[j, 2])
-        c0, c1, c2, _ = _eval_world(B, b, fr, nx, ny, nz, wx, wy, wz, cont_wo[j, 0], cont_wo[j, 1],
-                                    cont_wo[j, 2])
+        a0 = a1 = a2 = c0 = c1 = c2 = 0.0
+        if nee_w[j, 0] != 0 or nee_w[j, 1] != 0 or nee_w[j, 2] != 0:
+            a0, a1, a2, _ = _eval_world(B, b, fr, nx, ny, nz, wx, wy, wz, nee_wo[j, 0], nee_wo[j, 1],
+                                        nee_wo[j, 2])
+        if cont_L[j, 0] != 0 or cont_L[j, 1] != 0 or cont_L[j, 2] != 0:
+            c0, c1, c2, _ = _eval_world(B, b, fr, nx, ny, nz, wx, wy, wz, cont_wo[j, 0], cont_wo[j, 1],
+                                        cont_wo[j, 2])
     return (a0 * nee_w[j, 0] + c0 * cont_L[j, 0], a1 * nee_w[j, 1] + c1 * cont_L[j, 1],
             a2 * nee_w[j, 2] + c2 * cont_L[j, 2])
 
@@ -169,6 +174,7 @@ class PassTwoRecords:
             setattr(self, name, c(getattr(rec, name), np.float64))
         self.bsdf = c(rec.bsdf, np.int64)
         self.z_bsdf = c(rec.z_bsdf, np.int64)
+        self.z_tr = c(z_transmits(rec, bsdf))         # no side rule at a z whose BSDF transmits
         n = len(self.n_s)
         self.frame, self.wo_loc, self.cos_i = np.empty((n, 3, 3)), np.empty((n, 3)), np.empty(n)
         run_threads(_frames_into, [(self.n_s, self.wo, self.frame, self.wo_loc, self.cos_i, a, b)

@@ -11,7 +11,12 @@ import numpy as np
 from ..integrator import skip_area_emitters
 from .records import ReuseVertices
 
-__all__ = ["SceneBSDF", "trace_reuse_pass"]
+__all__ = ["SceneBSDF", "TRANSMISSIVE_PLUGINS", "trace_reuse_pass"]
+
+#: Mitsuba plugin names of BSDFs that transmit: at a suffix vertex ``z`` with one of these the
+#: suffix may continue on either side of the surface, so SMIS weights every prefix in ``S_i``
+#: whichever side it lies on (``SceneBSDF.transmits``). Add a transmissive plugin here.
+TRANSMISSIVE_PLUGINS = frozenset({"dielectric", "thindielectric", "roughdielectric"})
 
 
 class SceneBSDF:
@@ -37,6 +42,8 @@ class SceneBSDF:
         #: The path tracer's packed BSDFs for pass 2's kernels (None: the numpy path, the reference).
         self.kernel_table = pack_bsdfs(scene.bsdfs)
         self.kernel_albedo = self._albedo
+        #: Per BSDF id: it transmits (``TRANSMISSIVE_PLUGINS``), so no side rule at ``z``.
+        self.transmits = np.array([b.plugin in TRANSMISSIVE_PLUGINS for b in scene.bsdfs], np.bool_)
 
     def eval_pdf(self, ids, n_s, w_in, w_out):
         ids = np.asarray(ids)

@@ -40,7 +40,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 __all__ = ["ReuseVertices", "NeighbourMask", "footprint_radius", "gather_neighbours", "build_clusters",
-           "rows_from_groups",
+           "rows_from_groups", "z_transmits",
            "progressive_radius",
            "suffix_radiance", "trace_reuse_pass", "SceneBSDF", "PathReuseRenderer"]
 
@@ -163,6 +163,15 @@ class ReuseVertices:
         """Plain path-tracing pixel values ``L_pre + α (direct + indirect)`` (n, 3)."""
         inner = np.where(self.valid[:, None], self.direct + self.pt_indirect(), 0.0)
         return self.L_pre + self.alpha * inner
+
+
+def z_transmits(rec: ReuseVertices, bsdf) -> np.ndarray:
+    """Per record: ``z`` was hit and its BSDF transmits (the adapter's ``transmits`` per BSDF id,
+    e.g. ``SceneBSDF.transmits``; an adapter without it has reflection-only BSDFs), (n,) bool."""
+    transmits = getattr(bsdf, "transmits", None)
+    if transmits is None:
+        return np.zeros(len(rec), bool)
+    return np.asarray(transmits, bool)[rec.z_bsdf] & rec.z_hit
 
 
 def suffix_radiance(rec: ReuseVertices, j: np.ndarray, w_in: np.ndarray, eval_bsdf) -> np.ndarray:

@@ -156,22 +156,23 @@ def positive_terms(Q, M, x, n_g, z, z_ng, rays):
 
 
 @kernel(_nrt=False)
-def groups_visibility(Q, Qflat, M, x, n_g, z, z_ng, fn, scene, rays, rays_u, valid, lanes):
-    """Shadow rays of the positive technique terms ``Q[g, c, a] > 0`` (segments ``x_k → z_j``,
-    ``k = M[g, c]``, ``j = M[g, a]``) in Embree packets of 8, in C order; a blocked term becomes 0
-    (through ``Qflat``, the same memory flat). Returns the rays traced. The terms of one technique
-    row are consecutive rays from the same ``x_k``, so a packet is coherent."""
-    G, K, _ = Q.shape
+def groups_visibility(g0, g1, go, Q, Qflat, M, x, n_g, z, z_ng, fn, scene, rays, rays_u, valid, lanes):
+    """Shadow rays of groups ``g0 ≤ g < g1``: of the positive technique terms ``Q[g − go, c, a] > 0``
+    (segments ``x_k → z_j``, ``k = M[g, c]``, ``j = M[g, a]``) in Embree packets of 8, in C order; a
+    blocked term becomes 0 (through ``Qflat``, the same memory flat). Returns the rays traced. The
+    terms of one technique row are consecutive rays from the same ``x_k``, so a packet is coherent."""
+    K = Q.shape[1]
     m = 0
     traced = 0
-    for g in range(G):
+    for g in range(g0, g1):
+        r = g - go
         for c in range(K):
             k = M[g, c]
             if k < 0:
                 continue
             for a in range(K):
-                if Q[g, c, a] > 0:
-                    m = _push_segment(x, n_g, z, z_ng, k, M[g, a], (g * K + c) * K + a, fn, scene, rays, rays_u,
+                if Q[r, c, a] > 0:
+                    m = _push_segment(x, n_g, z, z_ng, k, M[g, a], (r * K + c) * K + a, fn, scene, rays, rays_u,
                                       valid, lanes, m, Qflat)
                     traced += 1
     _trace_list(fn, scene, rays, valid, m, lanes, Qflat)
