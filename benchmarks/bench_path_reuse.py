@@ -115,12 +115,37 @@ def breakdown(sc, cap: int, reps: int) -> list[dict]:
                                C.kinds, C.albedo, C.B, Q, QD, BD, FQ, out, np.zeros((G, K)),
                                np.empty((G * K * K, 3), np.int64))
         t_num, (pairs, _) = _best(num, reps)
+
+        def per_part_arrays():
+            # The schedule before _groups_fused: each part's (groups, K, K) arrays through the three
+            # kernels on a pool thread (the same sums).
+            from transport.parallel import default_workers, run_threads
+            from transport.path_reuse.threads import spans
+            out = np.zeros((npx, 3))
+
+            def part(g0, g1):
+                B, Mb = g1 - g0, M[g0:g1]
+                Qp, QDp, BDp, FQp = np.zeros((B, K, K)), np.zeros((B, K)), np.zeros((B, K, K)), np.empty((B, K, K, 3))
+                _groups_den(0, B, 0, Mb, shared, C.z_tr, C.x, C.n_s, C.wi, C.t, C.bsdf, C.z, C.z_ng, C.pdf_wi,
+                            C.cos_i, C.frame, C.wo_loc, C.kinds, C.B, Qp, QDp, BDp, FQp)
+                if exact:
+                    P = sc.tracer.packets
+                    groups_visibility(0, B, 0, Qp, Qp.reshape(-1), Mb, C.x, C.n_g, C.z, C.z_ng, np.uint64(P.fn),
+                                      np.uint64(P.handle), *P.buffers(), np.empty(8, np.int64))
+                return _groups_num(0, B, 0, Mb, shared, C.z_tr, exact, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi, C.bsdf,
+                                   C.z, C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L, C.L_hat,
+                                   C.frame, C.kinds, C.albedo, C.B, Qp, QDp, BDp, FQp, out, np.zeros((B, K)),
+                                   np.empty((B * K * K, 3), np.int64))
+            w = default_workers()
+            return run_threads(part, spans(G, min(4 * max(w, 2), -(-G // (128 if exact else 256)))), w)
+        t_old, _ = _best(per_part_arrays, reps)
         occ = sc.tracer if exact else None
         t_all, _ = _best(lambda: smis_groups(rec, M, bsdf, exact=exact, occluded=occ, shared=shared,
                                              out=np.zeros((npx, 3))), reps)
         name = "smis_exact/groups" if exact else "smis_practical/groups"
-        for stage, t, count in (("clusters", t_cl, G), ("records", t_rec, npx), ("terms (1 thread)", t_den, int(ev)),
+        for stage, t, count in (("clusters (1 thread)", t_cl, G), ("records (all workers)", t_rec, npx), ("terms (1 thread)", t_den, int(ev)),
                                 ("shadow rays (1 thread)", t_vis, int(rays)), ("numerators (1 thread)", t_num, int(pairs)),
+                                ("per-part arrays (all workers)", t_old, 0),
                                 ("smis_groups (all workers)", t_all, 0)):
             rows.append(dict(method=name, cap=cap, stage=stage, seconds=t, items=count,
                              items_per_px=count / npx, ns_per_item=1e9 * t / count if count else None,
@@ -151,15 +176,28 @@ def main(argv=None) -> int:
     if a.breakdown:
         breakdown(sc, a.caps[0], 1)                              # warm-up: kernels, pools, tracer
         pt_wall, pt_cpu = _pt_pass_seconds(sc, a.reps)
+        # The same pass on one thread: the unit of the one-thread stage times.
+        os.environ["CMIS_WORKERS"], before = "1", os.environ.get("CMIS_WORKERS")
+        try:
+            pt_one, _ = _pt_pass_seconds(sc, a.reps)
+        finally:
+            os.environ.pop("CMIS_WORKERS") if before is None else os.environ.__setitem__("CMIS_WORKERS", before)
+        from transport.path_reuse.pass1 import trace_reuse_pass
+        from transport.progressive import pass_seed
+        pt_rays = trace_reuse_pass(sc, pass_seed(5, 0).spawn(2)[0])[1].rays / a.res ** 2
         rows = [row for cap in a.caps for row in breakdown(sc, cap, a.reps)]
         print(f"scene {a.scene} {a.res}x{a.res}, best of {a.reps}, load average {os.getloadavg()[0]:.1f}; "
-              f"PT pass (1 spp, all workers) {pt_wall:.4f} s wall = {1e9 * pt_wall / a.res ** 2:.0f} ns/px")
-        print(f"{'method':22s} {'cap':>4s} {'stage':26s} {'ms':>8s} {'ns/px':>7s} {'items/px':>8s} {'ns/item':>8s}")
+              f"PT pass (1 spp): all workers {pt_wall:.4f} s wall = {1e9 * pt_wall / a.res ** 2:.0f} ns/px, "
+              f"one thread {pt_one:.4f} s = {1e9 * pt_one / a.res ** 2:.0f} ns/px; pass 1 rays {pt_rays:.2f}/px")
+        print(f"{'method':22s} {'cap':>4s} {'stage':30s} {'ms':>8s} {'ns/px':>7s} {'items/px':>8s} {'ns/item':>8s} "
+              f"{'/PT pass':>8s}")
         for r in rows:
-            r["pt_pass_s"] = pt_wall
+            r["pt_pass_s"], r["pt_pass_one_thread_s"], r["pass1_rays_per_px"] = pt_wall, pt_one, pt_rays
+            # One-thread stages against the one-thread PT pass, all-worker ones against all workers.
+            r["ratio_to_pt_pass"] = r["seconds"] / (pt_wall if "all workers" in r["stage"] else pt_one)
             ni = f"{r['ns_per_item']:8.1f}" if r["ns_per_item"] else f"{'':8s}"
-            print(f"{r['method']:22s} {r['cap']:4d} {r['stage']:26s} {1e3 * r['seconds']:8.2f} {r['ns_per_px']:7.0f} "
-                  f"{r['items_per_px']:8.2f} {ni}")
+            print(f"{r['method']:22s} {r['cap']:4d} {r['stage']:30s} {1e3 * r['seconds']:8.2f} {r['ns_per_px']:7.0f} "
+                  f"{r['items_per_px']:8.2f} {ni} {r['ratio_to_pt_pass']:8.2f}")
         if a.json is not None:
             a.json.parent.mkdir(parents=True, exist_ok=True)
             a.json.write_text(json.dumps(dict(scene=a.scene, res=a.res, reps=a.reps, machine=platform.node(),
