@@ -143,8 +143,9 @@ def breakdown(sc, cap: int, reps: int) -> list[dict]:
         t_all, _ = _best(lambda: smis_groups(rec, M, bsdf, exact=exact, occluded=occ, shared=shared,
                                              out=np.zeros((npx, 3))), reps)
         name = "smis_exact/groups" if exact else "smis_practical/groups"
-        for stage, t, count in (("clusters (1 thread)", t_cl, G), ("records (all workers)", t_rec, npx), ("terms (1 thread)", t_den, int(ev)),
-                                ("shadow rays (1 thread)", t_vis, int(rays)), ("numerators (1 thread)", t_num, int(pairs)),
+        for stage, t, count in (("clusters (1 thread)", t_cl, G), ("records (all workers)", t_rec, npx),
+                                ("terms (1 thread)", t_den, int(ev)), ("shadow rays (1 thread)", t_vis, int(rays)),
+                                ("numerators (1 thread)", t_num, int(pairs)),
                                 ("per-part arrays (all workers)", t_old, 0),
                                 ("smis_groups (all workers)", t_all, 0)):
             rows.append(dict(method=name, cap=cap, stage=stage, seconds=t, items=count,

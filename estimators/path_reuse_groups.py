@@ -231,8 +231,8 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
     def den(g0, g1, setup=True):
         B, Mb = g1 - g0, M[g0:g1]
         Q, QD, BD, FQ = np.zeros((B, K, K)), np.zeros((B, K)), np.zeros((B, K, K)), np.empty((B, K, K, 3))
-        ev = _groups_den(0, B, 0, Mb, shared, C.z_tr, C.x, C.n_s, C.wi, C.t, C.bsdf, C.z, C.z_ng, C.pdf_wi, C.cos_i, C.frame,
-                         C.wo_loc, C.kinds, C.B, Q, QD, BD, FQ)
+        ev = _groups_den(0, B, 0, Mb, shared, C.z_tr, C.x, C.n_s, C.wi, C.t, C.bsdf, C.z, C.z_ng, C.pdf_wi, C.cos_i,
+                         C.frame, C.wo_loc, C.kinds, C.B, Q, QD, BD, FQ)
         rays = None
         if exact and setup:
             # The shadow rays' set-up here (on the pool), so that the caller's thread only traces.
@@ -242,8 +242,8 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
 
     def num(g0, g1, Q, QD, BD, FQ):
         B = g1 - g0
-        return _groups_num(0, B, 0, M[g0:g1], shared, C.z_tr, exact, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi, C.bsdf, C.z, C.z_ng,
-                           C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L, C.L_hat, C.frame, C.kinds,
+        return _groups_num(0, B, 0, M[g0:g1], shared, C.z_tr, exact, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi, C.bsdf, C.z,
+                           C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L, C.L_hat, C.frame, C.kinds,
                            C.albedo, C.B, Q, QD, BD, FQ, out, np.zeros((B, K)),
                            np.empty((B * K * K, 3), np.int64))
 
