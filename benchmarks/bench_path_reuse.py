@@ -22,10 +22,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _cpu() -> float:
-    """CPU seconds of this process and its live children (pass 1's forked block workers)."""
+    """CPU seconds of this process (all threads, ``time.process_time``: finer than the 10 ms
+    ticks of ``psutil``) and of its live children (forked block workers)."""
     import psutil
     me = psutil.Process()
-    total = sum(me.cpu_times()[:2])
+    total = time.process_time()
     for c in me.children(recursive=True):
         try:
             total += sum(c.cpu_times()[:2])
@@ -241,19 +242,21 @@ def main(argv=None) -> int:
     print(f"pass 1 (trace): {p1:.3f} s wall, {u1:.3f} s CPU; a path-tracing pass (1 spp): {pt_wall:.3f} s wall, "
           f"{pt_cpu:.3f} s CPU")
     print(f"{'method':22s} {'cap':>4s} {'pass 2 [s]':>10s} {'CPU [s]':>8s} {'ratio':>6s} {'CPU ratio':>9s} "
-          f"{'/PT pass':>8s} {'us/px':>6s} {'|S_i|':>6s} {'pairs/px':>9s} {'pdf/px':>7s} {'shadow/px':>9s}")
+          f"{'/PT pass':>8s} {'CPU/PT':>7s} {'us/px':>6s} {'|S_i|':>6s} {'pairs/px':>9s} {'pdf/px':>7s} "
+          f"{'shadow/px':>9s}")
     npx = a.res * a.res * a.reps
     for key in methods:
         p2, u2 = float(np.median(t2[key])), float(np.median(c2[key]))
         c = counters[key]
         row = dict(method=key[0], cap=key[1], pass1_s=p1, pass2_s=p2, ratio=p2 / p1, pass1_cpu_s=u1,
                    pass2_cpu_s=u2, cpu_ratio=u2 / u1, pt_pass_s=pt_wall, pt_pass_cpu_s=pt_cpu,
-                   ratio_to_pt_pass=p2 / pt_wall, pass2_us_per_px=1e6 * p2 / (a.res * a.res),
+                   ratio_to_pt_pass=p2 / pt_wall, cpu_ratio_to_pt_pass=u2 / pt_cpu,
+                   pass2_us_per_px=1e6 * p2 / (a.res * a.res),
                    pairs_per_px=c.get("smis_pairs", 0) / npx, pdf_evals_per_px=c.get("smis_pdf_evals", 0) / npx,
                    shadow_rays_per_px=c.get("shadow_rays", 0) / npx, neighbours_per_px=c["neighbours"] / npx)
         rows.append(row)
         print(f"{key[0]:22s} {key[1]:4d} {p2:10.3f} {u2:8.3f} {p2 / p1:6.2f} {u2 / u1:9.2f} "
-              f"{row['ratio_to_pt_pass']:8.2f} {row['pass2_us_per_px']:6.2f} "
+              f"{row['ratio_to_pt_pass']:8.2f} {row['cpu_ratio_to_pt_pass']:7.2f} {row['pass2_us_per_px']:6.2f} "
               f"{row['neighbours_per_px']:6.1f} {row['pairs_per_px']:9.1f} "
               f"{row['pdf_evals_per_px']:7.1f} {row['shadow_rays_per_px']:9.1f}")
     if a.json is not None:
