@@ -20,7 +20,12 @@ pass 2. Timings come from this machine under its load at the time of the run.
 Usage (from the repository root)::
 
     .venv/bin/python -m benchmarks.tune_path_reuse [--scenes pr_cbox ...] [--seeds 2]
-        [--out scenes/path_reuse/tuned.toml]
+        [--methods psf smis_exact_groups ...] [--grid max_neighbours=8,16,32 psf.radius_px=3,6]
+        [--merge] [--out scenes/path_reuse/tuned.toml]
+
+``--grid`` narrows a grid (CPU is scarce); ``--merge`` adds this run's scenes to ``--out`` and keeps
+its other scenes' tables (a narrowed grid is recorded in each table's score). Scenes without a
+manifest entry (``UNLISTED``: ``pr_materials``) use the quick profile's settings of the others.
 
 The output TOML (read by the manifest: each path-reuse entry's ``tuned`` key) holds the chosen
 options per scene and method, their objective next to the untuned defaults', and the
