@@ -12,8 +12,8 @@ import pytest
 from chi2 import chi2_test  # noqa: E402
 
 from transport import bsdfs  # noqa: E402
-from transport.bsdfs import (BSDF, Conductor, Dielectric, Diffuse, Null, Plastic, RoughConductor,  # noqa: E402
-                             RoughPlastic, TwoSided, from_mitsuba)
+from transport.bsdfs import (BSDF, BlendBSDF, Conductor, Dielectric, Diffuse, Mask, Null, Plastic,  # noqa: E402
+                             RoughConductor, RoughDielectric, RoughPlastic, TwoSided, from_mitsuba)
 from transport.errors import UnsupportedPluginError  # noqa: E402
 from transport.fresnel import fresnel_conductor, fresnel_dielectric  # noqa: E402
 
@@ -70,6 +70,31 @@ SMOOTH_CONFIGS = {
     "twosided-pair": {"type": "twosided", "a": {"type": "diffuse"},
                       "b": {"type": "roughconductor", "distribution": "ggx", "alpha": 0.3}},
     "twosided-roughplastic": {"type": "twosided", "bsdf": {"type": "roughplastic", "alpha": 0.3}},
+    "roughdielectric-default": {"type": "roughdielectric"},
+    "rd-ggx-0.3-tinted": {"type": "roughdielectric", "distribution": "ggx", "alpha": 0.3,
+                          "specular_transmittance": rgb(0.5, 0.6, 0.7), "specular_reflectance": 0.9},
+    "rd-beckmann-0.5-novis-water": {"type": "roughdielectric", "alpha": 0.5, "sample_visible": False,
+                                    "int_ior": "water", "ext_ior": "air"},
+    "rd-ggx-0.2-inverted-novis": {"type": "roughdielectric", "distribution": "ggx", "alpha": 0.2, "int_ior": 1.0,
+                                  "ext_ior": 1.6, "sample_visible": False},
+    "rd-beckmann-0.05": {"type": "roughdielectric", "alpha": 0.05, "int_ior": 1.33},
+    "blend-diffuse-rc": {"type": "blendbsdf", "weight": 0.3, "a": {"type": "diffuse", "reflectance": rgb(0.2, 0.5, 0.8)},
+                         "b": {"type": "roughconductor", "distribution": "ggx", "alpha": 0.2, "material": "Au"}},
+    "blend-twosided-rp": {"type": "twosided", "bsdf": {"type": "blendbsdf", "weight": 0.6,
+                                                       "a": {"type": "diffuse"}, "b": {"type": "roughplastic"}}},
+    "blend-of-twosided": {"type": "blendbsdf", "weight": 0.5, "a": {"type": "twosided", "bsdf": {"type": "diffuse"}},
+                          "b": {"type": "roughconductor", "alpha": 0.3}},
+}
+# Mixtures with a delta part: blendbsdf around a delta BSDF, mask (its pass-through is a delta event).
+MIXED_CONFIGS = {
+    "blend-diffuse-conductor": {"type": "blendbsdf", "weight": 0.6, "a": {"type": "diffuse"},
+                                "b": {"type": "conductor", "material": "Cu"}},
+    "mask-twosided-diffuse": {"type": "mask", "opacity": 0.3,
+                              "bsdf": {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": rgb(0.7, 0.5, 0.2)}}},
+    "mask-roughdielectric": {"type": "mask", "opacity": 0.7, "bsdf": {"type": "roughdielectric", "alpha": 0.3}},
+    "mask-blend": {"type": "mask", "opacity": 0.5, "bsdf": {"type": "blendbsdf", "weight": 0.4, "a": {"type": "diffuse"},
+                                                           "b": {"type": "dielectric"}}},
+    "mask-default-diffuse": {"type": "mask", "bsdf": {"type": "diffuse"}},
 }
 DELTA_CONFIGS = {
     "conductor-none": {"type": "conductor"},
@@ -85,8 +110,8 @@ DELTA_CONFIGS = {
     "thindielectric-tinted": {"type": "thindielectric", "int_ior": 1.33, "specular_reflectance": 0.8,
                               "specular_transmittance": rgb(0.4, 0.6, 0.9)},
 }
-ALL_CONFIGS = {**SMOOTH_CONFIGS, **DELTA_CONFIGS}
-TWO_SIDED = ("twosided", "dielectric", "null", "thindielectric")
+ALL_CONFIGS = {**SMOOTH_CONFIGS, **DELTA_CONFIGS, **MIXED_CONFIGS}
+TWO_SIDED = ("twosided", "dielectric", "null", "thindielectric", "roughdielectric", "mask")
 
 
 def load(name):
@@ -299,8 +324,18 @@ def test03_sample_weight_is_eval_over_pdf(name):
     np.testing.assert_allclose(np.linalg.norm(bs.wo[smooth], axis=1), 1.0, rtol=1e-6)  # wi is float32-rounded
     np.testing.assert_allclose(bs.pdf[smooth], b.pdf(wi[smooth], bs.wo[smooth]), rtol=1e-6)
     ev = b.eval(wi[smooth], bs.wo[smooth])
+    if isinstance(b, RoughDielectric) and not b.distr.sample_visible:
+        # Mitsuba samples normals with Walter's widened roughness but weights them as if drawn from
+        # the BSDF's own D: the weight is eval/pdf times D_widened(m)/D(m) (kept for parity).
+        m = b._half_vector(wi[smooth], bs.wo[smooth])[0]
+        ev = ev * (b._sample_distr(wi[smooth, 2]).D(m) / b.distr.D(m))[:, None]
     np.testing.assert_allclose(bs.weight[smooth], ev / bs.pdf[smooth][:, None], rtol=1e-6, atol=1e-12)
-    np.testing.assert_array_equal(bs.eta[bs.valid], 1.0)
+    same_side = bs.valid & (wi[:, 2] * bs.wo[:, 2] > 0)
+    np.testing.assert_array_equal(bs.eta[same_side], 1.0)
+    crossed = bs.valid & ~same_side                  # refraction: η seen from the side of wi
+    if crossed.any():
+        eta = b.eta if isinstance(b, RoughDielectric) else np.nan
+        np.testing.assert_allclose(bs.eta[crossed], np.where(wi[crossed, 2] > 0, eta, 1.0 / eta), rtol=1e-12)
 
 
 def mi_sample(m, wi, u1, u2):
@@ -319,7 +354,9 @@ def mi_sample(m, wi, u1, u2):
 
 
 @pytest.mark.parametrize("name", list(DELTA_CONFIGS) + ["plastic-default", "plastic-nonlinear",
-                                                         "plastic-spec-ior"])
+                                                         "plastic-spec-ior", "blend-diffuse-conductor",
+                                                         "mask-twosided-diffuse", "mask-blend",
+                                                         "mask-default-diffuse"])
 def test03_delta_lobes_match_mitsuba(name):
     """Delta lobes (and the lobe choice ``u1 < p``) give Mitsuba's wo, weight, pdf and eta."""
     m, b = load(name)
@@ -345,7 +382,10 @@ def test03_delta_lobes_match_mitsuba(name):
 
 @pytest.mark.parametrize("name", ["diffuse-rgb", "rc-beckmann-0.3", "rc-ggx-0.05", "rc-ggx-aniso",
                                   "rc-beckmann-aniso-novis", "rc-ggx-0.3-novis", "rp-ggx-0.3",
-                                  "rp-ggx-0.7-novis-ior", "twosided-pair"])
+                                  "rp-ggx-0.7-novis-ior", "twosided-pair", "roughdielectric-default",
+                                  "rd-ggx-0.3-tinted", "rd-beckmann-0.5-novis-water", "rd-ggx-0.2-inverted-novis",
+                                  "rd-beckmann-0.05", "blend-diffuse-rc", "blend-twosided-rp", "blend-of-twosided",
+                                  "mask-roughdielectric"])
 def test03_smooth_samples_match_mitsuba(name):
     """Our warps are Mitsuba's: the same uniforms give the same wo (Mitsuba's float32 erf/erfinv
     approximations in the Beckmann VNDF sampler limit the agreement to ~1e-4)."""
@@ -362,7 +402,11 @@ def test03_smooth_samples_match_mitsuba(name):
     assert np.all(horizon[flips] < 1e-3), (name, np.flatnonzero(flips & (horizon >= 1e-3)))
     atol = 5e-4 if "beckmann" in name else 2e-5
     np.testing.assert_allclose(bs.wo[both], ref["wo"][both], rtol=0, atol=atol)
-    close = np.all(np.abs(bs.wo - ref["wo"]) < 1e-5, axis=1) & both & (bs.wo[:, 2] > 1e-2)
+    close = np.all(np.abs(bs.wo - ref["wo"]) < 1e-5, axis=1) & both & (np.abs(bs.wo[:, 2]) > 1e-2)
+    glass = getattr(b, "nested", b)
+    if isinstance(glass, RoughDielectric):           # grazing on the microfacet: Mitsuba's float32
+        with np.errstate(divide="ignore", invalid="ignore"):   # 1 − F keeps few digits there
+            close &= np.abs(glass._half_vector(wi, bs.wo)[3]) > 1e-2
     assert_rel_close(bs.pdf[close], ref["pdf"][close], f"{name} pdf")
     assert_rel_close(bs.weight[close], ref["weight"][close], f"{name} weight")
 
@@ -373,10 +417,14 @@ CHI2_CONFIGS = ["diffuse-rgb", "rc-beckmann-0.05", "rc-beckmann-0.3", "rc-beckma
                 "rc-ggx-0.3-etak", "rc-ggx-0.7-Au", "rc-ggx-aniso", "rc-beckmann-aniso",
                 "rc-ggx-0.3-novis", "rc-beckmann-aniso-novis", "plastic-nonlinear", "plastic-spec-ior",
                 "roughplastic-default", "rp-ggx-0.3", "rp-beckmann-0.05-nonlinear", "rp-ggx-0.7-novis-ior",
-                "twosided-pair"]
+                "twosided-pair", "rd-ggx-0.3-tinted", "rd-beckmann-0.5-novis-water", "rd-ggx-0.2-inverted-novis",
+                "blend-diffuse-rc", "blend-of-twosided", "blend-twosided-rp"]
+# Rough dielectrics seen from inside too (the exact Beckmann VNDF sampler's pdf is not ours: see
+# sampling_density; visible-normal Beckmann configurations stay out of the glass tests).
+CHI2_BACK_CONFIGS = ["rd-ggx-0.3-tinted", "rd-beckmann-0.5-novis-water", "rd-ggx-0.2-inverted-novis"]
 CHI2_ANGLES = [0.0, 30.0, 60.0, 85.0]                   # incident θi in degrees (85°: grazing)
-CHI2_COUNT = len(CHI2_CONFIGS) * len(CHI2_ANGLES)
-# Family-wise false-alarm rate 1 % over all CHI2_COUNT tests (Šidák: each runs at 1-(0.99)^(1/72)).
+CHI2_COUNT = (len(CHI2_CONFIGS) + len(CHI2_BACK_CONFIGS)) * len(CHI2_ANGLES)
+# Family-wise false-alarm rate 1 % over all CHI2_COUNT tests (Šidák: each runs at 1 - 0.99^(1/CHI2_COUNT)).
 CHI2_SIGNIFICANCE = 0.01
 
 
@@ -432,6 +480,16 @@ def test04_chi2(name):
                                        significance=CHI2_SIGNIFICANCE, test_count=CHI2_COUNT,
                                        seed=1000 + 10 * CHI2_CONFIGS.index(name) + k)
         assert passed, f"{name} at θi = {theta}°: {details['reason']}"
+
+
+@pytest.mark.parametrize("name", CHI2_BACK_CONFIGS)
+def test04_chi2_from_inside(name):
+    _, b = load(name)
+    for k, theta in enumerate(CHI2_ANGLES):
+        passed, p, details = chi2_test(*bsdf_adapter(b, incident(theta, back=True)), n=200_000,
+                                       significance=CHI2_SIGNIFICANCE, test_count=CHI2_COUNT,
+                                       seed=3000 + 10 * CHI2_BACK_CONFIGS.index(name) + k)
+        assert passed, f"{name} at θi = {theta}° from inside: {details['reason']}"
 
 
 def test04_chi2_detects_a_wrong_pdf():
@@ -590,9 +648,38 @@ def test06_bad_parameters_raise():
 
 
 def test06_unsupported_mitsuba_plugins_raise():
-    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'roughdielectric' in "
+    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'principled' in "
                                                      r"scene\.xml \(shape 'glass'\): supported BSDFs are diffuse, "):
-        from_mitsuba(mi.load_dict({"type": "roughdielectric"}), "scene.xml (shape 'glass')")
+        from_mitsuba(mi.load_dict({"type": "principled"}), "scene.xml (shape 'glass')")
+    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'roughdielectric' in d\.xml: "
+                                                     r"anisotropic roughness \(alpha_u != alpha_v\) is not supported; "
+                                                     r"give one isotropic 'alpha'$"):
+        from_mitsuba(mi.load_dict({"type": "roughdielectric", "alpha_u": 0.1, "alpha_v": 0.3}), "d.xml")
+    nested_aniso = mi.load_dict({"type": "mask", "bsdf": {"type": "roughconductor", "alpha_u": 0.1, "alpha_v": 0.3}})
+    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'roughconductor' in e\.xml "
+                                                     r"\(mask bsdf\): anisotropic roughness"):
+        from_mitsuba(nested_aniso, "e.xml")
+    blend_in_blend = mi.load_dict({"type": "blendbsdf", "weight": 0.5, "a": {"type": "diffuse"},
+                                   "b": {"type": "blendbsdf", "weight": 0.5, "a": {"type": "diffuse"},
+                                         "b": {"type": "conductor"}}})
+    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'blendbsdf' in f\.xml: a "
+                                                     r"'blendbsdf' nested in 'blendbsdf' is not supported; nest them "
+                                                     r"in the order mask > blendbsdf > twosided > the other BSDFs$"):
+        from_mitsuba(blend_in_blend, "f.xml")
+    mask_in_mask = mi.load_dict({"type": "mask", "bsdf": {"type": "mask", "bsdf": {"type": "diffuse"}}})
+    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'mask' in g\.xml: a 'mask' "
+                                                     r"nested in 'mask' is not supported"):
+        from_mitsuba(mask_in_mask, "g.xml")
+    mask_in_blend = mi.load_dict({"type": "blendbsdf", "weight": 0.5, "a": {"type": "diffuse"},
+                                  "b": {"type": "mask", "bsdf": {"type": "diffuse"}}})
+    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'blendbsdf' in h\.xml: a 'mask' "
+                                                     r"nested in 'blendbsdf' is not supported"):
+        from_mitsuba(mask_in_blend, "h.xml")
+    textured_weight = mi.load_dict({"type": "blendbsdf", "weight": {"type": "checkerboard"},
+                                    "a": {"type": "diffuse"}, "b": {"type": "conductor"}})
+    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'blendbsdf' in i\.xml: parameter "
+                                                     r"'weight' is a 'checkerboard' texture"):
+        from_mitsuba(textured_weight, "i.xml")
     checker = mi.load_dict({"type": "diffuse", "reflectance": {"type": "checkerboard"}})
     with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'diffuse' in a\.xml: "
                                                      r"parameter 'reflectance' is a 'checkerboard' texture; only "

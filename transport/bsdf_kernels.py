@@ -26,15 +26,18 @@ __all__ = ["BSDFTable", "pack_bsdfs", "bsdf_eval_pdf", "bsdf_sample", "eval_loca
 #
 # Every BSDF of a scene is packed into one table (BSDFTable): an integer type id per row, a row of
 # float parameters and, for roughplastic, its 64-entry transmittance table. twosided rows point at
-# two more rows (front, back) appended after the scene's own BSDFs. bsdf_eval_pdf and bsdf_sample
-# dispatch on the type id; they follow transport.bsdfs, transport.microfacet and transport.fresnel
+# two more rows (front, back) appended after the scene's own BSDFs, blendbsdf rows at two (bsdf_0,
+# bsdf_1), mask rows at one. Nesting has three levels: a mask holds a blend, a twosided or a plain
+# row; a blend holds twosided or plain rows (twosided(blend(a, b)) is packed as
+# blend(twosided(a), twosided(b)), the same BSDF); a twosided holds plain rows. bsdf_eval_pdf and
+# bsdf_sample dispatch on the type id; they follow transport.bsdfs, transport.microfacet and transport.fresnel
 # operation by operation (same formulas, same order), so they agree with them to rounding
 # (tests/test_bsdf_kernels.py). Local shading frame, float64, wi towards the viewer. Colours are read
 # through BSDF._colour when the table is packed (an RGB table).
 
 # Type ids
 T_NONE, T_DIFFUSE, T_CONDUCTOR, T_ROUGHCONDUCTOR, T_DIELECTRIC, T_PLASTIC, T_ROUGHPLASTIC, T_TWOSIDED, \
-    T_NULL, T_THINDIELECTRIC = range(10)
+    T_NULL, T_THINDIELECTRIC, T_ROUGHDIELECTRIC, T_BLEND, T_MASK = range(13)
 NPAR = 20
 TABLE_RES = 64
 _INV_SQRT_PI = 1.0 / math.sqrt(math.pi)
@@ -65,11 +68,31 @@ def pack_bsdfs(bsdfs) -> BSDFTable:
             rows.append(None)
         ptype, par, tab = T_NONE, np.zeros(NPAR), np.zeros(TABLE_RES)
         col = b._colour
-        if isinstance(b, B.TwoSided):
+        if isinstance(b, B.TwoSided) and isinstance(b.front, B.BlendBSDF) and b.back is b.front:
+            ptype = T_BLEND                          # twosided(blend(a, b)) = blend(twosided(a), twosided(b))
+            _check_nesting(b.front, "blendbsdf", (B.BlendBSDF, B.Mask, B.TwoSided))
+            par[0] = b.front.weight
+            par[1], par[2] = pack(B.TwoSided(b.front.bsdf_0)), pack(B.TwoSided(b.front.bsdf_1))
+        elif isinstance(b, B.TwoSided):
             ptype = T_TWOSIDED
+            _check_nesting(b, "twosided", (B.BlendBSDF, B.Mask, B.TwoSided))
             front = pack(b.front)
             par[0] = front
             par[1] = front if b.back is b.front else pack(b.back)
+        elif isinstance(b, B.BlendBSDF):
+            ptype = T_BLEND
+            _check_nesting(b, "blendbsdf", (B.BlendBSDF, B.Mask))
+            par[0], par[1], par[2] = b.weight, pack(b.bsdf_0), pack(b.bsdf_1)
+        elif isinstance(b, B.Mask):
+            ptype = T_MASK
+            _check_nesting(b, "mask", (B.Mask,))
+            par[0], par[1] = b.opacity, pack(b.nested)
+        elif isinstance(b, B.RoughDielectric):
+            ptype = T_ROUGHDIELECTRIC
+            d = b.distr
+            par[0], par[1] = b.eta, b.inv_eta
+            par[2:5], par[5:8] = col("specular_reflectance"), col("specular_transmittance")
+            par[8], par[9], par[10] = d.kind == "ggx", d.alpha_u, d.sample_visible
         elif isinstance(b, B.Null):
             ptype = T_NULL
         elif isinstance(b, B.Diffuse):
@@ -120,6 +143,19 @@ def pack_bsdfs(bsdfs) -> BSDFTable:
     for i, (t, par, tab, sm) in enumerate(rows):
         types[i], params[i], tables[i], smooth[i] = t, par, tab, sm
     return BSDFTable(types, params, tables, smooth, len(bsdfs))
+
+
+def _check_nesting(b, plugin, refused):
+    """Refuse nestings the three-level compiled dispatch does not reach (see the table's notes)."""
+    from . import bsdfs as B
+
+    nested = {B.TwoSided: (b.front, b.back) if isinstance(b, B.TwoSided) else (),
+              B.BlendBSDF: (b.bsdf_0, b.bsdf_1) if isinstance(b, B.BlendBSDF) else (),
+              B.Mask: (b.nested,) if isinstance(b, B.Mask) else ()}
+    for part in (p for parts in nested.values() for p in parts):
+        if isinstance(part, refused):
+            raise ValueError(f"{plugin}: a nested {part.plugin!r} is not supported (no compiled dispatch); nest "
+                             f"mask > blendbsdf > twosided > other BSDFs in that order")
 
 
 # ---- Fresnel ---------------------------------------------------------------------------------
@@ -378,6 +414,93 @@ def _rp_eval_pdf(P, T, b, wix, wiy, wiz, wox, woy, woz):
     return f0, f1, f2, pdf
 
 
+@kernel
+def _rd_eval_pdf(P, b, wix, wiy, wiz, wox, woy, woz):
+    """roughdielectric row ``b``: ``(f·|cos θo| RGB, pdf)`` (RoughDielectric.eval / .pdf)."""
+    ci, co = wiz, woz
+    if ci == 0.0:
+        return 0.0, 0.0, 0.0, 0.0
+    eta_m, inv_m = P[b, 0], P[b, 1]
+    ggx, alpha, vis = P[b, 8] != 0.0, P[b, 9], P[b, 10] != 0.0
+    refl = ci * co > 0.0
+    eta = eta_m if ci > 0.0 else inv_m
+    inv_eta = inv_m if ci > 0.0 else eta_m
+    s = 1.0 if refl else eta
+    mx, my, mz = _normalize3(wix + wox * s, wiy + woy * s, wiz + woz * s)
+    if math.copysign(1.0, mz) < 0.0:
+        mx, my, mz = -mx, -my, -mz
+    dwi = wix * mx + wiy * my + wiz * mz
+    dwo = wox * mx + woy * my + woz * mz
+    if not (dwi * ci > 0.0 and dwo * co > 0.0):
+        return 0.0, 0.0, 0.0, 0.0
+    D = mf_D(ggx, alpha, alpha, mx, my, mz)
+    F = fresnel_dielectric1(dwi, eta_m)[0]
+    G = mf_G1(ggx, alpha, alpha, wix, wiy, wiz, mx, my, mz) * mf_G1(ggx, alpha, alpha, wox, woy, woz, mx, my, mz)
+    if refl:
+        v = F * D * G / (4.0 * abs(ci))
+        f0, f1, f2 = v * P[b, 2], v * P[b, 3], v * P[b, 4]
+        dwh = 1.0 / (4.0 * dwo)
+    else:
+        q = dwi + eta * dwo
+        v = abs(inv_eta * inv_eta * (1.0 - F) * D * G * eta * eta * dwi * dwo / (ci * (q * q)))
+        f0, f1, f2 = v * P[b, 5], v * P[b, 6], v * P[b, 7]
+        dwh = eta * eta * dwo / (q * q)
+    if not (math.isfinite(f0) and math.isfinite(f1) and math.isfinite(f2)):
+        f0 = f1 = f2 = 0.0
+    a_s = alpha if vis else alpha * (1.2 - 0.2 * math.sqrt(abs(ci)))
+    sg = -1.0 if math.copysign(1.0, ci) < 0.0 else 1.0
+    ux, uy, uz = wix * sg, wiy * sg, wiz * sg
+    prob = mf_D(ggx, a_s, a_s, mx, my, mz)
+    if vis:
+        prob = prob * mf_G1(ggx, a_s, a_s, ux, uy, uz, mx, my, mz) * abs(ux * mx + uy * my + uz * mz) / uz
+    else:
+        prob = prob * mz
+    pdf = prob * (F if refl else 1.0 - F) * abs(dwh)
+    if not math.isfinite(pdf):
+        pdf = 0.0
+    return f0, f1, f2, pdf
+
+
+@kernel
+def _rd_sample(P, b, wix, wiy, wiz, u1, u2a, u2b):
+    """roughdielectric row ``b``: ``(wo xyz, weight RGB, pdf, eta, delta, valid)`` (RoughDielectric.sample)."""
+    ci = wiz
+    ggx, alpha, vis = P[b, 8] != 0.0, P[b, 9], P[b, 10] != 0.0
+    a_s = alpha if vis else alpha * (1.2 - 0.2 * math.sqrt(abs(ci)))
+    sg = -1.0 if math.copysign(1.0, ci) < 0.0 else 1.0
+    mx, my, mz, pdf = mf_sample(ggx, a_s, a_s, vis, wix * sg, wiy * sg, wiz * sg, u2a, u2b)
+    active = ci != 0.0 and pdf != 0.0
+    dwi = wix * mx + wiy * my + wiz * mz
+    F, cos_theta_t, eta_it, eta_ti = fresnel_dielectric1(dwi, P[b, 0])
+    if u1 <= F:
+        pdf = pdf * F
+        wox, woy, woz = 2.0 * dwi * mx - wix, 2.0 * dwi * my - wiy, 2.0 * dwi * mz - wiz
+        eta = 1.0
+        w0, w1, w2 = P[b, 2], P[b, 3], P[b, 4]
+        dwo = wox * mx + woy * my + woz * mz
+        dwh = 1.0 / (4.0 * dwo)
+    else:
+        pdf = pdf * (1.0 - F)
+        k = dwi * eta_ti + cos_theta_t
+        wox, woy, woz = mx * k - wix * eta_ti, my * k - wiy * eta_ti, mz * k - wiz * eta_ti
+        eta = eta_it
+        s = eta_ti * eta_ti
+        w0, w1, w2 = P[b, 5] * s, P[b, 6] * s, P[b, 7] * s
+        dwo = wox * mx + woy * my + woz * mz
+        q = dwi + eta * dwo
+        dwh = eta * eta * dwo / (q * q)
+    if vis:
+        g = mf_G1(ggx, alpha, alpha, wox, woy, woz, mx, my, mz)
+    else:
+        g = (mf_G1(ggx, alpha, alpha, wix, wiy, wiz, mx, my, mz) * mf_G1(ggx, alpha, alpha, wox, woy, woz, mx, my, mz)
+             * dwi / (ci * mz))
+    w0, w1, w2 = w0 * g, w1 * g, w2 * g
+    pdf = pdf * abs(dwh)
+    valid = (active and math.isfinite(pdf) and pdf > 0.0 and math.isfinite(w0) and math.isfinite(w1)
+             and math.isfinite(w2) and (w0 != 0.0 or w1 != 0.0 or w2 != 0.0))
+    return wox, woy, woz, w0, w1, w2, pdf, eta, False, valid
+
+
 @kernel(inline="always")
 def _eval_pdf_onesided(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
     t = types[b]
@@ -402,12 +525,14 @@ def _eval_pdf_onesided(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
         return 0.0, 0.0, 0.0, 0.0
     if t == T_ROUGHPLASTIC:
         return _rp_eval_pdf(P, T, b, wix, wiy, wiz, wox, woy, woz)
+    if t == T_ROUGHDIELECTRIC:
+        return _rd_eval_pdf(P, b, wix, wiy, wiz, wox, woy, woz)
     return 0.0, 0.0, 0.0, 0.0              # delta-only BSDFs (conductor, dielectric, null)
 
 
-@kernel(inline="always")
-def bsdf_eval_pdf(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
-    """``(f·|cos θo| RGB, pdf)`` of row ``b`` for one local direction pair (BSDF.eval, BSDF.pdf)."""
+@kernel
+def _eval_pdf_sided(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
+    """A plain or twosided row's ``(f·|cos θo| RGB, pdf)``."""
     if types[b] == T_TWOSIDED:
         if wiz > 0.0:
             return _eval_pdf_onesided(types, P, T, int(P[b, 0]), wix, wiy, wiz, wox, woy, woz)
@@ -415,6 +540,29 @@ def bsdf_eval_pdf(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
             return _eval_pdf_onesided(types, P, T, int(P[b, 1]), wix, wiy, -wiz, wox, woy, -woz)
         return 0.0, 0.0, 0.0, 0.0
     return _eval_pdf_onesided(types, P, T, b, wix, wiy, wiz, wox, woy, woz)
+
+
+@kernel(inline="always")
+def bsdf_eval_pdf(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
+    """``(f·|cos θo| RGB, pdf)`` of row ``b`` for one local direction pair (BSDF.eval, BSDF.pdf):
+    a mask scales its nested row by the opacity, a blend mixes its two rows."""
+    t = types[b]
+    if t != T_MASK and t != T_BLEND:
+        return _eval_pdf_sided(types, P, T, b, wix, wiy, wiz, wox, woy, woz)
+    scale = 1.0
+    if t == T_MASK:
+        scale = P[b, 0]
+        b = int(P[b, 1])
+    if types[b] != T_BLEND:
+        f0, f1, f2, pdf = _eval_pdf_sided(types, P, T, b, wix, wiy, wiz, wox, woy, woz)
+        return f0 * scale, f1 * scale, f2 * scale, pdf * scale
+    w = P[b, 0]
+    f0 = f1 = f2 = pdf = 0.0
+    for k in range(2):
+        wk = 1.0 - w if k == 0 else w
+        g0, g1, g2, gp = _eval_pdf_sided(types, P, T, int(P[b, 1 + k]), wix, wiy, wiz, wox, woy, woz)
+        f0, f1, f2, pdf = f0 + g0 * wk, f1 + g1 * wk, f2 + g2 * wk, pdf + gp * wk
+    return f0 * scale, f1 * scale, f2 * scale, pdf * scale
 
 
 @kernel(inline="always")
@@ -486,6 +634,8 @@ def _sample_onesided(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b):
         valid = ci > 0.0 and pdf > 0.0
         den = pdf if valid else 1.0
         return wox, woy, woz, f0 / den, f1 / den, f2 / den, pdf, 1.0, False, valid
+    if t == T_ROUGHDIELECTRIC:
+        return _rd_sample(P, b, wix, wiy, wiz, u1, u2a, u2b)
     if t == T_NULL:
         return -wix, -wiy, -wiz, 1.0, 1.0, 1.0, 1.0, 1.0, True, True
     if t == T_THINDIELECTRIC:
@@ -498,10 +648,9 @@ def _sample_onesided(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b):
     return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, False, False
 
 
-@kernel(inline="always")
-def bsdf_sample(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b):
-    """Sample row ``b``: ``(wo xyz, weight RGB, pdf, eta, delta, valid)``; invalid lanes have zero
-    ``wo``, weight and pdf, ``eta = 1`` and ``delta = False`` (``BSDFSample._finish``)."""
+@kernel
+def _sample_sided(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b):
+    """Sample a plain or twosided row (see :func:`bsdf_sample`)."""
     flip = False
     if types[b] == T_TWOSIDED:
         if wiz > 0.0:
@@ -519,6 +668,46 @@ def bsdf_sample(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b):
     if flip:
         woz = -woz
     return wox, woy, woz, w0, w1, w2, pdf, eta, delta, valid
+
+
+@kernel(inline="always")
+def bsdf_sample(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b):
+    """Sample row ``b``: ``(wo xyz, weight RGB, pdf, eta, delta, valid)``; invalid lanes have zero
+    ``wo``, weight and pdf, ``eta = 1`` and ``delta = False`` (``BSDFSample._finish``). A mask
+    passes through (``u1 ≥ opacity``) or samples its nested row with ``u1/opacity``; a blend samples
+    one row and returns the mixture's pdf and weight (Mask.sample, BlendBSDF.sample)."""
+    t = types[b]
+    if t != T_MASK and t != T_BLEND:
+        return _sample_sided(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b)
+    op = 1.0
+    if t == T_MASK:
+        op = P[b, 0]
+        if not (u1 < op):
+            return -wix, -wiy, -wiz, 1.0, 1.0, 1.0, 1.0 - op, 1.0, True, True
+        u1 = u1 / op
+        b = int(P[b, 1])
+    if types[b] != T_BLEND:
+        r = _sample_sided(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b)
+        return r[0], r[1], r[2], r[3], r[4], r[5], r[6] * op, r[7], r[8], r[9]
+    w = P[b, 0]
+    if w > 0.0 and u1 <= w:
+        picked, other, wp, u1 = int(P[b, 2]), int(P[b, 1]), w, u1 / w
+    else:
+        picked, other, wp, u1 = int(P[b, 1]), int(P[b, 2]), 1.0 - w, (u1 - w) / (1.0 - w)
+    (wox, woy, woz, w0, w1, w2, pdf_p, eta, delta,
+     valid) = _sample_sided(types, P, T, picked, wix, wiy, wiz, u1, u2a, u2b)
+    if not valid:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, False, False
+    g0, g1, g2, gp = _eval_pdf_sided(types, P, T, other, wix, wiy, wiz, wox, woy, woz)
+    pdf = wp * pdf_p + (1.0 - wp) * gp
+    if not pdf > 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, False, False
+    w0 = (wp * w0 * pdf_p + (1.0 - wp) * g0) / pdf
+    w1 = (wp * w1 * pdf_p + (1.0 - wp) * g1) / pdf
+    w2 = (wp * w2 * pdf_p + (1.0 - wp) * g2) / pdf
+    if not (math.isfinite(w0) and math.isfinite(w1) and math.isfinite(w2)):
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, False, False
+    return wox, woy, woz, w0, w1, w2, pdf * op, eta, delta, valid
 
 
 # ---- Batched entry points (tests, world-space helpers) ---------------------------------------

@@ -1,5 +1,6 @@
 """Batched BSDFs matching Mitsuba 3.9.1's ``scalar_rgb`` plugins: ``diffuse``, ``conductor``,
-``roughconductor``, ``dielectric``, ``plastic``, ``roughplastic``, ``twosided`` and ``null``.
+``roughconductor``, ``dielectric``, ``thindielectric``, ``roughdielectric``, ``plastic``,
+``roughplastic``, ``twosided``, ``blendbsdf``, ``mask`` and ``null``.
 
 Every method works on whole batches in the local shading frame (z = shading normal): ``wi`` points
 towards the viewer, ``wo`` towards the light (Mitsuba's convention), all float64 ``(n, 3)``.
@@ -31,13 +32,13 @@ import numpy as np
 
 from .errors import RGB_UNRENDERABLE_SPECTRA, UnsupportedPluginError, rgb_spectrum_detail, xml_plugin_name
 from .fresnel import (fresnel_conductor, fresnel_dielectric, fresnel_diffuse_reflectance, reflect,
-                      reflect_about, refract)
+                      reflect_about, refract, refract_about)
 from .microfacet import DISTRIBUTIONS, MicrofacetDistribution, eval_reflectance, eval_transmittance, \
     square_to_uniform_disk_concentric
 
 __all__ = [
     "BSDF", "BSDFSample", "Diffuse", "Conductor", "RoughConductor", "Dielectric", "ThinDielectric", "Plastic",
-    "RoughPlastic", "TwoSided", "Null", "from_mitsuba", "square_to_cosine_hemisphere",
+    "RoughPlastic", "RoughDielectric", "TwoSided", "BlendBSDF", "Mask", "Null", "from_mitsuba", "square_to_cosine_hemisphere",
     "ROUGH_TRANSMITTANCE_RES", "IOR_AIR", "IOR_BK7", "IOR_POLYPROPYLENE",
 ]
 
@@ -453,6 +454,141 @@ class ThinDielectric(BSDF):
         return {"eta": self.eta, **super()._describe()}
 
 
+class _LaneScaledDistribution(MicrofacetDistribution):
+    """An isotropic distribution whose roughness is scaled per lane (``alpha · s``, ``s (n,)``), as
+    Mitsuba's ``scale_alpha`` in ``roughdielectric`` without visible-normal sampling."""
+
+    def __init__(self, base: MicrofacetDistribution, scale):
+        self.kind, self.sample_visible = base.kind, base.sample_visible
+        self.alpha_u = base.alpha_u * np.asarray(scale, dtype=np.float64)
+        self.alpha_v = base.alpha_v * np.asarray(scale, dtype=np.float64)
+
+    @property
+    def is_isotropic(self) -> bool:
+        return True
+
+
+class RoughDielectric(BSDF):
+    """Mitsuba's ``roughdielectric``: a rough glass interface, two-sided (Walter et al. 2007).
+
+    With ``m`` the generalised half vector (``wi + wo`` for reflection, ``wi + η wo`` for
+    transmission, ``η = int_ior/ext_ior`` seen from the side of ``wi``, turned to ``m_z > 0``),
+    ``F = fresnel(wi·m, η)`` and ``G = G1(wi, m) G1(wo, m)``:
+
+    * reflection ``f·|cos θo| = spec_r · F D G / (4 |cos θi|)``;
+    * transmission ``f·|cos θo| = spec_t · |(1 − F) D G η² (wi·m)(wo·m) / (cos θi (wi·m + η wo·m)²)| / η²``
+      (the ``1/η²`` is radiance mode's solid-angle compression).
+
+    Sampling draws ``m`` from the distribution (visible normals of ``wi`` turned upwards), then
+    reflection with probability ``F`` (``u1 ≤ F``), else refraction; the pdf is the normal's pdf
+    times ``F`` or ``1 − F`` times the Jacobian of the half-vector map. Without visible-normal
+    sampling the sampler's (and pdf's) roughness is scaled by ``1.2 − 0.2 √|cos θi|`` (Walter's
+    trick), as in Mitsuba.
+
+    Parameters
+    ----------
+    distribution : {"beckmann", "ggx"}
+    alpha : float
+        Isotropic roughness (default 0.1); anisotropic roughness is refused.
+    eta : float
+        ``int_ior / ext_ior`` (default ``bk7 / air``).
+    sample_visible : bool
+    specular_reflectance, specular_transmittance : float or (3,) array_like
+    """
+    plugin = "roughdielectric"
+    has_smooth = True
+    colour_params = ("specular_reflectance", "specular_transmittance")
+
+    def __init__(self, distribution="beckmann", alpha=0.1, eta=IOR_BK7 / IOR_AIR, sample_visible=True,
+                 specular_reflectance=1.0, specular_transmittance=1.0):
+        if distribution not in DISTRIBUTIONS:
+            raise ValueError(f"roughdielectric: invalid distribution {distribution!r}, must be 'beckmann' or 'ggx'")
+        self.eta = _positive("roughdielectric", "eta", eta)
+        if self.eta == 1.0:
+            raise ValueError("roughdielectric: 'eta' must differ from 1 (int_ior == ext_ior)")
+        self.inv_eta = 1.0 / self.eta
+        alpha = _nonneg("roughdielectric", "alpha", alpha)
+        self.distr = MicrofacetDistribution(distribution, alpha, alpha, sample_visible)
+        self.specular_reflectance = _rgb("roughdielectric", "specular_reflectance", specular_reflectance)
+        self.specular_transmittance = _rgb("roughdielectric", "specular_transmittance", specular_transmittance)
+
+    def _sample_distr(self, cos_theta_i):
+        if self.distr.sample_visible:
+            return self.distr
+        return _LaneScaledDistribution(self.distr, 1.2 - 0.2 * np.sqrt(np.abs(cos_theta_i)))
+
+    def _half_vector(self, wi, wo):
+        """``(m, reflect, η, wi·m, wo·m)`` of a direction pair (Mitsuba's ``eval_pdf`` set-up)."""
+        cos_theta_i, cos_theta_o = wi[:, 2], wo[:, 2]
+        reflect_ = cos_theta_i * cos_theta_o > 0.0
+        eta = np.where(cos_theta_i > 0.0, self.eta, self.inv_eta)
+        m = _normalize(wi + wo * np.where(reflect_, 1.0, eta)[:, None])
+        m = m * np.where(np.signbit(m[:, 2]), -1.0, 1.0)[:, None]
+        return m, reflect_, eta, _dot(wi, m), _dot(wo, m)
+
+    def eval(self, wi, wo):
+        cos_theta_i = wi[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            m, reflect_, eta, dot_wi_m, dot_wo_m = self._half_vector(wi, wo)
+            active = (cos_theta_i != 0.0) & (dot_wi_m * cos_theta_i > 0.0) & (dot_wo_m * wo[:, 2] > 0.0)
+            D = self.distr.D(m)
+            F = fresnel_dielectric(dot_wi_m, self.eta)[0]
+            G = self.distr.G(wi, wo, m)
+            r = (F * D * G / (4.0 * np.abs(cos_theta_i)))[:, None] * self._colour("specular_reflectance")
+            inv_eta = np.where(cos_theta_i > 0.0, self.inv_eta, self.eta)
+            t = np.abs(inv_eta * inv_eta * (1.0 - F) * D * G * eta * eta * dot_wi_m * dot_wo_m
+                       / (cos_theta_i * (dot_wi_m + eta * dot_wo_m) ** 2))
+            t = t[:, None] * self._colour("specular_transmittance")
+            value = np.where(reflect_[:, None], r, t)
+        return np.where(active[:, None] & np.isfinite(value), value, 0.0)
+
+    def pdf(self, wi, wo):
+        cos_theta_i = wi[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            m, reflect_, eta, dot_wi_m, dot_wo_m = self._half_vector(wi, wo)
+            active = (cos_theta_i != 0.0) & (dot_wi_m * cos_theta_i > 0.0) & (dot_wo_m * wo[:, 2] > 0.0)
+            dwh_dwo = np.where(reflect_, 1.0 / (4.0 * dot_wo_m), eta * eta * dot_wo_m / (dot_wi_m + eta * dot_wo_m) ** 2)
+            wi_up = wi * np.where(np.signbit(cos_theta_i), -1.0, 1.0)[:, None]
+            prob = self._sample_distr(cos_theta_i).pdf(wi_up, m)
+            F = fresnel_dielectric(dot_wi_m, self.eta)[0]
+            result = prob * np.where(reflect_, F, 1.0 - F) * np.abs(dwh_dwo)
+        return np.where(active & np.isfinite(result), result, 0.0)
+
+    def sample(self, wi, u1, u2):
+        cos_theta_i = wi[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            wi_up = wi * np.where(np.signbit(cos_theta_i), -1.0, 1.0)[:, None]
+            m, pdf = self._sample_distr(cos_theta_i).sample(wi_up, u2)
+            active = (cos_theta_i != 0.0) & (pdf != 0.0)
+            F, cos_theta_t, eta_it, eta_ti = fresnel_dielectric(_dot(wi, m), self.eta)
+            selected_r = u1 <= F
+            pdf = pdf * np.where(selected_r, F, 1.0 - F)
+            wo = np.where(selected_r[:, None], reflect_about(wi, m), refract_about(wi, m, cos_theta_t, eta_ti))
+            eta = np.where(selected_r, 1.0, eta_it)
+            weight = np.where(selected_r[:, None], self._colour("specular_reflectance"),
+                              self._colour("specular_transmittance") * (eta_ti * eta_ti)[:, None])
+            dot_wi_m, dot_wo_m = _dot(wi, m), _dot(wo, m)
+            dwh_dwo = np.where(selected_r, 1.0 / (4.0 * dot_wo_m),
+                               eta * eta * dot_wo_m / (dot_wi_m + eta * dot_wo_m) ** 2)
+            if self.distr.sample_visible:
+                g = self.distr.G1(wo, m)
+            else:
+                g = self.distr.G(wi, wo, m) * dot_wi_m / (cos_theta_i * m[:, 2])
+            weight = weight * g[:, None]
+            pdf = pdf * np.abs(dwh_dwo)
+            valid = (active & np.isfinite(pdf) & (pdf > 0.0) & np.all(np.isfinite(weight), axis=1)
+                     & np.any(weight != 0.0, axis=1))
+        return BSDFSample(wo, weight, pdf, eta, np.zeros(len(wi), dtype=bool), valid)._finish()
+
+    def albedo(self, wi):
+        F = fresnel_dielectric(wi[:, 2], self.eta)[0][:, None]
+        return self._colour("specular_reflectance") * F + self._colour("specular_transmittance") * (1.0 - F)
+
+    def _describe(self):
+        return {"distribution": self.distr.kind, "alpha": self.distr.alpha_u, "eta": self.eta,
+                "sample_visible": self.distr.sample_visible, **super()._describe()}
+
+
 # ---- plastic / roughplastic ------------------------------------------------------------------
 
 def _diffuse_scale(Rd, internal_reflectance, nonlinear):
@@ -689,6 +825,13 @@ class RoughPlastic(Plastic):
 
 # ---- twosided / null -------------------------------------------------------------------------
 
+def _transmits(b) -> bool:
+    """Whether a BSDF has a transmission (or null) component, which ``twosided`` cannot nest."""
+    if isinstance(b, BlendBSDF):
+        return _transmits(b.bsdf_0) or _transmits(b.bsdf_1)
+    return isinstance(b, (Dielectric, ThinDielectric, RoughDielectric, Null, Mask))
+
+
 class TwoSided(BSDF):
     """Mitsuba's ``twosided``: ``front`` for ``cos θi > 0``; for ``cos θi < 0``, ``back`` (default:
     ``front``) evaluated with ``wi.z`` and ``wo.z`` flipped (and the sampled ``wo.z`` flipped back).
@@ -707,7 +850,7 @@ class TwoSided(BSDF):
         for b in (front, back):
             if not isinstance(b, BSDF):
                 raise ValueError(f"twosided: nested BSDFs must be BSDF instances, got {type(b).__name__}")
-            if isinstance(b, (Dielectric, Null, TwoSided)):
+            if isinstance(b, TwoSided) or _transmits(b):
                 raise ValueError(f"twosided: only materials without a transmission component can be nested, "
                                  f"got {b.plugin!r}")
         self.front, self.back = front, back
@@ -779,12 +922,138 @@ class Null(BSDF):
         return np.ones((wi.shape[0], 3))
 
 
+# ---- blendbsdf / mask ------------------------------------------------------------------------
+
+def _nested(owner: str, b) -> BSDF:
+    if not isinstance(b, BSDF):
+        raise ValueError(f"{owner}: nested BSDFs must be BSDF instances, got {type(b).__name__}")
+    return b
+
+
+def _unit_interval(owner: str, name: str, value) -> float:
+    """A weight or opacity: finite, clipped to [0, 1] as Mitsuba's ``dr::clip``."""
+    v = float(value)
+    if not np.isfinite(v):
+        raise ValueError(f"{owner}: {name!r} must be a finite number, got {value!r}")
+    return min(max(v, 0.0), 1.0)
+
+
+class BlendBSDF(BSDF):
+    """Mitsuba's ``blendbsdf``: ``(1 − w)·bsdf_0 + w·bsdf_1``.
+
+    ``eval`` and ``pdf`` are the mixtures. ``sample`` picks ``bsdf_1`` when ``u1 ≤ w`` (``u1/w``
+    reused for its lobe choice), else ``bsdf_0`` (``(u1 − w)/(1 − w)``), then, as Mitsuba 3.9,
+    returns the mixture's pdf at the sampled ``wo`` and the weight
+    ``(w f_1 + (1 − w) f_0)/pdf`` where the picked BSDF's ``f`` is its sample weight times its pdf
+    (so a delta sample keeps its discrete probability in both sums); ``delta`` and ``eta`` are the
+    picked BSDF's. A picked sample that failed stays failed.
+
+    Parameters
+    ----------
+    weight : float
+        ``w`` in [0, 1] (clipped, as Mitsuba).
+    bsdf_0, bsdf_1 : BSDF
+    """
+    plugin = "blendbsdf"
+
+    def __init__(self, weight, bsdf_0: BSDF, bsdf_1: BSDF):
+        self.weight = _unit_interval("blendbsdf", "weight", weight)
+        self.bsdf_0, self.bsdf_1 = _nested("blendbsdf", bsdf_0), _nested("blendbsdf", bsdf_1)
+        self.has_smooth = bsdf_0.has_smooth or bsdf_1.has_smooth
+        self.has_delta = bsdf_0.has_delta or bsdf_1.has_delta
+
+    def eval(self, wi, wo):
+        w = self.weight
+        return self.bsdf_0.eval(wi, wo) * (1.0 - w) + self.bsdf_1.eval(wi, wo) * w
+
+    def pdf(self, wi, wo):
+        w = self.weight
+        return self.bsdf_0.pdf(wi, wo) * (1.0 - w) + self.bsdf_1.pdf(wi, wo) * w
+
+    def sample(self, wi, u1, u2):
+        n = wi.shape[0]
+        w = self.weight
+        out = BSDFSample.empty(n)
+        pick_1 = (u1 <= w) if w > 0.0 else np.zeros(n, dtype=bool)
+        for picked, other, sel, w_picked in ((self.bsdf_0, self.bsdf_1, np.nonzero(~pick_1)[0], 1.0 - w),
+                                             (self.bsdf_1, self.bsdf_0, np.nonzero(pick_1)[0], w)):
+            if not sel.size:
+                continue
+            with np.errstate(divide="ignore", invalid="ignore"):
+                uu = u1[sel] / w if picked is self.bsdf_1 else (u1[sel] - w) / (1.0 - w)
+                bs = picked.sample(wi[sel], uu, u2[sel])
+                f_other = other.eval(wi[sel], bs.wo)
+                p_other = other.pdf(wi[sel], bs.wo)
+                pdf = w_picked * bs.pdf + (1.0 - w_picked) * p_other
+                value = w_picked * bs.weight * bs.pdf[:, None] + (1.0 - w_picked) * f_other
+                bs.weight = np.where((pdf > 0.0)[:, None], value / np.where(pdf > 0.0, pdf, 1.0)[:, None], 0.0)
+            bs.pdf = pdf
+            bs.valid = bs.valid & (pdf > 0.0) & np.all(np.isfinite(bs.weight), axis=1)
+            bs._finish().take(sel, n, out)
+        return out
+
+    def albedo(self, wi):
+        w = self.weight
+        return self.bsdf_0.albedo(wi) * (1.0 - w) + self.bsdf_1.albedo(wi) * w
+
+    def __repr__(self):
+        return f"BlendBSDF({self.weight!r}, {self.bsdf_0!r}, {self.bsdf_1!r})"
+
+
+class Mask(BSDF):
+    """Mitsuba's ``mask``: the nested BSDF with probability ``opacity``, else a null pass-through.
+
+    ``eval``/``pdf`` are the nested BSDF's times ``opacity``. ``sample``: for ``u1 < opacity`` the
+    nested sample with ``u1/opacity`` (its weight unchanged, its pdf times ``opacity``), else
+    ``wo = −wi`` with weight 1, pdf ``1 − opacity``, η 1, a delta (Mitsuba's ``Null``) event that
+    the path tracer counts as a bounce like any other (``path`` does).
+
+    Parameters
+    ----------
+    opacity : float
+        In [0, 1] (clipped; Mitsuba's default 0.5).
+    nested : BSDF
+    """
+    plugin = "mask"
+    has_delta = True
+
+    def __init__(self, opacity, nested: BSDF):
+        self.opacity = _unit_interval("mask", "opacity", opacity)
+        self.nested = _nested("mask", nested)
+        self.has_smooth = nested.has_smooth
+
+    def eval(self, wi, wo):
+        return self.nested.eval(wi, wo) * self.opacity
+
+    def pdf(self, wi, wo):
+        return self.nested.pdf(wi, wo) * self.opacity
+
+    def sample(self, wi, u1, u2):
+        n = wi.shape[0]
+        op = self.opacity
+        out = BSDFSample(-np.asarray(wi, dtype=np.float64), np.ones((n, 3)), np.full(n, 1.0 - op), np.ones(n),
+                         np.ones(n, dtype=bool), np.ones(n, dtype=bool))
+        sel = np.nonzero(u1 < op)[0]
+        if sel.size:
+            bs = self.nested.sample(wi[sel], u1[sel] / op, u2[sel])
+            bs.pdf = bs.pdf * op
+            bs.take(sel, n, out)
+        return out
+
+    def albedo(self, wi):
+        return self.nested.albedo(wi) * self.opacity + (1.0 - self.opacity)
+
+    def __repr__(self):
+        return f"Mask({self.opacity!r}, {self.nested!r})"
+
+
 # ---- Conversion from Mitsuba -----------------------------------------------------------------
 
 _CLASS_NAMES = {           # Mitsuba class_name() and to_string() prefix -> plugin name
     "SmoothDiffuse": "diffuse", "SmoothConductor": "conductor", "RoughConductor": "roughconductor",
     "SmoothDielectric": "dielectric", "SmoothPlastic": "plastic", "RoughPlastic": "roughplastic",
     "TwoSidedBRDF": "twosided", "TwoSided": "twosided", "Null": "null", "ThinDielectric": "thindielectric",
+    "RoughDielectric": "roughdielectric", "BlendBSDF": "blendbsdf", "MaskBSDF": "mask", "Mask": "mask",
 }
 
 
@@ -810,7 +1079,7 @@ class _Reader:
         self.cls, self.text, self.params, self.where = cls, text, params, where
 
     def fail(self, detail: str):
-        raise UnsupportedPluginError(self.cls, self.where, detail)
+        raise UnsupportedPluginError(_CLASS_NAMES.get(self.cls, self.cls), self.where, detail)
 
     def colour(self, name: str, default=None, *, scalar: bool = False):
         """A constant colour (or, with ``scalar``, float) parameter; textures are refused."""
@@ -893,6 +1162,16 @@ def _material_name(eta, k):
 
 
 def _build(cls: str, text: str, params: dict, where: str) -> BSDF:
+    built = _BUILT.get()
+    if not params and built is not None and text in built:
+        return built[text]         # mi.traverse lists an object shared by two parents only once
+    b = _build_one(cls, text, params, where)
+    if params and built is not None:
+        built[text] = b
+    return b
+
+
+def _build_one(cls: str, text: str, params: dict, where: str) -> BSDF:
     plugin = _CLASS_NAMES.get(cls)
     r = _Reader(cls, text, params, where)
     if plugin == "diffuse":
@@ -936,11 +1215,65 @@ def _build(cls: str, text: str, params: dict, where: str) -> BSDF:
             sub_cls = block.split("[", 1)[0].strip()
             nested.append(_build(sub_cls, block, sub, f"{where} (twosided brdf[{i}])" if where else
                                  f"twosided brdf[{i}]"))
+        if nested[1] is not nested[0]:
+            _refuse_nesting(r, "twosided", nested, (BlendBSDF,))
+        elif isinstance(nested[0], BlendBSDF):
+            _refuse_nesting(r, "blendbsdf", (nested[0].bsdf_0, nested[0].bsdf_1), (TwoSided,))
         return TwoSided(nested[0], None if nested[1] is nested[0] else nested[1])
+    if plugin == "roughdielectric":
+        if any(key.startswith("alpha_u") for key in params):
+            au, av = r.colour("alpha_u", scalar=True), r.colour("alpha_v", scalar=True)
+            if au != av:
+                r.fail("anisotropic roughness (alpha_u != alpha_v) is not supported; give one isotropic 'alpha'")
+        else:
+            au = r.colour("alpha", scalar=True)
+        return RoughDielectric(r.distribution(), au, r.number("eta"), r.flag("sample_visible"),
+                               r.colour("specular_reflectance", np.ones(3)),
+                               r.colour("specular_transmittance", np.ones(3)))
+    if plugin == "blendbsdf":
+        m = re.search(r"^  nested_bsdf\[0\] = (.*?),\n  nested_bsdf\[1\] = (.*)\n\]\s*$", text, flags=re.S | re.M)
+        if m is None:
+            r.fail("cannot parse the nested BSDFs from its description")
+        nested = [_build_nested(r, _dedent(m.group(i + 1)), f"bsdf_{i}.", f"blendbsdf bsdf[{i}]")
+                  for i in range(2)]
+        _refuse_nesting(r, "blendbsdf", nested, (BlendBSDF, Mask))
+        return BlendBSDF(r.colour("weight", scalar=True), *nested)
+    if plugin == "mask":
+        m = re.search(r"^  nested_bsdf = (.*)\n\]\s*$", text, flags=re.S | re.M)
+        if m is None:
+            r.fail("cannot parse the nested BSDF from its description")
+        nested = _build_nested(r, _dedent(m.group(1)), "nested_bsdf.", "mask bsdf")
+        _refuse_nesting(r, "mask", [nested], (Mask,))
+        return Mask(r.colour("opacity", scalar=True), nested)
     if plugin == "null":
         return Null()
     raise UnsupportedPluginError(cls, where, "supported BSDFs are diffuse, conductor, roughconductor, "
-                                             "dielectric, thindielectric, plastic, roughplastic, twosided and null")
+                                             "dielectric, thindielectric, roughdielectric, plastic, roughplastic, "
+                                             "twosided, blendbsdf, mask and null")
+
+
+def _refuse_nesting(r: "_Reader", plugin: str, nested, refused) -> None:
+    """The compiled BSDFs nest three levels: mask > blendbsdf > twosided > the others (a twosided
+    around one blendbsdf is read as a blend of twosided BSDFs)."""
+    for part in nested:
+        inner = part.front if isinstance(part, TwoSided) and plugin != "twosided" else part
+        if isinstance(part, refused) or isinstance(inner, refused):
+            what = inner if isinstance(inner, refused) else part
+            r.fail(f"a {what.plugin!r} nested in {plugin!r} is not supported; nest them in the order "
+                   f"mask > blendbsdf > twosided > the other BSDFs")
+
+
+def _build_nested(r: "_Reader", block: str, prefix: str, label: str) -> BSDF:
+    """A BSDF nested in ``blendbsdf``/``mask``: its parameters are those under ``prefix``."""
+    sub = {k[len(prefix):]: v for k, v in r.params.items() if k.startswith(prefix)}
+    where = f"{r.where} ({label})" if r.where else label
+    b = _build(block.split("[", 1)[0].strip(), block, sub, where)
+    for part in (b, getattr(b, "front", None), getattr(b, "back", None)):
+        distr = getattr(part, "distr", None)
+        if distr is not None and distr.alpha_u != distr.alpha_v:
+            raise UnsupportedPluginError(part.plugin, where, "anisotropic roughness (alpha_u != alpha_v) is not "
+                                                             "supported; give one isotropic 'alpha'")
+    return b
 
 
 def _dedent(block: str) -> str:
@@ -951,6 +1284,8 @@ def _dedent(block: str) -> str:
 #: While set (``transport.scene`` sets it around a scene's BSDFs), spectra that Mitsuba's RGB
 #: variants cannot evaluate get a stand-in value and a line in this list instead of an error.
 _RGB_REFUSALS: contextvars.ContextVar = contextvars.ContextVar("rgb_refusals", default=None)
+#: The BSDFs built so far in one from_mitsuba call, by description (see _build).
+_BUILT: contextvars.ContextVar = contextvars.ContextVar("built_bsdfs", default=None)
 
 
 def from_mitsuba(mi_bsdf, where: str = "", *, rgb_refusals: list | None = None) -> BSDF:
@@ -986,8 +1321,9 @@ def from_mitsuba(mi_bsdf, where: str = "", *, rgb_refusals: list | None = None) 
     cls = mi_bsdf.class_name()
     params = mi.traverse(mi_bsdf)
     values = {k: params[k] for k in params.keys()}
-    token = _RGB_REFUSALS.set(rgb_refusals)
+    token, token_built = _RGB_REFUSALS.set(rgb_refusals), _BUILT.set({})
     try:
         return _build(cls, str(mi_bsdf), values, where)
     finally:
         _RGB_REFUSALS.reset(token)
+        _BUILT.reset(token_built)
