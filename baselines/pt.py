@@ -30,7 +30,7 @@ class PathTracer(ProgressiveRenderer):
     name = "pt"
     version = "1"
     pixel_filters = SUPPORTED_FILTERS
-    bsdf_plugins = ProgressiveRenderer.bsdf_plugins + ("thindielectric",)
+    bsdf_plugins = ProgressiveRenderer.bsdf_plugins + ("thindielectric", "roughdielectric", "blendbsdf", "mask")
 
     def render_pass(self, scene, state, pass_index, samples, rng_seed, timer, counters):
         with timer("trace"):

@@ -222,6 +222,8 @@ def from_mitsuba_spectral(mbsdf, *, where: str = "", cauchy_b: float = 0.0) -> S
     params = dict(mi.traverse(mbsdf))
     if cls == "SmoothDiffuse":
         return SpectralDiffuse(_spectrum(params, "reflectance", cls, where))
+    if cls == "TwoSidedBRDF" and "BlendBSDF[" in str(mbsdf):
+        cls = "BlendBSDF"                        # twosided(blendbsdf): refused as the blend below
     if cls == "TwoSidedBRDF":
         keys = sorted(params)
         if keys and all(k.startswith("brdf_0.reflectance") for k in keys) and "brdf_1" not in str(mbsdf):
@@ -240,6 +242,10 @@ def from_mitsuba_spectral(mbsdf, *, where: str = "", cauchy_b: float = 0.0) -> S
             raise UnsupportedPluginError(cls, where, f"spectral conductor: unsupported parameters {extra}")
         return SpectralConductor(_spectrum(params, "eta", cls, where), _spectrum(params, "k", cls, where),
                                  _spectrum(params, "specular_reflectance", cls, where))
+    if cls in ("RoughDielectric", "BlendBSDF", "MaskBSDF"):
+        raise UnsupportedPluginError(cls, where, "the spectral methods do not render it (the RGB path tracer "
+                                                 "'pt' does); spectral BSDFs supported: diffuse, twosided(diffuse), "
+                                                 "dielectric (Cauchy-dispersive), conductor, null")
     raise UnsupportedPluginError(cls, where, "spectral BSDFs supported: diffuse, twosided(diffuse), "
                                              "dielectric (Cauchy-dispersive), conductor, null")
 
