@@ -58,7 +58,8 @@ def test02_parity_sees_a_2_percent_error(name):
     blendbsdf and mask: their nested BSDFs' colours x 1.02) fail the same check at the same budget."""
     path = PLUGINS / f"{name}.xml"
     scene = load_scene(path)
-    changed = sum(_brighter(b, 1.02) for b in scene.bsdfs if isinstance(b, (RoughDielectric, BlendBSDF, Mask, TwoSided)))
+    new_types = (RoughDielectric, BlendBSDF, Mask, TwoSided)
+    changed = sum(_brighter(b, 1.02) for b in scene.bsdfs if isinstance(b, new_types))
     assert changed >= 2, f"{name}: nothing to perturb"
     ok, why = seed_parity(_ours_seeds(scene), _mitsuba_seeds(path))
     assert not ok, f"{name}: a 2 % error went undetected ({why})"

@@ -38,7 +38,8 @@ from .microfacet import DISTRIBUTIONS, MicrofacetDistribution, eval_reflectance,
 
 __all__ = [
     "BSDF", "BSDFSample", "Diffuse", "Conductor", "RoughConductor", "Dielectric", "ThinDielectric", "Plastic",
-    "RoughPlastic", "RoughDielectric", "TwoSided", "BlendBSDF", "Mask", "Null", "from_mitsuba", "square_to_cosine_hemisphere",
+    "RoughPlastic", "RoughDielectric", "TwoSided", "BlendBSDF", "Mask", "Null", "from_mitsuba",
+    "square_to_cosine_hemisphere",
     "ROUGH_TRANSMITTANCE_RES", "IOR_AIR", "IOR_BK7", "IOR_POLYPROPYLENE",
 ]
 
@@ -547,7 +548,8 @@ class RoughDielectric(BSDF):
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             m, reflect_, eta, dot_wi_m, dot_wo_m = self._half_vector(wi, wo)
             active = (cos_theta_i != 0.0) & (dot_wi_m * cos_theta_i > 0.0) & (dot_wo_m * wo[:, 2] > 0.0)
-            dwh_dwo = np.where(reflect_, 1.0 / (4.0 * dot_wo_m), eta * eta * dot_wo_m / (dot_wi_m + eta * dot_wo_m) ** 2)
+            dwh_dwo = np.where(reflect_, 1.0 / (4.0 * dot_wo_m),
+                               eta * eta * dot_wo_m / (dot_wi_m + eta * dot_wo_m) ** 2)
             wi_up = wi * np.where(np.signbit(cos_theta_i), -1.0, 1.0)[:, None]
             prob = self._sample_distr(cos_theta_i).pdf(wi_up, m)
             F = fresnel_dielectric(dot_wi_m, self.eta)[0]
