@@ -530,7 +530,7 @@ def _eval_pdf_onesided(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
     return 0.0, 0.0, 0.0, 0.0              # delta-only BSDFs (conductor, dielectric, null)
 
 
-@kernel
+@kernel(inline="always")
 def _eval_pdf_sided(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
     """A plain or twosided row's ``(f·|cos θo| RGB, pdf)``."""
     if types[b] == T_TWOSIDED:
@@ -540,6 +540,13 @@ def _eval_pdf_sided(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
             return _eval_pdf_onesided(types, P, T, int(P[b, 1]), wix, wiy, -wiz, wox, woy, -woz)
         return 0.0, 0.0, 0.0, 0.0
     return _eval_pdf_onesided(types, P, T, b, wix, wiy, wiz, wox, woy, woz)
+
+
+@kernel
+def _eval_pdf_nested(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
+    """:func:`_eval_pdf_sided` out of line, for rows nested in a mask or a blend (the plain rows'
+    path keeps its inlined copy)."""
+    return _eval_pdf_sided(types, P, T, b, wix, wiy, wiz, wox, woy, woz)
 
 
 @kernel(inline="always")
@@ -554,13 +561,13 @@ def bsdf_eval_pdf(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
         scale = P[b, 0]
         b = int(P[b, 1])
     if types[b] != T_BLEND:
-        f0, f1, f2, pdf = _eval_pdf_sided(types, P, T, b, wix, wiy, wiz, wox, woy, woz)
+        f0, f1, f2, pdf = _eval_pdf_nested(types, P, T, b, wix, wiy, wiz, wox, woy, woz)
         return f0 * scale, f1 * scale, f2 * scale, pdf * scale
     w = P[b, 0]
     f0 = f1 = f2 = pdf = 0.0
     for k in range(2):
         wk = 1.0 - w if k == 0 else w
-        g0, g1, g2, gp = _eval_pdf_sided(types, P, T, int(P[b, 1 + k]), wix, wiy, wiz, wox, woy, woz)
+        g0, g1, g2, gp = _eval_pdf_nested(types, P, T, int(P[b, 1 + k]), wix, wiy, wiz, wox, woy, woz)
         f0, f1, f2, pdf = f0 + g0 * wk, f1 + g1 * wk, f2 + g2 * wk, pdf + gp * wk
     return f0 * scale, f1 * scale, f2 * scale, pdf * scale
 
@@ -648,7 +655,7 @@ def _sample_onesided(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b):
     return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, False, False
 
 
-@kernel
+@kernel(inline="always")
 def _sample_sided(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b):
     """Sample a plain or twosided row (see :func:`bsdf_sample`)."""
     flip = False
@@ -670,6 +677,12 @@ def _sample_sided(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b):
     return wox, woy, woz, w0, w1, w2, pdf, eta, delta, valid
 
 
+@kernel
+def _sample_nested(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b):
+    """:func:`_sample_sided` out of line, for rows nested in a mask or a blend."""
+    return _sample_sided(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b)
+
+
 @kernel(inline="always")
 def bsdf_sample(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b):
     """Sample row ``b``: ``(wo xyz, weight RGB, pdf, eta, delta, valid)``; invalid lanes have zero
@@ -687,7 +700,7 @@ def bsdf_sample(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b):
         u1 = u1 / op
         b = int(P[b, 1])
     if types[b] != T_BLEND:
-        r = _sample_sided(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b)
+        r = _sample_nested(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b)
         return r[0], r[1], r[2], r[3], r[4], r[5], r[6] * op, r[7], r[8], r[9]
     w = P[b, 0]
     if w > 0.0 and u1 <= w:
@@ -695,10 +708,10 @@ def bsdf_sample(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b):
     else:
         picked, other, wp, u1 = int(P[b, 1]), int(P[b, 2]), 1.0 - w, (u1 - w) / (1.0 - w)
     (wox, woy, woz, w0, w1, w2, pdf_p, eta, delta,
-     valid) = _sample_sided(types, P, T, picked, wix, wiy, wiz, u1, u2a, u2b)
+     valid) = _sample_nested(types, P, T, picked, wix, wiy, wiz, u1, u2a, u2b)
     if not valid:
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, False, False
-    g0, g1, g2, gp = _eval_pdf_sided(types, P, T, other, wix, wiy, wiz, wox, woy, woz)
+    g0, g1, g2, gp = _eval_pdf_nested(types, P, T, other, wix, wiy, wiz, wox, woy, woz)
     pdf = wp * pdf_p + (1.0 - wp) * gp
     if not pdf > 0.0:
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, False, False
