@@ -85,6 +85,10 @@ SMOOTH_CONFIGS = {
                                                        "a": {"type": "diffuse"}, "b": {"type": "roughplastic"}}},
     "blend-of-twosided": {"type": "blendbsdf", "weight": 0.5, "a": {"type": "twosided", "bsdf": {"type": "diffuse"}},
                           "b": {"type": "roughconductor", "alpha": 0.3}},
+    "blend-weight-0": {"type": "blendbsdf", "weight": 0.0, "a": {"type": "diffuse"},
+                       "b": {"type": "roughconductor", "alpha": 0.3}},
+    "blend-weight-clipped": {"type": "blendbsdf", "weight": 1.5, "a": {"type": "diffuse"},
+                             "b": {"type": "roughplastic", "distribution": "ggx", "alpha": 0.3}},
 }
 # Mixtures with a delta part: blendbsdf around a delta BSDF, mask (its pass-through is a delta event).
 MIXED_CONFIGS = {
@@ -98,6 +102,8 @@ MIXED_CONFIGS = {
                                                            "a": {"type": "diffuse"},
                                                            "b": {"type": "dielectric"}}},
     "mask-default-diffuse": {"type": "mask", "bsdf": {"type": "diffuse"}},
+    "mask-opacity-0": {"type": "mask", "opacity": 0.0, "bsdf": {"type": "diffuse"}},
+    "mask-opacity-clipped": {"type": "mask", "opacity": 1.3, "bsdf": {"type": "roughconductor", "alpha": 0.2}},
 }
 DELTA_CONFIGS = {
     "conductor-none": {"type": "conductor"},
@@ -192,6 +198,29 @@ def test01_create_flags():
                      "twosided-pair": (True, False), "conductor-none": (False, True),
                      "dielectric-default": (False, True), "null": (False, True)}
     assert built["null"].is_null and not built["diffuse-default"].is_null
+
+
+def test01_create_new_plugins():
+    """roughdielectric, blendbsdf and mask: classes, flags and parameters as Mitsuba reads them."""
+    rd = load("rd-ggx-0.3-tinted")[1]
+    assert type(rd) is RoughDielectric and (rd.has_smooth, rd.has_delta) == (True, False)
+    assert (rd.distr.kind, rd.distr.sample_visible) == ("ggx", True) and rd.distr.alpha_u == pytest.approx(0.3)
+    np.testing.assert_allclose(rd.specular_transmittance, [0.5, 0.6, 0.7], rtol=1e-6)
+    d = load("roughdielectric-default")[1]
+    assert d.eta == pytest.approx(1.5046 / 1.000277, rel=1e-7) and d.distr.kind == "beckmann"
+    assert load("rd-beckmann-0.5-novis-water")[1].eta == pytest.approx(1.333 / 1.000277, rel=1e-6)
+    bl = load("blend-diffuse-rc")[1]
+    assert type(bl) is BlendBSDF and bl.weight == pytest.approx(0.3) and (bl.has_smooth, bl.has_delta) == (True, False)
+    assert type(bl.bsdf_0) is Diffuse and type(bl.bsdf_1) is RoughConductor and bl.bsdf_1.material == "Au"
+    assert load("blend-diffuse-conductor")[1].has_delta
+    assert load("blend-weight-clipped")[1].weight == 1.0                  # clipped to [0, 1] as Mitsuba
+    tb = load("blend-twosided-rp")[1]
+    assert type(tb) is TwoSided and type(tb.front) is BlendBSDF and tb.back is tb.front
+    mk = load("mask-twosided-diffuse")[1]
+    assert type(mk) is Mask and mk.opacity == pytest.approx(0.3) and (mk.has_smooth, mk.has_delta) == (True, True)
+    assert type(mk.nested) is TwoSided and not mk.is_null
+    assert load("mask-default-diffuse")[1].opacity == pytest.approx(0.5)    # Mitsuba's default
+    assert load("mask-opacity-clipped")[1].opacity == 1.0
 
 
 def test01_defaults_match_mitsuba():
@@ -359,7 +388,7 @@ def mi_sample(m, wi, u1, u2):
 @pytest.mark.parametrize("name", list(DELTA_CONFIGS) + ["plastic-default", "plastic-nonlinear",
                                                          "plastic-spec-ior", "blend-diffuse-conductor",
                                                          "mask-twosided-diffuse", "mask-blend",
-                                                         "mask-default-diffuse"])
+                                                         "mask-default-diffuse", "mask-opacity-0"])
 def test03_delta_lobes_match_mitsuba(name):
     """Delta lobes (and the lobe choice ``u1 < p``) give Mitsuba's wo, weight, pdf and eta."""
     m, b = load(name)
@@ -388,7 +417,8 @@ def test03_delta_lobes_match_mitsuba(name):
                                   "rp-ggx-0.7-novis-ior", "twosided-pair", "roughdielectric-default",
                                   "rd-ggx-0.3-tinted", "rd-beckmann-0.5-novis-water", "rd-ggx-0.2-inverted-novis",
                                   "rd-beckmann-0.05", "blend-diffuse-rc", "blend-twosided-rp", "blend-of-twosided",
-                                  "mask-roughdielectric"])
+                                  "mask-roughdielectric", "blend-weight-0", "blend-weight-clipped",
+                                  "mask-opacity-clipped"])
 def test03_smooth_samples_match_mitsuba(name):
     """Our warps are Mitsuba's: the same uniforms give the same wo (Mitsuba's float32 erf/erfinv
     approximations in the Beckmann VNDF sampler limit the agreement to ~1e-4)."""
@@ -646,6 +676,15 @@ def test06_bad_parameters_raise():
     with pytest.raises(ValueError, match=r"^twosided: only materials without a transmission component can be "
                                          r"nested, got 'dielectric'$"):
         TwoSided(Dielectric())
+    with pytest.raises(ValueError, match=r"^twosided: only materials without a transmission component can be "
+                                         r"nested, got 'blendbsdf'$"):
+        TwoSided(BlendBSDF(0.5, Diffuse(), RoughDielectric()))
+    with pytest.raises(ValueError, match=r"^roughdielectric: 'eta' must differ from 1 \(int_ior == ext_ior\)$"):
+        RoughDielectric(eta=1.0)
+    with pytest.raises(ValueError, match=r"^mask: 'opacity' must be a finite number, got nan$"):
+        Mask(np.nan, Diffuse())
+    with pytest.raises(ValueError, match=r"^blendbsdf: nested BSDFs must be BSDF instances, got str$"):
+        BlendBSDF(0.5, Diffuse(), "diffuse")
     with pytest.raises(ValueError, match=r"^plastic: the diffuse and specular reflectances must not both average to 0$"):
         Plastic(0.0, 0.0)
 
