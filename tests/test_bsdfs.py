@@ -691,8 +691,14 @@ def test06_bad_parameters_raise():
 
 def test06_unsupported_mitsuba_plugins_raise():
     with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'principled' in "
-                                                     r"scene\.xml \(shape 'glass'\): supported BSDFs are diffuse, "):
+                                                     r"scene\.xml \(shape 'glass'\): not implemented in the RGB "
+                                                     r"core; the nearest supported BSDFs are roughplastic \(a "
+                                                     r"dielectric base\), roughconductor \(metallic\), "
+                                                     r"roughdielectric \(spec_trans\) and a blendbsdf of them$"):
         from_mitsuba(mi.load_dict({"type": "principled"}), "scene.xml (shape 'glass')")
+    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'pplastic' in j\.xml: supported "
+                                                     r"BSDFs are diffuse, "):
+        from_mitsuba(mi.load_dict({"type": "pplastic"}), "j.xml")
     with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'roughdielectric' in d\.xml: "
                                                      r"anisotropic roughness \(alpha_u != alpha_v\) is not supported; "
                                                      r"give one isotropic 'alpha'$"):

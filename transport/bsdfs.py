@@ -1249,6 +1249,10 @@ def _build_one(cls: str, text: str, params: dict, where: str) -> BSDF:
         return Mask(r.colour("opacity", scalar=True), nested)
     if plugin == "null":
         return Null()
+    if cls in ("Principled", "PrincipledThin"):
+        raise UnsupportedPluginError(cls, where, "not implemented in the RGB core; the nearest supported BSDFs are "
+                                                 "roughplastic (a dielectric base), roughconductor (metallic), "
+                                                 "roughdielectric (spec_trans) and a blendbsdf of them")
     raise UnsupportedPluginError(cls, where, "supported BSDFs are diffuse, conductor, roughconductor, "
                                              "dielectric, thindielectric, roughdielectric, plastic, roughplastic, "
                                              "twosided, blendbsdf, mask and null")
