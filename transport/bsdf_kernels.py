@@ -30,8 +30,8 @@ __all__ = ["BSDFTable", "pack_bsdfs", "bsdf_eval_pdf", "bsdf_sample", "eval_loca
 # bsdf_1), mask rows at one. Nesting has three levels: a mask holds a blend, a twosided or a plain
 # row; a blend holds twosided or plain rows (twosided(blend(a, b)) is packed as
 # blend(twosided(a), twosided(b)), the same BSDF); a twosided holds plain rows. bsdf_eval_pdf and
-# bsdf_sample dispatch on the type id; they follow transport.bsdfs, transport.microfacet and transport.fresnel
-# operation by operation (same formulas, same order), so they agree with them to rounding
+# bsdf_sample dispatch on the type id; they follow transport.bsdfs, transport.microfacet and
+# transport.fresnel operation by operation (same formulas, same order), so they agree with them to rounding
 # (tests/test_bsdf_kernels.py). Local shading frame, float64, wi towards the viewer. Colours are read
 # through BSDF._colour when the table is packed (an RGB table).
 
@@ -149,10 +149,13 @@ def _check_nesting(b, plugin, refused):
     """Refuse nestings the three-level compiled dispatch does not reach (see the table's notes)."""
     from . import bsdfs as B
 
-    nested = {B.TwoSided: (b.front, b.back) if isinstance(b, B.TwoSided) else (),
-              B.BlendBSDF: (b.bsdf_0, b.bsdf_1) if isinstance(b, B.BlendBSDF) else (),
-              B.Mask: (b.nested,) if isinstance(b, B.Mask) else ()}
-    for part in (p for parts in nested.values() for p in parts):
+    if isinstance(b, B.TwoSided):
+        parts = (b.front, b.back)
+    elif isinstance(b, B.BlendBSDF):
+        parts = (b.bsdf_0, b.bsdf_1)
+    else:
+        parts = (b.nested,)
+    for part in parts:
         if isinstance(part, refused):
             raise ValueError(f"{plugin}: a nested {part.plugin!r} is not supported (no compiled dispatch); nest "
                              f"mask > blendbsdf > twosided > other BSDFs in that order")
