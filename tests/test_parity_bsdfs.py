@@ -1,7 +1,8 @@
 """roughdielectric, blendbsdf and mask in the RGB path tracer: image parity with Mitsuba 3.9.1
 (``llvm_ad_rgb``) across independent seeds, each with a 2 % negative twin at the same budget; the
-compiled table dispatching mixed rows of the new types; energy of the rough dielectric's sampler;
-and the one-line refusals of the methods that do not render them.
+compiled table dispatching mixed rows of the new types and the compiled path loop against the
+numpy path tracer on the scenes; energy of the rough dielectric's sampler; and the one-line
+refusals of the methods that do not render them.
 
 The BSDF-level parity (eval/pdf/sample against Mitsuba, chi-square) is in tests/test_bsdfs.py, the
 kernel-vs-numpy equality in tests/test_bsdf_kernels.py (both over test_bsdfs.ALL_CONFIGS).
@@ -189,3 +190,32 @@ def test06_spectral_core_refuses(name, plugin):
                                                      rf"tracer 'pt' does\)") as err:
         spectral_view(scene)
     assert "\n" not in str(err.value)
+
+
+# ---- Whole paths: compiled loop against the numpy path tracer ---------------------------------
+
+@pytest.mark.parametrize("name", SCENES)
+def test07_compiled_paths_match_numpy(name):
+    """The compiled path loop (transport.kernels_pt) and the numpy reference (tests/pt_reference.py)
+    agree lane by lane on the new BSDFs' scenes: NEE through rough glass, blends, null pass-throughs."""
+    from test_kernels_pt import MAX_FLIPS, both_trace, camera, rows_close
+    sc = load_scene(PLUGINS / f"{name}.xml")
+    o, d, tmax = camera(sc, 1, spp=4)
+    a, b, st, st_ref = both_trace(sc, o, d, 2, tmax=tmax)
+    rows_close(a, b, f"{name} radiance")
+    assert abs(st.rays - st_ref.rays) <= 8 * MAX_FLIPS and st.invalid == st_ref.invalid
+    assert a.mean() > 0
+
+
+def test07_path_comparison_sees_a_changed_opacity():
+    """Negative twin of test07: a mask's opacity changed by 2 % on one side only is seen."""
+    from test_kernels_pt import both_trace, camera, rows_close
+    sc = load_scene(PLUGINS / "mask.xml")
+    o, d, tmax = camera(sc, 1, spp=4)
+    sc.kernel_data                                 # the compiled side keeps the original table
+    for b in sc.bsdfs:
+        if isinstance(b, Mask):
+            b.opacity *= 1.02
+    a, b_, _, _ = both_trace(sc, o, d, 2, tmax=tmax)
+    with pytest.raises(AssertionError):
+        rows_close(a, b_, "mask radiance")
