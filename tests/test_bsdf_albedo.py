@@ -1,14 +1,11 @@
 """``BSDF.albedo(wi)`` against the hemispherical albedo ``ρ(ωi) = Σ_delta w + ∫ f(ωi, ωo) |cos θo| dωo``.
 
 Path space filtering's ``demodulate_albedo`` divides each record's contribution by its vertex's
-``albedo(ωo)`` and multiplies the query's back. Its neighbours share the query's BSDF (the mask
-keys on the BSDF id), so what the filter needs is an albedo whose dependence on the viewing
-direction is the reflected energy's: ``albedo(ω) / ρ(ω)`` the same for every ``ω``. Where
-``albedo()`` is meant to be ``ρ`` itself (the closed forms of ``diffuse`` and linear ``plastic``:
-``spec F_i + R_d (1 − F_i)``, by the reciprocity of the coating's diffuse Fresnel terms) it is checked
-value for value; the rough and the non-linear plastics, whose ``albedo()`` leaves out the coating's
-losses and inter-reflections, are checked for the direction dependence PSF relies on, and fail it
-(a defect of ``transport/bsdfs.py``, marked strict xfail in test04 until it is fixed).
+``albedo(ωo)`` and multiplies the query's back, so ``albedo()`` must be ``ρ`` itself: the closed
+forms of ``diffuse`` and linear ``plastic`` (``spec F_i + R_d (1 − F_i)``, by the reciprocity of the
+coating's diffuse Fresnel terms), and the tables of ``transport.bsdfs.directional_albedo`` (sample
+weights over low-discrepancy points) for the rough and the non-linear plastics and rough conductors, are checked value
+for value from normal to grazing incidence.
 
 ``ρ`` comes from quadrature of ``eval`` (Gauss–Legendre in ``cos θo``, midpoints in ``φo``; the
 resolution is checked by halving it) plus the weight of the delta lobe from its definition
@@ -21,7 +18,7 @@ import functools
 import numpy as np
 import pytest
 
-from transport.bsdfs import Diffuse, Plastic, RoughPlastic, TwoSided
+from transport.bsdfs import Diffuse, Plastic, RoughConductor, RoughPlastic, TwoSided
 from transport.fresnel import fresnel_dielectric
 
 #: Relative tolerance of albedo() against ρ. Above the error of Mitsuba's polynomial fit of the
@@ -76,7 +73,7 @@ def delta_weight(bsdf, wi: np.ndarray) -> np.ndarray:
 
 
 def hemispherical_albedo(bsdf, wi: np.ndarray) -> np.ndarray:
-    nodes = ROUGH_NODES if isinstance(bsdf, RoughPlastic) else NODES
+    nodes = ROUGH_NODES if isinstance(bsdf, (RoughPlastic, RoughConductor)) else NODES
     rho = hemispherical_integral(bsdf, wi, nodes)
     coarse = hemispherical_integral(bsdf, wi, (nodes[0] // 2, nodes[1] // 2))
     if not np.allclose(coarse, rho, rtol=QUAD_RTOL, atol=0.0):
@@ -89,16 +86,19 @@ def albedo_of(bsdf, wi: np.ndarray) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=None)
-def _ratios(table: str, name: str, thetas: tuple, below: bool = False) -> np.ndarray:
-    """``albedo / ρ`` per incident angle and channel for a BSDF of EXACT or APPROXIMATE (cached:
-    the tests and their twins share the quadratures)."""
-    bsdf = {"exact": EXACT, "approximate": APPROXIMATE}[table][name]()
-    wis = [incident(th, below) for th in thetas]
+def _ratios(name: str, below: bool = False) -> np.ndarray:
+    """``albedo / ρ`` per incident angle and channel (cached: the tests and their twins share the
+    quadratures)."""
+    bsdf = BSDFS[name]()
+    wis = [incident(th, below) for th in thetas_of(bsdf)]
     return np.array([albedo_of(bsdf, wi) / hemispherical_albedo(bsdf, wi) for wi in wis])
 
 
-# BSDFs whose albedo() is the hemispherical albedo (closed form).
-EXACT = {
+def thetas_of(bsdf) -> tuple:
+    return THETAS_ROUGH if isinstance(bsdf, (RoughPlastic, RoughConductor)) else THETAS
+
+
+BSDFS = {
     "diffuse": lambda: Diffuse([0.8, 0.5, 0.2]),
     "plastic": lambda: Plastic(diffuse_reflectance=[0.8, 0.5, 0.2]),
     "plastic_eta2_spec": lambda: Plastic(diffuse_reflectance=[0.3, 0.6, 0.9],
@@ -106,23 +106,31 @@ EXACT = {
     "plastic_eta1.2_dark": lambda: Plastic(diffuse_reflectance=[0.05, 0.1, 0.02], eta=1.2),
     "twosided_plastic_back": lambda: TwoSided(Plastic(diffuse_reflectance=[0.1, 0.1, 0.1]),
                                               Plastic(diffuse_reflectance=[0.2, 0.9, 0.4], eta=1.7)),
+    "plastic_nonlinear": lambda: Plastic(diffuse_reflectance=[0.8, 0.5, 0.2], nonlinear=True),
+    "roughplastic_beckmann_0.1": lambda: RoughPlastic("beckmann", 0.1, diffuse_reflectance=[0.8, 0.5, 0.2]),
+    "roughplastic_ggx_0.3": lambda: RoughPlastic("ggx", 0.3, diffuse_reflectance=[0.8, 0.5, 0.2]),
+    "roughplastic_ggx_0.3_nonlinear": lambda: RoughPlastic("ggx", 0.3, diffuse_reflectance=[0.3, 0.6, 0.9],
+                                                           nonlinear=True),
+    "roughconductor_ggx_0.3": lambda: RoughConductor("ggx", 0.3),
+    "roughconductor_beckmann_0.2_Cu": lambda: RoughConductor("beckmann", 0.2, eta=[0.27, 0.68, 1.32],
+                                                             k=[3.61, 2.63, 2.29]),
 }
 
 
 def _relative_errors(name: str, scale: float = 1.0) -> np.ndarray:
     """``albedo / (scale · ρ) − 1`` per incident angle and channel (two-sided BSDFs from below)."""
-    return _ratios("exact", name, THETAS, name.startswith("twosided")) / scale - 1.0
+    return _ratios(name, name.startswith("twosided")) / scale - 1.0
 
 
-@pytest.mark.parametrize("name", sorted(EXACT))
+@pytest.mark.parametrize("name", sorted(BSDFS))
 def test01_albedo_equals_hemispherical_albedo(name):
     """|albedo(ωi) / ρ(ωi) − 1| <= RTOL at normal to grazing incidence, every channel (both signs
     of the error count: energy lost fails as energy gained does)."""
     err = _relative_errors(name)
-    assert np.abs(err).max() <= RTOL, f"{name}: albedo / rho - 1 per angle {THETAS}:\n{err.round(4)}"
+    assert np.abs(err).max() <= RTOL, f"{name}: albedo / rho - 1 per angle:\n{err.round(4)}"
 
 
-@pytest.mark.parametrize("name", sorted(EXACT))
+@pytest.mark.parametrize("name", sorted(BSDFS))
 @pytest.mark.parametrize("scale", [1.02, 0.98])
 def test02_two_percent_off_fails(name, scale):
     """Negative twin: against a hemispherical albedo 2 % brighter or darker, the same check fails."""
@@ -138,42 +146,3 @@ def test03_perturbed_lobe_fails():
     errs = [albedo_of(good, incident(th)) / hemispherical_albedo(bright, incident(th)) - 1.0
             for th in THETAS[:2]]
     assert np.abs(errs).max() > RTOL
-
-
-# BSDFs whose albedo() is not ρ: it leaves out the coating's losses (microfacet masking in the
-# rough plastics' t(μ) tables) and the non-linear inter-reflections. PSF needs its direction
-# dependence to be ρ's.
-APPROXIMATE = {
-    "roughplastic_beckmann_0.1": lambda: RoughPlastic("beckmann", 0.1, diffuse_reflectance=[0.8, 0.5, 0.2]),
-    "roughplastic_ggx_0.3": lambda: RoughPlastic("ggx", 0.3, diffuse_reflectance=[0.8, 0.5, 0.2]),
-    "plastic_nonlinear": lambda: Plastic(diffuse_reflectance=[0.8, 0.5, 0.2], nonlinear=True),
-}
-
-
-def _direction_dependence(ratio: np.ndarray) -> np.ndarray:
-    """``(albedo/ρ)(θ) / (albedo/ρ)(0) − 1`` per angle and channel: 0 where albedo() ∝ ρ."""
-    return ratio / ratio[0] - 1.0
-
-
-@pytest.mark.parametrize("name", sorted(APPROXIMATE))
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "transport/bsdfs.py: RoughPlastic.albedo() and Plastic.albedo() with nonlinear=True are not "
-    "proportional to the hemispherical albedo (measured, 0-1.4 rad: albedo/rho 1.024-1.100 and "
-    "direction dependence up to 7 % for beckmann 0.1, 1.42-1.78 and 26 % for ggx 0.3, 1.14-1.80 "
-    "and 37 % for nonlinear), so PSF's demodulate_albedo mis-weights their records by viewing "
-    "angle; reported to the owner of transport/. Strict: once fixed this passes, and the marker "
-    "must go."))
-def test04_albedo_direction_dependence_is_rhos(name):
-    """albedo(ωi) / ρ(ωi) is the same at every incident angle (within RTOL), per channel."""
-    dep = _direction_dependence(_ratios("approximate", name, THETAS_ROUGH))
-    assert np.abs(dep).max() <= RTOL, f"{name}: (albedo/rho)(theta) / (albedo/rho)(0) - 1:\n{dep.round(4)}"
-
-
-@pytest.mark.parametrize("name", sorted(EXACT))
-def test05_direction_dependence_twin(name):
-    """The direction-dependence check of test04 passes for the exact BSDFs and fails when ρ is
-    2 % off at grazing incidence only (a view-dependent error of the kind it must see)."""
-    dep = _direction_dependence(_ratios("exact", name, THETAS, name.startswith("twosided")))
-    assert np.abs(dep).max() <= RTOL
-    dep_off = (dep + 1.0) * np.where(np.array(THETAS) >= 1.3, 1 / 1.02, 1.0)[:, None] - 1.0
-    assert np.abs(dep_off).max() > RTOL

@@ -613,8 +613,8 @@ def test05_albedo():
     for b in (Conductor(), RoughConductor("ggx", 0.3)):
         a = b.albedo(wi)
         assert a.shape == (1000, 3) and np.all(a <= 1.0 + 1e-12) and np.all(a >= 0)
-        np.testing.assert_allclose(a[up], 1.0, rtol=1e-12)          # η = 0, k = 1: F ≡ 1
         assert np.all(a[~up] == 0)
+    np.testing.assert_allclose(Conductor().albedo(wi)[up], 1.0, rtol=1e-12)   # η = 0, k = 1: F ≡ 1
     au = load("conductor-Au")[1]
     np.testing.assert_allclose(au.albedo(wi)[up], fresnel_conductor(wi[up, 2:3], au.eta, au.k), rtol=1e-12)
     assert np.all(au.albedo(wi) <= 1.0)
@@ -627,14 +627,12 @@ def test05_albedo():
     for b in (Plastic(), RoughPlastic()):
         a = b.albedo(wi)
         assert np.all(a[up] > 0) and np.all(a[up] <= 1.0) and np.all(a[~up] == 0)
-    # Values (path space filtering demodulates by them): at normal incidence Ks·F0 + Kd·(1 − F0)
-    # with F0 = ((η − 1)/(η + 1))²; a nearly smooth rough plastic agrees with the smooth one.
+    # At normal incidence Ks·F0 + Kd·(1 − F0) with F0 = ((η − 1)/(η + 1))²; every other value
+    # against quadrature of eval in tests/test_bsdf_albedo.py.
     normal = np.array([[0.0, 0.0, 1.0]])
     p = Plastic(diffuse_reflectance=0.5)
     f0 = ((p.eta - 1) / (p.eta + 1)) ** 2
     np.testing.assert_allclose(p.albedo(normal), f0 + 0.5 * (1 - f0), rtol=1e-6)
-    np.testing.assert_allclose(RoughPlastic(alpha=0.05, diffuse_reflectance=0.5).albedo(normal),
-                               p.albedo(normal), rtol=1e-4)
 
 
 def test05_dielectric_radiance_scaling():

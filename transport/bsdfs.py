@@ -172,7 +172,8 @@ class BSDF:
         raise NotImplementedError(f"{type(self).__name__}.sample() must be implemented")
 
     def albedo(self, wi) -> np.ndarray:
-        """A cheap reflectance estimate ``(n, 3)`` (used by path space filtering)."""
+        """The directional albedo ``ρ(ωi) = E[weight]`` of :meth:`sample` ``(n, 3)`` (path space
+        filtering's demodulation), in closed form where one exists, else :func:`directional_albedo`."""
         raise NotImplementedError(f"{type(self).__name__}.albedo() must be implemented")
 
     def __repr__(self):
@@ -313,6 +314,9 @@ class RoughConductor(_ConductorMixin, BSDF):
     has_smooth = True
     colour_params = ("eta", "k", "specular_reflectance")
 
+
+    def albedo(self, wi):
+        return directional_albedo(self, wi)      # F(cos θi) would leave out the masking loss
     def __init__(self, distribution="beckmann", alpha_u=0.1, alpha_v=None, sample_visible=True,
                  eta=0.0, k=1.0, specular_reflectance=1.0, material=None):
         if distribution not in DISTRIBUTIONS:
@@ -685,12 +689,48 @@ class Plastic(BSDF):
         return BSDFSample(wo, weight, pdf, np.ones(n), sample_specular.copy(), valid)._finish()
 
     def albedo(self, wi):
+        if self.nonlinear:                       # the inter-reflection series has no closed form here
+            return directional_albedo(self, wi)
+        # Linear: the diffuse Fresnel terms integrate to R_d (1 − F_i) by reciprocity.
         F = fresnel_dielectric(np.maximum(wi[:, 2], 0.0), self.eta)[0][:, None]
         a = self._colour("specular_reflectance") * F + self._colour("diffuse_reflectance") * (1.0 - F)
         return np.where((wi[:, 2] > 0.0)[:, None], a, 0.0)
 
     def _describe(self):
         return {"eta": self.eta, "nonlinear": self.nonlinear, **super()._describe()}
+
+
+#: Nodes of :func:`directional_albedo`'s table: polar angles, uniform in θ (the coatings' Fresnel
+#: terms change fastest at grazing angles in cos θ), and the points of each node's estimate.
+ALBEDO_THETAS = 65
+ALBEDO_POINTS = 32768
+
+
+def directional_albedo(bsdf: BSDF, wi) -> np.ndarray:
+    """``ρ(ωi) = ∫ f(ωi, ωo) |cos θo| dωo`` plus delta lobes ``(n, 3)`` of an isotropic one-sided
+    BSDF, interpolated linearly in θi from a table built once per BSDF: each node the mean of
+    :meth:`BSDF.sample`'s weights over Roberts' R3 low-discrepancy points in ``(u1, u2)``, a
+    quadrature of the BSDF's own importance sampling."""
+    table = bsdf.__dict__.get("_albedo_table")
+    if table is None:
+        n_pts = ALBEDO_POINTS
+        g = 1.2207440846057596                   # x⁴ = x + 1: R3's generalised golden ratio
+        pts = (0.5 + np.arange(n_pts)[:, None] * (1.0 / g ** np.arange(1, 4))) % 1.0
+        u1, u2 = pts[:, 0].copy(), np.ascontiguousarray(pts[:, 1:])
+        theta = np.linspace(0.0, 0.5 * np.pi, ALBEDO_THETAS)
+        mu = np.maximum(np.cos(theta), 1e-6)
+        table = np.zeros((ALBEDO_THETAS, 3))
+        for k, m in enumerate(mu):
+            w = np.broadcast_to([np.sqrt(1.0 - m * m), 0.0, m], (n_pts, 3))
+            s = bsdf.sample(np.ascontiguousarray(w), u1, u2)
+            table[k] = np.mean(np.where(s.valid[:, None], s.weight, 0.0), axis=0)
+        bsdf._albedo_table = table
+    cos_i = wi[:, 2]
+    x = np.arccos(np.clip(cos_i, 0.0, 1.0)) * ((ALBEDO_THETAS - 1) / (0.5 * np.pi))
+    k = np.minimum(x.astype(np.int64), ALBEDO_THETAS - 2)
+    t = (x - k)[:, None]
+    a = table[k] * (1.0 - t) + table[k + 1] * t
+    return np.where((cos_i > 0.0)[:, None], a, 0.0)
 
 
 @functools.lru_cache(maxsize=64)
@@ -816,9 +856,7 @@ class RoughPlastic(Plastic):
         return BSDFSample(wo, weight, pdf, np.ones(n), np.zeros(n, dtype=bool), valid)._finish()
 
     def albedo(self, wi):
-        t_i = self._t(np.clip(wi[:, 2], 0.0, 1.0))[:, None]
-        a = self._colour("specular_reflectance") * (1.0 - t_i) + self._colour("diffuse_reflectance") * t_i
-        return np.where((wi[:, 2] > 0.0)[:, None], a, 0.0)
+        return directional_albedo(self, wi)
 
     def _describe(self):
         return {"distribution": self.distr.kind, "alpha": self.distr.alpha_u,
