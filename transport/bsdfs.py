@@ -317,6 +317,7 @@ class RoughConductor(_ConductorMixin, BSDF):
 
     def albedo(self, wi):
         return directional_albedo(self, wi)      # F(cos θi) would leave out the masking loss
+
     def __init__(self, distribution="beckmann", alpha_u=0.1, alpha_v=None, sample_visible=True,
                  eta=0.0, k=1.0, specular_reflectance=1.0, material=None):
         if distribution not in DISTRIBUTIONS:
