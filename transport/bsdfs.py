@@ -314,7 +314,6 @@ class RoughConductor(_ConductorMixin, BSDF):
     has_smooth = True
     colour_params = ("eta", "k", "specular_reflectance")
 
-
     def albedo(self, wi):
         return directional_albedo(self, wi)      # F(cos θi) would leave out the masking loss
 
