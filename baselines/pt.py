@@ -31,6 +31,7 @@ class PathTracer(ProgressiveRenderer):
     version = "1"
     pixel_filters = SUPPORTED_FILTERS
     bsdf_plugins = ProgressiveRenderer.bsdf_plugins + ("thindielectric",)
+    emitter_plugins = ProgressiveRenderer.emitter_plugins + ("envmap",)
 
     def render_pass(self, scene, state, pass_index, samples, rng_seed, timer, counters):
         with timer("trace"):

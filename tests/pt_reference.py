@@ -229,7 +229,7 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
                 miss = ~si.valid
                 if miss.any():
                     k = np.flatnonzero(miss)
-                    pdf_em = np.where(delta_prev[k], 0.0, es.pdf_environment(len(k)))
+                    pdf_em = np.where(delta_prev[k], 0.0, es.pdf_environment(len(k), d[k]))
                     w = power_heuristic(pdf_prev[k], pdf_em)
                     L[lane[k]] += beta[k] * es.eval_environment(d[k]) * w[:, None]
         first = False

@@ -171,7 +171,7 @@ def _plugin_scene(name):
     return load_scene(SCENES / "plugins" / f"{name}.xml", params={"width": RES, "height": RES})
 
 
-@pytest.mark.parametrize("name", ["cbox_diffuse", "point_env", "glossy", "spot", "directional"])
+@pytest.mark.parametrize("name", ["cbox_diffuse", "point_env", "glossy", "spot", "directional", "envmap"])
 def test_emitter_sampling_matches_numpy(scenes, name):
     sc = scenes[name] if name in scenes else _plugin_scene(name)
     rng = np.random.default_rng(11)
@@ -205,6 +205,34 @@ def test_trace_paths_with_delta_lights_matches_numpy(name):
         a, b, _, _ = both_trace(sc, o, d, 2, tmax=tmax)
         with pytest.raises(AssertionError):
             rows_close(a, b, "perturbed spot")
+
+
+def test_trace_paths_with_envmap_matches_numpy():
+    """An envmap (seen directly, through a rough metal sphere and by NEE): the compiled path loop
+    equals the numpy one (emission on escape with its MIS pdf, the sampler's weights); the map 2 %
+    brighter, or turned by one texel, in the kernels' table only is seen."""
+    from transport.kernels_pt import E_ENVMAP
+    sc = _plugin_scene("envmap")
+    o, d, tmax = camera(sc, 1, spp=2)
+    a, b, st, st_ref = both_trace(sc, o, d, 2, tmax=tmax)
+    rows_close(a, b, "envmap radiance")
+    assert st.invalid == st_ref.invalid and a.mean() > 0
+    E = sc.kernel_data.E
+    env = int(E[13][0])
+    assert E[0][env] == E_ENVMAP
+    lo = E[6][env]
+    H, W = sc.emitters[env].data.shape[:2]
+    texels = E[9][lo:lo + H * W].copy()
+    for change in ("x1.02", "one texel"):
+        if change == "x1.02":
+            E[3][env] *= 1.02
+        else:
+            E[9][lo:lo + H * W] = np.roll(texels.reshape(H, W, 3), 1, axis=1).reshape(-1, 3)
+        a, b, _, _ = both_trace(sc, o, d, 2, tmax=tmax)
+        with pytest.raises(AssertionError):
+            rows_close(a, b, f"envmap {change}")
+        E[3][env] = sc.emitters[env].scale
+        E[9][lo:lo + H * W] = texels
 
 
 def test_crop_window_rays_are_the_whole_films():

@@ -1,6 +1,6 @@
-"""Emitters: area (mesh, front side only), point, spot, directional, constant — sampling for
-next-event estimation and evaluation for MIS, matching Mitsuba 3.9.1
-(``src/emitters/{area,point,spot,directional,constant}.cpp``, ``../shared/mitsuba/NOTES.md`` §3).
+"""Emitters: area (mesh, front side only), point, spot, directional, constant, envmap — sampling
+for next-event estimation and evaluation for MIS, matching Mitsuba 3.9.1
+(``src/emitters/{area,point,spot,directional,constant,envmap}.cpp``, ``../shared/mitsuba/NOTES.md`` §3).
 Spot and directional lights are delta lights: only NEE reaches them.
 
 Emitter selection for NEE is proportional to each emitter's ``sampling_weight`` (uniform by
@@ -14,8 +14,9 @@ import numpy as np
 
 from .sampling import dot, square_to_uniform_sphere
 
-__all__ = ["AreaEmitter", "PointEmitter", "SpotEmitter", "DirectionalEmitter", "ConstantEmitter", "RectLight",
-           "DirectSample", "EmitterSet", "spot_falloff"]
+__all__ = ["AreaEmitter", "PointEmitter", "SpotEmitter", "DirectionalEmitter", "ConstantEmitter", "EnvmapEmitter", "RectLight",
+           "DirectSample", "EmitterSet", "spot_falloff", "envmap_tables", "envmap_eval", "envmap_pdf",
+           "envmap_sample"]
 
 
 @dataclass
@@ -30,6 +31,7 @@ class AreaEmitter:
     area: float = 0.0
     is_delta = False
     is_environment = False
+    plugin = "area"  # the XML plugin name
 
 
 @dataclass
@@ -39,6 +41,7 @@ class PointEmitter:
     sampling_weight: float = 1.0
     is_delta = True
     is_environment = False
+    plugin = "point"  # the XML plugin name
 
 
 @dataclass
@@ -55,6 +58,7 @@ class SpotEmitter:
     sampling_weight: float = 1.0
     is_delta = True
     is_environment = False
+    plugin = "spot"  # the XML plugin name
 
     @property
     def cos_cutoff(self) -> float:
@@ -80,6 +84,7 @@ class DirectionalEmitter:
     sampling_weight: float = 1.0
     is_delta = True
     is_environment = False
+    plugin = "directional"  # the XML plugin name
 
 
 def spot_falloff(e: SpotEmitter, local: np.ndarray) -> np.ndarray:
@@ -98,6 +103,106 @@ class ConstantEmitter:
     sampling_weight: float = 1.0
     is_delta = False
     is_environment = True
+    plugin = "constant"  # the XML plugin name
+
+
+@dataclass
+class EnvmapEmitter:
+    """Mitsuba's ``envmap`` (``src/emitters/envmap.cpp``): a latitude-longitude map at infinity.
+
+    ``data`` (H, W, 3) holds the texels as Mitsuba stores them (linear RGB, without the halo
+    columns), ``scale`` multiplies them, ``to_world`` is a rotation (local direction ``d`` maps to
+    world ``to_world @ d``). A local direction has ``u = atan2(d.x, −d.z)/2π`` (periodic,
+    texel-centred: ``x = u·W − 0.5``) and ``v = acos(d.y)/π`` (align-corners: ``y = v·(H − 1)``),
+    bilinearly filtered. Sampling (:func:`envmap_tables`) is piecewise constant over the bilinear
+    patches, each weighted by its corners' mean luminance times sin θ at its centre."""
+
+    data: np.ndarray                     # (H, W, 3)
+    scale: float
+    to_world: np.ndarray                 # (3, 3) rotation
+    sampling_weight: float = 1.0
+    id: str = ""
+    is_delta = False
+    is_environment = True
+    plugin = "envmap"  # the XML plugin name
+
+    @property
+    def to_local(self) -> np.ndarray:
+        return np.ascontiguousarray(np.asarray(self.to_world, np.float64).T)
+
+
+def envmap_tables(e: EnvmapEmitter) -> tuple[np.ndarray, np.ndarray]:
+    """``(cdf, weight)`` over the ``W·(H − 1)`` bilinear patches of ``e`` (patch ``j·W + i`` spans
+    texel columns ``i, i + 1 mod W`` and rows ``j, j + 1``); each patch has uv area ``1/(W(H−1))``."""
+    H, W = e.data.shape[:2]
+    lum = e.data[..., 0] * 0.212671 + e.data[..., 1] * 0.715160 + e.data[..., 2] * 0.072169
+    corners = lum[:-1] + lum[1:]
+    corners = 0.25 * (corners + np.roll(corners, -1, axis=1))
+    sin_mid = np.sin((np.arange(H - 1) + 0.5) / (H - 1) * np.pi)
+    weight = np.maximum(corners * sin_mid[:, None], 0.0).ravel()
+    return np.cumsum(weight), weight
+
+
+def envmap_uv(e: EnvmapEmitter, d: np.ndarray):
+    """Local directions, ``u`` in [0, 1) and ``v`` in [0, 1] of world directions ``d`` (n, 3)."""
+    M = e.to_local
+    loc = np.stack([M[j, 0] * d[:, 0] + M[j, 1] * d[:, 1] + M[j, 2] * d[:, 2] for j in range(3)], 1)
+    u = np.arctan2(loc[:, 0], -loc[:, 2]) * (0.5 / np.pi)
+    u = u - np.floor(u)
+    v = np.arccos(np.clip(loc[:, 1], -1.0, 1.0)) * (1.0 / np.pi)
+    return loc, u, v
+
+
+def envmap_eval(e: EnvmapEmitter, d: np.ndarray) -> np.ndarray:
+    """Radiance (n, 3) arriving from world directions ``d`` (Mitsuba's bilinear lookup)."""
+    _loc, u, v = envmap_uv(e, d)
+    H, W = e.data.shape[:2]
+    x = u * W - 0.5
+    y = v * (H - 1)
+    x0 = np.floor(x)
+    y0 = np.minimum(np.floor(y), H - 2)
+    fx, fy = x - x0, y - y0
+    xa = x0.astype(np.int64) % W
+    xb = (xa + 1) % W
+    ya = y0.astype(np.int64)
+    D = e.data
+    top = D[ya, xa] * (1.0 - fx)[:, None] + D[ya, xb] * fx[:, None]
+    bot = D[ya + 1, xa] * (1.0 - fx)[:, None] + D[ya + 1, xb] * fx[:, None]
+    return (top * (1.0 - fy)[:, None] + bot * fy[:, None]) * e.scale
+
+
+def envmap_pdf(e: EnvmapEmitter, cdf: np.ndarray, weight: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Solid-angle pdf of :func:`envmap_sample` for world directions ``d`` (selection excluded)."""
+    loc, u, v = envmap_uv(e, d)
+    H, W = e.data.shape[:2]
+    i = np.floor(u * W - 0.5).astype(np.int64) % W
+    j = np.minimum(np.floor(v * (H - 1)), H - 2).astype(np.int64)
+    sin_t = np.sqrt(loc[:, 0] * loc[:, 0] + loc[:, 2] * loc[:, 2])
+    pdf_uv = weight[j * W + i] * ((W * (H - 1)) / cdf[-1])
+    return pdf_uv / (2.0 * np.pi * np.pi * np.maximum(sin_t, 1e-12))
+
+
+def envmap_sample(e: EnvmapEmitter, cdf: np.ndarray, weight: np.ndarray, u2: np.ndarray):
+    """World directions (n, 3) and their solid-angle pdfs for uniforms ``u2`` (n, 2): a patch by
+    ``u2[:, 0]`` (its remainder places u in the patch), v in the patch by ``u2[:, 1]``."""
+    H, W = e.data.shape[:2]
+    total = cdf[-1]
+    k = np.minimum(np.searchsorted(cdf, u2[:, 0] * total, side="right"), len(cdf) - 1)
+    lo = np.where(k > 0, cdf[np.maximum(k - 1, 0)], 0.0)
+    ww = weight[k]
+    fx = np.clip((u2[:, 0] * total - lo) / np.where(ww > 0, ww, 1.0), 0.0, 1.0 - 1e-16)
+    i, j = k % W, k // W
+    u = (i + 0.5 + fx) / W
+    u = u - np.floor(u)
+    v = (j + u2[:, 1]) / (H - 1)
+    theta, phi = v * np.pi, u * (2.0 * np.pi)
+    sin_t = np.sin(theta)
+    loc = np.stack([np.sin(phi) * sin_t, np.cos(theta), -np.cos(phi) * sin_t], 1)
+    M = np.asarray(e.to_world, np.float64)
+    d = np.stack([M[r, 0] * loc[:, 0] + M[r, 1] * loc[:, 1] + M[r, 2] * loc[:, 2] for r in range(3)], 1)
+    pdf_uv = ww * ((W * (H - 1)) / total)
+    pdf = np.where(ww > 0, pdf_uv / (2.0 * np.pi * np.pi * np.maximum(sin_t, 1e-12)), 0.0)
+    return d, pdf
 
 
 @dataclass
@@ -169,6 +274,13 @@ class EmitterSet:
             tab = (np.cumsum(e.areas), v0, self.V[tri[:, 1]] - v0, self.V[tri[:, 2]] - v0,
                    self.face_normals[e.prims])
             self._tables[i] = tab
+        return tab
+
+    def _envmap_tables(self, i):
+        """``envmap_tables`` of envmap emitter ``i`` (built once)."""
+        tab = self._tables.get(i)
+        if tab is None:
+            tab = self._tables[i] = envmap_tables(self.emitters[i])
         return tab
 
     def __len__(self):
@@ -250,6 +362,15 @@ class EmitterSet:
                 pdf_sa = sel / (4.0 * np.pi)
                 pdf[m] = pdf_sa
                 weight[m] = e.radiance[None, :] / pdf_sa
+            elif isinstance(e, EnvmapEmitter):
+                cdf, wt = self._envmap_tables(i)
+                w, pdf_d = envmap_sample(e, cdf, wt, u2[m])
+                pdf_sa = sel * pdf_d
+                ok = pdf_sa > 0
+                wi[m] = w
+                dist[m] = np.inf
+                pdf[m] = pdf_sa
+                weight[m] = np.where(ok[:, None], envmap_eval(e, w) / np.where(ok, pdf_sa, 1.0)[:, None], 0.0)
         return DirectSample(wi, dist, weight, pdf, delta, idx, q, nq)
 
     # ----- Evaluation (emitter hit by a BSDF-sampled ray) -----
@@ -281,12 +402,21 @@ class EmitterSet:
         return out
 
     def eval_environment(self, d: np.ndarray) -> np.ndarray:
+        """Radiance arriving from world directions ``d`` (n, 3) of escaped rays."""
         out = np.zeros((len(d), 3))
         if self.environment >= 0:
-            out[:] = self.emitters[self.environment].radiance
+            e = self.emitters[self.environment]
+            out[:] = envmap_eval(e, d) if isinstance(e, EnvmapEmitter) else e.radiance
         return out
 
-    def pdf_environment(self, n: int) -> np.ndarray:
+    def pdf_environment(self, n: int, d: np.ndarray | None = None) -> np.ndarray:
+        """Solid-angle pdf (selection included) with which NEE samples the directions ``d`` (n, 3)
+        of the environment; a constant environment's needs only ``n``."""
         if self.environment < 0:
             return np.zeros(n)
-        return np.full(n, self.select_pmf[self.environment] / (4.0 * np.pi))
+        e, sel = self.emitters[self.environment], self.select_pmf[self.environment]
+        if isinstance(e, EnvmapEmitter):
+            if d is None:
+                raise ValueError("the envmap's pdf depends on the direction: pass d")
+            return sel * envmap_pdf(e, *self._envmap_tables(self.environment), d)
+        return np.full(n, sel / (4.0 * np.pi))

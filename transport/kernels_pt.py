@@ -5,7 +5,7 @@ packing, emitter sampling, NEE and the path loop. The BSDFs they call are in
 Per bounce, Python only calls Embree between kernel calls; everything per lane happens here:
 
 * :func:`k_bounce` — per lane after a closest hit: surface interaction, emission with MIS (area
-  emitters and the constant environment), then emitter sampling (area / point / spot / directional / constant, as
+  emitters and the environment), then emitter sampling (area / point / spot / directional / constant / envmap, as
   :meth:`transport.emitters.EmitterSet.sample`), BSDF eval/pdf for the NEE direction with the power
   heuristic, the shadow ray, BSDF sampling, Russian roulette, spawn offsets and the next rays
   (float64, and float32 for Embree), compacted in place (one pass over the lanes, no per-vertex
@@ -49,7 +49,7 @@ from .sampling_kernels import build_frame1, lane_key, npmax, npmin, to_local1, t
 __all__ = ["KernelScene", "k_bounce", "k_shadow_add", "k_surface", "k_nee_batch", "k_sample_world",
            "k_eval_world", "k_emitter_sample", "k_camera_rays", "k_camera_paths"]
 
-E_AREA, E_POINT, E_CONSTANT, E_SPOT, E_DIRECTIONAL = 0, 1, 2, 3, 4
+E_AREA, E_POINT, E_CONSTANT, E_SPOT, E_DIRECTIONAL, E_ENVMAP = 0, 1, 2, 3, 4, 5
 
 # ---- Scene packing ---------------------------------------------------------------------------
 
@@ -57,7 +57,7 @@ class KernelScene:
     """A scene's arrays packed for the kernels: geometry ``G``, emitters ``E`` and BSDFs ``B``."""
 
     def __init__(self, scene):
-        from .emitters import AreaEmitter, ConstantEmitter, DirectionalEmitter, PointEmitter, SpotEmitter
+        from .emitters import AreaEmitter, ConstantEmitter, DirectionalEmitter, EnvmapEmitter, PointEmitter, SpotEmitter
 
         F = np.asarray(scene.faces, np.int64).reshape(-1, 3)
         v0, e1, e2 = scene._face_edges() if len(F) else (np.zeros((0, 3)),) * 3
@@ -94,6 +94,11 @@ class KernelScene:
                 tri.append((np.zeros(1), np.array([e.inv_transition_width]),
                             np.array([[e.cutoff, e.cos_cutoff, e.cos_beam_width]]), M[0:1], M[1:2], M[2:3]))
                 tri_off[i + 1] = tri_off[i] + 1
+            elif isinstance(e, EnvmapEmitter):
+                em_type[i] = E_ENVMAP
+                em_rad[i] = e.scale
+                tri.append(_envmap_rows(e, *es._envmap_tables(i)))
+                tri_off[i + 1] = tri_off[i] + len(tri[-1][0])
             else:
                 if isinstance(e, PointEmitter):
                     em_type[i] = E_POINT
@@ -121,6 +126,20 @@ class KernelScene:
         self.table = pack_bsdfs(scene.bsdfs)
         t = self.table
         self.B = (t.types, t.params, t.tables, t.smooth)
+
+
+def _envmap_rows(e, cdf, weight):
+    """An envmap's rows of the triangle tables (``emitter_sample1``'s signature stays theirs):
+    ``tri_cdf``/``tri_area`` = the patch cdf and weights (``transport.emitters.envmap_tables``),
+    ``tv0`` = the texels row-major, ``te1``/``te2`` rows 0-2 = to_world / to_local, ``tn`` row 0 =
+    ``(W, H, total weight)``."""
+    H, W = e.data.shape[:2]
+    K = max(H * W, 3)
+    pc, pw, tex = np.full(K, cdf[-1]), np.zeros(K), np.zeros((K, 3))
+    pc[:len(cdf)], pw[:len(weight)], tex[:H * W] = cdf, weight, e.data.reshape(-1, 3)
+    to_w, to_l, meta = np.zeros((K, 3)), np.zeros((K, 3)), np.zeros((K, 3))
+    to_w[:3], to_l[:3], meta[0] = e.to_world, e.to_local, (W, H, cdf[-1])
+    return pc, pw, tex, to_w, to_l, meta
 
 
 # ---- Per-lane building blocks ------------------------------------------------------------------
@@ -260,6 +279,78 @@ def spot_falloff1(lx, ly, lz, cutoff, cos_cutoff, cos_beam, inv_transition):
 
 
 @kernel(inline="always")
+def envmap_uv1(te2, a, dx, dy, dz):
+    """``transport.emitters.envmap_uv`` of one world direction: local direction, u, v."""
+    lx = te2[a, 0] * dx + te2[a, 1] * dy + te2[a, 2] * dz
+    ly = te2[a + 1, 0] * dx + te2[a + 1, 1] * dy + te2[a + 1, 2] * dz
+    lz = te2[a + 2, 0] * dx + te2[a + 2, 1] * dy + te2[a + 2, 2] * dz
+    u = math.atan2(lx, -lz) * (0.5 / np.pi)
+    u = u - math.floor(u)
+    v = math.acos(npmin(npmax(ly, -1.0), 1.0)) * (1.0 / np.pi)
+    return lx, ly, lz, u, v
+
+
+@kernel(inline="always")
+def envmap_radiance1(tv0, te2, tn, a, dx, dy, dz, s0, s1, s2):
+    """``transport.emitters.envmap_eval`` of one world direction (``s``: the scale per channel)."""
+    _lx, _ly, _lz, u, v = envmap_uv1(te2, a, dx, dy, dz)
+    W, H = int(tn[a, 0]), int(tn[a, 1])
+    x = u * W - 0.5
+    y = v * (H - 1)
+    x0 = math.floor(x)
+    y0 = min(math.floor(y), H - 2)
+    fx, fy = x - x0, y - y0
+    xa = x0 % W
+    xb = (xa + 1) % W
+    r00, r01 = a + y0 * W + xa, a + y0 * W + xb
+    r10, r11 = r00 + W, r01 + W
+    gx, gy = 1.0 - fx, 1.0 - fy
+    c0 = ((tv0[r00, 0] * gx + tv0[r01, 0] * fx) * gy + (tv0[r10, 0] * gx + tv0[r11, 0] * fx) * fy) * s0
+    c1 = ((tv0[r00, 1] * gx + tv0[r01, 1] * fx) * gy + (tv0[r10, 1] * gx + tv0[r11, 1] * fx) * fy) * s1
+    c2 = ((tv0[r00, 2] * gx + tv0[r01, 2] * fx) * gy + (tv0[r10, 2] * gx + tv0[r11, 2] * fx) * fy) * s2
+    return c0, c1, c2
+
+
+@kernel(inline="always")
+def envmap_pdf1(te2, tri_area, tn, a, dx, dy, dz):
+    """``transport.emitters.envmap_pdf`` of one world direction (selection excluded)."""
+    lx, _ly, lz, u, v = envmap_uv1(te2, a, dx, dy, dz)
+    W, H = int(tn[a, 0]), int(tn[a, 1])
+    i = math.floor(u * W - 0.5) % W
+    j = min(math.floor(v * (H - 1)), H - 2)
+    sin_t = math.sqrt(lx * lx + lz * lz)
+    pdf_uv = tri_area[a + j * W + i] * ((W * (H - 1)) / tn[a, 2])
+    return pdf_uv / (2.0 * np.pi * np.pi * npmax(sin_t, 1e-12))
+
+
+@kernel(inline="always")
+def envmap_sample1(tri_cdf, tri_area, tv0, te1, te2, tn, a, sel, s0, s1, s2, u0, u1):
+    """``transport.emitters.envmap_sample`` for one lane, with its weight: ``(wi xyz, weight RGB,
+    pdf)`` (selection included)."""
+    W, H, total = int(tn[a, 0]), int(tn[a, 1]), tn[a, 2]
+    N = W * (H - 1)
+    k = min(_search_right(tri_cdf, a, a + N, u0 * total), a + N - 1)
+    lo = tri_cdf[k - 1] if k > a else 0.0
+    ww = tri_area[k]
+    fx = npmin(npmax((u0 * total - lo) / (ww if ww > 0 else 1.0), 0.0), 1.0 - 1e-16)
+    i, j = (k - a) % W, (k - a) // W
+    u = (i + 0.5 + fx) / W
+    u = u - math.floor(u)
+    v = (j + u1) / (H - 1)
+    theta, phi = v * np.pi, u * (2.0 * np.pi)
+    sin_t = math.sin(theta)
+    l0, l1, l2 = math.sin(phi) * sin_t, math.cos(theta), -math.cos(phi) * sin_t
+    wx = te1[a, 0] * l0 + te1[a, 1] * l1 + te1[a, 2] * l2
+    wy = te1[a + 1, 0] * l0 + te1[a + 1, 1] * l1 + te1[a + 1, 2] * l2
+    wz = te1[a + 2, 0] * l0 + te1[a + 2, 1] * l1 + te1[a + 2, 2] * l2
+    if not ww > 0:
+        return wx, wy, wz, 0.0, 0.0, 0.0, 0.0
+    pdf_sa = sel * (ww * ((W * (H - 1)) / total) / (2.0 * np.pi * np.pi * npmax(sin_t, 1e-12)))
+    c0, c1, c2 = envmap_radiance1(tv0, te2, tn, a, wx, wy, wz, s0, s1, s2)
+    return wx, wy, wz, c0 / pdf_sa, c1 / pdf_sa, c2 / pdf_sa, pdf_sa
+
+
+@kernel(inline="always")
 def emitter_sample1(em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area, tv0, te1, te2, tn,
                     px, py, pz, u_sel, u0, u1):
     """One lane of ``EmitterSet.sample``: ``(wi xyz, dist, weight RGB, pdf, delta, q xyz, nq xyz,
@@ -319,6 +410,10 @@ def emitter_sample1(em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off,
     if t == E_DIRECTIONAL:
         return (em_pos[idx, 0], em_pos[idx, 1], em_pos[idx, 2], np.inf, r0 / sel, r1 / sel, r2 / sel, 0.0, True,
                 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, idx)
+    if t == E_ENVMAP:
+        wx, wy, wz, w0, w1, w2, pdf_sa = envmap_sample1(tri_cdf, tri_area, tv0, te1, te2, tn, tri_off[idx], sel,
+                                                        r0, r1, r2, u0, u1)
+        return wx, wy, wz, np.inf, w0, w1, w2, pdf_sa, False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, idx
     # constant environment: uniform sphere
     z = 1.0 - 2.0 * u0
     r = math.sqrt(npmax(0.0, 1.0 - z * z))
@@ -379,7 +474,7 @@ def shadow_ray1(px, py, pz, ngx, ngy, ngz, lx, ly, lz, dist, qx, qy, qz, nqx, nq
 def k_bounce(G, E, B, n, prim, hu, hv, seed, depth, rr_depth, count_emission, cont, d, lane, beta, eta,
              p_prev, pdf_prev, delta_prev, L, o32, d32, so32, sd32, sfar, slane, sc):
     """One bounce of rays ``0..n-1`` after Embree's closest hits ``prim, hu, hv``: emission at the hit
-    (MIS against the previous vertex's NEE; area emitters and the constant environment), then, where
+    (MIS against the previous vertex's NEE; area emitters and the environment, constant or envmap), then, where
     one more vertex is allowed (``cont``), NEE, BSDF sampling and Russian roulette (``depth`` is the
     depth after this bounce). Survivors are compacted in place into the ray arrays (``d, lane, beta,
     eta, p_prev, pdf_prev, delta_prev`` and ``o32, d32`` for Embree: slot ``j <= i`` is written only
@@ -403,11 +498,17 @@ def k_bounce(G, E, B, n, prim, hu, hv, seed, depth, rr_depth, count_emission, co
         b0, b1, b2 = beta[i, 0], beta[i, 1], beta[i, 2]
         if pr < 0:
             if count_emission and env >= 0:
-                pdf_em = 0.0 if delta_prev[i] else env_sel / (4.0 * np.pi)
+                r0, r1, r2 = em_rad[env, 0], em_rad[env, 1], em_rad[env, 2]
+                if em_type[env] == E_ENVMAP:
+                    a = tri_off[env]
+                    r0, r1, r2 = envmap_radiance1(tv0, te2, tn, a, dx, dy, dz, r0, r1, r2)
+                    pdf_em = 0.0 if delta_prev[i] else env_sel * envmap_pdf1(te2, tri_area, tn, a, dx, dy, dz)
+                else:
+                    pdf_em = 0.0 if delta_prev[i] else env_sel / (4.0 * np.pi)
                 w = power_heuristic1(pdf_prev[i], pdf_em)
-                L[ln, 0] += b0 * em_rad[env, 0] * w
-                L[ln, 1] += b1 * em_rad[env, 1] * w
-                L[ln, 2] += b2 * em_rad[env, 2] * w
+                L[ln, 0] += b0 * r0 * w
+                L[ln, 1] += b1 * r1 * w
+                L[ln, 2] += b2 * r2 * w
             continue
         px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz = surface1(v0, e1, e2, fn, vn, faces, smooth_n, pr, np.float64(hu[i]),
                                                                   np.float64(hv[i]))

@@ -114,6 +114,9 @@ class ProgressiveRenderer:
     #: BSDF plugins the method renders; a scene with another (transport.bsdfs ``plugin``) is refused.
     bsdf_plugins: tuple = ("diffuse", "conductor", "roughconductor", "dielectric", "plastic", "roughplastic",
                            "twosided", "null")
+    #: Emitter plugins the method renders (``transport.emitters``' ``plugin``); a scene with another
+    #: is refused (path reuse's pass 1 assumes a constant environment on escape).
+    emitter_plugins: tuple = ("area", "point", "spot", "directional", "constant")
 
     def __init__(self, *, samples_per_pass: int = 1, **options: Any):
         if options:
@@ -177,6 +180,13 @@ class ProgressiveRenderer:
                 if plugin is not None and plugin not in self.bsdf_plugins:
                     raise ValueError(f"method {self.name!r} does not render the {plugin!r} BSDF of "
                                      f"{getattr(scene, 'path', 'the scene')}; method 'pt' does")
+        for e in getattr(scene, "emitters", ()):
+            plugin = getattr(e, "plugin", None)
+            if plugin is not None and plugin not in self.emitter_plugins:
+                label = f"emitter {e.id!r}" if getattr(e, "id", "") else "an emitter without an id"
+                raise ValueError(f"method {self.name!r} does not render the {plugin!r} emitter of "
+                                 f"{getattr(scene, 'path', 'the scene')} ({label}): use method 'pt', or "
+                                 "<emitter type=\"constant\"> for a uniform sky")
         refusals = getattr(scene, "rgb_refusals", None)
         if refusals and not self.reads_spectra:
             raise ValueError(f"method {self.name!r} renders in RGB: {refusals[0]}")

@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from .camera import Camera
-from .emitters import (AreaEmitter, ConstantEmitter, DirectionalEmitter, EmitterSet, PointEmitter, RectLight,
-                       SpotEmitter)
+from .emitters import (AreaEmitter, ConstantEmitter, DirectionalEmitter, EmitterSet, EnvmapEmitter, PointEmitter,
+                       RectLight, SpotEmitter)
 from .errors import SceneError, UnsupportedPluginError, rgb_spectrum_detail, xml_plugin_name
 from .film import SUPPORTED_FILTERS, PixelFilter
 from .shapes import ANALYTIC_SHAPES, tessellate
@@ -555,8 +555,8 @@ def _rect_light(V, F, N, cls: str, e_idx: int, rad) -> RectLight | None:
 
 
 def _other_emitters(mi, mscene, where: str, rgb_refusals: list) -> list:
-    """The scene's point, spot, directional and constant emitters (area lights come with their
-    shapes)."""
+    """The scene's point, spot, directional, constant and envmap emitters (area lights come with
+    their shapes)."""
     emitters = []
     for me in mscene.emitters():
         cls = me.class_name()
@@ -582,9 +582,11 @@ def _other_emitters(mi, mscene, where: str, rgb_refusals: list) -> list:
         elif cls == "ConstantBackgroundEmitter":
             emitters.append(ConstantEmitter(radiance=_emitter_radiance(mi, me, where, rgb_refusals),
                                             sampling_weight=sw))
+        elif cls == "EnvironmentMapEmitter":
+            emitters.append(_envmap(me, mp, where, sw))
         else:
             raise UnsupportedPluginError(cls, where, f"{_emitter_label(me)}: emitters supported: area, point, spot, "
-                                                     "directional, constant")
+                                                     "directional, constant, envmap")
     return emitters
 
 
@@ -612,6 +614,26 @@ def _spot(mi, me, mp, where: str, rgb_refusals: list, sw: float) -> SpotEmitter:
     return SpotEmitter(position=pos, intensity=intensity, to_local=np.linalg.inv(M[:3, :3]),
                        cutoff=float(np.deg2rad(float(mp["cutoff_angle"]))),
                        beam_width=float(np.deg2rad(float(mp["beam_width"]))), sampling_weight=sw)
+
+
+def _envmap(me, mp, where: str, sw: float) -> EnvmapEmitter:
+    """An ``envmap``: its texels as Mitsuba loaded them (the traversed ``data`` tensor without its
+    two halo columns), ``scale`` and a rotation ``to_world`` (Mitsuba does not normalise the
+    direction it maps, so a scaling or shearing to_world is refused)."""
+    data = np.array(mp["data"], np.float64)
+    if data.ndim != 3 or data.shape[2] != 3 or data.shape[1] < 3 or data.shape[0] < 2:
+        raise UnsupportedPluginError("envmap", where, f"{_emitter_label(me)}: texel data of shape {data.shape}; "
+                                                      "an RGB map of at least 1x2 texels is needed")
+    data = np.ascontiguousarray(data[:, 1:-1])
+    if not np.all(np.isfinite(data)):
+        raise SceneError(f"{where}: emitter {me.id() or 'envmap'!r} has non-finite texels in its envmap")
+    M = _np(mp["to_world"].matrix)[:3, :3]
+    if np.abs(M.T @ M - np.eye(3)).max() > 1e-5 or np.linalg.det(M) < 0:
+        raise UnsupportedPluginError("envmap", where, f"{_emitter_label(me)}: to_world is not a rotation "
+                                                      "(it scales, shears or mirrors directions); use <rotate> or "
+                                                      "<lookat> only")
+    return EnvmapEmitter(data=data, scale=float(mp["scale"]), to_world=np.ascontiguousarray(M, np.float64),
+                         sampling_weight=sw, id=me.id() or "")
 
 
 def _directional(mi, me, mp, where: str, rgb_refusals: list, sw: float) -> DirectionalEmitter:
@@ -729,7 +751,8 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
     features = {"surfaces"} if len(faces) else set()
     for e in emitters:
         features.add({AreaEmitter: "area_light", PointEmitter: "point_light", SpotEmitter: "spot_light",
-                      DirectionalEmitter: "directional_light", ConstantEmitter: "constant_light"}[type(e)])
+                      DirectionalEmitter: "directional_light", ConstantEmitter: "constant_light",
+                      EnvmapEmitter: "envmap_light"}[type(e)])
     if rect_lights:
         features.add("rect_light")
     if media.media:

@@ -135,8 +135,8 @@ def spectral_view(scene, *, source=None) -> SpectralView:
                 others.append(_emitter_spectrum(mi, me, "radiance", where))
             else:
                 label = f"emitter {me.id()!r}" if me.id() else "emitter without an id"
-                rgb_only = cls in ("SpotLight", "DirectionalEmitter")
-                hint = ("the RGB methods, e.g. 'pt', render spot and directional lights" if rgb_only else
+                rgb_only = cls in ("SpotLight", "DirectionalEmitter", "EnvironmentMapEmitter")
+                hint = ("the RGB methods, e.g. 'pt', render spot, directional and envmap lights" if rgb_only else
                         "e.g. <emitter type=\"constant\"> for a uniform sky")
                 raise UnsupportedPluginError(cls, where, f"{label}: spectral emitters supported: area, point, "
                                                          f"constant ({hint})")
