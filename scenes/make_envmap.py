@@ -1,9 +1,10 @@
-"""Write the envmap of ``scenes/pt/plugins/envmap.xml``: ``scenes/pt/plugins/envmap_sky.exr``.
+"""Write the envmap of ``scenes/pt/plugins/envmap.xml``: ``scenes/pt/plugins/envmap_sky.hdr``.
 
 A 32 x 16 latitude-longitude map (row 0 is the zenith, +y in the map's frame): a sky gradient from
 a deep blue zenith to a pale horizon, a dim brown ground below the horizon, and a sun blob (a
-Gaussian of about 1.5 texels, peak radiance 60) at 40 degrees above the horizon. The texels are a
-pure function of this script. Run ``python -m scenes.make_envmap`` from the repository root.
+Gaussian of about 1.5 texels, peak radiance 60) at 40 degrees above the horizon. RGBE (.hdr, 847
+bytes): Mitsuba and we both read its quantised texels. The texels are a pure function of this
+script. Run ``python -m scenes.make_envmap`` from the repository root.
 """
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-OUT = Path(__file__).resolve().parent / "pt" / "plugins" / "envmap_sky.exr"
+OUT = Path(__file__).resolve().parent / "pt" / "plugins" / "envmap_sky.hdr"
 W, H = 32, 16
 
 

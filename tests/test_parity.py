@@ -191,7 +191,7 @@ def _ours_seeds(scene):
 
 
 PLUGIN_SCENES = ["gaussian_default", "tent", "direct", "hide_emitters", "spectrum_forms", "spectrum_slots",
-                 "analytic_shapes", "thindielectric", "spot", "directional", "instances", "crop"]
+                 "analytic_shapes", "thindielectric", "spot", "directional", "instances", "crop", "envmap"]
 
 
 @pytest.mark.parametrize("name", PLUGIN_SCENES)
@@ -207,7 +207,7 @@ def test06_plugin_parity_sees_2_percent(name):
     path = PLUGINS / f"{name}.xml"
     scene = load_scene(path)
     for e in scene.emitters:
-        for attr in ("radiance", "intensity", "irradiance"):
+        for attr in ("radiance", "intensity", "irradiance", "scale"):
             if hasattr(e, attr):
                 setattr(e, attr, getattr(e, attr) * 1.02)
     ok, why = seed_parity(_ours_seeds(scene), _mitsuba_seeds(path))
@@ -377,3 +377,15 @@ def test15_coverage_rows_of_the_new_plugins():
         assert rows[label]["status"] == "parity", rows[label]
     assert rows["spot with a texture"]["status"] == "refused"
     assert "unsupported Mitsuba plugin 'spot'" in rows["spot with a texture"]["detail"]
+
+
+def test16_envmap_orientation_is_seen():
+    """The envmap test sees the map's orientation, not only its brightness: the map turned by one
+    texel (1/32 of a turn about its axis) fails the same check at the same budget. (A wrong sampling
+    pdf is the chi-square test's: tests/test_envmap.py.)"""
+    path = PLUGINS / "envmap.xml"
+    scene = load_scene(path)
+    e = scene.emitters[-1]
+    e.data = np.roll(e.data, 1, axis=1)
+    ok, why = seed_parity(_ours_seeds(scene), _mitsuba_seeds(path))
+    assert not ok, f"the envmap turned by one texel went undetected ({why})"

@@ -1,5 +1,5 @@
 <?xml version="1.0" encoding="utf-8"?>
-<!-- Plugin parity scene: an envmap (envmap_sky.exr from python -m scenes.make_envmap: sky gradient, dim ground, a sun blob; turned 40 deg about y) is the only light, seen directly above the floor; a rough metal sphere needs MIS between the map and the BSDF. Gaussian filter (the default). -->
+<!-- Plugin parity scene: an envmap (envmap_sky.hdr, RGBE, from python -m scenes.make_envmap: sky gradient, dim ground, a sun blob; turned 40 deg about y) is the only light, seen directly above the floor; a rough metal sphere needs MIS between the map and the BSDF. Gaussian filter (the default). -->
 <scene version="3.0.0">
     <default name="width" value="32"/>
     <default name="height" value="32"/>
@@ -28,7 +28,7 @@
         <bsdf type="roughconductor"><float name="alpha" value="0.2"/></bsdf>
     </shape>
     <emitter type="envmap" id="sky">
-        <string name="filename" value="envmap_sky.exr"/>
+        <string name="filename" value="envmap_sky.hdr"/>
         <float name="scale" value="1.5"/>
         <transform name="to_world"><rotate y="1" angle="40"/></transform>
     </emitter>
