@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import time
 from pathlib import Path
 
@@ -668,3 +669,52 @@ def test_methods_without_crop_windows_refuse_a_cropped_film(tmp_path):
                                          r"method 'pt'"):
         _method_without_passes("box_only").render(scene, Budget(samples=1))
     assert _pt(scene).image.shape == (16, 24, 3)
+
+
+def _envmap_variant(tmp_path, *edits):
+    """scenes/pt/plugins/envmap.xml with each ``(old, new)`` of ``edits`` replaced, in ``tmp_path``
+    (its map by absolute path), loaded."""
+    from transport.scene import load_scene
+    text = (PLUGINS / "envmap.xml").read_text().replace('value="envmap_sky.hdr"',
+                                                        f'value="{PLUGINS / "envmap_sky.hdr"}"')
+    for old, new in edits:
+        assert old in text, old
+        text = text.replace(old, new)
+    path = tmp_path / "v.xml"
+    path.write_text(text)
+    return load_scene(path)
+
+
+def test_only_pt_renders_envmap(tmp_path):
+    """pt renders the envmap; path reuse (its pass 1 assumes a constant environment on escape), the
+    spectral methods and any other method refuse it in one line naming the plugin, the file, the
+    emitter's id and what renders it; the spectral core and photon planes refuse it too."""
+    from harness.registry import get_method
+    from transport.quad_lights import rect_lights_of
+    from transport.spectral.view import spectral_view
+    import re
+    # a box filter and a smooth conductor, so that the envmap is what each method refuses
+    scene = _envmap_variant(tmp_path, ("</film>", '<rfilter type="box"/></film>'),
+                            ('<bsdf type="roughconductor"><float name="alpha" value="0.2"/></bsdf>',
+                             '<bsdf type="conductor"/>'))
+    path = re.escape(str(scene.path))
+    for method in ("smis_exact_groups", "psf", "spec_smis"):
+        with pytest.raises(ValueError, match=rf"method '{method}' does not render the 'envmap' emitter of {path} "
+                                             r"\(emitter 'sky'\): use method 'pt', or <emitter type=\"constant\">"):
+            get_method(method).make().render(scene, Budget(samples=1))
+    assert _pt(scene).image.mean() > 0
+    with pytest.raises(SceneError, match=rf"plugin 'envmap' in {path}: emitter 'sky': spectral emitters supported: "
+                                         r"area, point, constant \(the RGB methods, e.g. 'pt', render spot, "
+                                         r"directional and envmap lights\)"):
+        spectral_view(scene)
+    with pytest.raises(SceneError, match=rf"{path}: photon planes support parallelogram area lights only .*emitter 0 "
+                                         r"is a envmap light"):
+        rect_lights_of(scene)
+
+
+def test_envmap_with_a_scaling_to_world_is_refused(tmp_path):
+    """Mitsuba maps envmap directions by to_world without normalising them: a scaling to_world is
+    refused in one line (a rotation is what the parity scene tests)."""
+    with pytest.raises(SceneError, match=r"plugin 'envmap' in .*v\.xml: emitter 'sky': to_world is not a rotation "
+                                         r".*use <rotate> or <lookat> only"):
+        _envmap_variant(tmp_path, ('<rotate y="1" angle="40"/>', '<scale value="2"/>'))
