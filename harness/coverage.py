@@ -24,6 +24,7 @@ _REFL = '<rgb name="reflectance" value="0.7, 0.5, 0.3"/>'
 _LIGHT = '    <shape type="rectangle" id="light">'
 _RAD = '<emitter type="area"><rgb name="radiance" value="12, 11, 9"/></emitter>'
 _INTEG = '<integrator type="path"><integer name="max_depth" value="6"/></integrator>'
+_SKY = REPO / "scenes" / "pt" / "plugins" / "envmap_sky.hdr"     # variants are written elsewhere: absolute
 
 
 def _before_light(xml: str) -> tuple[str, str]:
@@ -80,6 +81,12 @@ VARIANTS = [
     ("directional (the only light)", [(_RAD, ""), _before_light(
         '<emitter type="directional"><vector name="direction" value="0.3, -1, -0.4"/><rgb name="irradiance" '
         'value="3"/></emitter>')]),
+    ("envmap (the only light)", [(_RAD, ""), _before_light(
+        f'<emitter type="envmap" id="sky"><string name="filename" value="{_SKY}"/><float name="scale" value="0.5"/>'
+        '<transform name="to_world"><rotate y="1" angle="-70"/></transform></emitter>')]),
+    ("envmap with a scaling to_world", [_before_light(
+        f'<emitter type="envmap" id="sky"><string name="filename" value="{_SKY}"/><transform name="to_world">'
+        '<scale value="2"/></transform></emitter>')]),
     ("sphere", [('<shape type="cube" id="box">', '<shape type="sphere" id="box">')]),
     ("disk", [('<shape type="rectangle" id="light">', '<shape type="disk" id="light">')]),
     ("cylinder", [('<shape type="cube" id="box">', '<shape type="cylinder" id="box">')]),
