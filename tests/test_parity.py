@@ -403,3 +403,21 @@ def test17_coverage_rows_of_envmap():
     refused = rows["envmap with a scaling to_world"]
     assert refused["status"] == "refused" and "unsupported Mitsuba plugin 'envmap'" in refused["detail"], refused
     assert "to_world is not a rotation" in refused["detail"], refused
+
+
+@pytest.mark.parametrize("ours_hide, match", [(True, True), (False, False)])
+def test18_envmap_hidden_from_camera_rays(tmp_path, ours_hide, match):
+    """``hide_emitters`` hides the envmap along camera rays, as Mitsuba does (the sky pixels go
+    black; the map still lights the scene): at parity; the twin, the map left visible in ours only,
+    fails the same check."""
+    sky = PLUGINS / "envmap_sky.hdr"
+    text = (PLUGINS / "envmap.xml").read_text().replace('value="envmap_sky.hdr"', f'value="{sky}"')
+    old = '<integer name="max_depth" value="6"/>'
+    assert old in text
+    path = tmp_path / "envmap_hidden.xml"
+    path.write_text(text.replace(old, old + '<boolean name="hide_emitters" value="true"/>'))
+    scene = load_scene(path)
+    assert scene.integrator.hide_emitters
+    scene.integrator.hide_emitters = ours_hide
+    ok, why = seed_parity(_ours_seeds(scene), _mitsuba_seeds(path))
+    assert ok == match, why
