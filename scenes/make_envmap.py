@@ -32,10 +32,17 @@ def sky_texels() -> np.ndarray:
     return img.astype(np.float32)
 
 
-def main() -> None:
+def write(path: Path = OUT) -> Path:
+    """Write the map to ``path`` (RGBE) and return it."""
     import mitsuba as mi
-    mi.set_variant("scalar_rgb")
-    mi.Bitmap(sky_texels(), mi.Bitmap.PixelFormat.RGB).write(str(OUT))
+    if not mi.variant():
+        mi.set_variant("scalar_rgb")
+    mi.Bitmap(sky_texels(), mi.Bitmap.PixelFormat.RGB).write(str(path))
+    return path
+
+
+def main() -> None:
+    write()
     print(f"wrote {OUT} ({OUT.stat().st_size} bytes)")
 
 

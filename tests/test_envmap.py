@@ -95,3 +95,10 @@ def test03_sampler_chi2(envmap, pdf_of):
     passed, p_value, details = chi2_test(sample, lambda d: envmap_pdf(other, ocdf, ow, d), n=200_000, seed=3,
                                          sample_dim=2, quad_order=24, significance=0.01, test_count=1)
     assert passed == (pdf_of == "own"), (pdf_of, p_value, details["reason"])
+
+
+def test04_map_is_reproducible(tmp_path):
+    """scenes/make_envmap.py regenerates the committed map byte for byte."""
+    from scenes import make_envmap
+    written = make_envmap.write(tmp_path / "sky.hdr")
+    assert written.read_bytes() == make_envmap.OUT.read_bytes(), "run python -m scenes.make_envmap"
