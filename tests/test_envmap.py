@@ -102,3 +102,16 @@ def test04_map_is_reproducible(tmp_path):
     from scenes import make_envmap
     written = make_envmap.write(tmp_path / "sky.hdr")
     assert written.read_bytes() == make_envmap.OUT.read_bytes(), "run python -m scenes.make_envmap"
+
+
+def test05_black_map_samples_nothing(envmap):
+    """A black map keeps a valid (uniform-patch) pdf: its samples are finite and carry no radiance,
+    its pdf integrates to 1 (no NaN from a zero normalisation)."""
+    from dataclasses import replace
+    black = replace(envmap, data=np.zeros_like(envmap.data))
+    cdf, w = envmap_tables(black)
+    rng = np.random.default_rng(2)
+    d, pdf = envmap_sample(black, cdf, w, rng.random((10_000, 2)))
+    assert np.all(np.isfinite(d)) and np.all(pdf > 0) and not envmap_eval(black, d).any()
+    x = envmap_pdf(black, cdf, w, _unit(rng, 200_000)) * 4.0 * np.pi
+    assert abs(x.mean() - 1.0) < 4.0 * x.std() / np.sqrt(len(x)), x.mean()

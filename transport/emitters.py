@@ -140,6 +140,8 @@ def envmap_tables(e: EnvmapEmitter) -> tuple[np.ndarray, np.ndarray]:
     corners = 0.25 * (corners + np.roll(corners, -1, axis=1))
     sin_mid = np.sin((np.arange(H - 1) + 0.5) / (H - 1) * np.pi)
     weight = np.maximum(corners * sin_mid[:, None], 0.0).ravel()
+    if not weight.sum() > 0:            # a black map: any valid pdf (its samples carry 0)
+        weight = np.ones_like(weight)
     return np.cumsum(weight), weight
 
 
