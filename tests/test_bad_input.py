@@ -718,3 +718,17 @@ def test_envmap_with_a_scaling_to_world_is_refused(tmp_path):
     with pytest.raises(SceneError, match=r"plugin 'envmap' in .*v\.xml: emitter 'sky': to_world is not a rotation "
                                          r".*use <rotate> or <lookat> only"):
         _envmap_variant(tmp_path, ('<rotate y="1" angle="40"/>', '<scale value="2"/>'))
+
+
+def test_envmap_with_non_finite_texels_is_refused(tmp_path):
+    """A map with a NaN texel would poison every pixel that sees or samples it: refused in one line."""
+    import mitsuba as mi
+    from scenes.make_envmap import sky_texels
+    img = sky_texels()
+    img[3, 5, 1] = np.nan
+    bad = tmp_path / "nan_sky.exr"
+    if not mi.variant():
+        mi.set_variant("scalar_rgb")
+    mi.Bitmap(img, mi.Bitmap.PixelFormat.RGB).write(str(bad))
+    with pytest.raises(SceneError, match=r"v\.xml: envmap emitter 'sky': the map has non-finite texels"):
+        _envmap_variant(tmp_path, (str(PLUGINS / "envmap_sky.hdr"), str(bad)))

@@ -623,10 +623,11 @@ def _envmap(me, mp, where: str, sw: float) -> EnvmapEmitter:
     data = np.array(mp["data"], np.float64)
     if data.ndim != 3 or data.shape[2] != 3 or data.shape[1] < 3 or data.shape[0] < 2:
         raise UnsupportedPluginError("envmap", where, f"{_emitter_label(me)}: texel data of shape {data.shape}; "
-                                                      "an RGB map of at least 1x2 texels is needed")
+                                                      "an RGB map at least 2 texels high is needed")
     data = np.ascontiguousarray(data[:, 1:-1])
     if not np.all(np.isfinite(data)):
-        raise SceneError(f"{where}: emitter {me.id() or 'envmap'!r} has non-finite texels in its envmap")
+        raise SceneError(f"{where}: envmap {_emitter_label(me)}: the map has non-finite texels (NaN or Inf); "
+                         "repair or clamp the image")
     M = _np(mp["to_world"].matrix)[:3, :3]
     if np.abs(M.T @ M - np.eye(3)).max() > 1e-5 or np.linalg.det(M) < 0:
         raise UnsupportedPluginError("envmap", where, f"{_emitter_label(me)}: to_world is not a rotation "
