@@ -84,6 +84,8 @@ VARIANTS = [
     ("envmap (the only light)", [(_RAD, ""), _before_light(
         f'<emitter type="envmap" id="sky"><string name="filename" value="{_SKY}"/><float name="scale" value="0.5"/>'
         '<transform name="to_world"><rotate y="1" angle="-70"/></transform></emitter>')]),
+    ("envmap beside the area light", [_before_light(
+        f'<emitter type="envmap"><string name="filename" value="{_SKY}"/><float name="scale" value="0.3"/></emitter>')]),
     ("envmap with a scaling to_world", [_before_light(
         f'<emitter type="envmap" id="sky"><string name="filename" value="{_SKY}"/><transform name="to_world">'
         '<scale value="2"/></transform></emitter>')]),

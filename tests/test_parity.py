@@ -393,13 +393,15 @@ def test16_envmap_orientation_is_seen():
 
 def test17_coverage_rows_of_envmap():
     """``cmis-bench coverage``'s envmap rows: the envmap as the only light of the base scene is at
-    parity; one whose to_world scales directions is refused in one line naming the XML plugin."""
+    parity, and so is one beside the area light (NEE picks one of the two); one whose to_world scales
+    directions is refused in one line naming the XML plugin."""
     from harness.coverage import VARIANTS, coverage_rows
-    pick = {"envmap (the only light)", "envmap with a scaling to_world"}
+    pick = {"envmap (the only light)", "envmap beside the area light", "envmap with a scaling to_world"}
     rows = {r["plugin"]: r for r in coverage_rows([v for v in VARIANTS if v[0] in pick], seeds=SEEDS,
                                                   spp=PLUGIN_SPP)}
     assert set(rows) == pick
     assert rows["envmap (the only light)"]["status"] == "parity", rows
+    assert rows["envmap beside the area light"]["status"] == "parity", rows
     refused = rows["envmap with a scaling to_world"]
     assert refused["status"] == "refused" and "unsupported Mitsuba plugin 'envmap'" in refused["detail"], refused
     assert "to_world is not a rotation" in refused["detail"], refused
