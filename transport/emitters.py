@@ -115,7 +115,8 @@ class EnvmapEmitter:
     world ``to_world @ d``). A local direction has ``u = atan2(d.x, −d.z)/2π`` (periodic,
     texel-centred: ``x = u·W − 0.5``) and ``v = acos(d.y)/π`` (align-corners: ``y = v·(H − 1)``),
     bilinearly filtered. Sampling (:func:`envmap_tables`) is piecewise constant over the bilinear
-    patches, each weighted by its corners' mean luminance times sin θ at its centre."""
+    patches, each weighted by its corners' mean luminance times sin θ at its centre (Mitsuba's
+    warp interpolates those weights instead: a different pdf, the same expectation)."""
 
     data: np.ndarray                     # (H, W, 3)
     scale: float
