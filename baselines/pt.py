@@ -30,7 +30,9 @@ class PathTracer(ProgressiveRenderer):
     name = "pt"
     version = "1"
     pixel_filters = SUPPORTED_FILTERS
+    film_crop = True
     bsdf_plugins = ProgressiveRenderer.bsdf_plugins + ("thindielectric", "roughdielectric", "blendbsdf", "mask")
+    emitter_plugins = ProgressiveRenderer.emitter_plugins + ("envmap",)
 
     def render_pass(self, scene, state, pass_index, samples, rng_seed, timer, counters):
         with timer("trace"):

@@ -191,7 +191,7 @@ def _ours_seeds(scene):
 
 
 PLUGIN_SCENES = ["gaussian_default", "tent", "direct", "hide_emitters", "spectrum_forms", "spectrum_slots",
-                 "analytic_shapes", "thindielectric", "spot", "directional", "instances", "crop"]
+                 "analytic_shapes", "thindielectric", "spot", "directional", "instances", "crop", "envmap"]
 
 
 @pytest.mark.parametrize("name", PLUGIN_SCENES)
@@ -207,7 +207,7 @@ def test06_plugin_parity_sees_2_percent(name):
     path = PLUGINS / f"{name}.xml"
     scene = load_scene(path)
     for e in scene.emitters:
-        for attr in ("radiance", "intensity", "irradiance"):
+        for attr in ("radiance", "intensity", "irradiance", "scale"):
             if hasattr(e, attr):
                 setattr(e, attr, getattr(e, attr) * 1.02)
     ok, why = seed_parity(_ours_seeds(scene), _mitsuba_seeds(path))
@@ -377,3 +377,49 @@ def test15_coverage_rows_of_the_new_plugins():
         assert rows[label]["status"] == "parity", rows[label]
     assert rows["spot with a texture"]["status"] == "refused"
     assert "unsupported Mitsuba plugin 'spot'" in rows["spot with a texture"]["detail"]
+
+
+def test16_envmap_orientation_is_seen():
+    """The envmap test sees the map's orientation, not only its brightness: the map turned by one
+    texel (1/32 of a turn about its axis) fails the same check at the same budget. (A wrong sampling
+    pdf is the chi-square test's: tests/test_envmap.py.)"""
+    path = PLUGINS / "envmap.xml"
+    scene = load_scene(path)
+    e = scene.emitters[-1]
+    e.data = np.roll(e.data, 1, axis=1)
+    ok, why = seed_parity(_ours_seeds(scene), _mitsuba_seeds(path))
+    assert not ok, f"the envmap turned by one texel went undetected ({why})"
+
+
+def test17_coverage_rows_of_envmap():
+    """``cmis-bench coverage``'s envmap rows: the envmap as the only light of the base scene is at
+    parity, and so is one beside the area light (NEE picks one of the two); one whose to_world scales
+    directions is refused in one line naming the XML plugin."""
+    from harness.coverage import VARIANTS, coverage_rows
+    pick = {"envmap (the only light)", "envmap beside the area light", "envmap with a scaling to_world"}
+    rows = {r["plugin"]: r for r in coverage_rows([v for v in VARIANTS if v[0] in pick], seeds=SEEDS,
+                                                  spp=PLUGIN_SPP)}
+    assert set(rows) == pick
+    assert rows["envmap (the only light)"]["status"] == "parity", rows
+    assert rows["envmap beside the area light"]["status"] == "parity", rows
+    refused = rows["envmap with a scaling to_world"]
+    assert refused["status"] == "refused" and "unsupported Mitsuba plugin 'envmap'" in refused["detail"], refused
+    assert "to_world is not a rotation" in refused["detail"], refused
+
+
+@pytest.mark.parametrize("ours_hide, match", [(True, True), (False, False)])
+def test18_envmap_hidden_from_camera_rays(tmp_path, ours_hide, match):
+    """``hide_emitters`` hides the envmap along camera rays, as Mitsuba does (the sky pixels go
+    black; the map still lights the scene): at parity; the twin, the map left visible in ours only,
+    fails the same check."""
+    sky = PLUGINS / "envmap_sky.hdr"
+    text = (PLUGINS / "envmap.xml").read_text().replace('value="envmap_sky.hdr"', f'value="{sky}"')
+    old = '<integer name="max_depth" value="6"/>'
+    assert old in text
+    path = tmp_path / "envmap_hidden.xml"
+    path.write_text(text.replace(old, old + '<boolean name="hide_emitters" value="true"/>'))
+    scene = load_scene(path)
+    assert scene.integrator.hide_emitters
+    scene.integrator.hide_emitters = ours_hide
+    ok, why = seed_parity(_ours_seeds(scene), _mitsuba_seeds(path))
+    assert ok == match, why

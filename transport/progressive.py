@@ -98,10 +98,9 @@ class ProgressiveRenderer:
     #: names another is refused rather than rendered with the wrong filter.
     pixel_filters: tuple = ("box",)
     #: Whether the method renders an ``hdrfilm`` crop window (only the window's pixels, each with the
-    #: whole film's rays: ``transport.camera.Camera``). None: the methods that reconstruct the film
-    #: as ``hdrfilm`` does (every filter of ``transport.film``) do; the others refuse a cropped film
-    #: (their screen-space radii and projections assume the whole film).
-    film_crop: bool | None = None
+    #: whole film's rays: ``transport.camera.Camera``); the others refuse a cropped film (their
+    #: screen-space radii and projections assume the whole film).
+    film_crop: bool = False
     #: True for methods that read the scene's spectra themselves (spectral rendering); RGB methods
     #: refuse scenes with spectra that Mitsuba's RGB variants cannot render (``Scene.rgb_refusals``).
     reads_spectra: bool = False
@@ -114,6 +113,9 @@ class ProgressiveRenderer:
     #: BSDF plugins the method renders; a scene with another (transport.bsdfs ``plugin``) is refused.
     bsdf_plugins: tuple = ("diffuse", "conductor", "roughconductor", "dielectric", "plastic", "roughplastic",
                            "twosided", "null")
+    #: Emitter plugins the method renders (``transport.emitters``' ``plugin``); a scene with another
+    #: is refused (path reuse's pass 1 assumes a constant environment on escape).
+    emitter_plugins: tuple = ("area", "point", "spot", "directional", "constant")
 
     def __init__(self, *, samples_per_pass: int = 1, **options: Any):
         if options:
@@ -123,14 +125,6 @@ class ProgressiveRenderer:
             raise ValueError(f'"samples_per_pass" must be >= 1, got {samples_per_pass}')
         self.samples_per_pass = int(samples_per_pass)
         self.options = options
-
-    @property
-    def renders_film_crop(self) -> bool:
-        """:attr:`film_crop`, resolved."""
-        if self.film_crop is not None:
-            return bool(self.film_crop)
-        from .film import SUPPORTED_FILTERS
-        return set(SUPPORTED_FILTERS) <= set(self.pixel_filters)
 
     # ----- Method duties -----
     def prepare(self, scene, seed: int, timer: PassTimer) -> Any:
@@ -166,7 +160,7 @@ class ProgressiveRenderer:
                              f"but {getattr(scene, 'path', 'the scene')} has <rfilter type=\"{rfilter}\">: use "
                              "<rfilter type=\"box\"/> in its film, or method 'pt'")
         camera = getattr(scene, "camera", None)
-        if getattr(camera, "is_cropped", False) and not self.renders_film_crop:
+        if getattr(camera, "is_cropped", False) and not self.film_crop:
             raise ValueError(f"method {self.name!r} does not render a film crop window, but "
                              f"{getattr(scene, 'path', 'the scene')} has one (hdrfilm crop_width/crop_height/"
                              f"crop_offset_x/crop_offset_y: {camera.width}x{camera.height} at ({camera.crop_x}, "
@@ -177,6 +171,13 @@ class ProgressiveRenderer:
                 if plugin is not None and plugin not in self.bsdf_plugins:
                     raise ValueError(f"method {self.name!r} does not render the {plugin!r} BSDF of "
                                      f"{getattr(scene, 'path', 'the scene')}; method 'pt' does")
+        for e in getattr(scene, "emitters", ()):
+            plugin = getattr(e, "plugin", None)
+            if plugin is not None and plugin not in self.emitter_plugins:
+                label = f"emitter {e.id!r}" if getattr(e, "id", "") else "an emitter without an id"
+                raise ValueError(f"method {self.name!r} does not render the {plugin!r} emitter of "
+                                 f"{getattr(scene, 'path', 'the scene')} ({label}): use method 'pt', or "
+                                 "<emitter type=\"constant\"> for a uniform sky")
         refusals = getattr(scene, "rgb_refusals", None)
         if refusals and not self.reads_spectra:
             raise ValueError(f"method {self.name!r} renders in RGB: {refusals[0]}")
