@@ -14,6 +14,7 @@ from ..integrator import path_depth_bound
 from ..rays import _MISS_T
 from ..spectra import film_srgb
 from .kernels import block_spectra, k_spectral_bounce, k_spectral_shadow_add, pack_spectral_bsdfs
+from .spectrum_kernels import SpectrumPack, film_table, k_film_srgb, spectra_at
 from .stats import SpectralPathStats
 from .view import tracks_pdf_ratios
 
@@ -31,10 +32,29 @@ def supports(view, strategy) -> bool:
 
 
 def _emission_table(view, lam):
-    """``L_e`` (E, n, C) of every emitter at each path's wavelengths (one zero row without lights)."""
-    if not view.emitter_spectra:
+    """``L_e`` (E, n, C) of every emitter at each path's wavelengths (one zero row without lights),
+    compiled for the spectrum forms :class:`SpectrumPack` covers."""
+    E = len(view.emitter_spectra)
+    if not E:
         return np.zeros((1,) + lam.shape)
-    return np.ascontiguousarray(np.stack([sp.eval(lam) for sp in view.emitter_spectra]))
+    pack = view.__dict__.get("_kernel_emission")
+    if pack is None:
+        pack = view.__dict__["_kernel_emission"] = SpectrumPack(view.emitter_spectra)
+    return spectra_at(pack, np.arange(E), lam, np.empty((E,) + lam.shape))
+
+
+def _film(S, lam, stats):
+    """Linear sRGB (n, 3) of the accumulated ``S``; rows that are not finite count as invalid
+    and give 0."""
+    if S.shape[1] >= 32:
+        bad = ~np.isfinite(S).all(axis=1)
+        if bad.any():
+            stats.invalid += int(bad.sum())
+            S[bad] = 0.0
+        return film_srgb(S, lam)
+    out = np.empty((S.shape[0], 3))
+    stats.invalid += k_film_srgb(S, lam, film_table(), out)
+    return out
 
 
 def _state(n, C, Cr, lam):
@@ -95,11 +115,7 @@ def trace_spectral_compiled(scene, view, o, d, lam, plam, rng: np.random.Generat
         if track_r and m:
             weight_kernel(plam, N[0], N[2], N[9], m)
         A, N = N, A
-    bad = ~np.isfinite(S).all(axis=1)
-    if bad.any():
-        stats.invalid += int(bad.sum())
-        S[bad] = 0.0
-    return film_srgb(S, lam)
+    return _film(S, lam, stats)
 
 
 def warm_up_compiled(scene, view, strategy):

@@ -14,6 +14,7 @@ from typing import Callable
 import numpy as np
 
 from ..spectra import MitsubaWavelengthPdf, WavelengthPdf
+from .spectrum_kernels import k_pdf_piecewise, k_sample_mitsuba, k_sample_piecewise, search_guide
 from .view import SpectralView
 
 __all__ = ["WavelengthStrategy"]
@@ -88,12 +89,12 @@ class WavelengthStrategy:
         """Draw ``(lam, plam)``, both ``(n, C)``: wavelengths and the technique density p(λ_j)."""
         C = int(self.count)
         if self.draw == "stratified":
-            return sampler.sample_stratified(rng.random(n), C)
+            return draw_stratified(sampler, rng.random(n), C)
         if self.draw == "iid":
-            return sampler.sample_iid(rng.random((n, C)))
-        lam_h, _ = sampler.sample(rng.random(n))
-        lam = sampler.rotate_hero(lam_h, C)
-        return lam, sampler.pdf(lam)
+            return draw_inverse(sampler, rng.random((n, C)))
+        lam_h, _ = draw_inverse(sampler, rng.random(n)[:, None])
+        lam = sampler.rotate_hero(lam_h[:, 0], C)
+        return lam, pdf_of(sampler, lam)
 
     def draw_wavelengths(self, sampler, rng: np.random.Generator, n: int, with_nodes: bool):
         """``(lam, plam, nodes)`` of ``n`` paths: :meth:`sample_cmis` for a quadrature strategy,
@@ -118,13 +119,61 @@ class WavelengthStrategy:
         C, N = int(self.count), int(self.nodes)
         u = rng.random(n)
         K = rng.integers(N, size=n)
-        lam_e, p_e = sampler.sample_stratified(u, C)
+        lam_e, p_e = draw_stratified(sampler, u, C)
         if with_nodes:
             s = u[:, None] + ((K[:, None] + np.arange(N)) % N) / N
-            nodes, p_nodes = sampler.sample(np.where(s >= 1.0, s - 1.0, s))
+            nodes, p_nodes = draw_inverse(sampler, np.where(s >= 1.0, s - 1.0, s))
             lam_d, p_d = nodes[:, :1], p_nodes[:, :1]
         else:
             s = u + K / N
-            lam_d, p_d = sampler.sample(np.where(s >= 1.0, s - 1.0, s)[:, None])
+            lam_d, p_d = draw_inverse(sampler, np.where(s >= 1.0, s - 1.0, s)[:, None])
             nodes = None
         return np.concatenate([lam_d, lam_e], axis=1), np.concatenate([p_d, p_e], axis=1), nodes
+
+
+def _compiled_draw(sampler, u, C, stratified):
+    """``(lam, pdf)`` (n, C) from the compiled inverse CDF of the project's two samplers, or None."""
+    n = u.shape[0]
+    lam, pdf = np.empty((n, C)), np.empty((n, C))
+    flat = np.ascontiguousarray(u, np.float64).reshape(-1)
+    if type(sampler) is WavelengthPdf:
+        edges, cdf, density, (cg, cg_lo, cg_inv), _ = _piecewise_tables(sampler)
+        k_sample_piecewise(edges, cdf, cg, cg_lo, cg_inv, density, flat, C, stratified, lam, pdf)
+    elif type(sampler) is MitsubaWavelengthPdf:
+        k_sample_mitsuba(flat, C, stratified, lam, pdf)
+    else:
+        return None
+    return lam, pdf
+
+
+def draw_stratified(sampler, u: np.ndarray, C: int):
+    """``sampler.sample_stratified(u, C)`` for ``u (n,)``, compiled where the sampler allows."""
+    out = _compiled_draw(sampler, u, C, True)
+    return sampler.sample_stratified(u, C) if out is None else out
+
+
+def draw_inverse(sampler, u: np.ndarray):
+    """``sampler.sample(u)`` for ``u (n, k)``, compiled where the sampler allows."""
+    out = _compiled_draw(sampler, u, u.shape[1], False)
+    return sampler.sample(u) if out is None else out
+
+
+def pdf_of(sampler, lam: np.ndarray) -> np.ndarray:
+    """``sampler.pdf(lam)`` for ``lam (n, C)``, compiled for a piecewise-constant pdf."""
+    if type(sampler) is not WavelengthPdf:
+        return sampler.pdf(lam)
+    edges, _, density, _, (eg, eg_lo, eg_inv) = _piecewise_tables(sampler)
+    out = np.empty(lam.shape)
+    k_pdf_piecewise(edges, eg, eg_lo, eg_inv, density, np.ascontiguousarray(lam, np.float64), out)
+    return out
+
+
+def _piecewise_tables(sampler):
+    """A piecewise-constant pdf's arrays for the kernels, with search guides over its CDF and its
+    edges (built once per pdf, kept on it)."""
+    t = sampler.__dict__.get("_kernel_tables")
+    if t is None:
+        edges, cdf = np.ascontiguousarray(sampler.edges), np.ascontiguousarray(sampler.cdf_nodes)
+        t = (edges, cdf, np.ascontiguousarray(sampler.density), search_guide(cdf), search_guide(edges))
+        sampler.__dict__["_kernel_tables"] = t
+    return t
