@@ -9,17 +9,18 @@ Usage::
     .venv/bin/python -m benchmarks.bench_spectral [--res 64] [--spp 16] [--repeats 3]
 
 Runs are interleaved and the minimum over ``--repeats`` is reported, of both the wall time and the
-process CPU time of all threads (the machine is shared; the minimum is the least disturbed run,
-and CPU time is less sensitive to other processes than wall time). Blocks run on threads
-(``--mode threads``, the default here) so that the CPU column counts every worker: forked workers'
-CPU time is not the benchmark process's. ``--numpy`` times the numpy reference tracer instead of
-the compiled loop. Benchmarks are not tests.
+CPU time (the machine is shared; the minimum is the least disturbed run, and CPU time is less
+sensitive to other processes than wall time), with the range of the per-repeat ratios (each
+method against the RGB render of the same repeat). CPU time is this process's (every thread) plus
+its block workers' (forked workers, live or reaped, ``--mode processes``). ``--numpy`` times the
+numpy reference tracer instead of the compiled loop. The numbers, with the load average, go to
+``--json`` (default ``results/benchmarks/bench_spectral-<host>.json``). Benchmarks are not tests.
 """
 from __future__ import annotations
 
 import argparse
-import json
 import os
+import platform
 import sys
 import time
 from pathlib import Path
@@ -34,6 +35,22 @@ SCENES = {
 }
 
 
+def cpu_seconds() -> float:
+    """CPU seconds of this process (all threads, at the clock's full resolution) and of its
+    children: live ones (forked block workers, via psutil, in clock ticks) and exited, reaped ones."""
+    import psutil
+    total = time.process_time()
+    t = os.times()
+    total += t.children_user + t.children_system
+    for c in psutil.Process().children(recursive=True):
+        try:
+            ct = c.cpu_times()
+            total += ct.user + ct.system
+        except psutil.NoSuchProcess:  # exited between the listing and the read: counted once reaped
+            pass
+    return total
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--res", type=int, default=64)
@@ -42,7 +59,8 @@ def main(argv=None) -> int:
     ap.add_argument("--methods",
                     default="spec_uniform,spec_is,hero_mis,hero_uniform,spec_smis,spec_smis_i,spec_cmis")
     ap.add_argument("--scenes", default="cbox_diffuse,spectral_checker_fl11")
-    ap.add_argument("--json", type=Path, default=None, help="also write the numbers here")
+    ap.add_argument("--json", type=Path, default=None,
+                    help="where to write the numbers (default results/benchmarks/bench_spectral-<host>.json)")
     ap.add_argument("--mode", choices=("threads", "processes"), default="threads",
                     help="block workers (CPU time counts threads only)")
     ap.add_argument("--numpy", action="store_true", help="the numpy reference tracer, not the compiled loop")
@@ -55,46 +73,70 @@ def main(argv=None) -> int:
     from transport.spectral import load_spectral_scene
 
     compiled = not args.numpy
-    out = {"mode": args.mode, "compiled": compiled}
+    load0 = os.getloadavg()
+    out = {"mode": args.mode, "compiled": compiled, "resolution": args.res, "spp": args.spp,
+           "repeats": args.repeats, "scenes": {}}
     for sname in args.scenes.split(","):
-        scene = load_spectral_scene(SCENES[sname], params={"width": args.res, "height": args.res})
-        n_paths = args.res * args.res
-        makers = {"rgb_pt": lambda: PathTracer(samples_per_pass=args.spp),
-                  "spectral_pt_mitsuba": lambda: get_method("spec_smis").make(samples_per_pass=args.spp,
-                                                                              pdf="mitsuba", compiled=compiled)}
-        if "medium" in sname:
-            makers.pop("rgb_pt")   # the RGB core's path tracer has no media
-        for m in args.methods.split(","):
-            makers[m] = (lambda m=m: (get_method(m).make(samples_per_pass=args.spp, compiled=compiled)))
-        best = {k: float("inf") for k in makers}
-        best_cpu = {k: float("inf") for k in makers}
-        spp_of = {}
-        for rep in range(args.repeats):
-            for k, mk in makers.items():
-                r = mk()
-                spp_k = r.samples_per_pass
-                spp_of[k] = spp_k
-                r.render(scene, Budget(samples=spp_k), seed=rep)          # warm (tables, tracer)
-                t0, c0 = time.perf_counter(), time.process_time()
-                r.render(scene, Budget(samples=spp_k), seed=100 + rep)
-                best[k] = min(best[k], time.perf_counter() - t0)
-                best_cpu[k] = min(best_cpu[k], time.process_time() - c0)
-        us = {k: 1e6 * best[k] / (n_paths * spp_of[k]) for k in makers}
-        cpu = {k: 1e6 * best_cpu[k] / (n_paths * spp_of[k]) for k in makers}
-        out[sname] = {"wall_us_per_sample": us, "cpu_us_per_sample": cpu}
-        print(f"\n{sname} {args.res}x{args.res}: microseconds per sample (min of {args.repeats})")
-        print(f"  {'method':22s} {'wall':>9s} {'ratio':>7s} {'cpu':>9s} {'ratio':>7s}")
-        base, base_c = us.get("rgb_pt"), cpu.get("rgb_pt")
-        for k in makers:
-            r1 = f"{us[k] / base:6.2f}x" if base else "      -"
-            r2 = f"{cpu[k] / base_c:6.2f}x" if base_c else "      -"
-            print(f"  {k:22s} {us[k]:9.2f} {r1} {cpu[k]:9.2f} {r2}")
-        if "spec_cmis" in us and "spec_smis" in us:
-            print(f"  spec_cmis / spec_smis per sample: wall {us['spec_cmis'] / us['spec_smis']:.2f}x, "
-                  f"cpu {cpu['spec_cmis'] / cpu['spec_smis']:.2f}x")
-    if args.json:
-        args.json.write_text(json.dumps(out, indent=2))
+        out["scenes"][sname] = _bench_scene(sname, args, compiled)
+    out["load_average_1min"] = {"start": load0[0], "end": os.getloadavg()[0]}
+    print(f"\nload average (1 min): {load0[0]:.1f} at the start, {os.getloadavg()[0]:.1f} at the end")
+    from benchmarks.bench_pt import write_record
+    write_record(out, args.json or ROOT / "results" / "benchmarks" / f"bench_spectral-{platform.node() or 'unknown'}.json")
     return 0
+
+
+def _bench_scene(sname, args, compiled) -> dict:
+    """Times of every method on one scene: minima over the repeats and per-repeat ratios to RGB."""
+    from baselines.pt import PathTracer
+    from harness.registry import get_method
+    from transport.result import Budget
+    from transport.spectral import load_spectral_scene
+
+    scene = load_spectral_scene(SCENES[sname], params={"width": args.res, "height": args.res})
+    n_paths = args.res * args.res
+    makers = {"rgb_pt": lambda: PathTracer(samples_per_pass=args.spp),
+              "spectral_pt_mitsuba": lambda: get_method("spec_smis").make(samples_per_pass=args.spp,
+                                                                          pdf="mitsuba", compiled=compiled)}
+    if "medium" in sname:
+        makers.pop("rgb_pt")   # the RGB core's path tracer has no media
+    for m in args.methods.split(","):
+        makers[m] = (lambda m=m: (get_method(m).make(samples_per_pass=args.spp, compiled=compiled)))
+    wall = {k: [] for k in makers}
+    cpu = {k: [] for k in makers}
+    for rep in range(args.repeats):
+        for k, mk in makers.items():
+            r = mk()
+            spp_k = r.samples_per_pass
+            r.render(scene, Budget(samples=spp_k), seed=rep)          # warm (tables, tracer)
+            t0, c0 = time.perf_counter(), cpu_seconds()
+            r.render(scene, Budget(samples=spp_k), seed=100 + rep)
+            wall[k].append(1e6 * (time.perf_counter() - t0) / (n_paths * spp_k))
+            cpu[k].append(1e6 * (cpu_seconds() - c0) / (n_paths * spp_k))
+    us = {k: min(v) for k, v in wall.items()}
+    cu = {k: min(v) for k, v in cpu.items()}
+    rec = {"wall_us_per_sample": us, "cpu_us_per_sample": cu, "wall_us_per_sample_repeats": wall,
+           "cpu_us_per_sample_repeats": cpu}
+    print(f"\n{sname} {args.res}x{args.res}, {args.spp} spp: microseconds per sample (min of {args.repeats}); "
+          f"ratios to RGB PT: of the minima [range over the repeats]")
+    print(f"  {'method':22s} {'wall':>8s} {'ratio':>7s} {'(range)':>13s} {'cpu':>8s} {'ratio':>7s} {'(range)':>13s}")
+    if "rgb_pt" in makers:
+        rec["wall_ratio"] = {k: us[k] / us["rgb_pt"] for k in makers}
+        rec["cpu_ratio"] = {k: cu[k] / cu["rgb_pt"] for k in makers}
+        rec["wall_ratio_repeats"] = {k: [a / b for a, b in zip(wall[k], wall["rgb_pt"])] for k in makers}
+        rec["cpu_ratio_repeats"] = {k: [a / b for a, b in zip(cpu[k], cpu["rgb_pt"])] for k in makers}
+    for k in makers:
+        if "rgb_pt" in makers:
+            rw, rc = rec["wall_ratio_repeats"][k], rec["cpu_ratio_repeats"][k]
+            cols = (f"{rec['wall_ratio'][k]:6.2f}x [{min(rw):4.2f}-{max(rw):4.2f}]",
+                    f"{rec['cpu_ratio'][k]:6.2f}x [{min(rc):4.2f}-{max(rc):4.2f}]")
+        else:
+            cols = ("      -              ", "      -              ")
+        print(f"  {k:22s} {us[k]:8.2f} {cols[0]} {cu[k]:8.2f} {cols[1]}")
+    if "spec_cmis" in us and "spec_smis" in us:
+        rec["cmis_over_smis"] = {"wall": us["spec_cmis"] / us["spec_smis"], "cpu": cu["spec_cmis"] / cu["spec_smis"]}
+        print(f"  spec_cmis / spec_smis per sample: wall {us['spec_cmis'] / us['spec_smis']:.2f}x, "
+              f"cpu {cu['spec_cmis'] / cu['spec_smis']:.2f}x")
+    return rec
 
 
 if __name__ == "__main__":

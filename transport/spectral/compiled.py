@@ -97,7 +97,7 @@ def trace_spectral_compiled(scene, view, o, d, lam, plam, rng: np.random.Generat
         np.broadcast_to(np.minimum(tmax, _MISS_T / 10), (n,)), np.float32)
     sh = (np.zeros((n, 3), np.float32), np.zeros((n, 3), np.float32), np.zeros(n, np.float32),
           np.zeros(n, np.int64), np.zeros((n, C)))
-    fs, ps, fe = np.zeros((n, C)), np.zeros((n, C)), np.zeros((n, C))
+    fs, ps, fe, rf = np.zeros((1, C)), np.zeros((1, C)), np.zeros((1, C)), np.zeros((1, C))
     m = n
     while m:
         prim, hu, hv = tracer.intersect_raw(o32[:m], d32[:m], far)
@@ -106,7 +106,7 @@ def trace_spectral_compiled(scene, view, o, d, lam, plam, rng: np.random.Generat
         u = rng.random((m, 8))
         m, n_sh, n_bad = k_spectral_bounce(ks.G, ks.E, table.B, SPEC, LE, m, prim, hu, hv, u, max_depth,
                                            integ.rr_depth, integ.hide_emitters, track_r, A, N, S, o32, d32, sh,
-                                           fs, ps, fe)
+                                           fs, ps, fe, rf)
         stats.invalid += n_bad
         if n_sh:
             occ = tracer.occluded_raw(sh[0][:n_sh], sh[1][:n_sh], sh[2][:n_sh])

@@ -135,12 +135,23 @@ def _cauchy1(A, B, lam):
 
 
 @kernel(inline="always")
-def bsdf_eval_spectral1(B, SPEC, b, ln, lam, wix, wiy, wiz, wox, woy, woz, f_out, i):
+def _reflectance_row(B, SPEC, b, ln, lam, rf, i):
+    """A diffuse BSDF's reflectance at path ``ln``'s wavelengths into ``rf[i]``, once per vertex
+    (NEE and BSDF sampling share it)."""
+    t = B[0][b]
+    if t == S_DIFFUSE or t == S_DIFFUSE_TWOSIDED:
+        k = B[4][b]
+        for c in range(rf.shape[1]):
+            rf[i, c] = _reflectance1(B, SPEC, b, k, ln, lam[ln, c], c)
+
+
+@kernel(inline="always")
+def bsdf_eval_spectral1(B, rf, b, wix, wiy, wiz, wox, woy, woz, f_out, i):
     """``f·|cos θo|`` at every wavelength into ``f_out[i]`` and the pdf under λ_0 (local frame);
-    non-smooth BSDFs give 0 (:meth:`SpectralBSDF.eval` / ``pdf``)."""
-    types, off = B[0], B[4]
+    non-smooth BSDFs give 0 (:meth:`SpectralBSDF.eval` / ``pdf``). ``rf[i]``: a diffuse BSDF's
+    reflectance at the path's wavelengths (:func:`_reflectance_row`)."""
+    types = B[0]
     t = types[b]
-    k = off[b]
     C = f_out.shape[1]
     pdf = 0.0
     if t == S_DIFFUSE or t == S_DIFFUSE_TWOSIDED:
@@ -150,7 +161,7 @@ def bsdf_eval_spectral1(B, SPEC, b, ln, lam, wix, wiy, wiz, wox, woy, woz, f_out
         cos_o = woz * (1.0 / np.pi) if ok else 0.0
         pdf = woz / np.pi if ok else 0.0
         for c in range(C):
-            f_out[i, c] = _reflectance1(B, SPEC, b, k, ln, lam[ln, c], c) * cos_o
+            f_out[i, c] = rf[i, c] * cos_o
     else:
         for c in range(C):
             f_out[i, c] = 0.0
@@ -158,9 +169,10 @@ def bsdf_eval_spectral1(B, SPEC, b, ln, lam, wix, wiy, wiz, wox, woy, woz, f_out
 
 
 @kernel(inline="always")
-def bsdf_sample_spectral1(B, SPEC, b, ln, lam, wix, wiy, wiz, u1, u2a, u2b, f_out, pdf_out, i):
+def bsdf_sample_spectral1(B, SPEC, rf, b, ln, lam, wix, wiy, wiz, u1, u2a, u2b, f_out, pdf_out, i):
     """A direction sampled under λ_0 with ``f`` and ``pdf`` at every wavelength into ``f_out[i]``,
-    ``pdf_out[i]`` (:meth:`SpectralBSDF.sample`). Returns ``(wo xyz, delta, valid, eta)``."""
+    ``pdf_out[i]`` (:meth:`SpectralBSDF.sample`; ``rf`` as :func:`bsdf_eval_spectral1`). Returns
+    ``(wo xyz, delta, valid, eta)``."""
     types, cauchy, off = B[0], B[1], B[4]
     t = types[b]
     k = off[b]
@@ -176,7 +188,7 @@ def bsdf_sample_spectral1(B, SPEC, b, ln, lam, wix, wiy, wiz, u1, u2a, u2b, f_ou
             valid = wiz > 0 and pdf_ > 0
         pdf = pdf_ if valid else 0.0
         for c in range(C):
-            f_out[i, c] = _reflectance1(B, SPEC, b, k, ln, lam[ln, c], c) * pdf
+            f_out[i, c] = rf[i, c] * pdf
             pdf_out[i, c] = pdf
         return wox, woy, woz, False, valid, 1.0
     if t == S_DIELECTRIC:
@@ -276,12 +288,12 @@ def _add_emission(S, LE, beta, W, i, ln, em, w, C):
 
 
 @kernel(inline="always")
-def _nee_spectral1(E, B, SPEC, LE, A, i, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, frame, ax, ay, az, b, u,
+def _nee_spectral1(E, B, rf, LE, A, i, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, frame, ax, ay, az, b, u,
                    sh, n_sh, fe):
     """NEE at a surface vertex: the emitter sample, the spectral BSDF at every wavelength, the power
     heuristic under λ_0; a live contribution becomes shadow ray ``n_sh``. Returns the new count."""
     em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area, tv0, te1, te2, tn, _env = E
-    beta, W, lam = A[1], A[9], A[10]
+    beta, W = A[1], A[9]
     so32, sd32, sfar, slane, sc = sh
     sx, sy, sz, tx, ty, tz = frame
     C = beta.shape[1]
@@ -289,7 +301,7 @@ def _nee_spectral1(E, B, SPEC, LE, A, i, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy
      emi) = emitter_sample1(em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area,
                             tv0, te1, te2, tn, px, py, pz, u[i, 0], u[i, 1], u[i, 2])
     bx, by, bz = to_local1(lx, ly, lz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
-    pdf_b = bsdf_eval_spectral1(B, SPEC, b, ln, lam, ax, ay, az, bx, by, bz, fe, i)
+    pdf_b = bsdf_eval_spectral1(B, rf, b, ax, ay, az, bx, by, bz, fe, 0)
     if delta:
         geo = 1.0 / npmax(sel_pmf[emi] * dist ** 2, 1e-300)
         w_mis = 1.0
@@ -299,7 +311,7 @@ def _nee_spectral1(E, B, SPEC, LE, A, i, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy
     gw = geo * w_mis
     live = False
     for c in range(C):
-        v = beta[i, c] * fe[i, c] * LE[emi, ln, c] * W[i, c] * gw
+        v = beta[i, c] * fe[0, c] * LE[emi, ln, c] * W[i, c] * gw
         sc[n_sh, c] = v
         live = live or v != 0
     if not live:
@@ -314,8 +326,8 @@ def _nee_spectral1(E, B, SPEC, LE, A, i, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy
 
 
 @kernel(inline="always")
-def _scatter_spectral1(B, SPEC, A, N, i, j, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, frame, ax, ay, az, b,
-                       u, rr_depth, track_r, o32, d32, fs, ps):
+def _scatter_spectral1(B, SPEC, rf, A, N, i, j, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, frame, ax, ay, az,
+                       b, u, rr_depth, track_r, o32, d32, fs, ps):
     """BSDF sampling under λ_0 at a surface vertex, the pdf ratios, Russian roulette (Mitsuba:
     after depth += 1, from ``depth >= rr_depth`` on) and, for a survivor, its state in slot ``j``
     of ``N`` and its next ray. Returns ``(kept, invalid)``."""
@@ -323,17 +335,17 @@ def _scatter_spectral1(B, SPEC, A, N, i, j, ln, px, py, pz, ngx, ngy, ngz, nsx, 
     lane2, beta2, r2, eta2, depth2, d2_, p_prev2, pdf_prev2, delta_prev2, W2, _lam2 = N
     sx, sy, sz, tx, ty, tz = frame
     C = beta.shape[1]
-    wox, woy, woz, bs_delta, valid, bs_eta = bsdf_sample_spectral1(B, SPEC, b, ln, lam, ax, ay, az, u[i, 3],
-                                                                   u[i, 4], u[i, 5], fs, ps, i)
+    wox, woy, woz, bs_delta, valid, bs_eta = bsdf_sample_spectral1(B, SPEC, rf, b, ln, lam, ax, ay, az, u[i, 3],
+                                                                   u[i, 4], u[i, 5], fs, ps, 0)
     wx, wy, wz = to_world1(wox, woy, woz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
-    pdf0 = ps[i, 0]
+    pdf0 = ps[0, 0]
     safe0 = pdf0 if pdf0 > 0 else 1.0
     new_depth = depth[i] + 1
     e_new = eta[i] * bs_eta
     bm = 0.0
     for c in range(C):
-        bv = beta[i, c] * (fs[i, c] / safe0) if valid else 0.0
-        fs[i, c] = bv
+        bv = beta[i, c] * (fs[0, c] / safe0) if valid else 0.0
+        fs[0, c] = bv
         bm = bv if c == 0 else npmax(bm, bv)
     rr_on = new_depth >= rr_depth
     survive = True
@@ -343,7 +355,7 @@ def _scatter_spectral1(B, SPEC, A, N, i, j, ln, px, py, pz, ngx, ngy, ngz, nsx, 
         survive = u[i, 6] < q
     fin = True
     for c in range(C):
-        bv = fs[i, c] / (q if q > 0 else 1.0) if (rr_on and survive) else fs[i, c]
+        bv = fs[0, c] / (q if q > 0 else 1.0) if (rr_on and survive) else fs[0, c]
         beta2[j, c] = bv
         fin = fin and math.isfinite(bv)
     if not fin:
@@ -352,7 +364,7 @@ def _scatter_spectral1(B, SPEC, A, N, i, j, ln, px, py, pz, ngx, ngy, ngz, nsx, 
         return False, False
     if track_r:
         for c in range(r.shape[1]):
-            r2[j, c] = r[i, c] * (ps[i, c] / safe0) if valid else 0.0
+            r2[j, c] = r[i, c] * (ps[0, c] / safe0) if valid else 0.0
     else:
         r2[j, 0] = r[i, 0]
     for c in range(C):
@@ -367,7 +379,7 @@ def _scatter_spectral1(B, SPEC, A, N, i, j, ln, px, py, pz, ngx, ngy, ngz, nsx, 
 
 @kernel(_nrt=False)
 def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, u, max_depth, rr_depth, hide_emitters, track_r,
-                      A, N, S, o32, d32, sh, fs, ps, fe):
+                      A, N, S, o32, d32, sh, fs, ps, fe, rf):
     """One bounce of paths ``0..n-1`` (state ``A``) after Embree's closest hits ``prim, hu, hv``.
 
     ``A`` and ``N`` are the current and next path states ``(lane, beta (n, C), r (n, C or 1),
@@ -375,7 +387,8 @@ def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, u, max_depth, rr_depth
     go to ``N`` in the numpy tracer's order (null crossings first, then surface vertices) with
     their next rays in ``o32, d32``. ``LE`` (E, n0, C): emitter spectra at each path's
     wavelengths; ``S`` (n0, C) the film accumulator. ``sh = (so32, sd32, sfar, slane, sc)``: NEE
-    shadow rays and their contributions before visibility. ``fs, ps, fe`` (n, C): scratch.
+    shadow rays and their contributions before visibility. ``fs, ps, fe, rf`` (1, C): one vertex's
+    scratch (row 0, reused lane after lane, so it stays in cache).
     Uniforms ``u (n, 8)`` as the numpy tracer: 0–2 NEE, 3–5 BSDF, 6 roulette. Returns
     ``(n_next, n_shadow, n_invalid)``.
     """
@@ -388,8 +401,11 @@ def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, u, max_depth, rr_depth
     env = int(env_info[0])
     env_sel = env_info[1]
     ne = em_type.shape[0]
+    any_null = False
+    for q in range(null.shape[0]):
+        any_null = any_null or null[q]
     n_null = 0                  # surviving null crossings come first (the numpy tracer's part order)
-    for i in range(n):
+    for i in range(n if any_null else 0):
         if prim[i] >= 0 and null[prim_bsdf[prim[i]]]:
             bm, fin = _beta_max_finite(beta, i, C)
             if bm > 0 and fin:
@@ -436,10 +452,11 @@ def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, u, max_depth, rr_depth
         frame = build_frame1(nsx, nsy, nsz)
         sx, sy, sz, tx, ty, tz = frame
         ax, ay, az = to_local1(-dx, -dy, -dz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
+        _reflectance_row(B, SPEC, b, ln, lam, rf, 0)
         if smooth[b] and ne > 0:
-            n_sh = _nee_spectral1(E, B, SPEC, LE, A, i, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, frame,
+            n_sh = _nee_spectral1(E, B, rf, LE, A, i, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, frame,
                                   ax, ay, az, b, u, sh, n_sh, fe)
-        kept, bad = _scatter_spectral1(B, SPEC, A, N, i, j_surf, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz,
+        kept, bad = _scatter_spectral1(B, SPEC, rf, A, N, i, j_surf, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz,
                                        frame, ax, ay, az, b, u, rr_depth, track_r, o32, d32, fs, ps)
         if kept:
             j_surf += 1

@@ -283,17 +283,22 @@ def k_film_srgb(S, lam, table, out):
             bad += 1
             out[p, 0] = out[p, 1] = out[p, 2] = 0.0
             continue
-        for k in range(3):
-            a = 0.0
-            b = 0.0
-            for c in range(C):
-                x = (lam[p, c] - LAMBDA_MIN) * scale
-                s = S[p, c] if (x >= 0.0 and x <= 94.0) else 0.0
-                x = 0.0 if x < 0.0 else (94.0 if x > 94.0 else x)
-                i = min(int(x), 93)
-                w = x - i
-                sw = s * w
-                a += (s - sw) * table[i, k]
-                b += sw * table[i + 1, k]
-            out[p, k] = CIE_Y_NORMALIZATION * (a + b)
+        a0 = a1 = a2 = b0 = b1 = b2 = 0.0
+        for c in range(C):
+            x = (lam[p, c] - LAMBDA_MIN) * scale
+            s = S[p, c] if (x >= 0.0 and x <= 94.0) else 0.0
+            x = 0.0 if x < 0.0 else (94.0 if x > 94.0 else x)
+            i = min(int(x), 93)
+            w = x - i
+            sw = s * w
+            s0 = s - sw
+            a0 += s0 * table[i, 0]
+            a1 += s0 * table[i, 1]
+            a2 += s0 * table[i, 2]
+            b0 += sw * table[i + 1, 0]
+            b1 += sw * table[i + 1, 1]
+            b2 += sw * table[i + 1, 2]
+        out[p, 0] = CIE_Y_NORMALIZATION * (a0 + b0)
+        out[p, 1] = CIE_Y_NORMALIZATION * (a1 + b1)
+        out[p, 2] = CIE_Y_NORMALIZATION * (a2 + b2)
     return bad
