@@ -287,11 +287,15 @@ def checker():
 
 
 def test10_parity_fluorescent_chart(checker):
-    """Our spectral PT with Mitsuba's own wavelength sampler against llvm_ad_spectral (CIE F11 lamp)."""
+    """Our spectral PT with Mitsuba's own wavelength sampler against llvm_ad_spectral (CIE F11 lamp).
+
+    The SMAPE check's noise (4 block means against a 4096-spp reference) spreads widely over
+    seeds: at 512 spp seeds 0-5 gave 0.0084-0.0130 (half of them above 0.01), at 1024 spp
+    0.0019-0.0105 (one above; seed 0: 0.0077), measured; hence 1024 spp."""
     scene, ref = checker
-    r = _render(scene, "spec_smis", 512, pdf="mitsuba", per_pass=64)
+    r = _render(scene, "spec_smis", 1024, pdf="mitsuba", per_pass=64)
     _check(r, ref, label="checker parity")
-    # Converged comparison on 8x8-block means (16k paths per block): SMAPE < 1 %.
+    # Converged comparison on 8x8-block means (64k paths per block): SMAPE < 1 %.
     assert _block_smape(r.image.astype(np.float64), ref.image) < 0.01
 
 
@@ -777,6 +781,31 @@ def test29_compiled_loop_matches_numpy_tracer(path, method):
         return W
     a2, b2, _, _ = _trace_both(scene, method, weight=tilted)
     assert not np.allclose(a2, b2, rtol=0.0, atol=1e-10 * scale), "negative twin (weight x1.02) passed"
+
+
+@pytest.mark.parametrize("path,method", [(CHECKER, "spec_smis"), (GLASS, "hero_mis")], ids=["checker", "glass"])
+def test33_compiled_loop_chunks_change_no_number(path, method, monkeypatch):
+    """The compiled loop traces a block in chunks of paths; with 300-path chunks (2048 paths: 7
+    chunks, the last one short) every path's estimate is bit-identical to one chunk's and within
+    1e-10 of the numpy tracer (each path's uniforms depend only on the stream, the path and the
+    segment). Twin: the numpy tracer with the weight 2 % larger on one wavelength fails."""
+    import transport.spectral.compiled as compiled
+    scene = _scene(path)
+    a, one_chunk, _, _ = _trace_both(scene, method)
+    monkeypatch.setattr(compiled, "CHUNK_PATHS", 300)
+    a2, chunked, sa, sb = _trace_both(scene, method)
+    assert np.array_equal(a, a2) and np.array_equal(chunked, one_chunk)
+    scale = np.abs(a).max()
+    assert np.allclose(a, chunked, rtol=0.0, atol=1e-10 * scale) and (sa.rays, sa.invalid) == (sb.rays, sb.invalid)
+    from harness.registry import get_method
+    w0 = get_method(method).make().strategy.weight
+
+    def tilted(plam, r):
+        W = w0(plam, r).copy()
+        W[:, -1] *= 1.02
+        return W
+    a3, _, _, _ = _trace_both(scene, method, weight=tilted)
+    assert not np.allclose(a3, chunked, rtol=0.0, atol=1e-10 * scale), "negative twin (weight x1.02) passed"
 
 
 def test30_compiled_loop_covers_what_it_claims():

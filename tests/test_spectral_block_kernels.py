@@ -109,3 +109,18 @@ def test04_film_equals_numpy():
         S2 = ref_S.copy()
         S2[:, 0] *= 1.02
         assert not np.allclose(film_srgb(S2, lam), out, rtol=0, atol=1e-14 * np.abs(ref).max())
+
+
+def test05_segment_uniforms_are_the_path_kernels_generator():
+    """A path segment's 8 uniforms are the path kernels' counter-based numbers of (seed, path,
+    segment), computed in numpy by tests/pt_reference.py, bit for bit, whatever the lane order;
+    twin: the next segment's numbers differ."""
+    from pt_reference import lane_uniforms
+    from transport.spectral.spectrum_kernels import SEGMENT_DIMS, path_uniforms
+    seed = np.uint64(0x1234_5678_9ABC_DEF0)
+    lanes = np.random.default_rng(2).permutation(5000)[:3000]
+    for segment in (1, 2, 17):
+        got = path_uniforms(seed, lanes, segment)
+        ref = lane_uniforms(seed, lanes, segment, np.arange(SEGMENT_DIMS))
+        assert got.shape == (3000, SEGMENT_DIMS) and np.array_equal(got, ref)
+        assert not np.array_equal(path_uniforms(seed, lanes, segment + 1), ref)

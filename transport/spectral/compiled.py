@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..integrator import path_depth_bound
+from ..integrator import draw_seed, path_depth_bound
 from ..rays import _MISS_T
 from ..spectra import film_srgb
 from .kernels import block_spectra, k_spectral_bounce, k_spectral_shadow_add, pack_spectral_bsdfs
-from .spectrum_kernels import SpectrumPack, film_table, k_film_srgb, spectra_at
+from .spectrum_kernels import SEGMENT_DIMS, SpectrumPack, film_table, k_film_srgb, spectra_at
 from .stats import SpectralPathStats
 from .view import tracks_pdf_ratios
 
@@ -57,56 +57,92 @@ def _film(S, lam, stats):
     return out
 
 
+#: Paths traced together within a block: two states of 4096 paths at C = 4 (~1.3 MB) stay in a
+#: core's cache (a 16384-path block's, ~5 MB, did not). Uniforms are keyed by the path, so the
+#: grouping changes no number.
+CHUNK_PATHS = 4096
+
+
 def _state(n, C, Cr, lam):
     """A path state ``(lane, beta, r, eta, depth, d, p_prev, pdf_prev, delta_prev, W, lam)``."""
     return (np.zeros(n, np.int64), np.zeros((n, C)), np.zeros((n, Cr)), np.zeros(n), np.zeros(n, np.int64),
             np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), np.zeros(n, np.bool_), np.zeros((n, C)), lam)
 
 
+class _Chunk:
+    """Buffers of one chunk of paths, reused chunk after chunk: two path states, the rays, the
+    shadow rays and the per-vertex scratch rows."""
+
+    def __init__(self, n, C, Cr, lam):
+        self.A, self.N = _state(n, C, Cr, lam), _state(n, C, Cr, lam)
+        self.o32, self.d32, self.far = np.zeros((n, 3), np.float32), np.zeros((n, 3), np.float32), np.zeros(n, np.float32)
+        self.sh = (np.zeros((n, 3), np.float32), np.zeros((n, 3), np.float32), np.zeros(n, np.float32),
+                   np.zeros(n, np.int64), np.zeros((n, C)))
+        self.scratch = tuple(np.zeros((1, C)) for _ in range(4)) + (np.zeros((1, SEGMENT_DIMS)),)
+
+
 def trace_spectral_compiled(scene, view, o, d, lam, plam, rng: np.random.Generator, *, weight, weight_kernel,
                             tmax=None, stats=None) -> np.ndarray:
     """:func:`transport.spectral.tracer.trace_spectral` (no nodes) with the compiled path loop;
-    the same arguments, random numbers and result (linear sRGB (n, 3)) to rounding."""
+    the same arguments, random numbers and result (linear sRGB (n, 3)) to rounding. Paths go
+    through the loop in chunks of :data:`CHUNK_PATHS`."""
     integ = scene.integrator
     max_depth = path_depth_bound(integ.max_depth)
     n, C = lam.shape
     if max_depth == 0 or n == 0:
         return np.zeros((n, 3))
     track_r = tracks_pdf_ratios(view) and C > 1
+    Cr = C if track_r else 1
     lam = np.ascontiguousarray(lam, np.float64)
     plam = np.ascontiguousarray(plam, np.float64)
     table = pack_spectral_bsdfs(view)
-    SPEC = block_spectra(table, lam)
-    LE = _emission_table(view, lam)
-    ks = scene.kernel_data
-    tracer = scene.tracer
-    Cr = C if track_r else 1
-    A, N = _state(n, C, Cr, lam), _state(n, C, Cr, lam)
-    A[0][:] = np.arange(n)
-    A[1][:] = 1.0
-    A[2][:] = 1.0
-    A[3][:] = 1.0
-    A[5][:] = d
-    A[7][:] = 1.0
-    A[8][:] = True
-    A[9][:] = weight(plam, A[2] if track_r else None)
+    tabs = (table, block_spectra(table, lam), _emission_table(view, lam))
+    seed = draw_seed(rng)
+    W0 = weight(plam, np.ones((n, Cr)) if track_r else None)
     S = np.zeros((n, C))
     o32 = np.ascontiguousarray(o, np.float32)
-    d32 = np.ascontiguousarray(d, np.float32)
+    d = np.ascontiguousarray(d, np.float64)
     far = None if tmax is None else np.ascontiguousarray(
         np.broadcast_to(np.minimum(tmax, _MISS_T / 10), (n,)), np.float32)
-    sh = (np.zeros((n, 3), np.float32), np.zeros((n, 3), np.float32), np.zeros(n, np.float32),
-          np.zeros(n, np.int64), np.zeros((n, C)))
-    fs, ps, fe, rf = np.zeros((1, C)), np.zeros((1, C)), np.zeros((1, C)), np.zeros((1, C))
-    m = n
+    ch = _Chunk(min(n, CHUNK_PATHS), C, Cr, lam)
+    for a in range(0, n, CHUNK_PATHS):
+        b = min(a + CHUNK_PATHS, n)
+        A, k = ch.A, b - a
+        A[0][:k] = np.arange(a, b)
+        A[1][:k] = 1.0
+        A[2][:k] = 1.0
+        A[3][:k] = 1.0
+        A[4][:k] = 0
+        A[5][:k] = d[a:b]
+        A[7][:k] = 1.0
+        A[8][:k] = True
+        A[9][:k] = W0[a:b]
+        ch.o32[:k] = o32[a:b]
+        ch.d32[:k] = d[a:b]
+        if far is not None:
+            ch.far[:k] = far[a:b]
+        _trace_chunk(scene, tabs, ch, k, None if far is None else ch.far[:k], seed, plam, S, max_depth, track_r,
+                     weight_kernel, stats)
+    return _film(S, lam, stats)
+
+
+def _trace_chunk(scene, tabs, ch, m, far, seed, plam, S, max_depth, track_r, weight_kernel, stats):
+    """The bounce loop of the ``m`` paths set up in ``ch.A``; their contributions go to ``S``."""
+    integ = scene.integrator
+    ks = scene.kernel_data
+    tracer = scene.tracer
+    table, SPEC, LE = tabs
+    A, N, o32, d32, sh = ch.A, ch.N, ch.o32, ch.d32, ch.sh
+    fs, ps, fe, rf, u = ch.scratch
+    segment = 1
     while m:
         prim, hu, hv = tracer.intersect_raw(o32[:m], d32[:m], far)
         far = None
         stats.rays += m
-        u = rng.random((m, 8))
-        m, n_sh, n_bad = k_spectral_bounce(ks.G, ks.E, table.B, SPEC, LE, m, prim, hu, hv, u, max_depth,
+        m, n_sh, n_bad = k_spectral_bounce(ks.G, ks.E, table.B, SPEC, LE, m, prim, hu, hv, seed, segment, max_depth,
                                            integ.rr_depth, integ.hide_emitters, track_r, A, N, S, o32, d32, sh,
-                                           fs, ps, fe, rf)
+                                           fs, ps, fe, rf, u)
+        segment += 1
         stats.invalid += n_bad
         if n_sh:
             occ = tracer.occluded_raw(sh[0][:n_sh], sh[1][:n_sh], sh[2][:n_sh])
@@ -115,7 +151,7 @@ def trace_spectral_compiled(scene, view, o, d, lam, plam, rng: np.random.Generat
         if track_r and m:
             weight_kernel(plam, N[0], N[2], N[9], m)
         A, N = N, A
-    return _film(S, lam, stats)
+    ch.A, ch.N = A, N
 
 
 def warm_up_compiled(scene, view, strategy):

@@ -16,8 +16,9 @@ between bounces where ``r`` changed; numba cannot cache a kernel that takes a fu
 so the weight is not inlined.
 
 The kernels follow :mod:`transport.spectral.tracer` operation by operation and take the same
-uniforms (``u (m, 8)`` per bounce, drawn by the caller from the same generator, in the same lane
-order: null crossings first, then surface vertices), so both give the same image to rounding
+uniforms (per path segment, keyed by the path's index: :func:`uniforms_into`, drawn in the kernel
+where a vertex uses them), and keep the same lane order (null crossings first, then surface
+vertices), so both give the same image to rounding
 (tests/test_spectral.py compares them). Spectra enter as tables evaluated once per block at the
 block's wavelengths (:func:`block_spectra`).
 """
@@ -33,6 +34,7 @@ from ..kernels_pt import emitter_sample1, hit_emitter_pdf1, power_heuristic1, pu
 from ..rays import SHADOW_EPSILON, _MISS_T
 from ..sampling_kernels import build_frame1, cosine_hemisphere, npmax, npmin, to_local1, to_world1
 from ..spectra import RGBSpectrum
+from .spectrum_kernels import uniforms_into
 from .bsdf import SpectralConductor, SpectralDielectric, SpectralDiffuse, SpectralNull
 
 __all__ = ["SpectralBSDFTable", "pack_spectral_bsdfs", "block_spectra", "k_spectral_bounce",
@@ -299,7 +301,7 @@ def _nee_spectral1(E, B, rf, LE, A, i, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy, 
     C = beta.shape[1]
     (lx, ly, lz, dist, _w0, _w1, _w2, pdf_e, delta, qx, qy, qz, nqx, nqy, nqz,
      emi) = emitter_sample1(em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area,
-                            tv0, te1, te2, tn, px, py, pz, u[i, 0], u[i, 1], u[i, 2])
+                            tv0, te1, te2, tn, px, py, pz, u[0, 0], u[0, 1], u[0, 2])
     bx, by, bz = to_local1(lx, ly, lz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
     pdf_b = bsdf_eval_spectral1(B, rf, b, ax, ay, az, bx, by, bz, fe, 0)
     if delta:
@@ -335,8 +337,8 @@ def _scatter_spectral1(B, SPEC, rf, A, N, i, j, ln, px, py, pz, ngx, ngy, ngz, n
     lane2, beta2, r2, eta2, depth2, d2_, p_prev2, pdf_prev2, delta_prev2, W2, _lam2 = N
     sx, sy, sz, tx, ty, tz = frame
     C = beta.shape[1]
-    wox, woy, woz, bs_delta, valid, bs_eta = bsdf_sample_spectral1(B, SPEC, rf, b, ln, lam, ax, ay, az, u[i, 3],
-                                                                   u[i, 4], u[i, 5], fs, ps, 0)
+    wox, woy, woz, bs_delta, valid, bs_eta = bsdf_sample_spectral1(B, SPEC, rf, b, ln, lam, ax, ay, az, u[0, 3],
+                                                                   u[0, 4], u[0, 5], fs, ps, 0)
     wx, wy, wz = to_world1(wox, woy, woz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
     pdf0 = ps[0, 0]
     safe0 = pdf0 if pdf0 > 0 else 1.0
@@ -352,7 +354,7 @@ def _scatter_spectral1(B, SPEC, rf, A, N, i, j, ln, px, py, pz, ngx, ngy, ngz, n
     q = 1.0
     if rr_on:
         q = npmin(bm * e_new * e_new, 0.95)
-        survive = u[i, 6] < q
+        survive = u[0, 6] < q
     fin = True
     for c in range(C):
         bv = fs[0, c] / (q if q > 0 else 1.0) if (rr_on and survive) else fs[0, c]
@@ -378,8 +380,8 @@ def _scatter_spectral1(B, SPEC, rf, A, N, i, j, ln, px, py, pz, ngx, ngy, ngz, n
 
 
 @kernel(_nrt=False)
-def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, u, max_depth, rr_depth, hide_emitters, track_r,
-                      A, N, S, o32, d32, sh, fs, ps, fe, rf):
+def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, seed, segment, max_depth, rr_depth, hide_emitters,
+                      track_r, A, N, S, o32, d32, sh, fs, ps, fe, rf, u):
     """One bounce of paths ``0..n-1`` (state ``A``) after Embree's closest hits ``prim, hu, hv``.
 
     ``A`` and ``N`` are the current and next path states ``(lane, beta (n, C), r (n, C or 1),
@@ -389,8 +391,9 @@ def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, u, max_depth, rr_depth
     wavelengths; ``S`` (n0, C) the film accumulator. ``sh = (so32, sd32, sfar, slane, sc)``: NEE
     shadow rays and their contributions before visibility. ``fs, ps, fe, rf`` (1, C): one vertex's
     scratch (row 0, reused lane after lane, so it stays in cache).
-    Uniforms ``u (n, 8)`` as the numpy tracer: 0–2 NEE, 3–5 BSDF, 6 roulette. Returns
-    ``(n_next, n_shadow, n_invalid)``.
+    A surface vertex's uniforms go to the scratch row ``u (1, 8)``: segment ``segment`` of the
+    path's own stream position (:func:`transport.spectral.spectrum_kernels.uniforms_into`, as the
+    numpy tracer; 0–2 NEE, 3–5 BSDF, 6 roulette). Returns ``(n_next, n_shadow, n_invalid)``.
     """
     v0, e1, e2, fn, vn, faces, smooth_n, prim_bsdf, prim_em, _prim_shape = G
     em_type, sel_pmf, _sel_cdf, _em_rad, _em_pos, em_area = E[0], E[1], E[2], E[3], E[4], E[5]
@@ -453,6 +456,7 @@ def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, u, max_depth, rr_depth
         sx, sy, sz, tx, ty, tz = frame
         ax, ay, az = to_local1(-dx, -dy, -dz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
         _reflectance_row(B, SPEC, b, ln, lam, rf, 0)
+        uniforms_into(u, 0, seed, ln, segment, 7)          # no free flight here: dims 0-6
         if smooth[b] and ne > 0:
             n_sh = _nee_spectral1(E, B, rf, LE, A, i, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, frame,
                                   ax, ay, az, b, u, sh, n_sh, fe)

@@ -11,7 +11,9 @@ Each kernel follows a numpy function of :mod:`transport.spectra`, which stays th
 * :class:`SpectrumPack` with :func:`k_eval_spectra` — constant, irregular/regular, Jakob–Hanika
   (optionally times a tabulated illuminant), blackbody and scaled spectra at ``lam (n, C)``;
   any other form is evaluated by its own ``eval``;
-* :func:`k_film_srgb` — :func:`transport.spectra.film_srgb` for fewer than 32 wavelengths a path.
+* :func:`k_film_srgb` — :func:`transport.spectra.film_srgb` for fewer than 32 wavelengths a path;
+* :func:`path_uniforms` — the 8 uniforms of one path segment, the path kernels' counter-based
+  generator (:mod:`transport.sampling_kernels`) keyed by the path's own index and the segment.
 """
 from __future__ import annotations
 
@@ -20,10 +22,11 @@ import math
 import numpy as np
 
 from ..jit import kernel
+from ..sampling_kernels import lane_key, uniform1
 from ..spectra import (CIE_Y_NORMALIZATION, LAMBDA_MAX, LAMBDA_MIN, BlackbodySpectrum, ConstantSpectrum,
                        IrregularSpectrum, RGBSpectrum, ScaledSpectrum, _cmf_tables)
 
-__all__ = ["k_sample_piecewise", "k_pdf_piecewise", "k_sample_mitsuba", "SpectrumPack", "spectra_at",
+__all__ = ["SEGMENT_DIMS", "uniforms_into", "path_uniforms", "k_path_uniforms", "k_sample_piecewise", "k_pdf_piecewise", "k_sample_mitsuba", "SpectrumPack", "spectra_at",
            "k_eval_spectra", "k_film_srgb", "film_table"]
 
 # spectra.py wraps the class in an lru_cache: its instances' type is the wrapped class
@@ -105,19 +108,22 @@ def k_pdf_piecewise(edges, guide, g_lo, g_inv, density, lam, pdf):
 
 @kernel(_nrt=False)
 def k_sample_mitsuba(u, C, stratified, lam, pdf):
-    """``MitsubaWavelengthPdf.sample`` into ``lam, pdf`` (n, C) (``u`` as :func:`k_sample_piecewise`)."""
+    """``MitsubaWavelengthPdf.sample`` into ``lam, pdf`` (n, C) (``u`` as :func:`k_sample_piecewise`).
+    Inside [360, 830] nm ``cosh(0.0072 (λ − 538)) = 1 / √(1 − y²)`` with ``y = A − B·u`` (0.0072 is
+    1 / 138.888…), so the pdf is ``c (1 − y²)`` without a second transcendental call."""
     for i in range(lam.shape[0]):
         for j in range(C):
             v = _shifted(u[i], j, C, True) if stratified else u[i * C + j]
-            x = 538.0 - math.atanh(_MI_A - _MI_B * v) * _MI_S
-            x = LAMBDA_MIN if x < LAMBDA_MIN else x
-            x = LAMBDA_MAX if x > LAMBDA_MAX else x
-            lam[i, j] = x
+            y = _MI_A - _MI_B * v
+            x = 538.0 - math.atanh(y) * _MI_S
             if x >= LAMBDA_MIN and x <= LAMBDA_MAX:
-                ch = math.cosh(0.0072 * (x - 538.0))
-                pdf[i, j] = 0.003939804229326285 / (ch * ch)
-            else:
-                pdf[i, j] = 0.0
+                lam[i, j] = x
+                pdf[i, j] = 0.003939804229326285 * (1.0 - y * y)
+                continue
+            x = LAMBDA_MIN if not x >= LAMBDA_MIN else LAMBDA_MAX
+            ch = math.cosh(0.0072 * (x - 538.0))
+            lam[i, j] = x
+            pdf[i, j] = 0.003939804229326285 / (ch * ch)
 
 
 # ---- Spectra at a block's wavelengths ----------------------------------------------------------
@@ -302,3 +308,33 @@ def k_film_srgb(S, lam, table, out):
         out[p, 1] = CIE_Y_NORMALIZATION * (a1 + b1)
         out[p, 2] = CIE_Y_NORMALIZATION * (a2 + b2)
     return bad
+
+
+# ---- A path segment's uniforms ---------------------------------------------------------------
+
+SEGMENT_DIMS = 8   # 0-2 NEE, 3-5 BSDF or phase sampling, 6 roulette, 7 free flight
+
+
+@kernel(inline="always")
+def uniforms_into(u, r, seed, lane, segment, dims):
+    """Uniforms ``0..dims-1`` of segment ``segment`` of path ``lane`` into row ``r`` of ``u``:
+    dimension ``k`` is the path kernels' ``uniform1(lane_key(seed, lane, segment), k)``, so a
+    path's numbers depend on nothing but the stream, its index and the segment."""
+    key = lane_key(seed, lane, segment)
+    for k in range(dims):
+        u[r, k] = uniform1(key, k)
+
+
+@kernel(_nrt=False)
+def k_path_uniforms(seed, lane, segment, u):
+    """:func:`uniforms_into` of paths ``lane (m,)`` into ``u (m, 8)``."""
+    for i in range(lane.shape[0]):
+        uniforms_into(u, i, seed, lane[i], segment, SEGMENT_DIMS)
+
+
+def path_uniforms(seed, lane: np.ndarray, segment: int) -> np.ndarray:
+    """The ``(m, 8)`` uniforms of segment ``segment`` (1 for the camera rays' segment) of paths
+    ``lane`` of stream ``seed``."""
+    u = np.empty((len(lane), SEGMENT_DIMS))
+    k_path_uniforms(np.uint64(seed), np.ascontiguousarray(lane, np.int64), int(segment), u)
+    return u

@@ -23,10 +23,15 @@ estimator ``Y_norm · (1/C) Σ_i rgbbar(λ_i) L(λ_i) / p(λ_i)`` (``../shared/m
 The scene's spectral data comes from :func:`transport.spectral.view.spectral_view`; homogeneous
 chromatic media with null boundaries are supported (:mod:`transport.spectral.media`).
 
+Random numbers: the caller's generator gives the camera rays and wavelengths, then one stream
+seed; each path segment's 8 uniforms are the path kernels' counter-based numbers of (seed, path,
+segment) (:func:`transport.spectral.spectrum_kernels.path_uniforms`), so a path's numbers do not
+depend on the order or grouping in which paths are processed.
+
 This numpy tracer is the reference. Renders use the compiled loop of
 :mod:`transport.spectral.compiled` where it covers the scene and method (no media; ``r`` over the
-carried wavelengths only), which takes the same random numbers and gives the same estimates to
-rounding.
+carried wavelengths only), which takes the same random numbers (drawing each segment's uniforms in
+the kernel) and gives the same estimates to rounding.
 """
 from __future__ import annotations
 
@@ -34,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..integrator import BLOCK_PIXELS, camera_rays, path_depth_bound
+from ..integrator import BLOCK_PIXELS, camera_rays, draw_seed, path_depth_bound
 from ..parallel import default_mode, run_blocks
 from ..progressive import ProgressiveRenderer
 from ..rays import SHADOW_EPSILON, spawn_offset
@@ -43,6 +48,7 @@ from ..spectra import film_srgb
 from .adaptive import adaptive_wavelength_pdf
 from .compiled import supports, trace_spectral_compiled, warm_up_compiled
 from .media import free_flight_factors, sample_free_flight, transmittance
+from .spectrum_kernels import path_uniforms
 from .stats import SpectralPathStats
 from .strategy import WavelengthStrategy
 from .view import SpectralView, spectral_view, tracks_pdf_ratios
@@ -460,14 +466,15 @@ def _roulette_and_compact(tc: _Trace, P: _SpectralPaths, next_parts, u, rr_depth
                           p_prev=p_prev[k2], pdf_prev=pdf_prev[k2], delta_prev=delta_prev[k2])
 
 
-def _bounce(tc: _Trace, P: _SpectralPaths, ray_tmax, max_depth, rr_depth, hide_emitters, rng):
+def _bounce(tc: _Trace, P: _SpectralPaths, ray_tmax, max_depth, rr_depth, hide_emitters, seed, segment):
     """One segment of every live path: intersect, free flight, emission, then the null crossings,
-    medium vertices and surface vertices. Returns the surviving paths, or None when none go on."""
+    medium vertices and surface vertices, with the segment's uniforms (:func:`path_uniforms`).
+    Returns the surviving paths, or None when none go on."""
     scene = tc.scene
     hit = scene.tracer.intersect(P.o, P.d, ray_tmax)
     tc.stats.rays += len(P)
     si = scene.surface_interaction(hit, P.o, P.d)
-    u = rng.random((len(P), 8))
+    u = path_uniforms(seed, P.lane, segment)
     if tc.has_media:
         scat, pos_med = _free_flight(tc, P, hit, si, u)
     else:
@@ -544,9 +551,12 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
                        o=np.asarray(o, np.float64), d=np.asarray(d, np.float64), p_prev=np.zeros((n, 3)),
                        pdf_prev=np.ones(n), delta_prev=np.ones(n, bool))
     ray_tmax = tmax
+    seed = draw_seed(rng)
+    segment = 1
     while P is not None and len(P):
-        P = _bounce(tc, P, ray_tmax, max_depth, integ.rr_depth, integ.hide_emitters, rng)
+        P = _bounce(tc, P, ray_tmax, max_depth, integ.rr_depth, integ.hide_emitters, seed, segment)
         ray_tmax = None
+        segment += 1
 
     # ----- Film: rgb = Y_norm · Σ_i rgbbar(λ_i) S_i  (the 1/C and 1/p(λ_i) are inside W) -----
     S = tc.S
