@@ -117,17 +117,6 @@ def block_spectra(table: SpectralBSDFTable, lam: np.ndarray) -> np.ndarray:
 # ---- Spectral BSDFs, one lane -------------------------------------------------------------------
 
 @kernel(inline="always")
-def _reflectance1(B, SPEC, b, k, ln, lam_c, c):
-    """A diffuse reflectance at ``lam_c``: the Jakob–Hanika model in place
-    (:func:`transport.spectra.srgb_model_eval` times the scale), else the block's table."""
-    jh_on, jh = B[5], B[6]
-    if jh_on[b]:
-        v = (jh[b, 0] * lam_c + jh[b, 1]) * lam_c + jh[b, 2]
-        return npmax(0.0, 0.5 + 0.5 * v / math.sqrt(1.0 + v * v)) * jh[b, 3]
-    return SPEC[k, ln, c]
-
-
-@kernel(inline="always")
 def _cauchy1(A, B, lam):
     """:func:`transport.spectral.bsdf.cauchy_eta` (``A`` itself where ``B = 0``)."""
     if B == 0.0:
@@ -139,12 +128,23 @@ def _cauchy1(A, B, lam):
 @kernel(inline="always")
 def _reflectance_row(B, SPEC, b, ln, lam, rf, i):
     """A diffuse BSDF's reflectance at path ``ln``'s wavelengths into ``rf[i]``, once per vertex
-    (NEE and BSDF sampling share it)."""
+    (NEE and BSDF sampling share it); the Jakob–Hanika loop has no branch, so it vectorises."""
     t = B[0][b]
-    if t == S_DIFFUSE or t == S_DIFFUSE_TWOSIDED:
+    if not (t == S_DIFFUSE or t == S_DIFFUSE_TWOSIDED):
+        return
+    C = rf.shape[1]
+    if B[5][b]:
+        jh = B[6]
+        c0, c1, c2, scale = jh[b, 0], jh[b, 1], jh[b, 2], jh[b, 3]
+        for c in range(C):
+            x = lam[ln, c]
+            v = (c0 * x + c1) * x + c2
+            s = 0.5 + 0.5 * v / math.sqrt(1.0 + v * v)
+            rf[i, c] = (s if s > 0.0 else 0.0) * scale
+    else:
         k = B[4][b]
-        for c in range(rf.shape[1]):
-            rf[i, c] = _reflectance1(B, SPEC, b, k, ln, lam[ln, c], c)
+        for c in range(C):
+            rf[i, c] = SPEC[k, ln, c]
 
 
 @kernel(inline="always")
