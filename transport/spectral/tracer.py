@@ -619,6 +619,10 @@ def render_spectral_pass(scene, strategy: WavelengthStrategy, seed_seq: np.rando
     compiled = bool(compiled) and supports(view, strategy)
     if compiled:
         warm_up_compiled(scene, view, strategy)
+    # The per-block kernels (draws, uniforms) compiled or loaded here, not in each worker.
+    strategy.draw_wavelengths(strategy.sampler(view) if sampler is None else sampler, np.random.default_rng(0), 1,
+                              tracks_pdf_ratios(view))
+    path_uniforms(0, np.zeros(1, np.int64), 1)
     results = run_blocks(scene, _render_block_of_strategy,
                          [(strategy, np.arange(a, min(a + block, n_items)), n_pix, ss, compiled, sampler)
                           for a, ss in zip(starts, children)],
