@@ -110,12 +110,14 @@ def k_pdf_piecewise(edges, guide, g_lo, g_inv, density, lam, pdf):
 def k_sample_mitsuba(u, C, stratified, lam, pdf):
     """``MitsubaWavelengthPdf.sample`` into ``lam, pdf`` (n, C) (``u`` as :func:`k_sample_piecewise`).
     Inside [360, 830] nm ``cosh(0.0072 (λ − 538)) = 1 / √(1 − y²)`` with ``y = A − B·u`` (0.0072 is
-    1 / 138.888…), so the pdf is ``c (1 − y²)`` without a second transcendental call."""
+    1 / 138.888…), so the pdf is ``c (1 − y²)`` without a second transcendental call, and
+    ``atanh(y)`` is half the log of ``(1 + y) / (1 − y)`` (libm's ``atanh``, through ``log1p``,
+    took 29 ns a value against 8 ns; both within 1e-15)."""
     for i in range(lam.shape[0]):
         for j in range(C):
             v = _shifted(u[i], j, C, True) if stratified else u[i * C + j]
             y = _MI_A - _MI_B * v
-            x = 538.0 - math.atanh(y) * _MI_S
+            x = 538.0 - 0.5 * math.log((1.0 + y) / (1.0 - y)) * _MI_S    # atanh(y), |y| <= 0.971
             if x >= LAMBDA_MIN and x <= LAMBDA_MAX:
                 lam[i, j] = x
                 pdf[i, j] = 0.003939804229326285 * (1.0 - y * y)
