@@ -54,7 +54,7 @@ class SpectralUniform(SpectralPathTracer):
     """
 
     name = "spec_uniform"
-    version = "1"
+    version = "2"
     default_strategy = WavelengthStrategy(weight=single_wavelength_weight, count=1, draw="stratified", pdf="uniform")
 
 
@@ -63,7 +63,7 @@ class SpectralIS(SpectralPathTracer):
     (∝ (x̄+ȳ+z̄) × light-spectrum mixture, paper §5.2)."""
 
     name = "spec_is"
-    version = "1"
+    version = "2"
     default_strategy = WavelengthStrategy(weight=single_wavelength_weight, count=1, draw="stratified", pdf="scene")
 
 
@@ -87,7 +87,7 @@ class HeroMIS(SpectralPathTracer):
     """
 
     name = "hero_mis"
-    version = "2"
+    version = "3"
     default_strategy = WavelengthStrategy(weight=hero_weight, weight_kernel=hero_weight_into, count=4,
                                           draw="hero", pdf="scene")
 
@@ -97,7 +97,7 @@ class HeroMISUniform(HeroMIS):
     as :class:`HeroMIS`."""
 
     name = "hero_uniform"
-    version = "1"
+    version = "2"
     default_strategy = WavelengthStrategy(weight=hero_weight, weight_kernel=hero_weight_into, count=4,
                                           draw="hero", pdf="uniform")
 
@@ -106,7 +106,7 @@ class SpectralISAdaptive(SpectralIS):
     """*SpectralIS* with the adaptive p(λ) (beyond the paper; :mod:`transport.spectral.adaptive`)."""
 
     name = "spec_is_adaptive"
-    version = "1"
+    version = "2"
     correlates_pixels = True        # every pixel samples the pilot's p(λ)
     default_strategy = WavelengthStrategy(weight=single_wavelength_weight, count=1, draw="stratified",
                                           pdf="adaptive")
@@ -117,7 +117,7 @@ class HeroMISAdaptive(HeroMIS):
     adaptive pdf meets the baseline at the same strength."""
 
     name = "hero_mis_adaptive"
-    version = "1"
+    version = "2"
     correlates_pixels = True        # every pixel samples the pilot's p(λ)
     default_strategy = WavelengthStrategy(weight=hero_weight, weight_kernel=hero_weight_into, count=4, draw="hero",
                                           pdf="adaptive")

@@ -77,7 +77,7 @@ class SpectralSMIS(SpectralPathTracer):
     """
 
     name = "spec_smis"
-    version = "1"
+    version = "2"
     default_strategy = WavelengthStrategy(weight=smis_weight, weight_kernel=smis_weight_into, count=4,
                                           draw="stratified", pdf="scene")
 
@@ -86,7 +86,7 @@ class SpectralSMISIndependent(SpectralPathTracer):
     """*SMIS_i*: as :class:`SpectralSMIS` with n = 4 independent wavelengths ``λ_j ~ p(λ)``."""
 
     name = "spec_smis_i"
-    version = "1"
+    version = "2"
     default_strategy = WavelengthStrategy(weight=smis_weight, weight_kernel=smis_weight_into, count=4,
                                           draw="iid", pdf="scene")
 
@@ -112,7 +112,7 @@ class SpectralCMIS(SpectralPathTracer):
     """
 
     name = "spec_cmis"
-    version = "2"
+    version = "3"
     default_strategy = WavelengthStrategy(weight=cmis_weight, count=4, draw="stratified", pdf="scene",
                                           nodes=512)
 
@@ -123,7 +123,7 @@ class SpectralSMISAdaptive(SpectralSMIS):
     the pilot runs inside the timed render)."""
 
     name = "spec_smis_adaptive"
-    version = "1"
+    version = "2"
     correlates_pixels = True        # every pixel samples the pilot's p(λ)
     default_strategy = WavelengthStrategy(weight=smis_weight, weight_kernel=smis_weight_into, count=4,
                                           draw="stratified", pdf="adaptive")

@@ -324,7 +324,6 @@ class ScaledSpectrum(Spectrum):
         return self.scale * self.base.eval(lam)
 
 
-@lru_cache(maxsize=1)
 class BlackbodySpectrum(Spectrum):
     """Mitsuba's ``blackbody``: Planck's spectral radiance in W·m⁻²·sr⁻¹·nm⁻¹ at ``temperature``
     (K), zero outside ``[wavelength_min, wavelength_max]`` (360–830 nm by default)."""

@@ -30,7 +30,6 @@ __all__ = ["SEGMENT_DIMS", "uniforms_into", "path_uniforms", "k_path_uniforms", 
            "k_eval_spectra", "k_film_srgb", "film_table"]
 
 # spectra.py wraps the class in an lru_cache: its instances' type is the wrapped class
-_BLACKBODY = getattr(BlackbodySpectrum, "__wrapped__", BlackbodySpectrum)
 _MI_A, _MI_B, _MI_S = 0.8569106254698279, 1.8275019724092267, 138.88888888888889
 
 
@@ -201,7 +200,7 @@ def _factors(sp):
                 return None
             f["table"] = g["table"]
         return f
-    if t is _BLACKBODY:
+    if t is BlackbodySpectrum:
         return {"scale": 1.0, "bb": sp.temperature, "range": sp.range}
     return None
 
