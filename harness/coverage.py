@@ -53,6 +53,23 @@ VARIANTS = [
     ("blendbsdf", [(_BOX, '<bsdf type="blendbsdf"><float name="weight" value="0.3"/><bsdf type="diffuse"/>'
                           '<bsdf type="conductor"/></bsdf>')]),
     ("mask", [(_BOX, '<bsdf type="mask"><float name="opacity" value="0.5"/><bsdf type="diffuse"/></bsdf>')]),
+    ("roughdielectric ggx, named IORs, tinted", [(_BOX, '<bsdf type="roughdielectric"><string name="distribution" '
+                                                        'value="ggx"/><float name="alpha" value="0.3"/><string '
+                                                        'name="int_ior" value="water"/><string name="ext_ior" '
+                                                        'value="air"/><rgb name="specular_transmittance" '
+                                                        'value="0.8, 0.9, 1.0"/></bsdf>')]),
+    ("roughdielectric anisotropic", [(_BOX, '<bsdf type="roughdielectric"><float name="alpha_u" value="0.1"/>'
+                                            '<float name="alpha_v" value="0.3"/></bsdf>')]),
+    ("twosided blendbsdf", [(_BOX, '<bsdf type="twosided"><bsdf type="blendbsdf"><float name="weight" value="0.5"/>'
+                                   '<bsdf type="diffuse"/><bsdf type="roughconductor"><float name="alpha" '
+                                   'value="0.2"/></bsdf></bsdf></bsdf>')]),
+    ("mask around twosided", [(_BOX, '<bsdf type="mask"><float name="opacity" value="0.3"/><bsdf type="twosided">'
+                                     '<bsdf type="diffuse"/></bsdf></bsdf>')]),
+    ("blendbsdf in blendbsdf", [(_BOX, '<bsdf type="blendbsdf"><float name="weight" value="0.5"/><bsdf type="diffuse"/>'
+                                       '<bsdf type="blendbsdf"><float name="weight" value="0.5"/><bsdf type="diffuse"/>'
+                                       '<bsdf type="conductor"/></bsdf></bsdf>')]),
+    ("blendbsdf textured weight", [(_BOX, '<bsdf type="blendbsdf"><texture type="checkerboard" name="weight"/>'
+                                          '<bsdf type="diffuse"/><bsdf type="conductor"/></bsdf>')]),
     ("principled", [(_BOX, '<bsdf type="principled"/>')]),
     ("bumpmap", [(_BOX, '<bsdf type="bumpmap"><texture type="checkerboard" name="arbitrary"/>'
                         '<bsdf type="diffuse"/></bsdf>')]),
