@@ -246,8 +246,10 @@ def test08_render_and_compare_verbs(tmp_path, capsys):
 
 
 def _spectral_seeds(path, scale=1.0):
-    """SEEDS spectral renders (``spec_uniform``, 128 spp) and SEEDS Mitsuba llvm_ad_spectral images
-    (1024 spp) of ``path``; ours times ``scale``."""
+    """SEEDS spectral renders (``hero_uniform``, 128 spp: four wavelengths a path, so the image mean's
+    standard error is 0.13-0.14 % per channel, where single-wavelength ``spec_uniform``'s 0.6-1.3 %
+    left the 2 % twin below its power) and SEEDS Mitsuba llvm_ad_spectral images (1024 spp) of
+    ``path``; ours times ``scale``."""
     from harness.references import _MitsubaSession
     from harness.registry import get_method
     key = ("spectral", str(path))
@@ -258,7 +260,7 @@ def _spectral_seeds(path, scale=1.0):
         scene = load_scene(path)
         ours = []
         for k in range(SEEDS):
-            renderer = get_method("spec_uniform").make(samples_per_pass=128)
+            renderer = get_method("hero_uniform").make(samples_per_pass=128)
             renderer.reads_spectra = True     # the spectral methods read these spectra themselves
             ours.append(renderer.render(scene, Budget(samples=128), seed=100 + k).image)
         _plugin_refs[key] = (np.stack(ours), ref)

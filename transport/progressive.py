@@ -160,7 +160,8 @@ class ProgressiveRenderer:
                              f"but {getattr(scene, 'path', 'the scene')} has <rfilter type=\"{rfilter}\">: use "
                              "<rfilter type=\"box\"/> in its film, or method 'pt'")
         camera = getattr(scene, "camera", None)
-        if getattr(camera, "is_cropped", False) and not self.film_crop:
+        empty = min(getattr(camera, "width", 1), getattr(camera, "height", 1)) < 1   # refused by the size checks
+        if getattr(camera, "is_cropped", False) and not self.film_crop and not empty:
             raise ValueError(f"method {self.name!r} does not render a film crop window, but "
                              f"{getattr(scene, 'path', 'the scene')} has one (hdrfilm crop_width/crop_height/"
                              f"crop_offset_x/crop_offset_y: {camera.width}x{camera.height} at ({camera.crop_x}, "
