@@ -155,6 +155,17 @@ def breakdown(sc, cap: int, reps: int) -> list[dict]:
     return rows
 
 
+def _write_json(a, rows, argv) -> None:
+    """The rows, the machine and the command, to ``--json`` (when given)."""
+    if a.json is None:
+        return
+    a.json.parent.mkdir(parents=True, exist_ok=True)
+    a.json.write_text(json.dumps(dict(scene=a.scene, res=a.res, reps=a.reps, machine=platform.node(),
+                                      cpus=os.cpu_count(), load=os.getloadavg()[0], rows=rows,
+                                      command=" ".join(["benchmarks/bench_path_reuse.py"] + list(argv or []))),
+                                 indent=1))
+
+
 def main(argv=None) -> int:
     from baselines.path_space_filtering import PathSpaceFiltering
     from estimators.path_reuse import SMISExact, SMISPractical
@@ -200,12 +211,7 @@ def main(argv=None) -> int:
             ni = f"{r['ns_per_item']:8.1f}" if r["ns_per_item"] else f"{'':8s}"
             print(f"{r['method']:22s} {r['cap']:4d} {r['stage']:30s} {1e3 * r['seconds']:8.2f} {r['ns_per_px']:7.0f} "
                   f"{r['items_per_px']:8.2f} {ni} {r['ratio_to_pt_pass']:8.2f}")
-        if a.json is not None:
-            a.json.parent.mkdir(parents=True, exist_ok=True)
-            a.json.write_text(json.dumps(dict(scene=a.scene, res=a.res, reps=a.reps, machine=platform.node(),
-                                              cpus=os.cpu_count(), load=os.getloadavg()[0], rows=rows,
-                                              command=" ".join(["benchmarks/bench_path_reuse.py"] + list(argv or []))),
-                                         indent=1))
+        _write_json(a, rows, argv)
         return 0
     methods = {("psf/all", 0): PathSpaceFiltering()}        # every in-ball neighbour (cap 0 = none)
     for cap in a.caps:
@@ -259,12 +265,7 @@ def main(argv=None) -> int:
               f"{row['ratio_to_pt_pass']:8.2f} {row['cpu_ratio_to_pt_pass']:7.2f} {row['pass2_us_per_px']:6.2f} "
               f"{row['neighbours_per_px']:6.1f} {row['pairs_per_px']:9.1f} "
               f"{row['pdf_evals_per_px']:7.1f} {row['shadow_rays_per_px']:9.1f}")
-    if a.json is not None:
-        a.json.parent.mkdir(parents=True, exist_ok=True)
-        a.json.write_text(json.dumps(dict(scene=a.scene, res=a.res, reps=a.reps, machine=platform.node(),
-                                          cpus=os.cpu_count(), load=os.getloadavg()[0], rows=rows,
-                                          command=" ".join(["benchmarks/bench_path_reuse.py"] + list(argv or []))),
-                                     indent=1))
+    _write_json(a, rows, argv)
     return 0
 
 
