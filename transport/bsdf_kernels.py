@@ -14,7 +14,8 @@ import numpy as np
 from .jit import kernel
 from .sampling_kernels import _normalize3, clip, concentric, cosine_hemisphere, erfinv, npmax
 
-__all__ = ["BSDFTable", "pack_bsdfs", "bsdf_eval_pdf", "bsdf_sample", "eval_local", "sample_local",
+__all__ = ["BSDFTable", "pack_bsdfs", "bsdf_eval_pdf", "bsdf_eval", "bsdf_sample", "eval_local",
+           "eval_only_local", "sample_local",
            "fresnel_dielectric1", "fresnel_conductor1", "mf_D", "mf_G1", "mf_sample"]
 
 
@@ -366,7 +367,7 @@ def _diffuse_scale(P, b, c, r_int):
 
 
 @kernel(inline="always")
-def _rc_eval_pdf(P, b, wix, wiy, wiz, wox, woy, woz):
+def _rc_eval_pdf(P, b, wix, wiy, wiz, wox, woy, woz, with_pdf):
     ggx, au, av, vis = P[b, 10] != 0.0, P[b, 11], P[b, 12], P[b, 13] != 0.0
     ci = wiz
     hx, hy, hz = _normalize3(wix + wox, wiy + woy, wiz + woz)
@@ -381,7 +382,7 @@ def _rc_eval_pdf(P, b, wix, wiy, wiz, wox, woy, woz):
             f0, f1, f2 = s * F0, s * F1, s * F2
         wim = wix * hx + wiy * hy + wiz * hz
         wom = wox * hx + woy * hy + woz * hz
-        if wim > 0.0 and wom > 0.0:
+        if with_pdf and wim > 0.0 and wom > 0.0:
             if vis:
                 pdf = D * mf_G1(ggx, au, av, wix, wiy, wiz, hx, hy, hz) / (4.0 * ci)
             else:
@@ -390,7 +391,7 @@ def _rc_eval_pdf(P, b, wix, wiy, wiz, wox, woy, woz):
 
 
 @kernel(inline="always")
-def _rp_eval_pdf(P, T, b, wix, wiy, wiz, wox, woy, woz):
+def _rp_eval_pdf(P, T, b, wix, wiy, wiz, wox, woy, woz, with_pdf):
     ggx, au, av, vis = P[b, 11] != 0.0, P[b, 12], P[b, 13], P[b, 14] != 0.0
     ci, co = wiz, woz
     if not (ci > 0.0 and co > 0.0):
@@ -408,6 +409,8 @@ def _rp_eval_pdf(P, T, b, wix, wiy, wiz, wox, woy, woz):
     f0 = P[b, 3] * s + _diffuse_scale(P, b, 0, r_int) * k
     f1 = P[b, 4] * s + _diffuse_scale(P, b, 1, r_int) * k
     f2 = P[b, 5] * s + _diffuse_scale(P, b, 2, r_int) * k
+    if not with_pdf:
+        return f0, f1, f2, 0.0
     ps = _prob_specular_t(P, b, t_i)
     if vis:
         p = D * G1i / (4.0 * ci)
@@ -418,8 +421,9 @@ def _rp_eval_pdf(P, T, b, wix, wiy, wiz, wox, woy, woz):
 
 
 @kernel
-def _rd_eval_pdf(P, b, wix, wiy, wiz, wox, woy, woz):
-    """roughdielectric row ``b``: ``(f·|cos θo| RGB, pdf)`` (RoughDielectric.eval / .pdf)."""
+def _rd_eval_pdf(P, b, wix, wiy, wiz, wox, woy, woz, with_pdf):
+    """roughdielectric row ``b``: ``(f·|cos θo| RGB, pdf)`` (RoughDielectric.eval / .pdf; pdf 0
+    unless ``with_pdf``)."""
     ci, co = wiz, woz
     if ci == 0.0:
         return 0.0, 0.0, 0.0, 0.0
@@ -450,6 +454,8 @@ def _rd_eval_pdf(P, b, wix, wiy, wiz, wox, woy, woz):
         dwh = eta * eta * dwo / (q * q)
     if not (math.isfinite(f0) and math.isfinite(f1) and math.isfinite(f2)):
         f0 = f1 = f2 = 0.0
+    if not with_pdf:
+        return f0, f1, f2, 0.0
     a_s = alpha if vis else alpha * (1.2 - 0.2 * math.sqrt(abs(ci)))
     sg = -1.0 if math.copysign(1.0, ci) < 0.0 else 1.0
     ux, uy, uz = wix * sg, wiy * sg, wiz * sg
@@ -505,7 +511,7 @@ def _rd_sample(P, b, wix, wiy, wiz, u1, u2a, u2b):
 
 
 @kernel(inline="always")
-def _eval_pdf_onesided(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
+def _eval_pdf_onesided(types, P, T, b, wix, wiy, wiz, wox, woy, woz, with_pdf):
     t = types[b]
     if t == T_DIFFUSE:
         if wiz > 0.0 and woz > 0.0:
@@ -513,7 +519,7 @@ def _eval_pdf_onesided(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
             return P[b, 0] * c, P[b, 1] * c, P[b, 2] * c, woz / np.pi
         return 0.0, 0.0, 0.0, 0.0
     if t == T_ROUGHCONDUCTOR:
-        return _rc_eval_pdf(P, b, wix, wiy, wiz, wox, woy, woz)
+        return _rc_eval_pdf(P, b, wix, wiy, wiz, wox, woy, woz, with_pdf)
     if t == T_PLASTIC:
         if wiz > 0.0 and woz > 0.0:
             eta = P[b, 6]
@@ -522,55 +528,70 @@ def _eval_pdf_onesided(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
             k = P[b, 8] * (1.0 - f_i) * (1.0 - f_o)
             c = woz / np.pi
             r_int = P[b, 10]
-            pdf = woz / np.pi * (1.0 - _prob_specular(P, b, f_i))
+            pdf = woz / np.pi * (1.0 - _prob_specular(P, b, f_i)) if with_pdf else 0.0
             return (_diffuse_scale(P, b, 0, r_int) * k * c, _diffuse_scale(P, b, 1, r_int) * k * c,
                     _diffuse_scale(P, b, 2, r_int) * k * c, pdf)
         return 0.0, 0.0, 0.0, 0.0
     if t == T_ROUGHPLASTIC:
-        return _rp_eval_pdf(P, T, b, wix, wiy, wiz, wox, woy, woz)
+        return _rp_eval_pdf(P, T, b, wix, wiy, wiz, wox, woy, woz, with_pdf)
     if t == T_ROUGHDIELECTRIC:
-        return _rd_eval_pdf(P, b, wix, wiy, wiz, wox, woy, woz)
+        return _rd_eval_pdf(P, b, wix, wiy, wiz, wox, woy, woz, with_pdf)
     return 0.0, 0.0, 0.0, 0.0              # delta-only BSDFs (conductor, dielectric, null)
 
 
 @kernel(inline="always")
-def _eval_pdf_sided(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
+def _eval_pdf_sided(types, P, T, b, wix, wiy, wiz, wox, woy, woz, with_pdf):
     """A plain or twosided row's ``(f·|cos θo| RGB, pdf)``."""
     if types[b] == T_TWOSIDED:
         if wiz > 0.0:
-            return _eval_pdf_onesided(types, P, T, int(P[b, 0]), wix, wiy, wiz, wox, woy, woz)
+            return _eval_pdf_onesided(types, P, T, int(P[b, 0]), wix, wiy, wiz, wox, woy, woz, with_pdf)
         if wiz < 0.0:
-            return _eval_pdf_onesided(types, P, T, int(P[b, 1]), wix, wiy, -wiz, wox, woy, -woz)
+            return _eval_pdf_onesided(types, P, T, int(P[b, 1]), wix, wiy, -wiz, wox, woy, -woz, with_pdf)
         return 0.0, 0.0, 0.0, 0.0
-    return _eval_pdf_onesided(types, P, T, b, wix, wiy, wiz, wox, woy, woz)
+    return _eval_pdf_onesided(types, P, T, b, wix, wiy, wiz, wox, woy, woz, with_pdf)
 
 
 @kernel
-def _eval_pdf_nested(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
+def _eval_pdf_nested(types, P, T, b, wix, wiy, wiz, wox, woy, woz, with_pdf):
     """:func:`_eval_pdf_sided` out of line, for rows nested in a mask or a blend (the plain rows'
     path keeps its inlined copy)."""
-    return _eval_pdf_sided(types, P, T, b, wix, wiy, wiz, wox, woy, woz)
+    return _eval_pdf_sided(types, P, T, b, wix, wiy, wiz, wox, woy, woz, with_pdf)
 
 
 @kernel(inline="always")
 def bsdf_eval_pdf(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
     """``(f·|cos θo| RGB, pdf)`` of row ``b`` for one local direction pair (BSDF.eval, BSDF.pdf):
     a mask scales its nested row by the opacity, a blend mixes its two rows."""
+    return _eval_any(types, P, T, b, wix, wiy, wiz, wox, woy, woz, True)
+
+
+@kernel(inline="always")
+def bsdf_eval(types, P, T, b, wix, wiy, wiz, wox, woy, woz):
+    """``f·|cos θo| RGB`` of :func:`bsdf_eval_pdf` without the pdf (the same code with the pdf's
+    branches folded away), for callers that only weight a known direction."""
+    f0, f1, f2, _ = _eval_any(types, P, T, b, wix, wiy, wiz, wox, woy, woz, False)
+    return f0, f1, f2
+
+
+@kernel(inline="always")
+def _eval_any(types, P, T, b, wix, wiy, wiz, wox, woy, woz, with_pdf):
+    """:func:`bsdf_eval_pdf` (the pdf 0 unless ``with_pdf``, a constant at both call sites)."""
     t = types[b]
     if t != T_MASK and t != T_BLEND:
-        return _eval_pdf_sided(types, P, T, b, wix, wiy, wiz, wox, woy, woz)
+        return _eval_pdf_sided(types, P, T, b, wix, wiy, wiz, wox, woy, woz, with_pdf)
     scale = 1.0
     if t == T_MASK:
         scale = P[b, 0]
         b = int(P[b, 1])
     if types[b] != T_BLEND:
-        f0, f1, f2, pdf = _eval_pdf_nested(types, P, T, b, wix, wiy, wiz, wox, woy, woz)
+        f0, f1, f2, pdf = _eval_pdf_nested(types, P, T, b, wix, wiy, wiz, wox, woy, woz, with_pdf)
         return f0 * scale, f1 * scale, f2 * scale, pdf * scale
     w = P[b, 0]
     f0 = f1 = f2 = pdf = 0.0
     for k in range(2):
         wk = 1.0 - w if k == 0 else w
-        g0, g1, g2, gp = _eval_pdf_nested(types, P, T, int(P[b, 1 + k]), wix, wiy, wiz, wox, woy, woz)
+        g0, g1, g2, gp = _eval_pdf_nested(types, P, T, int(P[b, 1 + k]), wix, wiy, wiz, wox, woy, woz,
+                                          with_pdf)
         f0, f1, f2, pdf = f0 + g0 * wk, f1 + g1 * wk, f2 + g2 * wk, pdf + gp * wk
     return f0 * scale, f1 * scale, f2 * scale, pdf * scale
 
@@ -640,7 +661,7 @@ def _sample_onesided(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b):
             woy = 0.0
         if not math.isfinite(woz):
             woz = 0.0
-        f0, f1, f2, pdf = _rp_eval_pdf(P, T, b, wix, wiy, wiz, wox, woy, woz)
+        f0, f1, f2, pdf = _rp_eval_pdf(P, T, b, wix, wiy, wiz, wox, woy, woz, True)
         valid = ci > 0.0 and pdf > 0.0
         den = pdf if valid else 1.0
         return wox, woy, woz, f0 / den, f1 / den, f2 / den, pdf, 1.0, False, valid
@@ -714,7 +735,7 @@ def bsdf_sample(types, P, T, b, wix, wiy, wiz, u1, u2a, u2b):
      valid) = _sample_nested(types, P, T, picked, wix, wiy, wiz, u1, u2a, u2b)
     if not valid:
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, False, False
-    g0, g1, g2, gp = _eval_pdf_nested(types, P, T, other, wix, wiy, wiz, wox, woy, woz)
+    g0, g1, g2, gp = _eval_pdf_nested(types, P, T, other, wix, wiy, wiz, wox, woy, woz, True)
     pdf = wp * pdf_p + (1.0 - wp) * gp
     if not pdf > 0.0:
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, False, False
@@ -744,6 +765,20 @@ def eval_local(types, P, T, ids, wi, wo):
     f, pdf = np.zeros((n, 3)), np.zeros(n)
     _eval_local_into(types, P, T, _i32(ids), _f64(wi), _f64(wo), f, pdf)
     return f, pdf
+
+
+@kernel(_nrt=False)
+def _eval_only_local_into(types, P, T, ids, wi, wo, f):
+    for i in range(ids.shape[0]):
+        f[i, 0], f[i, 1], f[i, 2] = bsdf_eval(types, P, T, ids[i], wi[i, 0], wi[i, 1], wi[i, 2],
+                                              wo[i, 0], wo[i, 1], wo[i, 2])
+
+
+def eval_only_local(types, P, T, ids, wi, wo):
+    """``f (n, 3)`` of :func:`eval_local` through :func:`bsdf_eval` (no pdf)."""
+    f = np.zeros((len(ids), 3))
+    _eval_only_local_into(types, P, T, _i32(ids), _f64(wi), _f64(wo), f)
+    return f
 
 
 @kernel(_nrt=False)

@@ -2,7 +2,8 @@
 
 Cosine-only BSDFs (``SceneBSDF.pdf_kinds``) in closed form; every other BSDF through the path
 tracer's compiled BSDFs (``transport.bsdf_kernels.bsdf_eval_pdf`` on the scene's packed table
-``B = (types, params, tables)``), so pass 2 covers every BSDF the path tracer does. Delta lobes
+``B = (types, params, tables)``, or ``bsdf_eval`` where only the value is needed), so pass 2
+covers every BSDF the path tracer does. Delta lobes
 evaluate to 0 there; the estimators keep their suffixes for the own pixel only.
 """
 from __future__ import annotations
@@ -12,7 +13,7 @@ import math
 import numpy as np
 
 from ..jit import kernel
-from ..bsdf_kernels import bsdf_eval_pdf
+from ..bsdf_kernels import bsdf_eval, bsdf_eval_pdf
 from ..sampling_kernels import build_frame1
 from ..parallel import run_threads
 from .records import z_transmits
@@ -30,18 +31,20 @@ def eval_local(B, b, wix, wiy, wiz, wox, woy, woz):
 
 
 @kernel(inline="always")
-def _eval_world(B, b, fr, nx, ny, nz, ix, iy, iz, ox, oy, oz):
-    """``eval_bsdf_world``'s ``(f, pdf)`` for one lane (frame ``fr`` = (s, t) of the normal ``n``)."""
+def _f_world(B, b, fr, nx, ny, nz, ix, iy, iz, ox, oy, oz):
+    """``eval_bsdf_world``'s f for one lane (frame ``fr`` = (s, t) of the normal ``n``), without
+    the pdf (:func:`~transport.bsdf_kernels.bsdf_eval`)."""
     sx, sy, sz, tx, ty, tz = fr
-    return eval_local(B, b,
-                      ix * sx + iy * sy + iz * sz, ix * tx + iy * ty + iz * tz, ix * nx + iy * ny + iz * nz,
-                      ox * sx + oy * sy + oz * sz, ox * tx + oy * ty + oz * tz, ox * nx + oy * ny + oz * nz)
+    types, P, T = B
+    return bsdf_eval(types, P, T, b,
+                     ix * sx + iy * sy + iz * sz, ix * tx + iy * ty + iz * tz, ix * nx + iy * ny + iz * nz,
+                     ox * sx + oy * sy + oz * sz, ox * tx + oy * ty + oz * tz, ox * nx + oy * ny + oz * nz)
 
 
 @kernel(inline="always")
 def _eval_x(B, kinds, albedo, b, ns, frame, i, ix, iy, iz, ox, oy, oz):
     """``SceneBSDF.eval_pdf``'s f for record ``i``'s BSDF ``b`` (cosine-only kinds in closed form; the
-    pdf only for those)."""
+    pdf only for those, 0 for the others)."""
     nx, ny, nz = ns[i, 0], ns[i, 1], ns[i, 2]
     kd = kinds[b]
     if kd != 0:
@@ -53,7 +56,8 @@ def _eval_x(B, kinds, albedo, b, ns, frame, i, ix, iy, iz, ox, oy, oz):
         p = abs(co) / math.pi
         return albedo[b, 0] * p, albedo[b, 1] * p, albedo[b, 2] * p, p
     fr = (frame[i, 0, 0], frame[i, 0, 1], frame[i, 0, 2], frame[i, 1, 0], frame[i, 1, 1], frame[i, 1, 2])
-    return _eval_world(B, b, fr, nx, ny, nz, ix, iy, iz, ox, oy, oz)
+    f0, f1, f2 = _f_world(B, b, fr, nx, ny, nz, ix, iy, iz, ox, oy, oz)
+    return f0, f1, f2, 0.0
 
 
 @kernel(inline="always")
@@ -71,11 +75,9 @@ def _suffix_R(B, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j,
         fr = build_frame1(nx, ny, nz)
         a0 = a1 = a2 = c0 = c1 = c2 = 0.0
         if nee_w[j, 0] != 0 or nee_w[j, 1] != 0 or nee_w[j, 2] != 0:
-            a0, a1, a2, _ = _eval_world(B, b, fr, nx, ny, nz, wx, wy, wz, nee_wo[j, 0], nee_wo[j, 1],
-                                        nee_wo[j, 2])
+            a0, a1, a2 = _f_world(B, b, fr, nx, ny, nz, wx, wy, wz, nee_wo[j, 0], nee_wo[j, 1], nee_wo[j, 2])
         if cont_L[j, 0] != 0 or cont_L[j, 1] != 0 or cont_L[j, 2] != 0:
-            c0, c1, c2, _ = _eval_world(B, b, fr, nx, ny, nz, wx, wy, wz, cont_wo[j, 0], cont_wo[j, 1],
-                                        cont_wo[j, 2])
+            c0, c1, c2 = _f_world(B, b, fr, nx, ny, nz, wx, wy, wz, cont_wo[j, 0], cont_wo[j, 1], cont_wo[j, 2])
     return (a0 * nee_w[j, 0] + c0 * cont_L[j, 0], a1 * nee_w[j, 1] + c1 * cont_L[j, 1],
             a2 * nee_w[j, 2] + c2 * cont_L[j, 2])
 

@@ -31,7 +31,7 @@ import math
 import numpy as np
 
 from ..jit import kernel
-from ..bsdf_kernels import bsdf_eval_pdf, bsdf_sample
+from ..bsdf_kernels import bsdf_eval, bsdf_eval_pdf, bsdf_sample
 from ..kernels_pt import (continue_path1, emitter_sample1, nee1, power_heuristic1, push_shadow1, shadow_ray1,
                           spawn1, surface1)
 from ..sampling_kernels import build_frame1, lane_key, npmax, npmin, to_local1, to_world1, uniform1
@@ -313,12 +313,12 @@ def k_finish(B, n, R, S, L_cont):
         f0 = f1 = f2 = 0.0
         if smooth[b]:
             bx, by, bz = to_local1(nee_wo[ln, 0], nee_wo[ln, 1], nee_wo[ln, 2], sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
-            f0, f1, f2, _p = bsdf_eval_pdf(types, P, T, b, ax, ay, az, bx, by, bz)
+            f0, f1, f2 = bsdf_eval(types, P, T, b, ax, ay, az, bx, by, bz)
         h0, h1, h2 = f0 * nee_w[ln, 0], f1 * nee_w[ln, 1], f2 * nee_w[ln, 2]
         if not z_delta[ln]:
             bx, by, bz = to_local1(cont_wo[ln, 0], cont_wo[ln, 1], cont_wo[ln, 2], sx, sy, sz, tx, ty, tz,
                                    nsx, nsy, nsz)
-            g0, g1, g2, _p = bsdf_eval_pdf(types, P, T, b, ax, ay, az, bx, by, bz)
+            g0, g1, g2 = bsdf_eval(types, P, T, b, ax, ay, az, bx, by, bz)
             L_hat[ln, 0], L_hat[ln, 1], L_hat[ln, 2] = h0 + g0 * c0, h1 + g1 * c1, h2 + g2 * c2
         else:
             r = rr[ln]
