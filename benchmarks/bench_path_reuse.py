@@ -219,6 +219,7 @@ def main(argv=None) -> int:
         methods = {k: m for k, m in methods.items() if k[0] in a.methods}
     states = {k: m.prepare(sc, 0, PassTimer()) for k, m in methods.items()}
     t1, t2, c1, c2 = [], defaultdict(list), [], defaultdict(list)
+    stages = defaultdict(lambda: defaultdict(list))     # per method: the renderer's timer phases
     counters = defaultdict(lambda: defaultdict(float))
     # Warm-up (compiled kernels loaded from the cache, thread pool, tracer) on a pass 1 of its own.
     rec, _ = trace_reuse_pass(sc, pass_seed(99, 0).spawn(2)[0])
@@ -232,10 +233,12 @@ def main(argv=None) -> int:
         t1.append(time.perf_counter() - t0)
         c1.append(_cpu() - u0)
         for key, m in methods.items():
-            t0, u0 = time.perf_counter(), _cpu()
-            m.image_from_records(sc, states[key], rec, k, np.random.default_rng(s_gather), counters[key], PassTimer())
+            t0, u0, timer = time.perf_counter(), _cpu(), PassTimer()
+            m.image_from_records(sc, states[key], rec, k, np.random.default_rng(s_gather), counters[key], timer)
             t2[key].append(time.perf_counter() - t0)
             c2[key].append(_cpu() - u0)
+            for phase, sec in timer.times.items():
+                stages[key][phase].append(sec)
     p1, u1 = float(np.median(t1)), float(np.median(c1))
     rows = []
     print(f"scene {a.scene} {a.res}x{a.res}, {a.reps} passes, load average {os.getloadavg()[0]:.1f}")
@@ -243,7 +246,7 @@ def main(argv=None) -> int:
           f"{pt_cpu:.3f} s CPU")
     print(f"{'method':22s} {'cap':>4s} {'pass 2 [s]':>10s} {'CPU [s]':>8s} {'ratio':>6s} {'CPU ratio':>9s} "
           f"{'/PT pass':>8s} {'CPU/PT':>7s} {'us/px':>6s} {'|S_i|':>6s} {'pairs/px':>9s} {'pdf/px':>7s} "
-          f"{'shadow/px':>9s}")
+          f"{'shadow/px':>9s} {'gather/PT':>9s}")
     npx = a.res * a.res * a.reps
     for key in methods:
         p2, u2 = float(np.median(t2[key])), float(np.median(c2[key]))
@@ -253,12 +256,16 @@ def main(argv=None) -> int:
                    ratio_to_pt_pass=p2 / pt_wall, cpu_ratio_to_pt_pass=u2 / pt_cpu,
                    pass2_us_per_px=1e6 * p2 / (a.res * a.res),
                    pairs_per_px=c.get("smis_pairs", 0) / npx, pdf_evals_per_px=c.get("smis_pdf_evals", 0) / npx,
-                   shadow_rays_per_px=c.get("shadow_rays", 0) / npx, neighbours_per_px=c["neighbours"] / npx)
+                   shadow_rays_per_px=c.get("shadow_rays", 0) / npx, neighbours_per_px=c["neighbours"] / npx,
+                   stages_s={ph: float(np.median(v)) for ph, v in stages[key].items()})
+        # Pass 2 split into the renderer's phases (gather: neighbour table or groups; the rest).
+        row["stage_ratio_to_pt_pass"] = {ph: v / pt_wall for ph, v in row["stages_s"].items()}
         rows.append(row)
         print(f"{key[0]:22s} {key[1]:4d} {p2:10.3f} {u2:8.3f} {p2 / p1:6.2f} {u2 / u1:9.2f} "
               f"{row['ratio_to_pt_pass']:8.2f} {row['cpu_ratio_to_pt_pass']:7.2f} {row['pass2_us_per_px']:6.2f} "
               f"{row['neighbours_per_px']:6.1f} {row['pairs_per_px']:9.1f} "
-              f"{row['pdf_evals_per_px']:7.1f} {row['shadow_rays_per_px']:9.1f}")
+              f"{row['pdf_evals_per_px']:7.1f} {row['shadow_rays_per_px']:9.1f} "
+              f"{row['stage_ratio_to_pt_pass'].get('gather', 0.0):9.2f}")
     if a.json is not None:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(json.dumps(dict(scene=a.scene, res=a.res, reps=a.reps, machine=platform.node(),
