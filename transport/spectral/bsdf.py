@@ -18,21 +18,32 @@ Parameters come from Mitsuba itself: :func:`from_mitsuba_spectral` reads a BSDF 
 ``*_spectral`` variant (``mi.traverse``), so RGB reflectances arrive as Mitsuba's own
 Jakob–Hanika coefficients and explicit spectra as they are. Supported: ``diffuse``,
 ``twosided(diffuse)``, ``dielectric`` (optionally dispersive, :class:`SpectralDielectric`),
-``conductor`` (smooth, spectral η/k such as ``material='Au'``) and ``null``.
+``conductor`` (smooth, spectral η/k such as ``material='Au'``), ``roughconductor``,
+``plastic``, ``roughplastic`` and ``null``.
+
+The microfacet and coating BSDFs reuse the RGB core's wavelength-independent maths
+(:mod:`transport.microfacet`, :mod:`transport.fresnel`, ``roughplastic``'s tables): only η/k and
+the reflectances depend on λ, so their sampling and pdf are the same under every wavelength.
 """
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..bsdfs import _diffuse_scale, _dot, _lerp_gather, _normalize, _text_field, rough_plastic_tables
 from ..errors import UnsupportedPluginError
-from ..fresnel import fresnel_conductor, fresnel_dielectric, reflect, refract
+from ..fresnel import fresnel_conductor, fresnel_diffuse_reflectance, fresnel_dielectric, reflect, reflect_about, \
+    refract
+from ..microfacet import DISTRIBUTIONS, MicrofacetDistribution
 from ..sampling import square_to_cosine_hemisphere
-from ..spectra import ConstantSpectrum, Spectrum, spectrum_from_mitsuba_params
+from ..spectra import (LAMBDA_MAX, LAMBDA_MIN, BlackbodySpectrum, ConstantSpectrum, IrregularSpectrum, RGBSpectrum,
+                       Spectrum, spectrum_from_mitsuba_params, srgb_model_eval)
 
 __all__ = ["SpectralBSDFSample", "SpectralBSDF", "SpectralDiffuse", "SpectralDielectric",
-           "SpectralConductor", "SpectralNull", "from_mitsuba_spectral", "cauchy_eta"]
+           "SpectralConductor", "SpectralRoughConductor", "SpectralPlastic", "SpectralRoughPlastic",
+           "SpectralNull", "from_mitsuba_spectral", "cauchy_eta", "mitsuba_mean"]
 
 
 @dataclass
@@ -189,6 +200,229 @@ class SpectralConductor(SpectralBSDF):
         return SpectralBSDFSample(reflect(wi), f, pdf, np.ones(n, bool), valid, np.ones(n))
 
 
+def mitsuba_mean(spectrum: Spectrum) -> float:
+    """A reflectance's ``mean()`` as Mitsuba's spectral textures define it (what ``plastic`` and
+    ``roughplastic`` steer their lobe choice with): uniform: the value; ``irregular``/``regular``:
+    the integral over the table's own range divided by that range; ``srgb``: the mean of 16
+    equidistant Jakob–Hanika values on [360, 830] nm; ``blackbody``: the integral over its range
+    divided by the range."""
+    t = type(spectrum)
+    if t is ConstantSpectrum:
+        return spectrum.value
+    if isinstance(spectrum, IrregularSpectrum):
+        wl, v = spectrum.wavelengths, spectrum.values
+        return float(np.sum(0.5 * (v[1:] + v[:-1]) * np.diff(wl)) / (wl[-1] - wl[0]))
+    if t is RGBSpectrum and spectrum.illuminant is None:
+        return float(np.mean(srgb_model_eval(spectrum.coeffs, np.linspace(LAMBDA_MIN, LAMBDA_MAX, 16)))
+                     * spectrum.scale)
+    if t is BlackbodySpectrum:
+        lo, hi = spectrum.range
+        grid = np.linspace(lo, hi, 20001)
+        return float(np.trapezoid(spectrum.eval(grid), grid) / (hi - lo))
+    raise ValueError(f"no Mitsuba mean() for a {t.__name__}")
+
+
+class SpectralRoughConductor(SpectralBSDF):
+    """Mitsuba ``roughconductor`` (isotropic or anisotropic α, Beckmann/GGX, optionally visible-
+    normal sampling): ``f·cos θo = k_s(λ) F(wi·h; η(λ), k(λ)) D(h) G(wi, wo, h) / (4 cos θi)``,
+    one-sided. Sampling and pdf follow :class:`transport.bsdfs.RoughConductor` (wavelength-
+    independent); the sample's ``f_j`` is Mitsuba's weight ``F_j·G1(wo, m)`` (visible normals)
+    times the pdf."""
+
+    has_smooth = True
+
+    def __init__(self, distr: MicrofacetDistribution, eta: Spectrum, k: Spectrum, specular_reflectance: Spectrum):
+        self.distr = distr
+        self.eta_s, self.k_s, self.ks = eta, k, specular_reflectance
+
+    def _fresnel(self, cos_theta, lam):
+        return self.ks.eval(lam) * fresnel_conductor(cos_theta[:, None], self.eta_s.eval(lam), self.k_s.eval(lam))
+
+    def eval(self, wi, wo, lam):
+        cos_i = wi[:, 2]
+        active = (cos_i > 0.0) & (wo[:, 2] > 0.0)
+        h = _normalize(wi + wo)
+        D = self.distr.D(h)
+        active &= D != 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = D * self.distr.G(wi, wo, h) / (4.0 * cos_i)
+            value = s[:, None] * self._fresnel(_dot(wi, h), lam)
+        return np.where(active[:, None], value, 0.0)
+
+    def _pdf1(self, wi, wo):
+        cos_i = wi[:, 2]
+        m = _normalize(wi + wo)
+        active = (cos_i > 0.0) & (wo[:, 2] > 0.0) & (_dot(wi, m) > 0.0) & (_dot(wo, m) > 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if self.distr.sample_visible:
+                p = self.distr.D(m) * self.distr.G1(wi, m) / (4.0 * cos_i)
+            else:
+                p = self.distr.pdf(wi, m) / (4.0 * _dot(wo, m))
+        return np.where(active, p, 0.0)
+
+    def pdf(self, wi, wo, lam):
+        return np.broadcast_to(self._pdf1(wi, wo)[:, None], lam.shape)
+
+    def sample(self, wi, u1, u2, lam):
+        n = len(wi)
+        cos_i = wi[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            m, pdf_m = self.distr.sample(wi, u2)
+            wo = reflect_about(wi, m)
+            valid = (cos_i > 0.0) & (pdf_m != 0.0) & (wo[:, 2] > 0.0) & np.isfinite(pdf_m)
+            if self.distr.sample_visible:
+                weight = self.distr.G1(wo, m)
+            else:
+                weight = self.distr.G(wi, wo, m) * _dot(wi, m) / (cos_i * m[:, 2])
+            pdf = pdf_m / (4.0 * _dot(wo, m))
+            f = (weight * pdf)[:, None] * self._fresnel(_dot(wi, m), lam)
+        valid &= np.isfinite(pdf) & (pdf > 0.0)
+        f = np.where(valid[:, None], f, 0.0)
+        pdf = np.where(valid, pdf, 0.0)
+        return SpectralBSDFSample(wo, f, pdf[:, None], np.zeros(n, bool), valid, np.ones(n))
+
+
+class SpectralPlastic(SpectralBSDF):
+    """Mitsuba ``plastic``: a diffuse base ``R_d(λ)`` under a smooth dielectric coating of scalar
+    relative index ``η``, one-sided (:class:`transport.bsdfs.Plastic` per wavelength). The lobe
+    choice (``w_s`` from the reflectances' Mitsuba means, :func:`mitsuba_mean`, and ``F(cos θi)``)
+    is wavelength-independent: a specular sample has ``f_j = k_s(λ_j) F_i``, ``pdf = p_spec``; a
+    diffuse one ``f_j = R_d(λ_j)/(1 − F_dr) · (1 − F_i)(1 − F_o) cos θo/(π η²)``."""
+
+    has_smooth = True
+    has_delta = True
+
+    def __init__(self, diffuse_reflectance: Spectrum, specular_reflectance: Spectrum | None, eta: float,
+                 nonlinear: bool = False):
+        if not (np.isfinite(eta) and eta > 0):
+            raise ValueError(f"plastic: relative index eta must be finite and > 0, got {eta}")
+        self.rd = diffuse_reflectance
+        self.ks = ConstantSpectrum(1.0) if specular_reflectance is None else specular_reflectance
+        self.eta = float(eta)
+        self.nonlinear = bool(nonlinear)
+        self.inv_eta_2 = 1.0 / (self.eta * self.eta)
+        s_mean = 1.0 if specular_reflectance is None else mitsuba_mean(specular_reflectance)
+        d_mean = mitsuba_mean(diffuse_reflectance)
+        if not d_mean + s_mean > 0:
+            raise ValueError("plastic: the diffuse and specular reflectances must not both average to 0")
+        self.specular_sampling_weight = s_mean / (d_mean + s_mean)
+        self.fdr_int = float(fresnel_diffuse_reflectance(1.0 / self.eta))
+
+    def _prob_specular(self, f_i):
+        w = self.specular_sampling_weight
+        p_s, p_d = f_i * w, (1.0 - f_i) * (1.0 - w)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return p_s / (p_s + p_d)
+
+    def _diffuse(self, lam, r_int, scale):
+        """``R_d(λ)`` over ``1 − R_int`` (or ``1 − R_d R_int``, nonlinear) times ``scale (n,)``."""
+        return _diffuse_scale(self.rd.eval(lam), r_int, self.nonlinear) * scale[:, None]
+
+    def eval(self, wi, wo, lam):
+        active = (wi[:, 2] > 0.0) & (wo[:, 2] > 0.0)
+        f_i = fresnel_dielectric(wi[:, 2], self.eta)[0]
+        f_o = fresnel_dielectric(wo[:, 2], self.eta)[0]
+        value = self._diffuse(lam, self.fdr_int, self.inv_eta_2 * (1.0 - f_i) * (1.0 - f_o) * wo[:, 2] / np.pi)
+        return np.where(active[:, None], value, 0.0)
+
+    def pdf(self, wi, wo, lam):
+        active = (wi[:, 2] > 0.0) & (wo[:, 2] > 0.0)
+        f_i = fresnel_dielectric(wi[:, 2], self.eta)[0]
+        p = np.where(active, wo[:, 2] / np.pi * (1.0 - self._prob_specular(f_i)), 0.0)
+        return np.broadcast_to(p[:, None], lam.shape)
+
+    def sample(self, wi, u1, u2, lam):
+        active = wi[:, 2] > 0.0
+        f_i = fresnel_dielectric(wi[:, 2], self.eta)[0]
+        prob_specular = self._prob_specular(f_i)
+        sel = u1 < prob_specular
+        wo_d = square_to_cosine_hemisphere(u2)
+        f_o = fresnel_dielectric(wo_d[:, 2], self.eta)[0]
+        cos_pi = wo_d[:, 2] / np.pi
+        f_diff = self._diffuse(lam, self.fdr_int, self.inv_eta_2 * (1.0 - f_i) * (1.0 - f_o) * cos_pi)
+        f_spec = self.ks.eval(lam) * f_i[:, None]
+        wo = np.where(sel[:, None], reflect(wi), wo_d)
+        pdf = np.where(sel, prob_specular, (1.0 - prob_specular) * cos_pi)
+        valid = active & (pdf > 0.0)
+        f = np.where(valid[:, None], np.where(sel[:, None], f_spec, f_diff), 0.0)
+        pdf = np.where(valid, pdf, 0.0)
+        return SpectralBSDFSample(wo, f, pdf[:, None], sel & valid, valid, np.ones(len(wi)))
+
+
+class SpectralRoughPlastic(SpectralPlastic):
+    """Mitsuba ``roughplastic`` (isotropic α): :class:`transport.bsdfs.RoughPlastic` per
+    wavelength, ``f·cos θo = k_s(λ) F(wi·h, η) D G/(4 cos θi) + R_d(λ)/(1 − R_int) · cos θo t(cos θi)
+    t(cos θo)/(π η²)`` with the RGB core's tables ``t``, ``R_int`` (η is scalar, so they do not
+    depend on λ); lobe choice, sampled direction and pdf are wavelength-independent, and the
+    sample's ``f_j`` is ``eval`` at every wavelength."""
+
+    has_delta = False
+
+    def __init__(self, distr: MicrofacetDistribution, diffuse_reflectance: Spectrum,
+                 specular_reflectance: Spectrum | None, eta: float, nonlinear: bool = False):
+        super().__init__(diffuse_reflectance, specular_reflectance, eta, nonlinear)
+        if self.eta == 1.0:
+            raise ValueError("roughplastic: eta must differ from 1 (int_ior == ext_ior)")
+        if not distr.is_isotropic:
+            raise ValueError("roughplastic: the microfacet distribution must be isotropic")
+        self.distr = distr
+        self.external_transmittance, self.internal_reflectance = rough_plastic_tables(distr.kind, distr.alpha_u,
+                                                                                      self.eta)
+
+    def _t(self, mu):
+        return _lerp_gather(self.external_transmittance, mu)
+
+    def _prob_specular_t(self, t_i):
+        w = self.specular_sampling_weight
+        p_s, p_d = (1.0 - t_i) * w, t_i * (1.0 - w)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return p_s / (p_s + p_d)
+
+    def eval(self, wi, wo, lam):
+        ci, co = wi[:, 2], wo[:, 2]
+        active = (ci > 0.0) & (co > 0.0)
+        h = _normalize(wi + wo)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            F = fresnel_dielectric(_dot(wi, h), self.eta)[0]
+            s = F * self.distr.D(h) * self.distr.G(wi, wo, h) / (4.0 * ci)
+            t = self._t(np.clip(ci, 0.0, 1.0)) * self._t(np.clip(co, 0.0, 1.0))
+            value = (self.ks.eval(lam) * s[:, None]
+                     + self._diffuse(lam, self.internal_reflectance, self.inv_eta_2 / np.pi * co * t))
+        return np.where(active[:, None], value, 0.0)
+
+    def _pdf1(self, wi, wo):
+        ci, co = wi[:, 2], wo[:, 2]
+        active = (ci > 0.0) & (co > 0.0)
+        prob_specular = self._prob_specular_t(self._t(np.clip(ci, 0.0, 1.0)))
+        h = _normalize(wi + wo)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if self.distr.sample_visible:
+                p = self.distr.D(h) * self.distr.G1(wi, h) / (4.0 * ci)
+            else:
+                p = self.distr.pdf(wi, h) / (4.0 * _dot(wo, h))
+            result = prob_specular * p + (1.0 - prob_specular) * co / np.pi
+        return np.where(active, result, 0.0)
+
+    def pdf(self, wi, wo, lam):
+        return np.broadcast_to(self._pdf1(wi, wo)[:, None], lam.shape)
+
+    def sample(self, wi, u1, u2, lam):
+        n = len(wi)
+        ci = wi[:, 2]
+        sel = u1 < self._prob_specular_t(self._t(np.clip(ci, 0.0, 1.0)))
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            wo = square_to_cosine_hemisphere(u2)
+            spec = np.flatnonzero(sel & (ci > 0.0))
+            if spec.size:
+                wo[spec] = reflect_about(wi[spec], self.distr.sample(wi[spec], u2[spec])[0])
+            wo = np.where(np.isfinite(wo), wo, 0.0)
+            pdf = self._pdf1(wi, wo)
+        valid = (ci > 0.0) & (pdf > 0.0)
+        f = np.where(valid[:, None], self.eval(wi, wo, lam), 0.0)
+        pdf = np.where(valid, pdf, 0.0)
+        return SpectralBSDFSample(wo, f, pdf[:, None], np.zeros(n, bool), valid, np.ones(n))
+
+
 class SpectralNull(SpectralBSDF):
     """Mitsuba ``null``: an index-matched boundary; the integrator passes through it."""
 
@@ -242,19 +476,88 @@ def from_mitsuba_spectral(mbsdf, *, where: str = "", cauchy_b: float = 0.0) -> S
             raise UnsupportedPluginError(cls, where, f"spectral conductor: unsupported parameters {extra}")
         return SpectralConductor(_spectrum(params, "eta", cls, where), _spectrum(params, "k", cls, where),
                                  _spectrum(params, "specular_reflectance", cls, where))
+    if cls in ("RoughConductor", "SmoothPlastic", "RoughPlastic"):
+        return _coated_or_rough(mbsdf, cls, params, where)
     if cls in ("RoughDielectric", "BlendBSDF", "MaskBSDF"):
         raise UnsupportedPluginError(cls, where, "the spectral methods do not render it (the RGB path tracer "
-                                                 "'pt' does); spectral BSDFs supported: diffuse, twosided(diffuse), "
-                                                 "dielectric (Cauchy-dispersive), conductor, null")
-    raise UnsupportedPluginError(cls, where, "spectral BSDFs supported: diffuse, twosided(diffuse), "
-                                             "dielectric (Cauchy-dispersive), conductor, null")
+                                                 f"'pt' does); {SUPPORTED}")
+    raise UnsupportedPluginError(cls, where, SUPPORTED)
 
 
-def _spectrum(params, prefix, cls, where) -> Spectrum:
+SUPPORTED = ("spectral BSDFs supported: diffuse, twosided(diffuse), dielectric (Cauchy-dispersive), conductor, "
+             "roughconductor, plastic, roughplastic, null")
+_CONSTANT = "give a constant spectrum (uniform, rgb, irregular, regular, blackbody): textures are not supported"
+
+
+def _spectrum(params, prefix, cls, where, label=None) -> Spectrum:
+    """The spectrum in slot ``prefix``; ``label`` (the BSDF's id, or "") words the refusal of a
+    texture with its slot and the forms that work."""
     try:
         return spectrum_from_mitsuba_params(params, prefix)
     except ValueError as exc:
-        raise UnsupportedPluginError(cls, where, str(exc)) from None
+        detail = str(exc) if label is None else f"{label}parameter {prefix!r}: {exc}; {_CONSTANT}"
+        raise UnsupportedPluginError(cls, where, detail) from None
+
+
+def _coated_or_rough(mbsdf, cls, params, where) -> SpectralBSDF:
+    """``roughconductor``, ``plastic`` or ``roughplastic`` from a spectral-variant Mitsuba BSDF."""
+    text = str(mbsdf)
+    label = f"bsdf {mbsdf.id()!r}: " if mbsdf.id() else ""
+
+    def fail(detail):
+        raise UnsupportedPluginError(cls, where, label + detail)
+
+    def slot(name, default=None):
+        if not any(k.startswith(name + ".") for k in params):
+            if default is None and re.search(rf"^  {name} = ", text, flags=re.M):
+                fail(f"parameter {name!r} has a form the spectral core cannot read; {_CONSTANT}")
+            return default
+        return _spectrum(params, name, cls, where, label)
+
+    def number(name):
+        v = params.get(name + ".value", params.get(name))
+        keys = [k for k in params if k == name or k.startswith(name + ".")]
+        if v is None or keys not in ([name], [name + ".value"]) or np.size(v) != 1:
+            fail(f"parameter {name!r} is a texture {keys}; give a constant <float name={name!r}>")
+        return float(np.ravel(v)[0])
+
+    def flag(name):
+        v = _text_field(text, name)
+        if v not in ("0", "1"):
+            fail(f"cannot read the {name!r} flag from Mitsuba's description")
+        return v == "1"
+
+    def distribution(alpha_u, alpha_v):
+        kind = _text_field(text, "distribution")
+        if kind not in DISTRIBUTIONS:
+            fail(f"unknown microfacet distribution {kind!r}; use 'beckmann' or 'ggx'")
+        if alpha_u != alpha_v:
+            fail(f"anisotropic roughness (alpha_u={alpha_u:g} != alpha_v={alpha_v:g}) is not supported in spectral "
+                 "mode; give one isotropic 'alpha' (the RGB path tracer 'pt' renders anisotropic roughconductor)")
+        return MicrofacetDistribution(kind, alpha_u, alpha_v, flag("sample_visible"))
+
+    allowed = {"RoughConductor": ("eta", "k", "specular_reflectance", "alpha", "alpha_u", "alpha_v"),
+               "SmoothPlastic": ("eta", "diffuse_reflectance", "specular_reflectance"),
+               "RoughPlastic": ("eta", "diffuse_reflectance", "specular_reflectance", "alpha")}[cls]
+    extra = [k for k in params if k.split(".")[0] not in allowed]
+    if extra:
+        fail(f"unsupported parameters {extra}")
+    try:
+        if cls == "RoughConductor":
+            au = av = number("alpha") if any(k.split(".")[0] == "alpha" for k in params) else None
+            if au is None:
+                au, av = number("alpha_u"), number("alpha_v")
+            return SpectralRoughConductor(distribution(au, av), slot("eta"), slot("k"),
+                                          slot("specular_reflectance", ConstantSpectrum(1.0)))
+        rd, ks = slot("diffuse_reflectance"), slot("specular_reflectance", None)
+        if cls == "SmoothPlastic":
+            return SpectralPlastic(rd, ks, number("eta"), flag("nonlinear"))
+        alpha = number("alpha")
+        return SpectralRoughPlastic(distribution(alpha, alpha), rd, ks, number("eta"), flag("nonlinear"))
+    except ValueError as exc:
+        if isinstance(exc, UnsupportedPluginError):
+            raise
+        fail(f"{exc}; {_CONSTANT}")
 
 
 _ = ConstantSpectrum  # re-exported type used by callers building BSDFs by hand
