@@ -533,7 +533,7 @@ def _coated_or_rough(mbsdf, cls, params, where) -> SpectralBSDF:
             fail(f"unknown microfacet distribution {kind!r}; use 'beckmann' or 'ggx'")
         if alpha_u != alpha_v:
             fail(f"anisotropic roughness (alpha_u={alpha_u:g} != alpha_v={alpha_v:g}) is not supported in spectral "
-                 "mode; give one isotropic 'alpha' (the RGB path tracer 'pt' renders anisotropic roughconductor)")
+                 "mode; give one isotropic 'alpha'")
         return MicrofacetDistribution(kind, alpha_u, alpha_v, flag("sample_visible"))
 
     allowed = {"RoughConductor": ("eta", "k", "specular_reflectance", "alpha", "alpha_u", "alpha_v"),

@@ -1,0 +1,313 @@
+"""The spectral core's roughconductor, plastic and roughplastic against Mitsuba 3.9.1's spectral
+variants, and the compiled kernels against the numpy BSDFs.
+
+1. ``eval``, ``pdf`` and ``sample`` of the numpy BSDFs against Mitsuba's own BSDF objects
+   (``scalar_spectral``) at random directions and wavelengths, for every spectrum form in every
+   slot Mitsuba accepts (uniform, rgb, irregular, ``"λ:v, …"``, regular, blackbody, named
+   ``material`` presets, named ``int_ior``);
+2. the compiled one-lane BSDFs (what the path loop calls) against the numpy BSDFs lane by lane;
+3. renders of one parity scene per BSDF against ``llvm_ad_spectral`` references: the image mean over
+   independent seeds (per-channel z-test) and the seed-averaged image's 8×8 block means (block
+   z-test); each has a negative twin, the same seeds rendered with one of the floor BSDF's spectra
+   ×1.02, which must fail the same test;
+4. refusals of what stays unsupported, in one line.
+
+Every comparison's twin is a 2 % change of one spectrum.
+"""
+from __future__ import annotations
+
+import copy
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "scenes" / "spectral" / "bsdfs"
+CACHE = ROOT / "cache" / "refs"
+RES = {"width": 16, "height": 16}
+ALPHA = 0.01
+
+_XML = '<bsdf version="3.0.0" type="{type}">{body}</bsdf>'
+
+#: Each BSDF plugin with its spectrum forms spread over its slots (XML bodies, as in scene files).
+CASES = {
+    "roughconductor-Cu-ggx": ("roughconductor", '<string name="material" value="Cu"/>'
+                              '<string name="distribution" value="ggx"/><float name="alpha" value="0.2"/>'
+                              '<spectrum name="specular_reflectance" value="0.9"/>'),
+    "roughconductor-beckmann-novis": (
+        "roughconductor", '<float name="alpha" value="0.3"/><boolean name="sample_visible" value="false"/>'
+        '<spectrum name="eta" type="regular"><float name="wavelength_min" value="380"/>'
+        '<float name="wavelength_max" value="780"/><string name="values" value="1.5, 0.9, 0.4, 0.2"/></spectrum>'
+        '<spectrum name="k" value="380:2.0, 500:2.6, 620:3.4, 830:4.2"/>'
+        '<spectrum name="specular_reflectance" type="blackbody"><float name="temperature" value="1300"/></spectrum>'),
+    "roughconductor-rgb-ggx-novis": (
+        "roughconductor", '<string name="distribution" value="ggx"/><float name="alpha_u" value="0.15"/>'
+        '<float name="alpha_v" value="0.15"/><boolean name="sample_visible" value="false"/>'
+        '<rgb name="eta" value="0.2, 0.5, 0.9"/><spectrum name="k" value="3.1"/>'
+        '<spectrum name="specular_reflectance" type="irregular"><string name="wavelengths" value="400, 550, 700"/>'
+        '<string name="values" value="0.5, 0.95, 0.7"/></spectrum>'),
+    "plastic-rgb-regular-nonlinear": (
+        "plastic", '<rgb name="diffuse_reflectance" value="0.2, 0.5, 0.3"/>'
+        '<spectrum name="specular_reflectance" type="regular"><float name="wavelength_min" value="400"/>'
+        '<float name="wavelength_max" value="700"/><string name="values" value="0.5, 0.9, 0.7"/></spectrum>'
+        '<float name="int_ior" value="1.6"/><float name="ext_ior" value="1.05"/>'
+        '<boolean name="nonlinear" value="true"/>'),
+    "plastic-pairs-default": ("plastic", '<spectrum name="diffuse_reflectance" value="380:0.2, 500:0.8, 620:0.3, '
+                                         '830:0.6"/>'),
+    "plastic-blackbody-bk7": (
+        "plastic", '<spectrum name="diffuse_reflectance" type="blackbody"><float name="temperature" value="1300"/>'
+        '</spectrum><spectrum name="specular_reflectance" type="irregular"><string name="wavelengths" '
+        'value="400, 600, 800"/><string name="values" value="0.9, 0.6, 0.8"/></spectrum>'
+        '<string name="int_ior" value="bk7"/>'),
+    "roughplastic-ggx-pairs": (
+        "roughplastic", '<string name="distribution" value="ggx"/><float name="alpha" value="0.25"/>'
+        '<spectrum name="diffuse_reflectance" value="380:0.1, 500:0.8, 620:0.3, 800:0.6"/>'
+        '<spectrum name="specular_reflectance" value="0.8"/>'),
+    "roughplastic-beckmann-novis-nonlinear": (
+        "roughplastic", '<float name="alpha" value="0.3"/><boolean name="sample_visible" value="false"/>'
+        '<boolean name="nonlinear" value="true"/>'
+        '<spectrum name="diffuse_reflectance" type="regular"><float name="wavelength_min" value="400"/>'
+        '<float name="wavelength_max" value="700"/><string name="values" value="0.6, 0.3, 0.7, 0.4"/></spectrum>'
+        '<spectrum name="specular_reflectance" type="blackbody"><float name="temperature" value="1300"/></spectrum>'),
+    "roughplastic-uniform-rgb-water": (
+        "roughplastic", '<string name="distribution" value="ggx"/><float name="alpha" value="0.1"/>'
+        '<spectrum name="diffuse_reflectance" value="0.45"/><rgb name="specular_reflectance" value="0.9, 0.7, 0.5"/>'
+        '<string name="int_ior" value="water"/>'),
+}
+
+#: The slot a negative twin scales by 1.02 (an attribute of the spectral BSDF).
+TWIN_SLOT = {"roughconductor": "ks", "plastic": "rd", "roughplastic": "rd"}
+
+
+def _mitsuba(name):
+    import mitsuba as mi
+    mi.set_variant("scalar_spectral")
+    plugin, body = CASES[name]
+    return mi.load_string(_XML.format(type=plugin, body=body))
+
+
+def _ours(mb, name):
+    from transport.spectral.bsdf import from_mitsuba_spectral
+    return from_mitsuba_spectral(mb, where=f"{name}.xml")
+
+
+def _twin(bsdf, plugin):
+    """``bsdf`` with its twin slot's spectrum ×1.02."""
+    from transport.spectra import ScaledSpectrum
+    t = copy.copy(bsdf)
+    setattr(t, TWIN_SLOT[plugin], ScaledSpectrum(getattr(bsdf, TWIN_SLOT[plugin]), 1.02))
+    return t
+
+
+def _directions(rng, n, lo):
+    cos = rng.uniform(lo, 1.0, n)
+    sin = np.sqrt(1.0 - cos * cos)
+    phi = rng.uniform(0.0, 2.0 * np.pi, n)
+    return np.stack([sin * np.cos(phi), sin * np.sin(phi), cos], axis=1)
+
+
+def _close(a, b, rtol):
+    """Elementwise ``|a − b| <= rtol·|b| + 1e-6·max|b|`` (float32 Mitsuba against float64)."""
+    return bool(np.all(np.abs(a - b) <= rtol * np.abs(b) + 1e-6 * np.abs(b).max()))
+
+
+# ------------------------------------------------------------------------------------------------
+# 1. The numpy BSDFs against Mitsuba's BSDF objects
+# ------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", list(CASES))
+def test01_numpy_bsdf_matches_mitsuba(name):
+    """``eval`` and ``pdf`` at 150 random (wi, wo, 4 wavelengths), and ``sample`` (direction,
+    weight ``f/pdf``, pdf) from 150 random uniforms, equal Mitsuba's to 1e-3 relative (its float32;
+    measured ≤ 8e-5); twin: the BSDF with one spectrum ×1.02 fails the eval comparison."""
+    import mitsuba as mi
+    mb = _mitsuba(name)
+    ours = _ours(mb, name)
+    rng = np.random.default_rng(zlib.crc32(name.encode()))
+    n = 150
+    wi, wo = _directions(rng, n, 0.05), _directions(rng, n, 0.05)
+    lam = rng.uniform(360.0, 830.0, (n, 4))
+    u = rng.random((n, 3))
+    f_mi, pdf_mi, w_mi, wo_mi, pdfs_mi = np.zeros((n, 4)), np.zeros(n), np.zeros((n, 4)), np.zeros((n, 3)), np.zeros(n)
+    ctx = mi.BSDFContext()
+    for i in range(n):
+        si = mi.SurfaceInteraction3f()
+        si.wi = mi.Vector3f(*wi[i])
+        si.wavelengths = mi.Spectrum(*lam[i])
+        f_mi[i] = np.array(mb.eval(ctx, si, mi.Vector3f(*wo[i])))
+        pdf_mi[i] = mb.pdf(ctx, si, mi.Vector3f(*wo[i]))
+        bs, w = mb.sample(ctx, si, float(u[i, 0]), mi.Point2f(float(u[i, 1]), float(u[i, 2])))
+        w_mi[i], wo_mi[i], pdfs_mi[i] = np.array(w), np.array(bs.wo), bs.pdf
+    f, pdf = ours.eval(wi, wo, lam), ours.pdf(wi, wo, lam)
+    assert pdf.shape == lam.shape and np.all(pdf == pdf[:, :1]), "the pdf must not depend on the wavelength"
+    assert _close(f, f_mi, 1e-3), f"{name}: eval, max rel {np.max(np.abs(f - f_mi) / (np.abs(f_mi) + 1e-12)):.2e}"
+    assert _close(pdf[:, 0], pdf_mi, 1e-3), f"{name}: pdf"
+    s = ours.sample(wi, u[:, 0], u[:, 1:], lam)
+    ok = s.valid
+    live = np.abs(w_mi).sum(axis=1) > 0              # a spectrum can be 0 at all four wavelengths
+    assert np.array_equal(ok & (np.abs(s.f).sum(axis=1) > 0), live), f"{name}: valid samples differ from Mitsuba's"
+    assert s.pdf.shape == (n, 1)
+    weight = np.where(ok[:, None], s.f / np.where(ok, s.pdf[:, 0], 1.0)[:, None], 0.0)
+    assert _close(weight, w_mi, 1e-3), f"{name}: sample weight"
+    assert np.allclose(s.wo[ok], wo_mi[ok], atol=1e-4) and _close(s.pdf[ok, 0], pdfs_mi[ok], 1e-3), f"{name}: sample"
+    twin = _twin(ours, CASES[name][0]).eval(wi, wo, lam)
+    assert not _close(twin, f_mi, 1e-3), f"{name}: negative twin (x1.02 {TWIN_SLOT[CASES[name][0]]}) passed"
+
+
+# ------------------------------------------------------------------------------------------------
+# 2. The compiled BSDFs against the numpy BSDFs, lane by lane
+# ------------------------------------------------------------------------------------------------
+
+def _compiled_lanes(bsdfs, ids, lam, wi, wo, u):
+    from transport.spectral.kernels import SpectralBSDFTable, block_spectra, k_spectral_bsdf_local
+    table = SpectralBSDFTable(bsdfs)
+    n, C = lam.shape
+    out = dict(f=np.zeros((n, C)), pdf=np.zeros(n), f_s=np.zeros((n, C)), pdf_s=np.zeros((n, C)),
+               wo_s=np.zeros((n, 3)), flags=np.zeros((n, 2), np.bool_))
+    k_spectral_bsdf_local(table.B, block_spectra(table, lam), ids, lam, wi, wo, u, np.zeros((n, C)), out["f"],
+                          out["pdf"], out["f_s"], out["pdf_s"], out["wo_s"], out["flags"])
+    return out
+
+
+def test02_compiled_bsdfs_equal_numpy_lane_by_lane():
+    """Every case of test01 (plus a diffuse and a smooth conductor sharing the table) in one packed
+    table, 6000 lanes with random BSDFs, wavelengths and directions (a fifth below the horizon):
+    the kernels' ``f`` at every wavelength, pdf, sampled direction, ``f``/pdf per wavelength and
+    delta/valid flags equal the numpy BSDFs' to 1e-10 of each BSDF's largest value; twin: numpy with
+    one spectrum ×1.02 on every BSDF fails."""
+    from transport.spectra import ConstantSpectrum, RGBSpectrum, cie_fluorescent
+    from transport.spectral.bsdf import SpectralConductor, SpectralDiffuse
+    names = list(CASES)
+    bsdfs = [_ours(_mitsuba(k), k) for k in names]
+    bsdfs += [SpectralDiffuse(RGBSpectrum([1e-4, -0.1, 20.0])),
+              SpectralConductor(ConstantSpectrum(0.2), cie_fluorescent("FL2", scale=0.1), ConstantSpectrum(0.9))]
+    rng = np.random.default_rng(2)
+    n = 6000
+    ids = rng.integers(0, len(bsdfs), n).astype(np.int64)
+    wi, wo = _directions(rng, n, -0.25), _directions(rng, n, -0.25)
+    lam = rng.uniform(360.0, 830.0, (n, 4))
+    u = rng.random((n, 3))
+    got = _compiled_lanes(bsdfs, ids, lam, wi, wo, u)
+    twins = []
+    for b, bsdf in enumerate(bsdfs):
+        g = ids == b
+        f, pdf = bsdf.eval(wi[g], wo[g], lam[g]), bsdf.pdf(wi[g], wo[g], lam[g])[:, 0]
+        s = bsdf.sample(wi[g], u[g, 0], u[g, 1:], lam[g])
+        label = names[b] if b < len(names) else type(bsdf).__name__
+        scale = max(np.abs(f).max(), np.abs(s.f).max(), 1e-300)
+        assert np.allclose(got["f"][g], f, rtol=0, atol=1e-10 * scale), f"{label}: eval"
+        assert np.allclose(got["pdf"][g], pdf, rtol=1e-10, atol=1e-10 * max(pdf.max(), 1.0)), f"{label}: pdf"
+        assert np.array_equal(got["flags"][g, 1], s.valid) and np.array_equal(got["flags"][g, 0], s.delta), label
+        v = s.valid
+        assert np.allclose(got["wo_s"][g][v], s.wo[v], rtol=0, atol=1e-12), f"{label}: sampled direction"
+        assert np.allclose(got["f_s"][g], s.f, rtol=0, atol=1e-10 * scale), f"{label}: sampled f"
+        p_ref = np.broadcast_to(s.pdf, s.f.shape)
+        assert np.allclose(got["pdf_s"][g], p_ref, rtol=1e-10, atol=1e-12 * max(p_ref.max(), 1.0)), f"{label}: pdf_s"
+        if b < len(names):
+            tf = _twin(bsdf, CASES[names[b]][0]).eval(wi[g], wo[g], lam[g])
+            twins.append(np.allclose(got["f"][g], tf, rtol=0, atol=1e-10 * scale))
+    assert not any(twins), f"negative twins (x1.02) passed: {[k for k, t in zip(names, twins) if t]}"
+
+
+# ------------------------------------------------------------------------------------------------
+# 3. Renders against llvm_ad_spectral
+# ------------------------------------------------------------------------------------------------
+
+#: Budget of each parity render: SEEDS independent renders of SPP samples per pixel (16×16). The
+#: image mean's relative standard error is then ~0.1 % and an 8×8 block's ~0.3 %, so a 2 % error
+#: in the floor's spectrum (~1.5-2 % of the image) fails both tests by a wide margin.
+SEEDS, SPP, REF_SPP = 4, 512, 16384
+
+
+def _reference(path):
+    from harness.references import render_reference
+    return render_reference(path, spp=REF_SPP, passes=8, variant="spectral", params=RES, cache_dir=CACHE)
+
+
+def _renders(path, twin_plugin=None):
+    """SEEDS renders of ``path`` (spec_smis with Mitsuba's wavelength sampler); with
+    ``twin_plugin`` the floor BSDF's twin slot ×1.02."""
+    from harness.registry import get_method
+    from transport.result import Budget
+    from transport.spectral import load_spectral_scene
+    scene = load_spectral_scene(path, params=RES)
+    if twin_plugin is not None:
+        view = scene.__dict__["_spectral_view"]
+        view.bsdfs[0] = _twin(view.bsdfs[0], twin_plugin)
+        view.__dict__.pop("_kernel_bsdfs", None)
+    method = get_method("spec_smis")
+    return [method.make(samples_per_pass=SPP // 2, pdf="mitsuba").render(scene, Budget(samples=SPP), seed=700 + k)
+            for k in range(SEEDS)]
+
+
+def _image_mean_test(results, ref):
+    """Per-channel z-test of the image mean over the seeds against the reference's, Šidák over the
+    three channels."""
+    from harness.stats import sidak_level, ztest_mean
+    npix = ref.image.shape[0] * ref.image.shape[1]
+    means = np.array([r.image.astype(np.float64).mean(axis=(0, 1)) for r in results])
+    var = np.array([r.variance.sum(axis=(0, 1)) / npix ** 2 for r in results]).sum(0) / len(results) ** 2
+    z = ztest_mean(means.mean(0), var + ref.variance.sum(axis=(0, 1)) / npix ** 2,
+                   expected=ref.image.mean(axis=(0, 1)))
+    return z.passed(sidak_level(ALPHA, 3)), z
+
+
+def _block_test(results, ref):
+    """Block z-test (8×8 blocks, family α) of the seed-averaged image."""
+    from harness.stats import block_ztest
+    img = np.mean([r.image.astype(np.float64) for r in results], axis=0)
+    var = np.sum([r.variance for r in results], axis=0) / len(results) ** 2
+    return block_ztest(img, var, ref.image, ref.variance, block=8, alpha=ALPHA)
+
+
+@pytest.mark.parametrize("plugin", ["roughconductor", "plastic", "roughplastic"])
+def test03_parity_with_llvm_ad_spectral(plugin):
+    """Our spectral PT renders the plugin's scene (floor and wall of that BSDF, spectrum forms
+    spread over their slots: see the scene file) at parity with llvm_ad_spectral: the image mean
+    over 4 seeds and the seed-averaged image's block means pass; the same seeds with the floor's
+    ``TWIN_SLOT`` spectrum ×1.02 fail both."""
+    path = SCENES / f"{plugin}.xml"
+    ref = _reference(path)
+    results = _renders(path)
+    for r in results:
+        assert np.all(np.isfinite(r.image)) and r.counters.get("nonfinite_pixels", 0) == 0
+    ok, z = _image_mean_test(results, ref)
+    assert ok, f"{plugin}: image mean z = {np.round(z.z, 2)} (relative s.e. {np.round(z.std_err / z.mean, 4)})"
+    zb = _block_test(results, ref)
+    assert zb.passed, f"{plugin}: {zb.n_failed} of {zb.n_tests} block tests failed (worst p = {zb.worst_p:.2e})"
+    twins = _renders(path, plugin)
+    ok_t, z_t = _image_mean_test(twins, ref)
+    assert not ok_t, f"{plugin}: negative twin (x1.02 floor {TWIN_SLOT[plugin]}) passed, z = {np.round(z_t.z, 2)}"
+    zb_t = _block_test(twins, ref)
+    assert not zb_t.passed, f"{plugin}: block twin (x1.02 floor {TWIN_SLOT[plugin]}) passed (worst p = {zb_t.worst_p:.2e})"
+
+
+# ------------------------------------------------------------------------------------------------
+# 4. What stays unsupported: one line naming the plugin, the file, the object and an alternative
+# ------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("plugin, body, match", [
+    ("roughconductor", '<float name="alpha_u" value="0.1"/><float name="alpha_v" value="0.3"/>',
+     r"anisotropic roughness \(alpha_u=0.1 != alpha_v=0.3\).*give one isotropic 'alpha'"),
+    ("roughconductor", '<texture name="alpha" type="checkerboard"/>',
+     r"parameter 'alpha' is a texture .*give a constant <float name='alpha'>"),
+    ("roughplastic", '<texture name="specular_reflectance" type="checkerboard"/>',
+     r"parameter 'specular_reflectance': .*give a constant spectrum \(uniform, rgb, irregular"),
+    ("plastic", '<texture name="diffuse_reflectance" type="checkerboard"/>',
+     r"parameter 'diffuse_reflectance': .*give a constant spectrum \(uniform, rgb, irregular"),
+])
+def test04_refusals_are_one_line(plugin, body, match):
+    """Anisotropic roughness and textured parameters are refused in one line naming the XML
+    plugin, the file and shape (``where``), the BSDF's id, the slot and what to give instead. (In a
+    scene file the scene loader already refuses anisotropic roughness for every core.)"""
+    import mitsuba as mi
+    from transport.errors import UnsupportedPluginError
+    from transport.spectral.bsdf import from_mitsuba_spectral
+    mi.set_variant("scalar_spectral")
+    mb = mi.load_string(_XML.format(type=plugin, body=body).replace(f'type="{plugin}"', f'type="{plugin}" id="coat"'))
+    with pytest.raises(UnsupportedPluginError, match=rf"plugin '{plugin}' in x\.xml \(shape 'floor'\): bsdf 'coat': "
+                                                     + match) as info:
+        from_mitsuba_spectral(mb, where="x.xml (shape 'floor')")
+    assert "\n" not in str(info.value)
