@@ -101,6 +101,12 @@ def _twin(bsdf, plugin):
     return t
 
 
+def _floor(scene) -> int:
+    """Index of the floor's BSDF in the scene's spectral view (each parity-scene shape has its own
+    BSDF, so the BSDF list follows the shapes)."""
+    return [sh.id for sh in scene.shapes].index("floor")
+
+
 def _directions(rng, n, lo):
     cos = rng.uniform(lo, 1.0, n)
     sin = np.sqrt(1.0 - cos * cos)
@@ -234,8 +240,8 @@ def _renders(path, twin_plugin=None):
     from transport.spectral import load_spectral_scene
     scene = load_spectral_scene(path, params=RES)
     if twin_plugin is not None:
-        view = scene.__dict__["_spectral_view"]
-        view.bsdfs[0] = _twin(view.bsdfs[0], twin_plugin)
+        view, k = scene.__dict__["_spectral_view"], _floor(scene)
+        view.bsdfs[k] = _twin(view.bsdfs[k], twin_plugin)
         view.__dict__.pop("_kernel_bsdfs", None)
     method = get_method("spec_smis")
     return [method.make(samples_per_pass=SPP // 2, pdf="mitsuba").render(scene, Budget(samples=SPP), seed=700 + k)
@@ -311,3 +317,44 @@ def test04_refusals_are_one_line(plugin, body, match):
                                                      + match) as info:
         from_mitsuba_spectral(mb, where="x.xml (shape 'floor')")
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("plugin", ["roughconductor", "plastic", "roughplastic"])
+def test06_compiled_path_loop_equals_numpy_tracer(plugin):
+    """The whole compiled path loop (NEE through ``eval``, sampling, plastic's delta lobe in the
+    MIS bookkeeping) gives the numpy tracer's estimate path by path on the plugin's parity scene
+    (2048 paths, 1e-10 of the largest), with the same ray and invalid counts; twin: the numpy
+    tracer with the floor's twin slot ×1.02 fails."""
+    from harness.registry import get_method
+    from transport.integrator import camera_rays
+    from transport.spectral import load_spectral_scene
+    from transport.spectral.compiled import trace_spectral_compiled
+    from transport.spectral.tracer import SpectralPathStats, trace_spectral
+    from transport.spectral.view import tracks_pdf_ratios
+    scene = load_spectral_scene(SCENES / f"{plugin}.xml", params=RES)
+    view = scene.__dict__["_spectral_view"]
+    st = get_method("spec_smis").make().strategy
+
+    def trace(compiled, n=2048, seed=31):
+        rng = np.random.default_rng(seed)
+        o, d, tmax = camera_rays(scene, np.arange(n) % (RES["width"] * RES["height"]), rng)
+        lam, plam, nodes = st.draw_wavelengths(st.sampler(view), rng, n, tracks_pdf_ratios(view))
+        stats = SpectralPathStats()
+        if compiled:
+            rgb = trace_spectral_compiled(scene, view, o, d, lam, plam, rng, weight=st.weight,
+                                          weight_kernel=st.weight_kernel, tmax=tmax, stats=stats)
+        else:
+            rgb = trace_spectral(scene, view, o, d, lam, plam, rng, weight=st.weight, tmax=tmax, stats=stats,
+                                 nodes=nodes)
+        return rgb, (stats.rays, stats.invalid)
+
+    a, sa = trace(False)
+    b, sb = trace(True)
+    scale = np.abs(a).max()
+    assert scale > 0 and np.isfinite(b).all()
+    assert np.allclose(a, b, rtol=0.0, atol=1e-10 * scale), f"max |diff| / max = {np.abs(a - b).max() / scale:.3g}"
+    assert sa == sb
+    k = _floor(scene)
+    view.bsdfs[k] = _twin(view.bsdfs[k], plugin)
+    t, _ = trace(False)
+    assert not np.allclose(t, b, rtol=0.0, atol=1e-10 * scale), "negative twin (x1.02 floor spectrum) passed"
