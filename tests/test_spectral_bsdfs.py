@@ -358,3 +358,21 @@ def test06_compiled_path_loop_equals_numpy_tracer(plugin):
     view.bsdfs[k] = _twin(view.bsdfs[k], plugin)
     t, _ = trace(False)
     assert not np.allclose(t, b, rtol=0.0, atol=1e-10 * scale), "negative twin (x1.02 floor spectrum) passed"
+
+
+def test07_spectrum_read_unlike_mitsuba_is_refused():
+    """A blackbody with its own wavelength range (which ``mi.traverse`` does not expose, so it would
+    be read as 360-830 nm) is refused at load in one line, because the BSDF's eval at the probe
+    wavelengths differs from Mitsuba's; the same blackbody with the default range loads."""
+    import mitsuba as mi
+    from transport.errors import UnsupportedPluginError
+    from transport.spectral.bsdf import from_mitsuba_spectral
+    mi.set_variant("scalar_spectral")
+    bb = ('<spectrum name="diffuse_reflectance" type="blackbody"><float name="temperature" value="1300"/>'
+          '{}</spectrum>')
+    ok = mi.load_string(_XML.format(type="plastic", body=bb.format("")))
+    assert from_mitsuba_spectral(ok, where="x.xml").rd.range == (360.0, 830.0)
+    bad = mi.load_string(_XML.format(type="plastic", body=bb.format('<float name="wavelength_max" value="700"/>')))
+    with pytest.raises(UnsupportedPluginError, match=r"plugin 'plastic' in x\.xml: its spectra do not evaluate as "
+                                                     r"Mitsuba's .*give that spectrum as irregular or regular"):
+        from_mitsuba_spectral(bad, where="x.xml")

@@ -547,17 +547,48 @@ def _coated_or_rough(mbsdf, cls, params, where) -> SpectralBSDF:
             au = av = number("alpha") if any(k.split(".")[0] == "alpha" for k in params) else None
             if au is None:
                 au, av = number("alpha_u"), number("alpha_v")
-            return SpectralRoughConductor(distribution(au, av), slot("eta"), slot("k"),
+            ours = SpectralRoughConductor(distribution(au, av), slot("eta"), slot("k"),
                                           slot("specular_reflectance", ConstantSpectrum(1.0)))
-        rd, ks = slot("diffuse_reflectance"), slot("specular_reflectance", None)
-        if cls == "SmoothPlastic":
-            return SpectralPlastic(rd, ks, number("eta"), flag("nonlinear"))
-        alpha = number("alpha")
-        return SpectralRoughPlastic(distribution(alpha, alpha), rd, ks, number("eta"), flag("nonlinear"))
+        else:
+            rd, ks = slot("diffuse_reflectance"), slot("specular_reflectance", None)
+            if cls == "SmoothPlastic":
+                ours = SpectralPlastic(rd, ks, number("eta"), flag("nonlinear"))
+            else:
+                alpha = number("alpha")
+                ours = SpectralRoughPlastic(distribution(alpha, alpha), rd, ks, number("eta"), flag("nonlinear"))
     except ValueError as exc:
         if isinstance(exc, UnsupportedPluginError):
             raise
         fail(f"{exc}; {_CONSTANT}")
+    if not _evaluates_as_mitsuba(mbsdf, ours):
+        fail("its spectra do not evaluate as Mitsuba's (a blackbody with wavelength_min/max, which Mitsuba does "
+             "not expose, is read as 360-830 nm): give that spectrum as irregular or regular values")
+    return ours
+
+
+#: Probe of :func:`_evaluates_as_mitsuba`: two incident/outgoing pairs near the specular peak, at
+#: wavelengths that include both ends of the visible range.
+_PROBE_WI = np.array([[0.3, 0.1, 0.95], [0.5, -0.2, 0.8]])
+_PROBE_WO = np.array([[-0.25, -0.05, 0.96], [-0.3, 0.3, 0.9]])
+_PROBE_LAM = np.array([[361.0, 450.0, 560.0, 829.0], [380.0, 500.0, 650.0, 800.0]])
+
+
+def _evaluates_as_mitsuba(mbsdf, ours, rtol: float = 1e-3) -> bool:
+    """``ours.eval`` equals the Mitsuba BSDF's own ``eval`` (float32) at the probe directions and
+    wavelengths: a spectrum read from ``mi.traverse`` that differs from what Mitsuba evaluates is
+    refused at load instead of rendering a wrong image."""
+    import mitsuba as mi
+    wi = _PROBE_WI / np.linalg.norm(_PROBE_WI, axis=1, keepdims=True)
+    wo = _PROBE_WO / np.linalg.norm(_PROBE_WO, axis=1, keepdims=True)
+    f = ours.eval(wi, wo, _PROBE_LAM)
+    ref = np.zeros_like(f)
+    ctx = mi.BSDFContext()
+    for i in range(len(wi)):
+        si = mi.SurfaceInteraction3f()
+        si.wi = mi.Vector3f(*wi[i])
+        si.wavelengths = mi.Spectrum(*_PROBE_LAM[i])
+        ref[i] = np.array(mbsdf.eval(ctx, si, mi.Vector3f(*wo[i])), dtype=np.float64).ravel()
+    return bool(np.all(np.abs(f - ref) <= rtol * np.abs(ref).max() + 1e-7))
 
 
 _ = ConstantSpectrum  # re-exported type used by callers building BSDFs by hand
