@@ -376,3 +376,27 @@ def test07_spectrum_read_unlike_mitsuba_is_refused():
     with pytest.raises(UnsupportedPluginError, match=r"plugin 'plastic' in x\.xml: its spectra do not evaluate as "
                                                      r"Mitsuba's .*give that spectrum as irregular or regular"):
         from_mitsuba_spectral(bad, where="x.xml")
+
+
+def test08_pt_glossy_scene_parity():
+    """The pt parity scene of glossy BSDFs (roughconductor GGX at three roughnesses and Beckmann,
+    plastic, roughplastic, twosided diffuse walls; rgb inputs, which spectral Mitsuba upsamples
+    with Jakob–Hanika) renders at parity with llvm_ad_spectral: image mean over 4 seeds and the
+    block means of their average; twin: the same renders ×1.02 (every light 2 % brighter) fail both."""
+    from harness.registry import get_method
+    from transport.result import Budget
+    from transport.spectral import load_spectral_scene
+    path = ROOT / "scenes" / "pt" / "glossy.xml"
+    ref = _reference(path)
+    scene = load_spectral_scene(path, params=RES)
+    results = [get_method("spec_smis").make(samples_per_pass=SPP // 2, pdf="mitsuba").render(
+        scene, Budget(samples=SPP), seed=900 + k) for k in range(SEEDS)]
+    ok, z = _image_mean_test(results, ref)
+    assert ok, f"glossy: image mean z = {np.round(z.z, 2)}"
+    zb = _block_test(results, ref)
+    assert zb.passed, f"glossy: {zb.n_failed} of {zb.n_tests} block tests failed (worst p = {zb.worst_p:.2e})"
+    twins = [copy.copy(r) for r in results]
+    for t, r in zip(twins, results):
+        t.image, t.variance = r.image * 1.02, r.variance * 1.02 ** 2
+    assert not _image_mean_test(twins, ref)[0], "glossy: negative twin (x1.02) passed the image-mean test"
+    assert not _block_test(twins, ref).passed, "glossy: negative twin (x1.02) passed the block test"
