@@ -31,6 +31,7 @@ class PathTracer(ProgressiveRenderer):
     version = "1"
     pixel_filters = SUPPORTED_FILTERS
     film_crop = True
+    textures = True
     bsdf_plugins = ProgressiveRenderer.bsdf_plugins + ("thindielectric", "roughdielectric", "blendbsdf", "mask")
     emitter_plugins = ProgressiveRenderer.emitter_plugins + ("envmap",)
 

@@ -18,6 +18,7 @@ from transport.integrator import _group_by_bsdf  # the numpy grouping path reuse
 from transport.rays import SHADOW_EPSILON, spawn_offset
 from transport.sampling import build_frame, max3, power_heuristic, to_local, to_world
 from transport.scene import SurfaceInteraction
+from transport.textures import hit_texture
 
 
 _GAMMA = np.uint64(0x9E3779B97F4A7C15)
@@ -243,6 +244,7 @@ def trace_paths(scene, o, d, rng: np.random.Generator, *, beta0=None, depth0: in
         p, ng, ns, bsdf_ids = si.p[k], si.ng[k], si.ns[k], si.bsdf[k]
         wi_w = -d[k]
         u = lane_uniforms(seed, lane, depth + 1, range(7))
+        beta = beta * hit_texture(scene, si.prim[k], hit.u[k], hit.v[k], bsdf_ids)   # textured diffuse
 
         # ----- Emitter sampling -----
         frame = build_frame(ns)

@@ -200,8 +200,11 @@ class Diffuse(BSDF):
     has_smooth = True
     colour_params = ("reflectance",)
 
-    def __init__(self, reflectance=0.5):
+    def __init__(self, reflectance=0.5, texture=None):
         self.reflectance = _rgb("diffuse", "reflectance", reflectance)
+        #: A ``transport.textures.Texture``: the path tracer scales ``reflectance`` (then 1) by its
+        #: value at each hit's UV.
+        self.texture = texture
 
     def eval(self, wi, wo):
         active = (wi[:, 2] > 0.0) & (wo[:, 2] > 0.0)
@@ -1215,6 +1218,9 @@ def _build_one(cls: str, text: str, params: dict, where: str) -> BSDF:
     plugin = _CLASS_NAMES.get(cls)
     r = _Reader(cls, text, params, where)
     if plugin == "diffuse":
+        kind = _texture_type(text, "reflectance")
+        if kind in ("Checkerboard", "BitmapTexture"):
+            return Diffuse(np.ones(3), _read_texture(r, "reflectance", kind))
         return Diffuse(r.colour("reflectance"))
     if plugin in ("conductor", "roughconductor"):
         eta, k = r.colour("eta"), r.colour("k")
@@ -1296,6 +1302,43 @@ def _build_one(cls: str, text: str, params: dict, where: str) -> BSDF:
                                              "twosided, blendbsdf, mask and null")
 
 
+def _read_texture(r: "_Reader", name: str, kind: str):
+    """The ``checkerboard``/``bitmap`` texture of parameter ``name`` (``transport.textures``)."""
+    from .textures import Texture, srgb_to_linear
+    plugin = xml_plugin_name(kind)
+    to_uv = np.array(r.params[name + ".to_uv"].matrix, dtype=np.float64).reshape(3, 3)
+    if plugin == "checkerboard":
+        colours = []
+        for c in ("color0", "color1"):
+            keys = [k for k in r.params if k.startswith(f"{name}.{c}.")]
+            if keys != [f"{name}.{c}.value"]:
+                raise UnsupportedPluginError("checkerboard", r.where, f"{name} {c} must be a constant colour "
+                                             "(a nested texture is not supported); use <rgb name=\"{c}\" .../>")
+            colours.append(_rgb("checkerboard", c, r.params[f"{name}.{c}.value"]))
+        return Texture("checkerboard", to_uv, colours[0], colours[1])
+    m = re.search(rf'^  {re.escape(name)} = BitmapTexture\[\n    name = "([^"]*)",\n    resolution = "[^"]*",\n'
+                  r"    raw = (\d)", r.text, flags=re.M)
+    props = (_TEXTURE_PROPS.get() or {}).get(m.group(1) if m else None)
+    if m is None or props is None:
+        raise UnsupportedPluginError("bitmap", r.where, f"cannot read the filter_type/wrap_mode of the {name!r} "
+                                     "bitmap (load it from a scene file, one bitmap per file name)")
+    if props == "conflict":
+        raise UnsupportedPluginError("bitmap", r.where, f"file {m.group(1)!r} is used by bitmaps with different "
+                                     "filter_type/wrap_mode/raw; use one setting per file")
+    filter_type, wrap_mode, srgb = props
+    data = np.array(r.params[name + ".data"])
+    if data.ndim != 3 or data.shape[2] not in (1, 3) or min(data.shape[:2]) < 2:
+        raise UnsupportedPluginError("bitmap", r.where, f"{m.group(1)!r}: only Y or RGB images of at least 2x2 "
+                                     f"texels are supported (got shape {data.shape}); use an RGB PNG or EXR")
+    if data.dtype == np.uint8:
+        data = data.astype(np.float64) / 255.0
+        if srgb and m.group(2) == "0":
+            data = srgb_to_linear(data)
+    data = np.repeat(data.astype(np.float64), 3 // data.shape[2], axis=2)
+    return Texture("bitmap", to_uv, data=np.ascontiguousarray(data), nearest=filter_type == "nearest",
+                   wrap=wrap_mode)
+
+
 def _refuse_nesting(r: "_Reader", plugin: str, nested, refused) -> None:
     """The compiled BSDFs nest three levels: mask > blendbsdf > twosided > the others (a twosided
     around one blendbsdf is read as a blend of twosided BSDFs)."""
@@ -1328,11 +1371,15 @@ def _dedent(block: str) -> str:
 #: While set (``transport.scene`` sets it around a scene's BSDFs), spectra that Mitsuba's RGB
 #: variants cannot evaluate get a stand-in value and a line in this list instead of an error.
 _RGB_REFUSALS: contextvars.ContextVar = contextvars.ContextVar("rgb_refusals", default=None)
+#: Per bitmap file name: ``(filter_type, wrap_mode, 8-bit data are sRGB)`` from the scene's parser
+#: nodes (Mitsuba's objects do not expose them), or "conflict" (``transport.scene`` sets it).
+_TEXTURE_PROPS: contextvars.ContextVar = contextvars.ContextVar("texture_props", default=None)
 #: The BSDFs built so far in one from_mitsuba call, by description (see _build).
 _BUILT: contextvars.ContextVar = contextvars.ContextVar("built_bsdfs", default=None)
 
 
-def from_mitsuba(mi_bsdf, where: str = "", *, rgb_refusals: list | None = None) -> BSDF:
+def from_mitsuba(mi_bsdf, where: str = "", *, rgb_refusals: list | None = None,
+                 texture_props: dict | None = None) -> BSDF:
     """Build our BSDF from a Mitsuba BSDF object loaded in an RGB variant (e.g. ``scalar_rgb``).
 
     Numeric parameters come from ``mi.traverse(mi_bsdf)``; properties that are not traversed
@@ -1349,6 +1396,9 @@ def from_mitsuba(mi_bsdf, where: str = "", *, rgb_refusals: list | None = None) 
     rgb_refusals : list, optional
         Where given, an ``irregular``/``regular``/``blackbody`` spectrum (which Mitsuba's RGB
         variants cannot evaluate) gets a stand-in value and a line here instead of an error.
+    texture_props : dict, optional
+        ``bitmap`` settings per file name (``transport.scene`` reads them from the parser nodes);
+        without them a bitmap texture is refused.
 
     Raises
     ------
@@ -1366,8 +1416,10 @@ def from_mitsuba(mi_bsdf, where: str = "", *, rgb_refusals: list | None = None) 
     params = mi.traverse(mi_bsdf)
     values = {k: params[k] for k in params.keys()}
     token, token_built = _RGB_REFUSALS.set(rgb_refusals), _BUILT.set({})
+    token_tex = _TEXTURE_PROPS.set(texture_props)
     try:
         return _build(cls, str(mi_bsdf), values, where)
     finally:
         _RGB_REFUSALS.reset(token)
         _BUILT.reset(token_built)
+        _TEXTURE_PROPS.reset(token_tex)

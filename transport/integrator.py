@@ -265,7 +265,7 @@ def _path_loop(scene, ws, n, L, seed, depth, max_depth, rr_depth, hide_emitters,
             t_embree += clock() - t0
         count_emission = not (first and skip_first_emission) and not (hide_emitters and depth == 0)
         first = False
-        m, n_sh, n_bad = k_bounce(ks.G, ks.E, ks.B, m, prim, hu, hv, seed, depth + 1, rr_depth, count_emission,
+        m, n_sh, n_bad = k_bounce(ks.G, ks.E, ks.B, ks.X, m, prim, hu, hv, seed, depth + 1, rr_depth, count_emission,
                                   depth + 1 < max_depth, d, lane, beta, eta, p_prev, pdf_prev, delta_prev, L,
                                   o32, d32, so32, sd32, sfar, slane, sc)
         depth += 1
@@ -318,7 +318,7 @@ def warm_up(scene):
     z = np.zeros(0)
     k_camera_rays(scene.camera, np.zeros(1, np.int64), np.zeros(1), np.zeros(1))
     k_camera_paths(scene.camera, 0, 0, 1, np.uint64(0), ws, _FAR_MAX)
-    k_bounce(ks.G, ks.E, ks.B, 0, np.zeros(0, np.int32), np.zeros(0, np.float32), np.zeros(0, np.float32),
+    k_bounce(ks.G, ks.E, ks.B, ks.X, 0, np.zeros(0, np.int32), np.zeros(0, np.float32), np.zeros(0, np.float32),
              np.uint64(0), 1, 5, True, True, ws.d, ws.lane, ws.beta, ws.eta, ws.p_prev, ws.pdf_prev, ws.delta_prev,
              np.zeros((1, 3)), ws.o32, ws.d32, ws.so32, ws.sd32, ws.sfar, ws.slane, ws.sc)
     k_shadow_add(np.zeros((1, 3)), 0, np.zeros(0, np.int32), ws.slane, ws.sc)

@@ -45,6 +45,7 @@ from .bsdf_kernels import _f64, _i32, _sample_outputs, bsdf_eval_pdf, bsdf_sampl
 from .jit import kernel
 from .rays import RAY_EPSILON, SHADOW_EPSILON
 from .sampling_kernels import build_frame1, lane_key, npmax, npmin, to_local1, to_world1, uniform1
+from .textures import hit_texture1, pack_scene_textures
 
 __all__ = ["KernelScene", "k_bounce", "k_shadow_add", "k_surface", "k_nee_batch", "k_sample_world",
            "k_eval_world", "k_emitter_sample", "k_camera_rays", "k_camera_paths"]
@@ -126,6 +127,7 @@ class KernelScene:
         self.table = pack_bsdfs(scene.bsdfs)
         t = self.table
         self.B = (t.types, t.params, t.tables, t.smooth)
+        self.X = pack_scene_textures(scene)
 
 
 def _envmap_rows(e, cdf, weight):
@@ -471,7 +473,7 @@ def shadow_ray1(px, py, pz, ngx, ngy, ngz, lx, ly, lz, dist, qx, qy, qz, nqx, nq
 # ---- The path loop ---------------------------------------------------------------------------
 
 @kernel(_nrt=False)
-def k_bounce(G, E, B, n, prim, hu, hv, seed, depth, rr_depth, count_emission, cont, d, lane, beta, eta,
+def k_bounce(G, E, B, X, n, prim, hu, hv, seed, depth, rr_depth, count_emission, cont, d, lane, beta, eta,
              p_prev, pdf_prev, delta_prev, L, o32, d32, so32, sd32, sfar, slane, sc):
     """One bounce of rays ``0..n-1`` after Embree's closest hits ``prim, hu, hv``: emission at the hit
     (MIS against the previous vertex's NEE; area emitters and the environment, constant or envmap), then, where
@@ -481,7 +483,9 @@ def k_bounce(G, E, B, n, prim, hu, hv, seed, depth, rr_depth, count_emission, co
     after lane ``i`` has been read); NEE shadow rays go to ``so32, sd32, sfar`` with their lane and
     throughput-weighted contribution ``slane, sc``. Uniforms: dimensions 0–2 (NEE: emitter, point),
     3–5 (BSDF: lobe, direction) and 6 (RR) of ``lane_key(seed, lane, depth)``, each drawn only where
-    it is used. Returns ``(n_next, n_shadow, n_invalid)``."""
+    it is used. A textured diffuse (``X``: ``transport.textures.pack_scene_textures``) scales the
+    NEE contribution and the sample weight by its texture at the hit. Returns ``(n_next, n_shadow,
+    n_invalid)``."""
     v0, e1, e2, fn, vn, faces, smooth_n, prim_bsdf, prim_em, _prim_shape = G
     em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area, tv0, te1, te2, tn, env_info = E
     types, P, T, smooth = B
@@ -532,6 +536,8 @@ def k_bounce(G, E, B, n, prim, hu, hv, seed, depth, rr_depth, count_emission, co
         wix, wiy, wiz = -dx, -dy, -dz
         sx, sy, sz, tx, ty, tz = build_frame1(nsx, nsy, nsz)
         key = lane_key(seed, ln, depth)
+        a0, a1, a2 = hit_texture1(X, faces, b, pr, np.float64(hu[i]), np.float64(hv[i]))
+        b0, b1, b2 = b0 * a0, b1 * a1, b2 * a2
         if do_nee and smooth[b]:
             c0, c1, c2, live, ox, oy, oz, lx, ly, lz, far = nee1(
                 E, B, b, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, sx, sy, sz, tx, ty, tz, wix, wiy, wiz,

@@ -116,6 +116,9 @@ class ProgressiveRenderer:
     #: Emitter plugins the method renders (``transport.emitters``' ``plugin``); a scene with another
     #: is refused (path reuse's pass 1 assumes a constant environment on escape).
     emitter_plugins: tuple = ("area", "point", "spot", "directional", "constant")
+    #: Whether the method honours ``checkerboard``/``bitmap`` diffuse reflectance (``transport.textures``);
+    #: the others refuse a textured scene.
+    textures: bool = False
 
     def __init__(self, *, samples_per_pass: int = 1, **options: Any):
         if options:
@@ -140,6 +143,18 @@ class ProgressiveRenderer:
         with ``with timer("trace"): ...``.
         """
         raise NotImplementedError(f"{type(self).__name__} must implement render_pass()")
+
+    def _refuse_textures(self, scene) -> None:
+        from .textures import texture_of
+        for b, bsdf in enumerate(getattr(scene, "bsdfs", ())):
+            tex = texture_of(bsdf)
+            if tex is None:
+                continue
+            shapes = [s.id for s in getattr(scene, "shapes", ()) if s.bsdf == b]
+            raise ValueError(f"method {self.name!r} does not render the {tex.plugin!r} texture of "
+                             f"{getattr(scene, 'path', 'the scene')} (bsdf {scene.bsdf_names[b]!r}, shape "
+                             f"{shapes[0] if shapes else '?'!r}): use method 'pt', or a constant "
+                             "<rgb name=\"reflectance\"> in its diffuse")
 
     def _check_time_limit(self, budget: Budget, done: int, elapsed: float) -> None:
         limit = self.time_limit
@@ -172,6 +187,8 @@ class ProgressiveRenderer:
                 if plugin is not None and plugin not in self.bsdf_plugins:
                     raise ValueError(f"method {self.name!r} does not render the {plugin!r} BSDF of "
                                      f"{getattr(scene, 'path', 'the scene')}; method 'pt' does")
+        if not self.textures:
+            self._refuse_textures(scene)
         for e in getattr(scene, "emitters", ()):
             plugin = getattr(e, "plugin", None)
             if plugin is not None and plugin not in self.emitter_plugins:

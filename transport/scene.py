@@ -122,6 +122,8 @@ class Scene:
     files: list = field(default_factory=list)
     rfilter: PixelFilter = field(default_factory=PixelFilter)   # the film's reconstruction filter
     rgb_refusals: list = field(default_factory=list)  # one line per spectrum only spectral methods render
+    texcoords: np.ndarray | None = None   # (NV, 2) float64 vertex UVs (zeros where a shape has none)
+    prim_has_uv: np.ndarray | None = None  # (NF,) bool: the face's mesh has texcoords (else uv = (b1, b2))
     _tracer: Any = field(default=None, repr=False)
     _emitter_set: Any = field(default=None, repr=False)
     _edges: Any = field(default=None, repr=False)
@@ -655,8 +657,57 @@ def _directional(mi, me, mp, where: str, rgb_refusals: list, sw: float) -> Direc
     return DirectionalEmitter(to_light=-d / np.linalg.norm(d), irradiance=irradiance, sampling_weight=sw)
 
 
+def _bitmap_props(mi, state, scene_dir: Path) -> dict:
+    """Per bitmap file name: ``(filter_type, wrap_mode, srgb)`` from the parser nodes (Mitsuba's
+    texture objects print neither mode); "conflict" where one name has two settings."""
+    out: dict = {}
+    for node in state.nodes:
+        props = node.props
+        if props.plugin_name() != "bitmap" or "filename" not in props.keys():
+            continue
+        keys = props.keys()
+        f = Path(str(props["filename"]))
+        full = f if f.is_absolute() else scene_dir / f
+        raw = bool(props["raw"]) if "raw" in keys else False
+        try:
+            srgb = bool(mi.Bitmap(str(full)).srgb_gamma()) and not raw
+        except Exception:             # noqa: BLE001 - Mitsuba itself reports an unreadable file
+            srgb = not raw
+        value = (str(props["filter_type"]) if "filter_type" in keys else "bilinear",
+                 str(props["wrap_mode"]) if "wrap_mode" in keys else "repeat", srgb)
+        name = f.name
+        out[name] = value if out.get(name, value) == value else "conflict"
+    return out
+
+
+def _check_textures(bsdf, where: str, sid: str) -> None:
+    """Textures scale a diffuse's reflectance per hit: only a diffuse, or a twosided around one
+    diffuse, can carry one (the compiled path tracer multiplies the whole BSDF by it)."""
+    from .bsdfs import Diffuse, TwoSided
+
+    def textured(b):
+        return getattr(b, "texture", None) is not None
+
+    def walk(b):
+        yield b
+        for name in ("front", "back", "bsdf_0", "bsdf_1", "nested"):
+            part = getattr(b, name, None)
+            if part is not None:
+                yield from walk(part)
+    if isinstance(bsdf, Diffuse) or (isinstance(bsdf, TwoSided) and bsdf.back in (None, bsdf.front)
+                                     and isinstance(bsdf.front, Diffuse)):
+        return
+    for part in walk(bsdf):
+        if textured(part):
+            kind = part.texture.plugin
+            raise UnsupportedPluginError(kind, where, f"shape {sid!r}: a {kind!r} texture is supported as the "
+                                         f"reflectance of a diffuse (or of one diffuse in a twosided), not inside "
+                                         f"{bsdf.plugin!r}; use a constant <rgb name=\"reflectance\"> there")
+
+
 def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
     from .bsdfs import from_mitsuba
+    from .textures import texture_of
 
     where = str(path)
     nodes_by_type: dict[str, list] = {}
@@ -682,6 +733,8 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
     emitters: list = []
     rect_lights: list[RectLight] = []
     Vs, Fs, Ns, smooth_flags, prim_shape, prim_bsdf = [], [], [], [], [], []
+    UVs, prim_uv = [], []
+    texture_props = _bitmap_props(mi, state, path.parent)
     v_off = 0
     f_off = 0
     for si, (mshape, sid, outer) in enumerate(_shape_pieces(mi, mscene, where)):
@@ -702,11 +755,17 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
         key = mb.id() or f"__shape_{si}"
         if key not in bsdf_key:
             bsdf_key[key] = len(bsdfs)
-            ours = from_mitsuba(mb, where=f"{where} (shape {sid!r})", rgb_refusals=rgb_refusals)
+            ours = from_mitsuba(mb, where=f"{where} (shape {sid!r})", rgb_refusals=rgb_refusals,
+                                texture_props=texture_props)
             _check_isotropic(ours, where, sid)
+            _check_textures(ours, where, sid)
             bsdfs.append(ours)
             bsdf_names.append(mb.id() or mb.class_name())
         b = bsdf_key[key]
+        if cls in ANALYTIC_SHAPES and texture_of(bsdfs[b]) is not None:
+            raise UnsupportedPluginError(texture_of(bsdfs[b]).plugin, where, f"shape {sid!r}: textures on a "
+                                         f"tessellated {ANALYTIC_SHAPES[cls]!r} are not supported (its UVs are "
+                                         "analytic in Mitsuba); use a mesh (obj/ply/rectangle/cube) with texcoords")
         e_idx = -1
         if mshape.emitter() is not None:
             me = mshape.emitter()
@@ -729,6 +788,8 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
         Vs.append(V)
         Fs.append(F + v_off)
         Ns.append(N)
+        UVs.append(UV if UV is not None else np.zeros((len(V), 2)))
+        prim_uv.append(np.full(len(F), UV is not None))
         smooth_flags.append(_needs_interpolation(V, F, N))
         prim_shape.append(np.full(len(F), si, np.int32))
         prim_bsdf.append(np.full(len(F), b, np.int32))
@@ -760,6 +821,8 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
         features.add("medium")
     if any(getattr(b, "has_delta", False) for b in bsdfs):
         features.add("delta_bsdf")
+    if any(texture_of(b) is not None for b in bsdfs):
+        features.add("texture")
 
     files = _referenced_files(state, path.parent)
     return Scene(
@@ -771,4 +834,6 @@ def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:
         face_normals=face_normals, bsdfs=bsdfs, bsdf_names=bsdf_names, emitters=emitters,
         rect_lights=rect_lights, media=media.media, camera=camera, integrator=integrator, default_spp=default_spp,
         features=frozenset(features), content_hash=_hash_files(files, params), files=[str(f) for f in files],
-        rfilter=rfilter, rgb_refusals=rgb_refusals)
+        rfilter=rfilter, rgb_refusals=rgb_refusals,
+        texcoords=np.concatenate(UVs) if UVs else np.zeros((0, 2)),
+        prim_has_uv=np.concatenate(prim_uv) if prim_uv else np.zeros(0, bool))
