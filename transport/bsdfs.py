@@ -1141,11 +1141,11 @@ class _Reader:
         if not keys:
             if default is None and _texture_type(self.text, name) != "unknown":
                 self.fail(f"parameter {name!r} is a {xml_plugin_name(_texture_type(self.text, name))!r} texture; "
-                          f"only constant (uniform/rgb) values are supported")
+                          f"only constant (uniform/rgb) values are supported here (textures: a diffuse's reflectance)")
             return default
         if keys != [name + ".value"]:
             self.fail(f"parameter {name!r} is a {xml_plugin_name(_texture_type(self.text, name))!r} texture; "
-                      f"only constant (uniform/rgb) values are supported")
+                      f"only constant (uniform/rgb) values are supported here (textures: a diffuse's reflectance)")
         v = np.asarray(self.params[name + ".value"], dtype=np.float64).ravel()
         if scalar:
             if v.size != 1:
