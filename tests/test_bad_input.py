@@ -527,9 +527,11 @@ def test_unsupported_filter_and_texture_errors_name_xml_plugins(tmp_path):
     with pytest.raises(SceneError, match=r"unsupported Mitsuba plugin 'mitchell' in .*v\.xml: reconstruction "
                                          r"filters supported: \['box', 'gaussian', 'tent'\]"):
         _load_variant(tmp_path, '<rfilter type="box"/>', '<rfilter type="mitchell"/>')
-    with pytest.raises(SceneError, match=r"plugin 'diffuse' .*'reflectance' is a 'checkerboard' texture"):
-        _load_variant(tmp_path, '<rgb name="reflectance" value="0.7, 0.5, 0.3"/>',
-                      '<texture type="checkerboard" name="reflectance"/>', name="t.xml")
+    with pytest.raises(SceneError, match=r"plugin 'plastic' .*'diffuse_reflectance' is a 'checkerboard' texture; "
+                                         r"only constant .* \(textures: a diffuse's reflectance\)$"):
+        _load_variant(tmp_path, '<bsdf type="diffuse"><rgb name="reflectance" value="0.7, 0.5, 0.3"/></bsdf>',
+                      '<bsdf type="plastic"><texture type="checkerboard" name="diffuse_reflectance"/></bsdf>',
+                      name="t.xml")
 
 
 def test_direct_without_bsdf_samples_is_refused(tmp_path):

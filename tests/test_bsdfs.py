@@ -726,17 +726,23 @@ def test06_unsupported_mitsuba_plugins_raise():
     with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'blendbsdf' in i\.xml: parameter "
                                                      r"'weight' is a 'checkerboard' texture"):
         from_mitsuba(textured_weight, "i.xml")
-    checker = mi.load_dict({"type": "diffuse", "reflectance": {"type": "checkerboard"}})
-    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'diffuse' in a\.xml: "
-                                                     r"parameter 'reflectance' is a 'checkerboard' texture; only "
-                                                     r"constant \(uniform/rgb\) values are supported$"):
+    checker = mi.load_dict({"type": "plastic", "diffuse_reflectance": {"type": "checkerboard"}})
+    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'plastic' in a\.xml: "
+                                                     r"parameter 'diffuse_reflectance' is a 'checkerboard' texture; "
+                                                     r"only constant \(uniform/rgb\) values are supported here "
+                                                     r"\(textures: a diffuse's reflectance\)$"):
         from_mitsuba(checker, "a.xml")
+    loose = mi.load_dict({"type": "diffuse", "reflectance": {"type": "bitmap", "bitmap": mi.Bitmap(
+        np.full((2, 2, 3), 0.3, dtype=np.float32))}})
+    with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'bitmap' in d\.xml: cannot read "
+                                                     r"the filter_type/wrap_mode of the 'reflectance' bitmap"):
+        from_mitsuba(loose, "d.xml")                 # no scene file: its settings are unknown
     bitmap = mi.Bitmap(np.full((2, 2, 1), 0.3, dtype=np.float32))
     textured = mi.load_dict({"type": "roughconductor", "alpha": {"type": "bitmap", "bitmap": bitmap}})
     with pytest.raises(UnsupportedPluginError, match=r"parameter 'alpha' is a 'bitmap' texture"):
         from_mitsuba(textured, "b.xml")
-    nested = mi.load_dict({"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {"type": "checkerboard"}}})
-    with pytest.raises(UnsupportedPluginError, match=r"in c\.xml \(twosided brdf\[0\]\): parameter 'reflectance'"):
+    nested = mi.load_dict({"type": "twosided", "bsdf": {"type": "plastic", "diffuse_reflectance": {"type": "checkerboard"}}})
+    with pytest.raises(UnsupportedPluginError, match=r"in c\.xml \(twosided brdf\[0\]\): parameter 'diffuse_reflectance'"):
         from_mitsuba(nested, "c.xml")
     with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'bumpmap'"):
         from_mitsuba(mi.load_dict({"type": "bumpmap", "arbitrary": {"type": "bitmap", "bitmap": bitmap},
