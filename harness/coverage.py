@@ -25,6 +25,7 @@ _LIGHT = '    <shape type="rectangle" id="light">'
 _RAD = '<emitter type="area"><rgb name="radiance" value="12, 11, 9"/></emitter>'
 _INTEG = '<integrator type="path"><integer name="max_depth" value="6"/></integrator>'
 _SKY = REPO / "scenes" / "pt" / "plugins" / "envmap_sky.hdr"     # variants are written elsewhere: absolute
+_TEX = REPO / "scenes" / "pt" / "plugins" / "texture_a.png"
 
 
 def _before_light(xml: str) -> tuple[str, str]:
@@ -74,6 +75,13 @@ VARIANTS = [
     ("bumpmap", [(_BOX, '<bsdf type="bumpmap"><texture type="checkerboard" name="arbitrary"/>'
                         '<bsdf type="diffuse"/></bsdf>')]),
     ("checkerboard reflectance", [(_REFL, '<texture type="checkerboard" name="reflectance"/>')]),
+    ("bitmap reflectance (nearest, mirror)", [(_REFL, f'<texture type="bitmap" name="reflectance"><string '
+                                                      f'name="filename" value="{_TEX}"/><string name="filter_type" '
+                                                      'value="nearest"/><string name="wrap_mode" value="mirror"/>'
+                                                      '<transform name="to_uv"><scale value="1.7"/></transform>'
+                                                      '</texture>')]),
+    ("plastic textured diffuse_reflectance", [(_BOX, '<bsdf type="plastic"><texture type="checkerboard" '
+                                                     'name="diffuse_reflectance"/></bsdf>')]),
     ("spectrum wavelength:value reflectance", [(_REFL, '<spectrum name="reflectance" value="400:0.3, 700:0.8"/>')]),
     ("spectrum irregular reflectance", [(_REFL, '<spectrum type="irregular" name="reflectance"><string '
                                                 'name="wavelengths" value="400, 700"/><string name="values" '

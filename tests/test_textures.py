@@ -271,3 +271,19 @@ def test08_unsupported_texture_uses_refuse(tmp_path, bsdf, shape, pattern):
     with pytest.raises(UnsupportedPluginError, match=pattern) as err:
         load_scene(_write(*args))
     assert "\n" not in str(err.value)
+
+
+def test09_coverage_rows_of_textures():
+    """``cmis-bench coverage``'s texture rows: a checkerboard and a bitmap as the box's diffuse
+    reflectance are at parity; a textured plastic is refused in one line naming the XML plugin."""
+    from test_parity import PLUGIN_SPP, SEEDS
+
+    from harness.coverage import VARIANTS, coverage_rows
+    pick = {"checkerboard reflectance", "bitmap reflectance (nearest, mirror)", "plastic textured diffuse_reflectance"}
+    rows = {r["plugin"]: r for r in coverage_rows([v for v in VARIANTS if v[0] in pick], seeds=SEEDS,
+                                                  spp=PLUGIN_SPP)}
+    assert set(rows) == pick
+    assert rows["checkerboard reflectance"]["status"] == "parity", rows["checkerboard reflectance"]
+    assert rows["bitmap reflectance (nearest, mirror)"]["status"] == "parity", rows
+    plastic = rows["plastic textured diffuse_reflectance"]
+    assert plastic["status"] == "refused" and "'diffuse_reflectance' is a 'checkerboard' texture" in plastic["detail"]
