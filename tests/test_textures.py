@@ -287,3 +287,35 @@ def test09_coverage_rows_of_textures():
     assert rows["bitmap reflectance (nearest, mirror)"]["status"] == "parity", rows
     plastic = rows["plastic textured diffuse_reflectance"]
     assert plastic["status"] == "refused" and "'diffuse_reflectance' is a 'checkerboard' texture" in plastic["detail"]
+
+
+def test10_mesh_without_texcoords_uses_barycentrics(scalar_rgb, tmp_path):
+    """A mesh without texcoords (the icosphere OBJ) gets ``uv = (b1, b2)`` as in Mitsuba: our hit UVs
+    equal Mitsuba's ``si.uv`` at its own intersections; swapping the barycentrics (the twin) does not."""
+    from transport.textures import hit_uv
+    mi = scalar_rgb
+    mesh = PLUGINS.parent / "meshes" / "icosphere.obj"
+    src = (PLUGINS / "checkerboard.xml").read_text().replace(
+        '<shape type="cube" id="box">', f'<shape type="obj" id="box"><string name="filename" value="{mesh}"/>')
+    path = tmp_path / "nouv.xml"
+    path.write_text(src)
+    scene = load_scene(path)
+    ms = mi.load_file(str(path), optimize=False)
+    box = [s.id for s in scene.shapes].index("box")
+    assert not scene.prim_has_uv[scene.prim_shape == box].any()
+    rng = np.random.default_rng(3)
+    n = 600
+    o = scene.camera.origin + np.zeros((n, 3))
+    d = np.column_stack([rng.uniform(-0.6, 0.6, n), rng.uniform(0.0, 1.1, n), rng.uniform(-0.6, 0.6, n)]) - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    hit = scene.tracer.intersect(o, d)
+    ours, swapped, ref = [], [], []
+    for k in np.flatnonzero((hit.prim >= 0) & (scene.prim_shape[np.maximum(hit.prim, 0)] == box)):
+        si = ms.ray_intersect(mi.Ray3f(mi.Point3f(*o[k]), mi.Vector3f(*d[k])))
+        if si.is_valid() and si.shape.id() == "box":
+            ours.append(hit_uv(scene, hit.prim[k:k + 1], hit.u[k:k + 1], hit.v[k:k + 1])[0])
+            swapped.append(hit_uv(scene, hit.prim[k:k + 1], hit.v[k:k + 1], hit.u[k:k + 1])[0])
+            ref.append(np.array(si.uv))
+    assert len(ref) > 200
+    assert np.abs(np.array(ours) - np.array(ref)).max() < 1e-4
+    assert np.abs(np.array(swapped) - np.array(ref)).max() > 1e-2
