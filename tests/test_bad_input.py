@@ -528,7 +528,8 @@ def test_unsupported_filter_and_texture_errors_name_xml_plugins(tmp_path):
                                          r"filters supported: \['box', 'gaussian', 'tent'\]"):
         _load_variant(tmp_path, '<rfilter type="box"/>', '<rfilter type="mitchell"/>')
     with pytest.raises(SceneError, match=r"plugin 'plastic' .*'diffuse_reflectance' is a 'checkerboard' texture; "
-                                         r"only constant .* \(textures: a diffuse's reflectance\)$"):
+                                         r"only constant .* \(textures: a diffuse's reflectance, "
+                                         r"a conductor's specular_reflectance\)$"):
         _load_variant(tmp_path, '<bsdf type="diffuse"><rgb name="reflectance" value="0.7, 0.5, 0.3"/></bsdf>',
                       '<bsdf type="plastic"><texture type="checkerboard" name="diffuse_reflectance"/></bsdf>',
                       name="t.xml")

@@ -730,7 +730,8 @@ def test06_unsupported_mitsuba_plugins_raise():
     with pytest.raises(UnsupportedPluginError, match=r"^unsupported Mitsuba plugin 'plastic' in a\.xml: "
                                                      r"parameter 'diffuse_reflectance' is a 'checkerboard' texture; "
                                                      r"only constant \(uniform/rgb\) values are supported here "
-                                                     r"\(textures: a diffuse's reflectance\)$"):
+                                                     r"\(textures: a diffuse's reflectance, a conductor's "
+                                                     r"specular_reflectance\)$"):
         from_mitsuba(checker, "a.xml")
     loose = mi.load_dict({"type": "diffuse", "reflectance": {"type": "bitmap", "bitmap": mi.Bitmap(
         np.full((2, 2, 3), 0.3, dtype=np.float32))}})

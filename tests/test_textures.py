@@ -1,4 +1,6 @@
-"""``checkerboard`` and ``bitmap`` diffuse reflectance in the RGB path tracer (``transport.textures``).
+"""``checkerboard`` and ``bitmap`` textures in the RGB path tracer (``transport.textures``): a diffuse's
+reflectance (scenes/pt/plugins/checkerboard.xml, bitmap.xml) and a (rough) conductor's
+specular_reflectance (texture_conductor.xml).
 
 Each check has a negative twin at the same budget:
 
@@ -23,7 +25,8 @@ from transport.film import PixelFilter
 from transport.scene import load_scene
 from transport.textures import hit_texture, k_texture_eval, pack_textures, texture_of
 
-SCENES = ["checkerboard", "bitmap"]
+SCENES = ["checkerboard", "bitmap", "texture_conductor"]
+DIFFUSE_SCENES = SCENES[:2]
 UV_TOL = 1e-5                   # Mitsuba evaluates in float32
 
 
@@ -143,7 +146,7 @@ def _hit_reflectance(mi, name, shift_uv=0.0):
     return ours[same], ref[same]
 
 
-@pytest.mark.parametrize("name", SCENES)
+@pytest.mark.parametrize("name", DIFFUSE_SCENES)
 def test03_hit_reflectance_matches_mitsuba(scalar_rgb, name):
     """Interpolated texcoords (rectangle and cube UVs, the bitmap's row order) match Mitsuba's hits;
     at most 1 % of hits may differ (a texel or checker edge between float32 and float64 hits)."""
@@ -199,7 +202,14 @@ def test05_scene_matches_mitsuba(name):
 def _perturbed(name, twin):
     scene = load_scene(PLUGINS / f"{name}.xml")
     tex = texture_of(scene.bsdfs[0])                  # the floor's texture
-    if twin == "colour":
+    if twin == "all_2pc":                             # every texture of the scene
+        for b in scene.bsdfs:
+            t = texture_of(b)
+            if t is not None and t.plugin == "bitmap":
+                t.data = t.data * 1.02
+            elif t is not None:
+                t.color0, t.color1 = t.color0 * 1.02, t.color1 * 1.02
+    elif twin == "colour":
         tex.color0 = tex.color0 * 1.02
     elif twin == "to_uv":
         tex.to_uv = tex.to_uv.copy()
@@ -210,10 +220,10 @@ def _perturbed(name, twin):
 
 
 @pytest.mark.parametrize("name, twin", [("checkerboard", "colour"), ("checkerboard", "to_uv"),
-                                        ("bitmap", "texel")])
+                                        ("bitmap", "texel"), ("texture_conductor", "all_2pc")])
 def test06_parity_sees_texture_errors(name, twin):
     """Negative twins of test05 at the same budget: color0 × 1.02, the checker's to_uv offset by
-    an eighth of its period, the floor bitmap shifted by one texel."""
+    an eighth of its period, the floor bitmap shifted by one texel, the conductors' textures × 1.02."""
     path = PLUGINS / f"{name}.xml"
     ok, why = seed_parity(_ours_seeds(_perturbed(name, twin)), _mitsuba_seeds(path))
     assert not ok, f"{name}/{twin}: went undetected ({why})"
@@ -230,7 +240,7 @@ def test07_other_methods_refuse(method):
     scene.rfilter = PixelFilter("box")
     with pytest.raises(ValueError, match=rf"^method '{method}' does not render the 'bitmap' texture of .*bitmap\.xml "
                                          r"\(bsdf 'floor_mat', shape 'floor'\): use method 'pt', or a constant "
-                                         r'<rgb name="reflectance"> in its diffuse$'):
+                                         r"<rgb> colour in its BSDF$"):
         get_method(method).make().render(scene, Budget(samples=1))
 
 
@@ -258,7 +268,8 @@ CHECKER = '<texture type="checkerboard" name="reflectance"/>'
 @pytest.mark.parametrize("bsdf, shape, pattern", [
     (f'<bsdf type="blendbsdf"><float name="weight" value="0.5"/><bsdf type="diffuse">{CHECKER}</bsdf>'
      '<bsdf type="conductor"/></bsdf>', None, r"'checkerboard' in .*t\.xml: shape 'thing': a 'checkerboard' texture "
-                                             r"is supported as the reflectance of a diffuse .* not inside 'blendbsdf'"),
+                                             r"is supported as the reflectance of a diffuse or the specular_reflectance of a "
+                                             r"conductor .* not inside 'blendbsdf'"),
     (f'<bsdf type="plastic">{CHECKER.replace("reflectance", "diffuse_reflectance")}</bsdf>', None,
      r"'plastic' in .*t\.xml.*'diffuse_reflectance' is a 'checkerboard' texture"),
     (f'<bsdf type="diffuse">{CHECKER}</bsdf>', '<shape type="sphere" id="thing">',

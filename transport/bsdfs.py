@@ -1141,11 +1141,13 @@ class _Reader:
         if not keys:
             if default is None and _texture_type(self.text, name) != "unknown":
                 self.fail(f"parameter {name!r} is a {xml_plugin_name(_texture_type(self.text, name))!r} texture; "
-                          f"only constant (uniform/rgb) values are supported here (textures: a diffuse's reflectance)")
+                          f"only constant (uniform/rgb) values are supported here (textures: a diffuse's reflectance, "
+                      f"a conductor's specular_reflectance)")
             return default
         if keys != [name + ".value"]:
             self.fail(f"parameter {name!r} is a {xml_plugin_name(_texture_type(self.text, name))!r} texture; "
-                      f"only constant (uniform/rgb) values are supported here (textures: a diffuse's reflectance)")
+                      f"only constant (uniform/rgb) values are supported here (textures: a diffuse's reflectance, "
+                      f"a conductor's specular_reflectance)")
         v = np.asarray(self.params[name + ".value"], dtype=np.float64).ravel()
         if scalar:
             if v.size != 1:
@@ -1224,15 +1226,20 @@ def _build_one(cls: str, text: str, params: dict, where: str) -> BSDF:
         return Diffuse(r.colour("reflectance"))
     if plugin in ("conductor", "roughconductor"):
         eta, k = r.colour("eta"), r.colour("k")
-        spec = r.colour("specular_reflectance", np.ones(3))
+        kind = _texture_type(text, "specular_reflectance")
+        tex = _read_texture(r, "specular_reflectance", kind) if kind in ("Checkerboard", "BitmapTexture") else None
+        spec = np.ones(3) if tex is not None else r.colour("specular_reflectance", np.ones(3))
         material = _material_name(eta, k)
         if plugin == "conductor":
-            return Conductor(eta, k, spec, material)
-        if any(key.startswith("alpha_u") for key in params):
-            au, av = r.colour("alpha_u", scalar=True), r.colour("alpha_v", scalar=True)
+            out = Conductor(eta, k, spec, material)
         else:
-            au = av = r.colour("alpha", scalar=True)
-        return RoughConductor(r.distribution(), au, av, r.flag("sample_visible"), eta, k, spec, material)
+            if any(key.startswith("alpha_u") for key in params):
+                au, av = r.colour("alpha_u", scalar=True), r.colour("alpha_v", scalar=True)
+            else:
+                au = av = r.colour("alpha", scalar=True)
+            out = RoughConductor(r.distribution(), au, av, r.flag("sample_visible"), eta, k, spec, material)
+        out.texture = tex          # scales specular_reflectance (then 1) per hit, as a diffuse's texture
+        return out
     if plugin == "dielectric":
         return Dielectric(r.number("eta"), r.colour("specular_reflectance", np.ones(3)),
                           r.colour("specular_transmittance", np.ones(3)))

@@ -116,7 +116,7 @@ class ProgressiveRenderer:
     #: Emitter plugins the method renders (``transport.emitters``' ``plugin``); a scene with another
     #: is refused (path reuse's pass 1 assumes a constant environment on escape).
     emitter_plugins: tuple = ("area", "point", "spot", "directional", "constant")
-    #: Whether the method honours ``checkerboard``/``bitmap`` diffuse reflectance (``transport.textures``);
+    #: Whether the method honours ``checkerboard``/``bitmap`` colours (``transport.textures``);
     #: the others refuse a textured scene.
     textures: bool = False
 
@@ -154,7 +154,7 @@ class ProgressiveRenderer:
             raise ValueError(f"method {self.name!r} does not render the {tex.plugin!r} texture of "
                              f"{getattr(scene, 'path', 'the scene')} (bsdf {scene.bsdf_names[b]!r}, shape "
                              f"{shapes[0] if shapes else '?'!r}): use method 'pt', or a constant "
-                             "<rgb name=\"reflectance\"> in its diffuse")
+                             "<rgb> colour in its BSDF")
 
     def _check_time_limit(self, budget: Budget, done: int, elapsed: float) -> None:
         limit = self.time_limit

@@ -681,9 +681,11 @@ def _bitmap_props(mi, state, scene_dir: Path) -> dict:
 
 
 def _check_textures(bsdf, where: str, sid: str) -> None:
-    """Textures scale a diffuse's reflectance per hit: only a diffuse, or a twosided around one
-    diffuse, can carry one (the compiled path tracer multiplies the whole BSDF by it)."""
-    from .bsdfs import Diffuse, TwoSided
+    """Textures scale a diffuse's reflectance or a (rough) conductor's specular_reflectance per hit:
+    only such a BSDF, or a twosided around one, can carry one (the compiled path tracer multiplies
+    the whole BSDF by it, which is exact for these: their pdfs do not depend on the colour)."""
+    from .bsdfs import Conductor, Diffuse, RoughConductor, TwoSided
+    scaled = (Diffuse, Conductor, RoughConductor)
 
     def textured(b):
         return getattr(b, "texture", None) is not None
@@ -694,15 +696,16 @@ def _check_textures(bsdf, where: str, sid: str) -> None:
             part = getattr(b, name, None)
             if part is not None:
                 yield from walk(part)
-    if isinstance(bsdf, Diffuse) or (isinstance(bsdf, TwoSided) and bsdf.back in (None, bsdf.front)
-                                     and isinstance(bsdf.front, Diffuse)):
+    if isinstance(bsdf, scaled) or (isinstance(bsdf, TwoSided) and bsdf.back in (None, bsdf.front)
+                                    and isinstance(bsdf.front, scaled)):
         return
     for part in walk(bsdf):
         if textured(part):
             kind = part.texture.plugin
             raise UnsupportedPluginError(kind, where, f"shape {sid!r}: a {kind!r} texture is supported as the "
-                                         f"reflectance of a diffuse (or of one diffuse in a twosided), not inside "
-                                         f"{bsdf.plugin!r}; use a constant <rgb name=\"reflectance\"> there")
+                                         f"reflectance of a diffuse or the specular_reflectance of a conductor "
+                                         f"(alone or in a twosided), not inside {bsdf.plugin!r}; use a constant "
+                                         f"<rgb> colour there")
 
 
 def _convert(mi, mscene, state, path: Path, params: dict) -> Scene:

@@ -1,8 +1,9 @@
-"""Mitsuba 3.9.1's ``checkerboard`` and ``bitmap`` textures (RGB variants) for diffuse reflectance.
+"""Mitsuba 3.9.1's ``checkerboard`` and ``bitmap`` textures (RGB variants) as a ``diffuse``'s
+``reflectance`` or a ``conductor``/``roughconductor``'s ``specular_reflectance``.
 
-A textured ``diffuse`` is packed as a diffuse of reflectance 1 and the path tracer multiplies its
-``eval`` and sample weight by the texture's value at the hit's UV (exact for ``diffuse``: its pdf
-does not depend on the reflectance). :class:`Texture` is the numpy reference; :func:`pack_textures`
+Such a BSDF is packed with that colour 1 and the path tracer multiplies its ``eval`` and sample
+weight by the texture's value at the hit's UV (exact for these BSDFs: the colour scales the whole
+BSDF and their pdfs do not depend on it). :class:`Texture` is the numpy reference; :func:`pack_textures`
 and :func:`texture_eval1` are the compiled twins (tests/test_textures.py compares them, and both
 with Mitsuba's own ``Texture.eval``).
 
@@ -182,7 +183,7 @@ def hit_texture(scene, prim, b1, b2, bsdf_ids) -> np.ndarray:
 
 
 def texture_of(bsdf):
-    """The texture scaling a (twosided) diffuse BSDF, or None."""
+    """The texture scaling a (twosided) diffuse or (rough) conductor, or None."""
     inner = getattr(bsdf, "front", bsdf)
     return getattr(inner, "texture", None)
 
