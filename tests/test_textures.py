@@ -330,3 +330,11 @@ def test10_mesh_without_texcoords_uses_barycentrics(scalar_rgb, tmp_path):
     assert len(ref) > 200
     assert np.abs(np.array(ours) - np.array(ref)).max() < 1e-4
     assert np.abs(np.array(swapped) - np.array(ref)).max() > 1e-2
+
+
+def test11_bitmaps_are_generated(tmp_path):
+    """scenes/make_textures.py regenerates the committed PNGs byte for byte."""
+    from scenes import make_textures
+    written = make_textures.write(tmp_path / "a.png", tmp_path / "b.png", tmp_path / "c.png")
+    for new, old in zip(written, (make_textures.OUT_A, make_textures.OUT_B, make_textures.OUT_C)):
+        assert new.read_bytes() == old.read_bytes(), "run python -m scenes.make_textures"
