@@ -65,7 +65,7 @@ def breakdown(sc, cap: int, reps: int) -> list[dict]:
     clusters, the record set-up, each kernel on one thread over all groups (technique terms and
     denominators, shadow rays in Embree packets, numerators) and the whole of ``smis_groups`` on
     every worker; best of ``reps``. Returns one row per variant and stage."""
-    from estimators.path_reuse import SMISExact
+    from estimators.path_reuse import SMISExact, group_sample_masks
     from estimators.path_reuse_groups import _groups_den, _groups_num, smis_groups
     from transport.path_reuse.bsdf_terms import PassTwoRecords
     from transport.path_reuse.pass1 import SceneBSDF, trace_reuse_pass
@@ -84,13 +84,7 @@ def breakdown(sc, cap: int, reps: int) -> list[dict]:
     G, K = M.shape
     rows = []
     for exact in (False, True):
-        own_only = rec.wi_delta | (exact & rec.z_delta)
-        if exact:
-            shared = rec.z_hit & ~rec.z_delta & (np.any(rec.nee_w != 0, axis=1) | np.any(rec.cont_L != 0, axis=1))
-        else:
-            shared = rec.z_hit & np.any(rec.L_hat != 0, axis=1)
-        shared &= ~own_only & rec.valid & (rec.pdf_wi > 0)
-        shared = np.ascontiguousarray(shared)
+        shared = np.ascontiguousarray(group_sample_masks(rec, exact)[1])
 
         def terms():
             Q, QD, BD, FQ = np.zeros((G, K, K)), np.zeros((G, K)), np.zeros((G, K, K)), np.empty((G, K, K, 3))
@@ -112,7 +106,7 @@ def breakdown(sc, cap: int, reps: int) -> list[dict]:
         def num():
             out = np.zeros((npx, 3))
             return _groups_num(0, G, 0, M, shared, C.z_tr, exact, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi, C.bsdf, C.z,
-                               C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L, C.L_hat, C.frame,
+                               C.z_ng, C.z_bsdf, C.z_fr, C.nee_lo, C.nee_w, C.cont_lo, C.cont_L, C.L_hat, C.frame,
                                C.kinds, C.albedo, C.B, Q, QD, BD, FQ, out, np.zeros((G, K)),
                                np.empty((G * K * K, 3), np.int64))
         t_num, (pairs, _) = _best(num, reps)
@@ -134,7 +128,7 @@ def breakdown(sc, cap: int, reps: int) -> list[dict]:
                     groups_visibility(0, B, 0, Qp, Qp.reshape(-1), Mb, C.x, C.n_g, C.z, C.z_ng, np.uint64(P.fn),
                                       np.uint64(P.handle), *P.buffers(), np.empty(8, np.int64))
                 return _groups_num(0, B, 0, Mb, shared, C.z_tr, exact, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi, C.bsdf,
-                                   C.z, C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L, C.L_hat,
+                                   C.z, C.z_ng, C.z_bsdf, C.z_fr, C.nee_lo, C.nee_w, C.cont_lo, C.cont_L, C.L_hat,
                                    C.frame, C.kinds, C.albedo, C.B, Qp, QDp, BDp, FQp, out, np.zeros((B, K)),
                                    np.empty((B * K * K, 3), np.int64))
             w = default_workers()

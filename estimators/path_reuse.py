@@ -84,7 +84,7 @@ import numpy as np
 from transport.path_reuse.records import NeighbourMask, ReuseVertices, suffix_radiance, z_transmits
 from transport.path_reuse.renderer import PathReuseRenderer
 
-__all__ = ["smis_indirect", "smis_indirect_groups", "SMISPathReuse", "SMISPractical", "SMISExact",
+__all__ = ["smis_indirect", "smis_indirect_groups", "group_sample_masks", "SMISPathReuse", "SMISPractical", "SMISExact",
            "SMISPracticalGroups", "SMISExactGroups"]
 
 
@@ -333,6 +333,19 @@ def smis_indirect(rec: ReuseVertices, idx: np.ndarray, bsdf, *, exact: bool,
     return out
 
 
+def group_sample_masks(rec: ReuseVertices, exact: bool) -> tuple[np.ndarray, np.ndarray]:
+    """``(own_only, shared)`` of :func:`smis_indirect_groups`: suffixes only their own pixel may use
+    (a delta continuation at ``x``; exact, a delta BSDF at ``z``), and the valid suffixes that carry
+    radiance and are reused by their group."""
+    own_only = rec.wi_delta | (exact & rec.z_delta)
+    if exact:
+        shared = rec.z_hit & ~rec.z_delta & (np.any(rec.nee_w != 0, axis=1) | np.any(rec.cont_L != 0, axis=1))
+    else:
+        shared = rec.z_hit & np.any(rec.L_hat != 0, axis=1)
+    shared &= ~own_only & rec.valid & (rec.pdf_wi > 0)
+    return own_only, shared
+
+
 def smis_indirect_groups(rec: ReuseVertices, M: np.ndarray, bsdf, *, exact: bool, occluded=None,
                          chunk: int = 1 << 19, counters: dict | None = None) -> np.ndarray:
     """SMIS over shared neighbourhoods: every member of a group uses the group as ``S_i``.
@@ -379,12 +392,7 @@ def smis_indirect_groups(rec: ReuseVertices, M: np.ndarray, bsdf, *, exact: bool
         cnt.setdefault(key, 0)
     if G == 0:
         return out
-    own_only = rec.wi_delta | (exact & rec.z_delta)
-    if exact:
-        shared = rec.z_hit & ~rec.z_delta & (np.any(rec.nee_w != 0, axis=1) | np.any(rec.cont_L != 0, axis=1))
-    else:
-        shared = rec.z_hit & np.any(rec.L_hat != 0, axis=1)
-    shared &= ~own_only & rec.valid & (rec.pdf_wi > 0)
+    own_only, shared = group_sample_masks(rec, exact)
     # Own-only suffixes: the path tracer's term, own pixel only.
     oo = np.flatnonzero(own_only & rec.valid)
     if len(oo):

@@ -86,7 +86,7 @@ def uses(idx, rows, okj0, okj, n):
 
 @kernel(_nrt=False)
 def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, z_tr, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng,
-                     z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, L_hat, cos_i, frame, wo_loc, kinds, albedo,
+                     z_bsdf, z_fr, nee_lo, nee_w, cont_lo, cont_L, L_hat, cos_i, frame, wo_loc, kinds, albedo,
                      B, NUM, CIJ, LIVE, stamp, pk, pq, pb, poff, list_techniques):
     """Phase A for samples ``j0 ≤ j < j1``: numerators of all their uses, and (``list_techniques``)
     the distinct techniques ``k`` some live use needs (``q_k(z_j)`` evaluated once each); returns
@@ -118,7 +118,7 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, z_tr, x, ns, wo,
                 f0, f1, f2, okf = _f_closed(kinds, albedo, bsdf[i], ns[i, 0], ns[i, 1], ns[i, 2],
                                             wo[i, 0], wo[i, 1], wo[i, 2], wx, wy, wz)
                 if exact:
-                    R0, R1, R2, oka = _suffix_R_closed(kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L,
+                    R0, R1, R2, oka = _suffix_R_closed(kinds, albedo, z_bsdf, z_fr, nee_lo, nee_w, cont_lo, cont_L,
                                                        j, -wx, -wy, -wz)
                     okf = okf and oka
                 else:
@@ -146,7 +146,7 @@ def _ball_numerators(j0, j1, off, ui, ua, idx, exact, own_only, z_tr, x, ns, wo,
             f0, f1, f2, _ = _eval_x(B, kinds, albedo, bsdf[i], ns, frame, i,
                                     wo[i, 0], wo[i, 1], wo[i, 2], wx, wy, wz)
             if exact:
-                R0, R1, R2 = _suffix_R(B, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j,
+                R0, R1, R2 = _suffix_R(B, kinds, albedo, z_bsdf, z_fr, nee_lo, nee_w, cont_lo, cont_L, j,
                                        -wx, -wy, -wz)
             else:
                 R0, R1, R2 = L_hat[j, 0], L_hat[j, 1], L_hat[j, 2]
@@ -406,8 +406,8 @@ class _BallPass:
     def numerators(self, j0, j1, pk, pq, pb, poff, list_techniques):
         C = self.C
         return _ball_numerators(j0, j1, self.off, self.ui, self.ua, self.idx, self.exact, self.own_only, C.z_tr, C.x, C.n_s,
-                                C.wo, C.wi, C.t, C.f_wi, C.bsdf, C.z, C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w,
-                                C.cont_wo, C.cont_L, C.L_hat, C.cos_i, C.frame, C.wo_loc, C.kinds, C.albedo, C.B, self.NUM, self.CIJ, self.LIVE, self.per_thread()[0], pk, pq, pb,
+                                C.wo, C.wi, C.t, C.f_wi, C.bsdf, C.z, C.z_ng, C.z_bsdf, C.z_fr, C.nee_lo, C.nee_w,
+                                C.cont_lo, C.cont_L, C.L_hat, C.cos_i, C.frame, C.wo_loc, C.kinds, C.albedo, C.B, self.NUM, self.CIJ, self.LIVE, self.per_thread()[0], pk, pq, pb,
                                 poff, list_techniques)
 
     def practical(self, j0, j1):

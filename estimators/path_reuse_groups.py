@@ -77,8 +77,8 @@ def _groups_den(g0, g1, go, M, shared, z_tr, x, ns, wi, t, bsdf, z, z_ng, pdf_wi
 
 
 @kernel(_nrt=False)
-def _groups_num(g0, g1, go, M, shared, z_tr, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng, z_bsdf, z_ns, nee_wo, nee_w,
-                cont_wo, cont_L, L_hat, frame, kinds, albedo, B, Q, QD, BD, FQ, out, den_, pend):
+def _groups_num(g0, g1, go, M, shared, z_tr, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng, z_bsdf, z_fr, nee_lo, nee_w,
+                cont_lo, cont_L, L_hat, frame, kinds, albedo, B, Q, QD, BD, FQ, out, den_, pend):
     """Numerators of groups ``g0 ≤ g < g1`` over the shared denominators; adds into ``out``.
     Returns ``(pairs, zero denominators)``. Pairs whose BSDFs have no closed form are done in a
     loop of their own (the hot loop stays small)."""
@@ -126,7 +126,7 @@ def _groups_num(g0, g1, go, M, shared, z_tr, exact, x, ns, wo, wi, t, f_wi, bsdf
                     f0, f1, f2, okf = _f_closed(kinds, albedo, bsdf[i], ns[i, 0], ns[i, 1], ns[i, 2],
                                                 wo[i, 0], wo[i, 1], wo[i, 2], wx, wy, wz)
                     if exact:
-                        R0, R1, R2, oka = _suffix_R_closed(kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo,
+                        R0, R1, R2, oka = _suffix_R_closed(kinds, albedo, z_bsdf, z_fr, nee_lo, nee_w, cont_lo,
                                                            cont_L, j, -wx, -wy, -wz)
                         okf = okf and oka
                     else:
@@ -156,7 +156,7 @@ def _groups_num(g0, g1, go, M, shared, z_tr, exact, x, ns, wo, wi, t, f_wi, bsdf
             f0, f1, f2, _ = _eval_x(B, kinds, albedo, bsdf[i], ns, frame, i, wo[i, 0], wo[i, 1], wo[i, 2],
                                     wx, wy, wz)
         if exact:
-            R0, R1, R2 = _suffix_R(B, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j,
+            R0, R1, R2 = _suffix_R(B, kinds, albedo, z_bsdf, z_fr, nee_lo, nee_w, cont_lo, cont_L, j,
                                    -wx, -wy, -wz)
         else:
             R0, R1, R2 = L_hat[j, 0], L_hat[j, 1], L_hat[j, 2]
@@ -169,7 +169,7 @@ def _groups_num(g0, g1, go, M, shared, z_tr, exact, x, ns, wo, wi, t, f_wi, bsdf
 
 @kernel(_nrt=False)
 def _groups_fused(g0, g1, M, shared, z_tr, exact, trace, x, ns, n_g, wo, wi, t, f_wi, pdf_wi, bsdf, z, z_ng, z_bsdf,
-                  z_ns, nee_wo, nee_w, cont_wo, cont_L, L_hat, cos_i, frame, wo_loc, kinds, albedo, B, fn, scene,
+                  z_fr, nee_lo, nee_w, cont_lo, cont_L, L_hat, cos_i, frame, wo_loc, kinds, albedo, B, fn, scene,
                   rays, rays_u, valid, lanes, Q, Qflat, QD, BD, FQ, den_, pend, out):
     """Groups ``g0 ≤ g < g1`` one at a time: technique terms (:func:`_groups_den`), with ``trace``
     their shadow rays in Embree packets (:func:`groups_visibility`), numerators
@@ -193,8 +193,8 @@ def _groups_fused(g0, g1, M, shared, z_tr, exact, trace, x, ns, n_g, wo, wi, t, 
         if trace:
             traced += groups_visibility(g, g + 1, g, Q, Qflat, M, x, n_g, z, z_ng, fn, scene, rays, rays_u, valid,
                                         lanes)
-        p, zz = _groups_num(g, g + 1, g, M, shared, z_tr, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng, z_bsdf, z_ns,
-                            nee_wo, nee_w, cont_wo, cont_L, L_hat, frame, kinds, albedo, B, Q, QD, BD, FQ, out, den_,
+        p, zz = _groups_num(g, g + 1, g, M, shared, z_tr, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng, z_bsdf, z_fr,
+                            nee_lo, nee_w, cont_lo, cont_L, L_hat, frame, kinds, albedo, B, Q, QD, BD, FQ, out, den_,
                             pend)
         pairs += p
         zero += zz
@@ -243,7 +243,7 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
     def num(g0, g1, Q, QD, BD, FQ):
         B = g1 - g0
         return _groups_num(0, B, 0, M[g0:g1], shared, C.z_tr, exact, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi, C.bsdf, C.z,
-                           C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w, C.cont_wo, C.cont_L, C.L_hat, C.frame, C.kinds,
+                           C.z_ng, C.z_bsdf, C.z_fr, C.nee_lo, C.nee_w, C.cont_lo, C.cont_L, C.L_hat, C.frame, C.kinds,
                            C.albedo, C.B, Q, QD, BD, FQ, out, np.zeros((B, K)),
                            np.empty((B * K * K, 3), np.int64))
 
@@ -263,8 +263,8 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
             fn, handle, buffers = np.uint64(0), np.uint64(0), (np.zeros(0, np.float32), np.zeros(0, np.uint32),
                                                                np.zeros(0, np.int32))
         return _groups_fused(g0, g1, M, shared, C.z_tr, exact, packets is not None, C.x, C.n_s, C.n_g, C.wo, C.wi,
-                             C.t, C.f_wi, C.pdf_wi, C.bsdf, C.z, C.z_ng, C.z_bsdf, C.z_ns, C.nee_wo, C.nee_w,
-                             C.cont_wo, C.cont_L, C.L_hat, C.cos_i, C.frame, C.wo_loc, C.kinds, C.albedo, C.B, fn,
+                             C.t, C.f_wi, C.pdf_wi, C.bsdf, C.z, C.z_ng, C.z_bsdf, C.z_fr, C.nee_lo, C.nee_w,
+                             C.cont_lo, C.cont_L, C.L_hat, C.cos_i, C.frame, C.wo_loc, C.kinds, C.albedo, C.B, fn,
                              handle, *buffers, np.empty(8, np.int64), Q, Q.reshape(-1), np.zeros((1, K)),
                              np.zeros((1, K, K)), np.empty((1, K, K, 3)), np.zeros((1, K)),
                              np.empty((K * K, 3), np.int64), out)

@@ -61,38 +61,41 @@ def _eval_x(B, kinds, albedo, b, ns, frame, i, ix, iy, iz, ox, oy, oz):
 
 
 @kernel(inline="always")
-def _suffix_R(B, kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j, wx, wy, wz):
+def _suffix_R(B, kinds, albedo, z_bsdf, z_fr, nee_lo, nee_w, cont_lo, cont_L, j, wx, wy, wz):
     """``suffix_radiance`` of suffix ``j`` for the incoming direction ``w`` with
-    ``SceneBSDF.eval_pdf`` (caller checks ``z_hit & ~z_delta``)."""
+    ``SceneBSDF.eval_pdf`` (caller checks ``z_hit & ~z_delta``); ``z_fr``, ``nee_lo``, ``cont_lo``:
+    :class:`PassTwoRecords`' frame of ``z`` and its two outgoing directions in it."""
     b = z_bsdf[j]
-    nx, ny, nz = z_ns[j, 0], z_ns[j, 1], z_ns[j, 2]
+    lz = wx * z_fr[j, 2, 0] + wy * z_fr[j, 2, 1] + wz * z_fr[j, 2, 2]
     if kinds[b] != 0:
-        a0, a1, a2, _ = _f_closed(kinds, albedo, b, nx, ny, nz, wx, wy, wz, nee_wo[j, 0], nee_wo[j, 1], nee_wo[j, 2])
-        c0, c1, c2, _ = _f_closed(kinds, albedo, b, nx, ny, nz, wx, wy, wz, cont_wo[j, 0], cont_wo[j, 1],
-                                  cont_wo[j, 2])
+        a0, a1, a2 = _f_closed_cos(kinds, albedo, b, lz, nee_lo[j, 2])
+        c0, c1, c2 = _f_closed_cos(kinds, albedo, b, lz, cont_lo[j, 2])
     else:
         # A term of weight 0 (NEE blocked, or the path ended at z) is not evaluated.
-        fr = build_frame1(nx, ny, nz)
+        types, P, T = B
+        lx = wx * z_fr[j, 0, 0] + wy * z_fr[j, 0, 1] + wz * z_fr[j, 0, 2]
+        ly = wx * z_fr[j, 1, 0] + wy * z_fr[j, 1, 1] + wz * z_fr[j, 1, 2]
         a0 = a1 = a2 = c0 = c1 = c2 = 0.0
         if nee_w[j, 0] != 0 or nee_w[j, 1] != 0 or nee_w[j, 2] != 0:
-            a0, a1, a2 = _f_world(B, b, fr, nx, ny, nz, wx, wy, wz, nee_wo[j, 0], nee_wo[j, 1], nee_wo[j, 2])
+            a0, a1, a2 = bsdf_eval(types, P, T, b, lx, ly, lz, nee_lo[j, 0], nee_lo[j, 1], nee_lo[j, 2])
         if cont_L[j, 0] != 0 or cont_L[j, 1] != 0 or cont_L[j, 2] != 0:
-            c0, c1, c2 = _f_world(B, b, fr, nx, ny, nz, wx, wy, wz, cont_wo[j, 0], cont_wo[j, 1], cont_wo[j, 2])
+            c0, c1, c2 = bsdf_eval(types, P, T, b, lx, ly, lz, cont_lo[j, 0], cont_lo[j, 1], cont_lo[j, 2])
     return (a0 * nee_w[j, 0] + c0 * cont_L[j, 0], a1 * nee_w[j, 1] + c1 * cont_L[j, 1],
             a2 * nee_w[j, 2] + c2 * cont_L[j, 2])
 
 
 @kernel(inline="always")
-def _suffix_R_closed(kinds, albedo, z_bsdf, z_ns, nee_wo, nee_w, cont_wo, cont_L, j, wx, wy, wz):
+def _suffix_R_closed(kinds, albedo, z_bsdf, z_fr, nee_lo, nee_w, cont_lo, cont_L, j, wx, wy, wz):
     """:func:`_suffix_R` where suffix ``j``'s BSDF has a closed form: ``(R, ok)``, ``ok`` false where
-    the NEE term cannot be evaluated."""
+    it has none (then use :func:`_suffix_R`)."""
     b = z_bsdf[j]
-    a0, a1, a2, ok = _f_closed(kinds, albedo, b, z_ns[j, 0], z_ns[j, 1], z_ns[j, 2], wx, wy, wz,
-                               nee_wo[j, 0], nee_wo[j, 1], nee_wo[j, 2])
-    c0, c1, c2, _ = _f_closed(kinds, albedo, b, z_ns[j, 0], z_ns[j, 1], z_ns[j, 2], wx, wy, wz,
-                              cont_wo[j, 0], cont_wo[j, 1], cont_wo[j, 2])
+    if kinds[b] == 0:
+        return 0.0, 0.0, 0.0, False
+    lz = wx * z_fr[j, 2, 0] + wy * z_fr[j, 2, 1] + wz * z_fr[j, 2, 2]
+    a0, a1, a2 = _f_closed_cos(kinds, albedo, b, lz, nee_lo[j, 2])
+    c0, c1, c2 = _f_closed_cos(kinds, albedo, b, lz, cont_lo[j, 2])
     return (a0 * nee_w[j, 0] + c0 * cont_L[j, 0], a1 * nee_w[j, 1] + c1 * cont_L[j, 1],
-            a2 * nee_w[j, 2] + c2 * cont_L[j, 2], ok)
+            a2 * nee_w[j, 2] + c2 * cont_L[j, 2], True)
 
 
 @kernel(inline="always")
@@ -128,19 +131,25 @@ def _q_general(B, bsdf, frame, wo_loc, k, Dx, Dy, Dz, d2, bn):
 
 
 @kernel(inline="always")
+def _f_closed_cos(kinds, albedo, b, ci, co):
+    """The closed form ``f·|cos θo|`` of cosine-only BSDF ``b`` from the two cosines with the
+    shading normal."""
+    kd = kinds[b]
+    ok = (ci > 0 and co > 0) if kd == 1 else ci * co > 0
+    if not ok:
+        return 0.0, 0.0, 0.0
+    p = abs(co) / math.pi
+    return albedo[b, 0] * p, albedo[b, 1] * p, albedo[b, 2] * p
+
+
+@kernel(inline="always")
 def _f_closed(kinds, albedo, b, nx, ny, nz, ix, iy, iz, ox, oy, oz):
     """``SceneBSDF.eval_pdf``'s closed form ``f·|cos θo|`` of a cosine-only BSDF; the last value is
     False for any other BSDF (then use :func:`_eval_x` / :func:`_suffix_R`)."""
-    kd = kinds[b]
-    if kd == 0:
+    if kinds[b] == 0:
         return 0.0, 0.0, 0.0, False
-    ci = nx * ix + ny * iy + nz * iz
-    co = nx * ox + ny * oy + nz * oz
-    ok = (ci > 0 and co > 0) if kd == 1 else ci * co > 0
-    if not ok:
-        return 0.0, 0.0, 0.0, True
-    p = abs(co) / math.pi
-    return albedo[b, 0] * p, albedo[b, 1] * p, albedo[b, 2] * p, True
+    f0, f1, f2 = _f_closed_cos(kinds, albedo, b, nx * ix + ny * iy + nz * iz, nx * ox + ny * oy + nz * oz)
+    return f0, f1, f2, True
 
 
 @kernel(_nrt=False)
@@ -161,6 +170,24 @@ def _frames_into(ns, wo, frame, wo_loc, cos_i, r0, r1):
         cos_i[k] = c
 
 
+@kernel(_nrt=False)
+def _z_frames_into(z_ns, nee_wo, cont_wo, z_fr, nee_lo, cont_lo, r0, r1):
+    """Records ``r0 ≤ j < r1``: ``z_j``'s shading frame (rows ``s, t, n``) and its NEE and
+    continuation directions in it, once per record rather than once per pair."""
+    for j in range(r0, r1):
+        nx, ny, nz = z_ns[j, 0], z_ns[j, 1], z_ns[j, 2]
+        sx, sy, sz, tx, ty, tz = build_frame1(nx, ny, nz)
+        z_fr[j, 0, 0], z_fr[j, 0, 1], z_fr[j, 0, 2] = sx, sy, sz
+        z_fr[j, 1, 0], z_fr[j, 1, 1], z_fr[j, 1, 2] = tx, ty, tz
+        z_fr[j, 2, 0], z_fr[j, 2, 1], z_fr[j, 2, 2] = nx, ny, nz
+        ox, oy, oz = nee_wo[j, 0], nee_wo[j, 1], nee_wo[j, 2]
+        nee_lo[j, 0], nee_lo[j, 1], nee_lo[j, 2] = (ox * sx + oy * sy + oz * sz, ox * tx + oy * ty + oz * tz,
+                                                    ox * nx + oy * ny + oz * nz)
+        ox, oy, oz = cont_wo[j, 0], cont_wo[j, 1], cont_wo[j, 2]
+        cont_lo[j, 0], cont_lo[j, 1], cont_lo[j, 2] = (ox * sx + oy * sy + oz * sz, ox * tx + oy * ty + oz * tz,
+                                                       ox * nx + oy * ny + oz * nz)
+
+
 class PassTwoRecords:
     """Record arrays, shading frames and the packed BSDF table ``B`` in the layout the kernels take."""
 
@@ -171,13 +198,17 @@ class PassTwoRecords:
         nb = len(table.types)
         self.kinds = c(np.zeros(nb, np.int8) if bsdf.pdf_kinds is None else bsdf.pdf_kinds)
         self.albedo = c(np.zeros((nb, 3)) if bsdf.kernel_albedo is None else bsdf.kernel_albedo)
-        for name in ("x", "n_s", "n_g", "wo", "wi", "t", "f_wi", "z", "z_ng", "z_ns", "nee_wo", "nee_w",
-                     "cont_wo", "cont_L", "L_hat", "pdf_wi"):
+        for name in ("x", "n_s", "n_g", "wo", "wi", "t", "f_wi", "z", "z_ng", "nee_w", "cont_L", "L_hat",
+                     "pdf_wi"):
             setattr(self, name, c(getattr(rec, name), np.float64))
         self.bsdf = c(rec.bsdf, np.int64)
         self.z_bsdf = c(rec.z_bsdf, np.int64)
         self.z_tr = c(z_transmits(rec, bsdf))         # no side rule at a z whose BSDF transmits
         n = len(self.n_s)
         self.frame, self.wo_loc, self.cos_i = np.empty((n, 3, 3)), np.empty((n, 3)), np.empty(n)
-        run_threads(_frames_into, [(self.n_s, self.wo, self.frame, self.wo_loc, self.cos_i, a, b)
-                                   for a, b in _spans(n, _parts(n, 16384))])
+        self.z_fr, self.nee_lo, self.cont_lo = np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((n, 3))
+        z_ns, nee_wo, cont_wo = (c(getattr(rec, name), np.float64) for name in ("z_ns", "nee_wo", "cont_wo"))
+        spans = _spans(n, _parts(n, 16384))
+        run_threads(_frames_into, [(self.n_s, self.wo, self.frame, self.wo_loc, self.cos_i, a, b) for a, b in spans])
+        run_threads(_z_frames_into, [(z_ns, nee_wo, cont_wo, self.z_fr, self.nee_lo, self.cont_lo, a, b)
+                                     for a, b in spans])
