@@ -114,7 +114,7 @@ class ProgressiveRenderer:
     bsdf_plugins: tuple = ("diffuse", "conductor", "roughconductor", "dielectric", "plastic", "roughplastic",
                            "twosided", "null")
     #: Emitter plugins the method renders (``transport.emitters``' ``plugin``); a scene with another
-    #: is refused (path reuse's pass 1 assumes a constant environment on escape).
+    #: is refused (``envmap`` is added by the methods that render it: pt and path reuse).
     emitter_plugins: tuple = ("area", "point", "spot", "directional", "constant")
 
     def __init__(self, *, samples_per_pass: int = 1, **options: Any):

@@ -32,11 +32,22 @@ import numpy as np
 
 from ..jit import kernel
 from ..bsdf_kernels import bsdf_eval, bsdf_eval_pdf, bsdf_sample
-from ..kernels_pt import (continue_path1, emitter_sample1, nee1, power_heuristic1, push_shadow1, shadow_ray1,
-                          spawn1, surface1)
+from ..kernels_pt import (E_ENVMAP, continue_path1, emitter_sample1, envmap_radiance1, nee1, power_heuristic1,
+                          push_shadow1, shadow_ray1, spawn1, surface1)
 from ..sampling_kernels import build_frame1, lane_key, npmax, npmin, to_local1, to_world1, uniform1
 
 __all__ = ["k_prefix", "k_at_x", "k_at_z", "k_occluded_zero", "k_finish"]
+
+
+@kernel(inline="always")
+def environment_radiance1(E, env, dx, dy, dz):
+    """Radiance arriving from the environment emitter ``env`` along the world direction ``d``
+    (``EmitterSet.eval_environment``, one lane): a constant's radiance, or the envmap's lookup."""
+    em_type, em_rad, tri_off, tv0, te2, tn = E[0], E[3], E[6], E[9], E[11], E[12]
+    r0, r1, r2 = em_rad[env, 0], em_rad[env, 1], em_rad[env, 2]
+    if em_type[env] == E_ENVMAP:
+        return envmap_radiance1(tv0, te2, tn, tri_off[env], dx, dy, dz, r0, r1, r2)
+    return r0, r1, r2
 
 
 @kernel(_nrt=False)
@@ -62,9 +73,10 @@ def k_prefix(G, E, B, n, prim, hu, hv, seed, depth, rr_depth, count_emission, co
         b0, b1, b2 = beta[i, 0], beta[i, 1], beta[i, 2]
         if pr < 0:
             if count_emission and env >= 0:
-                L_pre[ln, 0] += b0 * em_rad[env, 0]
-                L_pre[ln, 1] += b1 * em_rad[env, 1]
-                L_pre[ln, 2] += b2 * em_rad[env, 2]
+                r0, r1, r2 = environment_radiance1(E, env, dx, dy, dz)
+                L_pre[ln, 0] += b0 * r0
+                L_pre[ln, 1] += b1 * r1
+                L_pre[ln, 2] += b2 * r2
             continue
         px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz = surface1(v0, e1, e2, fn, vn, faces, smooth_n, pr,
                                                             np.float64(hu[i]), np.float64(hv[i]))
@@ -200,8 +212,10 @@ def k_at_z(G, E, B, delta_of, m, prim, hu, hv, seed, max_depth, rr_depth, zlane,
         ln = zlane[i]
         if pr < 0:
             if wi_delta[ln] and env >= 0:
-                for c in range(3):
-                    L_pre[ln, c] += beta_z[i, c] * em_rad[env, c]
+                r0, r1, r2 = environment_radiance1(E, env, wi[ln, 0], wi[ln, 1], wi[ln, 2])
+                L_pre[ln, 0] += beta_z[i, 0] * r0
+                L_pre[ln, 1] += beta_z[i, 1] * r1
+                L_pre[ln, 2] += beta_z[i, 2] * r2
             continue
         px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz = surface1(v0, e1, e2, fn, vn, faces, smooth_n, pr,
                                                             np.float64(hu[i]), np.float64(hv[i]))

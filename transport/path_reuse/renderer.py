@@ -50,6 +50,8 @@ class PathReuseRenderer(ProgressiveRenderer):
 
     sample_unit = "spp"
     correlates_pixels = True        # a pixel reuses its neighbours' paths
+    # Pass 1 samples and looks up the envmap as the path tracer does (``pass1_kernels``).
+    emitter_plugins = ProgressiveRenderer.emitter_plugins + ("envmap",)
     uses_gather = True
 
     def __init__(self, *, radius_px: float = 6.0, radius_alpha: float = 0.25, max_neighbours: int = 16,
