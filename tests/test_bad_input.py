@@ -685,10 +685,10 @@ def _envmap_variant(tmp_path, *edits):
     return load_scene(path)
 
 
-def test_only_pt_renders_envmap(tmp_path):
-    """pt renders the envmap; path reuse (its pass 1 assumes a constant environment on escape), the
-    spectral methods and any other method refuse it in one line naming the plugin, the file, the
-    emitter's id and what renders it; the spectral core and photon planes refuse it too."""
+def test_envmap_refused_by_spectral_methods_and_photon_planes(tmp_path):
+    """pt and path reuse render the envmap; the spectral methods and any other method refuse it in
+    one line naming the plugin, the file, the emitter's id and what renders it; the spectral core
+    and photon planes refuse it too."""
     from harness.registry import get_method
     from transport.quad_lights import rect_lights_of
     from transport.spectral.view import spectral_view
@@ -698,11 +698,13 @@ def test_only_pt_renders_envmap(tmp_path):
                             ('<bsdf type="roughconductor"><float name="alpha" value="0.2"/></bsdf>',
                              '<bsdf type="conductor"/>'))
     path = re.escape(str(scene.path))
-    for method in ("smis_exact_groups", "psf", "spec_smis"):
+    for method in ("spec_smis", "hero_mis", "pp_smis_jacobian_k2"):
         with pytest.raises(ValueError, match=rf"method '{method}' does not render the 'envmap' emitter of {path} "
                                              r"\(emitter 'sky'\): use method 'pt', or <emitter type=\"constant\">"):
             get_method(method).make().render(scene, Budget(samples=1))
     assert _pt(scene).image.mean() > 0
+    for method in ("smis_exact_groups", "psf"):
+        assert get_method(method).make().render(scene, Budget(samples=1)).image.mean() > 0
     with pytest.raises(SceneError, match=rf"plugin 'envmap' in {path}: emitter 'sky': spectral emitters supported: "
                                          r"area, point, constant \(the RGB methods, e.g. 'pt', render spot, "
                                          r"directional and envmap lights\)"):
