@@ -152,40 +152,41 @@ def _f_closed(kinds, albedo, b, nx, ny, nz, ix, iy, iz, ox, oy, oz):
     return f0, f1, f2, True
 
 
+@kernel(inline="always")
+def _frame_into(ns, fr, k):
+    """Row ``k`` of ``fr``: the shading frame of ``ns[k]`` (rows ``s, t, n``, Mitsuba's
+    ``coordinate_system``)."""
+    nx, ny, nz = ns[k, 0], ns[k, 1], ns[k, 2]
+    sx, sy, sz, tx, ty, tz = build_frame1(nx, ny, nz)
+    fr[k, 0, 0], fr[k, 0, 1], fr[k, 0, 2] = sx, sy, sz
+    fr[k, 1, 0], fr[k, 1, 1], fr[k, 1, 2] = tx, ty, tz
+    fr[k, 2, 0], fr[k, 2, 1], fr[k, 2, 2] = nx, ny, nz
+
+
+@kernel(inline="always")
+def _local_into(fr, k, v, out):
+    """Row ``k`` of ``out``: the direction ``v[k]`` in the frame ``fr[k]``."""
+    for r in range(3):
+        out[k, r] = fr[k, r, 0] * v[k, 0] + fr[k, r, 1] * v[k, 1] + fr[k, r, 2] * v[k, 2]
+
+
 @kernel(_nrt=False)
 def _frames_into(ns, wo, frame, wo_loc, cos_i, r0, r1):
-    """Records ``r0 ≤ k < r1``: the local shading frame (rows ``s, t, n``, Mitsuba's
-    ``coordinate_system``), ``ω_o`` in it and ``cos θ_o``."""
+    """Records ``r0 ≤ k < r1``: the local shading frame, ``ω_o`` in it and ``cos θ_o``."""
     for k in range(r0, r1):
-        nx, ny, nz = ns[k, 0], ns[k, 1], ns[k, 2]
-        sx, sy, sz, tx, ty, tz = build_frame1(nx, ny, nz)
-        frame[k, 0, 0], frame[k, 0, 1], frame[k, 0, 2] = sx, sy, sz
-        frame[k, 1, 0], frame[k, 1, 1], frame[k, 1, 2] = tx, ty, tz
-        frame[k, 2, 0], frame[k, 2, 1], frame[k, 2, 2] = nx, ny, nz
-        wx, wy, wz = wo[k, 0], wo[k, 1], wo[k, 2]
-        wo_loc[k, 0] = sx * wx + sy * wy + sz * wz
-        wo_loc[k, 1] = tx * wx + ty * wy + tz * wz
-        c = nx * wx + ny * wy + nz * wz
-        wo_loc[k, 2] = c
-        cos_i[k] = c
+        _frame_into(ns, frame, k)
+        _local_into(frame, k, wo, wo_loc)
+        cos_i[k] = wo_loc[k, 2]
 
 
 @kernel(_nrt=False)
 def _z_frames_into(z_ns, nee_wo, cont_wo, z_fr, nee_lo, cont_lo, r0, r1):
-    """Records ``r0 ≤ j < r1``: ``z_j``'s shading frame (rows ``s, t, n``) and its NEE and
-    continuation directions in it, once per record rather than once per pair."""
+    """Records ``r0 ≤ j < r1``: ``z_j``'s shading frame and its NEE and continuation directions in
+    it, once per record rather than once per pair."""
     for j in range(r0, r1):
-        nx, ny, nz = z_ns[j, 0], z_ns[j, 1], z_ns[j, 2]
-        sx, sy, sz, tx, ty, tz = build_frame1(nx, ny, nz)
-        z_fr[j, 0, 0], z_fr[j, 0, 1], z_fr[j, 0, 2] = sx, sy, sz
-        z_fr[j, 1, 0], z_fr[j, 1, 1], z_fr[j, 1, 2] = tx, ty, tz
-        z_fr[j, 2, 0], z_fr[j, 2, 1], z_fr[j, 2, 2] = nx, ny, nz
-        ox, oy, oz = nee_wo[j, 0], nee_wo[j, 1], nee_wo[j, 2]
-        nee_lo[j, 0], nee_lo[j, 1], nee_lo[j, 2] = (ox * sx + oy * sy + oz * sz, ox * tx + oy * ty + oz * tz,
-                                                    ox * nx + oy * ny + oz * nz)
-        ox, oy, oz = cont_wo[j, 0], cont_wo[j, 1], cont_wo[j, 2]
-        cont_lo[j, 0], cont_lo[j, 1], cont_lo[j, 2] = (ox * sx + oy * sy + oz * sz, ox * tx + oy * ty + oz * tz,
-                                                       ox * nx + oy * ny + oz * nz)
+        _frame_into(z_ns, z_fr, j)
+        _local_into(z_fr, j, nee_wo, nee_lo)
+        _local_into(z_fr, j, cont_wo, cont_lo)
 
 
 class PassTwoRecords:
