@@ -191,7 +191,8 @@ def _ours_seeds(scene):
 
 
 PLUGIN_SCENES = ["gaussian_default", "tent", "direct", "hide_emitters", "spectrum_forms", "spectrum_slots",
-                 "analytic_shapes", "thindielectric", "spot", "directional", "instances", "crop", "envmap"]
+                 "analytic_shapes", "thindielectric", "spot", "directional", "instances", "crop", "envmap",
+                 "real_scene"]
 
 
 @pytest.mark.parametrize("name", PLUGIN_SCENES)
