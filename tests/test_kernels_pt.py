@@ -57,14 +57,21 @@ def both_trace(sc, o, d, seed, **kw):
     return a, b, st, st_ref
 
 
-@pytest.mark.parametrize("name", NAMES)
-def test_trace_paths_matches_numpy(scenes, name):
-    sc = scenes[name]
-    o, d, tmax = camera(sc, 1, spp=2)
+def assert_paths_match(sc, what, spp):
+    """Camera rays of ``sc`` through the compiled loop and the numpy reference: radiance rows
+    equal, ray counts within the rounding flips, the same invalid count, a lit image. Returns
+    the compiled side's stats."""
+    o, d, tmax = camera(sc, 1, spp=spp)
     a, b, st, st_ref = both_trace(sc, o, d, 2, tmax=tmax)
-    rows_close(a, b, f"{name} radiance")
+    rows_close(a, b, f"{what} radiance")
     assert abs(st.rays - st_ref.rays) <= 8 * MAX_FLIPS and st.invalid == st_ref.invalid
     assert a.mean() > 0
+    return st
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_trace_paths_matches_numpy(scenes, name):
+    st = assert_paths_match(scenes[name], name, spp=2)
     assert 0 < st.embree_seconds
 
 

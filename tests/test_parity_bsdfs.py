@@ -198,13 +198,8 @@ def test06_spectral_core_refuses(name, plugin):
 def test07_compiled_paths_match_numpy(name):
     """The compiled path loop (transport.kernels_pt) and the numpy reference (tests/pt_reference.py)
     agree lane by lane on the new BSDFs' scenes: NEE through rough glass, blends, null pass-throughs."""
-    from test_kernels_pt import MAX_FLIPS, both_trace, camera, rows_close
-    sc = load_scene(PLUGINS / f"{name}.xml")
-    o, d, tmax = camera(sc, 1, spp=4)
-    a, b, st, st_ref = both_trace(sc, o, d, 2, tmax=tmax)
-    rows_close(a, b, f"{name} radiance")
-    assert abs(st.rays - st_ref.rays) <= 8 * MAX_FLIPS and st.invalid == st_ref.invalid
-    assert a.mean() > 0
+    from test_kernels_pt import assert_paths_match
+    assert_paths_match(load_scene(PLUGINS / f"{name}.xml"), name, spp=4)
 
 
 def test07_path_comparison_sees_a_changed_opacity():

@@ -791,6 +791,20 @@ PASS1_SCENES = [("path_reuse", "pr_cbox"), ("path_reuse", "pr_glossy"), ("pt", "
                 ("pt", "glossy")]
 
 
+def assert_pass1_matches_reference(sc):
+    """The compiled pass 1 of a 32 × 32 block against tests/reuse_reference.py with the same
+    uniforms: every record field at 1e-9 relative, at most 2 rows per field flipped by rounding;
+    most records valid, more than two rays per pixel, none invalid. Returns ``(records, stats)``."""
+    import reuse_reference
+    from transport.path_reuse.pass1 import _trace_block
+    pix = np.arange(32 * 32)
+    rec, stats = _trace_block(sc, pix, np.random.SeedSequence(4))
+    bad = _record_mismatches(rec, reuse_reference.trace_block(sc, pix, np.random.SeedSequence(4)))
+    assert all(v <= 2 for v in bad.values()), bad
+    assert rec.valid.sum() > 500 and stats.rays > 2 * len(pix) and stats.invalid == 0
+    return rec, stats
+
+
 @pytest.mark.parametrize("folder,name", PASS1_SCENES)
 def test26_compiled_pass1_equals_numpy_reference(folder, name):
     """The compiled pass 1 against the numpy implementation it replaced (tests/reuse_reference.py, the
@@ -799,16 +813,10 @@ def test26_compiled_pass1_equals_numpy_reference(folder, name):
     differ (none did when this was written). A different block seed must differ almost everywhere,
     so the comparison is not vacuous."""
     import reuse_reference
-    from transport.path_reuse.pass1 import _trace_block
     from transport.scene import load_scene
     sc = load_scene(SCENES / folder / f"{name}.xml", params={"width": 32, "height": 32})
-    pix = np.arange(32 * 32)
-    rec, stats = _trace_block(sc, pix, np.random.SeedSequence(4))
-    ref = reuse_reference.trace_block(sc, pix, np.random.SeedSequence(4))
-    bad = _record_mismatches(rec, ref)
-    assert all(v <= 2 for v in bad.values()), bad
-    assert rec.valid.sum() > 500 and stats.rays > 2 * len(pix) and stats.invalid == 0
-    other = reuse_reference.trace_block(sc, pix, np.random.SeedSequence(5))
+    rec, _ = assert_pass1_matches_reference(sc)
+    other = reuse_reference.trace_block(sc, np.arange(32 * 32), np.random.SeedSequence(5))
     assert _record_mismatches(rec, other).get("x", 0) > 0.9 * rec.valid.sum()
 
 

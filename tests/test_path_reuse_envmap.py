@@ -65,16 +65,10 @@ def test01_compiled_pass1_equals_numpy_reference(scene_dir, hide_emitters):
     turned by one texel (1/32 of a turn) differs in the direct light of most records and in the
     escapes' radiance, so neither is compared vacuously."""
     import reuse_reference
-    from test_path_reuse import _record_mismatches
-    from transport.path_reuse.pass1 import _trace_block
+    from test_path_reuse import _record_mismatches, assert_pass1_matches_reference
     path = envmap_scene_file(scene_dir, hide_emitters=hide_emitters)
     sc = load_scene(path)
-    pix = np.arange(32 * 32)
-    rec, stats = _trace_block(sc, pix, np.random.SeedSequence(4))
-    ref = reuse_reference.trace_block(sc, pix, np.random.SeedSequence(4))
-    bad = _record_mismatches(rec, ref)
-    assert all(v <= 2 for v in bad.values()), bad
-    assert rec.valid.sum() > 500 and stats.rays > 2 * len(pix) and stats.invalid == 0
+    rec, _ = assert_pass1_matches_reference(sc)
     sky = ~rec.valid & (rec.L_pre.sum(1) > 0)          # camera rays that escaped to the map
     assert (sky.sum() == 0) if hide_emitters else (sky.sum() > 50)
     coat = rec.valid & rec.wi_delta & ~rec.z_hit & (rec.L_pre.sum(1) > 0)   # plastic coating -> sky
@@ -82,7 +76,7 @@ def test01_compiled_pass1_equals_numpy_reference(scene_dir, hide_emitters):
     assert np.count_nonzero(rec.direct.sum(1) > 0) > 0.5 * rec.valid.sum()   # the rest: occluded or below
     sc = load_scene(path)
     sc.emitters[-1].data = np.roll(sc.emitters[-1].data, 1, axis=1)
-    turned = reuse_reference.trace_block(sc, pix, np.random.SeedSequence(4))
+    turned = reuse_reference.trace_block(sc, np.arange(32 * 32), np.random.SeedSequence(4))
     diff = _record_mismatches(rec, turned)
     assert diff.get("direct", 0) > 0.4 * rec.valid.sum(), diff
     assert diff.get("L_pre", 0) > 0.5 * (coat.sum() if hide_emitters else sky.sum()), (diff, coat.sum(), sky.sum())
