@@ -325,38 +325,18 @@ def test06_compiled_path_loop_equals_numpy_tracer(plugin):
     MIS bookkeeping) gives the numpy tracer's estimate path by path on the plugin's parity scene
     (2048 paths, 1e-10 of the largest), with the same ray and invalid counts; twin: the numpy
     tracer with the floor's twin slot ×1.02 fails."""
-    from harness.registry import get_method
-    from transport.integrator import camera_rays
+    from test_spectral import _trace_both
     from transport.spectral import load_spectral_scene
-    from transport.spectral.compiled import trace_spectral_compiled
-    from transport.spectral.tracer import SpectralPathStats, trace_spectral
-    from transport.spectral.view import tracks_pdf_ratios
     scene = load_spectral_scene(SCENES / f"{plugin}.xml", params=RES)
     view = scene.__dict__["_spectral_view"]
-    st = get_method("spec_smis").make().strategy
-
-    def trace(compiled, n=2048, seed=31):
-        rng = np.random.default_rng(seed)
-        o, d, tmax = camera_rays(scene, np.arange(n) % (RES["width"] * RES["height"]), rng)
-        lam, plam, nodes = st.draw_wavelengths(st.sampler(view), rng, n, tracks_pdf_ratios(view))
-        stats = SpectralPathStats()
-        if compiled:
-            rgb = trace_spectral_compiled(scene, view, o, d, lam, plam, rng, weight=st.weight,
-                                          weight_kernel=st.weight_kernel, tmax=tmax, stats=stats)
-        else:
-            rgb = trace_spectral(scene, view, o, d, lam, plam, rng, weight=st.weight, tmax=tmax, stats=stats,
-                                 nodes=nodes)
-        return rgb, (stats.rays, stats.invalid)
-
-    a, sa = trace(False)
-    b, sb = trace(True)
+    a, b, sa, sb = _trace_both(scene, "spec_smis", seed=31)
     scale = np.abs(a).max()
     assert scale > 0 and np.isfinite(b).all()
     assert np.allclose(a, b, rtol=0.0, atol=1e-10 * scale), f"max |diff| / max = {np.abs(a - b).max() / scale:.3g}"
-    assert sa == sb
+    assert (sa.rays, sa.invalid) == (sb.rays, sb.invalid)
     k = _floor(scene)
     view.bsdfs[k] = _twin(view.bsdfs[k], plugin)
-    t, _ = trace(False)
+    t = _trace_both(scene, "spec_smis", seed=31)[0]
     assert not np.allclose(t, b, rtol=0.0, atol=1e-10 * scale), "negative twin (x1.02 floor spectrum) passed"
 
 
