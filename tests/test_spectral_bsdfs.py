@@ -167,7 +167,7 @@ def test01_numpy_bsdf_matches_mitsuba(name):
 # ------------------------------------------------------------------------------------------------
 
 def _compiled_lanes(bsdfs, ids, lam, wi, wo, u):
-    from transport.spectral.kernels import SpectralBSDFTable, block_spectra, k_spectral_bsdf_local
+    from transport.spectral.bsdf_kernels import SpectralBSDFTable, block_spectra, k_spectral_bsdf_local
     table = SpectralBSDFTable(bsdfs)
     n, C = lam.shape
     out = dict(f=np.zeros((n, C)), pdf=np.zeros(n), f_s=np.zeros((n, C)), pdf_s=np.zeros((n, C)),

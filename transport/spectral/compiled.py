@@ -13,8 +13,10 @@ import numpy as np
 from ..integrator import draw_seed, path_depth_bound
 from ..rays import _MISS_T
 from ..spectra import film_srgb
-from .kernels import block_spectra, k_spectral_bounce, k_spectral_shadow_add, pack_spectral_bsdfs
-from .spectrum_kernels import SEGMENT_DIMS, SpectrumPack, film_table, k_film_srgb, spectra_at
+from .bsdf_kernels import block_spectra, pack_spectral_bsdfs
+from .emitter_kernels import emission_table
+from .kernels import k_spectral_bounce, k_spectral_shadow_add
+from .spectrum_kernels import SEGMENT_DIMS, film_table, k_film_srgb
 from .stats import SpectralPathStats
 from .view import tracks_pdf_ratios
 
@@ -29,18 +31,6 @@ def supports(view, strategy) -> bool:
     if tracks_pdf_ratios(view) and int(strategy.count) > 1:
         return strategy.weight_kernel is not None and not strategy.quadrature
     return True
-
-
-def _emission_table(view, lam):
-    """``L_e`` (E, n, C) of every emitter at each path's wavelengths (one zero row without lights),
-    compiled for the spectrum forms :class:`SpectrumPack` covers."""
-    E = len(view.emitter_spectra)
-    if not E:
-        return np.zeros((1,) + lam.shape)
-    pack = view.__dict__.get("_kernel_emission")
-    if pack is None:
-        pack = view.__dict__["_kernel_emission"] = SpectrumPack(view.emitter_spectra)
-    return spectra_at(pack, np.arange(E), lam, np.empty((E,) + lam.shape))
 
 
 def _film(S, lam, stats):
@@ -78,7 +68,7 @@ class _Chunk:
         self.o32, self.d32, self.far = np.zeros((n, 3), np.float32), np.zeros((n, 3), np.float32), np.zeros(n, np.float32)
         self.sh = (np.zeros((n, 3), np.float32), np.zeros((n, 3), np.float32), np.zeros(n, np.float32),
                    np.zeros(n, np.int64), np.zeros((n, C)))
-        self.scratch = tuple(np.zeros((1, C)) for _ in range(4)) + (np.zeros((1, SEGMENT_DIMS)),)
+        self.scratch = tuple(np.zeros((1, C)) for _ in range(5)) + (np.zeros((1, SEGMENT_DIMS)),)
 
 
 def trace_spectral_compiled(scene, view, o, d, lam, plam, rng: np.random.Generator, *, weight, weight_kernel,
@@ -96,7 +86,7 @@ def trace_spectral_compiled(scene, view, o, d, lam, plam, rng: np.random.Generat
     lam = np.ascontiguousarray(lam, np.float64)
     plam = np.ascontiguousarray(plam, np.float64)
     table = pack_spectral_bsdfs(view)
-    tabs = (table, block_spectra(table, lam), _emission_table(view, lam))
+    tabs = (table, block_spectra(table, lam), emission_table(view, lam))
     seed = draw_seed(rng)
     W0 = weight(plam, np.ones((n, Cr)) if track_r else None)
     S = np.zeros((n, C))
@@ -133,7 +123,7 @@ def _trace_chunk(scene, tabs, ch, m, far, seed, plam, S, max_depth, track_r, wei
     tracer = scene.tracer
     table, SPEC, LE = tabs
     A, N, o32, d32, sh = ch.A, ch.N, ch.o32, ch.d32, ch.sh
-    fs, ps, fe, rf, u = ch.scratch
+    fs, ps, fe, le, rf, u = ch.scratch
     segment = 1
     while m:
         prim, hu, hv = tracer.intersect_raw(o32[:m], d32[:m], far)
@@ -141,7 +131,7 @@ def _trace_chunk(scene, tabs, ch, m, far, seed, plam, S, max_depth, track_r, wei
         stats.rays += m
         m, n_sh, n_bad = k_spectral_bounce(ks.G, ks.E, table.B, SPEC, LE, m, prim, hu, hv, seed, segment, max_depth,
                                            integ.rr_depth, integ.hide_emitters, track_r, A, N, S, o32, d32, sh,
-                                           fs, ps, fe, rf, u)
+                                           fs, ps, fe, le, rf, u)
         segment += 1
         stats.invalid += n_bad
         if n_sh:
