@@ -1,10 +1,12 @@
 """The compiled spectral path loop's driver: Python calls Embree and the kernels of
-:mod:`transport.spectral.kernels`, bounce by bounce.
+:mod:`transport.spectral.kernels` and :mod:`transport.spectral.media_kernels`, bounce by bounce.
 
-It covers scenes without participating media, and pdf ratios ``r_j`` over the carried
-wavelengths (dispersion) where the method has a compiled weight; media, and a quadrature over
-techniques whose ``r`` is tracked over its nodes (CMIS in dispersive scenes), stay on the numpy
-tracer (:func:`supports`). Both take the same random numbers and give the same image to rounding.
+It covers homogeneous media behind null boundaries (free flights under λ_0, medium vertices,
+NEE segments through media: Python loops Embree's closest hits over the still-live segments),
+and pdf ratios ``r_j`` over the carried wavelengths (dispersion, chromatic σt) where the method
+has a compiled weight; a quadrature over techniques whose ``r`` is tracked over its nodes (CMIS
+in dispersive scenes or chromatic media) stays on the numpy tracer (:func:`supports`). Both take
+the same random numbers and give the same image to rounding.
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ from ..spectra import film_srgb
 from .bsdf_kernels import block_spectra, pack_spectral_bsdfs
 from .emitter_kernels import emission_table
 from .kernels import k_spectral_bounce, k_spectral_shadow_add
+from .media_kernels import MAX_NULL_CROSSINGS, k_free_flight, k_shadow_add_media, k_shadow_setup, k_shadow_step
 from .spectrum_kernels import SEGMENT_DIMS, film_table, k_film_srgb
 from .stats import SpectralPathStats
 from .view import tracks_pdf_ratios
@@ -24,10 +27,8 @@ __all__ = ["supports", "trace_spectral_compiled", "warm_up_compiled"]
 
 
 def supports(view, strategy) -> bool:
-    """The compiled loop covers this scene and method: no media, and where ``r`` is tracked over
-    the carried wavelengths the method has a compiled weight."""
-    if view.media:
-        return False
+    """The compiled loop covers this scene and method: where ``r`` is tracked, it is over the
+    carried wavelengths (no quadrature) and the method has a compiled weight."""
     if tracks_pdf_ratios(view) and int(strategy.count) > 1:
         return strategy.weight_kernel is not None and not strategy.quadrature
     return True
@@ -54,21 +55,49 @@ CHUNK_PATHS = 4096
 
 
 def _state(n, C, Cr, lam):
-    """A path state ``(lane, beta, r, eta, depth, d, p_prev, pdf_prev, delta_prev, W, lam)``."""
+    """A path state ``(lane, beta, r, eta, depth, d, p_prev, pdf_prev, delta_prev, W, lam, o, med)``."""
     return (np.zeros(n, np.int64), np.zeros((n, C)), np.zeros((n, Cr)), np.zeros(n), np.zeros(n, np.int64),
-            np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), np.zeros(n, np.bool_), np.zeros((n, C)), lam)
+            np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), np.zeros(n, np.bool_), np.zeros((n, C)), lam,
+            np.zeros((n, 3)), np.full(n, -1, np.int64))
 
 
 class _Chunk:
     """Buffers of one chunk of paths, reused chunk after chunk: two path states, the rays, the
-    shadow rays and the per-vertex scratch rows."""
+    shadow rays, each path's scattering distance, the NEE segments through media ``R = (p, ng,
+    q, nq, med0, o, d, rem, idx, T)`` (one row each where there are media) and the per-vertex
+    scratch rows."""
 
-    def __init__(self, n, C, Cr, lam):
+    def __init__(self, n, C, Cr, lam, has_media):
         self.A, self.N = _state(n, C, Cr, lam), _state(n, C, Cr, lam)
         self.o32, self.d32, self.far = np.zeros((n, 3), np.float32), np.zeros((n, 3), np.float32), np.zeros(n, np.float32)
         self.sh = (np.zeros((n, 3), np.float32), np.zeros((n, 3), np.float32), np.zeros(n, np.float32),
                    np.zeros(n, np.int64), np.zeros((n, C)))
+        nm = n if has_media else 1
+        self.t_scatter = np.full(nm, -1.0)
+        self.R = (np.zeros((nm, 3)), np.zeros((nm, 3)), np.zeros((nm, 3)), np.zeros((nm, 3)), np.zeros(nm, np.int64),
+                  np.zeros((nm, 3)), np.zeros((nm, 3)), np.zeros(nm), np.zeros(nm, np.int64), np.zeros((nm, C)))
         self.scratch = tuple(np.zeros((1, C)) for _ in range(5)) + (np.zeros((1, SEGMENT_DIMS)),)
+
+
+def _medium_tables(scene, view, lam):
+    """``(MT, MED)`` of :mod:`transport.spectral.media_kernels`: the per-triangle medium topology
+    (the numpy tracer's ``_MediumTopology``) and ``(σt, σs)`` of every medium at the block's
+    wavelengths with its HG ``g``; one-entry placeholders without media."""
+    C = lam.shape[1]
+    if not view.media:
+        z = np.zeros(1, np.int64)
+        return (z, z, np.zeros(1, np.bool_)), (np.zeros((1, 1, C)), np.zeros((1, 1, C)), np.zeros(1))
+    topo = scene.__dict__.get("_spectral_medium_topology")
+    if topo is None:
+        from .tracer import _MediumTopology
+        topo = scene.__dict__["_spectral_medium_topology"] = _MediumTopology(scene, view)
+    MT = (np.ascontiguousarray(topo.prim_interior, np.int64), np.ascontiguousarray(topo.prim_exterior, np.int64),
+          np.ascontiguousarray(topo.prim_transition, np.bool_))
+    coeffs = [md.coefficients(lam) for md in view.media]
+    MED = (np.ascontiguousarray(np.stack([c[0] for c in coeffs]), np.float64),
+           np.ascontiguousarray(np.stack([c[1] for c in coeffs]), np.float64),
+           np.array([md.g for md in view.media], np.float64))
+    return MT, MED
 
 
 def trace_spectral_compiled(scene, view, o, d, lam, plam, rng: np.random.Generator, *, weight, weight_kernel,
@@ -86,7 +115,8 @@ def trace_spectral_compiled(scene, view, o, d, lam, plam, rng: np.random.Generat
     lam = np.ascontiguousarray(lam, np.float64)
     plam = np.ascontiguousarray(plam, np.float64)
     table = pack_spectral_bsdfs(view)
-    tabs = (table, block_spectra(table, lam), emission_table(view, lam))
+    has_media = bool(view.media)
+    tabs = (table, block_spectra(table, lam), emission_table(view, lam), _medium_tables(scene, view, lam), has_media)
     seed = draw_seed(rng)
     W0 = weight(plam, np.ones((n, Cr)) if track_r else None)
     S = np.zeros((n, C))
@@ -94,7 +124,9 @@ def trace_spectral_compiled(scene, view, o, d, lam, plam, rng: np.random.Generat
     d = np.ascontiguousarray(d, np.float64)
     far = None if tmax is None else np.ascontiguousarray(
         np.broadcast_to(np.minimum(tmax, _MISS_T / 10), (n,)), np.float32)
-    ch = _Chunk(min(n, CHUNK_PATHS), C, Cr, lam)
+    o = np.ascontiguousarray(o, np.float64)
+    ch = _Chunk(min(n, CHUNK_PATHS), C, Cr, lam, has_media)
+    cam_medium = scene.camera.medium if has_media else -1
     for a in range(0, n, CHUNK_PATHS):
         b = min(a + CHUNK_PATHS, n)
         A, k = ch.A, b - a
@@ -107,6 +139,8 @@ def trace_spectral_compiled(scene, view, o, d, lam, plam, rng: np.random.Generat
         A[7][:k] = 1.0
         A[8][:k] = True
         A[9][:k] = W0[a:b]
+        A[11][:k] = o[a:b]
+        A[12][:k] = cam_medium
         ch.o32[:k] = o32[a:b]
         ch.d32[:k] = d[a:b]
         if far is not None:
@@ -117,24 +151,34 @@ def trace_spectral_compiled(scene, view, o, d, lam, plam, rng: np.random.Generat
 
 
 def _trace_chunk(scene, tabs, ch, m, far, seed, plam, S, max_depth, track_r, weight_kernel, stats):
-    """The bounce loop of the ``m`` paths set up in ``ch.A``; their contributions go to ``S``."""
+    """The bounce loop of the ``m`` paths set up in ``ch.A``; their contributions go to ``S``.
+    With media, each bounce's closest hits give the free flights' surface distances, and ``W``
+    follows the free flights' ``r`` before the bounce adds emission with it (as the numpy tracer)."""
     integ = scene.integrator
     ks = scene.kernel_data
     tracer = scene.tracer
-    table, SPEC, LE = tabs
+    table, SPEC, LE, (MT, MED), has_media = tabs
     A, N, o32, d32, sh = ch.A, ch.N, ch.o32, ch.d32, ch.sh
     fs, ps, fe, le, rf, u = ch.scratch
     segment = 1
     while m:
-        prim, hu, hv = tracer.intersect_raw(o32[:m], d32[:m], far)
+        if has_media:
+            hit = tracer.intersect(o32[:m], d32[:m], far)
+            prim, hu, hv = hit.prim, hit.u.astype(np.float32), hit.v.astype(np.float32)
+            if k_free_flight(MED, m, A, hit.t, seed, segment, track_r, ch.t_scatter) and track_r:
+                weight_kernel(plam, A[0], A[2], A[9], m)
+        else:
+            prim, hu, hv = tracer.intersect_raw(o32[:m], d32[:m], far)
         far = None
         stats.rays += m
-        m, n_sh, n_bad = k_spectral_bounce(ks.G, ks.E, table.B, SPEC, LE, m, prim, hu, hv, seed, segment, max_depth,
-                                           integ.rr_depth, integ.hide_emitters, track_r, A, N, S, o32, d32, sh,
-                                           fs, ps, fe, le, rf, u)
+        m, n_sh, n_bad = k_spectral_bounce(ks.G, ks.E, table.B, SPEC, LE, (MT, MED, ch.t_scatter, ch.R), m, prim, hu,
+                                           hv, seed, segment, max_depth, integ.rr_depth, integ.hide_emitters, track_r,
+                                           has_media, A, N, S, o32, d32, sh, fs, ps, fe, le, rf, u)
         segment += 1
         stats.invalid += n_bad
-        if n_sh:
+        if n_sh and has_media:
+            _shadow_through_media(tracer, ks.G, table.B, MT, MED, ch.R, sh, n_sh, S, stats)
+        elif n_sh:
             occ = tracer.occluded_raw(sh[0][:n_sh], sh[1][:n_sh], sh[2][:n_sh])
             k_spectral_shadow_add(S, n_sh, occ, sh[3], sh[4])
             stats.rays += n_sh
@@ -142,6 +186,22 @@ def _trace_chunk(scene, tabs, ch, m, far, seed, plam, S, max_depth, track_r, wei
             weight_kernel(plam, N[0], N[2], N[9], m)
         A, N = N, A
     ch.A, ch.N = A, N
+
+
+def _shadow_through_media(tracer, G, B, MT, MED, R, sh, n_sh, S, stats):
+    """Add the NEE contributions ``sh`` times their spectral transmittance through media and null
+    boundaries: closest hits of the still-live segments, step after step (the numpy tracer's
+    ``_shadow_transmittance``, at most :data:`MAX_NULL_CROSSINGS` steps)."""
+    k_shadow_setup(R, n_sh)
+    o, d, rem = R[5], R[6], R[7]
+    live = n_sh
+    for _ in range(MAX_NULL_CROSSINGS):
+        if not live:
+            break
+        hit = tracer.intersect(o[:live], d[:live], rem[:live])
+        stats.rays += live
+        live = k_shadow_step(G[3], G[7], B[3], MT, MED, R, sh[3], live, hit.t, hit.prim)
+    k_shadow_add_media(S, n_sh, live, R, sh[3], sh[4])
 
 
 def warm_up_compiled(scene, view, strategy):

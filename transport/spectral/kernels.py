@@ -32,9 +32,10 @@ import numpy as np
 
 from ..jit import kernel
 from ..kernels_pt import hit_emitter_pdf1, power_heuristic1, push_ray1, spawn1, surface1
-from ..sampling_kernels import build_frame1, npmax, npmin, to_local1, to_world1
+from ..sampling_kernels import build_frame1, lane_key, npmax, npmin, to_local1, to_world1, uniform1
 from .bsdf_kernels import _reflectance_row, bsdf_sample_spectral1
-from .emitter_kernels import add_emission1, environment_emission1, nee_spectral1
+from .emitter_kernels import add_emission1, emitter_sample_spectral1, environment_emission1, nee_spectral1
+from .media_kernels import hg_phase1, medium_nee1, record_shadow1, sample_hg1, target_medium1
 from .spectrum_kernels import uniforms_into
 
 __all__ = ["k_spectral_bounce", "k_spectral_shadow_add"]
@@ -43,9 +44,10 @@ __all__ = ["k_spectral_bounce", "k_spectral_shadow_add"]
 
 @kernel(inline="always")
 def _copy_state(A, N, i, j, C, Cr):
-    """Copy path ``i`` of state ``A`` to slot ``j`` of ``N`` (a null crossing: nothing changes)."""
-    lane, beta, r, eta, depth, d, p_prev, pdf_prev, delta_prev, W, _lam = A
-    lane2, beta2, r2, eta2, depth2, d2_, p_prev2, pdf_prev2, delta_prev2, W2, _lam2 = N
+    """Copy path ``i`` of state ``A`` to slot ``j`` of ``N`` (a null crossing: nothing changes but
+    the ray's origin and, across a medium boundary, the medium)."""
+    lane, beta, r, eta, depth, d, p_prev, pdf_prev, delta_prev, W, _lam, _o, med = A
+    lane2, beta2, r2, eta2, depth2, d2_, p_prev2, pdf_prev2, delta_prev2, W2, _lam2, _o2, med2 = N
     lane2[j] = lane[i]
     for c in range(C):
         beta2[j, c] = beta[i, c]
@@ -59,6 +61,7 @@ def _copy_state(A, N, i, j, C, Cr):
         p_prev2[j, k] = p_prev[i, k]
     pdf_prev2[j] = pdf_prev[i]
     delta_prev2[j] = delta_prev[i]
+    med2[j] = med[i]
 
 
 @kernel(inline="always")
@@ -79,7 +82,7 @@ def _scatter_spectral1(B, SPEC, rf, A, N, i, j, ln, px, py, pz, ngx, ngy, ngz, n
     after depth += 1, from ``depth >= rr_depth`` on) and, for a survivor, its state in slot ``j``
     of ``N`` and its next ray. Returns ``(kept, invalid)``."""
     beta, r, eta, depth, W, lam = A[1], A[2], A[3], A[4], A[9], A[10]
-    lane2, beta2, r2, eta2, depth2, d2_, p_prev2, pdf_prev2, delta_prev2, W2, _lam2 = N
+    lane2, beta2, r2, eta2, depth2, d2_, p_prev2, pdf_prev2, delta_prev2, W2 = N[:10]
     sx, sy, sz, tx, ty, tz = frame
     C = beta.shape[1]
     wox, woy, woz, bs_delta, valid, bs_eta = bsdf_sample_spectral1(B, SPEC, rf, b, ln, lam, ax, ay, az, u[0, 3],
@@ -124,45 +127,150 @@ def _scatter_spectral1(B, SPEC, rf, A, N, i, j, ln, px, py, pz, ngx, ngy, ngz, n
     return True, False
 
 
+@kernel(inline="always")
+def _roulette_kept(beta, i, C, e, new_depth, rr_depth, u6):
+    """Russian roulette of a vertex that leaves β as it is (a medium vertex: phase sampling's
+    f/p = 1 at every wavelength), as the numpy tracer's ``_roulette_and_compact``:
+    ``(kept, invalid, divisor of β)``."""
+    bm, _ = _beta_max_finite(beta, i, C)
+    div = 1.0
+    survive = True
+    if new_depth >= rr_depth:
+        q = npmin(bm * e * e, 0.95)
+        survive = u6 < q
+        if survive:
+            div = q if q > 0 else 1.0
+    for c in range(C):
+        if not math.isfinite(beta[i, c] / div):
+            return False, True, div
+    return survive and bm > 0, False, div
+
+
+@kernel(inline="always")
+def _front_counts(prim_bsdf, null, A, t_scatter, n, prim, seed, segment, max_depth, rr_depth, has_media):
+    """Surviving null crossings and medium vertices of this bounce, which the numpy tracer's part
+    order puts first (null crossings, medium vertices, then surface vertices)."""
+    lane, beta, eta, depth = A[0], A[1], A[3], A[4]
+    C = beta.shape[1]
+    any_null = False
+    for q in range(null.shape[0]):
+        any_null = any_null or null[q]
+    n_null = 0
+    n_med = 0
+    if not (any_null or has_media):
+        return 0, 0
+    for i in range(n):
+        if has_media and t_scatter[i] >= 0:
+            if depth[i] + 1 < max_depth:
+                kept, _bad, _div = _roulette_kept(beta, i, C, eta[i], depth[i] + 1, rr_depth,
+                                                  uniform1(lane_key(seed, lane[i], segment), 6))
+                if kept:
+                    n_med += 1
+        elif prim[i] >= 0 and null[prim_bsdf[prim[i]]]:
+            bm, fin = _beta_max_finite(beta, i, C)
+            if bm > 0 and fin:
+                n_null += 1
+    return n_null, n_med
+
+
+@kernel(inline="always")
+def _medium_vertex1(E, LE, M, A, N, i, j, ln, seed, segment, rr_depth, ne, o32, d32, sh, n_sh, le, u):
+    """A medium vertex of path ``i`` at its free-flight distance: NEE through the phase function
+    (uniforms 0-2), phase sampling around the path's direction (3-4) and Russian roulette (6);
+    a survivor goes to slot ``j`` of ``N`` with its next ray. Returns ``(kept, invalid, n_sh)``."""
+    _MT, MED, t_scatter, R = M
+    beta, r, eta, depth, d, W, o, med = A[1], A[2], A[3], A[4], A[5], A[9], A[11], A[12]
+    lane2, beta2, r2, eta2, depth2, d2_, p_prev2, pdf_prev2, delta_prev2, W2, _lam2, o2, med2 = N
+    C = beta.shape[1]
+    mid = med[i]
+    t = t_scatter[i]
+    dx, dy, dz = d[i, 0], d[i, 1], d[i, 2]
+    xx, xy, xz = o[i, 0] + t * dx, o[i, 1] + t * dy, o[i, 2] + t * dz
+    uniforms_into(u, 0, seed, ln, segment, 7)
+    if ne > 0:
+        n_sh = medium_nee1(E, LE, MED, A, i, ln, mid, xx, xy, xz, u, sh, R, n_sh, le)
+    g = MED[2][mid]
+    wx, wy, wz = sample_hg1(dx, dy, dz, g, u[0, 3], u[0, 4])
+    pdf_ph = hg_phase1(dx * wx + dy * wy + dz * wz, g)
+    kept, bad, div = _roulette_kept(beta, i, C, eta[i], depth[i] + 1, rr_depth, u[0, 6])
+    if not kept:
+        return False, bad, n_sh
+    lane2[j] = ln
+    for c in range(C):
+        beta2[j, c] = beta[i, c] / div
+        W2[j, c] = W[i, c]
+    for c in range(r.shape[1]):
+        r2[j, c] = r[i, c]
+    eta2[j] = eta[i]
+    depth2[j] = depth[i] + 1
+    d2_[j, 0], d2_[j, 1], d2_[j, 2] = wx, wy, wz
+    p_prev2[j, 0], p_prev2[j, 1], p_prev2[j, 2] = xx, xy, xz
+    o2[j, 0], o2[j, 1], o2[j, 2] = xx, xy, xz
+    o32[j, 0], o32[j, 1], o32[j, 2] = xx, xy, xz
+    d32[j, 0], d32[j, 1], d32[j, 2] = wx, wy, wz
+    pdf_prev2[j] = pdf_ph
+    delta_prev2[j] = False
+    med2[j] = mid
+    return True, False, n_sh
+
+
+@kernel(inline="always")
+def _surface_shadow_media(E, LE, MT, R, k, ln, pr, med_i, px, py, pz, ngx, ngy, ngz, u, le):
+    """NEE segment ``k`` of the surface sample that :func:`nee_spectral1` just made live (the same
+    emitter sample, drawn again for its end points), starting in the medium on the light's side."""
+    lx, ly, lz, dist, _pdf, _delta, qx, qy, qz, nqx, nqy, nqz = emitter_sample_spectral1(
+        E, LE, ln, px, py, pz, u[0, 0], u[0, 1], u[0, 2], le)
+    med0 = target_medium1(MT, pr, ngx, ngy, ngz, lx, ly, lz, med_i)
+    record_shadow1(R, k, px, py, pz, ngx, ngy, ngz, lx, ly, lz, dist, qx, qy, qz, nqx, nqy, nqz, med0)
+
+
 @kernel(_nrt=False)
-def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, seed, segment, max_depth, rr_depth, hide_emitters,
-                      track_r, A, N, S, o32, d32, sh, fs, ps, fe, le, rf, u):
-    """One bounce of paths ``0..n-1`` (state ``A``) after Embree's closest hits ``prim, hu, hv``.
+def k_spectral_bounce(G, E, B, SPEC, LE, M, n, prim, hu, hv, seed, segment, max_depth, rr_depth, hide_emitters,
+                      track_r, has_media, A, N, S, o32, d32, sh, fs, ps, fe, le, rf, u):
+    """One bounce of paths ``0..n-1`` (state ``A``) after Embree's closest hits ``prim, hu, hv``
+    (and, with media, :func:`transport.spectral.media_kernels.k_free_flight`).
 
     ``A`` and ``N`` are the current and next path states ``(lane, beta (n, C), r (n, C or 1),
-    eta, depth, d (n, 3), p_prev (n, 3), pdf_prev, delta_prev, W (n, C), lam (n0, C))``; survivors
-    go to ``N`` in the numpy tracer's order (null crossings first, then surface vertices) with
-    their next rays in ``o32, d32``. ``LE`` (E, n0, C): emitter spectra at each path's
-    wavelengths; ``S`` (n0, C) the film accumulator. ``sh = (so32, sd32, sfar, slane, sc)``: NEE
-    shadow rays and their contributions before visibility. ``fs, ps, fe, le, rf`` (1, C): one vertex's
-    scratch (row 0, reused lane after lane, so it stays in cache).
-    A surface vertex's uniforms go to the scratch row ``u (1, 8)``: segment ``segment`` of the
-    path's own stream position (:func:`transport.spectral.spectrum_kernels.uniforms_into`, as the
-    numpy tracer; 0–2 NEE, 3–5 BSDF, 6 roulette). Returns ``(n_next, n_shadow, n_invalid)``.
+    eta, depth, d (n, 3), p_prev (n, 3), pdf_prev, delta_prev, W (n, C), lam (n0, C), o (n, 3),
+    med)`` (``o``: the ray origin in float64, ``med``: the medium the ray runs in, −1 vacuum;
+    both kept only with media); survivors go to ``N`` in the numpy tracer's order (null
+    crossings, medium vertices, then surface vertices) with their next rays in ``o32, d32``.
+    ``LE`` (E, n0, C): emitter spectra at each path's wavelengths; ``S`` (n0, C) the film
+    accumulator. ``M = (MT, MED, t_scatter, R)``: the medium topology and coefficients, each
+    path's scattering distance (−1: none) and the NEE segment records through media
+    (:mod:`transport.spectral.media_kernels`). ``sh = (so32, sd32, sfar, slane, sc)``: NEE
+    shadow rays and their contributions before visibility. ``fs, ps, fe, le, rf`` (1, C): one
+    vertex's scratch (row 0, reused lane after lane, so it stays in cache).
+    A vertex's uniforms go to the scratch row ``u (1, 8)``: segment ``segment`` of the path's own
+    stream position (:func:`transport.spectral.spectrum_kernels.uniforms_into`, as the numpy
+    tracer; 0–2 NEE, 3–5 BSDF or phase, 6 roulette; 7, the free flight, is drawn by
+    ``k_free_flight``). Returns ``(n_next, n_shadow, n_invalid)``.
     """
     v0, e1, e2, fn, vn, faces, smooth_n, prim_bsdf, prim_em, _prim_shape = G
     em_type, sel_pmf, em_area = E[0], E[1], E[5]
     smooth, null = B[2], B[3]
-    lane, beta, r, eta, depth, d, p_prev, pdf_prev, delta_prev, W, lam = A
+    MT, t_scatter, R = M[0], M[2], M[3]
+    lane, beta, r, eta, depth, d, p_prev, pdf_prev, delta_prev, W, lam, _o, med = A
+    o2, med2 = N[11], N[12]
     C = beta.shape[1]
     ne = em_type.shape[0]
-    any_null = False
-    for q in range(null.shape[0]):
-        any_null = any_null or null[q]
-    n_null = 0                  # surviving null crossings come first (the numpy tracer's part order)
-    for i in range(n if any_null else 0):
-        if prim[i] >= 0 and null[prim_bsdf[prim[i]]]:
-            bm, fin = _beta_max_finite(beta, i, C)
-            if bm > 0 and fin:
-                n_null += 1
-    j_null = 0
-    j_surf = n_null
+    n_null, n_med = _front_counts(prim_bsdf, null, A, t_scatter, n, prim, seed, segment, max_depth, rr_depth,
+                                  has_media)
+    j_null, j_med, j_surf = 0, n_null, n_null + n_med
     n_sh = 0
     n_bad = 0
     for i in range(n):
         pr = prim[i]
         ln = lane[i]
         dx, dy, dz = d[i, 0], d[i, 1], d[i, 2]
+        if has_media and t_scatter[i] >= 0:
+            # ----- Medium vertex (no emission: the path did not reach the surface) -----
+            if depth[i] + 1 < max_depth:
+                kept, bad, n_sh = _medium_vertex1(E, LE, M, A, N, i, j_med, ln, seed, segment, rr_depth, ne, o32,
+                                                  d32, sh, n_sh, le, u)
+                j_med += 1 if kept else 0
+                n_bad += 1 if bad else 0
+            continue
         show = not (hide_emitters and depth[i] == 0)
         # ----- Emission (MIS against the previous vertex's NEE) -----
         if pr < 0:
@@ -177,7 +285,7 @@ def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, seed, segment, max_dep
                                       ngx, ngy, ngz, sel_pmf[em], em_area[em])
             if (-dx) * nsx + (-dy) * nsy + (-dz) * nsz > 0:
                 add_emission1(S, LE, beta, W, i, ln, em, power_heuristic1(pdf_prev[i], pdf_em), C)
-        # ----- Null boundaries: straight on, no bounce -----
+        # ----- Null boundaries: straight on, no bounce (across a medium boundary, into the next) -----
         b = prim_bsdf[pr]
         if null[b]:
             bm, fin = _beta_max_finite(beta, i, C)
@@ -188,6 +296,9 @@ def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, seed, segment, max_dep
                 ox, oy, oz = spawn1(px, py, pz, ngx, ngy, ngz, dx, dy, dz)
                 o32[j_null, 0], o32[j_null, 1], o32[j_null, 2] = ox, oy, oz
                 d32[j_null, 0], d32[j_null, 1], d32[j_null, 2] = dx, dy, dz
+                if has_media:
+                    o2[j_null, 0], o2[j_null, 1], o2[j_null, 2] = ox, oy, oz
+                    med2[j_null] = target_medium1(MT, pr, ngx, ngy, ngz, dx, dy, dz, med[i])
                 j_null += 1
             continue
         if not depth[i] + 1 < max_depth:
@@ -197,13 +308,20 @@ def k_spectral_bounce(G, E, B, SPEC, LE, n, prim, hu, hv, seed, segment, max_dep
         sx, sy, sz, tx, ty, tz = frame
         ax, ay, az = to_local1(-dx, -dy, -dz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
         _reflectance_row(B, SPEC, b, ln, lam, rf, 0)
-        uniforms_into(u, 0, seed, ln, segment, 7)          # no free flight here: dims 0-6
+        uniforms_into(u, 0, seed, ln, segment, 7)          # dims 0-6 (the free flight's 7 is drawn)
         if smooth[b] and ne > 0:
-            n_sh = nee_spectral1(E, B, SPEC, rf, LE, A, i, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, frame,
-                                 ax, ay, az, b, u, sh, n_sh, fe, le)
+            n_new = nee_spectral1(E, B, SPEC, rf, LE, A, i, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz, frame,
+                                  ax, ay, az, b, u, sh, n_sh, fe, le)
+            if has_media and n_new > n_sh:
+                _surface_shadow_media(E, LE, MT, R, n_sh, ln, pr, med[i], px, py, pz, ngx, ngy, ngz, u, le)
+            n_sh = n_new
         kept, bad = _scatter_spectral1(B, SPEC, rf, A, N, i, j_surf, ln, px, py, pz, ngx, ngy, ngz, nsx, nsy, nsz,
                                        frame, ax, ay, az, b, u, rr_depth, track_r, o32, d32, fs, ps)
         if kept:
+            if has_media:
+                wx, wy, wz = N[5][j_surf, 0], N[5][j_surf, 1], N[5][j_surf, 2]
+                o2[j_surf, 0], o2[j_surf, 1], o2[j_surf, 2] = spawn1(px, py, pz, ngx, ngy, ngz, wx, wy, wz)
+                med2[j_surf] = target_medium1(MT, pr, ngx, ngy, ngz, wx, wy, wz, med[i])
             j_surf += 1
         if bad:
             n_bad += 1
