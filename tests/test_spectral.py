@@ -809,18 +809,19 @@ def test33_compiled_loop_chunks_change_no_number(path, method, monkeypatch):
 
 
 def test30_compiled_loop_covers_what_it_claims():
-    """Media keep the numpy tracer (the render is then bit-identical to ``compiled=False``); CMIS with
-    tracked pdf ratios too; every method on a surface-only scene runs compiled."""
+    """CMIS with tracked pdf ratios (dispersion, chromatic media) keeps the numpy tracer (the render
+    is then bit-identical to ``compiled=False``); every other method runs compiled, media included
+    (tests/test_spectral_media_compiled.py compares that loop with the numpy tracer)."""
     from harness.registry import get_method
     from transport.spectral.compiled import supports
     medium, glass, checker_ = _scene(MEDIUM), _scene(GLASS), _scene(CHECKER)
     for m in SPECTRAL_METHODS:
         st = get_method(m).make().strategy
-        assert not supports(medium.__dict__["_spectral_view"], st)
+        assert supports(medium.__dict__["_spectral_view"], st) == (m != "spec_cmis")
         assert supports(checker_.__dict__["_spectral_view"], st)
         assert supports(glass.__dict__["_spectral_view"], st) == (m != "spec_cmis")
-    a = _render(medium, "spec_smis", 2, per_pass=1).image
-    b = _render(medium, "spec_smis", 2, per_pass=1, compiled=False).image
+    a = _render(glass, "spec_cmis", 2, per_pass=1).image
+    b = _render(glass, "spec_cmis", 2, per_pass=1, compiled=False).image
     assert np.array_equal(a, b)
 
 
