@@ -2,7 +2,9 @@
 
 Target: spectral PT (C = 4 wavelengths, Mitsuba's sampler) ≤ 1.5× RGB PT per sample. Also times
 every spectral method, so the equal-time tables can be read against it, and prints the cost per
-sample of CMIS (its 512-node marginal) against SMIS's.
+sample of CMIS (its 512-node marginal) against SMIS's. On a medium scene (the RGB path tracer has
+no media) it also times SMIS through the numpy reference tracer in the same repeats and prints
+numpy / compiled.
 
 Usage::
 
@@ -58,7 +60,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--methods",
                     default="spec_uniform,spec_is,hero_mis,hero_uniform,spec_smis,spec_smis_i,spec_cmis")
-    ap.add_argument("--scenes", default="cbox_diffuse,spectral_checker_fl11")
+    ap.add_argument("--scenes", default="cbox_diffuse,spectral_checker_fl11,spectral_chromatic_medium")
     ap.add_argument("--json", type=Path, default=None,
                     help="where to write the numbers (default results/benchmarks/bench_spectral-<host>.json)")
     ap.add_argument("--mode", choices=("threads", "processes"), default="threads",
@@ -101,6 +103,8 @@ def _bench_scene(sname, args, compiled) -> dict:
         makers.pop("rgb_pt")   # the RGB core's path tracer has no media
     for m in args.methods.split(","):
         makers[m] = (lambda m=m: (get_method(m).make(samples_per_pass=args.spp, compiled=compiled)))
+    if "medium" in sname and compiled and "spec_smis" in makers:
+        makers["spec_smis_numpy"] = lambda: get_method("spec_smis").make(samples_per_pass=args.spp, compiled=False)
     wall = {k: [] for k in makers}
     cpu = {k: [] for k in makers}
     for rep in range(args.repeats):
@@ -132,6 +136,12 @@ def _bench_scene(sname, args, compiled) -> dict:
         else:
             cols = ("      -              ", "      -              ")
         print(f"  {k:22s} {us[k]:8.2f} {cols[0]} {cu[k]:8.2f} {cols[1]}")
+    if "spec_smis_numpy" in us:
+        rec["numpy_over_compiled"] = {"wall": us["spec_smis_numpy"] / us["spec_smis"],
+                                      "cpu": cu["spec_smis_numpy"] / cu["spec_smis"],
+                                      "wall_repeats": [a / b for a, b in zip(wall["spec_smis_numpy"], wall["spec_smis"])]}
+        print(f"  spec_smis numpy / compiled per sample: wall {us['spec_smis_numpy'] / us['spec_smis']:.2f}x, "
+              f"cpu {cu['spec_smis_numpy'] / cu['spec_smis']:.2f}x")
     if "spec_cmis" in us and "spec_smis" in us:
         rec["cmis_over_smis"] = {"wall": us["spec_cmis"] / us["spec_smis"], "cpu": cu["spec_cmis"] / cu["spec_smis"]}
         print(f"  spec_cmis / spec_smis per sample: wall {us['spec_cmis'] / us['spec_smis']:.2f}x, "
