@@ -1,28 +1,33 @@
-"""Compiled (numba) path loop of the spectral path tracer for scenes without media.
+"""Compiled (numba) path loop of the spectral path tracer, homogeneous media included.
 
 Per bounce, Python only calls Embree between kernel calls (as :mod:`transport.kernels_pt`):
 
+* with media, :func:`transport.spectral.media_kernels.k_free_flight` first — free flights under
+  λ_0 against the closest hits, β and ``r_j`` (chromatic σt) updated, then the method's weight;
 * :func:`k_spectral_bounce` — per lane after a closest hit: the surface interaction, emission with
   MIS (area emitters, the constant environment), then at surfaces NEE (emitter sampling from
   :mod:`transport.kernels_pt`, the spectral BSDF evaluated at every carried wavelength, the power
   heuristic under λ_0), BSDF sampling under λ_0 with ``f`` and ``pdf`` at every wavelength (a
   dispersive refraction zeroes the wavelengths whose index differs: the pdf ratios ``r_j``),
-  null crossings, Russian roulette and the next rays;
-* :func:`k_spectral_shadow_add` — adds the unoccluded NEE contributions.
+  null crossings (into the medium behind them), medium vertices (NEE through the phase function,
+  HG sampling), Russian roulette and the next rays;
+* :func:`k_spectral_shadow_add` — adds the unoccluded NEE contributions; with media, NEE segments
+  are stepped through media and null boundaries instead
+  (:mod:`transport.spectral.media_kernels`).
 
 The method's spectral weight ``W = weight(plam, r)`` is its own compiled kernel
 (``weight_into(plam, lane, r, W, n)`` in ``estimators.spectral`` / ``baselines.spectral``), called
-between bounces where ``r`` changed; numba cannot cache a kernel that takes a function argument,
+between kernels where ``r`` changed; numba cannot cache a kernel that takes a function argument,
 so the weight is not inlined.
 
 The kernels follow :mod:`transport.spectral.tracer` operation by operation and take the same
 uniforms (per path segment, keyed by the path's index: :func:`uniforms_into`, drawn in the kernel
-where a vertex uses them), and keep the same lane order (null crossings first, then surface
-vertices), so both give the same image to rounding
-(tests/test_spectral.py compares them). Spectra enter as tables evaluated once per block at the
-block's wavelengths (:func:`transport.spectral.bsdf_kernels.block_spectra`,
-:func:`transport.spectral.emitter_kernels.emission_table`); the BSDFs and emitters are in
-:mod:`transport.spectral.bsdf_kernels` and :mod:`transport.spectral.emitter_kernels`.
+where a vertex uses them), and keep the same lane order (null crossings, medium vertices, then
+surface vertices), so both give the same image to rounding (tests/test_spectral.py and
+tests/test_spectral_media_compiled.py compare them). Spectra enter as tables evaluated once per
+block at the block's wavelengths (:func:`transport.spectral.bsdf_kernels.block_spectra`,
+:func:`transport.spectral.emitter_kernels.emission_table`, the media's σt and σs); the BSDFs and
+emitters are in :mod:`transport.spectral.bsdf_kernels` and :mod:`transport.spectral.emitter_kernels`.
 """
 from __future__ import annotations
 
