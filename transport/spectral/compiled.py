@@ -87,12 +87,13 @@ def _medium_tables(scene, view, lam):
     if not view.media:
         z = np.zeros(1, np.int64)
         return (z, z, np.zeros(1, np.bool_)), (np.zeros((1, 1, C)), np.zeros((1, 1, C)), np.zeros(1))
-    topo = scene.__dict__.get("_spectral_medium_topology")
-    if topo is None:
-        from .tracer import _MediumTopology
-        topo = scene.__dict__["_spectral_medium_topology"] = _MediumTopology(scene, view)
-    MT = (np.ascontiguousarray(topo.prim_interior, np.int64), np.ascontiguousarray(topo.prim_exterior, np.int64),
-          np.ascontiguousarray(topo.prim_transition, np.bool_))
+    MT = scene.__dict__.get("_spectral_medium_topology")
+    if MT is None:      # the arrays of the numpy tracer's _MediumTopology
+        interior = np.array([s.interior for s in scene.shapes], np.int64)[scene.prim_shape]
+        exterior = np.array([s.exterior for s in scene.shapes], np.int64)[scene.prim_shape]
+        MT = scene.__dict__["_spectral_medium_topology"] = (
+            np.ascontiguousarray(interior), np.ascontiguousarray(exterior),
+            np.ascontiguousarray((interior >= 0) | (exterior >= 0)))
     coeffs = [md.coefficients(lam) for md in view.media]
     MED = (np.ascontiguousarray(np.stack([c[0] for c in coeffs]), np.float64),
            np.ascontiguousarray(np.stack([c[1] for c in coeffs]), np.float64),
