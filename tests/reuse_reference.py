@@ -18,6 +18,7 @@ import numpy as np
 import pt_reference as ref
 from transport.path_reuse.records import ReuseVertices
 from transport.rays import spawn_offset
+from transport.textures import hit_texture
 
 _GAMMA = np.uint64(0x9E3779B97F4A7C15)
 #: Bounce limit of an unbounded path (``max_depth = -1``) and the cap of any larger ``max_depth``.
@@ -151,6 +152,10 @@ def trace_block(scene, pixels, seed_seq):
                 rec.L_pre[lane[k]] += beta[k] * es.eval_environment(d[k])
         can_go = si.valid & (depth + 1 < max_depth)
         smooth = can_go & smooth_of[np.where(si.valid, si.bsdf, 0)]
+        # A texture scales everything leaving the vertex: folded into alpha at x, beta at a delta vertex.
+        g = np.flatnonzero(can_go)
+        beta = beta.copy()
+        beta[g] *= hit_texture(scene, si.prim[g], hit.u[g], hit.v[g], si.bsdf[g])
         k = np.flatnonzero(smooth)
         if len(k):
             L = lane[k]
@@ -227,13 +232,16 @@ def trace_block(scene, pixels, seed_seq):
     Pz, Ngz, Nsz, Bz = si.p[zi], si.ng[zi], si.ns[zi], si.bsdf[zi]
     w_in = -rec.wi[zc]
     uz = lane_uniforms(seed, zc, rec.depth[zc] + 2, range(7))
+    tex_z = hit_texture(scene, si.prim[zi], hit.u[zi], hit.v[zi], Bz)   # scales z's outgoing terms
 
     # ----- Emitter sampling at z (kept apart from z's BSDF value) -----
     nee_wo, nee_w, _ = _nee_split(scene, Pz, Ngz, Nsz, Bz, w_in, uz[:, 0], uz[:, 1:3], smooth_of[Bz])
+    nee_w = nee_w * tex_z
     rec.nee_wo[zc], rec.nee_w[zc] = nee_wo, nee_w
 
     # ----- BSDF sampling at z, Russian roulette as Mitsuba, then the rest of the path -----
     wo2, w2, pdf2, eta2, delta2, valid2 = ref.sample_bsdf_world(scene, Bz, Nsz, w_in, uz[:, 3], uz[:, 4:6])
+    w2 = w2 * tex_z
     b_full = beta_z[np.searchsorted(c, zc)] * w2
     e_full = eta_z[np.searchsorted(c, zc)] * eta2
     depth_after = rec.depth[zc] + 2
@@ -256,7 +264,7 @@ def trace_block(scene, pixels, seed_seq):
     inv = np.zeros(len(zc))
     inv[s_idx] = 1.0 / (pdf2[s_idx] * q[s_idx])
     rec.cont_wo[zc] = np.where(survive[:, None], wo2, rec.cont_wo[zc])
-    rec.cont_L[zc] = L_arr * inv[:, None]
+    rec.cont_L[zc] = L_arr * inv[:, None] * tex_z
     smooth_z = ~rec.z_delta[zc]
     if smooth_z.any():
         rec.L_hat[zc[smooth_z]] = suffix_radiance(scene, rec, zc[smooth_z], w_in[smooth_z])

@@ -226,10 +226,11 @@ def test06_parity_sees_texture_errors(name, twin):
 
 # ---- Refusals --------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("method", ["psf", "smis_exact", "smis_practical_groups", "spec_smis", "hero_mis"])
+@pytest.mark.parametrize("method", ["spec_smis", "hero_mis"])
 def test07_other_methods_refuse(method):
-    """Methods that do not honour textures refuse in one line naming the texture plugin, the file,
-    the BSDF and shape, and the alternative."""
+    """Methods that do not honour textures (the spectral ones; path reuse renders them,
+    tests/test_path_reuse_textures.py) refuse in one line naming the texture plugin, the file, the
+    BSDF and shape, and the alternative."""
     from harness.registry import get_method
     scene = load_scene(PLUGINS / "bitmap.xml")
     scene.rfilter = PixelFilter("box")

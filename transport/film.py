@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["PixelFilter", "splat_samples", "SUPPORTED_FILTERS"]
+__all__ = ["PixelFilter", "FilmSums", "splat_samples", "SUPPORTED_FILTERS"]
 
 SUPPORTED_FILTERS = ("box", "gaussian", "tent")
 
@@ -77,3 +77,28 @@ def splat_samples(rfilter: PixelFilter, pixel: np.ndarray, jx: np.ndarray, jy: n
             for c in range(3):
                 num[c] += np.bincount(target, weights=w * L[ok, c], minlength=n_pix)
     return num.T, den
+
+
+@dataclass
+class FilmSums:
+    """One pass's splatted samples, ``num = Σ w·L`` ``(H, W, 3)`` and ``den = Σ w`` ``(H, W)``.
+
+    A pass may return these instead of an image: ``ProgressiveRenderer.render`` adds them over all
+    passes and develops ``Σ num / Σ den``, which is Mitsuba's estimator; the mean of per-pass
+    ratios is another (biased) one. Pixels that received no weight develop to 0.
+    """
+
+    num: np.ndarray
+    den: np.ndarray
+
+    @classmethod
+    def splat(cls, rfilter: PixelFilter, image: np.ndarray, offsets: np.ndarray) -> "FilmSums":
+        """One sample per pixel: ``image (H, W, 3)`` taken at in-pixel ``offsets (H·W, 2)``."""
+        H, W = image.shape[:2]
+        num, den = splat_samples(rfilter, np.arange(H * W), offsets[:, 0], offsets[:, 1],
+                                 image.reshape(-1, 3), W, H)
+        return cls(num.reshape(H, W, 3), den.reshape(H, W))
+
+    def image(self) -> np.ndarray:
+        """The developed image ``num / den`` (0 where ``den`` is 0), float64."""
+        return self.num / np.where(self.den > 0, self.den, 1.0)[..., None]

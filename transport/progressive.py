@@ -17,6 +17,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .film import FilmSums
 from .result import Budget, RenderResult
 from .tail import PixelTail
 
@@ -95,7 +96,8 @@ class ProgressiveRenderer:
     #: saying how far it got. Set on an instance (the harness's ``--job-timeout``).
     time_limit: float | None = None
     #: Reconstruction filters (``transport.film``) the method's images honour; a scene whose film
-    #: names another is refused rather than rendered with the wrong filter.
+    #: names another is refused rather than rendered with the wrong filter. A method with more
+    #: than the box returns each pass as ``FilmSums`` (see :meth:`render_pass`).
     pixel_filters: tuple = ("box",)
     #: Whether the method renders an ``hdrfilm`` crop window (only the window's pixels, each with the
     #: whole film's rays: ``transport.camera.Camera``); the others refuse a cropped film (their
@@ -137,7 +139,9 @@ class ProgressiveRenderer:
     def render_pass(self, scene, state: Any, pass_index: int, samples: int,
                     rng_seed: np.random.SeedSequence, timer: PassTimer,
                     counters: dict[str, float]) -> np.ndarray:
-        """Render one pass of ``samples`` samples and return its mean image ``(H, W, 3)`` float64.
+        """Render one pass of ``samples`` samples and return its mean image ``(H, W, 3)`` float64,
+        or, with a reconstruction filter other than the box, its splatted sums
+        (:class:`transport.film.FilmSums`): the render is then ``Σ num / Σ den`` over all passes.
 
         Count events into ``counters`` (e.g. ``counters["invalid_samples"] += k``) and time phases
         with ``with timer("trace"): ...``.
@@ -208,6 +212,7 @@ class ProgressiveRenderer:
         tail = PixelTail() if self.pixel_tail else None
         mean = None          # running sample-weighted mean image (float64)
         m2 = None            # running weighted sum of squared deviations of pass images (West 1979)
+        film = None          # FilmSums over all passes, for methods that splat
         done = 0
         passes = 0
         while True:
@@ -219,13 +224,19 @@ class ProgressiveRenderer:
                 if passes > 0 and time.perf_counter() - t_start >= budget.seconds:
                     break
                 n = self.samples_per_pass
-            img = self.render_pass(scene, state, passes, n, pass_seed(seed, passes), timer, counters)
-            img = np.asarray(img, dtype=np.float64)
-            bad = ~np.isfinite(img)
-            if bad.any():
-                # A method must never hand back NaN/Inf; count it and keep the image finite.
-                counters["nonfinite_pixels"] += int(bad.any(axis=-1).sum())
-                img = np.where(bad, 0.0, img)
+            out = self.render_pass(scene, state, passes, n, pass_seed(seed, passes), timer, counters)
+            if (film is not None) != isinstance(out, FilmSums) and passes > 0:
+                raise TypeError(f"method {self.name!r} returned FilmSums in some passes and images in others")
+            if isinstance(out, FilmSums):
+                film = _add_film_sums(film, out, counters)
+                img = out.image()            # the pass's own image: variance and tail counters
+            else:
+                img = np.asarray(out, dtype=np.float64)
+                bad = ~np.isfinite(img)
+                if bad.any():
+                    # A method must never hand back NaN/Inf; count it and keep the image finite.
+                    counters["nonfinite_pixels"] += int(bad.any(axis=-1).sum())
+                    img = np.where(bad, 0.0, img)
             if tail is not None:
                 tail.add(img.sum(axis=-1))
             # Weighted incremental mean and variance over passes (weights = samples in the pass).
@@ -243,6 +254,8 @@ class ProgressiveRenderer:
                 progress(done, passes)
             self._check_time_limit(budget, done, time.perf_counter() - t_start)
         wall = time.perf_counter() - t_start
+        if film is not None:
+            mean = film.image()              # Σ w·L / Σ w over all passes, as Mitsuba's film
         if tail is not None:
             counters.update(tail.counters(mean.sum(axis=-1), m2.sum(axis=-1) > 0))
 
@@ -250,6 +263,7 @@ class ProgressiveRenderer:
         if passes >= 2:
             # A pass of n samples has variance sigma^2/n, so sum_k n_k (x_k - mean)^2 / (P - 1)
             # estimates the per-sample variance sigma^2; the mean image has variance sigma^2 / N.
+            # (Splatted passes: from the spread of the per-pass developed images.)
             variance = m2 / (passes - 1) / done
         return RenderResult(
             image=mean.astype(np.float32),
@@ -261,3 +275,17 @@ class ProgressiveRenderer:
             variance=variance,
             biased=self.biased,
         )
+
+
+def _add_film_sums(total: FilmSums | None, sums: FilmSums, counters) -> FilmSums:
+    """``total + sums`` with non-finite splats counted (``nonfinite_pixels``) and dropped."""
+    num, den = np.asarray(sums.num, np.float64), np.asarray(sums.den, np.float64)
+    bad = ~np.isfinite(num).all(axis=-1) | ~np.isfinite(den)
+    if bad.any():
+        counters["nonfinite_pixels"] += int(bad.sum())
+        num, den = np.where(bad[..., None], 0.0, num), np.where(bad, 0.0, den)
+    if total is None:
+        return FilmSums(num.copy(), den.copy())
+    total.num += num
+    total.den += den
+    return total

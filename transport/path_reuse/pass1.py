@@ -145,7 +145,7 @@ def _trace_block(scene, pixels, seed_seq, out=None):
         if depth == 0 and integ.hide_emitters:
             prim, hu, hv = skip_area_emitters(ks.G, tracer, d[:m], prim, hu, hv, stats)
         count_emission = not (integ.hide_emitters and depth == 0)
-        m, bad = K.k_prefix(ks.G, ks.E, ks.B, m, prim, hu, hv, seed, depth, rr_depth, count_emission,
+        m, bad = K.k_prefix(ks.G, ks.E, ks.B, ks.X, m, prim, hu, hv, seed, depth, rr_depth, count_emission,
                             depth + 1 < max_depth, cam_o, lane, d, o64, beta, eta, plen, o32, d32, R, eta_x)
         stats.invalid += bad
         depth += 1
@@ -169,12 +169,12 @@ def _trace_block(scene, pixels, seed_seq, out=None):
     stats.rays += n_z
 
     # ----- At z: the record's z, emitter sampling kept apart from z's BSDF, BSDF sampling, RR -----
-    S = (np.zeros(n, bool), np.zeros((n, 3)), np.zeros(n), np.zeros(n))
+    S = (np.zeros(n, bool), np.zeros((n, 3)), np.zeros(n), np.zeros(n), np.ones((n, 3)))
     c_lane, co32, cd32, c_d = np.empty(n, np.int64), np.empty((n, 3), np.float32), np.empty((n, 3), np.float32), \
         np.empty((n, 3))
     c_beta, c_eta, c_prev_p = np.empty((n, 3)), np.empty(n), np.empty((n, 3))
     c_prev_pdf, c_prev_delta, c_depth = np.empty(n), np.empty(n, bool), np.empty(n, np.int64)
-    n_sh, n_c, bad = K.k_at_z(ks.G, ks.E, ks.B, _delta_of(scene), n_z, prim, hu, hv, seed, max_depth, rr_depth,
+    n_sh, n_c, bad = K.k_at_z(ks.G, ks.E, ks.B, ks.X, _delta_of(scene), n_z, prim, hu, hv, seed, max_depth, rr_depth,
                               zlane, beta_z, eta_z,
                               (rec.x, rec.depth, rec.wi, rec.t, rec.z_hit, rec.z, rec.z_ns, rec.z_ng, rec.z_bsdf,
                                rec.z_delta, rec.nee_wo, rec.nee_w, rec.cont_wo, rec.wi_delta, rec.L_pre), S,
@@ -213,8 +213,11 @@ def _delta_of(scene) -> np.ndarray:
     return np.array([b.has_delta for b in scene.bsdfs], np.bool_)
 
 
-def trace_reuse_pass(scene, seed_seq: np.random.SeedSequence, *, block: int = 16384):
+def trace_reuse_pass(scene, seed_seq: np.random.SeedSequence, *, block: int = 16384,
+                     film_offsets: np.ndarray | None = None):
     """Pass 1: one path per pixel; returns ``(ReuseVertices (W·H rows, row-major), PathStats)``.
+    With ``film_offsets`` (``(W·H, 2)``), each pixel's camera-ray offset in ``[0, 1)²`` is written
+    there (uniforms 0 and 1 of depth 0 of its lane in its block's stream), for splatting.
 
     Pixel blocks get independent child streams (``seed_seq.spawn``) and run on
     :func:`transport.parallel.run_blocks` (threads or forked workers), so the records do not depend
@@ -240,5 +243,11 @@ def trace_reuse_pass(scene, seed_seq: np.random.SeedSequence, *, block: int = 16
             for f in fields(ReuseVertices):
                 getattr(rec, f.name)[a:b] = getattr(part, f.name)
         stats.add(st)
+    if film_offsets is not None:
+        from ..sampling_kernels import lane_uniforms
+        for (a, b), ss in zip(spans, children):
+            seed = ss.generate_state(2, np.uint64)[0]        # _trace_block's stream
+            film_offsets[a:b, 0] = lane_uniforms(seed, 0, b - a, 0, 0)
+            film_offsets[a:b, 1] = lane_uniforms(seed, 0, b - a, 0, 1)
     rec.check()
     return rec, stats

@@ -35,6 +35,7 @@ from ..bsdf_kernels import bsdf_eval, bsdf_eval_pdf, bsdf_sample
 from ..kernels_pt import (E_ENVMAP, continue_path1, emitter_sample1, envmap_radiance1, nee1, power_heuristic1,
                           push_shadow1, shadow_ray1, spawn1, surface1)
 from ..sampling_kernels import build_frame1, lane_key, npmax, npmin, to_local1, to_world1, uniform1
+from ..textures import hit_texture1
 
 __all__ = ["k_prefix", "k_at_x", "k_at_z", "k_occluded_zero", "k_finish"]
 
@@ -51,12 +52,13 @@ def environment_radiance1(E, env, dx, dy, dz):
 
 
 @kernel(_nrt=False)
-def k_prefix(G, E, B, n, prim, hu, hv, seed, depth, rr_depth, count_emission, cont, cam_o,
+def k_prefix(G, E, B, X, n, prim, hu, hv, seed, depth, rr_depth, count_emission, cont, cam_o,
              lane, d, o64, beta, eta, plen, o32, d32, R, eta_x):
     """One bounce of the camera prefix for rays ``0..n-1`` after Embree's closest hits (``depth``:
     bounces before this hit). Emission at the hit and of the environment on a miss is added to
     ``R.L_pre`` with full weight (camera ray or after a delta bounce); a hit on a smooth BSDF where
-    one more vertex is allowed (``cont``) becomes the record's ``x``; a purely delta vertex samples
+    one more vertex is allowed (``cont``) becomes the record's ``x`` (its texture factor, ``X`` as
+    ``transport.textures.pack_scene_textures``, folded into ``alpha``); a purely delta vertex samples
     its BSDF and, after Russian roulette, is compacted in place into the next rays (``lane, d, o64,
     beta, eta, plen`` and ``o32, d32`` for Embree). ``R``: the record arrays ``(valid, x, n_s, n_g,
     wo, bsdf, depth, path_len, alpha, L_pre)``. Returns ``(n_next, n_invalid)``."""
@@ -94,6 +96,9 @@ def k_prefix(G, E, B, n, prim, hu, hv, seed, depth, rr_depth, count_emission, co
         if not cont:
             continue
         b = prim_bsdf[pr]
+        # A texture scales everything leaving the vertex (its BSDF is packed with colour 1).
+        a0, a1, a2 = hit_texture1(X, faces, b, pr, np.float64(hu[i]), np.float64(hv[i]))
+        b0, b1, b2 = b0 * a0, b1 * a1, b2 * a2
         if smooth[b]:
             valid[ln] = True
             x[ln, 0], x[ln, 1], x[ln, 2] = px, py, pz
@@ -183,25 +188,27 @@ def k_at_x(E, B, n, seed, R, eta_x, so32, sd32, sfar, slane, sc, zlane, zo32, zd
 
 
 @kernel(_nrt=False)
-def k_at_z(G, E, B, delta_of, m, prim, hu, hv, seed, max_depth, rr_depth, zlane, beta_z, eta_z, R, S,
+def k_at_z(G, E, B, X, delta_of, m, prim, hu, hv, seed, max_depth, rr_depth, zlane, beta_z, eta_z, R, S,
            so32, sd32, sfar, slane, co32, cd32, c_d, c_lane, c_beta, c_eta, c_prev_p, c_prev_pdf, c_prev_delta,
            c_depth):
     """At the first suffix vertex ``z`` of each continuation ray ``0..m-1`` (closest hits ``prim, hu,
     hv``): the record's ``t`` and ``z`` fields; where one more vertex is allowed, the next-event
     sample kept apart from ``z``'s BSDF (``nee_wo``; ``nee_w = L_e G / p × w_MIS`` before visibility,
     with its shadow ray ``so32, sd32, sfar, slane``), BSDF sampling and Russian roulette (``cont_wo``
-    and, per pixel, ``S = (go, w2, inv, rr)``: whether the suffix was continued here, the BSDF weight,
-    ``1/(pdf·q)`` and ``1/q`` of survivors), and the surviving rays (``c_*``; grey throughput
+    and, per pixel, ``S = (go, w2, inv, rr, tex)``: whether the suffix was continued here, the BSDF
+    weight, ``1/(pdf·q)`` and ``1/q`` of survivors, and ``z``'s texture factor), and the surviving rays (``c_*``; grey throughput
     ``max(β)/q`` as the numpy pass did, divided out again by :func:`k_finish`). Where ``x``'s
     sample took a delta lobe, which NEE at ``x`` cannot sample, the emission seen at ``z`` (or the
     environment on a miss) goes to ``L_pre`` with full weight. ``R``: ``(x, depth, wi, t, z_hit, z,
     z_ns, z_ng, z_bsdf, z_delta, nee_wo, nee_w, cont_wo, wi_delta, L_pre)``. Returns ``(n_shadow,
-    n_continued, n_invalid)``."""
+    n_continued, n_invalid)``. The texture factor at ``z`` (``X``) scales ``z``'s outgoing terms:
+    ``nee_w``, the BSDF weight (so Russian roulette sees the path tracer's throughput) and, in
+    :func:`k_finish`, ``cont_L``."""
     v0, e1, e2, fn, vn, faces, smooth_n, prim_bsdf, prim_em, _prim_shape = G
     em_type, sel_pmf, sel_cdf, em_rad, em_pos, em_area, tri_off, tri_cdf, tri_area, tv0, te1, te2, tn, _env = E
     types, P, T, smooth = B
     x, xdepth, wi, t, z_hit, z, z_ns, z_ng, z_bsdf, z_delta, nee_wo, nee_w, cont_wo, wi_delta, L_pre = R
-    go, w2s, inv, rr = S
+    go, w2s, inv, rr, tex = S
     env = int(_env[0])
     do_nee = em_type.shape[0] > 0
     n_sh = 0
@@ -236,6 +243,8 @@ def k_at_z(G, E, B, delta_of, m, prim, hu, hv, seed, max_depth, rr_depth, zlane,
         if not depth_after < max_depth:
             continue
         go[ln] = True
+        a0, a1, a2 = hit_texture1(X, faces, bz, pr, np.float64(hu[i]), np.float64(hv[i]))
+        tex[ln, 0], tex[ln, 1], tex[ln, 2] = a0, a1, a2
         wix, wiy, wiz = -wi[ln, 0], -wi[ln, 1], -wi[ln, 2]
         sx, sy, sz, tx, ty, tz = build_frame1(nsx, nsy, nsz)
         ax, ay, az = to_local1(wix, wiy, wiz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
@@ -249,7 +258,7 @@ def k_at_z(G, E, B, delta_of, m, prim, hu, hv, seed, max_depth, rr_depth, zlane,
             bx, by, bz_ = to_local1(lx, ly, lz, sx, sy, sz, tx, ty, tz, nsx, nsy, nsz)
             f0, f1, f2, pdf_b = bsdf_eval_pdf(types, P, T, bz, ax, ay, az, bx, by, bz_)
             w = 1.0 if e_delta else power_heuristic1(pdf_e, pdf_b)
-            e0, e1_, e2_ = e0 * w, e1_ * w, e2_ * w
+            e0, e1_, e2_ = e0 * w * a0, e1_ * w * a1, e2_ * w * a2
             nee_wo[ln, 0], nee_wo[ln, 1], nee_wo[ln, 2] = lx, ly, lz
             if f0 * e0 != 0 or f1 * e1_ != 0 or f2 * e2_ != 0:
                 nee_w[ln, 0], nee_w[ln, 1], nee_w[ln, 2] = e0, e1_, e2_
@@ -263,6 +272,7 @@ def k_at_z(G, E, B, delta_of, m, prim, hu, hv, seed, max_depth, rr_depth, zlane,
         # ----- BSDF sampling at z and Russian roulette as Mitsuba -----
         (wox, woy, woz, w0, w1, w2, pdf2, eta2, delta2,
          ok) = bsdf_sample(types, P, T, bz, ax, ay, az, uniform1(key, 3), uniform1(key, 4), uniform1(key, 5))
+        w0, w1, w2 = w0 * a0, w1 * a1, w2 * a2
         w2s[ln, 0], w2s[ln, 1], w2s[ln, 2] = w0, w1, w2
         f0, f1, f2 = beta_z[i, 0] * w0, beta_z[i, 1] * w1, beta_z[i, 2] * w2
         e_full = eta_z[i] * eta2
@@ -311,14 +321,16 @@ def k_finish(B, n, R, S, L_cont):
     pixel) and ``L̂``: through the re-evaluation formula ``f_z(ω_zx, nee_wo) nee_w + f_z(ω_zx, ω_2)
     cont_L`` where ``z`` is smooth (so that pass 2 reusing the suffix for its own prefix gets the same
     value), directly ``f_z(ω_zx, nee_wo) nee_w + w_2 L_cont / q`` where ``z`` has a delta lobe. ``R``:
-    ``(wi, z_ns, z_bsdf, z_delta, nee_wo, nee_w, cont_wo, cont_L, L_hat)``, ``S`` as in :func:`k_at_z`."""
+    ``(wi, z_ns, z_bsdf, z_delta, nee_wo, nee_w, cont_wo, cont_L, L_hat)``, ``S`` as in :func:`k_at_z`
+    (``cont_L`` carries ``z``'s texture factor, as ``nee_w`` does)."""
     types, P, T, smooth = B
     wi, z_ns, z_bsdf, z_delta, nee_wo, nee_w, cont_wo, cont_L, L_hat = R
-    go, w2s, inv, rr = S
+    go, w2s, inv, rr, tex = S
     for ln in range(n):
         if not go[ln]:
             continue
-        c0, c1, c2 = L_cont[ln, 0] * inv[ln], L_cont[ln, 1] * inv[ln], L_cont[ln, 2] * inv[ln]
+        c0, c1, c2 = (L_cont[ln, 0] * inv[ln] * tex[ln, 0], L_cont[ln, 1] * inv[ln] * tex[ln, 1],
+                      L_cont[ln, 2] * inv[ln] * tex[ln, 2])
         cont_L[ln, 0], cont_L[ln, 1], cont_L[ln, 2] = c0, c1, c2
         b = z_bsdf[ln]
         nsx, nsy, nsz = z_ns[ln, 0], z_ns[ln, 1], z_ns[ln, 2]

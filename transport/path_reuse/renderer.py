@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..film import SUPPORTED_FILTERS, FilmSums
 from ..progressive import ProgressiveRenderer
 from .gather_kernels import mask_rows
 from .pass1 import SceneBSDF, trace_reuse_pass
@@ -45,13 +46,19 @@ class PathReuseRenderer(ProgressiveRenderer):
 
     Notes
     -----
-    Media are not supported (a scene with the ``medium`` feature raises ``SceneError``).
+    Media are not supported (a scene with the ``medium`` feature raises ``SceneError``). A film
+    with a gaussian or tent filter gets each pass's pixel values splatted at their camera rays'
+    in-pixel offsets (:class:`transport.film.FilmSums`, developed over all passes as Mitsuba).
+    Checkerboard and bitmap reflectances are rendered as in the path tracer: pass 1 folds the
+    texture at ``x`` into ``alpha`` and the texture at ``z`` into ``z``'s outgoing terms.
     """
 
     sample_unit = "spp"
     correlates_pixels = True        # a pixel reuses its neighbours' paths
     # Pass 1 samples and looks up the envmap as the path tracer does (``pass1_kernels``).
     emitter_plugins = ProgressiveRenderer.emitter_plugins + ("envmap",)
+    pixel_filters = SUPPORTED_FILTERS
+    textures = True
     uses_gather = True
 
     def __init__(self, *, radius_px: float = 6.0, radius_alpha: float = 0.25, max_neighbours: int = 16,
@@ -142,9 +149,15 @@ class PathReuseRenderer(ProgressiveRenderer):
 
     def render_pass(self, scene, state, pass_index, samples, rng_seed, timer, counters):
         s_trace, s_gather = rng_seed.spawn(2)
+        splat = not scene.rfilter.is_box
+        offsets = np.empty((scene.camera.width * scene.camera.height, 2)) if splat else None
         with timer("pass1"):
-            rec, stats = trace_reuse_pass(scene, s_trace)
+            rec, stats = trace_reuse_pass(scene, s_trace, film_offsets=offsets)
         counters["rays"] += stats.rays
         counters["invalid_samples"] += stats.invalid
-        return self.image_from_records(scene, state, rec, pass_index, np.random.default_rng(s_gather),
-                                       counters, timer)
+        img = self.image_from_records(scene, state, rec, pass_index, np.random.default_rng(s_gather),
+                                      counters, timer)
+        if not splat:
+            return img
+        with timer("splat"):
+            return FilmSums.splat(scene.rfilter, img, offsets)
