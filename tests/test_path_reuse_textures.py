@@ -73,7 +73,8 @@ def test02_radius_zero_is_pt(name):
     from transport.progressive import PassTimer, pass_seed
     sc = _scene(name, width=16, height=16)
     ms = reuse_methods(radius_px=0)
-    ms["psf_albedo"] = reuse_methods(radius_px=0, demodulate_albedo=True)["psf"]
+    from baselines.path_space_filtering import PathSpaceFiltering
+    ms["psf_albedo"] = PathSpaceFiltering(radius_px=0, demodulate_albedo=True)
     states = {k: m.prepare(sc, 5, PassTimer()) for k, m in ms.items()}
     for k in range(2):
         _, _, want = splatted_records(sc, 5, k)
