@@ -196,8 +196,9 @@ def k_at_z(G, E, B, X, delta_of, m, prim, hu, hv, seed, max_depth, rr_depth, zla
     sample kept apart from ``z``'s BSDF (``nee_wo``; ``nee_w = L_e G / p × w_MIS`` before visibility,
     with its shadow ray ``so32, sd32, sfar, slane``), BSDF sampling and Russian roulette (``cont_wo``
     and, per pixel, ``S = (go, w2, inv, rr, tex)``: whether the suffix was continued here, the BSDF
-    weight, ``1/(pdf·q)`` and ``1/q`` of survivors, and ``z``'s texture factor), and the surviving rays (``c_*``; grey throughput
-    ``max(β)/q`` as the numpy pass did, divided out again by :func:`k_finish`). Where ``x``'s
+    weight, ``1/(pdf·q)`` and ``1/q`` of survivors, and ``z``'s texture factor), and the surviving
+    rays (``c_*``; grey throughput ``max(β)/q`` as the numpy pass did, divided out again by
+    :func:`k_finish`). Where ``x``'s
     sample took a delta lobe, which NEE at ``x`` cannot sample, the emission seen at ``z`` (or the
     environment on a miss) goes to ``L_pre`` with full weight. ``R``: ``(x, depth, wi, t, z_hit, z,
     z_ns, z_ng, z_bsdf, z_delta, nee_wo, nee_w, cont_wo, wi_delta, L_pre)``. Returns ``(n_shadow,
