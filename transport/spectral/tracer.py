@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..emitters import EnvmapEmitter, SpotEmitter, spot_falloff
 from ..integrator import BLOCK_PIXELS, camera_rays, draw_seed, path_depth_bound
 from ..parallel import default_mode, run_blocks
 from ..progressive import ProgressiveRenderer
@@ -319,19 +320,43 @@ def _emission(tc: _Trace, P: _SpectralPaths, si, surf, scat, show):
         k = np.flatnonzero(~si.valid & ~scat & show)
         if len(k):
             Le = tc.emission(np.full(len(k), es.environment), P.lane[k])
-            pdf_em = np.where(P.delta_prev[k], 0.0, es.pdf_environment(len(k)))
+            env = es.emitters[es.environment]
+            if isinstance(env, EnvmapEmitter):
+                Le = Le * tc.view.envmap.texture(env, P.d[k], P.lam[k])
+                pdf_env = es.pdf_environment(len(k), P.d[k])
+            else:
+                pdf_env = es.pdf_environment(len(k))
+            pdf_em = np.where(P.delta_prev[k], 0.0, pdf_env)
             w = power_heuristic(P.pdf_prev[k], pdf_em)
             S[P.lane[k]] += P.beta[k] * Le * P.W[k] * w[:, None]
 
 
 def _nee_geometry(es, ds, pdf_other):
     """``(geo, w_mis)`` of NEE samples ``ds``: the emitter-sampling weight (``1/pdf``, or
-    ``1/(P_sel r²)`` for delta lights) and the power heuristic against ``pdf_other``."""
+    ``1/(P_sel r²)`` for delta lights, ``1/P_sel`` for a directional light at infinity) and the
+    power heuristic against ``pdf_other``."""
     sel = es.select_pmf[np.maximum(ds.emitter, 0)]
-    geo = np.where(ds.delta, 1.0 / np.maximum(sel * ds.dist ** 2, 1e-300),
+    r2 = np.where(np.isinf(ds.dist), 1.0, ds.dist ** 2)
+    geo = np.where(ds.delta, 1.0 / np.maximum(sel * r2, 1e-300),
                    np.divide(1.0, ds.pdf, out=np.zeros(len(ds.pdf)), where=ds.pdf > 0))
     w_mis = np.where(ds.delta, 1.0, power_heuristic(ds.pdf, pdf_other))
     return geo, w_mis
+
+
+def _nee_emission(tc: _Trace, ds, lanes):
+    """``L_e`` (m, C) of NEE samples ``ds`` for original paths ``lanes``: the emitter's spectrum,
+    times a spot's falloff towards the receiver or an envmap's texels in the sampled direction."""
+    es = tc.scene.emitter_set
+    Le = tc.emission(ds.emitter, lanes)
+    for e, g in _group(ds.emitter):
+        em = es.emitters[e] if e >= 0 else None
+        if isinstance(em, SpotEmitter):
+            M, w = em.to_local, ds.wi[g]
+            local = np.stack([-(M[j, 0] * w[:, 0] + M[j, 1] * w[:, 1] + M[j, 2] * w[:, 2]) for j in range(3)], 1)
+            Le[g] *= spot_falloff(em, local)[:, None]
+        elif isinstance(em, EnvmapEmitter):
+            Le[g] *= tc.view.envmap.texture(em, ds.wi[g], tc.emission.lam[lanes[g]])
+    return Le
 
 
 def _medium_vertices(tc: _Trace, P: _SpectralPaths, ks, x, u):
@@ -345,7 +370,7 @@ def _medium_vertices(tc: _Trace, P: _SpectralPaths, ks, x, u):
         for mid, g in _group(P.med[ks]):
             ph_nee[g] = view.media[mid].phase(dot(dm[g], ds.wi[g]))
         geo, w_mis = _nee_geometry(es, ds, ph_nee)
-        Le = tc.emission(ds.emitter, P.lane[ks])
+        Le = _nee_emission(tc, ds, P.lane[ks])
         contrib = P.beta[ks] * Le * P.W[ks] * (ph_nee * geo * w_mis)[:, None]
         live = np.flatnonzero(np.any(contrib != 0, axis=1))
         if len(live):
@@ -380,7 +405,7 @@ def _surface_nee(tc: _Trace, P: _SpectralPaths, si, kb, frame, wi, u):
         f[g] = bsdfs[b].eval(wi_g, wo_g, lam_n[g])
         pdf_b[g] = bsdfs[b].pdf(wi_g, wo_g, lam_n[g, :1])[:, 0]
     geo, w_mis = _nee_geometry(es, ds, pdf_b)
-    Le = tc.emission(ds.emitter, P.lane[kb[nee]])
+    Le = _nee_emission(tc, ds, P.lane[kb[nee]])
     kk = kb[nee]
     contrib = P.beta[kk] * f * Le * P.W[kk] * (geo * w_mis)[:, None]
     live = np.flatnonzero(np.any(contrib != 0, axis=1))

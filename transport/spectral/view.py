@@ -12,14 +12,59 @@ from pathlib import Path
 
 import numpy as np
 
-from ..emitters import AreaEmitter, PointEmitter
+from ..emitters import AreaEmitter, DirectionalEmitter, EnvmapEmitter, PointEmitter, SpotEmitter, envmap_uv
 from ..errors import SceneError, UnsupportedPluginError
-from ..spectra import Spectrum, WavelengthPdf, sensor_response, spectrum_from_mitsuba_params
+from ..spectra import (LAMBDA_MAX, LAMBDA_MIN, IrregularSpectrum, ScaledSpectrum, Spectrum, WavelengthPdf,
+                       _d65_spectrum, sensor_response, spectrum_from_mitsuba_params, srgb_model_eval)
 from .bsdf import SpectralBSDF, from_mitsuba_spectral
 from .media import SpectralMedium
 from .media import from_mitsuba_spectral as medium_from_mitsuba_spectral
 
-__all__ = ["SpectralView", "spectral_view", "load_spectral_scene", "tracks_pdf_ratios"]
+__all__ = ["SpectralView", "SpectralEnvmap", "spectral_view", "load_spectral_scene", "tracks_pdf_ratios"]
+
+@dataclass
+class SpectralEnvmap:
+    """The spectral texels of Mitsuba's ``envmap`` in spectral variants (``src/emitters/envmap.cpp``):
+    per texel the Jakob–Hanika coefficients of ``rgb / (2·max(rgb))`` and the scale ``2·max(rgb)``,
+    as Mitsuba stores them (its ``data`` tensor, halo columns dropped). The radiance from a direction
+    is ``scale · D65(λ) · s(λ) · f`` with ``s`` the bilinear mix of the four neighbouring texels'
+    *evaluated* spectra and ``f`` the bilinear mix of their scales (two separate mixes, as Mitsuba);
+    ``scale · D65`` is the emitter's entry of :attr:`SpectralView.emitter_spectra`, the rest is
+    :meth:`texture`. The lat-long mapping is the RGB emitter's (:func:`transport.emitters.envmap_uv`)."""
+
+    coeffs: np.ndarray          # (H, W, 3)
+    texel_scale: np.ndarray     # (H, W)
+
+    def texture(self, e: EnvmapEmitter, d: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """``s(λ)·f`` (n, C) of world directions ``d`` (n, 3) at wavelengths ``lam`` (n, C)."""
+        _loc, u, v = envmap_uv(e, d)
+        H, W = self.texel_scale.shape
+        x = u * W - 0.5
+        y = v * (H - 1)
+        x0 = np.floor(x)
+        y0 = np.minimum(np.floor(y), H - 2)
+        fx, fy = x - x0, y - y0
+        xa = x0.astype(np.int64) % W
+        xb = (xa + 1) % W
+        ya = y0.astype(np.int64)
+        s = np.zeros(lam.shape)
+        f = np.zeros(len(d))
+        for yy, wy in ((ya, 1.0 - fy), (ya + 1, fy)):
+            for xx, wx in ((xa, 1.0 - fx), (xb, fx)):
+                w = wx * wy
+                s += w[:, None] * srgb_model_eval(self.coeffs[yy, xx], lam)
+                f += w * self.texel_scale[yy, xx]
+        return s * f[:, None]
+
+    def mean_spectrum(self, e: EnvmapEmitter) -> Spectrum:
+        """The map's radiance averaged over the sphere (texel rows weighted by sin θ), for p(λ)."""
+        H, W = self.texel_scale.shape
+        lam = np.linspace(LAMBDA_MIN, LAMBDA_MAX, 471)
+        w = np.sin(np.arange(H) / max(H - 1, 1) * np.pi)[:, None] * self.texel_scale
+        s = srgb_model_eval(self.coeffs.reshape(-1, 3), lam[None, :])
+        mean = (w.reshape(-1, 1) * s).sum(0) / max(w.sum() if w.sum() > 0 else 1.0, 1e-300)
+        return IrregularSpectrum(lam, mean * e.scale * _d65_spectrum().eval(lam))
+
 
 @dataclass
 class SpectralView:
@@ -28,12 +73,15 @@ class SpectralView:
     Attributes
     ----------
     bsdfs : list of SpectralBSDF, aligned with ``scene.bsdfs``.
-    emitter_spectra : list of Spectrum, aligned with ``scene.emitters`` (radiance, or intensity
-        for point lights).
+    emitter_spectra : list of Spectrum, aligned with ``scene.emitters`` (radiance; intensity for
+        point and spot lights, without the spot's falloff; irradiance for directional lights;
+        ``scale · D65`` for an envmap, whose texels are :attr:`envmap`).
     wavelength_pdf : WavelengthPdf
-        p(λ) ∝ (x̄+ȳ+z̄) × mixture of the light spectra (paper §5.2), mixture weights ∝ each
-        light's sensor-weighted power (area × ∫S·L for area lights, 4π·∫S·I for point lights,
-        equal otherwise), 1 % uniform share.
+        p(λ) ∝ (x̄+ȳ+z̄) × mixture of the light spectra (paper §5.2; an envmap's is its mean over
+        the sphere), mixture weights ∝ each light's sensor-weighted power: π·area·∫S·L for area
+        lights, 4π·∫S·I for point lights, 2π(1 − cos cutoff)·∫S·I for spot lights (the solid angle
+        it lights), π r²·∫S·E for directional lights (r: the scene's bounding-sphere radius, the
+        power crossing the scene), ∫S·L for constant and envmap skies; 1 % uniform share.
     dispersive : bool
         Some BSDF's pdfs depend on the wavelength (``r_j`` must be tracked).
     media : list of SpectralMedium, aligned with ``scene.media`` (matched by Mitsuba id).
@@ -47,6 +95,7 @@ class SpectralView:
     dispersive: bool
     media: list = field(default_factory=list)
     chromatic_media: bool = False
+    envmap: SpectralEnvmap | None = None
 
 
 def _xml_defaults(path: Path) -> dict[str, str]:
@@ -125,37 +174,39 @@ def spectral_view(scene, *, source=None) -> SpectralView:
         if mm is not None and mm.id() not in media_by_id:
             media_by_id[mm.id()] = medium_from_mitsuba_spectral(mm, where=where)
         others = []
+        envmap = None
         for me in ms.emitters():
             cls = me.class_name()
             if cls == "AreaLight":
                 continue
-            if cls == "PointLight":
+            if cls in ("PointLight", "SpotLight"):
                 others.append(_emitter_spectrum(mi, me, "intensity", where))
+            elif cls == "DirectionalEmitter":
+                others.append(_emitter_spectrum(mi, me, "irradiance", where))
             elif cls == "ConstantBackgroundEmitter":
                 others.append(_emitter_spectrum(mi, me, "radiance", where))
+            elif cls == "EnvironmentMapEmitter":
+                envmap, sp = _envmap_spectral(mi, me, where)
+                others.append(sp)
             else:
                 label = f"emitter {me.id()!r}" if me.id() else "emitter without an id"
-                rgb_only = cls in ("SpotLight", "DirectionalEmitter", "EnvironmentMapEmitter")
-                hint = ("the RGB methods, e.g. 'pt', render spot, directional and envmap lights" if rgb_only else
-                        "e.g. <emitter type=\"constant\"> for a uniform sky")
-                raise UnsupportedPluginError(cls, where, f"{label}: spectral emitters supported: area, point, "
-                                                         f"constant ({hint})")
+                raise UnsupportedPluginError(cls, where, f"{label}: spectral emitters supported: area, point, spot, "
+                                                         "directional, constant, envmap (e.g. <emitter "
+                                                         "type=\"constant\"> for a uniform sky)")
     if len(bsdfs) != len(scene.bsdfs):
         raise SceneError(f"{where}: spectral and RGB loads disagree on the BSDF list "
                          f"({len(bsdfs)} vs {len(scene.bsdfs)})")
     spectra, ai, oi = [], iter(area_spectra), iter(others)
-    weights = []
+    pdf_spectra, weights = [], []
     for e in scene.emitters:
         s = next(ai) if isinstance(e, AreaEmitter) else next(oi)
         spectra.append(s)
-        power = s.integral(sensor_response)
-        if isinstance(e, AreaEmitter):
-            power *= e.area * np.pi
-        elif isinstance(e, PointEmitter):
-            power *= 4.0 * np.pi
-        weights.append(max(power, 0.0))
+        if isinstance(e, EnvmapEmitter):
+            s = envmap.mean_spectrum(e)
+        pdf_spectra.append(s)
+        weights.append(max(s.integral(sensor_response) * _power_factor(scene, e), 0.0))
     w = np.asarray(weights) if weights and sum(weights) > 0 else None
-    pdf = WavelengthPdf.from_spectra(spectra, w, uniform_share=0.01)
+    pdf = WavelengthPdf.from_spectra(pdf_spectra, w, uniform_share=0.01)
     media = []
     for hm in scene.media:
         if hm.id not in media_by_id:
@@ -165,9 +216,39 @@ def spectral_view(scene, *, source=None) -> SpectralView:
     grid = np.linspace(360.0, 830.0, 95)
     chromatic = any(np.ptp(md.sigma_t.eval(grid)) > 0 for md in media)
     view = SpectralView(bsdfs=bsdfs, emitter_spectra=spectra, wavelength_pdf=pdf,
-                        dispersive=any(b.dispersive for b in bsdfs), media=media, chromatic_media=chromatic)
+                        dispersive=any(b.dispersive for b in bsdfs), media=media, chromatic_media=chromatic,
+                        envmap=envmap)
     scene.__dict__["_spectral_view"] = view
     return view
+
+
+def _power_factor(scene, e) -> float:
+    """What turns a light's sensor-weighted spectrum integral into its power weight of p(λ)."""
+    if isinstance(e, AreaEmitter):
+        return e.area * np.pi
+    if isinstance(e, PointEmitter):
+        return 4.0 * np.pi
+    if isinstance(e, SpotEmitter):
+        return 2.0 * np.pi * (1.0 - e.cos_cutoff)
+    if isinstance(e, DirectionalEmitter):
+        V = np.asarray(scene.vertices64).reshape(-1, 3)
+        r = 0.5 * float(np.linalg.norm(np.ptp(V, axis=0))) if len(V) else 1.0
+        return np.pi * max(r, 1e-6) ** 2
+    return 1.0
+
+
+def _envmap_spectral(mi, emitter, where: str):
+    """``(SpectralEnvmap, scale · D65)`` of a spectral-variant ``envmap`` from its traversed
+    ``data`` (H, W + 2, 4): coefficients and per-texel scale, the two halo columns dropped."""
+    params = dict(mi.traverse(emitter))
+    data = np.array(params["data"], np.float64)
+    if data.ndim != 3 or data.shape[2] != 4:
+        label = f"emitter {emitter.id()!r}" if emitter.id() else "emitter without an id"
+        raise UnsupportedPluginError("envmap", where, f"{label}: spectral texel data of shape {data.shape}, "
+                                                      "expected (H, W + 2, 4); render it with 'pt'")
+    data = data[:, 1:-1]
+    env = SpectralEnvmap(coeffs=np.ascontiguousarray(data[..., :3]), texel_scale=np.ascontiguousarray(data[..., 3]))
+    return env, ScaledSpectrum(_d65_spectrum(), float(params["scale"]))
 
 
 def _emitter_spectrum(mi, emitter, name: str, where: str) -> Spectrum:
