@@ -686,6 +686,7 @@ class SpectralPathTracer(ProgressiveRenderer):
     version = "1"
     default_strategy: WavelengthStrategy | None = None
     reads_spectra = True        # irregular/regular/blackbody BSDF spectra come from the spectral view
+    emitter_plugins = ProgressiveRenderer.emitter_plugins + ("envmap",)
 
     def __init__(self, *, wavelengths: int | None = None, draw: str | None = None, pdf: str | None = None,
                  nodes: int | None = None, samples_per_pass: int = 1, compiled: bool = True, **options):
