@@ -212,3 +212,26 @@ def test04_parity_with_llvm_ad_spectral(name):
     assert not ok_t, f"{name}: negative twin (x1.02 emitter) passed, z = {np.round(z_t.z, 2)}"
     zb_t = _block_test(twins, ref)
     assert not zb_t.passed, f"{name}: block twin (x1.02 emitter) passed (worst p = {zb_t.worst_p:.2e})"
+
+
+@pytest.mark.parametrize("name, method", [("envmap", "spec_is_adaptive"), ("spot_irregular", "spec_smis"),
+                                          ("directional", "spec_is")])
+def test05_scene_wavelength_pdf_parity(name, method):
+    """The scene's p(λ) with the new emitters' power weights (spot, directional, the envmap's mean
+    spectrum) and the adaptive pilot's p(λ) keep the estimate unbiased: parity with
+    llvm_ad_spectral as test04 (the method's own p(λ)); twin: the emitter ×1.02 fails."""
+    from transport.spectral import load_spectral_scene
+    view = load_spectral_scene(SCENES / f"{name}.xml", params=RES).__dict__["_spectral_view"]
+    lam = np.linspace(361.0, 829.0, 300)
+    assert np.all(view.wavelength_pdf.pdf(lam) > 0)
+    ref = _reference(SCENES / f"{name}.xml")
+    from harness.registry import get_method
+    pdf = get_method(method).make().strategy.pdf
+    results = _renders(name, method=method, pdf=pdf)
+    ok, z = _image_mean_test(results, ref)
+    assert ok, f"{name}/{method}: image mean z = {np.round(z.z, 2)}"
+    zb = _block_test(results, ref)
+    assert zb.passed, f"{name}/{method}: {zb.n_failed} of {zb.n_tests} block tests failed (worst p = {zb.worst_p:.2e})"
+    twins = _renders(name, twin=True, method=method, pdf=pdf)
+    assert not _image_mean_test(twins, ref)[0], f"{name}/{method}: negative twin (x1.02 emitter) passed"
+    assert not _block_test(twins, ref).passed, f"{name}/{method}: block twin (x1.02 emitter) passed"
