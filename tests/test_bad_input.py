@@ -631,18 +631,15 @@ def test_spot_texture_and_scaling_directional_are_refused(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["spot", "directional"])
-def test_spectral_methods_and_photon_planes_refuse_spot_and_directional(name):
-    """pt renders spot and directional lights; the spectral core and photon planes refuse them in one
-    line naming the plugin, the file, the emitter's id and what renders it."""
+def test_photon_planes_refuse_spot_and_directional(name):
+    """pt and the spectral core render spot and directional lights; photon planes refuse them in one
+    line naming the file and the light's kind."""
     from transport.quad_lights import rect_lights_of
     from transport.scene import load_scene
     from transport.spectral.view import spectral_view
     path = PLUGINS / f"{name}.xml"
     scene = load_scene(path)
-    eid = {"spot": "spot", "directional": "sun"}[name]
-    with pytest.raises(SceneError, match=rf"plugin '{name}' in {path}: emitter '{eid}': spectral emitters supported: "
-                                         r"area, point, constant \(the RGB methods, e.g. 'pt', render spot"):
-        spectral_view(scene)
+    assert len(spectral_view(scene).emitter_spectra) == 1
     with pytest.raises(SceneError, match=rf"{path}: photon planes support parallelogram area lights only .*emitter 0 "
                                          rf"is a {name} light"):
         rect_lights_of(scene)
@@ -688,10 +685,9 @@ def _envmap_variant(tmp_path, *edits):
     return load_scene(path)
 
 
-def test_envmap_refused_by_spectral_methods_and_photon_planes(tmp_path):
-    """pt and path reuse render the envmap; the spectral methods and any other method refuse it in
-    one line naming the plugin, the file, the emitter's id and what renders it; the spectral core
-    and photon planes refuse it too."""
+def test_envmap_refused_by_photon_planes(tmp_path):
+    """pt, path reuse and the spectral methods render the envmap; photon planes refuse it in one
+    line naming the plugin, the file, the emitter's id and what renders it."""
     from harness.registry import get_method
     from transport.quad_lights import rect_lights_of
     from transport.spectral.view import spectral_view
@@ -701,17 +697,13 @@ def test_envmap_refused_by_spectral_methods_and_photon_planes(tmp_path):
                             ('<bsdf type="roughconductor"><float name="alpha" value="0.2"/></bsdf>',
                              '<bsdf type="conductor"/>'))
     path = re.escape(str(scene.path))
-    for method in ("spec_smis", "hero_mis", "pp_smis_jacobian_k2"):
-        with pytest.raises(ValueError, match=rf"method '{method}' does not render the 'envmap' emitter of {path} "
-                                             r"\(emitter 'sky'\): use method 'pt', or <emitter type=\"constant\">"):
-            get_method(method).make().render(scene, Budget(samples=1))
+    with pytest.raises(ValueError, match=rf"method 'pp_smis_jacobian_k2' does not render the 'envmap' emitter of "
+                                         rf"{path} \(emitter 'sky'\): use method 'pt', or <emitter type=\"constant\">"):
+        get_method("pp_smis_jacobian_k2").make().render(scene, Budget(samples=1))
     assert _pt(scene).image.mean() > 0
-    for method in ("smis_exact_groups", "psf"):
+    for method in ("smis_exact_groups", "psf", "spec_smis", "hero_mis"):
         assert get_method(method).make().render(scene, Budget(samples=1)).image.mean() > 0
-    with pytest.raises(SceneError, match=rf"plugin 'envmap' in {path}: emitter 'sky': spectral emitters supported: "
-                                         r"area, point, constant \(the RGB methods, e.g. 'pt', render spot, "
-                                         r"directional and envmap lights\)"):
-        spectral_view(scene)
+    assert spectral_view(scene).envmap is not None
     with pytest.raises(SceneError, match=rf"{path}: photon planes support parallelogram area lights only .*emitter 0 "
                                          r"is a envmap light"):
         rect_lights_of(scene)

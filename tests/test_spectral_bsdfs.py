@@ -77,8 +77,23 @@ CASES = {
         '<string name="int_ior" value="water"/>'),
 }
 
-#: The slot a negative twin scales by 1.02 (an attribute of the spectral BSDF).
-TWIN_SLOT = {"roughconductor": "ks", "plastic": "rd", "roughplastic": "rd"}
+#: The slot a negative twin scales by 1.02 (an attribute of the spectral BSDF; a twosided's
+#: scene has a twosided plastic floor).
+TWIN_SLOT = {"roughconductor": "ks", "plastic": "rd", "roughplastic": "rd", "conductor": "ks", "twosided": "rd"}
+
+#: ``twosided`` around each non-diffuse BSDF (XML bodies of the nested BSDF, one spectrum form each).
+TWOSIDED_CASES = {
+    "twosided-conductor-Au": ("conductor", '<string name="material" value="Au"/>'),
+    "twosided-roughconductor-ggx-rgb": ("roughconductor", '<string name="distribution" value="ggx"/>'
+                                        '<float name="alpha" value="0.2"/>'
+                                        '<rgb name="specular_reflectance" value="0.9, 0.6, 0.4"/>'),
+    "twosided-plastic-nonlinear": ("plastic", '<rgb name="diffuse_reflectance" value="0.2, 0.5, 0.3"/>'
+                                   '<boolean name="nonlinear" value="true"/>'),
+    "twosided-roughplastic-pairs": ("roughplastic", '<float name="alpha" value="0.3"/>'
+                                    '<spectrum name="diffuse_reflectance" value="400:0.2, 600:0.8"/>'),
+}
+_INNER_PLUGIN = {"SpectralConductor": "conductor", "SpectralRoughConductor": "roughconductor",
+                 "SpectralPlastic": "plastic", "SpectralRoughPlastic": "roughplastic"}
 
 
 def _mitsuba(name):
@@ -94,8 +109,11 @@ def _ours(mb, name):
 
 
 def _twin(bsdf, plugin):
-    """``bsdf`` with its twin slot's spectrum ×1.02."""
+    """``bsdf`` with its twin slot's spectrum ×1.02 (a twosided's: its nested BSDF's)."""
     from transport.spectra import ScaledSpectrum
+    from transport.spectral.bsdf import SpectralTwoSided
+    if isinstance(bsdf, SpectralTwoSided):
+        return SpectralTwoSided(_twin(bsdf.inner, _INNER_PLUGIN[type(bsdf.inner).__name__]))
     t = copy.copy(bsdf)
     setattr(t, TWIN_SLOT[plugin], ScaledSpectrum(getattr(bsdf, TWIN_SLOT[plugin]), 1.02))
     return t
@@ -268,7 +286,7 @@ def _block_test(results, ref):
     return block_ztest(img, var, ref.image, ref.variance, block=8, alpha=ALPHA)
 
 
-@pytest.mark.parametrize("plugin", ["roughconductor", "plastic", "roughplastic"])
+@pytest.mark.parametrize("plugin", ["roughconductor", "plastic", "roughplastic", "twosided"])
 def test03_parity_with_llvm_ad_spectral(plugin):
     """Our spectral PT renders the plugin's scene (floor and wall of that BSDF, spectrum forms
     spread over their slots: see the scene file) at parity with llvm_ad_spectral: the image mean
@@ -319,7 +337,7 @@ def test04_refusals_are_one_line(plugin, body, match):
     assert "\n" not in str(info.value)
 
 
-@pytest.mark.parametrize("plugin", ["roughconductor", "plastic", "roughplastic"])
+@pytest.mark.parametrize("plugin", ["roughconductor", "plastic", "roughplastic", "twosided"])
 def test06_compiled_path_loop_equals_numpy_tracer(plugin):
     """The whole compiled path loop (NEE through ``eval``, sampling, plastic's delta lobe in the
     MIS bookkeeping) gives the numpy tracer's estimate path by path on the plugin's parity scene
@@ -380,3 +398,101 @@ def test08_pt_glossy_scene_parity():
         t.image, t.variance = r.image * 1.02, r.variance * 1.02 ** 2
     assert not _image_mean_test(twins, ref)[0], "glossy: negative twin (x1.02) passed the image-mean test"
     assert not _block_test(twins, ref).passed, "glossy: negative twin (x1.02) passed the block test"
+
+
+def _twosided_mitsuba(name):
+    import mitsuba as mi
+    mi.set_variant("scalar_spectral")
+    plugin, body = TWOSIDED_CASES[name]
+    return mi.load_string(f'<bsdf version="3.0.0" type="twosided" id="ts"><bsdf type="{plugin}">{body}</bsdf></bsdf>')
+
+
+@pytest.mark.parametrize("name", list(TWOSIDED_CASES))
+def test09_twosided_matches_mitsuba_on_both_sides(name):
+    """``twosided`` around one non-diffuse BSDF: eval, pdf and sample (weight, direction, pdf) at
+    200 random directions with ``wi`` on both sides (half below the surface) equal Mitsuba's
+    twosided object to 1e-3 relative; twin: the nested BSDF's spectrum ×1.02 fails eval (smooth
+    lobes) or the sample weight (a smooth conductor, whose eval is 0)."""
+    import mitsuba as mi
+    from transport.spectral.bsdf import SpectralTwoSided
+    mb = _twosided_mitsuba(name)
+    ours = _ours(mb, name)
+    assert isinstance(ours, SpectralTwoSided)
+    rng = np.random.default_rng(zlib.crc32(name.encode()))
+    n = 200
+    side = np.where(rng.random(n) < 0.5, -1.0, 1.0)[:, None] * np.array([1.0, 1.0, 1.0])
+    wi, wo = _directions(rng, n, 0.05), _directions(rng, n, 0.05)
+    wi[:, 2] *= side[:, 2]
+    wo[:, 2] *= side[:, 2]
+    lam = rng.uniform(360.0, 830.0, (n, 4))
+    u = rng.random((n, 3))
+    f_mi, pdf_mi, w_mi, wo_mi = np.zeros((n, 4)), np.zeros(n), np.zeros((n, 4)), np.zeros((n, 3))
+    ctx = mi.BSDFContext()
+    for i in range(n):
+        si = mi.SurfaceInteraction3f()
+        si.wi = mi.Vector3f(*wi[i])
+        si.wavelengths = mi.Spectrum(*lam[i])
+        f_mi[i] = np.array(mb.eval(ctx, si, mi.Vector3f(*wo[i])))
+        pdf_mi[i] = mb.pdf(ctx, si, mi.Vector3f(*wo[i]))
+        bs, w = mb.sample(ctx, si, float(u[i, 0]), mi.Point2f(float(u[i, 1]), float(u[i, 2])))
+        w_mi[i], wo_mi[i] = np.array(w), np.array(bs.wo)
+    f, pdf = ours.eval(wi, wo, lam), ours.pdf(wi, wo, lam)[:, 0]
+    assert _close(f, f_mi, 1e-3) and _close(pdf, pdf_mi, 1e-3), f"{name}: eval/pdf"
+    s = ours.sample(wi, u[:, 0], u[:, 1:], lam)
+    ok = s.valid
+    weight = np.where(ok[:, None], s.f / np.where(ok, s.pdf[:, 0], 1.0)[:, None], 0.0)
+    assert _close(weight, w_mi, 1e-3), f"{name}: sample weight"
+    assert np.allclose(s.wo[ok], wo_mi[ok], atol=1e-4) and np.all(s.wo[ok, 2] * wi[ok, 2] > 0), f"{name}: sample"
+    assert ok[wi[:, 2] < 0].any(), "no valid sample from below"
+    twin = _twin(ours, "twosided")
+    tf = twin.eval(wi, wo, lam) if ours.has_smooth else np.where(ok[:, None], twin.sample(
+        wi, u[:, 0], u[:, 1:], lam).f / np.where(ok, s.pdf[:, 0], 1.0)[:, None], 0.0)
+    assert not _close(tf, f_mi if ours.has_smooth else w_mi, 1e-3), f"{name}: negative twin (x1.02) passed"
+
+
+def test10_compiled_twosided_equals_numpy_lane_by_lane():
+    """The twosided cases of test09 in one packed table, 4000 lanes with random BSDFs, wavelengths
+    and directions (half of ``wi`` below the surface): the kernels equal the numpy BSDFs as in
+    test02 (1e-10); twin: numpy with the nested spectrum ×1.02 fails."""
+    names = list(TWOSIDED_CASES)
+    bsdfs = [_ours(_twosided_mitsuba(k), k) for k in names]
+    rng = np.random.default_rng(3)
+    n = 4000
+    ids = rng.integers(0, len(bsdfs), n).astype(np.int64)
+    wi, wo = _directions(rng, n, -1.0), _directions(rng, n, -1.0)
+    lam = rng.uniform(360.0, 830.0, (n, 4))
+    u = rng.random((n, 3))
+    got = _compiled_lanes(bsdfs, ids, lam, wi, wo, u)
+    twins = []
+    for b, bsdf in enumerate(bsdfs):
+        g = ids == b
+        f, pdf = bsdf.eval(wi[g], wo[g], lam[g]), bsdf.pdf(wi[g], wo[g], lam[g])[:, 0]
+        s = bsdf.sample(wi[g], u[g, 0], u[g, 1:], lam[g])
+        scale = max(np.abs(f).max(), np.abs(s.f).max(), 1e-300)
+        assert np.allclose(got["f"][g], f, rtol=0, atol=1e-10 * scale), f"{names[b]}: eval"
+        assert np.allclose(got["pdf"][g], pdf, rtol=1e-10, atol=1e-10 * max(pdf.max(), 1.0)), f"{names[b]}: pdf"
+        assert np.array_equal(got["flags"][g, 1], s.valid) and np.array_equal(got["flags"][g, 0], s.delta), names[b]
+        v = s.valid
+        assert (wi[g][v, 2] < 0).any(), f"{names[b]}: no valid sample from below"
+        assert np.allclose(got["wo_s"][g][v], s.wo[v], rtol=0, atol=1e-12), f"{names[b]}: sampled direction"
+        assert np.allclose(got["f_s"][g], s.f, rtol=0, atol=1e-10 * scale), f"{names[b]}: sampled f"
+        t = _twin(bsdf, "twosided")
+        tf = t.eval(wi[g], wo[g], lam[g]) if bsdf.has_smooth else t.sample(wi[g], u[g, 0], u[g, 1:], lam[g]).f
+        twins.append(np.allclose(got["f" if bsdf.has_smooth else "f_s"][g], tf, rtol=0, atol=1e-10 * scale))
+    assert not any(twins), f"negative twins (x1.02) passed: {[k for k, t in zip(names, twins) if t]}"
+
+
+def test11_twosided_with_two_bsdfs_is_refused_in_one_line():
+    """A twosided with two different BSDFs is refused in one line naming the plugin, the file, the
+    BSDF's id and what to give instead."""
+    import mitsuba as mi
+    from transport.errors import UnsupportedPluginError
+    from transport.spectral.bsdf import from_mitsuba_spectral
+    mi.set_variant("scalar_spectral")
+    mb = mi.load_string('<bsdf version="3.0.0" type="twosided" id="ts"><bsdf type="plastic"/>'
+                        '<bsdf type="conductor"/></bsdf>')
+    with pytest.raises(UnsupportedPluginError, match=r"plugin 'twosided' in x\.xml: bsdf 'ts': a twosided with "
+                                                     r"two different BSDFs is not supported in spectral mode; nest "
+                                                     r"one BSDF") as info:
+        from_mitsuba_spectral(mb, where="x.xml")
+    assert "\n" not in str(info.value)

@@ -17,7 +17,8 @@ refraction sends each wavelength to its own direction, so every λ_j whose index
 Parameters come from Mitsuba itself: :func:`from_mitsuba_spectral` reads a BSDF loaded in a
 ``*_spectral`` variant (``mi.traverse``), so RGB reflectances arrive as Mitsuba's own
 Jakob–Hanika coefficients and explicit spectra as they are. Supported: ``diffuse``,
-``twosided(diffuse)``, ``dielectric`` (optionally dispersive, :class:`SpectralDielectric`),
+``twosided`` around diffuse, conductor, roughconductor, plastic or roughplastic (one nested BSDF,
+:class:`SpectralTwoSided`), ``dielectric`` (optionally dispersive, :class:`SpectralDielectric`),
 ``conductor`` (smooth, spectral η/k such as ``material='Au'``), ``roughconductor``,
 ``plastic``, ``roughplastic`` and ``null``.
 
@@ -43,7 +44,7 @@ from ..spectra import (LAMBDA_MAX, LAMBDA_MIN, BlackbodySpectrum, ConstantSpectr
 
 __all__ = ["SpectralBSDFSample", "SpectralBSDF", "SpectralDiffuse", "SpectralDielectric",
            "SpectralConductor", "SpectralRoughConductor", "SpectralPlastic", "SpectralRoughPlastic",
-           "SpectralNull", "from_mitsuba_spectral", "cauchy_eta", "mitsuba_mean"]
+           "SpectralNull", "SpectralTwoSided", "from_mitsuba_spectral", "cauchy_eta", "mitsuba_mean"]
 
 
 @dataclass
@@ -434,6 +435,87 @@ class SpectralNull(SpectralBSDF):
                                   np.ones(n, bool), np.ones(n))
 
 
+class SpectralTwoSided(SpectralBSDF):
+    """Mitsuba ``twosided`` around one BSDF (used on both sides): for ``wi`` below the surface the
+    z components of ``wi`` and ``wo`` are flipped and the nested BSDF evaluated or sampled there
+    (the sampled ``wo`` flipped back), as ``src/bsdfs/twosided.cpp``; ``wi.z = 0`` gives 0."""
+
+    def __init__(self, inner: SpectralBSDF):
+        self.inner = inner
+        self.has_smooth, self.has_delta = inner.has_smooth, inner.has_delta
+        self.dispersive = inner.dispersive
+
+    @staticmethod
+    def _flip(wi, wo):
+        s = np.where(wi[:, 2] < 0, -1.0, 1.0)
+        wi = np.stack([wi[:, 0], wi[:, 1], wi[:, 2] * s], 1)
+        return wi, None if wo is None else np.stack([wo[:, 0], wo[:, 1], wo[:, 2] * s], 1), s
+
+    def eval(self, wi, wo, lam):
+        wi_f, wo_f, _s = self._flip(wi, wo)
+        return self.inner.eval(wi_f, wo_f, lam)
+
+    def pdf(self, wi, wo, lam):
+        wi_f, wo_f, _s = self._flip(wi, wo)
+        return self.inner.pdf(wi_f, wo_f, lam)
+
+    def sample(self, wi, u1, u2, lam):
+        wi_f, _wo, s = self._flip(wi, None)
+        bs = self.inner.sample(wi_f, u1, u2, lam)
+        bs.wo = np.stack([bs.wo[:, 0], bs.wo[:, 1], bs.wo[:, 2] * s], 1)
+        return bs
+
+
+class _NestedBSDF:
+    """The BSDF nested in a Mitsuba ``twosided`` as :func:`_coated_or_rough` reads one: its
+    description (dedented out of the twosided's), the twosided's id, and ``eval`` (from the front
+    side the twosided's eval is the nested BSDF's)."""
+
+    def __init__(self, twosided, text):
+        self._twosided, self._text = twosided, text
+
+    def id(self):
+        return self._twosided.id()
+
+    def __str__(self):
+        return self._text
+
+    def eval(self, ctx, si, wo):
+        return self._twosided.eval(ctx, si, wo)
+
+
+def _twosided(mbsdf, params, where) -> SpectralBSDF:
+    """A ``twosided`` with one nested diffuse, conductor, roughconductor, plastic or roughplastic."""
+    cls = "TwoSidedBRDF"
+    label = f"bsdf {mbsdf.id()!r}: " if mbsdf.id() else ""
+    if any(k.startswith("brdf_1.") for k in params):
+        raise UnsupportedPluginError(cls, where, f"{label}a twosided with two different BSDFs is not supported in "
+                                                 "spectral mode; nest one BSDF (Mitsuba then uses it on both sides)")
+    text = str(mbsdf)
+    m = re.search(r"^  brdf\[0\] = (\w+)\[\n(.*?)^  \],?\n  brdf\[1\]", text, flags=re.M | re.S)
+    inner_cls = m.group(1) if m else ""
+    inner = {k[len("brdf_0."):]: v for k, v in params.items() if k.startswith("brdf_0.")}
+    if inner_cls == "SmoothDiffuse" and all(k.startswith("reflectance") for k in inner):
+        return SpectralDiffuse(_spectrum(inner, "reflectance", cls, where), twosided=True)
+    if inner_cls == "SmoothConductor":
+        return SpectralTwoSided(_conductor(inner, cls, where))
+    if inner_cls in ("RoughConductor", "SmoothPlastic", "RoughPlastic"):
+        body = "\n".join(line[2:] for line in m.group(2).splitlines())
+        return SpectralTwoSided(_coated_or_rough(_NestedBSDF(mbsdf, f"{inner_cls}[\n{body}\n]"), inner_cls, inner,
+                                                 where))
+    raise UnsupportedPluginError(cls, where, f"{label}spectral mode supports twosided around one diffuse, conductor, "
+                                             f"roughconductor, plastic or roughplastic (nested: {inner_cls or '?'})")
+
+
+def _conductor(params, cls, where) -> SpectralConductor:
+    """A smooth ``conductor`` from its traversed parameters."""
+    extra = [k for k in params if not k.startswith(("eta.", "k.", "specular_reflectance."))]
+    if extra:
+        raise UnsupportedPluginError(cls, where, f"spectral conductor: unsupported parameters {extra}")
+    return SpectralConductor(_spectrum(params, "eta", cls, where), _spectrum(params, "k", cls, where),
+                             _spectrum(params, "specular_reflectance", cls, where))
+
+
 def from_mitsuba_spectral(mbsdf, *, where: str = "", cauchy_b: float = 0.0) -> SpectralBSDF:
     """Build the spectral BSDF of a Mitsuba BSDF loaded in a ``*_spectral`` variant.
 
@@ -459,10 +541,7 @@ def from_mitsuba_spectral(mbsdf, *, where: str = "", cauchy_b: float = 0.0) -> S
     if cls == "TwoSidedBRDF" and "BlendBSDF[" in str(mbsdf):
         cls = "BlendBSDF"                        # twosided(blendbsdf): refused as the blend below
     if cls == "TwoSidedBRDF":
-        keys = sorted(params)
-        if keys and all(k.startswith("brdf_0.reflectance") for k in keys) and "brdf_1" not in str(mbsdf):
-            return SpectralDiffuse(_spectrum(params, "brdf_0.reflectance", cls, where), twosided=True)
-        raise UnsupportedPluginError(cls, where, "spectral mode supports twosided only around one diffuse BSDF")
+        return _twosided(mbsdf, params, where)
     if cls == "SmoothDielectric":
         extra = [k for k in params if k not in ("eta",)]
         if extra:
@@ -471,11 +550,7 @@ def from_mitsuba_spectral(mbsdf, *, where: str = "", cauchy_b: float = 0.0) -> S
     if cls == "Null":
         return SpectralNull()
     if cls == "SmoothConductor":
-        extra = [k for k in params if not k.startswith(("eta.", "k.", "specular_reflectance."))]
-        if extra:
-            raise UnsupportedPluginError(cls, where, f"spectral conductor: unsupported parameters {extra}")
-        return SpectralConductor(_spectrum(params, "eta", cls, where), _spectrum(params, "k", cls, where),
-                                 _spectrum(params, "specular_reflectance", cls, where))
+        return _conductor(params, cls, where)
     if cls in ("RoughConductor", "SmoothPlastic", "RoughPlastic"):
         return _coated_or_rough(mbsdf, cls, params, where)
     if cls in ("RoughDielectric", "BlendBSDF", "MaskBSDF"):
@@ -484,7 +559,8 @@ def from_mitsuba_spectral(mbsdf, *, where: str = "", cauchy_b: float = 0.0) -> S
     raise UnsupportedPluginError(cls, where, SUPPORTED)
 
 
-SUPPORTED = ("spectral BSDFs supported: diffuse, twosided(diffuse), dielectric (Cauchy-dispersive), conductor, "
+SUPPORTED = ("spectral BSDFs supported: diffuse, twosided (around one diffuse, conductor, roughconductor, plastic "
+             "or roughplastic), dielectric (Cauchy-dispersive), conductor, "
              "roughconductor, plastic, roughplastic, null")
 _CONSTANT = "give a constant spectrum (uniform, rgb, irregular, regular, blackbody): textures are not supported"
 

@@ -14,7 +14,7 @@ from ..jit import kernel
 from ..sampling_kernels import _normalize3, clip, cosine_hemisphere, npmax
 from ..spectra import RGBSpectrum
 from .bsdf import (SpectralConductor, SpectralDielectric, SpectralDiffuse, SpectralNull, SpectralPlastic,
-                   SpectralRoughConductor, SpectralRoughPlastic)
+                   SpectralRoughConductor, SpectralRoughPlastic, SpectralTwoSided)
 
 __all__ = ["SpectralBSDFTable", "pack_spectral_bsdfs", "block_spectra", "bsdf_eval_spectral1",
            "bsdf_sample_spectral1", "k_spectral_bsdf_local"]
@@ -34,7 +34,9 @@ class SpectralBSDFTable:
     (η, k, k_s), plastic and roughplastic 2 (R_d, k_s), others none), ``jh`` (nb, 4) with ``jh_on``
     (nb,): a diffuse reflectance (of ``diffuse`` or a plastic) that is a Jakob–Hanika spectrum
     ``scale · s(λ)`` (coefficients, scale) is evaluated in the kernel at the hit instead (and has no
-    row), ``par`` (nb, NPAR) the scalar parameters and ``tab`` (nb, 64) roughplastic's ``t(μ)``."""
+    row), ``par`` (nb, NPAR) the scalar parameters, ``tab`` (nb, 64) roughplastic's ``t(μ)`` and
+    ``twosided`` (nb,): a :class:`SpectralTwoSided` around a non-diffuse BSDF, packed as that BSDF
+    (the z flip below the surface is done by :func:`bsdf_eval_spectral1` / ``sample``)."""
 
     def __init__(self, bsdfs):
         nb = max(len(bsdfs), 1)
@@ -47,8 +49,11 @@ class SpectralBSDFTable:
         self.jh_on = np.zeros(nb, np.bool_)
         self.par = np.zeros((nb, NPAR))
         self.tab = np.zeros((nb, TABLE_RES))
+        self.twosided = np.zeros(nb, np.bool_)
         rows = 0
         for i, b in enumerate(bsdfs):
+            self.twosided[i] = isinstance(b, SpectralTwoSided)
+            b = _unwrapped(b)
             self.spec_off[i] = rows
             rd = _diffuse_reflectance(b)
             if rd is not None and _is_jh_reflectance(rd):
@@ -93,7 +98,13 @@ class SpectralBSDFTable:
 
     @property
     def B(self):
-        return self.types, self.cauchy, self.smooth, self.null, self.spec_off, self.jh_on, self.jh, self.par, self.tab
+        return (self.types, self.cauchy, self.smooth, self.null, self.spec_off, self.jh_on, self.jh, self.par, self.tab,
+                self.twosided)
+
+
+def _unwrapped(b):
+    """The BSDF a :class:`SpectralTwoSided` nests (``b`` itself otherwise)."""
+    return b.inner if isinstance(b, SpectralTwoSided) else b
 
 
 def _diffuse_reflectance(b):
@@ -125,6 +136,7 @@ def block_spectra(table: SpectralBSDFTable, lam: np.ndarray) -> np.ndarray:
     ``η, k, k_s`` or a plastic's ``k_s``."""
     out = np.empty((max(table.rows, 1),) + lam.shape)
     for i, b in enumerate(table.bsdfs):
+        b = _unwrapped(b)
         k = table.spec_off[i]
         rd = _diffuse_reflectance(b)
         if rd is not None and not table.jh_on[i]:
@@ -260,7 +272,16 @@ def bsdf_eval_spectral1(B, SPEC, rf, b, ln, wix, wiy, wiz, wox, woy, woz, f_out,
     """``f·|cos θo|`` at every wavelength into ``f_out[i]`` and the pdf under λ_0 (local frame);
     non-smooth BSDFs give 0 (:meth:`SpectralBSDF.eval` / ``pdf``). ``rf[i]``: a diffuse BSDF's
     (or plastic base's) reflectance at the path's wavelengths (:func:`_reflectance_row`);
-    ``SPEC``: the block's spectrum table at path ``ln``."""
+    ``SPEC``: the block's spectrum table at path ``ln``. A twosided BSDF seen from below is
+    evaluated with both z components flipped (:class:`SpectralTwoSided`)."""
+    if B[9][b] and wiz < 0:
+        wiz, woz = -wiz, -woz
+    return _bsdf_eval_one_sided1(B, SPEC, rf, b, ln, wix, wiy, wiz, wox, woy, woz, f_out, i)
+
+
+@kernel(inline="always")
+def _bsdf_eval_one_sided1(B, SPEC, rf, b, ln, wix, wiy, wiz, wox, woy, woz, f_out, i):
+    """:func:`bsdf_eval_spectral1` without the twosided flip."""
     types = B[0]
     t = types[b]
     C = f_out.shape[1]
@@ -376,7 +397,18 @@ def _roughplastic_sample1(B, SPEC, rf, b, ln, wix, wiy, wiz, u1, u2a, u2b, f_out
 def bsdf_sample_spectral1(B, SPEC, rf, b, ln, lam, wix, wiy, wiz, u1, u2a, u2b, f_out, pdf_out, i):
     """A direction sampled under λ_0 with ``f`` and ``pdf`` at every wavelength into ``f_out[i]``,
     ``pdf_out[i]`` (:meth:`SpectralBSDF.sample`; ``rf`` as :func:`bsdf_eval_spectral1`). Returns
-    ``(wo xyz, delta, valid, eta)``."""
+    ``(wo xyz, delta, valid, eta)``. A twosided BSDF seen from below samples with ``wi``'s z
+    flipped and flips the sampled ``wo``'s z back."""
+    if B[9][b] and wiz < 0:
+        wox, woy, woz, delta, valid, eta = _bsdf_sample_one_sided1(B, SPEC, rf, b, ln, lam, wix, wiy, -wiz, u1, u2a,
+                                                                   u2b, f_out, pdf_out, i)
+        return wox, woy, -woz, delta, valid, eta
+    return _bsdf_sample_one_sided1(B, SPEC, rf, b, ln, lam, wix, wiy, wiz, u1, u2a, u2b, f_out, pdf_out, i)
+
+
+@kernel(inline="always")
+def _bsdf_sample_one_sided1(B, SPEC, rf, b, ln, lam, wix, wiy, wiz, u1, u2a, u2b, f_out, pdf_out, i):
+    """:func:`bsdf_sample_spectral1` without the twosided flip."""
     types, cauchy, off = B[0], B[1], B[4]
     t = types[b]
     k = off[b]
