@@ -1,6 +1,6 @@
 <?xml version="1.0" encoding="utf-8"?>
 <!-- Spectral envmap (envmap_colours.exr: 8x4 texels of saturated colours, the texels are ENV_TEXELS of tests/test_spectral_emitters.py, which checks the file; scale 1.7, turned 40 deg about y), seen directly above the floor and behind the box.
-     Parity scene of tests/test_spectral_emitters.py (written by hand): floor, back wall and a box
+     Parity scene of tests/test_spectral_emitters.py (written by hand): floor and a box
      (diffuse) lit only by the emitter under test. -->
 <scene version="3.0.0">
     <default name="width" value="16"/>

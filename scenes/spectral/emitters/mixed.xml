@@ -1,17 +1,15 @@
 <?xml version="1.0" encoding="utf-8"?>
 <!-- Spot (rgb), directional and envmap lights together: NEE picks one of three (the envmap of envmap.xml at scale 0.4 with sampling_weight 2).
-     Parity scene of tests/test_spectral_emitters.py (written by hand): floor, back wall and a box
-     (diffuse) lit only by the emitter under test. -->
+     Scene of tests/test_spectral_emitters.py (compiled loop against the numpy tracer; written by hand):
+     floor and a box (diffuse). -->
 <scene version="3.0.0">
     <default name="width" value="16"/>
     <default name="height" value="16"/>
     <default name="spp" value="16"/>
     <default name="max_depth" value="4"/>
-
     <integrator type="path">
         <integer name="max_depth" value="$max_depth"/>
     </integrator>
-
     <sensor type="perspective">
         <float name="fov" value="60"/>
         <transform name="to_world">
@@ -27,7 +25,6 @@
             <rfilter type="box"/>
         </film>
     </sensor>
-
     <shape type="rectangle" id="floor">
         <transform name="to_world"><scale value="2.5"/><rotate x="1" angle="-90"/></transform>
         <bsdf type="diffuse"><rgb name="reflectance" value="0.6, 0.6, 0.6"/></bsdf>
