@@ -24,7 +24,8 @@ class PathTracer(ProgressiveRenderer):
     Notes
     -----
     Reads ``max_depth``, ``rr_depth`` and ``hide_emitters`` from the scene's integrator, and the
-    film's reconstruction filter (box, gaussian or tent, splatted as Mitsuba does).
+    film's reconstruction filter (box, gaussian or tent, splatted as Mitsuba does and developed over
+    all passes as ``Σ w·L / Σ w``).
     """
 
     name = "pt"
@@ -37,7 +38,7 @@ class PathTracer(ProgressiveRenderer):
 
     def render_pass(self, scene, state, pass_index, samples, rng_seed, timer, counters):
         with timer("trace"):
-            img, stats = render_pt_pass(scene, rng_seed, spp=samples)
+            out, stats = render_pt_pass(scene, rng_seed, spp=samples, film_sums=True)
         counters["rays"] += stats.rays
         counters["invalid_samples"] += stats.invalid
-        return img
+        return out

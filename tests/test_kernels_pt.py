@@ -412,3 +412,19 @@ def test_camera_paths_into_workspace_equal_camera_rays_then_trace_paths():
             assert np.array_equal(L, want), (name, start, count)
             lit += int(np.count_nonzero(L.sum(axis=1) > 0))
         assert lit > n_pix  # not a comparison of black images
+
+
+def test_filtered_render_is_the_ratio_of_sums_over_passes():
+    """``pt`` with a gaussian film develops Σ num / Σ den over its passes (Mitsuba's estimator): one
+    sample per pass gives the same image as the sums of the passes rendered one by one; the mean of
+    the per-pass ratios, a biased estimator, differs."""
+    from baselines.pt import PathTracer
+    from transport import Budget
+    from transport.progressive import pass_seed
+    sc = load_scene(SCENES / "plugins" / "gaussian_default.xml", params={"width": 16, "height": 16})
+    passes = [I.render_pt_pass(sc, pass_seed(5, k), 1, film_sums=True)[0] for k in range(3)]
+    want = sum(p.num for p in passes) / sum(p.den for p in passes)[..., None]
+    got = PathTracer(samples_per_pass=1).render(sc, Budget(samples=3), seed=5).image
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
+    per_pass = np.mean([p.image() for p in passes], axis=0)
+    assert np.abs(per_pass - want).max() > 1e-3 * want.max()

@@ -39,7 +39,7 @@ import numpy as np
 from .kernels_pt import (k_bounce, k_camera_paths, k_camera_rays, k_eval_world, k_nee_batch, k_sample_world,
                          k_shadow_add, k_surface)
 from .errors import SceneError
-from .film import splat_samples
+from .film import FilmSums, splat_samples
 from .parallel import default_mode, run_blocks
 from .rays import spawn_offset
 from .sampling_kernels import lane_uniforms
@@ -351,14 +351,17 @@ def _render_block(scene, start, count, n_pix, seed_seq):
 
 
 def render_pt_pass(scene, seed_seq: np.random.SeedSequence, spp: int = 1, *, workers: int | None = None,
-                   mode: str | None = None):
+                   mode: str | None = None, film_sums: bool = False):
     """One pass of plain path tracing: ``spp`` samples per pixel, the mean image ``(H, W, 3)``.
 
     The ``W·H·spp`` paths are cut into fixed blocks of work items, each with its own stream from
     ``seed_seq.spawn``, so the result does not depend on which worker renders which block
     (``transport.parallel``: threads or forked processes). A film with a gaussian or tent filter
     gets each pass's samples splatted as Mitsuba does (``transport.film``); the box filter is the
-    plain per-pixel mean. Scenes with participating media are refused: this tracer is surface-only.
+    plain per-pixel mean. With ``film_sums`` such a pass is returned as its
+    :class:`transport.film.FilmSums` instead, for a render that develops ``Σ num / Σ den`` over all
+    its passes (Mitsuba's estimator; the mean of per-pass ratios is biased). Scenes with
+    participating media are refused: this tracer is surface-only.
     """
     if scene.media:
         name = scene.media[0].id.splitlines()[0].rstrip("[")      # unnamed media are keyed by their description
@@ -386,8 +389,8 @@ def render_pt_pass(scene, seed_seq: np.random.SeedSequence, spp: int = 1, *, wor
             num += n_b
             den += d_b
             stats.add(st)
-        img = num / np.where(den > 0, den, 1.0)[:, None]
-        return img.reshape(H, W, 3), stats
+        sums = FilmSums(num.reshape(H, W, 3), den.reshape(H, W))
+        return (sums if film_sums else sums.image()), stats
     img = np.zeros((3, n_pix))
     for start, L, st in results:
         p0, count = start % n_pix, len(L)
