@@ -18,6 +18,7 @@ from ..spectra import film_srgb
 from .bsdf_kernels import block_spectra, pack_spectral_bsdfs
 from .emitter_kernels import emission_table
 from .kernels import k_spectral_bounce, k_spectral_shadow_add
+from .media import MediumTopology
 from .media_kernels import MAX_NULL_CROSSINGS, k_free_flight, k_shadow_add_media, k_shadow_setup, k_shadow_step
 from .spectrum_kernels import SEGMENT_DIMS, film_table, k_film_srgb
 from .stats import SpectralPathStats
@@ -81,19 +82,16 @@ class _Chunk:
 
 def _medium_tables(scene, view, lam):
     """``(MT, MED)`` of :mod:`transport.spectral.media_kernels`: the per-triangle medium topology
-    (the numpy tracer's ``_MediumTopology``) and ``(σt, σs)`` of every medium at the block's
+    (:class:`transport.spectral.media.MediumTopology`) and ``(σt, σs)`` of every medium at the block's
     wavelengths with its HG ``g``; one-entry placeholders without media."""
     C = lam.shape[1]
     if not view.media:
         z = np.zeros(1, np.int64)
         return (z, z, np.zeros(1, np.bool_)), (np.zeros((1, 1, C)), np.zeros((1, 1, C)), np.zeros(1))
-    MT = scene.__dict__.get("_spectral_medium_topology")
-    if MT is None:      # the arrays of the numpy tracer's _MediumTopology
-        interior = np.array([s.interior for s in scene.shapes], np.int64)[scene.prim_shape]
-        exterior = np.array([s.exterior for s in scene.shapes], np.int64)[scene.prim_shape]
-        MT = scene.__dict__["_spectral_medium_topology"] = (
-            np.ascontiguousarray(interior), np.ascontiguousarray(exterior),
-            np.ascontiguousarray((interior >= 0) | (exterior >= 0)))
+    topo = scene.__dict__.get("_spectral_medium_topology")
+    if topo is None:
+        topo = scene.__dict__["_spectral_medium_topology"] = MediumTopology(scene, view)
+    MT = topo.prim_interior, topo.prim_exterior, topo.prim_transition
     coeffs = [md.coefficients(lam) for md in view.media]
     MED = (np.ascontiguousarray(np.stack([c[0] for c in coeffs]), np.float64),
            np.ascontiguousarray(np.stack([c[1] for c in coeffs]), np.float64),

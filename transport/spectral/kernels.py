@@ -5,10 +5,12 @@ Per bounce, Python only calls Embree between kernel calls (as :mod:`transport.ke
 * with media, :func:`transport.spectral.media_kernels.k_free_flight` first — free flights under
   λ_0 against the closest hits, β and ``r_j`` (chromatic σt) updated, then the method's weight;
 * :func:`k_spectral_bounce` — per lane after a closest hit: the surface interaction, emission with
-  MIS (area emitters, the constant environment), then at surfaces NEE (emitter sampling from
-  :mod:`transport.kernels_pt`, the spectral BSDF evaluated at every carried wavelength, the power
-  heuristic under λ_0), BSDF sampling under λ_0 with ``f`` and ``pdf`` at every wavelength (a
-  dispersive refraction zeroes the wavelengths whose index differs: the pdf ratios ``r_j``),
+  MIS (area emitters; escaped paths: the constant environment or the envmap), then at surfaces
+  NEE (:mod:`transport.spectral.emitter_kernels`: area, point, spot, directional and environment
+  lights sampled as :mod:`transport.kernels_pt` does, with their spectra and the spectral BSDF at
+  every carried wavelength, the power heuristic under λ_0), BSDF sampling under λ_0 with ``f``
+  and ``pdf`` at every wavelength (a dispersive refraction zeroes the wavelengths whose index
+  differs: the pdf ratios ``r_j``),
   null crossings (into the medium behind them), medium vertices (NEE through the phase function,
   HG sampling), Russian roulette and the next rays;
 * :func:`k_spectral_shadow_add` — adds the unoccluded NEE contributions; with media, NEE segments

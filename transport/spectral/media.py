@@ -26,9 +26,10 @@ import numpy as np
 
 from ..errors import UnsupportedPluginError
 from ..media import hg_phase, sample_hg
+from ..sampling import dot
 from ..spectra import ConstantSpectrum, ScaledSpectrum, Spectrum, spectrum_from_mitsuba_params
 
-__all__ = ["SpectralMedium", "from_mitsuba_spectral", "free_flight_factors", "sample_free_flight",
+__all__ = ["SpectralMedium", "MediumTopology", "from_mitsuba_spectral", "free_flight_factors", "sample_free_flight",
            "transmittance"]
 
 INV_FOUR_PI = 1.0 / (4.0 * np.pi)
@@ -122,3 +123,22 @@ def free_flight_factors(sigma_t, sigma_s, t, scattered) -> tuple[np.ndarray, np.
 
 
 _ = ConstantSpectrum
+
+
+class MediumTopology:
+    """Per-primitive medium transitions: interior/exterior medium of each triangle's shape."""
+
+    def __init__(self, scene, view):
+        interior = np.array([s.interior for s in scene.shapes], np.int64)
+        exterior = np.array([s.exterior for s in scene.shapes], np.int64)
+        self.prim_interior = np.ascontiguousarray(interior[scene.prim_shape])
+        self.prim_exterior = np.ascontiguousarray(exterior[scene.prim_shape])
+        self.prim_transition = np.ascontiguousarray((self.prim_interior >= 0) | (self.prim_exterior >= 0))
+        self.prim_null = np.array([b.is_null for b in view.bsdfs], bool)[scene.prim_bsdf]
+
+    def target(self, prim, ng, d, current):
+        """Medium a ray in direction ``d`` enters after crossing triangle ``prim`` (Mitsuba's
+        ``si.target_medium(d)``: exterior on the normal's side); unchanged on non-transitions."""
+        tr = self.prim_transition[prim]
+        side = np.where(dot(d, ng) < 0, self.prim_interior[prim], self.prim_exterior[prim])
+        return np.where(tr, side, current)

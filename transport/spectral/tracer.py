@@ -29,8 +29,9 @@ segment) (:func:`transport.spectral.spectrum_kernels.path_uniforms`), so a path'
 depend on the order or grouping in which paths are processed.
 
 This numpy tracer is the reference. Renders use the compiled loop of
-:mod:`transport.spectral.compiled` where it covers the scene and method (no media; ``r`` over the
-carried wavelengths only), which takes the same random numbers (drawing each segment's uniforms in
+:mod:`transport.spectral.compiled` where it covers the scene and method (``r`` over the carried
+wavelengths only: CMIS with ``r`` tracked over its quadrature nodes stays here), which takes the same
+random numbers (drawing each segment's uniforms in
 the kernel) and gives the same estimates to rounding.
 """
 from __future__ import annotations
@@ -48,7 +49,7 @@ from ..sampling import build_frame, dot, power_heuristic, to_local, to_world
 from ..spectra import film_srgb
 from .adaptive import adaptive_wavelength_pdf
 from .compiled import supports, trace_spectral_compiled, warm_up_compiled
-from .media import free_flight_factors, sample_free_flight, transmittance
+from .media import MediumTopology, free_flight_factors, sample_free_flight, transmittance
 from .spectrum_kernels import path_uniforms
 from .stats import SpectralPathStats
 from .strategy import WavelengthStrategy
@@ -123,25 +124,6 @@ def _medium_coeffs(view, med_ids, lam):
         if mid >= 0:
             st[g], ss[g] = view.media[mid].coefficients(lam[g])
     return st, ss
-
-
-class _MediumTopology:
-    """Per-primitive medium transitions: interior/exterior medium of each triangle's shape."""
-
-    def __init__(self, scene, view):
-        interior = np.array([s.interior for s in scene.shapes], np.int64)
-        exterior = np.array([s.exterior for s in scene.shapes], np.int64)
-        self.prim_interior = interior[scene.prim_shape]
-        self.prim_exterior = exterior[scene.prim_shape]
-        self.prim_transition = (self.prim_interior >= 0) | (self.prim_exterior >= 0)
-        self.prim_null = np.array([b.is_null for b in view.bsdfs], bool)[scene.prim_bsdf]
-
-    def target(self, prim, ng, d, current):
-        """Medium a ray in direction ``d`` enters after crossing triangle ``prim`` (Mitsuba's
-        ``si.target_medium(d)``: exterior on the normal's side); unchanged on non-transitions."""
-        tr = self.prim_transition[prim]
-        side = np.where(dot(d, ng) < 0, self.prim_interior[prim], self.prim_exterior[prim])
-        return np.where(tr, side, current)
 
 
 def _shadow_transmittance(scene, view, topo, p, ng, q, nq, med0, lam, stats):
@@ -566,7 +548,7 @@ def trace_spectral(scene, view: SpectralView, o, d, lam, plam, rng: np.random.Ge
     # (one dummy entry for a scene without shapes: its rays all miss, the lookups are then masked)
     tc = _Trace(scene=scene, view=view, weight=weight, S=np.zeros((n, C)), stats=stats, track_r=track_r,
                 quad=None if nodes is None else _QuadratureNodes(view, nodes),
-                topo=_MediumTopology(scene, view) if has_media else None,
+                topo=MediumTopology(scene, view) if has_media else None,
                 emission=_EmissionTable(view, lam),
                 smooth_of=np.array([b.has_smooth for b in bsdfs] or [False], bool),
                 null_of=np.array([b.is_null for b in bsdfs] or [False], bool))
