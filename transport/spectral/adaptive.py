@@ -77,4 +77,4 @@ def adaptive_wavelength_pdf(scene, view, seed_seq: np.random.SeedSequence, *, pa
     w = pilot_light_contributions(scene, view, seed_seq, paths=paths, trace_numpy=trace_numpy)
     if not w.sum() > 0:
         return view.wavelength_pdf
-    return WavelengthPdf.from_spectra(view.emitter_spectra, w, uniform_share=uniform_share)
+    return WavelengthPdf.from_spectra(view.light_shapes, w, uniform_share=uniform_share)

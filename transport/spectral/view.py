@@ -87,6 +87,8 @@ class SpectralView:
     media : list of SpectralMedium, aligned with ``scene.media`` (matched by Mitsuba id).
     chromatic_media : bool
         Some medium's σt varies with the wavelength (distance pdfs differ: ``r_j`` is tracked).
+    light_shapes : list of Spectrum, aligned with ``scene.emitters``: each light's component of the
+        p(λ) mixture (its emitted spectrum; an envmap's mean over the sphere).
     """
 
     bsdfs: list
@@ -96,6 +98,7 @@ class SpectralView:
     media: list = field(default_factory=list)
     chromatic_media: bool = False
     envmap: SpectralEnvmap | None = None
+    light_shapes: list = field(default_factory=list)
 
 
 def _xml_defaults(path: Path) -> dict[str, str]:
@@ -215,7 +218,7 @@ def spectral_view(scene, *, source=None) -> SpectralView:
         media.append(media_by_id[hm.id])
     grid = np.linspace(360.0, 830.0, 95)
     chromatic = any(np.ptp(md.sigma_t.eval(grid)) > 0 for md in media)
-    view = SpectralView(bsdfs=bsdfs, emitter_spectra=spectra, wavelength_pdf=pdf,
+    view = SpectralView(bsdfs=bsdfs, emitter_spectra=spectra, wavelength_pdf=pdf, light_shapes=pdf_spectra,
                         dispersive=any(b.dispersive for b in bsdfs), media=media, chromatic_media=chromatic,
                         envmap=envmap)
     scene.__dict__["_spectral_view"] = view
