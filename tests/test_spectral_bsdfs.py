@@ -496,3 +496,119 @@ def test11_twosided_with_two_bsdfs_is_refused_in_one_line():
                                                      r"one BSDF") as info:
         from_mitsuba_spectral(mb, where="x.xml")
     assert "\n" not in str(info.value)
+
+
+# ------------------------------------------------------------------------------------------------
+# 5. The dielectric's specular_reflectance and specular_transmittance spectra
+# ------------------------------------------------------------------------------------------------
+
+DIELECTRIC_CASES = {
+    "dielectric-rgb-ks-irregular-kt": '<float name="int_ior" value="1.5"/><rgb name="specular_reflectance" '
+                                      'value="0.9, 0.7, 0.5"/><spectrum name="specular_transmittance" '
+                                      'value="380:0.9, 450:0.4, 520:0.95, 600:0.6, 700:0.85, 830:0.5"/>',
+    "dielectric-pairs-kt-only": '<float name="int_ior" value="1.33"/><spectrum name="specular_transmittance" '
+                                'value="400:0.3, 500:0.8, 600:0.5, 700:0.9"/>',
+    "dielectric-blackbody-ks": '<string name="int_ior" value="bk7"/><spectrum name="specular_reflectance" '
+                               'type="blackbody"><float name="temperature" value="4000"/></spectrum>',
+}
+
+
+def _dielectric(name):
+    import mitsuba as mi
+    mi.set_variant("scalar_spectral")
+    return mi.load_string(_XML.format(type="dielectric", body=DIELECTRIC_CASES[name]))
+
+
+def _kt_twin(bsdf):
+    from transport.spectra import ScaledSpectrum
+    t = copy.copy(bsdf)
+    t.kt, t.ks = ScaledSpectrum(bsdf.kt, 1.02), ScaledSpectrum(bsdf.ks, 1.02)
+    return t
+
+
+@pytest.mark.parametrize("name", list(DIELECTRIC_CASES))
+def test12_dielectric_lobe_spectra_match_mitsuba(name):
+    """``sample`` of a dielectric with specular_reflectance / specular_transmittance spectra, from
+    both sides of the interface (200 random wi, 4 wavelengths): direction, pdf and weight equal
+    Mitsuba's (1e-3 relative; its float32); twin: both spectra ×1.02 fail the weights."""
+    import mitsuba as mi
+    mb = _dielectric(name)
+    ours = _ours(mb, name)
+    rng = np.random.default_rng(zlib.crc32(name.encode()))
+    n = 200
+    wi = _directions(rng, n, 0.05) * np.where(rng.random(n) < 0.5, 1.0, -1.0)[:, None]
+    lam = rng.uniform(360.0, 830.0, (n, 4))
+    u = rng.random((n, 3))
+    w_mi, wo_mi, pdf_mi = np.zeros((n, 4)), np.zeros((n, 3)), np.zeros(n)
+    ctx = mi.BSDFContext()
+    for i in range(n):
+        si = mi.SurfaceInteraction3f()
+        si.wi = mi.Vector3f(*wi[i])
+        si.wavelengths = mi.Spectrum(*lam[i])
+        bs, w = mb.sample(ctx, si, float(u[i, 0]), mi.Point2f(float(u[i, 1]), float(u[i, 2])))
+        w_mi[i], wo_mi[i], pdf_mi[i] = np.array(w), np.array(bs.wo), bs.pdf
+    s = ours.sample(wi, u[:, 0], u[:, 1:], lam)
+    assert np.all(s.valid) and np.all(s.delta)
+    weight = s.f / s.pdf[:, :1]
+    assert np.allclose(s.wo, wo_mi, atol=1e-4), f"{name}: directions"
+    assert _close(s.pdf[:, 0], pdf_mi, 1e-3), f"{name}: pdf"
+    assert _close(weight, w_mi, 1e-3), f"{name}: weight, max rel {np.max(np.abs(weight - w_mi) / w_mi):.2e}"
+    twin = _kt_twin(ours).sample(wi, u[:, 0], u[:, 1:], lam)
+    assert not _close(twin.f / twin.pdf[:, :1], w_mi, 1e-3), f"{name}: negative twin (x1.02) passed"
+
+
+def test13_compiled_dielectric_equals_numpy_lane_by_lane():
+    """The dielectric cases of test12 (with a diffuse and a plastic in the same table) sampled by
+    the compiled BSDF, 3000 lanes from both sides: ``f``, ``pdf``, ``wo`` and the flags equal the
+    numpy BSDFs' to 1e-10; twin: both spectra of one case ×1.02 on the numpy side differ."""
+    bsdfs = [_ours(_dielectric(k), k) for k in DIELECTRIC_CASES] + [_ours(_mitsuba("plastic-pairs-default"), "p")]
+    rng = np.random.default_rng(13)
+    n = 3000
+    ids = rng.integers(len(bsdfs), size=n).astype(np.int64)
+    wi = _directions(rng, n, 0.05) * np.where(rng.random(n) < 0.5, 1.0, -1.0)[:, None]
+    lam = rng.uniform(360.0, 830.0, (n, 4))
+    u = rng.random((n, 3))
+    got = _compiled_lanes(bsdfs, ids, lam, wi, _directions(rng, n, 0.05), u)
+    for twin in (False, True):
+        f_s = np.zeros((n, 4))
+        for b, bsdf in enumerate(bsdfs):
+            m = ids == b
+            bs = _kt_twin(bsdf) if twin and b == 0 else bsdf
+            s = bs.sample(wi[m], u[m, 0], u[m, 1:], lam[m])
+            f_s[m] = s.f
+            if not twin:
+                np.testing.assert_allclose(got["pdf_s"][m], np.broadcast_to(s.pdf, (m.sum(), 4)), rtol=1e-10,
+                                           atol=1e-12)
+                np.testing.assert_allclose(got["wo_s"][m], s.wo, rtol=1e-10, atol=1e-12)
+                assert np.array_equal(got["flags"][m, 1], s.valid)
+        same = np.allclose(got["f_s"], f_s, rtol=1e-10, atol=1e-12)
+        assert same != twin, "compiled dielectric f " + ("differs from numpy" if not twin else "twin x1.02 passed")
+
+
+def test14_dielectric_parity_with_llvm_ad_spectral():
+    """``scenes/spectral/bsdfs/dielectric.xml`` (a glass cube with an irregular transmittance and an
+    rgb reflectance in front of a diffuse wall) at parity with llvm_ad_spectral: image mean over 4
+    seeds and block test; the same seeds with the cube's transmittance and reflectance ×1.02 fail
+    the image-mean test."""
+    from harness.registry import get_method
+    from transport.result import Budget
+    from transport.spectral import load_spectral_scene
+    path = SCENES / "dielectric.xml"
+    ref = _reference(path)
+
+    def renders(twin):
+        scene = load_spectral_scene(path, params=RES)
+        if twin:
+            view, k = scene.__dict__["_spectral_view"], next(sh.bsdf for sh in scene.shapes if sh.id == "glass")
+            view.bsdfs[k] = _kt_twin(view.bsdfs[k])
+        method = get_method("spec_smis")
+        return [method.make(samples_per_pass=SPP // 2, pdf="mitsuba").render(scene, Budget(samples=SPP),
+                                                                             seed=900 + s) for s in range(SEEDS)]
+
+    results = renders(False)
+    ok, z = _image_mean_test(results, ref)
+    assert ok, f"dielectric: image mean z = {np.round(z.z, 2)} (relative s.e. {np.round(z.std_err / z.mean, 4)})"
+    zb = _block_test(results, ref)
+    assert zb.passed, f"dielectric: {zb.n_failed} of {zb.n_tests} block tests failed (worst p = {zb.worst_p:.2e})"
+    ok_t, z_t = _image_mean_test(renders(True), ref)
+    assert not ok_t, f"dielectric: negative twin (x1.02 ks, kt) passed, z = {np.round(z_t.z, 2)}"

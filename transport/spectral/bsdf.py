@@ -148,16 +148,22 @@ class SpectralDielectric(SpectralBSDF):
 
     Per-wavelength bookkeeping: reflection goes the same way for every λ_j, so
     ``f_j = pdf_j = R(λ_j)``; refraction under λ_0 is reached under λ_j only if ``η(λ_j) = η(λ_0)``
-    (``f_j = (1−R_j)·η_ti,j²``, ``pdf_j = 1−R_j``), otherwise ``f_j = pdf_j = 0``.
+    (``f_j = (1−R_j)·η_ti,j²``, ``pdf_j = 1−R_j``), otherwise ``f_j = pdf_j = 0``. The optional
+    ``specular_reflectance`` and ``specular_transmittance`` spectra (``ks``, ``kt``) scale ``f_j``
+    of their lobe.
     """
 
     has_delta = True
 
-    def __init__(self, A: float, B: float = 0.0):
+    def __init__(self, A: float, B: float = 0.0, specular_reflectance: Spectrum | None = None,
+                 specular_transmittance: Spectrum | None = None):
         if not (A > 0) or not np.isfinite(A) or not np.isfinite(B):
             raise ValueError(f"dielectric Cauchy coefficients must be finite with A > 0, got A={A}, B={B}")
         self.A, self.B = float(A), float(B)
         self.dispersive = self.B != 0.0
+        # Mitsuba scales the sample weights by them; the lobe choice stays Fresnel's.
+        self.ks = ConstantSpectrum(1.0) if specular_reflectance is None else specular_reflectance
+        self.kt = ConstantSpectrum(1.0) if specular_transmittance is None else specular_transmittance
 
     def eta(self, lam):
         return cauchy_eta(self.A, self.B, lam) if self.dispersive else np.full(np.shape(lam), self.A)
@@ -169,9 +175,9 @@ class SpectralDielectric(SpectralBSDF):
         R, cos_t, eta_it, eta_ti = fresnel_dielectric(cos_i[:, None], eta)
         sel_r = u1 <= R[:, 0]
         wo = np.where(sel_r[:, None], reflect(wi), refract(wi, cos_t[:, 0], eta_ti[:, 0]))
-        T = (1.0 - R) * eta_ti * eta_ti
+        T = (1.0 - R) * eta_ti * eta_ti * self.kt.eval(lam)
         same = eta == eta[:, :1]
-        f = np.where(sel_r[:, None], R, np.where(same, T, 0.0))
+        f = np.where(sel_r[:, None], R * self.ks.eval(lam), np.where(same, T, 0.0))
         pdf = np.where(sel_r[:, None], R, np.where(same, 1.0 - R, 0.0))
         valid = pdf[:, 0] > 0
         f = np.where(valid[:, None], f, 0.0)
@@ -543,10 +549,13 @@ def from_mitsuba_spectral(mbsdf, *, where: str = "", cauchy_b: float = 0.0) -> S
     if cls == "TwoSidedBRDF":
         return _twosided(mbsdf, params, where)
     if cls == "SmoothDielectric":
-        extra = [k for k in params if k not in ("eta",)]
+        colours = ("specular_reflectance", "specular_transmittance")
+        extra = [k for k in params if k != "eta" and not k.startswith(tuple(c + "." for c in colours))]
         if extra:
             raise UnsupportedPluginError(cls, where, f"spectral dielectric: unsupported parameters {extra}")
-        return SpectralDielectric(float(params["eta"]), float(cauchy_b))
+        ks, kt = (_spectrum(params, c, cls, where) if any(k.startswith(c + ".") for k in params) else None
+                  for c in colours)
+        return SpectralDielectric(float(params["eta"]), float(cauchy_b), ks, kt)
     if cls == "Null":
         return SpectralNull()
     if cls == "SmoothConductor":

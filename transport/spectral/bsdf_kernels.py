@@ -31,7 +31,7 @@ class SpectralBSDFTable:
     """The spectral BSDFs packed for the kernels: ``types`` (nb,), Cauchy ``(A, B)`` (nb, 2),
     ``smooth`` (NEE applies), ``null`` (nb,), ``spec_off`` (nb,): each BSDF's first row in the
     block's spectrum table (:func:`block_spectra`: diffuse 1 row, conductor and roughconductor 3
-    (η, k, k_s), plastic and roughplastic 2 (R_d, k_s), others none), ``jh`` (nb, 4) with ``jh_on``
+    (η, k, k_s), plastic and roughplastic 2 (R_d, k_s), dielectric 2 (k_s, k_t), others none), ``jh`` (nb, 4) with ``jh_on``
     (nb,): a diffuse reflectance (of ``diffuse`` or a plastic) that is a Jakob–Hanika spectrum
     ``scale · s(λ)`` (coefficients, scale) is evaluated in the kernel at the hit instead (and has no
     row), ``par`` (nb, NPAR) the scalar parameters, ``tab`` (nb, 64) roughplastic's ``t(μ)`` and
@@ -62,7 +62,7 @@ class SpectralBSDFTable:
             elif rd is not None:
                 rows += 1
             rows += 3 if isinstance(b, (SpectralConductor, SpectralRoughConductor)) else \
-                1 if isinstance(b, SpectralPlastic) else 0
+                2 if isinstance(b, SpectralDielectric) else 1 if isinstance(b, SpectralPlastic) else 0
             self.types[i] = self._pack_one(i, b)
             self.smooth[i] = b.has_smooth
             self.null[i] = b.is_null
@@ -133,7 +133,7 @@ def pack_spectral_bsdfs(view) -> SpectralBSDFTable:
 def block_spectra(table: SpectralBSDFTable, lam: np.ndarray) -> np.ndarray:
     """The BSDF spectra at a block's wavelengths ``lam`` (n, C): ``(rows, n, C)``, from row
     ``spec_off[b]`` a diffuse reflectance (unless evaluated in the kernel), then a conductor's
-    ``η, k, k_s`` or a plastic's ``k_s``."""
+    ``η, k, k_s``, a plastic's ``k_s`` or a dielectric's ``k_s, k_t``."""
     out = np.empty((max(table.rows, 1),) + lam.shape)
     for i, b in enumerate(table.bsdfs):
         b = _unwrapped(b)
@@ -146,6 +146,8 @@ def block_spectra(table: SpectralBSDFTable, lam: np.ndarray) -> np.ndarray:
             out[k], out[k + 1], out[k + 2] = b.eta_s.eval(lam), b.k_s.eval(lam), b.ks.eval(lam)
         elif isinstance(b, SpectralPlastic):
             out[k] = b.ks.eval(lam)
+        elif isinstance(b, SpectralDielectric):
+            out[k], out[k + 1] = b.ks.eval(lam), b.kt.eval(lam)
     return out
 
 
@@ -442,9 +444,9 @@ def _bsdf_sample_one_sided1(B, SPEC, rf, b, ln, lam, wix, wiy, wiz, u1, u2a, u2b
             R, _ct, _eit, eta_ti = fresnel_dielectric1(wiz, eta_c)
             same = eta_c == eta0
             if sel_r:
-                f, p = R, R
+                f, p = R * SPEC[k, ln, c], R
             elif same:
-                f, p = (1.0 - R) * eta_ti * eta_ti, 1.0 - R
+                f, p = (1.0 - R) * eta_ti * eta_ti * SPEC[k + 1, ln, c], 1.0 - R
             else:
                 f, p = 0.0, 0.0
             f_out[i, c] = f if valid else 0.0
