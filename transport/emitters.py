@@ -15,7 +15,7 @@ import numpy as np
 from .sampling import dot, square_to_uniform_sphere
 
 __all__ = ["AreaEmitter", "PointEmitter", "SpotEmitter", "DirectionalEmitter", "ConstantEmitter", "EnvmapEmitter", "RectLight",
-           "DirectSample", "EmitterSet", "spot_falloff", "envmap_tables", "envmap_eval", "envmap_pdf",
+           "DirectSample", "EmitterSet", "spot_falloff", "envmap_tables", "envmap_bilinear", "envmap_eval", "envmap_pdf",
            "envmap_sample"]
 
 
@@ -156,18 +156,22 @@ def envmap_uv(e: EnvmapEmitter, d: np.ndarray):
     return loc, u, v
 
 
-def envmap_eval(e: EnvmapEmitter, d: np.ndarray) -> np.ndarray:
-    """Radiance (n, 3) arriving from world directions ``d`` (Mitsuba's bilinear lookup)."""
-    _loc, u, v = envmap_uv(e, d)
-    H, W = e.data.shape[:2]
+def envmap_bilinear(H: int, W: int, u: np.ndarray, v: np.ndarray):
+    """Mitsuba's bilinear lookup of an ``H × W`` lat-long map at ``(u, v)``: the left and right
+    texel columns ``xa, xb`` (wrapping), the upper row ``ya`` (the lower is ``ya + 1``) and the
+    fractions ``fx, fy`` towards the right and lower texels."""
     x = u * W - 0.5
     y = v * (H - 1)
     x0 = np.floor(x)
     y0 = np.minimum(np.floor(y), H - 2)
-    fx, fy = x - x0, y - y0
     xa = x0.astype(np.int64) % W
-    xb = (xa + 1) % W
-    ya = y0.astype(np.int64)
+    return xa, (xa + 1) % W, y0.astype(np.int64), x - x0, y - y0
+
+
+def envmap_eval(e: EnvmapEmitter, d: np.ndarray) -> np.ndarray:
+    """Radiance (n, 3) arriving from world directions ``d`` (Mitsuba's bilinear lookup)."""
+    _loc, u, v = envmap_uv(e, d)
+    xa, xb, ya, fx, fy = envmap_bilinear(*e.data.shape[:2], u, v)
     D = e.data
     top = D[ya, xa] * (1.0 - fx)[:, None] + D[ya, xb] * fx[:, None]
     bot = D[ya + 1, xa] * (1.0 - fx)[:, None] + D[ya + 1, xb] * fx[:, None]

@@ -293,18 +293,26 @@ def envmap_uv1(te2, a, dx, dy, dz):
 
 
 @kernel(inline="always")
-def envmap_radiance1(tv0, te2, tn, a, dx, dy, dz, s0, s1, s2):
-    """``transport.emitters.envmap_eval`` of one world direction (``s``: the scale per channel)."""
-    _lx, _ly, _lz, u, v = envmap_uv1(te2, a, dx, dy, dz)
+def envmap_bilinear1(tn, a, u, v):
+    """``transport.emitters.envmap_bilinear`` of one lat-long position: the upper-left and
+    upper-right texels (row-major, from the map's first row ``a``; the lower ones are a row of
+    ``W`` further) and the fractions ``(fx, fy)`` towards the right and lower ones."""
     W, H = int(tn[a, 0]), int(tn[a, 1])
     x = u * W - 0.5
     y = v * (H - 1)
     x0 = math.floor(x)
     y0 = min(math.floor(y), H - 2)
-    fx, fy = x - x0, y - y0
     xa = x0 % W
-    xb = (xa + 1) % W
-    r00, r01 = a + y0 * W + xa, a + y0 * W + xb
+    return y0 * W + xa, y0 * W + (xa + 1) % W, x - x0, y - y0
+
+
+@kernel(inline="always")
+def envmap_radiance1(tv0, te2, tn, a, dx, dy, dz, s0, s1, s2):
+    """``transport.emitters.envmap_eval`` of one world direction (``s``: the scale per channel)."""
+    _lx, _ly, _lz, u, v = envmap_uv1(te2, a, dx, dy, dz)
+    q00, q01, fx, fy = envmap_bilinear1(tn, a, u, v)
+    W = int(tn[a, 0])
+    r00, r01 = a + q00, a + q01
     r10, r11 = r00 + W, r01 + W
     gx, gy = 1.0 - fx, 1.0 - fy
     c0 = ((tv0[r00, 0] * gx + tv0[r01, 0] * fx) * gy + (tv0[r10, 0] * gx + tv0[r11, 0] * fx) * fy) * s0

@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from ..jit import kernel
-from ..kernels_pt import (E_ENVMAP, E_SPOT, emitter_sample1, envmap_pdf1, envmap_uv1, power_heuristic1, spawn1,
+from ..kernels_pt import (E_ENVMAP, E_SPOT, emitter_sample1, envmap_bilinear1, envmap_pdf1, envmap_uv1, power_heuristic1, spawn1,
                           spot_falloff1)
 from ..rays import SHADOW_EPSILON, _MISS_T
 from ..sampling_kernels import npmax, npmin, to_local1
@@ -48,15 +48,8 @@ def envmap_texels1(te2, tn, a, dx, dy, dz):
     weights, as :meth:`transport.spectral.view.SpectralEnvmap.texture` (``a``: the envmap's first
     row in the emitter tables)."""
     _lx, _ly, _lz, u, v = envmap_uv1(te2, a, dx, dy, dz)
-    W, H = int(tn[a, 0]), int(tn[a, 1])
-    x = u * W - 0.5
-    y = v * (H - 1)
-    x0 = math.floor(x)
-    y0 = min(math.floor(y), H - 2)
-    fx, fy = x - x0, y - y0
-    xa = x0 % W
-    xb = (xa + 1) % W
-    r00, r01 = y0 * W + xa, y0 * W + xb
+    r00, r01, fx, fy = envmap_bilinear1(tn, a, u, v)
+    W = int(tn[a, 0])
     return r00, r01, r00 + W, r01 + W, (1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy
 
 

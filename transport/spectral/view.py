@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..emitters import AreaEmitter, DirectionalEmitter, EnvmapEmitter, PointEmitter, SpotEmitter, envmap_uv
+from ..emitters import (AreaEmitter, DirectionalEmitter, EnvmapEmitter, PointEmitter, SpotEmitter, envmap_bilinear,
+                        envmap_uv)
 from ..errors import SceneError, UnsupportedPluginError
 from ..spectra import (LAMBDA_MAX, LAMBDA_MIN, IrregularSpectrum, ScaledSpectrum, Spectrum, WavelengthPdf,
                        _d65_spectrum, sensor_response, spectrum_from_mitsuba_params, srgb_model_eval)
@@ -38,15 +39,7 @@ class SpectralEnvmap:
     def texture(self, e: EnvmapEmitter, d: np.ndarray, lam: np.ndarray) -> np.ndarray:
         """``s(λ)·f`` (n, C) of world directions ``d`` (n, 3) at wavelengths ``lam`` (n, C)."""
         _loc, u, v = envmap_uv(e, d)
-        H, W = self.texel_scale.shape
-        x = u * W - 0.5
-        y = v * (H - 1)
-        x0 = np.floor(x)
-        y0 = np.minimum(np.floor(y), H - 2)
-        fx, fy = x - x0, y - y0
-        xa = x0.astype(np.int64) % W
-        xb = (xa + 1) % W
-        ya = y0.astype(np.int64)
+        xa, xb, ya, fx, fy = envmap_bilinear(*self.texel_scale.shape, u, v)
         s = np.zeros(lam.shape)
         f = np.zeros(len(d))
         for yy, wy in ((ya, 1.0 - fy), (ya + 1, fy)):
