@@ -725,10 +725,11 @@ def test29_spectral_tables_rate_against_the_strongest_baseline():
 # 5. The compiled path loop against the numpy tracer (the reference), same random numbers
 # ------------------------------------------------------------------------------------------------
 
-def _trace_both(scene, method, n=2048, seed=27, weight=None):
+def _trace_both(scene, method, n=2048, seed=27, weight=None, compiled_view=None):
     """One block of ``n`` camera paths through the numpy tracer and the compiled loop with the same
     generator state: ``(rgb_numpy, rgb_compiled, stats_numpy, stats_compiled)``. ``weight``
-    replaces the method's weight in the numpy run only (the negative twins)."""
+    replaces the method's weight in the numpy run only, ``compiled_view`` the scene's spectral view
+    in the compiled run only (the negative twins)."""
     from harness.registry import get_method
     from transport.integrator import camera_rays
     from transport.spectral.compiled import trace_spectral_compiled
@@ -744,7 +745,7 @@ def _trace_both(scene, method, n=2048, seed=27, weight=None):
         lam, plam, nodes = st.draw_wavelengths(st.sampler(view), rng, n, tracks_pdf_ratios(view))
         stats = SpectralPathStats()
         if compiled:
-            rgb = trace_spectral_compiled(scene, view, o, d, lam, plam, rng, weight=st.weight,
+            rgb = trace_spectral_compiled(scene, compiled_view or view, o, d, lam, plam, rng, weight=st.weight,
                                           weight_kernel=st.weight_kernel, tmax=tmax, stats=stats)
         else:
             rgb = trace_spectral(scene, view, o, d, lam, plam, rng, weight=weight or st.weight, tmax=tmax,

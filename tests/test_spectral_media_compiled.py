@@ -42,31 +42,9 @@ def _scaled_medium(view, field, factor):
 
 
 def _trace_pair(scene, method, n=2048, seed=31, compiled_view=None):
-    """One block of ``n`` camera paths through the numpy tracer and the compiled loop with the same
-    generator state: ``(rgb_numpy, rgb_compiled, stats_numpy, stats_compiled)``; ``compiled_view``
-    replaces the scene's spectral view in the compiled run only (the negative twins)."""
-    from harness.registry import get_method
-    from transport.integrator import camera_rays
-    from transport.spectral.compiled import trace_spectral_compiled
-    from transport.spectral.tracer import SpectralPathStats, trace_spectral
-    from transport.spectral.view import tracks_pdf_ratios
-    view = scene.__dict__["_spectral_view"]
-    st = get_method(method).make().strategy
-    out = []
-    for compiled in (False, True):
-        rng = np.random.default_rng(seed)
-        pixels = np.arange(n) % (scene.camera.width * scene.camera.height)
-        o, d, tmax = camera_rays(scene, pixels, rng)
-        lam, plam, nodes = st.draw_wavelengths(st.sampler(view), rng, n, tracks_pdf_ratios(view))
-        stats = SpectralPathStats()
-        if compiled:
-            rgb = trace_spectral_compiled(scene, compiled_view or view, o, d, lam, plam, rng, weight=st.weight,
-                                          weight_kernel=st.weight_kernel, tmax=tmax, stats=stats)
-        else:
-            rgb = trace_spectral(scene, view, o, d, lam, plam, rng, weight=st.weight, tmax=tmax, stats=stats,
-                                 nodes=nodes)
-        out.append((rgb, stats))
-    return out[0][0], out[1][0], out[0][1], out[1][1]
+    """:func:`test_spectral._trace_both` (``compiled_view``: the negative twins' view, compiled run only)."""
+    from test_spectral import _trace_both
+    return _trace_both(scene, method, n=n, seed=seed, compiled_view=compiled_view)
 
 
 CASES = [("chromatic", m) for m in ("spec_uniform", "hero_mis", "hero_uniform", "spec_smis", "spec_smis_i")] + \
