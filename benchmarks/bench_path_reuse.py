@@ -106,7 +106,7 @@ def breakdown(sc, cap: int, reps: int) -> list[dict]:
         def num():
             out = np.zeros((npx, 3))
             return _groups_num(0, G, 0, M, shared, C.z_tr, exact, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi, C.bsdf, C.z,
-                               C.z_ng, C.z_bsdf, C.z_fr, C.nee_lo, C.nee_w, C.cont_lo, C.cont_L, C.L_hat, C.frame,
+                               C.z_ng, C.z_bsdf, C.z_fr, C.nee_lo, C.nee_w, C.cont_lo, C.cont_L, C.L_hat, C.z_Rc, C.frame,
                                C.kinds, C.albedo, C.B, Q, QD, BD, FQ, out, np.zeros((G, K)),
                                np.empty((G * K * K, 3), np.int64))
         t_num, (pairs, _) = _best(num, reps)
@@ -128,7 +128,7 @@ def breakdown(sc, cap: int, reps: int) -> list[dict]:
                     groups_visibility(0, B, 0, Qp, Qp.reshape(-1), Mb, C.x, C.n_g, C.z, C.z_ng, np.uint64(P.fn),
                                       np.uint64(P.handle), *P.buffers(), np.empty(8, np.int64))
                 return _groups_num(0, B, 0, Mb, shared, C.z_tr, exact, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi, C.bsdf,
-                                   C.z, C.z_ng, C.z_bsdf, C.z_fr, C.nee_lo, C.nee_w, C.cont_lo, C.cont_L, C.L_hat,
+                                   C.z, C.z_ng, C.z_bsdf, C.z_fr, C.nee_lo, C.nee_w, C.cont_lo, C.cont_L, C.L_hat, C.z_Rc,
                                    C.frame, C.kinds, C.albedo, C.B, Qp, QDp, BDp, FQp, out, np.zeros((B, K)),
                                    np.empty((B * K * K, 3), np.int64))
             w = default_workers()

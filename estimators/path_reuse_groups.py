@@ -78,10 +78,15 @@ def _groups_den(g0, g1, go, M, shared, z_tr, x, ns, wi, t, bsdf, z, z_ng, pdf_wi
 
 @kernel(_nrt=False)
 def _groups_num(g0, g1, go, M, shared, z_tr, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng, z_bsdf, z_fr, nee_lo, nee_w,
-                cont_lo, cont_L, L_hat, frame, kinds, albedo, B, Q, QD, BD, FQ, out, den_, pend):
+                cont_lo, cont_L, L_hat, z_Rc, frame, kinds, albedo, B, Q, QD, BD, FQ, out, den_, pend):
     """Numerators of groups ``g0 ≤ g < g1`` over the shared denominators; adds into ``out``.
     Returns ``(pairs, zero denominators)``. Pairs whose BSDFs have no closed form are done in a
-    loop of their own (the hot loop stays small)."""
+    loop of their own (the hot loop stays small).
+
+    Exact, with cosine-only BSDFs at ``x_i`` and ``z_j``: ``f(x_i → z_j)·|cos θ_z|/d²`` is
+    ``albedo_i`` times the visible technique term ``Q = q_i(z_j)`` (the same cosines and distance),
+    and the suffix is :class:`PassTwoRecords`' ``z_Rc[j]`` of the side ``x_i`` lies on, so such a
+    pair needs neither a normalised direction nor a BSDF evaluation."""
     K = M.shape[1]
     pairs = 0
     zero = 0
@@ -99,6 +104,8 @@ def _groups_num(g0, g1, go, M, shared, z_tr, exact, x, ns, wo, wi, t, f_wi, bsdf
             mx, my, mz = z_ng[j, 0], z_ng[j, 1], z_ng[j, 2]
             own_side = mx * wi[j, 0] + my * wi[j, 1] + mz * wi[j, 2]
             tr = z_tr[j]
+            z_cos = exact and kinds[z_bsdf[j]] != 0
+            zn0, zn1, zn2 = z_fr[j, 2, 0], z_fr[j, 2, 1], z_fr[j, 2, 2]
             for c in range(K):
                 i = M[g, c]
                 if i < 0:
@@ -112,6 +119,18 @@ def _groups_num(g0, g1, go, M, shared, z_tr, exact, x, ns, wo, wi, t, f_wi, bsdf
                 pairs += 1
                 if not den > 0:
                     zero += 1
+                    continue
+                bi = bsdf[i]
+                if not own and z_cos and kinds[bi] != 0:
+                    # cos θ at z_j towards x_i: its sign picks the side of z_Rc.
+                    lz = (x[i, 0] - z[j, 0]) * zn0 + (x[i, 1] - z[j, 1]) * zn1 + (x[i, 2] - z[j, 2]) * zn2
+                    if lz == 0:
+                        continue
+                    side = 0 if lz > 0 else 1
+                    q = Q[g - go, c, a]
+                    out[i, 0] += albedo[bi, 0] * z_Rc[j, side, 0] * q / den
+                    out[i, 1] += albedo[bi, 1] * z_Rc[j, side, 1] * q / den
+                    out[i, 2] += albedo[bi, 2] * z_Rc[j, side, 2] * q / den
                     continue
                 if own:
                     wx, wy, wz = wi[i, 0], wi[i, 1], wi[i, 2]
@@ -169,7 +188,7 @@ def _groups_num(g0, g1, go, M, shared, z_tr, exact, x, ns, wo, wi, t, f_wi, bsdf
 
 @kernel(_nrt=False)
 def _groups_fused(g0, g1, M, shared, z_tr, exact, trace, x, ns, n_g, wo, wi, t, f_wi, pdf_wi, bsdf, z, z_ng, z_bsdf,
-                  z_fr, nee_lo, nee_w, cont_lo, cont_L, L_hat, cos_i, frame, wo_loc, kinds, albedo, B, fn, scene,
+                  z_fr, nee_lo, nee_w, cont_lo, cont_L, L_hat, z_Rc, cos_i, frame, wo_loc, kinds, albedo, B, fn, scene,
                   rays, rays_u, valid, lanes, Q, Qflat, QD, BD, FQ, den_, pend, out):
     """Groups ``g0 ≤ g < g1`` one at a time: technique terms (:func:`_groups_den`), with ``trace``
     their shadow rays in Embree packets (:func:`groups_visibility`), numerators
@@ -194,7 +213,7 @@ def _groups_fused(g0, g1, M, shared, z_tr, exact, trace, x, ns, n_g, wo, wi, t, 
             traced += groups_visibility(g, g + 1, g, Q, Qflat, M, x, n_g, z, z_ng, fn, scene, rays, rays_u, valid,
                                         lanes)
         p, zz = _groups_num(g, g + 1, g, M, shared, z_tr, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng, z_bsdf, z_fr,
-                            nee_lo, nee_w, cont_lo, cont_L, L_hat, frame, kinds, albedo, B, Q, QD, BD, FQ, out, den_,
+                            nee_lo, nee_w, cont_lo, cont_L, L_hat, z_Rc, frame, kinds, albedo, B, Q, QD, BD, FQ, out, den_,
                             pend)
         pairs += p
         zero += zz
@@ -243,7 +262,8 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
     def num(g0, g1, Q, QD, BD, FQ):
         B = g1 - g0
         return _groups_num(0, B, 0, M[g0:g1], shared, C.z_tr, exact, C.x, C.n_s, C.wo, C.wi, C.t, C.f_wi, C.bsdf, C.z,
-                           C.z_ng, C.z_bsdf, C.z_fr, C.nee_lo, C.nee_w, C.cont_lo, C.cont_L, C.L_hat, C.frame, C.kinds,
+                           C.z_ng, C.z_bsdf, C.z_fr, C.nee_lo, C.nee_w, C.cont_lo, C.cont_L, C.L_hat, C.z_Rc, C.frame,
+                           C.kinds,
                            C.albedo, C.B, Q, QD, BD, FQ, out, np.zeros((B, K)),
                            np.empty((B * K * K, 3), np.int64))
 
@@ -264,7 +284,7 @@ def smis_groups(rec, M, bsdf, *, exact, occluded, shared, out, block=4096):
                                                                np.zeros(0, np.int32))
         return _groups_fused(g0, g1, M, shared, C.z_tr, exact, packets is not None, C.x, C.n_s, C.n_g, C.wo, C.wi,
                              C.t, C.f_wi, C.pdf_wi, C.bsdf, C.z, C.z_ng, C.z_bsdf, C.z_fr, C.nee_lo, C.nee_w,
-                             C.cont_lo, C.cont_L, C.L_hat, C.cos_i, C.frame, C.wo_loc, C.kinds, C.albedo, C.B, fn,
+                             C.cont_lo, C.cont_L, C.L_hat, C.z_Rc, C.cos_i, C.frame, C.wo_loc, C.kinds, C.albedo, C.B, fn,
                              handle, *buffers, np.empty(8, np.int64), Q, Q.reshape(-1), np.zeros((1, K)),
                              np.zeros((1, K, K)), np.empty((1, K, K, 3)), np.zeros((1, K)),
                              np.empty((K * K, 3), np.int64), out)

@@ -189,6 +189,25 @@ def _z_frames_into(z_ns, nee_wo, cont_wo, z_fr, nee_lo, cont_lo, r0, r1):
         _local_into(z_fr, j, cont_wo, cont_lo)
 
 
+@kernel(_nrt=False)
+def _z_closed_R_into(kinds, albedo, z_bsdf, nee_lo, nee_w, cont_lo, cont_L, z_Rc, r0, r1):
+    """Records ``r0 ≤ j < r1`` whose ``z_j`` BSDF is cosine-only: :func:`_suffix_R_closed` of an
+    incoming direction above (``z_Rc[j, 0]``) and below (``z_Rc[j, 1]``) the shading surface. A
+    cosine-only BSDF's value depends on that side alone, so a pair needs only the sign of its
+    ``cos θ`` at ``z_j`` (0 where ``cos θ = 0``)."""
+    for j in range(r0, r1):
+        b = z_bsdf[j]
+        if kinds[b] == 0:
+            continue
+        for side in range(2):
+            ci = 1.0 if side == 0 else -1.0
+            a0, a1, a2 = _f_closed_cos(kinds, albedo, b, ci, nee_lo[j, 2])
+            c0, c1, c2 = _f_closed_cos(kinds, albedo, b, ci, cont_lo[j, 2])
+            z_Rc[j, side, 0] = a0 * nee_w[j, 0] + c0 * cont_L[j, 0]
+            z_Rc[j, side, 1] = a1 * nee_w[j, 1] + c1 * cont_L[j, 1]
+            z_Rc[j, side, 2] = a2 * nee_w[j, 2] + c2 * cont_L[j, 2]
+
+
 class PassTwoRecords:
     """Record arrays, shading frames and the packed BSDF table ``B`` in the layout the kernels take."""
 
@@ -213,3 +232,6 @@ class PassTwoRecords:
         run_threads(_frames_into, [(self.n_s, self.wo, self.frame, self.wo_loc, self.cos_i, a, b) for a, b in spans])
         run_threads(_z_frames_into, [(z_ns, nee_wo, cont_wo, self.z_fr, self.nee_lo, self.cont_lo, a, b)
                                      for a, b in spans])
+        self.z_Rc = np.zeros((n, 2, 3))
+        run_threads(_z_closed_R_into, [(self.kinds, self.albedo, self.z_bsdf, self.nee_lo, self.nee_w, self.cont_lo,
+                                        self.cont_L, self.z_Rc, a, b) for a, b in spans])
