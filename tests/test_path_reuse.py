@@ -511,6 +511,12 @@ def test16_cosine_pdf_fast_path_matches_local_frames():
         b = smis_indirect(rec, idx, slow, exact=exact, occluded=sc.tracer.occluded_between)
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-14)
         assert np.all(np.isfinite(a))
+        # Groups: the exact variant's cosine-only pairs (numerator from the technique term, the
+        # suffix from its side of z) against the BSDFs' own evaluation.
+        M = build_clusters(rec.x, rec.valid, r, cap=12, rng=np.random.default_rng(0), key=rec.depth)
+        a = smis_indirect_groups(rec, M, fast, exact=exact, occluded=sc.tracer)
+        b = smis_indirect_groups(rec, M, slow, exact=exact, occluded=sc.tracer)
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-14)
     assert rec.wi_delta.any()   # plastic's coating was sampled: own-only suffixes exercised
     # The world-space eval shortcut equals transport.integrator.eval_bsdf_world lane by lane.
     from transport.integrator import eval_bsdf_world
