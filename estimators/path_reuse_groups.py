@@ -86,7 +86,9 @@ def _groups_num(g0, g1, go, M, shared, z_tr, exact, x, ns, wo, wi, t, f_wi, bsdf
     Exact, with cosine-only BSDFs at ``x_i`` and ``z_j``: ``f(x_i → z_j)·|cos θ_z|/d²`` is
     ``albedo_i`` times the visible technique term ``Q = q_i(z_j)`` (the same cosines and distance),
     and the suffix is :class:`PassTwoRecords`' ``z_Rc[j]`` of the side ``x_i`` lies on, so such a
-    pair needs neither a normalised direction nor a BSDF evaluation."""
+    pair needs neither a normalised direction nor a BSDF evaluation. With any other BSDF at ``x_i``
+    and a cosine-only one at ``z_j``, ``x_i``'s value is the one its technique term evaluated
+    (``FQ``)."""
     K = M.shape[1]
     pairs = 0
     zero = 0
@@ -131,6 +133,19 @@ def _groups_num(g0, g1, go, M, shared, z_tr, exact, x, ns, wo, wi, t, f_wi, bsdf
                     out[i, 0] += albedo[bi, 0] * z_Rc[j, side, 0] * q / den
                     out[i, 1] += albedo[bi, 1] * z_Rc[j, side, 1] * q / den
                     out[i, 2] += albedo[bi, 2] * z_Rc[j, side, 2] * q / den
+                    continue
+                if not own and z_cos:
+                    # x_i's value came with its technique term (FQ), |cos θ_z|/d² from BD.
+                    ex, ey, ez = z[j, 0] - x[i, 0], z[j, 1] - x[i, 1], z[j, 2] - x[i, 2]
+                    lz = -(ex * zn0 + ey * zn1 + ez * zn2)
+                    if lz == 0:
+                        continue
+                    side = 0 if lz > 0 else 1
+                    d2 = ex * ex + ey * ey + ez * ez
+                    s = abs(BD[g - go, c, a]) / math.sqrt(d2) / d2 / den
+                    out[i, 0] += FQ[g - go, c, a, 0] * z_Rc[j, side, 0] * s
+                    out[i, 1] += FQ[g - go, c, a, 1] * z_Rc[j, side, 1] * s
+                    out[i, 2] += FQ[g - go, c, a, 2] * z_Rc[j, side, 2] * s
                     continue
                 if own:
                     wx, wy, wz = wi[i, 0], wi[i, 1], wi[i, 2]
