@@ -76,6 +76,16 @@ def _groups_den(g0, g1, go, M, shared, z_tr, x, ns, wi, t, bsdf, z, z_ng, pdf_wi
     return evals
 
 
+@kernel(inline="always")
+def _z_side(x, z, zn0, zn1, zn2, i, j):
+    """The row of ``z_Rc[j]`` for query ``x_i``: 0 where ``x_i`` is above ``z_j``'s shading
+    surface (normal ``zn``), 1 below, −1 on it (the suffix is 0 there)."""
+    lz = (x[i, 0] - z[j, 0]) * zn0 + (x[i, 1] - z[j, 1]) * zn1 + (x[i, 2] - z[j, 2]) * zn2
+    if lz == 0:
+        return -1
+    return 0 if lz > 0 else 1
+
+
 @kernel(_nrt=False)
 def _groups_num(g0, g1, go, M, shared, z_tr, exact, x, ns, wo, wi, t, f_wi, bsdf, z, z_ng, z_bsdf, z_fr, nee_lo, nee_w,
                 cont_lo, cont_L, L_hat, z_Rc, frame, kinds, albedo, B, Q, QD, BD, FQ, out, den_, pend):
@@ -123,24 +133,18 @@ def _groups_num(g0, g1, go, M, shared, z_tr, exact, x, ns, wo, wi, t, f_wi, bsdf
                     zero += 1
                     continue
                 bi = bsdf[i]
-                if not own and z_cos and kinds[bi] != 0:
-                    # cos θ at z_j towards x_i: its sign picks the side of z_Rc.
-                    lz = (x[i, 0] - z[j, 0]) * zn0 + (x[i, 1] - z[j, 1]) * zn1 + (x[i, 2] - z[j, 2]) * zn2
-                    if lz == 0:
-                        continue
-                    side = 0 if lz > 0 else 1
+                side = _z_side(x, z, zn0, zn1, zn2, i, j) if not own and z_cos else 2
+                if side < 0:
+                    continue
+                if side < 2 and kinds[bi] != 0:
                     q = Q[g - go, c, a]
                     out[i, 0] += albedo[bi, 0] * z_Rc[j, side, 0] * q / den
                     out[i, 1] += albedo[bi, 1] * z_Rc[j, side, 1] * q / den
                     out[i, 2] += albedo[bi, 2] * z_Rc[j, side, 2] * q / den
                     continue
-                if not own and z_cos:
+                if side < 2:
                     # x_i's value came with its technique term (FQ), |cos θ_z|/d² from BD.
                     ex, ey, ez = z[j, 0] - x[i, 0], z[j, 1] - x[i, 1], z[j, 2] - x[i, 2]
-                    lz = -(ex * zn0 + ey * zn1 + ez * zn2)
-                    if lz == 0:
-                        continue
-                    side = 0 if lz > 0 else 1
                     d2 = ex * ex + ey * ey + ez * ez
                     s = abs(BD[g - go, c, a]) / math.sqrt(d2) / d2 / den
                     out[i, 0] += FQ[g - go, c, a, 0] * z_Rc[j, side, 0] * s
