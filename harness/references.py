@@ -326,6 +326,11 @@ class _MitsubaSession:
             raise SceneError(f"{self.scene_path}: scene file not found")
         try:
             self.scene = mi.load_file(str(self.scene_path), **self.params)
+            if not self.scene.bbox().valid():
+                # Mitsuba 3.9.1 merges shapes that share a BSDF into one mesh without a bounding box;
+                # an environment's NEE shadow rays, sized by the scene's bounding sphere, then stop
+                # short of the geometry (a biased reference). Unmerged, the box is right.
+                self.scene = mi.load_file(str(self.scene_path), optimize=False, **self.params)
             self.integrator = (mi.load_dict(self.integrator_dict)
                                if self.integrator_dict is not None else None)
         except Exception as exc:  # Mitsuba raises RuntimeError with a multi-line message

@@ -587,3 +587,49 @@ def test23_large_passes_are_chunked(cbox_ref, cache, monkeypatch):
     assert calls == [1] + [3, 3, 2] * 8  # warm-up, then the chunks of each pass
     res = block_ztest(c.image, c.variance, cbox_ref.image, cbox_ref.variance, block=4, alpha=0.01)
     assert res.passed, res.summary()
+
+
+_SHARED_BSDF_SKY = """<scene version="3.0.0">
+    <integrator type="path"><integer name="max_depth" value="2"/>
+        <boolean name="hide_emitters" value="true"/></integrator>
+    <sensor type="perspective">
+        <float name="fov" value="40"/>
+        <transform name="to_world"><lookat origin="0, 0.9, 3" target="0, 0.5, 0" up="0, 1, 0"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="16"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="16"/><integer name="height" value="16"/>
+            <string name="pixel_format" value="rgb"/><rfilter type="box"/></film>
+    </sensor>
+    <bsdf type="diffuse" id="grey"><rgb name="reflectance" value="0.6, 0.5, 0.4"/></bsdf>
+    <shape type="rectangle" id="floor">
+        <transform name="to_world"><rotate x="1" angle="-90"/><scale value="3"/></transform>
+        <ref id="grey"/>
+    </shape>
+    <shape type="rectangle" id="wall">
+        <transform name="to_world"><scale value="3"/><translate value="0, 4, -1.5"/></transform>
+        <ref id="grey"/>
+    </shape>
+    <emitter type="constant"><rgb name="radiance" value="1.5, 1.6, 1.7"/></emitter>
+</scene>
+"""
+
+
+def test24_shapes_sharing_a_bsdf_under_a_sky(tmp_path, cache):
+    """Mitsuba 3.9.1 merges shapes that share a BSDF into one mesh whose bounding box is invalid,
+    and a constant sky's NEE shadow rays (sized by the scene's bounding sphere) then miss the
+    geometry: its own render is 1.7 % too bright here. The reference reloads such a scene unmerged:
+    its image mean matches ``pt`` within 0.5 %; the merged render (the twin) fails the same check."""
+    import mitsuba as mi
+    from harness.registry import get_method
+    from transport import Budget
+    from transport.scene import load_scene
+    path = tmp_path / "shared_bsdf_sky.xml"
+    path.write_text(_SHARED_BSDF_SKY)
+    ref = R.render_reference(path, spp=2048, passes=4, cache_dir=cache)
+    ours = get_method("pt").make().render(load_scene(path), Budget(samples=1024), seed=3).image
+    ratio = ours.mean((0, 1)) / ref.image.mean((0, 1))
+    assert np.all(np.abs(ratio - 1) < 0.005), ratio
+    mi.set_variant(ref.mitsuba_variant)
+    merged = np.array(mi.render(mi.load_file(str(path)), spp=2048, seed=5))
+    assert not mi.load_file(str(path)).bbox().valid()
+    off = ours.mean((0, 1)) / merged.mean((0, 1))
+    assert np.all(np.abs(off - 1) > 0.005), off

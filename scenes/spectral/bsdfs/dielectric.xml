@@ -1,7 +1,8 @@
 <?xml version="1.0" encoding="utf-8"?>
 <!-- Spectral dielectric with coloured lobes: a glass cube (int_ior 1.5) with an irregular
      specular_transmittance and an rgb specular_reflectance in front of a diffuse back wall and
-     floor, lit by an area light and a dim constant sky; emitters hidden from the camera.
+     floor, lit by a constant sky alone (a small light seen through the glass would make caustics
+     too heavy-tailed for a mean test at this budget); the sky is hidden from the camera.
      Parity scene of tests/test_spectral_bsdfs.py (written by hand): most of the view is the wall
      and floor seen through the cube, so the transmittance enters twice. -->
 <scene version="3.0.0">
@@ -39,12 +40,16 @@
     <bsdf type="diffuse" id="wall_bsdf">
         <rgb name="reflectance" value="0.6, 0.5, 0.4"/>
     </bsdf>
+    <!-- Its own BSDF: Mitsuba 3.9.1 would merge shapes sharing one into a mesh without a bounding box. -->
+    <bsdf type="diffuse" id="floor_bsdf">
+        <rgb name="reflectance" value="0.45, 0.5, 0.55"/>
+    </bsdf>
 
     <shape type="cube" id="glass">
         <transform name="to_world">
             <scale value="0.55"/>
             <rotate y="1" angle="30"/>
-            <translate value="0, 0.55, 0"/>
+            <translate value="0, 0.62, 0"/>
         </transform>
         <ref id="glass_bsdf"/>
     </shape>
@@ -53,7 +58,7 @@
             <rotate x="1" angle="-90"/>
             <scale value="3"/>
         </transform>
-        <ref id="wall_bsdf"/>
+        <ref id="floor_bsdf"/>
     </shape>
     <shape type="rectangle" id="back_wall">
         <transform name="to_world">
@@ -62,20 +67,7 @@
         </transform>
         <ref id="wall_bsdf"/>
     </shape>
-    <shape type="rectangle" id="light">
-        <transform name="to_world">
-            <rotate x="1" angle="90"/>
-            <scale value="0.7"/>
-            <translate value="0.3, 2.6, 1.2"/>
-        </transform>
-        <bsdf type="diffuse">
-            <rgb name="reflectance" value="0, 0, 0"/>
-        </bsdf>
-        <emitter type="area">
-            <spectrum name="radiance" value="360:4, 420:9, 480:7, 550:10, 610:11, 680:8, 830:5"/>
-        </emitter>
-    </shape>
     <emitter type="constant">
-        <rgb name="radiance" value="0.3, 0.35, 0.4"/>
+        <spectrum name="radiance" value="360:0.8, 420:1.6, 480:1.3, 550:1.8, 610:2.0, 680:1.5, 830:1.0"/>
     </emitter>
 </scene>
