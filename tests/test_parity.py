@@ -228,7 +228,8 @@ def test07_filter_is_not_box():
 
 def test08_render_and_compare_verbs(tmp_path, capsys):
     """``cmis-bench render`` writes an EXR; ``compare`` writes the table, the images and the page,
-    with methods that cannot honour the scene (box-only methods on a gaussian film) refused."""
+    with methods that cannot honour the scene (box-only methods on a gaussian film: the spectral
+    ones) refused; path reuse renders it."""
     from harness import cli
     from harness.references import read_exr
     out = tmp_path / "x.exr"
@@ -236,11 +237,12 @@ def test08_render_and_compare_verbs(tmp_path, capsys):
                      "-o", str(out), "-q"]) == 0
     assert read_exr(out).shape == (32, 32, 3)
     cmp = tmp_path / "cmp"
-    assert cli.main(["compare", str(PLUGINS / "gaussian_default.xml"), "--methods", "pt,smis_exact",
+    assert cli.main(["compare", str(PLUGINS / "gaussian_default.xml"), "--methods", "pt,smis_exact,spec_smis",
                      "--spp", "32", "--ref-spp", "512", "--out", str(cmp), "-q"]) == 0
     table = (cmp / "table.md").read_text()
     assert "| pt | 32 |" in table, table
-    assert "| smis_exact | – |" in table and 'rfilter type="gaussian"' in table, table
+    assert "| smis_exact | 32 |" in table, table
+    assert "| spec_smis | – |" in table and 'rfilter type="gaussian"' in table, table
     assert {"reference.exr", "pt.exr", "pt.png", "index.html", "table.json"} <= {p.name for p in cmp.iterdir()}
     assert cli.main(["render", str(PLUGINS / "nope.xml"), "--method", "pt", "--spp", "1", "-o", str(out)]) == 2
     assert "scene file not found" in capsys.readouterr().err
