@@ -112,8 +112,9 @@ def _mitsuba_seeds(path: Path) -> np.ndarray:
     return _refs[str(path)]
 
 
-def _seeds(method: str, scene) -> np.ndarray:
-    return np.stack([get_method(method).make().render(scene, Budget(samples=SPP), seed=100 + k).image
+def _seeds(method: str, scene, spp: int = SPP) -> np.ndarray:
+    """SEEDS independent renders of ``scene`` by ``method`` at ``spp``."""
+    return np.stack([get_method(method).make().render(scene, Budget(samples=spp), seed=100 + k).image
                      for k in range(SEEDS)])
 
 

@@ -23,17 +23,18 @@ import numpy as np
 import pytest
 
 from harness.coverage import seed_parity
-from harness.registry import get_method
 from transport import Budget
 from transport.film import FilmSums, PixelFilter
 from transport.progressive import PassTimer, pass_seed
 from transport.scene import load_scene
 
+from test_path_reuse_envmap import _mitsuba_seeds  # noqa: E402  (8 seeds, 256-spp Mitsuba references)
+from test_path_reuse_envmap import _seeds as _envmap_seeds  # noqa: E402
+
 PLUGINS = Path(__file__).resolve().parents[1] / "scenes" / "pt" / "plugins"
 FILTER_SCENES = ["gaussian_default", "tent"]
-#: Parity: independent seeds, SPP passes each for ours, REF_SPP samples each for Mitsuba.
-SEEDS = 8
-SPP, REF_SPP = 32, 256
+#: Parity: SPP passes per seed for ours (the seeds and the Mitsuba references: test_path_reuse_envmap's).
+SPP = 32
 #: Block size of seed_parity's block means: small enough that a filter's blur is seen.
 BLOCK = 4
 
@@ -108,22 +109,8 @@ def test03_render_is_the_ratio_of_sums():
     assert np.abs(per_pass - want).max() > 1e-3 * want.max()
 
 
-_refs: dict = {}
-
-
-def _mitsuba_seeds(path: Path) -> np.ndarray:
-    """SEEDS independent Mitsuba renders (REF_SPP each) of ``path``, cached per file."""
-    from harness.references import _MitsubaSession
-    if str(path) not in _refs:
-        with _MitsubaSession(path, variant="rgb", integrator=None, params=None, threads=None) as s:
-            s.warm_up()
-            _refs[str(path)] = np.stack([s.render_pass(REF_SPP, 7, k)[0] for k in range(SEEDS)])
-    return _refs[str(path)]
-
-
 def _seeds(method: str, scene) -> np.ndarray:
-    return np.stack([get_method(method).make().render(scene, Budget(samples=SPP), seed=100 + k).image
-                     for k in range(SEEDS)])
+    return _envmap_seeds(method, scene, SPP)
 
 
 def _brighter(scene):

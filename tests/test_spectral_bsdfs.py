@@ -195,6 +195,21 @@ def _compiled_lanes(bsdfs, ids, lam, wi, wo, u):
     return out
 
 
+def _assert_lanes_match(got, g, bsdf, wi, wo, lam, u, label):
+    """The compiled lanes ``g`` of ``got`` (:func:`_compiled_lanes`) equal ``bsdf``'s numpy eval,
+    pdf, flags, sampled direction and sampled f (1e-10); returns the numpy sample and the f scale."""
+    f, pdf = bsdf.eval(wi[g], wo[g], lam[g]), bsdf.pdf(wi[g], wo[g], lam[g])[:, 0]
+    s = bsdf.sample(wi[g], u[g, 0], u[g, 1:], lam[g])
+    scale = max(np.abs(f).max(), np.abs(s.f).max(), 1e-300)
+    assert np.allclose(got["f"][g], f, rtol=0, atol=1e-10 * scale), f"{label}: eval"
+    assert np.allclose(got["pdf"][g], pdf, rtol=1e-10, atol=1e-10 * max(pdf.max(), 1.0)), f"{label}: pdf"
+    assert np.array_equal(got["flags"][g, 1], s.valid) and np.array_equal(got["flags"][g, 0], s.delta), label
+    v = s.valid
+    assert np.allclose(got["wo_s"][g][v], s.wo[v], rtol=0, atol=1e-12), f"{label}: sampled direction"
+    assert np.allclose(got["f_s"][g], s.f, rtol=0, atol=1e-10 * scale), f"{label}: sampled f"
+    return s, scale
+
+
 def test02_compiled_bsdfs_equal_numpy_lane_by_lane():
     """Every case of test01 (plus a diffuse and a smooth conductor sharing the table) in one packed
     table, 6000 lanes with random BSDFs, wavelengths and directions (a fifth below the horizon):
@@ -217,16 +232,8 @@ def test02_compiled_bsdfs_equal_numpy_lane_by_lane():
     twins = []
     for b, bsdf in enumerate(bsdfs):
         g = ids == b
-        f, pdf = bsdf.eval(wi[g], wo[g], lam[g]), bsdf.pdf(wi[g], wo[g], lam[g])[:, 0]
-        s = bsdf.sample(wi[g], u[g, 0], u[g, 1:], lam[g])
         label = names[b] if b < len(names) else type(bsdf).__name__
-        scale = max(np.abs(f).max(), np.abs(s.f).max(), 1e-300)
-        assert np.allclose(got["f"][g], f, rtol=0, atol=1e-10 * scale), f"{label}: eval"
-        assert np.allclose(got["pdf"][g], pdf, rtol=1e-10, atol=1e-10 * max(pdf.max(), 1.0)), f"{label}: pdf"
-        assert np.array_equal(got["flags"][g, 1], s.valid) and np.array_equal(got["flags"][g, 0], s.delta), label
-        v = s.valid
-        assert np.allclose(got["wo_s"][g][v], s.wo[v], rtol=0, atol=1e-12), f"{label}: sampled direction"
-        assert np.allclose(got["f_s"][g], s.f, rtol=0, atol=1e-10 * scale), f"{label}: sampled f"
+        s, scale = _assert_lanes_match(got, g, bsdf, wi, wo, lam, u, label)
         p_ref = np.broadcast_to(s.pdf, s.f.shape)
         assert np.allclose(got["pdf_s"][g], p_ref, rtol=1e-10, atol=1e-12 * max(p_ref.max(), 1.0)), f"{label}: pdf_s"
         if b < len(names):
@@ -466,16 +473,8 @@ def test10_compiled_twosided_equals_numpy_lane_by_lane():
     twins = []
     for b, bsdf in enumerate(bsdfs):
         g = ids == b
-        f, pdf = bsdf.eval(wi[g], wo[g], lam[g]), bsdf.pdf(wi[g], wo[g], lam[g])[:, 0]
-        s = bsdf.sample(wi[g], u[g, 0], u[g, 1:], lam[g])
-        scale = max(np.abs(f).max(), np.abs(s.f).max(), 1e-300)
-        assert np.allclose(got["f"][g], f, rtol=0, atol=1e-10 * scale), f"{names[b]}: eval"
-        assert np.allclose(got["pdf"][g], pdf, rtol=1e-10, atol=1e-10 * max(pdf.max(), 1.0)), f"{names[b]}: pdf"
-        assert np.array_equal(got["flags"][g, 1], s.valid) and np.array_equal(got["flags"][g, 0], s.delta), names[b]
-        v = s.valid
-        assert (wi[g][v, 2] < 0).any(), f"{names[b]}: no valid sample from below"
-        assert np.allclose(got["wo_s"][g][v], s.wo[v], rtol=0, atol=1e-12), f"{names[b]}: sampled direction"
-        assert np.allclose(got["f_s"][g], s.f, rtol=0, atol=1e-10 * scale), f"{names[b]}: sampled f"
+        s, scale = _assert_lanes_match(got, g, bsdf, wi, wo, lam, u, names[b])
+        assert (wi[g][s.valid, 2] < 0).any(), f"{names[b]}: no valid sample from below"
         t = _twin(bsdf, "twosided")
         tf = t.eval(wi[g], wo[g], lam[g]) if bsdf.has_smooth else t.sample(wi[g], u[g, 0], u[g, 1:], lam[g]).f
         twins.append(np.allclose(got["f" if bsdf.has_smooth else "f_s"][g], tf, rtol=0, atol=1e-10 * scale))
